@@ -1,0 +1,47 @@
+# cnfctl — every target bootstraps .venv itself on first use.
+PY      ?= python3.11
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+# pytest workers for `make test` (CI machines have 2 cores)
+JOBS    ?= 2
+
+.PHONY: demo test test-slow bench lint format clean-venv study
+
+$(STAMP): pyproject.toml
+	@command -v $(PY) >/dev/null || { echo "error: $(PY) not found — cnfctl needs Python 3.11 (set PY=/path/to/python3.11)"; exit 1; }
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	# torch first and pinned: 2.13.0 is the CPU build; anything else pulls CUDA wheels.
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e ".[dev]"
+	@touch $(STAMP)
+
+## demo: the point-mass consensus demo of Fig. 4 (writes runs/demo/..., logs to runs/mlflow.db)
+demo: $(STAMP)
+	$(BIN)/cnfctl demo pointmass --n 4
+
+## test: the test suite (fast: a few minutes on 2 cores)
+test: $(STAMP)
+	$(BIN)/ruff check cnfctl tests bench
+	$(BIN)/pytest -q -n $(JOBS) -m "not slow"
+
+## test-slow: the long checks (e.g. the scripted controller over 20 seeded episodes)
+test-slow: $(STAMP)
+	$(BIN)/pytest -q -m slow
+
+## bench: speed benchmarks, ratios measured side by side in one run
+bench: $(STAMP)
+	$(BIN)/python bench/controllers.py
+	@if [ -f bench/env.py ]; then $(BIN)/python bench/env.py; fi
+	@if [ -f bench/train.py ]; then $(BIN)/python bench/train.py; fi
+
+lint: $(STAMP)
+	$(BIN)/ruff check cnfctl tests bench
+
+format: $(STAMP)
+	$(BIN)/ruff format cnfctl tests bench
+	$(BIN)/ruff check --fix cnfctl tests bench
+
+clean-venv:
+	rm -rf $(VENV)

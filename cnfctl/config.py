@@ -1,0 +1,216 @@
+"""Configuration: compose `conf/` with Hydra, expand sweeps, and turn mistakes into one-line errors.
+
+All defaults live in the YAML files under `conf/` (one truth per fact); code reads them from there.
+
+Two entry points:
+
+- :func:`compose` builds one resolved config from a primary config name (``train``, ``pointmass``, …)
+  and Hydra overrides (``key=value``, ``group=option``).
+- :func:`expand_sweep` turns sweep syntax into the list of plain override lists, one per job:
+  ``seed=0..9`` is an inclusive integer range, ``policy=cnf_n,cnf_ti`` a comma list, and several of
+  them give their cross product.
+
+>>> expand_sweep(["seed=0..1", "policy=cnf_n,nn"])
+[['seed=0', 'policy=cnf_n'], ['seed=0', 'policy=nn'], ['seed=1', 'policy=cnf_n'], ['seed=1', 'policy=nn']]
+
+:func:`load_defaults` reads one group file without Hydra, for code at the edges (the environment)
+that needs its defaults when constructed directly, e.g. by ``gymnasium.make``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import itertools
+import os
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+#: The configuration tree. Override with the environment variable ``CNFCTL_CONF``.
+CONF_DIR = Path(os.environ.get("CNFCTL_CONF", Path(__file__).resolve().parent.parent / "conf"))
+
+
+class ConfigError(ValueError):
+    """A configuration mistake; its message is one line that names the bad value and what is allowed."""
+
+
+_RANGE = re.compile(r"^(?P<a>[^.,\[\]]*)\.\.(?P<b>[^.,\[\]]*)$")
+
+
+def load_defaults(group_file: str) -> dict[str, Any]:
+    """The resolved contents of ``conf/<group_file>.yaml`` as a plain dict (no Hydra).
+
+    >>> load_defaults("tracking/default")["uri"].startswith(("sqlite:", "file:", "http"))
+    True
+    """
+    path = CONF_DIR / f"{group_file}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"no config file {path}")
+    cfg = OmegaConf.load(path)
+    data = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(data, dict)
+    data.pop("defaults", None)
+    return data
+
+
+def group_options(group: str) -> list[str]:
+    """The options of a config group, e.g. ``group_options("policy") == ["cnf_n", "cnf_ti", "nn"]``."""
+    folder = CONF_DIR / group
+    return sorted(p.stem for p in folder.glob("*.yaml")) if folder.is_dir() else []
+
+
+def _did_you_mean(word: str, choices: Sequence[str]) -> str:
+    close = difflib.get_close_matches(word, list(choices), n=1)
+    return f" — did you mean '{close[0]}'?" if close else ""
+
+
+def _split_override(override: str) -> tuple[str, str]:
+    if "=" not in override:
+        raise ConfigError(f"override '{override}' is not of the form key=value")
+    key, value = override.split("=", 1)
+    key = key.strip()
+    if not key:
+        raise ConfigError(f"override '{override}' has no key")
+    return key, value
+
+
+def _known_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
+    keys = []
+    for k, v in cfg.items():
+        full = f"{prefix}{k}"
+        keys.append(full)
+        if isinstance(v, DictConfig):
+            keys.extend(_known_keys(v, full + "."))
+    return keys
+
+
+def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
+    """Compose ``conf/<config_name>.yaml`` with Hydra overrides into a resolved, read-only config.
+
+    Unknown keys, unknown group options and malformed overrides raise :class:`ConfigError` with a
+    one-line message (and a did-you-mean where one is close).
+    """
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    overrides = list(overrides)
+    for ov in overrides:
+        key, _ = _split_override(ov)
+        group = key.lstrip("+~")
+        if (CONF_DIR / group).is_dir() and "." not in group:
+            _, value = _split_override(ov)
+            options = group_options(group)
+            if value not in options:
+                raise ConfigError(
+                    f"unknown {group} '{value}'{_did_you_mean(value, options)} "
+                    f"(choose from: {', '.join(options)})"
+                )
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+            cfg = hydra_compose(config_name=config_name, overrides=overrides)
+    except (HydraException, OmegaConfBaseException) as exc:
+        raise _explain(exc, config_name, overrides) from None
+    finally:
+        GlobalHydra.instance().clear()
+    try:
+        OmegaConf.resolve(cfg)
+    except OmegaConfBaseException as exc:
+        raise ConfigError(f"cannot resolve config '{config_name}': {_first_line(exc)}") from None
+    OmegaConf.set_readonly(cfg, True)
+    return cfg
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _explain(exc: BaseException, config_name: str, overrides: Sequence[str]) -> ConfigError:
+    """Turn a Hydra/OmegaConf exception into a one-line ConfigError naming the culprit."""
+    text = str(exc)
+    match = re.search(r"Key '([^']+)' is not in struct", text) or re.search(
+        r"Could not override '([^']+)'", text
+    )
+    if match:
+        bad = match.group(1)
+        # Find the full key the user typed, and the keys that do exist.
+        typed = next((o.split("=", 1)[0] for o in overrides if o.split("=", 1)[0].endswith(bad)), bad)
+        try:
+            from hydra import compose as hydra_compose
+            from hydra import initialize_config_dir
+            from hydra.core.global_hydra import GlobalHydra
+
+            GlobalHydra.instance().clear()
+            with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+                base = hydra_compose(config_name=config_name)
+            GlobalHydra.instance().clear()
+            known = _known_keys(base)
+        except Exception:  # pragma: no cover - best effort hint only
+            known = []
+        return ConfigError(
+            f"unknown config key '{typed.lstrip('+~')}'{_did_you_mean(typed.lstrip('+~'), known)} "
+            f"(see `conf/{config_name}.yaml`; prefix with '+' to add a new key)"
+        )
+    if "Cannot find primary config" in text:
+        return ConfigError(f"no config named '{config_name}' in {CONF_DIR}")
+    return ConfigError(f"bad override in {list(overrides)}: {_first_line(exc)}")
+
+
+def _expand_value(key: str, value: str) -> list[str]:
+    match = _RANGE.match(value)
+    if match:
+        a, b = match.group("a").strip(), match.group("b").strip()
+        try:
+            lo, hi = int(a), int(b)
+        except ValueError:
+            raise ConfigError(
+                f"range '{key}={value}' needs integers on both sides of '..' (e.g. {key}=0..9)"
+            ) from None
+        if lo > hi:
+            raise ConfigError(
+                f"range '{key}={value}' is empty: the start must not exceed the end (e.g. {key}={hi}..{lo})"
+            )
+        return [str(v) for v in range(lo, hi + 1)]
+    if "," in value and not value.strip().startswith(("[", "{")):
+        items = [v.strip() for v in value.split(",")]
+        if any(not v for v in items):
+            raise ConfigError(f"comma list '{key}={value}' has an empty item")
+        return items
+    return [value]
+
+
+def expand_sweep(overrides: Sequence[str]) -> list[list[str]]:
+    """The cross product of the sweep overrides, as one plain override list per job (in order)."""
+    axes = []
+    for ov in overrides:
+        key, value = _split_override(ov)
+        axes.append([f"{key}={v}" for v in _expand_value(key, value)])
+    return [list(combo) for combo in itertools.product(*axes)] if axes else [[]]
+
+
+def to_flat_dict(cfg: DictConfig | Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Flatten a nested config into ``{"a.b.c": value}`` (lists become strings), e.g. for MLflow params."""
+    data = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    flat: dict[str, Any] = {}
+    for k, v in data.items():
+        full = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            flat.update(to_flat_dict(v, full + "."))
+        elif isinstance(v, list | tuple):
+            flat[full] = str(list(v))
+        else:
+            flat[full] = v
+    return flat
+
+
+def require(condition: bool, message: str) -> None:
+    """Raise :class:`ConfigError` with ``message`` unless ``condition`` holds (for value checks)."""
+    if not condition:
+        raise ConfigError(message)

@@ -1,0 +1,5 @@
+# MLflow tracking. The environment variable MLFLOW_TRACKING_URI wins over the default below;
+# an explicit override (tracking.uri=...) wins over both.
+uri: ${oc.env:MLFLOW_TRACKING_URI,sqlite:///runs/mlflow.db}
+# Where artifacts of a new experiment go (a folder; relative paths are relative to the working dir).
+artifact_root: runs/mlartifacts
