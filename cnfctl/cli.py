@@ -1,0 +1,122 @@
+"""The `cnfctl` command line: thin Typer commands over the library functions.
+
+Each command turns its options into Hydra overrides, composes `conf/`, and calls one function.
+Mistakes (:class:`cnfctl.config.ConfigError`) become a one-line ``error: …`` and exit code 2.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+
+from cnfctl.config import ConfigError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+app = typer.Typer(
+    help=(
+        "Consensus-based normalizing-flow (CNF) control: point-mass demos, the dual-arm "
+        "peg-in-hole environment, PPO training, evaluation and reports.\n\n"
+        "Every command takes Hydra-style KEY=VALUE overrides of the configs in conf/."
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+demo_app = typer.Typer(help="Demos: point-mass consensus (paper Figs. 4-5) and dual-arm rollouts.",
+                       no_args_is_help=True)
+app.add_typer(demo_app, name="demo")
+
+Overrides = Annotated[
+    list[str] | None, typer.Argument(help="KEY=VALUE overrides of the config (see conf/).")
+]
+
+
+def fail(message: str, code: int = 2) -> None:
+    """Print a one-line error and exit (no traceback)."""
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+def friendly(fn: F) -> F:
+    """Turn configuration mistakes into one-line errors and Ctrl-C into exit code 130."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except ConfigError as exc:
+            fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        except KeyboardInterrupt:
+            typer.echo("interrupted", err=True)
+            raise typer.Exit(130) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def option_overrides(**options: Any) -> list[str]:
+    """CLI options that were given (not None) as Hydra overrides; lists/bools formatted for Hydra."""
+    out = []
+    for key, value in options.items():
+        if value is None:
+            continue
+        if isinstance(value, bool):
+            value = str(value).lower()
+        elif isinstance(value, Path):
+            value = str(value)
+        out.append(f"{key}={value}")
+    return out
+
+
+@demo_app.command("pointmass")
+@friendly
+def demo_pointmass(
+    overrides: Overrides = None,
+    n: Annotated[int | None, typer.Option(help="Number of agents (>= 2).")] = None,
+    controller: Annotated[str | None, typer.Option(help="cnf_n | cnf_ti.")] = None,
+    graph: Annotated[str | None, typer.Option(help="complete | path | ring | star | custom.")] = None,
+    layers: Annotated[int | None, typer.Option(help="Flow depth (0 = identity flow).")] = None,
+    instances: Annotated[int | None, typer.Option(help="Random initial states to simulate.")] = None,
+    mass: Annotated[float | None, typer.Option(help="Mass of every agent.")] = None,
+    steps: Annotated[int | None, typer.Option(help="Integration steps.")] = None,
+    dt: Annotated[float | None, typer.Option(help="Fixed integration step [s].")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of the flow weights and initial states.")] = None,
+    translate: Annotated[
+        bool | None,
+        typer.Option("--translate/--no-translate", help="Also run every instance translated (Fig. 5b)."),
+    ] = None,
+    out: Annotated[Path | None, typer.Option(help="Output folder (default: new folder in runs/demo/).")] = None,
+) -> None:
+    """Simulate point masses under a CNF controller; write a figure, trajectories.npz and an MLflow run.
+
+    Fig. 4: `--n 4`. Fig. 5a: `--n 2 --controller cnf_ti --layers 6 --mass 0.5`; Fig. 5b: add `--translate`.
+    Defaults are in conf/pointmass.yaml.
+    """
+    from cnfctl.config import compose
+    from cnfctl.pointmass import run_demo
+
+    opts = option_overrides(
+        n=n, controller=controller, graph=graph, layers=layers, instances=instances, mass=mass,
+        steps=steps, dt=dt, seed=seed, translate=translate, out=out,
+    )
+    cfg = compose("pointmass", [*(overrides or []), *opts])
+    result = run_demo(cfg)
+    typer.echo(f"figure:       {result.figure}")
+    typer.echo(f"trajectories: {result.trajectories}")
+    typer.echo(f"final consensus error (max pairwise distance): {result.final_error:.3g}")
+
+
+# --- commands of the environment, training and analysis are registered below -----------------
+
+
+def main() -> None:  # pragma: no cover - console entry
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(app())
