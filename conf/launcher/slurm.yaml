@@ -1,0 +1,11 @@
+# Submit every job of a sweep to Slurm through submitit (one array task per job; same job function
+# as the other launchers). `cluster: local` runs the same path through submitit's LocalExecutor
+# (subprocesses on this machine; what the tests use).
+name: slurm
+jobs: 16              # max array tasks running at once (slurm_array_parallelism)
+cluster: slurm        # slurm | local
+partition: null       # Slurm partition (null = the cluster's default)
+time: 240             # minutes per job (timeout_min); the published budget takes ~20-40 min
+cpus: 1               # cpus per task (= train.torch_threads plus the env)
+mem_gb: 4
+folder: runs/submitit # submitit's pickles and logs (%j = job id)

@@ -1,0 +1,9 @@
+# @package _global_
+# CNF-TI policy (SPEC §3 Theorem 2, §6): Gaussian mean = translation-invariant CNF controller on
+# x = (p_socket, p_peg) with a learned ODD flow; state-independent learned log-std.
+policy:
+  name: cnf_ti
+  kind: cnf_ti     # cnf_n | cnf_ti | mlp
+flow:
+  layers: 2        # published: 2 flow layers of width 16
+  hidden: 16
