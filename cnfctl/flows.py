@@ -1,0 +1,364 @@
+"""The flow φ: a RealNVP diffeomorphism of R^d with its exact Jacobian (SPEC §2).
+
+``Flow(d, layers, ...)`` is ``φ = φ_K ∘ … ∘ φ_1``; each of the ``layers`` layers is a pair of affine
+couplings (the second swaps the roles of the two blocks), so every coordinate is transformed:
+
+    z_b' = z_b ⊙ exp(s(z_a)) + t(z_a),    z_a' = z_a                                 (SPEC §2)
+
+with ``z_a`` the first ``floor(d/2)`` coordinates and ``z_b`` the rest (then swapped). ``s`` and
+``t`` are MLPs with two hidden layers of width ``hidden`` and SELU activations. The log-scale is
+bounded smoothly, ``s = scale_bound · tanh(raw / scale_bound)``: ``|s| <= scale_bound`` and
+``exp(s) <= exp(scale_bound)`` whatever the weights, so large weights saturate the ``tanh`` instead
+of producing ``inf`` (``t`` is a finite MLP output for finite weights).
+
+Jacobian. ``flow(x)`` returns ``(phi, jac)`` in one batched pass, ``jac[..., i, j] = ∂φ_i/∂x_j``
+exact. It is propagated analytically: inside each conditioner by the chain rule (``Linear -> W``,
+``SELU -> σ'(h)``, computed from the SELU output in one pass), using forward-mode tangents when the
+conditioner input is 1-D and reverse-mode cotangents when the output is 1-D (one tangent either
+way for d = 2, 3), then through the coupling block
+
+    ∂(z_a', z_b')/∂(z_a, z_b) = [[I, 0], [diag(z_b ⊙ exp(s) ⊙ (1 − tanh²)) ∂raw/∂z_a + ∂t/∂z_a,
+                                           diag(exp(s))]],
+
+multiplied into the running Jacobian with batched products. No backward passes, no ``torch.func``.
+Everything is built from differentiable torch ops, so ``phi`` and ``jac`` back-propagate to the
+parameters (PPO does).
+
+Odd (antipodal-equivariant) variant, ``odd=True`` (SPEC §2, needed by CNF-TI): every coupling uses
+``s̃(z) = s(z) + s(−z)`` (even) and ``t̃(z) = t(z) − t(−z)`` (odd), hence ``φ(−x) = −φ(x)``,
+``φ(0) = 0`` and ``J(−x) = J(x)``, with the same parameters. The last-layer bias of ``t`` would
+cancel in ``t̃``, so it is not created (every parameter influences φ).
+
+``d = 1``: there is no second block to condition on, so each coupling's conditioner is evaluated
+on the constant input ``1``: ``s`` and ``t`` are learned constants and ``φ(x) = a·x + b``
+(``a > 0``) is an affine diffeomorphism, a composition of affine couplings. With ``odd=True``
+the ``t`` networks are not created and ``φ(x) = a·x``: odd, ``φ(0) = 0``, exactly invertible.
+(In one dimension a consensus flow can only rescale the gain anyway; affine keeps φ⁻¹ exact.)
+
+Initialization: ``init="identity"`` zeroes the last linear layer of every ``s`` and ``t`` (φ = id
+at init, still trainable: the first gradient step moves those layers, then all others);
+``init="xavier"`` uses Xavier-uniform weights everywhere (a random diffeomorphism, the SPEC
+reference). Biases start at zero in both.
+
+Storage: the ``s`` and ``t`` MLPs of one coupling are stored stacked along a leading "network"
+dimension (index 0 = ``s``, 1 = ``t``), parameters ``c{k}_W1 … c{k}_b3`` for coupling ``k`` with
+weights laid out (in, out), and evaluated together with batched matrix products: the same pair of
+MLPs, fewer kernel calls (the flow runs once per control step).
+
+Example:
+
+>>> import torch
+>>> flow = Flow(3, layers=2, hidden=16, odd=True, init="xavier")
+>>> x = torch.randn(5, 3)
+>>> phi, jac = flow(x)
+>>> phi.shape, jac.shape
+(torch.Size([5, 3]), torch.Size([5, 3, 3]))
+>>> bool(torch.allclose(flow.inverse(phi), x, atol=1e-5))
+True
+>>> bool(torch.allclose(flow.phi(-x), -phi, atol=1e-6))
+True
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+
+import torch
+from torch import Tensor
+
+from cnfctl.config import ConfigError
+
+__all__ = ["Flow"]
+
+_SELU_ALPHA = 1.6732632423543772848170429916717
+_SELU_SCALE = 1.0507009873554804934193349852946
+_INITS = ("identity", "xavier")
+_MAX_SCALE_BOUND = 80.0  # exp(80) ~ 5.5e34 < float32 max ~ 3.4e38
+
+# Hot-path aliases (fewer attribute look-ups per call; the flow runs once per control step).
+_selu = torch.selu
+_pad = torch.nn.functional.pad
+_A, _S = _SELU_ALPHA, _SELU_SCALE
+_elu_bw = getattr(torch.ops.aten.elu_backward.default, "_op", torch.ops.aten.elu_backward.default)
+_tanh_bw = getattr(torch.ops.aten.tanh_backward.default, "_op",
+                   torch.ops.aten.tanh_backward.default)
+_baddbmm = torch.baddbmm
+_bmm = torch.bmm
+_addcmul = torch.addcmul
+_matmul = torch.matmul
+_tanh = torch.tanh
+_exp = torch.exp
+_pow = torch.pow
+_cat = torch.cat
+
+def _local_jacobian(W1: Tensor, W2: Tensor, W3: Tensor, a1: Tensor, a2: Tensor,
+                    dc: int, do: int) -> Tensor:
+    """Forward mode with ``dc`` tangents: ∂out/∂c of the stacked (s, t) MLPs, (2, dc, m, do)."""
+    m = a1.shape[1]
+    T = _elu_bw(W1.unsqueeze(2), _A, _S, 1.0, True, a1.unsqueeze(1))     # (2, dc, m, h)
+    T = _bmm(T.reshape(2, dc * m, -1), W2).view(2, dc, m, -1)
+    T = _elu_bw(T, _A, _S, 1.0, True, a2.unsqueeze(1))
+    return _bmm(T.reshape(2, dc * m, -1), W3).view(2, dc, m, do)
+
+
+# Coupling parameter names, in the order the forward pass unpacks them.
+_PARAM_NAMES = ("W1", "b1", "W2", "b2", "W3", "b3")
+
+
+class Flow(torch.nn.Module):
+    """φ: R^d → R^d, RealNVP affine couplings, with an exact batched Jacobian (SPEC §2).
+
+    Args:
+        d: dimension (>= 1).
+        layers: number of layers, each a pair of couplings; ``0`` is the identity (no parameters).
+        hidden: width of the two hidden layers of every ``s`` and ``t`` MLP.
+        odd: antipodal-equivariant flow (``s`` even, ``t`` odd): ``φ(−x) = −φ(x)``.
+        init: ``"identity"`` (last layers zero, φ = id) or ``"xavier"`` (random diffeomorphism).
+        scale_bound: bound of the log-scale, ``s = scale_bound · tanh(raw / scale_bound)``.
+
+    Attributes ``d``, ``odd``, ``layers``, ``hidden``, ``scale_bound`` mirror the arguments.
+    """
+
+    def __init__(
+        self,
+        d: int,
+        layers: int = 2,
+        hidden: int = 16,
+        odd: bool = False,
+        init: str = "identity",
+        scale_bound: float = 2.0,
+    ) -> None:
+        super().__init__()
+        if isinstance(d, bool) or not isinstance(d, int) or d < 1:
+            raise ConfigError(f"flow dimension d={d!r} is invalid; it must be an integer >= 1")
+        if isinstance(layers, bool) or not isinstance(layers, int) or layers < 0:
+            raise ConfigError(f"flow layers={layers!r} is invalid; it must be an integer >= 0")
+        if isinstance(hidden, bool) or not isinstance(hidden, int) or hidden < 1:
+            raise ConfigError(f"flow hidden={hidden!r} is invalid; it must be an integer >= 1")
+        if init not in _INITS:
+            raise ConfigError(f"flow init={init!r} is unknown; allowed: {', '.join(_INITS)}")
+        if not (isinstance(scale_bound, int | float) and 0 < scale_bound <= _MAX_SCALE_BOUND):
+            raise ConfigError(f"flow scale_bound={scale_bound!r} is invalid; it must be in "
+                              f"(0, {_MAX_SCALE_BOUND}] so that exp(s) stays finite in float32")
+        self.d = d
+        self.layers = layers
+        self.hidden = hidden
+        self.odd = bool(odd)
+        self.init = init
+        self.scale_bound = float(scale_bound)
+        self._exp_bound = math.exp(self.scale_bound)  # exp(s) = exp_bound ** tanh(raw / bound)
+        self._da = d // 2  # size of the first block z_a (0 when d == 1)
+        # Per coupling: (conditioner size, transformed size); couplings alternate the roles.
+        if d == 1:
+            sizes = [(1, 1)] * (2 * layers)
+            n_nets = 1 if self.odd else 2
+        else:
+            da, db = self._da, d - self._da
+            sizes = [(da, db), (db, da)] * layers
+            n_nets = 2
+        self._sizes = sizes
+        self._n_nets = n_nets
+        self._names: list[tuple[str, ...]] = []
+        # Forward-pass plan per coupling: parameter getter, sizes, Jacobian mode
+        # (0: one forward tangent, dc == 1; 1: one cotangent, do == 1; 2: dc tangents).
+        self._plan: list[tuple[operator.itemgetter, int, int, int]] = []
+        for k, (dc, do) in enumerate(sizes):
+            names = tuple(f"c{k}_{p}" for p in _PARAM_NAMES)
+            self._names.append(names)
+            mode = 0 if dc == 1 else (1 if do == 1 else 2)
+            self._plan.append((operator.itemgetter(*names), dc, do, mode))
+            n_b3 = 1 if (self.odd and d > 1) else n_nets  # odd: the t bias cancels, drop it
+            shapes = [(n_nets, dc, hidden), (n_nets, 1, hidden), (n_nets, hidden, hidden),
+                      (n_nets, 1, hidden), (n_nets, hidden, do), (n_b3, 1, do)]
+            for name, shape in zip(names, shapes, strict=True):
+                self.register_parameter(name, torch.nn.Parameter(torch.zeros(shape)))
+        # Constants (non-persistent buffers follow .to()/.double() but stay out of state_dict).
+        eye = torch.eye(d)
+        self.register_buffer("_eye", eye, persistent=False)
+        self.register_buffer("_seed_a", eye[:, None, : self._da].clone(), persistent=False)
+        self.register_buffer("_seed_b", eye[:, None, self._da:].clone(), persistent=False)
+        self.register_buffer("_bound_t", torch.tensor(self.scale_bound), persistent=False)
+        # Odd flows at batch 1: inputs (c, -c) and the sums s(c) + s(-c), t(c) - t(-c) (values)
+        # and their Jacobians ds/dc(c) - ds/dc(-c), dt/dc(c) + dt/dc(-c), as tiny matrices.
+        self.register_buffer("_pm", torch.tensor([[1.0], [-1.0]]), persistent=False)
+        self.register_buffer("_P", torch.tensor([[[1.0, 1.0]], [[1.0, -1.0]]]), persistent=False)
+        self.register_buffer("_Pm", torch.tensor([[[1.0, -1.0]], [[1.0, 1.0]]]), persistent=False)
+        self.register_buffer("_inv_bound_t", torch.tensor(1.0 / self.scale_bound),
+                             persistent=False)
+        self.register_buffer("_sgn", torch.tensor([1.0, -1.0]).view(2, 1, 1), persistent=False)
+        self.reset_parameters()
+
+    # ------------------------------------------------------------------ parameters
+    def reset_parameters(self) -> None:
+        """Re-initialize according to ``self.init`` (Xavier-uniform weights, zero biases)."""
+        p = self._parameters
+        with torch.no_grad():
+            for names in self._names:
+                for name in names:
+                    param = p[name]
+                    param.zero_()
+                    xavier = name.endswith(("W1", "W2")) or (
+                        name.endswith("W3") and self.init == "xavier")
+                    if xavier:
+                        for net in param:  # one (fan_in, fan_out) matrix per network
+                            torch.nn.init.xavier_uniform_(net)
+
+    def num_parameters(self) -> int:
+        """Number of trainable scalars."""
+        return sum(p.numel() for p in self.parameters())
+
+    def extra_repr(self) -> str:
+        return (f"d={self.d}, layers={self.layers}, hidden={self.hidden}, odd={self.odd}, "
+                f"init={self.init!r}, scale_bound={self.scale_bound}")
+
+    # ------------------------------------------------------------------ conditioner
+    def _conditioner(self, k: int, c: Tensor) -> tuple[Tensor, Tensor | None]:
+        """(s, t) of coupling ``k`` at conditioner input ``c`` of shape (N, dc); values only."""
+        p = self._parameters
+        W1, b1, W2, b2, W3, b3 = (p[n] for n in self._names[k])
+        n_nets = self._n_nets
+        odd = self.odd and self.d > 1
+        if odd:
+            c = _cat([c, -c])
+            b3 = _pad(b3, (0, 0, 0, 0, 0, 1))
+        n = c.shape[0]
+        a = _selu(_baddbmm(b1, c.expand(n_nets, n, c.shape[1]), W1))
+        a = _selu(_baddbmm(b2, a, W2))
+        out = _baddbmm(b3, a, W3)
+        if odd:
+            half = n // 2
+            out = _addcmul(out[:, :half], self._sgn, out[:, half:])
+        s = _tanh(out[0] * self._inv_bound_t) * self._bound_t
+        return s, (out[1] if n_nets == 2 else None)
+
+    # ------------------------------------------------------------------ public API
+    def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """``(phi, jac)`` at ``x`` of shape (..., d): phi (..., d), jac[..., i, j] = ∂φ_i/∂x_j."""
+        d = self.d
+        if x.shape[-1] != d:
+            raise ConfigError(f"flow input has last dimension {x.shape[-1]}; expected d={d}")
+        if self.layers == 0:
+            return x, self._eye.to(x.dtype).expand(*x.shape, d)
+        if d == 1:
+            return self._forward_1d(x)
+        lead = x.shape[:-1]
+        z = x.reshape(-1, d)
+        n = z.shape[0]
+        da = self._da
+        # State: conditioner block z1 (n, d1), transformed block z2 (n, d2), and their Jacobians
+        # w.r.t. x in tangent-major layout JT[j, n, i] = ∂z_i/∂x_j: (d, n|1, d1), (d, n|1, d2).
+        z1, z2 = z.narrow(1, 0, da), z.narrow(1, da, d - da)
+        JT1, JT2 = self._seed_a, self._seed_b
+        p = self._parameters
+        inv_bound, exp_bound = self._inv_bound_t, self._exp_bound
+        odd, sgn = self.odd, self._sgn
+        if odd and n == 1:  # combine the ±c halves with one bmm each (fewest kernel calls)
+            pm, P, Pm = self._pm, self._P, self._Pm
+        for get, dc, do, mode in self._plan:
+            W1, b1, W2, b2, W3, b3 = get(p)
+            if odd:
+                c = z1 * pm if n == 1 else _cat([z1, -z1])
+                b3 = _pad(b3, (0, 0, 0, 0, 0, 1))
+            else:
+                c = z1
+            # s and t evaluated together: values (2, m, .) with index 0 = s, 1 = t.
+            h = _addcmul(b1, c, W1) if dc == 1 else _baddbmm(b1, c.expand(2, -1, dc), W1)
+            a1 = _selu(h)
+            a2 = _selu(_baddbmm(b2, a1, W2))
+            out = _baddbmm(b3, a2, W3)                 # (2, m, do): raw log-scale, shift
+            # Local Jacobian of the conditioner networks (SELU' from its output a: one pass).
+            if mode == 0:    # dc == 1, forward mode, one tangent: M = ∂out/∂c, (2, m, do)
+                M = _bmm(_elu_bw(_bmm(_elu_bw(W1, _A, _S, 1.0, True, a1), W2),
+                                 _A, _S, 1.0, True, a2), W3)
+            elif mode == 1:  # do == 1, reverse mode, one cotangent: M = ∂out/∂c, (2, m, dc)
+                R = _elu_bw(W3.transpose(1, 2), _A, _S, 1.0, True, a2)
+                R = _elu_bw(_bmm(R, W2.transpose(1, 2)), _A, _S, 1.0, True, a1)
+                M = _bmm(R, W1.transpose(1, 2))
+            else:            # general: dc tangents, (2, dc, m, do)
+                M = _local_jacobian(W1, W2, W3, a1, a2, dc, do)
+            if odd:
+                # s~ = s(c) + s(-c), t~ = t(c) - t(-c). The Jacobians of the -c half are
+                # taken w.r.t. their own input, so the chain rule flips their signs.
+                if n == 1 and mode < 2:
+                    out, M = _bmm(P, out), _bmm(Pm, M)
+                else:
+                    out = _addcmul(out[:, :n], sgn, out[:, n:])
+                    M = _addcmul(M[..., :n, :], sgn if mode < 2 else sgn.unsqueeze(-1),
+                                 M[..., n:, :], value=-1.0)
+            raw, t = out.unbind(0)
+            Ms, Mt = M.unbind(0)
+            th = _tanh(raw * inv_bound)
+            es = _pow(exp_bound, th)                   # exp(s), s = bound tanh(raw / bound)
+            e2 = z2 * es
+            z2 = e2 + t
+            q = _tanh_bw(e2, th)                       # ∂z_b'/∂raw = z_b exp(s) (1 - tanh²)
+            C = _addcmul(Mt, q, Ms)                    # ∂z_b'/∂c
+            if mode == 0:    # C (n, do)
+                JT2 = _addcmul(es * JT2, C, JT1)
+            elif mode == 1:  # C (n, dc)
+                JT2 = _addcmul((JT1 * C).sum(-1, keepdim=True), es, JT2)
+            else:            # C (dc, n, do)
+                JT2 = es * JT2 + _bmm(JT1.expand(d, n, dc).transpose(0, 1),
+                                      C.transpose(0, 1)).transpose(0, 1)
+            z1, z2, JT1, JT2 = z2, z1, JT2, JT1        # swap roles for the next coupling
+        # An even number of couplings: z1 is the first block again.
+        phi = _cat([z1, z2], -1).reshape(*lead, d)
+        jac = _cat([JT1, JT2], -1).permute(1, 2, 0).reshape(*lead, d, d)
+        return phi, jac
+
+    def phi(self, x: Tensor) -> Tensor:
+        """φ(x) only (no Jacobian), x of shape (..., d)."""
+        d = self.d
+        if x.shape[-1] != d:
+            raise ConfigError(f"flow input has last dimension {x.shape[-1]}; expected d={d}")
+        if self.layers == 0:
+            return x
+        if d == 1:
+            a, b = self._affine_1d(x)
+            return x * a + b
+        lead = x.shape[:-1]
+        z = x.reshape(-1, d)
+        da = self._da
+        z1, z2 = z[:, :da], z[:, da:]
+        for k in range(len(self._sizes)):
+            s, t = self._conditioner(k, z1)
+            z1, z2 = z2 * _exp(s) + t, z1
+        return _cat([z1, z2], -1).reshape(*lead, d)
+
+    def inverse(self, y: Tensor) -> Tensor:
+        """φ⁻¹(y), exact (each coupling is inverted in closed form), y of shape (..., d)."""
+        d = self.d
+        if y.shape[-1] != d:
+            raise ConfigError(f"flow input has last dimension {y.shape[-1]}; expected d={d}")
+        if self.layers == 0:
+            return y
+        if d == 1:
+            a, b = self._affine_1d(y)
+            return (y - b) / a
+        lead = y.shape[:-1]
+        z = y.reshape(-1, d)
+        da = self._da
+        z1, z2 = z[:, :da], z[:, da:]
+        for k in reversed(range(len(self._sizes))):
+            # After coupling k: z1 = transformed block, z2 = its conditioner.
+            s, t = self._conditioner(k, z2)
+            z1, z2 = z2, (z1 - t) * _exp(-s)
+        return _cat([z1, z2], -1).reshape(*lead, d)
+
+    # ------------------------------------------------------------------ d = 1
+    def _affine_1d(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """For d = 1, φ(x) = a·x + b: the couplings are affine maps with constant conditioners."""
+        c = torch.ones(1, 1, dtype=x.dtype, device=x.device)
+        a = torch.ones(1, dtype=x.dtype, device=x.device)
+        b = torch.zeros(1, dtype=x.dtype, device=x.device)
+        for k in range(len(self._sizes)):
+            s, t = self._conditioner(k, c)
+            es = _exp(s.reshape(1))
+            a = a * es
+            b = b * es + (t.reshape(1) if t is not None else 0.0)
+        return a, b
+
+    def _forward_1d(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        a, b = self._affine_1d(x)
+        return x * a + b, a.expand(*x.shape, 1)

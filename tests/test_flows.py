@@ -1,0 +1,237 @@
+"""Property tests of the flow φ (SPEC §2): bijectivity, exact Jacobian, oddness, trainability."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+import torch
+
+from cnfctl.config import ConfigError
+from cnfctl.flows import Flow
+
+DIMS = (1, 2, 3, 6)
+DEPTHS = (0, 1, 2, 3)
+ALL = list(itertools.product(DIMS, DEPTHS, (False, True), ("identity", "xavier")))
+
+
+def _ids(case: tuple) -> str:
+    d, layers, odd, init = case
+    return f"d{d}-L{layers}-{'odd' if odd else 'plain'}-{init}"
+
+
+def make_flow(d: int, layers: int, odd: bool, init: str, seed: int = 0,
+              perturb: float = 0.3) -> Flow:
+    """A float64 flow; identity-initialized flows are perturbed (as after training) so that the
+    properties are checked on a non-trivial map."""
+    torch.manual_seed(seed)
+    flow = Flow(d, layers=layers, hidden=8, odd=odd, init=init).double()
+    if init == "identity" and perturb:
+        with torch.no_grad():
+            for p in flow.parameters():
+                p.add_(perturb * torch.randn_like(p))
+    return flow
+
+
+def randomize_all(flow: Flow, scale: float = 0.7, seed: int = 1) -> Flow:
+    """Every parameter (biases included) random: oddness must not rely on zero biases."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in flow.parameters():
+            p.copy_(scale * torch.randn(p.shape, generator=g, dtype=p.dtype))
+    return flow
+
+
+def reference_jacobian(flow: Flow, x: torch.Tensor) -> torch.Tensor:
+    """Per-point Jacobians by reverse-mode autograd on ``flow.phi`` (x of shape (n, d))."""
+    return torch.stack([torch.autograd.functional.jacobian(flow.phi, xi) for xi in x])
+
+
+@pytest.mark.parametrize("case", ALL, ids=_ids)
+def test_inverse_roundtrip(case: tuple) -> None:
+    flow = make_flow(*case)
+    x = 2.0 * torch.randn(64, flow.d, dtype=torch.float64)
+    y = flow.phi(x)
+    assert torch.allclose(flow.inverse(y), x, atol=1e-10, rtol=0)
+    assert torch.allclose(flow.phi(flow.inverse(x)), x, atol=1e-8, rtol=0)
+
+
+@pytest.mark.parametrize("case", ALL, ids=_ids)
+@pytest.mark.parametrize("n", [1, 5])
+def test_jacobian_matches_autograd(case: tuple, n: int) -> None:
+    flow = make_flow(*case)
+    x = 1.5 * torch.randn(n, flow.d, dtype=torch.float64)
+    phi, jac = flow(x)
+    assert phi.shape == (n, flow.d) and jac.shape == (n, flow.d, flow.d)
+    assert torch.allclose(phi, flow.phi(x), atol=1e-12, rtol=0)
+    assert torch.allclose(jac, reference_jacobian(flow, x), atol=1e-10, rtol=0)
+
+
+@pytest.mark.parametrize("d", DIMS)
+def test_float32_jacobian_and_leading_dims(d: int) -> None:
+    torch.manual_seed(3)
+    flow = Flow(d, layers=2, hidden=16, odd=False, init="xavier")
+    x = torch.randn(2, 3, 4, d)
+    phi, jac = flow(x)
+    assert phi.shape == (2, 3, 4, d) and jac.shape == (2, 3, 4, d, d)
+    flat_phi, flat_jac = flow(x.reshape(-1, d))
+    assert torch.allclose(phi.reshape(-1, d), flat_phi, atol=1e-6)
+    ref = reference_jacobian(flow, x.reshape(-1, d))
+    assert torch.allclose(jac.reshape(-1, d, d), ref, atol=1e-5)
+    assert torch.allclose(flow.inverse(phi), x, atol=1e-3)  # float32, |phi| ~ 30
+
+
+@pytest.mark.parametrize("d", DIMS)
+@pytest.mark.parametrize("layers", DEPTHS)
+@pytest.mark.parametrize("weights", ["xavier", "all-random"])
+@pytest.mark.parametrize("n", [1, 7])
+def test_odd_flow_is_antipodal_equivariant(d: int, layers: int, weights: str, n: int) -> None:
+    flow = make_flow(d, layers, odd=True, init="xavier")
+    if weights == "all-random":
+        randomize_all(flow)
+    x = 2.0 * torch.randn(n, d, dtype=torch.float64)
+    phi, jac = flow(x)
+    phi_neg, jac_neg = flow(-x)
+    assert torch.allclose(phi_neg, -phi, atol=1e-12, rtol=0)
+    assert torch.allclose(jac_neg, jac, atol=1e-12, rtol=0)
+    zero_phi, _ = flow(torch.zeros(n, d, dtype=torch.float64))
+    assert torch.allclose(zero_phi, torch.zeros(n, d, dtype=torch.float64), atol=1e-14, rtol=0)
+
+
+def test_plain_flow_is_not_odd() -> None:
+    """The odd tests would be vacuous if every flow were odd: a plain random flow is not."""
+    flow = randomize_all(make_flow(3, 2, odd=False, init="xavier"))
+    x = torch.randn(8, 3, dtype=torch.float64)
+    assert not torch.allclose(flow.phi(-x), -flow.phi(x), atol=1e-3)
+    assert flow.phi(torch.zeros(1, 3, dtype=torch.float64)).abs().max() > 1e-3
+
+
+@pytest.mark.parametrize("d", DIMS)
+@pytest.mark.parametrize("odd", [False, True])
+def test_identity_init_is_identity(d: int, odd: bool) -> None:
+    flow = make_flow(d, 2, odd=odd, init="identity", perturb=0.0)
+    x = torch.randn(9, d, dtype=torch.float64)
+    phi, jac = flow(x)
+    assert torch.equal(phi, x)
+    assert torch.equal(jac, torch.eye(d, dtype=torch.float64).expand(9, d, d))
+
+
+def _loss(flow: Flow, seed: int = 5) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(16, flow.d, generator=g, dtype=torch.float64)
+    phi, jac = flow(x)
+    w_phi = torch.randn(phi.shape, generator=g, dtype=torch.float64)
+    w_jac = torch.randn(jac.shape, generator=g, dtype=torch.float64)
+    return (w_phi * phi).sum() + (w_jac * jac).sum()
+
+
+@pytest.mark.parametrize("d", DIMS)
+@pytest.mark.parametrize("layers", [1, 2, 3])
+@pytest.mark.parametrize("odd", [False, True])
+def test_gradients_reach_every_parameter(d: int, layers: int, odd: bool) -> None:
+    flow = make_flow(d, layers, odd=odd, init="xavier")
+    _loss(flow).backward()
+    for name, p in flow.named_parameters():
+        assert p.grad is not None and p.grad.abs().max() > 0, name
+
+
+@pytest.mark.parametrize("d", DIMS)
+@pytest.mark.parametrize("odd", [False, True])
+def test_identity_init_is_trainable(d: int, odd: bool) -> None:
+    """At the identity only the last layers get a gradient (the others are multiplied by them);
+    after one SGD step every parameter does."""
+    flow = make_flow(d, 2, odd=odd, init="identity", perturb=0.0)
+    _loss(flow).backward()
+    for name, p in flow.named_parameters():
+        last = name.endswith(("W3", "b3"))
+        assert (p.grad.abs().max() > 0) == last, name
+    with torch.no_grad():
+        for p in flow.parameters():
+            p.sub_(0.1 * p.grad)
+    flow.zero_grad()
+    _loss(flow).backward()
+    for name, p in flow.named_parameters():
+        assert p.grad.abs().max() > 0, name
+
+
+def _first_raw_log_scale(flow: Flow, x: torch.Tensor) -> torch.Tensor:
+    """The unbounded s-network output of the first coupling, recomputed from its parameters."""
+    W1, b1, W2, b2, W3, b3 = (getattr(flow, f"c0_{n}")[0] for n in ("W1", "b1", "W2", "b2",
+                                                                     "W3", "b3"))
+    c = x[:, : flow.d // 2] if flow.d > 1 else torch.ones(1, 1, dtype=x.dtype)
+    a = torch.selu(torch.selu(c @ W1 + b1) @ W2 + b2)
+    return a @ W3 + b3
+
+
+@pytest.mark.parametrize("d", DIMS)
+def test_large_weights_stay_finite(d: int) -> None:
+    """Weights 30x Xavier push the raw log-scale far beyond float32's exp() overflow (~88); the
+    bounded scale keeps φ and J finite."""
+    torch.manual_seed(11)
+    flow = Flow(d, layers=2, hidden=16, init="xavier", scale_bound=2.0)
+    with torch.no_grad():
+        for p in flow.parameters():
+            p.mul_(30.0).add_(torch.randn_like(p))
+    x = 3.0 * torch.randn(64, d)
+    raw = _first_raw_log_scale(flow, x)
+    assert raw.abs().max() > 200 and not torch.isfinite(torch.exp(raw)).all()
+    phi, jac = flow(x)
+    assert torch.isfinite(phi).all() and torch.isfinite(jac).all()
+    odd = Flow(d, layers=2, hidden=16, odd=True, init="xavier")
+    with torch.no_grad():
+        for p in odd.parameters():
+            p.mul_(30.0).add_(torch.randn_like(p))
+    phi, jac = odd(x)
+    assert torch.isfinite(phi).all() and torch.isfinite(jac).all()
+
+
+@pytest.mark.parametrize("d", DIMS)
+@pytest.mark.parametrize("odd", [False, True])
+def test_log_det_is_bounded_by_scale_bound(d: int, odd: bool) -> None:
+    """Each layer transforms every coordinate once with |s| <= bound: |log det J| <= layers d bound
+    (weights large enough to saturate the tanh, small enough for an accurate float64 det)."""
+    layers, bound = 2, 0.5
+    flow = randomize_all(Flow(d, layers=layers, hidden=16, odd=odd, init="xavier",
+                              scale_bound=bound).double(), scale=1.0)
+    x = torch.randn(200, d, dtype=torch.float64)
+    logdet = torch.linalg.slogdet(flow(x)[1])
+    assert (logdet.sign > 0).all()
+    assert (logdet.logabsdet.abs() <= layers * d * bound + 1e-6).all()
+
+
+def test_depth_zero_has_no_parameters_and_attributes() -> None:
+    flow = Flow(4, layers=0)
+    assert flow.num_parameters() == 0
+    assert (flow.d, flow.odd, flow.layers) == (4, False, 0)
+    assert Flow(3, layers=2, hidden=16, odd=True).num_parameters() > 0
+
+
+def test_state_dict_roundtrip_preserves_function() -> None:
+    a = make_flow(3, 2, odd=True, init="xavier", seed=4)
+    b = Flow(3, layers=2, hidden=8, odd=True, init="identity").double()
+    b.load_state_dict(a.state_dict())
+    x = torch.randn(6, 3, dtype=torch.float64)
+    assert torch.equal(a(x)[0], b(x)[0]) and torch.equal(a(x)[1], b(x)[1])
+
+
+@pytest.mark.parametrize(
+    "kwargs, word",
+    [
+        ({"d": 0}, "d=0"),
+        ({"d": 2.5}, "d=2.5"),
+        ({"d": 3, "layers": -1}, "layers=-1"),
+        ({"d": 3, "hidden": 0}, "hidden=0"),
+        ({"d": 3, "init": "orthogonal"}, "orthogonal"),
+        ({"d": 3, "scale_bound": 0.0}, "scale_bound=0.0"),
+        ({"d": 3, "scale_bound": 1e9}, "scale_bound=1000000000.0"),
+    ],
+)
+def test_bad_arguments_raise_config_error(kwargs: dict, word: str) -> None:
+    with pytest.raises(ConfigError) as err:
+        Flow(**kwargs)
+    assert word in str(err.value) and "\n" not in str(err.value)
+
+
+def test_wrong_input_dimension_raises() -> None:
+    with pytest.raises(ConfigError, match="expected d=3"):
+        Flow(3)(torch.zeros(2, 4))
