@@ -114,6 +114,34 @@ def demo_pointmass(
 # --- commands of the environment, training and analysis are registered below -----------------
 
 
+@app.command("train")
+@friendly
+def train(
+    overrides: Overrides = None,
+    resume: Annotated[
+        str | None,
+        typer.Option("--resume", metavar="RUN_ID",
+                     help="Continue a run (or every unfinished run of a sweep's parent run) from "
+                          "its last checkpoint, into the same MLflow run."),
+    ] = None,
+) -> None:
+    """PPO on the dual-arm peg-in-hole task with CNF-N, CNF-TI or NN policies (SPEC §6).
+
+    Sweeps: `seed=0..9` (inclusive range), `policy=cnf_n,cnf_ti,nn` (comma list) and their cross
+    product; one MLflow child run per configuration under one parent run. Parallel:
+    `launcher=local launcher.jobs=2`, or `launcher=slurm launcher.partition=...`.
+    Defaults (the published budget) are in conf/train.yaml and its groups.
+    """
+    from cnfctl.launch import resume as resume_runs
+    from cnfctl.launch import run_sweep, summary_table
+
+    sweep = resume_runs(resume, overrides or []) if resume else run_sweep(overrides or [])
+    typer.echo(summary_table(sweep.results), nl=False)
+    typer.echo(f"parent run: {sweep.parent_run_id}")
+    if sweep.exit_code:
+        raise typer.Exit(sweep.exit_code)
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()
 

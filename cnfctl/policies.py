@@ -1,0 +1,240 @@
+"""PPO policies for the dual-arm task (SPEC §6): Gaussian mean = a CNF controller, or an MLP.
+
+- :class:`CNFPolicy` — an SB3 :class:`~stable_baselines3.common.policies.ActorCriticPolicy` whose
+  Gaussian mean is the CNF-N (Theorem 1) or CNF-TI (Theorem 2) controller of
+  :mod:`cnfctl.controllers` on the two object points, with a learned flow
+  (:class:`cnfctl.flows.Flow`, odd for CNF-TI) and a learned state-independent log-std. The value
+  function is SB3's MLP on the observation. The policy "latent" is the raw observation
+  (``net_arch["pi"] == []``); SB3's linear ``action_net`` is replaced by :class:`CNFMean` and the
+  optimizer rebuilt, so every optimized parameter is used (flow, log-std, value net).
+- The NN baseline is SB3's own ``MlpPolicy`` (:func:`policy_spec` with ``policy.kind=mlp``).
+
+Observation ``[p_s, v_s, p_p, v_p]`` (12) -> agents ``x = (p_s, p_p)``, ``xdot = (v_s, v_p)``
+(agent 0 = socket, agent 1 = peg, ``n = 2``, ``d = 3``); action ``[f_s, f_p]`` (6). Gravity is
+compensated by the environment, so the mean is the consensus and damping part of the controller.
+
+With an identity flow (``flow.init=identity`` at the start, or ``flow.layers=0``) both reduce to
+linear consensus, the gains convention of the whole code base:
+
+>>> import torch, gymnasium as gym
+>>> obs_space = gym.spaces.Box(-10, 10, (12,)); act_space = gym.spaces.Box(-10, 10, (6,))
+>>> pol = CNFPolicy(obs_space, act_space, lambda _: 3e-4, kind="cnf_ti", flow_layers=0,
+...                 stiffness=100.0, damping=10.0)
+>>> obs = torch.tensor([[0.0, 0, 0, 0, 0, 0, 0.1, 0, 0, 0, 0, 0]])
+>>> pol.mean_actions(obs)                       # f_s = +k * 0.1, f_p = -k * 0.1 along x
+tensor([[ 10.,   0.,   0., -10.,   0.,   0.]])
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+
+from cnfctl.config import ConfigError
+from cnfctl.train import ACTIVATION_NAMES, POLICY_KINDS
+
+#: Policy kinds of ``policy.kind``.
+KINDS = POLICY_KINDS
+
+#: Activation names of the config (``policy.activation``, ``algo.value_activation``).
+ACTIVATIONS: dict[str, type[nn.Module]] = {
+    "relu": nn.ReLU,
+    "tanh": nn.Tanh,
+    "elu": nn.ELU,
+    "selu": nn.SELU,
+}
+assert tuple(ACTIVATIONS) == ACTIVATION_NAMES
+
+
+def activation(name: str) -> type[nn.Module]:
+    """The torch activation class for a config name (``relu``, ``tanh``, ``elu``, ``selu``)."""
+    if name not in ACTIVATIONS:
+        raise ConfigError(f"unknown activation '{name}' (choose from: {', '.join(ACTIVATIONS)})")
+    return ACTIVATIONS[name]
+
+
+def split_agents(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``obs (..., 12) = [p_s, v_s, p_p, v_p]`` -> ``x, xdot`` of shape ``(..., 2, 3)``."""
+    o = obs.reshape(*obs.shape[:-1], 4, 3)
+    return o[..., 0::2, :], o[..., 1::2, :]
+
+
+class CNFMean(nn.Module):
+    """The Gaussian mean of a CNF policy: observation (..., 12) -> forces ``[f_s, f_p]`` (..., 6).
+
+    ``kind="cnf_ti"``: ``u = controllers.cnf_ti(flow, x, xdot, stiffness, damping, damping_kind)``
+    (SPEC §3, Theorem 2; the flow must be odd). ``kind="cnf_n"``: ``u = controllers.cnf_n(flow, x,
+    xdot, L, ...)`` with ``L`` the unnormalized Laplacian of the complete graph on 2 agents
+    (Theorem 1). Gains follow the shared convention (identity flow -> ``u_i = -k (x_i - x_j) - c
+    xdot_i``); they are constants, only the flow is learned.
+    """
+
+    def __init__(
+        self,
+        kind: str,
+        flow: nn.Module,
+        stiffness: float,
+        damping: float,
+        damping_kind: str = "constant",
+    ) -> None:
+        super().__init__()
+        if kind not in ("cnf_n", "cnf_ti"):
+            raise ConfigError(f"CNFMean kind '{kind}' is not a CNF policy (choose cnf_n or cnf_ti)")
+        from cnfctl import controllers, graphs  # the math core (imported here: NN needs none)
+
+        self.kind = kind
+        self.flow = flow
+        self.stiffness = float(stiffness)
+        self.damping = float(damping)
+        self.damping_kind = damping_kind
+        self._law = controllers.cnf_ti if kind == "cnf_ti" else controllers.cnf_n
+        if kind == "cnf_n":
+            lap = graphs.laplacian(graphs.adjacency("complete", 2))
+            self.register_buffer(
+                "laplacian", torch.as_tensor(lap, dtype=torch.float32), persistent=False
+            )
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        x, xdot = split_agents(obs)
+        if self.kind == "cnf_ti":
+            u = self._law(self.flow, x, xdot, self.stiffness, self.damping, self.damping_kind)
+        else:
+            u = self._law(
+                self.flow, x, xdot, self.laplacian, self.stiffness, self.damping, self.damping_kind
+            )
+        return u.reshape(*obs.shape[:-1], 6)
+
+    def extra_repr(self) -> str:
+        return (
+            f"kind={self.kind}, stiffness={self.stiffness}, damping={self.damping}, "
+            f"damping_kind={self.damping_kind}"
+        )
+
+
+class CNFPolicy(ActorCriticPolicy):
+    """SB3 actor-critic policy with a CNF controller as Gaussian mean (SPEC §6).
+
+    Extra keyword arguments (all plain values, so ``PPO.save``/``PPO.load`` round-trip them):
+    ``kind`` (``cnf_n`` | ``cnf_ti``), ``flow_layers``, ``flow_hidden``, ``flow_init``
+    (``identity`` | ``xavier``), ``scale_bound``, ``stiffness``, ``damping``, ``damping_kind``.
+    The rest goes to :class:`ActorCriticPolicy`; ``net_arch`` must keep ``pi=[]`` (the mean needs
+    the raw observation) and sets the value net with ``vf=[...]``.
+    Trainable parameters: the flow, ``log_std`` (6) and the value net; nothing else.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        *,
+        kind: str = "cnf_ti",
+        flow_layers: int = 2,
+        flow_hidden: int = 16,
+        flow_init: str = "identity",
+        scale_bound: float = 2.0,
+        stiffness: float = 100.0,
+        damping: float = 10.0,
+        damping_kind: str = "constant",
+        **kwargs: Any,
+    ) -> None:
+        if kind not in ("cnf_n", "cnf_ti"):
+            raise ConfigError(f"CNFPolicy kind '{kind}' is unknown (choose cnf_n or cnf_ti)")
+        if observation_space.shape != (12,) or action_space.shape != (6,):
+            raise ConfigError(
+                f"CNFPolicy needs observations (12,) and actions (6,), got "
+                f"{observation_space.shape} and {action_space.shape}"
+            )
+        net_arch = kwargs.pop("net_arch", None) or {"pi": [], "vf": [32, 32]}
+        if not isinstance(net_arch, dict) or net_arch.get("pi"):
+            raise ConfigError(f"CNFPolicy net_arch must be dict(pi=[], vf=[...]), got {net_arch}")
+        self._cnf_kwargs = {
+            "kind": kind,
+            "flow_layers": int(flow_layers),
+            "flow_hidden": int(flow_hidden),
+            "flow_init": flow_init,
+            "scale_bound": float(scale_bound),
+            "stiffness": float(stiffness),
+            "damping": float(damping),
+            "damping_kind": damping_kind,
+        }
+        super().__init__(observation_space, action_space, lr_schedule, net_arch=net_arch, **kwargs)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        from cnfctl.flows import Flow
+
+        super()._build(lr_schedule)  # value net (orthogonal init), log_std, a Linear action_net
+        c = self._cnf_kwargs
+        flow = Flow(
+            3,
+            layers=c["flow_layers"],
+            hidden=c["flow_hidden"],
+            odd=c["kind"] == "cnf_ti",
+            init=c["flow_init"],
+            scale_bound=c["scale_bound"],
+        )
+        self.action_net = CNFMean(c["kind"], flow, c["stiffness"], c["damping"], c["damping_kind"])
+        # The optimizer built by super() holds the discarded Linear: rebuild it over what is used.
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+
+    @property
+    def flow(self) -> nn.Module:
+        """The learned flow phi of the mean."""
+        return self.action_net.flow
+
+    def mean_actions(self, obs: torch.Tensor) -> torch.Tensor:
+        """The (unclipped) Gaussian mean for a batch of observations."""
+        return self.action_net(self.extract_features(obs))  # type: ignore[arg-type]
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(self._cnf_kwargs)
+        return data
+
+
+def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]]:
+    """``(policy, policy_kwargs)`` for ``PPO(policy, env, policy_kwargs=...)`` from a config dict.
+
+    Reads ``policy.kind``, ``flow.*``, ``controller.*``, ``algo.log_std_init``, ``algo.value_net``
+    and ``algo.value_activation`` (and ``policy.net_arch``/``policy.activation`` for ``mlp``; the NN
+    baseline uses the value activation for its mean net too when they agree, else its own).
+    """
+    kind = cfg["policy"]["kind"]
+    algo = cfg["algo"]
+    vf = [int(w) for w in algo["value_net"]]
+    if kind == "mlp":
+        act = activation(cfg["policy"]["activation"])
+        if act is not activation(algo["value_activation"]):
+            raise ConfigError(
+                f"policy.activation={cfg['policy']['activation']} must equal "
+                f"algo.value_activation={algo['value_activation']} (SB3's MlpPolicy has one)"
+            )
+        pi = [int(w) for w in cfg["policy"]["net_arch"]]
+        return "MlpPolicy", {
+            "net_arch": {"pi": pi, "vf": vf},
+            "activation_fn": act,
+            "log_std_init": float(algo["log_std_init"]),
+        }
+    if kind not in KINDS:
+        raise ConfigError(f"unknown policy.kind '{kind}' (choose from: {', '.join(KINDS)})")
+    flow, ctrl = cfg["flow"], cfg["controller"]
+    return CNFPolicy, {
+        "kind": kind,
+        "flow_layers": int(flow["layers"]),
+        "flow_hidden": int(flow["hidden"]),
+        "flow_init": str(flow["init"]),
+        "scale_bound": float(flow["scale_bound"]),
+        "stiffness": float(ctrl["stiffness"]),
+        "damping": float(ctrl["damping"]),
+        "damping_kind": str(ctrl["damping_kind"]),
+        "net_arch": {"pi": [], "vf": vf},
+        "activation_fn": activation(algo["value_activation"]),
+        "log_std_init": float(algo["log_std_init"]),
+    }

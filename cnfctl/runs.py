@@ -1,0 +1,181 @@
+"""Run folders of `cnfctl train`: layout, learning-curve CSV, checkpoints, provenance.
+
+A run folder ``<train.out>/<experiment>/<run_id>/`` is self-describing::
+
+    config.yaml        the resolved config of the run (what `train_one` was given)
+    command.txt        the command line that created it (and every `--resume` after it)
+    metrics.csv        one row per epoch (epoch, env_steps, return_mean, ..., eval columns)
+    final.json         eval_success_rate, eval_return, env_steps, wall_clock_s, seed, policy, ...
+    model.zip          the final SB3 model (``PPO.load``)
+    checkpoints/epoch_0005/{model.zip, state.json, rng.pkl, metrics.csv}
+    error.txt          the traceback, if the run FAILED
+
+A checkpoint folder is written under a temporary name and renamed when complete, so the last
+checkpoint (:func:`last_checkpoint`) is always a whole one, even after a SIGKILL.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.metadata
+import json
+import math
+import os
+import pickle
+import random
+import shutil
+import subprocess
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: Packages whose versions are recorded with every run.
+VERSIONED = ("cnfctl", "torch", "stable-baselines3", "gymnasium", "pybullet", "numpy", "mlflow")
+
+#: Metric columns whose values depend on the machine's speed, not on the seed.
+TIMING_COLUMNS = ("env_steps_per_s", "wall_clock_s", "rollout_s", "update_s")
+
+
+def run_dir(cfg: dict[str, Any], run_id: str) -> Path:
+    """``<train.out>/<experiment>/<run_id>`` of a resolved config."""
+    return Path(cfg["train"]["out"]) / str(cfg["experiment"]) / run_id
+
+
+def write_metrics_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    """Write epoch rows (dicts) as CSV; columns in first-seen order, missing cells empty."""
+    columns: list[str] = []
+    for row in rows:
+        columns.extend(k for k in row if k not in columns)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: _cell(row.get(k)) for k in columns})
+    os.replace(tmp, path)
+
+
+def _cell(value: Any) -> Any:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return ""
+    return value
+
+
+def read_metrics_csv(path: Path) -> list[dict[str, Any]]:
+    """Read a metrics CSV: ``epoch``/``env_steps`` int, other cells float, empty cells absent."""
+    rows = []
+    with Path(path).open(newline="") as f:
+        for raw in csv.DictReader(f):
+            row: dict[str, Any] = {}
+            for k, v in raw.items():
+                if v == "" or v is None:
+                    continue
+                row[k] = int(v) if k in ("epoch", "env_steps") else float(v)
+            rows.append(row)
+    return rows
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def rng_state() -> dict[str, Any]:
+    """The global RNG states PPO draws from (torch: sampling; numpy: minibatch order; random)."""
+    import torch
+
+    return {
+        "torch": torch.get_rng_state().numpy().copy(),
+        "numpy": np.random.get_state(),
+        "python": random.getstate(),
+    }
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    import torch
+
+    torch.set_rng_state(torch.from_numpy(np.asarray(state["torch"], dtype=np.uint8)))
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+
+
+def checkpoint_name(epoch: int) -> str:
+    return f"epoch_{epoch:04d}"
+
+
+def save_checkpoint(
+    folder: Path,
+    epoch: int,
+    model: Any,
+    state: dict[str, Any],
+    rng: dict[str, Any],
+    rows: Sequence[dict[str, Any]],
+) -> Path:
+    """Write ``folder/epoch_XXXX/`` atomically (temp folder, then rename); return its path."""
+    folder.mkdir(parents=True, exist_ok=True)
+    final = folder / checkpoint_name(epoch)
+    tmp = folder / f".tmp-{checkpoint_name(epoch)}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    model.save(tmp / "model.zip")
+    with (tmp / "rng.pkl").open("wb") as f:
+        pickle.dump(rng, f)
+    write_metrics_csv(tmp / "metrics.csv", rows)
+    write_json(tmp / "state.json", {**state, "epoch": epoch})
+    if final.exists():  # a resumed run re-reaching an epoch whose checkpoint survived
+        shutil.rmtree(final)
+    os.rename(tmp, final)
+    return final
+
+
+def last_checkpoint(folder: Path) -> Path | None:
+    """The complete checkpoint with the highest epoch under ``folder`` (None if there is none)."""
+    if not folder.is_dir():
+        return None
+    done = [p for p in folder.glob("epoch_*") if (p / "state.json").is_file()]
+    return max(done, key=lambda p: int(p.name.split("_")[1])) if done else None
+
+
+def load_checkpoint(path: Path) -> tuple[dict[str, Any], dict[str, Any], list[dict[str, Any]]]:
+    """``(state, rng, rows)`` of a checkpoint folder; the model is ``path / "model.zip"``."""
+    state = json.loads((path / "state.json").read_text())
+    with (path / "rng.pkl").open("rb") as f:
+        rng = pickle.load(f)  # noqa: S301 - our own file
+    return state, rng, read_metrics_csv(path / "metrics.csv")
+
+
+def git_commit() -> str:
+    """``<sha>`` of the source tree (``<sha>-dirty`` with uncommitted changes), or ``unknown``."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        sha = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return f"{sha}-dirty" if dirty else sha
+
+
+def versions(packages: Iterable[str] = VERSIONED) -> str:
+    """``"torch=2.13.0 stable-baselines3=2.9.2 ..."`` for the installed packages."""
+    out = []
+    for name in packages:
+        try:
+            out.append(f"{name}={importlib.metadata.version(name)}")
+        except importlib.metadata.PackageNotFoundError:
+            out.append(f"{name}=missing")
+    return " ".join(out)

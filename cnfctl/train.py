@@ -1,0 +1,788 @@
+"""One PPO training run (SPEC §6): :func:`train_one` is the job every launcher runs.
+
+``train_one(cfg, run_id)`` takes a resolved config (a plain dict, e.g. from
+``cnfctl.config.compose("train", overrides)``) and the id of an MLflow run that already exists
+(:mod:`cnfctl.launch` creates it), trains, and returns a :class:`RunResult`. It is a plain function
+of its arguments, so the serial, local and Slurm launchers run the same code, and a test can call
+it directly.
+
+**Epochs.** One epoch = one PPO rollout + update of ``train.episodes_per_epoch * env.horizon`` env
+steps, collected by ``train.n_envs`` environments in lockstep (SB3 ``n_steps`` = that / n_envs).
+Every epoch holds whole episodes: the environments are reset at its start with seeds derived from
+``(seed * 1000 + i, epoch)`` (env i), so an epoch depends only on the model, the RNG state and
+its number — which is what makes a resumed run continue exactly as the uninterrupted one would.
+The published budget is 200 epochs x 20 episodes x 250 steps = 10^6 env steps.
+
+**Seeding** (explicit, CleanRL style): ``PPO(seed=seed)`` seeds python, numpy and torch; the env
+seeds are above; evaluation episode j starts from ``reset(seed=train.eval_seed + j)`` for every
+run. torch uses ``train.torch_threads`` (default 1) threads per job: the nets are tiny and the
+batch is ``n_envs``, so more threads only add contention between parallel jobs (and change
+floating-point reduction order).
+
+**Logged per epoch** (MLflow metrics, step = env steps; and one row of ``metrics.csv``):
+``return_mean``, ``success_rate``, ``final_distance`` and the reward terms (``reward_<term>``,
+episode sums) over the epoch's episodes; PPO's ``policy_loss``, ``value_loss``, ``entropy``,
+``approx_kl``, ``clip_fraction``, ``explained_variance``; the learned ``std`` (mean over action
+components); ``env_steps_per_s`` (collection + update). Every ``train.eval_every`` epochs and at
+the end: ``eval_success_rate``, ``eval_return``, ``eval_final_distance`` of
+``train.eval_episodes`` deterministic (mean-action) episodes.
+
+**Checkpoints and resume.** Every ``train.checkpoint_every`` epochs, at the end, and when stopped
+by SIGTERM/Ctrl-C, the model (with optimizer), the RNG states and the metrics so far are written to
+``checkpoints/epoch_XXXX/``. MLflow metrics are flushed right after each checkpoint, never ahead of
+it: when a killed run is resumed from its last checkpoint, no epoch is logged twice. Calling
+``train_one`` on a run whose folder holds a checkpoint continues from it (that is ``--resume``).
+
+**Status.** FINISHED; FAILED (exception; traceback in ``error.txt`` and the tag
+``cnfctl.error``); KILLED (SIGTERM or Ctrl-C: the run stops after the current update, checkpoints
+and ends; a second Ctrl-C aborts at once).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+import traceback
+import warnings
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cnfctl import runs
+from cnfctl.config import require
+
+TERMINAL = ("FINISHED", "FAILED", "KILLED")
+#: ``policy.kind`` values (cnfctl.policies implements them).
+POLICY_KINDS = ("cnf_n", "cnf_ti", "mlp")
+#: Activation names of ``policy.activation`` / ``algo.value_activation``.
+ACTIVATION_NAMES = ("relu", "tanh", "elu", "selu")
+
+
+@dataclass
+class RunResult:
+    """How one run ended (what the launchers collect and the summary table shows)."""
+
+    run_id: str
+    policy: str
+    seed: int
+    status: str  # FINISHED | FAILED | KILLED
+    epochs: int = 0
+    env_steps: int = 0
+    eval_success_rate: float | None = None
+    eval_return: float | None = None
+    wall_clock_s: float = 0.0
+    run_dir: str = ""
+    message: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _positive_int(name: str, v: Any) -> None:
+    require(_is_int(v) and v > 0, f"{name}={v!r} must be a positive integer")
+
+
+def validate(cfg: dict[str, Any]) -> None:
+    """Check a resolved training config; a one-line :class:`ConfigError` at the first problem."""
+    seed = cfg["seed"]
+    require(
+        _is_int(seed) and seed >= 0,
+        f"seed={seed!r} must be a non-negative integer (sweep: seed=0..9)",
+    )
+    t = cfg["train"]
+    for key in (
+        "epochs",
+        "episodes_per_epoch",
+        "n_envs",
+        "checkpoint_every",
+        "eval_every",
+        "eval_episodes",
+        "torch_threads",
+    ):
+        _positive_int(f"train.{key}", t[key])
+    require(
+        _is_int(t["eval_seed"]) and t["eval_seed"] >= 0,
+        f"train.eval_seed={t['eval_seed']!r} must be a non-negative integer",
+    )
+    _positive_int("env.horizon", cfg["env"]["horizon"])
+    require(
+        t["episodes_per_epoch"] % t["n_envs"] == 0,
+        f"train.episodes_per_epoch={t['episodes_per_epoch']} must be a multiple of "
+        f"train.n_envs={t['n_envs']} (every epoch holds whole episodes)",
+    )
+    require(
+        _is_number(cfg["env"]["offset"]), f"env.offset={cfg['env']['offset']!r} must be a number"
+    )
+    kind = cfg["policy"]["kind"]
+    require(
+        kind in POLICY_KINDS,
+        f"policy.kind={kind!r} is unknown (choose from: {', '.join(POLICY_KINDS)})",
+    )
+    flow, ctrl, algo = cfg["flow"], cfg["controller"], cfg["algo"]
+    require(
+        _is_int(flow["layers"]) and flow["layers"] >= 0,
+        f"flow.layers={flow['layers']!r} must be an integer >= 0 (0 = identity flow)",
+    )
+    _positive_int("flow.hidden", flow["hidden"])
+    require(
+        flow["init"] in ("identity", "xavier"),
+        f"flow.init={flow['init']!r} is unknown (choose from: identity, xavier)",
+    )
+    require(
+        _is_number(flow["scale_bound"]) and flow["scale_bound"] > 0,
+        f"flow.scale_bound={flow['scale_bound']!r} must be a positive number",
+    )
+    require(
+        _is_number(ctrl["stiffness"]) and ctrl["stiffness"] > 0,
+        f"controller.stiffness={ctrl['stiffness']!r} must be a positive number",
+    )
+    require(
+        _is_number(ctrl["damping"]) and ctrl["damping"] > 0,
+        f"controller.damping={ctrl['damping']!r} must be a positive number (D > 0)",
+    )
+    require(
+        ctrl["damping_kind"] in ("constant", "flow"),
+        f"controller.damping_kind={ctrl['damping_kind']!r} is unknown "
+        "(choose from: constant, flow)",
+    )
+    require(
+        _is_number(algo["gamma"]) and 0 < algo["gamma"] <= 1,
+        f"algo.gamma={algo['gamma']!r} must be in (0, 1]",
+    )
+    require(
+        _is_number(algo["gae_lambda"]) and 0 <= algo["gae_lambda"] <= 1,
+        f"algo.gae_lambda={algo['gae_lambda']!r} must be in [0, 1]",
+    )
+    for key in ("clip_range", "learning_rate", "max_grad_norm"):
+        require(_is_number(algo[key]) and algo[key] > 0, f"algo.{key}={algo[key]!r} must be > 0")
+    for key in ("ent_coef", "vf_coef"):
+        require(_is_number(algo[key]) and algo[key] >= 0, f"algo.{key}={algo[key]!r} must be >= 0")
+    require(
+        _is_number(algo["log_std_init"]),
+        f"algo.log_std_init={algo['log_std_init']!r} must be a number",
+    )
+    _positive_int("algo.n_epochs", algo["n_epochs"])
+    require(
+        _is_int(algo["batch_size"]) and algo["batch_size"] >= 2,
+        f"algo.batch_size={algo['batch_size']!r} must be an integer >= 2",
+    )
+    for key in ("value_activation",):
+        require(
+            algo[key] in ACTIVATION_NAMES,
+            f"algo.{key}={algo[key]!r} is unknown (choose from: {', '.join(ACTIVATION_NAMES)})",
+        )
+    require(
+        isinstance(algo["value_net"], list)
+        and all(_is_int(w) and w > 0 for w in algo["value_net"]),
+        f"algo.value_net={algo['value_net']!r} must be a list of positive layer widths",
+    )
+    if kind == "mlp":
+        arch = cfg["policy"].get("net_arch")
+        require(
+            isinstance(arch, list) and all(_is_int(w) and w > 0 for w in arch),
+            f"policy.net_arch={arch!r} must be a list of positive layer widths",
+        )
+        require(
+            cfg["policy"].get("activation") == algo["value_activation"],
+            f"policy.activation={cfg['policy'].get('activation')!r} must equal "
+            f"algo.value_activation={algo['value_activation']!r} (SB3's MlpPolicy has one)",
+        )
+
+
+def steps_per_epoch(cfg: dict[str, Any]) -> int:
+    """Env steps of one epoch: ``train.episodes_per_epoch * env.horizon``."""
+    return int(cfg["train"]["episodes_per_epoch"]) * int(cfg["env"]["horizon"])
+
+
+def epoch_seed(seed: int, env_index: int, epoch: int) -> int:
+    """Reset seed of env ``env_index`` at the start of ``epoch`` (base seed ``seed*1000 + i``)."""
+    return int(np.random.SeedSequence([seed * 1000 + env_index, epoch]).generate_state(1)[0])
+
+
+# ----------------------------------------------------------------------------- stop signals
+
+
+class _Stop:
+    """Set by SIGTERM / SIGINT: the run in progress checkpoints after its update and ends KILLED."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.sigints = 0
+        self.installed = False
+
+    def reset(self) -> None:
+        self.signum, self.sigints = None, 0
+
+    def handler(self, signum: int, frame: Any) -> None:  # noqa: ARG002
+        if signum == signal.SIGINT:
+            self.sigints += 1
+            if self.sigints >= 2:
+                raise KeyboardInterrupt
+        if self.signum is None:
+            self.signum = signum
+            print(
+                f"\n{signal.Signals(signum).name}: stopping after the current update "
+                "(checkpoint, run KILLED); Ctrl-C again aborts",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum if self.signum else 1
+
+
+STOP = _Stop()
+
+
+def install_stop_handlers() -> None:
+    """Install the stop handlers for the life of this process (the launchers' worker processes)."""
+    STOP.reset()
+    signal.signal(signal.SIGINT, STOP.handler)
+    signal.signal(signal.SIGTERM, STOP.handler)
+    STOP.installed = True
+
+
+@contextlib.contextmanager
+def graceful_stop() -> Iterator[_Stop]:
+    """Within the block, SIGTERM and the first Ctrl-C set :data:`STOP` instead of killing us.
+
+    Nested use is a no-op; outside the main thread (where handlers cannot be set) it does nothing.
+    """
+    if STOP.installed or threading.current_thread() is not threading.main_thread():
+        yield STOP
+        return
+    STOP.reset()
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in previous:
+        signal.signal(s, STOP.handler)
+    STOP.installed = True
+    try:
+        yield STOP
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        STOP.installed = False
+
+
+# ----------------------------------------------------------------------------- env and model
+
+
+def _horizon_terminal_wrapper() -> type:
+    import gymnasium as gym
+
+    class HorizonIsTerminal(gym.Wrapper):
+        """The end of the fixed horizon is a real end: no value bootstrap."""
+
+        def step(self, action: Any) -> Any:
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            return obs, reward, terminated or truncated, False, info
+
+    return HorizonIsTerminal
+
+
+def make_env(cfg: dict[str, Any]) -> Any:
+    """One dual-arm env with the run's ``env`` config (wrapped if ``algo.horizon_is_terminal``)."""
+    from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
+
+    env = DualArmPegInHoleEnv(**cfg["env"])
+    if cfg["algo"]["horizon_is_terminal"]:
+        env = _horizon_terminal_wrapper()(env)
+    return env
+
+
+def make_vec_env(cfg: dict[str, Any]) -> Any:
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    return DummyVecEnv([lambda: make_env(cfg) for _ in range(cfg["train"]["n_envs"])])
+
+
+def ppo_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Keyword arguments of ``PPO(...)`` from ``algo.*`` and the epoch size."""
+    a = cfg["algo"]
+    return {
+        "learning_rate": float(a["learning_rate"]),
+        "n_steps": steps_per_epoch(cfg) // cfg["train"]["n_envs"],
+        "batch_size": int(a["batch_size"]),
+        "n_epochs": int(a["n_epochs"]),
+        "gamma": float(a["gamma"]),
+        "gae_lambda": float(a["gae_lambda"]),
+        "clip_range": float(a["clip_range"]),
+        "normalize_advantage": bool(a["normalize_advantage"]),
+        "ent_coef": float(a["ent_coef"]),
+        "vf_coef": float(a["vf_coef"]),
+        "max_grad_norm": float(a["max_grad_norm"]),
+    }
+
+
+def _silence(model: Any) -> None:
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+
+
+def build_model(cfg: dict[str, Any], vec_env: Any) -> Any:
+    """A fresh ``PPO`` with the run's policy (:func:`cnfctl.policies.policy_spec`), seeded."""
+    from stable_baselines3 import PPO
+
+    from cnfctl.policies import policy_spec
+
+    policy, policy_kwargs = policy_spec(cfg)
+    with warnings.catch_warnings():
+        # 5000 steps per epoch / minibatch 128 leaves one short minibatch: intended (SPEC §6).
+        warnings.filterwarnings("ignore", message=".*mini-batch.*")
+        model = PPO(
+            policy,
+            vec_env,
+            policy_kwargs=policy_kwargs,
+            seed=int(cfg["seed"]),
+            device="cpu",
+            verbose=0,
+            **ppo_kwargs(cfg),
+        )
+    _silence(model)
+    return model
+
+
+def load_model(path: Path, vec_env: Any) -> Any:
+    from stable_baselines3 import PPO
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*mini-batch.*")
+        model = PPO.load(path, env=vec_env, device="cpu")
+    _silence(model)
+    return model
+
+
+def _episode_callback(n_envs: int) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class EpisodeStats(BaseCallback):
+        """Collect finished episodes (return, success, final distance, reward terms) of one rollout;
+        stop the rollout when a stop signal arrived."""
+
+        def __init__(self) -> None:
+            super().__init__(verbose=0)
+            self.episodes: list[dict[str, float]] = []
+            self._ret = np.zeros(n_envs)
+            self._terms: list[dict[str, float]] = [{} for _ in range(n_envs)]
+            self.rollout_s = 0.0
+            self._t0 = 0.0
+
+        def _on_rollout_start(self) -> None:
+            self._t0 = time.perf_counter()
+
+        def _on_rollout_end(self) -> None:
+            self.rollout_s = time.perf_counter() - self._t0
+
+        def _on_step(self) -> bool:
+            rewards, dones, infos = (
+                self.locals["rewards"],
+                self.locals["dones"],
+                self.locals["infos"],
+            )
+            self._ret += rewards
+            for i, info in enumerate(infos):
+                acc = self._terms[i]
+                for k, v in info.get("reward_terms", {}).items():
+                    acc[k] = acc.get(k, 0.0) + float(v)
+                if dones[i]:
+                    ep = {
+                        "return": float(self._ret[i]),
+                        "success": float(bool(info.get("is_success", False))),
+                        "final_distance": float(info.get("distance", math.nan)),
+                    }
+                    ep.update({f"reward_{k}": v for k, v in acc.items()})
+                    self.episodes.append(ep)
+                    self._ret[i] = 0.0
+                    self._terms[i] = {}
+            return STOP.signum is None
+
+    return EpisodeStats()
+
+
+def _reset_for_epoch(model: Any, vec_env: Any, seed: int, epoch: int) -> None:
+    obs = [env.reset(seed=epoch_seed(seed, i, epoch))[0] for i, env in enumerate(vec_env.envs)]
+    model._last_obs = np.stack(obs).astype(np.float32)
+    model._last_episode_starts = np.ones(vec_env.num_envs, dtype=bool)
+
+
+def run_epoch(
+    model: Any, vec_env: Any, seed: int, epoch: int, per_epoch: int
+) -> dict[str, Any] | None:
+    """Epoch ``epoch`` (1-based): seeded reset, one PPO rollout + update; its metrics row.
+
+    Returns None (and leaves the model as it was) if a stop signal cut the rollout short.
+    """
+    _reset_for_epoch(model, vec_env, seed, epoch)
+    cb = _episode_callback(vec_env.num_envs)
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=per_epoch, callback=cb, reset_num_timesteps=False)
+    learn_s = time.perf_counter() - t0
+    if model.num_timesteps != epoch * per_epoch:
+        model.num_timesteps = (epoch - 1) * per_epoch
+        return None
+    return _epoch_row(
+        model, epoch, epoch * per_epoch, cb.episodes, cb.rollout_s, learn_s, per_epoch
+    )
+
+
+def evaluate(model: Any, envs: list[Any], episodes: int, seed0: int) -> dict[str, float]:
+    """Deterministic (mean-action) episodes from ``reset(seed=seed0 + j)``, batched over ``envs``.
+
+    Returns ``eval_success_rate``, ``eval_return`` and ``eval_final_distance`` (means).
+    """
+    returns, successes, distances = [], [], []
+    n = len(envs)
+    for start in range(0, episodes, n):
+        active = envs[: min(n, episodes - start)]
+        obs = np.stack([e.reset(seed=seed0 + start + j)[0] for j, e in enumerate(active)])
+        ret = np.zeros(len(active))
+        done = np.zeros(len(active), dtype=bool)
+        while not done.all():
+            action, _ = model.policy.predict(obs, deterministic=True)
+            for j, e in enumerate(active):
+                if done[j]:
+                    continue
+                o, r, terminated, truncated, info = e.step(action[j])
+                obs[j] = o
+                ret[j] += r
+                if terminated or truncated:
+                    done[j] = True
+                    successes.append(float(bool(info.get("is_success", False))))
+                    distances.append(float(info.get("distance", math.nan)))
+        returns.extend(ret.tolist())
+    return {
+        "eval_success_rate": float(np.mean(successes)),
+        "eval_return": float(np.mean(returns)),
+        "eval_final_distance": float(np.mean(distances)),
+    }
+
+
+def _epoch_row(
+    model: Any,
+    epoch: int,
+    env_steps: int,
+    episodes: list[dict[str, float]],
+    rollout_s: float,
+    learn_s: float,
+    n_steps: int,
+) -> dict[str, Any]:
+    import torch
+
+    row: dict[str, Any] = {"epoch": epoch, "env_steps": env_steps}
+    keys = ["return", "success", "final_distance"] + sorted(
+        {k for ep in episodes for k in ep if k.startswith("reward_")}
+    )
+    names = {"return": "return_mean", "success": "success_rate"}
+    for k in keys:
+        vals = [ep[k] for ep in episodes if k in ep]
+        row[names.get(k, k)] = float(np.mean(vals)) if vals else math.nan
+    logged = model.logger.name_to_value
+    for ours, sb3 in (
+        ("policy_loss", "train/policy_gradient_loss"),
+        ("value_loss", "train/value_loss"),
+        ("approx_kl", "train/approx_kl"),
+        ("clip_fraction", "train/clip_fraction"),
+        ("explained_variance", "train/explained_variance"),
+    ):
+        row[ours] = float(logged.get(sb3, math.nan))
+    row["entropy"] = -float(logged.get("train/entropy_loss", math.nan))
+    with torch.no_grad():
+        row["std"] = float(torch.exp(model.policy.log_std).mean())
+    row["episodes"] = len(episodes)
+    row["env_steps_per_s"] = n_steps / learn_s if learn_s > 0 else math.nan
+    row["rollout_s"] = rollout_s
+    row["update_s"] = learn_s - rollout_s
+    return row
+
+
+# ----------------------------------------------------------------------------- MLflow helpers
+
+
+def _client() -> Any:
+    import logging
+
+    from mlflow.tracking import MlflowClient
+
+    # mlflow resets its own loggers to INFO on import ("Creating initial MLflow database tables").
+    for name in ("mlflow", "alembic"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    return MlflowClient()
+
+
+def set_tags(client: Any, run_id: str, tags: dict[str, str]) -> None:
+    """Set several tags of a run in one batch (retrying on locks)."""
+    from mlflow.entities import RunTag
+
+    from cnfctl import tracking
+
+    batch = [RunTag(k, str(v)) for k, v in tags.items()]
+    tracking.retry(lambda: client.log_batch(run_id, tags=batch))
+
+
+def log_rows(client: Any, run_id: str, rows: list[dict[str, Any]]) -> None:
+    """Log epoch rows as MLflow metrics (step = ``env_steps``), in batches, retrying on locks."""
+    from mlflow.entities import Metric
+
+    from cnfctl import tracking
+
+    now = int(time.time() * 1000)
+    metrics = [
+        Metric(key=k, value=float(v), timestamp=now, step=int(row["env_steps"]))
+        for row in rows
+        for k, v in row.items()
+        if k != "env_steps" and v is not None and not (isinstance(v, float) and math.isnan(v))
+    ]
+    for i in range(0, len(metrics), 900):
+        batch = metrics[i : i + 900]
+        tracking.retry(lambda b=batch: client.log_batch(run_id, metrics=b))
+
+
+def logged_steps(client: Any, run_id: str) -> set[int]:
+    """Env-step counts of the epochs already logged to MLflow for ``run_id``."""
+    from cnfctl import tracking
+
+    history = tracking.retry(lambda: client.get_metric_history(run_id, "epoch"))
+    return {int(m.step) for m in history}
+
+
+def _log_artifact(client: Any, run_id: str, path: Path, artifact_path: str | None = None) -> None:
+    from cnfctl import tracking
+
+    if path.is_dir():
+        tracking.retry(lambda: client.log_artifacts(run_id, str(path), artifact_path))
+    elif path.exists():
+        tracking.retry(lambda: client.log_artifact(run_id, str(path), artifact_path))
+
+
+def _terminate(client: Any, run_id: str, status: str) -> None:
+    from cnfctl import tracking
+
+    tracking.retry(lambda: client.set_terminated(run_id, status=status))
+
+
+def mark_not_started(
+    run_id: str, status: str = "KILLED", message: str = "stopped before it started"
+) -> None:
+    """End a (SCHEDULED) run that never ran; used by the launchers when a sweep stops early."""
+    from cnfctl import tracking
+
+    client = _client()
+    tracking.retry(lambda: client.set_tag(run_id, "cnfctl.note", message))
+    _terminate(client, run_id, status)
+
+
+# ----------------------------------------------------------------------------- the job
+
+
+def train_one(cfg: dict[str, Any], run_id: str, position: int | None = None) -> RunResult:
+    """Train one configuration into the existing MLflow run ``run_id``; return how it ended.
+
+    ``position`` is the row of this run's progress bar (parallel launchers give one per worker).
+    If the run folder holds a checkpoint, training continues from the last one.
+    """
+    import torch
+
+    from cnfctl import tracking
+
+    validate(cfg)
+    folder = runs.run_dir(cfg, run_id)
+    result = RunResult(
+        run_id=run_id,
+        policy=str(cfg["policy"]["name"]),
+        seed=int(cfg["seed"]),
+        status="FAILED",
+        run_dir=str(folder),
+    )
+    tracking.configure(cfg["tracking"]["uri"], cfg["tracking"].get("artifact_root"))
+    client = _client()
+    if STOP.signum is not None:  # a sweep that is stopping handed us a job: do not start it
+        mark_not_started(run_id)
+        result.status, result.message = "KILLED", "stopped before it started"
+        return result
+    torch.set_num_threads(int(cfg["train"]["torch_threads"]))
+    torch.distributions.Distribution.set_default_validate_args(False)
+    folder.mkdir(parents=True, exist_ok=True)
+    if not (folder / "config.yaml").exists():
+        from omegaconf import OmegaConf
+
+        (folder / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(cfg)))
+    tracking.retry(lambda: client.update_run(run_id, status="RUNNING"))
+    set_tags(
+        client,
+        run_id,
+        {
+            "cnfctl.host": socket.gethostname(),
+            "cnfctl.pid": str(os.getpid()),
+            "cnfctl.run_dir": str(folder.resolve()),
+        },
+    )
+    try:
+        with graceful_stop():
+            _train(cfg, run_id, folder, client, result, position)
+    except KeyboardInterrupt:
+        result.status, result.message = "KILLED", "aborted (second Ctrl-C), no final checkpoint"
+        with contextlib.suppress(Exception):
+            _terminate(client, run_id, "KILLED")
+        raise
+    except Exception as exc:  # noqa: BLE001 - any failure ends the run FAILED, the sweep goes on
+        text = traceback.format_exc()
+        (folder / "error.txt").write_text(text)
+        result.status = "FAILED"
+        result.message = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        with contextlib.suppress(Exception):
+            tracking.retry(lambda: client.set_tag(run_id, "cnfctl.error", result.message[:4000]))
+            _log_artifact(client, run_id, folder / "error.txt")
+            _log_artifact(client, run_id, folder / "metrics.csv")
+        with contextlib.suppress(Exception):
+            _terminate(client, run_id, "FAILED")
+        return result
+    _terminate(client, run_id, result.status)
+    return result
+
+
+def _train(
+    cfg: dict[str, Any],
+    run_id: str,
+    folder: Path,
+    client: Any,
+    result: RunResult,
+    position: int | None,
+) -> None:
+    from tqdm.auto import tqdm
+
+    t_start = time.perf_counter()
+    epochs, seed = int(cfg["train"]["epochs"]), int(cfg["seed"])
+    per_epoch = steps_per_epoch(cfg)
+    t = cfg["train"]
+    vec_env = make_vec_env(cfg)
+    try:
+        ckpt = runs.last_checkpoint(folder / "checkpoints")
+        if ckpt is None:
+            model = build_model(cfg, vec_env)
+            rows: list[dict[str, Any]] = []
+            epoch, wall_before = 0, 0.0
+            _log_artifact(client, run_id, folder / "config.yaml")
+            _log_artifact(client, run_id, folder / "command.txt")
+        else:
+            state, rng, rows = runs.load_checkpoint(ckpt)
+            model = load_model(ckpt / "model.zip", vec_env)
+            runs.set_rng_state(rng)
+            epoch, wall_before = int(state["epoch"]), float(state["wall_clock_s"])
+            model.num_timesteps = int(state["env_steps"])
+            # Epochs up to the checkpoint that did not reach MLflow yet (killed before the flush).
+            done = logged_steps(client, run_id)
+            log_rows(client, run_id, [r for r in rows if int(r["env_steps"]) not in done])
+        result.epochs, result.env_steps = epoch, epoch * per_epoch
+        flushed = len(rows)
+        rng_at_epoch = runs.rng_state()
+        last_saved = epoch
+        bar = tqdm(
+            total=epochs,
+            initial=epoch,
+            position=position,
+            leave=position in (None, 0),
+            desc=f"{cfg['policy']['name']} s{seed}",
+            unit="ep",
+            file=sys.stderr,
+            disable=not t["progress"],
+            dynamic_ncols=True,
+            mininterval=0.5,
+        )
+
+        def checkpoint(at: int) -> None:
+            nonlocal flushed, last_saved
+            wall = wall_before + time.perf_counter() - t_start
+            path = runs.save_checkpoint(
+                folder / "checkpoints",
+                at,
+                model,
+                {"env_steps": at * per_epoch, "wall_clock_s": wall, "run_id": run_id},
+                rng_at_epoch,
+                rows,
+            )
+            _log_artifact(client, run_id, path, f"checkpoints/{path.name}")
+            log_rows(client, run_id, rows[flushed:])
+            runs.write_metrics_csv(folder / "metrics.csv", rows)
+            flushed, last_saved = len(rows), at
+
+        while epoch < epochs and STOP.signum is None:
+            row = run_epoch(model, vec_env, seed, epoch + 1, per_epoch)
+            if row is None:  # rollout stopped by a signal
+                break
+            epoch += 1
+            rng_at_epoch = runs.rng_state()
+            if epoch % t["eval_every"] == 0 or epoch == epochs:
+                row.update(evaluate(model, vec_env.envs, t["eval_episodes"], t["eval_seed"]))
+            row["wall_clock_s"] = wall_before + time.perf_counter() - t_start
+            rows.append(row)
+            result.epochs, result.env_steps = epoch, epoch * per_epoch
+            bar.update(1)
+            bar.set_postfix(
+                succ=f"{row['success_rate']:.2f}", ret=f"{row['return_mean']:.1f}", refresh=False
+            )
+            if epoch % t["checkpoint_every"] == 0 or epoch == epochs:
+                checkpoint(epoch)
+        bar.close()
+        if epoch > last_saved:  # stopped between checkpoints: keep what was done
+            checkpoint(epoch)
+        wall = wall_before + time.perf_counter() - t_start
+        evals = [r for r in rows if "eval_success_rate" in r]
+        result.wall_clock_s = wall
+        if evals:
+            result.eval_success_rate = evals[-1]["eval_success_rate"]
+            result.eval_return = evals[-1]["eval_return"]
+        if epoch < epochs:
+            result.status = "KILLED"
+            result.message = (
+                f"stopped by {signal.Signals(STOP.signum).name} at epoch {epoch}"
+                if STOP.signum
+                else f"stopped at epoch {epoch}"
+            )
+            _log_artifact(client, run_id, folder / "metrics.csv")
+            return
+        model.save(folder / "model.zip")
+        train_s = sum(r["rollout_s"] + r["update_s"] for r in rows)
+        final = {
+            "run_id": run_id,
+            "policy": cfg["policy"]["name"],
+            "seed": seed,
+            "epochs": epoch,
+            "env_steps": epoch * per_epoch,
+            "wall_clock_s": wall,
+            "env_steps_per_s": epoch * per_epoch / train_s if train_s > 0 else None,
+            "eval_success_rate": result.eval_success_rate,
+            "eval_return": result.eval_return,
+        }
+        runs.write_json(folder / "final.json", final)
+        for name in ("metrics.csv", "final.json", "model.zip", "command.txt"):
+            _log_artifact(client, run_id, folder / name)
+        from cnfctl import tracking
+
+        tracking.retry(
+            lambda: client.log_metric(run_id, "wall_clock_total_s", wall, step=epoch * per_epoch)
+        )
+        result.status = "FINISHED"
+    finally:
+        vec_env.close()
