@@ -51,9 +51,11 @@ least squares on the exact Jacobian, deterministically seeded), then reset. The 
 from a snapshot taken at construction (no URDF is reloaded). Every new offset is checked once:
 all four corners of the perturbation square must be reached within ``ik_tolerance`` and keep the
 arms and objects above the floor; otherwise a :class:`~cnfctl.config.ConfigError` names the offset
-and the reachable range. (PyBullet does not enforce the Panda's URDF joint limits and neither
-does this IK; the left wrist starts ~0.1 rad beyond the real robot's joint-7 limit, as in the
-reference prototype.)
+and the reachable range. **Joint limits**: the SPEC start poses need the left arm slightly beyond
+the Panda's URDF limits (joint 7 at ~3.0 rad > 2.967, joint 4 near -3.0), as in the reference
+prototype; with ``joint_limits: false`` (default) the limits are widened so that PyBullet's limit
+constraints never act (otherwise some starts drift by centimetres under zero action); with
+``joint_limits: true`` they are enforced and starts beyond them are rejected like unreachable ones.
 
 >>> env = DualArmPegInHoleEnv()
 >>> obs, info = env.reset(seed=0)
@@ -157,7 +159,7 @@ def _dist(s: list[float]) -> float:
 
 
 def _read_arm(arm: int, obj: int, local: list[float], r_obj: tuple[float, float, float],
-              grasp: int, fingers: list[float], cid: int, tol: float,
+              grasp: int, fingers: tuple[float, float], cid: int, tol: float,
               prev: tuple[Any, ...] | None) -> tuple[Any, ...]:
     """One arm's state: ``getJointStates`` (7 arm joints), ``getBasePositionAndOrientation`` of
     its object and -- unless no joint moved by more than ``tol`` [rad] since ``prev`` evaluated
@@ -166,9 +168,7 @@ def _read_arm(arm: int, obj: int, local: list[float], r_obj: tuple[float, float,
     Returns ``(arm, q9 of J and g, qdot7, J_t, J_r, g, q7 of J and g, object orientation,
     reference point - object centre of mass (world), [p, v])``.
     """
-    js = _getJointStates(arm, ARM_JOINTS, cid)
-    q7 = [x[0] for x in js]
-    qd = [x[1] for x in js]
+    q7, qd, _, _ = zip(*_getJointStates(arm, ARM_JOINTS, cid), strict=True)
     if prev is not None and max(map(abs, map(sub, q7, prev[6]))) <= tol:
         q, jt, jr, g, q_eval = prev[1], prev[3], prev[4], prev[5], prev[6]
     else:
@@ -324,7 +324,7 @@ class DualArmPegInHoleEnv(gym.Env):
         self._weight_up = (float(cfg["socket_mass"]) * g, float(cfg["peg_mass"]) * g)
 
         fr, fo = float(cfg["friction"]), float(cfg["finger_opening"])
-        self._fingers = [fo, fo]
+        self._fingers = (fo, fo)
         self._constraints = []
         for arm, obj, c_pos, c_q in zip(self._arms, self._objects, com_in_grasp, obj_q,
                                         strict=True):
@@ -345,6 +345,18 @@ class DualArmPegInHoleEnv(gym.Env):
                                          targetPositions=[fo, fo],
                                          forces=[float(cfg["finger_force"])] * 2,
                                          physicsClientId=cid)
+        #: URDF limits of the 7 arm joints [rad] (the same for both arms)
+        self._limits = np.array([pb.getJointInfo(self._arms[0], j, physicsClientId=cid)[8:10]
+                                 for j in ARM_JOINTS])
+        self._joint_limits = bool(cfg["joint_limits"])
+        if not self._joint_limits:
+            # PyBullet enforces the URDF limits of revolute joints with limit constraints; the
+            # SPEC start poses need the left arm slightly beyond them (joint 7 ~3.0 > 2.967 rad),
+            # which would make the start drift. Widen them so that they never act.
+            for arm in self._arms:
+                for j in ARM_JOINTS:
+                    pb.changeDynamics(arm, j, jointLowerLimit=-1e3, jointUpperLimit=1e3,
+                                      physicsClientId=cid)
         self._home = [np.array(list(cfg[k]) + [fo, fo], dtype=float)
                       for k in ("socket_home", "peg_home")]
         for arm, home in zip(self._arms, self._home, strict=True):
@@ -428,15 +440,22 @@ class DualArmPegInHoleEnv(gym.Env):
             q[:7] += step
         return q, pos_err, ang_err
 
-    def _floor_violation(self, i: int, target: np.ndarray) -> str:
-        """Why the start with arm ``i`` at its current joints would touch the floor ('' if not)."""
+    def _start_violation(self, i: int, q: np.ndarray, target: np.ndarray) -> str:
+        """Why arm ``i``, joints ``q`` (set), cannot start: floor or joint limits ('' if it can)."""
+        name = ("socket", "peg")[i]
+        if self._joint_limits:
+            lo, hi = self._limits[:, 0], self._limits[:, 1]
+            bad = np.flatnonzero((q[:7] < lo) | (q[:7] > hi))
+            if bad.size:
+                j = int(bad[0])
+                return (f"joint {j + 1} of the {name} arm would start at {q[j]:.3f} rad, outside "
+                        f"its limits [{lo[j]:.3f}, {hi[j]:.3f}] (joint_limits=true)")
         cid = self._cid
         low = min(pb.getAABB(self._arms[i], link, physicsClientId=cid)[0][2]
                   for link in range(2, self._n_links))
         quat = self._target_quat[i]
         obj_low = target[2] + _rotate(quat, self._ref_in_grasp[i])[2]  # object bottoms
         if min(low, obj_low) < _FLOOR_CLEARANCE:
-            name = ("socket", "peg")[i]
             return f"the {name} arm would start at z = {min(low, obj_low):.3f} m, in the floor"
         return ""
 
@@ -452,7 +471,7 @@ class DualArmPegInHoleEnv(gym.Env):
         for i, name in ((SOCKET, "socket"), (PEG, "peg")):
             base = self._targets[i] + [0.0, 0.0, offset]
             nominal, pe, ae = self._ik(i, self._home[i], base)
-            why = self._floor_violation(i, base)
+            why = self._start_violation(i, nominal, base)
             # d q / d (x, y): the minimum-norm joint motion for a horizontal target shift
             jt, jr = pb.calculateJacobian(self._arms[i], self._grasp, [0.0, 0.0, 0.0],
                                           nominal.tolist(), _ZERO9, _ZERO9,
@@ -466,8 +485,8 @@ class DualArmPegInHoleEnv(gym.Env):
                 if dx or dy:
                     seed = nominal.copy()
                     seed[:7] += dq_dxy @ (dx, dy)
-                    _, pe, ae = self._ik(i, seed, target)
-                    why = self._floor_violation(i, target)
+                    q, pe, ae = self._ik(i, seed, target)
+                    why = self._start_violation(i, q, target)
                 if pe > tol_p or ae > tol_a:
                     why = (f"the {name} arm misses its start target "
                            f"{np.round(target, 3).tolist()} by {pe * 1000:.1f} mm / {ae:.3f} rad "
@@ -484,10 +503,9 @@ class DualArmPegInHoleEnv(gym.Env):
         why = self._check_offset(offset)
         if why:
             lo, hi = self.reachable_offsets()
-            raise ConfigError(
-                f"offset={offset:g} m is unreachable: {why}; reachable offsets for this "
-                f"configuration: [{lo:+.2f}, {hi:+.2f}] m"
-            )
+            where = ("no offset is reachable for this configuration" if math.isnan(lo) else
+                     f"reachable offsets for this configuration: [{lo:+.2f}, {hi:+.2f}] m")
+            raise ConfigError(f"offset={offset:g} m is unreachable: {why}; {where}")
         return self._nominal[offset]
 
     def reachable_offsets(self, step: float = 0.01, limit: float = 1.0) -> tuple[float, float]:
@@ -562,10 +580,11 @@ class DualArmPegInHoleEnv(gym.Env):
             seed_q = q_nom.copy()
             seed_q[:7] += dq_dxy @ noise[i]
             target = self._targets[i] + [noise[i, 0], noise[i, 1], offset]
-            _, pe, ae = self._ik(i, seed_q, target)
-            if pe > tol_p or ae > tol_a:  # pragma: no cover - the corners were checked
+            q, pe, ae = self._ik(i, seed_q, target)
+            why = self._start_violation(i, q, target) if self._joint_limits else ""
+            if pe > tol_p or ae > tol_a or why:  # pragma: no cover - the corners were checked
                 raise ConfigError(f"offset={offset:g}: start target {target.round(3).tolist()} "
-                                  f"missed by {pe * 1000:.1f} mm")
+                                  f"missed by {pe * 1000:.1f} mm {why}")
         self._place_objects()
         state = self._read_state(fresh=True)
         self._orn0 = (self._cache[0][7], self._cache[1][7])
@@ -709,6 +728,8 @@ def _validate(cfg: dict[str, Any]) -> None:
         v = cfg[key]
         require(isinstance(v, list | tuple) and len(v) == n and all(map(_is_number, v)),
                 f"{key}={v!r} must be a list of {n} finite numbers")
+    require(isinstance(cfg["joint_limits"], bool),
+            f"joint_limits={cfg['joint_limits']!r} must be true or false")
     fo = cfg["finger_opening"]
     require(_is_number(fo) and 0 <= fo <= 0.04, f"finger_opening={fo!r} must be in [0, 0.04] m")
     for key in ("render_width", "render_height"):
