@@ -6,7 +6,9 @@ defaults:
   - tracking: default
   - _self_
 
-controller: scripted  # scripted (two-phase inserter, SPEC §6) | linear (linear consensus)
+# (not `controller`: that name is the config group conf/controller/, so Hydra would read
+# `controller=linear` as a group choice)
+demo_controller: scripted  # scripted (two-phase inserter, SPEC §6) | linear (linear consensus)
 seed: 0               # seed of the first episode; episode i uses seed + i
 episodes: 1           # rollouts; the GIF shows the first one
 out: null             # output folder; null = a new folder runs/demo/dualarm-<timestamp>/

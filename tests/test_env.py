@@ -408,3 +408,35 @@ def test_scripted_phases(env):
     assert drops.max() == pytest.approx(0.3 * env.time_step, rel=1e-6)  # 0.3 m/s
     ctrl.reset()
     assert ctrl.phase == "hover"
+
+
+# --- demo --------------------------------------------------------------------------------------
+
+
+def test_dualarm_demo_writes_gif_and_distances(tmp_path):
+    import csv
+
+    import imageio.v3 as iio
+
+    from cnfctl.config import compose
+    from cnfctl.dualarm_demo import run_demo
+
+    out = tmp_path / "demo"
+    cfg = compose("dualarm", ["env.horizon=30", "gif_every=10", "episodes=2", "seed=4",
+                              "demo_controller=linear", f"out={out}"])
+    result = run_demo(cfg)
+    assert result.out == out and result.episodes == 2 and len(result.final_distances) == 2
+    frames = iio.imread(result.gif, index=None)
+    assert frames.shape[0] == 4 and frames.shape[1:3] == (CFG["render_height"], CFG["render_width"])
+    with result.distances.open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 * 31
+    assert [int(r["seed"]) for r in rows[::31]] == [4, 5]
+    last = rows[30]
+    assert float(last["distance"]) == pytest.approx(result.final_distances[0])
+    assert float(rows[0]["distance"]) > float(last["distance"])  # consensus pulls them together
+    assert (out / "config.yaml").is_file()
+    with pytest.raises(ConfigError, match="not empty"):
+        run_demo(cfg)
+    with pytest.raises(ConfigError, match="demo_controller='pid'"):
+        run_demo(compose("dualarm", ["demo_controller=pid", f"out={tmp_path / 'x'}"]))

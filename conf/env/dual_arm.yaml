@@ -58,7 +58,7 @@ blowup_limit: 100.0               # |observation| above this (or non-finite) -> 
 # --- rendering (TinyRenderer, headless) --------------------------------------------------------
 render_width: 320                 # image width [px]
 render_height: 240                # image height [px]
-camera_target: [0.20, 0.40, 0.45] # point the camera looks at [m]
-camera_distance: 1.5              # [m]
+camera_target: [0.22, 0.42, 0.48] # point the camera looks at [m]
+camera_distance: 1.3              # [m]
 camera_yaw: 50.0                  # [deg]
 camera_pitch: -25.0               # [deg]

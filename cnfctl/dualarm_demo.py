@@ -1,0 +1,170 @@
+"""`cnfctl demo dualarm`: rollouts of a hand-written controller on the dual-arm task (SPEC §5-6).
+
+:func:`run_demo` takes the composed ``conf/dualarm.yaml`` (with its ``env`` group) and writes into
+one output folder (default ``runs/demo/dualarm-<demo_controller>-<timestamp>-<pid>/``):
+
+- ``dualarm.gif``: the first episode, one frame every ``gif_every`` steps (TinyRenderer camera);
+- ``distances.csv``: one row per episode and step (``episode, seed, step, time_s, distance,
+  reward, is_success, p_s_x .. p_p_z``; step 0 is the start state);
+- ``config.yaml``: the resolved config.
+
+Files are written into a temporary folder that is renamed at the end, so an interrupted demo
+leaves no half-written folder. With ``mlflow=true`` the run is also logged to MLflow (params,
+``success_rate``, ``mean_final_distance``, the files as artifacts).
+
+>>> from cnfctl.config import compose
+>>> cfg = compose("dualarm", ["env.horizon=20", "gif_every=10", "out=/tmp/cnfctl-doctest-dualarm"])
+>>> result = run_demo(cfg)                                       # doctest: +SKIP
+>>> result.gif.name, result.episodes                             # doctest: +SKIP
+('dualarm.gif', 1)
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from cnfctl.config import ConfigError, require
+
+CONTROLLERS = ("scripted", "linear")
+
+
+@dataclass
+class DualArmDemoResult:
+    """What :func:`run_demo` wrote and measured."""
+
+    out: Path
+    gif: Path
+    distances: Path
+    episodes: int
+    successes: int
+    final_distances: list[float] = field(default_factory=list)
+    run_id: str | None = None
+
+
+def validate(cfg: DictConfig) -> None:
+    """Check the demo keys; a one-line :class:`ConfigError` names the bad value."""
+    require(cfg.demo_controller in CONTROLLERS,
+            f"demo_controller='{cfg.demo_controller}' is not allowed "
+            f"(choose from: {', '.join(CONTROLLERS)})")
+    for key, low in (("episodes", 1), ("gif_every", 1), ("seed", 0)):
+        v = cfg[key]
+        require(isinstance(v, int) and not isinstance(v, bool) and v >= low,
+                f"{key}={v!r} must be an integer >= {low}")
+    require(isinstance(cfg.gif_fps, int | float) and cfg.gif_fps > 0,
+            f"gif_fps={cfg.gif_fps!r} must be a positive number")
+    require(isinstance(cfg.mlflow, bool), f"mlflow={cfg.mlflow!r} must be true or false")
+
+
+def _controller(cfg: DictConfig, time_step: float, force_limit: float) -> Any:
+    from cnfctl.envs.scripted import LinearConsensus, ScriptedInserter
+
+    if cfg.demo_controller == "linear":
+        return LinearConsensus(k=cfg.linear.k, c=cfg.linear.c, force_limit=force_limit)
+    return ScriptedInserter(**OmegaConf.to_container(cfg.scripted, resolve=True),
+                            time_step=time_step, force_limit=force_limit)
+
+
+def _default_out(cfg: DictConfig) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("runs/demo") / f"dualarm-{cfg.demo_controller}-{stamp}-{os.getpid()}"
+
+
+def run_demo(cfg: DictConfig) -> DualArmDemoResult:
+    """Run ``cfg.episodes`` episodes of ``cfg.demo_controller``; write GIF, distances and config.
+
+    Episode ``i`` uses seed ``cfg.seed + i``; the GIF shows episode 0.
+    """
+    from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
+
+    validate(cfg)
+    out = Path(cfg.out) if cfg.out else _default_out(cfg)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ConfigError(f"output folder {out} exists and is not empty; choose another out=...")
+    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    env = DualArmPegInHoleEnv(render_mode="rgb_array", **env_cfg)
+    try:
+        controller = _controller(cfg, env.time_step, env.force_limit)
+        rows, frames, finals, successes = [], [], [], 0
+        for episode in range(cfg.episodes):
+            seed = cfg.seed + episode
+            obs, info = env.reset(seed=seed)
+            controller.reset()
+            rows.append(_row(episode, seed, 0, env.time_step, obs, info, 0.0))
+            if episode == 0:
+                frames.append(env.render())
+            step, done = 0, False
+            while not done:
+                obs, reward, terminated, truncated, info = env.step(controller(obs))
+                step += 1
+                done = terminated or truncated
+                rows.append(_row(episode, seed, step, env.time_step, obs, info, reward))
+                if episode == 0 and (step % cfg.gif_every == 0 or done):
+                    frames.append(env.render())
+            finals.append(float(info["distance"]))
+            successes += bool(info["is_success"])
+    finally:
+        env.close()
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=out.parent))
+    try:
+        import imageio.v3 as iio
+
+        tmp.chmod(0o755)
+        iio.imwrite(tmp / "dualarm.gif", np.stack(frames), duration=1000.0 / cfg.gif_fps, loop=0)
+        with (tmp / "distances.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        OmegaConf.save(cfg, tmp / "config.yaml")
+        if out.exists():
+            out.rmdir()
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    result = DualArmDemoResult(out, out / "dualarm.gif", out / "distances.csv", cfg.episodes,
+                               successes, finals)
+    if cfg.mlflow:
+        result.run_id = _log(cfg, result)
+    return result
+
+
+def _row(episode: int, seed: int, step: int, dt: float, obs: np.ndarray, info: dict[str, Any],
+         reward: float) -> dict[str, Any]:
+    row: dict[str, Any] = {"episode": episode, "seed": seed, "step": step,
+                           "time_s": round(step * dt, 6), "distance": float(info["distance"]),
+                           "reward": float(reward), "is_success": bool(info["is_success"])}
+    for name, offset in (("p_s", 0), ("p_p", 6)):
+        for k, axis in enumerate("xyz"):
+            row[f"{name}_{axis}"] = float(obs[offset + k])
+    return row
+
+
+def _log(cfg: DictConfig, result: DualArmDemoResult) -> str:
+    import mlflow
+
+    from cnfctl import tracking
+    from cnfctl.config import to_flat_dict
+
+    tracking.configure(cfg.tracking.uri, cfg.tracking.artifact_root)
+    exp = tracking.experiment_id(cfg.experiment)
+    with mlflow.start_run(experiment_id=exp, run_name=result.out.name) as run:
+        tracking.log_params_flat({k: v for k, v in to_flat_dict(cfg).items()
+                                  if not k.startswith("tracking.")})
+        mlflow.log_metrics({
+            "success_rate": result.successes / result.episodes,
+            "mean_final_distance": float(np.mean(result.final_distances)),
+        })
+        mlflow.log_artifacts(str(result.out))
+        return run.info.run_id
