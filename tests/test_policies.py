@@ -1,0 +1,222 @@
+"""CNF policies (SPEC §6): the Gaussian mean is the core's controller, every parameter is used,
+and saved models come back identical. Uses a stand-in env with the dual-arm spaces (no PyBullet)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from omegaconf import OmegaConf
+from stable_baselines3 import PPO
+from stable_baselines3.common.policies import ActorCriticPolicy
+
+from cnfctl.config import compose
+from cnfctl.policies import CNFMean, CNFPolicy, policy_spec, split_agents
+
+OBS = gym.spaces.Box(-np.inf, np.inf, (12,), np.float32)
+ACT = gym.spaces.Box(-10.0, 10.0, (6,), np.float32)
+
+
+class SpacesEnv(gym.Env):
+    """Random observations with the dual-arm spaces; reward = -|p_s - p_p| (enough to train on)."""
+
+    observation_space = OBS
+    action_space = ACT
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._t = 0
+        return self._obs(), {}
+
+    def _obs(self):
+        return self.np_random.normal(0, 0.2, 12).astype(np.float32)
+
+    def step(self, action):
+        self._t += 1
+        obs = self._obs()
+        reward = -float(np.linalg.norm(obs[0:3] - obs[6:9])) - 1e-3 * float(np.abs(action).sum())
+        return obs, reward, False, self._t >= 16, {}
+
+
+def cfg_for(policy: str, *overrides: str) -> dict:
+    return OmegaConf.to_container(compose("train", [f"policy={policy}", *overrides]), resolve=True)
+
+
+def make_policy(kind: str, init: str = "xavier", layers: int = 2, **kw) -> CNFPolicy:
+    torch.manual_seed(0)
+    return CNFPolicy(
+        OBS,
+        ACT,
+        lambda _: 3e-4,
+        kind=kind,
+        flow_layers=layers,
+        flow_init=init,
+        stiffness=kw.pop("stiffness", 100.0),
+        damping=kw.pop("damping", 10.0),
+        **kw,
+    )
+
+
+def random_obs(n: int, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return 0.3 * torch.randn(n, 12, generator=g)
+
+
+@pytest.mark.parametrize("kind", ["cnf_n", "cnf_ti"])
+@pytest.mark.parametrize("layers,init", [(0, "identity"), (2, "identity")])
+def test_identity_flow_mean_is_linear_consensus(kind, layers, init):
+    """Gains convention: identity flow -> u_i = -k (x_i - x_j) - c xdot_i, order [f_s, f_p]."""
+    k, c = 37.0, 4.5
+    pol = make_policy(kind, init=init, layers=layers, stiffness=k, damping=c)
+    obs = random_obs(64)
+    p_s, v_s, p_p, v_p = obs[:, 0:3], obs[:, 3:6], obs[:, 6:9], obs[:, 9:12]
+    expected = torch.cat([-k * (p_s - p_p) - c * v_s, -k * (p_p - p_s) - c * v_p], dim=1)
+    with torch.no_grad():
+        got = pol.mean_actions(obs)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_cnf_ti_mean_is_translation_invariant_and_cnf_n_is_not():
+    ti, n = make_policy("cnf_ti"), make_policy("cnf_n")
+    assert ti.flow.odd and not n.flow.odd
+    obs = random_obs(32, seed=1)
+    shift = torch.tensor([0.4, -0.3, 0.25])
+    moved = obs.clone()
+    moved[:, 0:3] += shift
+    moved[:, 6:9] += shift
+    with torch.no_grad():  # float32: rounding of x_0 - x_1 (shifted) times k = 100
+        torch.testing.assert_close(
+            ti.mean_actions(moved), ti.mean_actions(obs), rtol=1e-5, atol=1e-4
+        )
+        assert (n.mean_actions(moved) - n.mean_actions(obs)).abs().max() > 1e-1
+
+
+def test_mean_matches_the_core_controller_on_split_agents():
+    from cnfctl import controllers, graphs
+
+    pol = make_policy("cnf_n")
+    obs = random_obs(8, seed=2)
+    x, xdot = split_agents(obs)
+    assert torch.equal(x[:, 0], obs[:, 0:3]) and torch.equal(x[:, 1], obs[:, 6:9])
+    assert torch.equal(xdot[:, 0], obs[:, 3:6]) and torch.equal(xdot[:, 1], obs[:, 9:12])
+    lap = torch.as_tensor(graphs.laplacian(graphs.adjacency("complete", 2)), dtype=torch.float32)
+    with torch.no_grad():
+        u = controllers.cnf_n(pol.flow, x, xdot, lap, 100.0, 10.0, "constant")
+        torch.testing.assert_close(pol.mean_actions(obs), u.reshape(8, 6))
+
+
+@pytest.mark.parametrize("kind", ["cnf_n", "cnf_ti"])
+@pytest.mark.parametrize("damping_kind", ["constant", "flow"])
+def test_every_optimized_parameter_gets_a_gradient_from_the_ppo_loss(kind, damping_kind):
+    pol = make_policy(kind, damping_kind=damping_kind)
+    assert isinstance(pol.action_net, CNFMean)
+    assert not any(isinstance(m, torch.nn.Linear) and m.out_features == 6 for m in pol.modules())
+    opt_params = [p for g in pol.optimizer.param_groups for p in g["params"]]
+    assert {id(p) for p in opt_params} == {id(p) for p in pol.parameters()}
+    assert len(opt_params) == len(list(pol.parameters()))
+    # A PPO loss: clipped surrogate + value loss - entropy, on a random batch.
+    obs = random_obs(128, seed=3)
+    with torch.no_grad():
+        actions, _, old_logp = pol(obs)
+    adv = torch.randn(128)
+    returns = torch.randn(128)
+    values, logp, entropy = pol.evaluate_actions(obs, actions + 0.3 * torch.randn_like(actions))
+    ratio = torch.exp(logp - old_logp)
+    surrogate = torch.min(ratio * adv, torch.clamp(ratio, 0.9, 1.1) * adv)
+    loss = (
+        -surrogate.mean() + 0.5 * ((returns - values.flatten()) ** 2).mean() - 0.01 * entropy.mean()
+    )
+    pol.optimizer.zero_grad()
+    loss.backward()
+    for name, p in pol.named_parameters():
+        assert p.grad is not None, f"{name} gets no gradient"
+        assert torch.count_nonzero(p.grad) > 0, f"{name} gets a zero gradient"
+
+
+def test_identity_init_is_trainable():
+    """Identity init zeroes the last layers of s and t; the PPO loss still moves them."""
+    pol = make_policy("cnf_ti", init="identity")
+    obs = random_obs(64, seed=4)
+    loss = (pol.mean_actions(obs) * torch.randn(64, 6)).sum()
+    loss.backward()
+    flow_grads = [p.grad for p in pol.flow.parameters()]
+    assert all(g is not None for g in flow_grads)
+    assert sum(int(torch.count_nonzero(g)) for g in flow_grads) > 0
+
+
+def _trained(policy, policy_kwargs, tmp_path):
+    env = SpacesEnv()
+    model = PPO(
+        policy,
+        env,
+        policy_kwargs=policy_kwargs,
+        n_steps=64,
+        batch_size=32,
+        n_epochs=2,
+        learning_rate=1e-2,
+        seed=0,
+        device="cpu",
+        verbose=0,
+    )
+    before = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    model.learn(128)
+    after = model.policy.state_dict()
+    assert any(not torch.equal(before[k], after[k]) for k in before), "training changed nothing"
+    model.save(tmp_path / "model.zip")
+    return model, env
+
+
+@pytest.mark.parametrize("name", ["cnf_n", "cnf_ti", "nn"])
+def test_saved_model_loads_back_with_identical_actions(name, tmp_path):
+    policy, kwargs = policy_spec(cfg_for(name))
+    model, env = _trained(policy, kwargs, tmp_path)
+    loaded = PPO.load(tmp_path / "model.zip", device="cpu")
+    assert type(loaded.policy) is type(model.policy)
+    obs = random_obs(50, seed=5).numpy()
+    a0, _ = model.predict(obs, deterministic=True)
+    a1, _ = loaded.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(a0, a1)
+    torch.manual_seed(7)
+    s0, _ = model.predict(obs, deterministic=False)
+    torch.manual_seed(7)
+    s1, _ = loaded.predict(obs, deterministic=False)
+    np.testing.assert_array_equal(s0, s1)
+    for k, v in model.policy.state_dict().items():
+        assert torch.equal(v, loaded.policy.state_dict()[k]), k
+
+
+def test_policy_spec_follows_the_config():
+    pol, kw = policy_spec(cfg_for("cnf_ti"))
+    assert pol is CNFPolicy and kw["kind"] == "cnf_ti"
+    assert (kw["flow_layers"], kw["flow_hidden"], kw["flow_init"]) == (2, 16, "identity")
+    assert kw["net_arch"] == {"pi": [], "vf": [32, 32]} and kw["activation_fn"] is torch.nn.ReLU
+    _, kw = policy_spec(cfg_for("cnf_n", "controller.stiffness=55", "flow.layers=3"))
+    assert (kw["kind"], kw["flow_layers"], kw["stiffness"]) == ("cnf_n", 3, 55.0)
+    pol, kw = policy_spec(cfg_for("nn"))
+    assert pol == "MlpPolicy" and kw["net_arch"] == {"pi": [32, 32], "vf": [32, 32]}
+    assert kw["log_std_init"] == 0.0
+
+
+def test_policy_sizes_are_similar():
+    """Same value net; the means are tiny either way (SPEC §6 "similar size")."""
+    sizes = {}
+    for name in ("cnf_n", "cnf_ti", "nn"):
+        policy, kwargs = policy_spec(cfg_for(name))
+        model = PPO(
+            policy,
+            SpacesEnv(),
+            policy_kwargs=kwargs,
+            n_steps=16,
+            batch_size=16,
+            device="cpu",
+            seed=0,
+        )
+        assert isinstance(model.policy, ActorCriticPolicy)
+        vf = sum(
+            p.numel() for n_, p in model.policy.named_parameters() if "value" in n_ or "vf" in n_
+        )
+        sizes[name] = (sum(p.numel() for p in model.policy.parameters()), vf)
+    assert len({vf for _, vf in sizes.values()}) == 1
+    total = [t for t, _ in sizes.values()]
+    assert max(total) < 3 * min(total), sizes

@@ -1,0 +1,277 @@
+"""`cnfctl train` through the real entry point (subprocess), with tiny budgets: runs, sweeps,
+launchers, kill + resume, determinism and bad input (issue 4, "What must hold")."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
+TINY = [
+    "train.episodes_per_epoch=2",
+    "env.horizon=20",
+    "train.n_envs=1",
+    "train.eval_episodes=2",
+    "train.progress=false",
+]
+TIMING = {"env_steps_per_s", "wall_clock_s", "rollout_s", "update_s", "wall_clock_total_s"}
+
+
+def cnfctl(tmp: Path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [CNFCTL, "train", *args],
+        cwd=tmp,
+        env=_env(tmp),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def _env(tmp: Path) -> dict[str, str]:
+    return {
+        **os.environ,
+        "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db",
+        "PYTHONWARNINGS": "ignore",
+    }
+
+
+def client(tmp: Path):
+    from mlflow.tracking import MlflowClient
+
+    return MlflowClient(tracking_uri=f"sqlite:///{tmp}/mlflow.db")
+
+
+def children(tmp: Path, parent_id: str) -> list:
+    c = client(tmp)
+    exp = c.get_run(parent_id).info.experiment_id
+    return c.search_runs([exp], f"tags.mlflow.parentRunId = '{parent_id}'")
+
+
+def parent_id(proc: subprocess.CompletedProcess) -> str:
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("parent run:")][-1]
+    return line.split(":", 1)[1].strip()
+
+
+def history(tmp: Path, run_id: str, key: str) -> list[tuple[int, float]]:
+    return sorted((m.step, m.value) for m in client(tmp).get_metric_history(run_id, key))
+
+
+def deterministic_rows(run_dir: Path) -> list[dict]:
+    from cnfctl.runs import read_metrics_csv
+
+    return [
+        {k: v for k, v in r.items() if k not in TIMING}
+        for r in read_metrics_csv(run_dir / "metrics.csv")
+    ]
+
+
+PER_EPOCH = [
+    "epoch",
+    "return_mean",
+    "success_rate",
+    "final_distance",
+    "reward_distance",
+    "reward_velocity",
+    "reward_force",
+    "reward_terminal",
+    "policy_loss",
+    "value_loss",
+    "entropy",
+    "approx_kl",
+    "clip_fraction",
+    "std",
+    "env_steps_per_s",
+]
+
+
+def test_each_policy_trains_to_a_finished_run_with_metrics_and_artifacts(tmp_path):
+    proc = cnfctl(tmp_path, "policy=cnf_n,cnf_ti,nn", "train.epochs=2", *TINY)
+    assert proc.returncode == 0, proc.stderr
+    kids = children(tmp_path, parent_id(proc))
+    assert sorted(r.data.tags["policy"] for r in kids) == ["cnf_n", "cnf_ti", "nn"]
+    assert client(tmp_path).get_run(parent_id(proc)).info.status == "FINISHED"
+    from stable_baselines3 import PPO
+
+    from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
+
+    env = DualArmPegInHoleEnv(horizon=20)
+    obs, _ = env.reset(seed=3)
+    for run in kids:
+        rid = run.info.run_id
+        assert run.info.status == "FINISHED"
+        for key in PER_EPOCH:
+            assert [s for s, _ in history(tmp_path, rid, key)] == [40, 80], key
+        for key in ("eval_success_rate", "eval_return"):
+            assert [s for s, _ in history(tmp_path, rid, key)] == [80], (
+                key
+            )  # training ends with one
+        assert run.data.params["train.epochs"] == "2" and run.data.params["env.horizon"] == "20"
+        assert run.data.params["policy.name"] == run.data.tags["policy"]
+        assert run.data.tags["seed"] == "0" and "cnfctl train" in run.data.tags["cnfctl.command"]
+        assert "torch=" in run.data.tags["cnfctl.versions"] and run.data.tags["cnfctl.git_commit"]
+        arts = {a.path for a in client(tmp_path).list_artifacts(rid)}
+        assert {
+            "config.yaml",
+            "command.txt",
+            "metrics.csv",
+            "final.json",
+            "model.zip",
+            "checkpoints",
+        } <= arts
+        folder = Path(run.data.tags["cnfctl.run_dir"])
+        assert folder.parent == tmp_path / "runs" / "train" / "train"
+        final = json.loads((folder / "final.json").read_text())
+        assert final["env_steps"] == 80 and final["policy"] == run.data.tags["policy"]
+        assert 0.0 <= final["eval_success_rate"] <= 1.0
+        assert (folder / "checkpoints" / "epoch_0002" / "model.zip").is_file()
+        assert len(deterministic_rows(folder)) == 2
+        model = PPO.load(folder / "model.zip", device="cpu")
+        action, _ = model.predict(obs, deterministic=True)
+        assert action.shape == (6,) and abs(action).max() <= 10.0
+        downloaded = client(tmp_path).download_artifacts(rid, "model.zip", str(tmp_path))
+        again, _ = PPO.load(downloaded, device="cpu").predict(obs, deterministic=True)
+        assert (again == action).all()
+    assert "policy" in proc.stdout and "FINISHED" in proc.stdout  # the summary table
+
+
+def test_serial_and_local_launchers_give_the_same_six_runs(tmp_path):
+    sweep = ["seed=0..2", "policy=cnf_n,cnf_ti", "train.epochs=1", *TINY]
+    serial = cnfctl(tmp_path, *sweep)
+    assert serial.returncode == 0, serial.stderr
+    local = cnfctl(tmp_path, *sweep, "launcher=local", "launcher.jobs=2")
+    assert local.returncode == 0, local.stderr
+
+    def runs_of(proc):
+        kids = children(tmp_path, parent_id(proc))
+        assert len(kids) == 6 and all(r.info.status == "FINISHED" for r in kids)
+        out = {}
+        for r in kids:
+            params = {k: v for k, v in r.data.params.items() if not k.startswith("launcher.")}
+            metrics = {k: v for k, v in r.data.metrics.items() if k not in TIMING}
+            out[(r.data.tags["policy"], r.data.tags["seed"])] = (params, metrics)
+        return out
+
+    a, b = runs_of(serial), runs_of(local)
+    assert (
+        sorted(a) == sorted(b) == sorted((p, str(s)) for s in range(3) for p in ("cnf_n", "cnf_ti"))
+    )
+    for key in a:
+        assert a[key] == b[key], key  # same params, same first-epoch metrics (determinism)
+    assert len({json.dumps(m, sort_keys=True) for _, m in a.values()}) == 6  # seeds/policies differ
+
+
+def test_slurm_launcher_runs_through_submitits_local_executor(tmp_path):
+    proc = cnfctl(
+        tmp_path, "seed=0..1", "train.epochs=1", *TINY, "launcher=slurm", "launcher.cluster=local"
+    )
+    assert proc.returncode == 0, proc.stderr
+    kids = children(tmp_path, parent_id(proc))
+    assert len(kids) == 2 and all(r.info.status == "FINISHED" for r in kids)
+    assert all("eval_success_rate" in r.data.metrics for r in kids)
+    logs = list((tmp_path / "runs" / "submitit").rglob("*_log.out"))
+    assert len(logs) == 2  # the jobs ran as submitit jobs (one log each)
+
+
+def _wait_for(path_glob: str, root: Path, proc: subprocess.Popen, timeout: float = 120) -> Path:
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        hits = list(root.glob(path_glob))
+        if hits:
+            return hits[0]
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.02)
+    raise AssertionError(f"{path_glob} did not appear")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+def test_interrupted_run_resumes_to_exactly_the_configured_budget(tmp_path, sig):
+    budget = ["train.epochs=8", "train.checkpoint_every=1", "train.eval_every=2", *TINY]
+    budget[budget.index("env.horizon=20")] = "env.horizon=40"  # slower epochs: time to interrupt
+    ref = cnfctl(tmp_path, "seed=1", *budget, "experiment=reference")
+    assert ref.returncode == 0, ref.stderr
+    (ref_run,) = children(tmp_path, parent_id(ref))
+    ref_rows = deterministic_rows(Path(ref_run.data.tags["cnfctl.run_dir"]))
+
+    proc = subprocess.Popen(
+        [CNFCTL, "train", "seed=1", *budget],
+        cwd=tmp_path,
+        env=_env(tmp_path),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    first = _wait_for("runs/train/train/*/checkpoints/epoch_0001/state.json", tmp_path, proc)
+    os.kill(proc.pid, sig)
+    _, err = proc.communicate(timeout=60)
+    run_id = first.parents[2].name
+    folder = first.parents[2]
+    assert not (folder / "final.json").exists(), "the run finished before it was interrupted"
+    status = client(tmp_path).get_run(run_id).info.status
+    if sig == signal.SIGKILL:
+        assert proc.returncode == -signal.SIGKILL and status == "RUNNING"
+    else:
+        assert proc.returncode == 128 + signal.SIGTERM, err
+        assert status == "KILLED" and "Traceback" not in err
+        logged = [s for s, _ in history(tmp_path, run_id, "epoch")]
+        from cnfctl.runs import last_checkpoint
+
+        done = int(last_checkpoint(folder / "checkpoints").name.split("_")[1])
+        assert logged == [80 * e for e in range(1, done + 1)]  # flushed up to its checkpoint
+
+    res = cnfctl(tmp_path, "--resume", run_id)
+    assert res.returncode == 0, res.stderr
+    run = client(tmp_path).get_run(run_id)
+    assert run.info.status == "FINISHED"
+    steps = [s for s, _ in history(tmp_path, run_id, "epoch")]
+    assert steps == [80 * e for e in range(1, 9)]  # every epoch once, 8 x 2 x 40 env steps
+    assert json.loads((folder / "final.json").read_text())["env_steps"] == 640
+    assert deterministic_rows(folder) == ref_rows  # as if it had never been interrupted
+    assert [v for _, v in history(tmp_path, run_id, "return_mean")] == [
+        r["return_mean"] for r in ref_rows
+    ]
+    parent = client(tmp_path).get_run(run.data.tags["mlflow.parentRunId"])
+    assert parent.info.status == "FINISHED"
+    assert "# resumed: cnfctl train --resume" in (folder / "command.txt").read_text()
+
+
+def _no_runs(tmp: Path) -> bool:
+    db = tmp / "mlflow.db"
+    if not db.exists():
+        return True
+    with sqlite3.connect(db) as con:
+        return con.execute("select count(*) from runs").fetchone()[0] == 0
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["policy=cnf_tii"], "did you mean 'cnf_ti'? (choose from: cnf_n, cnf_ti, nn)"),
+        (["seed=9..0"], "is empty"),
+        (["seed=a..b"], "needs integers"),
+        (["train.epoch=3"], "unknown config key 'train.epoch'"),
+        (["train.epochs=0"], "train.epochs=0 must be a positive integer"),
+        (["train.episodes_per_epoch=-2"], "train.episodes_per_epoch=-2"),
+        (["train.n_envs=0"], "train.n_envs=0"),
+        (["env.horizon=0"], "env.horizon=0"),
+        (["launcher=local", "launcher.jobs=0"], "launcher.jobs=0 must be a positive integer"),
+        (["tracking.uri=http://127.0.0.1:9"], "tracking URI 'http://127.0.0.1:9' is unreachable"),
+        (["--resume", "0123456789abcdef"], "no run '0123456789abcdef'"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_and_leaves_no_run(tmp_path, args, needle):
+    proc = cnfctl(tmp_path, *args) if args[0] == "--resume" else cnfctl(tmp_path, *TINY, *args)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], proc.stderr
+    assert _no_runs(tmp_path)
+    assert not (tmp_path / "runs" / "train").exists()
