@@ -225,6 +225,22 @@ def test_zero_action_holds_both_objects(env):
         assert worst < 0.01
 
 
+def test_several_environments_in_one_process_are_independent(env):
+    """Each environment has its own physics client; every query must go to it (regression: a
+    positional client id once reached calculateInverseDynamics as its `flags`)."""
+    others = [DualArmPegInHoleEnv() for _ in range(3)]
+    try:
+        assert len({e.client for e in [env, *others]}) == 4
+        for e in others:
+            obs0, _ = e.reset(seed=1)
+            for _ in range(100):
+                obs, *_ = e.step(_zero())
+            assert np.abs(obs - obs0).max() < 1e-4
+    finally:
+        for e in others:
+            e.close()
+
+
 def test_reference_points_match_the_bodies(env):
     """Observed points = peg bottom centre and hole bottom centre of the actual bodies."""
     cid, b = env.client, env.bodies
@@ -330,6 +346,22 @@ def test_unreachable_offset_names_it_and_the_reachable_range(env):
             env.reset(seed=0, options={"offset": bad})
     with pytest.raises(ConfigError, match="offset=-5"):
         DualArmPegInHoleEnv(offset=-5.0)
+
+
+def test_offset_checks_leave_a_running_episode_alone(env):
+    rng = np.random.default_rng(1)
+    actions = rng.uniform(-10, 10, size=(40, 6)).astype(np.float32)
+    plain = _run(env, 8, actions)
+    obs, _ = env.reset(seed=8)
+    out = [obs]
+    for t, a in enumerate(actions):
+        if t == 20:
+            env.reachable_offsets(step=0.1)
+            with pytest.raises(ConfigError):
+                env.reset(options={"offset": 0.5})
+        obs, *_ = env.step(a)
+        out.append(obs)
+    assert np.array_equal(np.array(out), plain)
 
 
 def test_reset_does_not_reload_bodies(env):

@@ -174,7 +174,7 @@ def _read_arm(arm: int, obj: int, local: list[float], r_obj: tuple[float, float,
     else:
         q = q7 + fingers
         jt, jr = _calculateJacobian(arm, grasp, local, q, _ZERO9, _ZERO9, cid)
-        g = _calculateInverseDynamics(arm, q, _ZERO9, _ZERO9, cid)
+        g = _calculateInverseDynamics(arm, q, _ZERO9, _ZERO9, physicsClientId=cid)  # 5th: flags
         q_eval = q7
     pos, orn = _getBasePose(obj, cid)
     rx, ry, rz = r = _qrot(orn, r_obj)
@@ -465,6 +465,15 @@ class DualArmPegInHoleEnv(gym.Env):
             return ""
         if offset in self._infeasible:
             return self._infeasible[offset]
+        # the IK moves the arms: keep whatever episode is running intact
+        snapshot = pb.saveState(physicsClientId=self._cid)
+        try:
+            return self._solve_offset(offset)
+        finally:
+            pb.restoreState(snapshot, physicsClientId=self._cid)
+            pb.removeState(snapshot, physicsClientId=self._cid)
+
+    def _solve_offset(self, offset: float) -> str:
         n = float(self.cfg["start_noise"])
         tol_p, tol_a = float(self.cfg["ik_tolerance"]), float(self.cfg["ik_orientation_tolerance"])
         solutions = []
