@@ -51,11 +51,21 @@ least squares on the exact Jacobian, deterministically seeded), then reset. The 
 from a snapshot taken at construction (no URDF is reloaded). Every new offset is checked once:
 all four corners of the perturbation square must be reached within ``ik_tolerance`` and keep the
 arms and objects above the floor; otherwise a :class:`~cnfctl.config.ConfigError` names the offset
-and the reachable range. **Joint limits**: the SPEC start poses need the left arm slightly beyond
-the Panda's URDF limits (joint 7 at ~3.0 rad > 2.967, joint 4 near -3.0), as in the reference
-prototype; with ``joint_limits: false`` (default) the limits are widened so that PyBullet's limit
-constraints never act (otherwise some starts drift by centimetres under zero action); with
-``joint_limits: true`` they are enforced and starts beyond them are rejected like unreachable ones.
+and the reachable range: with the defaults ``[-0.30, +0.05]`` m (above, the right arm cannot reach
+its target with the hand pointing down; below, the left arm would hit the floor). **Joint
+limits**: the SPEC start poses need the left wrist slightly beyond the Panda's URDF limit (joint 7
+at ~3.0 rad > 2.967), as in the reference prototype; with ``joint_limits: false`` (default) the
+limits are widened so that PyBullet's limit constraints never act (otherwise some starts drift by
+centimetres under zero action); with ``joint_limits: true`` they are enforced and starts beyond
+them are rejected like unreachable ones.
+
+**Geometry** (``peg_grip``, ``socket_grip``; chosen to reproduce the start measured on the
+prototype, SPEC §6): the peg tip starts 17.5 cm above and on average 23 cm to the -y side of the
+hole's bottom centre; the hole is a 5 cm deep through-hole, so success (distance < 1 cm) needs the
+peg at least 4 cm deep. Measured on this environment (seeds 0-19): the scripted inserter succeeds
+20/20 (18/20 on seeds 100-119), linear consensus with k = 100, c = 10 4/20 (the others end pressed
+against the outside of the ring wall, 0.098 m short), zero action moves the objects < 1e-6 m in
+250 steps.
 
 >>> env = DualArmPegInHoleEnv()
 >>> obs, info = env.reset(seed=0)

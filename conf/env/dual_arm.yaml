@@ -28,8 +28,8 @@ start_noise: 0.05                 # each start target += U(-start_noise, +start_
 offset: 0.0                       # vertical displacement added to both start targets [m] (SPEC §5, §7)
 socket_home: [-0.145, -0.918, -0.202, -2.632, -1.771, 1.810, 2.513]  # IK seed of the left arm, joints 1-7 [rad] (ref)
 peg_home: [0.258, -0.647, 0.282, -1.574, 0.210, 0.976, 1.390]          # IK seed of the right arm [rad] (ref)
-joint_limits: false                # enforce the Panda URDF joint limits? The SPEC start poses need the left
-                                  # arm slightly beyond them (joint 7 ~3.0 > 2.967 rad); false = widened
+joint_limits: false               # enforce the Panda URDF joint limits? The SPEC start poses need the left
+                                  # wrist slightly beyond them (joint 7 ~3.0 > 2.967 rad); false = widened
 ik_tolerance: 0.001               # max position residual of the start IK [m]; larger -> ConfigError
 ik_orientation_tolerance: 0.01    # max orientation residual of the start IK [rad]
 k_r: 30.0                         # orientation stiffness per unit of quaternion error [N m] (SPEC §5)
