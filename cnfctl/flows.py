@@ -27,7 +27,9 @@ parameters (PPO does).
 Odd (antipodal-equivariant) variant, ``odd=True`` (SPEC §2, needed by CNF-TI): every coupling uses
 ``s̃(z) = s(z) + s(−z)`` (even) and ``t̃(z) = t(z) − t(−z)`` (odd), hence ``φ(−x) = −φ(x)``,
 ``φ(0) = 0`` and ``J(−x) = J(x)``, with the same parameters. The last-layer bias of ``t`` would
-cancel in ``t̃``, so it is not created (every parameter influences φ).
+cancel in ``t̃``, so for ``d >= 2`` the output layers of the odd flow's networks have no bias
+(a constant offset of ``s̃`` is still representable through the hidden biases): every parameter
+influences φ.
 
 ``d = 1``: there is no second block to condition on, so each coupling's conditioner is evaluated
 on the constant input ``1``: ``s`` and ``t`` are learned constants and ``φ(x) = a·x + b``
@@ -61,7 +63,6 @@ True
 
 from __future__ import annotations
 
-import math
 import operator
 
 import torch
@@ -78,7 +79,6 @@ _MAX_SCALE_BOUND = 80.0  # exp(80) ~ 5.5e34 < float32 max ~ 3.4e38
 
 # Hot-path aliases (fewer attribute look-ups per call; the flow runs once per control step).
 _selu = torch.selu
-_pad = torch.nn.functional.pad
 _A, _S = _SELU_ALPHA, _SELU_SCALE
 _elu_bw = getattr(torch.ops.aten.elu_backward.default, "_op", torch.ops.aten.elu_backward.default)
 _tanh_bw = getattr(torch.ops.aten.tanh_backward.default, "_op",
@@ -89,7 +89,6 @@ _addcmul = torch.addcmul
 _matmul = torch.matmul
 _tanh = torch.tanh
 _exp = torch.exp
-_pow = torch.pow
 _cat = torch.cat
 
 def _local_jacobian(W1: Tensor, W2: Tensor, W3: Tensor, a1: Tensor, a2: Tensor,
@@ -147,7 +146,6 @@ class Flow(torch.nn.Module):
         self.odd = bool(odd)
         self.init = init
         self.scale_bound = float(scale_bound)
-        self._exp_bound = math.exp(self.scale_bound)  # exp(s) = exp_bound ** tanh(raw / bound)
         self._da = d // 2  # size of the first block z_a (0 when d == 1)
         # Per coupling: (conditioner size, transformed size); couplings alternate the roles.
         if d == 1:
@@ -164,14 +162,14 @@ class Flow(torch.nn.Module):
         # (0: one forward tangent, dc == 1; 1: one cotangent, do == 1; 2: dc tangents).
         self._plan: list[tuple[operator.itemgetter, int, int, int]] = []
         for k, (dc, do) in enumerate(sizes):
-            names = tuple(f"c{k}_{p}" for p in _PARAM_NAMES)
+            no_b3 = self.odd and d > 1  # odd: s̃ = s(z) + s(−z), t̃ = t(z) − t(−z), no out bias
+            names = tuple(f"c{k}_{p}" for p in _PARAM_NAMES[: 5 if no_b3 else 6])
             self._names.append(names)
             mode = 0 if dc == 1 else (1 if do == 1 else 2)
             self._plan.append((operator.itemgetter(*names), dc, do, mode))
-            n_b3 = 1 if (self.odd and d > 1) else n_nets  # odd: the t bias cancels, drop it
             shapes = [(n_nets, dc, hidden), (n_nets, 1, hidden), (n_nets, hidden, hidden),
-                      (n_nets, 1, hidden), (n_nets, hidden, do), (n_b3, 1, do)]
-            for name, shape in zip(names, shapes, strict=True):
+                      (n_nets, 1, hidden), (n_nets, hidden, do), (n_nets, 1, do)]
+            for name, shape in zip(names, shapes[: len(names)], strict=True):
                 self.register_parameter(name, torch.nn.Parameter(torch.zeros(shape)))
         # Constants (non-persistent buffers follow .to()/.double() but stay out of state_dict).
         eye = torch.eye(d)
@@ -215,17 +213,15 @@ class Flow(torch.nn.Module):
     # ------------------------------------------------------------------ conditioner
     def _conditioner(self, k: int, c: Tensor) -> tuple[Tensor, Tensor | None]:
         """(s, t) of coupling ``k`` at conditioner input ``c`` of shape (N, dc); values only."""
-        p = self._parameters
-        W1, b1, W2, b2, W3, b3 = (p[n] for n in self._names[k])
+        W1, b1, W2, b2, W3, *b3 = self._plan[k][0](self._parameters)
         n_nets = self._n_nets
         odd = self.odd and self.d > 1
         if odd:
             c = _cat([c, -c])
-            b3 = _pad(b3, (0, 0, 0, 0, 0, 1))
         n = c.shape[0]
         a = _selu(_baddbmm(b1, c.expand(n_nets, n, c.shape[1]), W1))
         a = _selu(_baddbmm(b2, a, W2))
-        out = _baddbmm(b3, a, W3)
+        out = _bmm(a, W3) if odd else _baddbmm(b3[0], a, W3)
         if odd:
             half = n // 2
             out = _addcmul(out[:, :half], self._sgn, out[:, half:])
@@ -244,6 +240,13 @@ class Flow(torch.nn.Module):
             return self._forward_1d(x)
         lead = x.shape[:-1]
         z = x.reshape(-1, d)
+        phi, jt = self._couplings(z)
+        return phi.reshape(*lead, d), jt.permute(1, 2, 0).reshape(*lead, d, d)
+
+    def _couplings(self, z: Tensor) -> tuple[Tensor, Tensor]:
+        """All couplings on z (n, d): φ (n, d) and the tangent-major Jacobian JT (d, n, d),
+        ``JT[j, n, i] = ∂φ_i/∂x_j``. Differentiable (the training path)."""
+        d = self.d
         n = z.shape[0]
         da = self._da
         # State: conditioner block z1 (n, d1), transformed block z2 (n, d2), and their Jacobians
@@ -251,30 +254,30 @@ class Flow(torch.nn.Module):
         z1, z2 = z.narrow(1, 0, da), z.narrow(1, da, d - da)
         JT1, JT2 = self._seed_a, self._seed_b
         p = self._parameters
-        inv_bound, exp_bound = self._inv_bound_t, self._exp_bound
+        inv_bound, bound = self._inv_bound_t, self._bound_t
         odd, sgn = self.odd, self._sgn
         if odd and n == 1:  # combine the ±c halves with one bmm each (fewest kernel calls)
             pm, P, Pm = self._pm, self._P, self._Pm
         for get, dc, do, mode in self._plan:
-            W1, b1, W2, b2, W3, b3 = get(p)
             if odd:
+                W1, b1, W2, b2, W3 = get(p)
                 c = z1 * pm if n == 1 else _cat([z1, -z1])
-                b3 = _pad(b3, (0, 0, 0, 0, 0, 1))
             else:
+                W1, b1, W2, b2, W3, b3 = get(p)
                 c = z1
             # s and t evaluated together: values (2, m, .) with index 0 = s, 1 = t.
             h = _addcmul(b1, c, W1) if dc == 1 else _baddbmm(b1, c.expand(2, -1, dc), W1)
             a1 = _selu(h)
             a2 = _selu(_baddbmm(b2, a1, W2))
-            out = _baddbmm(b3, a2, W3)                 # (2, m, do): raw log-scale, shift
+            out = _bmm(a2, W3) if odd else _baddbmm(b3, a2, W3)  # (2, m, do): raw s, shift
             # Local Jacobian of the conditioner networks (SELU' from its output a: one pass).
             if mode == 0:    # dc == 1, forward mode, one tangent: M = ∂out/∂c, (2, m, do)
                 M = _bmm(_elu_bw(_bmm(_elu_bw(W1, _A, _S, 1.0, True, a1), W2),
                                  _A, _S, 1.0, True, a2), W3)
             elif mode == 1:  # do == 1, reverse mode, one cotangent: M = ∂out/∂c, (2, m, dc)
-                R = _elu_bw(W3.transpose(1, 2), _A, _S, 1.0, True, a2)
-                R = _elu_bw(_bmm(R, W2.transpose(1, 2)), _A, _S, 1.0, True, a1)
-                M = _bmm(R, W1.transpose(1, 2))
+                R = _elu_bw(W3.mT, _A, _S, 1.0, True, a2)
+                R = _elu_bw(_bmm(R, W2.mT), _A, _S, 1.0, True, a1)
+                M = _bmm(R, W1.mT)
             else:            # general: dc tangents, (2, dc, m, do)
                 M = _local_jacobian(W1, W2, W3, a1, a2, dc, do)
             if odd:
@@ -286,10 +289,9 @@ class Flow(torch.nn.Module):
                     out = _addcmul(out[:, :n], sgn, out[:, n:])
                     M = _addcmul(M[..., :n, :], sgn if mode < 2 else sgn.unsqueeze(-1),
                                  M[..., n:, :], value=-1.0)
-            raw, t = out.unbind(0)
-            Ms, Mt = M.unbind(0)
+            raw, t, Ms, Mt = out[0], out[1], M[0], M[1]
             th = _tanh(raw * inv_bound)
-            es = _pow(exp_bound, th)                   # exp(s), s = bound tanh(raw / bound)
+            es = _exp(th * bound)                      # exp(s), s = bound tanh(raw / bound)
             e2 = z2 * es
             z2 = e2 + t
             q = _tanh_bw(e2, th)                       # ∂z_b'/∂raw = z_b exp(s) (1 - tanh²)
@@ -303,9 +305,7 @@ class Flow(torch.nn.Module):
                                       C.transpose(0, 1)).transpose(0, 1)
             z1, z2, JT1, JT2 = z2, z1, JT2, JT1        # swap roles for the next coupling
         # An even number of couplings: z1 is the first block again.
-        phi = _cat([z1, z2], -1).reshape(*lead, d)
-        jac = _cat([JT1, JT2], -1).permute(1, 2, 0).reshape(*lead, d, d)
-        return phi, jac
+        return _cat([z1, z2], -1), _cat([JT1, JT2], -1)
 
     def phi(self, x: Tensor) -> Tensor:
         """φ(x) only (no Jacobian), x of shape (..., d)."""
