@@ -76,7 +76,7 @@ def test_builders(n: int) -> None:
     assert is_tree(complete(n)) == (n == 2)
     if n >= 3:
         R = ring(n)
-        assert edges(R) == [(i, i + 1) for i in range(n - 1)] + [(0, n - 1)]
+        assert edges(R) == sorted([(i, i + 1) for i in range(n - 1)] + [(0, n - 1)])
         assert is_connected(R) and not is_tree(R)
         assert (R.sum(1) == 2).all()
 
