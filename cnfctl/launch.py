@@ -282,12 +282,13 @@ def _run_serial(jobs: list[Job]) -> list[RunResult]:
 _WORKER_SLOT: int | None = None
 
 
-def _worker_init(counter: Any) -> None:
-    """Local worker processes: stop handlers for life; a fixed progress-bar row per worker."""
+def _worker_init(counter: Any, stop: Any) -> None:
+    """Local worker processes: stop handlers for life (and the parent's stop event); a fixed
+    progress-bar row per worker."""
     global _WORKER_SLOT
     from cnfctl.train import install_stop_handlers
 
-    install_stop_handlers()
+    install_stop_handlers(stop)
     with counter.get_lock():
         _WORKER_SLOT = counter.value
         counter.value += 1
@@ -297,38 +298,56 @@ def _local_job(cfg: dict[str, Any], run_id: str) -> RunResult:
     return train_one(cfg, run_id, position=_WORKER_SLOT)
 
 
+@contextlib.contextmanager
+def _signals_ignored() -> Any:
+    """Ignore SIGINT/SIGTERM while worker processes are spawned: a spawned interpreter inherits
+    "ignored" and keeps it until its initializer installs the stop handlers, so a Ctrl-C that hits
+    a worker while it is still importing cannot kill it."""
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.getsignal(s) for s in sigs}
+    for s in sigs:
+        signal.signal(s, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
 def _run_local(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
+    """``launcher.jobs`` spawned worker processes; a stop sets a shared event the workers poll
+    (at every env step), so no signal is sent to a worker that may still be starting."""
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     ctx = multiprocessing.get_context(launcher["start_method"])
     n_workers = min(int(launcher["jobs"]), len(jobs))
-    counter = ctx.Value("i", 0)
+    counter, stop = ctx.Value("i", 0), ctx.Event()
     results: dict[int, RunResult] = {}
     with (
         graceful_stop(),
         ProcessPoolExecutor(
-            max_workers=n_workers, mp_context=ctx, initializer=_worker_init, initargs=(counter,)
+            max_workers=n_workers,
+            mp_context=ctx,
+            initializer=_worker_init,
+            initargs=(counter, stop),
         ) as pool,
     ):
-        futures = {pool.submit(_local_job, job.cfg, job.run_id): job for job in jobs}
+        with _signals_ignored():  # workers are spawned by submit()
+            futures = {pool.submit(_local_job, job.cfg, job.run_id): job for job in jobs}
         pending = set(futures)
-        forwarded = False
         while pending:
-            done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            done, pending = wait(pending, timeout=0.3, return_when=FIRST_COMPLETED)
             for fut in done:
                 job = futures[fut]
-                results[job.index] = _future_result(fut, job)
-            if STOP.signum is not None and not forwarded:
-                forwarded = True
+                results[job.index] = _future_result(fut, job, stop.is_set())
+            if STOP.requested() and not stop.is_set():
+                stop.set()
                 for fut in list(pending):
                     if fut.cancel():
                         pending.discard(fut)
                         job = futures[fut]
                         mark_not_started(job.run_id)
                         results[job.index] = _not_started(job)
-                for proc in list(getattr(pool, "_processes", {}).values()):
-                    with contextlib.suppress(OSError, AttributeError):
-                        os.kill(proc.pid, signal.SIGTERM)
     return [results[j.index] for j in jobs]
 
 
@@ -343,26 +362,28 @@ def _not_started(job: Job) -> RunResult:
     )
 
 
-def _future_result(fut: Any, job: Job) -> RunResult:
-    """The RunResult of a finished future, or a FAILED one if the worker died."""
+def _future_result(fut: Any, job: Job, stopping: bool = False) -> RunResult:
+    """The RunResult of a finished future, or FAILED (KILLED while stopping) if the worker died."""
     try:
         return fut.result()
     except Exception as exc:  # noqa: BLE001 - a crashed worker: the run must not stay RUNNING
-        return _crashed(job, f"{type(exc).__name__}: {exc}")
+        return _crashed(job, f"{type(exc).__name__}: {exc}", "KILLED" if stopping else "FAILED")
 
 
-def _crashed(job: Job, message: str) -> RunResult:
+def _crashed(job: Job, message: str, status: str = "FAILED") -> RunResult:
+    """End the run of a job whose process died (if it is not ended already)."""
     from cnfctl import tracking
 
     client = mlflow_client()
     try:
-        status = client.get_run(job.run_id).info.status
-        if status not in ("FINISHED", "FAILED", "KILLED"):
+        current = client.get_run(job.run_id).info.status
+        if current not in ("FINISHED", "FAILED", "KILLED"):
             tracking.retry(lambda: client.set_tag(job.run_id, "cnfctl.error", message[:4000]))
-            tracking.retry(lambda: client.set_terminated(job.run_id, status="FAILED"))
-            status = "FAILED"
+            tracking.retry(lambda: client.set_terminated(job.run_id, status=status))
+        else:
+            status = current
     except Exception:  # noqa: BLE001
-        status = "FAILED"
+        pass
     return RunResult(
         run_id=job.run_id,
         policy=str(job.cfg["policy"]["name"]),
@@ -407,10 +428,10 @@ def _run_slurm(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
                     try:
                         results[i] = sj.result()
                     except Exception as exc:  # noqa: BLE001 - the job died (killed, timeout, ...)
-                        results[i] = _crashed(
-                            jobs[i], f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1:]}"
-                        )
-            if STOP.signum is not None and not cancelled:
+                        last = (str(exc).strip().splitlines() or [""])[-1]
+                        status = "KILLED" if cancelled else "FAILED"
+                        results[i] = _crashed(jobs[i], f"{type(exc).__name__}: {last}", status)
+            if STOP.requested() and not cancelled:
                 cancelled = True
                 for sj in waiting.values():
                     _cancel_submitit(sj)

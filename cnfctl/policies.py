@@ -27,6 +27,7 @@ tensor([[ 10.,   0.,   0., -10.,   0.,   0.]])
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -49,6 +50,13 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {
     "selu": nn.SELU,
 }
 assert tuple(ACTIVATIONS) == ACTIVATION_NAMES
+
+
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+#: Adam settings of every policy: SB3's eps, and torch's fused CPU kernel (one kernel for all
+#: parameter tensors instead of ~10 small ops per tensor; the flows have ~25 tensors).
+OPTIMIZER_KWARGS = {"eps": 1e-5, "fused": True}
 
 
 def activation(name: str) -> type[nn.Module]:
@@ -184,6 +192,28 @@ class CNFPolicy(ActorCriticPolicy):
             self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
         )
 
+    def forward(
+        self, obs: torch.Tensor, deterministic: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Action, value and log-probability (the rollout hot path, batch ``n_envs``, no grad).
+
+        Same distribution as SB3's (diagonal Gaussian, state-independent ``log_std``), with the
+        Gaussian written out instead of building a ``torch.distributions.Normal`` every step:
+        ``a = mean + std * eps``, ``log p(a) = sum(-eps^2 / 2 - log_std - log sqrt(2 pi))``.
+        """
+        features = self.extract_features(obs)
+        mean = self.action_net(features)
+        values = self.value_net(self.mlp_extractor.forward_critic(features))
+        log_std = self.log_std
+        if deterministic:
+            actions = mean
+            log_prob = (-log_std - _LOG_SQRT_2PI).sum().expand(mean.shape[0])
+        else:
+            eps = torch.randn_like(mean)
+            actions = torch.addcmul(mean, eps, log_std.exp())
+            log_prob = (eps.square().mul(-0.5) - log_std - _LOG_SQRT_2PI).sum(-1)
+        return actions, values, log_prob
+
     @property
     def flow(self) -> nn.Module:
         """The learned flow phi of the mean."""
@@ -221,6 +251,7 @@ def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]
             "net_arch": {"pi": pi, "vf": vf},
             "activation_fn": act,
             "log_std_init": float(algo["log_std_init"]),
+            "optimizer_kwargs": dict(OPTIMIZER_KWARGS),
         }
     if kind not in KINDS:
         raise ConfigError(f"unknown policy.kind '{kind}' (choose from: {', '.join(KINDS)})")
@@ -237,4 +268,5 @@ def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]
         "net_arch": {"pi": [], "vf": vf},
         "activation_fn": activation(algo["value_activation"]),
         "log_std_init": float(algo["log_std_init"]),
+        "optimizer_kwargs": dict(OPTIMIZER_KWARGS),
     }

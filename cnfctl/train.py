@@ -223,12 +223,16 @@ def epoch_seed(seed: int, env_index: int, epoch: int) -> int:
 
 
 class _Stop:
-    """Set by SIGTERM / SIGINT: the run in progress checkpoints after its update and ends KILLED."""
+    """A stop request: SIGTERM / SIGINT in this process, or the launcher's shared ``event``.
+
+    The run in progress checkpoints after its current update and ends KILLED.
+    """
 
     def __init__(self) -> None:
         self.signum: int | None = None
         self.sigints = 0
         self.installed = False
+        self.event: Any = None  # a multiprocessing.Event set by a launcher's parent process
 
     def reset(self) -> None:
         self.signum, self.sigints = None, 0
@@ -247,17 +251,21 @@ class _Stop:
                 flush=True,
             )
 
-    @property
-    def exit_code(self) -> int:
-        return 128 + self.signum if self.signum else 1
+    def requested(self) -> bool:
+        """True once a stop was requested (by a signal, or by the launcher's event)."""
+        if self.signum is None and self.event is not None and self.event.is_set():
+            self.signum = signal.SIGTERM
+        return self.signum is not None
 
 
 STOP = _Stop()
 
 
-def install_stop_handlers() -> None:
-    """Install the stop handlers for the life of this process (the launchers' worker processes)."""
+def install_stop_handlers(event: Any = None) -> None:
+    """Install the stop handlers for the life of this process (the launchers' worker processes);
+    ``event`` (a ``multiprocessing.Event``) lets the parent request a stop without a signal."""
     STOP.reset()
+    STOP.event = event
     signal.signal(signal.SIGINT, STOP.handler)
     signal.signal(signal.SIGTERM, STOP.handler)
     STOP.installed = True
@@ -311,10 +319,39 @@ def make_env(cfg: dict[str, Any]) -> Any:
     return env
 
 
-def make_vec_env(cfg: dict[str, Any]) -> Any:
+def _lean_dummy_vec_env() -> type:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    return DummyVecEnv([lambda: make_env(cfg) for _ in range(cfg["train"]["n_envs"])])
+    class LeanDummyVecEnv(DummyVecEnv):
+        """SB3's DummyVecEnv without its per-step ``deepcopy`` of the infos (~40 us a step).
+
+        The dual-arm env returns fresh info dicts every step, and PPO and our callback read them
+        at once, so shallow copies are enough.
+        """
+
+        def step_wait(self) -> Any:
+            for i, env in enumerate(self.envs):
+                obs, self.buf_rews[i], terminated, truncated, info = env.step(self.actions[i])
+                self.buf_dones[i] = terminated or truncated
+                info["TimeLimit.truncated"] = truncated and not terminated
+                if self.buf_dones[i]:
+                    info["terminal_observation"] = obs
+                    obs, self.reset_infos[i] = env.reset()
+                self.buf_infos[i] = info
+                self._save_obs(i, obs)
+            return (
+                self._obs_from_buf(),
+                np.copy(self.buf_rews),
+                np.copy(self.buf_dones),
+                [dict(info) for info in self.buf_infos],
+            )
+
+    return LeanDummyVecEnv
+
+
+def make_vec_env(cfg: dict[str, Any]) -> Any:
+    """``train.n_envs`` environments stepped in lockstep in this process."""
+    return _lean_dummy_vec_env()([lambda: make_env(cfg) for _ in range(cfg["train"]["n_envs"])])
 
 
 def ppo_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
@@ -416,7 +453,7 @@ def _episode_callback(n_envs: int) -> Any:
                     self.episodes.append(ep)
                     self._ret[i] = 0.0
                     self._terms[i] = {}
-            return STOP.signum is None
+            return not STOP.requested()
 
     return EpisodeStats()
 
@@ -617,7 +654,7 @@ def train_one(cfg: dict[str, Any], run_id: str, position: int | None = None) -> 
     )
     tracking.configure(cfg["tracking"]["uri"], cfg["tracking"].get("artifact_root"))
     client = _client()
-    if STOP.signum is not None:  # a sweep that is stopping handed us a job: do not start it
+    if STOP.requested():  # a sweep that is stopping handed us a job: do not start it
         mark_not_started(run_id)
         result.status, result.message = "KILLED", "stopped before it started"
         return result
@@ -727,7 +764,7 @@ def _train(
             runs.write_metrics_csv(folder / "metrics.csv", rows)
             flushed, last_saved = len(rows), at
 
-        while epoch < epochs and STOP.signum is None:
+        while epoch < epochs and not STOP.requested():
             row = run_epoch(model, vec_env, seed, epoch + 1, per_epoch)
             if row is None:  # rollout stopped by a signal
                 break

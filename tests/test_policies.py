@@ -220,3 +220,23 @@ def test_policy_sizes_are_similar():
     assert len({vf for _, vf in sizes.values()}) == 1
     total = [t for t, _ in sizes.values()]
     assert max(total) < 3 * min(total), sizes
+
+
+@pytest.mark.parametrize("kind", ["cnf_n", "cnf_ti"])
+def test_rollout_forward_agrees_with_the_sb3_distribution(kind):
+    """The lean rollout forward samples from, and scores with, the same Gaussian PPO trains on."""
+    pol = make_policy(kind, log_std_init=-0.7)
+    with torch.no_grad():
+        pol.log_std.copy_(torch.linspace(-1.0, 0.5, 6))
+        obs = random_obs(4000, seed=6)
+        actions, values, logp = pol(obs)
+        _, logp_sb3, _ = pol.evaluate_actions(obs, actions)
+        # SB3 recomputes (a - mean) in float32, mean ~ 100 N here: ~1e-5 relative cancellation
+        torch.testing.assert_close(logp, logp_sb3, rtol=1e-4, atol=2e-3)
+        torch.testing.assert_close(values, pol.predict_values(obs))
+        mean = pol.mean_actions(obs)
+        z = (actions - mean) / pol.log_std.exp()  # standardized noise: N(0, 1) per component
+        assert z.mean(0).abs().max() < 0.1 and (z.std(0) - 1).abs().max() < 0.1
+        det, _, logp_det = pol(obs, deterministic=True)
+        assert torch.equal(det, mean)
+        torch.testing.assert_close(logp_det, pol.evaluate_actions(obs, det)[1])

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import sqlite3
 import subprocess
@@ -13,6 +14,8 @@ import time
 from pathlib import Path
 
 import pytest
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
 CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
 TINY = [
@@ -74,6 +77,21 @@ def deterministic_rows(run_dir: Path) -> list[dict]:
     ]
 
 
+@pytest.fixture(scope="session")
+def template_db(tmp_path_factory) -> Path:
+    """An empty, migrated MLflow SQLite store (creating one takes seconds; each test copies it)."""
+    path = tmp_path_factory.mktemp("mlflow-template") / "mlflow.db"
+    client(path.parent).search_experiments()
+    return path
+
+
+@pytest.fixture
+def tmp(tmp_path, template_db) -> Path:
+    """The test's working directory, with its own copy of the empty store."""
+    shutil.copy(template_db, tmp_path / "mlflow.db")
+    return tmp_path
+
+
 PER_EPOCH = [
     "epoch",
     "return_mean",
@@ -93,12 +111,12 @@ PER_EPOCH = [
 ]
 
 
-def test_each_policy_trains_to_a_finished_run_with_metrics_and_artifacts(tmp_path):
-    proc = cnfctl(tmp_path, "policy=cnf_n,cnf_ti,nn", "train.epochs=2", *TINY)
+def test_each_policy_trains_to_a_finished_run_with_metrics_and_artifacts(tmp):
+    proc = cnfctl(tmp, "policy=cnf_n,cnf_ti,nn", "train.epochs=2", *TINY)
     assert proc.returncode == 0, proc.stderr
-    kids = children(tmp_path, parent_id(proc))
+    kids = children(tmp, parent_id(proc))
     assert sorted(r.data.tags["policy"] for r in kids) == ["cnf_n", "cnf_ti", "nn"]
-    assert client(tmp_path).get_run(parent_id(proc)).info.status == "FINISHED"
+    assert client(tmp).get_run(parent_id(proc)).info.status == "FINISHED"
     from stable_baselines3 import PPO
 
     from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
@@ -109,16 +127,14 @@ def test_each_policy_trains_to_a_finished_run_with_metrics_and_artifacts(tmp_pat
         rid = run.info.run_id
         assert run.info.status == "FINISHED"
         for key in PER_EPOCH:
-            assert [s for s, _ in history(tmp_path, rid, key)] == [40, 80], key
+            assert [s for s, _ in history(tmp, rid, key)] == [40, 80], key
         for key in ("eval_success_rate", "eval_return"):
-            assert [s for s, _ in history(tmp_path, rid, key)] == [80], (
-                key
-            )  # training ends with one
+            assert [s for s, _ in history(tmp, rid, key)] == [80], key  # training ends with one
         assert run.data.params["train.epochs"] == "2" and run.data.params["env.horizon"] == "20"
         assert run.data.params["policy.name"] == run.data.tags["policy"]
         assert run.data.tags["seed"] == "0" and "cnfctl train" in run.data.tags["cnfctl.command"]
         assert "torch=" in run.data.tags["cnfctl.versions"] and run.data.tags["cnfctl.git_commit"]
-        arts = {a.path for a in client(tmp_path).list_artifacts(rid)}
+        arts = {a.path for a in client(tmp).list_artifacts(rid)}
         assert {
             "config.yaml",
             "command.txt",
@@ -128,7 +144,7 @@ def test_each_policy_trains_to_a_finished_run_with_metrics_and_artifacts(tmp_pat
             "checkpoints",
         } <= arts
         folder = Path(run.data.tags["cnfctl.run_dir"])
-        assert folder.parent == tmp_path / "runs" / "train" / "train"
+        assert folder.parent == tmp / "runs" / "train" / "train"
         final = json.loads((folder / "final.json").read_text())
         assert final["env_steps"] == 80 and final["policy"] == run.data.tags["policy"]
         assert 0.0 <= final["eval_success_rate"] <= 1.0
@@ -137,21 +153,21 @@ def test_each_policy_trains_to_a_finished_run_with_metrics_and_artifacts(tmp_pat
         model = PPO.load(folder / "model.zip", device="cpu")
         action, _ = model.predict(obs, deterministic=True)
         assert action.shape == (6,) and abs(action).max() <= 10.0
-        downloaded = client(tmp_path).download_artifacts(rid, "model.zip", str(tmp_path))
+        downloaded = client(tmp).download_artifacts(rid, "model.zip", str(tmp))
         again, _ = PPO.load(downloaded, device="cpu").predict(obs, deterministic=True)
         assert (again == action).all()
     assert "policy" in proc.stdout and "FINISHED" in proc.stdout  # the summary table
 
 
-def test_serial_and_local_launchers_give_the_same_six_runs(tmp_path):
+def test_serial_and_local_launchers_give_the_same_six_runs(tmp):
     sweep = ["seed=0..2", "policy=cnf_n,cnf_ti", "train.epochs=1", *TINY]
-    serial = cnfctl(tmp_path, *sweep)
+    serial = cnfctl(tmp, *sweep)
     assert serial.returncode == 0, serial.stderr
-    local = cnfctl(tmp_path, *sweep, "launcher=local", "launcher.jobs=2")
+    local = cnfctl(tmp, *sweep, "launcher=local", "launcher.jobs=2")
     assert local.returncode == 0, local.stderr
 
     def runs_of(proc):
-        kids = children(tmp_path, parent_id(proc))
+        kids = children(tmp, parent_id(proc))
         assert len(kids) == 6 and all(r.info.status == "FINISHED" for r in kids)
         out = {}
         for r in kids:
@@ -169,15 +185,15 @@ def test_serial_and_local_launchers_give_the_same_six_runs(tmp_path):
     assert len({json.dumps(m, sort_keys=True) for _, m in a.values()}) == 6  # seeds/policies differ
 
 
-def test_slurm_launcher_runs_through_submitits_local_executor(tmp_path):
+def test_slurm_launcher_runs_through_submitits_local_executor(tmp):
     proc = cnfctl(
-        tmp_path, "seed=0..1", "train.epochs=1", *TINY, "launcher=slurm", "launcher.cluster=local"
+        tmp, "seed=0..1", "train.epochs=1", *TINY, "launcher=slurm", "launcher.cluster=local"
     )
     assert proc.returncode == 0, proc.stderr
-    kids = children(tmp_path, parent_id(proc))
+    kids = children(tmp, parent_id(proc))
     assert len(kids) == 2 and all(r.info.status == "FINISHED" for r in kids)
     assert all("eval_success_rate" in r.data.metrics for r in kids)
-    logs = list((tmp_path / "runs" / "submitit").rglob("*_log.out"))
+    logs = list((tmp / "runs" / "submitit").rglob("*_log.out"))
     assert len(logs) == 2  # the jobs ran as submitit jobs (one log each)
 
 
@@ -193,54 +209,96 @@ def _wait_for(path_glob: str, root: Path, proc: subprocess.Popen, timeout: float
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
-def test_interrupted_run_resumes_to_exactly_the_configured_budget(tmp_path, sig):
+def test_interrupted_run_resumes_to_exactly_the_configured_budget(tmp, sig):
     budget = ["train.epochs=8", "train.checkpoint_every=1", "train.eval_every=2", *TINY]
     budget[budget.index("env.horizon=20")] = "env.horizon=40"  # slower epochs: time to interrupt
-    ref = cnfctl(tmp_path, "seed=1", *budget, "experiment=reference")
+    ref = cnfctl(tmp, "seed=1", *budget, "experiment=reference")
     assert ref.returncode == 0, ref.stderr
-    (ref_run,) = children(tmp_path, parent_id(ref))
+    (ref_run,) = children(tmp, parent_id(ref))
     ref_rows = deterministic_rows(Path(ref_run.data.tags["cnfctl.run_dir"]))
 
     proc = subprocess.Popen(
         [CNFCTL, "train", "seed=1", *budget],
-        cwd=tmp_path,
-        env=_env(tmp_path),
+        cwd=tmp,
+        env=_env(tmp),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
-    first = _wait_for("runs/train/train/*/checkpoints/epoch_0001/state.json", tmp_path, proc)
+    first = _wait_for("runs/train/train/*/checkpoints/epoch_0001/state.json", tmp, proc)
     os.kill(proc.pid, sig)
     _, err = proc.communicate(timeout=60)
     run_id = first.parents[2].name
     folder = first.parents[2]
     assert not (folder / "final.json").exists(), "the run finished before it was interrupted"
-    status = client(tmp_path).get_run(run_id).info.status
+    status = client(tmp).get_run(run_id).info.status
     if sig == signal.SIGKILL:
         assert proc.returncode == -signal.SIGKILL and status == "RUNNING"
     else:
         assert proc.returncode == 128 + signal.SIGTERM, err
         assert status == "KILLED" and "Traceback" not in err
-        logged = [s for s, _ in history(tmp_path, run_id, "epoch")]
+        logged = [s for s, _ in history(tmp, run_id, "epoch")]
         from cnfctl.runs import last_checkpoint
 
         done = int(last_checkpoint(folder / "checkpoints").name.split("_")[1])
         assert logged == [80 * e for e in range(1, done + 1)]  # flushed up to its checkpoint
 
-    res = cnfctl(tmp_path, "--resume", run_id)
+    res = cnfctl(tmp, "--resume", run_id)
     assert res.returncode == 0, res.stderr
-    run = client(tmp_path).get_run(run_id)
+    run = client(tmp).get_run(run_id)
     assert run.info.status == "FINISHED"
-    steps = [s for s, _ in history(tmp_path, run_id, "epoch")]
+    steps = [s for s, _ in history(tmp, run_id, "epoch")]
     assert steps == [80 * e for e in range(1, 9)]  # every epoch once, 8 x 2 x 40 env steps
     assert json.loads((folder / "final.json").read_text())["env_steps"] == 640
     assert deterministic_rows(folder) == ref_rows  # as if it had never been interrupted
-    assert [v for _, v in history(tmp_path, run_id, "return_mean")] == [
+    assert [v for _, v in history(tmp, run_id, "return_mean")] == [
         r["return_mean"] for r in ref_rows
     ]
-    parent = client(tmp_path).get_run(run.data.tags["mlflow.parentRunId"])
+    parent = client(tmp).get_run(run.data.tags["mlflow.parentRunId"])
     assert parent.info.status == "FINISHED"
     assert "# resumed: cnfctl train --resume" in (folder / "command.txt").read_text()
+
+
+def test_ctrl_c_stops_a_parallel_sweep_cleanly(tmp):
+    """SIGINT to the launcher process only: it forwards SIGTERM to its workers; running runs
+    checkpoint and end KILLED, the run that never started ends KILLED, nothing stays RUNNING."""
+    proc = subprocess.Popen(
+        [
+            CNFCTL,
+            "train",
+            "seed=0..2",
+            "train.epochs=200",
+            "train.checkpoint_every=1",
+            *TINY,
+            "launcher=local",
+            "launcher.jobs=2",
+        ],
+        cwd=tmp,
+        env=_env(tmp),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    _wait_for("runs/train/train/*/checkpoints/epoch_0001/state.json", tmp, proc)
+    os.kill(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    kids = children(tmp, parent_id(subprocess.CompletedProcess([], 0, out, err)))
+    assert len(kids) == 3 and {r.info.status for r in kids} == {"KILLED"}
+    started = [r for r in kids if "cnfctl.pid" in r.data.tags]
+    assert len(started) == 2  # two workers were busy, the third run never started
+    logged = []
+    for run in started:  # each stopped at an epoch boundary, checkpointed what it had done
+        folder = Path(run.data.tags["cnfctl.run_dir"])
+        epochs = [s for s, _ in history(tmp, run.info.run_id, "epoch")]
+        assert epochs == [40 * e for e in range(1, len(epochs) + 1)]
+        if epochs:
+            assert (folder / "checkpoints" / f"epoch_{len(epochs):04d}" / "state.json").is_file()
+        logged.append(len(epochs))
+    assert max(logged) >= 1
+    parent = client(tmp).get_run(kids[0].data.tags["mlflow.parentRunId"])
+    assert parent.info.status == "KILLED"
 
 
 def _no_runs(tmp: Path) -> bool:
@@ -267,11 +325,11 @@ def _no_runs(tmp: Path) -> bool:
         (["--resume", "0123456789abcdef"], "no run '0123456789abcdef'"),
     ],
 )
-def test_bad_input_is_one_line_exit_2_and_leaves_no_run(tmp_path, args, needle):
-    proc = cnfctl(tmp_path, *args) if args[0] == "--resume" else cnfctl(tmp_path, *TINY, *args)
+def test_bad_input_is_one_line_exit_2_and_leaves_no_run(tmp, args, needle):
+    proc = cnfctl(tmp, *args) if args[0] == "--resume" else cnfctl(tmp, *TINY, *args)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], proc.stderr
-    assert _no_runs(tmp_path)
-    assert not (tmp_path / "runs" / "train").exists()
+    assert _no_runs(tmp)
+    assert not (tmp / "runs" / "train").exists()
