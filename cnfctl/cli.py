@@ -28,8 +28,10 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-demo_app = typer.Typer(help="Demos: point-mass consensus (paper Figs. 4-5) and dual-arm rollouts.",
-                       no_args_is_help=True)
+demo_app = typer.Typer(
+    help="Demos: point-mass consensus (paper Figs. 4-5) and dual-arm rollouts.",
+    no_args_is_help=True,
+)
 app.add_typer(demo_app, name="demo")
 
 Overrides = Annotated[
@@ -60,7 +62,7 @@ def friendly(fn: F) -> F:
 
 
 def option_overrides(**options: Any) -> list[str]:
-    """CLI options that were given (not None) as Hydra overrides; lists/bools formatted for Hydra."""
+    """The CLI options that were given (not None), as Hydra overrides."""
     out = []
     for key, value in options.items():
         if value is None:
@@ -79,30 +81,50 @@ def demo_pointmass(
     overrides: Overrides = None,
     n: Annotated[int | None, typer.Option(help="Number of agents (>= 2).")] = None,
     controller: Annotated[str | None, typer.Option(help="cnf_n | cnf_ti.")] = None,
-    graph: Annotated[str | None, typer.Option(help="complete | path | ring | star | custom.")] = None,
+    graph: Annotated[
+        str | None, typer.Option(help="complete | path | ring | star | custom.")
+    ] = None,
     layers: Annotated[int | None, typer.Option(help="Flow depth (0 = identity flow).")] = None,
-    instances: Annotated[int | None, typer.Option(help="Random initial states to simulate.")] = None,
+    instances: Annotated[
+        int | None, typer.Option(help="Random initial states to simulate.")
+    ] = None,
     mass: Annotated[float | None, typer.Option(help="Mass of every agent.")] = None,
     steps: Annotated[int | None, typer.Option(help="Integration steps.")] = None,
     dt: Annotated[float | None, typer.Option(help="Fixed integration step [s].")] = None,
-    seed: Annotated[int | None, typer.Option(help="Seed of the flow weights and initial states.")] = None,
+    seed: Annotated[
+        int | None, typer.Option(help="Seed of the flow weights and initial states.")
+    ] = None,
     translate: Annotated[
         bool | None,
-        typer.Option("--translate/--no-translate", help="Also run every instance translated (Fig. 5b)."),
+        typer.Option(
+            "--translate/--no-translate", help="Also run every instance translated (Fig. 5b)."
+        ),
     ] = None,
-    out: Annotated[Path | None, typer.Option(help="Output folder (default: new folder in runs/demo/).")] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Output folder (default: new folder in runs/demo/).")
+    ] = None,
 ) -> None:
-    """Simulate point masses under a CNF controller; write a figure, trajectories.npz and an MLflow run.
+    """Simulate point masses under a CNF controller: a figure, trajectories.npz, an MLflow run.
 
-    Fig. 4: `--n 4`. Fig. 5a: `--n 2 --controller cnf_ti --layers 6 --mass 0.5`; Fig. 5b: add `--translate`.
+    Fig. 4: `--n 4`. Fig. 5a: `--n 2 --controller cnf_ti --layers 6 --mass 0.5`;
+    Fig. 5b: add `--translate`.
     Defaults are in conf/pointmass.yaml.
     """
     from cnfctl.config import compose
     from cnfctl.pointmass import run_demo
 
     opts = option_overrides(
-        n=n, controller=controller, graph=graph, layers=layers, instances=instances, mass=mass,
-        steps=steps, dt=dt, seed=seed, translate=translate, out=out,
+        n=n,
+        controller=controller,
+        graph=graph,
+        layers=layers,
+        instances=instances,
+        mass=mass,
+        steps=steps,
+        dt=dt,
+        seed=seed,
+        translate=translate,
+        out=out,
     )
     cfg = compose("pointmass", [*(overrides or []), *opts])
     result = run_demo(cfg)
@@ -120,9 +142,12 @@ def train(
     overrides: Overrides = None,
     resume: Annotated[
         str | None,
-        typer.Option("--resume", metavar="RUN_ID",
-                     help="Continue a run (or every unfinished run of a sweep's parent run) from "
-                          "its last checkpoint, into the same MLflow run."),
+        typer.Option(
+            "--resume",
+            metavar="RUN_ID",
+            help="Continue a run (or every unfinished run of a sweep's parent run) from "
+            "its last checkpoint, into the same MLflow run.",
+        ),
     ] = None,
 ) -> None:
     """PPO on the dual-arm peg-in-hole task with CNF-N, CNF-TI or NN policies (SPEC §6).

@@ -4,14 +4,15 @@ All defaults live in the YAML files under `conf/` (one truth per fact); code rea
 
 Two entry points:
 
-- :func:`compose` builds one resolved config from a primary config name (``train``, ``pointmass``, …)
-  and Hydra overrides (``key=value``, ``group=option``).
+- :func:`compose` builds one resolved config from a primary config name (``train``,
+  ``pointmass``, …) and Hydra overrides (``key=value``, ``group=option``).
 - :func:`expand_sweep` turns sweep syntax into the list of plain override lists, one per job:
   ``seed=0..9`` is an inclusive integer range, ``policy=cnf_n,cnf_ti`` a comma list, and several of
   them give their cross product.
 
->>> expand_sweep(["seed=0..1", "policy=cnf_n,nn"])
-[['seed=0', 'policy=cnf_n'], ['seed=0', 'policy=nn'], ['seed=1', 'policy=cnf_n'], ['seed=1', 'policy=nn']]
+>>> expand_sweep(["seed=0..1", "policy=cnf_n,nn"])  # doctest: +NORMALIZE_WHITESPACE
+[['seed=0', 'policy=cnf_n'], ['seed=0', 'policy=nn'],
+ ['seed=1', 'policy=cnf_n'], ['seed=1', 'policy=nn']]
 
 :func:`load_defaults` reads one group file without Hydra, for code at the edges (the environment)
 that needs its defaults when constructed directly, e.g. by ``gymnasium.make``.
@@ -34,7 +35,7 @@ CONF_DIR = Path(os.environ.get("CNFCTL_CONF", Path(__file__).resolve().parent.pa
 
 
 class ConfigError(ValueError):
-    """A configuration mistake; its message is one line that names the bad value and what is allowed."""
+    """A configuration mistake; its one-line message names the bad value and what is allowed."""
 
 
 _RANGE = re.compile(r"^(?P<a>[^.,\[\]]*)\.\.(?P<b>[^.,\[\]]*)$")
@@ -57,13 +58,26 @@ def load_defaults(group_file: str) -> dict[str, Any]:
 
 
 def group_options(group: str) -> list[str]:
-    """The options of a config group, e.g. ``group_options("policy") == ["cnf_n", "cnf_ti", "nn"]``."""
+    """The options of a config group, e.g. ``["cnf_n", "cnf_ti", "nn"]`` for ``"policy"``."""
     folder = CONF_DIR / group
     return sorted(p.stem for p in folder.glob("*.yaml")) if folder.is_dir() else []
 
 
+def _primary_groups(config_name: str) -> set[str]:
+    """The config groups named in the defaults list of ``conf/<config_name>.yaml``."""
+    path = CONF_DIR / f"{config_name}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"no config named '{config_name}' in {CONF_DIR}")
+    defaults = OmegaConf.load(path).get("defaults", []) or []
+    groups = set()
+    for item in defaults:
+        if isinstance(item, Mapping) or OmegaConf.is_dict(item):
+            groups.update(str(k).removeprefix("override ").split("@")[0].strip() for k in item)
+    return groups
+
+
 def _did_you_mean(word: str, choices: Sequence[str]) -> str:
-    close = difflib.get_close_matches(word, list(choices), n=1)
+    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.5)
     return f" — did you mean '{close[0]}'?" if close else ""
 
 
@@ -88,7 +102,13 @@ def _known_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
 
 
 def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
-    """Compose ``conf/<config_name>.yaml`` with Hydra overrides into a resolved, read-only config.
+    """Compose ``conf/<config_name>.yaml`` with overrides into a resolved, read-only config.
+
+    Overrides of the groups in the primary config's defaults list (``policy=nn``) select group
+    options through Hydra; every other override (``flow.layers=0``, ``+new.key=1``) sets a value,
+    parsed with Hydra's override grammar, on the composed config. (Value overrides are applied by
+    us so that a key of one primary config may share its name with a group of another, e.g. the
+    point-mass demo's ``controller=cnf_ti`` beside the training group ``controller``.)
 
     Unknown keys, unknown group options and malformed overrides raise :class:`ConfigError` with a
     one-line message (and a did-you-mean where one is close).
@@ -96,29 +116,54 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    overrides = list(overrides)
+    groups = _primary_groups(config_name)
+    group_overrides, value_overrides = [], []
     for ov in overrides:
-        key, _ = _split_override(ov)
-        group = key.lstrip("+~")
-        if (CONF_DIR / group).is_dir() and "." not in group:
-            _, value = _split_override(ov)
-            options = group_options(group)
+        key, value = _split_override(ov)
+        if key in groups:
+            options = group_options(key)
             if value not in options:
                 raise ConfigError(
-                    f"unknown {group} '{value}'{_did_you_mean(value, options)} "
+                    f"unknown {key} '{value}'{_did_you_mean(value, options)} "
                     f"(choose from: {', '.join(options)})"
                 )
+            group_overrides.append(ov)
+        else:
+            value_overrides.append(ov)
+    try:
+        parsed = OverridesParser.create().parse_overrides(value_overrides)
+    except HydraException as exc:
+        raise ConfigError(f"bad override in {value_overrides}: {_first_line(exc)}") from None
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
-            cfg = hydra_compose(config_name=config_name, overrides=overrides)
+            cfg = hydra_compose(config_name=config_name, overrides=group_overrides)
     except (HydraException, OmegaConfBaseException) as exc:
-        raise _explain(exc, config_name, overrides) from None
+        raise ConfigError(
+            f"cannot compose '{config_name}' with {group_overrides}: {_first_line(exc)}"
+        ) from None
     finally:
         GlobalHydra.instance().clear()
+    known = _known_keys(cfg)
+    for ov in parsed:
+        key = ov.key_or_group
+        if ov.is_delete():
+            raise ConfigError(f"override '{ov.input_line}': deleting keys is not supported")
+        if not ov.is_add() and OmegaConf.select(cfg, key, default=_MISSING) is _MISSING:
+            raise ConfigError(
+                f"unknown config key '{key}'{_did_you_mean(key, known)} "
+                f"(see conf/{config_name}.yaml and its groups; prefix with '+' to add a new key)"
+            )
+        try:
+            OmegaConf.update(cfg, key, ov.value(), merge=True, force_add=ov.is_add())
+        except OmegaConfBaseException as exc:
+            raise ConfigError(
+                f"override '{ov.input_line}' is not allowed: {_first_line(exc)}"
+            ) from None
     try:
         OmegaConf.resolve(cfg)
     except OmegaConfBaseException as exc:
@@ -127,40 +172,12 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
     return cfg
 
 
+_MISSING = object()
+
+
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
-
-
-def _explain(exc: BaseException, config_name: str, overrides: Sequence[str]) -> ConfigError:
-    """Turn a Hydra/OmegaConf exception into a one-line ConfigError naming the culprit."""
-    text = str(exc)
-    match = re.search(r"Key '([^']+)' is not in struct", text) or re.search(
-        r"Could not override '([^']+)'", text
-    )
-    if match:
-        bad = match.group(1)
-        # Find the full key the user typed, and the keys that do exist.
-        typed = next((o.split("=", 1)[0] for o in overrides if o.split("=", 1)[0].endswith(bad)), bad)
-        try:
-            from hydra import compose as hydra_compose
-            from hydra import initialize_config_dir
-            from hydra.core.global_hydra import GlobalHydra
-
-            GlobalHydra.instance().clear()
-            with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
-                base = hydra_compose(config_name=config_name)
-            GlobalHydra.instance().clear()
-            known = _known_keys(base)
-        except Exception:  # pragma: no cover - best effort hint only
-            known = []
-        return ConfigError(
-            f"unknown config key '{typed.lstrip('+~')}'{_did_you_mean(typed.lstrip('+~'), known)} "
-            f"(see `conf/{config_name}.yaml`; prefix with '+' to add a new key)"
-        )
-    if "Cannot find primary config" in text:
-        return ConfigError(f"no config named '{config_name}' in {CONF_DIR}")
-    return ConfigError(f"bad override in {list(overrides)}: {_first_line(exc)}")
 
 
 def _expand_value(key: str, value: str) -> list[str]:
@@ -175,7 +192,8 @@ def _expand_value(key: str, value: str) -> list[str]:
             ) from None
         if lo > hi:
             raise ConfigError(
-                f"range '{key}={value}' is empty: the start must not exceed the end (e.g. {key}={hi}..{lo})"
+                f"range '{key}={value}' is empty: the start must not exceed the end "
+                f"(e.g. {key}={hi}..{lo})"
             )
         return [str(v) for v in range(lo, hi + 1)]
     if "," in value and not value.strip().startswith(("[", "{")):
@@ -196,7 +214,7 @@ def expand_sweep(overrides: Sequence[str]) -> list[list[str]]:
 
 
 def to_flat_dict(cfg: DictConfig | Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Flatten a nested config into ``{"a.b.c": value}`` (lists become strings), e.g. for MLflow params."""
+    """Flatten a nested config into ``{"a.b.c": value}`` (lists become strings), e.g. for MLflow."""
     data = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
     flat: dict[str, Any] = {}
     for k, v in data.items():

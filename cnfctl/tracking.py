@@ -1,7 +1,8 @@
 """MLflow at the edge: one place that knows the store's URI, experiments and artifacts.
 
-The default store is SQLite under ``runs/`` (``conf/tracking/default.yaml``); ``MLFLOW_TRACKING_URI``
-or ``tracking.uri=...`` point elsewhere (a file store, or an MLflow server for many parallel writers).
+The default store is SQLite under ``runs/`` (``conf/tracking/default.yaml``);
+``MLFLOW_TRACKING_URI`` or ``tracking.uri=...`` point elsewhere (a file store, or an MLflow server
+for many parallel writers).
 """
 
 from __future__ import annotations
@@ -18,10 +19,14 @@ from cnfctl.config import ConfigError
 
 T = TypeVar("T")
 
-# MLflow's SQLite store and alembic are chatty at INFO; users want our output, not theirs.
-for _name in ("alembic", "mlflow", "urllib3"):
-    logging.getLogger(_name).setLevel(logging.WARNING)
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
+
+
+def _quiet() -> None:
+    """MLflow's SQLite store and alembic are chatty at INFO; users want our output, not theirs."""
+    for name in ("alembic", "mlflow", "urllib3"):
+        logging.getLogger(name).setLevel(logging.WARNING)
 
 
 class TrackingError(ConfigError):
@@ -36,6 +41,7 @@ def configure(uri: str, artifact_root: str | None = None) -> str:
     """
     import mlflow
 
+    _quiet()
     if uri.startswith("sqlite:///"):
         path = Path(uri[len("sqlite:///") :])
         try:
@@ -45,7 +51,9 @@ def configure(uri: str, artifact_root: str | None = None) -> str:
                 f"tracking URI '{uri}' is not usable: cannot create {path.parent} ({exc.strerror})"
             ) from None
         if not os.access(path.parent, os.W_OK):
-            raise TrackingError(f"tracking URI '{uri}' is not usable: {path.parent} is not writable")
+            raise TrackingError(
+                f"tracking URI '{uri}' is not usable: {path.parent} is not writable"
+            )
     elif uri.startswith(("http://", "https://")):
         try:
             urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=3)  # noqa: S310
@@ -108,7 +116,7 @@ def retry(fn: Callable[[], T], attempts: int = 8, first_wait: float = 0.2) -> T:
 
 
 def log_params_flat(params: dict[str, Any]) -> None:
-    """Log a flat dict as MLflow params (values stringified, long ones truncated to MLflow's limit)."""
+    """Log a flat dict as MLflow params (stringified; long values cut to MLflow's limit)."""
     import mlflow
 
     clean = {k: (str(v) if len(str(v)) <= 6000 else str(v)[:6000]) for k, v in params.items()}

@@ -13,7 +13,9 @@ normalize: false      # use L / n instead of L
 layers: 2             # flow depth K (each layer = a pair of couplings); 0 = identity flow
 hidden: 16            # width of the coupling MLPs
 init: xavier          # flow weights: xavier (random, as the paper's demos) | identity
-stiffness: 1.0        # consensus gain k (see README: with an identity flow u_i = -k (x_i - x_j) - c xdot_i)
+flow_gain: 0.3       # xavier only: last-layer weights of s and t scaled by this; deep random flows
+                     # with gain 1 have Jacobians up to ~1e4 (6 layers), too stiff for a fixed step
+stiffness: 10.0       # consensus gain k (see README: with an identity flow u_i = -k (x_i - x_j) - c xdot_i)
 damping: 1.0          # damping c, D_i = c I
 damping_kind: constant  # constant | flow (J^T D J)
 mass: 0.1             # m_i of every agent
