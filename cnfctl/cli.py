@@ -136,6 +136,41 @@ def demo_pointmass(
 # --- commands of the environment, training and analysis are registered below -----------------
 
 
+@demo_app.command("dualarm")
+@friendly
+def demo_dualarm(
+    overrides: Overrides = None,
+    controller: Annotated[
+        str | None, typer.Option(help="scripted (two-phase inserter) | linear (linear consensus).")
+    ] = None,
+    episodes: Annotated[int | None, typer.Option(help="Rollouts; the GIF shows the first.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of the first episode.")] = None,
+    offset: Annotated[
+        float | None, typer.Option(help="Vertical offset of both start targets [m].")
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Output folder (default: runs/demo/...).")
+    ] = None,
+) -> None:
+    """Roll out a hand-written controller on the dual-arm peg-in-hole task; write a GIF.
+
+    Writes dualarm.gif, distances.csv (per episode and step) and config.yaml. Defaults are in
+    conf/dualarm.yaml and conf/env/dual_arm.yaml (e.g. `env.horizon=300`, `mlflow=true`).
+    """
+    from cnfctl.config import compose
+    from cnfctl.dualarm_demo import run_demo
+
+    opts = option_overrides(demo_controller=controller, episodes=episodes, seed=seed, out=out)
+    if offset is not None:
+        opts.append(f"env.offset={offset}")
+    result = run_demo(compose("dualarm", [*(overrides or []), *opts]))
+    for i, dist in enumerate(result.final_distances):
+        typer.echo(f"episode {i}: final distance {dist * 100:.2f} cm")
+    typer.echo(f"success: {result.successes}/{result.episodes}")
+    typer.echo(f"gif:       {result.gif}")
+    typer.echo(f"distances: {result.distances}")
+
+
 @app.command("train")
 @friendly
 def train(
