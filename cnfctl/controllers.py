@@ -84,6 +84,7 @@ __all__ = [
 DAMPING_KINDS = ("constant", "flow")
 
 _matmul = torch.matmul
+_bmm = torch.bmm
 _addcmul = torch.addcmul
 _add = torch.add
 
@@ -202,12 +203,21 @@ def _axpy(y: Tensor, a: float | Tensor, x: Tensor) -> Tensor:
 
 def _jt_v(jac: Tensor, v: Tensor) -> Tensor:
     """J^T v for jac (..., d, d) and v (..., d)."""
+    if jac.dim() == 3:
+        return _bmm(v.unsqueeze(1), jac).squeeze(1)
     return _matmul(v.unsqueeze(-2), jac).squeeze(-2)
 
 
 def _j_v(jac: Tensor, v: Tensor) -> Tensor:
     """J v for jac (..., d, d) and v (..., d)."""
+    if jac.dim() == 3:
+        return _bmm(jac, v.unsqueeze(2)).squeeze(2)
     return _matmul(jac, v.unsqueeze(-1)).squeeze(-1)
+
+
+def _mm(a: Tensor, b: Tensor) -> Tensor:
+    """Batched a @ b (bmm for 3-D operands: less overhead than matmul)."""
+    return _bmm(a, b) if a.dim() == 3 and b.dim() == 3 else _matmul(a, b)
 
 
 # --------------------------------------------------------------------------- CNF-N
@@ -219,11 +229,13 @@ def cnf_n(flow: Any, x: Tensor, xdot: Tensor, L: Tensor, stiffness: float | Tens
     n, _ = _check_state(flow, x, xdot)
     _check_gains(stiffness, damping, damping_kind)
     L = _laplacian(L, n, x)
-    phi, jac = flow(x)                                  # (..., n, d), (..., n, d, d)
-    Lphi = _matmul(L, phi)                              # (L ⊗ I) φ̄, agent-wise
+    d = x.shape[-1]
+    phi, jac = flow(x.reshape(-1, d))                   # all agents at once: (N, d), (N, d, d)
+    Lphi = _matmul(L, phi.view(x.shape)).reshape(-1, d)  # (L ⊗ I) φ̄, agent-wise
     if damping_kind == "constant":
-        return _axpy(_jt_v(jac, Lphi) * -stiffness, -damping, xdot)
-    return -_jt_v(jac, _axpy(Lphi * stiffness, damping, _j_v(jac, xdot)))
+        return _axpy(_jt_v(jac, Lphi).view(x.shape) * -stiffness, -damping, xdot)
+    w = _axpy(Lphi * stiffness, damping, _j_v(jac, xdot.reshape(-1, d)))
+    return -_jt_v(jac, w).view(x.shape)
 
 
 def cnf_n_agent(flow: Any, x_i: Tensor, xdot_i: Tensor, x_neighbors: Tensor,
@@ -289,13 +301,12 @@ def cnf_ti(flow: Any, x: Tensor, xdot: Tensor, stiffness: float | Tensor,
     x0, x1 = x.unbind(-2)
     phi, jac = flow(x0 - x1)                            # (..., d), (..., d, d)
     if damping_kind == "constant":
-        # u = ∓k J^T φ − c ẋ: rows (−, +) of k J^T φ.
-        return _addcmul(xdot * -damping, _jt_v(jac, phi).unsqueeze(-2), _signs(x),
+        # u = ∓k J^T φ − c ẋ: rows (−, +) of k J^T φ (kept as a (..., 1, d) row).
+        return _addcmul(xdot * -damping, _mm(phi.unsqueeze(-2), jac), _signs(x),
                         value=-stiffness)
     # u_i = −J^T (c J ẋ_i ± k φ)
-    w = _addcmul(_matmul(xdot, jac.transpose(-1, -2)) * damping, phi.unsqueeze(-2), _signs(x),
-                 value=stiffness)
-    return -_matmul(w, jac)
+    w = _addcmul(_mm(xdot, jac.mT) * damping, phi.unsqueeze(-2), _signs(x), value=stiffness)
+    return -_mm(w, jac)
 
 
 def cnf_ti_agent(flow: Any, x_i: Tensor, xdot_i: Tensor, x_other: Tensor,

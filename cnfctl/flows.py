@@ -86,14 +86,15 @@ _tanh_bw = getattr(torch.ops.aten.tanh_backward.default, "_op",
 _baddbmm = torch.baddbmm
 _bmm = torch.bmm
 _addcmul = torch.addcmul
-_matmul = torch.matmul
 _tanh = torch.tanh
 _exp = torch.exp
 _cat = torch.cat
 
+
 def _local_jacobian(W1: Tensor, W2: Tensor, W3: Tensor, a1: Tensor, a2: Tensor,
                     dc: int, do: int) -> Tensor:
-    """Forward mode with ``dc`` tangents: ∂out/∂c of the stacked (s, t) MLPs, (2, dc, m, do)."""
+    """∂out/∂c of the stacked (s, t) MLPs by forward mode with ``dc`` tangents (general d):
+    returns (2, dc, m, do), entry [k, j, n, o] = ∂out[k, n, o]/∂c[n, j]."""
     m = a1.shape[1]
     T = _elu_bw(W1.unsqueeze(2), _A, _S, 1.0, True, a1.unsqueeze(1))     # (2, dc, m, h)
     T = _bmm(T.reshape(2, dc * m, -1), W2).view(2, dc, m, -1)
@@ -180,7 +181,9 @@ class Flow(torch.nn.Module):
         # Odd flows at batch 1: inputs (c, -c) and the sums s(c) + s(-c), t(c) - t(-c) (values)
         # and their Jacobians ds/dc(c) - ds/dc(-c), dt/dc(c) + dt/dc(-c), as tiny matrices.
         self.register_buffer("_pm", torch.tensor([[1.0], [-1.0]]), persistent=False)
-        self.register_buffer("_P", torch.tensor([[[1.0, 1.0]], [[1.0, -1.0]]]), persistent=False)
+        # (the s row of P also applies the 1 / scale_bound of tanh(raw / scale_bound))
+        inv = 1.0 / self.scale_bound
+        self.register_buffer("_P", torch.tensor([[[inv, inv]], [[1.0, -1.0]]]), persistent=False)
         self.register_buffer("_Pm", torch.tensor([[[1.0, -1.0]], [[1.0, 1.0]]]), persistent=False)
         self.register_buffer("_inv_bound_t", torch.tensor(1.0 / self.scale_bound),
                              persistent=False)
@@ -238,9 +241,11 @@ class Flow(torch.nn.Module):
             return x, self._eye.to(x.dtype).expand(*x.shape, d)
         if d == 1:
             return self._forward_1d(x)
+        if x.dim() == 2:
+            phi, jt = self._couplings(x)
+            return phi, jt.permute(1, 2, 0)
         lead = x.shape[:-1]
-        z = x.reshape(-1, d)
-        phi, jt = self._couplings(z)
+        phi, jt = self._couplings(x.reshape(-1, d))
         return phi.reshape(*lead, d), jt.permute(1, 2, 0).reshape(*lead, d, d)
 
     def _couplings(self, z: Tensor) -> tuple[Tensor, Tensor]:
@@ -256,12 +261,13 @@ class Flow(torch.nn.Module):
         p = self._parameters
         inv_bound, bound = self._inv_bound_t, self._bound_t
         odd, sgn = self.odd, self._sgn
-        if odd and n == 1:  # combine the ±c halves with one bmm each (fewest kernel calls)
+        one_odd = odd and n == 1
+        if one_odd:  # combine the ±c halves with one bmm each (fewest kernel calls)
             pm, P, Pm = self._pm, self._P, self._Pm
         for get, dc, do, mode in self._plan:
             if odd:
                 W1, b1, W2, b2, W3 = get(p)
-                c = z1 * pm if n == 1 else _cat([z1, -z1])
+                c = z1 * pm if one_odd else _cat([z1, -z1])
             else:
                 W1, b1, W2, b2, W3, b3 = get(p)
                 c = z1
@@ -283,14 +289,14 @@ class Flow(torch.nn.Module):
             if odd:
                 # s~ = s(c) + s(-c), t~ = t(c) - t(-c). The Jacobians of the -c half are
                 # taken w.r.t. their own input, so the chain rule flips their signs.
-                if n == 1 and mode < 2:
+                if one_odd and mode < 2:   # P also scales raw by 1 / bound
                     out, M = _bmm(P, out), _bmm(Pm, M)
                 else:
                     out = _addcmul(out[:, :n], sgn, out[:, n:])
                     M = _addcmul(M[..., :n, :], sgn if mode < 2 else sgn.unsqueeze(-1),
                                  M[..., n:, :], value=-1.0)
             raw, t, Ms, Mt = out[0], out[1], M[0], M[1]
-            th = _tanh(raw * inv_bound)
+            th = _tanh(raw if one_odd and mode < 2 else raw * inv_bound)
             es = _exp(th * bound)                      # exp(s), s = bound tanh(raw / bound)
             e2 = z2 * es
             z2 = e2 + t
