@@ -202,6 +202,38 @@ def train(
         raise typer.Exit(sweep.exit_code)
 
 
+@app.command("report")
+@friendly
+def report(
+    runs: Annotated[
+        Path, typer.Argument(help="Folder holding finished run folders (searched recursively).")
+    ] = Path("results/runs"),
+    out: Annotated[
+        Path | None, typer.Option(help="Where to write the report (default: runs/reports/NAME).")
+    ] = None,
+    export: Annotated[
+        Path | None,
+        typer.Option(
+            help="First copy each run's small files to EXPORT/<policy>/seed<k>/ and "
+            "report from there (for committing results)."
+        ),
+    ] = None,
+    title: Annotated[str | None, typer.Option(help="Report title.")] = None,
+) -> None:
+    """Learning curves (mean ± std over seeds per policy) and a per-run table from run folders."""
+    from cnfctl import report as rep
+
+    records = rep.load_runs(runs)
+    if export is not None:
+        for r in records:
+            rep.export_run(r.path, export)
+        records = rep.load_runs(export)
+    dest = out or export or Path("runs/reports") / runs.name
+    path = rep.write_report(records, dest, title or f"Training runs: {runs.name}")
+    typer.echo(f"report: {path}")
+    typer.echo(f"curves: {dest / 'learning_curves.png'}")
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()
 

@@ -1,0 +1,225 @@
+"""Learning curves and tables from training run folders (SPEC §6, paper Fig. 6b/6c).
+
+A run folder is what :mod:`cnfctl.train` writes (``runs/train/<experiment>/<run_id>/``) or what
+:func:`export_run` copies into the committed ``results/`` tree
+(``results/<name>/<policy>/seed<k>/``): ``config.yaml``, ``metrics.csv`` (one row per epoch),
+``final.json`` and ``model.zip``.
+
+>>> records = []            # load_runs(Path("results/learning_check")) on a real tree
+>>> summary_markdown(records).splitlines()[0]  # doctest: +ELLIPSIS
+'| policy | seed | first epoch with an insertion | mean success, last 10 epochs | ...'
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cnfctl.config import ConfigError
+
+RUN_FILES = ("config.yaml", "metrics.csv", "final.json", "command.txt", "model.zip")
+
+
+@dataclass
+class RunRecord:
+    """One training run: its folder, policy, seed, per-epoch metrics and final evaluation."""
+
+    path: Path
+    policy: str
+    seed: int
+    metrics: dict[str, np.ndarray]
+    final: dict
+
+    def column(self, name: str) -> np.ndarray:
+        return self.metrics.get(name, np.full(len(self.metrics["epoch"]), np.nan))
+
+
+def read_metrics(path: Path) -> dict[str, np.ndarray]:
+    """``metrics.csv`` as columns of floats (empty cells become NaN)."""
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        raise ConfigError(f"{path} has no epochs yet")
+    return {
+        k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows])
+        for k in rows[0]
+    }
+
+
+def load_run(folder: Path) -> RunRecord:
+    """Read one run folder (needs ``metrics.csv`` and ``final.json``)."""
+    final_path = folder / "final.json"
+    if not final_path.is_file():
+        raise ConfigError(f"{folder} is not a finished run folder (no final.json)")
+    final = json.loads(final_path.read_text())
+    return RunRecord(
+        folder,
+        str(final["policy"]),
+        int(final["seed"]),
+        read_metrics(folder / "metrics.csv"),
+        final,
+    )
+
+
+def load_runs(root: Path) -> list[RunRecord]:
+    """Every finished run folder below ``root``, sorted by policy and seed."""
+    if not root.is_dir():
+        raise ConfigError(f"no run folders: {root} does not exist")
+    records = [load_run(p.parent) for p in sorted(root.rglob("final.json"))]
+    if not records:
+        raise ConfigError(f"no finished training runs below {root} — run `cnfctl train` first")
+    return sorted(records, key=lambda r: (r.policy, r.seed))
+
+
+def export_run(folder: Path, dest_root: Path) -> Path:
+    """Copy a run folder's small files to ``dest_root/<policy>/seed<k>/`` (checkpoints are left)."""
+    rec = load_run(folder)
+    dest = dest_root / rec.policy / f"seed{rec.seed}"
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in RUN_FILES:
+        if (folder / name).is_file():
+            shutil.copy2(folder / name, dest / name)
+    return dest
+
+
+def plot_learning_curves(records: list[RunRecord], path: Path, title: str = "") -> Path:
+    """Mean ± std over seeds per policy of (a) return and (b) success rate against env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for policy in sorted({r.policy for r in records}):
+        runs = [r for r in records if r.policy == policy]
+        n = min(len(r.metrics["epoch"]) for r in runs)
+        steps = runs[0].column("env_steps")[:n]
+        for ax, key, label in (
+            (axes[0], "return_mean", "return"),
+            (axes[1], "success_rate", "success rate"),
+        ):
+            values = np.stack([r.column(key)[:n] for r in runs])
+            mean, std = values.mean(0), values.std(0)
+            (line,) = ax.plot(steps, mean, label=f"{policy} ({len(runs)} seeds)")
+            ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+            ax.set_xlabel("env steps")
+            ax.set_ylabel(f"training episodes: {label}")
+    axes[1].set_ylim(-0.02, 1.02)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[1].legend(loc="lower right")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def summary_markdown(records: list[RunRecord], last: int = 10) -> str:
+    """A Markdown table per run: first insertion, late training success, final eval success."""
+    lines = [
+        f"| policy | seed | first epoch with an insertion | mean success, last {last} epochs "
+        "| final eval success | env steps | env steps/s |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in records:
+        tail = np.nanmean(r.column("success_rate")[-last:])
+        hits = np.flatnonzero(r.column("success_rate") > 0)
+        first = str(int(r.column("epoch")[hits[0]])) if hits.size else "never"
+        lines.append(
+            f"| {r.policy} | {r.seed} | {first} | {tail:.2f} "
+            f"| {r.final.get('eval_success_rate', float('nan')):.2f} "
+            f"| {int(r.final.get('env_steps', 0))} "
+            f"| {r.final.get('env_steps_per_s', float('nan')):.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def machine_description() -> str:
+    """One line naming the machine a result was produced on (CPU model, cores, memory, OS)."""
+    import os
+    import platform
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    mem = ""
+    try:
+        kib = int(Path("/proc/meminfo").read_text().split()[1])
+        mem = f", {kib / 2**20:.0f} GiB"
+    except (OSError, ValueError, IndexError):
+        pass
+    return f"{cpu}, {os.cpu_count()} cores{mem}, {platform.system()} {platform.release()}"
+
+
+def git_commit() -> str:
+    """The current git commit (with ``-dirty`` when the work tree has changes), or ``unknown``."""
+    import subprocess
+
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        return head + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def write_report(records: list[RunRecord], out: Path, title: str, notes: str = "") -> Path:
+    """``learning_curves.png`` and ``README.md`` (curves, per-run table, commands) into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    plot_learning_curves(records, out / "learning_curves.png", title)
+    commands = sorted(
+        {
+            (r.path / "command.txt").read_text().strip()
+            for r in records
+            if (r.path / "command.txt").is_file()
+        }
+    )
+    text = [f"# {title}", ""]
+    if notes:
+        text += [notes.strip(), ""]
+    text += (
+        [
+            "![learning curves](learning_curves.png)",
+            "",
+            "Curves: mean ± std over seeds of the training episodes of each epoch (stochastic "
+            "actions). *Final eval success*: deterministic actions, seeded evaluation episodes "
+            "at the end of training.",
+            "",
+            summary_markdown(records),
+            "",
+            "## How this was made",
+            "",
+            "```",
+        ]
+        + commands
+        + [
+            "```",
+            "",
+            f"- report written from commit `{git_commit()}`",
+            f"- machine: {machine_description()}",
+            "",
+        ]
+    )
+    path = out / "README.md"
+    path.write_text("\n".join(text))
+    return path
