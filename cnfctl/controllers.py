@@ -136,14 +136,29 @@ def _remember(key: tuple, value: Any) -> Any:
     return value
 
 
+_LAST_L: list[Any] = [None, -1, None]  # (L, L._version, (n, dtype, device)) of the last check
+
+
 def _laplacian(L: Tensor, n: int, like: Tensor) -> Tensor:
     """``L`` checked as the Laplacian of a connected (possibly weighted) graph on ``n`` agents, in
-    the dtype and device of ``like``."""
+    the dtype and device of ``like``. Checks are cached by content (private copies); the tensor
+    checked last is recognised by identity and version (the per-control-step fast path)."""
+    last = _LAST_L
+    if L is last[0] and L._version == last[1] and last[2] == (n, like.dtype, like.device):
+        return L
     L = torch.as_tensor(L)
     key = _key(L, "L", n, like.dtype, like.device)
     hit = _CACHE.get(key)
-    if hit is not None:
-        return hit
+    if hit is None:
+        _check_laplacian(L, n)
+        hit = _remember(key, L.to(dtype=like.dtype, device=like.device, copy=True))
+    if L.dtype == like.dtype and L.device == like.device:
+        last[:] = [L, L._version, (n, like.dtype, like.device)]
+        return L
+    return hit
+
+
+def _check_laplacian(L: Tensor, n: int) -> None:
     if L.shape != (n, n):
         raise GraphError(f"Laplacian has shape {tuple(L.shape)} but there are n={n} agents")
     Ld = L.double()
@@ -153,7 +168,6 @@ def _laplacian(L: Tensor, n: int, like: Tensor) -> Tensor:
     if not torch.allclose(Ld.sum(1), torch.zeros(n, dtype=torch.float64), atol=1e-9):
         raise GraphError(f"L must be a graph Laplacian: rows must sum to 0, got {Ld.sum(1)}")
     check_connected((off < 0).double())
-    return _remember(key, L.to(dtype=like.dtype, device=like.device))
 
 
 def _tree(A: Tensor, n: int, allow_cycles: bool, like: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -185,6 +199,23 @@ def _tree(A: Tensor, n: int, allow_cycles: bool, like: Tensor) -> tuple[Tensor, 
 
 
 _SIGNS: dict[tuple, Tensor] = {}
+
+
+_CONSTS: dict[tuple, Tensor] = {}
+
+
+def _const(value: float | Tensor, like: Tensor) -> Tensor:
+    """A gain as a 0-d tensor of ``like``'s dtype/device (cached: a Python number would be
+    wrapped into a new tensor by every multiplication)."""
+    if isinstance(value, Tensor):
+        return value
+    key = (value, like.dtype, like.device)
+    t = _CONSTS.get(key)
+    if t is None:
+        if len(_CONSTS) >= _CACHE_MAX:
+            _CONSTS.clear()
+        t = _CONSTS[key] = torch.tensor(value, dtype=like.dtype, device=like.device)
+    return t
 
 
 def _signs(like: Tensor) -> Tensor:
@@ -231,10 +262,14 @@ def cnf_n(flow: Any, x: Tensor, xdot: Tensor, L: Tensor, stiffness: float | Tens
     L = _laplacian(L, n, x)
     d = x.shape[-1]
     phi, jac = flow(x.reshape(-1, d))                   # all agents at once: (N, d), (N, d, d)
-    Lphi = _matmul(L, phi.view(x.shape)).reshape(-1, d)  # (L ⊗ I) φ̄, agent-wise
+    phi = phi.view(x.shape)
+    if phi.dim() == 3:                                  # (L ⊗ I) φ̄, agent-wise
+        Lphi = _bmm(L.expand(phi.shape[0], n, n), phi).view(-1, d)
+    else:
+        Lphi = _matmul(L, phi).reshape(-1, d)
     if damping_kind == "constant":
-        return _axpy(_jt_v(jac, Lphi).view(x.shape) * -stiffness, -damping, xdot)
-    w = _axpy(Lphi * stiffness, damping, _j_v(jac, xdot.reshape(-1, d)))
+        return _axpy(_jt_v(jac, Lphi).view(x.shape) * _const(-stiffness, x), -damping, xdot)
+    w = _axpy(Lphi * _const(stiffness, x), damping, _j_v(jac, xdot.reshape(-1, d)))
     return -_jt_v(jac, w).view(x.shape)
 
 
@@ -302,10 +337,11 @@ def cnf_ti(flow: Any, x: Tensor, xdot: Tensor, stiffness: float | Tensor,
     phi, jac = flow(x0 - x1)                            # (..., d), (..., d, d)
     if damping_kind == "constant":
         # u = ∓k J^T φ − c ẋ: rows (−, +) of k J^T φ (kept as a (..., 1, d) row).
-        return _addcmul(xdot * -damping, _mm(phi.unsqueeze(-2), jac), _signs(x),
+        return _addcmul(xdot * _const(-damping, x), _mm(phi.unsqueeze(-2), jac), _signs(x),
                         value=-stiffness)
     # u_i = −J^T (c J ẋ_i ± k φ)
-    w = _addcmul(_mm(xdot, jac.mT) * damping, phi.unsqueeze(-2), _signs(x), value=stiffness)
+    w = _addcmul(_mm(xdot, jac.mT) * _const(damping, x), phi.unsqueeze(-2), _signs(x),
+                 value=stiffness)
     return -_mm(w, jac)
 
 

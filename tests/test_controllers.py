@@ -317,5 +317,11 @@ def test_refusals() -> None:
     _bad(lambda: C.cnf_ti(flow_of(2, odd=True), x2, v2, K, DAMP), ConfigError, "flow has d=2")
     _bad(lambda: C.V_cnf_ti(odd, x2, v2, K, torch.ones(3, dtype=DT)), ConfigError, "mass")
     _bad(lambda: C.kinetic_energy(v2, -1.0), ConfigError, "masses must be > 0")
+    # A checked Laplacian modified in place is checked again (the per-step cache sees it).
+    L3 = lap(path(3, DT))
+    C.cnf_n(plain, x3, v3, L3, K, DAMP)
+    L3[1, 2] = L3[2, 1] = L3[2, 2] = 0.0  # remove edge (1, 2): agent 2 is cut off
+    L3[1, 1] = 1.0
+    _bad(lambda: C.cnf_n(plain, x3, v3, L3, K, DAMP), GraphError, "disconnected")
     # The ring runs behind the opt-in (no guarantee), without error.
     C.cnf_ti_tree(odd, x3, v3, ring(3, DT), K, DAMP, allow_cycles=True)
