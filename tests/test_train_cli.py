@@ -259,15 +259,17 @@ def test_interrupted_run_resumes_to_exactly_the_configured_budget(tmp, sig):
     assert "# resumed: cnfctl train --resume" in (folder / "command.txt").read_text()
 
 
-def test_ctrl_c_stops_a_parallel_sweep_cleanly(tmp):
-    """SIGINT to the launcher process only: it forwards SIGTERM to its workers; running runs
-    checkpoint and end KILLED, the run that never started ends KILLED, nothing stays RUNNING."""
+@pytest.mark.slow
+def test_ctrl_c_stops_a_parallel_sweep_cleanly_and_the_sweep_resumes(tmp):
+    """SIGINT to the launcher process only: it tells its workers to stop; running runs
+    checkpoint and end KILLED, the run that never started ends KILLED, nothing stays RUNNING.
+    `--resume PARENT` then completes every run of the sweep."""
     proc = subprocess.Popen(
         [
             CNFCTL,
             "train",
             "seed=0..2",
-            "train.epochs=200",
+            "train.epochs=30",
             "train.checkpoint_every=1",
             *TINY,
             "launcher=local",
@@ -297,8 +299,17 @@ def test_ctrl_c_stops_a_parallel_sweep_cleanly(tmp):
             assert (folder / "checkpoints" / f"epoch_{len(epochs):04d}" / "state.json").is_file()
         logged.append(len(epochs))
     assert max(logged) >= 1
-    parent = client(tmp).get_run(kids[0].data.tags["mlflow.parentRunId"])
-    assert parent.info.status == "KILLED"
+    parent_run = kids[0].data.tags["mlflow.parentRunId"]
+    assert client(tmp).get_run(parent_run).info.status == "KILLED"
+
+    res = cnfctl(tmp, "--resume", parent_run, "launcher=local", "launcher.jobs=2")
+    assert res.returncode == 0, res.stderr
+    assert client(tmp).get_run(parent_run).info.status == "FINISHED"
+    for run in children(tmp, parent_run):
+        assert run.info.status == "FINISHED"
+        assert [s for s, _ in history(tmp, run.info.run_id, "epoch")] == [
+            40 * e for e in range(1, 31)
+        ]
 
 
 def _no_runs(tmp: Path) -> bool:
