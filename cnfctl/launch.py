@@ -108,8 +108,8 @@ def validate_launcher(launcher: dict[str, Any]) -> None:
             )
         if cluster == "slurm":
             require(
-                shutil.which("sbatch") is not None,
-                "launcher=slurm needs Slurm's sbatch, which is not on PATH "
+                shutil.which("sbatch") is not None and shutil.which("srun") is not None,
+                "launcher=slurm needs Slurm's sbatch and srun, which are not on PATH "
                 "(launcher.cluster=local runs the same path on this machine)",
             )
 
@@ -394,11 +394,13 @@ def _crashed(job: Job, message: str, status: str = "FAILED") -> RunResult:
     )
 
 
-def _run_slurm(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
+def submitit_executor(launcher: dict[str, Any]) -> Any:
+    """The submitit executor of ``launcher.*``: Slurm (partition, time, cpus, mem, array
+    parallelism = ``launcher.jobs``) or, with ``launcher.cluster=local``, its local executor."""
     import submitit
 
     folder = Path(launcher["folder"]) / "%j"
-    cluster = None if launcher["cluster"] == "slurm" else launcher["cluster"]
+    cluster = str(launcher["cluster"])  # "slurm", or "local" (submitit's LocalExecutor)
     executor = submitit.AutoExecutor(folder=folder, cluster=cluster)
     params: dict[str, Any] = {
         "name": "cnfctl-train",
@@ -406,11 +408,16 @@ def _run_slurm(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
         "cpus_per_task": int(launcher["cpus"]),
         "mem_gb": float(launcher["mem_gb"]),
     }
-    if cluster is None:
+    if cluster == "slurm":
         params["slurm_array_parallelism"] = int(launcher["jobs"])
         if launcher.get("partition"):
             params["slurm_partition"] = str(launcher["partition"])
     executor.update_parameters(**params)
+    return executor
+
+
+def _run_slurm(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
+    executor = submitit_executor(launcher)
     results: dict[int, RunResult] = {}
     with graceful_stop():
         sjobs = executor.map_array(train_one, [j.cfg for j in jobs], [j.run_id for j in jobs])

@@ -140,3 +140,40 @@ def test_metrics_csv_round_trip_and_checkpoint_discovery(in_tmp):
     (ck / "epoch_0011").mkdir()  # incomplete (no state.json): never picked
     os.makedirs(ck / ".tmp-epoch_0012-1")
     assert last_checkpoint(ck).name == "epoch_0010"
+
+
+def test_slurm_submission_carries_partition_time_cpus_and_parallelism(in_tmp, monkeypatch):
+    """The sbatch script submitit would submit (stub srun/sbatch on PATH; no cluster needed)."""
+    from cnfctl.launch import submitit_executor
+
+    bin_dir = in_tmp / "bin"
+    bin_dir.mkdir()
+    for tool in ("srun", "sbatch"):
+        (bin_dir / tool).write_text("#!/bin/sh\nexit 0\n")
+        (bin_dir / tool).chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bin_dir}:{os.environ['PATH']}")
+    ((_, cfg),) = prepare(
+        [
+            "launcher=slurm",
+            "launcher.partition=gpu-short",
+            "launcher.time=30",
+            "launcher.cpus=2",
+            "launcher.jobs=3",
+            "launcher.mem_gb=6",
+        ]
+    )
+    executor = submitit_executor(cfg["launcher"])
+    assert type(executor._executor).__name__ == "SlurmExecutor"
+    script = executor._executor._make_submission_file_text("python -m x", "uid")
+    for line in (
+        "#SBATCH --partition=gpu-short",
+        "#SBATCH --time=30",
+        "#SBATCH --cpus-per-task=2",
+        "#SBATCH --mem=6GB",
+        "#SBATCH --job-name=cnfctl-train",
+    ):
+        assert line in script, (line, script)
+    executor._executor.parameters["map_count"] = 5  # what map_array sets for 5 jobs
+    array = executor._executor._make_submission_file_text("python -m x", "uid")
+    assert "#SBATCH --array=0-4%3" in array  # at most launcher.jobs=3 at once
+    assert str(executor.folder).startswith(str(in_tmp / "runs" / "submitit"))
