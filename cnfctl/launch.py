@@ -164,6 +164,10 @@ def _command(command: str | None) -> str:
 def _provenance(command: str) -> dict[str, str]:
     import getpass
 
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):  # no passwd entry (some containers)
+        user = "unknown"
     commit = runs.git_commit()
     return {
         "cnfctl.command": command,
@@ -173,7 +177,7 @@ def _provenance(command: str) -> dict[str, str]:
         "mlflow.source.git.commit": commit.removesuffix("-dirty"),
         "mlflow.source.name": "cnfctl train",
         "mlflow.source.type": "LOCAL",
-        "mlflow.user": getpass.getuser(),
+        "mlflow.user": user,
     }
 
 
