@@ -10,7 +10,10 @@ Setting of the learned policies (SPEC §6): n = 2 agents, d = 3, flows of 2 laye
 
 Paths: batch 1 under ``torch.no_grad`` (rollout) and batches 250 and 5000 forward + backward of
 ``sum(u²)`` to the parameters (PPO update). One thread. Candidates are timed in interleaved blocks
-(round-robin, so machine noise hits all alike); each figure is the median over blocks.
+(round-robin, alternating order, so machine noise hits all alike) on this thread's CPU clock (time
+spent descheduled by other processes is not counted); each figure is the median over blocks.
+For reference the table also lists φ alone (values, no Jacobian) of the two flows: the floor of
+any mean action that evaluates the flow.
 
 Targets (PASS/MISS printed per line):
   - batch-1 rollout: CNF-TI and CNF-N within 10x the MLP, and >= 10x faster than (b);
@@ -21,6 +24,7 @@ The analytic Jacobian is checked against (b) before timing (assert).
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -82,18 +86,19 @@ def cnf_n_mean(flow: nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
 
 
 def interleaved(cands: dict[str, Callable[[], object]], number: int, rounds: int) -> dict:
-    """Median seconds per call of each candidate, timed in round-robin blocks of ``number``."""
+    """Median CPU seconds per call of each candidate, timed in round-robin blocks of ``number``."""
     times: dict[str, list[float]] = {k: [] for k in cands}
+    clock = time.thread_time
     for f in cands.values():  # warm-up
         f()
     for r in range(rounds):
         order = list(cands) if r % 2 == 0 else list(reversed(cands))
         for k in order:
             f = cands[k]
-            t0 = time.perf_counter()
+            t0 = clock()
             for _ in range(number):
                 f()
-            times[k].append((time.perf_counter() - t0) / number)
+            times[k].append((clock() - t0) / number)
     return {k: statistics.median(v) for k, v in times.items()}
 
 
@@ -146,8 +151,12 @@ def main() -> None:
         for name in ("CNF-TI", "CNF-N"):  # the naive and analytic controllers agree
             u, u_b = means[name][0](obs1), means[name + " naive J"][0](obs1)
             assert torch.allclose(u, u_b, atol=1e-3, rtol=1e-4), name
-        rollout = interleaved({k: (lambda f=f: f(obs1)) for k, (f, _) in means.items()},
-                              number=200, rounds=rounds)
+        x1, _ = split(obs1)
+        e1 = x1[:, 0] - x1[:, 1]
+        floors = {"phi only (odd)": lambda: flow_ti.phi(e1),
+                  "phi only (plain)": lambda: flow_n.phi(x1)}
+        rollout = interleaved({**{k: (lambda f=f: f(obs1)) for k, (f, _) in means.items()},
+                               **floors}, number=200, rounds=rounds)
     update = {}
     for b in (250, 5000):
         obs = torch.randn(b, 12)
@@ -155,7 +164,7 @@ def main() -> None:
         update[b] = interleaved(cands, number=max(1, 2000 // b), rounds=max(5, rounds // 2))
 
     print(f"cnfctl controller bench: n={N_AGENTS}, d={D}, flow {LAYERS} layers x {HIDDEN}, "
-          f"torch {torch.__version__}, 1 thread")
+          f"torch {torch.__version__}, 1 thread, load average {os.getloadavg()[0]:.1f}")
     header = f"{'mean action':<16} {'batch 1 no_grad':>16} {'b=250 fwd+bwd':>15} " \
              f"{'b=5000 fwd+bwd':>16}"
     print(header)
@@ -163,6 +172,9 @@ def main() -> None:
     for k in means:
         print(f"{k:<16} {rollout[k] * 1e6:>13.1f} us {update[250][k] * 1e3:>12.2f} ms "
               f"{update[5000][k] * 1e3:>13.2f} ms")
+    for k in floors:
+        print(f"{k:<16} {rollout[k] * 1e6:>13.1f} us   ({rollout[k] / rollout['MLP [16,16]']:.1f}x "
+              "the MLP: flow values at batch 1, no Jacobian, no control law)")
     print()
     mlp_key = "MLP [16,16]"
     results = []

@@ -148,6 +148,7 @@ class Flow(torch.nn.Module):
         self.init = init
         self.scale_bound = float(scale_bound)
         self._da = d // 2  # size of the first block z_a (0 when d == 1)
+        self._split = [self._da, d - self._da]
         # Per coupling: (conditioner size, transformed size); couplings alternate the roles.
         if d == 1:
             sizes = [(1, 1)] * (2 * layers)
@@ -219,15 +220,18 @@ class Flow(torch.nn.Module):
         W1, b1, W2, b2, W3, *b3 = self._plan[k][0](self._parameters)
         n_nets = self._n_nets
         odd = self.odd and self.d > 1
-        if odd:
-            c = _cat([c, -c])
         n = c.shape[0]
-        a = _selu(_baddbmm(b1, c.expand(n_nets, n, c.shape[1]), W1))
+        one_odd = odd and n == 1
+        if odd:
+            c = c * self._pm if one_odd else _cat([c, -c])
+        a = _selu(_baddbmm(b1, c.expand(n_nets, -1, c.shape[1]), W1))
         a = _selu(_baddbmm(b2, a, W2))
+        if one_odd:  # s̃/bound and t̃ (P applies the signs and 1 / bound)
+            out = _bmm(self._P, _bmm(a, W3))
+            return _tanh(out[0]) * self._bound_t, out[1]
         out = _bmm(a, W3) if odd else _baddbmm(b3[0], a, W3)
         if odd:
-            half = n // 2
-            out = _addcmul(out[:, :half], self._sgn, out[:, half:])
+            out = _addcmul(out[:, :n], self._sgn, out[:, n:])
         s = _tanh(out[0] * self._inv_bound_t) * self._bound_t
         return s, (out[1] if n_nets == 2 else None)
 
@@ -253,10 +257,9 @@ class Flow(torch.nn.Module):
         ``JT[j, n, i] = ∂φ_i/∂x_j``. Differentiable (the training path)."""
         d = self.d
         n = z.shape[0]
-        da = self._da
         # State: conditioner block z1 (n, d1), transformed block z2 (n, d2), and their Jacobians
         # w.r.t. x in tangent-major layout JT[j, n, i] = ∂z_i/∂x_j: (d, n|1, d1), (d, n|1, d2).
-        z1, z2 = z.narrow(1, 0, da), z.narrow(1, da, d - da)
+        z1, z2 = z.split_with_sizes(self._split, 1)
         JT1, JT2 = self._seed_a, self._seed_b
         p = self._parameters
         inv_bound, bound = self._inv_bound_t, self._bound_t
@@ -324,9 +327,7 @@ class Flow(torch.nn.Module):
             a, b = self._affine_1d(x)
             return x * a + b
         lead = x.shape[:-1]
-        z = x.reshape(-1, d)
-        da = self._da
-        z1, z2 = z[:, :da], z[:, da:]
+        z1, z2 = x.reshape(-1, d).split_with_sizes(self._split, 1)
         for k in range(len(self._sizes)):
             s, t = self._conditioner(k, z1)
             z1, z2 = z2 * _exp(s) + t, z1
@@ -343,9 +344,7 @@ class Flow(torch.nn.Module):
             a, b = self._affine_1d(y)
             return (y - b) / a
         lead = y.shape[:-1]
-        z = y.reshape(-1, d)
-        da = self._da
-        z1, z2 = z[:, :da], z[:, da:]
+        z1, z2 = y.reshape(-1, d).split_with_sizes(self._split, 1)
         for k in reversed(range(len(self._sizes))):
             # After coupling k: z1 = transformed block, z2 = its conditioner.
             s, t = self._conditioner(k, z2)

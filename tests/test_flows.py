@@ -48,9 +48,10 @@ def reference_jacobian(flow: Flow, x: torch.Tensor) -> torch.Tensor:
 
 
 @pytest.mark.parametrize("case", ALL, ids=_ids)
-def test_inverse_roundtrip(case: tuple) -> None:
+@pytest.mark.parametrize("n", [1, 64])
+def test_inverse_roundtrip(case: tuple, n: int) -> None:
     flow = make_flow(*case)
-    x = 2.0 * torch.randn(64, flow.d, dtype=torch.float64)
+    x = 2.0 * torch.randn(n, flow.d, dtype=torch.float64)
     y = flow.phi(x)
     assert torch.allclose(flow.inverse(y), x, atol=1e-10, rtol=0)
     assert torch.allclose(flow.phi(flow.inverse(x)), x, atol=1e-8, rtol=0)
