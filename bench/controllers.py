@@ -28,6 +28,7 @@ import os
 import statistics
 import sys
 import time
+import timeit
 from collections.abc import Callable
 from pathlib import Path
 
@@ -37,10 +38,13 @@ from torch import nn
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from cnfctl import controllers, graphs  # noqa: E402
+from cnfctl.config import load_defaults  # noqa: E402
 from cnfctl.flows import Flow  # noqa: E402
 
-N_AGENTS, D, LAYERS, HIDDEN = 2, 3, 2, 16
-STIFFNESS, DAMPING = 100.0, 10.0
+N_AGENTS, D = 2, 3  # the two object points of the dual-arm task, in R^3
+_FLOW, _GAINS = load_defaults("flow/default"), load_defaults("controller/default")
+LAYERS, HIDDEN = int(_FLOW["layers"]), int(_FLOW["hidden"])  # 2 x 16
+STIFFNESS, DAMPING = float(_GAINS["stiffness"]), float(_GAINS["damping"])
 ROLLOUT_MLP_X, ROLLOUT_NAIVE_X, UPDATE_MLP_X = 10.0, 10.0, 15.0
 
 
@@ -86,19 +90,15 @@ def cnf_n_mean(flow: nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
 
 
 def interleaved(cands: dict[str, Callable[[], object]], number: int, rounds: int) -> dict:
-    """Median CPU seconds per call of each candidate, timed in round-robin blocks of ``number``."""
+    """Median CPU seconds per call of each candidate: ``timeit`` blocks of ``number`` calls on this
+    thread's CPU clock, round-robin over the candidates (order reversed every other round)."""
+    timers = {k: timeit.Timer(f, timer=time.thread_time) for k, f in cands.items()}
     times: dict[str, list[float]] = {k: [] for k in cands}
-    clock = time.thread_time
-    for f in cands.values():  # warm-up
-        f()
+    for t in timers.values():  # warm-up
+        t.timeit(1)
     for r in range(rounds):
-        order = list(cands) if r % 2 == 0 else list(reversed(cands))
-        for k in order:
-            f = cands[k]
-            t0 = clock()
-            for _ in range(number):
-                f()
-            times[k].append((clock() - t0) / number)
+        for k in (list(timers) if r % 2 == 0 else list(reversed(timers))):
+            times[k].append(timers[k].timeit(number) / number)
     return {k: statistics.median(v) for k, v in times.items()}
 
 

@@ -6,6 +6,8 @@ import itertools
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cnfctl.config import ConfigError
 from cnfctl.flows import Flow
@@ -236,3 +238,22 @@ def test_bad_arguments_raise_config_error(kwargs: dict, word: str) -> None:
 def test_wrong_input_dimension_raises() -> None:
     with pytest.raises(ConfigError, match="expected d=3"):
         Flow(3)(torch.zeros(2, 4))
+
+
+@settings(max_examples=40, deadline=None)
+@given(d=st.integers(1, 6), layers=st.integers(1, 3), odd=st.booleans(),
+       scale=st.floats(0.05, 1.0), seed=st.integers(0, 2**16), n=st.integers(1, 4))
+def test_random_flows_are_exact_diffeomorphisms(d: int, layers: int, odd: bool, scale: float,
+                                                seed: int, n: int) -> None:
+    flow = randomize_all(Flow(d, layers=layers, hidden=6, odd=odd, init="xavier").double(),
+                         scale=scale, seed=seed)
+    x = torch.randn(n, d, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    phi, jac = flow(x)
+    # float64 round-off grows with |φ| (large shifts cancel in the inverse): a relative tolerance
+    tol = 1e-10 * (1.0 + phi.detach().abs().max().item() + jac.detach().abs().max().item())
+    assert torch.allclose(flow.inverse(phi), x, atol=tol, rtol=0)
+    assert torch.allclose(jac, reference_jacobian(flow, x), atol=tol, rtol=1e-10)
+    if odd:
+        phi_neg, jac_neg = flow(-x)
+        assert torch.allclose(phi_neg, -phi, atol=1e-12) and torch.allclose(jac_neg, jac,
+                                                                             atol=1e-12)
