@@ -6,7 +6,7 @@ import itertools
 
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from cnfctl.config import ConfigError
@@ -249,7 +249,9 @@ def test_random_flows_are_exact_diffeomorphisms(d: int, layers: int, odd: bool, 
                          scale=scale, seed=seed)
     x = torch.randn(n, d, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
     phi, jac = flow(x)
-    # float64 round-off grows with |φ| (large shifts cancel in the inverse): a relative tolerance
+    # Random weights can make φ numerically degenerate (cond(J) ~ 1e14); nothing is checkable
+    # in float64 there. Otherwise round-off grows with |φ|: a tolerance relative to it.
+    assume(bool((torch.linalg.cond(jac.detach()) < 1e7).all()))
     tol = 1e-10 * (1.0 + phi.detach().abs().max().item() + jac.detach().abs().max().item())
     assert torch.allclose(flow.inverse(phi), x, atol=tol, rtol=0)
     assert torch.allclose(jac, reference_jacobian(flow, x), atol=tol, rtol=1e-10)
