@@ -80,6 +80,11 @@ class CNFMean(nn.Module):
     xdot, L, ...)`` with ``L`` the unnormalized Laplacian of the complete graph on 2 agents
     (Theorem 1). Gains follow the shared convention (identity flow -> ``u_i = -k (x_i - x_j) - c
     xdot_i``); they are constants, only the flow is learned.
+
+    ``saturation`` (N, optional): the mean becomes ``b tanh(u / b)`` per component, a smooth
+    version of the clipping the environment applies anyway (``|f| <= force_limit``). Without it,
+    a mean beyond the bound is clipped by the env, so the return does not depend on it and its
+    policy gradient is noise; with it the mean stays in the action box and keeps a gradient.
     """
 
     def __init__(
@@ -89,6 +94,7 @@ class CNFMean(nn.Module):
         stiffness: float,
         damping: float,
         damping_kind: str = "constant",
+        saturation: float | None = None,
     ) -> None:
         super().__init__()
         if kind not in ("cnf_n", "cnf_ti"):
@@ -100,6 +106,7 @@ class CNFMean(nn.Module):
         self.stiffness = float(stiffness)
         self.damping = float(damping)
         self.damping_kind = damping_kind
+        self.saturation = None if saturation is None else float(saturation)
         self._law = controllers.cnf_ti if kind == "cnf_ti" else controllers.cnf_n
         if kind == "cnf_n":
             lap = graphs.laplacian(graphs.adjacency("complete", 2))
@@ -115,12 +122,16 @@ class CNFMean(nn.Module):
             u = self._law(
                 self.flow, x, xdot, self.laplacian, self.stiffness, self.damping, self.damping_kind
             )
-        return u.reshape(*obs.shape[:-1], 6)
+        u = u.reshape(*obs.shape[:-1], 6)
+        if self.saturation is not None:
+            b = self.saturation
+            u = torch.tanh(u * (1.0 / b)) * b
+        return u
 
     def extra_repr(self) -> str:
         return (
             f"kind={self.kind}, stiffness={self.stiffness}, damping={self.damping}, "
-            f"damping_kind={self.damping_kind}"
+            f"damping_kind={self.damping_kind}, saturation={self.saturation}"
         )
 
 
@@ -129,7 +140,8 @@ class CNFPolicy(ActorCriticPolicy):
 
     Extra keyword arguments (all plain values, so ``PPO.save``/``PPO.load`` round-trip them):
     ``kind`` (``cnf_n`` | ``cnf_ti``), ``flow_layers``, ``flow_hidden``, ``flow_init``
-    (``identity`` | ``xavier``), ``scale_bound``, ``stiffness``, ``damping``, ``damping_kind``.
+    (``identity`` | ``xavier``), ``scale_bound``, ``stiffness``, ``damping``, ``damping_kind``,
+    ``saturation`` (None or N, see :class:`CNFMean`).
     The rest goes to :class:`ActorCriticPolicy`; ``net_arch`` must keep ``pi=[]`` (the mean needs
     the raw observation) and sets the value net with ``vf=[...]``.
     Trainable parameters: the flow, ``log_std`` (6) and the value net; nothing else.
@@ -149,6 +161,7 @@ class CNFPolicy(ActorCriticPolicy):
         stiffness: float = 100.0,
         damping: float = 10.0,
         damping_kind: str = "constant",
+        saturation: float | None = None,
         **kwargs: Any,
     ) -> None:
         if kind not in ("cnf_n", "cnf_ti"):
@@ -170,6 +183,7 @@ class CNFPolicy(ActorCriticPolicy):
             "stiffness": float(stiffness),
             "damping": float(damping),
             "damping_kind": damping_kind,
+            "saturation": None if saturation is None else float(saturation),
         }
         super().__init__(observation_space, action_space, lr_schedule, net_arch=net_arch, **kwargs)
 
@@ -186,7 +200,9 @@ class CNFPolicy(ActorCriticPolicy):
             init=c["flow_init"],
             scale_bound=c["scale_bound"],
         )
-        self.action_net = CNFMean(c["kind"], flow, c["stiffness"], c["damping"], c["damping_kind"])
+        self.action_net = CNFMean(
+            c["kind"], flow, c["stiffness"], c["damping"], c["damping_kind"], c["saturation"]
+        )
         # The optimizer built by super() holds the discarded Linear: rebuild it over what is used.
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
@@ -265,6 +281,7 @@ def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]
         "stiffness": float(ctrl["stiffness"]),
         "damping": float(ctrl["damping"]),
         "damping_kind": str(ctrl["damping_kind"]),
+        "saturation": None if ctrl["saturation"] is None else float(ctrl["saturation"]),
         "net_arch": {"pi": [], "vf": vf},
         "activation_fn": activation(algo["value_activation"]),
         "log_std_init": float(algo["log_std_init"]),

@@ -165,6 +165,11 @@ def validate(cfg: dict[str, Any]) -> None:
         f"controller.damping_kind={ctrl['damping_kind']!r} is unknown "
         "(choose from: constant, flow)",
     )
+    sat = ctrl["saturation"]
+    require(
+        sat is None or (_is_number(sat) and sat > 0),
+        f"controller.saturation={sat!r} must be null (none) or a positive force [N]",
+    )
     require(
         _is_number(algo["gamma"]) and 0 < algo["gamma"] <= 1,
         f"algo.gamma={algo['gamma']!r} must be in (0, 1]",

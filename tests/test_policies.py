@@ -240,3 +240,20 @@ def test_rollout_forward_agrees_with_the_sb3_distribution(kind):
         det, _, logp_det = pol(obs, deterministic=True)
         assert torch.equal(det, mean)
         torch.testing.assert_close(logp_det, pol.evaluate_actions(obs, det)[1])
+
+
+def test_saturation_keeps_the_mean_in_the_action_box_and_survives_save_load(tmp_path):
+    plain, sat = make_policy("cnf_ti"), make_policy("cnf_ti", saturation=10.0)
+    sat.load_state_dict(plain.state_dict())
+    obs = random_obs(256, seed=8)
+    with torch.no_grad():
+        u, m = plain.mean_actions(obs), sat.mean_actions(obs)
+    assert u.abs().max() > 30 and m.abs().max() <= 10  # tanh rounds to 10 in float32
+    torch.testing.assert_close(m, 10.0 * torch.tanh(u / 10.0))
+    policy, kwargs = policy_spec(cfg_for("cnf_ti", "controller.saturation=${env.force_limit}"))
+    assert kwargs["saturation"] == 10.0
+    model, _ = _trained(policy, kwargs, tmp_path)
+    loaded = PPO.load(tmp_path / "model.zip", device="cpu")
+    assert loaded.policy.action_net.saturation == 10.0
+    a0, _ = model.predict(obs.numpy(), deterministic=True)
+    np.testing.assert_array_equal(a0, loaded.predict(obs.numpy(), deterministic=True)[0])

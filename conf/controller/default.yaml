@@ -15,3 +15,8 @@ damping: 10.0
 # default). Constant is the default: with an identity-initialised flow both are equal at the start,
 # and constant damping keeps the damping independent of what the flow learns (one lever at a time).
 damping_kind: constant
+# Smooth saturation of the mean force, b tanh(u / b) per component [N]; null = none (the env clips
+# at env.force_limit anyway). With k = 100 the unsaturated mean is often far beyond +-10 N, where
+# the env's clipping makes the return independent of it (no policy gradient); e.g.
+# controller.saturation=${env.force_limit} keeps the mean inside the action box. Not in the paper.
+saturation: null
