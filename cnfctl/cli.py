@@ -187,9 +187,12 @@ def train(
 ) -> None:
     """PPO on the dual-arm peg-in-hole task with CNF-N, CNF-TI or NN policies (SPEC §6).
 
-    Sweeps: `seed=0..9` (inclusive range), `policy=cnf_n,cnf_ti,nn` (comma list) and their cross
-    product; one MLflow child run per configuration under one parent run. Parallel:
-    `launcher=local launcher.jobs=2`, or `launcher=slurm launcher.partition=...`.
+    Sweeps: `seed=0..9` (inclusive range), `policy=cnf_n,cnf_ti,nn` (comma list), cross products.
+
+    One MLflow parent run per invocation, one child run per configuration.
+
+    Parallel: `launcher=local launcher.jobs=2`, or `launcher=slurm launcher.partition=NAME`.
+
     Defaults (the published budget) are in conf/train.yaml and its groups.
     """
     from cnfctl.launch import resume as resume_runs
