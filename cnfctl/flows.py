@@ -237,7 +237,11 @@ class Flow(torch.nn.Module):
 
     # ------------------------------------------------------------------ public API
     def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """``(phi, jac)`` at ``x`` of shape (..., d): phi (..., d), jac[..., i, j] = ∂φ_i/∂x_j."""
+        """``(phi, jac)`` at ``x`` of shape (..., d): phi (..., d), jac[..., i, j] = ∂φ_i/∂x_j.
+
+        One batched pass, exact, differentiable w.r.t. the parameters and ``x``. For a 2-D input
+        ``jac`` is a (non-contiguous) view of the tangent-major result: use ``reshape``, not
+        ``view``, on it."""
         d = self.d
         if x.shape[-1] != d:
             raise ConfigError(f"flow input has last dimension {x.shape[-1]}; expected d={d}")
