@@ -78,7 +78,9 @@ def single_process(epochs: int) -> dict[str, dict[str, float]]:
     for epoch in range(1, epochs + 1):
         for name, (cfg, vec_env, model, spent) in setups.items():
             spent[0] = 0.0
+            c0 = time.thread_time()
             row = run_epoch(model, vec_env, 0, epoch, steps_per_epoch(cfg))
+            row["cpu_s"] = time.thread_time() - c0
             row["env_s"] = spent[0]
             rows[name].append(row)
     out = {}
@@ -88,6 +90,7 @@ def single_process(epochs: int) -> dict[str, dict[str, float]]:
         med = {k: statistics.median(x[k] for x in r) for k in ("rollout_s", "update_s", "env_s")}
         out[name] = {
             "steps_per_s": statistics.median(x["env_steps_per_s"] for x in r),
+            "cpu_steps_per_s": per / statistics.median(x["cpu_s"] for x in r),
             **med,
             "collect_steps_per_s": per / med["rollout_s"],
             "policy_side_steps_per_s": per / (med["rollout_s"] + med["update_s"] - med["env_s"]),
@@ -147,28 +150,37 @@ def main() -> int:
         f"PPO loop, default settings, {args.epochs} interleaved epochs per policy "
         f"(5000 env steps each), torch threads 1"
     )
+    print(load_note())
     res = single_process(args.epochs)
     print(
-        f"{'policy':8s} {'steps/s':>8s} {'collect/s':>10s} {'rollout s':>10s} {'in env s':>9s}"
-        f" {'update s':>9s} {'w/o env/s':>10s} {'bare env/s':>11s}"
+        f"{'policy':8s} {'steps/s':>8s} {'cpu st/s':>9s} {'collect/s':>10s} {'rollout s':>10s}"
+        f" {'in env s':>9s} {'update s':>9s} {'w/o env/s':>10s} {'bare env/s':>11s}"
     )
     for name, r in res.items():
         print(
-            f"{name:8s} {r['steps_per_s']:8.0f} {r['collect_steps_per_s']:10.0f} "
+            f"{name:8s} {r['steps_per_s']:8.0f} {r['cpu_steps_per_s']:9.0f} "
+            f"{r['collect_steps_per_s']:10.0f} "
             f"{r['rollout_s']:10.2f} {r['env_s']:9.2f} {r['update_s']:9.2f} "
             f"{r['policy_side_steps_per_s']:10.0f} {r['bare_env_steps_per_s']:11.0f}"
         )
     print(
+        "  cpu st/s: per second of this thread's CPU time (robust to other load on the machine);\n"
         "  in env s: time inside env.step during the rollout (more for policies that move the "
         "arms);\n  w/o env/s: steps/s of all but env.step; bare env: the same envs, zero actions"
     )
     ti, cn, nn = (res[p]["steps_per_s"] for p in POLICIES)
+    cti, ccn, cnn = (res[p]["cpu_steps_per_s"] for p in POLICIES)
     print(f"CNF-TI / NN = {ti / nn:.2f} (target >= 0.70)  {verdict(ti / nn >= 0.7)}")
     print(f"CNF-N  / NN = {cn / nn:.2f} (for reference)")
+    print(
+        f"on CPU time: CNF-TI / NN = {cti / cnn:.2f}, CNF-N / NN = {ccn / cnn:.2f}, "
+        f"NN = {cnn:.0f} steps per CPU-second"
+    )
     print(f"NN = {nn:.0f} env steps/s on one core (target >= 1000)  {verdict(nn >= 1000)}")
     if args.skip_parallel:
         return 0
     epochs = max(args.epochs, 3)
+    print(load_note())
     with tempfile.TemporaryDirectory() as tmp:
         one, one_wall = launcher_rate(1, epochs, Path(tmp))
         two, two_wall = launcher_rate(2, epochs, Path(tmp))
@@ -182,6 +194,14 @@ def main() -> int:
         f"= {two_wall / one_wall:.2f}x; cores: {os.cpu_count()}"
     )
     return 0
+
+
+def load_note() -> str:
+    load = os.getloadavg()[0]
+    cores = os.cpu_count() or 1
+    return f"load average {load:.1f} on {cores} cores" + (
+        "  (machine busy: wall-clock figures are pessimistic)" if load > 0.5 * cores else ""
+    )
 
 
 if __name__ == "__main__":
