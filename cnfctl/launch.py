@@ -131,12 +131,19 @@ def _absolute(cfg: dict[str, Any]) -> dict[str, Any]:
     return cfg
 
 
-def prepare(overrides: Sequence[str]) -> list[tuple[list[str], dict[str, Any]]]:
+def prepare(
+    overrides: Sequence[str], env_check: bool = True
+) -> list[tuple[list[str], dict[str, Any]]]:
     """Compose and validate every sweep point: ``[(point overrides, resolved config dict), ...]``.
 
-    Pure (creates nothing). Launcher, tracking and experiment must be the same for all points.
+    Creates nothing. Launcher, tracking and experiment must be the same for all points. With
+    ``env_check``, each distinct ``env`` config is built and reset once (:func:`check_env`).
     """
+    import json
+
     from omegaconf import OmegaConf
+
+    from cnfctl.train import check_env
 
     points = []
     for ov in expand_sweep(list(overrides)):
@@ -146,6 +153,13 @@ def prepare(overrides: Sequence[str]) -> list[tuple[list[str], dict[str, Any]]]:
         validate_launcher(cfg["launcher"])
         points.append((ov, _absolute(cfg)))
     first = points[0][1]
+    if env_check:
+        seen = set()
+        for _, cfg in points:
+            key = json.dumps([cfg["env"], cfg["algo"]["horizon_is_terminal"]], sort_keys=True)
+            if key not in seen:
+                seen.add(key)
+                check_env(cfg)
     for key in ("launcher", "tracking", "experiment"):
         if any(cfg[key] != first[key] for _, cfg in points):
             raise ConfigError(

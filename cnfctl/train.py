@@ -314,8 +314,24 @@ def _horizon_terminal_wrapper() -> type:
     return HorizonIsTerminal
 
 
+def _import_pybullet_quietly() -> None:
+    """Import pybullet with its C-level "pybullet build time" banner on stderr silenced."""
+    if "pybullet" in sys.modules:
+        return
+    saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    try:
+        sys.stderr.flush()
+        os.dup2(null, 2)
+        import pybullet  # noqa: F401
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
+
+
 def make_env(cfg: dict[str, Any]) -> Any:
     """One dual-arm env with the run's ``env`` config (wrapped if ``algo.horizon_is_terminal``)."""
+    _import_pybullet_quietly()
     from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
 
     env = DualArmPegInHoleEnv(**cfg["env"])
@@ -352,6 +368,16 @@ def _lean_dummy_vec_env() -> type:
             )
 
     return LeanDummyVecEnv
+
+
+def check_env(cfg: dict[str, Any]) -> None:
+    """Build the run's environment once and reset it, so that mistakes only the environment can
+    see (e.g. an unreachable ``env.offset``) are a one-line ConfigError before any run exists."""
+    env = make_env(cfg)
+    try:
+        env.reset(seed=int(cfg["train"]["eval_seed"]))
+    finally:
+        env.close()
 
 
 def make_vec_env(cfg: dict[str, Any]) -> Any:

@@ -332,6 +332,7 @@ def _no_runs(tmp: Path) -> bool:
         (["train.n_envs=0"], "train.n_envs=0"),
         (["env.horizon=0"], "env.horizon=0"),
         (["launcher=local", "launcher.jobs=0"], "launcher.jobs=0 must be a positive integer"),
+        (["env.offset=5"], "offset=5 m is unreachable"),  # found by the env itself
         (["tracking.uri=http://127.0.0.1:9"], "tracking URI 'http://127.0.0.1:9' is unreachable"),
         (["--resume", "0123456789abcdef"], "no run '0123456789abcdef'"),
     ],
