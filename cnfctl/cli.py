@@ -222,6 +222,9 @@ def report(
         ),
     ] = None,
     title: Annotated[str | None, typer.Option(help="Report title.")] = None,
+    notes: Annotated[
+        Path | None, typer.Option(help="A Markdown file whose text goes under the title.")
+    ] = None,
 ) -> None:
     """Learning curves (mean ± std over seeds per policy) and a per-run table from run folders."""
     from cnfctl import report as rep
@@ -232,7 +235,10 @@ def report(
             rep.export_run(r.path, export)
         records = rep.load_runs(export)
     dest = out or export or Path("runs/reports") / runs.name
-    path = rep.write_report(records, dest, title or f"Training runs: {runs.name}")
+    if notes is not None and not notes.is_file():
+        raise ConfigError(f"--notes {notes}: no such file")
+    text = notes.read_text() if notes is not None else ""
+    path = rep.write_report(records, dest, title or f"Training runs: {runs.name}", text)
     typer.echo(f"report: {path}")
     typer.echo(f"curves: {dest / 'learning_curves.png'}")
 

@@ -112,6 +112,7 @@ def plot_learning_curves(records: list[RunRecord], path: Path, title: str = "") 
     axes[1].set_ylim(-0.02, 1.02)
     for ax in axes:
         ax.grid(alpha=0.3)
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
     axes[1].legend(loc="lower right")
     if title:
         fig.suptitle(title)
