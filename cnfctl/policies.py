@@ -216,7 +216,10 @@ class CNFPolicy(ActorCriticPolicy):
         Same distribution as SB3's (diagonal Gaussian, state-independent ``log_std``), with the
         Gaussian written out instead of building a ``torch.distributions.Normal`` every step:
         ``a = mean + std * eps``, ``log p(a) = sum(-eps^2 / 2 - log_std - log sqrt(2 pi))``.
+        With gSDE (``algo.use_sde``) SB3's own forward runs (its noise depends on the state).
         """
+        if self.use_sde:
+            return super().forward(obs, deterministic)
         features = self.extract_features(obs)
         mean = self.action_net(features)
         values = self.value_net(self.mlp_extractor.forward_critic(features))
@@ -268,11 +271,14 @@ def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]
             "activation_fn": act,
             "log_std_init": float(algo["log_std_init"]),
             "optimizer_kwargs": dict(OPTIMIZER_KWARGS),
+            **({"full_std": bool(algo["sde_full_std"])} if algo["use_sde"] else {}),
         }
     if kind not in KINDS:
         raise ConfigError(f"unknown policy.kind '{kind}' (choose from: {', '.join(KINDS)})")
     flow, ctrl = cfg["flow"], cfg["controller"]
+    sde = {"full_std": bool(algo["sde_full_std"])} if algo["use_sde"] else {}
     return CNFPolicy, {
+        **sde,
         "kind": kind,
         "flow_layers": int(flow["layers"]),
         "flow_hidden": int(flow["hidden"]),

@@ -188,6 +188,14 @@ def validate(cfg: dict[str, Any]) -> None:
     )
     _positive_int("algo.n_epochs", algo["n_epochs"])
     require(
+        isinstance(algo["use_sde"], bool), f"algo.use_sde={algo['use_sde']!r} must be true/false"
+    )
+    require(
+        _is_int(algo["sde_sample_freq"])
+        and (algo["sde_sample_freq"] == -1 or algo["sde_sample_freq"] > 0),
+        f"algo.sde_sample_freq={algo['sde_sample_freq']!r} must be -1 (once per rollout) or > 0",
+    )
+    require(
         _is_int(algo["batch_size"]) and algo["batch_size"] >= 2,
         f"algo.batch_size={algo['batch_size']!r} must be an integer >= 2",
     )
@@ -400,6 +408,8 @@ def ppo_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
         "ent_coef": float(a["ent_coef"]),
         "vf_coef": float(a["vf_coef"]),
         "max_grad_norm": float(a["max_grad_norm"]),
+        "use_sde": bool(a["use_sde"]),
+        "sde_sample_freq": int(a["sde_sample_freq"]),
     }
 
 

@@ -257,3 +257,33 @@ def test_saturation_keeps_the_mean_in_the_action_box_and_survives_save_load(tmp_
     assert loaded.policy.action_net.saturation == 10.0
     a0, _ = model.predict(obs.numpy(), deterministic=True)
     np.testing.assert_array_equal(a0, loaded.predict(obs.numpy(), deterministic=True)[0])
+
+
+@pytest.mark.parametrize("name", ["cnf_ti", "nn"])
+def test_gsde_exploration_trains_saves_and_reloads(name, tmp_path):
+    cfg = cfg_for(name, "algo.use_sde=true", "algo.sde_sample_freq=4", "algo.sde_full_std=false")
+    policy, kwargs = policy_spec(cfg)
+    model = PPO(
+        policy,
+        SpacesEnv(),
+        policy_kwargs=kwargs,
+        n_steps=64,
+        batch_size=32,
+        n_epochs=2,
+        use_sde=True,
+        sde_sample_freq=4,
+        seed=0,
+        device="cpu",
+    )
+    before = model.policy.log_std.detach().clone()
+    model.learn(128)
+    assert model.policy.log_std.shape == (12 if name == "cnf_ti" else 32, 1)  # per latent feature
+    assert not torch.equal(before, model.policy.log_std)
+    if name == "cnf_ti":
+        assert isinstance(model.policy.action_net, CNFMean)
+    model.save(tmp_path / "m.zip")
+    loaded = PPO.load(tmp_path / "m.zip", device="cpu")
+    obs = random_obs(20, seed=9).numpy()
+    np.testing.assert_array_equal(
+        model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0]
+    )

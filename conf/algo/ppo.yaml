@@ -21,3 +21,9 @@ value_activation: relu
 # true = treat the last step as terminal (no value bootstrap). false = SB3's default for
 # time-limit truncation (bootstrap with V(s_T)), which is what the env reports (truncated=True).
 horizon_is_terminal: true
+# Generalized state-dependent exploration (SB3 gSDE): noise a smooth function of the state, resampled
+# every sde_sample_freq steps (-1: once per rollout) -- temporally correlated exploration instead of
+# white noise per step. Off in the published settings. log_std_init then initialises gSDE's log-std.
+use_sde: false
+sde_sample_freq: -1
+sde_full_std: true        # gSDE: one std per (latent feature, action) pair; false = per latent feature
