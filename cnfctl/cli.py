@@ -243,6 +243,87 @@ def report(
     typer.echo(f"curves: {dest / 'learning_curves.png'}")
 
 
+# --- evaluation, playback and the MLflow UI (cnfctl/evaluate.py) ------------------------------
+
+
+def _runs_override(overrides: list[str]) -> list[str]:
+    """``runs=ID,ID`` (a Hydra sweep) -> ``runs=['ID','ID']`` (ids stay strings)."""
+    out = []
+    for ov in overrides:
+        key, _, value = ov.partition("=")
+        if key == "runs" and "," in value and not value.startswith(("[", "'", '"')):
+            value = "[" + ",".join(f"'{v.strip()}'" for v in value.split(",")) + "]"
+        out.append(f"{key}={value}" if key == "runs" else ov)
+    return out
+
+
+@app.command("eval-offsets")
+@friendly
+def eval_offsets(overrides: Overrides = None) -> None:
+    """Generalization table (SPEC §7): the best run per policy at start offsets ±z.
+
+    `runs=ID,ID` picks runs; `trials=10`, `offsets=[0.05,0.1]`, `runs_dir=results/NAME`.
+
+    Defaults are in conf/eval_offsets.yaml (and conf/env/dual_arm.yaml, e.g. `env.horizon=250`).
+    """
+    from cnfctl.config import compose
+    from cnfctl.evaluate import eval_offsets as run_eval
+
+    result = run_eval(compose("eval_offsets", _runs_override(overrides or [])))
+    typer.echo(result.table, nl=False)
+    typer.echo(f"table: {result.out / 'table.md'}")
+    typer.echo(f"mlflow run: {result.mlflow_run_id}")
+
+
+@app.command("play")
+@friendly
+def play(
+    run: Annotated[str, typer.Argument(help="A run folder (with model.zip) or a run id.")],
+    overrides: Overrides = None,
+    offset: Annotated[
+        float | None, typer.Option(help="Vertical offset of both start targets [m].")
+    ] = None,
+    episodes: Annotated[int | None, typer.Option(help="Rollouts; the GIF shows the first.")] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Output folder (default: runs/play/...).")
+    ] = None,
+) -> None:
+    """Roll out a trained policy deterministically; write a GIF, print distance and success.
+
+    Defaults are in conf/play.yaml.
+    """
+    from cnfctl.config import compose
+    from cnfctl.evaluate import play as run_play
+
+    opts = option_overrides(offset=offset, episodes=episodes, out=out)
+    result = run_play(compose("play", [f"run='{run}'", *(overrides or []), *opts]))
+    for i, (dist, ok) in enumerate(zip(result.final_distances, result.successes, strict=True)):
+        typer.echo(f"episode {i}: final distance {dist * 100:.2f} cm, success {ok}")
+    typer.echo(f"gif: {result.gif}")
+
+
+@app.command("ui")
+@friendly
+def ui(
+    port: Annotated[int, typer.Option(help="Port of the MLflow UI.")] = 5000,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="Print the URL and the command, do not start.")
+    ] = False,
+) -> None:
+    """Start the MLflow UI on the project's store (tracking.uri), bound to 127.0.0.1."""
+    import subprocess
+
+    from cnfctl.config import load_defaults
+    from cnfctl.evaluate import ui_command
+
+    cmd = ui_command(str(load_defaults("tracking/default")["uri"]), port)
+    typer.echo(f"MLflow UI: http://127.0.0.1:{port}")
+    if dry_run:
+        typer.echo(" ".join(cmd))
+        return
+    raise typer.Exit(subprocess.call(cmd))
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()
 

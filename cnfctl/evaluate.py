@@ -1,0 +1,519 @@
+"""Generalization to untrained start positions (SPEC §7, paper Table I) and policy playback.
+
+:func:`eval_offsets` takes the composed ``conf/eval_offsets.yaml``: it picks the best finished
+training run of each policy from the run folders below ``runs_dir`` (highest final
+``eval_success_rate``, ties by ``eval_return``; or the runs named by ``runs``), and rolls each out
+with deterministic (mean) actions from seeded starts displaced along z: episode ``j`` of the
+cell (policy, direction ``s``, offset ``z``) starts from
+``reset(seed=seed + j, options={"offset": s * z})`` and counts as a success if
+``info["is_success"]`` holds at its last step. A displacement the arms cannot reach
+(reachable: ``[-0.30, +0.05]`` m with the default environment) is an ``n/a`` cell.
+
+Written into ``out`` (default ``runs/eval_offsets/<timestamp>/``): ``table.csv`` and ``table.md``
+(rows policy x direction, columns offsets, cells ``successes/trials``), ``episodes.csv`` (one row
+per episode: seed, success, final distance) and ``config.yaml``; and one MLflow run (experiment
+``eval-offsets``) with tags naming the evaluated runs, a metric per reachable cell
+(``success_p0.05_cnf_ti`` = success rate at +0.05 m, ``success_m0.05_cnf_ti`` at -0.05 m) and
+the files as artifacts.
+
+>>> format_cell(3, 5), format_cell(None, 5)
+('3/5', 'n/a')
+>>> metric_name("cnf_ti", -1, 0.05)
+'success_m0.05_cnf_ti'
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from cnfctl.config import ConfigError, require
+from cnfctl.report import RunRecord
+
+
+@dataclass
+class Cell:
+    """One cell of the table: a policy, a signed displacement and its episodes."""
+
+    label: str
+    run_id: str
+    direction: int
+    offset: float
+    successes: int | None  # None: the displacement is unreachable
+    trials: int
+    final_distances: list[float] = field(default_factory=list)
+    episode_successes: list[bool] = field(default_factory=list)
+    reason: str = ""
+
+
+@dataclass
+class EvalResult:
+    """What :func:`eval_offsets` measured and wrote."""
+
+    out: Path
+    cells: list[Cell]
+    runs: dict[str, str]  # row label -> evaluated training run id
+    table: str  # the plain-text table that is printed
+    mlflow_run_id: str | None = None
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def run_ids(value: Any) -> list[str] | None:
+    """``runs`` as a list of ids (None = best per policy); accepts a list or ``"ID,ID"``."""
+    if value is None:
+        return None
+    if OmegaConf.is_config(value):
+        value = OmegaConf.to_container(value)
+    if isinstance(value, str):
+        items = [s.strip() for s in value.split(",")]
+    elif isinstance(value, list | tuple):
+        items = [str(s).strip() for s in value]
+    else:
+        items = [str(value)]
+    require(
+        bool(items) and all(items),
+        f"runs={value!r} must be null (best run per policy) or run ids, e.g. runs=ID1,ID2",
+    )
+    return items
+
+
+def validate(cfg: DictConfig) -> None:
+    """Check the keys of ``conf/eval_offsets.yaml``; a one-line ConfigError at the first problem."""
+    require(
+        _is_int(cfg.trials) and cfg.trials >= 1,
+        f"trials={cfg.trials!r} must be an integer >= 1 (episodes per cell)",
+    )
+    require(_is_int(cfg.seed) and cfg.seed >= 0, f"seed={cfg.seed!r} must be an integer >= 0")
+    offsets = cfg.offsets
+    require(
+        OmegaConf.is_list(offsets) and len(offsets) > 0 and all(_is_number(o) for o in offsets),
+        f"offsets={offsets!r} must be a non-empty list of numbers [m], e.g. offsets=[0.05,0.1]",
+    )
+    require(
+        all(o >= 0 for o in offsets),
+        f"offsets={list(offsets)} must be >= 0 (the sign is given by directions)",
+    )
+    dirs = cfg.directions
+    require(
+        OmegaConf.is_list(dirs) and len(dirs) > 0 and all(d in (1, -1) for d in dirs),
+        f"directions={dirs!r} must be a non-empty list of +1 and/or -1",
+    )
+    require(
+        _is_int(cfg.torch_threads) and cfg.torch_threads >= 1,
+        f"torch_threads={cfg.torch_threads!r} must be an integer >= 1",
+    )
+    run_ids(cfg.runs)
+
+
+# ----------------------------------------------------------------------------- run selection
+
+
+def finished_runs(runs_dir: Path) -> list[RunRecord]:
+    """Finished run folders (``final.json``, ``model.zip``) below ``runs_dir``, one per run id."""
+    from cnfctl.report import load_runs
+
+    empty = f"no finished training runs in {runs_dir} — run `cnfctl train` first"
+    if not runs_dir.is_dir():
+        raise ConfigError(empty)
+    try:
+        records = load_runs(runs_dir)
+    except ConfigError as exc:
+        if "no finished training runs" in str(exc):
+            raise ConfigError(empty) from None
+        raise
+    seen: dict[str, RunRecord] = {}
+    for rec in records:
+        if (rec.path / "model.zip").is_file():
+            seen.setdefault(record_id(rec), rec)
+    if not seen:
+        raise ConfigError(empty)
+    return list(seen.values())
+
+
+def record_id(rec: RunRecord) -> str:
+    """The training run id of a run folder (``final.json``, else the folder name)."""
+    return str(rec.final.get("run_id") or rec.path.name)
+
+
+def _score(rec: RunRecord) -> tuple[float, float]:
+    def num(key: str) -> float:
+        v = rec.final.get(key)
+        return float(v) if v is not None and math.isfinite(float(v)) else -math.inf
+
+    return num("eval_success_rate"), num("eval_return")
+
+
+def best_per_policy(records: list[RunRecord]) -> dict[str, RunRecord]:
+    """The best run of each policy: highest final eval success rate, ties by eval return.
+
+    Remaining ties go to the smallest run id (so the choice does not depend on folder order).
+    """
+    best: dict[str, RunRecord] = {}
+    for rec in sorted(records, key=record_id):
+        cur = best.get(rec.policy)
+        if cur is None or _score(rec) > _score(cur):
+            best[rec.policy] = rec
+    return dict(sorted(best.items()))
+
+
+def select_runs(cfg: DictConfig) -> dict[str, RunRecord]:
+    """Row label -> run folder of the runs to evaluate (labels are the policy names)."""
+    runs_dir = Path(str(cfg.runs_dir))
+    records = finished_runs(runs_dir)
+    ids = run_ids(cfg.runs)
+    if ids is None:
+        return best_per_policy(records)
+    by_id = {record_id(r): r for r in records}
+    chosen: list[RunRecord] = []
+    for rid in ids:
+        if rid not in by_id:
+            known = ", ".join(sorted(by_id)[:5]) + (", ..." if len(by_id) > 5 else "")
+            raise ConfigError(
+                f"no finished run '{rid}' in {runs_dir} — finished runs: {known} "
+                "(or runs=null for the best run per policy)"
+            )
+        if by_id[rid] not in chosen:
+            chosen.append(by_id[rid])
+    policies = [r.policy for r in chosen]
+    return {
+        (r.policy if policies.count(r.policy) == 1 else f"{r.policy}-{record_id(r)[:8]}"): r
+        for r in chosen
+    }
+
+
+# ----------------------------------------------------------------------------- rollouts
+
+
+def load_policy(model_zip: Path) -> Any:
+    """The trained SB3 model of a run folder, on the CPU (no env attached)."""
+    from stable_baselines3 import PPO
+
+    import cnfctl.policies  # noqa: F401 - the custom policy classes the zip refers to
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*mini-batch.*")
+        return PPO.load(model_zip, device="cpu")
+
+
+def make_env(cfg: DictConfig, render: bool = False) -> Any:
+    """The evaluation environment from ``cfg.env`` (``render=True``: ``rgb_array`` frames)."""
+    from cnfctl.train import _import_pybullet_quietly
+
+    _import_pybullet_quietly()
+    from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
+
+    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    assert isinstance(env_cfg, dict)
+    return DualArmPegInHoleEnv(render_mode="rgb_array" if render else None, **env_cfg)
+
+
+def rollout(
+    model: Any, env: Any, seed: int, offset: float, frames: list | None = None, every: int = 5
+) -> tuple[bool, float]:
+    """One deterministic episode from ``reset(seed=seed, options={"offset": offset})``.
+
+    Returns ``(info["is_success"], info["distance"])`` of the last step; with ``frames`` a list,
+    appends a rendered frame at the start, every ``every`` steps and at the end.
+    """
+    obs, info = env.reset(seed=seed, options={"offset": offset})
+    if frames is not None:
+        frames.append(env.render())
+    step, done = 0, False
+    while not done:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action)
+        step += 1
+        done = terminated or truncated
+        if frames is not None and (step % every == 0 or done):
+            frames.append(env.render())
+    return bool(info["is_success"]), float(info["distance"])
+
+
+def unreachable_reason(env: Any, offset: float, seed: int) -> str:
+    """'' if the arms can start at vertical displacement ``offset``, else the reason."""
+    try:
+        env.reset(seed=seed, options={"offset": offset})
+    except ConfigError as exc:
+        return str(exc).splitlines()[0]
+    return ""
+
+
+# ----------------------------------------------------------------------------- table
+
+
+def format_cell(successes: int | None, trials: int) -> str:
+    """``"3/5"``, or ``"n/a"`` for an unreachable displacement."""
+    return "n/a" if successes is None else f"{successes}/{trials}"
+
+
+def metric_name(label: str, direction: int, offset: float) -> str:
+    """MLflow metric of a cell: ``success_p0.05_cnf_ti`` (+0.05 m), ``success_m0.10_nn``."""
+    return f"success_{'p' if direction > 0 else 'm'}{offset:.2f}_{label}"
+
+
+def _direction(d: int) -> str:
+    return "+z" if d > 0 else "-z"
+
+
+def table_rows(cells: list[Cell], offsets: list[float]) -> list[list[str]]:
+    """Header + one row per (policy, direction): ``policy, run id, direction, cells...``."""
+    header = ["policy", "run", "direction"] + [f"{o:.2f}" for o in offsets]
+    rows: list[list[str]] = [header]
+    keys: list[tuple[str, int]] = []
+    for c in cells:
+        if (c.label, c.direction) not in keys:
+            keys.append((c.label, c.direction))
+    for label, d in keys:
+        mine = {c.offset: c for c in cells if c.label == label and c.direction == d}
+        run = next(iter(mine.values())).run_id
+        rows.append(
+            [label, run, _direction(d)]
+            + [format_cell(mine[o].successes, mine[o].trials) for o in offsets]
+        )
+    return rows
+
+
+def plain_table(rows: list[list[str]]) -> str:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines) + "\n"
+
+
+def markdown_table(rows: list[list[str]], trials: int) -> str:
+    head = rows[0][:3] + [f"{h} m" for h in rows[0][3:]]
+    lines = [
+        "# Generalization to untrained start positions (SPEC §7)",
+        "",
+        f"Cells: successful insertions / {trials} trials (deterministic actions, seeded starts); "
+        "n/a: the arms cannot reach that start.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + " --- |" * len(head),
+    ]
+    lines += ["| " + " | ".join(r) + " |" for r in rows[1:]]
+    return "\n".join(lines) + "\n"
+
+
+# ----------------------------------------------------------------------------- the command
+
+
+def _default_out(base: str) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out, k = Path(base) / stamp, 1
+    while out.exists():
+        k += 1
+        out = Path(base) / f"{stamp}-{k}"
+    return out
+
+
+def eval_offsets(cfg: DictConfig) -> EvalResult:
+    """Evaluate the chosen runs on every (direction, offset) cell; write and log the table."""
+    import torch
+
+    validate(cfg)
+    chosen = select_runs(cfg)  # empty store / unknown run id: before any work
+    offsets = [float(o) for o in cfg.offsets]
+    directions = [int(d) for d in cfg.directions]
+    trials, seed = int(cfg.trials), int(cfg.seed)
+    torch.set_num_threads(int(cfg.torch_threads))
+    env = make_env(cfg)
+    cells: list[Cell] = []
+    try:
+        why = {(d, o): unreachable_reason(env, d * o, seed) for d in directions for o in offsets}
+        for label, rec in chosen.items():
+            model = load_policy(rec.path / "model.zip")
+            for d in directions:
+                for o in offsets:
+                    cell = Cell(label, record_id(rec), d, o, None, trials, reason=why[d, o])
+                    if not cell.reason:
+                        for j in range(trials):
+                            ok, dist = rollout(model, env, seed + j, d * o)
+                            cell.episode_successes.append(ok)
+                            cell.final_distances.append(dist)
+                        cell.successes = sum(cell.episode_successes)
+                    cells.append(cell)
+    finally:
+        env.close()
+    rows = table_rows(cells, offsets)
+    out = Path(cfg.out) if cfg.out else _default_out("runs/eval_offsets")
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "table.csv").open("w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    (out / "table.md").write_text(markdown_table(rows, trials))
+    with (out / "episodes.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(
+            [
+                "policy",
+                "run",
+                "direction",
+                "offset",
+                "episode",
+                "seed",
+                "is_success",
+                "final_distance",
+            ]
+        )
+        for c in cells:
+            for j, (ok, dist) in enumerate(
+                zip(c.episode_successes, c.final_distances, strict=True)
+            ):
+                w.writerow([c.label, c.run_id, c.direction, c.offset, j, seed + j, ok, dist])
+    OmegaConf.save(cfg, out / "config.yaml")
+    result = EvalResult(out, cells, {k: record_id(r) for k, r in chosen.items()}, plain_table(rows))
+    result.mlflow_run_id = _log(cfg, result)
+    return result
+
+
+def _log(cfg: DictConfig, result: EvalResult) -> str:
+    from mlflow.entities import Metric, Param, RunTag
+
+    from cnfctl import tracking
+    from cnfctl.config import to_flat_dict
+    from cnfctl.train import _client
+
+    tracking.configure(cfg.tracking.uri, cfg.tracking.get("artifact_root"))
+    exp = tracking.experiment_id(str(cfg.experiment))
+    client = _client()
+    tags = {
+        "mlflow.runName": f"eval-offsets-{result.out.name}",
+        "cnfctl.evaluated_runs": ",".join(result.runs.values()),
+        "cnfctl.out": str(result.out.resolve()),
+        **{f"cnfctl.evaluated.{label}": rid for label, rid in result.runs.items()},
+    }
+    run = tracking.retry(lambda: client.create_run(exp, tags=tags))
+    rid = run.info.run_id
+    now = int(time.time() * 1000)
+    metrics = [
+        Metric(metric_name(c.label, c.direction, c.offset), c.successes / c.trials, now, 0)
+        for c in result.cells
+        if c.successes is not None
+    ]
+    params = [
+        Param(k, str(v)[:6000])
+        for k, v in to_flat_dict(cfg).items()
+        if not k.startswith("tracking.")
+    ]
+    for i in range(0, max(len(params), len(metrics)), 100):
+        tracking.retry(
+            lambda i=i: client.log_batch(
+                rid, metrics=metrics[i : i + 100], params=params[i : i + 100]
+            )
+        )
+    tracking.retry(lambda: client.log_batch(rid, tags=[RunTag(k, v) for k, v in tags.items()]))
+    tracking.retry(lambda: client.log_artifacts(rid, str(result.out)))
+    tracking.retry(lambda: client.set_terminated(rid, "FINISHED"))
+    return rid
+
+
+# ----------------------------------------------------------------------------- play
+
+
+@dataclass
+class PlayResult:
+    """What :func:`play` wrote and measured."""
+
+    gif: Path
+    run_id: str
+    final_distances: list[float]
+    successes: list[bool]
+
+
+def find_run(ref: str, runs_dir: Path) -> RunRecord:
+    """A run folder given as a path (holding ``model.zip``) or a run id below ``runs_dir``."""
+    from cnfctl.report import load_run
+
+    path = Path(ref)
+    if path.is_dir():
+        require(
+            (path / "model.zip").is_file(),
+            f"{path} holds no model.zip (not a finished training run folder)",
+        )
+        return load_run(path)
+    for rec in finished_runs(runs_dir):
+        if record_id(rec) == ref:
+            return rec
+    raise ConfigError(
+        f"no finished run '{ref}' in {runs_dir} — give a run folder or a run id "
+        "(see runs/train/<experiment>/)"
+    )
+
+
+def play(cfg: DictConfig) -> PlayResult:
+    """Deterministic rollouts of a trained run; a GIF of the first episode (``cfg.out``)."""
+    import imageio.v3 as iio
+    import torch
+
+    require(cfg.run is not None, "run=null: name a run folder or a run id (cnfctl play RUN)")
+    for key, low in (("episodes", 1), ("seed", 0), ("gif_every", 1), ("torch_threads", 1)):
+        v = cfg[key]
+        require(_is_int(v) and v >= low, f"{key}={v!r} must be an integer >= {low}")
+    require(_is_number(cfg.offset), f"offset={cfg.offset!r} must be a number [m]")
+    require(
+        _is_number(cfg.gif_fps) and cfg.gif_fps > 0,
+        f"gif_fps={cfg.gif_fps!r} must be a positive number",
+    )
+    rec = find_run(str(cfg.run), Path(str(cfg.runs_dir)))
+    torch.set_num_threads(int(cfg.torch_threads))
+    model = load_policy(rec.path / "model.zip")
+    env = make_env(cfg, render=True)
+    frames: list[np.ndarray] = []
+    finals, oks = [], []
+    try:
+        for i in range(int(cfg.episodes)):
+            ok, dist = rollout(
+                model,
+                env,
+                int(cfg.seed) + i,
+                float(cfg.offset),
+                frames if i == 0 else None,
+                int(cfg.gif_every),
+            )
+            oks.append(ok)
+            finals.append(dist)
+    finally:
+        env.close()
+    rid = record_id(rec)
+    out = Path(cfg.out) if cfg.out else _default_out(f"runs/play/{rid}")
+    out.mkdir(parents=True, exist_ok=True)
+    gif = out / "play.gif"
+    iio.imwrite(gif, np.stack(frames), duration=1000.0 / float(cfg.gif_fps), loop=0)
+    return PlayResult(gif, rid, finals, oks)
+
+
+def ui_command(uri: str, port: int) -> list[str]:
+    """The ``mlflow ui`` command line on the project's store, bound to 127.0.0.1."""
+    import sys
+
+    require(_is_int(port) and 0 < port < 65536, f"--port {port!r} must be in 1..65535")
+    return [
+        sys.executable,
+        "-m",
+        "mlflow",
+        "ui",
+        "--backend-store-uri",
+        uri,
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+    ]

@@ -1,0 +1,25 @@
+# `cnfctl eval-offsets`: generalization to untrained start positions (SPEC §7, paper Table I).
+# The best finished training run of each policy (highest final eval success rate, ties by eval
+# return) is rolled out deterministically (mean action) with both start targets displaced along z
+# by direction * offset; cells of the table are successes / trials. cnfctl/evaluate.py.
+#
+#   cnfctl eval-offsets                                   # best run per policy in runs/train
+#   cnfctl eval-offsets runs=ID1,ID2 trials=10
+#   cnfctl eval-offsets runs_dir=results/learning_check env.horizon=250
+#
+# The environment of the evaluation is the `env` group below (not the training runs' own env
+# config), so `env.horizon=...` etc. apply to every evaluated policy alike.
+defaults:
+  - env: dual_arm
+  - tracking: default
+  - _self_
+
+runs: null            # null = best finished run per policy; or run ids: a list or "ID,ID"
+runs_dir: runs/train  # folder searched (recursively) for finished run folders (also results/ trees)
+offsets: [0.05, 0.10, 0.15, 0.20, 0.25, 0.30]  # |z displacement| of both start targets [m] (SPEC §7)
+directions: [1, -1]   # signs of the displacement: +1 = up (+z), -1 = down (-z)
+trials: 5             # episodes per cell; episode j starts from reset(seed=seed + j)
+seed: 0               # seed of the first episode of every cell
+out: null             # output folder; null = runs/eval_offsets/<timestamp>/
+experiment: eval-offsets  # MLflow experiment of the evaluation run
+torch_threads: 1      # torch threads for the policy forward (tiny nets)

@@ -1,0 +1,16 @@
+# `cnfctl play RUN`: deterministic rollouts of a trained policy; a GIF of the first episode and the
+# final distance and success of every episode (cnfctl/evaluate.py: play).
+defaults:
+  - env: dual_arm
+  - tracking: default
+  - _self_
+
+run: null             # a run folder (with model.zip) or a run id found below runs_dir
+runs_dir: runs/train  # where run ids are looked up (recursively)
+offset: 0.0           # vertical displacement of both start targets [m]
+episodes: 1           # rollouts; episode i starts from reset(seed=seed + i); the GIF shows the first
+seed: 0
+out: null             # output folder; null = runs/play/<run id>/<timestamp>/
+gif_every: 5          # GIF frame stride [env steps] (as `cnfctl demo dualarm`)
+gif_fps: 24           # GIF playback rate [frames/s]
+torch_threads: 1

@@ -1,0 +1,246 @@
+"""`cnfctl eval-offsets`, `play` and `ui` (issue 5) on tiny runs trained by the real entry point."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
+
+H = "env.horizon=20"
+EVAL = [H, "offsets=[0.05,0.3]", "trials=3"]
+
+
+def _env(tmp: Path) -> dict[str, str]:
+    return {
+        **os.environ,
+        "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db",
+        "PYTHONWARNINGS": "ignore",
+    }
+
+
+def cli(tmp: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "cnfctl.cli", *args],
+        cwd=tmp,
+        env=_env(tmp),
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+
+
+def read_csv(path: Path) -> list[list[str]]:
+    with path.open(newline="") as f:
+        return list(csv.reader(f))
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory: pytest.TempPathFactory, worker_id: str) -> dict:
+    """Two finished tiny runs (cnf_ti and nn) and one eval-offsets run through the CLI.
+
+    Made once per test session: pytest-xdist workers share it through a file lock.
+    """
+    from filelock import FileLock
+
+    root = tmp_path_factory.getbasetemp()
+    root = root if worker_id == "master" else root.parent
+    tmp, ready = root / "evalstore", root / "evalstore" / "ready.json"
+    with FileLock(str(root / "evalstore.lock")):
+        if not ready.is_file():
+            tmp.mkdir(exist_ok=True)
+            proc = cli(
+                tmp, "train", "policy=cnf_ti,nn", "train.epochs=1", "train.episodes_per_epoch=2",
+                H, "train.n_envs=1", "train.eval_episodes=2", "train.progress=false",
+            )  # fmt: skip
+            assert proc.returncode == 0, proc.stderr
+            finals = [json.loads(p.read_text()) for p in (tmp / "runs/train").rglob("final.json")]
+            ids = {f["policy"]: f["run_id"] for f in finals}
+            assert set(ids) == {"cnf_ti", "nn"}
+            ev = cli(tmp, "eval-offsets", *EVAL, f"out={tmp}/eval1")
+            assert ev.returncode == 0, ev.stderr
+            ready.write_text(json.dumps({"ids": ids, "stdout": ev.stdout}))
+    data = json.loads(ready.read_text())
+    return {"tmp": tmp, "ids": data["ids"], "stdout": data["stdout"], "out": tmp / "eval1"}
+
+
+def replay(run_dir: Path, offset: float, trials: int, **env: float) -> list[float]:
+    """The cell's episodes by hand: final distances of reset(seed=j, offset), mean actions."""
+    from stable_baselines3 import PPO
+
+    from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
+
+    model = PPO.load(run_dir / "model.zip", device="cpu")
+    e = DualArmPegInHoleEnv(horizon=20, **env)
+    dists = []
+    try:
+        for j in range(trials):
+            obs, _ = e.reset(seed=j, options={"offset": offset})
+            done = False
+            while not done:
+                action, _ = model.predict(obs, deterministic=True)
+                obs, _, term, trunc, info = e.step(action)
+                done = term or trunc
+            dists.append(info["distance"])
+    finally:
+        e.close()
+    return dists
+
+
+def run_dir(tmp: Path, run_id: str) -> Path:
+    return next((tmp / "runs/train").rglob(run_id))
+
+
+def test_table_shape_and_counts_match_replay(store: dict) -> None:
+    tmp, ids, out = store["tmp"], store["ids"], store["out"]
+    rows = read_csv(out / "table.csv")
+    assert rows[0] == ["policy", "run", "direction", "0.05", "0.30"]
+    assert [(r[0], r[1], r[2]) for r in rows[1:]] == [
+        ("cnf_ti", ids["cnf_ti"], "+z"),
+        ("cnf_ti", ids["cnf_ti"], "-z"),
+        ("nn", ids["nn"], "+z"),
+        ("nn", ids["nn"], "-z"),
+    ]
+    # +0.30 m is beyond the reachable [-0.30, +0.05] m: n/a, not an error
+    assert rows[1][4] == rows[3][4] == "n/a"
+    printed = store["stdout"]
+    assert "n/a" in printed and ids["nn"] in printed
+    md = (out / "table.md").read_text()
+    assert md.count("| cnf_ti |") == 2 and "| 0.05 m | 0.30 m |" in md
+    episodes = read_csv(out / "episodes.csv")[1:]
+    for policy, rid in ids.items():
+        for col, signed in ((3, 0.05), (3, -0.05), (4, -0.3)):
+            dists = replay(run_dir(tmp, rid), signed, 3)
+            mine = [
+                float(e[7])
+                for e in episodes
+                if e[0] == policy and float(e[3]) * int(e[2]) == pytest.approx(signed)
+            ]
+            assert mine == pytest.approx(dists, rel=1e-9, abs=1e-12)
+            # these 1-epoch policies never insert (success needs < 1 cm): 0/3 cells
+            assert min(dists) > 0.01
+            row = next(r for r in rows if r[0] == policy and r[2] == ("+z" if signed > 0 else "-z"))
+            assert row[col] == "0/3"
+
+
+def test_counts_with_successes_and_rerun_identical(store: dict) -> None:
+    """With a looser success threshold some episodes count; counts = replayed distances below it,
+    and an in-process rerun reproduces the CLI's files exactly."""
+    from cnfctl.config import compose
+    from cnfctl.evaluate import eval_offsets
+
+    tmp, ids = store["tmp"], store["ids"]
+    uri = f"tracking.uri=sqlite:///{tmp}/mlflow.db"
+    base = [*EVAL, f"runs_dir={tmp}/runs/train", uri]
+    again = eval_offsets(compose("eval_offsets", [*base, f"out={tmp}/eval2"]))
+    for name in ("table.csv", "episodes.csv", "table.md"):
+        assert (again.out / name).read_text() == (store["out"] / name).read_text()
+
+    dists = replay(run_dir(tmp, ids["cnf_ti"]), -0.05, 3)
+    threshold = float(np.median(dists)) + 1e-9  # the median episode and the ones below count
+    res = eval_offsets(
+        compose(
+            "eval_offsets",
+            [
+                *base,
+                f"out={tmp}/eval3",
+                f"env.success_threshold={threshold}",
+                "directions=[-1]",
+                "offsets=[0.05]",
+                f"runs=['{ids['cnf_ti']}']",
+            ],
+        )
+    )
+    (cell,) = res.cells
+    assert cell.successes == sum(d < threshold for d in dists) == 2
+    assert read_csv(res.out / "table.csv")[1] == ["cnf_ti", ids["cnf_ti"], "-z", "2/3"]
+
+
+def test_mlflow_run_links_and_metrics(store: dict) -> None:
+    from mlflow.tracking import MlflowClient
+
+    tmp, ids = store["tmp"], store["ids"]
+    rid = store["stdout"].split("mlflow run:")[1].split()[0]
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp}/mlflow.db")
+    run = client.get_run(rid)
+    assert client.get_experiment(run.info.experiment_id).name == "eval-offsets"
+    assert set(run.data.tags["cnfctl.evaluated_runs"].split(",")) == set(ids.values())
+    assert run.data.tags["cnfctl.evaluated.nn"] == ids["nn"]
+    m = run.data.metrics
+    assert m["success_p0.05_cnf_ti"] == 0.0 and m["success_m0.30_nn"] == 0.0
+    assert "success_p0.30_nn" not in m  # unreachable cells have no metric
+    assert {"table.csv", "table.md"} <= {a.path for a in client.list_artifacts(rid)}
+
+
+@pytest.mark.parametrize(
+    ("args", "start"),
+    [
+        (["trials=0"], "error: trials=0 "),
+        (["runs=deadbeef"], "error: no finished run 'deadbeef' in runs/train — "),
+    ],
+)
+def test_bad_input_one_line(store: dict, args: list[str], start: str) -> None:
+    proc = cli(store["tmp"], "eval-offsets", *args)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith(start) and proc.stderr.count("\n") == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_empty_store_one_line(tmp_path: Path) -> None:
+    proc = cli(tmp_path, "eval-offsets")
+    assert proc.returncode == 2
+    assert proc.stderr == (
+        "error: no finished training runs in runs/train — run `cnfctl train` first\n"
+    )
+
+
+def test_best_run_per_policy(tmp_path: Path) -> None:
+    from cnfctl.evaluate import best_per_policy
+    from cnfctl.report import RunRecord
+
+    def rec(rid: str, policy: str, succ: float, ret: float) -> RunRecord:
+        final = {"run_id": rid, "eval_success_rate": succ, "eval_return": ret}
+        return RunRecord(tmp_path / rid, policy, 0, {}, final)
+
+    best = best_per_policy(
+        [
+            rec("a", "nn", 0.5, -9.0),
+            rec("b", "nn", 0.8, -20.0),
+            rec("c", "nn", 0.8, -10.0),
+            rec("d", "cnf_ti", 0.0, -5.0),
+            rec("e", "cnf_ti", 0.0, -5.0),
+        ]
+    )
+    assert {k: v.final["run_id"] for k, v in best.items()} == {"cnf_ti": "d", "nn": "c"}
+
+
+def test_play_writes_gif(store: dict) -> None:
+    import imageio.v3 as iio
+
+    tmp, rid = store["tmp"], store["ids"]["cnf_ti"]
+    proc = cli(tmp, "play", rid, H, "--episodes", "2", "--offset", "-0.05", "--out", "play")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert lines[0].startswith("episode 0: final distance ") and lines[1].startswith("episode 1")
+    dists = replay(run_dir(tmp, rid), -0.05, 2)
+    assert f"{dists[1] * 100:.2f} cm, success False" in lines[1]
+    frames = iio.imread(tmp / "play/play.gif")
+    assert frames.shape[0] == 1 + 20 // 5 and frames.shape[1:3] == (240, 320)
+    assert frames.std() > 0  # a rendered scene, not a blank image
+
+
+def test_ui_dry_run(tmp_path: Path) -> None:
+    proc = cli(tmp_path, "ui", "--port", "5055", "--dry-run")
+    assert proc.returncode == 0, proc.stderr
+    url, cmd = proc.stdout.splitlines()
+    assert url == "MLflow UI: http://127.0.0.1:5055"
+    assert cmd.endswith(
+        f"mlflow ui --backend-store-uri sqlite:///{tmp_path}/mlflow.db --host 127.0.0.1 --port 5055"
+    )
