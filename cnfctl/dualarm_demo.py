@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import csv
 import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,7 +31,8 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from cnfctl.config import ConfigError, require
+from cnfctl.config import require
+from cnfctl.outputs import atomic_folder, check_free
 
 CONTROLLERS = ("scripted", "linear")
 
@@ -88,8 +87,7 @@ def run_demo(cfg: DictConfig) -> DualArmDemoResult:
 
     validate(cfg)
     out = Path(cfg.out) if cfg.out else _default_out(cfg)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ConfigError(f"output folder {out} exists and is not empty; choose another out=...")
+    check_free(out)
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     env = DualArmPegInHoleEnv(render_mode="rgb_array", **env_cfg)
     try:
@@ -115,24 +113,15 @@ def run_demo(cfg: DictConfig) -> DualArmDemoResult:
     finally:
         env.close()
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=out.parent))
-    try:
-        import imageio.v3 as iio
+    import imageio.v3 as iio
 
-        tmp.chmod(0o755)
+    with atomic_folder(out) as tmp:
         iio.imwrite(tmp / "dualarm.gif", np.stack(frames), duration=1000.0 / cfg.gif_fps, loop=0)
         with (tmp / "distances.csv").open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(rows[0]))
             writer.writeheader()
             writer.writerows(rows)
         OmegaConf.save(cfg, tmp / "config.yaml")
-        if out.exists():
-            out.rmdir()
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     result = DualArmDemoResult(out, out / "dualarm.gif", out / "distances.csv", cfg.episodes,
                                successes, finals)
     if cfg.mlflow:

@@ -10,6 +10,7 @@ then ``x += dt ẋ``; first order, its ``V`` may rise by O(dt²) per step).
 
 >>> import torch
 >>> from cnfctl.flows import Flow
+from cnfctl.outputs import atomic_folder
 >>> from cnfctl.graphs import adjacency
 >>> sim = Simulation(Flow(2, layers=1, init="xavier"), "cnf_n", adjacency("complete", 3),
 ...                  stiffness=1.0, damping=1.0, damping_kind="constant", mass=torch.tensor(0.1))
@@ -22,8 +23,6 @@ then ``x += dt ẋ``; first order, its ``V`` may rise by O(dt²) per step).
 from __future__ import annotations
 
 import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +34,7 @@ from omegaconf import DictConfig, OmegaConf
 from cnfctl import controllers, graphs
 from cnfctl.config import ConfigError, require
 from cnfctl.flows import Flow
+from cnfctl.outputs import atomic_folder
 
 CONTROLLERS = ("cnf_n", "cnf_ti")
 GRAPHS = ("complete", "path", "ring", "star", "custom")
@@ -306,11 +306,7 @@ def run_demo(cfg: DictConfig) -> DemoResult:
     trajs = simulate(cfg)
     uri = tracking.configure(cfg.tracking.uri, cfg.tracking.artifact_root)
     out = Path(cfg.out) if cfg.out else _default_out(cfg)
-    if out.exists() and any(out.iterdir()):
-        raise ConfigError(f"output folder {out} exists and is not empty; choose another --out")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=out.parent))
-    try:
+    with atomic_folder(out) as tmp:
         plot(trajs, cfg, tmp / "pointmass.png")
         arrays: dict[str, Any] = {}
         for name, traj in trajs.items():
@@ -326,12 +322,6 @@ def run_demo(cfg: DictConfig) -> DemoResult:
 
         np.savez(tmp / "trajectories.npz", t=trajs["base"].t.numpy(), **arrays)
         OmegaConf.save(cfg, tmp / "config.yaml")
-        if out.exists():
-            out.rmdir()
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     err = trajs["base"].consensus_error()
     final_error = float(err[:, -1].max())
     run_id = _log(cfg, out, err, trajs, uri)
