@@ -143,6 +143,27 @@ def summary_markdown(records: list[RunRecord], last: int = 10) -> str:
     return "\n".join(lines)
 
 
+def policy_summary_markdown(records: list[RunRecord], threshold: float = 0.9) -> str:
+    """Per policy: how many seeds end above ``threshold`` final eval success, and the median
+    env steps at which training success first reached ``threshold`` (SPEC §6 targets)."""
+    lines = [
+        f"| policy | seeds | seeds above {threshold:.0%} final eval success "
+        f"| median env steps to {threshold:.0%} training success |",
+        "| --- | --- | --- | --- |",
+    ]
+    for policy in sorted({r.policy for r in records}):
+        runs = [r for r in records if r.policy == policy]
+        above = sum(r.final.get("eval_success_rate", 0.0) > threshold for r in runs)
+        reached = []
+        for r in runs:
+            hits = np.flatnonzero(r.column("success_rate") >= threshold)
+            reached.append(r.column("env_steps")[hits[0]] if hits.size else np.inf)
+        median = float(np.median(reached))
+        shown = f"{median:.3g}" if np.isfinite(median) else "not reached"
+        lines.append(f"| {policy} | {len(runs)} | {above} | {shown} |")
+    return "\n".join(lines)
+
+
 def machine_description() -> str:
     """One line naming the machine a result was produced on (CPU model, cores, memory, OS)."""
     import os
@@ -205,6 +226,8 @@ def write_report(records: list[RunRecord], out: Path, title: str, notes: str = "
             "Curves: mean ± std over seeds of the training episodes of each epoch (stochastic "
             "actions). *Final eval success*: deterministic actions, seeded evaluation episodes "
             "at the end of training.",
+            "",
+            policy_summary_markdown(records),
             "",
             summary_markdown(records),
             "",
