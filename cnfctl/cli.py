@@ -209,8 +209,19 @@ def train(
 @friendly
 def report(
     runs: Annotated[
-        Path, typer.Argument(help="Folder holding finished run folders (searched recursively).")
-    ] = Path("results/runs"),
+        Path | None,
+        typer.Argument(
+            help="Folder holding finished run folders (searched recursively); "
+            "default results/runs, or use --experiment."
+        ),
+    ] = None,
+    experiment: Annotated[
+        str | None,
+        typer.Option(
+            help="Report the FINISHED training runs of this MLflow experiment (tracking.uri of "
+            "conf/tracking/default.yaml or MLFLOW_TRACKING_URI) instead of a folder."
+        ),
+    ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Where to write the report (default: runs/reports/NAME).")
     ] = None,
@@ -225,22 +236,45 @@ def report(
     notes: Annotated[
         Path | None, typer.Option(help="A Markdown file whose text goes under the title.")
     ] = None,
+    offsets_table: Annotated[
+        Path | None,
+        typer.Option(
+            help="The eval-offsets table.md to include as Table I "
+            "(default: the newest runs/eval_offsets/*/table.md, if any)."
+        ),
+    ] = None,
 ) -> None:
-    """Learning curves (mean ± std over seeds per policy) and a per-run table from run folders."""
+    """Learning curves (mean ± std over seeds per policy), a per-run table and the latest
+    generalization table (Table I) from run folders or an MLflow experiment."""
     from cnfctl import report as rep
+    from cnfctl.config import load_defaults
 
-    records = rep.load_runs(runs)
+    if runs is not None and experiment is not None:
+        raise ConfigError("give a RUNS folder or --experiment NAME, not both")
+    if notes is not None and not notes.is_file():
+        raise ConfigError(f"--notes {notes}: no such file")
+    if offsets_table is not None and not offsets_table.is_file():
+        raise ConfigError(f"--offsets-table {offsets_table}: no such file")
+    if experiment is not None:
+        uri = str(load_defaults("tracking/default")["uri"])
+        records = rep.load_store_runs(uri, experiment)
+        name, default_title = experiment, f"Training runs: experiment {experiment}"
+    else:
+        runs = runs if runs is not None else Path("results/runs")
+        records = rep.load_runs(runs)
+        name, default_title = runs.name, f"Training runs: {runs.name}"
     if export is not None:
         for r in records:
             rep.export_run(r.path, export)
         records = rep.load_runs(export)
-    dest = out or export or Path("runs/reports") / runs.name
-    if notes is not None and not notes.is_file():
-        raise ConfigError(f"--notes {notes}: no such file")
+    dest = out or export or Path("runs/reports") / name
     text = notes.read_text() if notes is not None else ""
-    path = rep.write_report(records, dest, title or f"Training runs: {runs.name}", text)
+    table = offsets_table or rep.latest_offsets_table()
+    path = rep.write_report(records, dest, title or default_title, text, table)
     typer.echo(f"report: {path}")
     typer.echo(f"curves: {dest / 'learning_curves.png'}")
+    if table is not None:
+        typer.echo(f"table I: {table}")
 
 
 # --- evaluation, playback and the MLflow UI (cnfctl/evaluate.py) ------------------------------

@@ -121,6 +121,11 @@ def validate(cfg: DictConfig) -> None:
         f"torch_threads={cfg.torch_threads!r} must be an integer >= 1",
     )
     run_ids(cfg.runs)
+    from cnfctl.launch import validate_launcher
+
+    launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
+    assert isinstance(launcher, dict)
+    validate_launcher(launcher)
 
 
 # ----------------------------------------------------------------------------- run selection
@@ -247,6 +252,23 @@ def rollout(
     return bool(info["is_success"]), float(info["distance"])
 
 
+def eval_cell(
+    env_cfg: dict, model_zip: str, offset: float, seed: int, trials: int, torch_threads: int = 1
+) -> list[tuple[bool, float]]:
+    """One cell of the table as a plain picklable call (any launcher runs it): episodes
+    ``j = 0..trials-1`` of ``model_zip`` from ``reset(seed=seed + j, options={"offset": offset})``
+    in a fresh environment built from ``env_cfg``; ``[(is_success, final distance), ...]``."""
+    import torch
+
+    torch.set_num_threads(int(torch_threads))
+    model = load_policy(Path(model_zip))
+    env = make_env(OmegaConf.create({"env": env_cfg}))
+    try:
+        return [rollout(model, env, seed + j, offset) for j in range(trials)]
+    finally:
+        env.close()
+
+
 def unreachable_reason(env: Any, offset: float, seed: int) -> str:
     """'' if the arms can start at vertical displacement ``offset``, else the reason."""
     try:
@@ -326,33 +348,46 @@ def _default_out(base: str) -> Path:
 
 
 def eval_offsets(cfg: DictConfig) -> EvalResult:
-    """Evaluate the chosen runs on every (direction, offset) cell; write and log the table."""
-    import torch
+    """Evaluate the chosen runs on every (direction, offset) cell; write and log the table.
 
+    The reachable cells run through the launcher ``cfg.launcher`` (:func:`cnfctl.launch.map_calls`:
+    serial in this process, local worker processes, or submitit), one :func:`eval_cell` each.
+    """
     validate(cfg)
     chosen = select_runs(cfg)  # empty store / unknown run id: before any work
     offsets = [float(o) for o in cfg.offsets]
     directions = [int(d) for d in cfg.directions]
     trials, seed = int(cfg.trials), int(cfg.seed)
-    torch.set_num_threads(int(cfg.torch_threads))
+    from cnfctl.launch import map_calls
+
+    launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
+    assert isinstance(launcher, dict)
+    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     env = make_env(cfg)
-    cells: list[Cell] = []
     try:
         why = {(d, o): unreachable_reason(env, d * o, seed) for d in directions for o in offsets}
-        for label, rec in chosen.items():
-            model = load_policy(rec.path / "model.zip")
-            for d in directions:
-                for o in offsets:
-                    cell = Cell(label, record_id(rec), d, o, None, trials, reason=why[d, o])
-                    if not cell.reason:
-                        for j in range(trials):
-                            ok, dist = rollout(model, env, seed + j, d * o)
-                            cell.episode_successes.append(ok)
-                            cell.final_distances.append(dist)
-                        cell.successes = sum(cell.episode_successes)
-                    cells.append(cell)
     finally:
         env.close()
+    cells = [
+        Cell(label, record_id(rec), d, o, None, trials, reason=why[d, o])
+        for label, rec in chosen.items()
+        for d in directions
+        for o in offsets
+    ]
+    zips = {record_id(rec): str((rec.path / "model.zip").resolve()) for rec in chosen.values()}
+    todo = [c for c in cells if not c.reason]
+    episodes = map_calls(
+        eval_cell,
+        [
+            (env_cfg, zips[c.run_id], c.direction * c.offset, seed, trials, int(cfg.torch_threads))
+            for c in todo
+        ],
+        launcher,
+    )
+    for cell, eps in zip(todo, episodes, strict=True):
+        cell.episode_successes = [ok for ok, _ in eps]
+        cell.final_distances = [dist for _, dist in eps]
+        cell.successes = sum(cell.episode_successes)
     rows = table_rows(cells, offsets)
     out = Path(cfg.out) if cfg.out else _default_out("runs/eval_offsets")
     out.mkdir(parents=True, exist_ok=True)

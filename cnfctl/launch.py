@@ -483,6 +483,38 @@ def run_jobs(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
     return _run_serial(jobs)
 
 
+def map_calls(fn: Any, arg_list: Sequence[tuple], launcher: dict[str, Any]) -> list[Any]:
+    """``[fn(*args) for args in arg_list]`` through a launcher, results in the order of the calls.
+
+    For any fan-out of plain picklable calls (e.g. the cells of ``cnfctl eval-offsets``):
+    ``serial`` calls ``fn`` in this process; ``local`` uses ``launcher.jobs`` worker processes
+    (``ProcessPoolExecutor``, ``launcher.start_method``); ``slurm`` submits a submitit job array
+    (``launcher.cluster=local``: submitit's local executor). ``fn`` must be a module-level function.
+    An exception in a call is raised here. (Training uses :func:`run_jobs`, with its own stop and
+    crash handling.)
+    """
+    validate_launcher(launcher)
+    calls = [tuple(a) for a in arg_list]
+    if not calls:
+        return []
+    name = launcher["name"]
+    if name == "serial":
+        return [fn(*a) for a in calls]
+    if name == "local":
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = multiprocessing.get_context(launcher["start_method"])
+        n = min(int(launcher["jobs"]), len(calls))
+        with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
+            futures = [pool.submit(fn, *a) for a in calls]
+            return [f.result() for f in futures]
+    launcher = dict(launcher)
+    launcher["folder"] = str(Path(str(launcher.get("folder") or "runs/submitit")).resolve())
+    executor = submitit_executor(launcher)
+    sjobs = executor.map_array(fn, *[list(col) for col in zip(*calls, strict=True)])
+    return [sj.result() for sj in sjobs]
+
+
 # ----------------------------------------------------------------------------- entry points
 
 

@@ -76,6 +76,65 @@ def load_runs(root: Path) -> list[RunRecord]:
     return sorted(records, key=lambda r: (r.policy, r.seed))
 
 
+def store_run_folders(uri: str, experiment: str) -> list[Path]:
+    """The run folders of the FINISHED training runs (sweep children) of ``experiment`` in the
+    MLflow store ``uri``, from their ``cnfctl.run_dir`` tag (set by :func:`cnfctl.train.train_one`);
+    runs whose folder is gone are left out. A one-line ConfigError if there are none."""
+    from cnfctl import tracking
+    from cnfctl.train import _client
+
+    empty = (
+        f"no finished training runs in {uri} (experiment {experiment}) — run `cnfctl train` first"
+    )
+    tracking.configure(uri)
+    client = _client()
+    exp = tracking.retry(lambda: client.get_experiment_by_name(experiment))
+    if exp is None:
+        raise ConfigError(empty)
+    runs = tracking.retry(
+        lambda: client.search_runs(
+            [exp.experiment_id],
+            filter_string="attributes.status = 'FINISHED' and tags.`cnfctl.role` = 'run'",
+            max_results=50000,
+        )
+    )
+    folders = sorted(
+        {
+            Path(r.data.tags["cnfctl.run_dir"])
+            for r in runs
+            if "cnfctl.run_dir" in r.data.tags
+            and (Path(r.data.tags["cnfctl.run_dir"]) / "final.json").is_file()
+        }
+    )
+    if not folders:
+        raise ConfigError(empty)
+    return folders
+
+
+def load_store_runs(uri: str, experiment: str) -> list[RunRecord]:
+    """:func:`store_run_folders` read as records, sorted by policy and seed."""
+    records = [load_run(p) for p in store_run_folders(uri, experiment)]
+    return sorted(records, key=lambda r: (r.policy, r.seed))
+
+
+def latest_offsets_table(base: Path = Path("runs/eval_offsets")) -> Path | None:
+    """The newest ``table.md`` of ``cnfctl eval-offsets`` below ``base`` (None if there is none)."""
+    tables = [p for p in base.glob("*/table.md") if p.is_file()] if base.is_dir() else []
+    return max(tables, key=lambda p: (p.stat().st_mtime, str(p))) if tables else None
+
+
+OFFSETS_HEADING = "## Generalization to untrained offsets (Table I)"
+
+
+def offsets_section(table: Path) -> str:
+    """The eval-offsets ``table.md`` under :data:`OFFSETS_HEADING` (its own title dropped)."""
+    lines = table.read_text().splitlines()
+    if lines and lines[0].startswith("# "):
+        lines = lines[1:]
+    body = "\n".join(lines).strip()
+    return f"{OFFSETS_HEADING}\n\nFrom `{table}` (`cnfctl eval-offsets`).\n\n{body}\n"
+
+
 def export_run(folder: Path, dest_root: Path) -> Path:
     """Copy a run folder's small files to ``dest_root/<policy>/seed<k>/`` (checkpoints are left)."""
     rec = load_run(folder)
@@ -205,8 +264,15 @@ def git_commit() -> str:
         return "unknown"
 
 
-def write_report(records: list[RunRecord], out: Path, title: str, notes: str = "") -> Path:
-    """``learning_curves.png`` and ``README.md`` (curves, per-run table, commands) into ``out``."""
+def write_report(
+    records: list[RunRecord],
+    out: Path,
+    title: str,
+    notes: str = "",
+    offsets_table: Path | None = None,
+) -> Path:
+    """``learning_curves.png`` and ``README.md`` (curves, per-run table, the eval-offsets table
+    ``offsets_table`` if given, commands) into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     plot_learning_curves(records, out / "learning_curves.png", title)
     commands = sorted(
@@ -231,6 +297,9 @@ def write_report(records: list[RunRecord], out: Path, title: str, notes: str = "
             "",
             summary_markdown(records),
             "",
+        ]
+        + ([offsets_section(offsets_table)] if offsets_table is not None else [])
+        + [
             "## How this was made",
             "",
             "```",

@@ -6,12 +6,14 @@
 #   cnfctl eval-offsets                                   # best run per policy in runs/train
 #   cnfctl eval-offsets runs=ID1,ID2 trials=10
 #   cnfctl eval-offsets runs_dir=results/learning_check env.horizon=250
+#   cnfctl eval-offsets launcher=local launcher.jobs=4   # cells (policy, direction, offset) in parallel
 #
 # The environment of the evaluation is the `env` group below (not the training runs' own env
 # config), so `env.horizon=...` etc. apply to every evaluated policy alike.
 defaults:
   - env: dual_arm
   - tracking: default
+  - launcher: serial   # cells in parallel: launcher=local launcher.jobs=4 | launcher=slurm
   - _self_
 
 runs: null            # null = best finished run per policy; or run ids: a list or "ID,ID"

@@ -163,6 +163,50 @@ def test_counts_with_successes_and_rerun_identical(store: dict) -> None:
     assert read_csv(res.out / "table.csv")[1] == ["cnf_ti", ids["cnf_ti"], "-z", "2/3"]
 
 
+@pytest.mark.parametrize(
+    "launcher",
+    [
+        ["launcher=local", "launcher.jobs=2"],
+        ["launcher=slurm", "launcher.cluster=local", "launcher.jobs=2"],
+    ],
+    ids=["local", "submitit-local"],
+)
+def test_parallel_launchers_same_table(store: dict, launcher: list[str]) -> None:
+    """The cells fanned out over worker processes / submitit give the serial CLI's files."""
+    from cnfctl.config import compose
+    from cnfctl.evaluate import eval_offsets
+
+    tmp = store["tmp"]
+    name = launcher[0].split("=")[1]
+    out = tmp / f"eval-{name}-{os.getpid()}"
+    folder = [f"launcher.folder={tmp}/submitit-{os.getpid()}"] if name == "slurm" else []
+    cfg = compose(
+        "eval_offsets",
+        [
+            *EVAL,
+            *launcher,
+            *folder,
+            f"runs_dir={tmp}/runs/train",
+            f"tracking.uri=sqlite:///{tmp}/mlflow.db",
+            f"out={out}",
+        ],
+    )
+    assert cfg.launcher.name == name
+    res = eval_offsets(cfg)
+    for f in ("table.csv", "episodes.csv", "table.md"):
+        assert (res.out / f).read_bytes() == (store["out"] / f).read_bytes(), f
+    assert len(read_csv(res.out / "episodes.csv")) == 1 + 2 * 3 * 3  # 2 runs x 3 reachable x 3
+    if name == "slurm":  # really went through submitit: one job folder per cell
+        assert len(list((tmp / f"submitit-{os.getpid()}").iterdir())) >= 1
+
+
+def test_launcher_bad_input_one_line(store: dict) -> None:
+    proc = cli(store["tmp"], "eval-offsets", "launcher=local", "launcher.jobs=0")
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: launcher.jobs=0 must be a positive integer")
+    assert proc.stderr.count("\n") == 1, proc.stderr
+
+
 def test_mlflow_run_links_and_metrics(store: dict) -> None:
     from mlflow.tracking import MlflowClient
 

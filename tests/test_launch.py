@@ -177,3 +177,25 @@ def test_slurm_submission_carries_partition_time_cpus_and_parallelism(in_tmp, mo
     array = executor._executor._make_submission_file_text("python -m x", "uid")
     assert "#SBATCH --array=0-4%3" in array  # at most launcher.jobs=3 at once
     assert str(executor.folder).startswith(str(in_tmp / "runs" / "submitit"))
+
+
+@pytest.mark.parametrize(
+    "launcher",
+    [
+        {"name": "serial", "jobs": 1},
+        {"name": "local", "jobs": 2, "start_method": "spawn"},
+    ],
+    ids=["serial", "local"],
+)
+def test_map_calls_in_order_and_raises(launcher: dict) -> None:
+    import operator
+
+    from cnfctl.launch import map_calls
+
+    calls = [(i, 10 * i) for i in range(5)]
+    assert map_calls(operator.add, calls, launcher) == [11 * i for i in range(5)]
+    assert map_calls(operator.add, [], launcher) == []
+    with pytest.raises(ZeroDivisionError):
+        map_calls(operator.truediv, [(1, 1), (1, 0)], launcher)
+    with pytest.raises(ConfigError, match="launcher.jobs=0"):
+        map_calls(operator.add, calls, {**launcher, "jobs": 0})

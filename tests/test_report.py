@@ -8,8 +8,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from cnfctl import report
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
 
 def fake_run(folder: Path, policy: str, seed: int, success: list[float]) -> None:
@@ -73,3 +76,135 @@ def test_report_on_empty_folder_is_one_line_error(tmp_path: Path) -> None:
     assert res.returncode == 2
     assert res.stderr.strip().startswith("error: no finished training runs")
     assert len(res.stderr.strip().splitlines()) == 1
+
+
+# ----------------------------------------------------------------------------- from the store
+
+
+def _cli(cwd: Path, db: Path, *args: str) -> subprocess.CompletedProcess:
+    import os
+
+    env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{db}", "PYTHONWARNINGS": "ignore"}
+    return subprocess.run(
+        [sys.executable, "-m", "cnfctl.cli", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """One tiny finished training run (cnf_ti) in experiment x of a fresh SQLite store."""
+    tmp = tmp_path_factory.mktemp("reportstore")
+    db = tmp / "mlflow.db"
+    proc = _cli(
+        tmp, db, "train", "policy=cnf_ti", "train.epochs=1", "train.episodes_per_epoch=2",
+        "env.horizon=20", "train.n_envs=1", "train.eval_episodes=2", "train.progress=false",
+        "experiment=x",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    (final,) = list((tmp / "runs/train/x").rglob("final.json"))
+    return {"tmp": tmp, "db": db, "run_id": json.loads(final.read_text())["run_id"]}
+
+
+def test_report_from_experiment_finished_runs_only(trained: dict, tmp_path: Path) -> None:
+    from mlflow.tracking import MlflowClient
+
+    tmp, db = trained["tmp"], trained["db"]
+    res = _cli(tmp, db, "report", "--experiment", "x", "--out", str(tmp_path / "r1"))
+    assert res.returncode == 0, res.stderr
+    text = (tmp_path / "r1" / "README.md").read_text()
+    assert text.startswith("# Training runs: experiment x")
+    assert "| cnf_ti | 0 |" in text and "| cnf_ti | 1 | 0 |" in text  # one seed, none above 90 %
+    assert (tmp_path / "r1" / "learning_curves.png").stat().st_size > 10_000
+    assert "Table I" not in text  # no eval-offsets table in this working directory
+
+    # a RUNNING and a FINISHED child run with fake folders: only the finished one is reported
+    client = MlflowClient(tracking_uri=f"sqlite:///{db}")
+    exp = client.get_experiment_by_name("x").experiment_id
+    for policy, status in (("nn_running", "RUNNING"), ("nn_done", "FINISHED")):
+        folder = tmp_path / "fake" / policy
+        fake_run(folder, policy, 0, [0.0, 1.0])
+        run = client.create_run(
+            exp, tags={"cnfctl.role": "run", "cnfctl.run_dir": str(folder)}
+        )
+        if status == "FINISHED":
+            client.set_terminated(run.info.run_id, status)
+    res = _cli(tmp, db, "report", "--experiment", "x", "--out", str(tmp_path / "r2"))
+    assert res.returncode == 0, res.stderr
+    text = (tmp_path / "r2" / "README.md").read_text()
+    assert "| nn_done | 0 |" in text and "| cnf_ti | 0 |" in text
+    assert "nn_running" not in text
+
+
+@pytest.mark.parametrize("experiment", ["nope", "no-training-runs"])
+def test_report_experiment_without_runs_one_line(trained: dict, experiment: str) -> None:
+    tmp, db = trained["tmp"], trained["db"]
+    if experiment != "nope":  # an experiment that exists but holds no training run
+        from mlflow.tracking import MlflowClient
+
+        client = MlflowClient(tracking_uri=f"sqlite:///{db}")
+        if client.get_experiment_by_name(experiment) is None:
+            exp = client.create_experiment(experiment)
+            client.set_terminated(client.create_run(exp).info.run_id, "FINISHED")
+    res = _cli(tmp, db, "report", "--experiment", experiment)
+    assert res.returncode == 2
+    assert res.stderr == (
+        f"error: no finished training runs in sqlite:///{db} (experiment {experiment}) — "
+        "run `cnfctl train` first\n"
+    )
+
+
+def test_report_empty_store_one_line(tmp_path: Path) -> None:
+    db = tmp_path / "empty.db"
+    res = _cli(tmp_path, db, "report", "--experiment", "x")
+    assert res.returncode == 2
+    assert res.stderr.startswith(f"error: no finished training runs in sqlite:///{db} ")
+    assert res.stderr.count("\n") == 1
+    res = _cli(tmp_path, db, "report", str(tmp_path), "--experiment", "x")
+    assert res.returncode == 2 and res.stderr == (
+        "error: give a RUNS folder or --experiment NAME, not both\n"
+    )
+
+
+# ----------------------------------------------------------------------------- Table I
+
+
+TABLE = (
+    "# Generalization to untrained start positions (SPEC §7)\n\n"
+    "| policy | run | direction | 0.05 m |\n| --- | --- | --- | --- |\n"
+    "| cnf_ti | {rid} | -z | {cell} |\n"
+)
+
+
+def test_report_includes_latest_offsets_table(trained: dict, tmp_path: Path) -> None:
+    import os
+
+    db, rid = trained["db"], trained["run_id"]
+    base = tmp_path / "runs" / "eval_offsets"
+    for name, cell, mtime in (("20260101-000000", "1/5", 2_000_000_000), ("old", "4/5", 1e9)):
+        (base / name).mkdir(parents=True)
+        (base / name / "table.md").write_text(TABLE.format(rid=rid, cell=cell))
+        os.utime(base / name / "table.md", (mtime, mtime))
+    res = _cli(tmp_path, db, "report", "--experiment", "x", "--out", "r")
+    assert res.returncode == 0, res.stderr
+    text = (tmp_path / "r" / "README.md").read_text()
+    heading = "## Generalization to untrained offsets (Table I)"
+    assert text.count(heading) == 1 and text.index(heading) < text.index("## How this was made")
+    section = text[text.index(heading) : text.index("## How this was made")]
+    assert f"| cnf_ti | {rid} | -z | 1/5 |" in section  # the newest table, not the old one
+    assert "4/5" not in text and "# Generalization to untrained start" not in text
+    assert "runs/eval_offsets/20260101-000000/table.md" in section
+
+    other = tmp_path / "mine.md"
+    other.write_text(TABLE.format(rid=rid, cell="3/5"))
+    res = _cli(tmp_path, db, "report", "--experiment", "x", "--out", "r2", "--offsets-table",
+               str(other))  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert f"| cnf_ti | {rid} | -z | 3/5 |" in (tmp_path / "r2" / "README.md").read_text()
+    res = _cli(tmp_path, db, "report", "--experiment", "x", "--offsets-table", "missing.md")
+    assert res.returncode == 2
+    assert res.stderr == "error: --offsets-table missing.md: no such file\n"
