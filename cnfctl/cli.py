@@ -243,6 +243,9 @@ def report(
             "(default: the newest runs/eval_offsets/*/table.md, if any)."
         ),
     ] = None,
+    log: Annotated[
+        bool, typer.Option("--mlflow/--no-mlflow", help="Also log the report to MLflow (reports).")
+    ] = True,
 ) -> None:
     """Learning curves (mean ± std over seeds per policy), a per-run table and the latest
     generalization table (Table I) from run folders or an MLflow experiment."""
@@ -272,6 +275,9 @@ def report(
     table = offsets_table or rep.latest_offsets_table()
     path = rep.write_report(records, dest, title or default_title, text, table)
     typer.echo(f"report: {path}")
+    if log:
+        uri = str(load_defaults("tracking/default")["uri"])
+        typer.echo(f"mlflow run: {rep.log_report(dest, title or default_title, uri)} ({uri})")
     typer.echo(f"curves: {dest / 'learning_curves.png'}")
     if table is not None:
         typer.echo(f"table I: {table}")

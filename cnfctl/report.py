@@ -316,3 +316,18 @@ def write_report(
     path = out / "README.md"
     path.write_text("\n".join(text))
     return path
+
+
+def log_report(folder: Path, title: str, uri: str, experiment: str = "reports") -> str:
+    """Log a written report folder (PNGs, Markdown) as an MLflow run of ``experiment``."""
+    import mlflow
+
+    from cnfctl import tracking
+
+    tracking.configure(uri)
+    exp = tracking.experiment_id(experiment)
+    with mlflow.start_run(experiment_id=exp, run_name=folder.name) as run:
+        mlflow.set_tag("cnfctl.role", "report")
+        mlflow.set_tag("cnfctl.title", title)
+        tracking.retry(lambda: mlflow.log_artifacts(str(folder)))
+        return run.info.run_id

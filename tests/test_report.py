@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -208,3 +209,20 @@ def test_report_includes_latest_offsets_table(trained: dict, tmp_path: Path) -> 
     res = _cli(tmp_path, db, "report", "--experiment", "x", "--offsets-table", "missing.md")
     assert res.returncode == 2
     assert res.stderr == "error: --offsets-table missing.md: no such file\n"
+
+
+def test_report_is_logged_to_mlflow(tmp_path: Path) -> None:
+    runs = tmp_path / "runs_in"
+    fake_run(runs / "a", "cnf_ti", 0, [0.0, 1.0])
+    env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{tmp_path}/mlflow.db"}
+    res = subprocess.run([sys.executable, "-m", "cnfctl.cli", "report", str(runs), "--out",
+                          str(tmp_path / "rep")], capture_output=True, text=True, cwd=tmp_path,
+                         env=env)
+    assert res.returncode == 0, res.stderr
+    import mlflow
+
+    mlflow.set_tracking_uri(env["MLFLOW_TRACKING_URI"])
+    found = mlflow.search_runs(experiment_names=["reports"], output_format="list")
+    assert len(found) == 1 and found[0].data.tags["cnfctl.role"] == "report"
+    names = {a.path for a in mlflow.MlflowClient().list_artifacts(found[0].info.run_id)}
+    assert {"README.md", "learning_curves.png"} <= names
