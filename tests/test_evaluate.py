@@ -288,3 +288,14 @@ def test_ui_dry_run(tmp_path: Path) -> None:
     assert cmd.endswith(
         f"mlflow ui --backend-store-uri sqlite:///{tmp_path}/mlflow.db --host 127.0.0.1 --port 5055"
     )
+
+
+def test_play_unreachable_offset_one_line(store: dict) -> None:
+    """An offset the arms cannot reach: one line naming it and the reachable range, no GIF."""
+    tmp, ids = store["tmp"], store["ids"]
+    out = tmp / "play-unreachable"
+    proc = cli(tmp, "play", ids["cnf_ti"], "--offset", "0.2", "--out", str(out))
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+    assert "offset=0.2" in proc.stderr and "[-0.30, +0.05]" in proc.stderr
+    assert not out.exists()
