@@ -146,8 +146,11 @@ def export_run(folder: Path, dest_root: Path) -> Path:
     return dest
 
 
-def plot_learning_curves(records: list[RunRecord], path: Path, title: str = "") -> Path:
-    """Mean ± std over seeds per policy of (a) return and (b) success rate against env steps."""
+def plot_learning_curves(records: list[RunRecord], path: Path, title: str = "") -> list[str]:
+    """Mean ± std over seeds per policy of (a) return and (b) success rate against env steps.
+
+    Writes the figure to ``path``; returns the legend labels, one curve per policy and panel.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -179,7 +182,7 @@ def plot_learning_curves(records: list[RunRecord], path: Path, title: str = "") 
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    return path
+    return [line.get_label() for line in axes[1].get_lines()]
 
 
 def summary_markdown(records: list[RunRecord], last: int = 10) -> str:

@@ -58,6 +58,8 @@ def test_report_exports_and_summarises(tmp_path: Path) -> None:
     assert "| cnf_ti | 3 | 2 | 1.5e+04 |" in text
     assert "| nn | 1 | 0 | not reached |" in text
     recs = report.load_runs(export)
+    labels = report.plot_learning_curves(recs, tmp_path / "curves.png")
+    assert labels == ["cnf_ti (3 seeds)", "nn (1 seeds)"]  # one curve per policy
     assert [(r.policy, r.seed) for r in recs] == [
         ("cnf_ti", 0),
         ("cnf_ti", 1),
