@@ -283,6 +283,48 @@ def report(
         typer.echo(f"table I: {table}")
 
 
+@app.command("study")
+@friendly
+def study(
+    overrides: Overrides = None,
+    report_only: Annotated[
+        bool,
+        typer.Option(
+            "--report-only", help="Only regenerate RESULTS/README.md from the files in RESULTS."
+        ),
+    ] = False,
+    no_train: Annotated[
+        bool,
+        typer.Option("--no-train", help="Export finished runs, eval-offsets, README; no training."),
+    ] = False,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="Print what would be skipped/resumed/started.")
+    ] = False,
+    out: Annotated[
+        Path | None, typer.Option(help="With --report-only: write the README here instead.")
+    ] = None,
+) -> None:
+    """The whole study (issue 6): every policy x seed, exported to results/, Table I, README.
+
+    Restartable: exported runs are skipped, finished run folders exported, interrupted ones
+    resumed. Keys of conf/study.yaml (seeds=0..2, only=[cnf_ti], launcher.jobs=2, results=DIR)
+    configure the study; any other KEY=VALUE (e.g. algo.use_sde=true) goes to every run.
+    """
+    from cnfctl import study as st
+
+    if report_only:
+        cfg, _ = st.load_config(overrides or [])
+        typer.echo(f"readme: {st.write_readme(Path(cfg['results']), out)}")
+        return
+    if out is not None:
+        raise ConfigError("--out goes with --report-only")
+    result = st.run_study(overrides or [], train=not no_train, dry_run=dry_run)
+    if result.readme is not None:
+        typer.echo(f"readme: {result.readme}")
+    if result.exit_code:
+        raise typer.Exit(result.exit_code)
+
+
 # --- evaluation, playback and the MLflow UI (cnfctl/evaluate.py) ------------------------------
 
 

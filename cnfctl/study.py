@@ -1,0 +1,988 @@
+"""The whole study (issue 6, SPEC §6–7): train every policy × seed, export, Table I, README.
+
+:func:`run_study` is what ``cnfctl study [OVERRIDES...]`` (``make study``) calls, with the config
+``conf/study.yaml``:
+
+1. **Plan.** Every entry of ``policies`` (a name, a ``conf/policy/`` file, its seeds and overrides)
+   × its seeds is one run, composed like ``cnfctl train policy=P policy.name=NAME seed=K
+   experiment=study`` plus the entry's overrides, ``extra`` and the command line's other
+   ``KEY=VALUE`` overrides. A run is identified by its export folder
+   ``<results>/runs/<name>/seed<k>/``: with a ``final.json`` it is **done** (skipped; its
+   ``config.yaml`` must match what the study asks for, else a one-line error). Otherwise a run
+   folder ``<train.out>/<experiment>/<run_id>/`` whose ``config.yaml`` matches is **exported**
+   (finished), **resumed** (into the same MLflow run, from its last checkpoint) or **reused**
+   (created but never checkpointed); else a **new** MLflow run is created (one sweep parent run per
+   sitting). Launcher, tracking store and machine-only keys (``train.out``, ``train.progress``) are
+   not part of the comparison.
+2. **Train.** All runs of the sitting go through one launcher call (``launcher.*`` of
+   ``conf/study.yaml``, default ``local`` with 2 jobs), in lockstep order — seed 0 of every
+   entry, then seed 1, … — so stopping early leaves the same seeds finished for every policy.
+   A watcher exports each run the moment its ``final.json`` appears, so an interrupted sitting
+   loses nothing. Ctrl-C / SIGTERM checkpoint the running runs; rerun to resume them.
+3. **Table I.** ``cnfctl eval-offsets`` on the best exported run of each policy
+   (``runs_dir=<results>/runs``, ``out=<results>/offsets``); skipped when the table there already
+   evaluates the same runs with the same settings.
+4. **README.** :func:`write_readme` regenerates ``<results>/README.md`` from the files in
+   ``<results>`` only (runs, ``offsets/``, ``study.json``, an optional ``NOTES.md``): no clock, no
+   current commit, so the committed README can be checked byte for byte
+   (``cnfctl study --report-only``).
+
+``<results>/study.json`` records the study's config and one entry per sitting that trained
+(command, commit, machine, runs).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shlex
+import sys
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cnfctl.config import ConfigError, compose, expand_sweep, group_options, require, to_flat_dict
+
+#: Top-level keys of conf/study.yaml (overrides of these configure the study itself).
+STUDY_KEYS = (
+    "launcher",
+    "experiment",
+    "results",
+    "seeds",
+    "only",
+    "extra",
+    "policies",
+    "offsets",
+    "targets",
+)
+#: Keys of a run's config that do not make it a different run (machine, store, launcher).
+VOLATILE = ("launcher.", "tracking.", "train.out", "train.progress")
+#: Overrides the study sets itself.
+RESERVED = ("policy", "seed", "experiment")
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One policy of the study: its name (folder, table row), policy file, seeds, overrides."""
+
+    name: str
+    policy: str
+    seeds: tuple[int, ...]
+    overrides: tuple[str, ...] = ()
+
+
+@dataclass
+class Unit:
+    """One run of the study (entry × seed) and what this sitting does with it."""
+
+    entry: Entry
+    seed: int
+    cfg: dict[str, Any]
+    overrides: list[str] = field(default_factory=list)
+    action: str = "new"  # done | export | resume | reuse | new
+    folder: Path | None = None
+    run_id: str | None = None
+    epoch: int = 0
+
+    @property
+    def key(self) -> str:
+        return f"{self.entry.name}/seed{self.seed}"
+
+
+@dataclass
+class StudyResult:
+    units: list[Unit]
+    trained: list[Any] = field(default_factory=list)  # RunResult of this sitting's runs
+    readme: Path | None = None
+    offsets: Path | None = None
+    signum: int | None = None
+
+    @property
+    def exit_code(self) -> int:
+        """0 if every run of the sitting finished; 128+signal if stopped; 1 if one failed."""
+        if self.signum:
+            return 128 + self.signum
+        return 0 if all(r.status == "FINISHED" for r in self.trained) else 1
+
+
+# ----------------------------------------------------------------------------- configuration
+
+
+def _top(override: str) -> str:
+    return override.split("=", 1)[0].lstrip("+~").split(".", 1)[0].strip()
+
+
+def split_overrides(overrides: Sequence[str]) -> tuple[list[str], list[str]]:
+    """``(study overrides, run overrides)``: keys of conf/study.yaml configure the study, every
+    other ``KEY=VALUE`` is applied to every training run (``seed``/``policy``/``experiment``
+    are the study's to set; sweeps are not allowed)."""
+    study, run = [], []
+    for ov in overrides:
+        require("=" in ov, f"override '{ov}' is not of the form key=value")
+        top = _top(ov)
+        if top in STUDY_KEYS:
+            study.append(ov)
+            continue
+        require(
+            top not in RESERVED,
+            f"'{ov}': the study sets {top} itself (use seeds=..., policies or only=[...])",
+        )
+        require(
+            len(expand_sweep([ov])) == 1,
+            f"'{ov}' is a sweep; the study's runs are given by policies and seeds",
+        )
+        run.append(ov)
+    return study, run
+
+
+def parse_seeds(value: Any, where: str) -> tuple[int, ...]:
+    """``"0..9"`` (inclusive), ``"0,2"``, ``3`` or a list of integers -> sorted unique seeds."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        items: list[Any] = [value]
+    elif isinstance(value, str):
+        items = expand_sweep([f"{where}={value}"])
+        items = [ov[0].split("=", 1)[1] for ov in items]
+    elif isinstance(value, list | tuple):
+        items = list(value)
+    else:
+        items = []
+    try:
+        seeds = tuple(sorted({int(s) for s in items if not isinstance(s, bool)}))
+    except (TypeError, ValueError):
+        seeds = ()
+    require(
+        bool(seeds) and len(seeds) == len(items) and all(s >= 0 for s in seeds),
+        f"{where}={value!r} must be non-empty, distinct integers >= 0 (e.g. 0..9 or [0,1,2])",
+    )
+    return seeds
+
+
+def load_config(overrides: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
+    """The resolved study config (conf/study.yaml + study overrides) and the run overrides."""
+    from omegaconf import OmegaConf
+
+    study_ov, run_ov = split_overrides(overrides)
+    cfg = OmegaConf.to_container(compose("study", study_ov), resolve=True)
+    assert isinstance(cfg, dict)
+    for key in ("extra", "offsets"):
+        require(
+            isinstance(cfg[key], list) and all(isinstance(o, str) and "=" in o for o in cfg[key]),
+            f"{key}={cfg[key]!r} must be a list of KEY=VALUE overrides",
+        )
+    split_overrides(cfg["extra"])  # same rules as the command line
+    require(
+        isinstance(cfg["experiment"], str) and bool(cfg["experiment"]),
+        f"experiment={cfg['experiment']!r} must be a name",
+    )
+    from cnfctl.launch import validate_launcher
+
+    validate_launcher(cfg["launcher"])
+    entries(cfg)  # every entry valid
+    return cfg, run_ov
+
+
+def entries(cfg: dict[str, Any], selected_only: bool = False) -> list[Entry]:
+    """The policy entries of the study config, in config order (``only``: those to train now)."""
+    policies = cfg.get("policies")
+    require(
+        isinstance(policies, dict) and bool(policies),
+        "policies must name at least one entry (name: {policy: cnf_ti})",
+    )
+    known = group_options("policy")
+    out = []
+    for name, spec in policies.items():
+        require(
+            bool(_NAME.match(str(name))), f"policies.{name}: a name must be a plain folder name"
+        )
+        require(isinstance(spec, dict), f"policies.{name} must be a mapping {{policy: ...}}")
+        unknown = set(spec) - {"policy", "seeds", "overrides"}
+        require(not unknown, f"policies.{name}: unknown key(s) {sorted(unknown)}")
+        policy = spec.get("policy")
+        require(
+            policy in known,
+            f"policies.{name}.policy={policy!r} is unknown (choose from: {', '.join(known)})",
+        )
+        seeds_value = spec.get("seeds", cfg["seeds"])
+        where = f"policies.{name}.seeds" if "seeds" in spec else "seeds"
+        ov = spec.get("overrides") or []
+        require(
+            isinstance(ov, list) and all(isinstance(o, str) and "=" in o for o in ov),
+            f"policies.{name}.overrides={ov!r} must be a list of KEY=VALUE overrides",
+        )
+        split_overrides(ov)
+        out.append(Entry(str(name), str(policy), parse_seeds(seeds_value, where), tuple(ov)))
+    only = cfg.get("only")
+    if only is not None:
+        only = [only] if isinstance(only, str) else list(only)
+        names = [e.name for e in out]
+        bad = [n for n in only if n not in names]
+        require(
+            bool(only) and not bad,
+            f"only={only!r}: unknown entry {bad[0] if bad else '(empty list)'} "
+            f"(choose from: {', '.join(names)})",
+        )
+        if selected_only:
+            out = [e for e in out if e.name in only]
+    return out
+
+
+def run_overrides(cfg: dict[str, Any], entry: Entry, seed: int, extra: Sequence[str]) -> list[str]:
+    """The ``cnfctl train`` overrides of one run of the study."""
+    name = [] if entry.name == entry.policy else [f"policy.name={entry.name}"]
+    return [
+        f"policy={entry.policy}",
+        *entry.overrides,
+        *cfg["extra"],
+        *extra,
+        *name,
+        f"seed={seed}",
+        f"experiment={cfg['experiment']}",
+    ]
+
+
+def compose_run(cfg: dict[str, Any], entry: Entry, seed: int, extra: Sequence[str]) -> dict:
+    """The resolved, validated training config of one run (with the study's launcher)."""
+    from omegaconf import OmegaConf
+
+    from cnfctl.launch import _absolute
+    from cnfctl.train import validate
+
+    run = OmegaConf.to_container(
+        compose("train", run_overrides(cfg, entry, seed, extra)), resolve=True
+    )
+    assert isinstance(run, dict)
+    run["launcher"] = dict(cfg["launcher"])
+    validate(run)
+    return _absolute(run)
+
+
+def comparable(cfg: dict[str, Any]) -> dict[str, Any]:
+    """A run config without the keys that do not change the run (:data:`VOLATILE`)."""
+    return {k: v for k, v in to_flat_dict(cfg).items() if not k.startswith(VOLATILE)}
+
+
+def first_difference(have: dict[str, Any], want: dict[str, Any]) -> str:
+    """``"key: old -> new"`` of the first differing key of two configs ('' if they match)."""
+    a, b = comparable(have), comparable(want)
+    for key in sorted(set(a) | set(b)):
+        if a.get(key, "<missing>") != b.get(key, "<missing>"):
+            return f"{key}: {a.get(key, '<missing>')!r} -> {b.get(key, '<missing>')!r}"
+    return ""
+
+
+# ----------------------------------------------------------------------------- plan
+
+
+def _load_yaml(path: Path) -> dict[str, Any] | None:
+    from omegaconf import OmegaConf
+
+    try:
+        data = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+    except Exception:  # noqa: BLE001 - a broken folder is not ours to judge
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def run_folders(train_out: Path, experiment: str) -> dict[tuple[str, int], list[Path]]:
+    """Run folders of the study's experiment, by ``(policy.name, seed)`` of their config."""
+    found: dict[tuple[str, int], list[Path]] = {}
+    base = train_out / experiment
+    for path in sorted(base.glob("*/config.yaml")) if base.is_dir() else []:
+        data = _load_yaml(path)
+        try:
+            key = (str(data["policy"]["name"]), int(data["seed"]))  # type: ignore[index]
+        except (KeyError, TypeError, ValueError):
+            continue
+        found.setdefault(key, []).append(path.parent)
+    return found
+
+
+def _checkpoint_epoch(folder: Path) -> int:
+    from cnfctl import runs
+
+    ckpt = runs.last_checkpoint(folder / "checkpoints")
+    return int(ckpt.name.split("_")[1]) if ckpt else 0
+
+
+def _classify(unit: Unit, candidates: list[Path], exports: Path) -> None:
+    """Set ``unit.action``: done / export / resume / reuse / new (see the module doc)."""
+    dest = exports / unit.entry.name / f"seed{unit.seed}"
+    if (dest / "final.json").is_file():
+        have = _load_yaml(dest / "config.yaml") or {}
+        diff = first_difference(have, unit.cfg)
+        require(
+            not diff,
+            f"{dest} was trained with another config ({diff}); move it away or restore the "
+            "settings",
+        )
+        unit.action, unit.folder = "done", dest
+        return
+    matching = []
+    for folder in candidates:
+        have = _load_yaml(folder / "config.yaml") or {}
+        diff = first_difference(have, unit.cfg)
+        if diff:
+            print(
+                f"study: ignoring {folder} for {unit.key}: other config ({diff})", file=sys.stderr
+            )
+            continue
+        matching.append(folder)
+    finished = [f for f in matching if (f / "final.json").is_file()]
+    if finished:
+        unit.action, unit.folder = "export", finished[0]
+    elif matching:
+        best = max(matching, key=lambda f: (_checkpoint_epoch(f), f.name))
+        unit.folder, unit.epoch = best, _checkpoint_epoch(best)
+        unit.action = "resume" if unit.epoch else "reuse"
+    if unit.folder is not None:
+        unit.run_id = unit.folder.name
+
+
+def plan(cfg: dict[str, Any], extra: Sequence[str]) -> list[Unit]:
+    """Every run of the study in lockstep order (seed by seed across entries), classified."""
+    chosen = entries(cfg, selected_only=True)
+    units = [
+        Unit(e, s, compose_run(cfg, e, s, extra), run_overrides(cfg, e, s, extra))
+        for s in sorted({s for e in chosen for s in e.seeds})
+        for e in chosen
+        if s in e.seeds
+    ]
+    exports = Path(cfg["results"]) / "runs"
+    found = run_folders(Path(units[0].cfg["train"]["out"]), str(cfg["experiment"]))
+    for unit in units:
+        _classify(unit, found.get((unit.entry.name, unit.seed), []), exports)
+    return units
+
+
+def plan_table(units: Sequence[Unit]) -> str:
+    """One line per run: what this sitting does with it."""
+    what = {
+        "done": "done (exported)",
+        "export": "finished, export {run}",
+        "resume": "resume {run} from epoch {epoch}",
+        "reuse": "start {run} (created, never checkpointed)",
+        "new": "new run",
+    }
+    lines = [f"{u.key:<20} {what[u.action].format(run=u.run_id, epoch=u.epoch)}" for u in units]
+    return "\n".join(lines) + "\n"
+
+
+# ----------------------------------------------------------------------------- train
+
+
+def export(folder: Path, results: Path) -> Path:
+    """Copy a finished run folder's small files to ``<results>/runs/<name>/seed<k>/``."""
+    from cnfctl.report import export_run
+
+    return export_run(folder, results / "runs")
+
+
+class Exporter:
+    """Exports each run of a sitting the moment its ``final.json`` appears (a watcher thread)."""
+
+    def __init__(self, folders: Sequence[Path], results: Path, period: float = 2.0) -> None:
+        self.pending = list(folders)
+        self.results = results
+        self.period = period
+        self.exported: list[Path] = []
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+
+    def __enter__(self) -> Exporter:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.sweep()
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.period):
+            self.sweep()
+
+    def sweep(self) -> None:
+        """Export every pending folder that is finished."""
+        with self._lock:
+            for folder in list(self.pending):
+                if (folder / "final.json").is_file() and (folder / "model.zip").is_file():
+                    dest = export(folder, self.results)
+                    self.pending.remove(folder)
+                    self.exported.append(dest)
+                    print(f"study: exported {dest}", file=sys.stderr)
+
+
+def _resume_job(unit: Unit, index: int, command: str) -> Any:
+    """A :class:`cnfctl.launch.Job` continuing ``unit``'s run folder into its MLflow run."""
+    from cnfctl import tracking
+    from cnfctl.launch import Job, _run_alive
+    from cnfctl.train import _client
+
+    assert unit.folder is not None and unit.run_id is not None
+    client = _client()
+    run = tracking.retry(lambda: client.get_run(unit.run_id))
+    require(
+        not _run_alive(run),
+        f"run {unit.run_id} ({unit.key}) is still RUNNING (pid {run.data.tags.get('cnfctl.pid')})"
+        " — is another `cnfctl study` running?",
+    )
+    cfg = _load_yaml(unit.folder / "config.yaml")
+    assert cfg is not None
+    cfg["tracking"] = unit.cfg["tracking"]
+    with (unit.folder / "command.txt").open("a") as f:
+        f.write(f"# resumed: {command}\n")
+    n = int(run.data.tags.get("cnfctl.resumes", "0")) + 1
+    tracking.retry(lambda: client.set_tag(unit.run_id, "cnfctl.resumes", str(n)))
+    return Job(cfg=cfg, run_id=unit.run_id, index=index)
+
+
+def _known_run(unit: Unit) -> bool:
+    """Does the tracking store hold the MLflow run of ``unit``'s folder?"""
+    from mlflow.exceptions import MlflowException
+
+    from cnfctl.train import _client
+
+    try:
+        _client().get_run(unit.run_id)
+    except MlflowException:
+        return False
+    return True
+
+
+def _update_parents(units: Sequence[Unit]) -> None:
+    """After resuming runs of earlier sittings: their sweep parents follow their children."""
+    import contextlib
+
+    from cnfctl.launch import _update_parent
+    from cnfctl.train import _client
+
+    client = _client()
+    with contextlib.suppress(Exception):  # noqa: BLE001 - bookkeeping only
+        for u in units:
+            run = client.get_run(u.run_id)
+            parent = run.data.tags.get("mlflow.parentRunId")
+            if parent:
+                _update_parent(parent, run.info.experiment_id)
+
+
+def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> list[Any]:
+    """Run every unit that needs training through the study's launcher; return RunResults."""
+    from cnfctl import launch, runs, tracking
+    from cnfctl.train import check_env
+
+    todo = [u for u in units if u.action in ("resume", "reuse", "new")]
+    if not todo:
+        return []
+    first = todo[0].cfg
+    tracking.configure(first["tracking"]["uri"], first["tracking"].get("artifact_root"))
+    for u in todo:
+        if u.action in ("resume", "reuse") and not _known_run(u):
+            print(
+                f"study: {u.folder} is not in the tracking store {first['tracking']['uri']}; "
+                f"starting {u.key} anew",
+                file=sys.stderr,
+            )
+            u.action, u.folder, u.run_id = "new", None, None
+    seen = set()
+    for u in todo:  # mistakes only the environment can see, before any run is created
+        key = json.dumps([u.cfg["env"], u.cfg["algo"]["horizon_is_terminal"]], sort_keys=True)
+        if key not in seen:
+            seen.add(key)
+            check_env(u.cfg)
+    new = [u for u in todo if u.action == "new"]
+    parent_id = None
+    if new:
+        points = [(u.overrides, u.cfg) for u in new]
+        parent_id, jobs = launch._create_runs(points, [f"study {cfg['experiment']}"], command)
+        for u, job in zip(new, jobs, strict=True):
+            u.run_id, u.folder = job.run_id, runs.run_dir(u.cfg, job.run_id)
+    jobs = []
+    for index, u in enumerate(todo):
+        if u.action == "new":
+            jobs.append(launch.Job(cfg=u.cfg, run_id=str(u.run_id), index=index))
+        else:
+            jobs.append(_resume_job(u, index, command))
+    print(
+        f"study: training {len(jobs)} run(s) with launcher {cfg['launcher']['name']} "
+        f"(jobs {cfg['launcher']['jobs']}), tracking {first['tracking']['uri']}",
+        file=sys.stderr,
+    )
+    results: list[Any] = []
+    folders = [Path(str(u.folder)) for u in todo]
+    try:
+        with Exporter(folders, Path(cfg["results"])):
+            results = launch.run_jobs(jobs, dict(cfg["launcher"]))
+    finally:
+        _update_parents([u for u in todo if u.action != "new"])
+        if parent_id is not None:
+            new_ids = {u.run_id for u in new}
+            mine = [r for r in results if r.run_id in new_ids]
+            if mine:
+                launch._finish_parent(parent_id, mine)
+            else:
+                launch._end_unended(parent_id, [j for j in jobs if j.run_id in new_ids])
+    return results
+
+
+# ----------------------------------------------------------------------------- study.json
+
+
+def study_record(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The part of the study config that the README reports (plan, extra overrides, targets)."""
+    return {
+        "experiment": cfg["experiment"],
+        "extra": list(cfg["extra"]),
+        "results": str(cfg["results"]),
+        "policies": [  # a list: the config's order is the tables' order
+            {
+                "name": e.name,
+                "policy": e.policy,
+                "seeds": list(e.seeds),
+                "overrides": list(e.overrides),
+            }
+            for e in entries(cfg)
+        ],
+        "targets": cfg["targets"],
+        "offsets": list(cfg["offsets"]),
+    }
+
+
+def read_study_json(results: Path) -> dict[str, Any]:
+    path = results / "study.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def record_sitting(cfg: dict[str, Any], command: str, keys: Sequence[str]) -> None:
+    """Write ``<results>/study.json``: the study config, and this sitting if it trains ``keys``
+    (sittings are appended; one that trains nothing leaves them as they are)."""
+    from cnfctl import runs
+    from cnfctl.report import machine_description
+
+    results = Path(cfg["results"])
+    results.mkdir(parents=True, exist_ok=True)
+    data = read_study_json(results)
+    sittings = list(data.get("sittings", []))
+    if keys:
+        sittings.append(
+            {
+                "command": command,
+                "commit": runs.git_commit(),
+                "machine": machine_description(),
+                "runs": list(keys),
+            }
+        )
+    runs.write_json(results / "study.json", {**study_record(cfg), "sittings": sittings})
+
+
+# ----------------------------------------------------------------------------- Table I
+
+
+def _offsets_config(cfg: dict[str, Any], extra: Sequence[str], tracking: dict[str, Any]) -> Any:
+    from omegaconf import OmegaConf
+
+    results = Path(cfg["results"]).resolve()
+    env_ov = [o for o in [*cfg["extra"], *extra] if _top(o) == "env"]
+    ev = compose(
+        "eval_offsets",
+        [
+            *env_ov,
+            *cfg["offsets"],
+            f"runs_dir={json.dumps(str(results / 'runs'))}",
+            f"out={json.dumps(str(results / 'offsets'))}",
+        ],
+    )
+    data = OmegaConf.to_container(ev, resolve=True)
+    assert isinstance(data, dict)
+    data["launcher"] = dict(cfg["launcher"])
+    data["tracking"] = dict(tracking)
+    return OmegaConf.create(data)
+
+
+def _same_offsets(out: Path, ev: Any, best: dict[str, Any]) -> bool:
+    """Does ``out`` hold a table of exactly these runs and evaluation settings?"""
+    import csv
+
+    from omegaconf import OmegaConf
+
+    from cnfctl.evaluate import record_id
+
+    if not (out / "table.csv").is_file() or not (out / "config.yaml").is_file():
+        return False
+    old = OmegaConf.to_container(OmegaConf.load(out / "config.yaml"), resolve=True)
+    assert isinstance(old, dict)
+    for key in ("env", "offsets", "directions", "trials", "seed", "runs"):
+        if old.get(key) != OmegaConf.to_container(ev, resolve=True).get(key):
+            return False
+    with (out / "table.csv").open() as f:
+        rows = list(csv.reader(f))[1:]
+    return {(r[0], r[1]) for r in rows} == {(k, record_id(v)) for k, v in best.items()}
+
+
+def run_offsets(cfg: dict[str, Any], extra: Sequence[str], tracking: dict[str, Any]) -> Path:
+    """``cnfctl eval-offsets`` on the best exported run of each policy, into ``<results>/offsets``
+    (skipped when that table is already of the same runs and settings)."""
+    from cnfctl.evaluate import best_per_policy, eval_offsets, finished_runs
+
+    ev = _offsets_config(cfg, extra, tracking)
+    out = Path(str(ev.out))
+    best = best_per_policy(finished_runs(Path(str(ev.runs_dir))))
+    if _same_offsets(out, ev, best):
+        print(f"study: {out}/table.md is up to date (same runs and settings)", file=sys.stderr)
+        return out
+    print(f"study: eval-offsets on {', '.join(best)} -> {out}", file=sys.stderr)
+    result = eval_offsets(ev)
+    sys.stdout.write(result.table)
+    return result.out
+
+
+# ----------------------------------------------------------------------------- the command
+
+
+def run_study(
+    overrides: Sequence[str],
+    train: bool = True,
+    dry_run: bool = False,
+    command: str | None = None,
+) -> StudyResult:
+    """``cnfctl study``: plan, train (skip / export / resume / new), Table I, README."""
+    from cnfctl.train import STOP
+
+    cfg, extra = load_config(overrides)
+    command = command or shlex.join(["cnfctl", "study", *overrides])
+    units = plan(cfg, extra)
+    sys.stdout.write(plan_table(units))
+    result = StudyResult(units)
+    if dry_run:
+        return result
+    results = Path(cfg["results"])
+    for u in units:
+        if u.action == "export":
+            assert u.folder is not None
+            print(f"study: exported {export(u.folder, results)}", file=sys.stderr)
+    todo = [u.key for u in units if u.action in ("resume", "reuse", "new")] if train else []
+    record_sitting(cfg, command, todo)
+    if todo:
+        result.trained = train_units(units, cfg, command)
+        result.signum = STOP.signum
+        if result.signum:
+            print("study: stopped; rerun the same command to resume", file=sys.stderr)
+            return result
+    if not (results / "runs").is_dir():
+        raise ConfigError(f"no finished runs in {results / 'runs'} yet — run `cnfctl study`")
+    result.offsets = run_offsets(cfg, extra, units[0].cfg["tracking"])
+    result.readme = write_readme(results)
+    return result
+
+
+# ----------------------------------------------------------------------------- README
+
+
+def steps_to(rec: Any, threshold: float) -> float:
+    """Env steps at the first epoch whose training success rate reached ``threshold`` (inf)."""
+    hits = np.flatnonzero(rec.column("success_rate") >= threshold)
+    return float(rec.column("env_steps")[hits[0]]) if hits.size else math.inf
+
+
+def _fmt_steps(v: float) -> str:
+    return f"{v:.3g}" if math.isfinite(v) else "not reached"
+
+
+def _fmt_rate(v: Any) -> str:
+    return "—" if v is None or not math.isfinite(float(v)) else f"{float(v):.2f}"
+
+
+def _plan(study: dict[str, Any], records: Sequence[Any]) -> dict[str, list[int]]:
+    """name -> planned seeds (study.json), plus any exported entry it does not name."""
+    planned = {p["name"]: list(p["seeds"]) for p in study.get("policies", [])}
+    for r in records:
+        planned.setdefault(r.policy, [])
+        if r.seed not in planned[r.policy]:
+            planned[r.policy] = sorted([*planned[r.policy], r.seed])
+    return planned
+
+
+def offsets_counts(table_csv: Path, policy: str) -> tuple[int, int, int]:
+    """``(successes, trials, n/a cells)`` of one policy's rows of an eval-offsets table.csv."""
+    import csv
+
+    ok = trials = na = 0
+    with table_csv.open() as f:
+        rows = list(csv.reader(f))
+    for row in rows[1:]:
+        if row[0] != policy:
+            continue
+        for cell in row[3:]:
+            if cell == "n/a":
+                na += 1
+            else:
+                a, b = cell.split("/")
+                ok, trials = ok + int(a), trials + int(b)
+    return ok, trials, na
+
+
+def _status(met: bool, decided: bool, n: int, of: int) -> str:
+    if met:
+        return "**met**"
+    return "**missed**" if decided else f"not met yet ({n} of {of} seeds finished)"
+
+
+def targets_markdown(
+    study: dict[str, Any],
+    planned: dict[str, list[int]],
+    records: Sequence[Any],
+    offsets_csv: Path | None,
+) -> str:
+    """The issue's targets, each with what was measured and met / missed, from the data."""
+    t = study.get("targets")
+    if not t:
+        return "No targets recorded in study.json."
+    thr = float(t["threshold"])
+    lines = ["| target | measured | status |", "| --- | --- | --- |"]
+    sa = t["seeds_above"]
+    for policy in sa["policies"]:
+        runs = [r for r in records if r.policy == policy]
+        above = sum((r.final.get("eval_success_rate") or 0.0) > thr for r in runs)
+        left = int(sa["of"]) - len(runs)
+        met = above >= int(sa["at_least"])
+        lines.append(
+            f"| {policy}: final eval success above {thr:.0%} on at least {sa['at_least']} of "
+            f"{sa['of']} seeds | {above} of {len(runs)} finished seeds "
+            f"| {_status(met, above + max(left, 0) < int(sa['at_least']), len(runs), sa['of'])} |"
+        )
+    ot = t["offsets"]
+    if offsets_csv is not None and offsets_csv.is_file():
+        ok, trials, na = offsets_counts(offsets_csv, ot["policy"])
+        shown = f"{ok} of {trials} trials" + (f" ({na} cells n/a: unreachable)" if na else "")
+        met = ok >= int(ot["at_least"])
+        status = "**met**" if met else "**missed**"
+        if not met and trials < int(ot["of"]):
+            status += f" (only {trials} of the {ot['of']} trials are reachable)"
+    else:
+        shown, status = "no offsets table yet", "not measured yet"
+    lines.append(
+        f"| {ot['policy']}: at least {ot['at_least']} of the {ot['of']} offset trials "
+        f"(Table I) | {shown} | {status} |"
+    )
+    st = t["steps_to_threshold"]
+    runs = [r for r in records if r.policy == st["policy"]]
+    if runs:
+        median = float(np.median([steps_to(r, thr) for r in runs]))
+        met = median < float(st["below"])
+        n_planned = len(planned.get(st["policy"], []))
+        status = "**met**" if met else "**missed**"
+        if len(runs) < n_planned:
+            status += f" on {len(runs)} of {n_planned} seeds"
+        shown = f"{_fmt_steps(median)} ({len(runs)} seeds)"
+    else:
+        shown, status = "no finished runs", "not measured yet"
+    lines.append(
+        f"| {st['policy']}: median env steps to first reach {thr:.0%} training success below "
+        f"{float(st['below']):.3g} | {shown} | {status} |"
+    )
+    return "\n".join(lines)
+
+
+def completion_markdown(planned: dict[str, list[int]], records: Sequence[Any]) -> str:
+    """Complete, or which seeds are missing (and which are finished for every policy)."""
+    done = {n: sorted(r.seed for r in records if r.policy == n) for n in planned}
+    missing = {n: [s for s in seeds if s not in done[n]] for n, seeds in planned.items()}
+    plan = "Planned: " + ", ".join(f"{n} × {len(s)} seeds" for n, s in planned.items()) + "."
+    if not any(missing.values()):
+        return f"{plan} **The study is complete**: every planned run is finished and exported."
+    parts = [f"{n} {len(done[n])} of {len(seeds)} seeds" for n, seeds in planned.items()]
+    sets = [set(done[n]) for n, seeds in planned.items() if seeds]
+    common = sorted(set.intersection(*sets)) if sets else []
+    return (
+        f"{plan} **Incomplete**: {', '.join(parts)} finished; seeds finished for every policy: "
+        f"{', '.join(map(str, common)) or 'none'}. The numbers below are over the finished "
+        "seeds. The study is resumable: rerun the same `cnfctl study` command (`make study`)."
+    )
+
+
+def seed_grid_markdown(planned: dict[str, list[int]], records: Sequence[Any], thr: float) -> str:
+    """policy × seed grid of final eval success (— = not finished)."""
+    seeds = sorted({s for v in planned.values() for s in v})
+    by = {(r.policy, r.seed): r for r in records}
+    head = "| policy | " + " | ".join(f"seed {s}" for s in seeds) + f" | above {thr:.0%} |"
+    lines = [head, "|" + " --- |" * (len(seeds) + 2)]
+    for name in planned:
+        cells = []
+        for s in seeds:
+            rec = by.get((name, s))
+            cells.append(_fmt_rate(rec.final.get("eval_success_rate")) if rec else "—")
+        runs = [r for r in records if r.policy == name]
+        above = sum((r.final.get("eval_success_rate") or 0.0) > thr for r in runs)
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {above} of {len(runs)} |")
+    return "\n".join(lines)
+
+
+def steps_markdown(planned: dict[str, list[int]], records: Sequence[Any], thr: float) -> str:
+    """Per policy: median env steps to first reach ``thr`` training success, and per seed."""
+    lines = [
+        f"| policy | finished seeds | median env steps to {thr:.0%} training success | per seed |",
+        "| --- | --- | --- | --- |",
+    ]
+    for name in planned:
+        runs = sorted((r for r in records if r.policy == name), key=lambda r: r.seed)
+        if not runs:
+            lines.append(f"| {name} | 0 | — | — |")
+            continue
+        steps = [steps_to(r, thr) for r in runs]
+        per = ", ".join(f"{r.seed}: {_fmt_steps(v)}" for r, v in zip(runs, steps, strict=True))
+        lines.append(f"| {name} | {len(runs)} | {_fmt_steps(float(np.median(steps)))} | {per} |")
+    return "\n".join(lines)
+
+
+def runs_markdown(planned: dict[str, list[int]], records: Sequence[Any]) -> str:
+    """Per run: run id, final eval success and return, env steps, wall clock, env steps/s."""
+    lines = [
+        "| policy | seed | run id | final eval success | final eval return | env steps "
+        "| wall clock | env steps/s |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    order = {n: i for i, n in enumerate(planned)}
+    for r in sorted(records, key=lambda r: (order.get(r.policy, len(order)), r.seed)):
+        f = r.final
+        wall = f.get("wall_clock_s")
+        lines.append(
+            f"| {r.policy} | {r.seed} | `{f.get('run_id', '')}` "
+            f"| {_fmt_rate(f.get('eval_success_rate'))} "
+            f"| {float(f.get('eval_return') or math.nan):.1f} | {int(f.get('env_steps', 0))} "
+            f"| {'—' if wall is None else f'{float(wall) / 3600:.2f} h'} "
+            f"| {float(f.get('env_steps_per_s') or math.nan):.0f} |"
+        )
+    total = sum(float(r.final.get("wall_clock_s") or 0.0) for r in records)
+    steps = sum(int(r.final.get("env_steps", 0)) for r in records)
+    return "\n".join(lines) + (
+        f"\n\nTotal: {len(records)} runs, {steps} env steps, {total / 3600:.1f} h of run wall "
+        "clock (runs in parallel overlap)."
+    )
+
+
+def provenance_markdown(study: dict[str, Any], records: Sequence[Any]) -> str:
+    """Settings, commits, machines and the exact commands of the sittings."""
+    sittings = study.get("sittings", [])
+    commits = list(dict.fromkeys(s["commit"] for s in sittings))
+    machines = list(dict.fromkeys(s["machine"] for s in sittings))
+    commands = list(dict.fromkeys(s["command"] for s in sittings))
+    budget = ""
+    if records:
+        cfg = _load_yaml(records[0].path / "config.yaml") or {}
+        with_train = cfg.get("train", {})
+        if with_train:
+            budget = (
+                f"- budget per run: {with_train.get('epochs')} epochs × "
+                f"{with_train.get('episodes_per_epoch')} episodes × "
+                f"{cfg.get('env', {}).get('horizon')} steps; final eval: "
+                f"{with_train.get('eval_episodes')} deterministic episodes\n"
+            )
+    per = [
+        f"  - `{p['name']}`: policy={p['policy']}"
+        + "".join(f" {o}" for o in p["overrides"])
+        + f", seeds {', '.join(map(str, p['seeds']))}"
+        for p in study.get("policies", [])
+    ]
+    results = str(study.get("results", "results"))
+    regenerate = "cnfctl study --report-only" + (
+        "" if results == "results" else f" results={shlex.quote(results)}"
+    )
+    extra = " ".join(study.get("extra", [])) or "(none)"
+    text = [
+        budget + f"- overrides of every run (`extra` in conf/study.yaml): `{extra}`",
+        "- policies:",
+        *per,
+        "- trained at commit(s): " + (", ".join(f"`{c}`" for c in commits) or "(not recorded)"),
+        "- machine(s): " + ("; ".join(machines) or "(not recorded)"),
+        "",
+        "Commands (one line per sitting; each skips finished runs and resumes interrupted ones), "
+        "then the one that regenerates this README from the files in this folder:",
+        "",
+        "```",
+        *commands,
+        regenerate,
+        "```",
+    ]
+    return "\n".join(text)
+
+
+def readme_text(results: Path) -> str:
+    """The README of a results tree, from its files only (deterministic)."""
+    from cnfctl.report import load_runs
+
+    study = read_study_json(results)
+    records = load_runs(results / "runs")
+    planned = _plan(study, records)
+    thr = float(study.get("targets", {}).get("threshold", 0.9))
+    table_md = results / "offsets" / "table.md"
+    table_csv = results / "offsets" / "table.csv"
+    notes = results / "NOTES.md"
+    text = [
+        "# The study (SPEC §6–7)",
+        "",
+        "Generated by `cnfctl study --report-only` from the files in this folder; do not edit "
+        "(notes go to `NOTES.md`).",
+        "",
+    ]
+    if notes.is_file():
+        text += [notes.read_text().strip(), ""]
+    text += [
+        completion_markdown(planned, records),
+        "",
+        "## Targets",
+        "",
+        targets_markdown(study, planned, records, table_csv if table_csv.is_file() else None),
+        "",
+        "## Learning curves",
+        "",
+        "![learning curves](learning_curves.png)",
+        "",
+        "Mean ± std over the finished seeds of each policy, training episodes of each epoch "
+        "(stochastic actions) against env steps: return (left) and success rate (right).",
+        "",
+        "## Final success per seed",
+        "",
+        f"Final eval success: deterministic actions, seeded evaluation episodes at the end of "
+        f"training (`final.json`); above {thr:.0%} means strictly more.",
+        "",
+        seed_grid_markdown(planned, records, thr),
+        "",
+        f"## Env steps to {thr:.0%} training success",
+        "",
+        steps_markdown(planned, records, thr),
+        "",
+        "## Runs: wall clock and speed",
+        "",
+        runs_markdown(planned, records),
+        "",
+        "## Generalization to untrained offsets (Table I)",
+        "",
+    ]
+    if table_md.is_file():
+        lines = table_md.read_text().splitlines()
+        body = "\n".join(lines[1:] if lines and lines[0].startswith("# ") else lines).strip()
+        text += ["From `offsets/` (`cnfctl eval-offsets`, best run of each policy).", "", body, ""]
+    else:
+        text += ["Not evaluated yet.", ""]
+    text += ["## How this was made", "", provenance_markdown(study, records), ""]
+    return "\n".join(text)
+
+
+def write_readme(results: Path, out: Path | None = None) -> Path:
+    """``README.md`` and ``learning_curves.png`` of the results tree into ``out`` (default:
+    ``results`` itself)."""
+    from cnfctl.report import load_runs, plot_learning_curves
+
+    out = out or results
+    out.mkdir(parents=True, exist_ok=True)
+    text = readme_text(results)
+    plot_learning_curves(load_runs(results / "runs"), out / "learning_curves.png")
+    path = out / "README.md"
+    path.write_text(text)
+    return path

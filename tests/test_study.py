@@ -1,0 +1,195 @@
+"""`cnfctl study` (issue 6): a tiny study through the real entry point — tree, README, skip on
+rerun, resume of an interrupted run — bad input, and the committed results/README.md."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cnfctl import study
+from cnfctl.config import ConfigError
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
+
+REPO = Path(__file__).resolve().parent.parent
+CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
+NAMES = ("cnf_ti", "linear")
+TINY = [
+    "only=[cnf_ti,linear]",
+    "seeds=0..1",
+    "policies.linear.seeds=0..1",
+    "train.epochs=2",
+    "train.checkpoint_every=1",
+    "train.episodes_per_epoch=2",
+    "train.n_envs=2",
+    "env.horizon=20",
+    "train.eval_episodes=2",
+    "train.progress=false",
+    "offsets=['trials=1','offsets=[0.05]']",
+]
+
+
+def run(tmp: Path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    env = {
+        **os.environ,
+        "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db",
+        "PYTHONWARNINGS": "ignore",
+    }
+    return subprocess.run(
+        [CNFCTL, "study", *args],
+        cwd=tmp,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def finals(results: Path) -> dict[str, float]:
+    """``name/seedk`` -> mtime of its exported final.json."""
+    return {
+        f"{p.parent.parent.name}/{p.parent.name}": p.stat().st_mtime
+        for p in (results / "runs").glob("*/seed*/final.json")
+    }
+
+
+@pytest.fixture(scope="module")
+def tree(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess]:
+    """One tiny study (2 entries x 2 seeds; serial: spawning workers costs more than the runs)."""
+    tmp = tmp_path_factory.mktemp("study")
+    proc = run(tmp, "results=results", "launcher=serial", *TINY)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return tmp, proc
+
+
+def test_study_writes_the_results_tree_and_readme(tree) -> None:
+    tmp, proc = tree
+    results = tmp / "results"
+    for name in NAMES:
+        for seed in (0, 1):
+            folder = results / "runs" / name / f"seed{seed}"
+            for f in ("config.yaml", "metrics.csv", "final.json", "model.zip"):
+                assert (folder / f).is_file(), folder / f
+            with (folder / "metrics.csv").open() as fh:
+                rows = list(csv.DictReader(fh))
+            assert len(rows) == 2  # one row per epoch
+            assert {"epoch", "env_steps", "return_mean", "success_rate"} <= set(rows[0])
+            final = json.loads((folder / "final.json").read_text())
+            assert final["policy"] == name and final["seed"] == seed
+            assert final["env_steps"] == 80 and 0 <= final["eval_success_rate"] <= 1
+    linear = (results / "runs/linear/seed0/config.yaml").read_text()
+    assert "layers: 0" in linear and "kind: cnf_ti" in linear
+    table = (results / "offsets" / "table.md").read_text()
+    assert "| cnf_ti |" in table and "| linear |" in table
+    text = (results / "README.md").read_text()
+    assert (results / "learning_curves.png").stat().st_size > 10_000
+    for part in (
+        "## Targets",
+        "| cnf_ti: final eval success above 90% on at least 8 of 10 seeds | 0 of 2",
+        "not met yet",
+        "**Incomplete**",
+        "seed 1",
+        "## Generalization to untrained offsets (Table I)",
+        "\ncnfctl study --report-only\n",
+    ):
+        assert part in text, part
+    # lockstep order: seed 0 of every entry before seed 1
+    order = [ln.split()[0] for ln in proc.stdout.splitlines() if "/seed" in ln]
+    assert order == ["cnf_ti/seed0", "linear/seed0", "cnf_ti/seed1", "linear/seed1"]
+
+
+def test_rerun_skips_everything_and_regenerates_the_same_readme(tree) -> None:
+    tmp, _ = tree
+    results = tmp / "results"
+    before, readme = finals(results), (results / "README.md").read_bytes()
+    proc = run(tmp, "results=results", "launcher=serial", *TINY)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.count("done (exported)") == 4
+    assert "training" not in proc.stderr and "eval-offsets on" not in proc.stderr
+    assert finals(results) == before
+    assert (results / "README.md").read_bytes() == readme
+    # --report-only writes the same README from results/ alone, wherever it is asked to
+    out = tmp / "elsewhere"
+    proc = run(tmp, "--report-only", "results=results", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "README.md").read_bytes() == readme
+
+
+def test_an_interrupted_run_is_resumed_into_the_same_run(tree) -> None:
+    tmp, _ = tree
+    results = tmp / "results"
+    rid = json.loads((results / "runs/cnf_ti/seed1/final.json").read_text())["run_id"]
+    folder = tmp / "runs/train/study" / rid
+    # as if killed after epoch 1: a checkpoint, no final.json, not exported
+    shutil.rmtree(results / "runs/cnf_ti/seed1")
+    shutil.rmtree(folder / "checkpoints/epoch_0002")
+    (folder / "final.json").unlink()
+    (folder / "model.zip").unlink()
+    before = finals(results)
+    proc = run(tmp, "results=results", "launcher=serial", *TINY)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"cnf_ti/seed1         resume {rid} from epoch 1" in proc.stdout
+    assert "training 1 run(s)" in proc.stderr
+    final = json.loads((results / "runs/cnf_ti/seed1/final.json").read_text())
+    assert final["run_id"] == rid and final["epochs"] == 2
+    assert "# resumed: cnfctl study" in (folder / "command.txt").read_text()
+    after = finals(results)
+    assert {k: v for k, v in after.items() if k != "cnf_ti/seed1"} == before  # others untouched
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp}/mlflow.db")
+    assert client.get_run(rid).info.status == "FINISHED"
+    sittings = json.loads((results / "study.json").read_text())["sittings"]
+    assert [s["runs"] for s in sittings][-1] == ["cnf_ti/seed1"]
+
+
+def test_an_exported_run_of_another_config_is_a_one_line_error(tree) -> None:
+    tmp, _ = tree
+    proc = run(tmp, "results=results", "--dry-run", *TINY, "algo.ent_coef=0.01")
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "another config (algo.ent_coef" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("policies.cnf_ti.policy=bogus", "policies.cnf_ti.policy='bogus' is unknown"),
+        ("seeds=[]", "seeds=[] must be non-empty"),
+        ("policies.linear.seeds=3..1", "is empty"),
+        ("only=[cnf_tii]", "unknown entry cnf_tii"),
+        ("seed=3", "the study sets seed itself"),
+        ("algo.learning_rate=1e-4,3e-4", "is a sweep"),
+        ("extra=['policy=nn']", "the study sets policy itself"),
+        ("launcher.jobs=0", "launcher.jobs=0 must be a positive integer"),
+    ],
+)
+def test_bad_study_config_is_a_config_error(override: str, message: str) -> None:
+    with pytest.raises(ConfigError) as exc:
+        study.load_config([override])
+    assert message in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_bad_input_through_the_cli_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    proc = run(tmp_path, "--dry-run", "policies.nn.policy=mlp")
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: policies.nn.policy='mlp' is unknown")
+    assert proc.stderr.count("\n") == 1
+    assert not (tmp_path / "results").exists()
+
+
+def test_committed_results_readme_is_what_report_only_writes(tmp_path: Path) -> None:
+    results = REPO / "results"
+    if not (results / "runs").is_dir():
+        pytest.skip("results/runs/ does not exist yet: the study has not been run and committed")
+    assert (results / "README.md").is_file(), "results/README.md is missing"
+    written = study.write_readme(results, tmp_path)
+    assert written.read_bytes() == (results / "README.md").read_bytes(), (
+        "results/README.md is stale: run `cnfctl study --report-only` and commit it"
+    )
