@@ -205,6 +205,27 @@ def train(
         raise typer.Exit(sweep.exit_code)
 
 
+@app.command("tune")
+@friendly
+def tune(overrides: Overrides = None) -> None:
+    """Optuna study (TPE, median pruner) of short PPO runs over conf/tune/<policy>.yaml.
+
+    `cnfctl tune policy=nn tune.trials=24 tune.budget=100000 launcher=local launcher.jobs=2`.
+    A rerun continues the study (runs/tune/optuna.db). The best settings go to
+    conf/tuned/<study>.yaml: `cnfctl train tuned=cnf_ti`. Defaults are in conf/tune.yaml.
+    """
+    from cnfctl.tune import run_tune
+
+    result = run_tune(overrides or [])
+    typer.echo(result.summary, nl=False)
+    typer.echo(f"summary: {result.out / 'summary.md'}")
+    if result.tuned is not None:
+        typer.echo(f"tuned config: {result.tuned}")
+    typer.echo(f"parent run: {result.parent_run_id}")
+    if result.stopped:
+        raise typer.Exit(1)
+
+
 @app.command("report")
 @friendly
 def report(

@@ -50,7 +50,7 @@ import threading
 import time
 import traceback
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -674,11 +674,18 @@ def mark_not_started(
 # ----------------------------------------------------------------------------- the job
 
 
-def train_one(cfg: dict[str, Any], run_id: str, position: int | None = None) -> RunResult:
+def train_one(
+    cfg: dict[str, Any],
+    run_id: str,
+    position: int | None = None,
+    on_epoch: Callable[[dict[str, Any]], bool] | None = None,
+) -> RunResult:
     """Train one configuration into the existing MLflow run ``run_id``; return how it ended.
 
     ``position`` is the row of this run's progress bar (parallel launchers give one per worker).
     If the run folder holds a checkpoint, training continues from the last one.
+    ``on_epoch`` (optional) is called with a copy of each epoch's metrics row; if it returns True
+    the run stops there (checkpoint, status KILLED), e.g. an Optuna trial being pruned.
     """
     import torch
 
@@ -718,7 +725,7 @@ def train_one(cfg: dict[str, Any], run_id: str, position: int | None = None) -> 
     )
     try:
         with graceful_stop():
-            _train(cfg, run_id, folder, client, result, position)
+            _train(cfg, run_id, folder, client, result, position, on_epoch)
     except KeyboardInterrupt:
         result.status, result.message = "KILLED", "aborted (second Ctrl-C), no final checkpoint"
         with contextlib.suppress(Exception):
@@ -747,6 +754,7 @@ def _train(
     client: Any,
     result: RunResult,
     position: int | None,
+    on_epoch: Callable[[dict[str, Any]], bool] | None = None,
 ) -> None:
     from tqdm.auto import tqdm
 
@@ -822,6 +830,8 @@ def _train(
             )
             if epoch % t["checkpoint_every"] == 0 or epoch == epochs:
                 checkpoint(epoch)
+            if on_epoch is not None and on_epoch(dict(row)):
+                break  # stopped by the caller (e.g. a pruned trial): ends KILLED below
         bar.close()
         if epoch > last_saved:  # stopped between checkpoints: keep what was done
             checkpoint(epoch)

@@ -15,6 +15,7 @@ defaults:
   - train: default
   - tracking: default
   - launcher: serial
+  - tuned: null   # tuned=cnf_ti: the settings `cnfctl tune` wrote to conf/tuned/cnf_ti.yaml
   - _self_
 
 seed: 0              # PPO(seed=...), torch/numpy seeds, and the env seeds (see conf/train/default.yaml)
