@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # pytest workers for `make test` (CI machines have 2 cores)
 JOBS    ?= 2
 
-.PHONY: demo test test-slow bench lint format clean-venv
+.PHONY: demo test test-slow bench study lint format clean-venv
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "error: $(PY) not found — cnfctl needs Python 3.11 (set PY=/path/to/python3.11)"; exit 1; }
@@ -35,6 +35,10 @@ bench: $(STAMP)
 	$(BIN)/python bench/controllers.py
 	@if [ -f bench/env.py ]; then $(BIN)/python bench/env.py; fi
 	@if [ -f bench/train.py ]; then $(BIN)/python bench/train.py; fi
+
+## study: the whole study, restartable (cnfctl study; ARGS="KEY=VALUE ..." for every run)
+study: $(STAMP)
+	$(BIN)/cnfctl study $(ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check cnfctl tests bench
