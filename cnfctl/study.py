@@ -422,17 +422,12 @@ class Exporter:
 def _resume_job(unit: Unit, index: int, command: str) -> Any:
     """A :class:`cnfctl.launch.Job` continuing ``unit``'s run folder into its MLflow run."""
     from cnfctl import tracking
-    from cnfctl.launch import Job, _run_alive
+    from cnfctl.launch import Job
     from cnfctl.train import _client
 
     assert unit.folder is not None and unit.run_id is not None
     client = _client()
     run = tracking.retry(lambda: client.get_run(unit.run_id))
-    require(
-        not _run_alive(run),
-        f"run {unit.run_id} ({unit.key}) is still RUNNING (pid {run.data.tags.get('cnfctl.pid')})"
-        " — is another `cnfctl study` running?",
-    )
     cfg = _load_yaml(unit.folder / "config.yaml")
     assert cfg is not None
     cfg["tracking"] = unit.cfg["tracking"]
@@ -444,15 +439,22 @@ def _resume_job(unit: Unit, index: int, command: str) -> Any:
 
 
 def _known_run(unit: Unit) -> bool:
-    """Does the tracking store hold the MLflow run of ``unit``'s folder?"""
+    """Does the tracking store hold the MLflow run of ``unit``'s folder? (A one-line error if
+    that run is still running: another `cnfctl study` is at work.)"""
     from mlflow.exceptions import MlflowException
 
+    from cnfctl.launch import _run_alive
     from cnfctl.train import _client
 
     try:
-        _client().get_run(unit.run_id)
+        run = _client().get_run(unit.run_id)
     except MlflowException:
         return False
+    require(
+        not _run_alive(run),
+        f"run {unit.run_id} ({unit.key}) is still RUNNING (pid {run.data.tags.get('cnfctl.pid')})"
+        " — is another `cnfctl study` running?",
+    )
     return True
 
 
@@ -759,7 +761,7 @@ def targets_markdown(
     ot = t["offsets"]
     if offsets_csv is not None and offsets_csv.is_file():
         ok, trials, na = offsets_counts(offsets_csv, ot["policy"])
-        shown = f"{ok} of {trials} trials" + (f" ({na} cells n/a: unreachable)" if na else "")
+        shown = f"{ok} of {trials} trials" + (f" (unreachable n/a cells: {na})" if na else "")
         met = ok >= int(ot["at_least"])
         status = "**met**" if met else "**missed**"
         if not met and trials < int(ot["of"]):

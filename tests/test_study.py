@@ -193,3 +193,69 @@ def test_committed_results_readme_is_what_report_only_writes(tmp_path: Path) -> 
     assert written.read_bytes() == (results / "README.md").read_bytes(), (
         "results/README.md is stale: run `cnfctl study --report-only` and commit it"
     )
+
+
+def fake_results(root: Path, runs: dict[str, list[list[float]]]) -> None:
+    """A results tree: ``runs[name][seed]`` = training success per epoch (final eval = last)."""
+    import yaml
+
+    from cnfctl.config import load_defaults
+
+    for name, seeds in runs.items():
+        for seed, success in enumerate(seeds):
+            folder = root / "runs" / name / f"seed{seed}"
+            folder.mkdir(parents=True)
+            rows = ["epoch,env_steps,return_mean,success_rate"]
+            rows += [f"{i + 1},{(i + 1) * 5000},{-40 + 10 * s},{s}" for i, s in enumerate(success)]
+            (folder / "metrics.csv").write_text("\n".join(rows) + "\n")
+            (folder / "config.yaml").write_text(yaml.safe_dump({"seed": seed}))
+            final = {
+                "run_id": f"{name}{seed}",
+                "policy": name,
+                "seed": seed,
+                "eval_success_rate": success[-1],
+                "eval_return": -1.0,
+                "env_steps": 5000 * len(success),
+                "wall_clock_s": 7200.0,
+                "env_steps_per_s": 500.0,
+            }
+            (folder / "final.json").write_text(json.dumps(final))
+    cfg = {
+        "experiment": "study",
+        "extra": [],
+        "results": "results",
+        "offsets": [],
+        "targets": load_defaults("study")["targets"],
+        "policies": [
+            {"name": n, "policy": n, "seeds": list(range(10)), "overrides": []} for n in runs
+        ],
+        "sittings": [{"command": "cnfctl study", "commit": "abc", "machine": "m", "runs": []}],
+    }
+    (root / "study.json").write_text(json.dumps(cfg))
+    (root / "offsets").mkdir()
+    header = "policy,run,direction,0.05,0.10"
+    lines = [header, "cnf_ti,cnf_ti0,1,5/5,n/a", "cnf_ti,cnf_ti0,-1,4/5,5/5"]
+    (root / "offsets" / "table.csv").write_text("\n".join(lines) + "\n")
+    (root / "offsets" / "table.md").write_text("# Table\n\n| policy |\n| --- |\n| cnf_ti |\n")
+
+
+def test_targets_are_computed_from_the_data(tmp_path: Path) -> None:
+    good = [0.5, 0.95, 0.95]  # reaches 90 % at 10000 env steps, final 0.95
+    fake_results(
+        tmp_path,
+        {"cnf_ti": [good] * 9 + [[0.0, 0.0, 0.5]], "cnf_n": [good, good, [0.0, 0.2, 0.3]]},
+    )
+    text = study.readme_text(tmp_path)
+    assert "| cnf_ti: final eval success above 90% on at least 8 of 10 seeds | 9 of 10" in text
+    assert "seeds | 9 of 10 finished seeds | **met** |" in text
+    # cnf_n: 2 of 3 above, 7 seeds to go: not decided yet
+    assert "| 2 of 3 finished seeds | not met yet (3 of 10 seeds finished) |" in text
+    assert "| 14 of 15 trials (unreachable n/a cells: 1) | **missed** (only 15 of the 60" in text
+    assert "| 1e+04 (10 seeds) | **met** |" in text
+    assert "**Incomplete**: cnf_ti 10 of 10 seeds, cnf_n 3 of 10 seeds finished" in text
+    assert "seeds finished for every policy: 0, 1, 2." in text
+    assert "| cnf_ti | 9 | `cnf_ti9` | 0.50 | -1.0 | 15000 | 2.00 h | 500 |" in text
+    assert "- trained at commit(s): `abc`" in text
+    fake_results(tmp_path / "b", {"cnf_ti": [good] * 10, "cnf_n": [[0.0]] * 3})
+    text = study.readme_text(tmp_path / "b")
+    assert "| 0 of 3 finished seeds | **missed** |" in text  # 0 + 7 to go < 8
