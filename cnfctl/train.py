@@ -182,6 +182,11 @@ def validate(cfg: dict[str, Any]) -> None:
         require(_is_number(algo[key]) and algo[key] > 0, f"algo.{key}={algo[key]!r} must be > 0")
     for key in ("ent_coef", "vf_coef"):
         require(_is_number(algo[key]) and algo[key] >= 0, f"algo.{key}={algo[key]!r} must be >= 0")
+    tkl = algo["target_kl"]
+    require(
+        tkl is None or (_is_number(tkl) and tkl > 0),
+        f"algo.target_kl={tkl!r} must be null (no early stop) or > 0",
+    )
     require(
         _is_number(algo["log_std_init"]),
         f"algo.log_std_init={algo['log_std_init']!r} must be a number",
@@ -410,6 +415,7 @@ def ppo_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
         "max_grad_norm": float(a["max_grad_norm"]),
         "use_sde": bool(a["use_sde"]),
         "sde_sample_freq": int(a["sde_sample_freq"]),
+        "target_kl": None if a["target_kl"] is None else float(a["target_kl"]),
     }
 
 

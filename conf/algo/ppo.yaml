@@ -14,6 +14,7 @@ normalize_advantage: false  # published: no advantage centring
 ent_coef: 0.0
 vf_coef: 0.5
 max_grad_norm: 0.5
+target_kl: null           # stop an update's optimization epochs early once approx-KL > 1.5 x this
 log_std_init: 0.0         # std 1 N per force component at the start (published: std 1.0)
 value_net: [32, 32]       # value function MLP, same for all policies
 value_activation: relu
