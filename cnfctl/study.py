@@ -268,11 +268,15 @@ def comparable(cfg: dict[str, Any]) -> dict[str, Any]:
 
 
 def first_difference(have: dict[str, Any], want: dict[str, Any]) -> str:
-    """``"key: old -> new"`` of the first differing key of two configs ('' if they match)."""
+    """``"key: old -> new"`` of the first key whose value differs ('' if none does).
+
+    Only keys present in both count: a key that a newer version of the code added (or removed)
+    is taken to keep the old behaviour at its default, so that a study can span commits.
+    """
     a, b = comparable(have), comparable(want)
-    for key in sorted(set(a) | set(b)):
-        if a.get(key, "<missing>") != b.get(key, "<missing>"):
-            return f"{key}: {a.get(key, '<missing>')!r} -> {b.get(key, '<missing>')!r}"
+    for key in sorted(set(a) & set(b)):
+        if a[key] != b[key]:
+            return f"{key}: {a[key]!r} -> {b[key]!r}"
     return ""
 
 
@@ -536,11 +540,12 @@ def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> lis
 # ----------------------------------------------------------------------------- study.json
 
 
-def study_record(cfg: dict[str, Any]) -> dict[str, Any]:
-    """The part of the study config that the README reports (plan, extra overrides, targets)."""
+def study_record(cfg: dict[str, Any], extra: Sequence[str] = ()) -> dict[str, Any]:
+    """The part of the study config that the README reports: the plan, the overrides of every
+    run (``extra`` of the config, then those of the command line), the targets."""
     return {
         "experiment": cfg["experiment"],
-        "extra": list(cfg["extra"]),
+        "extra": [*cfg["extra"], *extra],
         "results": str(cfg["results"]),
         "policies": [  # a list: the config's order is the tables' order
             {
@@ -561,7 +566,9 @@ def read_study_json(results: Path) -> dict[str, Any]:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
-def record_sitting(cfg: dict[str, Any], command: str, keys: Sequence[str]) -> None:
+def record_sitting(
+    cfg: dict[str, Any], extra: Sequence[str], command: str, keys: Sequence[str]
+) -> None:
     """Write ``<results>/study.json``: the study config, and this sitting if it trains ``keys``
     (sittings are appended; one that trains nothing leaves them as they are)."""
     from cnfctl import runs
@@ -580,7 +587,7 @@ def record_sitting(cfg: dict[str, Any], command: str, keys: Sequence[str]) -> No
                 "runs": list(keys),
             }
         )
-    runs.write_json(results / "study.json", {**study_record(cfg), "sittings": sittings})
+    runs.write_json(results / "study.json", {**study_record(cfg, extra), "sittings": sittings})
 
 
 # ----------------------------------------------------------------------------- Table I
@@ -669,7 +676,7 @@ def run_study(
             assert u.folder is not None
             print(f"study: exported {export(u.folder, results)}", file=sys.stderr)
     todo = [u.key for u in units if u.action in ("resume", "reuse", "new")] if train else []
-    record_sitting(cfg, command, todo)
+    record_sitting(cfg, extra, command, todo)
     if todo:
         result.trained = train_units(units, cfg, command)
         result.signum = STOP.signum
@@ -897,7 +904,7 @@ def provenance_markdown(study: dict[str, Any], records: Sequence[Any]) -> str:
     )
     extra = " ".join(study.get("extra", [])) or "(none)"
     text = [
-        budget + f"- overrides of every run (`extra` in conf/study.yaml): `{extra}`",
+        budget + f"- overrides of every run (`extra` of conf/study.yaml, command line): `{extra}`",
         "- policies:",
         *per,
         "- trained at commit(s): " + (", ".join(f"`{c}`" for c in commits) or "(not recorded)"),

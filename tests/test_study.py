@@ -98,6 +98,7 @@ def test_study_writes_the_results_tree_and_readme(tree) -> None:
         "seed 1",
         "## Generalization to untrained offsets (Table I)",
         "\ncnfctl study --report-only\n",
+        "command line): `train.epochs=2 train.checkpoint_every=1",
     ):
         assert part in text, part
     # lockstep order: seed 0 of every entry before seed 1
