@@ -328,7 +328,7 @@ def study(
     """The whole study (issue 6): every policy x seed, exported to results/, Table I, README.
 
     Restartable: exported runs are skipped, finished run folders exported, interrupted ones
-    resumed. Keys of conf/study.yaml (seeds=0..2, only=[cnf_ti], launcher.jobs=2, results=DIR)
+    resumed. Keys of conf/study.yaml (seeds=0..2, only, launcher.jobs=2, results=DIR)
     configure the study; any other KEY=VALUE (e.g. algo.use_sde=true) goes to every run.
     """
     from cnfctl import study as st
