@@ -63,10 +63,12 @@ True
 
 from __future__ import annotations
 
+import math
 import operator
 
 import torch
 from torch import Tensor
+from torch.autograd.function import once_differentiable
 
 from cnfctl.config import ConfigError
 
@@ -83,6 +85,8 @@ _A, _S = _SELU_ALPHA, _SELU_SCALE
 _elu_bw = getattr(torch.ops.aten.elu_backward.default, "_op", torch.ops.aten.elu_backward.default)
 _tanh_bw = getattr(torch.ops.aten.tanh_backward.default, "_op",
                    torch.ops.aten.tanh_backward.default)
+_ht_bw = getattr(torch.ops.aten.hardtanh_backward.default, "_op",
+                 torch.ops.aten.hardtanh_backward.default)
 _baddbmm = torch.baddbmm
 _bmm = torch.bmm
 _addcmul = torch.addcmul
@@ -101,6 +105,87 @@ def _local_jacobian(W1: Tensor, W2: Tensor, W3: Tensor, a1: Tensor, a2: Tensor,
     T = _elu_bw(T, _A, _S, 1.0, True, a2.unsqueeze(1))
     return _bmm(T.reshape(2, dc * m, -1), W3).view(2, dc, m, do)
 
+
+def _neg(g: Tensor, a: Tensor) -> Tensor:
+    """``g`` where the SELU output ``a < 0`` (there σ'' = σ' = a + αλ; σ'' = 0 where a > 0), else
+    0: one masking kernel, no bool tensor. At ``a == 0`` σ'' counts as 0, as in autograd's
+    ``elu_double_backward``, so gradients match the eager path even at the kink."""
+    return _ht_bw(g, a, -math.inf, 0.0)
+
+
+class _Conditioner(torch.autograd.Function):
+    """Value and local Jacobian of the stacked (s, t) MLPs of one coupling, with a hand-written
+    backward (the training path): one autograd node instead of ~20, and no SELU double backward.
+
+    ``mode`` 0 (``dc == 1``, one forward tangent) or 1 (``do == 1``, one reverse cotangent);
+    inputs ``c`` (m, dc), ``W1`` (2, dc, h), ``b1`` (2, 1, h), ``W2`` (2, h, h), ``b2`` (2, 1, h),
+    ``W3`` (2, h, do), ``b3`` (2, 1, do) or None. Returns ``out`` (2, m, do) (raw s, t) and
+    ``M = ∂out/∂c``: (2, m, do) in mode 0, (2, m, dc) in mode 1 — the values of the eager path.
+    SELU' and SELU'' are applied from the SELU outputs (``elu_backward``, ``_neg``). Not twice
+    differentiable (``once_differentiable``); the gradient is checked against autograd by
+    ``gradcheck`` in float64 (tests/test_flows.py)."""
+
+    @staticmethod
+    def forward(ctx, mode, c, W1, b1, W2, b2, W3, b3):  # noqa: ANN001, ANN205
+        if mode == 0:
+            a1 = _selu(_addcmul(b1, c, W1))
+        else:
+            a1 = _selu(_baddbmm(b1, c.expand(2, -1, c.shape[1]), W1))
+        a2 = _selu(_baddbmm(b2, a1, W2))
+        out = _bmm(a2, W3) if b3 is None else _baddbmm(b3, a2, W3)
+        if mode == 0:    # forward tangent: T1 = σ'1 W1, U2 = T1 W2, T2 = σ'2 U2, M = T2 W3
+            T1 = _elu_bw(W1.expand_as(a1), _A, _S, 1.0, True, a1)
+            U2 = _bmm(T1, W2)
+            T2 = _elu_bw(U2, _A, _S, 1.0, True, a2)
+            M = _bmm(T2, W3)
+            ctx.save_for_backward(c, W1, W2, W3, a1, a2, T1, U2, T2)
+        else:            # cotangent: R2 = σ'2 W3^T, V1 = R2 W2^T, R1 = σ'1 V1, M = R1 W1^T
+            R2 = _elu_bw(W3.mT.expand_as(a2), _A, _S, 1.0, True, a2)
+            V1 = _bmm(R2, W2.mT)
+            R1 = _elu_bw(V1, _A, _S, 1.0, True, a1)
+            M = _bmm(R1, W1.mT)
+            ctx.save_for_backward(c, W1, W2, W3, a1, a2, R2, V1, R1)
+        ctx.mode = mode
+        ctx.has_b3 = b3 is not None
+        return out, M
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g_out, g_M):  # noqa: ANN001, ANN205
+        c, W1, W2, W3, a1, a2, X1, X2, X3 = ctx.saved_tensors
+        W3t = W3.mT
+        if ctx.mode == 0:
+            T1, U2, T2 = X1, X2, X3
+            gT2 = _bmm(g_M, W3t)
+            gW3 = _baddbmm(_bmm(a2.mT, g_out), T2.mT, g_M)
+            gU2 = _elu_bw(gT2, _A, _S, 1.0, True, a2)
+            # h2 -> a2 (σ'), and T2 = σ'(h2) U2 (σ''): gh2 = σ' g_a2 + σ'' U2 g_T2
+            gh2 = _elu_bw(_addcmul(_bmm(g_out, W3t), gT2, _neg(U2, a2)), _A, _S, 1.0, True, a2)
+            W2t = W2.mT
+            gW2 = _baddbmm(_bmm(a1.mT, gh2), T1.mT, gU2)
+            gT1 = _bmm(gU2, W2t)
+            W1e = W1.expand_as(a1)
+            gh1 = _elu_bw(_addcmul(_bmm(gh2, W2t), gT1, _neg(W1e, a1)), _A, _S, 1.0, True, a1)
+            gW1 = _addcmul(_elu_bw(gT1, _A, _S, 1.0, True, a1), c, gh1).sum(1, keepdim=True)
+        else:
+            R2, V1, R1 = X1, X2, X3
+            gR1 = _bmm(g_M, W1)
+            gV1 = _elu_bw(gR1, _A, _S, 1.0, True, a1)
+            gR2 = _bmm(gV1, W2)
+            gW3 = _baddbmm(_elu_bw(gR2, _A, _S, 1.0, True, a2).sum(1, keepdim=True).mT,
+                           a2.mT, g_out)
+            # a2 -> out (g_out W3^T) and R2 = σ'(h2) W3^T (σ''): gh2 = W3^T (σ' g_out + σ'' g_R2)
+            gh2 = _elu_bw(_neg(gR2, a2) + g_out, _A, _S, 1.0, True, a2) * W3t
+            gW2 = _baddbmm(_bmm(gV1.mT, R2), a1.mT, gh2)
+            gh1 = _elu_bw(_addcmul(_bmm(gh2, W2.mT), gR1, _neg(V1, a1)), _A, _S, 1.0, True, a1)
+            gW1 = _baddbmm(_bmm(g_M.mT, R1), c.expand(2, -1, c.shape[1]).mT, gh1)
+        gc = _bmm(gh1, W1.mT).sum(0) if ctx.needs_input_grad[1] else None
+        gb3 = g_out.sum(1, keepdim=True) if ctx.has_b3 else None
+        return (None, gc, gW1, gh1.sum(1, keepdim=True), gW2, gh2.sum(1, keepdim=True), gW3,
+                gb3)
+
+
+_cond_apply = _Conditioner.apply
 
 # Coupling parameter names, in the order the forward pass unpacks them.
 _PARAM_NAMES = ("W1", "b1", "W2", "b2", "W3", "b3")
@@ -269,6 +354,7 @@ class Flow(torch.nn.Module):
         inv_bound, bound = self._inv_bound_t, self._bound_t
         odd, sgn = self.odd, self._sgn
         one_odd = odd and n == 1
+        grad = torch.is_grad_enabled()
         if one_odd:  # combine the ±c halves with one bmm each (fewest kernel calls)
             pm, P, Pm = self._pm, self._P, self._Pm
         for get, dc, do, mode in self._plan:
@@ -279,20 +365,23 @@ class Flow(torch.nn.Module):
                 W1, b1, W2, b2, W3, b3 = get(p)
                 c = z1
             # s and t evaluated together: values (2, m, .) with index 0 = s, 1 = t.
-            h = _addcmul(b1, c, W1) if dc == 1 else _baddbmm(b1, c.expand(2, -1, dc), W1)
-            a1 = _selu(h)
-            a2 = _selu(_baddbmm(b2, a1, W2))
-            out = _bmm(a2, W3) if odd else _baddbmm(b3, a2, W3)  # (2, m, do): raw s, shift
-            # Local Jacobian of the conditioner networks (SELU' from its output a: one pass).
-            if mode == 0:    # dc == 1, forward mode, one tangent: M = ∂out/∂c, (2, m, do)
-                M = _bmm(_elu_bw(_bmm(_elu_bw(W1, _A, _S, 1.0, True, a1), W2),
-                                 _A, _S, 1.0, True, a2), W3)
-            elif mode == 1:  # do == 1, reverse mode, one cotangent: M = ∂out/∂c, (2, m, dc)
-                R = _elu_bw(W3.mT, _A, _S, 1.0, True, a2)
-                R = _elu_bw(_bmm(R, W2.mT), _A, _S, 1.0, True, a1)
-                M = _bmm(R, W1.mT)
-            else:            # general: dc tangents, (2, dc, m, do)
-                M = _local_jacobian(W1, W2, W3, a1, a2, dc, do)
+            if grad and mode < 2:  # training: one node with a hand-written backward
+                out, M = _cond_apply(mode, c, W1, b1, W2, b2, W3, None if odd else b3)
+            else:
+                h = _addcmul(b1, c, W1) if dc == 1 else _baddbmm(b1, c.expand(2, -1, dc), W1)
+                a1 = _selu(h)
+                a2 = _selu(_baddbmm(b2, a1, W2))
+                out = _bmm(a2, W3) if odd else _baddbmm(b3, a2, W3)  # (2, m, do): raw s, shift
+                # Local Jacobian of the conditioner networks (SELU' from its output a).
+                if mode == 0:    # dc == 1, forward mode, one tangent: M = ∂out/∂c, (2, m, do)
+                    M = _bmm(_elu_bw(_bmm(_elu_bw(W1, _A, _S, 1.0, True, a1), W2),
+                                     _A, _S, 1.0, True, a2), W3)
+                elif mode == 1:  # do == 1, reverse mode, one cotangent: M = ∂out/∂c, (2, m, dc)
+                    R = _elu_bw(W3.mT, _A, _S, 1.0, True, a2)
+                    R = _elu_bw(_bmm(R, W2.mT), _A, _S, 1.0, True, a1)
+                    M = _bmm(R, W1.mT)
+                else:            # general: dc tangents, (2, dc, m, do)
+                    M = _local_jacobian(W1, W2, W3, a1, a2, dc, do)
             if odd:
                 # s~ = s(c) + s(-c), t~ = t(c) - t(-c). The Jacobians of the -c half are
                 # taken w.r.t. their own input, so the chain rule flips their signs.

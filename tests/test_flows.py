@@ -259,3 +259,47 @@ def test_random_flows_are_exact_diffeomorphisms(d: int, layers: int, odd: bool, 
         phi_neg, jac_neg = flow(-x)
         assert torch.allclose(phi_neg, -phi, atol=1e-12) and torch.allclose(jac_neg, jac,
                                                                              atol=1e-12)
+
+
+# --------------------------------------------------------------------------- training path
+@pytest.mark.parametrize("mode,dc,do", [(0, 1, 2), (0, 1, 1), (1, 2, 1), (1, 3, 1)])
+@pytest.mark.parametrize("bias", [True, False])
+def test_conditioner_function_gradcheck(mode: int, dc: int, do: int, bias: bool) -> None:
+    """The hand-written backward of the coupling conditioner (value + local Jacobian) is the
+    exact gradient, w.r.t. the conditioner input and every weight (float64 gradcheck)."""
+    from cnfctl.flows import _Conditioner
+
+    torch.manual_seed(10 * mode + dc)
+    h, m = 5, 7
+    c = torch.randn(m, dc, dtype=torch.float64, requires_grad=True)
+    shapes = [(2, dc, h), (2, 1, h), (2, h, h), (2, 1, h), (2, h, do), (2, 1, do)]
+    ps = [torch.randn(s, dtype=torch.float64, requires_grad=True) for s in shapes]
+    if not bias:
+        ps[-1] = None
+    assert torch.autograd.gradcheck(lambda *a: _Conditioner.apply(mode, *a), (c, *ps))
+
+
+@pytest.mark.parametrize("d", [2, 3, 4])
+@pytest.mark.parametrize("odd", [False, True])
+@pytest.mark.parametrize("n", [1, 4])
+def test_training_path_gradients_match_autograd_reference(d: int, odd: bool, n: int) -> None:
+    """Gradients of a loss of (φ, J) w.r.t. x and the parameters equal those through the
+    reference Jacobian (autograd of ``flow.phi``, create_graph), also at x = 0 with the zero
+    biases of a fresh Xavier flow (SELU kink: h = 0 exactly)."""
+    for init, x0 in (("identity", False), ("xavier", True)):
+        flow = make_flow(d, 2, odd, init, seed=d + 7 * odd)
+        x = 0.0 * torch.ones(n, d, dtype=torch.float64) if x0 else torch.randn(n, d,
+                                                                           dtype=torch.float64)
+        params = [x.requires_grad_(True), *flow.parameters()]
+
+        def loss(phi: torch.Tensor, jac: torch.Tensor) -> torch.Tensor:
+            return phi.pow(3).sum() + (jac * jac.sin()).sum() + (phi.unsqueeze(-1) * jac).sum()
+
+        got = torch.autograd.grad(loss(*flow(x)), params, allow_unused=True)
+        jac_ref = torch.stack([torch.autograd.functional.jacobian(flow.phi, xi, create_graph=True)
+                               for xi in x])
+        want = torch.autograd.grad(loss(flow.phi(x), jac_ref), params, allow_unused=True)
+        for g, w in zip(got, want, strict=True):
+            assert (g is None) == (w is None)
+            if g is not None:
+                assert torch.allclose(g, w, atol=1e-9, rtol=1e-9)
