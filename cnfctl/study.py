@@ -832,6 +832,32 @@ def seed_grid_markdown(planned: dict[str, list[int]], records: Sequence[Any], th
     return "\n".join(lines)
 
 
+def ablation_markdown(study: dict[str, Any], records: Sequence[Any]) -> str:
+    """For each entry that is another entry's policy with overrides (``linear`` = ``cnf_ti``
+    with ``flow.layers=0``): mean final eval success of both on the seeds both finished."""
+    names = {p["name"] for p in study.get("policies", [])}
+    out = []
+    for p in study.get("policies", []):
+        base = p["policy"]
+        if p["name"] == base or base not in names:
+            continue
+        mine = {r.seed: r for r in records if r.policy == p["name"]}
+        theirs = {r.seed: r for r in records if r.policy == base}
+        common = sorted(set(mine) & set(theirs))
+        if not common:
+            continue
+        ours, base_mean = (
+            float(np.mean([runs[s].final.get("eval_success_rate") or 0.0 for s in common]))
+            for runs in (mine, theirs)
+        )
+        out.append(
+            f"Ablation: `{base}` vs `{p['name']}` ({base} with {' '.join(p['overrides'])}) on "
+            f"seeds {', '.join(map(str, common))}: mean final eval success "
+            f"{base_mean:.2f} vs {ours:.2f}."
+        )
+    return "\n\n".join(out)
+
+
 def steps_markdown(planned: dict[str, list[int]], records: Sequence[Any], thr: float) -> str:
     """Per policy: median env steps to first reach ``thr`` training success, and per seed."""
     lines = [
@@ -962,6 +988,7 @@ def readme_text(results: Path) -> str:
         "",
         seed_grid_markdown(planned, records, thr),
         "",
+        *([ablation, ""] if (ablation := ablation_markdown(study, records)) else []),
         f"## Env steps to {thr:.0%} training success",
         "",
         steps_markdown(planned, records, thr),

@@ -97,6 +97,7 @@ def test_study_writes_the_results_tree_and_readme(tree) -> None:
         "**Incomplete**",
         "seed 1",
         "## Generalization to untrained offsets (Table I)",
+        "Ablation: `cnf_ti` vs `linear` (cnf_ti with flow.layers=0) on seeds 0, 1:",
         "\ncnfctl study --report-only\n",
         "command line): `train.epochs=2 train.checkpoint_every=1",
     ):
