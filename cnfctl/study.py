@@ -13,7 +13,8 @@
    (finished), **resumed** (into the same MLflow run, from its last checkpoint) or **reused**
    (created but never checkpointed); else a **new** MLflow run is created (one sweep parent run per
    sitting). Launcher, tracking store and machine-only keys (``train.out``, ``train.progress``) are
-   not part of the comparison.
+   not part of the comparison, nor are keys only one of the two configs has (added by a later
+   commit at their default).
 2. **Train.** All runs of the sitting go through one launcher call (``launcher.*`` of
    ``conf/study.yaml``, default ``local`` with 2 jobs), in lockstep order — seed 0 of every
    entry, then seed 1, … — so stopping early leaves the same seeds finished for every policy.
