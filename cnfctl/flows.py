@@ -66,6 +66,7 @@ from __future__ import annotations
 import math
 import operator
 
+import numpy as np
 import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
@@ -187,6 +188,22 @@ class _Conditioner(torch.autograd.Function):
 
 _cond_apply = _Conditioner.apply
 
+# Small no-grad batches (the control loop: batch 1 to n_envs) run on numpy views of the
+# parameters: the same arithmetic, but a numpy call on a tiny array costs a fraction of a torch
+# kernel call. Larger batches, autograd and non-CPU tensors use the torch path.
+_NP_MAX_ROWS = 64
+_SA = _SELU_ALPHA * _SELU_SCALE
+_np_min, _np_max, _np_expm1, _np_where = np.minimum, np.maximum, np.expm1, np.where
+_np_tanh, _np_exp, _np_cat = np.tanh, np.exp, np.concatenate
+
+
+def _np_selu(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """SELU(h) and SELU'(h) (``expm1`` for h <= 0, as torch's kernel)."""
+    a = _np_max(h, 0.0) * _S + _np_expm1(_np_min(h, 0.0)) * _SA
+    return a, _np_where(h > 0.0, _S, a + _SA)
+
+
+
 # Coupling parameter names, in the order the forward pass unpacks them.
 _PARAM_NAMES = ("W1", "b1", "W2", "b2", "W3", "b3")
 
@@ -274,6 +291,8 @@ class Flow(torch.nn.Module):
         self.register_buffer("_inv_bound_t", torch.tensor(1.0 / self.scale_bound),
                              persistent=False)
         self.register_buffer("_sgn", torch.tensor([1.0, -1.0]).view(2, 1, 1), persistent=False)
+        self._np_ok = all(mode < 2 for *_, mode in self._plan)
+        self._np_cache: tuple[list[int], list[list[np.ndarray | None]]] | None = None
         self.reset_parameters()
 
     # ------------------------------------------------------------------ parameters
@@ -334,12 +353,62 @@ class Flow(torch.nn.Module):
             return x, self._eye.to(x.dtype).expand(*x.shape, d)
         if d == 1:
             return self._forward_1d(x)
+        couplings = self._couplings
+        if (not torch.is_grad_enabled() and self._np_ok and x.numel() <= _NP_MAX_ROWS * d
+                and x.device.type == "cpu" and x.dtype == self.c0_W1.dtype):
+            couplings = self._couplings_np
         if x.dim() == 2:
-            phi, jt = self._couplings(x)
+            phi, jt = couplings(x)
             return phi, jt.permute(1, 2, 0)
         lead = x.shape[:-1]
-        phi, jt = self._couplings(x.reshape(-1, d))
+        phi, jt = couplings(x.reshape(-1, d))
         return phi.reshape(*lead, d), jt.permute(1, 2, 0).reshape(*lead, d, d)
+
+    def _np_params(self) -> list[list[np.ndarray | None]]:
+        """Numpy views (shared memory) of the coupling parameters; rebuilt when a parameter's
+        storage changes (``.to()``, ``.double()``), in-place updates show through the views."""
+        p = self._parameters
+        ptrs = [p[name].data_ptr() for names in self._names for name in names]
+        cache = self._np_cache
+        if cache is None or cache[0] != ptrs:
+            views = []
+            for names in self._names:
+                arrs: list[np.ndarray | None] = [p[name].detach().numpy() for name in names]
+                views.append(arrs + [None] * (6 - len(arrs)))
+            self._np_cache = cache = (ptrs, views)
+        return cache[1]
+
+    def _couplings_np(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """:meth:`_couplings` without autograd, in numpy (small no-grad batches)."""
+        z = x.detach().numpy()
+        d, n, da = self.d, z.shape[0], self._da
+        odd, inv_b, b = self.odd, 1.0 / self.scale_bound, self.scale_bound
+        eye = np.eye(d, dtype=z.dtype)
+        z1, z2 = z[:, :da], z[:, da:]
+        JT1, JT2 = eye[:, None, :da], eye[:, None, da:]
+        for (W1, b1, W2, b2, W3, b3), (_, _, _, mode) in zip(self._np_params(), self._plan,
+                                                              strict=True):
+            c = _np_cat([z1, -z1]) if odd else z1
+            a1, D1 = _np_selu((c * W1 if mode == 0 else c @ W1) + b1)
+            a2, D2 = _np_selu(a1 @ W2 + b2)
+            out = a2 @ W3 if b3 is None else a2 @ W3 + b3
+            if mode == 0:    # forward tangent, as in _couplings
+                M = (D2 * ((D1 * W1) @ W2)) @ W3
+            else:            # reverse cotangent
+                M = (D1 * ((D2 * W3.transpose(0, 2, 1)) @ W2.transpose(0, 2, 1))) @ \
+                    W1.transpose(0, 2, 1)
+            if odd:          # s~ = s(c) + s(-c), t~ = t(c) - t(-c); Jacobian signs flip
+                raw, t = out[0, :n] + out[0, n:], out[1, :n] - out[1, n:]
+                Ms, Mt = M[0, :n] - M[0, n:], M[1, :n] + M[1, n:]
+            else:
+                raw, t, Ms, Mt = out[0], out[1], M[0], M[1]
+            th = _np_tanh(raw * inv_b)
+            es = _np_exp(th * b)
+            e2 = z2 * es
+            C = Mt + (e2 * (1.0 - th * th)) * Ms
+            JT2 = es * JT2 + (C * JT1 if mode == 0 else (JT1 * C).sum(-1, keepdims=True))
+            z1, z2, JT1, JT2 = e2 + t, z1, JT2, JT1
+        return torch.from_numpy(_np_cat([z1, z2], -1)), torch.from_numpy(_np_cat([JT1, JT2], -1))
 
     def _couplings(self, z: Tensor) -> tuple[Tensor, Tensor]:
         """All couplings on z (n, d): φ (n, d) and the tangent-major Jacobian JT (d, n, d),

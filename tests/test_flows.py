@@ -303,3 +303,38 @@ def test_training_path_gradients_match_autograd_reference(d: int, odd: bool, n: 
             assert (g is None) == (w is None)
             if g is not None:
                 assert torch.allclose(g, w, atol=1e-9, rtol=1e-9)
+
+
+# --------------------------------------------------------------------------- small no-grad path
+@pytest.mark.parametrize("d", [2, 3, 5])
+@pytest.mark.parametrize("odd", [False, True])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_small_nograd_batches_match_the_torch_path(d: int, odd: bool, dtype: torch.dtype) -> None:
+    """Small no-grad batches run on numpy views of the parameters (the control loop): same φ and
+    Jacobian as the autograd path, leading dimensions included, and parameter updates (in place
+    or by ``.to``) are seen at once."""
+    flow = randomize_all(Flow(d, layers=2, hidden=8, odd=odd, init="xavier"), scale=0.5).to(dtype)
+    tol = 1e-5 if dtype == torch.float32 else 1e-12
+    for shape in [(1, d), (4, d), (64, d), (2, 3, d)]:
+        x = torch.randn(*shape, dtype=dtype)
+        phi_ref, jac_ref = flow(x)  # grad enabled: the torch path
+        with torch.no_grad():
+            phi, jac = flow(x)
+        assert phi.dtype == dtype and phi.shape == phi_ref.shape and jac.shape == jac_ref.shape
+        # float32: round-off of both paths (relative to the largest entry; same in float64)
+        scale = 1.0 + phi_ref.abs().max().item() + jac_ref.abs().max().item()
+        assert torch.allclose(phi, phi_ref, atol=tol * scale, rtol=0)
+        assert torch.allclose(jac, jac_ref, atol=tol * scale, rtol=0)
+    x = torch.randn(3, d, dtype=dtype)
+    with torch.no_grad():
+        before = flow(x)[0].clone()
+        flow.c0_W1.mul_(1.5)  # in place, as an optimizer step
+        after = flow(x)[0]
+    assert not torch.allclose(before, after)
+    ref = flow(x)[0]
+    assert torch.allclose(after, ref, atol=tol * (1.0 + ref.abs().max().item()), rtol=0)
+    flow.double()  # new storage: the views are rebuilt
+    with torch.no_grad():
+        phi64 = flow(x.double())[0]
+    assert phi64.dtype == torch.float64
+    assert torch.allclose(phi64, flow(x.double())[0], atol=1e-12, rtol=0)
