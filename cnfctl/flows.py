@@ -94,6 +94,14 @@ _addcmul = torch.addcmul
 _tanh = torch.tanh
 _exp = torch.exp
 _cat = torch.cat
+_stack = torch.stack
+
+
+def _dselu(a: Tensor) -> Tensor:
+    """SELU'(h) from the output ``a = SELU(h)`` (``elu_backward`` of a broadcast one; a weight
+    broadcast along the batch as ``elu_backward``'s grad takes a ~10x slower kernel path, so the
+    weights are multiplied in afterwards)."""
+    return _elu_bw(a.new_ones(()).expand_as(a), _A, _S, 1.0, True, a)
 
 
 def _local_jacobian(W1: Tensor, W2: Tensor, W3: Tensor, a1: Tensor, a2: Tensor,
@@ -101,7 +109,7 @@ def _local_jacobian(W1: Tensor, W2: Tensor, W3: Tensor, a1: Tensor, a2: Tensor,
     """∂out/∂c of the stacked (s, t) MLPs by forward mode with ``dc`` tangents (general d):
     returns (2, dc, m, do), entry [k, j, n, o] = ∂out[k, n, o]/∂c[n, j]."""
     m = a1.shape[1]
-    T = _elu_bw(W1.unsqueeze(2), _A, _S, 1.0, True, a1.unsqueeze(1))     # (2, dc, m, h)
+    T = W1.unsqueeze(2) * _dselu(a1).unsqueeze(1)                        # (2, dc, m, h)
     T = _bmm(T.reshape(2, dc * m, -1), W2).view(2, dc, m, -1)
     T = _elu_bw(T, _A, _S, 1.0, True, a2.unsqueeze(1))
     return _bmm(T.reshape(2, dc * m, -1), W3).view(2, dc, m, do)
@@ -119,15 +127,20 @@ class _Conditioner(torch.autograd.Function):
     backward (the training path): one autograd node instead of ~20, and no SELU double backward.
 
     ``mode`` 0 (``dc == 1``, one forward tangent) or 1 (``do == 1``, one reverse cotangent);
-    inputs ``c`` (m, dc), ``W1`` (2, dc, h), ``b1`` (2, 1, h), ``W2`` (2, h, h), ``b2`` (2, 1, h),
-    ``W3`` (2, h, do), ``b3`` (2, 1, do) or None. Returns ``out`` (2, m, do) (raw s, t) and
-    ``M = ∂out/∂c``: (2, m, do) in mode 0, (2, m, dc) in mode 1 — the values of the eager path.
+    inputs: the conditioner block ``z1`` (n, dc), ``W1`` (2, dc, h), ``b1`` (2, 1, h), ``W2``
+    (2, h, h), ``b2`` (2, 1, h), ``W3`` (2, h, do), ``b3`` (2, 1, do) or None. Returns the raw
+    log-scale ``raw`` and shift ``t`` (n, do) and their Jacobians w.r.t. ``z1``, ``Ms`` and
+    ``Mt`` ((n, do) in mode 0, (n, dc) in mode 1); with ``odd`` the networks run on ``±z1`` and
+    are combined into s(z) + s(−z), t(z) − t(−z) (and their Jacobians) inside: the values of the
+    eager path, with no slicing nodes in the graph.
     SELU' and SELU'' are applied from the SELU outputs (``elu_backward``, ``_neg``). Not twice
     differentiable (``once_differentiable``); the gradient is checked against autograd by
     ``gradcheck`` in float64 (tests/test_flows.py)."""
 
     @staticmethod
-    def forward(ctx, mode, c, W1, b1, W2, b2, W3, b3):  # noqa: ANN001, ANN205
+    def forward(ctx, mode, odd, z1, W1, b1, W2, b2, W3, b3):  # noqa: ANN001, ANN205
+        n = z1.shape[0]
+        c = _cat([z1, -z1]) if odd else z1
         if mode == 0:
             a1 = _selu(_addcmul(b1, c, W1))
         else:
@@ -135,25 +148,33 @@ class _Conditioner(torch.autograd.Function):
         a2 = _selu(_baddbmm(b2, a1, W2))
         out = _bmm(a2, W3) if b3 is None else _baddbmm(b3, a2, W3)
         if mode == 0:    # forward tangent: T1 = σ'1 W1, U2 = T1 W2, T2 = σ'2 U2, M = T2 W3
-            T1 = _elu_bw(W1.expand_as(a1), _A, _S, 1.0, True, a1)
+            T1 = _dselu(a1) * W1
             U2 = _bmm(T1, W2)
             T2 = _elu_bw(U2, _A, _S, 1.0, True, a2)
             M = _bmm(T2, W3)
             ctx.save_for_backward(c, W1, W2, W3, a1, a2, T1, U2, T2)
         else:            # cotangent: R2 = σ'2 W3^T, V1 = R2 W2^T, R1 = σ'1 V1, M = R1 W1^T
-            R2 = _elu_bw(W3.mT.expand_as(a2), _A, _S, 1.0, True, a2)
+            R2 = _dselu(a2) * W3.mT
             V1 = _bmm(R2, W2.mT)
             R1 = _elu_bw(V1, _A, _S, 1.0, True, a1)
             M = _bmm(R1, W1.mT)
             ctx.save_for_backward(c, W1, W2, W3, a1, a2, R2, V1, R1)
-        ctx.mode = mode
-        ctx.has_b3 = b3 is not None
-        return out, M
+        ctx.mode, ctx.odd, ctx.has_b3 = mode, odd, b3 is not None
+        if odd:  # s~ = s(c) + s(-c), t~ = t(c) - t(-c); d/dz1 flips the signs of the -c half
+            (o0, o1), (m0, m1) = out, M
+            return o0[:n] + o0[n:], o1[:n] - o1[n:], m0[:n] - m0[n:], m1[:n] + m1[n:]
+        return (*out.unbind(0), *M.unbind(0))
 
     @staticmethod
     @once_differentiable
-    def backward(ctx, g_out, g_M):  # noqa: ANN001, ANN205
+    def backward(ctx, g_raw, g_t, g_Ms, g_Mt):  # noqa: ANN001, ANN205
         c, W1, W2, W3, a1, a2, X1, X2, X3 = ctx.saved_tensors
+        g_out, g_M = _stack([g_raw, g_t]), _stack([g_Ms, g_Mt])
+        if ctx.odd:  # back to the ±c rows: signs (+, +), (+, -) for out; (+, -), (+, +) for M
+            P, Q = _odd_signs(g_out)
+            m = c.shape[0]
+            g_out = (g_out.unsqueeze(1) * P).reshape(2, m, -1)
+            g_M = (g_M.unsqueeze(1) * Q).reshape(2, m, -1)
         W3t = W3.mT
         if ctx.mode == 0:
             T1, U2, T2 = X1, X2, X3
@@ -180,10 +201,29 @@ class _Conditioner(torch.autograd.Function):
             gW2 = _baddbmm(_bmm(gV1.mT, R2), a1.mT, gh2)
             gh1 = _elu_bw(_addcmul(_bmm(gh2, W2.mT), gR1, _neg(V1, a1)), _A, _S, 1.0, True, a1)
             gW1 = _baddbmm(_bmm(g_M.mT, R1), c.expand(2, -1, c.shape[1]).mT, gh1)
-        gc = _bmm(gh1, W1.mT).sum(0) if ctx.needs_input_grad[1] else None
+        gz = None
+        if ctx.needs_input_grad[2]:
+            gz = _bmm(gh1, W1.mT).sum(0)
+            if ctx.odd:
+                n = gz.shape[0] // 2
+                gz = gz[:n] - gz[n:]
         gb3 = g_out.sum(1, keepdim=True) if ctx.has_b3 else None
-        return (None, gc, gW1, gh1.sum(1, keepdim=True), gW2, gh2.sum(1, keepdim=True), gW3,
-                gb3)
+        return (None, None, gz, gW1, gh1.sum(1, keepdim=True), gW2, gh2.sum(1, keepdim=True),
+                gW3, gb3)
+
+
+_ODD_SIGNS: dict[tuple, tuple[Tensor, Tensor]] = {}
+
+
+def _odd_signs(like: Tensor) -> tuple[Tensor, Tensor]:
+    """Sign patterns (2 networks, 2 halves, 1, 1) of the odd combination, for the values
+    (s: +, +; t: +, -) and for the Jacobians (s: +, -; t: +, +), in ``like``'s dtype/device."""
+    key = (like.dtype, like.device)
+    hit = _ODD_SIGNS.get(key)
+    if hit is None:
+        mk = lambda v: torch.tensor(v, dtype=like.dtype, device=like.device).view(2, 2, 1, 1)  # noqa: E731
+        hit = _ODD_SIGNS[key] = (mk([1.0, 1.0, 1.0, -1.0]), mk([1.0, -1.0, 1.0, 1.0]))
+    return hit
 
 
 _cond_apply = _Conditioner.apply
@@ -427,41 +467,44 @@ class Flow(torch.nn.Module):
         if one_odd:  # combine the ±c halves with one bmm each (fewest kernel calls)
             pm, P, Pm = self._pm, self._P, self._Pm
         for get, dc, do, mode in self._plan:
-            if odd:
-                W1, b1, W2, b2, W3 = get(p)
-                c = z1 * pm if one_odd else _cat([z1, -z1])
-            else:
-                W1, b1, W2, b2, W3, b3 = get(p)
-                c = z1
-            # s and t evaluated together: values (2, m, .) with index 0 = s, 1 = t.
             if grad and mode < 2:  # training: one node with a hand-written backward
-                out, M = _cond_apply(mode, c, W1, b1, W2, b2, W3, None if odd else b3)
+                W1, b1, W2, b2, W3, *b3 = get(p)
+                raw, t, Ms, Mt = _cond_apply(mode, odd, z1, W1, b1, W2, b2, W3,
+                                             b3[0] if b3 else None)
+                th = _tanh(raw * inv_bound)
             else:
+                if odd:
+                    W1, b1, W2, b2, W3 = get(p)
+                    c = z1 * pm if one_odd else _cat([z1, -z1])
+                else:
+                    W1, b1, W2, b2, W3, b3 = get(p)
+                    c = z1
+                # s and t evaluated together: values (2, m, .) with index 0 = s, 1 = t.
                 h = _addcmul(b1, c, W1) if dc == 1 else _baddbmm(b1, c.expand(2, -1, dc), W1)
                 a1 = _selu(h)
                 a2 = _selu(_baddbmm(b2, a1, W2))
                 out = _bmm(a2, W3) if odd else _baddbmm(b3, a2, W3)  # (2, m, do): raw s, shift
                 # Local Jacobian of the conditioner networks (SELU' from its output a).
                 if mode == 0:    # dc == 1, forward mode, one tangent: M = ∂out/∂c, (2, m, do)
-                    M = _bmm(_elu_bw(_bmm(_elu_bw(W1, _A, _S, 1.0, True, a1), W2),
+                    M = _bmm(_elu_bw(_bmm(_dselu(a1) * W1, W2),
                                      _A, _S, 1.0, True, a2), W3)
                 elif mode == 1:  # do == 1, reverse mode, one cotangent: M = ∂out/∂c, (2, m, dc)
-                    R = _elu_bw(W3.mT, _A, _S, 1.0, True, a2)
+                    R = _dselu(a2) * W3.mT
                     R = _elu_bw(_bmm(R, W2.mT), _A, _S, 1.0, True, a1)
                     M = _bmm(R, W1.mT)
                 else:            # general: dc tangents, (2, dc, m, do)
                     M = _local_jacobian(W1, W2, W3, a1, a2, dc, do)
-            if odd:
-                # s~ = s(c) + s(-c), t~ = t(c) - t(-c). The Jacobians of the -c half are
-                # taken w.r.t. their own input, so the chain rule flips their signs.
-                if one_odd and mode < 2:   # P also scales raw by 1 / bound
-                    out, M = _bmm(P, out), _bmm(Pm, M)
-                else:
-                    out = _addcmul(out[:, :n], sgn, out[:, n:])
-                    M = _addcmul(M[..., :n, :], sgn if mode < 2 else sgn.unsqueeze(-1),
-                                 M[..., n:, :], value=-1.0)
-            raw, t, Ms, Mt = out[0], out[1], M[0], M[1]
-            th = _tanh(raw if one_odd and mode < 2 else raw * inv_bound)
+                if odd:
+                    # s~ = s(c) + s(-c), t~ = t(c) - t(-c). The Jacobians of the -c half are
+                    # taken w.r.t. their own input, so the chain rule flips their signs.
+                    if one_odd and mode < 2:   # P also scales raw by 1 / bound
+                        out, M = _bmm(P, out), _bmm(Pm, M)
+                    else:
+                        out = _addcmul(out[:, :n], sgn, out[:, n:])
+                        M = _addcmul(M[..., :n, :], sgn if mode < 2 else sgn.unsqueeze(-1),
+                                     M[..., n:, :], value=-1.0)
+                raw, t, Ms, Mt = out[0], out[1], M[0], M[1]
+                th = _tanh(raw if one_odd and mode < 2 else raw * inv_bound)
             es = _exp(th * bound)                      # exp(s), s = bound tanh(raw / bound)
             e2 = z2 * es
             z2 = e2 + t

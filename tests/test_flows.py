@@ -264,19 +264,22 @@ def test_random_flows_are_exact_diffeomorphisms(d: int, layers: int, odd: bool, 
 # --------------------------------------------------------------------------- training path
 @pytest.mark.parametrize("mode,dc,do", [(0, 1, 2), (0, 1, 1), (1, 2, 1), (1, 3, 1)])
 @pytest.mark.parametrize("bias", [True, False])
-def test_conditioner_function_gradcheck(mode: int, dc: int, do: int, bias: bool) -> None:
-    """The hand-written backward of the coupling conditioner (value + local Jacobian) is the
-    exact gradient, w.r.t. the conditioner input and every weight (float64 gradcheck)."""
+@pytest.mark.parametrize("odd", [False, True])
+def test_conditioner_function_gradcheck(mode: int, dc: int, do: int, bias: bool,
+                                        odd: bool) -> None:
+    """The hand-written backward of the coupling conditioner (value + local Jacobian, odd
+    combination included) is the exact gradient, w.r.t. the conditioner input and every weight
+    (float64 gradcheck)."""
     from cnfctl.flows import _Conditioner
 
     torch.manual_seed(10 * mode + dc)
-    h, m = 5, 7
-    c = torch.randn(m, dc, dtype=torch.float64, requires_grad=True)
+    h, n = 5, 4
+    z = torch.randn(n, dc, dtype=torch.float64, requires_grad=True)
     shapes = [(2, dc, h), (2, 1, h), (2, h, h), (2, 1, h), (2, h, do), (2, 1, do)]
     ps = [torch.randn(s, dtype=torch.float64, requires_grad=True) for s in shapes]
     if not bias:
         ps[-1] = None
-    assert torch.autograd.gradcheck(lambda *a: _Conditioner.apply(mode, *a), (c, *ps))
+    assert torch.autograd.gradcheck(lambda *a: _Conditioner.apply(mode, odd, *a), (z, *ps))
 
 
 @pytest.mark.parametrize("d", [2, 3, 4])
