@@ -122,94 +122,161 @@ def _neg(g: Tensor, a: Tensor) -> Tensor:
     return _ht_bw(g, a, -math.inf, 0.0)
 
 
-class _Conditioner(torch.autograd.Function):
-    """Value and local Jacobian of the stacked (s, t) MLPs of one coupling, with a hand-written
-    backward (the training path): one autograd node instead of ~20, and no SELU double backward.
+def _cond_fwd(mode: int, odd: bool, z1: Tensor, W1: Tensor, b1: Tensor, W2: Tensor, b2: Tensor,
+              W3: Tensor, b3: Tensor | None) -> tuple[Tensor, Tensor, Tensor, Tensor, tuple]:
+    """Value and local Jacobian of the stacked (s, t) MLPs of one coupling (no autograd).
 
     ``mode`` 0 (``dc == 1``, one forward tangent) or 1 (``do == 1``, one reverse cotangent);
-    inputs: the conditioner block ``z1`` (n, dc), ``W1`` (2, dc, h), ``b1`` (2, 1, h), ``W2``
-    (2, h, h), ``b2`` (2, 1, h), ``W3`` (2, h, do), ``b3`` (2, 1, do) or None. Returns the raw
-    log-scale ``raw`` and shift ``t`` (n, do) and their Jacobians w.r.t. ``z1``, ``Ms`` and
-    ``Mt`` ((n, do) in mode 0, (n, dc) in mode 1); with ``odd`` the networks run on ``±z1`` and
-    are combined into s(z) + s(−z), t(z) − t(−z) (and their Jacobians) inside: the values of the
-    eager path, with no slicing nodes in the graph.
-    SELU' and SELU'' are applied from the SELU outputs (``elu_backward``, ``_neg``). Not twice
-    differentiable (``once_differentiable``); the gradient is checked against autograd by
-    ``gradcheck`` in float64 (tests/test_flows.py)."""
+    ``z1`` (n, dc), ``W1`` (2, dc, h), ``b1`` (2, 1, h), ``W2`` (2, h, h), ``b2`` (2, 1, h),
+    ``W3`` (2, h, do), ``b3`` (2, 1, do) or None. Returns the raw log-scale ``raw`` and shift
+    ``t`` (n, do), their Jacobians w.r.t. ``z1`` ``Ms``, ``Mt`` ((n, do) in mode 0, (n, dc) in
+    mode 1) — with ``odd`` the networks run on ``±z1``, combined into s(z) + s(−z),
+    t(z) − t(−z) — and what :func:`_cond_bwd` needs. SELU' is taken from the SELU outputs."""
+    n = z1.shape[0]
+    c = _cat([z1, -z1]) if odd else z1
+    if mode == 0:
+        a1 = _selu(_addcmul(b1, c, W1))
+    else:
+        a1 = _selu(_baddbmm(b1, c.expand(2, -1, c.shape[1]), W1))
+    a2 = _selu(_baddbmm(b2, a1, W2))
+    out = _bmm(a2, W3) if b3 is None else _baddbmm(b3, a2, W3)
+    if mode == 0:    # forward tangent: T1 = σ'1 W1, U2 = T1 W2, T2 = σ'2 U2, M = T2 W3
+        X1 = _dselu(a1) * W1
+        X2 = _bmm(X1, W2)
+        X3 = _elu_bw(X2, _A, _S, 1.0, True, a2)
+        M = _bmm(X3, W3)
+    else:            # cotangent: R2 = σ'2 W3^T, V1 = R2 W2^T, R1 = σ'1 V1, M = R1 W1^T
+        X1 = _dselu(a2) * W3.mT
+        X2 = _bmm(X1, W2.mT)
+        X3 = _elu_bw(X2, _A, _S, 1.0, True, a1)
+        M = _bmm(X3, W1.mT)
+    saved = (c, W1, W2, W3, a1, a2, X1, X2, X3)
+    if odd:  # s~ = s(c) + s(-c), t~ = t(c) - t(-c); d/dz1 flips the signs of the -c half
+        (o0, o1), (m0, m1) = out, M
+        return o0[:n] + o0[n:], o1[:n] - o1[n:], m0[:n] - m0[n:], m1[:n] + m1[n:], saved
+    return (*out.unbind(0), *M.unbind(0), saved)
+
+
+def _cond_bwd(mode: int, odd: bool, saved: tuple, has_b3: bool, need_z: bool, g_raw: Tensor,
+              g_t: Tensor, g_Ms: Tensor, g_Mt: Tensor) -> tuple:
+    """Vector-Jacobian product of :func:`_cond_fwd`: gradients of (z1, W1, b1, W2, b2, W3, b3)
+    from those of (raw, t, Ms, Mt). SELU'' enters through :func:`_neg`."""
+    c, W1, W2, W3, a1, a2, X1, X2, X3 = saved
+    g_out, g_M = _stack([g_raw, g_t]), _stack([g_Ms, g_Mt])
+    if odd:  # back to the ±c rows: signs (+, +), (+, -) for out; (+, -), (+, +) for M
+        P, Q = _odd_signs(g_out)
+        m = c.shape[0]
+        g_out = (g_out.unsqueeze(1) * P).reshape(2, m, -1)
+        g_M = (g_M.unsqueeze(1) * Q).reshape(2, m, -1)
+    W3t = W3.mT
+    if mode == 0:
+        T1, U2, T2 = X1, X2, X3
+        gT2 = _bmm(g_M, W3t)
+        gW3 = _baddbmm(_bmm(a2.mT, g_out), T2.mT, g_M)
+        gU2 = _elu_bw(gT2, _A, _S, 1.0, True, a2)
+        # h2 -> a2 (σ'), and T2 = σ'(h2) U2 (σ''): gh2 = σ' g_a2 + σ'' U2 g_T2
+        gh2 = _elu_bw(_addcmul(_bmm(g_out, W3t), gT2, _neg(U2, a2)), _A, _S, 1.0, True, a2)
+        W2t = W2.mT
+        gW2 = _baddbmm(_bmm(a1.mT, gh2), T1.mT, gU2)
+        gT1 = _bmm(gU2, W2t)
+        W1e = W1.expand_as(a1)
+        gh1 = _elu_bw(_addcmul(_bmm(gh2, W2t), gT1, _neg(W1e, a1)), _A, _S, 1.0, True, a1)
+        gW1 = _addcmul(_elu_bw(gT1, _A, _S, 1.0, True, a1), c, gh1).sum(1, keepdim=True)
+    else:
+        R2, V1, R1 = X1, X2, X3
+        gR1 = _bmm(g_M, W1)
+        gV1 = _elu_bw(gR1, _A, _S, 1.0, True, a1)
+        gR2 = _bmm(gV1, W2)
+        gW3 = _baddbmm(_elu_bw(gR2, _A, _S, 1.0, True, a2).sum(1, keepdim=True).mT,
+                       a2.mT, g_out)
+        # a2 -> out (g_out W3^T) and R2 = σ'(h2) W3^T (σ''): gh2 = W3^T (σ' g_out + σ'' g_R2)
+        gh2 = _elu_bw(_neg(gR2, a2) + g_out, _A, _S, 1.0, True, a2) * W3t
+        gW2 = _baddbmm(_bmm(gV1.mT, R2), a1.mT, gh2)
+        gh1 = _elu_bw(_addcmul(_bmm(gh2, W2.mT), gR1, _neg(V1, a1)), _A, _S, 1.0, True, a1)
+        gW1 = _baddbmm(_bmm(g_M.mT, R1), c.expand(2, -1, c.shape[1]).mT, gh1)
+    gz = None
+    if need_z:
+        gz = _bmm(gh1, W1.mT).sum(0)
+        if odd:
+            n = gz.shape[0] // 2
+            gz = gz[:n] - gz[n:]
+    gb3 = g_out.sum(1, keepdim=True) if has_b3 else None
+    return gz, gW1, gh1.sum(1, keepdim=True), gW2, gh2.sum(1, keepdim=True), gW3, gb3
+
+
+class _FlowFunction(torch.autograd.Function):
+    """All couplings of a flow (modes 0/1 only) as one autograd node: forward = the eager
+    :meth:`Flow._couplings` arithmetic without graph recording, backward hand-written (chain
+    rule through the couplings in reverse, :func:`_cond_bwd` inside). Inputs ``(flow, z, *params)``
+    with ``params`` in coupling order; outputs φ (n, d) and JT (d, n, d). Not twice
+    differentiable; checked against autograd by gradcheck (tests/test_flows.py)."""
 
     @staticmethod
-    def forward(ctx, mode, odd, z1, W1, b1, W2, b2, W3, b3):  # noqa: ANN001, ANN205
-        n = z1.shape[0]
-        c = _cat([z1, -z1]) if odd else z1
-        if mode == 0:
-            a1 = _selu(_addcmul(b1, c, W1))
-        else:
-            a1 = _selu(_baddbmm(b1, c.expand(2, -1, c.shape[1]), W1))
-        a2 = _selu(_baddbmm(b2, a1, W2))
-        out = _bmm(a2, W3) if b3 is None else _baddbmm(b3, a2, W3)
-        if mode == 0:    # forward tangent: T1 = σ'1 W1, U2 = T1 W2, T2 = σ'2 U2, M = T2 W3
-            T1 = _dselu(a1) * W1
-            U2 = _bmm(T1, W2)
-            T2 = _elu_bw(U2, _A, _S, 1.0, True, a2)
-            M = _bmm(T2, W3)
-            ctx.save_for_backward(c, W1, W2, W3, a1, a2, T1, U2, T2)
-        else:            # cotangent: R2 = σ'2 W3^T, V1 = R2 W2^T, R1 = σ'1 V1, M = R1 W1^T
-            R2 = _dselu(a2) * W3.mT
-            V1 = _bmm(R2, W2.mT)
-            R1 = _elu_bw(V1, _A, _S, 1.0, True, a1)
-            M = _bmm(R1, W1.mT)
-            ctx.save_for_backward(c, W1, W2, W3, a1, a2, R2, V1, R1)
-        ctx.mode, ctx.odd, ctx.has_b3 = mode, odd, b3 is not None
-        if odd:  # s~ = s(c) + s(-c), t~ = t(c) - t(-c); d/dz1 flips the signs of the -c half
-            (o0, o1), (m0, m1) = out, M
-            return o0[:n] + o0[n:], o1[:n] - o1[n:], m0[:n] - m0[n:], m1[:n] + m1[n:]
-        return (*out.unbind(0), *M.unbind(0))
+    def forward(ctx, flow, z, *params):  # noqa: ANN001, ANN205
+        odd, inv_b, b, d = flow.odd, flow._inv_bound_t, flow._bound_t, flow.d
+        n = z.shape[0]
+        z1, z2 = z.split_with_sizes(flow._split, 1)
+        JT1, JT2 = flow._seed_a, flow._seed_b
+        tape = []
+        i = 0
+        for _, _, _, mode in flow._plan:
+            k = 5 if odd else 6
+            W1, b1, W2, b2, W3, *b3 = params[i:i + k]
+            i += k
+            raw, t, Ms, Mt, saved = _cond_fwd(mode, odd, z1, W1, b1, W2, b2, W3,
+                                              b3[0] if b3 else None)
+            th = _tanh(raw * inv_b)
+            es = _exp(th * b)                      # exp(s), s = bound tanh(raw / bound)
+            e2 = z2 * es
+            q = _tanh_bw(e2, th)                   # ∂z_b'/∂raw = z_b exp(s) (1 - tanh²)
+            C = _addcmul(Mt, q, Ms)                # ∂z_b'/∂c
+            if mode == 0:    # C (n, do)
+                JT2n = _addcmul(es * JT2, C, JT1)
+            else:            # C (n, dc)
+                JT2n = _addcmul((JT1 * C).sum(-1, keepdim=True), es, JT2)
+            tape.append((mode, saved, th, es, e2, q, C, Ms, z2, JT1, JT2, bool(b3)))
+            z1, z2, JT1, JT2 = e2 + t, z1, JT2n, JT1
+        ctx.tape, ctx.odd, ctx.b, ctx.inv_b = tape, odd, b, inv_b
+        ctx.split = flow._split
+        return _cat([z1, z2], -1), _cat([JT1.expand(d, n, -1), JT2.expand(d, n, -1)], -1)
 
     @staticmethod
     @once_differentiable
-    def backward(ctx, g_raw, g_t, g_Ms, g_Mt):  # noqa: ANN001, ANN205
-        c, W1, W2, W3, a1, a2, X1, X2, X3 = ctx.saved_tensors
-        g_out, g_M = _stack([g_raw, g_t]), _stack([g_Ms, g_Mt])
-        if ctx.odd:  # back to the ±c rows: signs (+, +), (+, -) for out; (+, -), (+, +) for M
-            P, Q = _odd_signs(g_out)
-            m = c.shape[0]
-            g_out = (g_out.unsqueeze(1) * P).reshape(2, m, -1)
-            g_M = (g_M.unsqueeze(1) * Q).reshape(2, m, -1)
-        W3t = W3.mT
-        if ctx.mode == 0:
-            T1, U2, T2 = X1, X2, X3
-            gT2 = _bmm(g_M, W3t)
-            gW3 = _baddbmm(_bmm(a2.mT, g_out), T2.mT, g_M)
-            gU2 = _elu_bw(gT2, _A, _S, 1.0, True, a2)
-            # h2 -> a2 (σ'), and T2 = σ'(h2) U2 (σ''): gh2 = σ' g_a2 + σ'' U2 g_T2
-            gh2 = _elu_bw(_addcmul(_bmm(g_out, W3t), gT2, _neg(U2, a2)), _A, _S, 1.0, True, a2)
-            W2t = W2.mT
-            gW2 = _baddbmm(_bmm(a1.mT, gh2), T1.mT, gU2)
-            gT1 = _bmm(gU2, W2t)
-            W1e = W1.expand_as(a1)
-            gh1 = _elu_bw(_addcmul(_bmm(gh2, W2t), gT1, _neg(W1e, a1)), _A, _S, 1.0, True, a1)
-            gW1 = _addcmul(_elu_bw(gT1, _A, _S, 1.0, True, a1), c, gh1).sum(1, keepdim=True)
-        else:
-            R2, V1, R1 = X1, X2, X3
-            gR1 = _bmm(g_M, W1)
-            gV1 = _elu_bw(gR1, _A, _S, 1.0, True, a1)
-            gR2 = _bmm(gV1, W2)
-            gW3 = _baddbmm(_elu_bw(gR2, _A, _S, 1.0, True, a2).sum(1, keepdim=True).mT,
-                           a2.mT, g_out)
-            # a2 -> out (g_out W3^T) and R2 = σ'(h2) W3^T (σ''): gh2 = W3^T (σ' g_out + σ'' g_R2)
-            gh2 = _elu_bw(_neg(gR2, a2) + g_out, _A, _S, 1.0, True, a2) * W3t
-            gW2 = _baddbmm(_bmm(gV1.mT, R2), a1.mT, gh2)
-            gh1 = _elu_bw(_addcmul(_bmm(gh2, W2.mT), gR1, _neg(V1, a1)), _A, _S, 1.0, True, a1)
-            gW1 = _baddbmm(_bmm(g_M.mT, R1), c.expand(2, -1, c.shape[1]).mT, gh1)
-        gz = None
-        if ctx.needs_input_grad[2]:
-            gz = _bmm(gh1, W1.mT).sum(0)
-            if ctx.odd:
-                n = gz.shape[0] // 2
-                gz = gz[:n] - gz[n:]
-        gb3 = g_out.sum(1, keepdim=True) if ctx.has_b3 else None
-        return (None, None, gz, gW1, gh1.sum(1, keepdim=True), gW2, gh2.sum(1, keepdim=True),
-                gW3, gb3)
+    def backward(ctx, g_phi, g_JT):  # noqa: ANN001, ANN205
+        odd, b, inv_b = ctx.odd, ctx.b, ctx.inv_b
+        G1, G2 = g_phi.split_with_sizes(ctx.split, 1)      # state grads (z1, z2, JT1, JT2)
+        GJ1, GJ2 = g_JT.split_with_sizes(ctx.split, 2)
+        grads: list[Tensor | None] = []
+        last = len(ctx.tape) - 1
+        for k in range(last, -1, -1):
+            mode, saved, th, es, e2, q, C, Ms, z2, JT1, JT2, has_b3 = ctx.tape[k]
+            # Output state of coupling k: (z2', z1, JT2', JT1); incoming grads (G1, G2, GJ1, GJ2).
+            g_z2n, g_JT2n = G1, GJ1
+            if mode == 0:    # JT2' = es JT2 + C JT1
+                g_C = (g_JT2n * JT1).sum(0)
+                g_es = (g_JT2n * JT2).sum(0)
+                g_JT1 = (g_JT2n * C).sum(-1, keepdim=True) if k > 0 else None
+                g_q = g_C * Ms
+            else:            # JT2' = sum(JT1 C) + es JT2
+                g_C = (g_JT2n * JT1).sum(0)
+                g_es = (g_JT2n * JT2).sum(0)
+                g_JT1 = g_JT2n * C if k > 0 else None
+                g_q = (g_C * Ms).sum(-1, keepdim=True)
+            g_JT2 = g_JT2n * es if k > 1 else None     # coupling 0/1: JT2 is a constant seed
+            g_Ms = g_C * q
+            u = 1.0 - th * th
+            g_e2 = _addcmul(g_z2n, g_q, u)             # q = e2 u; z2' = e2 + t
+            g_es = _addcmul(g_es, g_e2, z2)             # e2 = z2 es
+            g_th = _addcmul(g_es * es * b, g_q * e2, th, value=-2.0)   # es = exp(b th), u(th)
+            g_raw = g_th * u * inv_b                    # th = tanh(raw / b)
+            gz, *gw = _cond_bwd(mode, odd, saved, has_b3, True, g_raw, g_z2n, g_Ms, g_C)
+            grads[:0] = gw if has_b3 else gw[:5]
+            # Input state (z1, z2, JT1, JT2): z1 feeds the conditioner and passes on as z2.
+            G1, G2 = G2 + gz, g_e2 * es
+            GJ1 = GJ2 if g_JT1 is None else (g_JT1 if GJ2 is None else GJ2 + g_JT1)
+            GJ2 = g_JT2
+        g_z = _cat([G1, G2], -1) if ctx.needs_input_grad[1] else None
+        return (None, g_z, *grads)
 
 
 _ODD_SIGNS: dict[tuple, tuple[Tensor, Tensor]] = {}
@@ -226,7 +293,7 @@ def _odd_signs(like: Tensor) -> tuple[Tensor, Tensor]:
     return hit
 
 
-_cond_apply = _Conditioner.apply
+_flow_apply = _FlowFunction.apply
 
 # Small no-grad batches (the control loop: batch 1 to n_envs) run on numpy views of the
 # parameters: the same arithmetic, but a numpy call on a tiny array costs a fraction of a torch
@@ -453,6 +520,9 @@ class Flow(torch.nn.Module):
     def _couplings(self, z: Tensor) -> tuple[Tensor, Tensor]:
         """All couplings on z (n, d): φ (n, d) and the tangent-major Jacobian JT (d, n, d),
         ``JT[j, n, i] = ∂φ_i/∂x_j``. Differentiable (the training path)."""
+        if self._np_ok and torch.is_grad_enabled():  # one node, hand-written backward
+            p = self._parameters
+            return _flow_apply(self, z, *[p[name] for names in self._names for name in names])
         d = self.d
         n = z.shape[0]
         # State: conditioner block z1 (n, d1), transformed block z2 (n, d2), and their Jacobians
@@ -463,48 +533,41 @@ class Flow(torch.nn.Module):
         inv_bound, bound = self._inv_bound_t, self._bound_t
         odd, sgn = self.odd, self._sgn
         one_odd = odd and n == 1
-        grad = torch.is_grad_enabled()
         if one_odd:  # combine the ±c halves with one bmm each (fewest kernel calls)
             pm, P, Pm = self._pm, self._P, self._Pm
         for get, dc, do, mode in self._plan:
-            if grad and mode < 2:  # training: one node with a hand-written backward
-                W1, b1, W2, b2, W3, *b3 = get(p)
-                raw, t, Ms, Mt = _cond_apply(mode, odd, z1, W1, b1, W2, b2, W3,
-                                             b3[0] if b3 else None)
-                th = _tanh(raw * inv_bound)
+            if odd:
+                W1, b1, W2, b2, W3 = get(p)
+                c = z1 * pm if one_odd else _cat([z1, -z1])
             else:
-                if odd:
-                    W1, b1, W2, b2, W3 = get(p)
-                    c = z1 * pm if one_odd else _cat([z1, -z1])
+                W1, b1, W2, b2, W3, b3 = get(p)
+                c = z1
+            # s and t evaluated together: values (2, m, .) with index 0 = s, 1 = t.
+            h = _addcmul(b1, c, W1) if dc == 1 else _baddbmm(b1, c.expand(2, -1, dc), W1)
+            a1 = _selu(h)
+            a2 = _selu(_baddbmm(b2, a1, W2))
+            out = _bmm(a2, W3) if odd else _baddbmm(b3, a2, W3)  # (2, m, do): raw s, shift
+            # Local Jacobian of the conditioner networks (SELU' from its output a).
+            if mode == 0:    # dc == 1, forward mode, one tangent: M = ∂out/∂c, (2, m, do)
+                M = _bmm(_elu_bw(_bmm(_dselu(a1) * W1, W2),
+                                 _A, _S, 1.0, True, a2), W3)
+            elif mode == 1:  # do == 1, reverse mode, one cotangent: M = ∂out/∂c, (2, m, dc)
+                R = _dselu(a2) * W3.mT
+                R = _elu_bw(_bmm(R, W2.mT), _A, _S, 1.0, True, a1)
+                M = _bmm(R, W1.mT)
+            else:            # general: dc tangents, (2, dc, m, do)
+                M = _local_jacobian(W1, W2, W3, a1, a2, dc, do)
+            if odd:
+                # s~ = s(c) + s(-c), t~ = t(c) - t(-c). The Jacobians of the -c half are
+                # taken w.r.t. their own input, so the chain rule flips their signs.
+                if one_odd and mode < 2:   # P also scales raw by 1 / bound
+                    out, M = _bmm(P, out), _bmm(Pm, M)
                 else:
-                    W1, b1, W2, b2, W3, b3 = get(p)
-                    c = z1
-                # s and t evaluated together: values (2, m, .) with index 0 = s, 1 = t.
-                h = _addcmul(b1, c, W1) if dc == 1 else _baddbmm(b1, c.expand(2, -1, dc), W1)
-                a1 = _selu(h)
-                a2 = _selu(_baddbmm(b2, a1, W2))
-                out = _bmm(a2, W3) if odd else _baddbmm(b3, a2, W3)  # (2, m, do): raw s, shift
-                # Local Jacobian of the conditioner networks (SELU' from its output a).
-                if mode == 0:    # dc == 1, forward mode, one tangent: M = ∂out/∂c, (2, m, do)
-                    M = _bmm(_elu_bw(_bmm(_dselu(a1) * W1, W2),
-                                     _A, _S, 1.0, True, a2), W3)
-                elif mode == 1:  # do == 1, reverse mode, one cotangent: M = ∂out/∂c, (2, m, dc)
-                    R = _dselu(a2) * W3.mT
-                    R = _elu_bw(_bmm(R, W2.mT), _A, _S, 1.0, True, a1)
-                    M = _bmm(R, W1.mT)
-                else:            # general: dc tangents, (2, dc, m, do)
-                    M = _local_jacobian(W1, W2, W3, a1, a2, dc, do)
-                if odd:
-                    # s~ = s(c) + s(-c), t~ = t(c) - t(-c). The Jacobians of the -c half are
-                    # taken w.r.t. their own input, so the chain rule flips their signs.
-                    if one_odd and mode < 2:   # P also scales raw by 1 / bound
-                        out, M = _bmm(P, out), _bmm(Pm, M)
-                    else:
-                        out = _addcmul(out[:, :n], sgn, out[:, n:])
-                        M = _addcmul(M[..., :n, :], sgn if mode < 2 else sgn.unsqueeze(-1),
-                                     M[..., n:, :], value=-1.0)
-                raw, t, Ms, Mt = out[0], out[1], M[0], M[1]
-                th = _tanh(raw if one_odd and mode < 2 else raw * inv_bound)
+                    out = _addcmul(out[:, :n], sgn, out[:, n:])
+                    M = _addcmul(M[..., :n, :], sgn if mode < 2 else sgn.unsqueeze(-1),
+                                 M[..., n:, :], value=-1.0)
+            raw, t, Ms, Mt = out[0], out[1], M[0], M[1]
+            th = _tanh(raw if one_odd and mode < 2 else raw * inv_bound)
             es = _exp(th * bound)                      # exp(s), s = bound tanh(raw / bound)
             e2 = z2 * es
             z2 = e2 + t

@@ -262,24 +262,20 @@ def test_random_flows_are_exact_diffeomorphisms(d: int, layers: int, odd: bool, 
 
 
 # --------------------------------------------------------------------------- training path
-@pytest.mark.parametrize("mode,dc,do", [(0, 1, 2), (0, 1, 1), (1, 2, 1), (1, 3, 1)])
-@pytest.mark.parametrize("bias", [True, False])
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("layers", [1, 2])
 @pytest.mark.parametrize("odd", [False, True])
-def test_conditioner_function_gradcheck(mode: int, dc: int, do: int, bias: bool,
-                                        odd: bool) -> None:
-    """The hand-written backward of the coupling conditioner (value + local Jacobian, odd
-    combination included) is the exact gradient, w.r.t. the conditioner input and every weight
-    (float64 gradcheck)."""
-    from cnfctl.flows import _Conditioner
+@pytest.mark.parametrize("n", [1, 3])
+def test_flow_function_gradcheck(d: int, layers: int, odd: bool, n: int) -> None:
+    """The hand-written backward of the training path (all couplings as one autograd node,
+    value + Jacobian) is the exact gradient w.r.t. x and every parameter (float64 gradcheck)."""
+    from cnfctl.flows import _FlowFunction
 
-    torch.manual_seed(10 * mode + dc)
-    h, n = 5, 4
-    z = torch.randn(n, dc, dtype=torch.float64, requires_grad=True)
-    shapes = [(2, dc, h), (2, 1, h), (2, h, h), (2, 1, h), (2, h, do), (2, 1, do)]
-    ps = [torch.randn(s, dtype=torch.float64, requires_grad=True) for s in shapes]
-    if not bias:
-        ps[-1] = None
-    assert torch.autograd.gradcheck(lambda *a: _Conditioner.apply(mode, odd, *a), (z, *ps))
+    flow = randomize_all(Flow(d, layers=layers, hidden=4, odd=odd, init="xavier").double(),
+                         scale=0.8, seed=d + 10 * layers + 100 * odd)
+    x = torch.randn(n, d, dtype=torch.float64, requires_grad=True)
+    params = [flow._parameters[name] for names in flow._names for name in names]
+    assert torch.autograd.gradcheck(lambda *a: _FlowFunction.apply(flow, *a), (x, *params))
 
 
 @pytest.mark.parametrize("d", [2, 3, 4])
