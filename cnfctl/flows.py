@@ -300,14 +300,21 @@ _flow_apply = _FlowFunction.apply
 # kernel call. Larger batches, autograd and non-CPU tensors use the torch path.
 _NP_MAX_ROWS = 64
 _SA = _SELU_ALPHA * _SELU_SCALE
-_np_min, _np_max, _np_expm1, _np_where = np.minimum, np.maximum, np.expm1, np.where
+_np_min, _np_expm1, _np_copyto = np.minimum, np.expm1, np.copyto
 _np_tanh, _np_exp, _np_cat = np.tanh, np.exp, np.concatenate
 
 
 def _np_selu(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """SELU(h) and SELU'(h) (``expm1`` for h <= 0, as torch's kernel)."""
-    a = _np_max(h, 0.0) * _S + _np_expm1(_np_min(h, 0.0)) * _SA
-    return a, _np_where(h > 0.0, _S, a + _SA)
+    m = _np_min(h, 0.0)
+    e = _np_expm1(m)
+    e *= _SA
+    a = h - m         # max(h, 0), exactly
+    a *= _S
+    a += e
+    e += _SA          # SELU' where h <= 0 ...
+    _np_copyto(e, _S, where=h > 0.0)   # ... and λ where h > 0
+    return a, e
 
 
 
@@ -399,6 +406,7 @@ class Flow(torch.nn.Module):
                              persistent=False)
         self.register_buffer("_sgn", torch.tensor([1.0, -1.0]).view(2, 1, 1), persistent=False)
         self._np_ok = all(mode < 2 for *_, mode in self._plan)
+        self._np_eye = (np.eye(d, dtype=np.float32), np.eye(d, dtype=np.float64))
         self._np_cache: tuple[list[int], list[list[np.ndarray | None]]] | None = None
         self.reset_parameters()
 
@@ -488,9 +496,9 @@ class Flow(torch.nn.Module):
     def _couplings_np(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """:meth:`_couplings` without autograd, in numpy (small no-grad batches)."""
         z = x.detach().numpy()
-        d, n, da = self.d, z.shape[0], self._da
+        n, da = z.shape[0], self._da
         odd, inv_b, b = self.odd, 1.0 / self.scale_bound, self.scale_bound
-        eye = np.eye(d, dtype=z.dtype)
+        eye = self._np_eye[z.dtype == np.float64]
         z1, z2 = z[:, :da], z[:, da:]
         JT1, JT2 = eye[:, None, :da], eye[:, None, da:]
         for (W1, b1, W2, b2, W3, b3), (_, _, _, mode) in zip(self._np_params(), self._plan,
@@ -499,11 +507,9 @@ class Flow(torch.nn.Module):
             a1, D1 = _np_selu((c * W1 if mode == 0 else c @ W1) + b1)
             a2, D2 = _np_selu(a1 @ W2 + b2)
             out = a2 @ W3 if b3 is None else a2 @ W3 + b3
-            if mode == 0:    # forward tangent, as in _couplings
-                M = (D2 * ((D1 * W1) @ W2)) @ W3
-            else:            # reverse cotangent
-                M = (D1 * ((D2 * W3.transpose(0, 2, 1)) @ W2.transpose(0, 2, 1))) @ \
-                    W1.transpose(0, 2, 1)
+            # local Jacobian as in _couplings: forward tangent (mode 0) or reverse cotangent
+            M = ((D2 * ((D1 * W1) @ W2)) @ W3 if mode == 0
+                 else (D1 * ((D2 * W3.swapaxes(1, 2)) @ W2.swapaxes(1, 2))) @ W1.swapaxes(1, 2))
             if odd:          # s~ = s(c) + s(-c), t~ = t(c) - t(-c); Jacobian signs flip
                 raw, t = out[0, :n] + out[0, n:], out[1, :n] - out[1, n:]
                 Ms, Mt = M[0, :n] - M[0, n:], M[1, :n] + M[1, n:]
