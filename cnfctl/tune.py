@@ -791,13 +791,28 @@ def _nested(values: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def base_settings(setup: Setup) -> dict[str, Any]:
+    """The tunable keys the command line set for every trial (e.g. ``algo.sde_full_std=false``),
+    with their composed values: they belong to the tuned settings as much as the searched ones."""
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.create(setup.cfg)
+    out: dict[str, Any] = {}
+    for ov in setup.overrides:
+        key = ov.split("=", 1)[0].lstrip("+~")
+        if "." in key and key.split(".")[0] in TUNABLE and key not in FIXED:
+            value = OmegaConf.select(cfg, key, default=None)
+            out[key] = OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
+    return out
+
+
 def write_tuned(dest: Path, best: Any, setup: Setup, study: Any) -> Path:
     """Write the best trial's settings as a ``# @package _global_`` config (atomically)."""
     from omegaconf import OmegaConf
 
     from cnfctl.runs import git_commit
 
-    values = {p.key: p.decode(best.params[p.key]) for p in setup.space}
+    values = {**base_settings(setup), **{p.key: p.decode(best.params[p.key]) for p in setup.space}}
     policy = str(setup.cfg["policy"]["name"])
     stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     header = [

@@ -53,7 +53,8 @@ def trial_runs(tmp: Path) -> tuple[list, set[str]]:
 
 
 def test_study_runs_three_trials_then_a_rerun_runs_exactly_one_more(tmp_path, monkeypatch):
-    proc = tune(tmp_path, "policy=cnf_ti", "tune.trials=3", *TINY)
+    base = [*TINY, "algo.sde_full_std=false"]  # a command-line setting of every trial
+    proc = tune(tmp_path, "policy=cnf_ti", "tune.trials=3", *base)
     assert proc.returncode == 0, proc.stderr
     kids, parents = trial_runs(tmp_path)
     assert len(kids) == 3 and len(parents) == 1
@@ -66,7 +67,7 @@ def test_study_runs_three_trials_then_a_rerun_runs_exactly_one_more(tmp_path, mo
         "importances" in summary
     )
 
-    proc = tune(tmp_path, "policy=cnf_ti", "tune.trials=4", *TINY, "launcher=local")
+    proc = tune(tmp_path, "policy=cnf_ti", "tune.trials=4", *base, "launcher=local")
     assert proc.returncode == 0, proc.stderr
     assert "3/4 trials done" in proc.stderr
     assert proc.stderr.count("trial 3: COMPLETE") == 1 and "trial 4:" not in proc.stderr
@@ -91,6 +92,7 @@ def test_study_runs_three_trials_then_a_rerun_runs_exactly_one_more(tmp_path, mo
     assert cfg.algo.learning_rate == pytest.approx(best["algo.learning_rate"])
     assert cfg.flow.layers == best["flow.layers"]
     assert cfg.controller.damping_kind == best["controller.damping_kind"]
+    assert cfg.algo.sde_full_std is False  # the trials' command-line settings are kept too
 
 
 BAD_SPACES = {
