@@ -21,8 +21,19 @@ way for d = 2, 3), then through the coupling block
                                            diag(exp(s))]],
 
 multiplied into the running Jacobian with batched products. No backward passes, no ``torch.func``.
-Everything is built from differentiable torch ops, so ``phi`` and ``jac`` back-propagate to the
-parameters (PPO does).
+``phi`` and ``jac`` back-propagate to the parameters and to ``x`` (PPO does).
+
+Execution paths (same arithmetic, same values to float round-off; the flow runs once per control
+step and once per PPO minibatch, where the cost is the number of kernel calls, not flops):
+
+- with autograd enabled (training), for d = 2, 3 (couplings with a 1-D conditioner or a 1-D
+  output): all couplings form **one** autograd node (``_FlowFunction``) whose backward is written
+  out by the chain rule — SELU' and SELU'' are taken from the SELU outputs, no double backward of
+  SELU, no slicing nodes. Not twice differentiable (``once_differentiable``); its gradient is
+  checked against autograd in float64 (``gradcheck``, tests/test_flows.py);
+- without autograd and at most 64 CPU rows (the control loop, batch 1 to ``n_envs``): numpy on
+  views of the parameters (a numpy call on a tiny array costs a fraction of a torch call);
+- otherwise (d >= 4, no-grad larger batches): the eager torch ops below in ``_couplings``.
 
 Odd (antipodal-equivariant) variant, ``odd=True`` (SPEC §2, needed by CNF-TI): every coupling uses
 ``s̃(z) = s(z) + s(−z)`` (even) and ``t̃(z) = t(z) − t(−z)`` (odd), hence ``φ(−x) = −φ(x)``,
