@@ -481,7 +481,8 @@ class Flow(torch.nn.Module):
             return self._forward_1d(x)
         couplings = self._couplings
         if (not torch.is_grad_enabled() and self._np_ok and x.numel() <= _NP_MAX_ROWS * d
-                and x.device.type == "cpu" and x.dtype == self.c0_W1.dtype):
+                and x.device.type == "cpu" and x.dtype == self.c0_W1.dtype
+                and self.c0_W1.device.type == "cpu"):
             couplings = self._couplings_np
         if x.dim() == 2:
             phi, jt = couplings(x)
