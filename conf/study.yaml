@@ -25,7 +25,7 @@ extra: []             # overrides applied to every training run (e.g. exploratio
 policies:
   cnf_ti: {policy: cnf_ti}
   cnf_n: {policy: cnf_n}
-  nn: {policy: nn}
+  nn: {policy: nn, overrides: [tuned=nn]}  # the tuned settings beat nn's defaults (results/tune/)
   linear: {policy: cnf_ti, seeds: 0..2, overrides: [flow.layers=0]}  # ablation: identity flow
 offsets: []           # overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]
 # What the generated README checks (issue 6). "Above" a threshold: final eval success > it.
