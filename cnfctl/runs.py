@@ -77,6 +77,17 @@ def read_metrics_csv(path: Path) -> list[dict[str, Any]]:
     return rows
 
 
+def read_yaml(path: Path) -> dict[str, Any] | None:
+    """A YAML file (e.g. a run's ``config.yaml``) as a dict; None if missing or not a mapping."""
+    from omegaconf import OmegaConf
+
+    try:
+        data = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+    except Exception:  # noqa: BLE001 - a broken folder is not ours to judge
+        return None
+    return data if isinstance(data, dict) else None
+
+
 def write_json(path: Path, data: dict[str, Any]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from cnfctl import study
+from cnfctl import study, study_readme
 from cnfctl.config import ConfigError
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
@@ -191,7 +191,7 @@ def test_committed_results_readme_is_what_report_only_writes(tmp_path: Path) -> 
     if not (results / "runs").is_dir():
         pytest.skip("results/runs/ does not exist yet: the study has not been run and committed")
     assert (results / "README.md").is_file(), "results/README.md is missing"
-    written = study.write_readme(results, tmp_path)
+    written = study_readme.write_readme(results, tmp_path)
     assert written.read_bytes() == (results / "README.md").read_bytes(), (
         "results/README.md is stale: run `cnfctl study --report-only` and commit it"
     )
@@ -247,7 +247,7 @@ def test_targets_are_computed_from_the_data(tmp_path: Path) -> None:
         tmp_path,
         {"cnf_ti": [good] * 9 + [[0.0, 0.0, 0.5]], "cnf_n": [good, good, [0.0, 0.2, 0.3]]},
     )
-    text = study.readme_text(tmp_path)
+    text = study_readme.readme_text(tmp_path)
     assert "| cnf_ti: final eval success above 90% on at least 8 of 10 seeds | 9 of 10" in text
     assert "seeds | 9 of 10 finished seeds | **met** |" in text
     # cnf_n: 2 of 3 above, 7 seeds to go: not decided yet
@@ -259,5 +259,5 @@ def test_targets_are_computed_from_the_data(tmp_path: Path) -> None:
     assert "| cnf_ti | 9 | `cnf_ti9` | 0.50 | -1.0 | 15000 | 2.00 h | 500 |" in text
     assert "- trained at commit(s): `abc`" in text
     fake_results(tmp_path / "b", {"cnf_ti": [good] * 10, "cnf_n": [[0.0]] * 3})
-    text = study.readme_text(tmp_path / "b")
+    text = study_readme.readme_text(tmp_path / "b")
     assert "| 0 of 3 finished seeds | **missed** |" in text  # 0 + 7 to go < 8
