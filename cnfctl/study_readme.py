@@ -121,7 +121,7 @@ def targets_markdown(
         n_planned = len(planned.get(st["policy"], []))
         status = "**met**" if met else "**missed**"
         if len(runs) < n_planned:
-            status += f" on {len(runs)} of {n_planned} seeds"
+            status += f" on the {len(runs)} of {n_planned} seeds finished so far"
         shown = f"{_fmt_steps(median)} ({len(runs)} seeds)"
     else:
         shown, status = "no finished runs", "not measured yet"
