@@ -279,8 +279,8 @@ def report(
         raise ConfigError(f"--notes {notes}: no such file")
     if offsets_table is not None and not offsets_table.is_file():
         raise ConfigError(f"--offsets-table {offsets_table}: no such file")
+    uri = str(load_defaults("tracking/default")["uri"])
     if experiment is not None:
-        uri = str(load_defaults("tracking/default")["uri"])
         records = rep.load_store_runs(uri, experiment)
         name, default_title = experiment, f"Training runs: experiment {experiment}"
     else:
@@ -294,11 +294,11 @@ def report(
     dest = out or export or Path("runs/reports") / name
     text = notes.read_text() if notes is not None else ""
     table = offsets_table or rep.latest_offsets_table()
-    path = rep.write_report(records, dest, title or default_title, text, table)
+    title = title or default_title
+    path = rep.write_report(records, dest, title, text, table)
     typer.echo(f"report: {path}")
     if log:
-        uri = str(load_defaults("tracking/default")["uri"])
-        typer.echo(f"mlflow run: {rep.log_report(dest, title or default_title, uri)} ({uri})")
+        typer.echo(f"mlflow run: {rep.log_report(dest, title, uri)} ({uri})")
     typer.echo(f"curves: {dest / 'learning_curves.png'}")
     if table is not None:
         typer.echo(f"table I: {table}")
