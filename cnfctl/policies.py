@@ -32,6 +32,7 @@ from typing import Any
 
 import torch
 from gymnasium import spaces
+from stable_baselines3.common.distributions import StateDependentNoiseDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
@@ -135,13 +136,53 @@ class CNFMean(nn.Module):
         )
 
 
+def relative_position(obs: torch.Tensor, scale: float) -> torch.Tensor:
+    """``(p_s − p_p) / scale`` (..., 3) from ``obs (..., 12) = [p_s, v_s, p_p, v_p]``: the
+    consensus error of the two objects, the gSDE features of ``sde_features="relative"``."""
+    return (obs[..., 0:3] - obs[..., 6:9]) * (1.0 / scale)
+
+
+class GainNoise(StateDependentNoiseDistribution):
+    """gSDE (SB3's :class:`StateDependentNoiseDistribution`) plus white per-step noise of fixed
+    std ``white_std`` [N]: ``a = μ(s) + θ^T z(s) + white_std · ε_t`` with θ the held exploration
+    matrix, ε_t ~ N(0, I) drawn every step. Log-probabilities use the per-step Gaussian of variance
+    ``(z² @ σ²) + white_std²`` (as gSDE itself treats θ's part: independent across steps).
+
+    With ``z = (p_s − p_p) / scale`` (``relative_position``) θ is a random linear feedback, a
+    perturbation of the consensus gains that vanishes at consensus; the white part keeps the
+    likelihood finite there."""
+
+    def __init__(self, action_dim: int, white_std: float = 0.0, **kwargs: Any) -> None:
+        super().__init__(action_dim, **kwargs)
+        self.white_var = float(white_std) ** 2
+
+    def proba_distribution(
+        self, mean_actions: torch.Tensor, log_std: torch.Tensor, latent_sde: torch.Tensor
+    ) -> GainNoise:
+        super().proba_distribution(mean_actions, log_std, latent_sde)
+        if self.white_var > 0:
+            var = torch.mm(self._latent_sde**2, self.get_std(log_std) ** 2)
+            self.distribution = torch.distributions.Normal(
+                mean_actions, torch.sqrt(var + self.white_var)
+            )
+        return self
+
+    def sample(self) -> torch.Tensor:
+        actions = super().sample()
+        if self.white_var > 0:
+            actions = actions + math.sqrt(self.white_var) * torch.randn_like(actions)
+        return actions
+
+
 class CNFPolicy(ActorCriticPolicy):
     """SB3 actor-critic policy with a CNF controller as Gaussian mean (SPEC §6).
 
     Extra keyword arguments (all plain values, so ``PPO.save``/``PPO.load`` round-trip them):
     ``kind`` (``cnf_n`` | ``cnf_ti``), ``flow_layers``, ``flow_hidden``, ``flow_init``
     (``identity`` | ``xavier``), ``scale_bound``, ``stiffness``, ``damping``, ``damping_kind``,
-    ``saturation`` (None or N, see :class:`CNFMean`).
+    ``saturation`` (None or N, see :class:`CNFMean`); with gSDE (``use_sde=True``)
+    ``sde_features`` (``latent``: SB3's, the raw observation; ``relative``: the objects' relative
+    position / ``sde_feature_scale``) and ``sde_white_std`` (N, see :class:`GainNoise`).
     The rest goes to :class:`ActorCriticPolicy`; ``net_arch`` must keep ``pi=[]`` (the mean needs
     the raw observation) and sets the value net with ``vf=[...]``.
     Trainable parameters: the flow, ``log_std`` (6) and the value net; nothing else.
@@ -162,8 +203,15 @@ class CNFPolicy(ActorCriticPolicy):
         damping: float = 10.0,
         damping_kind: str = "constant",
         saturation: float | None = None,
+        sde_features: str = "latent",
+        sde_feature_scale: float = 0.05,
+        sde_white_std: float = 0.0,
         **kwargs: Any,
     ) -> None:
+        if sde_features not in ("latent", "relative"):
+            raise ConfigError(
+                f"CNFPolicy sde_features '{sde_features}' is unknown (choose latent or relative)"
+            )
         if kind not in ("cnf_n", "cnf_ti"):
             raise ConfigError(f"CNFPolicy kind '{kind}' is unknown (choose cnf_n or cnf_ti)")
         if observation_space.shape != (12,) or action_space.shape != (6,):
@@ -184,6 +232,9 @@ class CNFPolicy(ActorCriticPolicy):
             "damping": float(damping),
             "damping_kind": damping_kind,
             "saturation": None if saturation is None else float(saturation),
+            "sde_features": sde_features,
+            "sde_feature_scale": float(sde_feature_scale),
+            "sde_white_std": float(sde_white_std),
         }
         super().__init__(observation_space, action_space, lr_schedule, net_arch=net_arch, **kwargs)
 
@@ -203,6 +254,21 @@ class CNFPolicy(ActorCriticPolicy):
         self.action_net = CNFMean(
             c["kind"], flow, c["stiffness"], c["damping"], c["damping_kind"], c["saturation"]
         )
+        if self.use_sde and (c["sde_features"] == "relative" or c["sde_white_std"] > 0):
+            dist = self.action_dist
+            self.action_dist = GainNoise(
+                dist.action_dim,
+                white_std=c["sde_white_std"],
+                full_std=dist.full_std,
+                use_expln=dist.use_expln,
+                squash_output=dist.bijector is not None,
+                learn_features=dist.learn_features,
+            )
+            n_features = 3 if c["sde_features"] == "relative" else self.features_dim
+            _, self.log_std = self.action_dist.proba_distribution_net(
+                latent_dim=self.features_dim, latent_sde_dim=n_features,
+                log_std_init=self.log_std_init,
+            )
         # The optimizer built by super() holds the discarded Linear: rebuild it over what is used.
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
@@ -232,6 +298,14 @@ class CNFPolicy(ActorCriticPolicy):
             actions = torch.addcmul(mean, eps, log_std.exp())
             log_prob = (eps.square().mul(-0.5) - log_std - _LOG_SQRT_2PI).sum(-1)
         return actions, values, log_prob
+
+    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Any:
+        if self.use_sde and self._cnf_kwargs["sde_features"] == "relative":
+            # latent_pi is the raw observation (net_arch pi=[]): noise on the relative position
+            mean = self.action_net(latent_pi)
+            z = relative_position(latent_pi, self._cnf_kwargs["sde_feature_scale"])
+            return self.action_dist.proba_distribution(mean, self.log_std, z)
+        return super()._get_action_dist_from_latent(latent_pi)
 
     @property
     def flow(self) -> nn.Module:
@@ -288,6 +362,9 @@ def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]
         "damping": float(ctrl["damping"]),
         "damping_kind": str(ctrl["damping_kind"]),
         "saturation": None if ctrl["saturation"] is None else float(ctrl["saturation"]),
+        "sde_features": str(algo["sde_features"]),
+        "sde_feature_scale": float(algo["sde_feature_scale"]),
+        "sde_white_std": float(algo["sde_white_std"]),
         "net_arch": {"pi": [], "vf": vf},
         "activation_fn": activation(algo["value_activation"]),
         "log_std_init": float(algo["log_std_init"]),

@@ -65,6 +65,8 @@ TERMINAL = ("FINISHED", "FAILED", "KILLED")
 POLICY_KINDS = ("cnf_n", "cnf_ti", "mlp")
 #: Activation names of ``policy.activation`` / ``algo.value_activation``.
 ACTIVATION_NAMES = ("relu", "tanh", "elu", "selu")
+#: What gSDE's noise depends on (``algo.sde_features``, see :mod:`cnfctl.policies`).
+SDE_FEATURES = ("latent", "relative")
 
 
 @dataclass
@@ -199,6 +201,28 @@ def validate(cfg: dict[str, Any]) -> None:
         _is_int(algo["sde_sample_freq"])
         and (algo["sde_sample_freq"] == -1 or algo["sde_sample_freq"] > 0),
         f"algo.sde_sample_freq={algo['sde_sample_freq']!r} must be -1 (once per rollout) or > 0",
+    )
+    require(
+        algo["sde_features"] in SDE_FEATURES,
+        f"algo.sde_features={algo['sde_features']!r} is unknown "
+        f"(choose from: {', '.join(SDE_FEATURES)})",
+    )
+    require(
+        algo["sde_features"] == "latent" or cfg["policy"]["kind"] in ("cnf_n", "cnf_ti"),
+        f"algo.sde_features={algo['sde_features']!r} needs a CNF policy (policy.kind cnf_n or "
+        f"cnf_ti, got {cfg['policy']['kind']!r}); the NN baseline has SB3's latent features",
+    )
+    require(
+        _is_number(algo["sde_feature_scale"]) and algo["sde_feature_scale"] > 0,
+        f"algo.sde_feature_scale={algo['sde_feature_scale']!r} must be a positive length [m]",
+    )
+    require(
+        _is_number(algo["sde_white_std"]) and algo["sde_white_std"] >= 0,
+        f"algo.sde_white_std={algo['sde_white_std']!r} must be a force std >= 0 [N]",
+    )
+    require(
+        _is_int(algo["policy_warmup_epochs"]) and algo["policy_warmup_epochs"] >= 0,
+        f"algo.policy_warmup_epochs={algo['policy_warmup_epochs']!r} must be an integer >= 0",
     )
     require(
         _is_int(algo["batch_size"]) and algo["batch_size"] >= 2,
@@ -511,6 +535,17 @@ def _reset_for_epoch(model: Any, vec_env: Any, seed: int, epoch: int) -> None:
     model._last_episode_starts = np.ones(vec_env.num_envs, dtype=bool)
 
 
+def freeze_policy(model: Any, frozen: bool) -> None:
+    """Freeze (or unfreeze) every policy parameter but the value function's (value-only
+    updates: ``algo.policy_warmup_epochs``). Frozen parameters get no gradient, so Adam skips
+    them and their moment estimates start at the first real update."""
+    pol = model.policy
+    value = {id(p) for m in (pol.value_net, pol.mlp_extractor.value_net) for p in m.parameters()}
+    for p in pol.parameters():
+        if id(p) not in value:
+            p.requires_grad_(not frozen)
+
+
 def run_epoch(
     model: Any, vec_env: Any, seed: int, epoch: int, per_epoch: int
 ) -> dict[str, Any] | None:
@@ -820,6 +855,7 @@ def _train(
             flushed, last_saved = len(rows), at
 
         while epoch < epochs and not STOP.requested():
+            freeze_policy(model, epoch + 1 <= cfg["algo"]["policy_warmup_epochs"])
             row = run_epoch(model, vec_env, seed, epoch + 1, per_epoch)
             if row is None:  # rollout stopped by a signal
                 break

@@ -12,6 +12,7 @@ defaults:
   - policy: cnf_ti
   - env: dual_arm
   - algo: ppo
+  - exploration: white   # exploration=gains: held random-gain exploration (conf/exploration/)
   - train: default
   - tracking: default
   - launcher: serial

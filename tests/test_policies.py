@@ -12,7 +12,8 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from cnfctl.config import compose
-from cnfctl.policies import CNFMean, CNFPolicy, policy_spec, split_agents
+from cnfctl.policies import CNFMean, CNFPolicy, GainNoise, policy_spec, split_agents
+from cnfctl.train import freeze_policy
 
 OBS = gym.spaces.Box(-np.inf, np.inf, (12,), np.float32)
 ACT = gym.spaces.Box(-10.0, 10.0, (6,), np.float32)
@@ -287,3 +288,70 @@ def test_gsde_exploration_trains_saves_and_reloads(name, tmp_path):
     np.testing.assert_array_equal(
         model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0]
     )
+
+
+def _gains_model(tmp_path=None, *overrides):
+    cfg = cfg_for("cnf_ti", "exploration=gains", *overrides)
+    policy, kwargs = policy_spec(cfg)
+    return PPO(policy, SpacesEnv(), policy_kwargs=kwargs, n_steps=64, batch_size=32, n_epochs=2,
+               use_sde=True, sde_sample_freq=16, seed=0, device="cpu")
+
+
+def test_gain_exploration_is_a_random_feedback_on_the_relative_position():
+    """exploration=gains: a = mean + theta^T (p_s - p_p) / scale + white noise; theta held."""
+    model = _gains_model()
+    pol = model.policy
+    assert isinstance(pol.action_dist, GainNoise) and pol.log_std.shape == (3, 6)
+    scale, white = pol._cnf_kwargs["sde_feature_scale"], pol._cnf_kwargs["sde_white_std"]
+    assert (scale, white) == (0.05, 0.5)
+    obs = random_obs(20000, seed=10)
+    with torch.no_grad():
+        pol.log_std.copy_(torch.linspace(-1.0, 0.5, 18).view(3, 6))
+        pol.reset_noise(1)                       # one exploration matrix theta (3, 6)
+        theta = pol.action_dist.exploration_mat
+        mean = pol.mean_actions(obs)
+        actions, _, logp = pol(obs)
+        e = (obs[:, 0:3] - obs[:, 6:9]) / scale
+        white_part = actions - mean - e @ theta  # what is left must be N(0, white^2), per step
+        assert abs(float(white_part.std()) - white) < 0.01
+        assert abs(float(white_part.mean())) < 0.01
+        # the log-probability is the per-step Gaussian of variance (e^2 @ sigma^2) + white^2
+        var = (e**2) @ pol.log_std.exp() ** 2 + white**2
+        ref = torch.distributions.Normal(mean, var.sqrt()).log_prob(actions).sum(-1)
+        torch.testing.assert_close(logp, ref, rtol=1e-4, atol=1e-3)
+        # at consensus (p_s = p_p) only the white floor is left
+        at = obs.clone()
+        at[:, 6:9] = at[:, 0:3]
+        a_at, _, _ = pol(at)
+        assert abs(float((a_at - pol.mean_actions(at)).std()) - white) < 0.01
+
+
+def test_gain_exploration_trains_saves_and_reloads(tmp_path):
+    model = _gains_model()
+    model.learn(128)
+    model.save(tmp_path / "m.zip")
+    loaded = PPO.load(tmp_path / "m.zip", device="cpu")
+    assert isinstance(loaded.policy.action_dist, GainNoise)
+    assert loaded.policy._cnf_kwargs == model.policy._cnf_kwargs
+    obs = random_obs(20, seed=11).numpy()
+    np.testing.assert_array_equal(
+        model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0]
+    )
+
+
+@pytest.mark.parametrize("name", ["cnf_ti", "nn"])
+def test_frozen_policy_updates_only_the_value_function(name):
+    """algo.policy_warmup_epochs: a frozen update moves the value net and nothing else."""
+    policy, kwargs = policy_spec(cfg_for(name))
+    model = PPO(policy, SpacesEnv(), policy_kwargs=kwargs, n_steps=64, batch_size=32,
+                n_epochs=2, learning_rate=1e-2, seed=0, device="cpu")
+    value = {n for n, _ in model.policy.named_parameters() if "value_net" in n}
+    assert value
+    before = {n: p.detach().clone() for n, p in model.policy.named_parameters()}
+    freeze_policy(model, True)
+    model.learn(64)
+    for n, p in model.policy.named_parameters():
+        assert torch.equal(before[n], p) != (n in value), n
+    freeze_policy(model, False)
+    model.learn(64, reset_num_timesteps=False)
+    assert not torch.equal(before["log_std"], model.policy.log_std)
