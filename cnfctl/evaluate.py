@@ -36,6 +36,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from cnfctl.config import ConfigError, require
+from cnfctl.outputs import atomic_folder, check_replaceable
 from cnfctl.report import RunRecord
 
 
@@ -347,6 +348,30 @@ def _default_out(base: str) -> Path:
     return out
 
 
+_TABLE_FILES = ("table.csv", "table.md", "episodes.csv", "config.yaml")  # what eval-offsets writes
+_PLAY_FILES = ("play.gif",)
+
+
+def _write_tables(out: Path, cfg: DictConfig, cells: list[Cell], rows: list[list[str]],
+                  trials: int, seed: int) -> None:
+    """``table.csv``, ``table.md``, ``episodes.csv`` (one row per episode) and ``config.yaml``."""
+    with (out / "table.csv").open("w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    (out / "table.md").write_text(markdown_table(rows, trials))
+    with (out / "episodes.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(
+            ["policy", "run", "direction", "offset", "episode", "seed", "is_success",
+             "final_distance"]
+        )
+        for c in cells:
+            for j, (ok, dist) in enumerate(
+                zip(c.episode_successes, c.final_distances, strict=True)
+            ):
+                w.writerow([c.label, c.run_id, c.direction, c.offset, j, seed + j, ok, dist])
+    OmegaConf.save(cfg, out / "config.yaml")
+
+
 def eval_offsets(cfg: DictConfig) -> EvalResult:
     """Evaluate the chosen runs on every (direction, offset) cell; write and log the table.
 
@@ -354,6 +379,8 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
     serial in this process, local worker processes, or submitit), one :func:`eval_cell` each.
     """
     validate(cfg)
+    if cfg.out:
+        check_replaceable(Path(cfg.out), _TABLE_FILES)  # before any work
     chosen = select_runs(cfg)  # empty store / unknown run id: before any work
     offsets = [float(o) for o in cfg.offsets]
     directions = [int(d) for d in cfg.directions]
@@ -390,30 +417,9 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
         cell.successes = sum(cell.episode_successes)
     rows = table_rows(cells, offsets)
     out = Path(cfg.out) if cfg.out else _default_out("runs/eval_offsets")
-    out.mkdir(parents=True, exist_ok=True)
-    with (out / "table.csv").open("w", newline="") as f:
-        csv.writer(f).writerows(rows)
-    (out / "table.md").write_text(markdown_table(rows, trials))
-    with (out / "episodes.csv").open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(
-            [
-                "policy",
-                "run",
-                "direction",
-                "offset",
-                "episode",
-                "seed",
-                "is_success",
-                "final_distance",
-            ]
-        )
-        for c in cells:
-            for j, (ok, dist) in enumerate(
-                zip(c.episode_successes, c.final_distances, strict=True)
-            ):
-                w.writerow([c.label, c.run_id, c.direction, c.offset, j, seed + j, ok, dist])
-    OmegaConf.save(cfg, out / "config.yaml")
+    # complete tables or none; an earlier table in ``out`` is replaced, anything else refused
+    with atomic_folder(out, replaces=_TABLE_FILES) as tmp:
+        _write_tables(tmp, cfg, cells, rows, trials, seed)
     result = EvalResult(out, cells, {k: record_id(r) for k, r in chosen.items()}, plain_table(rows))
     result.mlflow_run_id = _log(cfg, result)
     return result
@@ -507,6 +513,8 @@ def play(cfg: DictConfig) -> PlayResult:
         _is_number(cfg.gif_fps) and cfg.gif_fps > 0,
         f"gif_fps={cfg.gif_fps!r} must be a positive number",
     )
+    if cfg.out:
+        check_replaceable(Path(cfg.out), _PLAY_FILES)  # before any work
     rec = find_run(str(cfg.run), Path(str(cfg.runs_dir)))
     torch.set_num_threads(int(cfg.torch_threads))
     model = load_policy(rec.path / "model.zip")
@@ -529,9 +537,10 @@ def play(cfg: DictConfig) -> PlayResult:
         env.close()
     rid = record_id(rec)
     out = Path(cfg.out) if cfg.out else _default_out(f"runs/play/{rid}")
-    out.mkdir(parents=True, exist_ok=True)
+    with atomic_folder(out, replaces=_PLAY_FILES) as tmp:
+        iio.imwrite(tmp / "play.gif", np.stack(frames), duration=1000.0 / float(cfg.gif_fps),
+                    loop=0)
     gif = out / "play.gif"
-    iio.imwrite(gif, np.stack(frames), duration=1000.0 / float(cfg.gif_fps), loop=0)
     return PlayResult(gif, rid, finals, oks)
 
 

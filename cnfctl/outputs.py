@@ -26,21 +26,36 @@ def check_free(out: Path) -> None:
         raise ConfigError(f"output folder {out} exists and is not empty; choose another out=...")
 
 
+def check_replaceable(out: Path, replaces: tuple[str, ...] = ()) -> None:
+    """Refuse a non-empty ``out`` unless it holds nothing but files named in ``replaces`` (an
+    earlier output of the same command, which :func:`atomic_folder` may replace)."""
+    ours = bool(replaces) and out.is_dir() and all(p.name in replaces for p in out.iterdir())
+    if not ours:
+        check_free(out)
+
+
 @contextmanager
-def atomic_folder(out: Path) -> Iterator[Path]:
+def atomic_folder(out: Path, replaces: tuple[str, ...] = ()) -> Iterator[Path]:
     """Yield a temporary folder beside ``out``; rename it to ``out`` when the block succeeds.
 
     On any exception (Ctrl-C included) the temporary folder is removed and ``out`` is untouched.
+    A non-empty ``out`` is refused up front (:func:`check_free`) unless it holds nothing but files
+    named in ``replaces`` (an earlier run of the same command): then the finished folder is swapped
+    in for it, and the old one removed only after the swap.
     """
-    check_free(out)
+    check_replaceable(out, replaces)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=out.parent))
     try:
         yield tmp
         tmp.chmod(0o755)
+        old = None
         if out.exists():
-            out.rmdir()
+            old = out.with_name(f"{tmp.name}-old")
+            out.rename(old)
         tmp.rename(out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -142,6 +142,11 @@ def test_counts_with_successes_and_rerun_identical(store: dict) -> None:
     again = eval_offsets(compose("eval_offsets", [*base, f"out={tmp}/eval2"]))
     for name in ("table.csv", "episodes.csv", "table.md"):
         assert (again.out / name).read_text() == (store["out"] / name).read_text()
+    # the same out again: the earlier table is replaced as a whole (no leftovers beside it)
+    (again.out / "table.md").write_text("stale")
+    eval_offsets(compose("eval_offsets", [*base, f"out={tmp}/eval2"]))
+    assert (again.out / "table.md").read_text() == (store["out"] / "table.md").read_text()
+    assert sorted(p.name for p in tmp.iterdir() if p.name.startswith(".tmp-")) == []
 
     dists = replay(run_dir(tmp, ids["cnf_ti"]), -0.05, 3)
     threshold = float(np.median(dists)) + 1e-9  # the median episode and the ones below count
@@ -228,6 +233,7 @@ def test_mlflow_run_links_and_metrics(store: dict) -> None:
     [
         (["trials=0"], "error: trials=0 "),
         (["runs=deadbeef"], "error: no finished run 'deadbeef' in runs/train — "),
+        (["out=runs"], "error: output folder runs exists and is not empty; choose another out="),
     ],
 )
 def test_bad_input_one_line(store: dict, args: list[str], start: str) -> None:
