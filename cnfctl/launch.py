@@ -22,6 +22,11 @@
 
 :func:`resume` continues a run (or every unfinished child of a parent run) from its last checkpoint
 into the same MLflow run.
+
+Building blocks for other commands that drive training runs (``cnfctl study``, ``cnfctl tune``):
+:func:`create_runs`, :func:`finish_parent`, :func:`end_unended`, :func:`update_parent`,
+:func:`run_alive`, :func:`absolute_paths`, :func:`command_line`, :func:`provenance_tags`,
+:func:`map_calls`.
 """
 
 from __future__ import annotations
@@ -114,7 +119,24 @@ def validate_launcher(launcher: dict[str, Any]) -> None:
             )
 
 
-def _absolute(cfg: dict[str, Any]) -> dict[str, Any]:
+def with_new_keys(old: dict[str, Any], current: dict[str, Any]) -> dict[str, Any]:
+    """``old`` (a run's saved config) plus every key it lacks from ``current`` (today's defaults):
+    a key a newer version of the code added keeps the old behaviour at its default, so a run
+    started before it can still be resumed. Existing values are never changed.
+
+    >>> with_new_keys({"algo": {"lr": 1}}, {"algo": {"lr": 3, "warmup": 0}, "seed": 0})
+    {'algo': {'lr': 1, 'warmup': 0}, 'seed': 0}
+    """
+    out = dict(old)
+    for key, value in current.items():
+        if key not in out:
+            out[key] = value
+        elif isinstance(out[key], dict) and isinstance(value, dict):
+            out[key] = with_new_keys(out[key], value)
+    return out
+
+
+def absolute_paths(cfg: dict[str, Any]) -> dict[str, Any]:
     """Make the paths of a config absolute (workers may run elsewhere: spawned, Slurm nodes)."""
     uri = cfg["tracking"]["uri"]
     if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
@@ -151,7 +173,7 @@ def prepare(
         assert isinstance(cfg, dict)
         validate(cfg)
         validate_launcher(cfg["launcher"])
-        points.append((ov, _absolute(cfg)))
+        points.append((ov, absolute_paths(cfg)))
     first = points[0][1]
     if env_check:
         seen = set()
@@ -171,11 +193,13 @@ def prepare(
 # ----------------------------------------------------------------------------- MLflow runs
 
 
-def _command(command: str | None) -> str:
+def command_line(command: str | None) -> str:
+    """The command to record with a run: ``command``, or this process's ``cnfctl …`` argv."""
     return command or shlex.join(["cnfctl", *sys.argv[1:]])
 
 
-def _provenance(command: str) -> dict[str, str]:
+def provenance_tags(command: str) -> dict[str, str]:
+    """MLflow tags that make a run self-describing: command, cwd, versions, git commit, user."""
     import getpass
 
     try:
@@ -195,9 +219,12 @@ def _provenance(command: str) -> dict[str, str]:
     }
 
 
-def _create_runs(
+def create_runs(
     points: list[tuple[list[str], dict[str, Any]]], overrides: Sequence[str], command: str
 ) -> tuple[str, list[Job]]:
+    """One MLflow parent run and a child run per ``(overrides, resolved config)`` point, created
+    up front (before any fan-out, so parallel workers only write to existing runs); returns the
+    parent's id and one :class:`Job` per child."""
     from mlflow.entities import Param
 
     from cnfctl import tracking
@@ -205,7 +232,7 @@ def _create_runs(
     first = points[0][1]
     client = mlflow_client()
     exp = tracking.experiment_id(str(first["experiment"]))
-    prov = _provenance(command)
+    prov = provenance_tags(command)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     parent = tracking.retry(
         lambda: client.create_run(
@@ -273,7 +300,9 @@ def _safe_terminate(run_id: str, status: str) -> None:
         mark_not_started(run_id, status, "stopped while the sweep was being created")
 
 
-def _finish_parent(parent_id: str, results: list[RunResult]) -> None:
+def finish_parent(parent_id: str, results: list[RunResult]) -> None:
+    """Log the summary table to the parent run and end it: FINISHED if every child is, else
+    FAILED if any failed, else KILLED."""
     from cnfctl import tracking
 
     client = mlflow_client()
@@ -525,8 +554,8 @@ def run_sweep(overrides: Sequence[str], command: str | None = None) -> SweepResu
     points = prepare(overrides)
     first = points[0][1]
     tracking.configure(first["tracking"]["uri"], first["tracking"].get("artifact_root"))
-    command = _command(command)
-    parent_id, jobs = _create_runs(points, overrides, command)
+    command = command_line(command)
+    parent_id, jobs = create_runs(points, overrides, command)
     print(
         f"sweep: {len(jobs)} run(s), launcher {first['launcher']['name']}, parent run "
         f"{parent_id}, tracking {first['tracking']['uri']}",
@@ -537,13 +566,14 @@ def run_sweep(overrides: Sequence[str], command: str | None = None) -> SweepResu
         results = run_jobs(jobs, first["launcher"])
     finally:
         if not results:  # aborted (second Ctrl-C): end whatever is not ended
-            _end_unended(parent_id, jobs)
+            end_unended(parent_id, jobs)
         else:
-            _finish_parent(parent_id, results)
+            finish_parent(parent_id, results)
     return SweepResult(parent_id, results, STOP.signum)
 
 
-def _end_unended(parent_id: str, jobs: list[Job]) -> None:
+def end_unended(parent_id: str, jobs: list[Job]) -> None:
+    """After an interrupted sweep: mark every child not yet ended, and the parent, KILLED."""
     client = mlflow_client()
     for job in jobs:
         try:
@@ -555,7 +585,9 @@ def _end_unended(parent_id: str, jobs: list[Job]) -> None:
         client.set_terminated(parent_id, status="KILLED")
 
 
-def _run_alive(run: Any) -> bool:
+def run_alive(run: Any) -> bool:
+    """Is this RUNNING MLflow run's process still alive on this host (tags ``cnfctl.host``,
+    ``cnfctl.pid``)? Then it must not be resumed a second time."""
     import socket
 
     tags = run.data.tags
@@ -601,7 +633,7 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     base = OmegaConf.to_container(compose("train", list(overrides)), resolve=True)
     assert isinstance(base, dict)
     validate_launcher(base["launcher"])
-    base = _absolute(base)
+    base = absolute_paths(base)
     uri = tracking.configure(base["tracking"]["uri"], base["tracking"].get("artifact_root"))
     client = mlflow_client()
     try:
@@ -619,10 +651,10 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
         raise ConfigError(f"every run of sweep '{run_id}' is FINISHED; nothing to resume")
     if not children and run.info.status == "FINISHED":
         raise ConfigError(f"run '{run_id}' is FINISHED; nothing to resume")
-    command = _command(command)
+    command = command_line(command)
     jobs = []
     for index, r in enumerate(sorted(targets, key=lambda r: r.info.start_time or 0)):
-        if _run_alive(r):
+        if run_alive(r):
             raise ConfigError(
                 f"run '{r.info.run_id}' is still RUNNING (pid "
                 f"{r.data.tags.get('cnfctl.pid')}); stop it first"
@@ -635,6 +667,7 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
             )
         cfg = OmegaConf.to_container(OmegaConf.load(folder / "config.yaml"), resolve=True)
         assert isinstance(cfg, dict)
+        cfg = with_new_keys(cfg, base)
         cfg["tracking"]["uri"] = uri
         with (folder / "command.txt").open("a") as f:
             f.write(f"# resumed: {command}\n")
@@ -651,11 +684,11 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     print(f"resuming {len(jobs)} run(s) with launcher {launcher['name']}", file=sys.stderr)
     results = run_jobs(jobs, launcher)
     if parent_id:
-        _update_parent(parent_id, run.info.experiment_id)
+        update_parent(parent_id, run.info.experiment_id)
     return SweepResult(parent_id or run_id, results, STOP.signum)
 
 
-def _update_parent(parent_id: str, experiment_id: str) -> None:
+def update_parent(parent_id: str, experiment_id: str) -> None:
     """After a resume: the parent's status follows its children (FINISHED once all are)."""
     from cnfctl import tracking
 

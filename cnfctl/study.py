@@ -250,7 +250,7 @@ def compose_run(cfg: dict[str, Any], entry: Entry, seed: int, extra: Sequence[st
     """The resolved, validated training config of one run (with the study's launcher)."""
     from omegaconf import OmegaConf
 
-    from cnfctl.launch import _absolute
+    from cnfctl.launch import absolute_paths
     from cnfctl.train import validate
 
     run = OmegaConf.to_container(
@@ -259,7 +259,7 @@ def compose_run(cfg: dict[str, Any], entry: Entry, seed: int, extra: Sequence[st
     assert isinstance(run, dict)
     run["launcher"] = dict(cfg["launcher"])
     validate(run)
-    return _absolute(run)
+    return absolute_paths(run)
 
 
 def comparable(cfg: dict[str, Any]) -> dict[str, Any]:
@@ -437,7 +437,7 @@ def _known_run(unit: Unit) -> bool:
     that run is still running: another `cnfctl study` is at work.)"""
     from mlflow.exceptions import MlflowException
 
-    from cnfctl.launch import _run_alive
+    from cnfctl.launch import run_alive
     from cnfctl.train import _client
 
     try:
@@ -445,7 +445,7 @@ def _known_run(unit: Unit) -> bool:
     except MlflowException:
         return False
     require(
-        not _run_alive(run),
+        not run_alive(run),
         f"run {unit.run_id} ({unit.key}) is still RUNNING (pid {run.data.tags.get('cnfctl.pid')})"
         " — is another `cnfctl study` running?",
     )
@@ -456,7 +456,7 @@ def _update_parents(units: Sequence[Unit]) -> None:
     """After resuming runs of earlier sittings: their sweep parents follow their children."""
     import contextlib
 
-    from cnfctl.launch import _update_parent
+    from cnfctl.launch import update_parent
     from cnfctl.train import _client
 
     client = _client()
@@ -465,7 +465,7 @@ def _update_parents(units: Sequence[Unit]) -> None:
             run = client.get_run(u.run_id)
             parent = run.data.tags.get("mlflow.parentRunId")
             if parent:
-                _update_parent(parent, run.info.experiment_id)
+                update_parent(parent, run.info.experiment_id)
 
 
 def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> list[Any]:
@@ -496,7 +496,7 @@ def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> lis
     parent_id = None
     if new:
         points = [(u.overrides, u.cfg) for u in new]
-        parent_id, jobs = launch._create_runs(points, [f"study {cfg['experiment']}"], command)
+        parent_id, jobs = launch.create_runs(points, [f"study {cfg['experiment']}"], command)
         for u, job in zip(new, jobs, strict=True):
             u.run_id, u.folder = job.run_id, runs.run_dir(u.cfg, job.run_id)
     jobs = []
@@ -521,9 +521,9 @@ def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> lis
             new_ids = {u.run_id for u in new}
             mine = [r for r in results if r.run_id in new_ids]
             if mine:
-                launch._finish_parent(parent_id, mine)
+                launch.finish_parent(parent_id, mine)
             else:
-                launch._end_unended(parent_id, [j for j in jobs if j.run_id in new_ids])
+                launch.end_unended(parent_id, [j for j in jobs if j.run_id in new_ids])
     return results
 
 

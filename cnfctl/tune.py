@@ -282,7 +282,7 @@ def prepare(overrides: Sequence[str], env_check: bool = True) -> Setup:
     """Compose ``conf/tune.yaml`` with ``overrides`` and check everything (creates nothing)."""
     from omegaconf import OmegaConf
 
-    from cnfctl.launch import _absolute, validate_launcher
+    from cnfctl.launch import absolute_paths, validate_launcher
     from cnfctl.train import check_env, steps_per_epoch, validate
 
     points = expand_sweep(list(overrides))
@@ -299,7 +299,7 @@ def prepare(overrides: Sequence[str], env_check: bool = True) -> Setup:
     cfg["train"]["epochs"] = epochs
     validate(cfg)
     validate_launcher(cfg["launcher"])
-    cfg = _absolute(cfg)
+    cfg = absolute_paths(cfg)
     path = space_file(str(tune["space"]))
     space = load_space(path, cfg)
     storage = Path(str(tune["storage"])).resolve()
@@ -493,7 +493,7 @@ def _parent_run(study: Any, setup: Setup, command: str) -> str:
     from mlflow.entities import Param as MlParam
 
     from cnfctl import tracking
-    from cnfctl.launch import _provenance
+    from cnfctl.launch import provenance_tags
     from cnfctl.train import _client
 
     client = _client()
@@ -507,7 +507,7 @@ def _parent_run(study: Any, setup: Setup, command: str) -> str:
             pass
     exp = tracking.experiment_id(str(setup.cfg["experiment"]))
     tags = {
-        **_provenance(command),
+        **provenance_tags(command),
         "mlflow.source.name": "cnfctl tune",
         "cnfctl.role": "tune",
         "optuna.study": str(setup.tune["study"]),
@@ -539,13 +539,13 @@ def _trial_run(
     from omegaconf import OmegaConf
 
     from cnfctl import runs, tracking
-    from cnfctl.launch import _provenance
+    from cnfctl.launch import provenance_tags
     from cnfctl.train import _client
 
     client = _client()
     exp = tracking.experiment_id(str(cfg["experiment"]))
     tags = {
-        **_provenance(command),
+        **provenance_tags(command),
         "mlflow.source.name": "cnfctl tune",
         "mlflow.parentRunId": parent_id,
         "cnfctl.role": "trial",
@@ -645,7 +645,7 @@ def _fmt(v: Any) -> str:
 def run_tune(overrides: Sequence[str], command: str | None = None) -> TuneResult:
     """``cnfctl tune OVERRIDES...``: validate, continue the study, run missing trials, summarize."""
     from cnfctl import tracking
-    from cnfctl.launch import _command, map_calls
+    from cnfctl.launch import command_line, map_calls
     from cnfctl.train import STOP, graceful_stop
 
     setup = prepare(overrides)
@@ -655,7 +655,7 @@ def run_tune(overrides: Sequence[str], command: str | None = None) -> TuneResult
     tracking.configure(setup.cfg["tracking"]["uri"], setup.cfg["tracking"].get("artifact_root"))
     for run_id in stale:  # left by a killed `cnfctl tune`
         _end_run(run_id, "KILLED", {"tune.state": "FAIL"})
-    command = _command(command)
+    command = command_line(command)
     parent_id = _parent_run(study, setup, command)
     print(
         f"study {setup.tune['study']}: {done}/{target} trials done, {setup.epochs} epoch(s) "

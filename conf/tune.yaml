@@ -16,6 +16,7 @@ defaults:
   - policy: cnf_ti
   - env: dual_arm
   - algo: ppo
+  - exploration: white
   - train: default
   - tracking: default
   - launcher: serial

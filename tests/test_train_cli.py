@@ -243,6 +243,13 @@ def test_interrupted_run_resumes_to_exactly_the_configured_budget(tmp, sig):
         done = int(last_checkpoint(folder / "checkpoints").name.split("_")[1])
         assert logged == [80 * e for e in range(1, done + 1)]  # flushed up to its checkpoint
 
+    if sig == signal.SIGKILL:  # as if started by an older cnfctl: keys added since are missing
+        import yaml
+
+        saved = yaml.safe_load((folder / "config.yaml").read_text())
+        for key in ("sde_features", "sde_feature_scale", "sde_white_std", "policy_warmup_epochs"):
+            del saved["algo"][key]
+        (folder / "config.yaml").write_text(yaml.safe_dump(saved))
     res = cnfctl(tmp, "--resume", run_id)
     assert res.returncode == 0, res.stderr
     run = client(tmp).get_run(run_id)
