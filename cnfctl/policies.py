@@ -38,7 +38,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from cnfctl.config import ConfigError
-from cnfctl.train import ACTIVATION_NAMES, POLICY_KINDS
+from cnfctl.train import ACTIVATION_NAMES, POLICY_KINDS, SDE_FEATURES
 
 #: Policy kinds of ``policy.kind``.
 KINDS = POLICY_KINDS
@@ -185,7 +185,8 @@ class CNFPolicy(ActorCriticPolicy):
     position / ``sde_feature_scale``) and ``sde_white_std`` (N, see :class:`GainNoise`).
     The rest goes to :class:`ActorCriticPolicy`; ``net_arch`` must keep ``pi=[]`` (the mean needs
     the raw observation) and sets the value net with ``vf=[...]``.
-    Trainable parameters: the flow, ``log_std`` (6) and the value net; nothing else.
+    Trainable parameters: the flow, ``log_std`` ((6,), or gSDE's (features, 6)) and the value
+    net; nothing else.
     """
 
     def __init__(
@@ -208,9 +209,10 @@ class CNFPolicy(ActorCriticPolicy):
         sde_white_std: float = 0.0,
         **kwargs: Any,
     ) -> None:
-        if sde_features not in ("latent", "relative"):
+        if sde_features not in SDE_FEATURES:
             raise ConfigError(
-                f"CNFPolicy sde_features '{sde_features}' is unknown (choose latent or relative)"
+                f"CNFPolicy sde_features '{sde_features}' is unknown "
+                f"(choose from: {', '.join(SDE_FEATURES)})"
             )
         if kind not in ("cnf_n", "cnf_ti"):
             raise ConfigError(f"CNFPolicy kind '{kind}' is unknown (choose cnf_n or cnf_ti)")

@@ -221,6 +221,11 @@ def validate(cfg: dict[str, Any]) -> None:
         f"algo.sde_white_std={algo['sde_white_std']!r} must be a force std >= 0 [N]",
     )
     require(
+        algo["use_sde"] or (algo["sde_features"] == "latent" and algo["sde_white_std"] == 0),
+        f"algo.sde_features={algo['sde_features']!r} / algo.sde_white_std="
+        f"{algo['sde_white_std']!r} shape gSDE's noise: they need algo.use_sde=true",
+    )
+    require(
         _is_int(algo["policy_warmup_epochs"]) and algo["policy_warmup_epochs"] >= 0,
         f"algo.policy_warmup_epochs={algo['policy_warmup_epochs']!r} must be an integer >= 0",
     )
