@@ -179,7 +179,9 @@ class CNFPolicy(ActorCriticPolicy):
 
     Extra keyword arguments (all plain values, so ``PPO.save``/``PPO.load`` round-trip them):
     ``kind`` (``cnf_n`` | ``cnf_ti``), ``flow_layers``, ``flow_hidden``, ``flow_init``
-    (``identity`` | ``xavier``), ``scale_bound``, ``stiffness``, ``damping``, ``damping_kind``,
+    (``identity`` | ``xavier``), ``scale_bound``, ``flow_axis_scale`` (a learned per-axis scale in
+    front of the flow, :class:`cnfctl.axis_scale.AxisScaledFlow`), ``stiffness``, ``damping``,
+    ``damping_kind``,
     ``saturation`` (None or N, see :class:`CNFMean`); with gSDE (``use_sde=True``)
     ``sde_features`` (``latent``: SB3's, the raw observation; ``relative``: the objects' relative
     position / ``sde_feature_scale``) and ``sde_white_std`` (N, see :class:`GainNoise`).
@@ -200,6 +202,7 @@ class CNFPolicy(ActorCriticPolicy):
         flow_hidden: int = 16,
         flow_init: str = "identity",
         scale_bound: float = 2.0,
+        flow_axis_scale: bool = False,
         stiffness: float = 100.0,
         damping: float = 10.0,
         damping_kind: str = "constant",
@@ -230,6 +233,7 @@ class CNFPolicy(ActorCriticPolicy):
             "flow_hidden": int(flow_hidden),
             "flow_init": flow_init,
             "scale_bound": float(scale_bound),
+            "flow_axis_scale": bool(flow_axis_scale),
             "stiffness": float(stiffness),
             "damping": float(damping),
             "damping_kind": damping_kind,
@@ -253,6 +257,10 @@ class CNFPolicy(ActorCriticPolicy):
             init=c["flow_init"],
             scale_bound=c["scale_bound"],
         )
+        if c["flow_axis_scale"]:
+            from cnfctl.axis_scale import AxisScaledFlow
+
+            flow = AxisScaledFlow(flow)
         self.action_net = CNFMean(
             c["kind"], flow, c["stiffness"], c["damping"], c["damping_kind"], c["saturation"]
         )
@@ -360,6 +368,7 @@ def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]
         "flow_hidden": int(flow["hidden"]),
         "flow_init": str(flow["init"]),
         "scale_bound": float(flow["scale_bound"]),
+        "flow_axis_scale": bool(flow["axis_scale"]),
         "stiffness": float(ctrl["stiffness"]),
         "damping": float(ctrl["damping"]),
         "damping_kind": str(ctrl["damping_kind"]),

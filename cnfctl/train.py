@@ -155,6 +155,10 @@ def validate(cfg: dict[str, Any]) -> None:
         f"flow.scale_bound={flow['scale_bound']!r} must be a positive number",
     )
     require(
+        isinstance(flow["axis_scale"], bool),
+        f"flow.axis_scale={flow['axis_scale']!r} must be true/false",
+    )
+    require(
         _is_number(ctrl["stiffness"]) and ctrl["stiffness"] > 0,
         f"controller.stiffness={ctrl['stiffness']!r} must be a positive number",
     )

@@ -355,3 +355,30 @@ def test_frozen_policy_updates_only_the_value_function(name):
     freeze_policy(model, False)
     model.learn(64, reset_num_timesteps=False)
     assert not torch.equal(before["log_std"], model.policy.log_std)
+
+
+@pytest.mark.parametrize("layers", [0, 2])
+def test_axis_scaled_flow_starts_as_linear_consensus_and_round_trips(layers, tmp_path):
+    """flow.axis_scale=true: the per-axis log-scale is trained with the flow and saved with it."""
+    from cnfctl.axis_scale import AxisScaledFlow
+
+    cfg = cfg_for("cnf_ti", "flow.axis_scale=true", f"flow.layers={layers}")
+    policy, kwargs = policy_spec(cfg)
+    assert kwargs["flow_axis_scale"] is True
+    model, _ = _trained(policy, kwargs, tmp_path)
+    assert isinstance(model.policy.flow, AxisScaledFlow)
+    raw = model.policy.flow.raw
+    assert any(raw is p for g in model.policy.optimizer.param_groups for p in g["params"])
+    assert bool(raw.detach().abs().gt(0).any()), "the log-scale did not train"
+    loaded = PPO.load(tmp_path / "model.zip", device="cpu")
+    obs = random_obs(30, seed=12).numpy()
+    np.testing.assert_array_equal(
+        model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0]
+    )
+    fresh = make_policy("cnf_ti", init="identity", layers=layers, flow_axis_scale=True)
+    x = random_obs(10, seed=13)
+    with torch.no_grad():
+        xs, xd = split_agents(x)
+        expected = torch.cat([-100 * (xs[:, 0] - xs[:, 1]) - 10 * xd[:, 0],
+                              100 * (xs[:, 0] - xs[:, 1]) - 10 * xd[:, 1]], -1)
+        torch.testing.assert_close(fresh.mean_actions(x), expected, rtol=1e-5, atol=1e-4)

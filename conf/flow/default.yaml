@@ -8,3 +8,7 @@ hidden: 16         # width of the coupling MLPs s and t (2 hidden layers, SELU)
 # ("xavier"-like, Jacobian singular values 2.9/1.0/0.37) inserted 0 of 20 at every gain tried.
 init: identity
 scale_bound: 2.0   # log-scales bounded smoothly: s = b tanh(raw / b)
+# A learned per-axis log-scale in front of the couplings, phi(x) = phi_c(diag(e^a) x), a = 0 at the
+# start (cnfctl/axis_scale.py; odd, so CNF-TI keeps its guarantees). With layers=0 the flow is just
+# that diagonal map: linear consensus with learned per-axis gains. Not in the paper.
+axis_scale: false

@@ -1,0 +1,73 @@
+"""A learned per-axis scale in front of a flow: ``φ(x) = φ_c(diag(e^a) x)`` (an odd ActNorm).
+
+``AxisScaledFlow(flow)`` composes a diagonal linear map ``D = diag(exp(a))`` (one log-scale per
+axis, no shift, so an odd ``flow`` stays odd: ``φ(−x) = −φ(x)``) with ``flow``:
+
+    φ(x) = φ_c(D x),    J(x) = J_c(D x) D,    φ⁻¹(y) = D⁻¹ φ_c⁻¹(y)
+
+a diffeomorphism whenever ``flow`` is one. The log-scales are bounded smoothly like the couplings'
+(``a = b · tanh(raw / b)``, ``b = flow.scale_bound``, or 2 for an identity flow) and start at 0:
+at the start ``φ = φ_c``. With ``flow.layers = 0`` the whole flow is the diagonal map, and the
+CNF-TI controller is linear consensus with learned per-axis gains ``k e^{2 a_i}``.
+
+Why: a per-axis rescaling is what the dual-arm task's detour needs first (a lower vertical than
+horizontal gain; results/learning_check/EXPLORATION.md), and the RealNVP couplings at their
+identity start can only reach it through second-order terms of their hidden layers (the even part
+``s(z) + s(−z)`` of a network whose biases start at zero), while their first-order terms (shears
+between axes) drift with the exploration noise. Not in the paper (Glow's ActNorm without shift).
+
+Example:
+
+>>> import torch
+>>> from cnfctl.flows import Flow
+>>> f = AxisScaledFlow(Flow(3, layers=2, hidden=8, odd=True, init="xavier"))
+>>> with torch.no_grad():
+...     _ = f.raw.copy_(torch.tensor([0.3, -0.2, 0.1]))
+>>> x = torch.randn(4, 3)
+>>> phi, jac = f(x)
+>>> bool(torch.allclose(f.inverse(phi), x, atol=1e-5)), bool(torch.allclose(f.phi(-x), -phi))
+(True, True)
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["AxisScaledFlow"]
+
+
+class AxisScaledFlow(nn.Module):
+    """``φ_c ∘ diag(exp(a))``: ``flow`` behind a learned per-axis scale (see the module doc).
+
+    Attributes ``d``, ``odd``, ``layers`` are the inner flow's (what the controllers check);
+    ``raw`` (d) is the trainable parameter, ``log_scale`` the bounded ``a``.
+    """
+
+    def __init__(self, flow: nn.Module) -> None:
+        super().__init__()
+        self.flow = flow
+        self.d, self.odd, self.layers = flow.d, flow.odd, flow.layers
+        self.bound = float(getattr(flow, "scale_bound", 2.0))
+        self.raw = nn.Parameter(torch.zeros(flow.d))
+
+    @property
+    def log_scale(self) -> Tensor:
+        """``a = bound · tanh(raw / bound)`` (d)."""
+        return torch.tanh(self.raw * (1.0 / self.bound)) * self.bound
+
+    def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """``(phi, jac)`` at ``x`` (..., d): ``φ_c(D x)`` and ``J_c(D x) D``."""
+        scale = torch.exp(self.log_scale)
+        if self.layers == 0:
+            return x * scale, torch.diag_embed(scale.expand_as(x))
+        phi, jac = self.flow(x * scale)
+        return phi, jac * scale
+
+    def phi(self, x: Tensor) -> Tensor:
+        """``φ(x)`` only."""
+        return self.flow.phi(x * torch.exp(self.log_scale))
+
+    def inverse(self, y: Tensor) -> Tensor:
+        """``φ⁻¹(y) = D⁻¹ φ_c⁻¹(y)``."""
+        return self.flow.inverse(y) * torch.exp(-self.log_scale)
