@@ -147,7 +147,9 @@ def export_run(folder: Path, dest_root: Path) -> Path:
 
 
 def plot_learning_curves(records: list[RunRecord], path: Path, title: str = "") -> list[str]:
-    """Mean ± std over seeds per policy of (a) return and (b) success rate against env steps.
+    """Mean ± std over seeds per policy of (a) return and (b) success rate of the training
+    episodes against env steps, and (c) the deterministic evaluations' success rate (the epochs
+    where every seed of the policy was evaluated: ``train.eval_every``).
 
     Writes the figure to ``path``; returns the legend labels, one curve per policy and panel.
     """
@@ -156,25 +158,29 @@ def plot_learning_curves(records: list[RunRecord], path: Path, title: str = "") 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     for policy in sorted({r.policy for r in records}):
         runs = [r for r in records if r.policy == policy]
         n = min(len(r.metrics["epoch"]) for r in runs)
         steps = runs[0].column("env_steps")[:n]
         for ax, key, label in (
-            (axes[0], "return_mean", "return"),
-            (axes[1], "success_rate", "success rate"),
+            (axes[0], "return_mean", "training episodes: return"),
+            (axes[1], "success_rate", "training episodes: success rate"),
+            (axes[2], "eval_success_rate", "deterministic evaluation: success rate"),
         ):
             values = np.stack([r.column(key)[:n] for r in runs])
-            mean, std = values.mean(0), values.std(0)
-            (line,) = ax.plot(steps, mean, label=f"{policy} ({len(runs)} seeds)")
-            ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+            at = ~np.isnan(values).any(0)  # eval: only the epochs every seed was evaluated at
+            mean, std = values[:, at].mean(0), values[:, at].std(0)
+            style = {"marker": "o", "markersize": 3} if key.startswith("eval") else {}
+            (line,) = ax.plot(steps[at], mean, label=f"{policy} ({len(runs)} seeds)", **style)
+            ax.fill_between(steps[at], mean - std, mean + std, color=line.get_color(), alpha=0.2)
             ax.set_xlabel("env steps")
-            ax.set_ylabel(f"training episodes: {label}")
-    axes[1].set_ylim(-0.02, 1.02)
+            ax.set_ylabel(label)
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+    for ax in axes[1:]:
+        ax.set_ylim(-0.02, 1.02)
     axes[1].legend(loc="lower right")
     if title:
         fig.suptitle(title)
@@ -293,8 +299,9 @@ def write_report(
             "![learning curves](learning_curves.png)",
             "",
             "Curves: mean ± std over seeds of the training episodes of each epoch (stochastic "
-            "actions). *Final eval success*: deterministic actions, seeded evaluation episodes "
-            "at the end of training.",
+            "actions), and of the deterministic evaluations (mean actions, seeded episodes, "
+            "every `train.eval_every` epochs). *Final eval success*: the evaluation at the end "
+            "of training.",
             "",
             policy_summary_markdown(records),
             "",
