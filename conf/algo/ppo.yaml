@@ -33,8 +33,8 @@ sde_full_std: true        # gSDE: one std per (latent feature, action) pair; fal
 # relative: the objects' relative position (p_s - p_p) / sde_feature_scale, so a held matrix is a
 # random perturbation of the consensus gains that vanishes at consensus (CNF policies only).
 sde_features: latent
-sde_feature_scale: 0.05   # [m] with sde_features=relative: the error at which the noise std = exp(log_std)
-sde_white_std: 0.0        # [N] white per-step noise added to gSDE's (a floor: relative noise is 0 at e = 0)
+sde_feature_scale: 0.05   # [m] sde_features=relative: the error at which the noise std = exp(log_std)
+sde_white_std: 0.0        # [N] white per-step noise added to gSDE's (relative noise is 0 at e = 0)
 # Epochs at the start whose updates change only the value function (the policy is frozen). In
 # epoch 1 the critic is untrained; with gSDE the first update alone could wreck the policy
 # (approx-KL 8.5, success 0.35 -> 0, results/learning_check_gains/).
