@@ -193,6 +193,9 @@ def train(
 
     Parallel: `launcher=local launcher.jobs=2`, or `launcher=slurm launcher.partition=NAME`.
 
+    What learns the insertion (not the paper's defaults):
+    `exploration=gains flow.layers=0 flow.axis_scale=true` (README, results/learning_check_axis/).
+
     Defaults (the published budget) are in conf/train.yaml and its groups.
     """
     from cnfctl.launch import resume as resume_runs
