@@ -136,6 +136,16 @@ def with_new_keys(old: dict[str, Any], current: dict[str, Any]) -> dict[str, Any
     return out
 
 
+def saved_config(folder: Path, current: dict[str, Any]) -> dict[str, Any]:
+    """The resolved ``config.yaml`` of run folder ``folder``, to resume it: its own values, plus
+    the keys added since it started, at their values in ``current`` (:func:`with_new_keys`)."""
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.to_container(OmegaConf.load(folder / "config.yaml"), resolve=True)
+    assert isinstance(cfg, dict)
+    return with_new_keys(cfg, current)
+
+
 def absolute_paths(cfg: dict[str, Any]) -> dict[str, Any]:
     """Make the paths of a config absolute (workers may run elsewhere: spawned, Slurm nodes)."""
     uri = cfg["tracking"]["uri"]
@@ -665,9 +675,7 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
                 f"run '{r.info.run_id}' has no run folder with config.yaml "
                 f"(tag cnfctl.run_dir={str(folder)!r}); cannot resume it"
             )
-        cfg = OmegaConf.to_container(OmegaConf.load(folder / "config.yaml"), resolve=True)
-        assert isinstance(cfg, dict)
-        cfg = with_new_keys(cfg, base)
+        cfg = saved_config(folder, base)
         cfg["tracking"]["uri"] = uri
         with (folder / "command.txt").open("a") as f:
             f.write(f"# resumed: {command}\n")

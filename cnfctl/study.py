@@ -416,14 +416,13 @@ class Exporter:
 def _resume_job(unit: Unit, index: int, command: str) -> Any:
     """A :class:`cnfctl.launch.Job` continuing ``unit``'s run folder into its MLflow run."""
     from cnfctl import tracking
-    from cnfctl.launch import Job
+    from cnfctl.launch import Job, saved_config
     from cnfctl.train import _client
 
     assert unit.folder is not None and unit.run_id is not None
     client = _client()
     run = tracking.retry(lambda: client.get_run(unit.run_id))
-    cfg = read_yaml(unit.folder / "config.yaml")
-    assert cfg is not None
+    cfg = saved_config(unit.folder, unit.cfg)
     cfg["tracking"] = unit.cfg["tracking"]
     with (unit.folder / "command.txt").open("a") as f:
         f.write(f"# resumed: {command}\n")

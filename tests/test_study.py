@@ -134,6 +134,13 @@ def test_an_interrupted_run_is_resumed_into_the_same_run(tree) -> None:
     shutil.rmtree(folder / "checkpoints/epoch_0002")
     (folder / "final.json").unlink()
     (folder / "model.zip").unlink()
+    # and started by an older cnfctl: the config keys added since are missing from its folder
+    import yaml
+
+    saved = yaml.safe_load((folder / "config.yaml").read_text())
+    for key in ("sde_features", "sde_feature_scale", "sde_white_std", "policy_warmup_epochs"):
+        del saved["algo"][key]
+    (folder / "config.yaml").write_text(yaml.safe_dump(saved))
     before = finals(results)
     proc = run(tmp, "results=results", "launcher=serial", *TINY)
     assert proc.returncode == 0, proc.stderr[-3000:]
