@@ -38,7 +38,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from cnfctl.config import ConfigError
-from cnfctl.train import ACTIVATION_NAMES, POLICY_KINDS, SDE_FEATURES
+from cnfctl.train import ACTIVATION_NAMES, CNF_KINDS, POLICY_KINDS, SDE_FEATURES
 
 #: Policy kinds of ``policy.kind``.
 KINDS = POLICY_KINDS
@@ -98,7 +98,7 @@ class CNFMean(nn.Module):
         saturation: float | None = None,
     ) -> None:
         super().__init__()
-        if kind not in ("cnf_n", "cnf_ti"):
+        if kind not in CNF_KINDS:
             raise ConfigError(f"CNFMean kind '{kind}' is not a CNF policy (choose cnf_n or cnf_ti)")
         from cnfctl import controllers, graphs  # the math core (imported here: NN needs none)
 
@@ -217,7 +217,7 @@ class CNFPolicy(ActorCriticPolicy):
                 f"CNFPolicy sde_features '{sde_features}' is unknown "
                 f"(choose from: {', '.join(SDE_FEATURES)})"
             )
-        if kind not in ("cnf_n", "cnf_ti"):
+        if kind not in CNF_KINDS:
             raise ConfigError(f"CNFPolicy kind '{kind}' is unknown (choose cnf_n or cnf_ti)")
         if observation_space.shape != (12,) or action_space.shape != (6,):
             raise ConfigError(

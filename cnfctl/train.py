@@ -61,8 +61,10 @@ from cnfctl import runs
 from cnfctl.config import require
 
 TERMINAL = ("FINISHED", "FAILED", "KILLED")
+#: ``policy.kind`` values whose Gaussian mean is a CNF controller.
+CNF_KINDS = ("cnf_n", "cnf_ti")
 #: ``policy.kind`` values (cnfctl.policies implements them).
-POLICY_KINDS = ("cnf_n", "cnf_ti", "mlp")
+POLICY_KINDS = (*CNF_KINDS, "mlp")
 #: Activation names of ``policy.activation`` / ``algo.value_activation``.
 ACTIVATION_NAMES = ("relu", "tanh", "elu", "selu")
 #: What gSDE's noise depends on (``algo.sde_features``, see :mod:`cnfctl.policies`).
@@ -212,7 +214,7 @@ def validate(cfg: dict[str, Any]) -> None:
         f"(choose from: {', '.join(SDE_FEATURES)})",
     )
     require(
-        algo["sde_features"] == "latent" or cfg["policy"]["kind"] in ("cnf_n", "cnf_ti"),
+        algo["sde_features"] == "latent" or cfg["policy"]["kind"] in CNF_KINDS,
         f"algo.sde_features={algo['sde_features']!r} needs a CNF policy (policy.kind cnf_n or "
         f"cnf_ti, got {cfg['policy']['kind']!r}); the NN baseline has SB3's latent features",
     )
