@@ -29,7 +29,8 @@ import torch
 from omegaconf import OmegaConf
 
 from cnfctl.config import compose
-from cnfctl.train import build_model, make_vec_env, run_epoch, steps_per_epoch, validate
+from cnfctl.learners.ppo import build_model, run_epoch
+from cnfctl.train import make_vec_env, steps_per_epoch, validate
 
 POLICIES = ("cnf_ti", "cnf_n", "nn")
 

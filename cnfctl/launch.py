@@ -188,7 +188,7 @@ def prepare(
     if env_check:
         seen = set()
         for _, cfg in points:
-            key = json.dumps([cfg["env"], cfg["algo"]["horizon_is_terminal"]], sort_keys=True)
+            key = json.dumps([cfg["env"], cfg["algo"].get("horizon_is_terminal")], sort_keys=True)
             if key not in seen:
                 seen.add(key)
                 check_env(cfg)

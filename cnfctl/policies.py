@@ -33,7 +33,7 @@ from typing import Any
 import torch
 from gymnasium import spaces
 from stable_baselines3.common.distributions import StateDependentNoiseDistribution
-from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
@@ -381,3 +381,135 @@ def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]
         "log_std_init": float(algo["log_std_init"]),
         "optimizer_kwargs": dict(OPTIMIZER_KWARGS),
     }
+
+
+# ----------------------------------------------------------------------------- parameter search
+
+
+class MLPMean(nn.Module):
+    """The NN baseline's mean for parameter-space search: an MLP observation (12) -> forces (6).
+
+    ``net_arch`` hidden widths, ``activation`` (``tanh`` | ``relu`` | ``elu`` | ``selu``) between
+    the layers, none after the last. The last layer starts at zero (zero force, the arms hold
+    still), the others with PyTorch's default init. Parameters ``layers.{i}.weight`` (out, in),
+    ``layers.{i}.bias``.
+    """
+
+    kind = "mlp"
+
+    def __init__(self, obs_dim: int, act_dim: int, net_arch: list[int], activation: str) -> None:
+        super().__init__()
+        widths = [obs_dim, *[int(w) for w in net_arch], act_dim]
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths, widths[1:], strict=False))
+        self.activation_name = activation
+        self.act = ACTIVATIONS[activation]() if activation in ACTIVATIONS else None
+        if self.act is None:
+            raise ConfigError(
+                f"unknown activation '{activation}' (choose from: {', '.join(ACTIVATIONS)})"
+            )
+        with torch.no_grad():
+            self.layers[-1].weight.zero_()
+            self.layers[-1].bias.zero_()
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        h = obs
+        for i, layer in enumerate(self.layers):
+            h = layer(h)
+            if i < len(self.layers) - 1:
+                h = self.act(h)
+        return h
+
+
+class MeanPolicy(BasePolicy):
+    """A deterministic SB3 policy whose action is a mean module (parameter-space search, ARS).
+
+    ``kind`` ``cnf_ti`` | ``cnf_n``: :class:`CNFMean` with the same keyword arguments as
+    :class:`CNFPolicy` (``flow_layers``, ``flow_hidden``, ``flow_init``, ``scale_bound``,
+    ``flow_axis_scale``, ``stiffness``, ``damping``, ``damping_kind``, ``saturation``), starting
+    at its identity flow (linear consensus); ``kind="mlp"``: :class:`MLPMean` (``net_arch``,
+    ``activation``). The trainable parameters are the mean's and nothing else: the vector that
+    :func:`torch.nn.utils.parameters_to_vector` lays out and the search perturbs.
+
+    ``normalize_observations`` (NN only): the mean sees ``(obs − μ) / σ``, with the running
+    statistics ``obs_mean``, ``obs_var``, ``obs_count`` (buffers, not searched) that the learner
+    updates after every update from the observations it collected (ARS V2).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        *,
+        kind: str = "cnf_ti",
+        net_arch: list[int] | None = None,
+        activation: str = "tanh",
+        normalize_observations: bool = False,
+        **cnf_kwargs: Any,
+    ) -> None:
+        super().__init__(observation_space, action_space, squash_output=False)
+        obs_dim, act_dim = observation_space.shape[0], action_space.shape[0]
+        self._kwargs = {
+            "kind": kind,
+            "net_arch": list(net_arch or []),
+            "activation": activation,
+            "normalize_observations": bool(normalize_observations),
+            **cnf_kwargs,
+        }
+        if kind == "mlp":
+            self.mean = MLPMean(obs_dim, act_dim, list(net_arch or []), activation)
+        else:
+            self.mean = build_cnf_mean(kind, **cnf_kwargs)
+        self.normalize_observations = bool(normalize_observations)
+        self.register_buffer("obs_mean", torch.zeros(obs_dim))
+        self.register_buffer("obs_var", torch.ones(obs_dim))
+        self.register_buffer("obs_count", torch.zeros(()))
+
+    def normalize(self, obs: torch.Tensor) -> torch.Tensor:
+        """``(obs − μ) / σ`` with ``normalize_observations``, else ``obs``."""
+        if not self.normalize_observations:
+            return obs
+        return (obs - self.obs_mean) / torch.sqrt(self.obs_var + 1e-8)
+
+    def forward(self, obs: torch.Tensor, deterministic: bool = True) -> torch.Tensor:  # noqa: ARG002
+        return self.mean(self.normalize(obs))
+
+    def _predict(self, observation: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
+        return self.forward(observation)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {
+            "observation_space": self.observation_space,
+            "action_space": self.action_space,
+            **self._kwargs,
+        }
+
+
+def build_cnf_mean(
+    kind: str,
+    *,
+    flow_layers: int = 2,
+    flow_hidden: int = 16,
+    flow_init: str = "identity",
+    scale_bound: float = 2.0,
+    flow_axis_scale: bool = False,
+    stiffness: float = 100.0,
+    damping: float = 10.0,
+    damping_kind: str = "constant",
+    saturation: float | None = None,
+) -> CNFMean:
+    """A :class:`CNFMean` with its flow (odd for CNF-TI; behind a per-axis scale if asked)."""
+    from cnfctl.flows import Flow
+
+    flow: nn.Module = Flow(
+        3,
+        layers=int(flow_layers),
+        hidden=int(flow_hidden),
+        odd=kind == "cnf_ti",
+        init=flow_init,
+        scale_bound=float(scale_bound),
+    )
+    if flow_axis_scale:
+        from cnfctl.axis_scale import AxisScaledFlow
+
+        flow = AxisScaledFlow(flow)
+    return CNFMean(kind, flow, float(stiffness), float(damping), damping_kind, saturation)

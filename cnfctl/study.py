@@ -487,7 +487,7 @@ def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> lis
             u.action, u.folder, u.run_id = "new", None, None
     seen = set()
     for u in todo:  # mistakes only the environment can see, before any run is created
-        key = json.dumps([u.cfg["env"], u.cfg["algo"]["horizon_is_terminal"]], sort_keys=True)
+        key = json.dumps([u.cfg["env"], u.cfg["algo"].get("horizon_is_terminal")], sort_keys=True)
         if key not in seen:
             seen.add(key)
             check_env(u.cfg)

@@ -49,7 +49,6 @@ import sys
 import threading
 import time
 import traceback
-import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -69,6 +68,8 @@ POLICY_KINDS = (*CNF_KINDS, "mlp")
 ACTIVATION_NAMES = ("relu", "tanh", "elu", "selu")
 #: What gSDE's noise depends on (``algo.sde_features``, see :mod:`cnfctl.policies`).
 SDE_FEATURES = ("latent", "relative")
+#: ``algo.name`` values (conf/algo/): PPO, or parameter-space search (ARS).
+ALGOS = ("ppo", "ars")
 
 
 @dataclass
@@ -117,7 +118,6 @@ def validate(cfg: dict[str, Any]) -> None:
     for key in (
         "epochs",
         "episodes_per_epoch",
-        "n_envs",
         "checkpoint_every",
         "eval_every",
         "eval_episodes",
@@ -130,11 +130,6 @@ def validate(cfg: dict[str, Any]) -> None:
     )
     _positive_int("env.horizon", cfg["env"]["horizon"])
     require(
-        t["episodes_per_epoch"] % t["n_envs"] == 0,
-        f"train.episodes_per_epoch={t['episodes_per_epoch']} must be a multiple of "
-        f"train.n_envs={t['n_envs']} (every epoch holds whole episodes)",
-    )
-    require(
         _is_number(cfg["env"]["offset"]), f"env.offset={cfg['env']['offset']!r} must be a number"
     )
     kind = cfg["policy"]["kind"]
@@ -142,7 +137,7 @@ def validate(cfg: dict[str, Any]) -> None:
         kind in POLICY_KINDS,
         f"policy.kind={kind!r} is unknown (choose from: {', '.join(POLICY_KINDS)})",
     )
-    flow, ctrl, algo = cfg["flow"], cfg["controller"], cfg["algo"]
+    flow, ctrl = cfg["flow"], cfg["controller"]
     require(
         _is_int(flow["layers"]) and flow["layers"] >= 0,
         f"flow.layers={flow['layers']!r} must be an integer >= 0 (0 = identity flow)",
@@ -178,88 +173,34 @@ def validate(cfg: dict[str, Any]) -> None:
         sat is None or (_is_number(sat) and sat > 0),
         f"controller.saturation={sat!r} must be null (none) or a positive force [N]",
     )
-    require(
-        _is_number(algo["gamma"]) and 0 < algo["gamma"] <= 1,
-        f"algo.gamma={algo['gamma']!r} must be in (0, 1]",
-    )
-    require(
-        _is_number(algo["gae_lambda"]) and 0 <= algo["gae_lambda"] <= 1,
-        f"algo.gae_lambda={algo['gae_lambda']!r} must be in [0, 1]",
-    )
-    for key in ("clip_range", "learning_rate", "max_grad_norm"):
-        require(_is_number(algo[key]) and algo[key] > 0, f"algo.{key}={algo[key]!r} must be > 0")
-    for key in ("ent_coef", "vf_coef"):
-        require(_is_number(algo[key]) and algo[key] >= 0, f"algo.{key}={algo[key]!r} must be >= 0")
-    tkl = algo["target_kl"]
-    require(
-        tkl is None or (_is_number(tkl) and tkl > 0),
-        f"algo.target_kl={tkl!r} must be null (no early stop) or > 0",
-    )
-    require(
-        _is_number(algo["log_std_init"]),
-        f"algo.log_std_init={algo['log_std_init']!r} must be a number",
-    )
-    _positive_int("algo.n_epochs", algo["n_epochs"])
-    require(
-        isinstance(algo["use_sde"], bool), f"algo.use_sde={algo['use_sde']!r} must be true/false"
-    )
-    require(
-        _is_int(algo["sde_sample_freq"])
-        and (algo["sde_sample_freq"] == -1 or algo["sde_sample_freq"] > 0),
-        f"algo.sde_sample_freq={algo['sde_sample_freq']!r} must be -1 (once per rollout) or > 0",
-    )
-    require(
-        algo["sde_features"] in SDE_FEATURES,
-        f"algo.sde_features={algo['sde_features']!r} is unknown "
-        f"(choose from: {', '.join(SDE_FEATURES)})",
-    )
-    require(
-        algo["sde_features"] == "latent" or cfg["policy"]["kind"] in CNF_KINDS,
-        f"algo.sde_features={algo['sde_features']!r} needs a CNF policy (policy.kind cnf_n or "
-        f"cnf_ti, got {cfg['policy']['kind']!r}); the NN baseline has SB3's latent features",
-    )
-    require(
-        _is_number(algo["sde_feature_scale"]) and algo["sde_feature_scale"] > 0,
-        f"algo.sde_feature_scale={algo['sde_feature_scale']!r} must be a positive length [m]",
-    )
-    require(
-        _is_number(algo["sde_white_std"]) and algo["sde_white_std"] >= 0,
-        f"algo.sde_white_std={algo['sde_white_std']!r} must be a force std >= 0 [N]",
-    )
-    require(
-        algo["use_sde"] or (algo["sde_features"] == "latent" and algo["sde_white_std"] == 0),
-        f"algo.sde_features={algo['sde_features']!r} / algo.sde_white_std="
-        f"{algo['sde_white_std']!r} shape gSDE's noise: they need algo.use_sde=true",
-    )
-    require(
-        _is_int(algo["policy_warmup_epochs"]) and algo["policy_warmup_epochs"] >= 0,
-        f"algo.policy_warmup_epochs={algo['policy_warmup_epochs']!r} must be an integer >= 0",
-    )
-    require(
-        _is_int(algo["batch_size"]) and algo["batch_size"] >= 2,
-        f"algo.batch_size={algo['batch_size']!r} must be an integer >= 2",
-    )
-    for key in ("value_activation",):
-        require(
-            algo[key] in ACTIVATION_NAMES,
-            f"algo.{key}={algo[key]!r} is unknown (choose from: {', '.join(ACTIVATION_NAMES)})",
-        )
-    require(
-        isinstance(algo["value_net"], list)
-        and all(_is_int(w) and w > 0 for w in algo["value_net"]),
-        f"algo.value_net={algo['value_net']!r} must be a list of positive layer widths",
-    )
     if kind == "mlp":
         arch = cfg["policy"].get("net_arch")
         require(
             isinstance(arch, list) and all(_is_int(w) and w > 0 for w in arch),
             f"policy.net_arch={arch!r} must be a list of positive layer widths",
         )
+        act = cfg["policy"].get("activation")
         require(
-            cfg["policy"].get("activation") == algo["value_activation"],
-            f"policy.activation={cfg['policy'].get('activation')!r} must equal "
-            f"algo.value_activation={algo['value_activation']!r} (SB3's MlpPolicy has one)",
+            act in ACTIVATION_NAMES,
+            f"policy.activation={act!r} is unknown (choose from: {', '.join(ACTIVATION_NAMES)})",
         )
+    name = cfg["algo"].get("name")
+    require(name in ALGOS, f"algo.name={name!r} is unknown (choose from: {', '.join(ALGOS)})")
+    learner(cfg).validate(cfg)
+
+
+def learner(cfg: dict[str, Any]) -> Any:
+    """The learner module of ``algo.name``: :mod:`cnfctl.learners.ppo` or
+    :mod:`cnfctl.learners.ars`. Both provide ``validate``, ``n_envs``, ``wrap_env``,
+    ``build_model``, ``load_model``, ``train_epoch``, ``evaluate_model`` and ``finalize``."""
+    if cfg["algo"]["name"] == "ars":
+        from cnfctl.learners import ars
+
+        return ars
+    from cnfctl.learners import ppo
+
+    return ppo
+
 
 
 def steps_per_epoch(cfg: dict[str, Any]) -> int:
@@ -382,10 +323,7 @@ def make_env(cfg: dict[str, Any]) -> Any:
     _import_pybullet_quietly()
     from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
 
-    env = DualArmPegInHoleEnv(**cfg["env"])
-    if cfg["algo"]["horizon_is_terminal"]:
-        env = _horizon_terminal_wrapper()(env)
-    return env
+    return learner(cfg).wrap_env(cfg, DualArmPegInHoleEnv(**cfg["env"]))
 
 
 def _lean_dummy_vec_env() -> type:
@@ -429,222 +367,9 @@ def check_env(cfg: dict[str, Any]) -> None:
 
 
 def make_vec_env(cfg: dict[str, Any]) -> Any:
-    """``train.n_envs`` environments stepped in lockstep in this process."""
-    return _lean_dummy_vec_env()([lambda: make_env(cfg) for _ in range(cfg["train"]["n_envs"])])
-
-
-def ppo_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
-    """Keyword arguments of ``PPO(...)`` from ``algo.*`` and the epoch size."""
-    a = cfg["algo"]
-    return {
-        "learning_rate": float(a["learning_rate"]),
-        "n_steps": steps_per_epoch(cfg) // cfg["train"]["n_envs"],
-        "batch_size": int(a["batch_size"]),
-        "n_epochs": int(a["n_epochs"]),
-        "gamma": float(a["gamma"]),
-        "gae_lambda": float(a["gae_lambda"]),
-        "clip_range": float(a["clip_range"]),
-        "normalize_advantage": bool(a["normalize_advantage"]),
-        "ent_coef": float(a["ent_coef"]),
-        "vf_coef": float(a["vf_coef"]),
-        "max_grad_norm": float(a["max_grad_norm"]),
-        "use_sde": bool(a["use_sde"]),
-        "sde_sample_freq": int(a["sde_sample_freq"]),
-        "target_kl": None if a["target_kl"] is None else float(a["target_kl"]),
-    }
-
-
-def _silence(model: Any) -> None:
-    from stable_baselines3.common.logger import Logger
-
-    model.set_logger(Logger(folder=None, output_formats=[]))
-
-
-def build_model(cfg: dict[str, Any], vec_env: Any) -> Any:
-    """A fresh ``PPO`` with the run's policy (:func:`cnfctl.policies.policy_spec`), seeded."""
-    from stable_baselines3 import PPO
-
-    from cnfctl.policies import policy_spec
-
-    policy, policy_kwargs = policy_spec(cfg)
-    with warnings.catch_warnings():
-        # 5000 steps per epoch / minibatch 128 leaves one short minibatch: intended (SPEC §6).
-        warnings.filterwarnings("ignore", message=".*mini-batch.*")
-        model = PPO(
-            policy,
-            vec_env,
-            policy_kwargs=policy_kwargs,
-            seed=int(cfg["seed"]),
-            device="cpu",
-            verbose=0,
-            **ppo_kwargs(cfg),
-        )
-    _silence(model)
-    return model
-
-
-def load_model(path: Path, vec_env: Any) -> Any:
-    from stable_baselines3 import PPO
-
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*mini-batch.*")
-        model = PPO.load(path, env=vec_env, device="cpu")
-    _silence(model)
-    return model
-
-
-def _episode_callback(n_envs: int) -> Any:
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class EpisodeStats(BaseCallback):
-        """Collect finished episodes (return, success, final distance, reward terms) of one rollout;
-        stop the rollout when a stop signal arrived."""
-
-        def __init__(self) -> None:
-            super().__init__(verbose=0)
-            self.episodes: list[dict[str, float]] = []
-            self._ret = np.zeros(n_envs)
-            self._terms: list[dict[str, float]] = [{} for _ in range(n_envs)]
-            self.rollout_s = 0.0
-            self._t0 = 0.0
-
-        def _on_rollout_start(self) -> None:
-            self._t0 = time.perf_counter()
-
-        def _on_rollout_end(self) -> None:
-            self.rollout_s = time.perf_counter() - self._t0
-
-        def _on_step(self) -> bool:
-            rewards, dones, infos = (
-                self.locals["rewards"],
-                self.locals["dones"],
-                self.locals["infos"],
-            )
-            self._ret += rewards
-            for i, info in enumerate(infos):
-                acc = self._terms[i]
-                for k, v in info.get("reward_terms", {}).items():
-                    acc[k] = acc.get(k, 0.0) + float(v)
-                if dones[i]:
-                    ep = {
-                        "return": float(self._ret[i]),
-                        "success": float(bool(info.get("is_success", False))),
-                        "final_distance": float(info.get("distance", math.nan)),
-                    }
-                    ep.update({f"reward_{k}": v for k, v in acc.items()})
-                    self.episodes.append(ep)
-                    self._ret[i] = 0.0
-                    self._terms[i] = {}
-            return not STOP.requested()
-
-    return EpisodeStats()
-
-
-def _reset_for_epoch(model: Any, vec_env: Any, seed: int, epoch: int) -> None:
-    obs = [env.reset(seed=epoch_seed(seed, i, epoch))[0] for i, env in enumerate(vec_env.envs)]
-    model._last_obs = np.stack(obs).astype(np.float32)
-    model._last_episode_starts = np.ones(vec_env.num_envs, dtype=bool)
-
-
-def freeze_policy(model: Any, frozen: bool) -> None:
-    """Freeze (or unfreeze) every policy parameter but the value function's (value-only
-    updates: ``algo.policy_warmup_epochs``). Frozen parameters get no gradient, so Adam skips
-    them and their moment estimates start at the first real update."""
-    pol = model.policy
-    value = {id(p) for m in (pol.value_net, pol.mlp_extractor.value_net) for p in m.parameters()}
-    for p in pol.parameters():
-        if id(p) not in value:
-            p.requires_grad_(not frozen)
-
-
-def run_epoch(
-    model: Any, vec_env: Any, seed: int, epoch: int, per_epoch: int
-) -> dict[str, Any] | None:
-    """Epoch ``epoch`` (1-based): seeded reset, one PPO rollout + update; its metrics row.
-
-    Returns None (and leaves the model as it was) if a stop signal cut the rollout short.
-    """
-    _reset_for_epoch(model, vec_env, seed, epoch)
-    cb = _episode_callback(vec_env.num_envs)
-    t0 = time.perf_counter()
-    model.learn(total_timesteps=per_epoch, callback=cb, reset_num_timesteps=False)
-    learn_s = time.perf_counter() - t0
-    if model.num_timesteps != epoch * per_epoch:
-        model.num_timesteps = (epoch - 1) * per_epoch
-        return None
-    return _epoch_row(
-        model, epoch, epoch * per_epoch, cb.episodes, cb.rollout_s, learn_s, per_epoch
-    )
-
-
-def evaluate(model: Any, envs: list[Any], episodes: int, seed0: int) -> dict[str, float]:
-    """Deterministic (mean-action) episodes from ``reset(seed=seed0 + j)``, batched over ``envs``.
-
-    Returns ``eval_success_rate``, ``eval_return`` and ``eval_final_distance`` (means).
-    """
-    returns, successes, distances = [], [], []
-    n = len(envs)
-    for start in range(0, episodes, n):
-        active = envs[: min(n, episodes - start)]
-        obs = np.stack([e.reset(seed=seed0 + start + j)[0] for j, e in enumerate(active)])
-        ret = np.zeros(len(active))
-        done = np.zeros(len(active), dtype=bool)
-        while not done.all():
-            action, _ = model.policy.predict(obs, deterministic=True)
-            for j, e in enumerate(active):
-                if done[j]:
-                    continue
-                o, r, terminated, truncated, info = e.step(action[j])
-                obs[j] = o
-                ret[j] += r
-                if terminated or truncated:
-                    done[j] = True
-                    successes.append(float(bool(info.get("is_success", False))))
-                    distances.append(float(info.get("distance", math.nan)))
-        returns.extend(ret.tolist())
-    return {
-        "eval_success_rate": float(np.mean(successes)),
-        "eval_return": float(np.mean(returns)),
-        "eval_final_distance": float(np.mean(distances)),
-    }
-
-
-def _epoch_row(
-    model: Any,
-    epoch: int,
-    env_steps: int,
-    episodes: list[dict[str, float]],
-    rollout_s: float,
-    learn_s: float,
-    n_steps: int,
-) -> dict[str, Any]:
-    import torch
-
-    row: dict[str, Any] = {"epoch": epoch, "env_steps": env_steps}
-    keys = ["return", "success", "final_distance"] + sorted(
-        {k for ep in episodes for k in ep if k.startswith("reward_")}
-    )
-    names = {"return": "return_mean", "success": "success_rate"}
-    for k in keys:
-        vals = [ep[k] for ep in episodes if k in ep]
-        row[names.get(k, k)] = float(np.mean(vals)) if vals else math.nan
-    logged = model.logger.name_to_value
-    for ours, sb3 in (
-        ("policy_loss", "train/policy_gradient_loss"),
-        ("value_loss", "train/value_loss"),
-        ("approx_kl", "train/approx_kl"),
-        ("clip_fraction", "train/clip_fraction"),
-        ("explained_variance", "train/explained_variance"),
-    ):
-        row[ours] = float(logged.get(sb3, math.nan))
-    row["entropy"] = -float(logged.get("train/entropy_loss", math.nan))
-    with torch.no_grad():
-        row["std"] = float(torch.exp(model.policy.log_std).mean())
-    row["episodes"] = len(episodes)
-    row["env_steps_per_s"] = n_steps / learn_s if learn_s > 0 else math.nan
-    row["rollout_s"] = rollout_s
-    row["update_s"] = learn_s - rollout_s
-    return row
+    """The learner's environments (PPO: ``train.n_envs``), stepped in lockstep in this process."""
+    n = learner(cfg).n_envs(cfg)
+    return _lean_dummy_vec_env()([lambda: make_env(cfg) for _ in range(n)])
 
 
 # ----------------------------------------------------------------------------- MLflow helpers
@@ -812,27 +537,27 @@ def _train(
 
     t_start = time.perf_counter()
     epochs, seed = int(cfg["train"]["epochs"]), int(cfg["seed"])
-    per_epoch = steps_per_epoch(cfg)
     t = cfg["train"]
     vec_env = make_vec_env(cfg)
     try:
+        algo = learner(cfg)
         ckpt = runs.last_checkpoint(folder / "checkpoints")
         if ckpt is None:
-            model = build_model(cfg, vec_env)
+            model = algo.build_model(cfg, vec_env)
             rows: list[dict[str, Any]] = []
             epoch, wall_before = 0, 0.0
             _log_artifact(client, run_id, folder / "config.yaml")
             _log_artifact(client, run_id, folder / "command.txt")
         else:
             state, rng, rows = runs.load_checkpoint(ckpt)
-            model = load_model(ckpt / "model.zip", vec_env)
+            model = algo.load_model(ckpt / "model.zip", vec_env, cfg)
             runs.set_rng_state(rng)
             epoch, wall_before = int(state["epoch"]), float(state["wall_clock_s"])
             model.num_timesteps = int(state["env_steps"])
             # Epochs up to the checkpoint that did not reach MLflow yet (killed before the flush).
             done = logged_steps(client, run_id)
             log_rows(client, run_id, [r for r in rows if int(r["env_steps"]) not in done])
-        result.epochs, result.env_steps = epoch, epoch * per_epoch
+        result.epochs, result.env_steps = epoch, int(model.num_timesteps)
         flushed = len(rows)
         rng_at_epoch = runs.rng_state()
         last_saved = epoch
@@ -856,7 +581,7 @@ def _train(
                 folder / "checkpoints",
                 at,
                 model,
-                {"env_steps": at * per_epoch, "wall_clock_s": wall, "run_id": run_id},
+                {"env_steps": int(model.num_timesteps), "wall_clock_s": wall, "run_id": run_id},
                 rng_at_epoch,
                 rows,
             )
@@ -866,17 +591,16 @@ def _train(
             flushed, last_saved = len(rows), at
 
         while epoch < epochs and not STOP.requested():
-            freeze_policy(model, epoch + 1 <= cfg["algo"]["policy_warmup_epochs"])
-            row = run_epoch(model, vec_env, seed, epoch + 1, per_epoch)
+            row = algo.train_epoch(model, vec_env, cfg, epoch + 1)
             if row is None:  # rollout stopped by a signal
                 break
             epoch += 1
             rng_at_epoch = runs.rng_state()
             if epoch % t["eval_every"] == 0 or epoch == epochs:
-                row.update(evaluate(model, vec_env.envs, t["eval_episodes"], t["eval_seed"]))
+                row.update(algo.evaluate_model(model, vec_env, cfg))
             row["wall_clock_s"] = wall_before + time.perf_counter() - t_start
             rows.append(row)
-            result.epochs, result.env_steps = epoch, epoch * per_epoch
+            result.epochs, result.env_steps = epoch, int(model.num_timesteps)
             bar.update(1)
             bar.set_postfix(
                 succ=f"{row['success_rate']:.2f}", ret=f"{row['return_mean']:.1f}", refresh=False
@@ -903,6 +627,7 @@ def _train(
             )
             _log_artifact(client, run_id, folder / "metrics.csv")
             return
+        algo.finalize(model)
         model.save(folder / "model.zip")
         train_s = sum(r["rollout_s"] + r["update_s"] for r in rows)
         final = {
@@ -910,9 +635,9 @@ def _train(
             "policy": cfg["policy"]["name"],
             "seed": seed,
             "epochs": epoch,
-            "env_steps": epoch * per_epoch,
+            "env_steps": int(model.num_timesteps),
             "wall_clock_s": wall,
-            "env_steps_per_s": epoch * per_epoch / train_s if train_s > 0 else None,
+            "env_steps_per_s": model.num_timesteps / train_s if train_s > 0 else None,
             "eval_success_rate": result.eval_success_rate,
             "eval_return": result.eval_return,
         }
@@ -922,7 +647,9 @@ def _train(
         from cnfctl import tracking
 
         tracking.retry(
-            lambda: client.log_metric(run_id, "wall_clock_total_s", wall, step=epoch * per_epoch)
+            lambda: client.log_metric(
+                run_id, "wall_clock_total_s", wall, step=int(model.num_timesteps)
+            )
         )
         result.status = "FINISHED"
     finally:

@@ -11,9 +11,9 @@ defaults:
   - controller: default
   - policy: cnf_ti
   - env: dual_arm
-  - algo: ppo
-  - exploration: white   # exploration=gains: held random-gain exploration (conf/exploration/)
   - train: default
+  - algo: ppo            # algo=ars: parameter-space search (conf/algo/ars.yaml; it sets its epoch)
+  - exploration: white   # exploration=gains: held random-gain exploration, PPO (conf/exploration/)
   - tracking: default
   - launcher: serial
   - tuned: null   # tuned=cnf_ti: the settings `cnfctl tune` wrote to conf/tuned/cnf_ti.yaml

@@ -15,9 +15,9 @@ defaults:
   - controller: default
   - policy: cnf_ti
   - env: dual_arm
+  - train: default
   - algo: ppo
   - exploration: white
-  - train: default
   - tracking: default
   - launcher: serial
   - _self_

@@ -1,0 +1,1 @@
+"""Learners: the policies, PPO and parameter-space search (ARS), and the training loop."""

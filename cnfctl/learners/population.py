@@ -1,0 +1,221 @@
+"""The policies' mean actions for a *population* of parameter vectors, in one batched call.
+
+Parameter-space search (:mod:`cnfctl.learners.ars`) evaluates many perturbed copies of one
+policy at once: candidate ``p`` has its own parameter vector ``w[p]`` and drives its own
+environments. :class:`PopulationMean` computes every candidate's mean action in one call of
+batched numpy operations (no loop over candidates, no torch), from
+
+- the policy's mean module (:class:`~cnfctl.learners.policies.CNFMean` or the MLP mean of
+  :class:`~cnfctl.learners.policies.MLPMean`), read once for its structure (flow depth, odd or
+  not, per-axis scale, gains, damping kind, saturation);
+- ``w`` (P, n_params): candidate parameter vectors laid out as
+  ``torch.nn.utils.parameters_to_vector(mean.parameters())``;
+- ``obs`` (P, R, 12): R observations per candidate.
+
+It returns ``(P, R, 6)`` forces, the same numbers the torch module computes with
+``w[p]`` loaded (``tests/test_population.py`` checks every policy kind and flow variant against
+it, in float64 to 1e-10).
+
+The flow arithmetic is that of :class:`cnfctl.flows.Flow` (docs/method.md, "The flow"): per
+coupling ``z_b' = z_b ⊙ exp(s(z_a)) + t(z_a)`` with ``s = b tanh(raw / b)``, for the odd flow
+``s̃(z) = s(z) + s(−z)``, ``t̃(z) = t(z) − t(−z)``; the Jacobian is carried along with forward
+tangents through the conditioner networks. The control laws are those of
+:mod:`cnfctl.controllers` for two agents: CNF-TI ``u_{s,p} = −D' ẋ ∓ k J(e)ᵀ φ(e)`` with
+``e = p_s − p_p``, CNF-N ``u_i = −D' ẋ_i − k J(x_i)ᵀ (φ(x_i) − φ(x_j))``.
+
+>>> import numpy as np, torch
+>>> from cnfctl.learners.policies import CNFMean
+>>> from cnfctl.flows import Flow
+>>> mean = CNFMean("cnf_ti", Flow(3, layers=0, odd=True), stiffness=100.0, damping=10.0)
+>>> pop = PopulationMean(mean)
+>>> obs = np.zeros((1, 1, 12)); obs[0, 0, 6] = -0.1          # the peg 10 cm from the socket
+>>> pop(np.zeros((1, pop.n_params)), obs)[0, 0]                 # linear consensus, k = 100
+array([-10.,   0.,   0.,  10.,   0.,   0.])
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+__all__ = ["PopulationMean"]
+
+_SELU_ALPHA = 1.6732632423543772848170429916717
+_SELU_SCALE = 1.0507009873554804934193349852946
+
+
+def _selu(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """SELU(h) and SELU'(h)."""
+    neg = np.minimum(h, 0.0)
+    e = np.expm1(neg)
+    a = _SELU_SCALE * (h - neg) + (_SELU_SCALE * _SELU_ALPHA) * e
+    da = np.where(h > 0.0, _SELU_SCALE, (_SELU_SCALE * _SELU_ALPHA) * (e + 1.0))
+    return a, da
+
+
+_ACTIVATIONS = {
+    "tanh": np.tanh,
+    "relu": lambda h: np.maximum(h, 0.0),
+    "elu": lambda h: np.where(h > 0.0, h, np.expm1(np.minimum(h, 0.0))),
+    "selu": lambda h: _selu(h)[0],
+}
+
+
+class PopulationMean:
+    """Mean actions of ``P`` parameter vectors of one policy, batched (see the module doc).
+
+    ``mean`` is the torch module whose parameters the vectors lay out; only its structure and
+    constants are read (its own parameter values are not used).
+    """
+
+    def __init__(self, mean: Any) -> None:
+        self.layout = [(name, tuple(p.shape)) for name, p in mean.named_parameters()]
+        self.n_params = sum(math.prod(s) for _, s in self.layout)
+        self.kind = getattr(mean, "kind", "mlp")
+        if self.kind == "mlp":
+            self.activation = mean.activation_name
+            self.n_layers = len(mean.layers)
+            return
+        flow = mean.flow
+        inner = getattr(flow, "flow", flow)  # AxisScaledFlow wraps the couplings
+        self.axis_scale = inner is not flow
+        self.axis_bound = float(getattr(flow, "bound", 0.0))
+        self.layers = int(inner.layers)
+        self.odd = bool(inner.odd)
+        self.bound = float(getattr(inner, "scale_bound", 1.0))
+        self.d = int(inner.d)
+        self.split = inner.d // 2
+        self.n_couplings = 2 * self.layers
+        self.prefix = "flow.flow." if self.axis_scale else "flow."
+        self.stiffness, self.damping = float(mean.stiffness), float(mean.damping)
+        self.damping_kind = mean.damping_kind
+        self.saturation = mean.saturation
+
+    # ------------------------------------------------------------------ parameters
+    def unpack(self, w: np.ndarray) -> dict[str, np.ndarray]:
+        """``{name: (P, *shape)}`` views of the candidate vectors ``w`` (P, n_params)."""
+        if w.ndim != 2 or w.shape[1] != self.n_params:
+            raise ValueError(f"weights of shape {w.shape}; expected (P, {self.n_params})")
+        out, i = {}, 0
+        for name, shape in self.layout:
+            n = math.prod(shape)
+            out[name] = w[:, i : i + n].reshape(w.shape[0], *shape)
+            i += n
+        return out
+
+    # ------------------------------------------------------------------ the flow
+    def flow(self, p: dict[str, np.ndarray], x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``φ(x)`` (P, R, d) and ``J(x)`` (P, R, d, d) for every candidate's flow."""
+        d = x.shape[-1]
+        P, R = x.shape[:2]
+        J = np.broadcast_to(np.eye(d), (P, R, d, d))
+        if self.axis_scale:
+            raw = p["flow.raw"][:, None, :]  # (P, 1, d)
+            scale = np.exp(self.axis_bound * np.tanh(raw / self.axis_bound))
+            x = x * scale
+            J = J * scale[..., None, :]  # J_c D: columns scaled
+        z1, z2 = x[..., : self.split], x[..., self.split :]
+        J1, J2 = J[..., : self.split, :], J[..., self.split :, :]
+        for k in range(self.n_couplings):
+            z1, z2, J1, J2 = self._coupling(p, k, z1, z2, J1, J2)
+        return np.concatenate([z1, z2], -1), np.concatenate([J1, J2], -2)
+
+    def _conditioner(
+        self, p: dict[str, np.ndarray], k: int, c: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Outputs (P, 2, R', do) of the stacked (s, t) networks of coupling ``k`` at ``c``
+        (P, R', dc), and their Jacobians (P, 2, R', do, dc)."""
+        pre = f"{self.prefix}c{k}_"
+        W1, b1, W2, b2, W3 = (p[pre + n] for n in ("W1", "b1", "W2", "b2", "W3"))
+        a1, d1 = _selu(np.matmul(c[:, None], W1) + b1)  # (P, 2, R', h)
+        a2, d2 = _selu(np.matmul(a1, W2) + b2)
+        out = np.matmul(a2, W3)
+        if pre + "b3" in p:
+            out = out + p[pre + "b3"]
+        tangents = [  # forward mode, one tangent per conditioner input
+            np.matmul(d2 * np.matmul(d1 * W1[:, :, j : j + 1, :], W2), W3)
+            for j in range(c.shape[-1])
+        ]
+        return out, np.stack(tangents, -1)
+
+    def _coupling(
+        self,
+        p: dict[str, np.ndarray],
+        k: int,
+        z1: np.ndarray,
+        z2: np.ndarray,
+        J1: np.ndarray,
+        J2: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One affine coupling: ``z2' = z2 exp(s(z1)) + t(z1)``, then the blocks swap roles."""
+        R = z1.shape[1]
+        if self.odd:
+            out, M = self._conditioner(p, k, np.concatenate([z1, -z1], 1))
+            plus, minus, Mp, Mm = out[:, :, :R], out[:, :, R:], M[:, :, :R], M[:, :, R:]
+            raw, t = plus[:, 0] + minus[:, 0], plus[:, 1] - minus[:, 1]
+            Ms, Mt = Mp[:, 0] - Mm[:, 0], Mp[:, 1] + Mm[:, 1]  # d/dz1 of the (−z1) half flips
+        else:
+            out, M = self._conditioner(p, k, z1)
+            raw, t, Ms, Mt = out[:, 0], out[:, 1], M[:, 0], M[:, 1]
+        th = np.tanh(raw / self.bound)
+        es = np.exp(self.bound * th)  # exp(s), s = b tanh(raw / b)
+        e2 = z2 * es
+        C = Mt + (e2 * (1.0 - th * th))[..., None] * Ms  # ∂z2'/∂z1 (P, R, do, dc)
+        J2n = es[..., None] * J2 + np.matmul(C, J1)
+        return e2 + t, z1, J2n, J1
+
+    # ------------------------------------------------------------------ the means
+    def __call__(self, w: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Forces (P, R, 6) of candidates ``w`` (P, n_params) at observations ``obs`` (P, R, 12)."""
+        p = self.unpack(np.asarray(w, dtype=np.float64))
+        obs = np.asarray(obs, dtype=np.float64)
+        if self.kind == "mlp":
+            return self._mlp(p, obs)
+        u = self._cnf(p, obs)
+        if self.saturation is not None:
+            b = self.saturation
+            u = b * np.tanh(u / b)
+        return u
+
+    def _mlp(self, p: dict[str, np.ndarray], obs: np.ndarray) -> np.ndarray:
+        h = obs
+        for i in range(self.n_layers):
+            W, b = p[f"layers.{i}.weight"], p[f"layers.{i}.bias"]  # (P, out, in), (P, out)
+            h = np.matmul(h, W.swapaxes(1, 2)) + b[:, None, :]
+            if i < self.n_layers - 1:
+                h = _ACTIVATIONS[self.activation](h)
+        return h
+
+    def _cnf(self, p: dict[str, np.ndarray], obs: np.ndarray) -> np.ndarray:
+        ps, vs, pp, vp = obs[..., 0:3], obs[..., 3:6], obs[..., 6:9], obs[..., 9:12]
+        k, c = self.stiffness, self.damping
+        flow_damping = self.damping_kind == "flow"
+        if self.kind == "cnf_ti":
+            phi, J = self.flow(p, ps - pp)
+            f = k * _jt_v(J, phi)  # k J(e)ᵀ φ(e)
+            if flow_damping:
+                us = -_jt_v(J, c * _j_v(J, vs)) - f
+                up = -_jt_v(J, c * _j_v(J, vp)) + f
+            else:
+                us, up = -c * vs - f, -c * vp + f
+            return np.concatenate([us, up], -1)
+        R = obs.shape[1]
+        phi, J = self.flow(p, np.concatenate([ps, pp], 1))  # both agents, (P, 2R, ...)
+        phis, phip, Js, Jp = phi[:, :R], phi[:, R:], J[:, :R], J[:, R:]
+        ws, wp = k * (phis - phip), k * (phip - phis)  # k (L φ̄)_i, L of 2 agents
+        if flow_damping:
+            ws, wp = ws + c * _j_v(Js, vs), wp + c * _j_v(Jp, vp)
+            return -np.concatenate([_jt_v(Js, ws), _jt_v(Jp, wp)], -1)
+        return np.concatenate([-c * vs - _jt_v(Js, ws), -c * vp - _jt_v(Jp, wp)], -1)
+
+
+def _jt_v(J: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``Jᵀ v`` for stacks J (..., d, d), v (..., d)."""
+    return np.matmul(v[..., None, :], J)[..., 0, :]
+
+
+def _j_v(J: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``J v`` for stacks J (..., d, d), v (..., d)."""
+    return np.matmul(J, v[..., None])[..., 0]

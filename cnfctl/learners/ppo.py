@@ -1,0 +1,384 @@
+"""PPO (stable-baselines3) for the dual-arm task: one epoch = one rollout + update (docs/learning.md).
+
+One epoch = one PPO rollout + update of ``train.episodes_per_epoch * env.horizon`` env steps,
+collected by ``train.n_envs`` environments in lockstep (SB3 ``n_steps`` = that / n_envs). Every
+epoch holds whole episodes: the environments are reset at its start with seeds derived from
+``(seed * 1000 + i, epoch)`` (env i), so an epoch depends only on the model, the RNG state and its
+number — which is what makes a resumed run continue exactly as the uninterrupted one would.
+
+Logged per epoch: ``return_mean``, ``success_rate``, ``final_distance`` and the reward terms over
+the epoch's episodes; PPO's ``policy_loss``, ``value_loss``, ``entropy``, ``approx_kl``,
+``clip_fraction``, ``explained_variance``; the learned ``std``; timings.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cnfctl.config import require
+from cnfctl.train import STOP, epoch_seed, steps_per_epoch
+
+#: What gSDE's noise depends on (``algo.sde_features``, see :mod:`cnfctl.policies`).
+SDE_FEATURES = ("latent", "relative")
+#: Activation names of ``policy.activation`` / ``algo.value_activation``.
+ACTIVATION_NAMES = ("relu", "tanh", "elu", "selu")
+CNF_KINDS = ("cnf_n", "cnf_ti")
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _positive_int(name: str, v: Any) -> None:
+    require(_is_int(v) and v > 0, f"{name}={v!r} must be a positive integer")
+
+
+def validate(cfg: dict[str, Any]) -> None:
+    """Check ``algo.*`` of a PPO config and ``train.n_envs`` (one-line ConfigError)."""
+    t, algo, kind = cfg["train"], cfg["algo"], cfg["policy"]["kind"]
+    _positive_int("train.n_envs", t["n_envs"])
+    require(
+        t["episodes_per_epoch"] % t["n_envs"] == 0,
+        f"train.episodes_per_epoch={t['episodes_per_epoch']} must be a multiple of "
+        f"train.n_envs={t['n_envs']} (every epoch holds whole episodes)",
+    )
+    require(
+        _is_number(algo["gamma"]) and 0 < algo["gamma"] <= 1,
+        f"algo.gamma={algo['gamma']!r} must be in (0, 1]",
+    )
+    require(
+        _is_number(algo["gae_lambda"]) and 0 <= algo["gae_lambda"] <= 1,
+        f"algo.gae_lambda={algo['gae_lambda']!r} must be in [0, 1]",
+    )
+    for key in ("clip_range", "learning_rate", "max_grad_norm"):
+        require(_is_number(algo[key]) and algo[key] > 0, f"algo.{key}={algo[key]!r} must be > 0")
+    for key in ("ent_coef", "vf_coef"):
+        require(_is_number(algo[key]) and algo[key] >= 0, f"algo.{key}={algo[key]!r} must be >= 0")
+    tkl = algo["target_kl"]
+    require(
+        tkl is None or (_is_number(tkl) and tkl > 0),
+        f"algo.target_kl={tkl!r} must be null (no early stop) or > 0",
+    )
+    require(
+        _is_number(algo["log_std_init"]),
+        f"algo.log_std_init={algo['log_std_init']!r} must be a number",
+    )
+    _positive_int("algo.n_epochs", algo["n_epochs"])
+    require(
+        isinstance(algo["use_sde"], bool), f"algo.use_sde={algo['use_sde']!r} must be true/false"
+    )
+    require(
+        _is_int(algo["sde_sample_freq"])
+        and (algo["sde_sample_freq"] == -1 or algo["sde_sample_freq"] > 0),
+        f"algo.sde_sample_freq={algo['sde_sample_freq']!r} must be -1 (once per rollout) or > 0",
+    )
+    require(
+        algo["sde_features"] in SDE_FEATURES,
+        f"algo.sde_features={algo['sde_features']!r} is unknown "
+        f"(choose from: {', '.join(SDE_FEATURES)})",
+    )
+    require(
+        algo["sde_features"] == "latent" or cfg["policy"]["kind"] in CNF_KINDS,
+        f"algo.sde_features={algo['sde_features']!r} needs a CNF policy (policy.kind cnf_n or "
+        f"cnf_ti, got {cfg['policy']['kind']!r}); the NN baseline has SB3's latent features",
+    )
+    require(
+        _is_number(algo["sde_feature_scale"]) and algo["sde_feature_scale"] > 0,
+        f"algo.sde_feature_scale={algo['sde_feature_scale']!r} must be a positive length [m]",
+    )
+    require(
+        _is_number(algo["sde_white_std"]) and algo["sde_white_std"] >= 0,
+        f"algo.sde_white_std={algo['sde_white_std']!r} must be a force std >= 0 [N]",
+    )
+    require(
+        algo["use_sde"] or (algo["sde_features"] == "latent" and algo["sde_white_std"] == 0),
+        f"algo.sde_features={algo['sde_features']!r} / algo.sde_white_std="
+        f"{algo['sde_white_std']!r} shape gSDE's noise: they need algo.use_sde=true",
+    )
+    require(
+        _is_int(algo["policy_warmup_epochs"]) and algo["policy_warmup_epochs"] >= 0,
+        f"algo.policy_warmup_epochs={algo['policy_warmup_epochs']!r} must be an integer >= 0",
+    )
+    require(
+        _is_int(algo["batch_size"]) and algo["batch_size"] >= 2,
+        f"algo.batch_size={algo['batch_size']!r} must be an integer >= 2",
+    )
+    for key in ("value_activation",):
+        require(
+            algo[key] in ACTIVATION_NAMES,
+            f"algo.{key}={algo[key]!r} is unknown (choose from: {', '.join(ACTIVATION_NAMES)})",
+        )
+    require(
+        isinstance(algo["value_net"], list)
+        and all(_is_int(w) and w > 0 for w in algo["value_net"]),
+        f"algo.value_net={algo['value_net']!r} must be a list of positive layer widths",
+    )
+    if kind == "mlp":
+        require(
+            cfg["policy"].get("activation") == algo["value_activation"],
+            f"policy.activation={cfg['policy'].get('activation')!r} must equal "
+            f"algo.value_activation={algo['value_activation']!r} (SB3's MlpPolicy has one)",
+        )
+
+
+def _horizon_terminal_wrapper() -> type:
+    import gymnasium as gym
+
+    class HorizonIsTerminal(gym.Wrapper):
+        """The end of the fixed horizon is a real end: no value bootstrap."""
+
+        def step(self, action: Any) -> Any:
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            return obs, reward, terminated or truncated, False, info
+
+    return HorizonIsTerminal
+
+
+def ppo_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Keyword arguments of ``PPO(...)`` from ``algo.*`` and the epoch size."""
+    a = cfg["algo"]
+    return {
+        "learning_rate": float(a["learning_rate"]),
+        "n_steps": steps_per_epoch(cfg) // cfg["train"]["n_envs"],
+        "batch_size": int(a["batch_size"]),
+        "n_epochs": int(a["n_epochs"]),
+        "gamma": float(a["gamma"]),
+        "gae_lambda": float(a["gae_lambda"]),
+        "clip_range": float(a["clip_range"]),
+        "normalize_advantage": bool(a["normalize_advantage"]),
+        "ent_coef": float(a["ent_coef"]),
+        "vf_coef": float(a["vf_coef"]),
+        "max_grad_norm": float(a["max_grad_norm"]),
+        "use_sde": bool(a["use_sde"]),
+        "sde_sample_freq": int(a["sde_sample_freq"]),
+        "target_kl": None if a["target_kl"] is None else float(a["target_kl"]),
+    }
+
+
+def _silence(model: Any) -> None:
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+
+
+def build_model(cfg: dict[str, Any], vec_env: Any) -> Any:
+    """A fresh ``PPO`` with the run's policy (:func:`cnfctl.policies.policy_spec`), seeded."""
+    from stable_baselines3 import PPO
+
+    from cnfctl.policies import policy_spec
+
+    policy, policy_kwargs = policy_spec(cfg)
+    with warnings.catch_warnings():
+        # 5000 steps per epoch / minibatch 128 leaves one short minibatch: intended (SPEC §6).
+        warnings.filterwarnings("ignore", message=".*mini-batch.*")
+        model = PPO(
+            policy,
+            vec_env,
+            policy_kwargs=policy_kwargs,
+            seed=int(cfg["seed"]),
+            device="cpu",
+            verbose=0,
+            **ppo_kwargs(cfg),
+        )
+    _silence(model)
+    return model
+
+
+def load_model(path: Path, vec_env: Any, cfg: dict[str, Any] | None = None) -> Any:  # noqa: ARG001
+    from stable_baselines3 import PPO
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*mini-batch.*")
+        model = PPO.load(path, env=vec_env, device="cpu")
+    _silence(model)
+    return model
+
+
+def _episode_callback(n_envs: int) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class EpisodeStats(BaseCallback):
+        """Collect finished episodes (return, success, final distance, reward terms) of one rollout;
+        stop the rollout when a stop signal arrived."""
+
+        def __init__(self) -> None:
+            super().__init__(verbose=0)
+            self.episodes: list[dict[str, float]] = []
+            self._ret = np.zeros(n_envs)
+            self._terms: list[dict[str, float]] = [{} for _ in range(n_envs)]
+            self.rollout_s = 0.0
+            self._t0 = 0.0
+
+        def _on_rollout_start(self) -> None:
+            self._t0 = time.perf_counter()
+
+        def _on_rollout_end(self) -> None:
+            self.rollout_s = time.perf_counter() - self._t0
+
+        def _on_step(self) -> bool:
+            rewards, dones, infos = (
+                self.locals["rewards"],
+                self.locals["dones"],
+                self.locals["infos"],
+            )
+            self._ret += rewards
+            for i, info in enumerate(infos):
+                acc = self._terms[i]
+                for k, v in info.get("reward_terms", {}).items():
+                    acc[k] = acc.get(k, 0.0) + float(v)
+                if dones[i]:
+                    ep = {
+                        "return": float(self._ret[i]),
+                        "success": float(bool(info.get("is_success", False))),
+                        "final_distance": float(info.get("distance", math.nan)),
+                    }
+                    ep.update({f"reward_{k}": v for k, v in acc.items()})
+                    self.episodes.append(ep)
+                    self._ret[i] = 0.0
+                    self._terms[i] = {}
+            return not STOP.requested()
+
+    return EpisodeStats()
+
+
+def _reset_for_epoch(model: Any, vec_env: Any, seed: int, epoch: int) -> None:
+    obs = [env.reset(seed=epoch_seed(seed, i, epoch))[0] for i, env in enumerate(vec_env.envs)]
+    model._last_obs = np.stack(obs).astype(np.float32)
+    model._last_episode_starts = np.ones(vec_env.num_envs, dtype=bool)
+
+
+def freeze_policy(model: Any, frozen: bool) -> None:
+    """Freeze (or unfreeze) every policy parameter but the value function's (value-only
+    updates: ``algo.policy_warmup_epochs``). Frozen parameters get no gradient, so Adam skips
+    them and their moment estimates start at the first real update."""
+    pol = model.policy
+    value = {id(p) for m in (pol.value_net, pol.mlp_extractor.value_net) for p in m.parameters()}
+    for p in pol.parameters():
+        if id(p) not in value:
+            p.requires_grad_(not frozen)
+
+
+def run_epoch(
+    model: Any, vec_env: Any, seed: int, epoch: int, per_epoch: int
+) -> dict[str, Any] | None:
+    """Epoch ``epoch`` (1-based): seeded reset, one PPO rollout + update; its metrics row.
+
+    Returns None (and leaves the model as it was) if a stop signal cut the rollout short.
+    """
+    _reset_for_epoch(model, vec_env, seed, epoch)
+    cb = _episode_callback(vec_env.num_envs)
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=per_epoch, callback=cb, reset_num_timesteps=False)
+    learn_s = time.perf_counter() - t0
+    if model.num_timesteps != epoch * per_epoch:
+        model.num_timesteps = (epoch - 1) * per_epoch
+        return None
+    return _epoch_row(
+        model, epoch, epoch * per_epoch, cb.episodes, cb.rollout_s, learn_s, per_epoch
+    )
+
+
+def evaluate(model: Any, envs: list[Any], episodes: int, seed0: int) -> dict[str, float]:
+    """Deterministic (mean-action) episodes from ``reset(seed=seed0 + j)``, batched over ``envs``.
+
+    Returns ``eval_success_rate``, ``eval_return`` and ``eval_final_distance`` (means).
+    """
+    returns, successes, distances = [], [], []
+    n = len(envs)
+    for start in range(0, episodes, n):
+        active = envs[: min(n, episodes - start)]
+        obs = np.stack([e.reset(seed=seed0 + start + j)[0] for j, e in enumerate(active)])
+        ret = np.zeros(len(active))
+        done = np.zeros(len(active), dtype=bool)
+        while not done.all():
+            action, _ = model.policy.predict(obs, deterministic=True)
+            for j, e in enumerate(active):
+                if done[j]:
+                    continue
+                o, r, terminated, truncated, info = e.step(action[j])
+                obs[j] = o
+                ret[j] += r
+                if terminated or truncated:
+                    done[j] = True
+                    successes.append(float(bool(info.get("is_success", False))))
+                    distances.append(float(info.get("distance", math.nan)))
+        returns.extend(ret.tolist())
+    return {
+        "eval_success_rate": float(np.mean(successes)),
+        "eval_return": float(np.mean(returns)),
+        "eval_final_distance": float(np.mean(distances)),
+    }
+
+
+def _epoch_row(
+    model: Any,
+    epoch: int,
+    env_steps: int,
+    episodes: list[dict[str, float]],
+    rollout_s: float,
+    learn_s: float,
+    n_steps: int,
+) -> dict[str, Any]:
+    import torch
+
+    row: dict[str, Any] = {"epoch": epoch, "env_steps": env_steps}
+    keys = ["return", "success", "final_distance"] + sorted(
+        {k for ep in episodes for k in ep if k.startswith("reward_")}
+    )
+    names = {"return": "return_mean", "success": "success_rate"}
+    for k in keys:
+        vals = [ep[k] for ep in episodes if k in ep]
+        row[names.get(k, k)] = float(np.mean(vals)) if vals else math.nan
+    logged = model.logger.name_to_value
+    for ours, sb3 in (
+        ("policy_loss", "train/policy_gradient_loss"),
+        ("value_loss", "train/value_loss"),
+        ("approx_kl", "train/approx_kl"),
+        ("clip_fraction", "train/clip_fraction"),
+        ("explained_variance", "train/explained_variance"),
+    ):
+        row[ours] = float(logged.get(sb3, math.nan))
+    row["entropy"] = -float(logged.get("train/entropy_loss", math.nan))
+    with torch.no_grad():
+        row["std"] = float(torch.exp(model.policy.log_std).mean())
+    row["episodes"] = len(episodes)
+    row["env_steps_per_s"] = n_steps / learn_s if learn_s > 0 else math.nan
+    row["rollout_s"] = rollout_s
+    row["update_s"] = learn_s - rollout_s
+    return row
+
+
+def n_envs(cfg: dict[str, Any]) -> int:
+    """Environments of a PPO run: ``train.n_envs``."""
+    return int(cfg["train"]["n_envs"])
+
+
+def wrap_env(cfg: dict[str, Any], env: Any) -> Any:
+    """The training env as PPO sees it (``algo.horizon_is_terminal``: no bootstrap at T)."""
+    return _horizon_terminal_wrapper()(env) if cfg["algo"]["horizon_is_terminal"] else env
+
+
+def evaluate_model(model: Any, vec_env: Any, cfg: dict[str, Any]) -> dict[str, float]:
+    """The deterministic evaluation of the current policy (``train.eval_episodes``)."""
+    t = cfg["train"]
+    return evaluate(model, vec_env.envs, int(t["eval_episodes"]), int(t["eval_seed"]))
+
+
+def train_epoch(model: Any, vec_env: Any, cfg: dict[str, Any], epoch: int) -> dict[str, Any] | None:
+    """Epoch ``epoch`` (1-based) of a PPO run (value-only during ``algo.policy_warmup_epochs``)."""
+    freeze_policy(model, epoch <= cfg["algo"]["policy_warmup_epochs"])
+    return run_epoch(model, vec_env, int(cfg["seed"]), epoch, steps_per_epoch(cfg))
+
+
+def finalize(model: Any) -> None:
+    """Nothing to do: PPO reports its final policy."""

@@ -1,0 +1,29 @@
+# @package _global_
+# Augmented Random Search (sb3-contrib's ARS; cnfctl/learners/ars.py): parameter-space search.
+# Every update draws n_delta directions d_j ~ N(0, I) over all policy parameters, runs the
+# deterministic policy at w + delta_std d_j and w - delta_std d_j from the same start states, keeps
+# the n_top best directions and steps w += lr / (n_top sigma_R) sum (r+ - r-) d_j. Why it suits this
+# task: docs/learning.md. The budget is PPO's: train.epochs x train.episodes_per_epoch x env.horizon
+# env steps, every candidate episode counted.
+#
+#   cnfctl train algo=ars policy=cnf_ti seed=0..9
+algo:
+  name: ars
+  n_delta: 16               # directions per update; 2 x n_delta candidate episodes (x episodes_per_direction)
+  n_top: 8                  # best directions (by max(r+, r-)) that make the step
+  delta_std: 0.03           # perturbation std per parameter (parameters start at O(0.1-1))
+  learning_rate: 0.02       # step size alpha (scaled by 1 / (n_top sigma_R), so unit-free)
+  lr_schedule: constant     # constant | linear: alpha decays linearly to lr_final x alpha over the budget
+  lr_final: 1.0             # lr_schedule=linear: the final fraction of alpha
+  episodes_per_direction: 1 # episodes per candidate per update (same start seeds for + and -)
+  normalize_observations: false  # ARS V2 running observation statistics (policy=nn only)
+  # Which parameters a run reports (final model.zip, final evaluation). last: the search point at
+  # the end. best: the best of the search points evaluated on validation_episodes validation starts
+  # at the end of every epoch; those episodes are part of the epoch (counted in the budget) and
+  # their starts are disjoint from the evaluation's and Table I's.
+  select: last
+  validation_episodes: 8
+train:
+  episodes_per_epoch: 32    # one update of 16 directions (+/-) per epoch
+  epochs: 125               # 125 x 32 x 250 = 10^6 env steps, the published budget
+  eval_every: 5             # epochs (every 4 x 10^4 env steps); evaluation is not counted
