@@ -1,0 +1,95 @@
+"""The population mean of parameter-space search equals the torch policy, candidate by candidate."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+from cnfctl.learners.population import PopulationMean
+from cnfctl.policies import MLPMean, build_cnf_mean
+
+CNF_CASES = [
+    (kind, layers, axis, damping, sat)
+    for kind, layers, axis, damping, sat in itertools.product(
+        ("cnf_ti", "cnf_n"), (0, 1, 2), (False, True), ("constant", "flow"), (None, 10.0)
+    )
+    if layers > 0 or axis  # flow.layers=0 without the axis scale has no parameters
+]
+
+
+def _check(mean: torch.nn.Module, scale: float = 0.3, P: int = 4, R: int = 3) -> None:
+    """Every candidate's forces from the batched call equal the module with its vector loaded."""
+    mean = mean.double()
+    pop = PopulationMean(mean)
+    g = torch.Generator().manual_seed(0)
+    base = torch.nn.utils.parameters_to_vector(mean.parameters()).detach()
+    W = base[None] + scale * torch.randn(P, pop.n_params, generator=g, dtype=torch.float64)
+    obs = 0.3 * torch.randn(P, R, 12, generator=g, dtype=torch.float64)
+    out = pop(W.numpy(), obs.numpy())
+    assert out.shape == (P, R, 6)
+    for p in range(P):
+        torch.nn.utils.vector_to_parameters(W[p], mean.parameters())
+        with torch.no_grad():
+            ref = mean(obs[p]).numpy()
+        np.testing.assert_allclose(out[p], ref, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("case", CNF_CASES, ids=lambda c: "-".join(map(str, c)))
+def test_cnf_population_matches_the_policy_mean(case: tuple) -> None:
+    kind, layers, axis, damping, sat = case
+    mean = build_cnf_mean(
+        kind,
+        flow_layers=layers,
+        flow_hidden=5,
+        flow_axis_scale=axis,
+        damping_kind=damping,
+        saturation=sat,
+        flow_init="xavier",
+    )
+    _check(mean)
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu", "elu", "selu"])
+def test_mlp_population_matches_the_policy_mean(activation: str) -> None:
+    mean = MLPMean(12, 6, [7, 5], activation)
+    _check(mean, scale=1.0)
+
+
+def test_identity_start_is_linear_consensus_for_every_candidate_at_w0() -> None:
+    """At the unperturbed start vector the CNF-TI mean is u = ∓k e − c v whatever the depth."""
+    mean = build_cnf_mean("cnf_ti", flow_layers=2, flow_hidden=16, flow_axis_scale=True).double()
+    pop = PopulationMean(mean)
+    w0 = torch.nn.utils.parameters_to_vector(mean.parameters()).detach().numpy()
+    obs = np.random.default_rng(1).normal(size=(2, 5, 12)) * 0.2
+    u = pop(np.stack([w0, w0]), obs)
+    e = obs[..., 0:3] - obs[..., 6:9]
+    expect = np.concatenate(
+        [-100.0 * e - 10.0 * obs[..., 3:6], 100.0 * e - 10.0 * obs[..., 9:12]], -1
+    )
+    np.testing.assert_allclose(u, expect, rtol=1e-12, atol=1e-12)
+
+
+def test_cnf_ti_population_is_translation_invariant_and_antisymmetric() -> None:
+    """CNF-TI depends on p_s − p_p only, and the two agents' stiffness forces are opposite."""
+    mean = build_cnf_mean("cnf_ti", flow_layers=2, flow_hidden=8, flow_init="xavier").double()
+    pop = PopulationMean(mean)
+    rng = np.random.default_rng(2)
+    W = rng.normal(size=(3, pop.n_params)) * 0.5
+    obs = rng.normal(size=(3, 4, 12)) * 0.2
+    obs[..., 3:6] = obs[..., 9:12] = 0.0  # no damping term: u_s = −u_p
+    shifted = obs.copy()
+    shift = rng.normal(size=3)
+    shifted[..., 0:3] += shift
+    shifted[..., 6:9] += shift
+    u, v = pop(W, obs), pop(W, shifted)
+    np.testing.assert_allclose(u, v, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(u[..., :3], -u[..., 3:], rtol=1e-12, atol=1e-12)
+
+
+def test_wrong_weight_shape_is_refused() -> None:
+    pop = PopulationMean(build_cnf_mean("cnf_ti", flow_layers=1, flow_hidden=4))
+    with pytest.raises(ValueError, match="expected"):
+        pop(np.zeros((2, pop.n_params + 1)), np.zeros((2, 1, 12)))
