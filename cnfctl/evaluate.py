@@ -208,11 +208,32 @@ def select_runs(cfg: DictConfig) -> dict[str, RunRecord]:
 # ----------------------------------------------------------------------------- rollouts
 
 
-def load_policy(model_zip: Path) -> Any:
-    """The trained SB3 model of a run folder, on the CPU (no env attached)."""
-    from stable_baselines3 import PPO
+def algo_of(folder: Path) -> str:
+    """The learner (``algo.name``) of a run folder: ``final.json``'s ``algo``, else its
+    ``config.yaml``; runs from before parameter-space search are PPO."""
+    from cnfctl.runs import read_yaml
 
+    final = folder / "final.json"
+    if final.is_file():
+        import json
+
+        name = json.loads(final.read_text()).get("algo")
+        if name:
+            return str(name)
+    cfg = read_yaml(folder / "config.yaml") or {}
+    return str((cfg.get("algo") or {}).get("name", "ppo"))
+
+
+def load_policy(model_zip: Path, algo: str = "ppo") -> Any:
+    """The trained SB3 model of a run folder (``algo`` ``ppo`` | ``ars``), on the CPU (no env
+    attached); ``model.predict(obs, deterministic=True)`` is its mean action."""
     import cnfctl.policies  # noqa: F401 - the custom policy classes the zip refers to
+
+    if algo == "ars":
+        from cnfctl.learners.ars import BatchedARS
+
+        return BatchedARS.load(model_zip, device="cpu")
+    from stable_baselines3 import PPO
 
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*mini-batch.*")
@@ -254,7 +275,13 @@ def rollout(
 
 
 def eval_cell(
-    env_cfg: dict, model_zip: str, offset: float, seed: int, trials: int, torch_threads: int = 1
+    env_cfg: dict,
+    model_zip: str,
+    offset: float,
+    seed: int,
+    trials: int,
+    torch_threads: int = 1,
+    algo: str = "ppo",
 ) -> list[tuple[bool, float]]:
     """One cell of the table as a plain picklable call (any launcher runs it): episodes
     ``j = 0..trials-1`` of ``model_zip`` from ``reset(seed=seed + j, options={"offset": offset})``
@@ -262,7 +289,7 @@ def eval_cell(
     import torch
 
     torch.set_num_threads(int(torch_threads))
-    model = load_policy(Path(model_zip))
+    model = load_policy(Path(model_zip), algo)
     env = make_env(OmegaConf.create({"env": env_cfg}))
     try:
         return [rollout(model, env, seed + j, offset) for j in range(trials)]
@@ -402,11 +429,13 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
         for o in offsets
     ]
     zips = {record_id(rec): str((rec.path / "model.zip").resolve()) for rec in chosen.values()}
+    algos = {record_id(rec): algo_of(rec.path) for rec in chosen.values()}
     todo = [c for c in cells if not c.reason]
+    threads = int(cfg.torch_threads)
     episodes = map_calls(
         eval_cell,
         [
-            (env_cfg, zips[c.run_id], c.direction * c.offset, seed, trials, int(cfg.torch_threads))
+            (env_cfg, zips[c.run_id], c.direction * c.offset, seed, trials, threads, algos[c.run_id])
             for c in todo
         ],
         launcher,
@@ -517,7 +546,7 @@ def play(cfg: DictConfig) -> PlayResult:
         check_replaceable(Path(cfg.out), _PLAY_FILES)  # before any work
     rec = find_run(str(cfg.run), Path(str(cfg.runs_dir)))
     torch.set_num_threads(int(cfg.torch_threads))
-    model = load_policy(rec.path / "model.zip")
+    model = load_policy(rec.path / "model.zip", algo_of(rec.path))
     env = make_env(cfg, render=True)
     frames: list[np.ndarray] = []
     finals, oks = [], []

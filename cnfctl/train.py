@@ -633,6 +633,7 @@ def _train(
         final = {
             "run_id": run_id,
             "policy": cfg["policy"]["name"],
+            "algo": cfg["algo"]["name"],
             "seed": seed,
             "epochs": epoch,
             "env_steps": int(model.num_timesteps),
