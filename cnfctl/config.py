@@ -154,6 +154,12 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
         if ov.is_delete():
             raise ConfigError(f"override '{ov.input_line}': deleting keys is not supported")
         if not ov.is_add() and OmegaConf.select(cfg, key, default=_MISSING) is _MISSING:
+            owner = _option_with_key(key, groups)
+            if owner:
+                raise ConfigError(
+                    f"unknown config key '{key}': it is a key of {owner} (conf/"
+                    f"{owner.replace('=', '/')}.yaml); choose {owner} to use it"
+                )
             raise ConfigError(
                 f"unknown config key '{key}'{_did_you_mean(key, known)} "
                 f"(see conf/{config_name}.yaml and its groups; prefix with '+' to add a new key)"
@@ -173,6 +179,23 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
 
 
 _MISSING = object()
+
+
+def _option_with_key(key: str, groups: set[str]) -> str:
+    """``"algo=ars"`` if the option ``ars`` of group ``algo`` defines ``key`` ('' if none does),
+    for keys that belong to another option than the one chosen (``algo.n_delta`` with PPO)."""
+    group = key.split(".", 1)[0]
+    if group not in groups:
+        return ""
+    for option in group_options(group):
+        path = CONF_DIR / group / f"{option}.yaml"
+        text = path.read_text()
+        data = OmegaConf.create(text)
+        if "# @package _global_" not in text:
+            data = OmegaConf.create({group: data})
+        if OmegaConf.select(data, key, default=_MISSING) is not _MISSING:
+            return f"{group}={option}"
+    return ""
 
 
 def _first_line(exc: BaseException) -> str:

@@ -293,6 +293,9 @@ def prepare(overrides: Sequence[str], env_check: bool = True) -> Setup:
     cfg = OmegaConf.to_container(compose("tune", points[0]), resolve=True)
     assert isinstance(cfg, dict)
     tune = cfg.pop("tune")
+    for key in ("space", "study"):
+        if tune[key] is None:
+            tune[key] = default_name(cfg)
     _validate_tune(tune)
     per_epoch = steps_per_epoch(cfg)
     epochs = max(1, math.ceil(int(tune["budget"]) / per_epoch))
@@ -306,6 +309,12 @@ def prepare(overrides: Sequence[str], env_check: bool = True) -> Setup:
     if env_check:
         check_env(cfg)
     return Setup(cfg, tune, space, path, f"sqlite:///{storage}", epochs, list(points[0]))
+
+
+def default_name(cfg: dict[str, Any]) -> str:
+    """The search space and study of a policy and learner: ``cnf_ti`` (PPO), ``ars_cnf_ti``."""
+    name = str(cfg["policy"]["name"])
+    return name if cfg["algo"]["name"] == "ppo" else f"{cfg['algo']['name']}_{name}"
 
 
 def _validate_tune(t: dict[str, Any]) -> None:

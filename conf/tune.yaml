@@ -1,11 +1,12 @@
-# `cnfctl tune policy=cnf_ti [OVERRIDES...]`: an Optuna study of short PPO runs (cnfctl/tune.py).
+# `cnfctl tune policy=cnf_ti [OVERRIDES...]`: an Optuna study of short training runs (cnfctl/tune.py).
 #
 #   cnfctl tune policy=cnf_ti                      # 24 trials x 10^5 env steps, TPE + median pruner
 #   cnfctl tune policy=nn launcher=local launcher.jobs=2
 #   cnfctl tune policy=cnf_ti tune.trials=32       # rerun: continues the study, runs 8 more trials
 #   cnfctl train tuned=cnf_ti                      # train with the best trial's settings
+#   cnfctl tune algo=ars policy=cnf_ti             # parameter-space search: space conf/tune/ars_cnf_ti.yaml
 #
-# The search space of a policy is conf/tune/<policy>.yaml (ranges and choices). Every other key is
+# The search space of a policy is conf/tune/<policy>.yaml (ars_<policy>.yaml with algo=ars). Every other key is
 # the training config: the same groups as conf/train.yaml (keep the two lists in step; a test
 # checks), so any training override (env.horizon=..., algo.batch_size=...) applies to every trial.
 # Fairness: trials and budget live here, never in a policy's search space, so every policy gets
@@ -32,8 +33,9 @@ train:
 tune:
   trials: 24                 # COMPLETE + PRUNED trials of the study; a rerun only runs the missing ones
   budget: 100000             # env steps per trial, rounded up to whole epochs (train.epochs is set from it)
-  space: ${policy.name}      # search space: conf/tune/<space>.yaml, or a path to a YAML file
-  study: ${policy.name}      # Optuna study name (one study per policy; a rerun continues it)
+  space: null                # search space: conf/tune/<space>.yaml, or a path to a YAML file;
+                             # null = <policy.name> with PPO, ars_<policy.name> with algo=ars
+  study: null                # Optuna study name (a rerun continues it); null = the same name as space
   out: runs/tune             # <out>/<study>/: summary.md, importance.png, tuned.yaml
   storage: ${tune.out}/optuna.db   # the Optuna SQLite file (all studies)
   write_to: null             # where the best settings go; null = conf/tuned/<study>.yaml (cnfctl train tuned=<study>)

@@ -85,9 +85,23 @@ def updates_per_epoch(cfg: dict[str, Any]) -> int:
     return per_epoch // episodes_per_update(cfg)
 
 
+def _own_keys() -> set[str]:
+    """The keys of ``algo`` in conf/algo/ars.yaml (the only keys an ARS config may have)."""
+    from cnfctl.config import load_defaults
+
+    return set(load_defaults("algo/ars")["algo"])
+
+
 def validate(cfg: dict[str, Any]) -> None:
     """Check ``algo.*`` of an ARS config (one-line :class:`ConfigError` at the first problem)."""
     a = cfg["algo"]
+    foreign = sorted(set(a) - _own_keys())
+    require(
+        not foreign,
+        f"algo.{foreign[0] if foreign else ''} is not a setting of algo=ars (set by "
+        "exploration=gains? it shapes PPO's action noise; ARS explores in parameter space: "
+        "use exploration=white)",
+    )
     for key in ("n_delta", "n_top", "episodes_per_direction"):
         require(_is_int(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be a positive integer")
     require(
@@ -209,10 +223,28 @@ class BatchedARS(ARS):
     run_seed: int = 0
 
     def _setup_model(self) -> None:
-        super()._setup_model()
+        if not list(
+            self.policy_class(
+                self.observation_space, self.action_space, **self.policy_kwargs
+            ).parameters()
+        ):
+            self._setup_without_parameters()
+        else:
+            super()._setup_model()
         self.population = PopulationMean(self.policy.mean)
         self.last_episodes: list[dict[str, float]] = []
         self.stop: Any = None
+
+    def _setup_without_parameters(self) -> None:
+        """A policy with nothing to search (``flow.layers=0`` without the axis scale: linear
+        consensus): every update evaluates the same controller and leaves it as it is."""
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(
+            self.observation_space, self.action_space, **self.policy_kwargs
+        ).to(self.device)
+        self.weights = torch.zeros(0)
+        self.n_params = 0
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "population", "last_episodes", "stop"]
@@ -222,7 +254,9 @@ class BatchedARS(ARS):
     ) -> None:
         super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
         # sb3-contrib sets its search point from the policy before the saved values are loaded
-        self.weights = torch.nn.utils.parameters_to_vector(self.policy.parameters()).detach()
+        params = list(self.policy.parameters())
+        if params:
+            self.weights = torch.nn.utils.parameters_to_vector(params).detach()
 
     def act(self, weights: np.ndarray, per: int) -> Any:
         """``obs (N, 12) -> actions (N, 6)`` for candidates ``weights`` (P, n), ``per`` = N / P

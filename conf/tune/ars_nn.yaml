@@ -1,0 +1,11 @@
+# Search space of `cnfctl tune algo=ars policy=nn` (parameter-space search, conf/algo/ars.yaml).
+# Keys are training config keys; each is a range or a list of choices (see conf/tune/cnf_ti.yaml).
+# The choices of n_delta keep 2 x n_delta dividing the 32 episodes of an ARS epoch.
+params:
+  algo.n_delta: {choices: [8, 16]}
+  algo.n_top: {choices: [4, 8]}
+  algo.delta_std: {low: 0.005, high: 0.1, log: true}
+  algo.learning_rate: {low: 0.005, high: 0.1, log: true}
+  algo.lr_schedule: {choices: [constant, linear]}
+  algo.normalize_observations: {choices: [false, true]}
+  policy.activation: {choices: [tanh, relu]}

@@ -1,0 +1,206 @@
+"""Parameter-space search (`algo=ars`) through the real entry point, with tiny budgets: runs,
+exact budgets, antithetic starts, determinism, resume, selection, and bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
+
+CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
+# 2 x 4 directions = 8 episodes per update = one epoch of 8 x 20 env steps
+TINY = [
+    "algo=ars",
+    "algo.n_delta=4",
+    "algo.n_top=2",
+    "train.episodes_per_epoch=8",
+    "env.horizon=20",
+    "train.eval_episodes=4",
+    "train.eval_every=1",
+    "train.progress=false",
+]
+TIMING = {"env_steps_per_s", "wall_clock_s", "rollout_s", "update_s"}
+
+
+def cnfctl(tmp: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db"}
+    env["PYTHONWARNINGS"] = "ignore"
+    return subprocess.run(
+        [CNFCTL, "train", *args], cwd=tmp, env=env, capture_output=True, text=True, timeout=timeout
+    )
+
+
+@pytest.fixture(scope="session")
+def template_db(tmp_path_factory) -> Path:
+    from mlflow.tracking import MlflowClient
+
+    path = tmp_path_factory.mktemp("mlflow-template") / "mlflow.db"
+    MlflowClient(tracking_uri=f"sqlite:///{path}").search_experiments()
+    return path
+
+
+@pytest.fixture
+def tmp(tmp_path, template_db) -> Path:
+    shutil.copy(template_db, tmp_path / "mlflow.db")
+    return tmp_path
+
+
+def run_folders(tmp: Path, experiment: str = "train") -> list[Path]:
+    return sorted(p.parent for p in (tmp / "runs" / "train" / experiment).glob("*/config.yaml"))
+
+
+def rows(folder: Path) -> list[dict]:
+    from cnfctl.runs import read_metrics_csv
+
+    return [
+        {k: v for k, v in r.items() if k not in TIMING}
+        for r in read_metrics_csv(folder / "metrics.csv")
+    ]
+
+
+@pytest.mark.parametrize("policy", ["cnf_ti", "cnf_n", "nn"])
+def test_ars_trains_every_policy_with_an_exact_budget_and_a_loadable_model(tmp, policy):
+    proc = cnfctl(tmp, f"policy={policy}", "train.epochs=2", *TINY)
+    assert proc.returncode == 0, proc.stderr
+    (folder,) = run_folders(tmp)
+    final = json.loads((folder / "final.json").read_text())
+    assert final["algo"] == "ars" and final["policy"] == policy
+    assert final["env_steps"] == 2 * 8 * 20  # every candidate episode counted, exactly
+    epochs = rows(folder)
+    assert [r["env_steps"] for r in epochs] == [160, 320]
+    assert all(r["episodes"] == 8 for r in epochs)
+    assert all(0 <= r["eval_success_rate"] <= 1 and r["eval_return"] < 0 for r in epochs)
+    # the saved model is the search point: its torch mean equals the batched population mean
+    from cnfctl.evaluate import load_policy
+
+    model = load_policy(folder / "model.zip", "ars")
+    obs = np.random.default_rng(0).normal(size=(5, 12)) * 0.2
+    with torch.no_grad():
+        ref = model.policy(torch.as_tensor(obs, dtype=torch.float32)).double().numpy()
+    w = model.weights.double().numpy()[None]
+    np.testing.assert_allclose(model.act(w, 5)(obs), ref, rtol=1e-5, atol=1e-5)
+    assert model.weights.numel() == model.population.n_params > 0
+
+
+def test_the_cnf_policies_start_at_linear_consensus(tmp):
+    """Epoch 0 of ARS is the identity flow: the search starts from linear consensus."""
+    from omegaconf import OmegaConf
+
+    from cnfctl import train
+    from cnfctl.config import compose
+    from cnfctl.learners import ars
+
+    cfg = OmegaConf.to_container(compose("train", TINY), resolve=True)
+    model = ars.build_model(cfg, train.make_vec_env(cfg))
+    obs = np.random.default_rng(1).normal(size=(3, 12)) * 0.2
+    u = model.act(model.weights.double().numpy()[None], 3)(obs)
+    e = obs[:, 0:3] - obs[:, 6:9]
+    np.testing.assert_allclose(u[:, :3], -100 * e - 10 * obs[:, 3:6], atol=1e-5)
+    assert float(model.weights.abs().sum()) > 0  # not zeroed: the hidden layers keep their init
+
+
+def test_plus_and_minus_candidates_start_from_the_same_states():
+    from cnfctl.learners.ars import BatchedARS
+
+    model = BatchedARS.__new__(BatchedARS)
+    model.run_seed, model.n_delta, model.pop_size, model.n_eval_episodes = 3, 4, 8, 2
+    seeds = model.start_seeds(5)
+    assert len(seeds) == 16
+    assert seeds[:8] == seeds[8:]  # candidate p and p + n_delta: same starts
+    assert len(set(seeds[:8])) == 8  # different directions, different starts
+    assert model.start_seeds(6) != seeds
+
+
+def test_same_seed_same_curve_and_other_seed_another(tmp):
+    for exp in ("a", "b"):
+        assert cnfctl(tmp, "train.epochs=2", f"experiment={exp}", *TINY).returncode == 0
+    assert cnfctl(tmp, "train.epochs=2", "seed=1", "experiment=c", *TINY).returncode == 0
+    (a,), (b,), (c,) = (run_folders(tmp, e) for e in "abc")
+    assert rows(a) == rows(b)
+    assert rows(a) != rows(c)
+
+
+def test_a_stopped_run_resumes_exactly(tmp, monkeypatch):
+    ref = cnfctl(tmp, "train.epochs=4", "train.checkpoint_every=1", "experiment=ref", *TINY)
+    assert ref.returncode == 0, ref.stderr
+    (ref_folder,) = run_folders(tmp, "ref")
+    from mlflow.tracking import MlflowClient
+    from omegaconf import OmegaConf
+
+    from cnfctl import tracking
+    from cnfctl.launch import create_runs, prepare
+    from cnfctl.train import train_one
+
+    monkeypatch.chdir(tmp)
+    points = prepare(["train.epochs=4", "train.checkpoint_every=1", *TINY])
+    cfg = points[0][1]
+    cfg["tracking"]["uri"] = f"sqlite:///{tmp}/mlflow.db"
+    tracking.configure(cfg["tracking"]["uri"])
+    _, (job,) = create_runs(points, [], "test")
+    stopped = train_one(job.cfg, job.run_id, on_epoch=lambda row: row["epoch"] == 2)
+    assert stopped.status == "KILLED" and stopped.epochs == 2
+    done = train_one(job.cfg, job.run_id)
+    assert done.status == "FINISHED" and done.env_steps == 4 * 160
+    folder = Path(MlflowClient().get_run(job.run_id).data.tags["cnfctl.run_dir"])
+    assert rows(folder) == rows(ref_folder)
+    assert OmegaConf.load(folder / "config.yaml").algo.name == "ars"
+
+
+def test_select_best_reports_the_best_validated_parameters(tmp):
+    args = [*TINY, "algo.select=best", "algo.validation_episodes=2", "train.episodes_per_epoch=10"]
+    proc = cnfctl(tmp, "train.epochs=3", *args)
+    assert proc.returncode == 0, proc.stderr
+    (folder,) = run_folders(tmp)
+    epochs = rows(folder)
+    # an epoch = one update of 8 episodes + 2 validation episodes, all in the budget
+    assert [r["env_steps"] for r in epochs] == [200, 400, 600]
+    assert all("validation_success_rate" in r for r in epochs)
+    scores = [(r["validation_success_rate"], r["validation_return"]) for r in epochs]
+    best = max(range(3), key=lambda i: scores[i])
+    assert epochs[-1]["best_epoch"] == best + 1
+
+
+def test_linear_consensus_has_nothing_to_search_and_still_runs(tmp):
+    proc = cnfctl(tmp, "flow.layers=0", "train.epochs=2", *TINY)
+    assert proc.returncode == 0, proc.stderr
+    (folder,) = run_folders(tmp)
+    epochs = rows(folder)
+    assert epochs[0]["eval_return"] == epochs[1]["eval_return"]  # the same controller
+
+
+def _no_runs(tmp: Path) -> bool:
+    with sqlite3.connect(tmp / "mlflow.db") as con:
+        return con.execute("select count(*) from runs").fetchone()[0] == 0
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["algo.n_delta=4"], "'algo.n_delta': it is a key of algo=ars"),
+        (["algo=ars", "algo.clip_range=0.2"], "'algo.clip_range': it is a key of algo=ppo"),
+        (["algo=ars", "exploration=gains"], "use exploration=white"),
+        (["algo=ars", "algo.n_delta=10"], "20 episodes per update"),
+        (["algo=ars", "algo.delta_std=0"], "algo.delta_std=0 must be > 0"),
+        (["algo=ars", "algo.delta_std=-0.1"], "algo.delta_std=-0.1 must be > 0"),
+        (["algo=ars", "algo.n_top=17"], "algo.n_top=17 must not exceed algo.n_delta=16"),
+        (["algo=ars", "algo.lr_schedule=cosine"], "algo.lr_schedule='cosine' is unknown"),
+        (["algo=ars", "algo.select=top"], "algo.select='top' is unknown"),
+        (["algo=ars", "algo.normalize_observations=true"], "needs policy=nn"),
+    ],
+)
+def test_bad_ars_input_is_one_line_and_leaves_no_run(tmp, args, needle):
+    proc = cnfctl(tmp, *args, "train.progress=false")
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr and _no_runs(tmp)
