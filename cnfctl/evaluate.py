@@ -435,8 +435,9 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
     episodes = map_calls(
         eval_cell,
         [
-            (env_cfg, zips[c.run_id], c.direction * c.offset, seed, trials, threads, algos[c.run_id])
+            (env_cfg, zips[c.run_id], c.direction * c.offset, seed, trials, threads, algos[r])
             for c in todo
+            for r in [c.run_id]
         ],
         launcher,
     )

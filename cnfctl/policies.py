@@ -400,7 +400,8 @@ class MLPMean(nn.Module):
     def __init__(self, obs_dim: int, act_dim: int, net_arch: list[int], activation: str) -> None:
         super().__init__()
         widths = [obs_dim, *[int(w) for w in net_arch], act_dim]
-        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths, widths[1:], strict=False))
+        pairs = zip(widths[:-1], widths[1:], strict=True)
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in pairs)
         self.activation_name = activation
         self.act = ACTIVATIONS[activation]() if activation in ACTIVATIONS else None
         if self.act is None:

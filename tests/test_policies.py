@@ -12,8 +12,8 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from cnfctl.config import compose
-from cnfctl.policies import CNFMean, CNFPolicy, GainNoise, policy_spec, split_agents
 from cnfctl.learners.ppo import freeze_policy
+from cnfctl.policies import CNFMean, CNFPolicy, GainNoise, policy_spec, split_agents
 
 OBS = gym.spaces.Box(-np.inf, np.inf, (12,), np.float32)
 ACT = gym.spaces.Box(-10.0, 10.0, (6,), np.float32)

@@ -112,7 +112,8 @@ def validate(cfg: dict[str, Any]) -> None:
         require(_is_number(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be > 0")
     require(
         a["lr_schedule"] in LR_SCHEDULES,
-        f"algo.lr_schedule={a['lr_schedule']!r} is unknown (choose from: {', '.join(LR_SCHEDULES)})",
+        f"algo.lr_schedule={a['lr_schedule']!r} is unknown "
+        f"(choose from: {', '.join(LR_SCHEDULES)})",
     )
     require(
         _is_number(a["lr_final"]) and 0 <= a["lr_final"] <= 1,

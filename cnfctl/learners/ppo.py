@@ -1,4 +1,4 @@
-"""PPO (stable-baselines3) for the dual-arm task: one epoch = one rollout + update (docs/learning.md).
+"""PPO (stable-baselines3) on the dual-arm task: one epoch = one rollout + update.
 
 One epoch = one PPO rollout + update of ``train.episodes_per_epoch * env.horizon`` env steps,
 collected by ``train.n_envs`` environments in lockstep (SB3 ``n_steps`` = that / n_envs). Every
