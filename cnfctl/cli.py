@@ -403,9 +403,13 @@ def play(
 
     opts = option_overrides(offset=offset, episodes=episodes, out=out)
     result = run_play(compose("play", [f"run='{run}'", *(overrides or []), *opts]))
-    for i, (dist, ok) in enumerate(zip(result.final_distances, result.successes, strict=True)):
-        typer.echo(f"episode {i}: final distance {dist * 100:.2f} cm, success {ok}")
-    typer.echo(f"gif: {result.gif}")
+    for i, ep in enumerate(result.episodes):
+        typer.echo(
+            f"episode {i}: return {ep['return']:.1f}, final distance {ep['distance'] * 100:.2f} cm,"
+            f" success {ep['success']}"
+        )
+    n, k = len(result.episodes), sum(result.successes)
+    typer.echo(f"inserted {k}/{n}; gif, episodes.csv and config.yaml in {result.gif.parent}")
 
 
 @app.command("ui")

@@ -6,8 +6,11 @@ training run of each policy from the run folders below ``runs_dir`` (highest fin
 with deterministic (mean) actions from seeded starts displaced along z: episode ``j`` of the
 cell (policy, direction ``s``, offset ``z``) starts from
 ``reset(seed=seed + j, options={"offset": s * z})`` and counts as a success if
-``info["is_success"]`` holds at its last step. A displacement the arms cannot reach
-(reachable: ``[-0.30, +0.05]`` m with the default environment) is an ``n/a`` cell.
+``info["is_success"]`` holds at its last step. Displacements the arms cannot reach exactly
+(beyond ``+0.05`` m up with the default environment) start best-effort (``env.start``), where
+the IK lands, as the paper's +z column was measured; the cell shows the displacement reached
+(``2/5 (peg +0.11)``). With ``env.start=exact`` they are ``n/a``. ``pool=true`` evaluates every
+finished run of each policy and pools the episodes (with 95 % Wilson intervals).
 
 Written into ``out`` (default ``runs/eval_offsets/<timestamp>/``): ``table.csv`` and ``table.md``
 (rows policy x direction, columns offsets, cells ``successes/trials``), ``episodes.csv`` (one row
@@ -42,7 +45,8 @@ from cnfctl.report import RunRecord
 
 @dataclass
 class Cell:
-    """One cell of the table: a policy, a signed displacement and its episodes."""
+    """One cell of the table: a policy, a signed displacement and its episodes (of one run, or
+    pooled over several: ``run_ids``)."""
 
     label: str
     run_id: str
@@ -50,9 +54,28 @@ class Cell:
     offset: float
     successes: int | None  # None: the displacement is unreachable
     trials: int
-    final_distances: list[float] = field(default_factory=list)
-    episode_successes: list[bool] = field(default_factory=list)
+    episodes: list[dict[str, Any]] = field(default_factory=list)  # see :func:`rollout`
     reason: str = ""
+    run_ids: list[str] = field(default_factory=list)
+
+    @property
+    def final_distances(self) -> list[float]:
+        return [e["distance"] for e in self.episodes]
+
+    @property
+    def episode_successes(self) -> list[bool]:
+        return [e["success"] for e in self.episodes]
+
+    def reached(self) -> dict[str, float]:
+        """Mean vertical start displacement actually reached by each arm that fell short of
+        ``direction * offset`` by more than :data:`SHORT_BY` (best-effort starts)."""
+        want = self.direction * self.offset
+        out = {}
+        for i, arm in enumerate(("socket", "peg")):
+            dz = [e["start_dz"][i] for e in self.episodes]
+            if dz and abs(float(np.mean(dz)) - want) > SHORT_BY:
+                out[arm] = float(np.mean(dz))
+        return out
 
 
 @dataclass
@@ -64,6 +87,10 @@ class EvalResult:
     runs: dict[str, str]  # row label -> evaluated training run id
     table: str  # the plain-text table that is printed
     mlflow_run_id: str | None = None
+
+
+#: A start that misses its displacement by more than this [m] is marked in the table.
+SHORT_BY = 0.005
 
 
 # ----------------------------------------------------------------------------- validation
@@ -122,6 +149,7 @@ def validate(cfg: DictConfig) -> None:
         f"torch_threads={cfg.torch_threads!r} must be an integer >= 1",
     )
     run_ids(cfg.runs)
+    require(isinstance(cfg.pool, bool), f"pool={cfg.pool!r} must be true or false")
     from cnfctl.launch import validate_launcher
 
     launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
@@ -254,24 +282,33 @@ def make_env(cfg: DictConfig, render: bool = False) -> Any:
 
 def rollout(
     model: Any, env: Any, seed: int, offset: float, frames: list | None = None, every: int = 5
-) -> tuple[bool, float]:
+) -> dict[str, Any]:
     """One deterministic episode from ``reset(seed=seed, options={"offset": offset})``.
 
-    Returns ``(info["is_success"], info["distance"])`` of the last step; with ``frames`` a list,
-    appends a rendered frame at the start, every ``every`` steps and at the end.
+    Returns ``success`` and ``distance`` of the last step, the episode ``return``, and the start
+    reached (``start_dz``: vertical displacement of the socket's and the peg's grasp frame;
+    ``start_gap``: ``p_p − p_s`` at the start); with ``frames`` a list, appends a rendered frame
+    at the start, every ``every`` steps and at the end.
     """
     obs, info = env.reset(seed=seed, options={"offset": offset})
+    start = {"start_dz": list(info["start_dz"]), "start_gap": list(info["start_gap"])}
     if frames is not None:
         frames.append(env.render())
-    step, done = 0, False
+    step, done, ret = 0, False, 0.0
     while not done:
         action, _ = model.predict(obs, deterministic=True)
-        obs, _, terminated, truncated, info = env.step(action)
+        obs, reward, terminated, truncated, info = env.step(action)
+        ret += float(reward)
         step += 1
         done = terminated or truncated
         if frames is not None and (step % every == 0 or done):
             frames.append(env.render())
-    return bool(info["is_success"]), float(info["distance"])
+    return {
+        "success": bool(info["is_success"]),
+        "distance": float(info["distance"]),
+        "return": ret,
+        **start,
+    }
 
 
 def eval_cell(
@@ -282,10 +319,10 @@ def eval_cell(
     trials: int,
     torch_threads: int = 1,
     algo: str = "ppo",
-) -> list[tuple[bool, float]]:
+) -> list[dict[str, Any]]:
     """One cell of the table as a plain picklable call (any launcher runs it): episodes
     ``j = 0..trials-1`` of ``model_zip`` from ``reset(seed=seed + j, options={"offset": offset})``
-    in a fresh environment built from ``env_cfg``; ``[(is_success, final distance), ...]``."""
+    in a fresh environment built from ``env_cfg``; one :func:`rollout` result each."""
     import torch
 
     torch.set_num_threads(int(torch_threads))
@@ -309,22 +346,58 @@ def unreachable_reason(env: Any, offset: float, seed: int) -> str:
 # ----------------------------------------------------------------------------- table
 
 
-def format_cell(successes: int | None, trials: int) -> str:
-    """``"3/5"``, or ``"n/a"`` for an unreachable displacement."""
-    return "n/a" if successes is None else f"{successes}/{trials}"
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The 95 % Wilson score interval of a success rate ``k / n``.
+
+    >>> [round(v, 3) for v in wilson(45, 50)]
+    [0.786, 0.957]
+    >>> wilson(0, 5)[0], round(wilson(5, 5)[1], 6)
+    (0.0, 1.0)
+    """
+    if n <= 0:
+        return math.nan, math.nan
+    p, z2 = k / n, z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z / (1 + z2 / n) * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def metric_name(label: str, direction: int, offset: float) -> str:
-    """MLflow metric of a cell: ``success_p0.05_cnf_ti`` (+0.05 m), ``success_m0.10_nn``."""
-    return f"success_{'p' if direction > 0 else 'm'}{offset:.2f}_{label}"
+def format_cell(
+    successes: int | None, trials: int, reached: dict[str, float] | None = None,
+    interval: bool = False,
+) -> str:
+    """``"3/5"``; ``"n/a"`` for an unreachable displacement; with ``interval`` the 95 % Wilson
+    interval; with ``reached`` the displacement a best-effort start actually reached.
+
+    >>> format_cell(3, 5), format_cell(None, 5), format_cell(2, 5, {"peg": 0.108})
+    ('3/5', 'n/a', '2/5 (peg +0.11)')
+    >>> format_cell(45, 50, interval=True)
+    '45/50 [0.79, 0.96]'
+    """
+    if successes is None:
+        return "n/a"
+    text = f"{successes}/{trials}"
+    if interval:
+        lo, hi = wilson(successes, trials)
+        text += f" [{lo:.2f}, {hi:.2f}]"
+    if reached:
+        text += " (" + ", ".join(f"{arm} {dz:+.2f}" for arm, dz in reached.items()) + ")"
+    return text
+
+
+def metric_name(label: str, direction: int, offset: float, what: str = "success") -> str:
+    """MLflow metric of a cell: ``success_p0.05_cnf_ti`` (+0.05 m), ``success_m0.10_nn``;
+    ``what="start_dz_peg"``: the peg's reached displacement."""
+    return f"{what}_{'p' if direction > 0 else 'm'}{offset:.2f}_{label}"
 
 
 def _direction(d: int) -> str:
     return "+z" if d > 0 else "-z"
 
 
-def table_rows(cells: list[Cell], offsets: list[float]) -> list[list[str]]:
-    """Header + one row per (policy, direction): ``policy, run id, direction, cells...``."""
+def table_rows(cells: list[Cell], offsets: list[float], pooled: bool = False) -> list[list[str]]:
+    """Header + one row per (policy, direction): ``policy, run id, direction, cells...``
+    (pooled: the run column counts the runs, cells carry 95 % Wilson intervals)."""
     header = ["policy", "run", "direction"] + [f"{o:.2f}" for o in offsets]
     rows: list[list[str]] = [header]
     keys: list[tuple[str, int]] = []
@@ -333,10 +406,14 @@ def table_rows(cells: list[Cell], offsets: list[float]) -> list[list[str]]:
             keys.append((c.label, c.direction))
     for label, d in keys:
         mine = {c.offset: c for c in cells if c.label == label and c.direction == d}
-        run = next(iter(mine.values())).run_id
+        first = next(iter(mine.values()))
+        run = f"{len(first.run_ids)} runs" if pooled else first.run_id
         rows.append(
             [label, run, _direction(d)]
-            + [format_cell(mine[o].successes, mine[o].trials) for o in offsets]
+            + [
+                format_cell(mine[o].successes, mine[o].trials, mine[o].reached(), pooled)
+                for o in offsets
+            ]
         )
     return rows
 
@@ -348,19 +425,31 @@ def plain_table(rows: list[list[str]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def markdown_table(rows: list[list[str]], trials: int) -> str:
+def markdown_table(rows: list[list[str]], trials: int, pooled: bool = False,
+                   start: str = "exact") -> str:
     head = rows[0][:3] + [f"{h} m" for h in rows[0][3:]]
+    what = (
+        f"successful insertions / ({trials} trials x the runs of the policy), with the 95 % "
+        "Wilson interval of the success rate" if pooled
+        else f"successful insertions / {trials} trials"
+    )
+    starts = (
+        "n/a: the arms cannot reach that start exactly (start=exact)." if start == "exact" else
+        "Starts out of the arms' reach are best-effort (env.start=best_effort, as the paper's "
+        "+z column): `(peg +0.11)` gives the mean vertical displacement an arm actually reached "
+        "where it fell short; n/a: no valid start."
+    )
     lines = [
-        "# Generalization to untrained start positions (SPEC §7)",
+        "# Generalization to untrained start positions (paper Table I)",
         "",
-        f"Cells: successful insertions / {trials} trials (deterministic actions, seeded starts); "
-        "n/a: the arms cannot reach that start.",
+        f"Cells: {what} (deterministic actions, seeded starts). {starts}",
         "",
         "| " + " | ".join(head) + " |",
         "|" + " --- |" * len(head),
     ]
     lines += ["| " + " | ".join(r) + " |" for r in rows[1:]]
     return "\n".join(lines) + "\n"
+
 
 
 # ----------------------------------------------------------------------------- the command
@@ -376,7 +465,18 @@ def _default_out(base: str) -> Path:
 
 
 _TABLE_FILES = ("table.csv", "table.md", "episodes.csv", "config.yaml")  # what eval-offsets writes
-_PLAY_FILES = ("play.gif",)
+_PLAY_FILES = ("play.gif", "episodes.csv", "config.yaml")
+_EPISODE_COLUMNS = [
+    "policy", "run", "direction", "offset", "episode", "seed", "is_success", "final_distance",
+    "return", "start_dz_socket", "start_dz_peg", "start_gap_x", "start_gap_y", "start_gap_z",
+]  # fmt: skip
+
+
+def episode_row(label: str, run: str, direction: int, offset: float, j: int, seed: int,
+                ep: dict[str, Any]) -> list[Any]:
+    """One row of ``episodes.csv`` (:data:`_EPISODE_COLUMNS`)."""
+    return [label, run, direction, offset, j, seed, ep["success"], ep["distance"], ep["return"],
+            *ep["start_dz"], *ep["start_gap"]]
 
 
 def _write_tables(out: Path, cfg: DictConfig, cells: list[Cell], rows: list[list[str]],
@@ -384,31 +484,43 @@ def _write_tables(out: Path, cfg: DictConfig, cells: list[Cell], rows: list[list
     """``table.csv``, ``table.md``, ``episodes.csv`` (one row per episode) and ``config.yaml``."""
     with (out / "table.csv").open("w", newline="") as f:
         csv.writer(f).writerows(rows)
-    (out / "table.md").write_text(markdown_table(rows, trials))
+    (out / "table.md").write_text(
+        markdown_table(rows, trials, bool(cfg.pool), str(cfg.env.start))
+    )
     with (out / "episodes.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(
-            ["policy", "run", "direction", "offset", "episode", "seed", "is_success",
-             "final_distance"]
-        )
+        w.writerow(_EPISODE_COLUMNS)
         for c in cells:
-            for j, (ok, dist) in enumerate(
-                zip(c.episode_successes, c.final_distances, strict=True)
-            ):
-                w.writerow([c.label, c.run_id, c.direction, c.offset, j, seed + j, ok, dist])
+            for k, ep in enumerate(c.episodes):
+                run, j = c.run_ids[k // trials], k % trials
+                w.writerow(episode_row(c.label, run, c.direction, c.offset, j, seed + j, ep))
     OmegaConf.save(cfg, out / "config.yaml")
+
+
+def _evaluated(cfg: DictConfig) -> dict[str, list[RunRecord]]:
+    """Row label -> the runs evaluated for it: the chosen run, or with ``pool`` every finished
+    run of the policy."""
+    chosen = select_runs(cfg)
+    if not cfg.pool:
+        return {label: [rec] for label, rec in chosen.items()}
+    records = finished_runs(Path(str(cfg.runs_dir)))
+    return {
+        label: sorted((r for r in records if r.policy == rec.policy), key=record_id)
+        for label, rec in chosen.items()
+    }
 
 
 def eval_offsets(cfg: DictConfig) -> EvalResult:
     """Evaluate the chosen runs on every (direction, offset) cell; write and log the table.
 
     The reachable cells run through the launcher ``cfg.launcher`` (:func:`cnfctl.launch.map_calls`:
-    serial in this process, local worker processes, or submitit), one :func:`eval_cell` each.
+    serial in this process, local worker processes, or submitit), one :func:`eval_cell` per run
+    and cell; pooled cells add the episodes of all runs of the policy.
     """
     validate(cfg)
     if cfg.out:
         check_replaceable(Path(cfg.out), _TABLE_FILES)  # before any work
-    chosen = select_runs(cfg)  # empty store / unknown run id: before any work
+    evaluated = _evaluated(cfg)  # empty store / unknown run id: before any work
     offsets = [float(o) for o in cfg.offsets]
     directions = [int(d) for d in cfg.directions]
     trials, seed = int(cfg.trials), int(cfg.seed)
@@ -423,34 +535,36 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
     finally:
         env.close()
     cells = [
-        Cell(label, record_id(rec), d, o, None, trials, reason=why[d, o])
-        for label, rec in chosen.items()
+        Cell(label, record_id(recs[0]), d, o, None, trials * len(recs), reason=why[d, o],
+             run_ids=[record_id(r) for r in recs])
+        for label, recs in evaluated.items()
         for d in directions
         for o in offsets
     ]
-    zips = {record_id(rec): str((rec.path / "model.zip").resolve()) for rec in chosen.values()}
-    algos = {record_id(rec): algo_of(rec.path) for rec in chosen.values()}
-    todo = [c for c in cells if not c.reason]
+    runs = {record_id(r): r for recs in evaluated.values() for r in recs}
+    todo = [(c, rid) for c in cells if not c.reason for rid in c.run_ids]
     threads = int(cfg.torch_threads)
     episodes = map_calls(
         eval_cell,
         [
-            (env_cfg, zips[c.run_id], c.direction * c.offset, seed, trials, threads, algos[r])
-            for c in todo
-            for r in [c.run_id]
+            (env_cfg, str((runs[rid].path / "model.zip").resolve()), c.direction * c.offset,
+             seed, trials, threads, algo_of(runs[rid].path))
+            for c, rid in todo
         ],
         launcher,
     )
-    for cell, eps in zip(todo, episodes, strict=True):
-        cell.episode_successes = [ok for ok, _ in eps]
-        cell.final_distances = [dist for _, dist in eps]
-        cell.successes = sum(cell.episode_successes)
-    rows = table_rows(cells, offsets)
+    for (cell, _), eps in zip(todo, episodes, strict=True):
+        cell.episodes.extend(eps)
+    for cell in cells:
+        if not cell.reason:
+            cell.successes = sum(cell.episode_successes)
+    rows = table_rows(cells, offsets, bool(cfg.pool))
     out = Path(cfg.out) if cfg.out else _default_out("runs/eval_offsets")
     # complete tables or none; an earlier table in ``out`` is replaced, anything else refused
     with atomic_folder(out, replaces=_TABLE_FILES) as tmp:
         _write_tables(tmp, cfg, cells, rows, trials, seed)
-    result = EvalResult(out, cells, {k: record_id(r) for k, r in chosen.items()}, plain_table(rows))
+    labels = {label: ",".join(record_id(r) for r in recs) for label, recs in evaluated.items()}
+    result = EvalResult(out, cells, labels, plain_table(rows))
     result.mlflow_run_id = _log(cfg, result)
     return result
 
@@ -467,9 +581,9 @@ def _log(cfg: DictConfig, result: EvalResult) -> str:
     client = _client()
     tags = {
         "mlflow.runName": f"eval-offsets-{result.out.name}",
-        "cnfctl.evaluated_runs": ",".join(result.runs.values()),
+        "cnfctl.evaluated_runs": ",".join(result.runs.values())[:4000],
         "cnfctl.out": str(result.out.resolve()),
-        **{f"cnfctl.evaluated.{label}": rid for label, rid in result.runs.items()},
+        **{f"cnfctl.evaluated.{label}": rid[:4000] for label, rid in result.runs.items()},
     }
     run = tracking.retry(lambda: client.create_run(exp, tags=tags))
     rid = run.info.run_id
@@ -478,6 +592,11 @@ def _log(cfg: DictConfig, result: EvalResult) -> str:
         Metric(metric_name(c.label, c.direction, c.offset), c.successes / c.trials, now, 0)
         for c in result.cells
         if c.successes is not None
+    ] + [
+        Metric(metric_name(c.label, c.direction, c.offset, f"start_dz_{arm}"), dz, now, 0)
+        for c in result.cells
+        if c.successes is not None
+        for arm, dz in c.reached().items()
     ]
     params = [
         Param(k, str(v)[:6000])
@@ -505,8 +624,19 @@ class PlayResult:
 
     gif: Path
     run_id: str
-    final_distances: list[float]
-    successes: list[bool]
+    episodes: list[dict[str, Any]]
+
+    @property
+    def final_distances(self) -> list[float]:
+        return [e["distance"] for e in self.episodes]
+
+    @property
+    def successes(self) -> list[bool]:
+        return [e["success"] for e in self.episodes]
+
+    @property
+    def returns(self) -> list[float]:
+        return [e["return"] for e in self.episodes]
 
 
 def find_run(ref: str, runs_dir: Path) -> RunRecord:
@@ -550,19 +680,12 @@ def play(cfg: DictConfig) -> PlayResult:
     model = load_policy(rec.path / "model.zip", algo_of(rec.path))
     env = make_env(cfg, render=True)
     frames: list[np.ndarray] = []
-    finals, oks = [], []
+    episodes = []
+    seed, offset = int(cfg.seed), float(cfg.offset)
     try:
         for i in range(int(cfg.episodes)):
-            ok, dist = rollout(
-                model,
-                env,
-                int(cfg.seed) + i,
-                float(cfg.offset),
-                frames if i == 0 else None,
-                int(cfg.gif_every),
-            )
-            oks.append(ok)
-            finals.append(dist)
+            first = frames if i == 0 else None
+            episodes.append(rollout(model, env, seed + i, offset, first, int(cfg.gif_every)))
     finally:
         env.close()
     rid = record_id(rec)
@@ -570,8 +693,13 @@ def play(cfg: DictConfig) -> PlayResult:
     with atomic_folder(out, replaces=_PLAY_FILES) as tmp:
         iio.imwrite(tmp / "play.gif", np.stack(frames), duration=1000.0 / float(cfg.gif_fps),
                     loop=0)
-    gif = out / "play.gif"
-    return PlayResult(gif, rid, finals, oks)
+        with (tmp / "episodes.csv").open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(_EPISODE_COLUMNS)
+            for i, ep in enumerate(episodes):
+                w.writerow(episode_row(rec.policy, rid, 1, offset, i, seed + i, ep))
+        OmegaConf.save(cfg, tmp / "config.yaml")
+    return PlayResult(out / "play.gif", rid, episodes)
 
 
 def ui_command(uri: str, port: int) -> list[str]:

@@ -7,6 +7,8 @@
 #   cnfctl eval-offsets runs=ID1,ID2 trials=10
 #   cnfctl eval-offsets runs_dir=results/learning_check env.horizon=250
 #   cnfctl eval-offsets launcher=local launcher.jobs=4   # cells (policy, direction, offset) in parallel
+#   cnfctl eval-offsets pool=true runs_dir=results/runs   # every run of each policy, pooled
+#   cnfctl eval-offsets env.start=exact                    # only exactly reachable starts (+z: n/a)
 #
 # The environment of the evaluation is the `env` group below (not the training runs' own env
 # config), so `env.horizon=...` etc. apply to every evaluated policy alike.
@@ -25,3 +27,11 @@ seed: 0               # seed of the first episode of every cell
 out: null             # output folder; null = runs/eval_offsets/<timestamp>/
 experiment: eval-offsets  # MLflow experiment of the evaluation run
 torch_threads: 1      # torch threads for the policy forward (tiny nets)
+# pool: false = one run per policy (the best, or those of `runs`), 5 trials a cell as the paper;
+# true = every finished run of each chosen policy, pooled (runs x trials a cell), with 95 % Wilson
+# intervals, so that one lucky seed does not decide the table.
+pool: false
+env:
+  # Starts the arms cannot reach exactly are best-effort, as the paper's +z column was measured
+  # (the table shows the displacement reached); env.start=exact makes them n/a instead.
+  start: best_effort

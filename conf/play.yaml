@@ -14,3 +14,5 @@ out: null             # output folder; null = runs/play/<run id>/<timestamp>/
 gif_every: 5          # GIF frame stride [env steps] (as `cnfctl demo dualarm`)
 gif_fps: 24           # GIF playback rate [frames/s]
 torch_threads: 1
+env:
+  start: best_effort  # an offset out of the arms' reach starts where the IK lands (as eval-offsets)

@@ -80,8 +80,10 @@ def test_unknown_key_is_a_config_error():
         DualArmPegInHoleEnv(horizn=10)
 
 
-@pytest.mark.parametrize("key, value", [("horizon", 0), ("force_limit", -1.0), ("offset", "up"),
-                                        ("peg_target", [0.1, 0.2])])
+@pytest.mark.parametrize(
+    "key, value",
+    [("horizon", 0), ("force_limit", -1.0), ("offset", "up"), ("peg_target", [0.1, 0.2])],
+)
 def test_bad_values_are_config_errors(key, value):
     with pytest.raises(ConfigError, match=key):
         DualArmPegInHoleEnv(**{key: value})
@@ -111,8 +113,9 @@ def test_info_keys_reward_terms_and_truncation():
             assert terms["distance"] == pytest.approx(-d, abs=1e-6)
             speed = np.linalg.norm(obs[3:6]) + np.linalg.norm(obs[9:12])
             assert terms["velocity"] == pytest.approx(-0.1 * speed, abs=1e-6)
-            assert terms["force"] == pytest.approx(-1e-3 * (np.linalg.norm(a[:3])
-                                                            + np.linalg.norm(a[3:])))
+            assert terms["force"] == pytest.approx(
+                -1e-3 * (np.linalg.norm(a[:3]) + np.linalg.norm(a[3:]))
+            )
             assert info["is_success"] == (info["distance"] < CFG["success_threshold"])
             assert not terminated and info["physics_blowup"] is False
             assert truncated == (t == 4)
@@ -180,7 +183,7 @@ def test_force_moves_the_reference_point_along_it(env):
     for _ in range(40):
         new, *_ = env.step(a)
     for i, direction in ((0, [-1.0, 0.0, 0.0]), (6, [0.0, 0.0, 1.0])):
-        moved = new[i:i + 3].astype(float) - obs[i:i + 3]
+        moved = new[i : i + 3].astype(float) - obs[i : i + 3]
         assert np.linalg.norm(moved) > 0.005
         assert moved @ direction > 0.8 * np.linalg.norm(moved)  # mostly along the force
 
@@ -454,8 +457,17 @@ def test_dualarm_demo_writes_gif_and_distances(tmp_path):
     from cnfctl.dualarm_demo import run_demo
 
     out = tmp_path / "demo"
-    cfg = compose("dualarm", ["env.horizon=30", "gif_every=10", "episodes=2", "seed=4",
-                              "demo_controller=linear", f"out={out}"])
+    cfg = compose(
+        "dualarm",
+        [
+            "env.horizon=30",
+            "gif_every=10",
+            "episodes=2",
+            "seed=4",
+            "demo_controller=linear",
+            f"out={out}",
+        ],
+    )
     result = run_demo(cfg)
     assert result.out == out and result.episodes == 2 and len(result.final_distances) == 2
     frames = iio.imread(result.gif, index=None)
@@ -472,3 +484,32 @@ def test_dualarm_demo_writes_gif_and_distances(tmp_path):
         run_demo(cfg)
     with pytest.raises(ConfigError, match="demo_controller='pid'"):
         run_demo(compose("dualarm", ["demo_controller=pid", f"out={tmp_path / 'x'}"]))
+
+
+def test_best_effort_starts_reach_what_the_arms_can_and_report_it() -> None:
+    """start=best_effort: reachable offsets start exactly as with start=exact; beyond the peg
+    arm's reach the socket still rises the full offset while the peg gets ~0.1 m up, and the
+    reset reports both (info["start_dz"]) and the initial gap p_p − p_s."""
+    exact = DualArmPegInHoleEnv()
+    best = DualArmPegInHoleEnv(start="best_effort")
+    try:
+        o1, i1 = exact.reset(seed=4, options={"offset": -0.1})
+        o2, i2 = best.reset(seed=4, options={"offset": -0.1})
+        assert np.array_equal(o1, o2) and i1["start_dz"] == pytest.approx([-0.1, -0.1], abs=1e-6)
+        obs, info = best.reset(seed=4, options={"offset": 0.3})
+        dz_socket, dz_peg = info["start_dz"]
+        assert dz_socket == pytest.approx(0.3, abs=1e-3)
+        assert 0.08 < dz_peg < 0.15
+        gap = np.asarray(obs[6:9] - obs[0:3], dtype=float)
+        assert info["start_gap"] == pytest.approx(gap.tolist(), abs=1e-6)
+        assert abs(gap[2]) < 0.06  # the peg starts about level with the socket, not 17.5 cm above
+        with pytest.raises(ConfigError, match="unreachable"):
+            exact.reset(seed=4, options={"offset": 0.3})
+    finally:
+        exact.close()
+        best.close()
+
+
+def test_unknown_start_mode_is_one_line() -> None:
+    with pytest.raises(ConfigError, match="start='nearest' is unknown"):
+        DualArmPegInHoleEnv(start="nearest")

@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -71,7 +72,7 @@ def store(tmp_path_factory: pytest.TempPathFactory, worker_id: str) -> dict:
     return {"tmp": tmp, "ids": data["ids"], "stdout": data["stdout"], "out": tmp / "eval1"}
 
 
-def replay(run_dir: Path, offset: float, trials: int, **env: float) -> list[float]:
+def replay(run_dir: Path, offset: float, trials: int, **env: Any) -> list[float]:
     """The cell's episodes by hand: final distances of reset(seed=j, offset), mean actions."""
     from stable_baselines3 import PPO
 
@@ -108,26 +109,36 @@ def test_table_shape_and_counts_match_replay(store: dict) -> None:
         ("nn", ids["nn"], "+z"),
         ("nn", ids["nn"], "-z"),
     ]
-    # +0.30 m is beyond the reachable [-0.30, +0.05] m: n/a, not an error
-    assert rows[1][4] == rows[3][4] == "n/a"
+    # +0.30 m is beyond the peg arm's exact reach: a best-effort start, the reached height shown
+    for row in (rows[1], rows[3]):
+        assert row[4].startswith("0/3 (peg +0.") and "socket" not in row[4]
+        assert 0.08 < float(row[4].split("peg ")[1].rstrip(")")) < 0.15
     printed = store["stdout"]
-    assert "n/a" in printed and ids["nn"] in printed
+    assert "(peg +0." in printed and ids["nn"] in printed
     md = (out / "table.md").read_text()
     assert md.count("| cnf_ti |") == 2 and "| 0.05 m | 0.30 m |" in md
     episodes = read_csv(out / "episodes.csv")[1:]
     for policy, rid in ids.items():
-        for col, signed in ((3, 0.05), (3, -0.05), (4, -0.3)):
-            dists = replay(run_dir(tmp, rid), signed, 3)
+        for col, signed in ((3, 0.05), (3, -0.05), (4, -0.3), (4, 0.3)):
+            dists = replay(run_dir(tmp, rid), signed, 3, start="best_effort")
             mine = [
                 float(e[7])
                 for e in episodes
                 if e[0] == policy and float(e[3]) * int(e[2]) == pytest.approx(signed)
             ]
             assert mine == pytest.approx(dists, rel=1e-9, abs=1e-12)
+            reached = [
+                (float(e[9]), float(e[10]))
+                for e in episodes
+                if e[0] == policy and float(e[3]) * int(e[2]) == pytest.approx(signed)
+            ]
+            assert all(s == pytest.approx(signed, abs=1e-3) for s, _ in reached)  # socket: exact
+            if signed < 0.1:
+                assert all(p == pytest.approx(signed, abs=1e-3) for _, p in reached)
             # these 1-epoch policies never insert (success needs < 1 cm): 0/3 cells
             assert min(dists) > 0.01
             row = next(r for r in rows if r[0] == policy and r[2] == ("+z" if signed > 0 else "-z"))
-            assert row[col] == "0/3"
+            assert row[col].split(" ")[0] == "0/3"
 
 
 def test_counts_with_successes_and_rerun_identical(store: dict) -> None:
@@ -200,7 +211,7 @@ def test_parallel_launchers_same_table(store: dict, launcher: list[str]) -> None
     res = eval_offsets(cfg)
     for f in ("table.csv", "episodes.csv", "table.md"):
         assert (res.out / f).read_bytes() == (store["out"] / f).read_bytes(), f
-    assert len(read_csv(res.out / "episodes.csv")) == 1 + 2 * 3 * 3  # 2 runs x 3 reachable x 3
+    assert len(read_csv(res.out / "episodes.csv")) == 1 + 2 * 4 * 3  # 2 runs x 4 cells x 3
     if name == "slurm":  # really went through submitit: one job folder per cell
         assert len(list((tmp / f"submitit-{os.getpid()}").iterdir())) >= 1
 
@@ -224,7 +235,8 @@ def test_mlflow_run_links_and_metrics(store: dict) -> None:
     assert run.data.tags["cnfctl.evaluated.nn"] == ids["nn"]
     m = run.data.metrics
     assert m["success_p0.05_cnf_ti"] == 0.0 and m["success_m0.30_nn"] == 0.0
-    assert "success_p0.30_nn" not in m  # unreachable cells have no metric
+    assert m["success_p0.30_nn"] == 0.0  # a best-effort cell, with the height the peg reached
+    assert 0.08 < m["start_dz_peg_p0.30_nn"] < 0.15 and "start_dz_socket_p0.30_nn" not in m
     assert {"table.csv", "table.md"} <= {a.path for a in client.list_artifacts(rid)}
 
 
@@ -278,9 +290,13 @@ def test_play_writes_gif(store: dict) -> None:
     proc = cli(tmp, "play", rid, H, "--episodes", "2", "--offset", "-0.05", "--out", "play")
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
-    assert lines[0].startswith("episode 0: final distance ") and lines[1].startswith("episode 1")
+    assert lines[0].startswith("episode 0: return ") and lines[1].startswith("episode 1")
     dists = replay(run_dir(tmp, rid), -0.05, 2)
-    assert f"{dists[1] * 100:.2f} cm, success False" in lines[1]
+    assert f"final distance {dists[1] * 100:.2f} cm, success False" in lines[1]
+    assert lines[2].startswith("inserted 0/2")
+    episodes = read_csv(tmp / "play/episodes.csv")
+    assert [float(e[7]) for e in episodes[1:]] == pytest.approx(dists, rel=1e-9)
+    assert (tmp / "play/config.yaml").is_file()
     frames = iio.imread(tmp / "play/play.gif")
     assert frames.shape[0] == 1 + 20 // 5 and frames.shape[1:3] == (240, 320)
     assert frames.std() > 0  # a rendered scene, not a blank image
@@ -296,11 +312,28 @@ def test_ui_dry_run(tmp_path: Path) -> None:
     )
 
 
+def test_exact_starts_make_unreachable_cells_na(store: dict) -> None:
+    from cnfctl.config import compose
+    from cnfctl.evaluate import eval_offsets
+
+    tmp = store["tmp"]
+    uri = f"tracking.uri=sqlite:///{tmp}/mlflow.db"
+    res = eval_offsets(
+        compose(
+            "eval_offsets",
+            [*EVAL, f"runs_dir={tmp}/runs/train", uri, f"out={tmp}/exact", "env.start=exact"],
+        )
+    )
+    rows = read_csv(res.out / "table.csv")
+    assert rows[1][4] == rows[3][4] == "n/a" and rows[2][4] != "n/a"  # +0.30 n/a, -0.30 not
+    assert "n/a: the arms cannot reach that start exactly" in (res.out / "table.md").read_text()
+
+
 def test_play_unreachable_offset_one_line(store: dict) -> None:
-    """An offset the arms cannot reach: one line naming it and the reachable range, no GIF."""
+    """An offset the arms cannot reach exactly: one line naming it and the reachable range."""
     tmp, ids = store["tmp"], store["ids"]
     out = tmp / "play-unreachable"
-    proc = cli(tmp, "play", ids["cnf_ti"], "--offset", "0.2", "--out", str(out))
+    proc = cli(tmp, "play", ids["cnf_ti"], "--offset", "0.2", "--out", str(out), "env.start=exact")
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     assert "offset=0.2" in proc.stderr and "[-0.30, +0.05]" in proc.stderr

@@ -100,6 +100,10 @@ GRASP_LINK_NAME = "panda_grasptarget"
 SOCKET, PEG = 0, 1
 #: iteration budget of the start IK (damped least squares; a few steps from a nearby seed)
 _IK_ITERATIONS = 60
+#: best-effort starts: iterations, orientation weight (rad counted 10x a metre), damping, step cap
+_BEST_EFFORT_IK = (300, 10.0, 1e-4, 0.1)
+#: ``start`` values (conf/env/dual_arm.yaml)
+STARTS = ("exact", "best_effort")
 #: lowest allowed point of arms (links above the base) and objects at the start [m]
 _FLOOR_CLEARANCE = 0.005
 _ZERO9 = [0.0] * 9
@@ -418,19 +422,22 @@ class DualArmPegInHoleEnv(gym.Env):
         pb.resetJointStatesMultiDof(arm, DOF_JOINTS, [[x] for x in q], [[0.0]] * 9,
                                     physicsClientId=self._cid)
 
-    def _ik(self, i: int, seed: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, float, float]:
+    def _ik(self, i: int, seed: np.ndarray, target: np.ndarray, iterations: int = _IK_ITERATIONS,
+            weight: float = 1.0, damping: float = 1e-6, cap: float = 0.2,
+            ) -> tuple[np.ndarray, float, float]:
         """Joint positions (9) that put grasp frame ``i`` at ``target`` (nominal orientation).
 
         Damped least squares on the exact 6 x 7 Jacobian (position and rotation-vector error in
-        the world frame; steps capped at 0.2 rad) from ``seed`` until the residual is below 1e-6 m
-        and 1e-5 rad. Returns the solution and its position and orientation residuals; leaves the
-        arm at the solution.
+        the world frame, the rotation rows weighted by ``weight``; steps capped at ``cap`` rad)
+        from ``seed`` until the residual is below 1e-6 m and 1e-5 rad. Returns the solution and
+        its position and orientation residuals; leaves the arm at the solution.
         """
         arm, quat, cid = self._arms[i], self._target_quat[i], self._cid
         q = np.array(seed, dtype=float)
         pos_err = ang_err = math.inf
         e = np.empty(6)
-        for _ in range(_IK_ITERATIONS):
+        w = np.array([1.0, 1.0, 1.0, weight, weight, weight])
+        for _ in range(iterations):
             ql = q.tolist()
             self._set_joints(arm, ql)
             pos, orn = pb.getLinkState(arm, self._grasp, computeForwardKinematics=1,
@@ -447,13 +454,26 @@ class DualArmPegInHoleEnv(gym.Env):
                 break
             jt, jr = pb.calculateJacobian(arm, self._grasp, [0.0, 0.0, 0.0], ql, _ZERO9, _ZERO9,
                                           physicsClientId=cid)
-            jac = np.array(jt + jr)[:, :7]
-            step = jac.T @ np.linalg.solve(jac @ jac.T + 1e-6 * np.eye(6), e)
+            jac = np.array(jt + jr)[:, :7] * w[:, None]
+            step = jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), e * w)
             biggest = np.abs(step).max()
-            if biggest > 0.2:
-                step *= 0.2 / biggest
+            if biggest > cap:
+                step *= cap / biggest
             q[:7] += step
         return q, pos_err, ang_err
+
+    def _start_ik(self, i: int, seed: np.ndarray, target: np.ndarray,
+                  ) -> tuple[np.ndarray, float, float]:
+        """:meth:`_ik`; with ``start=best_effort`` and the target out of reach, the
+        orientation-first solve from the same seed instead (deterministic): as high/far as the
+        arm gets with the hand (nearly) pointing down."""
+        q, pe, ae = self._ik(i, seed, target)
+        tol_p, tol_a = float(self.cfg["ik_tolerance"]), float(self.cfg["ik_orientation_tolerance"])
+        if self.cfg["start"] == "best_effort" and (pe > tol_p or ae > tol_a):
+            iterations, weight, damping, cap = _BEST_EFFORT_IK
+            q, pe, ae = self._ik(i, seed, target, iterations, weight, damping, cap)
+            pe = ae = 0.0  # accepted wherever it lands; reset() reports where that is
+        return q, pe, ae
 
     def _start_violation(self, i: int, q: np.ndarray, target: np.ndarray) -> str:
         """Why arm ``i``, joints ``q`` (set), cannot start: floor or joint limits ('' if it can)."""
@@ -494,7 +514,7 @@ class DualArmPegInHoleEnv(gym.Env):
         solutions = []
         for i, name in ((SOCKET, "socket"), (PEG, "peg")):
             base = self._targets[i] + [0.0, 0.0, offset]
-            nominal, pe, ae = self._ik(i, self._home[i], base)
+            nominal, pe, ae = self._start_ik(i, self._home[i], base)
             why = self._start_violation(i, nominal, base)
             # d q / d (x, y): the minimum-norm joint motion for a horizontal target shift
             jt, jr = pb.calculateJacobian(self._arms[i], self._grasp, [0.0, 0.0, 0.0],
@@ -509,7 +529,7 @@ class DualArmPegInHoleEnv(gym.Env):
                 if dx or dy:
                     seed = nominal.copy()
                     seed[:7] += dq_dxy @ (dx, dy)
-                    q, pe, ae = self._ik(i, seed, target)
+                    q, pe, ae = self._start_ik(i, seed, target)
                     why = self._start_violation(i, q, target)
                 if pe > tol_p or ae > tol_a:
                     why = (f"the {name} arm misses its start target "
@@ -599,17 +619,24 @@ class DualArmPegInHoleEnv(gym.Env):
         noise = self.np_random.uniform(-n, n, size=(2, 2))
         pb.restoreState(self._saved, physicsClientId=self._cid)
         tol_p, tol_a = float(self.cfg["ik_tolerance"]), float(self.cfg["ik_orientation_tolerance"])
+        best_effort = self.cfg["start"] == "best_effort"
+        start_dz = []
         for i in (SOCKET, PEG):
             q_nom, dq_dxy = nominal[i]
             seed_q = q_nom.copy()
             seed_q[:7] += dq_dxy @ noise[i]
             target = self._targets[i] + [noise[i, 0], noise[i, 1], offset]
-            q, pe, ae = self._ik(i, seed_q, target)
-            why = self._start_violation(i, q, target) if self._joint_limits else ""
+            q, pe, ae = self._start_ik(i, seed_q, target)
+            why = self._start_violation(i, q, target) if self._joint_limits or best_effort else ""
             if pe > tol_p or ae > tol_a or why:  # pragma: no cover - the corners were checked
                 raise ConfigError(f"offset={offset:g}: start target {target.round(3).tolist()} "
                                   f"missed by {pe * 1000:.1f} mm {why}")
+            reached = pb.getLinkState(self._arms[i], self._grasp, computeForwardKinematics=1,
+                                      physicsClientId=self._cid)[0]
+            start_dz.append(float(reached[2] - self._targets[i][2]))
         self._place_objects()
+        if best_effort:
+            self._refuse_collisions(offset)
         state = self._read_state(fresh=True)
         self._orn0 = (self._cache[0][7], self._cache[1][7])
         self._t = 0
@@ -617,8 +644,22 @@ class DualArmPegInHoleEnv(gym.Env):
         d = _dist(state)
         self._last_finite_distance = d
         info = {"distance": d, "is_success": d < self.success_threshold, "offset": offset,
-                "physics_blowup": False}
+                "physics_blowup": False, "start_dz": start_dz,
+                "start_gap": [state[6] - state[0], state[7] - state[1], state[8] - state[2]]}
         return np.array(state, dtype=np.float32), info
+
+    def _refuse_collisions(self, offset: float) -> None:
+        """A best-effort start with the arms or objects interpenetrating is refused."""
+        pb.performCollisionDetection(physicsClientId=self._cid)
+        bodies = {"socket arm": self._arms[SOCKET], "peg arm": self._arms[PEG],
+                  "socket": self._objects[SOCKET], "peg": self._objects[PEG]}
+        pairs = (("socket arm", "peg arm"), ("socket arm", "peg"), ("peg arm", "socket"),
+                 ("socket", "peg"))
+        for a, b in pairs:
+            hits = pb.getClosestPoints(bodies[a], bodies[b], 0.0, physicsClientId=self._cid)
+            if any(h[8] < -1e-3 for h in hits):
+                raise ConfigError(f"offset={offset:g} m: the best-effort start puts the {a} into "
+                                  f"the {b} (start=exact refuses this offset)")
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Apply forces ``[f_s, f_p]`` (each component clipped to ±force_limit) for one step."""
@@ -752,6 +793,8 @@ def _validate(cfg: dict[str, Any]) -> None:
         v = cfg[key]
         require(isinstance(v, list | tuple) and len(v) == n and all(map(_is_number, v)),
                 f"{key}={v!r} must be a list of {n} finite numbers")
+    require(cfg["start"] in STARTS,
+            f"start={cfg['start']!r} is unknown (choose from: {', '.join(STARTS)})")
     require(isinstance(cfg["joint_limits"], bool),
             f"joint_limits={cfg['joint_limits']!r} must be true or false")
     fo = cfg["finger_opening"]

@@ -26,6 +26,11 @@ peg_target: [0.25, 0.25, 0.70]    # start target of the right grasp frame [m] (S
 peg_euler: [3.141592653589793, 0.0, 0.0]  # its roll, pitch, yaw [rad]: (pi, 0, 0), hand pointing down
 start_noise: 0.05                 # each start target += U(-start_noise, +start_noise) in x and y [m] (SPEC §5)
 offset: 0.0                       # vertical displacement added to both start targets [m] (SPEC §5, §7)
+# How starts are reached. exact: every start target within ik_tolerance, else the offset is refused
+# (training). best_effort: where the IK lands from the same rest pose when a target is out of reach
+# (hand kept pointing down first, then as close as it gets); refused only below the floor or with
+# the arms in collision. Each reset reports the displacement actually reached (info["start_dz"]).
+start: exact
 socket_home: [-0.145, -0.918, -0.202, -2.632, -1.771, 1.810, 2.513]  # IK seed of the left arm, joints 1-7 [rad] (ref)
 peg_home: [0.258, -0.647, 0.282, -1.574, 0.210, 0.976, 1.390]          # IK seed of the right arm [rad] (ref)
 joint_limits: false               # enforce the Panda URDF joint limits? The SPEC start poses need the left
