@@ -37,9 +37,9 @@ from torch import nn
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from cnfctl import controllers, graphs  # noqa: E402
 from cnfctl.config import load_defaults  # noqa: E402
-from cnfctl.flows import Flow  # noqa: E402
+from cnfctl.core import controllers, graphs  # noqa: E402
+from cnfctl.core.flows import Flow  # noqa: E402
 
 N_AGENTS, D = 2, 3  # the two object points of the dual-arm task, in R^3
 _FLOW, _GAINS = load_defaults("flow/default"), load_defaults("controller/default")

@@ -29,8 +29,8 @@ import torch
 from omegaconf import OmegaConf
 
 from cnfctl.config import compose
+from cnfctl.learners.loop import make_vec_env, steps_per_epoch, validate
 from cnfctl.learners.ppo import build_model, run_epoch
-from cnfctl.train import make_vec_env, steps_per_epoch, validate
 
 POLICIES = ("cnf_ti", "cnf_n", "nn")
 
@@ -103,7 +103,7 @@ def single_process(epochs: int) -> dict[str, dict[str, float]]:
 
 def launcher_rate(jobs: int, epochs: int, tmp: Path) -> tuple[float, float]:
     """(aggregate env steps/s from per-epoch metrics, from wall clock incl. start-up) of a sweep."""
-    from cnfctl.launch import run_sweep
+    from cnfctl.experiments.launch import run_sweep
     from cnfctl.runs import read_metrics_csv
 
     os.environ["MLFLOW_TRACKING_URI"] = f"sqlite:///{tmp}/mlflow.db"

@@ -14,7 +14,7 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
-from cnfctl.config import ConfigError
+from cnfctl.errors import ConfigError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -111,7 +111,7 @@ def demo_pointmass(
     Defaults are in conf/pointmass.yaml.
     """
     from cnfctl.config import compose
-    from cnfctl.pointmass import run_demo
+    from cnfctl.experiments.pointmass_demo import run_demo
 
     opts = option_overrides(
         n=n,
@@ -158,7 +158,7 @@ def demo_dualarm(
     conf/dualarm.yaml and conf/env/dual_arm.yaml (e.g. `env.horizon=300`, `mlflow=true`).
     """
     from cnfctl.config import compose
-    from cnfctl.dualarm_demo import run_demo
+    from cnfctl.experiments.dualarm_demo import run_demo
 
     opts = option_overrides(demo_controller=controller, episodes=episodes, seed=seed, out=out)
     if offset is not None:
@@ -198,8 +198,8 @@ def train(
 
     Defaults (the published budget) are in conf/train.yaml and its groups.
     """
-    from cnfctl.launch import resume as resume_runs
-    from cnfctl.launch import run_sweep, summary_table
+    from cnfctl.experiments.launch import resume as resume_runs
+    from cnfctl.experiments.launch import run_sweep, summary_table
 
     sweep = resume_runs(resume, overrides or []) if resume else run_sweep(overrides or [])
     typer.echo(summary_table(sweep.results), nl=False)
@@ -217,7 +217,7 @@ def tune(overrides: Overrides = None) -> None:
     A rerun continues the study (runs/tune/optuna.db). The best settings go to
     conf/tuned/<study>.yaml: `cnfctl train tuned=cnf_ti`. Defaults are in conf/tune.yaml.
     """
-    from cnfctl.tune import run_tune
+    from cnfctl.experiments.tune import run_tune
 
     result = run_tune(overrides or [])
     typer.echo(result.summary, nl=False)
@@ -273,8 +273,8 @@ def report(
 ) -> None:
     """Learning curves (mean ± std over seeds per policy), a per-run table and the latest
     generalization table (Table I) from run folders or an MLflow experiment."""
-    from cnfctl import report as rep
     from cnfctl.config import load_defaults
+    from cnfctl.experiments import report as rep
 
     if runs is not None and experiment is not None:
         raise ConfigError("give a RUNS folder or --experiment NAME, not both")
@@ -334,7 +334,7 @@ def study(
     resumed. Keys of conf/study.yaml (seeds=0..2, only, launcher.jobs=2, results=DIR)
     configure the study; any other KEY=VALUE (e.g. algo.use_sde=true) goes to every run.
     """
-    from cnfctl import study as st
+    from cnfctl.experiments import study as st
 
     if report_only:
         cfg, _ = st.load_config(overrides or [])
@@ -373,7 +373,7 @@ def eval_offsets(overrides: Overrides = None) -> None:
     Defaults are in conf/eval_offsets.yaml (and conf/env/dual_arm.yaml, e.g. `env.horizon=250`).
     """
     from cnfctl.config import compose
-    from cnfctl.evaluate import eval_offsets as run_eval
+    from cnfctl.experiments.evaluate import eval_offsets as run_eval
 
     result = run_eval(compose("eval_offsets", _runs_override(overrides or [])))
     typer.echo(result.table, nl=False)
@@ -399,7 +399,7 @@ def play(
     Defaults are in conf/play.yaml.
     """
     from cnfctl.config import compose
-    from cnfctl.evaluate import play as run_play
+    from cnfctl.experiments.play import play as run_play
 
     opts = option_overrides(offset=offset, episodes=episodes, out=out)
     result = run_play(compose("play", [f"run='{run}'", *(overrides or []), *opts]))
@@ -424,7 +424,7 @@ def ui(
     import subprocess
 
     from cnfctl.config import load_defaults
-    from cnfctl.evaluate import ui_command
+    from cnfctl.tracking import ui_command
 
     cmd = ui_command(str(load_defaults("tracking/default")["uri"]), port)
     typer.echo(f"MLflow UI: http://127.0.0.1:{port}")

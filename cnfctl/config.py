@@ -30,12 +30,23 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from cnfctl.errors import ConfigError, first_line, require
+
+__all__ = [
+    "CONF_DIR",
+    "ConfigError",
+    "compose",
+    "did_you_mean",
+    "expand_sweep",
+    "group_options",
+    "known_keys",
+    "load_defaults",
+    "require",
+    "to_flat_dict",
+]
+
 #: The configuration tree. Override with the environment variable ``CNFCTL_CONF``.
 CONF_DIR = Path(os.environ.get("CNFCTL_CONF", Path(__file__).resolve().parent.parent / "conf"))
-
-
-class ConfigError(ValueError):
-    """A configuration mistake; its one-line message names the bad value and what is allowed."""
 
 
 _RANGE = re.compile(r"^(?P<a>[^.,\[\]]*)\.\.(?P<b>[^.,\[\]]*)$")
@@ -76,7 +87,12 @@ def _primary_groups(config_name: str) -> set[str]:
     return groups
 
 
-def _did_you_mean(word: str, choices: Sequence[str]) -> str:
+def did_you_mean(word: str, choices: Sequence[str]) -> str:
+    """`` — did you mean 'x'?`` for the closest of ``choices`` ('' if none is close).
+
+    >>> did_you_mean("polcy", ["policy", "seed"])
+    " — did you mean 'policy'?"
+    """
     close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.5)
     return f" — did you mean '{close[0]}'?" if close else ""
 
@@ -91,13 +107,14 @@ def _split_override(override: str) -> tuple[str, str]:
     return key, value
 
 
-def _known_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
+def known_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
+    """Every key of ``cfg`` as a dotted path, groups and leaves (``["flow", "flow.layers", …]``)."""
     keys = []
     for k, v in cfg.items():
         full = f"{prefix}{k}"
         keys.append(full)
         if isinstance(v, DictConfig):
-            keys.extend(_known_keys(v, full + "."))
+            keys.extend(known_keys(v, full + "."))
     return keys
 
 
@@ -128,7 +145,7 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
             options = group_options(key)
             if value not in options:
                 raise ConfigError(
-                    f"unknown {key} '{value}'{_did_you_mean(value, options)} "
+                    f"unknown {key} '{value}'{did_you_mean(value, options)} "
                     f"(choose from: {', '.join(options)})"
                 )
             group_overrides.append(ov)
@@ -137,18 +154,18 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
     try:
         parsed = OverridesParser.create().parse_overrides(value_overrides)
     except HydraException as exc:
-        raise ConfigError(f"bad override in {value_overrides}: {_first_line(exc)}") from None
+        raise ConfigError(f"bad override in {value_overrides}: {first_line(exc)}") from None
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
             cfg = hydra_compose(config_name=config_name, overrides=group_overrides)
     except (HydraException, OmegaConfBaseException) as exc:
         raise ConfigError(
-            f"cannot compose '{config_name}' with {group_overrides}: {_first_line(exc)}"
+            f"cannot compose '{config_name}' with {group_overrides}: {first_line(exc)}"
         ) from None
     finally:
         GlobalHydra.instance().clear()
-    known = _known_keys(cfg)
+    known = known_keys(cfg)
     for ov in parsed:
         key = ov.key_or_group
         if ov.is_delete():
@@ -161,19 +178,19 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
                     f"{owner.replace('=', '/')}.yaml); choose {owner} to use it"
                 )
             raise ConfigError(
-                f"unknown config key '{key}'{_did_you_mean(key, known)} "
+                f"unknown config key '{key}'{did_you_mean(key, known)} "
                 f"(see conf/{config_name}.yaml and its groups; prefix with '+' to add a new key)"
             )
         try:
             OmegaConf.update(cfg, key, ov.value(), merge=True, force_add=ov.is_add())
         except OmegaConfBaseException as exc:
             raise ConfigError(
-                f"override '{ov.input_line}' is not allowed: {_first_line(exc)}"
+                f"override '{ov.input_line}' is not allowed: {first_line(exc)}"
             ) from None
     try:
         OmegaConf.resolve(cfg)
     except OmegaConfBaseException as exc:
-        raise ConfigError(f"cannot resolve config '{config_name}': {_first_line(exc)}") from None
+        raise ConfigError(f"cannot resolve config '{config_name}': {first_line(exc)}") from None
     OmegaConf.set_readonly(cfg, True)
     return cfg
 
@@ -196,11 +213,6 @@ def _option_with_key(key: str, groups: set[str]) -> str:
         if OmegaConf.select(data, key, default=_MISSING) is not _MISSING:
             return f"{group}={option}"
     return ""
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def _expand_value(key: str, value: str) -> list[str]:
@@ -249,9 +261,3 @@ def to_flat_dict(cfg: DictConfig | Mapping[str, Any], prefix: str = "") -> dict[
         else:
             flat[full] = v
     return flat
-
-
-def require(condition: bool, message: str) -> None:
-    """Raise :class:`ConfigError` with ``message`` unless ``condition`` holds (for value checks)."""
-    if not condition:
-        raise ConfigError(message)

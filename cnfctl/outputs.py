@@ -13,11 +13,23 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from cnfctl.config import ConfigError
+from cnfctl.errors import ConfigError
+
+
+def default_out(base: Path, name: str = "") -> Path:
+    """A folder that does not exist yet: ``base/<name><YYYYmmdd-HHMMSS>``, with ``-2``, ``-3``…
+    appended if that one is taken (the default ``out`` of the commands that write a folder)."""
+    stamp = f"{name}{time.strftime('%Y%m%d-%H%M%S')}"
+    out, k = Path(base) / stamp, 1
+    while out.exists():
+        k += 1
+        out = Path(base) / f"{stamp}-{k}"
+    return out
 
 
 def check_free(out: Path) -> None:

@@ -23,9 +23,11 @@ import math
 import os
 import pickle
 import random
+import shlex
 import shutil
 import subprocess
-from collections.abc import Iterable, Sequence
+import sys
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +38,10 @@ VERSIONED = ("cnfctl", "torch", "stable-baselines3", "gymnasium", "pybullet", "n
 
 #: Metric columns whose values depend on the machine's speed, not on the seed.
 TIMING_COLUMNS = ("env_steps_per_s", "wall_clock_s", "rollout_s", "update_s")
+#: Keys of a run's config that say where and how it ran, not what it computes: the tracking
+#: store, the launcher, the root of the run folders and the progress bar. Comparisons of run
+#: configs ignore them and exported configs leave them out.
+MACHINE_KEYS = ("launcher", "tracking", "train.out", "train.progress")
 
 
 def run_dir(cfg: dict[str, Any], run_id: str) -> Path:
@@ -190,3 +196,81 @@ def versions(packages: Iterable[str] = VERSIONED) -> str:
         except importlib.metadata.PackageNotFoundError:
             out.append(f"{name}=missing")
     return " ".join(out)
+
+
+def shown_path(path: Path) -> str:
+    """``path`` relative to the working directory if it is inside it, else as it is (what
+    outputs meant to be committed write, instead of a machine's absolute folders)."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
+def command_line(command: str | None = None) -> str:
+    """The command to record with a run: ``command``, or this process's ``cnfctl …`` argv."""
+    return command or shlex.join(["cnfctl", *sys.argv[1:]])
+
+
+# ----------------------------------------------------------------------------- comparing configs
+
+
+def _under(key: str, prefixes: Iterable[str]) -> bool:
+    return any(key == p or key.startswith(p + ".") for p in prefixes)
+
+
+def comparable(cfg: Mapping[str, Any], ignore: Sequence[str] = MACHINE_KEYS) -> dict[str, Any]:
+    """A config flattened (``{"a.b": v}``) without the keys under ``ignore``.
+
+    >>> comparable({"seed": 0, "train": {"out": "/x", "epochs": 2}, "tracking": {"uri": "u"}})
+    {'seed': 0, 'train.epochs': 2}
+    """
+    from cnfctl.config import to_flat_dict
+
+    return {k: v for k, v in to_flat_dict(cfg).items() if not _under(k, ignore)}
+
+
+def first_difference(
+    have: Mapping[str, Any],
+    want: Mapping[str, Any],
+    ignore: Sequence[str] = MACHINE_KEYS,
+    common_only: bool = True,
+) -> str:
+    """``"key: old -> new"`` of the first (sorted) key whose value differs, '' if none does.
+
+    With ``common_only`` only keys present in both count: a key that a newer version of the code
+    added (or removed) is taken to keep the old behaviour at its default, so that a study can
+    span commits. Otherwise a missing key is ``'(unset)'``.
+
+    >>> first_difference({"algo": {"lr": 1}, "seed": 0}, {"algo": {"lr": 2}})
+    'algo.lr: 1 -> 2'
+    >>> first_difference({"a": 1}, {"b": 1}, common_only=False)
+    "a: 1 -> '(unset)'"
+    """
+    a, b = comparable(have, ignore), comparable(want, ignore)
+    keys = set(a) & set(b) if common_only else set(a) | set(b)
+    for key in sorted(keys):
+        old, new = a.get(key, "(unset)"), b.get(key, "(unset)")
+        if old != new:
+            return f"{key}: {old!r} -> {new!r}"
+    return ""
+
+
+def without_machine_keys(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """A nested copy of a run's config without :data:`MACHINE_KEYS` (what an exported
+    ``config.yaml`` keeps: what reproduces the run on any machine).
+
+    >>> without_machine_keys({"seed": 0, "train": {"out": "/x", "epochs": 2}, "launcher": {}})
+    {'seed': 0, 'train': {'epochs': 2}}
+    """
+
+    def strip(node: Mapping[str, Any], prefix: str) -> dict[str, Any]:
+        out = {}
+        for k, v in node.items():
+            key = f"{prefix}{k}"
+            if _under(key, MACHINE_KEYS):
+                continue
+            out[k] = strip(v, key + ".") if isinstance(v, Mapping) else v
+        return out
+
+    return strip(cfg, "")

@@ -1,23 +1,45 @@
-"""MLflow at the edge: one place that knows the store's URI, experiments and artifacts.
+"""MLflow at the edge: the only module that talks to the tracking store.
+
+Everything a command records goes through the functions here: the store's URI
+(:func:`configure`), experiments, run creation (:func:`create_run`: tags, params in batches,
+the run folder's ``config.yaml`` and ``command.txt``, the status), tags, params, metrics,
+artifacts, and how runs end (:func:`terminate`, :func:`end_run`, :func:`mark_not_started`, a
+parent's status from its children's, :func:`rolled_up`). Every write retries on a locked store
+(:func:`retry`).
 
 The default store is SQLite under ``runs/`` (``conf/tracking/default.yaml``);
 ``MLFLOW_TRACKING_URI`` or ``tracking.uri=...`` point elsewhere (a file store, or an MLflow server
 for many parallel writers).
+
+>>> rolled_up(["FINISHED", "KILLED"]), rolled_up(["FINISHED", "FAILED", "KILLED"])
+('KILLED', 'FAILED')
 """
 
 from __future__ import annotations
 
+import contextlib
+import getpass
 import logging
+import math
 import os
+import socket
 import time
 import urllib.request
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from cnfctl.config import ConfigError
+from cnfctl import runs
+from cnfctl.errors import ConfigError, is_int, require
 
 T = TypeVar("T")
+
+#: MLflow's longest param value [characters]: longer values are cut to it.
+PARAM_LIMIT = 6000
+#: The longest tag value we write [characters] (error messages, lists of run ids).
+TAG_LIMIT = 4000
+#: Statuses of a run that has ended.
+TERMINAL = ("FINISHED", "FAILED", "KILLED")
 
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
@@ -115,12 +137,314 @@ def retry(fn: Callable[[], T], attempts: int = 8, first_wait: float = 0.2) -> T:
     raise AssertionError("unreachable")  # pragma: no cover
 
 
-def log_params_flat(params: dict[str, Any]) -> None:
-    """Log a flat dict as MLflow params (stringified; long values cut to MLflow's limit)."""
-    import mlflow
+def _client() -> Any:
+    from mlflow.tracking import MlflowClient
 
-    clean = {k: (str(v) if len(str(v)) <= 6000 else str(v)[:6000]) for k, v in params.items()}
-    items = list(clean.items())
+    _quiet()  # mlflow resets its own loggers to INFO on import ("Creating initial … tables")
+    return MlflowClient()
+
+
+# ----------------------------------------------------------------------------- creating runs
+
+
+def provenance_tags(command: str, source: str = "cnfctl train") -> dict[str, str]:
+    """Tags that make a run self-describing: command, cwd, versions, git commit, user."""
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):  # no passwd entry (some containers)
+        user = "unknown"
+    commit = runs.git_commit()
+    return {
+        "cnfctl.command": command,
+        "cnfctl.cwd": os.getcwd(),
+        "cnfctl.versions": runs.versions(),
+        "cnfctl.git_commit": commit,
+        "mlflow.source.git.commit": commit.removesuffix("-dirty"),
+        "mlflow.source.name": source,
+        "mlflow.source.type": "LOCAL",
+        "mlflow.user": user,
+    }
+
+
+def create_run(
+    experiment: str,
+    name: str | None,
+    tags: Mapping[str, Any],
+    params: Mapping[str, Any] | None = None,
+    *,
+    config: dict[str, Any] | None = None,
+    command: str | None = None,
+    status: str | None = None,
+) -> str:
+    """Create a run of ``experiment`` (by name, created if needed) and return its id.
+
+    ``tags`` are set at creation; ``params`` (default: the flattened ``config``) are logged as
+    strings cut to :data:`PARAM_LIMIT`, 100 per batch. With ``config`` (a resolved training
+    config) the run folder ``<train.out>/<experiment>/<run_id>/`` is created with
+    ``config.yaml`` and ``command.txt`` (``command``) and named by the tag ``cnfctl.run_dir``.
+    ``status`` (e.g. ``SCHEDULED``) is set last; a new run is ``RUNNING``.
+    """
+    from cnfctl.config import to_flat_dict
+
+    client = _client()
+    exp = experiment_id(experiment)
+    clean = {k: str(v)[:TAG_LIMIT] for k, v in tags.items()}
+    run_id = retry(lambda: client.create_run(exp, run_name=name, tags=clean)).info.run_id
+    try:
+        log_params(run_id, to_flat_dict(config) if params is None and config else params or {})
+        if config is not None:
+            folder = write_run_folder(config, run_id, command or "")
+            set_tags(run_id, {"cnfctl.run_dir": str(folder)})
+        if status is not None:
+            set_status(run_id, status)
+    except BaseException:  # interrupted or failed half-way: the run must not stay RUNNING
+        with contextlib.suppress(Exception):
+            mark_not_started(run_id, "KILLED", "stopped while it was being created")
+        raise
+    return run_id
+
+
+def write_run_folder(config: dict[str, Any], run_id: str, command: str) -> Path:
+    """``<train.out>/<experiment>/<run_id>/`` with ``config.yaml`` and ``command.txt``."""
+    from omegaconf import OmegaConf
+
+    folder = runs.run_dir(config, run_id)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(config)))
+    (folder / "command.txt").write_text(command + "\n")
+    return folder
+
+
+@contextlib.contextmanager
+def started_run(
+    experiment: str,
+    name: str | None,
+    tags: Mapping[str, Any],
+    params: Mapping[str, Any] | None = None,
+) -> Iterator[str]:
+    """:func:`create_run` for the block; the run ends FINISHED, or FAILED on an exception."""
+    run_id = create_run(experiment, name, tags, params)
+    try:
+        yield run_id
+    except BaseException:
+        with contextlib.suppress(Exception):
+            terminate(run_id, "FAILED")
+        raise
+    terminate(run_id, "FINISHED")
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def set_tags(run_id: str, tags: Mapping[str, Any]) -> None:
+    """Set several tags of a run in one batch (values cut to :data:`TAG_LIMIT`)."""
+    from mlflow.entities import RunTag
+
+    client = _client()
+    batch = [RunTag(k, str(v)[:TAG_LIMIT]) for k, v in tags.items()]
+    if batch:
+        retry(lambda: client.log_batch(run_id, tags=batch))
+
+
+def log_params(run_id: str, params: Mapping[str, Any]) -> None:
+    """Log params (strings cut to :data:`PARAM_LIMIT`), 100 per batch."""
+    from mlflow.entities import Param
+
+    client = _client()
+    items = [Param(k, str(v)[:PARAM_LIMIT]) for k, v in params.items()]
     for i in range(0, len(items), 100):
-        batch = dict(items[i : i + 100])
-        retry(lambda b=batch: mlflow.log_params(b))
+        retry(lambda b=items[i : i + 100]: client.log_batch(run_id, params=b))
+
+
+def log_metrics(run_id: str, metrics: Mapping[str, Any], step: int = 0) -> None:
+    """Log metrics at one ``step`` (None and NaN values are left out)."""
+    log_rows(run_id, [{"step": step, **metrics}], step_key="step")
+
+
+def log_rows(run_id: str, rows: Sequence[Mapping[str, Any]], step_key: str = "env_steps") -> None:
+    """Log epoch rows as metrics, the step of each being its ``step_key`` (default env steps),
+    900 per batch; None and NaN values are left out."""
+    from mlflow.entities import Metric
+
+    client = _client()
+    now = int(time.time() * 1000)
+    metrics = [
+        Metric(key=k, value=float(v), timestamp=now, step=int(row[step_key]))
+        for row in rows
+        for k, v in row.items()
+        if k != step_key and v is not None and not (isinstance(v, float) and math.isnan(v))
+    ]
+    for i in range(0, len(metrics), 900):
+        retry(lambda b=metrics[i : i + 900]: client.log_batch(run_id, metrics=b))
+
+
+def logged_steps(run_id: str) -> set[int]:
+    """Env-step counts of the epochs already logged for ``run_id`` (metric ``epoch``)."""
+    client = _client()
+    return {int(m.step) for m in retry(lambda: client.get_metric_history(run_id, "epoch"))}
+
+
+def log_artifact(run_id: str, path: Path, artifact_path: str | None = None) -> None:
+    """Log a file or a folder's contents as artifacts (nothing if ``path`` does not exist)."""
+    client = _client()
+    if path.is_dir():
+        retry(lambda: client.log_artifacts(run_id, str(path), artifact_path))
+    elif path.exists():
+        retry(lambda: client.log_artifact(run_id, str(path), artifact_path))
+
+
+def log_text(run_id: str, text: str, name: str) -> None:
+    """Log ``text`` as the artifact ``name``."""
+    client = _client()
+    retry(lambda: client.log_text(run_id, text, name))
+
+
+# ----------------------------------------------------------------------------- status
+
+
+def set_status(run_id: str, status: str) -> None:
+    """Set the status of a run that has not ended (``SCHEDULED``, ``RUNNING``)."""
+    client = _client()
+    retry(lambda: client.update_run(run_id, status=status))
+
+
+def terminate(run_id: str, status: str) -> None:
+    """End a run with ``status`` (FINISHED, FAILED or KILLED)."""
+    client = _client()
+    retry(lambda: client.set_terminated(run_id, status=status))
+
+
+def end_run(run_id: str, status: str, tags: Mapping[str, Any] | None = None, force: bool = False) -> str:
+    """Best effort: end the run with ``status`` (and set ``tags``) unless it has ended already
+    (``force``: end it anyway); return its status afterwards (``status`` if it cannot be read)."""
+    with contextlib.suppress(Exception):
+        current = status_of(run_id)
+        if force or current not in TERMINAL:
+            set_tags(run_id, tags or {})
+            terminate(run_id, status)
+            return status
+        return str(current)
+    return status
+
+
+def mark_not_started(
+    run_id: str, status: str = "KILLED", message: str = "stopped before it started"
+) -> None:
+    """End a (SCHEDULED) run that never ran; used by the launchers when a sweep stops early."""
+    set_tags(run_id, {"cnfctl.note": message})
+    terminate(run_id, status)
+
+
+def rolled_up(statuses: Iterable[str]) -> str:
+    """A parent's status from its children's: FINISHED if every one is, else FAILED if one
+    failed, else KILLED."""
+    s = set(statuses)
+    return "FINISHED" if s <= {"FINISHED"} else "FAILED" if "FAILED" in s else "KILLED"
+
+
+def update_parent(parent_id: str) -> None:
+    """End a sweep's parent run with the roll-up (:func:`rolled_up`) of its children."""
+    parent = get_run(parent_id)
+    if parent is not None:
+        statuses = [c.info.status for c in child_runs(parent)]
+        terminate(parent_id, rolled_up(statuses))
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def get_run(run_id: str) -> Any | None:
+    """The MLflow run ``run_id`` (``run.info``, ``run.data.tags``…), None if the store has none."""
+    from mlflow.exceptions import MlflowException
+
+    client = _client()
+    try:
+        return retry(lambda: client.get_run(run_id))
+    except MlflowException:
+        return None
+
+
+def status_of(run_id: str) -> str | None:
+    """The status of a run (None if the store has no such run)."""
+    run = get_run(run_id)
+    return None if run is None else str(run.info.status)
+
+
+def child_runs(run: Any) -> list[Any]:
+    """The runs whose parent is ``run`` (a sweep's or a study's children)."""
+    client = _client()
+    query = f"tags.mlflow.parentRunId = '{run.info.run_id}'"
+    return list(
+        retry(
+            lambda: client.search_runs([run.info.experiment_id], query, max_results=10000)
+        )
+    )
+
+
+def search_runs(experiment: str, query: str, max_results: int = 50000) -> list[Any] | None:
+    """The runs of experiment ``experiment`` (by name) matching ``query``; None if there is no
+    such experiment."""
+    client = _client()
+    exp = retry(lambda: client.get_experiment_by_name(experiment))
+    if exp is None:
+        return None
+    found = retry(lambda: client.search_runs([exp.experiment_id], query, max_results=max_results))
+    return list(found)
+
+
+def run_alive(run: Any) -> bool:
+    """Is this RUNNING run's process still alive on this host (tags ``cnfctl.host``,
+    ``cnfctl.pid``)? Then it must not be resumed a second time."""
+    tags = run.data.tags
+    if run.info.status != "RUNNING" or tags.get("cnfctl.host") != socket.gethostname():
+        return False
+    try:
+        pid = int(tags.get("cnfctl.pid", "0"))
+    except ValueError:
+        return False
+    if pid <= 0 or pid == os.getpid():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    # a live pid may have been reused: believe it only if it still runs Python
+    try:
+        return "python" in Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="ignore")
+    except OSError:
+        return True
+
+
+def claim_run(run_id: str, folder: Path) -> None:
+    """Mark a run as running in this process: status RUNNING, tags ``cnfctl.host``,
+    ``cnfctl.pid`` (what :func:`run_alive` checks) and ``cnfctl.run_dir``."""
+    set_status(run_id, "RUNNING")
+    set_tags(
+        run_id,
+        {
+            "cnfctl.host": socket.gethostname(),
+            "cnfctl.pid": str(os.getpid()),
+            "cnfctl.run_dir": str(folder.resolve()),
+        },
+    )
+
+
+def ui_command(uri: str, port: int) -> list[str]:
+    """The ``mlflow ui`` command line on the store ``uri``, bound to 127.0.0.1."""
+    import sys
+
+    require(is_int(port) and 0 < port < 65536, f"--port {port!r} must be in 1..65535")
+    return [
+        sys.executable,
+        "-m",
+        "mlflow",
+        "ui",
+        "--backend-store-uri",
+        uri,
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+    ]

@@ -81,7 +81,7 @@ def test_ars_trains_every_policy_with_an_exact_budget_and_a_loadable_model(tmp, 
     assert all(r["episodes"] == 8 for r in epochs)
     assert all(0 <= r["eval_success_rate"] <= 1 and r["eval_return"] < 0 for r in epochs)
     # the saved model is the search point: its torch mean equals the batched population mean
-    from cnfctl.evaluate import load_policy
+    from cnfctl.experiments.evaluate import load_policy
 
     model = load_policy(folder / "model.zip", "ars")
     obs = np.random.default_rng(0).normal(size=(5, 12)) * 0.2
@@ -96,12 +96,11 @@ def test_the_cnf_policies_start_at_linear_consensus(tmp):
     """Epoch 0 of ARS is the identity flow: the search starts from linear consensus."""
     from omegaconf import OmegaConf
 
-    from cnfctl import train
     from cnfctl.config import compose
-    from cnfctl.learners import ars
+    from cnfctl.learners import ars, loop
 
     cfg = OmegaConf.to_container(compose("train", TINY), resolve=True)
-    model = ars.build_model(cfg, train.make_vec_env(cfg))
+    model = ars.build_model(cfg, loop.make_vec_env(cfg))
     obs = np.random.default_rng(1).normal(size=(3, 12)) * 0.2
     u = model.act(model.weights.double().numpy()[None], 3)(obs)
     e = obs[:, 0:3] - obs[:, 6:9]
@@ -138,8 +137,8 @@ def test_a_stopped_run_resumes_exactly(tmp, monkeypatch):
     from omegaconf import OmegaConf
 
     from cnfctl import tracking
-    from cnfctl.launch import create_runs, prepare
-    from cnfctl.train import train_one
+    from cnfctl.experiments.launch import create_runs, prepare
+    from cnfctl.learners.loop import train_one
 
     monkeypatch.chdir(tmp)
     points = prepare(["train.epochs=4", "train.checkpoint_every=1", *TINY])

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cnfctl.axis_scale import AxisScaledFlow
-from cnfctl.flows import Flow
+from cnfctl.core.axis_scale import AxisScaledFlow
+from cnfctl.core.flows import Flow
 
 
 def scaled(layers: int, odd: bool, seed: int = 0) -> AxisScaledFlow:

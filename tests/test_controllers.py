@@ -6,11 +6,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-from cnfctl import controllers as C
 from cnfctl.config import ConfigError
-from cnfctl.flows import Flow
-from cnfctl.graphs import GraphError, adjacency, complete, path, ring, star
-from cnfctl.graphs import laplacian as lap
+from cnfctl.core import controllers as C
+from cnfctl.core.flows import Flow
+from cnfctl.core.graphs import GraphError, adjacency, complete, path, ring, star
+from cnfctl.core.graphs import laplacian as lap
 
 K, DAMP = 7.0, 1.3
 KINDS = ("constant", "flow")

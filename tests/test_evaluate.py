@@ -145,7 +145,7 @@ def test_counts_with_successes_and_rerun_identical(store: dict) -> None:
     """With a looser success threshold some episodes count; counts = replayed distances below it,
     and an in-process rerun reproduces the CLI's files exactly."""
     from cnfctl.config import compose
-    from cnfctl.evaluate import eval_offsets
+    from cnfctl.experiments.evaluate import eval_offsets
 
     tmp, ids = store["tmp"], store["ids"]
     uri = f"tracking.uri=sqlite:///{tmp}/mlflow.db"
@@ -190,7 +190,7 @@ def test_counts_with_successes_and_rerun_identical(store: dict) -> None:
 def test_parallel_launchers_same_table(store: dict, launcher: list[str]) -> None:
     """The cells fanned out over worker processes / submitit give the serial CLI's files."""
     from cnfctl.config import compose
-    from cnfctl.evaluate import eval_offsets
+    from cnfctl.experiments.evaluate import eval_offsets
 
     tmp = store["tmp"]
     name = launcher[0].split("=")[1]
@@ -264,8 +264,8 @@ def test_empty_store_one_line(tmp_path: Path) -> None:
 
 
 def test_best_run_per_policy(tmp_path: Path) -> None:
-    from cnfctl.evaluate import best_per_policy
-    from cnfctl.report import RunRecord
+    from cnfctl.experiments.evaluate import best_per_policy
+    from cnfctl.experiments.report import RunRecord
 
     def rec(rid: str, policy: str, succ: float, ret: float) -> RunRecord:
         final = {"run_id": rid, "eval_success_rate": succ, "eval_return": ret}
@@ -314,7 +314,7 @@ def test_ui_dry_run(tmp_path: Path) -> None:
 
 def test_exact_starts_make_unreachable_cells_na(store: dict) -> None:
     from cnfctl.config import compose
-    from cnfctl.evaluate import eval_offsets
+    from cnfctl.experiments.evaluate import eval_offsets
 
     tmp = store["tmp"]
     uri = f"tracking.uri=sqlite:///{tmp}/mlflow.db"

@@ -10,7 +10,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from cnfctl.config import ConfigError
-from cnfctl.flows import Flow
+from cnfctl.core.flows import Flow
 
 DIMS = (1, 2, 3, 6)
 DEPTHS = (0, 1, 2, 3)
@@ -269,7 +269,7 @@ def test_random_flows_are_exact_diffeomorphisms(d: int, layers: int, odd: bool, 
 def test_flow_function_gradcheck(d: int, layers: int, odd: bool, n: int) -> None:
     """The hand-written backward of the training path (all couplings as one autograd node,
     value + Jacobian) is the exact gradient w.r.t. x and every parameter (float64 gradcheck)."""
-    from cnfctl.flows import _FlowFunction
+    from cnfctl.core.flows import _FlowFunction
 
     flow = randomize_all(Flow(d, layers=layers, hidden=4, odd=odd, init="xavier").double(),
                          scale=0.8, seed=d + 10 * layers + 100 * odd)

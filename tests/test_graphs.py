@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from cnfctl.config import ConfigError
-from cnfctl.graphs import (
+from cnfctl.core.graphs import (
     GRAPHS,
     GraphError,
     adjacency,

@@ -12,8 +12,8 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from cnfctl.config import compose
+from cnfctl.learners.policies import CNFMean, CNFPolicy, GainNoise, policy_spec, split_agents
 from cnfctl.learners.ppo import freeze_policy
-from cnfctl.policies import CNFMean, CNFPolicy, GainNoise, policy_spec, split_agents
 
 OBS = gym.spaces.Box(-np.inf, np.inf, (12,), np.float32)
 ACT = gym.spaces.Box(-10.0, 10.0, (6,), np.float32)
@@ -94,7 +94,7 @@ def test_cnf_ti_mean_is_translation_invariant_and_cnf_n_is_not():
 
 
 def test_mean_matches_the_core_controller_on_split_agents():
-    from cnfctl import controllers, graphs
+    from cnfctl.core import controllers, graphs
 
     pol = make_policy("cnf_n")
     obs = random_obs(8, seed=2)
@@ -360,7 +360,7 @@ def test_frozen_policy_updates_only_the_value_function(name):
 @pytest.mark.parametrize("layers", [0, 2])
 def test_axis_scaled_flow_starts_as_linear_consensus_and_round_trips(layers, tmp_path):
     """flow.axis_scale=true: the per-axis log-scale is trained with the flow and saved with it."""
-    from cnfctl.axis_scale import AxisScaledFlow
+    from cnfctl.core.axis_scale import AxisScaledFlow
 
     cfg = cfg_for("cnf_ti", "flow.axis_scale=true", f"flow.layers={layers}")
     policy, kwargs = policy_spec(cfg)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
+from cnfctl.learners.policies import MLPMean, build_cnf_mean
 from cnfctl.learners.population import PopulationMean
-from cnfctl.policies import MLPMean, build_cnf_mean
 
 CNF_CASES = [
     (kind, layers, axis, damping, sat)

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from cnfctl import study, study_readme
 from cnfctl.config import ConfigError
+from cnfctl.experiments import study, study_readme
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 

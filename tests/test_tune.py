@@ -109,7 +109,7 @@ BAD_SPACES = {
 @pytest.mark.parametrize("name", list(BAD_SPACES))
 def test_a_bad_search_space_is_refused_in_one_line(tmp_path, name):
     from cnfctl.config import ConfigError
-    from cnfctl.tune import prepare
+    from cnfctl.experiments.tune import prepare
 
     line, expected = BAD_SPACES[name]
     path = tmp_path / "space.yaml"
@@ -131,7 +131,7 @@ def test_shipped_search_spaces_are_valid_and_tune_composes_like_train():
     from omegaconf import OmegaConf
 
     from cnfctl.config import CONF_DIR
-    from cnfctl.tune import prepare
+    from cnfctl.experiments.tune import prepare
 
     for policy in ("cnf_n", "cnf_ti", "nn"):
         setup = prepare([f"policy={policy}"], env_check=False)
@@ -145,12 +145,13 @@ def test_trials_left_running_by_a_killed_process_fail_and_do_not_count(tmp_path)
     import optuna
     from optuna.trial import TrialState
 
-    from cnfctl.tune import counted, recover
+    from cnfctl.experiments.tune import counted, recover
 
-    study = optuna.create_study(storage=f"sqlite:///{tmp_path}/o.db", study_name="s")
+    url = f"sqlite:///{tmp_path}/o.db"
+    study = optuna.create_study(storage=url, study_name="s")
     study.tell(study.ask(), 1.0)
     study.tell(study.ask(), state=TrialState.PRUNED)
     study.ask().set_user_attr("mlflow_run_id", "abc")  # RUNNING: its process was killed
     assert counted(study) == 2
-    assert recover(study) == ["abc"] and counted(study) == 2
+    assert recover(study, url) == ["abc"] and counted(study) == 2
     assert [t.state for t in study.get_trials()][-1] == TrialState.FAIL

@@ -90,7 +90,8 @@ import pybullet as pb
 import pybullet_data
 from gymnasium import spaces
 
-from cnfctl.config import ConfigError, load_defaults, require
+from cnfctl.config import load_defaults
+from cnfctl.errors import ConfigError, is_number, require
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
@@ -123,15 +124,30 @@ def default_config() -> dict[str, Any]:
     return load_defaults("env/dual_arm")
 
 
+def checked_config(overrides: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """The environment config: the defaults with ``overrides``, every value checked (one-line
+    :class:`~cnfctl.errors.ConfigError`; ``prefix`` names the keys, e.g. ``env.`` for the
+    ``env`` group of a training config). Reachability of the start is checked by the
+    environment itself, at construction and at every new offset."""
+    defaults = default_config()
+    unknown = sorted(set(overrides) - set(defaults))
+    if unknown:
+        close = difflib.get_close_matches(unknown[0], list(defaults), n=1)
+        hint = f" — did you mean '{prefix}{close[0]}'?" if close else ""
+        raise ConfigError(
+            f"unknown dual-arm environment key '{prefix}{unknown[0]}'{hint} "
+            f"(keys of conf/env/dual_arm.yaml: {', '.join(sorted(defaults))})"
+        )
+    cfg = {**defaults, **{k: _plain(v) for k, v in overrides.items()}}
+    _validate(cfg, prefix)
+    return cfg
+
+
 def _plain(value: Any) -> Any:
     """OmegaConf containers (from Hydra) -> plain Python values."""
     from omegaconf import OmegaConf
 
     return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -228,20 +244,10 @@ class DualArmPegInHoleEnv(gym.Env):
 
     def __init__(self, render_mode: str | None = None, **overrides: Any) -> None:
         super().__init__()
-        defaults = default_config()
-        unknown = sorted(set(overrides) - set(defaults))
-        if unknown:
-            close = difflib.get_close_matches(unknown[0], list(defaults), n=1)
-            hint = f" — did you mean '{close[0]}'?" if close else ""
-            raise ConfigError(
-                f"unknown dual-arm environment key '{unknown[0]}'{hint} "
-                f"(keys of conf/env/dual_arm.yaml: {', '.join(sorted(defaults))})"
-            )
+        cfg = checked_config(overrides)
         require(render_mode in (None, "rgb_array"),
                 f"render_mode '{render_mode}' is not supported (use None or 'rgb_array')")
         self.render_mode = render_mode
-        cfg = {**defaults, **{k: _plain(v) for k, v in overrides.items()}}
-        _validate(cfg)
         self.cfg = cfg
         self.horizon = int(cfg["horizon"])
         self.time_step = float(cfg["time_step"])
@@ -612,7 +618,7 @@ class DualArmPegInHoleEnv(gym.Env):
         offset = self.offset
         if options and "offset" in options:
             o = options["offset"]
-            require(_is_number(o), f"offset={o!r} must be a finite number [m]")
+            require(is_number(o), f"offset={o!r} must be a finite number [m]")
             offset = float(o)
         nominal = self._nominal_q(offset)
         n = float(self.cfg["start_noise"])
@@ -769,37 +775,37 @@ class DualArmPegInHoleEnv(gym.Env):
         ])
 
 
-def _validate(cfg: dict[str, Any]) -> None:
+def _validate(cfg: dict[str, Any], p: str = "") -> None:
     """One-line ConfigErrors for malformed values of the environment config."""
     for key in ("time_step", "force_limit", "success_threshold", "peg_radius", "peg_height",
                 "peg_mass", "socket_hole", "socket_mass", "ik_tolerance",
                 "ik_orientation_tolerance", "constraint_force", "blowup_limit", "finger_force",
                 "camera_distance"):
-        require(_is_number(cfg[key]) and cfg[key] > 0,
-                f"{key}={cfg[key]!r} must be a positive number")
+        require(is_number(cfg[key]) and cfg[key] > 0,
+                f"{p}{key}={cfg[key]!r} must be a positive number")
     for key in ("k_r", "k_d", "start_noise", "kinematics_cache_tolerance", "friction",
                 "reward_distance", "reward_velocity", "reward_force", "reward_terminal"):
-        require(_is_number(cfg[key]) and cfg[key] >= 0,
-                f"{key}={cfg[key]!r} must be a non-negative number")
+        require(is_number(cfg[key]) and cfg[key] >= 0,
+                f"{p}{key}={cfg[key]!r} must be a non-negative number")
     for key in ("offset", "gravity", "camera_yaw", "camera_pitch"):
-        require(_is_number(cfg[key]), f"{key}={cfg[key]!r} must be a finite number")
-    require(cfg["gravity"] <= 0, f"gravity={cfg['gravity']!r} must be <= 0 (world z is up)")
+        require(is_number(cfg[key]), f"{p}{key}={cfg[key]!r} must be a finite number")
+    require(cfg["gravity"] <= 0, f"{p}gravity={cfg['gravity']!r} must be <= 0 (world z is up)")
     h = cfg["horizon"]
     require(isinstance(h, int) and not isinstance(h, bool) and h >= 1,
-            f"horizon={h!r} must be a positive integer")
+            f"{p}horizon={h!r} must be a positive integer")
     for key, n in (("socket_base", 3), ("peg_base", 3), ("socket_target", 3), ("peg_target", 3),
                    ("socket_euler", 3), ("peg_euler", 3), ("peg_grip", 3), ("socket_grip", 3),
                    ("socket_box", 3), ("camera_target", 3), ("socket_home", 7), ("peg_home", 7)):
         v = cfg[key]
-        require(isinstance(v, list | tuple) and len(v) == n and all(map(_is_number, v)),
-                f"{key}={v!r} must be a list of {n} finite numbers")
+        require(isinstance(v, list | tuple) and len(v) == n and all(map(is_number, v)),
+                f"{p}{key}={v!r} must be a list of {n} finite numbers")
     require(cfg["start"] in STARTS,
-            f"start={cfg['start']!r} is unknown (choose from: {', '.join(STARTS)})")
+            f"{p}start={cfg['start']!r} is unknown (choose from: {', '.join(STARTS)})")
     require(isinstance(cfg["joint_limits"], bool),
-            f"joint_limits={cfg['joint_limits']!r} must be true or false")
+            f"{p}joint_limits={cfg['joint_limits']!r} must be true or false")
     fo = cfg["finger_opening"]
-    require(_is_number(fo) and 0 <= fo <= 0.04, f"finger_opening={fo!r} must be in [0, 0.04] m")
+    require(is_number(fo) and 0 <= fo <= 0.04, f"{p}finger_opening={fo!r} must be in [0, 0.04] m")
     for key in ("render_width", "render_height"):
         v = cfg[key]
         require(isinstance(v, int) and not isinstance(v, bool) and 16 <= v <= 4096,
-                f"{key}={v!r} must be an integer in [16, 4096]")
+                f"{p}{key}={v!r} must be an integer in [16, 4096]")

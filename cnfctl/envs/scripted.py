@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from cnfctl.config import load_defaults, require
+from cnfctl.config import load_defaults
+from cnfctl.errors import require
 
 
 @lru_cache(maxsize=1)
@@ -120,18 +121,6 @@ class ScriptedInserter:
         f_p = -self.k * e - self.c * o[9:12]
         lim = self.force_limit
         return np.clip(np.concatenate([f_s, f_p]), -lim, lim).astype(np.float32)
-
-
-def make_controller(name: str, time_step: float | None = None,
-                    force_limit: float | None = None) -> LinearConsensus | ScriptedInserter:
-    """``"scripted"`` -> :class:`ScriptedInserter`, ``"linear"`` -> :class:`LinearConsensus`."""
-    if name == "scripted":
-        return ScriptedInserter(time_step=time_step, force_limit=force_limit)
-    if name == "linear":
-        return LinearConsensus(force_limit=force_limit)
-    from cnfctl.config import ConfigError
-
-    raise ConfigError(f"unknown controller '{name}' (choose from: linear, scripted)")
 
 
 def rollout(env: Any, controller: Any, seed: int | None = None,

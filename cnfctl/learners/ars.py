@@ -38,8 +38,12 @@ import torch
 from sb3_contrib import ARS
 from stable_baselines3.common.utils import LinearSchedule
 
-from cnfctl.config import require
+from cnfctl.config import load_defaults
+from cnfctl.errors import is_int, is_number, require
+from cnfctl.learners.epochs import epoch_seed
+from cnfctl.learners.policies import MeanPolicy, custom_objects
 from cnfctl.learners.population import PopulationMean
+from cnfctl.learners.stop import STOP
 
 #: ``algo.lr_schedule`` values: constant step size, or linear decay to ``lr_final`` × it.
 LR_SCHEDULES = ("constant", "linear")
@@ -56,14 +60,6 @@ class Stopped(Exception):
 
 
 # ----------------------------------------------------------------------------- config
-
-
-def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def episodes_per_update(cfg: dict[str, Any]) -> int:
@@ -87,8 +83,6 @@ def updates_per_epoch(cfg: dict[str, Any]) -> int:
 
 def _own_keys() -> set[str]:
     """The keys of ``algo`` in conf/algo/ars.yaml (the only keys an ARS config may have)."""
-    from cnfctl.config import load_defaults
-
     return set(load_defaults("algo/ars")["algo"])
 
 
@@ -103,20 +97,20 @@ def validate(cfg: dict[str, Any]) -> None:
         "use exploration=white)",
     )
     for key in ("n_delta", "n_top", "episodes_per_direction"):
-        require(_is_int(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be a positive integer")
+        require(is_int(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be a positive integer")
     require(
         a["n_top"] <= a["n_delta"],
         f"algo.n_top={a['n_top']} must not exceed algo.n_delta={a['n_delta']}",
     )
     for key in ("delta_std", "learning_rate"):
-        require(_is_number(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be > 0")
+        require(is_number(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be > 0")
     require(
         a["lr_schedule"] in LR_SCHEDULES,
         f"algo.lr_schedule={a['lr_schedule']!r} is unknown "
         f"(choose from: {', '.join(LR_SCHEDULES)})",
     )
     require(
-        _is_number(a["lr_final"]) and 0 <= a["lr_final"] <= 1,
+        is_number(a["lr_final"]) and 0 <= a["lr_final"] <= 1,
         f"algo.lr_final={a['lr_final']!r} must be a fraction in [0, 1] of algo.learning_rate",
     )
     require(
@@ -124,7 +118,7 @@ def validate(cfg: dict[str, Any]) -> None:
         f"algo.select={a['select']!r} is unknown (choose from: {', '.join(SELECTIONS)})",
     )
     require(
-        _is_int(a["validation_episodes"]) and a["validation_episodes"] > 0,
+        is_int(a["validation_episodes"]) and a["validation_episodes"] > 0,
         f"algo.validation_episodes={a['validation_episodes']!r} must be a positive integer",
     )
     require(
@@ -277,8 +271,6 @@ class BatchedARS(ARS):
     def start_seeds(self, update: int) -> list[int]:
         """Reset seeds of the ``2 n_delta × E`` candidate episodes of update ``update`` (1-based):
         candidate p (p < n_delta: +δ_p, else −δ_{p − n_delta}), episode e."""
-        from cnfctl.train import epoch_seed
-
         E = self.n_eval_episodes
         return [
             epoch_seed(self.run_seed, (p % self.n_delta) * E + e, update)
@@ -323,8 +315,6 @@ class BatchedARS(ARS):
 
 def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedARS:
     """A fresh :class:`BatchedARS` with the run's policy, seeded (``seed``)."""
-    from cnfctl.policies import MeanPolicy
-
     a = cfg["algo"]
     lr = float(a["learning_rate"])
     schedule: Any = (
@@ -349,11 +339,11 @@ def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedARS:
     return model
 
 
-def load_model(path: Any, vec_env: Any, cfg: dict[str, Any]) -> BatchedARS:
-    import cnfctl.policies  # noqa: F401 - the policy class the zip refers to
-
-    model = BatchedARS.load(path, env=vec_env, device="cpu")
-    model.run_seed = int(cfg["seed"])
+def load_model(path: Any, vec_env: Any = None, cfg: dict[str, Any] | None = None) -> BatchedARS:
+    """A saved :class:`BatchedARS` (``model.zip``) on the CPU, with ``vec_env``; ``cfg`` gives
+    the seed of the start states of further updates."""
+    model = BatchedARS.load(path, env=vec_env, device="cpu", custom_objects=custom_objects(path))
+    model.run_seed = int(cfg["seed"]) if cfg is not None else 0
     _silence(model)
     return model
 
@@ -365,8 +355,8 @@ def _silence(model: Any) -> None:
 
 
 def policy_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
-    """Keyword arguments of :class:`~cnfctl.policies.MeanPolicy` from ``policy.*``, ``flow.*``,
-    ``controller.*`` and ``algo.normalize_observations``."""
+    """Keyword arguments of :class:`~cnfctl.learners.policies.MeanPolicy` from ``policy.*``,
+    ``flow.*``, ``controller.*`` and ``algo.normalize_observations``."""
     kind = cfg["policy"]["kind"]
     base = {"kind": kind, "normalize_observations": bool(cfg["algo"]["normalize_observations"])}
     if kind == "mlp":
@@ -508,8 +498,6 @@ def train_epoch(
     model: BatchedARS, vec_env: Any, cfg: dict[str, Any], epoch: int
 ) -> dict[str, Any] | None:  # noqa: ARG001
     """Epoch ``epoch`` (1-based) of an ARS run (:func:`run_epoch`), stoppable by a signal."""
-    from cnfctl.train import STOP
-
     return run_epoch(model, cfg, epoch, STOP.requested)
 
 

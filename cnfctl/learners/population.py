@@ -25,7 +25,7 @@ tangents through the conditioner networks. The control laws are those of
 
 >>> import numpy as np, torch
 >>> from cnfctl.learners.policies import CNFMean
->>> from cnfctl.flows import Flow
+>>> from cnfctl.core.flows import Flow
 >>> mean = CNFMean("cnf_ti", Flow(3, layers=0, odd=True), stiffness=100.0, damping=10.0)
 >>> pop = PopulationMean(mean)
 >>> obs = np.zeros((1, 1, 12)); obs[0, 0, 6] = -0.1          # the peg 10 cm from the socket

@@ -21,64 +21,67 @@ from typing import Any
 
 import numpy as np
 
-from cnfctl.config import require
-from cnfctl.train import STOP, epoch_seed, steps_per_epoch
-
-#: What gSDE's noise depends on (``algo.sde_features``, see :mod:`cnfctl.policies`).
-SDE_FEATURES = ("latent", "relative")
-#: Activation names of ``policy.activation`` / ``algo.value_activation``.
-ACTIVATION_NAMES = ("relu", "tanh", "elu", "selu")
-CNF_KINDS = ("cnf_n", "cnf_ti")
-
-
-def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _positive_int(name: str, v: Any) -> None:
-    require(_is_int(v) and v > 0, f"{name}={v!r} must be a positive integer")
+from cnfctl.errors import is_int, is_number, require
+from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
+from cnfctl.learners.policies import (
+    ACTIVATION_NAMES,
+    CNF_KINDS,
+    SDE_FEATURES,
+    custom_objects,
+    policy_spec,
+)
+from cnfctl.learners.stop import STOP
 
 
 def validate(cfg: dict[str, Any]) -> None:
     """Check ``algo.*`` of a PPO config and ``train.n_envs`` (one-line ConfigError)."""
-    t, algo, kind = cfg["train"], cfg["algo"], cfg["policy"]["kind"]
-    _positive_int("train.n_envs", t["n_envs"])
+    t, algo = cfg["train"], cfg["algo"]
+    require(
+        is_int(t["n_envs"]) and t["n_envs"] > 0,
+        f"train.n_envs={t['n_envs']!r} must be a positive integer",
+    )
     require(
         t["episodes_per_epoch"] % t["n_envs"] == 0,
         f"train.episodes_per_epoch={t['episodes_per_epoch']} must be a multiple of "
         f"train.n_envs={t['n_envs']} (every epoch holds whole episodes)",
     )
     require(
-        _is_number(algo["gamma"]) and 0 < algo["gamma"] <= 1,
+        is_number(algo["gamma"]) and 0 < algo["gamma"] <= 1,
         f"algo.gamma={algo['gamma']!r} must be in (0, 1]",
     )
     require(
-        _is_number(algo["gae_lambda"]) and 0 <= algo["gae_lambda"] <= 1,
+        is_number(algo["gae_lambda"]) and 0 <= algo["gae_lambda"] <= 1,
         f"algo.gae_lambda={algo['gae_lambda']!r} must be in [0, 1]",
     )
     for key in ("clip_range", "learning_rate", "max_grad_norm"):
-        require(_is_number(algo[key]) and algo[key] > 0, f"algo.{key}={algo[key]!r} must be > 0")
+        require(is_number(algo[key]) and algo[key] > 0, f"algo.{key}={algo[key]!r} must be > 0")
     for key in ("ent_coef", "vf_coef"):
-        require(_is_number(algo[key]) and algo[key] >= 0, f"algo.{key}={algo[key]!r} must be >= 0")
+        require(is_number(algo[key]) and algo[key] >= 0, f"algo.{key}={algo[key]!r} must be >= 0")
     tkl = algo["target_kl"]
     require(
-        tkl is None or (_is_number(tkl) and tkl > 0),
+        tkl is None or (is_number(tkl) and tkl > 0),
         f"algo.target_kl={tkl!r} must be null (no early stop) or > 0",
     )
     require(
-        _is_number(algo["log_std_init"]),
+        is_number(algo["log_std_init"]),
         f"algo.log_std_init={algo['log_std_init']!r} must be a number",
     )
-    _positive_int("algo.n_epochs", algo["n_epochs"])
+    require(
+        is_int(algo["n_epochs"]) and algo["n_epochs"] > 0,
+        f"algo.n_epochs={algo['n_epochs']!r} must be a positive integer",
+    )
+    _validate_sde(cfg)
+    _validate_nets(cfg)
+
+
+def _validate_sde(cfg: dict[str, Any]) -> None:
+    """The gSDE keys (``algo.use_sde`` and what shapes its noise)."""
+    algo = cfg["algo"]
     require(
         isinstance(algo["use_sde"], bool), f"algo.use_sde={algo['use_sde']!r} must be true/false"
     )
     require(
-        _is_int(algo["sde_sample_freq"])
+        is_int(algo["sde_sample_freq"])
         and (algo["sde_sample_freq"] == -1 or algo["sde_sample_freq"] > 0),
         f"algo.sde_sample_freq={algo['sde_sample_freq']!r} must be -1 (once per rollout) or > 0",
     )
@@ -93,11 +96,11 @@ def validate(cfg: dict[str, Any]) -> None:
         f"cnf_ti, got {cfg['policy']['kind']!r}); the NN baseline has SB3's latent features",
     )
     require(
-        _is_number(algo["sde_feature_scale"]) and algo["sde_feature_scale"] > 0,
+        is_number(algo["sde_feature_scale"]) and algo["sde_feature_scale"] > 0,
         f"algo.sde_feature_scale={algo['sde_feature_scale']!r} must be a positive length [m]",
     )
     require(
-        _is_number(algo["sde_white_std"]) and algo["sde_white_std"] >= 0,
+        is_number(algo["sde_white_std"]) and algo["sde_white_std"] >= 0,
         f"algo.sde_white_std={algo['sde_white_std']!r} must be a force std >= 0 [N]",
     )
     require(
@@ -105,25 +108,30 @@ def validate(cfg: dict[str, Any]) -> None:
         f"algo.sde_features={algo['sde_features']!r} / algo.sde_white_std="
         f"{algo['sde_white_std']!r} shape gSDE's noise: they need algo.use_sde=true",
     )
+
+
+def _validate_nets(cfg: dict[str, Any]) -> None:
+    """Warm-up, minibatch and the value net."""
+    algo = cfg["algo"]
     require(
-        _is_int(algo["policy_warmup_epochs"]) and algo["policy_warmup_epochs"] >= 0,
+        is_int(algo["policy_warmup_epochs"]) and algo["policy_warmup_epochs"] >= 0,
         f"algo.policy_warmup_epochs={algo['policy_warmup_epochs']!r} must be an integer >= 0",
     )
     require(
-        _is_int(algo["batch_size"]) and algo["batch_size"] >= 2,
+        is_int(algo["batch_size"]) and algo["batch_size"] >= 2,
         f"algo.batch_size={algo['batch_size']!r} must be an integer >= 2",
     )
-    for key in ("value_activation",):
-        require(
-            algo[key] in ACTIVATION_NAMES,
-            f"algo.{key}={algo[key]!r} is unknown (choose from: {', '.join(ACTIVATION_NAMES)})",
-        )
+    require(
+        algo["value_activation"] in ACTIVATION_NAMES,
+        f"algo.value_activation={algo['value_activation']!r} is unknown "
+        f"(choose from: {', '.join(ACTIVATION_NAMES)})",
+    )
     require(
         isinstance(algo["value_net"], list)
-        and all(_is_int(w) and w > 0 for w in algo["value_net"]),
+        and all(is_int(w) and w > 0 for w in algo["value_net"]),
         f"algo.value_net={algo['value_net']!r} must be a list of positive layer widths",
     )
-    if kind == "mlp":
+    if cfg["policy"]["kind"] == "mlp":
         require(
             cfg["policy"].get("activation") == algo["value_activation"],
             f"policy.activation={cfg['policy'].get('activation')!r} must equal "
@@ -172,10 +180,9 @@ def _silence(model: Any) -> None:
 
 
 def build_model(cfg: dict[str, Any], vec_env: Any) -> Any:
-    """A fresh ``PPO`` with the run's policy (:func:`cnfctl.policies.policy_spec`), seeded."""
+    """A fresh ``PPO`` with the run's policy (:func:`cnfctl.learners.policies.policy_spec`),
+    seeded."""
     from stable_baselines3 import PPO
-
-    from cnfctl.policies import policy_spec
 
     policy, policy_kwargs = policy_spec(cfg)
     with warnings.catch_warnings():
@@ -194,12 +201,13 @@ def build_model(cfg: dict[str, Any], vec_env: Any) -> Any:
     return model
 
 
-def load_model(path: Path, vec_env: Any, cfg: dict[str, Any] | None = None) -> Any:  # noqa: ARG001
+def load_model(path: Path, vec_env: Any = None, cfg: dict[str, Any] | None = None) -> Any:  # noqa: ARG001
+    """A saved ``PPO`` (``model.zip``, also of an older cnfctl) on the CPU, with ``vec_env``."""
     from stable_baselines3 import PPO
 
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*mini-batch.*")
-        model = PPO.load(path, env=vec_env, device="cpu")
+        model = PPO.load(path, env=vec_env, device="cpu", custom_objects=custom_objects(path))
     _silence(model)
     return model
 

@@ -1,140 +1,38 @@
-"""Point-mass consensus experiments (SPEC §4, paper Figs. 4-5).
+"""`cnfctl demo pointmass`: point-mass consensus under a CNF controller (paper Figs. 4-5).
 
-Agents are point masses ``m_i ẍ_i = τ_i`` in R^d (``g = 0``) under a CNF controller with a random
-flow. The simulation is pure torch (batched over instances); :func:`run_demo` adds the edges: a
-figure, ``trajectories.npz``, the resolved config and an MLflow run.
-
-Integrators (fixed step ``dt``): ``rk4`` (default; along the demo trajectories ``V`` is
-non-increasing up to rounding, < 1e-8 V(0) per step) and ``euler`` (semi-implicit: ``ẋ += dt ẍ``
-then ``x += dt ẋ``; first order, its ``V`` may rise by O(dt²) per step).
-
->>> import torch
->>> from cnfctl.flows import Flow
-from cnfctl.outputs import atomic_folder
->>> from cnfctl.graphs import adjacency
->>> sim = Simulation(Flow(2, layers=1, init="xavier"), "cnf_n", adjacency("complete", 3),
-...                  stiffness=1.0, damping=1.0, damping_kind="constant", mass=torch.tensor(0.1))
->>> traj = sim.rollout(torch.zeros(1, 3, 2) + torch.arange(3.0)[:, None], torch.zeros(1, 3, 2),
-...                    steps=10, dt=0.01)
->>> traj.x.shape, traj.V.shape
-(torch.Size([1, 11, 3, 2]), torch.Size([1, 11]))
+:func:`run_demo` takes the composed ``conf/pointmass.yaml``, builds the closed loop of
+:class:`cnfctl.core.pointmass.Simulation` (graph checked, a random flow seeded by ``seed``),
+simulates ``instances`` random initial states (and, with ``translate``, the same states
+translated), and writes into ``out`` (default ``runs/demo/pointmass-…/``): ``pointmass.png``
+(trajectories, V(t), consensus error), ``trajectories.npz`` and the resolved ``config.yaml``,
+logged as a tracked run (experiment ``demo-pointmass``). docs/method.md, "Point-mass demos".
 """
 
 from __future__ import annotations
 
-import os
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from cnfctl import controllers, graphs
-from cnfctl.config import ConfigError, require
-from cnfctl.flows import Flow
-from cnfctl.outputs import atomic_folder
+from cnfctl import runs, tracking
+from cnfctl.config import to_flat_dict
+from cnfctl.core import graphs
+from cnfctl.core.flows import Flow
+from cnfctl.core.pointmass import CONTROLLERS, INTEGRATORS, Simulation, Trajectory, random_states
+from cnfctl.errors import ConfigError, require
+from cnfctl.outputs import atomic_folder, default_out
 
-CONTROLLERS = ("cnf_n", "cnf_ti")
-GRAPHS = ("complete", "path", "ring", "star", "custom")
-INTEGRATORS = ("rk4", "euler")
-
-
-@dataclass
-class Trajectory:
-    """Simulated trajectories: ``t`` (T+1,), ``x``, ``xdot`` (B, T+1, n, d), ``V`` (B, T+1)."""
-
-    t: torch.Tensor
-    x: torch.Tensor
-    xdot: torch.Tensor
-    V: torch.Tensor
-
-    def consensus_error(self) -> torch.Tensor:
-        """Max pairwise distance between agents, (B, T+1)."""
-        diff = self.x[..., :, None, :] - self.x[..., None, :, :]
-        return diff.norm(dim=-1).flatten(-2).amax(-1)
-
-
-@dataclass
-class Simulation:
-    """Closed loop ``M ẍ = u(x, ẋ)`` of point masses under a CNF controller (SPEC §3, §4).
-
-    ``controller`` is ``cnf_n`` (Theorem 1, any connected graph) or ``cnf_ti`` (Theorem 2 for n = 2,
-    the tree form for n > 2). ``mass`` is a scalar or per-agent tensor (n,).
-    """
-
-    flow: Flow
-    controller: str
-    A: torch.Tensor
-    stiffness: float
-    damping: float
-    damping_kind: str
-    mass: torch.Tensor
-    normalize: bool = False
-
-    def __post_init__(self) -> None:
-        self.L = graphs.laplacian(self.A, normalize=self.normalize)
-        self._m = self.mass.reshape(-1, 1) if self.mass.dim() else self.mass
-
-    def control(self, x: torch.Tensor, xdot: torch.Tensor) -> torch.Tensor:
-        """The control force u (…, n, d) of the configured controller."""
-        if self.controller == "cnf_n":
-            return controllers.cnf_n(
-                self.flow, x, xdot, self.L, self.stiffness, self.damping, self.damping_kind
-            )
-        if x.shape[-2] == 2:
-            return controllers.cnf_ti(
-                self.flow, x, xdot, self.stiffness, self.damping, self.damping_kind
-            )
-        return controllers.cnf_ti_tree(
-            self.flow, x, xdot, self.A, self.stiffness, self.damping, self.damping_kind
-        )
-
-    def lyapunov(self, x: torch.Tensor, xdot: torch.Tensor) -> torch.Tensor:
-        """The controller's Lyapunov function V (…,): potential + ½ ẋᵀ M ẋ."""
-        if self.controller == "cnf_n":
-            return controllers.V_cnf_n(self.flow, x, xdot, self.L, self.stiffness, self.mass)
-        if x.shape[-2] == 2:
-            return controllers.V_cnf_ti(self.flow, x, xdot, self.stiffness, self.mass)
-        return controllers.V_cnf_ti_tree(self.flow, x, xdot, self.A, self.stiffness, self.mass)
-
-    def accel(self, x: torch.Tensor, xdot: torch.Tensor) -> torch.Tensor:
-        return self.control(x, xdot) / self._m
-
-    def step(
-        self, x: torch.Tensor, xdot: torch.Tensor, dt: float, integrator: str = "rk4"
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """One fixed step of the integrator."""
-        if integrator == "euler":
-            xdot = xdot + dt * self.accel(x, xdot)
-            return x + dt * xdot, xdot
-        k1x, k1v = xdot, self.accel(x, xdot)
-        k2x, k2v = xdot + 0.5 * dt * k1v, self.accel(x + 0.5 * dt * k1x, xdot + 0.5 * dt * k1v)
-        k3x, k3v = xdot + 0.5 * dt * k2v, self.accel(x + 0.5 * dt * k2x, xdot + 0.5 * dt * k2v)
-        k4x, k4v = xdot + dt * k3v, self.accel(x + dt * k3x, xdot + dt * k3v)
-        x = x + dt / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
-        xdot = xdot + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
-        return x, xdot
-
-    @torch.no_grad()
-    def rollout(
-        self, x0: torch.Tensor, xdot0: torch.Tensor, steps: int, dt: float, integrator: str = "rk4"
-    ) -> Trajectory:
-        """Integrate from (x0, xdot0) of shape (B, n, d) for ``steps`` steps."""
-        xs, vs = [x0], [xdot0]
-        x, xdot = x0, xdot0
-        for _ in range(steps):
-            x, xdot = self.step(x, xdot, dt, integrator)
-            xs.append(x)
-            vs.append(xdot)
-        X, Xd = torch.stack(xs, 1), torch.stack(vs, 1)
-        V = self.lyapunov(X, Xd)
-        return Trajectory(torch.arange(steps + 1, dtype=x0.dtype) * dt, X, Xd, V)
+GRAPHS = (*graphs.GRAPHS, "custom")
 
 
 @dataclass
 class DemoResult:
+    """What :func:`run_demo` wrote and measured."""
+
     out: Path
     figure: Path
     trajectories: Path
@@ -216,11 +114,9 @@ def build(cfg: DictConfig) -> Simulation:
 
 def initial_states(cfg: DictConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """Random initial positions and velocities (instances, n, d), from ``cfg.seed`` alone."""
-    gen = torch.Generator().manual_seed(cfg.seed + 1)
-    shape = (cfg.instances, cfg.n, cfg.d)
-    x0 = (2 * torch.rand(shape, generator=gen, dtype=torch.float64) - 1) * cfg.init_pos_scale
-    v0 = (2 * torch.rand(shape, generator=gen, dtype=torch.float64) - 1) * cfg.init_vel_scale
-    return x0, v0
+    return random_states(
+        cfg.instances, cfg.n, cfg.d, cfg.seed + 1, cfg.init_pos_scale, cfg.init_vel_scale
+    )
 
 
 def simulate(cfg: DictConfig) -> dict[str, Trajectory]:
@@ -290,22 +186,16 @@ def plot(trajs: dict[str, Trajectory], cfg: DictConfig, path: Path) -> None:
     plt.close(fig)
 
 
-def _default_out(cfg: DictConfig) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    return Path("runs/demo") / f"pointmass-{cfg.controller}-n{cfg.n}-{stamp}-{os.getpid()}"
-
-
 def run_demo(cfg: DictConfig) -> DemoResult:
     """Simulate, then write figure, trajectories and config into ``cfg.out`` and log to MLflow.
 
     Nothing is written unless the config is valid; files are written into a temporary folder that
     is renamed to ``out`` at the end, so an interrupted demo leaves no half-written folder.
     """
-    from cnfctl import tracking
-
     trajs = simulate(cfg)
-    uri = tracking.configure(cfg.tracking.uri, cfg.tracking.artifact_root)
-    out = Path(cfg.out) if cfg.out else _default_out(cfg)
+    tracking.configure(cfg.tracking.uri, cfg.tracking.artifact_root)
+    name = f"pointmass-{cfg.controller}-n{cfg.n}-"
+    out = Path(cfg.out) if cfg.out else default_out(Path("runs/demo"), name)
     with atomic_folder(out) as tmp:
         plot(trajs, cfg, tmp / "pointmass.png")
         arrays: dict[str, Any] = {}
@@ -318,37 +208,26 @@ def run_demo(cfg: DictConfig) -> DemoResult:
                     f"V{suffix}": traj.V.numpy(),
                 }
             )
-        import numpy as np
-
         np.savez(tmp / "trajectories.npz", t=trajs["base"].t.numpy(), **arrays)
         OmegaConf.save(cfg, tmp / "config.yaml")
     err = trajs["base"].consensus_error()
     final_error = float(err[:, -1].max())
-    run_id = _log(cfg, out, err, trajs, uri)
+    run_id = _log(cfg, out, err, trajs)
     return DemoResult(out, out / "pointmass.png", out / "trajectories.npz", final_error, run_id)
 
 
-def _log(
-    cfg: DictConfig, out: Path, err: torch.Tensor, trajs: dict[str, Trajectory], uri: str
-) -> str:
-    import mlflow
-
-    from cnfctl import tracking
-    from cnfctl.config import to_flat_dict
-
-    exp = tracking.experiment_id(cfg.experiment)
-    with mlflow.start_run(experiment_id=exp, run_name=out.name) as run:
-        tracking.log_params_flat(
-            {k: v for k, v in to_flat_dict(cfg).items() if not k.startswith("tracking.")}
-        )
-        V = trajs["base"].V
-        mlflow.log_metrics(
-            {
-                "initial_consensus_error": float(err[:, 0].max()),
-                "final_consensus_error": float(err[:, -1].max()),
-                "final_relative_consensus_error": float((err[:, -1] / err[:, 0]).max()),
-                "max_V_increase": float((V[:, 1:] - V[:, :-1]).max()),
-            }
-        )
-        mlflow.log_artifacts(str(out))
-        return run.info.run_id
+def _log(cfg: DictConfig, out: Path, err: torch.Tensor, trajs: dict[str, Trajectory]) -> str:
+    """The demo as a tracked run: the config as params, closed-loop metrics, the files."""
+    params = {k: v for k, v in to_flat_dict(cfg).items() if not k.startswith("tracking.")}
+    tags = tracking.provenance_tags(runs.command_line(), "cnfctl demo pointmass")
+    V = trajs["base"].V
+    metrics = {
+        "initial_consensus_error": float(err[:, 0].max()),
+        "final_consensus_error": float(err[:, -1].max()),
+        "final_relative_consensus_error": float((err[:, -1] / err[:, 0]).max()),
+        "max_V_increase": float((V[:, 1:] - V[:, :-1]).max()),
+    }
+    with tracking.started_run(cfg.experiment, out.name, tags, params) as run_id:
+        tracking.log_metrics(run_id, metrics)
+        tracking.log_artifact(run_id, out)
+    return run_id

@@ -44,7 +44,7 @@ neighbours' ``x_j`` only (every agent knows φ): the distributed execution of SP
 Example (two agents in the plane, identity flow = linear consensus):
 
 >>> import torch
->>> from cnfctl.flows import Flow
+>>> from cnfctl.core.flows import Flow
 >>> x = torch.tensor([[1.0, 0.0], [0.0, 0.0]]); v = torch.tensor([[0.0, 0.0], [0.0, 2.0]])
 >>> cnf_ti(Flow(2, layers=0), x, v, stiffness=10.0, damping=1.0) + 0.0
 tensor([[-10.,   0.],
@@ -53,13 +53,14 @@ tensor([[-10.,   0.],
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import torch
 from torch import Tensor
 
-from cnfctl.config import ConfigError
-from cnfctl.graphs import GraphError, check_connected, edges, is_tree, validate_adjacency
+from cnfctl.core.graphs import check_connected, edges, is_tree, validate_adjacency
+from cnfctl.errors import ConfigError, GraphError, is_number, require
 
 __all__ = [
     "DAMPING_KINDS",
@@ -74,6 +75,7 @@ __all__ = [
     "cnf_ti_first_order",
     "cnf_ti_tree",
     "cnf_ti_tree_agent",
+    "check_settings",
     "kinetic_energy",
     "potential_cnf_n",
     "potential_cnf_ti",
@@ -90,6 +92,25 @@ _add = torch.add
 
 
 # --------------------------------------------------------------------------- validation
+def check_settings(ctrl: Mapping[str, Any], prefix: str = "controller.") -> None:
+    """Check the gains of a configuration (the ``controller`` group of a training config):
+    ``stiffness`` and ``damping`` positive numbers, ``damping_kind`` one of
+    :data:`DAMPING_KINDS`; a one-line ConfigError naming ``<prefix><key>`` otherwise.
+
+    >>> check_settings({"stiffness": 100.0, "damping": 0, "damping_kind": "constant"})
+    Traceback (most recent call last):
+        ...
+    cnfctl.errors.ConfigError: controller.damping=0 must be a positive number (D > 0)
+    """
+    k, c, kind = ctrl["stiffness"], ctrl["damping"], ctrl["damping_kind"]
+    require(is_number(k) and k > 0, f"{prefix}stiffness={k!r} must be a positive number")
+    require(is_number(c) and c > 0, f"{prefix}damping={c!r} must be a positive number (D > 0)")
+    require(
+        kind in DAMPING_KINDS,
+        f"{prefix}damping_kind={kind!r} is unknown (choose from: {', '.join(DAMPING_KINDS)})",
+    )
+
+
 def _check_gains(stiffness: Any, damping: Any, damping_kind: str) -> None:
     if damping_kind not in DAMPING_KINDS:
         raise ConfigError(f"damping_kind='{damping_kind}' is unknown; allowed: "

@@ -19,7 +19,7 @@ between axes) drift with the exploration noise. Not in the paper (Glow's ActNorm
 Example:
 
 >>> import torch
->>> from cnfctl.flows import Flow
+>>> from cnfctl.core.flows import Flow
 >>> f = AxisScaledFlow(Flow(3, layers=2, hidden=8, odd=True, init="xavier"))
 >>> with torch.no_grad():
 ...     _ = f.raw.copy_(torch.tensor([0.3, -0.2, 0.1]))

@@ -1,7 +1,9 @@
-"""`cnfctl demo dualarm`: rollouts of a hand-written controller on the dual-arm task (SPEC §5-6).
+"""`cnfctl demo dualarm`: rollouts of a hand-written controller on the dual-arm task.
 
-:func:`run_demo` takes the composed ``conf/dualarm.yaml`` (with its ``env`` group) and writes into
-one output folder (default ``runs/demo/dualarm-<demo_controller>-<timestamp>-<pid>/``):
+The environment is docs/environment.md; the controllers (:mod:`cnfctl.envs.scripted`) are its
+two-phase scripted inserter and linear consensus. :func:`run_demo` takes the composed
+``conf/dualarm.yaml`` (with its ``env`` group) and writes into one output folder (default
+``runs/demo/dualarm-<demo_controller>-<timestamp>/``):
 
 - ``dualarm.gif``: the first episode, one frame every ``gif_every`` steps (TinyRenderer camera);
 - ``distances.csv``: one row per episode and step (``episode, seed, step, time_s, distance,
@@ -9,11 +11,13 @@ one output folder (default ``runs/demo/dualarm-<demo_controller>-<timestamp>-<pi
 - ``config.yaml``: the resolved config.
 
 Files are written into a temporary folder that is renamed at the end, so an interrupted demo
-leaves no half-written folder. With ``mlflow=true`` the run is also logged to MLflow (params,
+leaves no half-written folder. With ``mlflow=true`` the run is also tracked (params,
 ``success_rate``, ``mean_final_distance``, the files as artifacts).
 
 >>> from cnfctl.config import compose
->>> cfg = compose("dualarm", ["env.horizon=20", "gif_every=10", "out=/tmp/cnfctl-doctest-dualarm"])
+>>> import tempfile
+>>> out = f"out={tempfile.mkdtemp()}/demo"
+>>> cfg = compose("dualarm", ["env.horizon=20", "gif_every=10", out])
 >>> result = run_demo(cfg)                                       # doctest: +SKIP
 >>> result.gif.name, result.episodes                             # doctest: +SKIP
 ('dualarm.gif', 1)
@@ -22,8 +26,6 @@ leaves no half-written folder. With ``mlflow=true`` the run is also logged to ML
 from __future__ import annotations
 
 import csv
-import os
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,8 +33,12 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from cnfctl.config import require
-from cnfctl.outputs import atomic_folder, check_free
+from cnfctl import runs, tracking
+from cnfctl.config import to_flat_dict
+from cnfctl.envs.factory import make_env
+from cnfctl.envs.scripted import LinearConsensus, ScriptedInserter
+from cnfctl.errors import is_int, is_number, require
+from cnfctl.outputs import atomic_folder, check_free, default_out
 
 CONTROLLERS = ("scripted", "linear")
 
@@ -57,25 +63,17 @@ def validate(cfg: DictConfig) -> None:
             f"(choose from: {', '.join(CONTROLLERS)})")
     for key, low in (("episodes", 1), ("gif_every", 1), ("seed", 0)):
         v = cfg[key]
-        require(isinstance(v, int) and not isinstance(v, bool) and v >= low,
-                f"{key}={v!r} must be an integer >= {low}")
-    require(isinstance(cfg.gif_fps, int | float) and cfg.gif_fps > 0,
+        require(is_int(v) and v >= low, f"{key}={v!r} must be an integer >= {low}")
+    require(is_number(cfg.gif_fps) and cfg.gif_fps > 0,
             f"gif_fps={cfg.gif_fps!r} must be a positive number")
     require(isinstance(cfg.mlflow, bool), f"mlflow={cfg.mlflow!r} must be true or false")
 
 
 def _controller(cfg: DictConfig, time_step: float, force_limit: float) -> Any:
-    from cnfctl.envs.scripted import LinearConsensus, ScriptedInserter
-
     if cfg.demo_controller == "linear":
         return LinearConsensus(k=cfg.linear.k, c=cfg.linear.c, force_limit=force_limit)
     return ScriptedInserter(**OmegaConf.to_container(cfg.scripted, resolve=True),
                             time_step=time_step, force_limit=force_limit)
-
-
-def _default_out(cfg: DictConfig) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    return Path("runs/demo") / f"dualarm-{cfg.demo_controller}-{stamp}-{os.getpid()}"
 
 
 def run_demo(cfg: DictConfig) -> DualArmDemoResult:
@@ -83,13 +81,11 @@ def run_demo(cfg: DictConfig) -> DualArmDemoResult:
 
     Episode ``i`` uses seed ``cfg.seed + i``; the GIF shows episode 0.
     """
-    from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
-
     validate(cfg)
-    out = Path(cfg.out) if cfg.out else _default_out(cfg)
+    name = f"dualarm-{cfg.demo_controller}-"
+    out = Path(cfg.out) if cfg.out else default_out(Path("runs/demo"), name)
     check_free(out)
-    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
-    env = DualArmPegInHoleEnv(render_mode="rgb_array", **env_cfg)
+    env = make_env(OmegaConf.to_container(cfg.env, resolve=True), render=True)
     try:
         controller = _controller(cfg, env.time_step, env.force_limit)
         rows, frames, finals, successes = [], [], [], 0
@@ -141,19 +137,15 @@ def _row(episode: int, seed: int, step: int, dt: float, obs: np.ndarray, info: d
 
 
 def _log(cfg: DictConfig, result: DualArmDemoResult) -> str:
-    import mlflow
-
-    from cnfctl import tracking
-    from cnfctl.config import to_flat_dict
-
+    """The demo as a tracked run: the config as params, success rate, distances, the files."""
     tracking.configure(cfg.tracking.uri, cfg.tracking.artifact_root)
-    exp = tracking.experiment_id(cfg.experiment)
-    with mlflow.start_run(experiment_id=exp, run_name=result.out.name) as run:
-        tracking.log_params_flat({k: v for k, v in to_flat_dict(cfg).items()
-                                  if not k.startswith("tracking.")})
-        mlflow.log_metrics({
-            "success_rate": result.successes / result.episodes,
-            "mean_final_distance": float(np.mean(result.final_distances)),
-        })
-        mlflow.log_artifacts(str(result.out))
-        return run.info.run_id
+    params = {k: v for k, v in to_flat_dict(cfg).items() if not k.startswith("tracking.")}
+    tags = tracking.provenance_tags(runs.command_line(), "cnfctl demo dualarm")
+    metrics = {
+        "success_rate": result.successes / result.episodes,
+        "mean_final_distance": float(np.mean(result.final_distances)),
+    }
+    with tracking.started_run(cfg.experiment, result.out.name, tags, params) as run_id:
+        tracking.log_metrics(run_id, metrics)
+        tracking.log_artifact(run_id, result.out)
+    return run_id

@@ -283,7 +283,7 @@ def provenance_markdown(study: dict[str, Any], records: Sequence[Any]) -> str:
 
 def readme_text(results: Path) -> str:
     """The README of a results tree, from its files only (deterministic)."""
-    from cnfctl.report import load_runs
+    from cnfctl.experiments.report import load_runs
 
     study = read_study_json(results)
     records = load_runs(results / "runs")
@@ -347,7 +347,7 @@ def readme_text(results: Path) -> str:
 def write_readme(results: Path, out: Path | None = None) -> Path:
     """``README.md`` and ``learning_curves.png`` of the results tree into ``out`` (default:
     ``results`` itself)."""
-    from cnfctl.report import load_runs, plot_learning_curves
+    from cnfctl.experiments.report import load_runs, plot_learning_curves
 
     out = out or results
     out.mkdir(parents=True, exist_ok=True)

@@ -23,8 +23,8 @@
 3. **Table I.** ``cnfctl eval-offsets`` on the best exported run of each policy
    (``runs_dir=<results>/runs``, ``out=<results>/offsets``); skipped when the table there already
    evaluates the same runs with the same settings.
-4. **README.** :func:`cnfctl.study_readme.write_readme` regenerates ``<results>/README.md``
-   from the files in ``<results>`` only (runs, ``offsets/``, ``study.json``, an optional
+4. **README.** :func:`cnfctl.experiments.study_readme.write_readme` regenerates
+   ``<results>/README.md`` from the files in ``<results>`` only (runs, ``offsets/``, ``study.json``, an optional
    ``NOTES.md``): no clock, no current commit, so the committed README can be checked byte for
    byte (``cnfctl study --report-only``).
 
@@ -44,9 +44,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cnfctl.config import ConfigError, compose, expand_sweep, group_options, require, to_flat_dict
+from cnfctl import runs, tracking
+from cnfctl.config import compose, expand_sweep, group_options
+from cnfctl.errors import ConfigError, require
+from cnfctl.experiments import launch
+from cnfctl.experiments.evaluate import best_per_policy, eval_offsets, finished_runs, record_id
+from cnfctl.experiments.launchers import Job, run_jobs, validate_launcher
+from cnfctl.experiments.report import export_run, machine_description
+from cnfctl.experiments.study_readme import read_study_json, write_readme
+from cnfctl.learners.loop import RunResult, validate
+from cnfctl.learners.stop import STOP
 from cnfctl.runs import read_yaml
-from cnfctl.study_readme import read_study_json, write_readme
 
 #: Top-level keys of conf/study.yaml (overrides of these configure the study itself).
 STUDY_KEYS = (
@@ -60,8 +68,6 @@ STUDY_KEYS = (
     "offsets",
     "targets",
 )
-#: Keys of a run's config that do not make it a different run (machine, store, launcher).
-VOLATILE = ("launcher.", "tracking.", "train.out", "train.progress")
 #: Overrides the study sets itself.
 RESERVED = ("policy", "seed", "experiment")
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
@@ -98,7 +104,7 @@ class Unit:
 @dataclass
 class StudyResult:
     units: list[Unit]
-    trained: list[Any] = field(default_factory=list)  # RunResult of this sitting's runs
+    trained: list[RunResult] = field(default_factory=list)  # this sitting's runs
     readme: Path | None = None
     offsets: Path | None = None
     signum: int | None = None
@@ -180,8 +186,6 @@ def load_config(overrides: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
         isinstance(cfg["experiment"], str) and bool(cfg["experiment"]),
         f"experiment={cfg['experiment']!r} must be a name",
     )
-    from cnfctl.launch import validate_launcher
-
     validate_launcher(cfg["launcher"])
     entries(cfg)  # every entry valid
     return cfg, run_ov
@@ -250,34 +254,13 @@ def compose_run(cfg: dict[str, Any], entry: Entry, seed: int, extra: Sequence[st
     """The resolved, validated training config of one run (with the study's launcher)."""
     from omegaconf import OmegaConf
 
-    from cnfctl.launch import absolute_paths
-    from cnfctl.train import validate
-
     run = OmegaConf.to_container(
         compose("train", run_overrides(cfg, entry, seed, extra)), resolve=True
     )
     assert isinstance(run, dict)
     run["launcher"] = dict(cfg["launcher"])
     validate(run)
-    return absolute_paths(run)
-
-
-def comparable(cfg: dict[str, Any]) -> dict[str, Any]:
-    """A run config without the keys that do not change the run (:data:`VOLATILE`)."""
-    return {k: v for k, v in to_flat_dict(cfg).items() if not k.startswith(VOLATILE)}
-
-
-def first_difference(have: dict[str, Any], want: dict[str, Any]) -> str:
-    """``"key: old -> new"`` of the first key whose value differs ('' if none does).
-
-    Only keys present in both count: a key that a newer version of the code added (or removed)
-    is taken to keep the old behaviour at its default, so that a study can span commits.
-    """
-    a, b = comparable(have), comparable(want)
-    for key in sorted(set(a) & set(b)):
-        if a[key] != b[key]:
-            return f"{key}: {a[key]!r} -> {b[key]!r}"
-    return ""
+    return launch.absolute_paths(run)
 
 
 # ----------------------------------------------------------------------------- plan
@@ -298,8 +281,6 @@ def run_folders(train_out: Path, experiment: str) -> dict[tuple[str, int], list[
 
 
 def _checkpoint_epoch(folder: Path) -> int:
-    from cnfctl import runs
-
     ckpt = runs.last_checkpoint(folder / "checkpoints")
     return int(ckpt.name.split("_")[1]) if ckpt else 0
 
@@ -309,7 +290,7 @@ def _classify(unit: Unit, candidates: list[Path], exports: Path) -> None:
     dest = exports / unit.entry.name / f"seed{unit.seed}"
     if (dest / "final.json").is_file():
         have = read_yaml(dest / "config.yaml") or {}
-        diff = first_difference(have, unit.cfg)
+        diff = runs.first_difference(have, unit.cfg)
         require(
             not diff,
             f"{dest} was trained with another config ({diff}); move it away or restore the "
@@ -320,7 +301,7 @@ def _classify(unit: Unit, candidates: list[Path], exports: Path) -> None:
     matching = []
     for folder in candidates:
         have = read_yaml(folder / "config.yaml") or {}
-        diff = first_difference(have, unit.cfg)
+        diff = runs.first_difference(have, unit.cfg)
         if diff:
             print(
                 f"study: ignoring {folder} for {unit.key}: other config ({diff})", file=sys.stderr
@@ -372,8 +353,6 @@ def plan_table(units: Sequence[Unit]) -> str:
 
 def export(folder: Path, results: Path) -> Path:
     """Copy a finished run folder's small files to ``<results>/runs/<name>/seed<k>/``."""
-    from cnfctl.report import export_run
-
     return export_run(folder, results / "runs")
 
 
@@ -413,38 +392,23 @@ class Exporter:
                     print(f"study: exported {dest}", file=sys.stderr)
 
 
-def _resume_job(unit: Unit, index: int, command: str) -> Any:
-    """A :class:`cnfctl.launch.Job` continuing ``unit``'s run folder into its MLflow run."""
-    from cnfctl import tracking
-    from cnfctl.launch import Job, saved_config
-    from cnfctl.train import _client
-
+def _resume_job(unit: Unit, index: int, command: str) -> Job:
+    """The job continuing ``unit``'s run folder into its tracked run (with the study's store)."""
     assert unit.folder is not None and unit.run_id is not None
-    client = _client()
-    run = tracking.retry(lambda: client.get_run(unit.run_id))
-    cfg = saved_config(unit.folder, unit.cfg)
-    cfg["tracking"] = unit.cfg["tracking"]
-    with (unit.folder / "command.txt").open("a") as f:
-        f.write(f"# resumed: {command}\n")
-    n = int(run.data.tags.get("cnfctl.resumes", "0")) + 1
-    tracking.retry(lambda: client.set_tag(unit.run_id, "cnfctl.resumes", str(n)))
-    return Job(cfg=cfg, run_id=unit.run_id, index=index)
+    run = tracking.get_run(unit.run_id)
+    job = launch.resume_job(run, unit.folder, unit.cfg, command, index)
+    job.cfg["tracking"] = unit.cfg["tracking"]
+    return job
 
 
 def _known_run(unit: Unit) -> bool:
-    """Does the tracking store hold the MLflow run of ``unit``'s folder? (A one-line error if
-    that run is still running: another `cnfctl study` is at work.)"""
-    from mlflow.exceptions import MlflowException
-
-    from cnfctl.launch import run_alive
-    from cnfctl.train import _client
-
-    try:
-        run = _client().get_run(unit.run_id)
-    except MlflowException:
+    """Does the tracking store hold the run of ``unit``'s folder? (A one-line error if that run
+    is still running: another `cnfctl study` is at work.)"""
+    run = tracking.get_run(str(unit.run_id))
+    if run is None:
         return False
     require(
-        not run_alive(run),
+        not tracking.run_alive(run),
         f"run {unit.run_id} ({unit.key}) is still RUNNING (pid {run.data.tags.get('cnfctl.pid')})"
         " — is another `cnfctl study` running?",
     )
@@ -455,23 +419,15 @@ def _update_parents(units: Sequence[Unit]) -> None:
     """After resuming runs of earlier sittings: their sweep parents follow their children."""
     import contextlib
 
-    from cnfctl.launch import update_parent
-    from cnfctl.train import _client
-
-    client = _client()
     with contextlib.suppress(Exception):  # noqa: BLE001 - bookkeeping only
         for u in units:
-            run = client.get_run(u.run_id)
-            parent = run.data.tags.get("mlflow.parentRunId")
+            parent = tracking.get_run(str(u.run_id)).data.tags.get("mlflow.parentRunId")
             if parent:
-                update_parent(parent, run.info.experiment_id)
+                tracking.update_parent(parent)
 
 
-def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> list[Any]:
+def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> list[RunResult]:
     """Run every unit that needs training through the study's launcher; return RunResults."""
-    from cnfctl import launch, runs, tracking
-    from cnfctl.train import check_env
-
     todo = [u for u in units if u.action in ("resume", "reuse", "new")]
     if not todo:
         return []
@@ -485,12 +441,7 @@ def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> lis
                 file=sys.stderr,
             )
             u.action, u.folder, u.run_id = "new", None, None
-    seen = set()
-    for u in todo:  # mistakes only the environment can see, before any run is created
-        key = json.dumps([u.cfg["env"], u.cfg["algo"].get("horizon_is_terminal")], sort_keys=True)
-        if key not in seen:
-            seen.add(key)
-            check_env(u.cfg)
+    launch.check_envs([u.cfg for u in todo])  # what only the env can see, before any run
     new = [u for u in todo if u.action == "new"]
     parent_id = None
     if new:
@@ -501,7 +452,7 @@ def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> lis
     jobs = []
     for index, u in enumerate(todo):
         if u.action == "new":
-            jobs.append(launch.Job(cfg=u.cfg, run_id=str(u.run_id), index=index))
+            jobs.append(Job(cfg=u.cfg, run_id=str(u.run_id), index=index))
         else:
             jobs.append(_resume_job(u, index, command))
     print(
@@ -509,11 +460,11 @@ def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> lis
         f"(jobs {cfg['launcher']['jobs']}), tracking {first['tracking']['uri']}",
         file=sys.stderr,
     )
-    results: list[Any] = []
+    results: list[RunResult] = []
     folders = [Path(str(u.folder)) for u in todo]
     try:
         with Exporter(folders, Path(cfg["results"])):
-            results = launch.run_jobs(jobs, dict(cfg["launcher"]))
+            results = run_jobs(jobs, dict(cfg["launcher"]))
     finally:
         _update_parents([u for u in todo if u.action != "new"])
         if parent_id is not None:
@@ -555,9 +506,6 @@ def record_sitting(
 ) -> None:
     """Write ``<results>/study.json``: the study config, and this sitting if it trains ``keys``
     (sittings are appended; one that trains nothing leaves them as they are)."""
-    from cnfctl import runs
-    from cnfctl.report import machine_description
-
     results = Path(cfg["results"])
     results.mkdir(parents=True, exist_ok=True)
     data = read_study_json(results)
@@ -577,7 +525,7 @@ def record_sitting(
 # ----------------------------------------------------------------------------- Table I
 
 
-def _offsets_config(cfg: dict[str, Any], extra: Sequence[str], tracking: dict[str, Any]) -> Any:
+def _offsets_config(cfg: dict[str, Any], extra: Sequence[str], store: dict[str, Any]) -> Any:
     from omegaconf import OmegaConf
 
     results = Path(cfg["results"]).resolve()
@@ -594,7 +542,7 @@ def _offsets_config(cfg: dict[str, Any], extra: Sequence[str], tracking: dict[st
     data = OmegaConf.to_container(ev, resolve=True)
     assert isinstance(data, dict)
     data["launcher"] = dict(cfg["launcher"])
-    data["tracking"] = dict(tracking)
+    data["tracking"] = dict(store)
     return OmegaConf.create(data)
 
 
@@ -603,8 +551,6 @@ def _same_offsets(out: Path, ev: Any, best: dict[str, Any]) -> bool:
     import csv
 
     from omegaconf import OmegaConf
-
-    from cnfctl.evaluate import record_id
 
     if not (out / "table.csv").is_file() or not (out / "config.yaml").is_file():
         return False
@@ -618,12 +564,11 @@ def _same_offsets(out: Path, ev: Any, best: dict[str, Any]) -> bool:
     return {(r[0], r[1]) for r in rows} == {(k, record_id(v)) for k, v in best.items()}
 
 
-def run_offsets(cfg: dict[str, Any], extra: Sequence[str], tracking: dict[str, Any]) -> Path:
+def run_offsets(cfg: dict[str, Any], extra: Sequence[str], store: dict[str, Any]) -> Path:
     """``cnfctl eval-offsets`` on the best exported run of each policy, into ``<results>/offsets``
-    (skipped when that table is already of the same runs and settings)."""
-    from cnfctl.evaluate import best_per_policy, eval_offsets, finished_runs
-
-    ev = _offsets_config(cfg, extra, tracking)
+    (skipped when that table is already of the same runs and settings); ``store`` is the
+    ``tracking`` group to log to."""
+    ev = _offsets_config(cfg, extra, store)
     out = Path(str(ev.out))
     best = best_per_policy(finished_runs(Path(str(ev.runs_dir))))
     if _same_offsets(out, ev, best):
@@ -645,8 +590,6 @@ def run_study(
     command: str | None = None,
 ) -> StudyResult:
     """``cnfctl study``: plan, train (skip / export / resume / new), Table I, README."""
-    from cnfctl.train import STOP
-
     cfg, extra = load_config(overrides)
     command = command or shlex.join(["cnfctl", "study", *overrides])
     units = plan(cfg, extra)

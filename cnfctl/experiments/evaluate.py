@@ -28,9 +28,8 @@ the files as artifacts.
 from __future__ import annotations
 
 import csv
+import json
 import math
-import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,9 +37,13 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from cnfctl.config import ConfigError, require
-from cnfctl.outputs import atomic_folder, check_replaceable
-from cnfctl.report import RunRecord
+from cnfctl import runs, tracking
+from cnfctl.config import to_flat_dict
+from cnfctl.envs.factory import make_env
+from cnfctl.errors import ConfigError, is_int, is_number, require
+from cnfctl.experiments.launchers import map_calls, validate_launcher
+from cnfctl.experiments.report import RunRecord, load_runs
+from cnfctl.outputs import atomic_folder, check_replaceable, default_out
 
 
 @dataclass
@@ -96,14 +99,6 @@ SHORT_BY = 0.005
 # ----------------------------------------------------------------------------- validation
 
 
-def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def run_ids(value: Any) -> list[str] | None:
     """``runs`` as a list of ids (None = best per policy); accepts a list or ``"ID,ID"``."""
     if value is None:
@@ -126,13 +121,13 @@ def run_ids(value: Any) -> list[str] | None:
 def validate(cfg: DictConfig) -> None:
     """Check the keys of ``conf/eval_offsets.yaml``; a one-line ConfigError at the first problem."""
     require(
-        _is_int(cfg.trials) and cfg.trials >= 1,
+        is_int(cfg.trials) and cfg.trials >= 1,
         f"trials={cfg.trials!r} must be an integer >= 1 (episodes per cell)",
     )
-    require(_is_int(cfg.seed) and cfg.seed >= 0, f"seed={cfg.seed!r} must be an integer >= 0")
+    require(is_int(cfg.seed) and cfg.seed >= 0, f"seed={cfg.seed!r} must be an integer >= 0")
     offsets = cfg.offsets
     require(
-        OmegaConf.is_list(offsets) and len(offsets) > 0 and all(_is_number(o) for o in offsets),
+        OmegaConf.is_list(offsets) and len(offsets) > 0 and all(is_number(o) for o in offsets),
         f"offsets={offsets!r} must be a non-empty list of numbers [m], e.g. offsets=[0.05,0.1]",
     )
     require(
@@ -145,13 +140,11 @@ def validate(cfg: DictConfig) -> None:
         f"directions={dirs!r} must be a non-empty list of +1 and/or -1",
     )
     require(
-        _is_int(cfg.torch_threads) and cfg.torch_threads >= 1,
+        is_int(cfg.torch_threads) and cfg.torch_threads >= 1,
         f"torch_threads={cfg.torch_threads!r} must be an integer >= 1",
     )
     run_ids(cfg.runs)
     require(isinstance(cfg.pool, bool), f"pool={cfg.pool!r} must be true or false")
-    from cnfctl.launch import validate_launcher
-
     launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
     assert isinstance(launcher, dict)
     validate_launcher(launcher)
@@ -162,8 +155,6 @@ def validate(cfg: DictConfig) -> None:
 
 def finished_runs(runs_dir: Path) -> list[RunRecord]:
     """Finished run folders (``final.json``, ``model.zip``) below ``runs_dir``, one per run id."""
-    from cnfctl.report import load_runs
-
     empty = f"no finished training runs in {runs_dir} — run `cnfctl train` first"
     if not runs_dir.is_dir():
         raise ConfigError(empty)
@@ -239,45 +230,26 @@ def select_runs(cfg: DictConfig) -> dict[str, RunRecord]:
 def algo_of(folder: Path) -> str:
     """The learner (``algo.name``) of a run folder: ``final.json``'s ``algo``, else its
     ``config.yaml``; runs from before parameter-space search are PPO."""
-    from cnfctl.runs import read_yaml
-
     final = folder / "final.json"
     if final.is_file():
-        import json
-
         name = json.loads(final.read_text()).get("algo")
         if name:
             return str(name)
-    cfg = read_yaml(folder / "config.yaml") or {}
+    cfg = runs.read_yaml(folder / "config.yaml") or {}
     return str((cfg.get("algo") or {}).get("name", "ppo"))
 
 
 def load_policy(model_zip: Path, algo: str = "ppo") -> Any:
-    """The trained SB3 model of a run folder (``algo`` ``ppo`` | ``ars``), on the CPU (no env
-    attached); ``model.predict(obs, deterministic=True)`` is its mean action."""
-    import cnfctl.policies  # noqa: F401 - the custom policy classes the zip refers to
-
+    """The trained model of a run folder (``algo`` ``ppo`` | ``ars``; also one saved by an older
+    cnfctl) on the CPU, no env attached; ``model.predict(obs, deterministic=True)`` is its mean
+    action."""
     if algo == "ars":
-        from cnfctl.learners.ars import BatchedARS
+        from cnfctl.learners import ars
 
-        return BatchedARS.load(model_zip, device="cpu")
-    from stable_baselines3 import PPO
+        return ars.load_model(model_zip)
+    from cnfctl.learners import ppo
 
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*mini-batch.*")
-        return PPO.load(model_zip, device="cpu")
-
-
-def make_env(cfg: DictConfig, render: bool = False) -> Any:
-    """The evaluation environment from ``cfg.env`` (``render=True``: ``rgb_array`` frames)."""
-    from cnfctl.train import _import_pybullet_quietly
-
-    _import_pybullet_quietly()
-    from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
-
-    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
-    assert isinstance(env_cfg, dict)
-    return DualArmPegInHoleEnv(render_mode="rgb_array" if render else None, **env_cfg)
+    return ppo.load_model(model_zip)
 
 
 def rollout(
@@ -327,7 +299,7 @@ def eval_cell(
 
     torch.set_num_threads(int(torch_threads))
     model = load_policy(Path(model_zip), algo)
-    env = make_env(OmegaConf.create({"env": env_cfg}))
+    env = make_env(env_cfg)
     try:
         return [rollout(model, env, seed + j, offset) for j in range(trials)]
     finally:
@@ -455,18 +427,9 @@ def markdown_table(rows: list[list[str]], trials: int, pooled: bool = False,
 # ----------------------------------------------------------------------------- the command
 
 
-def _default_out(base: str) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    out, k = Path(base) / stamp, 1
-    while out.exists():
-        k += 1
-        out = Path(base) / f"{stamp}-{k}"
-    return out
-
-
 _TABLE_FILES = ("table.csv", "table.md", "episodes.csv", "config.yaml")  # what eval-offsets writes
-_PLAY_FILES = ("play.gif", "episodes.csv", "config.yaml")
-_EPISODE_COLUMNS = [
+#: The columns of ``episodes.csv`` (eval-offsets and play).
+EPISODE_COLUMNS = [
     "policy", "run", "direction", "offset", "episode", "seed", "is_success", "final_distance",
     "return", "start_dz_socket", "start_dz_peg", "start_gap_x", "start_gap_y", "start_gap_z",
 ]  # fmt: skip
@@ -474,7 +437,7 @@ _EPISODE_COLUMNS = [
 
 def episode_row(label: str, run: str, direction: int, offset: float, j: int, seed: int,
                 ep: dict[str, Any]) -> list[Any]:
-    """One row of ``episodes.csv`` (:data:`_EPISODE_COLUMNS`)."""
+    """One row of ``episodes.csv`` (:data:`EPISODE_COLUMNS`)."""
     return [label, run, direction, offset, j, seed, ep["success"], ep["distance"], ep["return"],
             *ep["start_dz"], *ep["start_gap"]]
 
@@ -489,12 +452,12 @@ def _write_tables(out: Path, cfg: DictConfig, cells: list[Cell], rows: list[list
     )
     with (out / "episodes.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(_EPISODE_COLUMNS)
+        w.writerow(EPISODE_COLUMNS)
         for c in cells:
             for k, ep in enumerate(c.episodes):
                 run, j = c.run_ids[k // trials], k % trials
                 w.writerow(episode_row(c.label, run, c.direction, c.offset, j, seed + j, ep))
-    OmegaConf.save(cfg, out / "config.yaml")
+    OmegaConf.save(OmegaConf.create(written_config(cfg)), out / "config.yaml")
 
 
 def _evaluated(cfg: DictConfig) -> dict[str, list[RunRecord]]:
@@ -513,9 +476,10 @@ def _evaluated(cfg: DictConfig) -> dict[str, list[RunRecord]]:
 def eval_offsets(cfg: DictConfig) -> EvalResult:
     """Evaluate the chosen runs on every (direction, offset) cell; write and log the table.
 
-    The reachable cells run through the launcher ``cfg.launcher`` (:func:`cnfctl.launch.map_calls`:
-    serial in this process, local worker processes, or submitit), one :func:`eval_cell` per run
-    and cell; pooled cells add the episodes of all runs of the policy.
+    The reachable cells run through the launcher ``cfg.launcher``
+    (:func:`cnfctl.experiments.launchers.map_calls`: serial in this process, local worker
+    processes, or submitit), one :func:`eval_cell` per run and cell; pooled cells add the
+    episodes of all runs of the policy.
     """
     validate(cfg)
     if cfg.out:
@@ -524,12 +488,10 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
     offsets = [float(o) for o in cfg.offsets]
     directions = [int(d) for d in cfg.directions]
     trials, seed = int(cfg.trials), int(cfg.seed)
-    from cnfctl.launch import map_calls
-
     launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
     assert isinstance(launcher, dict)
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
-    env = make_env(cfg)
+    env = make_env(env_cfg)
     try:
         why = {(d, o): unreachable_reason(env, d * o, seed) for d in directions for o in offsets}
     finally:
@@ -559,7 +521,7 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
         if not cell.reason:
             cell.successes = sum(cell.episode_successes)
     rows = table_rows(cells, offsets, bool(cfg.pool))
-    out = Path(cfg.out) if cfg.out else _default_out("runs/eval_offsets")
+    out = Path(cfg.out) if cfg.out else default_out(Path("runs/eval_offsets"))
     # complete tables or none; an earlier table in ``out`` is replaced, anything else refused
     with atomic_folder(out, replaces=_TABLE_FILES) as tmp:
         _write_tables(tmp, cfg, cells, rows, trials, seed)
@@ -570,152 +532,43 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
 
 
 def _log(cfg: DictConfig, result: EvalResult) -> str:
-    from mlflow.entities import Metric, Param, RunTag
-
-    from cnfctl import tracking
-    from cnfctl.config import to_flat_dict
-    from cnfctl.train import _client
-
+    """The tracked run of a table (experiment ``eval-offsets``): tags naming the evaluated runs,
+    a metric per reachable cell, the config as params, the files as artifacts."""
     tracking.configure(cfg.tracking.uri, cfg.tracking.get("artifact_root"))
-    exp = tracking.experiment_id(str(cfg.experiment))
-    client = _client()
     tags = {
-        "mlflow.runName": f"eval-offsets-{result.out.name}",
-        "cnfctl.evaluated_runs": ",".join(result.runs.values())[:4000],
+        "cnfctl.evaluated_runs": ",".join(result.runs.values()),
         "cnfctl.out": str(result.out.resolve()),
-        **{f"cnfctl.evaluated.{label}": rid[:4000] for label, rid in result.runs.items()},
+        **{f"cnfctl.evaluated.{label}": rid for label, rid in result.runs.items()},
     }
-    run = tracking.retry(lambda: client.create_run(exp, tags=tags))
-    rid = run.info.run_id
-    now = int(time.time() * 1000)
-    metrics = [
-        Metric(metric_name(c.label, c.direction, c.offset), c.successes / c.trials, now, 0)
+    params = {k: v for k, v in to_flat_dict(cfg).items() if not k.startswith("tracking.")}
+    metrics = {
+        metric_name(c.label, c.direction, c.offset): c.successes / c.trials
         for c in result.cells
         if c.successes is not None
-    ] + [
-        Metric(metric_name(c.label, c.direction, c.offset, f"start_dz_{arm}"), dz, now, 0)
-        for c in result.cells
-        if c.successes is not None
-        for arm, dz in c.reached().items()
-    ]
-    params = [
-        Param(k, str(v)[:6000])
-        for k, v in to_flat_dict(cfg).items()
-        if not k.startswith("tracking.")
-    ]
-    for i in range(0, max(len(params), len(metrics)), 100):
-        tracking.retry(
-            lambda i=i: client.log_batch(
-                rid, metrics=metrics[i : i + 100], params=params[i : i + 100]
-            )
-        )
-    tracking.retry(lambda: client.log_batch(rid, tags=[RunTag(k, v) for k, v in tags.items()]))
-    tracking.retry(lambda: client.log_artifacts(rid, str(result.out)))
-    tracking.retry(lambda: client.set_terminated(rid, "FINISHED"))
+    }
+    metrics.update(
+        {
+            metric_name(c.label, c.direction, c.offset, f"start_dz_{arm}"): dz
+            for c in result.cells
+            if c.successes is not None
+            for arm, dz in c.reached().items()
+        }
+    )
+    name = f"eval-offsets-{result.out.name}"
+    with tracking.started_run(str(cfg.experiment), name, tags, params) as rid:
+        tracking.log_metrics(rid, metrics)
+        tracking.log_artifact(rid, result.out)
     return rid
 
 
-# ----------------------------------------------------------------------------- play
-
-
-@dataclass
-class PlayResult:
-    """What :func:`play` wrote and measured."""
-
-    gif: Path
-    run_id: str
-    episodes: list[dict[str, Any]]
-
-    @property
-    def final_distances(self) -> list[float]:
-        return [e["distance"] for e in self.episodes]
-
-    @property
-    def successes(self) -> list[bool]:
-        return [e["success"] for e in self.episodes]
-
-    @property
-    def returns(self) -> list[float]:
-        return [e["return"] for e in self.episodes]
-
-
-def find_run(ref: str, runs_dir: Path) -> RunRecord:
-    """A run folder given as a path (holding ``model.zip``) or a run id below ``runs_dir``."""
-    from cnfctl.report import load_run
-
-    path = Path(ref)
-    if path.is_dir():
-        require(
-            (path / "model.zip").is_file(),
-            f"{path} holds no model.zip (not a finished training run folder)",
-        )
-        return load_run(path)
-    for rec in finished_runs(runs_dir):
-        if record_id(rec) == ref:
-            return rec
-    raise ConfigError(
-        f"no finished run '{ref}' in {runs_dir} — give a run folder or a run id "
-        "(see runs/train/<experiment>/)"
-    )
-
-
-def play(cfg: DictConfig) -> PlayResult:
-    """Deterministic rollouts of a trained run; a GIF of the first episode (``cfg.out``)."""
-    import imageio.v3 as iio
-    import torch
-
-    require(cfg.run is not None, "run=null: name a run folder or a run id (cnfctl play RUN)")
-    for key, low in (("episodes", 1), ("seed", 0), ("gif_every", 1), ("torch_threads", 1)):
-        v = cfg[key]
-        require(_is_int(v) and v >= low, f"{key}={v!r} must be an integer >= {low}")
-    require(_is_number(cfg.offset), f"offset={cfg.offset!r} must be a number [m]")
-    require(
-        _is_number(cfg.gif_fps) and cfg.gif_fps > 0,
-        f"gif_fps={cfg.gif_fps!r} must be a positive number",
-    )
-    if cfg.out:
-        check_replaceable(Path(cfg.out), _PLAY_FILES)  # before any work
-    rec = find_run(str(cfg.run), Path(str(cfg.runs_dir)))
-    torch.set_num_threads(int(cfg.torch_threads))
-    model = load_policy(rec.path / "model.zip", algo_of(rec.path))
-    env = make_env(cfg, render=True)
-    frames: list[np.ndarray] = []
-    episodes = []
-    seed, offset = int(cfg.seed), float(cfg.offset)
-    try:
-        for i in range(int(cfg.episodes)):
-            first = frames if i == 0 else None
-            episodes.append(rollout(model, env, seed + i, offset, first, int(cfg.gif_every)))
-    finally:
-        env.close()
-    rid = record_id(rec)
-    out = Path(cfg.out) if cfg.out else _default_out(f"runs/play/{rid}")
-    with atomic_folder(out, replaces=_PLAY_FILES) as tmp:
-        iio.imwrite(tmp / "play.gif", np.stack(frames), duration=1000.0 / float(cfg.gif_fps),
-                    loop=0)
-        with (tmp / "episodes.csv").open("w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(_EPISODE_COLUMNS)
-            for i, ep in enumerate(episodes):
-                w.writerow(episode_row(rec.policy, rid, 1, offset, i, seed + i, ep))
-        OmegaConf.save(cfg, tmp / "config.yaml")
-    return PlayResult(out / "play.gif", rid, episodes)
-
-
-def ui_command(uri: str, port: int) -> list[str]:
-    """The ``mlflow ui`` command line on the project's store, bound to 127.0.0.1."""
-    import sys
-
-    require(_is_int(port) and 0 < port < 65536, f"--port {port!r} must be in 1..65535")
-    return [
-        sys.executable,
-        "-m",
-        "mlflow",
-        "ui",
-        "--backend-store-uri",
-        uri,
-        "--host",
-        "127.0.0.1",
-        "--port",
-        str(port),
-    ]
+def written_config(cfg: DictConfig) -> dict[str, Any]:
+    """The ``config.yaml`` an evaluation writes: its config without the machine's keys
+    (``tracking``, ``launcher``), folders relative to the working directory when inside it."""
+    data = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(data, dict)
+    for key in ("tracking", "launcher"):
+        data.pop(key, None)
+    for key in ("runs_dir", "out"):
+        if data.get(key):
+            data[key] = runs.shown_path(Path(str(data[key])))
+    return data

@@ -2,8 +2,8 @@
 
 - :class:`CNFPolicy` — an SB3 :class:`~stable_baselines3.common.policies.ActorCriticPolicy` whose
   Gaussian mean is the CNF-N (Theorem 1) or CNF-TI (Theorem 2) controller of
-  :mod:`cnfctl.controllers` on the two object points, with a learned flow
-  (:class:`cnfctl.flows.Flow`, odd for CNF-TI) and a learned state-independent log-std. The value
+  :mod:`cnfctl.core.controllers` on the two object points, with a learned flow
+  (:class:`cnfctl.core.flows.Flow`, odd for CNF-TI) and a learned state-independent log-std. The value
   function is SB3's MLP on the observation. The policy "latent" is the raw observation
   (``net_arch["pi"] == []``); SB3's linear ``action_net`` is replaced by :class:`CNFMean` and the
   optimizer rebuilt, so every optimized parameter is used (flow, log-std, value net).
@@ -28,6 +28,7 @@ tensor([[ 10.,   0.,   0., -10.,   0.,   0.]])
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -37,12 +38,19 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from cnfctl.config import ConfigError
-from cnfctl.train import ACTIVATION_NAMES, CNF_KINDS, POLICY_KINDS, SDE_FEATURES
+from cnfctl.core import controllers, graphs
+from cnfctl.core.axis_scale import AxisScaledFlow
+from cnfctl.core.flows import Flow
+from cnfctl.errors import ConfigError, is_int, is_number, require
 
-#: Policy kinds of ``policy.kind``.
+#: ``policy.kind`` values whose Gaussian mean is a CNF controller.
+CNF_KINDS = ("cnf_n", "cnf_ti")
+#: ``policy.kind`` values: the CNF policies and the NN baseline (an MLP mean).
+POLICY_KINDS = (*CNF_KINDS, "mlp")
 KINDS = POLICY_KINDS
-
+#: What gSDE's noise depends on (``algo.sde_features``): SB3's latent (the observation), or
+#: the objects' relative position (:func:`relative_position`).
+SDE_FEATURES = ("latent", "relative")
 #: Activation names of the config (``policy.activation``, ``algo.value_activation``).
 ACTIVATIONS: dict[str, type[nn.Module]] = {
     "relu": nn.ReLU,
@@ -50,7 +58,9 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {
     "elu": nn.ELU,
     "selu": nn.SELU,
 }
-assert tuple(ACTIVATIONS) == ACTIVATION_NAMES
+ACTIVATION_NAMES = tuple(ACTIVATIONS)
+#: ``flow.init`` values (:class:`cnfctl.core.flows.Flow`).
+FLOW_INITS = ("identity", "xavier")
 
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
@@ -100,8 +110,6 @@ class CNFMean(nn.Module):
         super().__init__()
         if kind not in CNF_KINDS:
             raise ConfigError(f"CNFMean kind '{kind}' is not a CNF policy (choose cnf_n or cnf_ti)")
-        from cnfctl import controllers, graphs  # the math core (imported here: NN needs none)
-
         self.kind = kind
         self.flow = flow
         self.stiffness = float(stiffness)
@@ -180,7 +188,7 @@ class CNFPolicy(ActorCriticPolicy):
     Extra keyword arguments (all plain values, so ``PPO.save``/``PPO.load`` round-trip them):
     ``kind`` (``cnf_n`` | ``cnf_ti``), ``flow_layers``, ``flow_hidden``, ``flow_init``
     (``identity`` | ``xavier``), ``scale_bound``, ``flow_axis_scale`` (a learned per-axis scale in
-    front of the flow, :class:`cnfctl.axis_scale.AxisScaledFlow`), ``stiffness``, ``damping``,
+    front of the flow, :class:`cnfctl.core.axis_scale.AxisScaledFlow`), ``stiffness``, ``damping``,
     ``damping_kind``,
     ``saturation`` (None or N, see :class:`CNFMean`); with gSDE (``use_sde=True``)
     ``sde_features`` (``latent``: SB3's, the raw observation; ``relative``: the objects' relative
@@ -245,22 +253,16 @@ class CNFPolicy(ActorCriticPolicy):
         super().__init__(observation_space, action_space, lr_schedule, net_arch=net_arch, **kwargs)
 
     def _build(self, lr_schedule: Schedule) -> None:
-        from cnfctl.flows import Flow
-
         super()._build(lr_schedule)  # value net (orthogonal init), log_std, a Linear action_net
         c = self._cnf_kwargs
-        flow = Flow(
-            3,
-            layers=c["flow_layers"],
-            hidden=c["flow_hidden"],
-            odd=c["kind"] == "cnf_ti",
-            init=c["flow_init"],
-            scale_bound=c["scale_bound"],
+        flow = build_flow(
+            c["kind"],
+            c["flow_layers"],
+            c["flow_hidden"],
+            c["flow_init"],
+            c["scale_bound"],
+            c["flow_axis_scale"],
         )
-        if c["flow_axis_scale"]:
-            from cnfctl.axis_scale import AxisScaledFlow
-
-            flow = AxisScaledFlow(flow)
         self.action_net = CNFMean(
             c["kind"], flow, c["stiffness"], c["damping"], c["damping_kind"], c["saturation"]
         )
@@ -498,19 +500,106 @@ def build_cnf_mean(
     damping_kind: str = "constant",
     saturation: float | None = None,
 ) -> CNFMean:
-    """A :class:`CNFMean` with its flow (odd for CNF-TI; behind a per-axis scale if asked)."""
-    from cnfctl.flows import Flow
+    """A :class:`CNFMean` with its flow (:func:`build_flow`)."""
+    flow = build_flow(kind, flow_layers, flow_hidden, flow_init, scale_bound, flow_axis_scale)
+    return CNFMean(kind, flow, float(stiffness), float(damping), damping_kind, saturation)
 
+
+def build_flow(
+    kind: str,
+    layers: int,
+    hidden: int,
+    init: str = "identity",
+    scale_bound: float = 2.0,
+    axis_scale: bool = False,
+) -> nn.Module:
+    """The flow φ: R^3 -> R^3 of a CNF policy (the ``flow`` group): odd for CNF-TI, behind a
+    learned per-axis scale with ``axis_scale`` (docs/method.md, "The flow φ")."""
     flow: nn.Module = Flow(
         3,
-        layers=int(flow_layers),
-        hidden=int(flow_hidden),
+        layers=int(layers),
+        hidden=int(hidden),
         odd=kind == "cnf_ti",
-        init=flow_init,
+        init=init,
         scale_bound=float(scale_bound),
     )
-    if flow_axis_scale:
-        from cnfctl.axis_scale import AxisScaledFlow
+    return AxisScaledFlow(flow) if axis_scale else flow
 
-        flow = AxisScaledFlow(flow)
-    return CNFMean(kind, flow, float(stiffness), float(damping), damping_kind, saturation)
+
+# ----------------------------------------------------------------------------- configuration
+
+
+def validate(cfg: dict[str, Any]) -> None:
+    """Check the keys a policy is built from: ``policy.*``, ``flow.*`` and ``controller.*`` of a
+    resolved training config (a one-line ConfigError at the first problem)."""
+    kind = cfg["policy"]["kind"]
+    require(
+        kind in POLICY_KINDS,
+        f"policy.kind={kind!r} is unknown (choose from: {', '.join(POLICY_KINDS)})",
+    )
+    validate_flow(cfg["flow"])
+    controllers.check_settings(cfg["controller"])
+    sat = cfg["controller"]["saturation"]
+    require(
+        sat is None or (is_number(sat) and sat > 0),
+        f"controller.saturation={sat!r} must be null (none) or a positive force [N]",
+    )
+    if kind == "mlp":
+        arch = cfg["policy"].get("net_arch")
+        require(
+            isinstance(arch, list) and all(is_int(w) and w > 0 for w in arch),
+            f"policy.net_arch={arch!r} must be a list of positive layer widths",
+        )
+        act = cfg["policy"].get("activation")
+        require(
+            act in ACTIVATION_NAMES,
+            f"policy.activation={act!r} is unknown (choose from: {', '.join(ACTIVATION_NAMES)})",
+        )
+
+
+def validate_flow(flow: dict[str, Any]) -> None:
+    """Check the ``flow`` group (the settings of :func:`build_flow`)."""
+    layers, hidden, bound = flow["layers"], flow["hidden"], flow["scale_bound"]
+    require(
+        is_int(layers) and layers >= 0,
+        f"flow.layers={layers!r} must be an integer >= 0 (0 = identity flow)",
+    )
+    require(is_int(hidden) and hidden > 0, f"flow.hidden={hidden!r} must be a positive integer")
+    require(
+        flow["init"] in FLOW_INITS,
+        f"flow.init={flow['init']!r} is unknown (choose from: {', '.join(FLOW_INITS)})",
+    )
+    require(
+        is_number(bound) and bound > 0, f"flow.scale_bound={bound!r} must be a positive number"
+    )
+    require(
+        isinstance(flow["axis_scale"], bool),
+        f"flow.axis_scale={flow['axis_scale']!r} must be true/false",
+    )
+
+
+# ----------------------------------------------------------------------------- saved models
+
+
+def custom_objects(model_zip: Path) -> dict[str, Any]:
+    """What ``PPO.load`` / ``ARS.load`` must be given to load ``model_zip``: the policy class if
+    the zip names it by the module path of an older cnfctl (``cnfctl.policies.CNFPolicy``, before
+    the policies moved here), else nothing. The class name is read from the zip's ``data``
+    without unpickling anything.
+    """
+    import base64
+    import json
+    import pickletools
+    import zipfile
+
+    with zipfile.ZipFile(model_zip) as z:
+        data = json.loads(z.read("data"))
+    serialized = (data.get("policy_class") or {}).get(":serialized:")
+    if not serialized:
+        return {}
+    ops = pickletools.genops(base64.b64decode(serialized))
+    strings = [arg for _, arg, _ in ops if isinstance(arg, str)]
+    if len(strings) < 2 or strings[0] != "cnfctl.policies":
+        return {}
+    cls = {"CNFPolicy": CNFPolicy, "MeanPolicy": MeanPolicy}.get(strings[1])
+    return {} if cls is None else {"policy_class": cls}

@@ -82,7 +82,7 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-from cnfctl.config import ConfigError
+from cnfctl.errors import ConfigError
 
 __all__ = ["Flow"]
 

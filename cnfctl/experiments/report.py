@@ -1,7 +1,7 @@
 """Learning curves and tables from training run folders (SPEC §6, paper Fig. 6b/6c).
 
-A run folder is what :mod:`cnfctl.train` writes (``runs/train/<experiment>/<run_id>/``) or what
-:func:`export_run` copies into the committed ``results/`` tree
+A run folder is what :mod:`cnfctl.learners.loop` writes (``runs/train/<experiment>/<run_id>/``)
+or what :func:`export_run` copies into the committed ``results/`` tree
 (``results/<name>/<policy>/seed<k>/``): ``config.yaml``, ``metrics.csv`` (one row per epoch),
 ``final.json`` and ``model.zip``.
 
@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cnfctl.config import ConfigError
+from cnfctl import runs, tracking
+from cnfctl.errors import ConfigError
 
 RUN_FILES = ("config.yaml", "metrics.csv", "final.json", "command.txt", "model.zip")
 
@@ -78,30 +79,21 @@ def load_runs(root: Path) -> list[RunRecord]:
 
 def store_run_folders(uri: str, experiment: str) -> list[Path]:
     """The run folders of the FINISHED training runs (sweep children) of ``experiment`` in the
-    MLflow store ``uri``, from their ``cnfctl.run_dir`` tag (set by :func:`cnfctl.train.train_one`);
-    runs whose folder is gone are left out. A one-line ConfigError if there are none."""
-    from cnfctl import tracking
-    from cnfctl.train import _client
-
+    store ``uri``, from their ``cnfctl.run_dir`` tag (set by
+    :func:`cnfctl.learners.loop.train_one`); runs whose folder is gone are left out. A one-line
+    ConfigError if there are none."""
     empty = (
         f"no finished training runs in {uri} (experiment {experiment}) — run `cnfctl train` first"
     )
     tracking.configure(uri)
-    client = _client()
-    exp = tracking.retry(lambda: client.get_experiment_by_name(experiment))
-    if exp is None:
+    query = "attributes.status = 'FINISHED' and tags.`cnfctl.role` = 'run'"
+    found = tracking.search_runs(experiment, query)
+    if found is None:
         raise ConfigError(empty)
-    runs = tracking.retry(
-        lambda: client.search_runs(
-            [exp.experiment_id],
-            filter_string="attributes.status = 'FINISHED' and tags.`cnfctl.role` = 'run'",
-            max_results=50000,
-        )
-    )
     folders = sorted(
         {
             Path(r.data.tags["cnfctl.run_dir"])
-            for r in runs
+            for r in found
             if "cnfctl.run_dir" in r.data.tags
             and (Path(r.data.tags["cnfctl.run_dir"]) / "final.json").is_file()
         }
@@ -136,14 +128,28 @@ def offsets_section(table: Path) -> str:
 
 
 def export_run(folder: Path, dest_root: Path) -> Path:
-    """Copy a run folder's small files to ``dest_root/<policy>/seed<k>/`` (checkpoints are left)."""
+    """Copy a run folder's small files to ``dest_root/<policy>/seed<k>/`` (checkpoints are left).
+
+    The exported ``config.yaml`` keeps what reproduces the run and drops the keys of the machine
+    it ran on (:data:`cnfctl.runs.MACHINE_KEYS`: tracking store, launcher, run-folder root).
+    """
     rec = load_run(folder)
     dest = dest_root / rec.policy / f"seed{rec.seed}"
     dest.mkdir(parents=True, exist_ok=True)
     for name in RUN_FILES:
         if (folder / name).is_file():
             shutil.copy2(folder / name, dest / name)
+    cfg = runs.read_yaml(folder / "config.yaml")
+    if cfg is not None:
+        write_yaml(dest / "config.yaml", runs.without_machine_keys(cfg))
     return dest
+
+
+def write_yaml(path: Path, data: dict) -> None:
+    """``data`` as YAML (as OmegaConf writes a run's ``config.yaml``)."""
+    from omegaconf import OmegaConf
+
+    path.write_text(OmegaConf.to_yaml(OmegaConf.create(data)))
 
 
 def plot_learning_curves(records: list[RunRecord], path: Path, title: str = "") -> list[str]:
@@ -160,19 +166,19 @@ def plot_learning_curves(records: list[RunRecord], path: Path, title: str = "") 
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     for policy in sorted({r.policy for r in records}):
-        runs = [r for r in records if r.policy == policy]
-        n = min(len(r.metrics["epoch"]) for r in runs)
-        steps = runs[0].column("env_steps")[:n]
+        group = [r for r in records if r.policy == policy]
+        n = min(len(r.metrics["epoch"]) for r in group)
+        steps = group[0].column("env_steps")[:n]
         for ax, key, label in (
             (axes[0], "return_mean", "training episodes: return"),
             (axes[1], "success_rate", "training episodes: success rate"),
             (axes[2], "eval_success_rate", "deterministic evaluation: success rate"),
         ):
-            values = np.stack([r.column(key)[:n] for r in runs])
+            values = np.stack([r.column(key)[:n] for r in group])
             at = ~np.isnan(values).any(0)  # eval: only the epochs every seed was evaluated at
             mean, std = values[:, at].mean(0), values[:, at].std(0)
             style = {"marker": "o", "markersize": 3} if key.startswith("eval") else {}
-            (line,) = ax.plot(steps[at], mean, label=f"{policy} ({len(runs)} seeds)", **style)
+            (line,) = ax.plot(steps[at], mean, label=f"{policy} ({len(group)} seeds)", **style)
             ax.fill_between(steps[at], mean - std, mean + std, color=line.get_color(), alpha=0.2)
             ax.set_xlabel("env steps")
             ax.set_ylabel(label)
@@ -220,15 +226,15 @@ def policy_summary_markdown(records: list[RunRecord], threshold: float = 0.9) ->
         "| --- | --- | --- | --- |",
     ]
     for policy in sorted({r.policy for r in records}):
-        runs = [r for r in records if r.policy == policy]
-        above = sum(r.final.get("eval_success_rate", 0.0) > threshold for r in runs)
+        group = [r for r in records if r.policy == policy]
+        above = sum(r.final.get("eval_success_rate", 0.0) > threshold for r in group)
         reached = []
-        for r in runs:
+        for r in group:
             hits = np.flatnonzero(r.column("success_rate") >= threshold)
             reached.append(r.column("env_steps")[hits[0]] if hits.size else np.inf)
         median = float(np.median(reached))
         shown = f"{median:.3g}" if np.isfinite(median) else "not reached"
-        lines.append(f"| {policy} | {len(runs)} | {above} | {shown} |")
+        lines.append(f"| {policy} | {len(group)} | {above} | {shown} |")
     return "\n".join(lines)
 
 
@@ -252,25 +258,6 @@ def machine_description() -> str:
     except (OSError, ValueError, IndexError):
         pass
     return f"{cpu}, {os.cpu_count()} cores{mem}, {platform.system()} {platform.release()}"
-
-
-def git_commit() -> str:
-    """The current git commit (with ``-dirty`` when the work tree has changes), or ``unknown``."""
-    import subprocess
-
-    try:
-        head = subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-        return head + ("-dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def write_report(
@@ -318,7 +305,7 @@ def write_report(
         + [
             "```",
             "",
-            f"- report written from commit `{git_commit()}`",
+            f"- report written from commit `{runs.git_commit()}`",
             f"- machine: {machine_description()}",
             "",
         ]
@@ -329,15 +316,9 @@ def write_report(
 
 
 def log_report(folder: Path, title: str, uri: str, experiment: str = "reports") -> str:
-    """Log a written report folder (PNGs, Markdown) as an MLflow run of ``experiment``."""
-    import mlflow
-
-    from cnfctl import tracking
-
+    """Log a written report folder (PNGs, Markdown) as a tracked run of ``experiment``."""
     tracking.configure(uri)
-    exp = tracking.experiment_id(experiment)
-    with mlflow.start_run(experiment_id=exp, run_name=folder.name) as run:
-        mlflow.set_tag("cnfctl.role", "report")
-        mlflow.set_tag("cnfctl.title", title)
-        tracking.retry(lambda: mlflow.log_artifacts(str(folder)))
-        return run.info.run_id
+    tags = {"cnfctl.role": "report", "cnfctl.title": title}
+    with tracking.started_run(experiment, folder.name, tags) as run_id:
+        tracking.log_artifact(run_id, folder)
+    return run_id

@@ -25,7 +25,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from cnfctl.config import ConfigError
+from cnfctl.errors import GraphError
 
 __all__ = [
     "GRAPHS",
@@ -46,10 +46,6 @@ __all__ = [
 
 #: Names accepted by :func:`adjacency`.
 GRAPHS = ("complete", "path", "ring", "star")
-
-
-class GraphError(ConfigError):
-    """A graph that is malformed or violates a theorem's assumption (one-line message)."""
 
 
 def _check_n(n: object, name: str, minimum: int = 2) -> int:

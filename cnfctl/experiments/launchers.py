@@ -1,0 +1,294 @@
+"""Launchers: run jobs serially, in local worker processes, or on Slurm (submitit).
+
+- :func:`run_jobs` runs training jobs (:class:`Job`: a resolved config and its tracked run)
+  through ``launcher.name``: ``serial`` (in this process), ``local`` (``launcher.jobs`` worker
+  processes, ``ProcessPoolExecutor`` with spawn/forkserver) or ``slurm`` (submitit;
+  ``launcher.cluster=local`` runs the same path through submitit's local executor). Every
+  launcher calls :func:`cnfctl.learners.loop.train_one`; a stop (SIGTERM / Ctrl-C) reaches the
+  running jobs, which checkpoint and end KILLED, and jobs not started end KILLED; a worker that
+  dies ends its run FAILED.
+- :func:`map_calls` fans out plain picklable calls the same ways (the cells of
+  ``cnfctl eval-offsets``, the trials of ``cnfctl tune``).
+- :func:`validate_launcher` checks the ``launcher`` group.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import shutil
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from cnfctl import runs, tracking
+from cnfctl.errors import is_int, is_number, require
+from cnfctl.learners.loop import RunResult, train_one
+from cnfctl.learners.stop import STOP, graceful_stop, install_stop_handlers
+
+__all__ = ["LAUNCHERS", "Job", "map_calls", "run_jobs", "submitit_executor", "validate_launcher"]
+
+LAUNCHERS = ("serial", "local", "slurm")
+
+
+@dataclass
+class Job:
+    """One training job: its resolved config, its tracked run and its place in the sweep."""
+
+    cfg: dict[str, Any]
+    run_id: str
+    index: int
+    overrides: list[str] = field(default_factory=list)
+
+
+def validate_launcher(launcher: dict[str, Any]) -> None:
+    """Check ``launcher.*`` (one-line :class:`ConfigError`)."""
+    name = launcher.get("name")
+    require(
+        name in LAUNCHERS,
+        f"launcher.name={name!r} is unknown (choose from: {', '.join(LAUNCHERS)})",
+    )
+    jobs = launcher.get("jobs")
+    require(is_int(jobs) and jobs >= 1, f"launcher.jobs={jobs!r} must be a positive integer")
+    if name == "local":
+        method = launcher.get("start_method")
+        require(
+            method in ("spawn", "forkserver"),
+            f"launcher.start_method={method!r} is not allowed (choose from: spawn, forkserver)",
+        )
+    if name == "slurm":
+        cluster = launcher.get("cluster")
+        require(
+            cluster in ("slurm", "local"),
+            f"launcher.cluster={cluster!r} is unknown (choose from: slurm, local)",
+        )
+        for key in ("time", "cpus", "mem_gb"):
+            v = launcher.get(key)
+            require(is_number(v) and v > 0, f"launcher.{key}={v!r} must be a positive number")
+        if cluster == "slurm":
+            require(
+                shutil.which("sbatch") is not None and shutil.which("srun") is not None,
+                "launcher=slurm needs Slurm's sbatch and srun, which are not on PATH "
+                "(launcher.cluster=local runs the same path on this machine)",
+            )
+
+
+# ----------------------------------------------------------------------------- launchers
+
+
+def _run_serial(jobs: list[Job]) -> list[RunResult]:
+    results = []
+    with graceful_stop():
+        for job in jobs:
+            results.append(train_one(job.cfg, job.run_id, position=None))
+    return results
+
+
+_WORKER_SLOT: int | None = None
+
+
+def _worker_init(counter: Any, stop: Any) -> None:
+    """Local worker processes: stop handlers for life (and the parent's stop event); a fixed
+    progress-bar row per worker."""
+    global _WORKER_SLOT
+    install_stop_handlers(stop)
+    with counter.get_lock():
+        _WORKER_SLOT = counter.value
+        counter.value += 1
+
+
+def _local_job(cfg: dict[str, Any], run_id: str) -> RunResult:
+    return train_one(cfg, run_id, position=_WORKER_SLOT)
+
+
+@contextlib.contextmanager
+def _signals_ignored() -> Any:
+    """Ignore SIGINT/SIGTERM while worker processes are spawned: a spawned interpreter inherits
+    "ignored" and keeps it until its initializer installs the stop handlers, so a Ctrl-C that hits
+    a worker while it is still importing cannot kill it."""
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.getsignal(s) for s in sigs}
+    for s in sigs:
+        signal.signal(s, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _run_local(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
+    """``launcher.jobs`` spawned worker processes; a stop sets a shared event the workers poll
+    (at every env step), so no signal is sent to a worker that may still be starting."""
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    ctx = multiprocessing.get_context(launcher["start_method"])
+    n_workers = min(int(launcher["jobs"]), len(jobs))
+    counter, stop = ctx.Value("i", 0), ctx.Event()
+    results: dict[int, RunResult] = {}
+    with (
+        graceful_stop(),
+        ProcessPoolExecutor(
+            max_workers=n_workers,
+            mp_context=ctx,
+            initializer=_worker_init,
+            initargs=(counter, stop),
+        ) as pool,
+    ):
+        with _signals_ignored():  # workers are spawned by submit()
+            futures = {pool.submit(_local_job, job.cfg, job.run_id): job for job in jobs}
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=0.3, return_when=FIRST_COMPLETED)
+            for fut in done:
+                job = futures[fut]
+                results[job.index] = _future_result(fut, job, stop.is_set())
+            if STOP.requested() and not stop.is_set():
+                stop.set()
+                for fut in list(pending):
+                    if fut.cancel():
+                        pending.discard(fut)
+                        job = futures[fut]
+                        tracking.mark_not_started(job.run_id)
+                        results[job.index] = _not_started(job)
+    return [results[j.index] for j in jobs]
+
+
+def _not_started(job: Job) -> RunResult:
+    return RunResult(
+        run_id=job.run_id,
+        policy=str(job.cfg["policy"]["name"]),
+        seed=int(job.cfg["seed"]),
+        status="KILLED",
+        message="stopped before it started",
+        run_dir=str(runs.run_dir(job.cfg, job.run_id)),
+    )
+
+
+def _future_result(fut: Any, job: Job, stopping: bool = False) -> RunResult:
+    """The RunResult of a finished future, or FAILED (KILLED while stopping) if the worker died."""
+    try:
+        return fut.result()
+    except Exception as exc:  # noqa: BLE001 - a crashed worker: the run must not stay RUNNING
+        return _crashed(job, f"{type(exc).__name__}: {exc}", "KILLED" if stopping else "FAILED")
+
+
+def _crashed(job: Job, message: str, status: str = "FAILED") -> RunResult:
+    """End the run of a job whose process died (if it is not ended already)."""
+    status = tracking.end_run(job.run_id, status, {"cnfctl.error": message})
+    return RunResult(
+        run_id=job.run_id,
+        policy=str(job.cfg["policy"]["name"]),
+        seed=int(job.cfg["seed"]),
+        status=status,
+        message=message,
+        run_dir=str(runs.run_dir(job.cfg, job.run_id)),
+    )
+
+
+def submitit_executor(launcher: dict[str, Any]) -> Any:
+    """The submitit executor of ``launcher.*``: Slurm (partition, time, cpus, mem, array
+    parallelism = ``launcher.jobs``) or, with ``launcher.cluster=local``, its local executor."""
+    import submitit
+
+    folder = Path(launcher["folder"]) / "%j"
+    cluster = str(launcher["cluster"])  # "slurm", or "local" (submitit's LocalExecutor)
+    executor = submitit.AutoExecutor(folder=folder, cluster=cluster)
+    params: dict[str, Any] = {
+        "name": "cnfctl-train",
+        "timeout_min": int(launcher["time"]),
+        "cpus_per_task": int(launcher["cpus"]),
+        "mem_gb": float(launcher["mem_gb"]),
+    }
+    if cluster == "slurm":
+        params["slurm_array_parallelism"] = int(launcher["jobs"])
+        if launcher.get("partition"):
+            params["slurm_partition"] = str(launcher["partition"])
+    executor.update_parameters(**params)
+    return executor
+
+
+def _run_slurm(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
+    executor = submitit_executor(launcher)
+    results: dict[int, RunResult] = {}
+    with graceful_stop():
+        sjobs = executor.map_array(train_one, [j.cfg for j in jobs], [j.run_id for j in jobs])
+        print(
+            f"submitted {len(sjobs)} job(s) via submitit ({launcher['cluster']}); logs in "
+            f"{launcher['folder']}",
+            file=sys.stderr,
+        )
+        waiting = dict(zip(range(len(jobs)), sjobs, strict=True))
+        cancelled = False
+        while waiting:
+            for i, sj in list(waiting.items()):
+                if sj.done():
+                    del waiting[i]
+                    try:
+                        results[i] = sj.result()
+                    except Exception as exc:  # noqa: BLE001 - the job died (killed, timeout, ...)
+                        last = (str(exc).strip().splitlines() or [""])[-1]
+                        status = "KILLED" if cancelled else "FAILED"
+                        results[i] = _crashed(jobs[i], f"{type(exc).__name__}: {last}", status)
+            if STOP.requested() and not cancelled:
+                cancelled = True
+                for sj in waiting.values():
+                    _cancel_submitit(sj)
+            time.sleep(0.5)
+    return [results[j.index] for j in jobs]
+
+
+def _cancel_submitit(job: Any) -> None:
+    """Ask a submitit job to stop cleanly: SIGTERM (checkpoint, KILLED)."""
+    process = getattr(job, "_process", None)
+    if process is not None:  # local executor: its controller forwards SIGTERM to the task
+        with contextlib.suppress(OSError):
+            process.send_signal(signal.SIGTERM)
+    else:  # Slurm: scancel sends SIGTERM to the job's steps
+        job.cancel(check=False)
+
+
+def run_jobs(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
+    """Run the jobs with the configured launcher; every launcher calls :func:`train_one`."""
+    if launcher["name"] == "local":
+        return _run_local(jobs, launcher)
+    if launcher["name"] == "slurm":
+        return _run_slurm(jobs, launcher)
+    return _run_serial(jobs)
+
+
+def map_calls(fn: Any, arg_list: Sequence[tuple], launcher: dict[str, Any]) -> list[Any]:
+    """``[fn(*args) for args in arg_list]`` through a launcher, results in the order of the calls.
+
+    For any fan-out of plain picklable calls (e.g. the cells of ``cnfctl eval-offsets``):
+    ``serial`` calls ``fn`` in this process; ``local`` uses ``launcher.jobs`` worker processes
+    (``ProcessPoolExecutor``, ``launcher.start_method``); ``slurm`` submits a submitit job array
+    (``launcher.cluster=local``: submitit's local executor). ``fn`` must be a module-level function.
+    An exception in a call is raised here. (Training uses :func:`run_jobs`, with its own stop and
+    crash handling.)
+    """
+    validate_launcher(launcher)
+    calls = [tuple(a) for a in arg_list]
+    if not calls:
+        return []
+    name = launcher["name"]
+    if name == "serial":
+        return [fn(*a) for a in calls]
+    if name == "local":
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = multiprocessing.get_context(launcher["start_method"])
+        n = min(int(launcher["jobs"]), len(calls))
+        with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
+            futures = [pool.submit(fn, *a) for a in calls]
+            return [f.result() for f in futures]
+    launcher = dict(launcher)
+    launcher["folder"] = str(Path(str(launcher.get("folder") or "runs/submitit")).resolve())
+    executor = submitit_executor(launcher)
+    sjobs = executor.map_array(fn, *[list(col) for col in zip(*calls, strict=True)])
+    return [sj.result() for sj in sjobs]
+

@@ -1,0 +1,117 @@
+"""`cnfctl play`: deterministic rollouts of a trained policy, a GIF, per-episode outcomes.
+
+:func:`play` takes the composed ``conf/play.yaml``: the run (a run folder holding ``model.zip``,
+or a run id below ``runs_dir``) is rolled out with mean actions for ``episodes`` episodes from
+``reset(seed=seed + i, options={"offset": offset})`` (:func:`cnfctl.experiments.evaluate.rollout`),
+and ``play.gif`` (the first episode), ``episodes.csv`` (the columns of eval-offsets' episodes)
+and ``config.yaml`` are written into ``out`` (default ``runs/play/<run id>/<timestamp>/``).
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from cnfctl.envs.factory import make_env
+from cnfctl.errors import ConfigError, is_int, is_number, require
+from cnfctl.experiments.evaluate import (
+    EPISODE_COLUMNS,
+    algo_of,
+    episode_row,
+    finished_runs,
+    load_policy,
+    record_id,
+    rollout,
+)
+from cnfctl.experiments.report import RunRecord, load_run
+from cnfctl.outputs import atomic_folder, check_replaceable, default_out
+
+#: What play writes into its output folder.
+PLAY_FILES = ("play.gif", "episodes.csv", "config.yaml")
+
+
+@dataclass
+class PlayResult:
+    """What :func:`play` wrote and measured."""
+
+    gif: Path
+    run_id: str
+    episodes: list[dict[str, Any]]
+
+    @property
+    def final_distances(self) -> list[float]:
+        return [e["distance"] for e in self.episodes]
+
+    @property
+    def successes(self) -> list[bool]:
+        return [e["success"] for e in self.episodes]
+
+    @property
+    def returns(self) -> list[float]:
+        return [e["return"] for e in self.episodes]
+
+
+def find_run(ref: str, runs_dir: Path) -> RunRecord:
+    """A run folder given as a path (holding ``model.zip``) or a run id below ``runs_dir``."""
+    path = Path(ref)
+    if path.is_dir():
+        require(
+            (path / "model.zip").is_file(),
+            f"{path} holds no model.zip (not a finished training run folder)",
+        )
+        return load_run(path)
+    for rec in finished_runs(runs_dir):
+        if record_id(rec) == ref:
+            return rec
+    raise ConfigError(
+        f"no finished run '{ref}' in {runs_dir} — give a run folder or a run id "
+        "(see runs/train/<experiment>/)"
+    )
+
+
+def play(cfg: DictConfig) -> PlayResult:
+    """Deterministic rollouts of a trained run; a GIF of the first episode (``cfg.out``)."""
+    import imageio.v3 as iio
+    import torch
+
+    require(cfg.run is not None, "run=null: name a run folder or a run id (cnfctl play RUN)")
+    for key, low in (("episodes", 1), ("seed", 0), ("gif_every", 1), ("torch_threads", 1)):
+        v = cfg[key]
+        require(is_int(v) and v >= low, f"{key}={v!r} must be an integer >= {low}")
+    require(is_number(cfg.offset), f"offset={cfg.offset!r} must be a number [m]")
+    require(
+        is_number(cfg.gif_fps) and cfg.gif_fps > 0,
+        f"gif_fps={cfg.gif_fps!r} must be a positive number",
+    )
+    if cfg.out:
+        check_replaceable(Path(cfg.out), PLAY_FILES)  # before any work
+    rec = find_run(str(cfg.run), Path(str(cfg.runs_dir)))
+    torch.set_num_threads(int(cfg.torch_threads))
+    model = load_policy(rec.path / "model.zip", algo_of(rec.path))
+    env = make_env(OmegaConf.to_container(cfg.env, resolve=True), render=True)
+    frames: list[np.ndarray] = []
+    episodes = []
+    seed, offset = int(cfg.seed), float(cfg.offset)
+    try:
+        for i in range(int(cfg.episodes)):
+            first = frames if i == 0 else None
+            episodes.append(rollout(model, env, seed + i, offset, first, int(cfg.gif_every)))
+    finally:
+        env.close()
+    rid = record_id(rec)
+    out = Path(cfg.out) if cfg.out else default_out(Path("runs/play") / rid)
+    with atomic_folder(out, replaces=PLAY_FILES) as tmp:
+        iio.imwrite(tmp / "play.gif", np.stack(frames), duration=1000.0 / float(cfg.gif_fps),
+                    loop=0)
+        with (tmp / "episodes.csv").open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(EPISODE_COLUMNS)
+            for i, ep in enumerate(episodes):
+                w.writerow(episode_row(rec.policy, rid, 1, offset, i, seed + i, ep))
+        OmegaConf.save(cfg, tmp / "config.yaml")
+    return PlayResult(out / "play.gif", rid, episodes)

@@ -1,0 +1,440 @@
+"""Hyperparameter studies: ``cnfctl tune policy=cnf_ti [OVERRIDES...]`` (Optuna TPE, median pruner).
+
+:func:`run_tune` is what the command calls:
+
+1. ``conf/tune.yaml`` (the training groups plus a ``tune`` block) is composed with the overrides
+   and the search space ``conf/tune/<tune.space>.yaml`` is read and checked: every key must be a
+   training key under ``algo``/``controller``/``flow``/``policy``, every range non-empty
+   (``low < high``, ``low > 0`` when ``log``), every choice list non-empty, and every bound and
+   choice must pass :func:`cnfctl.learners.loop.validate` (:mod:`cnfctl.experiments.tune_space`).
+   Any mistake is a one-line :class:`~cnfctl.errors.ConfigError` before a study, a run or a
+   trial exists.
+2. The Optuna study ``tune.study`` is created or continued in the SQLite file ``tune.storage``
+   (default ``runs/tune/optuna.db``). A rerun continues it: COMPLETE and PRUNED trials count toward
+   ``tune.trials``; trials left RUNNING by a killed process are marked FAIL and not counted. The
+   study remembers its budget, search space and base config; a rerun with different ones is
+   refused (use another ``tune.study``).
+3. Each trial is a short training run (``tune.budget`` env steps, rounded up to whole epochs):
+   the parent process asks TPE for the trial's settings, creates its tracked child run (under
+   one parent run per study, reused by reruns), and runs :func:`cnfctl.learners.loop.train_one`
+   through :func:`cnfctl.experiments.launchers.map_calls` (``launcher=serial|local|slurm``), in
+   rounds of ``launcher.jobs`` trials. The training job reports every epoch's value to the
+   study's storage and stops when the median pruner says so (status KILLED, tag
+   ``tune.state=PRUNED``).
+4. Objective (maximized): the mean training success rate over the last ``tune.objective_epochs``
+   epochs plus ``tune.return_weight`` x their mean return (a tie-break). Deterministic evaluations
+   are logged but not optimized; Table I (docs/experiments.md) is never an objective.
+5. The best trial's settings are written as ``conf/tuned/<study>.yaml`` (or ``tune.write_to``),
+   which ``cnfctl train tuned=<study>`` composes; ``summary.md`` (best value, top trials,
+   parameter importances) and ``importance.png`` go to ``<tune.out>/<study>/`` and are logged to
+   the parent run (:mod:`cnfctl.experiments.tune_report`).
+
+Fairness: trials and budget are set in ``conf/tune.yaml`` for all policies alike (a search space
+file holds only ``params``), so ``nn`` is tuned as hard as the CNF policies.
+"""
+
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cnfctl import runs, tracking
+from cnfctl.config import compose, expand_sweep, to_flat_dict
+from cnfctl.envs.factory import check_env
+from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
+from cnfctl.experiments.launch import absolute_paths
+from cnfctl.experiments.launchers import map_calls, validate_launcher
+from cnfctl.experiments.tune_report import TuneResult, counted, finish, short
+from cnfctl.experiments.tune_space import Setup, load_space, set_values, space_file
+from cnfctl.learners.loop import steps_per_epoch, train_one, validate
+from cnfctl.learners.stop import STOP, graceful_stop
+
+#: Keys of the base config that may differ between reruns of one study.
+VOLATILE = (*runs.MACHINE_KEYS, "experiment")
+
+
+# ----------------------------------------------------------------------------- setup
+
+
+def prepare(overrides: Sequence[str], env_check: bool = True) -> Setup:
+    """Compose ``conf/tune.yaml`` with ``overrides`` and check everything (creates nothing)."""
+    from omegaconf import OmegaConf
+
+    points = expand_sweep(list(overrides))
+    require(
+        len(points) == 1,
+        "cnfctl tune takes one configuration, not a sweep (run one `cnfctl tune` per policy)",
+    )
+    cfg = OmegaConf.to_container(compose("tune", points[0]), resolve=True)
+    assert isinstance(cfg, dict)
+    tune = cfg.pop("tune")
+    for key in ("space", "study"):
+        if tune[key] is None:
+            tune[key] = default_name(cfg)
+    _validate_tune(tune)
+    per_epoch = steps_per_epoch(cfg)
+    epochs = max(1, math.ceil(int(tune["budget"]) / per_epoch))
+    cfg["train"]["epochs"] = epochs
+    validate(cfg)
+    validate_launcher(cfg["launcher"])
+    cfg = absolute_paths(cfg)
+    path = space_file(str(tune["space"]))
+    space = load_space(path, cfg)
+    storage = Path(str(tune["storage"])).resolve()
+    if env_check:
+        check_env(cfg["env"], cfg["train"]["eval_seed"])
+    return Setup(cfg, tune, space, path, f"sqlite:///{storage}", epochs, list(points[0]))
+
+
+def default_name(cfg: dict[str, Any]) -> str:
+    """The search space and study of a policy and learner: ``cnf_ti`` (PPO), ``ars_cnf_ti``."""
+    name = str(cfg["policy"]["name"])
+    return name if cfg["algo"]["name"] == "ppo" else f"{cfg['algo']['name']}_{name}"
+
+
+def _validate_tune(t: dict[str, Any]) -> None:
+    def positive_int(key: str, minimum: int = 1) -> None:
+        v = t[key] if "." not in key else t["pruner"][key.split(".")[1]]
+        require(is_int(v) and v >= minimum, f"tune.{key}={v!r} must be an integer >= {minimum}")
+
+    for key in ("trials", "budget", "objective_epochs", "top"):
+        positive_int(key)
+    for key in ("startup_trials", "pruner.startup_trials", "pruner.warmup_epochs"):
+        positive_int(key, 0)
+    w = t["return_weight"]
+    require(is_number(w) and w >= 0, f"tune.return_weight={w!r} must be a number >= 0")
+    require(str(t["study"]).strip() != "", "tune.study must not be empty")
+
+
+def _fingerprint(setup: Setup) -> dict[str, Any]:
+    """What a rerun must share with the study: budget, space, objective, base config."""
+    t = setup.tune
+    return {
+        "budget": t["budget"],
+        "epochs": setup.epochs,
+        "objective_epochs": t["objective_epochs"],
+        "return_weight": t["return_weight"],
+        "space": {p.key: str(p.distribution()) for p in setup.space},
+        "config": {k: str(v) for k, v in runs.comparable(setup.cfg, VOLATILE).items()},
+    }
+
+
+# ----------------------------------------------------------------------------- the study
+
+
+def storage(url: str) -> Any:
+    """Optuna's RDB storage on a SQLite file, waiting for locks (parallel workers report)."""
+    import optuna
+
+    Path(url[len("sqlite:///") :]).parent.mkdir(parents=True, exist_ok=True)
+    return optuna.storages.RDBStorage(url, engine_kwargs={"connect_args": {"timeout": 60}})
+
+
+def pruner(tune: dict[str, Any]) -> Any:
+    import optuna
+
+    return optuna.pruners.MedianPruner(
+        n_startup_trials=int(tune["pruner"]["startup_trials"]),
+        n_warmup_steps=int(tune["pruner"]["warmup_epochs"]),
+    )
+
+
+def sampler(tune: dict[str, Any], number: int) -> Any:
+    """TPE seeded by ``tune.seed`` and the trial number (a rerun samples as a straight run)."""
+    import optuna
+
+    return optuna.samplers.TPESampler(
+        n_startup_trials=int(tune["startup_trials"]), seed=int(tune["seed"]) + number
+    )
+
+
+def open_study(setup: Setup) -> Any:
+    """Create or continue the study; refuse a rerun whose budget, space or config differ."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    name = str(setup.tune["study"])
+    study = optuna.create_study(
+        storage=storage(setup.storage),
+        study_name=name,
+        direction="maximize",
+        sampler=sampler(setup.tune, 0),
+        pruner=pruner(setup.tune),
+        load_if_exists=True,
+    )
+    mine = _fingerprint(setup)
+    theirs = study.user_attrs.get("cnfctl.fingerprint")
+    if theirs is None:
+        study.set_user_attr("cnfctl.fingerprint", mine)
+    elif theirs != mine:
+        diff = runs.first_difference(theirs, mine, ignore=(), common_only=False)
+        raise ConfigError(
+            f"study '{name}' in {setup.storage} was run with another setting "
+            f"({diff or 'other settings'}); rerun with the same settings, or start another "
+            "study (tune.study=NEW)"
+        )
+    return study
+
+
+def trial_id(url: str, study_name: str, number: int) -> int:
+    """The storage's id of trial ``number`` of a study (what ``optuna.trial.Trial`` takes)."""
+    st = storage(url)
+    return st.get_trial_id_from_study_id_trial_number(st.get_study_id_from_name(study_name), number)
+
+
+def recover(study: Any, url: str) -> list[str]:
+    """Mark trials left RUNNING/WAITING by a killed process FAIL (they do not count toward
+    ``tune.trials`` and are redone); return the ids of their tracked runs. ``url`` is the
+    study's storage."""
+    from optuna.trial import TrialState
+
+    stale = study.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING))
+    st = storage(url)
+    for t in stale:
+        tid = trial_id(url, study.study_name, t.number)
+        st.set_trial_system_attr(tid, "fail_reason", "left unfinished")
+        st.set_trial_state_values(tid, TrialState.FAIL)
+    return [t.user_attrs["mlflow_run_id"] for t in stale if "mlflow_run_id" in t.user_attrs]
+
+def epoch_value(row: dict[str, Any], return_weight: float) -> float:
+    """The per-epoch value the pruner sees: success rate + return_weight x mean return."""
+    return float(row["success_rate"]) + return_weight * float(row["return_mean"])
+
+
+def objective(rows: Sequence[dict[str, Any]], tune: dict[str, Any]) -> float:
+    """Mean of :func:`epoch_value` over the last ``tune.objective_epochs`` epochs."""
+    last = list(rows)[-int(tune["objective_epochs"]) :]
+    return _mean([epoch_value(r, float(tune["return_weight"])) for r in last])
+
+
+def _last_means(rows: Sequence[dict[str, Any]], tune: dict[str, Any]) -> dict[str, float]:
+    """Mean training success rate and return over the objective's epochs (for the summary)."""
+    last = list(rows)[-int(tune["objective_epochs"]) :]
+    return {k: _mean([float(r[k]) for r in last]) for k in ("success_rate", "return_mean")}
+
+
+def _mean(values: Sequence[float]) -> float:
+    finite = [v for v in values if math.isfinite(v)]
+    return float(sum(finite) / len(finite)) if finite else math.nan
+
+
+def run_trial(cfg: dict[str, Any], run_id: str, ref: dict[str, Any]) -> dict[str, Any]:
+    """The job of one trial (any launcher's process): train, report each epoch, stop if pruned.
+
+    ``ref`` names the study (``study``, ``storage``, the trial's number ``trial``, ``tune``).
+    Returns the :class:`~cnfctl.learners.loop.RunResult` as a dict, the epoch rows and whether
+    it was pruned.
+    """
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.load_study(
+        study_name=ref["study"],
+        storage=storage(ref["storage"]),
+        sampler=optuna.samplers.RandomSampler(),
+        pruner=pruner(ref["tune"]),
+    )
+    trial = optuna.trial.Trial(study, trial_id(ref["storage"], ref["study"], ref["trial"]))
+    weight = float(ref["tune"]["return_weight"])
+    rows: list[dict[str, Any]] = []
+    pruned = False
+
+    def on_epoch(row: dict[str, Any]) -> bool:
+        nonlocal pruned
+        rows.append(row)
+        value = epoch_value(row, weight)
+        if math.isfinite(value):
+            trial.report(value, int(row["epoch"]))
+        # a trial that has run its whole budget is complete, whatever the pruner says
+        pruned = int(row["epoch"]) < int(cfg["train"]["epochs"]) and trial.should_prune()
+        return pruned
+
+    result = train_one(cfg, run_id, on_epoch=on_epoch)
+    return {"result": result.to_dict(), "rows": rows, "pruned": pruned}
+
+
+
+# ----------------------------------------------------------------------------- tracked runs
+
+
+def _parent_run(study: Any, setup: Setup, command: str) -> str:
+    """The study's parent run: the one of an earlier invocation if it is in this store."""
+    old = study.user_attrs.get("cnfctl.mlflow_parent")
+    reusable = old and old.get("uri") == setup.cfg["tracking"]["uri"]
+    if reusable and tracking.get_run(old["run_id"]) is not None:
+        tracking.set_status(old["run_id"], "RUNNING")
+        return str(old["run_id"])
+    tags = {
+        **tracking.provenance_tags(command, "cnfctl tune"),
+        "cnfctl.role": "tune",
+        "optuna.study": setup.tune["study"],
+        "optuna.storage": setup.storage,
+        "policy": setup.cfg["policy"]["name"],
+    }
+    params = {
+        **{f"tune.{k}": v for k, v in to_flat_dict(setup.tune).items()},
+        "tune.epochs": setup.epochs,
+        "tune.space_file": setup.space_file,
+        "overrides": " ".join(setup.overrides) or "(none)",
+    }
+    experiment = str(setup.cfg["experiment"])
+    run_id = tracking.create_run(experiment, f"tune-{setup.tune['study']}", tags, params)
+    study.set_user_attr(
+        "cnfctl.mlflow_parent", {"uri": setup.cfg["tracking"]["uri"], "run_id": run_id}
+    )
+    return run_id
+
+
+def _trial_run(
+    setup: Setup, parent_id: str, cfg: dict[str, Any], number: int, values: dict, command: str
+) -> str:
+    """Create the tracked child run of trial ``number`` and its run folder; return its id."""
+    tags = {
+        **tracking.provenance_tags(command, "cnfctl tune"),
+        "mlflow.parentRunId": parent_id,
+        "cnfctl.role": "trial",
+        "policy": cfg["policy"]["name"],
+        "seed": cfg["seed"],
+        "optuna.study": setup.tune["study"],
+        "optuna.trial": number,
+        "tune.state": "RUNNING",
+        "tune.params": json.dumps(values),
+    }
+    name = f"{setup.tune['study']}-t{number}"
+    return tracking.create_run(
+        str(cfg["experiment"]), name, tags, config=cfg, command=command, status="SCHEDULED"
+    )
+
+
+# ----------------------------------------------------------------------------- the loop
+
+
+def run_tune(overrides: Sequence[str], command: str | None = None) -> TuneResult:
+    """``cnfctl tune OVERRIDES...``: validate, continue the study, run missing trials, summarize."""
+    setup = prepare(overrides)
+    study = open_study(setup)
+    stale = recover(study, setup.storage)
+    done, target = counted(study), int(setup.tune["trials"])
+    tracking.configure(setup.cfg["tracking"]["uri"], setup.cfg["tracking"].get("artifact_root"))
+    for run_id in stale:  # left by a killed `cnfctl tune`
+        _end_run(run_id, "KILLED", {"tune.state": "FAIL"})
+    command = runs.command_line(command)
+    parent_id = _parent_run(study, setup, command)
+    print(
+        f"study {setup.tune['study']}: {done}/{target} trials done, {setup.epochs} epoch(s) "
+        f"({setup.epochs * steps_per_epoch(setup.cfg)} env steps) each, launcher "
+        f"{setup.cfg['launcher']['name']}, storage {setup.storage}, parent run {parent_id}",
+        file=sys.stderr,
+    )
+    ran, stopped = 0, False
+    jobs = int(setup.cfg["launcher"]["jobs"])
+    batch: list[_Pending] = []
+    with graceful_stop():
+        try:
+            while done < target and not STOP.requested():
+                batch = [
+                    _ask(study, setup, parent_id, command) for _ in range(min(jobs, target - done))
+                ]
+                outs = _run_batch(batch, setup)
+                states = [
+                    _tell(study, setup, p, o, e) for p, (o, e) in zip(batch, outs, strict=True)
+                ]
+                ran += len(batch)
+                done = counted(study)
+                if all(s == "FAIL" for s in states) and not STOP.requested():
+                    print(
+                        "every trial of the last round failed (error.txt in their run folders); "
+                        "stopping the study (a rerun continues it)",
+                        file=sys.stderr,
+                    )
+                    break
+            stopped = done < target
+        except BaseException:
+            recover(study, setup.storage)
+            for p in batch:
+                _end_run(p.run_id, "KILLED")
+            _end_run(parent_id, "KILLED", force=True)
+            raise
+    result = finish(study, setup, parent_id, ran, stopped)
+    _end_run(parent_id, "KILLED" if stopped else "FINISHED", force=True)
+    return result
+
+
+@dataclass
+class _Pending:
+    trial: Any
+    cfg: dict[str, Any]
+    run_id: str
+    values: dict[str, Any]
+
+
+def _ask(study: Any, setup: Setup, parent_id: str, command: str) -> _Pending:
+    """Sample one trial's settings (TPE, in this process) and create its tracked run."""
+    dists = {p.key: p.distribution() for p in setup.space}
+    study.sampler = sampler(setup.tune, len(study.get_trials(deepcopy=False)))
+    trial = study.ask(fixed_distributions=dists)
+    values = {p.key: p.decode(trial.params[p.key]) for p in setup.space}
+    cfg = set_values(setup.cfg, values)
+    run_id = _trial_run(setup, parent_id, cfg, trial.number, values, command)
+    trial.set_user_attr("mlflow_run_id", run_id)
+    return _Pending(trial, cfg, run_id, values)
+
+
+def _run_batch(batch: list[_Pending], setup: Setup) -> list[tuple[dict[str, Any] | None, str]]:
+    """Run a round of trials through the launcher; a crashed round fails its trials."""
+    ref = {"study": str(setup.tune["study"]), "storage": setup.storage, "tune": setup.tune}
+    calls = [(p.cfg, p.run_id, {**ref, "trial": p.trial.number}) for p in batch]
+    try:
+        return [(out, "") for out in map_calls(run_trial, calls, setup.cfg["launcher"])]
+    except Exception as exc:  # noqa: BLE001 - a worker died: its trials FAIL, the study goes on
+        return [(None, f"{type(exc).__name__}: {first_line(exc)}") for _ in batch]
+
+
+def _tell(study: Any, setup: Setup, p: _Pending, out: dict[str, Any] | None, error: str) -> str:
+    """Record a finished trial in the study and its tracked run; return its state."""
+    from optuna.trial import TrialState
+
+    status = out["result"]["status"] if out else "FAILED"
+    value = objective(out["rows"], setup.tune) if out else math.nan
+    if out:
+        p.trial.set_user_attr("eval_success_rate", out["result"].get("eval_success_rate"))
+        for k, v in _last_means(out["rows"], setup.tune).items():
+            p.trial.set_user_attr(k, v if math.isfinite(v) else None)
+    if out and out["pruned"]:
+        study.tell(p.trial, state=TrialState.PRUNED)
+        state = "PRUNED"
+    elif status == "FINISHED" and math.isfinite(value):
+        study.tell(p.trial, value)
+        state = "COMPLETE"
+    else:
+        study.tell(p.trial, state=TrialState.FAIL)
+        state = "FAIL"
+        error = error or (out["result"]["message"] if out else "") or status
+    tracking.set_tags(p.run_id, {"tune.state": state, **({"cnfctl.error": error} if error else {})})
+    if math.isfinite(value):
+        tracking.log_metrics(p.run_id, {"objective": value})
+    # train_one ended its run; a crashed or never-started one is ended here
+    tracking.end_run(p.run_id, "FAILED" if out is None else "KILLED")
+    shown = ", ".join(f"{k}={short(v)}" for k, v in p.values.items())
+    val = f" value {value:.6g}" if math.isfinite(value) else ""
+    why = f" — {error}" if state == "FAIL" and error else ""
+    print(f"trial {p.trial.number}: {state}{val} ({shown}){why}", file=sys.stderr, flush=True)
+    return state
+
+
+def _end_run(
+    run_id: str, status: str, tags: dict[str, str] | None = None, force: bool = False
+) -> None:
+    """End a tracked run (best effort): set ``tags``; a trial run that has ended already is left
+    as it is (``force``: the study's parent run, ended whatever its status)."""
+    import contextlib
+
+    with contextlib.suppress(Exception):
+        tracking.set_tags(run_id, tags or {})
+    tracking.end_run(run_id, status, force=force)
