@@ -41,8 +41,9 @@ from stable_baselines3.common.utils import LinearSchedule
 from cnfctl.config import require
 from cnfctl.learners.population import PopulationMean
 
-#: ``algo.lr_schedule`` values: constant step size, or linear decay to ``lr_final`` × it.
-LR_SCHEDULES = ("constant", "linear")
+#: ``algo.starts`` values: each direction's + and − candidate from one start state of its own
+#: (``paired``), or every candidate of an update from the same start states (``shared``).
+STARTS = ("paired", "shared")
 #: ``algo.select`` values: report the final parameters, or the best on validation starts.
 SELECTIONS = ("last", "best")
 #: Validation episode j of a run starts from ``reset(seed=VALIDATION_SEED + j)``: disjoint from the
@@ -110,14 +111,14 @@ def validate(cfg: dict[str, Any]) -> None:
     )
     for key in ("delta_std", "learning_rate"):
         require(_is_number(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be > 0")
+    for key, of in (("lr_final", "learning_rate"), ("delta_std_final", "delta_std")):
+        require(
+            _is_number(a[key]) and 0 < a[key] <= 1,
+            f"algo.{key}={a[key]!r} must be a fraction in (0, 1] of algo.{of} (1 = constant)",
+        )
     require(
-        a["lr_schedule"] in LR_SCHEDULES,
-        f"algo.lr_schedule={a['lr_schedule']!r} is unknown "
-        f"(choose from: {', '.join(LR_SCHEDULES)})",
-    )
-    require(
-        _is_number(a["lr_final"]) and 0 <= a["lr_final"] <= 1,
-        f"algo.lr_final={a['lr_final']!r} must be a fraction in [0, 1] of algo.learning_rate",
+        a["starts"] in STARTS,
+        f"algo.starts={a['starts']!r} is unknown (choose from: {', '.join(STARTS)})",
     )
     require(
         a["select"] in SELECTIONS,
@@ -276,12 +277,14 @@ class BatchedARS(ARS):
 
     def start_seeds(self, update: int) -> list[int]:
         """Reset seeds of the ``2 n_delta × E`` candidate episodes of update ``update`` (1-based):
-        candidate p (p < n_delta: +δ_p, else −δ_{p − n_delta}), episode e."""
+        candidate p (p < n_delta: +δ_p, else −δ_{p − n_delta}), episode e; with
+        ``starts="shared"`` every candidate gets the same E starts."""
         from cnfctl.train import epoch_seed
 
         E = self.n_eval_episodes
+        shared = getattr(self, "starts", "paired") == "shared"
         return [
-            epoch_seed(self.run_seed, (p % self.n_delta) * E + e, update)
+            epoch_seed(self.run_seed, e if shared else (p % self.n_delta) * E + e, update)
             for p in range(self.pop_size)
             for e in range(E)
         ]
@@ -326,17 +329,14 @@ def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedARS:
     from cnfctl.policies import MeanPolicy
 
     a = cfg["algo"]
-    lr = float(a["learning_rate"])
-    schedule: Any = (
-        lr if a["lr_schedule"] == "constant" else LinearSchedule(lr, lr * float(a["lr_final"]), 1.0)
-    )
+    lr, std = float(a["learning_rate"]), float(a["delta_std"])
     model = BatchedARS(
         MeanPolicy,
         vec_env,
         n_delta=int(a["n_delta"]),
         n_top=int(a["n_top"]),
-        learning_rate=schedule,
-        delta_std=float(a["delta_std"]),
+        learning_rate=_schedule(lr, float(a["lr_final"])),
+        delta_std=_schedule(std, float(a["delta_std_final"])),
         zero_policy=False,  # the CNF policies start at their identity flow, linear consensus
         n_eval_episodes=int(a["episodes_per_direction"]),
         policy_kwargs=policy_kwargs(cfg),
@@ -345,8 +345,15 @@ def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedARS:
         verbose=0,
     )
     model.run_seed = int(cfg["seed"])
+    model.starts = str(a["starts"])
     _silence(model)
     return model
+
+
+def _schedule(value: float, final: float) -> Any:
+    """``value`` constant (``final`` = 1), or linear from ``value`` to ``final × value`` over the
+    budget (sb3's progress runs from 1 to 0 with the env steps)."""
+    return value if final == 1 else LinearSchedule(value, value * final, 1.0)
 
 
 def load_model(path: Any, vec_env: Any, cfg: dict[str, Any]) -> BatchedARS:
@@ -354,6 +361,7 @@ def load_model(path: Any, vec_env: Any, cfg: dict[str, Any]) -> BatchedARS:
 
     model = BatchedARS.load(path, env=vec_env, device="cpu")
     model.run_seed = int(cfg["seed"])
+    model.starts = str(cfg["algo"]["starts"])
     _silence(model)
     return model
 

@@ -13,9 +13,13 @@ algo:
   n_top: 8                  # best directions (by max(r+, r-)) that make the step
   delta_std: 0.03           # perturbation std per parameter (parameters start at O(0.1-1))
   learning_rate: 0.02       # step size alpha (scaled by 1 / (n_top sigma_R), so unit-free)
-  lr_schedule: constant     # constant | linear: alpha decays linearly to lr_final x alpha over the budget
-  lr_final: 1.0             # lr_schedule=linear: the final fraction of alpha
-  episodes_per_direction: 1 # episodes per candidate per update (same start seeds for + and -)
+  lr_final: 1.0             # alpha decays linearly to lr_final x alpha over the budget (1 = constant)
+  delta_std_final: 1.0      # the same for delta_std
+  episodes_per_direction: 1 # episodes per candidate per update
+  # paired: the + and - candidate of a direction start from the same states, each direction from
+  # its own; shared: every candidate of an update starts from the same episodes_per_direction
+  # states (the ranking of directions is then not confounded by how hard their starts were).
+  starts: paired
   normalize_observations: false  # ARS V2 running observation statistics (policy=nn only)
   # Which parameters a run reports (final model.zip, final evaluation). last: the search point at
   # the end. best: the best of the search points evaluated on validation_episodes validation starts

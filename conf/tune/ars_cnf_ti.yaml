@@ -6,5 +6,6 @@ params:
   algo.n_top: {choices: [4, 8]}
   algo.delta_std: {low: 0.005, high: 0.1, log: true}
   algo.learning_rate: {low: 0.005, high: 0.1, log: true}
-  algo.lr_schedule: {choices: [constant, linear]}
+  algo.lr_final: {choices: [1.0, 0.25]}
+  algo.starts: {choices: [paired, shared]}
   flow.axis_scale: {choices: [false, true]}
