@@ -2,9 +2,12 @@
 # 200 epochs x 20 episodes x 250 steps (env.horizon) = 10^6 env steps per run.
 epochs: 200
 episodes_per_epoch: 20    # one epoch = one PPO rollout + update of episodes_per_epoch * horizon steps
-# Parallel envs in one process (DummyVecEnv; the policy forward is batched over them). Must divide
-# episodes_per_epoch, so every epoch holds whole episodes (PPO n_steps = episodes * horizon / n_envs).
-n_envs: 4
+# Parallel envs of PPO in one process (DummyVecEnv; one batched policy call per step for all of
+# them). Must divide episodes_per_epoch, so every epoch holds whole episodes (PPO n_steps =
+# episodes * horizon / n_envs). One env per episode of the epoch collects the same data (same
+# episodes per epoch, GAE over whole episodes, same minibatches) in the fewest policy calls: about
+# twice as fast as 4 envs. (ARS runs one env per candidate episode, see conf/algo/ars.yaml.)
+n_envs: ${train.episodes_per_epoch}
 checkpoint_every: 5       # epochs; model + optimizer + RNG states + metrics so far. MLflow metrics
                           # are flushed at each checkpoint (so a resumed run never logs an epoch twice)
 eval_every: 10            # epochs; deterministic evaluation (mean action), and always at the end
