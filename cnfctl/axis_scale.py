@@ -34,7 +34,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-__all__ = ["AxisScaledFlow"]
+__all__ = ["AxisScaledFlow", "LengthScaledFlow"]
 
 
 class AxisScaledFlow(nn.Module):
@@ -71,3 +71,38 @@ class AxisScaledFlow(nn.Module):
     def inverse(self, y: Tensor) -> Tensor:
         """``φ⁻¹(y) = D⁻¹ φ_c⁻¹(y)``."""
         return self.flow.inverse(y) * torch.exp(-self.log_scale)
+
+
+class LengthScaledFlow(nn.Module):
+    """``φ(x) = ℓ φ_c(x / ℓ)``: a flow acting on coordinates in units of a fixed length ``ℓ``
+    (``flow.length_scale`` [m]; docs/method.md, The flow φ, F5).
+
+    The same family of diffeomorphisms (odd if φ_c is, identity if φ_c is), with ``J(x) =
+    J_c(x / ℓ)``; what changes is how strongly the parameters act: the conditioner networks see
+    errors of O(1) instead of O(ℓ / 1 m), so a perturbation of their weights (parameter-space
+    search) or a gradient step changes the map at the task's scale.
+
+    >>> import torch
+    >>> from cnfctl.flows import Flow
+    >>> f = LengthScaledFlow(Flow(3, layers=1, hidden=4, odd=True, init="xavier"), 0.05)
+    >>> x = torch.randn(6, 3) * 0.1
+    >>> phi, jac = f(x)
+    >>> bool(torch.allclose(f.inverse(phi), x, atol=1e-6)), bool(torch.allclose(f.phi(-x), -phi))
+    (True, True)
+    """
+
+    def __init__(self, flow: nn.Module, length: float) -> None:
+        super().__init__()
+        self.flow = flow
+        self.length = float(length)
+        self.d, self.odd, self.layers = flow.d, flow.odd, flow.layers
+
+    def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        phi, jac = self.flow(x * (1.0 / self.length))
+        return phi * self.length, jac
+
+    def phi(self, x: Tensor) -> Tensor:
+        return self.flow.phi(x * (1.0 / self.length)) * self.length
+
+    def inverse(self, y: Tensor) -> Tensor:
+        return self.flow.inverse(y * (1.0 / self.length)) * self.length

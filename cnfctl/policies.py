@@ -203,6 +203,7 @@ class CNFPolicy(ActorCriticPolicy):
         flow_init: str = "identity",
         scale_bound: float = 2.0,
         flow_axis_scale: bool = False,
+        flow_length_scale: float = 1.0,
         stiffness: float = 100.0,
         damping: float = 10.0,
         damping_kind: str = "constant",
@@ -234,6 +235,7 @@ class CNFPolicy(ActorCriticPolicy):
             "flow_init": flow_init,
             "scale_bound": float(scale_bound),
             "flow_axis_scale": bool(flow_axis_scale),
+            "flow_length_scale": float(flow_length_scale),
             "stiffness": float(stiffness),
             "damping": float(damping),
             "damping_kind": damping_kind,
@@ -245,25 +247,21 @@ class CNFPolicy(ActorCriticPolicy):
         super().__init__(observation_space, action_space, lr_schedule, net_arch=net_arch, **kwargs)
 
     def _build(self, lr_schedule: Schedule) -> None:
-        from cnfctl.flows import Flow
-
         super()._build(lr_schedule)  # value net (orthogonal init), log_std, a Linear action_net
         c = self._cnf_kwargs
-        flow = Flow(
-            3,
-            layers=c["flow_layers"],
-            hidden=c["flow_hidden"],
-            odd=c["kind"] == "cnf_ti",
-            init=c["flow_init"],
-            scale_bound=c["scale_bound"],
+        mean_keys = (
+            "flow_layers",
+            "flow_hidden",
+            "flow_init",
+            "scale_bound",
+            "flow_axis_scale",
+            "flow_length_scale",
+            "stiffness",
+            "damping",
+            "damping_kind",
+            "saturation",
         )
-        if c["flow_axis_scale"]:
-            from cnfctl.axis_scale import AxisScaledFlow
-
-            flow = AxisScaledFlow(flow)
-        self.action_net = CNFMean(
-            c["kind"], flow, c["stiffness"], c["damping"], c["damping_kind"], c["saturation"]
-        )
+        self.action_net = build_cnf_mean(c["kind"], **{k: c[k] for k in mean_keys})
         if self.use_sde and (c["sde_features"] == "relative" or c["sde_white_std"] > 0):
             dist = self.action_dist
             self.action_dist = GainNoise(
@@ -276,7 +274,8 @@ class CNFPolicy(ActorCriticPolicy):
             )
             n_features = 3 if c["sde_features"] == "relative" else self.features_dim
             _, self.log_std = self.action_dist.proba_distribution_net(
-                latent_dim=self.features_dim, latent_sde_dim=n_features,
+                latent_dim=self.features_dim,
+                latent_sde_dim=n_features,
                 log_std_init=self.log_std_init,
             )
         # The optimizer built by super() holds the discarded Linear: rebuild it over what is used.
@@ -369,6 +368,7 @@ def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]
         "flow_init": str(flow["init"]),
         "scale_bound": float(flow["scale_bound"]),
         "flow_axis_scale": bool(flow["axis_scale"]),
+        "flow_length_scale": float(flow["length_scale"]),
         "stiffness": float(ctrl["stiffness"]),
         "damping": float(ctrl["damping"]),
         "damping_kind": str(ctrl["damping_kind"]),
@@ -493,12 +493,14 @@ def build_cnf_mean(
     flow_init: str = "identity",
     scale_bound: float = 2.0,
     flow_axis_scale: bool = False,
+    flow_length_scale: float = 1.0,
     stiffness: float = 100.0,
     damping: float = 10.0,
     damping_kind: str = "constant",
     saturation: float | None = None,
 ) -> CNFMean:
-    """A :class:`CNFMean` with its flow (odd for CNF-TI; behind a per-axis scale if asked)."""
+    """A :class:`CNFMean` with its flow: odd for CNF-TI, behind a per-axis scale if asked, on
+    coordinates in units of ``flow_length_scale`` [m] (docs/method.md, F4, F5)."""
     from cnfctl.flows import Flow
 
     flow: nn.Module = Flow(
@@ -509,8 +511,10 @@ def build_cnf_mean(
         init=flow_init,
         scale_bound=float(scale_bound),
     )
-    if flow_axis_scale:
-        from cnfctl.axis_scale import AxisScaledFlow
+    from cnfctl.axis_scale import AxisScaledFlow, LengthScaledFlow
 
+    if flow_axis_scale:
         flow = AxisScaledFlow(flow)
+    if float(flow_length_scale) != 1.0:
+        flow = LengthScaledFlow(flow, float(flow_length_scale))
     return CNFMean(kind, flow, float(stiffness), float(damping), damping_kind, saturation)

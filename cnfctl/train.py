@@ -156,6 +156,10 @@ def validate(cfg: dict[str, Any]) -> None:
         f"flow.axis_scale={flow['axis_scale']!r} must be true/false",
     )
     require(
+        _is_number(flow["length_scale"]) and flow["length_scale"] > 0,
+        f"flow.length_scale={flow['length_scale']!r} must be a positive length [m]",
+    )
+    require(
         _is_number(ctrl["stiffness"]) and ctrl["stiffness"] > 0,
         f"controller.stiffness={ctrl['stiffness']!r} must be a positive number",
     )

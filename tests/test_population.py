@@ -12,9 +12,14 @@ from cnfctl.learners.population import PopulationMean
 from cnfctl.policies import MLPMean, build_cnf_mean
 
 CNF_CASES = [
-    (kind, layers, axis, damping, sat)
-    for kind, layers, axis, damping, sat in itertools.product(
-        ("cnf_ti", "cnf_n"), (0, 1, 2), (False, True), ("constant", "flow"), (None, 10.0)
+    (kind, layers, axis, damping, sat, length)
+    for kind, layers, axis, damping, sat, length in itertools.product(
+        ("cnf_ti", "cnf_n"),
+        (0, 1, 2),
+        (False, True),
+        ("constant", "flow"),
+        (None, 10.0),
+        (1.0, 0.05),
     )
     if layers > 0 or axis  # flow.layers=0 without the axis scale has no parameters
 ]
@@ -39,12 +44,13 @@ def _check(mean: torch.nn.Module, scale: float = 0.3, P: int = 4, R: int = 3) ->
 
 @pytest.mark.parametrize("case", CNF_CASES, ids=lambda c: "-".join(map(str, c)))
 def test_cnf_population_matches_the_policy_mean(case: tuple) -> None:
-    kind, layers, axis, damping, sat = case
+    kind, layers, axis, damping, sat, length = case
     mean = build_cnf_mean(
         kind,
         flow_layers=layers,
         flow_hidden=5,
         flow_axis_scale=axis,
+        flow_length_scale=length,
         damping_kind=damping,
         saturation=sat,
         flow_init="xavier",

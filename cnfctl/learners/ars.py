@@ -391,6 +391,7 @@ def policy_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
         "flow_init": str(flow["init"]),
         "scale_bound": float(flow["scale_bound"]),
         "flow_axis_scale": bool(flow["axis_scale"]),
+        "flow_length_scale": float(flow["length_scale"]),
         "stiffness": float(ctrl["stiffness"]),
         "damping": float(ctrl["damping"]),
         "damping_kind": str(ctrl["damping_kind"]),

@@ -78,17 +78,23 @@ class PopulationMean:
             self.activation = mean.activation_name
             self.n_layers = len(mean.layers)
             return
-        flow = mean.flow
-        inner = getattr(flow, "flow", flow)  # AxisScaledFlow wraps the couplings
-        self.axis_scale = inner is not flow
+        from cnfctl.axis_scale import AxisScaledFlow, LengthScaledFlow
+
+        flow, prefix = mean.flow, "flow."
+        self.length = 1.0
+        if isinstance(flow, LengthScaledFlow):  # φ(x) = ℓ φ_c(x / ℓ)
+            self.length, flow, prefix = flow.length, flow.flow, prefix + "flow."
+        self.axis_scale = isinstance(flow, AxisScaledFlow)  # φ_c(diag(e^a) x)
         self.axis_bound = float(getattr(flow, "bound", 0.0))
+        self.axis_key = prefix + "raw"
+        inner = flow.flow if self.axis_scale else flow
+        self.prefix = prefix + "flow." if self.axis_scale else prefix
         self.layers = int(inner.layers)
         self.odd = bool(inner.odd)
         self.bound = float(getattr(inner, "scale_bound", 1.0))
         self.d = int(inner.d)
         self.split = inner.d // 2
         self.n_couplings = 2 * self.layers
-        self.prefix = "flow.flow." if self.axis_scale else "flow."
         self.stiffness, self.damping = float(mean.stiffness), float(mean.damping)
         self.damping_kind = mean.damping_kind
         self.saturation = mean.saturation
@@ -111,8 +117,9 @@ class PopulationMean:
         d = x.shape[-1]
         P, R = x.shape[:2]
         J = np.broadcast_to(np.eye(d), (P, R, d, d))
+        x = x / self.length
         if self.axis_scale:
-            raw = p["flow.raw"][:, None, :]  # (P, 1, d)
+            raw = p[self.axis_key][:, None, :]  # (P, 1, d)
             scale = np.exp(self.axis_bound * np.tanh(raw / self.axis_bound))
             x = x * scale
             J = J * scale[..., None, :]  # J_c D: columns scaled
@@ -120,7 +127,7 @@ class PopulationMean:
         J1, J2 = J[..., : self.split, :], J[..., self.split :, :]
         for k in range(self.n_couplings):
             z1, z2, J1, J2 = self._coupling(p, k, z1, z2, J1, J2)
-        return np.concatenate([z1, z2], -1), np.concatenate([J1, J2], -2)
+        return self.length * np.concatenate([z1, z2], -1), np.concatenate([J1, J2], -2)
 
     def _conditioner(
         self, p: dict[str, np.ndarray], k: int, c: np.ndarray
