@@ -45,8 +45,9 @@ from cnfctl.learners.policies import MeanPolicy, custom_objects
 from cnfctl.learners.population import PopulationMean
 from cnfctl.learners.stop import STOP
 
-#: ``algo.lr_schedule`` values: constant step size, or linear decay to ``lr_final`` × it.
-LR_SCHEDULES = ("constant", "linear")
+#: ``algo.starts`` values: each direction's + and − candidate from one start state of its own
+#: (``paired``), or every candidate of an update from the same start states (``shared``).
+STARTS = ("paired", "shared")
 #: ``algo.select`` values: report the final parameters, or the best on validation starts.
 SELECTIONS = ("last", "best")
 #: Validation episode j of a run starts from ``reset(seed=VALIDATION_SEED + j)``: disjoint from the
@@ -104,14 +105,14 @@ def validate(cfg: dict[str, Any]) -> None:
     )
     for key in ("delta_std", "learning_rate"):
         require(is_number(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be > 0")
+    for key, of in (("lr_final", "learning_rate"), ("delta_std_final", "delta_std")):
+        require(
+            is_number(a[key]) and 0 < a[key] <= 1,
+            f"algo.{key}={a[key]!r} must be a fraction in (0, 1] of algo.{of} (1 = constant)",
+        )
     require(
-        a["lr_schedule"] in LR_SCHEDULES,
-        f"algo.lr_schedule={a['lr_schedule']!r} is unknown "
-        f"(choose from: {', '.join(LR_SCHEDULES)})",
-    )
-    require(
-        is_number(a["lr_final"]) and 0 <= a["lr_final"] <= 1,
-        f"algo.lr_final={a['lr_final']!r} must be a fraction in [0, 1] of algo.learning_rate",
+        a["starts"] in STARTS,
+        f"algo.starts={a['starts']!r} is unknown (choose from: {', '.join(STARTS)})",
     )
     require(
         a["select"] in SELECTIONS,
@@ -270,10 +271,12 @@ class BatchedARS(ARS):
 
     def start_seeds(self, update: int) -> list[int]:
         """Reset seeds of the ``2 n_delta × E`` candidate episodes of update ``update`` (1-based):
-        candidate p (p < n_delta: +δ_p, else −δ_{p − n_delta}), episode e."""
+        candidate p (p < n_delta: +δ_p, else −δ_{p − n_delta}), episode e; with
+        ``starts="shared"`` every candidate gets the same E starts."""
         E = self.n_eval_episodes
+        shared = getattr(self, "starts", "paired") == "shared"
         return [
-            epoch_seed(self.run_seed, (p % self.n_delta) * E + e, update)
+            epoch_seed(self.run_seed, e if shared else (p % self.n_delta) * E + e, update)
             for p in range(self.pop_size)
             for e in range(E)
         ]
@@ -316,17 +319,14 @@ class BatchedARS(ARS):
 def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedARS:
     """A fresh :class:`BatchedARS` with the run's policy, seeded (``seed``)."""
     a = cfg["algo"]
-    lr = float(a["learning_rate"])
-    schedule: Any = (
-        lr if a["lr_schedule"] == "constant" else LinearSchedule(lr, lr * float(a["lr_final"]), 1.0)
-    )
+    lr, std = float(a["learning_rate"]), float(a["delta_std"])
     model = BatchedARS(
         MeanPolicy,
         vec_env,
         n_delta=int(a["n_delta"]),
         n_top=int(a["n_top"]),
-        learning_rate=schedule,
-        delta_std=float(a["delta_std"]),
+        learning_rate=_schedule(lr, float(a["lr_final"])),
+        delta_std=_schedule(std, float(a["delta_std_final"])),
         zero_policy=False,  # the CNF policies start at their identity flow, linear consensus
         n_eval_episodes=int(a["episodes_per_direction"]),
         policy_kwargs=policy_kwargs(cfg),
@@ -335,15 +335,23 @@ def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedARS:
         verbose=0,
     )
     model.run_seed = int(cfg["seed"])
+    model.starts = str(a["starts"])
     _silence(model)
     return model
 
 
+def _schedule(value: float, final: float) -> Any:
+    """``value`` constant (``final`` = 1), or linear from ``value`` to ``final × value`` over the
+    budget (sb3's progress runs from 1 to 0 with the env steps)."""
+    return value if final == 1 else LinearSchedule(value, value * final, 1.0)
+
+
 def load_model(path: Any, vec_env: Any = None, cfg: dict[str, Any] | None = None) -> BatchedARS:
-    """A saved :class:`BatchedARS` (``model.zip``) on the CPU, with ``vec_env``; ``cfg`` gives
-    the seed of the start states of further updates."""
+    """A saved :class:`BatchedARS` (``model.zip``, also of an older cnfctl) on the CPU, with
+    ``vec_env``; ``cfg`` gives the seed and the starts of further updates."""
     model = BatchedARS.load(path, env=vec_env, device="cpu", custom_objects=custom_objects(path))
     model.run_seed = int(cfg["seed"]) if cfg is not None else 0
+    model.starts = str(cfg["algo"]["starts"]) if cfg is not None else "paired"
     _silence(model)
     return model
 
@@ -373,6 +381,7 @@ def policy_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
         "flow_init": str(flow["init"]),
         "scale_bound": float(flow["scale_bound"]),
         "flow_axis_scale": bool(flow["axis_scale"]),
+        "flow_length_scale": float(flow["length_scale"]),
         "stiffness": float(ctrl["stiffness"]),
         "damping": float(ctrl["damping"]),
         "damping_kind": str(ctrl["damping_kind"]),

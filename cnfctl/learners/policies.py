@@ -39,7 +39,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from cnfctl.core import controllers, graphs
-from cnfctl.core.axis_scale import AxisScaledFlow
+from cnfctl.core.axis_scale import AxisScaledFlow, LengthScaledFlow
 from cnfctl.core.flows import Flow
 from cnfctl.errors import ConfigError, is_int, is_number, require
 
@@ -211,6 +211,7 @@ class CNFPolicy(ActorCriticPolicy):
         flow_init: str = "identity",
         scale_bound: float = 2.0,
         flow_axis_scale: bool = False,
+        flow_length_scale: float = 1.0,
         stiffness: float = 100.0,
         damping: float = 10.0,
         damping_kind: str = "constant",
@@ -242,6 +243,7 @@ class CNFPolicy(ActorCriticPolicy):
             "flow_init": flow_init,
             "scale_bound": float(scale_bound),
             "flow_axis_scale": bool(flow_axis_scale),
+            "flow_length_scale": float(flow_length_scale),
             "stiffness": float(stiffness),
             "damping": float(damping),
             "damping_kind": damping_kind,
@@ -255,17 +257,19 @@ class CNFPolicy(ActorCriticPolicy):
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)  # value net (orthogonal init), log_std, a Linear action_net
         c = self._cnf_kwargs
-        flow = build_flow(
-            c["kind"],
-            c["flow_layers"],
-            c["flow_hidden"],
-            c["flow_init"],
-            c["scale_bound"],
-            c["flow_axis_scale"],
+        mean_keys = (
+            "flow_layers",
+            "flow_hidden",
+            "flow_init",
+            "scale_bound",
+            "flow_axis_scale",
+            "flow_length_scale",
+            "stiffness",
+            "damping",
+            "damping_kind",
+            "saturation",
         )
-        self.action_net = CNFMean(
-            c["kind"], flow, c["stiffness"], c["damping"], c["damping_kind"], c["saturation"]
-        )
+        self.action_net = build_cnf_mean(c["kind"], **{k: c[k] for k in mean_keys})
         if self.use_sde and (c["sde_features"] == "relative" or c["sde_white_std"] > 0):
             dist = self.action_dist
             self.action_dist = GainNoise(
@@ -278,7 +282,8 @@ class CNFPolicy(ActorCriticPolicy):
             )
             n_features = 3 if c["sde_features"] == "relative" else self.features_dim
             _, self.log_std = self.action_dist.proba_distribution_net(
-                latent_dim=self.features_dim, latent_sde_dim=n_features,
+                latent_dim=self.features_dim,
+                latent_sde_dim=n_features,
                 log_std_init=self.log_std_init,
             )
         # The optimizer built by super() holds the discarded Linear: rebuild it over what is used.
@@ -371,6 +376,7 @@ def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]
         "flow_init": str(flow["init"]),
         "scale_bound": float(flow["scale_bound"]),
         "flow_axis_scale": bool(flow["axis_scale"]),
+        "flow_length_scale": float(flow["length_scale"]),
         "stiffness": float(ctrl["stiffness"]),
         "damping": float(ctrl["damping"]),
         "damping_kind": str(ctrl["damping_kind"]),
@@ -495,13 +501,16 @@ def build_cnf_mean(
     flow_init: str = "identity",
     scale_bound: float = 2.0,
     flow_axis_scale: bool = False,
+    flow_length_scale: float = 1.0,
     stiffness: float = 100.0,
     damping: float = 10.0,
     damping_kind: str = "constant",
     saturation: float | None = None,
 ) -> CNFMean:
     """A :class:`CNFMean` with its flow (:func:`build_flow`)."""
-    flow = build_flow(kind, flow_layers, flow_hidden, flow_init, scale_bound, flow_axis_scale)
+    flow = build_flow(
+        kind, flow_layers, flow_hidden, flow_init, scale_bound, flow_axis_scale, flow_length_scale
+    )
     return CNFMean(kind, flow, float(stiffness), float(damping), damping_kind, saturation)
 
 
@@ -512,9 +521,11 @@ def build_flow(
     init: str = "identity",
     scale_bound: float = 2.0,
     axis_scale: bool = False,
+    length_scale: float = 1.0,
 ) -> nn.Module:
     """The flow φ: R^3 -> R^3 of a CNF policy (the ``flow`` group): odd for CNF-TI, behind a
-    learned per-axis scale with ``axis_scale`` (docs/method.md, "The flow φ")."""
+    learned per-axis scale with ``axis_scale``, on coordinates in units of ``length_scale`` [m]
+    (docs/method.md, "The flow φ", F4 and F5)."""
     flow: nn.Module = Flow(
         3,
         layers=int(layers),
@@ -523,7 +534,11 @@ def build_flow(
         init=init,
         scale_bound=float(scale_bound),
     )
-    return AxisScaledFlow(flow) if axis_scale else flow
+    if axis_scale:
+        flow = AxisScaledFlow(flow)
+    if float(length_scale) != 1.0:
+        flow = LengthScaledFlow(flow, float(length_scale))
+    return flow
 
 
 # ----------------------------------------------------------------------------- configuration
@@ -575,6 +590,10 @@ def validate_flow(flow: dict[str, Any]) -> None:
     require(
         isinstance(flow["axis_scale"], bool),
         f"flow.axis_scale={flow['axis_scale']!r} must be true/false",
+    )
+    require(
+        is_number(flow["length_scale"]) and flow["length_scale"] > 0,
+        f"flow.length_scale={flow['length_scale']!r} must be a positive length [m]",
     )
 
 
