@@ -282,9 +282,26 @@ class DualArmPegInHoleEnv(gym.Env):
     # ------------------------------------------------------------------------------------------
     # construction
     def _build_scene(self, cfg: dict[str, Any]) -> None:
+        """Arms, objects, grasps, joint limits and the start pose; a snapshot to reset to."""
         cid = self._cid
         pb.setTimeStep(self.time_step, physicsClientId=cid)
         pb.setGravity(0.0, 0.0, float(cfg["gravity"]), physicsClientId=cid)
+        self._load_arms(cfg)
+        self._load_objects(cfg)
+        self._grasp_objects(cfg)
+        self._set_joint_limits(cfg)
+        fo = float(cfg["finger_opening"])
+        self._home = [np.array(list(cfg[k]) + [fo, fo], dtype=float)
+                      for k in ("socket_home", "peg_home")]
+        for arm, home in zip(self._arms, self._home, strict=True):
+            self._set_joints(arm, home.tolist())
+        self._place_objects()
+        self._saved = pb.saveState(physicsClientId=cid)
+        self._set_camera(cfg)
+
+    def _load_arms(self, cfg: dict[str, Any]) -> None:
+        """The plane and the two Pandas; their grasp link and start targets."""
+        cid = self._cid
         data = pybullet_data.getDataPath()
         # Without rendering the arms' and the floor's visual meshes are not loaded: a third of
         # the memory per env (~45 instead of ~140 MB) and bit-identical physics.
@@ -311,6 +328,9 @@ class DualArmPegInHoleEnv(gym.Env):
         self._target_quat = np.array([pb.getQuaternionFromEuler(cfg[k])
                                       for k in ("socket_euler", "peg_euler")])
 
+    def _load_objects(self, cfg: dict[str, Any]) -> None:
+        """Peg and socket, and where their reference points sit in the grasp frames."""
+        cid = self._cid
         # peg: a cylinder along its local z, centre of mass at its centre
         r, h = float(cfg["peg_radius"]), float(cfg["peg_height"])
         col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=r, height=h, physicsClientId=cid)
@@ -348,6 +368,11 @@ class DualArmPegInHoleEnv(gym.Env):
         g = -float(cfg["gravity"])
         self._weight_up = (float(cfg["socket_mass"]) * g, float(cfg["peg_mass"]) * g)
 
+    def _grasp_objects(self, cfg: dict[str, Any]) -> None:
+        """Fix each object to its hand (constraint, no self-collision), friction, torque control
+        of the arm joints, fingers locked by a position servo."""
+        cid = self._cid
+        com_in_grasp, obj_q = self._com_in_grasp, self._obj_in_grasp_q
         fr, fo = float(cfg["friction"]), float(cfg["finger_opening"])
         self._fingers = (fo, fo)
         self._constraints = []
@@ -370,6 +395,10 @@ class DualArmPegInHoleEnv(gym.Env):
                                          targetPositions=[fo, fo],
                                          forces=[float(cfg["finger_force"])] * 2,
                                          physicsClientId=cid)
+
+    def _set_joint_limits(self, cfg: dict[str, Any]) -> None:
+        """The URDF limits of the arm joints: enforced (``joint_limits``) or widened."""
+        cid = self._cid
         #: URDF limits of the 7 arm joints [rad] (the same for both arms)
         self._limits = np.array([pb.getJointInfo(self._arms[0], j, physicsClientId=cid)[8:10]
                                  for j in ARM_JOINTS])
@@ -382,13 +411,10 @@ class DualArmPegInHoleEnv(gym.Env):
                 for j in ARM_JOINTS:
                     pb.changeDynamics(arm, j, jointLowerLimit=-1e3, jointUpperLimit=1e3,
                                       physicsClientId=cid)
-        self._home = [np.array(list(cfg[k]) + [fo, fo], dtype=float)
-                      for k in ("socket_home", "peg_home")]
-        for arm, home in zip(self._arms, self._home, strict=True):
-            self._set_joints(arm, home.tolist())
-        self._place_objects()
-        self._saved = pb.saveState(physicsClientId=cid)
 
+    def _set_camera(self, cfg: dict[str, Any]) -> None:
+        """View and projection of the rendered frames."""
+        cid = self._cid
         w, hgt = int(cfg["render_width"]), int(cfg["render_height"])
         self._view = pb.computeViewMatrixFromYawPitchRoll(
             cfg["camera_target"], float(cfg["camera_distance"]), float(cfg["camera_yaw"]),
