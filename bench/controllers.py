@@ -2,8 +2,8 @@
 
     .venv/bin/python bench/controllers.py [--quick]
 
-Setting of the learned policies (SPEC §6): n = 2 agents, d = 3, flows of 2 layers of width 16
-(Xavier init, odd for CNF-TI), observation (B, 12) -> mean force (B, 6). Compared against
+Setting of the learned policies (docs/learning.md): n = 2 agents, d = 3, flows of 2 layers of
+width 16 (Xavier init, odd for CNF-TI), observation (B, 12) -> mean force (B, 6). Compared against
 
 (a) an MLP [16, 16] (Tanh, SB3's default activation) on the same 12-dim input with output 6, and
 (b) the same controller with a naive Jacobian: one reverse-mode backward pass per row of φ.

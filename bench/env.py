@@ -1,4 +1,5 @@
-"""Speed of the dual-arm environment, measured side by side in one run (SPEC §5, issue 3).
+"""Speed of the dual-arm environment, measured side by side in one run (docs/environment.md;
+targets: README, "Benchmarks").
 
 Targets: ``env.step`` <= 1.6 x a bare ``stepSimulation()`` of the same scene with the arms held by
 the same torques, and ``reset`` <= 5 % of a 250-step episode.

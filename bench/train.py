@@ -10,7 +10,8 @@
    MLflow store) against one job alone; aggregate env steps/s from the runs' own per-epoch
    ``env_steps_per_s``.
 
-Targets (issue 4): CNF-TI >= 0.7x NN; NN >= 1000 env steps/s on one core; jobs=2 >= 1.7x one job.
+Targets (README, "Benchmarks"): CNF-TI >= 0.7x NN; NN >= 1000 env steps/s on one core;
+jobs=2 >= 1.7x one job.
 Each line prints PASS or MISS. Ratios are measured in this one run, on this machine.
 """
 

@@ -1,7 +1,7 @@
 """The `cnfctl` command line: thin Typer commands over the library functions.
 
 Each command turns its options into Hydra overrides, composes `conf/`, and calls one function.
-Mistakes (:class:`cnfctl.config.ConfigError`) become a one-line ``error: …`` and exit code 2.
+Mistakes (:class:`cnfctl.errors.ConfigError`) become a one-line ``error: …`` and exit code 2.
 """
 
 from __future__ import annotations
@@ -185,7 +185,7 @@ def train(
         ),
     ] = None,
 ) -> None:
-    """PPO on the dual-arm peg-in-hole task with CNF-N, CNF-TI or NN policies (SPEC §6).
+    """PPO on the dual-arm peg-in-hole task with CNF-N, CNF-TI or NN policies (docs/learning.md).
 
     Sweeps: `seed=0..9` (inclusive range), `policy=cnf_n,cnf_ti,nn` (comma list), cross products.
 
@@ -328,7 +328,7 @@ def study(
         Path | None, typer.Option(help="With --report-only: write the README here instead.")
     ] = None,
 ) -> None:
-    """The whole study (issue 6): every policy x seed, exported to results/, Table I, README.
+    """The whole study (docs/experiments.md): every policy x seed, exported, Table I, README.
 
     Restartable: exported runs are skipped, finished run folders exported, interrupted ones
     resumed. Keys of conf/study.yaml (seeds=0..2, only, launcher.jobs=2, results=DIR)
@@ -366,7 +366,7 @@ def _runs_override(overrides: list[str]) -> list[str]:
 @app.command("eval-offsets")
 @friendly
 def eval_offsets(overrides: Overrides = None) -> None:
-    """Generalization table (SPEC §7): the best run per policy at start offsets ±z.
+    """Table I (docs/experiments.md): the best run per policy at start offsets ±z.
 
     `runs=ID,ID` picks runs; `trials=10`, `offsets=[0.05,0.1]`, `runs_dir=results/NAME`.
 

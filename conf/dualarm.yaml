@@ -1,5 +1,5 @@
 # `cnfctl demo dualarm`: one or more rollouts of a hand-written controller on the dual-arm
-# peg-in-hole environment (SPEC §5-6); writes a GIF and per-step distances (cnfctl/dualarm_demo.py).
+# peg-in-hole environment (docs/environment.md); writes a GIF and per-step distances (cnfctl/dualarm_demo.py).
 # The `linear` and `scripted` sections are also the defaults of cnfctl/envs/scripted.py.
 defaults:
   - env: dual_arm
@@ -8,7 +8,7 @@ defaults:
 
 # (not `controller`: that name is the config group conf/controller/, so Hydra would read
 # `controller=linear` as a group choice)
-demo_controller: scripted  # scripted (two-phase inserter, SPEC §6) | linear (linear consensus)
+demo_controller: scripted  # scripted (two-phase inserter) | linear (linear consensus)
 seed: 0               # seed of the first episode; episode i uses seed + i
 episodes: 1           # rollouts; the GIF shows the first one
 out: null             # output folder; null = a new folder runs/demo/dualarm-<timestamp>/
@@ -18,10 +18,10 @@ mlflow: false         # also log params, metrics and the outputs to MLflow (trac
 experiment: demo-dualarm
 
 linear:               # LinearConsensus: f_p = -k (x_p - x_s) - c v_p, f_s = +k (x_p - x_s) - c v_s
-  k: 100.0            # stiffness [N/m] (SPEC §6: k = 100, c = 10 inserts in at most 9 of 20)
+  k: 100.0            # stiffness [N/m] (docs/environment.md: k = 100, c = 10 inserts in at most 9 of 20)
   c: 10.0             # damping [N s/m]
 
-scripted:             # ScriptedInserter, SPEC §6: e = (x_p - x_s) - h z, f_p = -k e - c v_p, f_s = +k e - c v_s
+scripted:             # ScriptedInserter: e = (x_p - x_s) - h z, f_p = -k e - c v_p, f_s = +k e - c v_s
   k: 500.0            # stiffness [N/m]
   c: 20.0             # damping [N s/m]
   hover: 0.10         # first set-point h: peg tip this far above the hole's bottom centre [m]

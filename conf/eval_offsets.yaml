@@ -1,4 +1,4 @@
-# `cnfctl eval-offsets`: generalization to untrained start positions (SPEC §7, paper Table I).
+# `cnfctl eval-offsets`: generalization to untrained start positions (docs/experiments.md, "Table I"; the paper's Table I).
 # The best finished training run of each policy (highest final eval success rate, ties by eval
 # return) is rolled out deterministically (mean action) with both start targets displaced along z
 # by direction * offset; cells of the table are successes / trials. cnfctl/evaluate.py.
@@ -20,7 +20,7 @@ defaults:
 
 runs: null            # null = best finished run per policy; or run ids: a list or "ID,ID"
 runs_dir: runs/train  # folder searched (recursively) for finished run folders (also results/ trees)
-offsets: [0.05, 0.10, 0.15, 0.20, 0.25, 0.30]  # |z displacement| of both start targets [m] (SPEC §7)
+offsets: [0.05, 0.10, 0.15, 0.20, 0.25, 0.30]  # |z displacement| of both start targets [m]
 directions: [1, -1]   # signs of the displacement: +1 = up (+z), -1 = down (-z)
 trials: 5             # episodes per cell; episode j starts from reset(seed=seed + j)
 seed: 0               # seed of the first episode of every cell

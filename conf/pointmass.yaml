@@ -1,4 +1,4 @@
-# `cnfctl demo pointmass`: point-mass consensus experiments (SPEC §4, paper Figs. 4-5).
+# `cnfctl demo pointmass`: point-mass consensus experiments (docs/method.md, "Point-mass demos"; paper Figs. 4-5).
 # Every CLI option of the demo is one of these keys; `key=value` overrides reach all of them.
 defaults:
   - tracking: default

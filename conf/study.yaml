@@ -1,4 +1,4 @@
-# `cnfctl study` (`make study`): the whole study of SPEC §6–7 — every policy below x its seeds at the
+# `cnfctl study` (`make study`): the whole study (docs/experiments.md) — every policy below x its seeds at the
 # training budget of conf/train/default.yaml, exported run by run into the committed `results` tree,
 # then `cnfctl eval-offsets` on the best run of each policy, then results/README.md. cnfctl/study.py.
 #
@@ -28,7 +28,7 @@ policies:
   nn: {policy: nn, overrides: [tuned=nn]}  # the tuned settings beat nn's defaults (results/tune/)
   linear: {policy: cnf_ti, seeds: 0..2, overrides: [flow.layers=0]}  # ablation: identity flow
 offsets: []           # overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]
-# What the generated README checks (issue 6). "Above" a threshold: final eval success > it.
+# What the generated README checks (docs/experiments.md, "The study"). "Above" a threshold: final eval success > it.
 targets:
   threshold: 0.9      # success level of the targets (final eval success; training success reached)
   seeds_above: {policies: [cnf_ti, cnf_n], at_least: 8, of: 10}

@@ -1,4 +1,4 @@
-# `cnfctl train`: PPO on the dual-arm peg-in-hole task with a CNF-N, CNF-TI or NN policy (SPEC §6).
+# `cnfctl train`: PPO on the dual-arm peg-in-hole task with a CNF-N, CNF-TI or NN policy (docs/learning.md).
 #
 #   cnfctl train                                   # CNF-TI, seed 0, the published budget
 #   cnfctl train policy=cnf_n,cnf_ti,nn seed=0..9  # the study: 30 runs (cross product)

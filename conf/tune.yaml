@@ -45,7 +45,7 @@ tune:
   # (with exploration noise; 20 episodes per epoch at the published settings, so 100 episodes),
   # plus return_weight x their mean episode return as a tie-break (1e-6: a return of -500 weighs
   # 5e-4, less than one more success in 100 episodes). Deterministic evaluations are logged, not
-  # optimized; the offsets evaluation (SPEC §7) is never an objective.
+  # optimized; Table I (eval-offsets) is never an objective.
   objective_epochs: 5
   return_weight: 1.0e-6
   # Median pruner on the per-epoch value (that epoch's success rate + return_weight x return):

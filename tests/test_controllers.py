@@ -1,5 +1,6 @@
-"""Controllers (SPEC §3): distributed == stacked, translation invariance, linear-consensus limit,
-Lyapunov decrease along the closed loop, first-order variants, and the refusals."""
+"""Controllers (docs/method.md, "Controllers"): distributed == stacked, translation invariance,
+linear-consensus limit, Lyapunov decrease along the closed loop, first-order variants, and the
+refusals."""
 
 from __future__ import annotations
 

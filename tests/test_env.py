@@ -1,4 +1,4 @@
-"""The dual-arm peg-in-hole environment (SPEC §5) and its scripted controllers (SPEC §6)."""
+"""The dual-arm peg-in-hole environment (docs/environment.md) and its scripted controllers."""
 
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def _run(env, seed, actions):
 def test_check_env_passes():
     from gymnasium.utils.env_checker import check_env
 
-    # unbounded observations and +-10 N actions are deliberate (SPEC §5)
+    # unbounded observations and +-10 N actions are deliberate (docs/environment.md)
     e = gymnasium.make(cnfctl.envs.ENV_ID, render_mode="rgb_array", horizon=20).unwrapped
     try:
         check_env(e, skip_render_check=False)
@@ -192,7 +192,8 @@ def test_force_moves_the_reference_point_along_it(env):
 
 
 def test_start_geometry_matches_the_prototype(env):
-    """SPEC §6: peg tip ~17.5 cm above and ~23 cm to the -y side of the socket reference point."""
+    """docs/environment.md: peg tip ~17.5 cm above and ~23 cm to the -y side of the socket
+    reference point."""
     rel = []
     for seed in range(20):
         obs, _ = env.reset(seed=seed)
@@ -413,7 +414,7 @@ def test_scripted_inserter_inserts_fast(env):
 
 @pytest.mark.slow
 def test_scripted_inserter_solves_the_task_in_most_episodes(env):
-    """SPEC §6: the prototype's scripted inserter succeeded in 20 of 20 seeded episodes."""
+    """The prototype's scripted inserter succeeded in 20 of 20 seeded episodes."""
     ctrl = ScriptedInserter()
     successes = sum(rollout(env, ctrl, seed=s)["is_success"] for s in range(20))
     assert successes >= 16
@@ -421,7 +422,8 @@ def test_scripted_inserter_solves_the_task_in_most_episodes(env):
 
 @pytest.mark.slow
 def test_linear_consensus_rarely_inserts(env):
-    """SPEC §6: linear consensus (k=100, c=10) inserts in at most 9 of 20, else hits the wall."""
+    """docs/environment.md: linear consensus (k=100, c=10) inserts in at most 9 of 20, else hits
+    the wall."""
     ctrl = LinearConsensus(k=100.0, c=10.0)
     results = [rollout(env, ctrl, seed=s) for s in range(20)]
     assert sum(r["is_success"] for r in results) <= 9

@@ -1,4 +1,4 @@
-"""`cnfctl eval-offsets`, `play` and `ui` (issue 5) on tiny runs trained by the real entry point."""
+"""`cnfctl eval-offsets`, `play` and `ui` on tiny runs trained by the real entry point."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Property tests of the flow φ (SPEC §2): bijectivity, exact Jacobian, oddness, trainability."""
+"""Property tests of the flow φ (docs/method.md, "The flow φ"): bijectivity, exact Jacobian,
+oddness, trainability."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Graphs and Laplacians (SPEC §1): builders, validation, Laplacian properties, connectivity."""
+"""Graphs and Laplacians (docs/method.md): builders, validation, Laplacians, connectivity."""
 
 from __future__ import annotations
 

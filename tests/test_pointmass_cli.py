@@ -111,7 +111,7 @@ def test_translate_paths_coincide_for_cnf_ti(tmp_path: Path) -> None:
 
 
 def test_translate_changes_cnf_n_paths(tmp_path: Path) -> None:
-    """CNF-N with a non-affine flow is not translation invariant (SPEC §3)."""
+    """CNF-N with a non-affine flow is not translation invariant (docs/method.md, "Controllers")."""
     out = tmp_path / "out"
     res = run(["--n", "2", "--translate", "--steps", "200", "--out", str(out)], tmp_path)
     assert res.returncode == 0, res.stderr

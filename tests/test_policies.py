@@ -1,5 +1,6 @@
-"""CNF policies (SPEC §6): the Gaussian mean is the core's controller, every parameter is used,
-and saved models come back identical. Uses a stand-in env with the dual-arm spaces (no PyBullet)."""
+"""CNF policies (docs/learning.md): the Gaussian mean is the core's controller, every parameter
+is used, and saved models come back identical. Uses a stand-in env with the dual-arm spaces (no
+PyBullet)."""
 
 from __future__ import annotations
 
@@ -200,7 +201,7 @@ def test_policy_spec_follows_the_config():
 
 
 def test_policy_sizes_are_similar():
-    """Same value net; the means are tiny either way (SPEC §6 "similar size")."""
+    """Same value net; the means are tiny either way (the paper's policies are of similar size)."""
     sizes = {}
     for name in ("cnf_n", "cnf_ti", "nn"):
         policy, kwargs = policy_spec(cfg_for(name))

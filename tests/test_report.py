@@ -69,6 +69,20 @@ def test_report_exports_and_summarises(tmp_path: Path) -> None:
     np.testing.assert_allclose(recs[0].column("success_rate"), [0.0, 0.5, 1.0])
 
 
+def test_an_exported_config_keeps_what_reproduces_the_run(tmp_path: Path) -> None:
+    """export_run drops the machine's keys (tracking store, launcher, run-folder root, progress
+    bar) from config.yaml and keeps everything else."""
+    fake_run(tmp_path / "run", "cnf_ti", 3, [0.0, 1.0])
+    (tmp_path / "run" / "config.yaml").write_text(
+        "seed: 3\ntrain: {epochs: 2, out: " + str(tmp_path) + ", progress: true}\n"
+        "tracking: {uri: 'sqlite:///" + str(tmp_path) + "/m.db'}\nlauncher: {name: local}\n"
+    )
+    dest = report.export_run(tmp_path / "run", tmp_path / "results")
+    assert dest == tmp_path / "results" / "cnf_ti" / "seed3"
+    assert (dest / "config.yaml").read_text() == "seed: 3\ntrain:\n  epochs: 2\n"
+    assert (dest / "metrics.csv").read_bytes() == (tmp_path / "run" / "metrics.csv").read_bytes()
+
+
 def test_report_on_empty_folder_is_one_line_error(tmp_path: Path) -> None:
     res = subprocess.run(
         [sys.executable, "-m", "cnfctl.cli", "report", str(tmp_path)],
@@ -177,7 +191,7 @@ def test_report_empty_store_one_line(tmp_path: Path) -> None:
 
 
 TABLE = (
-    "# Generalization to untrained start positions (SPEC §7)\n\n"
+    "# Generalization to untrained start positions (paper Table I)\n\n"
     "| policy | run | direction | 0.05 m |\n| --- | --- | --- | --- |\n"
     "| cnf_ti | {rid} | -z | {cell} |\n"
 )

@@ -1,4 +1,4 @@
-"""`cnfctl study` (issue 6): a tiny study through the real entry point — tree, README, skip on
+"""`cnfctl study`: a tiny study through the real entry point — tree, README, skip on
 rerun, resume of an interrupted run — bad input, and the committed results/README.md."""
 
 from __future__ import annotations

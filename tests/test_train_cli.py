@@ -1,5 +1,5 @@
 """`cnfctl train` through the real entry point (subprocess), with tiny budgets: runs, sweeps,
-launchers, kill + resume, determinism and bad input (issue 4, "What must hold")."""
+launchers, kill + resume, determinism and bad input."""
 
 from __future__ import annotations
 

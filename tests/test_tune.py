@@ -1,4 +1,4 @@
-"""`cnfctl tune` (issue 7): a tiny study through the real entry point (serial, then a rerun with
+"""`cnfctl tune`: a tiny study through the real entry point (serial, then a rerun with
 the local launcher), the tuned config it writes, and search spaces refused before any trial."""
 
 from __future__ import annotations

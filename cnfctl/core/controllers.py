@@ -1,9 +1,11 @@
-"""CNF controllers (SPEC §3): CNF-N, CNF-TI, CNF-TI on trees, their Lyapunov functions, their
-first-order (kinematic) variants and their per-agent (distributed) forms.
+"""CNF controllers: CNF-N, CNF-TI, CNF-TI on trees, their Lyapunov functions, their first-order
+(kinematic) variants and their per-agent (distributed) forms (docs/method.md, "Controllers":
+the equations C0-C4 cited below).
 
 Shapes: ``x``, ``xdot`` are ``(..., n, d)`` (any leading batch dimensions, agent axis ``-2``); every
 controller returns the command ``u`` of the same shape. Gravity is **not** included (the dual-arm
-environment compensates it, SPEC §6): add ``g_i(x_i)`` yourself for uncompensated dynamics.
+environment compensates it, docs/environment.md, "Torque law"): add ``g_i(x_i)`` yourself for
+uncompensated dynamics.
 
 Gains convention (shared by the whole project). ``stiffness`` ``k`` and ``damping`` ``c`` are
 scalars chosen so that with an identity flow (``Flow(d, layers=0)``) **every** controller is plain
@@ -14,7 +16,7 @@ linear consensus
 for CNF-N on the unnormalized Laplacian and for CNF-TI (n = 2: ``u_i = −k (x_i − x_j) − c ẋ_i``).
 Precisely, with the damping ``D'`` below:
 
-- CNF-N (Theorem 1, SPEC §3):  ``u = −D' ẋ − k J̄(x)^T (L ⊗ I_d) φ̄(x)``,
+- CNF-N (Theorem 1, C1):  ``u = −D' ẋ − k J̄(x)^T (L ⊗ I_d) φ̄(x)``,
   ``V = (k/2) φ̄^T (L ⊗ I_d) φ̄ + ½ ẋ^T M ẋ``. (``stiffness`` is the gain applied once; the
   reference prototype applies its K twice, i.e. its K corresponds to ``stiffness = K²``.)
 - CNF-TI (Theorem 2, n = 2, S = (k/2) I):
@@ -39,7 +41,8 @@ connected (GraphError otherwise). CNF-TI on a graph with cycles is refused unles
 differences are dependent and V may have non-consensus critical points).
 
 The per-agent forms (``*_agent``) compute agent i's command from ``x_i``, ``ẋ_i`` and its
-neighbours' ``x_j`` only (every agent knows φ): the distributed execution of SPEC §3.
+neighbours' ``x_j`` only (every agent knows φ): the distributed execution (docs/method.md,
+"Controllers").
 
 Example (two agents in the plane, identity flow = linear consensus):
 
@@ -275,7 +278,7 @@ def _mm(a: Tensor, b: Tensor) -> Tensor:
 # --------------------------------------------------------------------------- CNF-N
 def cnf_n(flow: Any, x: Tensor, xdot: Tensor, L: Tensor, stiffness: float | Tensor,
           damping: float | Tensor, damping_kind: str = "constant") -> Tensor:
-    """CNF-N (Theorem 1, SPEC §3): ``u = −D' ẋ − k J̄(x)^T (L ⊗ I_d) φ̄(x)`` for any connected
+    """CNF-N (Theorem 1, C1): ``u = −D' ẋ − k J̄(x)^T (L ⊗ I_d) φ̄(x)`` for any connected
     graph with Laplacian ``L`` (n × n, possibly normalized/weighted). The flow is evaluated once
     on all agents stacked; ``D' = c I`` or ``c J(x_i)^T J(x_i)``."""
     n, _ = _check_state(flow, x, xdot)
@@ -312,7 +315,7 @@ def cnf_n_agent(flow: Any, x_i: Tensor, xdot_i: Tensor, x_neighbors: Tensor,
 
 
 def potential_cnf_n(flow: Any, x: Tensor, L: Tensor, stiffness: float | Tensor) -> Tensor:
-    """``(k/2) φ̄^T (L ⊗ I_d) φ̄`` (SPEC §3, Theorem 1), shape (...)."""
+    """``(k/2) φ̄^T (L ⊗ I_d) φ̄`` (Theorem 1, C1), shape (...)."""
     n, _ = _check_state(flow, x, None)
     L = _laplacian(L, n, x)
     phi = flow.phi(x) if hasattr(flow, "phi") else flow(x)[0]
@@ -321,12 +324,12 @@ def potential_cnf_n(flow: Any, x: Tensor, L: Tensor, stiffness: float | Tensor) 
 
 def V_cnf_n(flow: Any, x: Tensor, xdot: Tensor, L: Tensor, stiffness: float | Tensor,
             mass: float | Tensor) -> Tensor:
-    """Lyapunov function of CNF-N: ``(k/2) φ̄^T (L ⊗ I) φ̄ + ½ ẋ^T M ẋ`` (SPEC §3)."""
+    """Lyapunov function of CNF-N: ``(k/2) φ̄^T (L ⊗ I) φ̄ + ½ ẋ^T M ẋ`` (C1)."""
     return potential_cnf_n(flow, x, L, stiffness) + kinetic_energy(xdot, mass)
 
 
 def cnf_n_first_order(flow: Any, x: Tensor, L: Tensor, stiffness: float | Tensor) -> Tensor:
-    """Kinematic CNF-N (SPEC §3): ``ẋ_i = −k J(x_i)^{-1} ((L ⊗ I) φ̄)_i`` by a linear solve. Then
+    """Kinematic CNF-N (C4): ``ẋ_i = −k J(x_i)^{-1} ((L ⊗ I) φ̄)_i`` by a linear solve. Then
     ``d/dt φ̄ = −k (L ⊗ I) φ̄`` (linear consensus in φ-space) and the potential decreases."""
     n, _ = _check_state(flow, x, None)
     L = _laplacian(L, n, x)
@@ -343,7 +346,7 @@ def _check_two(n: int, name: str) -> None:
 
 def cnf_ti(flow: Any, x: Tensor, xdot: Tensor, stiffness: float | Tensor,
            damping: float | Tensor, damping_kind: str = "constant") -> Tensor:
-    """CNF-TI (Theorem 2, SPEC §3), n = 2, odd φ, S = (k/2) I:
+    """CNF-TI (Theorem 2, C2), n = 2, odd φ, S = (k/2) I:
     ``u_i = −D' ẋ_i − J(e_i)^T S φ(e_i) + J(−e_i)^T S φ(−e_i)``, ``e_i = x_i − x_{−i}``.
 
     Depends on ``x_0 − x_1`` only (translation invariant). Uses the odd-flow identities
@@ -384,7 +387,7 @@ def cnf_ti_agent(flow: Any, x_i: Tensor, xdot_i: Tensor, x_other: Tensor,
 
 
 def potential_cnf_ti(flow: Any, x: Tensor, stiffness: float | Tensor) -> Tensor:
-    """``½ Σ_i φ(e_i)^T S φ(e_i)`` with ``S = (k/2) I`` (SPEC §3, Theorem 2), shape (...)."""
+    """``½ Σ_i φ(e_i)^T S φ(e_i)`` with ``S = (k/2) I`` (Theorem 2, C2), shape (...)."""
     n, _ = _check_state(flow, x, None)
     _check_two(n, "potential_cnf_ti")
     x0, x1 = x.unbind(-2)
@@ -400,7 +403,7 @@ def V_cnf_ti(flow: Any, x: Tensor, xdot: Tensor, stiffness: float | Tensor,
 
 
 def cnf_ti_first_order(flow: Any, x: Tensor, stiffness: float | Tensor) -> Tensor:
-    """Kinematic CNF-TI (SPEC §3), n = 2: ``ẋ_i = −k J(e_i)^{-1} φ(e_i)`` by a linear solve.
+    """Kinematic CNF-TI (C4), n = 2: ``ẋ_i = −k J(e_i)^{-1} φ(e_i)`` by a linear solve.
     With an odd flow ``d/dt φ(e) = −2k φ(e)``: φ(e), hence e, decays exponentially."""
     n, _ = _check_state(flow, x, None)
     _check_two(n, "cnf_ti_first_order")
@@ -414,7 +417,7 @@ def cnf_ti_first_order(flow: Any, x: Tensor, stiffness: float | Tensor) -> Tenso
 def cnf_ti_tree(flow: Any, x: Tensor, xdot: Tensor, A: Tensor, stiffness: float | Tensor,
                 damping: float | Tensor, damping_kind: str = "constant",
                 allow_cycles: bool = False) -> Tensor:
-    """CNF-TI on a tree (SPEC §3, n >= 2): ``u_i = −D'_i ẋ_i − k Σ_{j ∈ N_i} J(x_i − x_j)^T
+    """CNF-TI on a tree (C3, n >= 2): ``u_i = −D'_i ẋ_i − k Σ_{j ∈ N_i} J(x_i − x_j)^T
     φ(x_i − x_j)``, the gradient of ``V = (k/2) Σ_{(i,j) ∈ E} |φ(x_i − x_j)|²`` (odd φ).
 
     ``A`` is the adjacency; the flow is evaluated once per edge (i < j). Flow damping averages

@@ -1,4 +1,6 @@
-"""Communication graphs of the agents and their Laplacians (SPEC §1).
+"""Communication graphs of the agents and their Laplacians.
+
+docs/method.md, "Agents, graphs and consensus".
 
 An undirected, static graph on ``n >= 2`` agents is given by its adjacency matrix ``A``: square,
 symmetric, entries 0/1, zero diagonal. Built-in graphs: ``complete``, ``path``, ``ring`` (needs
@@ -7,7 +9,8 @@ The Laplacian is ``L = D_g − A`` with the degree matrix ``D_g``; ``normalize=T
 (the reference prototype's scaling for the complete graph).
 
 The consensus theorems need a **connected** graph; :func:`check_connected` rejects any other with
-a :class:`GraphError` saying so. CNF-TI on trees (SPEC §3) additionally needs :func:`is_tree`.
+a :class:`GraphError` saying so. CNF-TI on trees (docs/method.md, "Controllers") also needs
+:func:`is_tree`.
 
 >>> A = adjacency("path", 3)
 >>> A.tolist()
@@ -134,7 +137,7 @@ def adjacency(graph: str | Tensor | Sequence[Sequence[float]], n: int | None = N
 
 
 def laplacian(A: Tensor, normalize: bool = False) -> Tensor:
-    """Graph Laplacian ``L = D_g − A`` (SPEC §1), or ``(D_g − A) / n`` with ``normalize=True``."""
+    """Graph Laplacian ``L = D_g − A``, or ``(D_g − A) / n`` with ``normalize=True``."""
     A = validate_adjacency(A, A.dtype if isinstance(A, Tensor) else None)
     L = torch.diag(A.sum(1)) - A
     return L / A.shape[0] if normalize else L
@@ -191,7 +194,7 @@ def is_tree(A: Tensor) -> bool:
 
 
 def check_connected(A: Tensor) -> None:
-    """Raise :class:`GraphError` unless the graph is connected (SPEC §1, Theorems 1-2)."""
+    """Raise :class:`GraphError` unless the graph is connected (Theorems 1-2 need it)."""
     A = validate_adjacency(A, A.dtype if isinstance(A, Tensor) else None)
     comps = _components(A)
     if len(comps) > 1:

@@ -1,5 +1,6 @@
 """Simulation environments. Importing this package registers the gymnasium id
-``"cnfctl/DualArmPegInHole-v0"`` (SPEC §5) -> :class:`cnfctl.envs.dual_arm.DualArmPegInHoleEnv`.
+``"cnfctl/DualArmPegInHole-v0"`` (docs/environment.md) ->
+:class:`cnfctl.envs.dual_arm.DualArmPegInHoleEnv`.
 
 >>> import gymnasium, cnfctl.envs
 >>> env = gymnasium.make(ENV_ID, horizon=10)

@@ -1,4 +1,4 @@
-"""Dual-arm peg-in-hole on PyBullet (SPEC §5, paper Section V-B) as a gymnasium environment.
+"""Dual-arm peg-in-hole on PyBullet as a gymnasium environment (docs/environment.md; paper V-B).
 
 Two Franka Pandas on a plane: the "left" arm (base (0, 0.8, 0)) holds the **socket**, the "right"
 arm (base (0, 0, 0)) holds the **peg**. Both objects are separate rigid bodies attached to the
@@ -18,7 +18,7 @@ point (exact for the rigid grasp; the fixed constraint's compliance is sub-milli
 **Action** (6, float32) ``[f_s, f_p]``: Cartesian forces [N] on those points. Every component is
 clipped to ``[-force_limit, force_limit]`` (the action-space bounds) before use, and the reward's
 force term uses the clipped force. A NaN or infinite action raises ``ValueError``. Per arm the
-force becomes joint torques (SPEC §5)::
+force becomes joint torques (docs/environment.md, "Torque law")::
 
     tau = J_t^T f + g(q) + J_t^T (0, 0, W) + J_r^T (r_c x (0, 0, W)) + J_r^T k_r e - k_d qdot
 
@@ -35,7 +35,7 @@ Torques are not clipped. ``J`` and ``g`` are re-evaluated whenever a joint moved
 ``kinematics_cache_tolerance`` (1e-6 rad) since their last evaluation, i.e. every step unless the
 arms are at rest.
 
-**Reward** per step (SPEC §5)::
+**Reward** per step (docs/environment.md, "Reward and success")::
 
     r = -|p_s - p_p| - 0.1 (|v_s| + |v_p|) - 1e-3 (|f_s| + |f_p|)   (last step: - 10 |p_s - p_p|)
 
@@ -45,27 +45,27 @@ Episodes truncate after ``horizon`` steps. ``info`` at every step: ``distance``,
 ``> blowup_limit``) state terminates the episode with ``physics_blowup=True``, the last finite
 observation and the terminal penalty of the last finite distance.
 
-**Start** (SPEC §5): grasp-frame targets plus ``U(-start_noise, start_noise)`` in x and y (from the
-environment's ``np_random``), plus ``offset`` in z on both; joints by inverse kinematics (damped
-least squares on the exact Jacobian, deterministically seeded), then reset. The scene is restored
-from a snapshot taken at construction (no URDF is reloaded). Every new offset is checked once:
-all four corners of the perturbation square must be reached within ``ik_tolerance`` and keep the
-arms and objects above the floor; otherwise a :class:`~cnfctl.config.ConfigError` names the offset
-and the reachable range: with the defaults ``[-0.30, +0.05]`` m (above, the right arm cannot reach
-its target with the hand pointing down; below, the left arm would hit the floor). **Joint
-limits**: the SPEC start poses need the left wrist slightly beyond the Panda's URDF limit (joint 7
-at ~3.0 rad > 2.967), as in the reference prototype; with ``joint_limits: false`` (default) the
-limits are widened so that PyBullet's limit constraints never act (otherwise some starts drift by
-centimetres under zero action); with ``joint_limits: true`` they are enforced and starts beyond
-them are rejected like unreachable ones.
+**Start** (docs/environment.md, "Start positions"): grasp-frame targets plus
+``U(-start_noise, start_noise)`` in x and y (from the environment's ``np_random``), plus ``offset``
+in z on both; joints by inverse kinematics (damped least squares on the exact Jacobian,
+deterministically seeded), then reset. The scene is restored from a snapshot taken at construction
+(no URDF is reloaded). Every new offset is checked once: all four corners of the perturbation square
+must be reached within ``ik_tolerance`` and keep the arms and objects above the floor; otherwise a
+:class:`~cnfctl.errors.ConfigError` names the offset and the reachable range: with the defaults
+``[-0.30, +0.05]`` m (above, the right arm cannot reach its target with the hand pointing down;
+below, the left arm would hit the floor). **Joint limits**: the start poses need the left wrist
+slightly beyond the Panda's URDF limit (joint 7 at ~3.0 rad > 2.967), as in the reference prototype;
+with ``joint_limits: false`` (default) the limits are widened so that PyBullet's limit constraints
+never act (otherwise some starts drift by centimetres under zero action); with ``joint_limits:
+true`` they are enforced and starts beyond them are rejected like unreachable ones.
 
 **Geometry** (``peg_grip``, ``socket_grip``; chosen to reproduce the start measured on the
-prototype, SPEC §6): the peg tip starts 17.5 cm above and on average 23 cm to the -y side of the
-hole's bottom centre; the hole is a 5 cm deep through-hole, so success (distance < 1 cm) needs the
-peg at least 4 cm deep. Measured on this environment (seeds 0-19): the scripted inserter succeeds
-20/20 (18/20 on seeds 100-119), linear consensus with k = 100, c = 10 4/20 (the others end pressed
-against the outside of the ring wall, 0.098 m short), zero action moves the objects < 1e-6 m in
-250 steps.
+prototype, docs/environment.md): the peg tip starts 17.5 cm above and on average 23 cm to the -y
+side of the hole's bottom centre; the hole is a 5 cm deep through-hole, so success (distance < 1 cm)
+needs the peg at least 4 cm deep. Measured on this environment (seeds 0-19): the scripted inserter
+succeeds 20/20 (18/20 on seeds 100-119), linear consensus with k = 100, c = 10 4/20 (the others end
+pressed against the outside of the ring wall, 0.098 m short), zero action moves the objects < 1e-6 m
+in 250 steps.
 
 >>> env = DualArmPegInHoleEnv()
 >>> obs, info = env.reset(seed=0)
@@ -216,7 +216,8 @@ def _read_arm(arm: int, obj: int, local: list[float], r_obj: tuple[float, float,
 
 def _arm_torques(cache: tuple[Any, ...], orn0: tuple[float, ...], fx: float, fy: float, fz: float,
                  weight: float, k_r: float, k_d: float) -> list[float]:
-    """SPEC §5 torque law of one arm (7 torques) from its cached state (see module docstring)."""
+    """The torque law of one arm (7 torques) from its cached state (module docstring;
+    docs/environment.md, "Torque law")."""
     _, _, qd, (t0, t1, t2), (r0, r1, r2), g, _, (x, y, z, w), r, _ = cache
     x0, y0, z0, w0 = orn0
     ex = -w0 * x + x0 * w - y0 * z + z0 * y  # vec(q0 * conj(q))
@@ -237,7 +238,7 @@ class DualArmPegInHoleEnv(gym.Env):
 
     See the module docstring for observation, action, torque law, reward and start state.
     ``render_mode`` is ``None`` or ``"rgb_array"``; every key of ``conf/env/dual_arm.yaml`` can be
-    overridden by keyword (unknown key -> :class:`~cnfctl.config.ConfigError`).
+    overridden by keyword (unknown key -> :class:`~cnfctl.errors.ConfigError`).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
@@ -405,7 +406,7 @@ class DualArmPegInHoleEnv(gym.Env):
         self._joint_limits = bool(cfg["joint_limits"])
         if not self._joint_limits:
             # PyBullet enforces the URDF limits of revolute joints with limit constraints; the
-            # SPEC start poses need the left arm slightly beyond them (joint 7 ~3.0 > 2.967 rad),
+            # start poses need the left arm slightly beyond them (joint 7 ~3.0 > 2.967 rad),
             # which would make the start drift. Widen them so that they never act.
             for arm in self._arms:
                 for j in ARM_JOINTS:

@@ -1,4 +1,6 @@
-"""Hand-written controllers for the dual-arm task (SPEC §6): baselines and a solvability check.
+"""Hand-written controllers for the dual-arm task: baselines and a solvability check.
+
+What they achieve on the environment: docs/environment.md, "Facts measured on this environment".
 
 Both are callables ``obs (12,) -> action (6,)`` on the environment's observation
 ``[p_s, v_s, p_p, v_p]`` (agent 0 = socket, agent 1 = peg); call :meth:`reset` at the start of an
@@ -6,8 +8,8 @@ episode. Defaults: the ``linear`` and ``scripted`` sections of ``conf/dualarm.ya
 force limit from ``conf/env/dual_arm.yaml``).
 
 - :class:`LinearConsensus`: ``f_p = -k (x_p - x_s) - c v_p``, ``f_s = +k (x_p - x_s) - c v_s`` — the
-  consensus controller with an identity flow (SPEC §3, gains convention of the contract).
-- :class:`ScriptedInserter`: the two-phase controller of SPEC §6 on the shifted error
+  consensus controller with an identity flow (docs/method.md, "Controllers": the gains convention).
+- :class:`ScriptedInserter`: the two-phase controller (hover, then descend) on the shifted error
   ``e = (x_p - x_s) - h z``: ``f_p = -k e - c v_p``, ``f_s = +k e - c v_s``, clipped; ``h`` stays at
   the hover height until the peg tip is within ``xy_tolerance`` (horizontally) and ``z_tolerance``
   (vertically) of the hover point ``x_s + h z``, then decreases at ``descent_speed`` to ``depth``.
@@ -69,7 +71,7 @@ class LinearConsensus:
 
 
 class ScriptedInserter:
-    """Two-phase insertion of SPEC §6: hover above the hole, then descend into it.
+    """Two-phase insertion: hover above the hole, then descend into it.
 
     ``phase`` is ``"hover"`` or ``"descend"``; ``h`` the current vertical set-point of the peg tip
     above the socket reference point [m].

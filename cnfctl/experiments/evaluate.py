@@ -1,4 +1,4 @@
-"""Generalization to untrained start positions (SPEC §7, paper Table I) and policy playback.
+"""Generalization to untrained start positions: Table I (docs/experiments.md, "Table I").
 
 :func:`eval_offsets` takes the composed ``conf/eval_offsets.yaml``: it picks the best finished
 training run of each policy from the run folders below ``runs_dir`` (highest final

@@ -1,4 +1,4 @@
-"""Learning curves and tables from training run folders (SPEC §6, paper Fig. 6b/6c).
+"""Learning curves and tables from training run folders (docs/experiments.md; paper Fig. 6b/6c).
 
 A run folder is what :mod:`cnfctl.learners.loop` writes (``runs/train/<experiment>/<run_id>/``)
 or what :func:`export_run` copies into the committed ``results/`` tree
@@ -219,7 +219,8 @@ def summary_markdown(records: list[RunRecord], last: int = 10) -> str:
 
 def policy_summary_markdown(records: list[RunRecord], threshold: float = 0.9) -> str:
     """Per policy: how many seeds end above ``threshold`` final eval success, and the median
-    env steps at which training success first reached ``threshold`` (SPEC §6 targets)."""
+    env steps at which training success first reached ``threshold`` (the study's targets,
+    docs/experiments.md, "The study")."""
     lines = [
         f"| policy | seeds | seeds above {threshold:.0%} final eval success "
         f"| median env steps to {threshold:.0%} training success |",

@@ -1,4 +1,4 @@
-"""The whole study (issue 6, SPEC §6–7): train every policy × seed, export, Table I, README.
+"""The whole study (docs/experiments.md): train every policy × seed, export, Table I, README.
 
 :func:`run_study` is what ``cnfctl study [OVERRIDES...]`` (``make study``) calls, with the config
 ``conf/study.yaml``:
@@ -24,9 +24,9 @@
    (``runs_dir=<results>/runs``, ``out=<results>/offsets``); skipped when the table there already
    evaluates the same runs with the same settings.
 4. **README.** :func:`cnfctl.experiments.study_readme.write_readme` regenerates
-   ``<results>/README.md`` from the files in ``<results>`` only (runs, ``offsets/``, ``study.json``, an optional
-   ``NOTES.md``): no clock, no current commit, so the committed README can be checked byte for
-   byte (``cnfctl study --report-only``).
+   ``<results>/README.md`` from the files in ``<results>`` only (runs, ``offsets/``, ``study.json``,
+   an optional ``NOTES.md``): no clock, no current commit, so the committed README can be checked
+   byte for byte (``cnfctl study --report-only``).
 
 ``<results>/study.json`` records the study's config and one entry per sitting that trained
 (command, commit, machine, runs).

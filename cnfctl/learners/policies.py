@@ -1,10 +1,10 @@
-"""PPO policies for the dual-arm task (SPEC §6): Gaussian mean = a CNF controller, or an MLP.
+"""Policies for the dual-arm task (docs/learning.md): Gaussian mean = a CNF controller, or an MLP.
 
 - :class:`CNFPolicy` — an SB3 :class:`~stable_baselines3.common.policies.ActorCriticPolicy` whose
   Gaussian mean is the CNF-N (Theorem 1) or CNF-TI (Theorem 2) controller of
   :mod:`cnfctl.core.controllers` on the two object points, with a learned flow
-  (:class:`cnfctl.core.flows.Flow`, odd for CNF-TI) and a learned state-independent log-std. The value
-  function is SB3's MLP on the observation. The policy "latent" is the raw observation
+  (:class:`cnfctl.core.flows.Flow`, odd for CNF-TI) and a learned state-independent log-std. The
+  value function is SB3's MLP on the observation. The policy "latent" is the raw observation
   (``net_arch["pi"] == []``); SB3's linear ``action_net`` is replaced by :class:`CNFMean` and the
   optimizer rebuilt, so every optimized parameter is used (flow, log-std, value net).
 - The NN baseline is SB3's own ``MlpPolicy`` (:func:`policy_spec` with ``policy.kind=mlp``).
@@ -87,10 +87,10 @@ class CNFMean(nn.Module):
     """The Gaussian mean of a CNF policy: observation (..., 12) -> forces ``[f_s, f_p]`` (..., 6).
 
     ``kind="cnf_ti"``: ``u = controllers.cnf_ti(flow, x, xdot, stiffness, damping, damping_kind)``
-    (SPEC §3, Theorem 2; the flow must be odd). ``kind="cnf_n"``: ``u = controllers.cnf_n(flow, x,
-    xdot, L, ...)`` with ``L`` the unnormalized Laplacian of the complete graph on 2 agents
-    (Theorem 1). Gains follow the shared convention (identity flow -> ``u_i = -k (x_i - x_j) - c
-    xdot_i``); they are constants, only the flow is learned.
+    (docs/method.md, "Controllers", Theorem 2; the flow must be odd). ``kind="cnf_n"``: ``u =
+    controllers.cnf_n(flow, x, xdot, L, ...)`` with ``L`` the unnormalized Laplacian of the complete
+    graph on 2 agents (Theorem 1). Gains follow the shared convention (identity flow -> ``u_i = -k
+    (x_i - x_j) - c xdot_i``); they are constants, only the flow is learned.
 
     ``saturation`` (N, optional): the mean becomes ``b tanh(u / b)`` per component, a smooth
     version of the clipping the environment applies anyway (``|f| <= force_limit``). Without it,
@@ -183,7 +183,7 @@ class GainNoise(StateDependentNoiseDistribution):
 
 
 class CNFPolicy(ActorCriticPolicy):
-    """SB3 actor-critic policy with a CNF controller as Gaussian mean (SPEC §6).
+    """SB3 actor-critic policy with a CNF controller as Gaussian mean (docs/learning.md).
 
     Extra keyword arguments (all plain values, so ``PPO.save``/``PPO.load`` round-trip them):
     ``kind`` (``cnf_n`` | ``cnf_ti``), ``flow_layers``, ``flow_hidden``, ``flow_init``

@@ -186,7 +186,8 @@ def build_model(cfg: dict[str, Any], vec_env: Any) -> Any:
 
     policy, policy_kwargs = policy_spec(cfg)
     with warnings.catch_warnings():
-        # 5000 steps per epoch / minibatch 128 leaves one short minibatch: intended (SPEC §6).
+        # 5000 steps per epoch / minibatch 128 leaves one short minibatch: intended
+        # (docs/learning.md, "PPO").
         warnings.filterwarnings("ignore", message=".*mini-batch.*")
         model = PPO(
             policy,

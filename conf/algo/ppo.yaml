@@ -1,5 +1,5 @@
 # PPO (stable-baselines3) settings shared by all policies. Starting point: the published (garage)
-# settings of SPEC §6; the prototype's SB3 port (clip 0.2, minibatch 250, value net [16, 16],
+# settings (docs/learning.md, "PPO"); the prototype's SB3 port (clip 0.2, minibatch 250, value net [16, 16],
 # advantage normalization, log-std 1.0) did not learn. Steps per update = one epoch, see conf/train.
 name: ppo
 gamma: 0.99
@@ -18,7 +18,7 @@ target_kl: null           # stop an update's optimization epochs early once appr
 log_std_init: 0.0         # std 1 N per force component at the start (published: std 1.0)
 value_net: [32, 32]       # value function MLP, same for all policies
 value_activation: relu
-# The episode has a fixed horizon with a terminal penalty (SPEC §5), i.e. it really ends at T:
+# The episode has a fixed horizon with a terminal penalty (docs/environment.md), i.e. it really ends at T:
 # true = treat the last step as terminal (no value bootstrap). false = SB3's default for
 # time-limit truncation (bootstrap with V(s_T)), which is what the env reports (truncated=True).
 horizon_is_terminal: true

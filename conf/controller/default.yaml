@@ -1,4 +1,4 @@
-# Gains of the CNF controllers = the mean action of the CNF policies (SPEC §3; cnfctl.controllers).
+# Gains of the CNF controllers = the mean action of the CNF policies (docs/method.md, "Controllers"; cnfctl/core/controllers.py).
 # Convention (shared by the whole code base): with an identity flow both CNF-N (unnormalized
 # Laplacian of the 2 agents) and CNF-TI reduce to linear consensus
 #     u_i = -stiffness (x_i - x_j) - damping xdot_i .
@@ -6,7 +6,7 @@
 # its CNF-N multiplied by K twice).
 #
 # Why 100 / 10 and not the prototype's K = 25, D = 1: that is linear consensus with k ~ 12.5, c ~ 1,
-# a regime that never closes the gap in 250 steps, so PPO never saw a single insertion (SPEC §6).
+# a regime that never closes the gap in 250 steps, so PPO never saw a single insertion.
 # k = 100, c = 10 with an identity flow inserts in up to ~9 of 20 untrained episodes: exploration
 # has a signal to learn from. Forces are clipped to the action box (+-10 N) by PPO anyway.
 stiffness: 100.0

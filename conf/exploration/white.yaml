@@ -1,3 +1,3 @@
 # @package _global_
-# Exploration as SPEC §6 has it: white Gaussian noise per step with a state-independent learned
+# Exploration as the paper has it (docs/learning.md): white Gaussian noise per step with a state-independent learned
 # std (algo.log_std_init), i.e. the algo defaults of conf/algo/ppo.yaml unchanged.

@@ -1,10 +1,10 @@
-# The learned flow phi: R^3 -> R^3 of the CNF policies (SPEC §2; cnfctl.flows.Flow).
+# The learned flow phi: R^3 -> R^3 of the CNF policies (docs/method.md, "The flow φ"; cnfctl/core/flows.py).
 # The policy files set `layers`/`hidden` to the published sizes (CNF-N 1 x 16, CNF-TI 2 x 16).
 layers: 2          # flow depth K, each layer = a pair of RealNVP couplings; 0 = identity flow (ablation)
 hidden: 16         # width of the coupling MLPs s and t (2 hidden layers, SELU)
 # identity | xavier. "identity" zeroes the last Linear of s and t, so the untrained policy IS
 # linear consensus u_i = -k (x_i - x_j) - c xdot_i, which already inserts sometimes at the gains of
-# conf/controller/default.yaml (SPEC §6: ~9 of 20 episodes). The prototype's random init
+# conf/controller/default.yaml (docs/environment.md: ~5-9 of 20 episodes). The prototype's random init
 # ("xavier"-like, Jacobian singular values 2.9/1.0/0.37) inserted 0 of 20 at every gain tried.
 init: identity
 scale_bound: 2.0   # log-scales bounded smoothly: s = b tanh(raw / b)

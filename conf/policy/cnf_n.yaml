@@ -1,5 +1,5 @@
 # @package _global_
-# CNF-N policy (SPEC §3 Theorem 1, §6): Gaussian mean = CNF-N controller on the complete graph of
+# CNF-N policy (docs/method.md Theorem 1, docs/learning.md): Gaussian mean = CNF-N controller on the complete graph of
 # the two object points (unnormalized Laplacian) with a learned flow; learned log-std.
 policy:
   name: cnf_n

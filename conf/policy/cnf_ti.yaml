@@ -1,5 +1,5 @@
 # @package _global_
-# CNF-TI policy (SPEC §3 Theorem 2, §6): Gaussian mean = translation-invariant CNF controller on
+# CNF-TI policy (docs/method.md Theorem 2, docs/learning.md): Gaussian mean = translation-invariant CNF controller on
 # x = (p_socket, p_peg) with a learned ODD flow; state-independent learned log-std.
 policy:
   name: cnf_ti

@@ -1,5 +1,5 @@
 # @package _global_
-# NN baseline (SPEC §6): SB3's MlpPolicy, mean = MLP of the 12-dim observation, learned log-std.
+# NN baseline (docs/learning.md): SB3's MlpPolicy, mean = MLP of the 12-dim observation, learned log-std.
 # The `flow` and `controller` groups are composed but unused by this policy.
 policy:
   name: nn

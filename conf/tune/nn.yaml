@@ -12,7 +12,7 @@ params:
   algo.n_epochs: {choices: [5, 10, 20]}
   policy.net_arch: {choices: [[16, 16], [32, 32], [64, 64], [32, 32, 32]]}
   algo.gae_lambda: {low: 0.9, high: 1.0}
-  # exploration: white per-step noise (SPEC) or gSDE noise held for sde_sample_freq steps
+  # exploration: white per-step noise (the paper's) or gSDE noise held for sde_sample_freq steps
   # (250 = a whole episode; see results/learning_check/EXPLORATION.md)
   algo.use_sde: {choices: [false, true]}
   algo.sde_sample_freq: {choices: [25, 250]}

@@ -88,15 +88,8 @@ env:
   camera_distance: 1.3
   camera_yaw: 50.0
   camera_pitch: -25.0
-tracking:
-  uri: sqlite:////work/main/runs/mlflow.db
-  artifact_root: /work/main/runs/mlartifacts
-launcher:
-  name: local
-  jobs: 2
-  start_method: spawn
 runs: null
-runs_dir: /work/main/results/runs
+runs_dir: results/runs
 offsets:
 - 0.05
 - 0.1
@@ -109,6 +102,6 @@ directions:
 - -1
 trials: 5
 seed: 0
-out: /work/main/results/offsets
+out: results/offsets
 experiment: eval-offsets
 torch_threads: 1

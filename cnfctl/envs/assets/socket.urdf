@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <!--
-  cnfctl socket (SPEC section 5): a square through-hole of 0.05 m x 0.05 m framed by four boxes of
+  cnfctl socket (docs/environment.md, "Scene"): a square through-hole of 0.05 m x 0.05 m framed by four boxes of
   0.1 x 0.05 x 0.05 m in a pinwheel (outer square 0.15 m x 0.15 m, height 0.05 m), total mass 0.05 kg.
   Link frame = the reference point = bottom centre of the hole; the hole axis is +z (it opens towards
   +z). The inertial frame sits at the ring's centre of mass, 0.025 m above the reference point.

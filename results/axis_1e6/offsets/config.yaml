@@ -88,12 +88,6 @@ env:
   camera_distance: 1.3
   camera_yaw: 50.0
   camera_pitch: -25.0
-tracking:
-  uri: sqlite:////tmp/wt6/runs/mlflow.db
-  artifact_root: runs/mlartifacts
-launcher:
-  name: serial
-  jobs: 1
 runs: null
 runs_dir: results/axis_1e6
 offsets:

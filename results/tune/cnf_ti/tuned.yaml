@@ -1,5 +1,5 @@
 # @package _global_
-# Written by `cnfctl tune` (study 'cnf_ti', sqlite:////tmp/wt/runs/tune/optuna.db).
+# Written by `cnfctl tune` (study 'cnf_ti', sqlite:///runs/tune/optuna.db).
 # 24 trials (COMPLETE + PRUNED) of 100000 env steps (20 epoch(s)) each; best: trial 19, value 0.429961
 # (mean training success rate over the last 5 epochs + 1e-06 x return).
 # 2026-12-13 17:55 UTC, commit 259a85e03673601fdfa93f11ac38a3b5c6029094. Use: cnfctl train tuned=cnf_ti

@@ -137,14 +137,5 @@ train:
   eval_episodes: 20
   eval_seed: 1000000
   torch_threads: 1
-  progress: false
-  out: /tmp/wt6/runs/train
-tracking:
-  uri: sqlite:////tmp/wt6/runs/mlflow.db
-  artifact_root: /tmp/wt6/runs/mlartifacts
-launcher:
-  name: local
-  jobs: 2
-  start_method: spawn
 seed: 0
 experiment: axis-1e6

@@ -128,14 +128,5 @@ train:
   eval_episodes: 20
   eval_seed: 1000000
   torch_threads: 1
-  progress: false
-  out: /work/main/runs/train
-tracking:
-  uri: sqlite:////work/main/runs/mlflow.db
-  artifact_root: /work/main/runs/mlartifacts
-launcher:
-  name: local
-  jobs: 2
-  start_method: spawn
 seed: 0
 experiment: learning-check

@@ -136,14 +136,5 @@ train:
   eval_episodes: 20
   eval_seed: 1000000
   torch_threads: 1
-  progress: false
-  out: /tmp/wt5/runs/train
-tracking:
-  uri: sqlite:////tmp/wt5/runs/mlflow.db
-  artifact_root: /tmp/wt5/runs/mlartifacts
-launcher:
-  name: local
-  jobs: 2
-  start_method: spawn
 seed: 3
 experiment: learning-check-gains

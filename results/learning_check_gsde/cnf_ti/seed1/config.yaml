@@ -131,13 +131,5 @@ train:
   eval_episodes: 20
   eval_seed: 1000000
   torch_threads: 1
-  progress: false
-  out: /work/main/runs/train
-tracking:
-  uri: sqlite:////work/main/runs/mlflow.db
-  artifact_root: /work/main/runs/mlartifacts
-launcher:
-  name: serial
-  jobs: 1
 seed: 1
 experiment: explore-P2

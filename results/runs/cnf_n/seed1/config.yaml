@@ -132,14 +132,5 @@ train:
   eval_episodes: 20
   eval_seed: 1000000
   torch_threads: 1
-  progress: true
-  out: /work/main/runs/train
-tracking:
-  uri: sqlite:////work/main/runs/mlflow.db
-  artifact_root: /work/main/runs/mlartifacts
-launcher:
-  name: local
-  jobs: 2
-  start_method: spawn
 seed: 1
 experiment: study
