@@ -24,6 +24,7 @@ demo: $(STAMP)
 ## test: the test suite (fast: a few minutes on 2 cores)
 test: $(STAMP)
 	$(BIN)/ruff check cnfctl tests bench
+	$(BIN)/ruff format --check cnfctl tests bench
 	$(BIN)/pytest -q -n $(JOBS) -m "not slow"
 
 ## test-slow: the long checks (e.g. the scripted controller over 20 seeded episodes)
@@ -42,6 +43,7 @@ study: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check cnfctl tests bench
+	$(BIN)/ruff format --check cnfctl tests bench
 
 format: $(STAMP)
 	$(BIN)/ruff format cnfctl tests bench

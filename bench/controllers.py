@@ -61,8 +61,10 @@ class NaiveJacobianFlow(nn.Module):
         with torch.enable_grad():
             xg = x.detach().requires_grad_(True)
             phi = self.flow.phi(xg)
-            rows = [torch.autograd.grad(phi[..., i].sum(), xg, create_graph=train,
-                                        retain_graph=True)[0] for i in range(self.d)]
+            rows = [
+                torch.autograd.grad(phi[..., i].sum(), xg, create_graph=train, retain_graph=True)[0]
+                for i in range(self.d)
+            ]
         jac = torch.stack(rows, -2)
         return (phi if train else phi.detach()), (jac if train else jac.detach())
 
@@ -77,6 +79,7 @@ def cnf_ti_mean(flow: nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
     def mean(obs: torch.Tensor) -> torch.Tensor:
         x, xdot = split(obs)
         return controllers.cnf_ti(flow, x, xdot, STIFFNESS, DAMPING).reshape(*obs.shape[:-1], 6)
+
     return mean
 
 
@@ -86,6 +89,7 @@ def cnf_n_mean(flow: nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
     def mean(obs: torch.Tensor) -> torch.Tensor:
         x, xdot = split(obs)
         return controllers.cnf_n(flow, x, xdot, L, STIFFNESS, DAMPING).reshape(*obs.shape[:-1], 6)
+
     return mean
 
 
@@ -97,17 +101,19 @@ def interleaved(cands: dict[str, Callable[[], object]], number: int, rounds: int
     for t in timers.values():  # warm-up
         t.timeit(1)
     for r in range(rounds):
-        for k in (list(timers) if r % 2 == 0 else list(reversed(timers))):
+        for k in list(timers) if r % 2 == 0 else list(reversed(timers)):
             times[k].append(timers[k].timeit(number) / number)
     return {k: statistics.median(v) for k, v in times.items()}
 
 
-def fwd_bwd(mean: Callable[[torch.Tensor], torch.Tensor], params: list[torch.Tensor],
-            obs: torch.Tensor) -> Callable[[], None]:
+def fwd_bwd(
+    mean: Callable[[torch.Tensor], torch.Tensor], params: list[torch.Tensor], obs: torch.Tensor
+) -> Callable[[], None]:
     def step() -> None:
         for p in params:
             p.grad = None
         mean(obs).square().sum().backward()
+
     return step
 
 
@@ -137,8 +143,9 @@ def main() -> None:
     naive_ti, naive_n = NaiveJacobianFlow(flow_ti), NaiveJacobianFlow(flow_n)
     check_jacobians(flow_ti, naive_ti)
     check_jacobians(flow_n, naive_n)
-    mlp = nn.Sequential(nn.Linear(12, HIDDEN), nn.Tanh(), nn.Linear(HIDDEN, HIDDEN), nn.Tanh(),
-                        nn.Linear(HIDDEN, 6))
+    mlp = nn.Sequential(
+        nn.Linear(12, HIDDEN), nn.Tanh(), nn.Linear(HIDDEN, HIDDEN), nn.Tanh(), nn.Linear(HIDDEN, 6)
+    )
     means = {
         "MLP [16,16]": (mlp, list(mlp.parameters())),
         "CNF-TI": (cnf_ti_mean(flow_ti), list(flow_ti.parameters())),
@@ -153,28 +160,40 @@ def main() -> None:
             assert torch.allclose(u, u_b, atol=1e-3, rtol=1e-4), name
         x1, _ = split(obs1)
         e1 = x1[:, 0] - x1[:, 1]
-        floors = {"phi only (odd)": lambda: flow_ti.phi(e1),
-                  "phi only (plain)": lambda: flow_n.phi(x1)}
-        rollout = interleaved({**{k: (lambda f=f: f(obs1)) for k, (f, _) in means.items()},
-                               **floors}, number=200, rounds=rounds)
+        floors = {
+            "phi only (odd)": lambda: flow_ti.phi(e1),
+            "phi only (plain)": lambda: flow_n.phi(x1),
+        }
+        rollout = interleaved(
+            {**{k: (lambda f=f: f(obs1)) for k, (f, _) in means.items()}, **floors},
+            number=200,
+            rounds=rounds,
+        )
     update = {}
     for b in (250, 5000):
         obs = torch.randn(b, 12)
         cands = {k: fwd_bwd(f, p, obs) for k, (f, p) in means.items()}
         update[b] = interleaved(cands, number=max(1, 2000 // b), rounds=max(5, rounds // 2))
 
-    print(f"cnfctl controller bench: n={N_AGENTS}, d={D}, flow {LAYERS} layers x {HIDDEN}, "
-          f"torch {torch.__version__}, 1 thread, load average {os.getloadavg()[0]:.1f}")
-    header = f"{'mean action':<16} {'batch 1 no_grad':>16} {'b=250 fwd+bwd':>15} " \
-             f"{'b=5000 fwd+bwd':>16}"
+    print(
+        f"cnfctl controller bench: n={N_AGENTS}, d={D}, flow {LAYERS} layers x {HIDDEN}, "
+        f"torch {torch.__version__}, 1 thread, load average {os.getloadavg()[0]:.1f}"
+    )
+    header = (
+        f"{'mean action':<16} {'batch 1 no_grad':>16} {'b=250 fwd+bwd':>15} {'b=5000 fwd+bwd':>16}"
+    )
     print(header)
     print("-" * len(header))
     for k in means:
-        print(f"{k:<16} {rollout[k] * 1e6:>13.1f} us {update[250][k] * 1e3:>12.2f} ms "
-              f"{update[5000][k] * 1e3:>13.2f} ms")
+        print(
+            f"{k:<16} {rollout[k] * 1e6:>13.1f} us {update[250][k] * 1e3:>12.2f} ms "
+            f"{update[5000][k] * 1e3:>13.2f} ms"
+        )
     for k in floors:
-        print(f"{k:<16} {rollout[k] * 1e6:>13.1f} us   ({rollout[k] / rollout['MLP [16,16]']:.1f}x "
-              "the MLP: flow values at batch 1, no Jacobian, no control law)")
+        print(
+            f"{k:<16} {rollout[k] * 1e6:>13.1f} us   ({rollout[k] / rollout['MLP [16,16]']:.1f}x "
+            "the MLP: flow values at batch 1, no Jacobian, no control law)"
+        )
     print()
     mlp_key = "MLP [16,16]"
     results = []
@@ -186,14 +205,22 @@ def main() -> None:
         n250 = update[250][name + " naive J"] / update[250][name]
         n5000 = update[5000][name + " naive J"] / update[5000][name]
         results += [r_mlp <= ROLLOUT_MLP_X, r_naive >= ROLLOUT_NAIVE_X, u5000 <= UPDATE_MLP_X]
-        print(f"{name}: batch-1 rollout {r_mlp:5.2f}x the MLP (target <= {ROLLOUT_MLP_X:g}x) "
-              f"{verdict(r_mlp <= ROLLOUT_MLP_X)}")
-        print(f"{name}: batch-1 rollout {r_naive:5.2f}x faster than naive J "
-              f"(target >= {ROLLOUT_NAIVE_X:g}x) {verdict(r_naive >= ROLLOUT_NAIVE_X)}")
-        print(f"{name}: batch-5000 fwd+bwd {u5000:5.2f}x the MLP (target <= {UPDATE_MLP_X:g}x) "
-              f"{verdict(u5000 <= UPDATE_MLP_X)}")
-        print(f"{name}: batch-250 fwd+bwd {u250:5.2f}x the MLP; vs naive J: "
-              f"{n250:4.2f}x (b=250), {n5000:4.2f}x (b=5000) faster  (no target)")
+        print(
+            f"{name}: batch-1 rollout {r_mlp:5.2f}x the MLP (target <= {ROLLOUT_MLP_X:g}x) "
+            f"{verdict(r_mlp <= ROLLOUT_MLP_X)}"
+        )
+        print(
+            f"{name}: batch-1 rollout {r_naive:5.2f}x faster than naive J "
+            f"(target >= {ROLLOUT_NAIVE_X:g}x) {verdict(r_naive >= ROLLOUT_NAIVE_X)}"
+        )
+        print(
+            f"{name}: batch-5000 fwd+bwd {u5000:5.2f}x the MLP (target <= {UPDATE_MLP_X:g}x) "
+            f"{verdict(u5000 <= UPDATE_MLP_X)}"
+        )
+        print(
+            f"{name}: batch-250 fwd+bwd {u250:5.2f}x the MLP; vs naive J: "
+            f"{n250:4.2f}x (b=250), {n5000:4.2f}x (b=5000) faster  (no target)"
+        )
     print()
     print(f"targets passed: {sum(results)}/{len(results)}")
 

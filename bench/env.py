@@ -73,8 +73,9 @@ def _record(env: DualArmPegInHoleEnv, scenario: str, seed: int) -> tuple[list[An
     return actions, torques
 
 
-def compare_steps(env: DualArmPegInHoleEnv, scenario: str, reps: int,
-                  seed: int = 0) -> tuple[float, float, float]:
+def compare_steps(
+    env: DualArmPegInHoleEnv, scenario: str, reps: int, seed: int = 0
+) -> tuple[float, float, float]:
     """(median env s/step, median bare s/step, median of the per-pair ratios) in ``scenario``."""
     n = env.horizon
     if scenario == "hold":
@@ -86,7 +87,7 @@ def compare_steps(env: DualArmPegInHoleEnv, scenario: str, reps: int,
         actions, torques = _record(env, scenario, seed)
     env_t, bare_t = [], []
     for r in range(reps):
-        for which in (("env", "bare") if r % 2 == 0 else ("bare", "env")):
+        for which in ("env", "bare") if r % 2 == 0 else ("bare", "env"):
             env.reset(seed=seed)
             if which == "env":
                 env_t.append(_env_block(env, actions) / n)
@@ -123,13 +124,17 @@ def main() -> None:
     _env_block(env, [np.zeros(6, np.float32)] * 50)  # warm-up
     for scenario in ("hold", "scripted", "random"):
         t_env, t_bare, ratio = compare_steps(env, scenario, reps)
-        print(f"  step [{scenario:8s}] env {t_env * 1e6:6.1f} us  bare {t_bare * 1e6:6.1f} us  "
-              f"ratio {ratio:4.2f} (target <= {STEP_TARGET})  {_verdict(ratio <= STEP_TARGET)}  "
-              f"-> {1 / t_env:,.0f} env steps/s")
+        print(
+            f"  step [{scenario:8s}] env {t_env * 1e6:6.1f} us  bare {t_bare * 1e6:6.1f} us  "
+            f"ratio {ratio:4.2f} (target <= {STEP_TARGET})  {_verdict(ratio <= STEP_TARGET)}  "
+            f"-> {1 / t_env:,.0f} env steps/s"
+        )
     t_reset, t_episode = compare_reset(env, reps)
     frac = t_reset / t_episode
-    print(f"  reset            {t_reset * 1e3:6.2f} ms  episode {t_episode * 1e3:6.1f} ms  "
-          f"ratio {frac:5.1%} (target <= {RESET_TARGET:.0%})  {_verdict(frac <= RESET_TARGET)}")
+    print(
+        f"  reset            {t_reset * 1e3:6.2f} ms  episode {t_episode * 1e3:6.1f} ms  "
+        f"ratio {frac:5.1%} (target <= {RESET_TARGET:.0%})  {_verdict(frac <= RESET_TARGET)}"
+    )
     env.close()
 
 

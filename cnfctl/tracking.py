@@ -314,7 +314,9 @@ def terminate(run_id: str, status: str) -> None:
     retry(lambda: client.set_terminated(run_id, status=status))
 
 
-def end_run(run_id: str, status: str, tags: Mapping[str, Any] | None = None, force: bool = False) -> str:
+def end_run(
+    run_id: str, status: str, tags: Mapping[str, Any] | None = None, force: bool = False
+) -> str:
     """Best effort: end the run with ``status`` (and set ``tags``) unless it has ended already
     (``force``: end it anyway); return its status afterwards (``status`` if it cannot be read)."""
     with contextlib.suppress(Exception):
@@ -375,9 +377,7 @@ def child_runs(run: Any) -> list[Any]:
     client = _client()
     query = f"tags.mlflow.parentRunId = '{run.info.run_id}'"
     return list(
-        retry(
-            lambda: client.search_runs([run.info.experiment_id], query, max_results=10000)
-        )
+        retry(lambda: client.search_runs([run.info.experiment_id], query, max_results=10000))
     )
 
 

@@ -90,16 +90,21 @@ def test_cnf_ti_tree_per_agent_equals_stacked(graph: str, n: int, kind: str) -> 
 def test_cnf_ti_equals_tree_form_on_two_path(kind: str) -> None:
     flow = flow_of(3, odd=True, seed=4)
     x, xdot = state((6,), 2, 3)
-    assert torch.allclose(C.cnf_ti(flow, x, xdot, K, DAMP, kind),
-                          C.cnf_ti_tree(flow, x, xdot, path(2, DT), K, DAMP, kind), atol=1e-10)
+    assert torch.allclose(
+        C.cnf_ti(flow, x, xdot, K, DAMP, kind),
+        C.cnf_ti_tree(flow, x, xdot, path(2, DT), K, DAMP, kind),
+        atol=1e-10,
+    )
 
 
 def test_batched_equals_per_sample_and_unbatched() -> None:
     flow = flow_of(3, odd=True)
     L = lap(complete(3, DT))
     x, xdot = state((2, 3), 3, 3)
-    for fn in (lambda a, b: C.cnf_n(flow, a, b, L, K, DAMP, "flow"),
-               lambda a, b: C.cnf_ti_tree(flow, a, b, path(3, DT), K, DAMP, "flow")):
+    for fn in (
+        lambda a, b: C.cnf_n(flow, a, b, L, K, DAMP, "flow"),
+        lambda a, b: C.cnf_ti_tree(flow, a, b, path(3, DT), K, DAMP, "flow"),
+    ):
         u = fn(x, xdot)
         assert u.shape == (2, 3, 3, 3)
         assert torch.allclose(u[1, 2], fn(x[1, 2], xdot[1, 2]), atol=1e-12)
@@ -119,8 +124,7 @@ def test_cnf_ti_is_translation_invariant(kind: str) -> None:
     A = star(4, DT)
     x4, xdot4 = state((8,), 4, 3)
     u4 = C.cnf_ti_tree(flow, x4, xdot4, A, K, DAMP, kind)
-    assert torch.allclose(C.cnf_ti_tree(flow, x4 + shift, xdot4, A, K, DAMP, kind), u4,
-                          atol=1e-10)
+    assert torch.allclose(C.cnf_ti_tree(flow, x4 + shift, xdot4, A, K, DAMP, kind), u4, atol=1e-10)
 
 
 def test_cnf_n_is_not_translation_invariant() -> None:
@@ -140,7 +144,7 @@ def test_identity_flow_is_linear_consensus(kind: str, graph: str, n: int) -> Non
     ident = Flow(d, layers=0)
     A = adjacency(graph, n, dtype=DT)
     x, xdot = state((4,), n, d)
-    diff = x.unsqueeze(-2) - x.unsqueeze(-3)                  # (..., i, j, d) = x_i − x_j
+    diff = x.unsqueeze(-2) - x.unsqueeze(-3)  # (..., i, j, d) = x_i − x_j
     linear = -K * (A.unsqueeze(-1) * diff).sum(-2) - DAMP * xdot
     assert torch.allclose(C.cnf_n(ident, x, xdot, lap(A), K, DAMP, kind), linear, atol=1e-12)
     if n == 2:
@@ -150,8 +154,9 @@ def test_identity_flow_is_linear_consensus(kind: str, graph: str, n: int) -> Non
 
 
 # --------------------------------------------------------------------------- Lyapunov
-def _dV_dt(V, u: torch.Tensor, x: torch.Tensor, xdot: torch.Tensor,
-           mass: float | torch.Tensor) -> torch.Tensor:
+def _dV_dt(
+    V, u: torch.Tensor, x: torch.Tensor, xdot: torch.Tensor, mass: float | torch.Tensor
+) -> torch.Tensor:
     """dV/dt = ∂V/∂x · ẋ + ∂V/∂ẋ · ẍ along M ẍ = u, by autograd."""
     X, Xd = x.clone().requires_grad_(True), xdot.clone().requires_grad_(True)
     gx, gv = torch.autograd.grad(V(X, Xd).sum(), (X, Xd))
@@ -162,8 +167,7 @@ def _dV_dt(V, u: torch.Tensor, x: torch.Tensor, xdot: torch.Tensor,
 
 def _dissipation(D: list[torch.Tensor], xdot: torch.Tensor) -> torch.Tensor:
     """−Σ_i ẋ_i^T D'_i ẋ_i for per-agent damping matrices D[i] (batch, d, d)."""
-    return -sum(torch.einsum("bi,bij,bj->b", xdot[:, i], D[i], xdot[:, i])
-                for i in range(len(D)))
+    return -sum(torch.einsum("bi,bij,bj->b", xdot[:, i], D[i], xdot[:, i]) for i in range(len(D)))
 
 
 def _flow_damping(flow: Flow, points: torch.Tensor) -> torch.Tensor:
@@ -206,8 +210,9 @@ def test_cnf_ti_lyapunov_decreases(kind: str, mass) -> None:
 
 
 @pytest.mark.parametrize("kind", KINDS)
-@pytest.mark.parametrize("graph, n, cycles", [("path", 4, False), ("star", 4, False),
-                                              ("ring", 4, True)])
+@pytest.mark.parametrize(
+    "graph, n, cycles", [("path", 4, False), ("star", 4, False), ("ring", 4, True)]
+)
 def test_cnf_ti_tree_lyapunov_decreases(kind: str, graph: str, n: int, cycles: bool) -> None:
     d, B = 2, 5
     flow = flow_of(d, odd=True, seed=7)
@@ -215,14 +220,18 @@ def test_cnf_ti_tree_lyapunov_decreases(kind: str, graph: str, n: int, cycles: b
     mass = torch.linspace(0.5, 1.5, n, dtype=DT)
     x, xdot = state((B,), n, d, seed=8)
     u = C.cnf_ti_tree(flow, x, xdot, A, K, DAMP, kind, allow_cycles=cycles)
-    dV = _dV_dt(lambda a, b: C.V_cnf_ti_tree(flow, a, b, A, K, mass, allow_cycles=cycles),
-                u, x, xdot, mass)
+    dV = _dV_dt(
+        lambda a, b: C.V_cnf_ti_tree(flow, a, b, A, K, mass, allow_cycles=cycles), u, x, xdot, mass
+    )
     eye = torch.eye(d, dtype=DT).expand(B, d, d)
     D = []
     for i in range(n):
         nbrs = [j for j in range(n) if A[i, j]]
-        D.append(DAMP * eye if kind == "constant" else
-                 torch.stack([_flow_damping(flow, x[:, i] - x[:, j]) for j in nbrs]).mean(0))
+        D.append(
+            DAMP * eye
+            if kind == "constant"
+            else torch.stack([_flow_damping(flow, x[:, i] - x[:, j]) for j in nbrs]).mean(0)
+        )
     assert torch.allclose(dV, _dissipation(D, xdot), atol=1e-8)
     assert (dV <= 1e-12).all()
 
@@ -299,12 +308,16 @@ def test_refusals() -> None:
     L2 = lap(complete(2, DT))
     split = torch.zeros(3, 3, dtype=DT)
     split[0, 1] = split[1, 0] = 1.0
-    _bad(lambda: C.cnf_n(plain, x1, v1, torch.zeros(1, 1, dtype=DT), K, DAMP), ConfigError,
-         "n >= 2")
+    _bad(
+        lambda: C.cnf_n(plain, x1, v1, torch.zeros(1, 1, dtype=DT), K, DAMP), ConfigError, "n >= 2"
+    )
     _bad(lambda: C.cnf_n(plain, x3, v3, lap(split), K, DAMP), GraphError, "disconnected")
     _bad(lambda: C.cnf_n(plain, x3, v3, L2, K, DAMP), GraphError, "n=3")
-    _bad(lambda: C.cnf_n(plain, x2, v2, torch.eye(2, dtype=DT), K, DAMP), GraphError,
-         "rows must sum to 0")
+    _bad(
+        lambda: C.cnf_n(plain, x2, v2, torch.eye(2, dtype=DT), K, DAMP),
+        GraphError,
+        "rows must sum to 0",
+    )
     _bad(lambda: C.cnf_ti(odd, x3, v3, K, DAMP), ConfigError, "cnf_ti_tree")
     _bad(lambda: C.cnf_ti(plain, x2, v2, K, DAMP), ConfigError, "odd=True")
     _bad(lambda: C.cnf_ti_tree(plain, x3, v3, path(3, DT), K, DAMP), ConfigError, "odd")

@@ -23,8 +23,9 @@ def _ids(case: tuple) -> str:
     return f"d{d}-L{layers}-{'odd' if odd else 'plain'}-{init}"
 
 
-def make_flow(d: int, layers: int, odd: bool, init: str, seed: int = 0,
-              perturb: float = 0.3) -> Flow:
+def make_flow(
+    d: int, layers: int, odd: bool, init: str, seed: int = 0, perturb: float = 0.3
+) -> Flow:
     """A float64 flow; identity-initialized flows are perturbed (as after training) so that the
     properties are checked on a non-trivial map."""
     torch.manual_seed(seed)
@@ -160,8 +161,9 @@ def test_identity_init_is_trainable(d: int, odd: bool) -> None:
 
 def _first_raw_log_scale(flow: Flow, x: torch.Tensor) -> torch.Tensor:
     """The unbounded s-network output of the first coupling, recomputed from its parameters."""
-    W1, b1, W2, b2, W3, b3 = (getattr(flow, f"c0_{n}")[0] for n in ("W1", "b1", "W2", "b2",
-                                                                     "W3", "b3"))
+    W1, b1, W2, b2, W3, b3 = (
+        getattr(flow, f"c0_{n}")[0] for n in ("W1", "b1", "W2", "b2", "W3", "b3")
+    )
     c = x[:, : flow.d // 2] if flow.d > 1 else torch.ones(1, 1, dtype=x.dtype)
     a = torch.selu(torch.selu(c @ W1 + b1) @ W2 + b2)
     return a @ W3 + b3
@@ -195,8 +197,10 @@ def test_log_det_is_bounded_by_scale_bound(d: int, odd: bool) -> None:
     """Each layer transforms every coordinate once with |s| <= bound: |log det J| <= layers d bound
     (weights large enough to saturate the tanh, small enough for an accurate float64 det)."""
     layers, bound = 2, 0.5
-    flow = randomize_all(Flow(d, layers=layers, hidden=16, odd=odd, init="xavier",
-                              scale_bound=bound).double(), scale=1.0)
+    flow = randomize_all(
+        Flow(d, layers=layers, hidden=16, odd=odd, init="xavier", scale_bound=bound).double(),
+        scale=1.0,
+    )
     x = torch.randn(200, d, dtype=torch.float64)
     logdet = torch.linalg.slogdet(flow(x)[1])
     assert (logdet.sign > 0).all()
@@ -242,12 +246,20 @@ def test_wrong_input_dimension_raises() -> None:
 
 
 @settings(max_examples=40, deadline=None)
-@given(d=st.integers(1, 6), layers=st.integers(1, 3), odd=st.booleans(),
-       scale=st.floats(0.05, 1.0), seed=st.integers(0, 2**16), n=st.integers(1, 4))
-def test_random_flows_are_exact_diffeomorphisms(d: int, layers: int, odd: bool, scale: float,
-                                                seed: int, n: int) -> None:
-    flow = randomize_all(Flow(d, layers=layers, hidden=6, odd=odd, init="xavier").double(),
-                         scale=scale, seed=seed)
+@given(
+    d=st.integers(1, 6),
+    layers=st.integers(1, 3),
+    odd=st.booleans(),
+    scale=st.floats(0.05, 1.0),
+    seed=st.integers(0, 2**16),
+    n=st.integers(1, 4),
+)
+def test_random_flows_are_exact_diffeomorphisms(
+    d: int, layers: int, odd: bool, scale: float, seed: int, n: int
+) -> None:
+    flow = randomize_all(
+        Flow(d, layers=layers, hidden=6, odd=odd, init="xavier").double(), scale=scale, seed=seed
+    )
     x = torch.randn(n, d, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
     phi, jac = flow(x)
     # Random weights can make φ numerically degenerate (cond(J) ~ 1e14); nothing is checkable
@@ -258,8 +270,9 @@ def test_random_flows_are_exact_diffeomorphisms(d: int, layers: int, odd: bool, 
     assert torch.allclose(jac, reference_jacobian(flow, x), atol=tol, rtol=1e-10)
     if odd:
         phi_neg, jac_neg = flow(-x)
-        assert torch.allclose(phi_neg, -phi, atol=1e-12) and torch.allclose(jac_neg, jac,
-                                                                             atol=1e-12)
+        assert torch.allclose(phi_neg, -phi, atol=1e-12) and torch.allclose(
+            jac_neg, jac, atol=1e-12
+        )
 
 
 # --------------------------------------------------------------------------- training path
@@ -272,8 +285,11 @@ def test_flow_function_gradcheck(d: int, layers: int, odd: bool, n: int) -> None
     value + Jacobian) is the exact gradient w.r.t. x and every parameter (float64 gradcheck)."""
     from cnfctl.core.flows import _FlowFunction
 
-    flow = randomize_all(Flow(d, layers=layers, hidden=4, odd=odd, init="xavier").double(),
-                         scale=0.8, seed=d + 10 * layers + 100 * odd)
+    flow = randomize_all(
+        Flow(d, layers=layers, hidden=4, odd=odd, init="xavier").double(),
+        scale=0.8,
+        seed=d + 10 * layers + 100 * odd,
+    )
     x = torch.randn(n, d, dtype=torch.float64, requires_grad=True)
     params = [flow._parameters[name] for names in flow._names for name in names]
     assert torch.autograd.gradcheck(lambda *a: _FlowFunction.apply(flow, *a), (x, *params))
@@ -288,16 +304,20 @@ def test_training_path_gradients_match_autograd_reference(d: int, odd: bool, n: 
     biases of a fresh Xavier flow (SELU kink: h = 0 exactly)."""
     for init, x0 in (("identity", False), ("xavier", True)):
         flow = make_flow(d, 2, odd, init, seed=d + 7 * odd)
-        x = 0.0 * torch.ones(n, d, dtype=torch.float64) if x0 else torch.randn(n, d,
-                                                                           dtype=torch.float64)
+        x = (
+            0.0 * torch.ones(n, d, dtype=torch.float64)
+            if x0
+            else torch.randn(n, d, dtype=torch.float64)
+        )
         params = [x.requires_grad_(True), *flow.parameters()]
 
         def loss(phi: torch.Tensor, jac: torch.Tensor) -> torch.Tensor:
             return phi.pow(3).sum() + (jac * jac.sin()).sum() + (phi.unsqueeze(-1) * jac).sum()
 
         got = torch.autograd.grad(loss(*flow(x)), params, allow_unused=True)
-        jac_ref = torch.stack([torch.autograd.functional.jacobian(flow.phi, xi, create_graph=True)
-                               for xi in x])
+        jac_ref = torch.stack(
+            [torch.autograd.functional.jacobian(flow.phi, xi, create_graph=True) for xi in x]
+        )
         want = torch.autograd.grad(loss(flow.phi(x), jac_ref), params, allow_unused=True)
         for g, w in zip(got, want, strict=True):
             assert (g is None) == (w is None)

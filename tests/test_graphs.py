@@ -39,8 +39,9 @@ def _reachable(A: torch.Tensor) -> bool:
     return bool((R > 0).all())
 
 
-RANDOM = [random_graph(n, p, s) for n, p, s in itertools.product((2, 3, 5, 8), (0.2, 0.5, 0.9),
-                                                                   range(4))]
+RANDOM = [
+    random_graph(n, p, s) for n, p, s in itertools.product((2, 3, 5, 8), (0.2, 0.5, 0.9), range(4))
+]
 BUILT = [adjacency(name, n) for name in GRAPHS for n in (3, 4, 7)] + [complete(2), path(2)]
 
 
@@ -106,8 +107,10 @@ def test_adjacency_by_name_and_matrix() -> None:
         (lambda: validate_adjacency([[1, 1], [1, 0]]), "zero diagonal"),
         (lambda: validate_adjacency([[0, 1], [0, 0]]), "symmetric"),
         (lambda: validate_adjacency("abc"), "numeric"),
-        (lambda: check_connected(torch.tensor([[0.0, 1, 0], [1, 0, 0], [0, 0, 0]])),
-         "graph is disconnected"),
+        (
+            lambda: check_connected(torch.tensor([[0.0, 1, 0], [1, 0, 0], [0, 0, 0]])),
+            "graph is disconnected",
+        ),
     ],
 )
 def test_errors_are_one_line_graph_errors(call, message: str) -> None:

@@ -22,8 +22,10 @@ def test_a_foreign_folder_is_refused_and_an_earlier_output_replaced(tmp_path: Pa
     out = tmp_path / "out"
     out.mkdir()
     (out / "notes.txt").write_text("mine")
-    with (pytest.raises(ConfigError, match="exists and is not empty"),
-          atomic_folder(out, replaces=("table.csv",))):
+    with (
+        pytest.raises(ConfigError, match="exists and is not empty"),
+        atomic_folder(out, replaces=("table.csv",)),
+    ):
         pass
     assert (out / "notes.txt").read_text() == "mine"
     (out / "notes.txt").unlink()

@@ -294,8 +294,18 @@ def test_gsde_exploration_trains_saves_and_reloads(name, tmp_path):
 def _gains_model(tmp_path=None, *overrides):
     cfg = cfg_for("cnf_ti", "exploration=gains", *overrides)
     policy, kwargs = policy_spec(cfg)
-    return PPO(policy, SpacesEnv(), policy_kwargs=kwargs, n_steps=64, batch_size=32, n_epochs=2,
-               use_sde=True, sde_sample_freq=16, seed=0, device="cpu")
+    return PPO(
+        policy,
+        SpacesEnv(),
+        policy_kwargs=kwargs,
+        n_steps=64,
+        batch_size=32,
+        n_epochs=2,
+        use_sde=True,
+        sde_sample_freq=16,
+        seed=0,
+        device="cpu",
+    )
 
 
 def test_gain_exploration_is_a_random_feedback_on_the_relative_position():
@@ -308,7 +318,7 @@ def test_gain_exploration_is_a_random_feedback_on_the_relative_position():
     obs = random_obs(20000, seed=10)
     with torch.no_grad():
         pol.log_std.copy_(torch.linspace(-1.0, 0.5, 18).view(3, 6))
-        pol.reset_noise(1)                       # one exploration matrix theta (3, 6)
+        pol.reset_noise(1)  # one exploration matrix theta (3, 6)
         theta = pol.action_dist.exploration_mat
         mean = pol.mean_actions(obs)
         actions, _, logp = pol(obs)
@@ -344,8 +354,17 @@ def test_gain_exploration_trains_saves_and_reloads(tmp_path):
 def test_frozen_policy_updates_only_the_value_function(name):
     """algo.policy_warmup_epochs: a frozen update moves the value net and nothing else."""
     policy, kwargs = policy_spec(cfg_for(name))
-    model = PPO(policy, SpacesEnv(), policy_kwargs=kwargs, n_steps=64, batch_size=32,
-                n_epochs=2, learning_rate=1e-2, seed=0, device="cpu")
+    model = PPO(
+        policy,
+        SpacesEnv(),
+        policy_kwargs=kwargs,
+        n_steps=64,
+        batch_size=32,
+        n_epochs=2,
+        learning_rate=1e-2,
+        seed=0,
+        device="cpu",
+    )
     value = {n for n, _ in model.policy.named_parameters() if "value_net" in n}
     assert value
     before = {n: p.detach().clone() for n, p in model.policy.named_parameters()}
@@ -380,6 +399,11 @@ def test_axis_scaled_flow_starts_as_linear_consensus_and_round_trips(layers, tmp
     x = random_obs(10, seed=13)
     with torch.no_grad():
         xs, xd = split_agents(x)
-        expected = torch.cat([-100 * (xs[:, 0] - xs[:, 1]) - 10 * xd[:, 0],
-                              100 * (xs[:, 0] - xs[:, 1]) - 10 * xd[:, 1]], -1)
+        expected = torch.cat(
+            [
+                -100 * (xs[:, 0] - xs[:, 1]) - 10 * xd[:, 0],
+                100 * (xs[:, 0] - xs[:, 1]) - 10 * xd[:, 1],
+            ],
+            -1,
+        )
         torch.testing.assert_close(fresh.mean_actions(x), expected, rtol=1e-5, atol=1e-4)

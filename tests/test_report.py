@@ -145,9 +145,7 @@ def test_report_from_experiment_finished_runs_only(trained: dict, tmp_path: Path
     for policy, status in (("nn_running", "RUNNING"), ("nn_done", "FINISHED")):
         folder = tmp_path / "fake" / policy
         fake_run(folder, policy, 0, [0.0, 1.0])
-        run = client.create_run(
-            exp, tags={"cnfctl.role": "run", "cnfctl.run_dir": str(folder)}
-        )
+        run = client.create_run(exp, tags={"cnfctl.role": "run", "cnfctl.run_dir": str(folder)})
         if status == "FINISHED":
             client.set_terminated(run.info.run_id, status)
     res = _cli(tmp, db, "report", "--experiment", "x", "--out", str(tmp_path / "r2"))
@@ -231,9 +229,13 @@ def test_report_is_logged_to_mlflow(tmp_path: Path) -> None:
     runs = tmp_path / "runs_in"
     fake_run(runs / "a", "cnf_ti", 0, [0.0, 1.0])
     env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{tmp_path}/mlflow.db"}
-    res = subprocess.run([sys.executable, "-m", "cnfctl.cli", "report", str(runs), "--out",
-                          str(tmp_path / "rep")], capture_output=True, text=True, cwd=tmp_path,
-                         env=env)
+    res = subprocess.run(
+        [sys.executable, "-m", "cnfctl.cli", "report", str(runs), "--out", str(tmp_path / "rep")],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=env,
+    )
     assert res.returncode == 0, res.stderr
     import mlflow
 

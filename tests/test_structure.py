@@ -102,7 +102,9 @@ def test_imports_follow_the_layers() -> None:
 
 
 def test_the_import_graph_has_no_cycle() -> None:
-    graph = {name: {d for d, _ in package_deps(path) if d in MODULES} for name, path in MODULES.items()}
+    graph = {
+        name: {d for d, _ in package_deps(path) if d in MODULES} for name, path in MODULES.items()
+    }
     state: dict[str, int] = {}  # 1: on the stack, 2: done
 
     def visit(node: str, stack: list[str]) -> list[str] | None:
@@ -168,7 +170,9 @@ def test_no_module_uses_another_modules_private_names() -> None:
                 and node.attr.startswith("_")
                 and aliases[node.value.id] != name
             ):
-                bad.append(f"{path.relative_to(REPO)}:{node.lineno} uses {node.value.id}.{node.attr}")
+                bad.append(
+                    f"{path.relative_to(REPO)}:{node.lineno} uses {node.value.id}.{node.attr}"
+                )
     assert not bad, "\n".join(bad)
 
 

@@ -63,9 +63,7 @@ def test_study_runs_three_trials_then_a_rerun_runs_exactly_one_more(tmp_path, mo
     assert all("success_rate" in r.data.metrics and "objective" in r.data.metrics for r in kids)
     summary = (tmp_path / "tune" / "cnf_ti" / "summary.md").read_text()
     assert "Best value" in summary and "## Top 5 trials" in summary
-    assert (tmp_path / "tune" / "cnf_ti" / "importance.png").is_file() or (
-        "importances" in summary
-    )
+    assert (tmp_path / "tune" / "cnf_ti" / "importance.png").is_file() or ("importances" in summary)
 
     proc = tune(tmp_path, "policy=cnf_ti", "tune.trials=4", *base, "launcher=local")
     assert proc.returncode == 0, proc.stderr

@@ -116,8 +116,9 @@ def check_settings(ctrl: Mapping[str, Any], prefix: str = "controller.") -> None
 
 def _check_gains(stiffness: Any, damping: Any, damping_kind: str) -> None:
     if damping_kind not in DAMPING_KINDS:
-        raise ConfigError(f"damping_kind='{damping_kind}' is unknown; allowed: "
-                          f"{', '.join(DAMPING_KINDS)}")
+        raise ConfigError(
+            f"damping_kind='{damping_kind}' is unknown; allowed: {', '.join(DAMPING_KINDS)}"
+        )
     if isinstance(stiffness, int | float) and not stiffness > 0:
         raise ConfigError(f"stiffness={stiffness!r} must be > 0")
     if isinstance(damping, int | float) and not damping >= 0:
@@ -140,8 +141,10 @@ def _check_state(flow: Any, x: Tensor, xdot: Tensor | None) -> tuple[int, int]:
 
 def _require_odd(flow: Any, name: str) -> None:
     if not (getattr(flow, "odd", False) or getattr(flow, "layers", None) == 0):
-        raise ConfigError(f"{name} needs an odd flow (phi(0) = 0, phi(-x) = -phi(x)): build it "
-                          "with Flow(..., odd=True), or use layers=0 (identity)")
+        raise ConfigError(
+            f"{name} needs an odd flow (phi(0) = 0, phi(-x) = -phi(x)): build it "
+            "with Flow(..., odd=True), or use layers=0 (identity)"
+        )
 
 
 # Validated graph data, cached by content (the controllers run once per control step).
@@ -207,9 +210,11 @@ def _tree(A: Tensor, n: int, allow_cycles: bool, like: Tensor) -> tuple[Tensor, 
         raise GraphError(f"adjacency has {A.shape[0]} agents but x has n={n}")
     check_connected(A)
     if not allow_cycles and not is_tree(A):
-        raise ConfigError(f"cnf_ti_tree needs a tree ({n} agents, {n - 1} edges), this graph has "
-                          f"{int(A.sum().item()) // 2} edges (cycles); pass allow_cycles=True to "
-                          "run it anyway, without a consensus guarantee")
+        raise ConfigError(
+            f"cnf_ti_tree needs a tree ({n} agents, {n - 1} edges), this graph has "
+            f"{int(A.sum().item()) // 2} edges (cycles); pass allow_cycles=True to "
+            "run it anyway, without a consensus guarantee"
+        )
     E = edges(A)
     B = torch.zeros(n, len(E), dtype=torch.float64)
     S = torch.zeros(n, 2 * len(E), dtype=torch.float64)
@@ -276,8 +281,15 @@ def _mm(a: Tensor, b: Tensor) -> Tensor:
 
 
 # --------------------------------------------------------------------------- CNF-N
-def cnf_n(flow: Any, x: Tensor, xdot: Tensor, L: Tensor, stiffness: float | Tensor,
-          damping: float | Tensor, damping_kind: str = "constant") -> Tensor:
+def cnf_n(
+    flow: Any,
+    x: Tensor,
+    xdot: Tensor,
+    L: Tensor,
+    stiffness: float | Tensor,
+    damping: float | Tensor,
+    damping_kind: str = "constant",
+) -> Tensor:
     """CNF-N (Theorem 1, C1): ``u = −D' ẋ − k J̄(x)^T (L ⊗ I_d) φ̄(x)`` for any connected
     graph with Laplacian ``L`` (n × n, possibly normalized/weighted). The flow is evaluated once
     on all agents stacked; ``D' = c I`` or ``c J(x_i)^T J(x_i)``."""
@@ -285,9 +297,9 @@ def cnf_n(flow: Any, x: Tensor, xdot: Tensor, L: Tensor, stiffness: float | Tens
     _check_gains(stiffness, damping, damping_kind)
     L = _laplacian(L, n, x)
     d = x.shape[-1]
-    phi, jac = flow(x.reshape(-1, d))                   # all agents at once: (N, d), (N, d, d)
+    phi, jac = flow(x.reshape(-1, d))  # all agents at once: (N, d), (N, d, d)
     phi = phi.view(x.shape)
-    if phi.dim() == 3:                                  # (L ⊗ I) φ̄, agent-wise
+    if phi.dim() == 3:  # (L ⊗ I) φ̄, agent-wise
         Lphi = _bmm(L.expand(phi.shape[0], n, n), phi).view(-1, d)
     else:
         Lphi = _matmul(L, phi).reshape(-1, d)
@@ -297,9 +309,16 @@ def cnf_n(flow: Any, x: Tensor, xdot: Tensor, L: Tensor, stiffness: float | Tens
     return -_jt_v(jac, w).view(x.shape)
 
 
-def cnf_n_agent(flow: Any, x_i: Tensor, xdot_i: Tensor, x_neighbors: Tensor,
-                weights: Tensor | list[float], stiffness: float | Tensor,
-                damping: float | Tensor, damping_kind: str = "constant") -> Tensor:
+def cnf_n_agent(
+    flow: Any,
+    x_i: Tensor,
+    xdot_i: Tensor,
+    x_neighbors: Tensor,
+    weights: Tensor | list[float],
+    stiffness: float | Tensor,
+    damping: float | Tensor,
+    damping_kind: str = "constant",
+) -> Tensor:
     """Agent i's CNF-N command from its own ``x_i``, ``xdot_i`` (..., d) and its neighbours'
     positions ``x_neighbors`` (..., m, d) with edge weights ``a_ij`` ``weights`` (m,) (for a
     Laplacian L: ``a_ij = −L_ij``): ``u_i = −D'_i ẋ_i − k J(x_i)^T Σ_j a_ij (φ(x_i) − φ(x_j))``."""
@@ -322,8 +341,9 @@ def potential_cnf_n(flow: Any, x: Tensor, L: Tensor, stiffness: float | Tensor) 
     return 0.5 * stiffness * (phi * _matmul(L, phi)).sum((-1, -2))
 
 
-def V_cnf_n(flow: Any, x: Tensor, xdot: Tensor, L: Tensor, stiffness: float | Tensor,
-            mass: float | Tensor) -> Tensor:
+def V_cnf_n(
+    flow: Any, x: Tensor, xdot: Tensor, L: Tensor, stiffness: float | Tensor, mass: float | Tensor
+) -> Tensor:
     """Lyapunov function of CNF-N: ``(k/2) φ̄^T (L ⊗ I) φ̄ + ½ ẋ^T M ẋ`` (C1)."""
     return potential_cnf_n(flow, x, L, stiffness) + kinetic_energy(xdot, mass)
 
@@ -340,12 +360,20 @@ def cnf_n_first_order(flow: Any, x: Tensor, L: Tensor, stiffness: float | Tensor
 # --------------------------------------------------------------------------- CNF-TI (n = 2)
 def _check_two(n: int, name: str) -> None:
     if n != 2:
-        raise ConfigError(f"{name} is Theorem 2 for n = 2 agents, got n={n}; use cnf_ti_tree "
-                          "for n >= 2 agents on a tree graph")
+        raise ConfigError(
+            f"{name} is Theorem 2 for n = 2 agents, got n={n}; use cnf_ti_tree "
+            "for n >= 2 agents on a tree graph"
+        )
 
 
-def cnf_ti(flow: Any, x: Tensor, xdot: Tensor, stiffness: float | Tensor,
-           damping: float | Tensor, damping_kind: str = "constant") -> Tensor:
+def cnf_ti(
+    flow: Any,
+    x: Tensor,
+    xdot: Tensor,
+    stiffness: float | Tensor,
+    damping: float | Tensor,
+    damping_kind: str = "constant",
+) -> Tensor:
     """CNF-TI (Theorem 2, C2), n = 2, odd φ, S = (k/2) I:
     ``u_i = −D' ẋ_i − J(e_i)^T S φ(e_i) + J(−e_i)^T S φ(−e_i)``, ``e_i = x_i − x_{−i}``.
 
@@ -358,28 +386,39 @@ def cnf_ti(flow: Any, x: Tensor, xdot: Tensor, stiffness: float | Tensor,
     _require_odd(flow, "cnf_ti")
     _check_gains(stiffness, damping, damping_kind)
     x0, x1 = x.unbind(-2)
-    phi, jac = flow(x0 - x1)                            # (..., d), (..., d, d)
+    phi, jac = flow(x0 - x1)  # (..., d), (..., d, d)
     if damping_kind == "constant":
         # u = ∓k J^T φ − c ẋ: rows (−, +) of k J^T φ (kept as a (..., 1, d) row).
-        return _addcmul(xdot * _const(-damping, x), _mm(phi.unsqueeze(-2), jac), _signs(x),
-                        value=-stiffness)
+        return _addcmul(
+            xdot * _const(-damping, x), _mm(phi.unsqueeze(-2), jac), _signs(x), value=-stiffness
+        )
     # u_i = −J^T (c J ẋ_i ± k φ)
-    w = _addcmul(_mm(xdot, jac.mT) * _const(damping, x), phi.unsqueeze(-2), _signs(x),
-                 value=stiffness)
+    w = _addcmul(
+        _mm(xdot, jac.mT) * _const(damping, x), phi.unsqueeze(-2), _signs(x), value=stiffness
+    )
     return -_mm(w, jac)
 
 
-def cnf_ti_agent(flow: Any, x_i: Tensor, xdot_i: Tensor, x_other: Tensor,
-                 stiffness: float | Tensor, damping: float | Tensor,
-                 damping_kind: str = "constant") -> Tensor:
+def cnf_ti_agent(
+    flow: Any,
+    x_i: Tensor,
+    xdot_i: Tensor,
+    x_other: Tensor,
+    stiffness: float | Tensor,
+    damping: float | Tensor,
+    damping_kind: str = "constant",
+) -> Tensor:
     """Agent i's CNF-TI command from ``x_i``, ``xdot_i`` and the other agent's ``x_other`` (..., d):
     the literal Theorem 2 formula, evaluating the flow at ``e_i`` and ``−e_i``."""
     _require_odd(flow, "cnf_ti_agent")
     _check_gains(stiffness, damping, damping_kind)
     e = x_i - x_other
     phi, jac = flow(torch.stack([e, -e], -2))
-    force = 0.5 * stiffness * (_jt_v(jac[..., 0, :, :], phi[..., 0, :])
-                               - _jt_v(jac[..., 1, :, :], phi[..., 1, :]))
+    force = (
+        0.5
+        * stiffness
+        * (_jt_v(jac[..., 0, :, :], phi[..., 0, :]) - _jt_v(jac[..., 1, :, :], phi[..., 1, :]))
+    )
     if damping_kind == "flow":
         j = jac[..., 0, :, :]
         return -force - damping * _jt_v(j, _j_v(j, xdot_i))
@@ -396,8 +435,9 @@ def potential_cnf_ti(flow: Any, x: Tensor, stiffness: float | Tensor) -> Tensor:
     return 0.25 * stiffness * phi.square().sum((-1, -2))
 
 
-def V_cnf_ti(flow: Any, x: Tensor, xdot: Tensor, stiffness: float | Tensor,
-             mass: float | Tensor) -> Tensor:
+def V_cnf_ti(
+    flow: Any, x: Tensor, xdot: Tensor, stiffness: float | Tensor, mass: float | Tensor
+) -> Tensor:
     """Lyapunov function of CNF-TI: ``½ Σ_i φ(e_i)^T S φ(e_i) + ½ ẋ^T M ẋ``, ``S = (k/2) I``."""
     return potential_cnf_ti(flow, x, stiffness) + kinetic_energy(xdot, mass)
 
@@ -414,9 +454,16 @@ def cnf_ti_first_order(flow: Any, x: Tensor, stiffness: float | Tensor) -> Tenso
 
 
 # --------------------------------------------------------------------------- CNF-TI on trees
-def cnf_ti_tree(flow: Any, x: Tensor, xdot: Tensor, A: Tensor, stiffness: float | Tensor,
-                damping: float | Tensor, damping_kind: str = "constant",
-                allow_cycles: bool = False) -> Tensor:
+def cnf_ti_tree(
+    flow: Any,
+    x: Tensor,
+    xdot: Tensor,
+    A: Tensor,
+    stiffness: float | Tensor,
+    damping: float | Tensor,
+    damping_kind: str = "constant",
+    allow_cycles: bool = False,
+) -> Tensor:
     """CNF-TI on a tree (C3, n >= 2): ``u_i = −D'_i ẋ_i − k Σ_{j ∈ N_i} J(x_i − x_j)^T
     φ(x_i − x_j)``, the gradient of ``V = (k/2) Σ_{(i,j) ∈ E} |φ(x_i − x_j)|²`` (odd φ).
 
@@ -427,7 +474,7 @@ def cnf_ti_tree(flow: Any, x: Tensor, xdot: Tensor, A: Tensor, stiffness: float 
     _require_odd(flow, "cnf_ti_tree")
     _check_gains(stiffness, damping, damping_kind)
     B, S, w = _tree(A, n, allow_cycles, x)
-    phi, jac = flow(_matmul(B.T, x))                    # edges e = (i, j): φ(x_i − x_j)
+    phi, jac = flow(_matmul(B.T, x))  # edges e = (i, j): φ(x_i − x_j)
     if damping_kind == "constant":
         return -stiffness * _matmul(B, _jt_v(jac, phi)) - damping * xdot
     # Half-edges h = (e, end): agent a(h), sign +1 (first end) or −1 (second end).
@@ -436,14 +483,20 @@ def cnf_ti_tree(flow: Any, x: Tensor, xdot: Tensor, A: Tensor, stiffness: float 
     return -_matmul(S, _jt_v(jac_h, v_h))
 
 
-def cnf_ti_tree_agent(flow: Any, x_i: Tensor, xdot_i: Tensor, x_neighbors: Tensor,
-                      stiffness: float | Tensor, damping: float | Tensor,
-                      damping_kind: str = "constant") -> Tensor:
+def cnf_ti_tree_agent(
+    flow: Any,
+    x_i: Tensor,
+    xdot_i: Tensor,
+    x_neighbors: Tensor,
+    stiffness: float | Tensor,
+    damping: float | Tensor,
+    damping_kind: str = "constant",
+) -> Tensor:
     """Agent i's CNF-TI-tree command from ``x_i``, ``xdot_i`` (..., d) and its neighbours'
     ``x_neighbors`` (..., m, d): ``−k Σ_j J(x_i − x_j)^T φ(x_i − x_j) − D'_i ẋ_i``."""
     _require_odd(flow, "cnf_ti_tree_agent")
     _check_gains(stiffness, damping, damping_kind)
-    phi, jac = flow(x_i.unsqueeze(-2) - x_neighbors)   # (..., m, d), (..., m, d, d)
+    phi, jac = flow(x_i.unsqueeze(-2) - x_neighbors)  # (..., m, d), (..., m, d, d)
     force = stiffness * _jt_v(jac, phi).sum(-2)
     if damping_kind == "flow":
         jv = _j_v(jac, xdot_i.unsqueeze(-2).expand_as(phi))
@@ -451,8 +504,9 @@ def cnf_ti_tree_agent(flow: Any, x_i: Tensor, xdot_i: Tensor, x_neighbors: Tenso
     return -force - damping * xdot_i
 
 
-def potential_cnf_ti_tree(flow: Any, x: Tensor, A: Tensor, stiffness: float | Tensor,
-                          allow_cycles: bool = False) -> Tensor:
+def potential_cnf_ti_tree(
+    flow: Any, x: Tensor, A: Tensor, stiffness: float | Tensor, allow_cycles: bool = False
+) -> Tensor:
     """``(k/2) Σ_{(i,j) ∈ E} |φ(x_i − x_j)|²``, shape (...)."""
     n, _ = _check_state(flow, x, None)
     B, _, _ = _tree(A, n, allow_cycles, x)
@@ -461,11 +515,17 @@ def potential_cnf_ti_tree(flow: Any, x: Tensor, A: Tensor, stiffness: float | Te
     return 0.5 * stiffness * phi.square().sum((-1, -2))
 
 
-def V_cnf_ti_tree(flow: Any, x: Tensor, xdot: Tensor, A: Tensor, stiffness: float | Tensor,
-                  mass: float | Tensor, allow_cycles: bool = False) -> Tensor:
+def V_cnf_ti_tree(
+    flow: Any,
+    x: Tensor,
+    xdot: Tensor,
+    A: Tensor,
+    stiffness: float | Tensor,
+    mass: float | Tensor,
+    allow_cycles: bool = False,
+) -> Tensor:
     """Lyapunov function of CNF-TI on a tree: ``(k/2) Σ_E |φ(x_i − x_j)|² + ½ ẋ^T M ẋ``."""
-    return (potential_cnf_ti_tree(flow, x, A, stiffness, allow_cycles)
-            + kinetic_energy(xdot, mass))
+    return potential_cnf_ti_tree(flow, x, A, stiffness, allow_cycles) + kinetic_energy(xdot, mass)
 
 
 # --------------------------------------------------------------------------- energy
@@ -474,8 +534,10 @@ def kinetic_energy(xdot: Tensor, mass: float | Tensor) -> Tensor:
     (n,) (broadcastable to (..., n)); shape (...)."""
     m = torch.as_tensor(mass, dtype=xdot.dtype, device=xdot.device)
     if m.dim() > 0 and m.shape[-1] != xdot.shape[-2]:
-        raise ConfigError(f"mass has shape {tuple(m.shape)}; expected a scalar or one mass per "
-                          f"agent (n={xdot.shape[-2]})")
+        raise ConfigError(
+            f"mass has shape {tuple(m.shape)}; expected a scalar or one mass per "
+            f"agent (n={xdot.shape[-2]})"
+        )
     if bool((m <= 0).any()):
         raise ConfigError(f"masses must be > 0, got {m.tolist()}")
     return 0.5 * (m * xdot.square().sum(-1)).sum(-1)

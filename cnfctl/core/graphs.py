@@ -53,8 +53,9 @@ GRAPHS = ("complete", "path", "ring", "star")
 
 def _check_n(n: object, name: str, minimum: int = 2) -> int:
     if isinstance(n, bool) or not isinstance(n, int) or n < minimum:
-        raise GraphError(f"{name} graph needs an integer number of agents n >= {minimum}, "
-                         f"got n={n!r}")
+        raise GraphError(
+            f"{name} graph needs an integer number of agents n >= {minimum}, got n={n!r}"
+        )
     return n
 
 
@@ -91,8 +92,9 @@ def star(n: int, dtype: torch.dtype | None = None) -> Tensor:
 _BUILDERS = {"complete": complete, "path": path, "ring": ring, "star": star}
 
 
-def validate_adjacency(A: Tensor | Sequence[Sequence[float]],
-                       dtype: torch.dtype | None = None) -> Tensor:
+def validate_adjacency(
+    A: Tensor | Sequence[Sequence[float]], dtype: torch.dtype | None = None
+) -> Tensor:
     """``A`` as a float tensor after checking it is an adjacency matrix, else :class:`GraphError`.
 
     Checks: 2-D and square with ``n >= 2``, entries 0 or 1, zero diagonal, symmetric.
@@ -107,26 +109,36 @@ def validate_adjacency(A: Tensor | Sequence[Sequence[float]],
     if n < 2:
         raise GraphError(f"adjacency must describe n >= 2 agents, got n={n}")
     if not bool(((A == 0) | (A == 1)).all()):
-        raise GraphError("adjacency entries must be 0 or 1 (an unweighted graph), got "
-                         f"{sorted(set(A.flatten().tolist()) - {0.0, 1.0})[:3]}")
+        raise GraphError(
+            "adjacency entries must be 0 or 1 (an unweighted graph), got "
+            f"{sorted(set(A.flatten().tolist()) - {0.0, 1.0})[:3]}"
+        )
     if bool(A.diagonal().any()):
-        raise GraphError("adjacency must have a zero diagonal (no self-loops), got "
-                         f"A[i, i] = 1 for i in {A.diagonal().nonzero().flatten().tolist()}")
+        raise GraphError(
+            "adjacency must have a zero diagonal (no self-loops), got "
+            f"A[i, i] = 1 for i in {A.diagonal().nonzero().flatten().tolist()}"
+        )
     if not torch.equal(A, A.T):
         i, j = (A != A.T).nonzero()[0].tolist()
-        raise GraphError(f"adjacency must be symmetric (undirected graph), but A[{i}, {j}] = "
-                         f"{A[i, j].item():g} != A[{j}, {i}] = {A[j, i].item():g}")
+        raise GraphError(
+            f"adjacency must be symmetric (undirected graph), but A[{i}, {j}] = "
+            f"{A[i, j].item():g} != A[{j}, {i}] = {A[j, i].item():g}"
+        )
     return A
 
 
-def adjacency(graph: str | Tensor | Sequence[Sequence[float]], n: int | None = None,
-              dtype: torch.dtype | None = None) -> Tensor:
+def adjacency(
+    graph: str | Tensor | Sequence[Sequence[float]],
+    n: int | None = None,
+    dtype: torch.dtype | None = None,
+) -> Tensor:
     """Adjacency of a built-in graph by name (``complete``, ``path``, ``ring``, ``star``) with
     ``n`` agents, or a user-given matrix, validated (``n``, if given, must match its size)."""
     if isinstance(graph, str):
         if graph not in _BUILDERS:
-            raise GraphError(f"unknown graph '{graph}'; allowed: {', '.join(GRAPHS)} or an "
-                             "adjacency matrix")
+            raise GraphError(
+                f"unknown graph '{graph}'; allowed: {', '.join(GRAPHS)} or an adjacency matrix"
+            )
         if n is None:
             raise GraphError(f"graph '{graph}' needs the number of agents n")
         return _BUILDERS[graph](n, dtype)
@@ -198,6 +210,8 @@ def check_connected(A: Tensor) -> None:
     A = validate_adjacency(A, A.dtype if isinstance(A, Tensor) else None)
     comps = _components(A)
     if len(comps) > 1:
-        raise GraphError(f"graph is disconnected: {len(comps)} components "
-                         f"{', '.join(str(c) for c in comps[:4])}; the consensus theorems need "
-                         "a connected graph")
+        raise GraphError(
+            f"graph is disconnected: {len(comps)} components "
+            f"{', '.join(str(c) for c in comps[:4])}; the consensus theorems need "
+            "a connected graph"
+        )

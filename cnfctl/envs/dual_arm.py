@@ -91,7 +91,7 @@ import pybullet_data
 from gymnasium import spaces
 
 from cnfctl.config import load_defaults
-from cnfctl.errors import ConfigError, is_number, require
+from cnfctl.errors import ConfigError, is_int, is_number, require
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
@@ -154,12 +154,14 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of quaternions (x, y, z, w)."""
     ax, ay, az, aw = a
     bx, by, bz, bw = b
-    return np.array([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ])
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
 
 
 def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -174,8 +176,11 @@ def _qrot(q: tuple[float, ...], v: tuple[float, ...]) -> tuple[float, float, flo
     x, y, z, w = q
     vx, vy, vz = v
     tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
-    return (vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz,
-            vz + w * tz + x * ty - y * tx)
+    return (
+        vx + w * tx + y * tz - z * ty,
+        vy + w * ty + z * tx - x * tz,
+        vz + w * tz + x * ty - y * tx,
+    )
 
 
 def _dist(s: list[float]) -> float:
@@ -188,9 +193,17 @@ def _dist(s: list[float]) -> float:
 # hot path: plain Python floats (cheaper than numpy for 3- to 9-vectors), few PyBullet calls
 
 
-def _read_arm(arm: int, obj: int, local: list[float], r_obj: tuple[float, float, float],
-              grasp: int, fingers: tuple[float, float], cid: int, tol: float,
-              prev: tuple[Any, ...] | None) -> tuple[Any, ...]:
+def _read_arm(
+    arm: int,
+    obj: int,
+    local: list[float],
+    r_obj: tuple[float, float, float],
+    grasp: int,
+    fingers: tuple[float, float],
+    cid: int,
+    tol: float,
+    prev: tuple[Any, ...] | None,
+) -> tuple[Any, ...]:
     """One arm's state: ``getJointStates`` (7 arm joints), ``getBasePositionAndOrientation`` of
     its object and -- unless no joint moved by more than ``tol`` [rad] since ``prev`` evaluated
     them -- ``calculateJacobian`` at the reference point and ``calculateInverseDynamics`` (gravity).
@@ -209,13 +222,37 @@ def _read_arm(arm: int, obj: int, local: list[float], r_obj: tuple[float, float,
     pos, orn = _getBasePose(obj, cid)
     rx, ry, rz = r = _qrot(orn, r_obj)
     t0, t1, t2 = jt
-    return (arm, q, qd, jt, jr, g, q_eval, orn, r,
-            [pos[0] + rx, pos[1] + ry, pos[2] + rz,
-             sum(map(mul, t0, qd)), sum(map(mul, t1, qd)), sum(map(mul, t2, qd))])
+    return (
+        arm,
+        q,
+        qd,
+        jt,
+        jr,
+        g,
+        q_eval,
+        orn,
+        r,
+        [
+            pos[0] + rx,
+            pos[1] + ry,
+            pos[2] + rz,
+            sum(map(mul, t0, qd)),
+            sum(map(mul, t1, qd)),
+            sum(map(mul, t2, qd)),
+        ],
+    )
 
 
-def _arm_torques(cache: tuple[Any, ...], orn0: tuple[float, ...], fx: float, fy: float, fz: float,
-                 weight: float, k_r: float, k_d: float) -> list[float]:
+def _arm_torques(
+    cache: tuple[Any, ...],
+    orn0: tuple[float, ...],
+    fx: float,
+    fy: float,
+    fz: float,
+    weight: float,
+    k_r: float,
+    k_d: float,
+) -> list[float]:
     """The torque law of one arm (7 torques) from its cached state (module docstring;
     docs/environment.md, "Torque law")."""
     _, _, qd, (t0, t1, t2), (r0, r1, r2), g, _, (x, y, z, w), r, _ = cache
@@ -229,8 +266,10 @@ def _arm_torques(cache: tuple[Any, ...], orn0: tuple[float, ...], fx: float, fy:
     mx = k_r * ex - r[1] * weight  # r_c x (0, 0, W) with r_c = -r
     my = k_r * ey + r[0] * weight
     mz = k_r * ez
-    return [a * fx + b * fy + c * fz + d * mx + e * my + h * mz + gj - k_d * vj
-            for a, b, c, d, e, h, gj, vj in zip(t0, t1, t2, r0, r1, r2, g, qd, strict=False)]
+    return [
+        a * fx + b * fy + c * fz + d * mx + e * my + h * mz + gj - k_d * vj
+        for a, b, c, d, e, h, gj, vj in zip(t0, t1, t2, r0, r1, r2, g, qd, strict=False)
+    ]
 
 
 class DualArmPegInHoleEnv(gym.Env):
@@ -246,8 +285,10 @@ class DualArmPegInHoleEnv(gym.Env):
     def __init__(self, render_mode: str | None = None, **overrides: Any) -> None:
         super().__init__()
         cfg = checked_config(overrides)
-        require(render_mode in (None, "rgb_array"),
-                f"render_mode '{render_mode}' is not supported (use None or 'rgb_array')")
+        require(
+            render_mode in (None, "rgb_array"),
+            f"render_mode '{render_mode}' is not supported (use None or 'rgb_array')",
+        )
         self.render_mode = render_mode
         self.cfg = cfg
         self.horizon = int(cfg["horizon"])
@@ -255,8 +296,12 @@ class DualArmPegInHoleEnv(gym.Env):
         self.force_limit = float(cfg["force_limit"])
         self.offset = float(cfg["offset"])
         self.success_threshold = float(cfg["success_threshold"])
-        self._w = (float(cfg["reward_distance"]), float(cfg["reward_velocity"]),
-                   float(cfg["reward_force"]), float(cfg["reward_terminal"]))
+        self._w = (
+            float(cfg["reward_distance"]),
+            float(cfg["reward_velocity"]),
+            float(cfg["reward_force"]),
+            float(cfg["reward_terminal"]),
+        )
         self._k_r, self._k_d = float(cfg["k_r"]), float(cfg["k_d"])
         self._blowup = float(cfg["blowup_limit"])
         self._cache_tol = float(cfg["kinematics_cache_tolerance"])
@@ -292,8 +337,9 @@ class DualArmPegInHoleEnv(gym.Env):
         self._grasp_objects(cfg)
         self._set_joint_limits(cfg)
         fo = float(cfg["finger_opening"])
-        self._home = [np.array(list(cfg[k]) + [fo, fo], dtype=float)
-                      for k in ("socket_home", "peg_home")]
+        self._home = [
+            np.array(list(cfg[k]) + [fo, fo], dtype=float) for k in ("socket_home", "peg_home")
+        ]
         for arm, home in zip(self._arms, self._home, strict=True):
             self._set_joints(arm, home.tolist())
         self._place_objects()
@@ -309,25 +355,27 @@ class DualArmPegInHoleEnv(gym.Env):
         flags = pb.URDF_ENABLE_CACHED_GRAPHICS_SHAPES
         if self.render_mode is None:
             flags |= pb.URDF_IGNORE_VISUAL_SHAPES
-        self._plane = pb.loadURDF(str(Path(data, "plane.urdf")), flags=flags,
-                                  physicsClientId=cid)
+        self._plane = pb.loadURDF(str(Path(data, "plane.urdf")), flags=flags, physicsClientId=cid)
         panda = str(Path(data, "franka_panda", "panda.urdf"))
         self._arms = tuple(
-            pb.loadURDF(panda, cfg[key], [0, 0, 0, 1], useFixedBase=True, flags=flags,
-                        physicsClientId=cid)
+            pb.loadURDF(
+                panda, cfg[key], [0, 0, 0, 1], useFixedBase=True, flags=flags, physicsClientId=cid
+            )
             for key in ("socket_base", "peg_base")
         )
         arm = self._arms[0]
         self._n_links = pb.getNumJoints(arm, physicsClientId=cid)
-        names = [pb.getJointInfo(arm, j, physicsClientId=cid)[12].decode()
-                 for j in range(self._n_links)]
+        names = [
+            pb.getJointInfo(arm, j, physicsClientId=cid)[12].decode() for j in range(self._n_links)
+        ]
         self._grasp = names.index(GRASP_LINK_NAME)
         # The grasp link carries no mass, so its centre-of-mass frame (the frame of
         # calculateJacobian, getLinkState and createConstraint) is its link frame.
         assert np.allclose(pb.getDynamicsInfo(arm, self._grasp, physicsClientId=cid)[3], 0.0)
         self._targets = np.array([cfg["socket_target"], cfg["peg_target"]], dtype=float)
-        self._target_quat = np.array([pb.getQuaternionFromEuler(cfg[k])
-                                      for k in ("socket_euler", "peg_euler")])
+        self._target_quat = np.array(
+            [pb.getQuaternionFromEuler(cfg[k]) for k in ("socket_euler", "peg_euler")]
+        )
 
     def _load_objects(self, cfg: dict[str, Any]) -> None:
         """Peg and socket, and where their reference points sit in the grasp frames."""
@@ -335,8 +383,13 @@ class DualArmPegInHoleEnv(gym.Env):
         # peg: a cylinder along its local z, centre of mass at its centre
         r, h = float(cfg["peg_radius"]), float(cfg["peg_height"])
         col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=r, height=h, physicsClientId=cid)
-        vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=r, length=h,
-                                   rgbaColor=[0.2, 0.45, 0.85, 1.0], physicsClientId=cid)
+        vis = pb.createVisualShape(
+            pb.GEOM_CYLINDER,
+            radius=r,
+            length=h,
+            rgbaColor=[0.2, 0.45, 0.85, 1.0],
+            physicsClientId=cid,
+        )
         peg = pb.createMultiBody(float(cfg["peg_mass"]), col, vis, [0, 0, -1], physicsClientId=cid)
         # socket: the packaged URDF (link frame = hole bottom centre, centre of mass above it)
         path = Path(cfg["socket_urdf"])
@@ -352,8 +405,12 @@ class DualArmPegInHoleEnv(gym.Env):
         # reference points: in the object's centre-of-mass frame (socket: its link frame, below
         # the centre of mass; peg: -h/2 along its axis) and in the grasp frame (peg_grip names
         # the peg's centre, socket_grip the hole's bottom centre)
-        ref_in_obj = np.array([-np.asarray(pb.getDynamicsInfo(socket, -1, physicsClientId=cid)[3]),
-                               [0.0, 0.0, -h / 2]])
+        ref_in_obj = np.array(
+            [
+                -np.asarray(pb.getDynamicsInfo(socket, -1, physicsClientId=cid)[3]),
+                [0.0, 0.0, -h / 2],
+            ]
+        )
         ref_in_grasp = np.array([cfg["socket_grip"], cfg["peg_grip"]], dtype=float)
         ref_in_grasp[PEG] += _rotate(obj_q[PEG], ref_in_obj[PEG])
         com_in_grasp = ref_in_grasp - _rotate(obj_q, ref_in_obj)
@@ -363,8 +420,9 @@ class DualArmPegInHoleEnv(gym.Env):
         #: mass in the object frame), what the hot path iterates over
         self._hot = tuple(
             (arm, obj, [float(x) for x in loc], (float(rr[0]), float(rr[1]), float(rr[2])))
-            for arm, obj, loc, rr in zip(self._arms, self._objects, ref_in_grasp, ref_in_obj,
-                                         strict=True)
+            for arm, obj, loc, rr in zip(
+                self._arms, self._objects, ref_in_grasp, ref_in_obj, strict=True
+            )
         )
         g = -float(cfg["gravity"])
         self._weight_up = (float(cfg["socket_mass"]) * g, float(cfg["peg_mass"]) * g)
@@ -377,32 +435,55 @@ class DualArmPegInHoleEnv(gym.Env):
         fr, fo = float(cfg["friction"]), float(cfg["finger_opening"])
         self._fingers = (fo, fo)
         self._constraints = []
-        for arm, obj, c_pos, c_q in zip(self._arms, self._objects, com_in_grasp, obj_q,
-                                        strict=True):
-            pb.changeDynamics(obj, -1, lateralFriction=fr, spinningFriction=fr, rollingFriction=fr,
-                              physicsClientId=cid)
+        for arm, obj, c_pos, c_q in zip(
+            self._arms, self._objects, com_in_grasp, obj_q, strict=True
+        ):
+            pb.changeDynamics(
+                obj,
+                -1,
+                lateralFriction=fr,
+                spinningFriction=fr,
+                rollingFriction=fr,
+                physicsClientId=cid,
+            )
             for link in range(-1, self._n_links):
                 pb.setCollisionFilterPair(arm, obj, link, -1, 0, physicsClientId=cid)
-            cons = pb.createConstraint(arm, self._grasp, obj, -1, pb.JOINT_FIXED, [0, 0, 0],
-                                       c_pos.tolist(), [0, 0, 0], c_q.tolist(), [0, 0, 0, 1],
-                                       physicsClientId=cid)
+            cons = pb.createConstraint(
+                arm,
+                self._grasp,
+                obj,
+                -1,
+                pb.JOINT_FIXED,
+                [0, 0, 0],
+                c_pos.tolist(),
+                [0, 0, 0],
+                c_q.tolist(),
+                [0, 0, 0, 1],
+                physicsClientId=cid,
+            )
             pb.changeConstraint(cons, maxForce=float(cfg["constraint_force"]), physicsClientId=cid)
             self._constraints.append(cons)
             # torque control: disable the default velocity motors of the arm joints (once)
-            pb.setJointMotorControlArray(arm, ARM_JOINTS, pb.VELOCITY_CONTROL, forces=[0.0] * 7,
-                                         physicsClientId=cid)
+            pb.setJointMotorControlArray(
+                arm, ARM_JOINTS, pb.VELOCITY_CONTROL, forces=[0.0] * 7, physicsClientId=cid
+            )
             # the fingers are locked by a position servo
-            pb.setJointMotorControlArray(arm, FINGER_JOINTS, pb.POSITION_CONTROL,
-                                         targetPositions=[fo, fo],
-                                         forces=[float(cfg["finger_force"])] * 2,
-                                         physicsClientId=cid)
+            pb.setJointMotorControlArray(
+                arm,
+                FINGER_JOINTS,
+                pb.POSITION_CONTROL,
+                targetPositions=[fo, fo],
+                forces=[float(cfg["finger_force"])] * 2,
+                physicsClientId=cid,
+            )
 
     def _set_joint_limits(self, cfg: dict[str, Any]) -> None:
         """The URDF limits of the arm joints: enforced (``joint_limits``) or widened."""
         cid = self._cid
         #: URDF limits of the 7 arm joints [rad] (the same for both arms)
-        self._limits = np.array([pb.getJointInfo(self._arms[0], j, physicsClientId=cid)[8:10]
-                                 for j in ARM_JOINTS])
+        self._limits = np.array(
+            [pb.getJointInfo(self._arms[0], j, physicsClientId=cid)[8:10] for j in ARM_JOINTS]
+        )
         self._joint_limits = bool(cfg["joint_limits"])
         if not self._joint_limits:
             # PyBullet enforces the URDF limits of revolute joints with limit constraints; the
@@ -410,16 +491,23 @@ class DualArmPegInHoleEnv(gym.Env):
             # which would make the start drift. Widen them so that they never act.
             for arm in self._arms:
                 for j in ARM_JOINTS:
-                    pb.changeDynamics(arm, j, jointLowerLimit=-1e3, jointUpperLimit=1e3,
-                                      physicsClientId=cid)
+                    pb.changeDynamics(
+                        arm, j, jointLowerLimit=-1e3, jointUpperLimit=1e3, physicsClientId=cid
+                    )
 
     def _set_camera(self, cfg: dict[str, Any]) -> None:
         """View and projection of the rendered frames."""
         cid = self._cid
         w, hgt = int(cfg["render_width"]), int(cfg["render_height"])
         self._view = pb.computeViewMatrixFromYawPitchRoll(
-            cfg["camera_target"], float(cfg["camera_distance"]), float(cfg["camera_yaw"]),
-            float(cfg["camera_pitch"]), 0.0, 2, physicsClientId=cid)
+            cfg["camera_target"],
+            float(cfg["camera_distance"]),
+            float(cfg["camera_yaw"]),
+            float(cfg["camera_pitch"]),
+            0.0,
+            2,
+            physicsClientId=cid,
+        )
         self._proj = pb.computeProjectionMatrixFOV(50.0, w / hgt, 0.05, 5.0, physicsClientId=cid)
 
     def _check_socket(self, cfg: dict[str, Any], socket: int, path: Path) -> None:
@@ -452,12 +540,20 @@ class DualArmPegInHoleEnv(gym.Env):
     # ------------------------------------------------------------------------------------------
     # start configurations
     def _set_joints(self, arm: int, q: list[float]) -> None:
-        pb.resetJointStatesMultiDof(arm, DOF_JOINTS, [[x] for x in q], [[0.0]] * 9,
-                                    physicsClientId=self._cid)
+        pb.resetJointStatesMultiDof(
+            arm, DOF_JOINTS, [[x] for x in q], [[0.0]] * 9, physicsClientId=self._cid
+        )
 
-    def _ik(self, i: int, seed: np.ndarray, target: np.ndarray, iterations: int = _IK_ITERATIONS,
-            weight: float = 1.0, damping: float = 1e-6, cap: float = 0.2,
-            ) -> tuple[np.ndarray, float, float]:
+    def _ik(
+        self,
+        i: int,
+        seed: np.ndarray,
+        target: np.ndarray,
+        iterations: int = _IK_ITERATIONS,
+        weight: float = 1.0,
+        damping: float = 1e-6,
+        cap: float = 0.2,
+    ) -> tuple[np.ndarray, float, float]:
         """Joint positions (9) that put grasp frame ``i`` at ``target`` (nominal orientation).
 
         Damped least squares on the exact 6 x 7 Jacobian (position and rotation-vector error in
@@ -473,8 +569,9 @@ class DualArmPegInHoleEnv(gym.Env):
         for _ in range(iterations):
             ql = q.tolist()
             self._set_joints(arm, ql)
-            pos, orn = pb.getLinkState(arm, self._grasp, computeForwardKinematics=1,
-                                       physicsClientId=cid)[:2]
+            pos, orn = pb.getLinkState(
+                arm, self._grasp, computeForwardKinematics=1, physicsClientId=cid
+            )[:2]
             e[:3] = target - pos
             dq = _quat_mul(quat, (-orn[0], -orn[1], -orn[2], orn[3]))
             if dq[3] < 0.0:
@@ -485,8 +582,9 @@ class DualArmPegInHoleEnv(gym.Env):
             pos_err = math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
             if pos_err < 1e-6 and ang_err < 1e-5:
                 break
-            jt, jr = pb.calculateJacobian(arm, self._grasp, [0.0, 0.0, 0.0], ql, _ZERO9, _ZERO9,
-                                          physicsClientId=cid)
+            jt, jr = pb.calculateJacobian(
+                arm, self._grasp, [0.0, 0.0, 0.0], ql, _ZERO9, _ZERO9, physicsClientId=cid
+            )
             jac = np.array(jt + jr)[:, :7] * w[:, None]
             step = jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), e * w)
             biggest = np.abs(step).max()
@@ -495,8 +593,12 @@ class DualArmPegInHoleEnv(gym.Env):
             q[:7] += step
         return q, pos_err, ang_err
 
-    def _start_ik(self, i: int, seed: np.ndarray, target: np.ndarray,
-                  ) -> tuple[np.ndarray, float, float]:
+    def _start_ik(
+        self,
+        i: int,
+        seed: np.ndarray,
+        target: np.ndarray,
+    ) -> tuple[np.ndarray, float, float]:
         """:meth:`_ik`; with ``start=best_effort`` and the target out of reach, the
         orientation-first solve from the same seed instead (deterministic): as high/far as the
         arm gets with the hand (nearly) pointing down."""
@@ -516,11 +618,15 @@ class DualArmPegInHoleEnv(gym.Env):
             bad = np.flatnonzero((q[:7] < lo) | (q[:7] > hi))
             if bad.size:
                 j = int(bad[0])
-                return (f"joint {j + 1} of the {name} arm would start at {q[j]:.3f} rad, outside "
-                        f"its limits [{lo[j]:.3f}, {hi[j]:.3f}] (joint_limits=true)")
+                return (
+                    f"joint {j + 1} of the {name} arm would start at {q[j]:.3f} rad, outside "
+                    f"its limits [{lo[j]:.3f}, {hi[j]:.3f}] (joint_limits=true)"
+                )
         cid = self._cid
-        low = min(pb.getAABB(self._arms[i], link, physicsClientId=cid)[0][2]
-                  for link in range(2, self._n_links))
+        low = min(
+            pb.getAABB(self._arms[i], link, physicsClientId=cid)[0][2]
+            for link in range(2, self._n_links)
+        )
         quat = self._target_quat[i]
         obj_low = target[2] + _rotate(quat, self._ref_in_grasp[i])[2]  # object bottoms
         if min(low, obj_low) < _FLOOR_CLEARANCE:
@@ -550,9 +656,15 @@ class DualArmPegInHoleEnv(gym.Env):
             nominal, pe, ae = self._start_ik(i, self._home[i], base)
             why = self._start_violation(i, nominal, base)
             # d q / d (x, y): the minimum-norm joint motion for a horizontal target shift
-            jt, jr = pb.calculateJacobian(self._arms[i], self._grasp, [0.0, 0.0, 0.0],
-                                          nominal.tolist(), _ZERO9, _ZERO9,
-                                          physicsClientId=self._cid)
+            jt, jr = pb.calculateJacobian(
+                self._arms[i],
+                self._grasp,
+                [0.0, 0.0, 0.0],
+                nominal.tolist(),
+                _ZERO9,
+                _ZERO9,
+                physicsClientId=self._cid,
+            )
             jac = np.array(jt + jr)[:, :7]
             dq_dxy = np.linalg.pinv(jac)[:, :2]
             for dx, dy in ((0.0, 0.0), (-n, -n), (-n, n), (n, -n), (n, n)):
@@ -565,9 +677,11 @@ class DualArmPegInHoleEnv(gym.Env):
                     q, pe, ae = self._start_ik(i, seed, target)
                     why = self._start_violation(i, q, target)
                 if pe > tol_p or ae > tol_a:
-                    why = (f"the {name} arm misses its start target "
-                           f"{np.round(target, 3).tolist()} by {pe * 1000:.1f} mm / {ae:.3f} rad "
-                           f"(ik_tolerance {tol_p} m / {tol_a} rad)")
+                    why = (
+                        f"the {name} arm misses its start target "
+                        f"{np.round(target, 3).tolist()} by {pe * 1000:.1f} mm / {ae:.3f} rad "
+                        f"(ik_tolerance {tol_p} m / {tol_a} rad)"
+                    )
             if why:
                 self._infeasible[offset] = why
                 return why
@@ -580,8 +694,11 @@ class DualArmPegInHoleEnv(gym.Env):
         why = self._check_offset(offset)
         if why:
             lo, hi = self.reachable_offsets()
-            where = ("no offset is reachable for this configuration" if math.isnan(lo) else
-                     f"reachable offsets for this configuration: [{lo:+.2f}, {hi:+.2f}] m")
+            where = (
+                "no offset is reachable for this configuration"
+                if math.isnan(lo)
+                else f"reachable offsets for this configuration: [{lo:+.2f}, {hi:+.2f}] m"
+            )
             raise ConfigError(f"offset={offset:g} m is unreachable: {why}; {where}")
         return self._nominal[offset]
 
@@ -610,8 +727,9 @@ class DualArmPegInHoleEnv(gym.Env):
     def _place_objects(self) -> None:
         """Put each object at its grasp pose, at rest."""
         cid = self._cid
-        for arm, obj, c_pos, c_q in zip(self._arms, self._objects, self._com_in_grasp,
-                                        self._obj_in_grasp_q, strict=True):
+        for arm, obj, c_pos, c_q in zip(
+            self._arms, self._objects, self._com_in_grasp, self._obj_in_grasp_q, strict=True
+        ):
             ls = pb.getLinkState(arm, self._grasp, computeForwardKinematics=1, physicsClientId=cid)
             pos, orn = pb.multiplyTransforms(ls[0], ls[1], c_pos.tolist(), c_q.tolist())
             pb.resetBasePositionAndOrientation(obj, pos, orn, physicsClientId=cid)
@@ -662,10 +780,13 @@ class DualArmPegInHoleEnv(gym.Env):
             q, pe, ae = self._start_ik(i, seed_q, target)
             why = self._start_violation(i, q, target) if self._joint_limits or best_effort else ""
             if pe > tol_p or ae > tol_a or why:  # pragma: no cover - the corners were checked
-                raise ConfigError(f"offset={offset:g}: start target {target.round(3).tolist()} "
-                                  f"missed by {pe * 1000:.1f} mm {why}")
-            reached = pb.getLinkState(self._arms[i], self._grasp, computeForwardKinematics=1,
-                                      physicsClientId=self._cid)[0]
+                raise ConfigError(
+                    f"offset={offset:g}: start target {target.round(3).tolist()} "
+                    f"missed by {pe * 1000:.1f} mm {why}"
+                )
+            reached = pb.getLinkState(
+                self._arms[i], self._grasp, computeForwardKinematics=1, physicsClientId=self._cid
+            )[0]
             start_dz.append(float(reached[2] - self._targets[i][2]))
         self._place_objects()
         if best_effort:
@@ -676,23 +797,38 @@ class DualArmPegInHoleEnv(gym.Env):
         self._state = state
         d = _dist(state)
         self._last_finite_distance = d
-        info = {"distance": d, "is_success": d < self.success_threshold, "offset": offset,
-                "physics_blowup": False, "start_dz": start_dz,
-                "start_gap": [state[6] - state[0], state[7] - state[1], state[8] - state[2]]}
+        info = {
+            "distance": d,
+            "is_success": d < self.success_threshold,
+            "offset": offset,
+            "physics_blowup": False,
+            "start_dz": start_dz,
+            "start_gap": [state[6] - state[0], state[7] - state[1], state[8] - state[2]],
+        }
         return np.array(state, dtype=np.float32), info
 
     def _refuse_collisions(self, offset: float) -> None:
         """A best-effort start with the arms or objects interpenetrating is refused."""
         pb.performCollisionDetection(physicsClientId=self._cid)
-        bodies = {"socket arm": self._arms[SOCKET], "peg arm": self._arms[PEG],
-                  "socket": self._objects[SOCKET], "peg": self._objects[PEG]}
-        pairs = (("socket arm", "peg arm"), ("socket arm", "peg"), ("peg arm", "socket"),
-                 ("socket", "peg"))
+        bodies = {
+            "socket arm": self._arms[SOCKET],
+            "peg arm": self._arms[PEG],
+            "socket": self._objects[SOCKET],
+            "peg": self._objects[PEG],
+        }
+        pairs = (
+            ("socket arm", "peg arm"),
+            ("socket arm", "peg"),
+            ("peg arm", "socket"),
+            ("socket", "peg"),
+        )
         for a, b in pairs:
             hits = pb.getClosestPoints(bodies[a], bodies[b], 0.0, physicsClientId=self._cid)
             if any(h[8] < -1e-3 for h in hits):
-                raise ConfigError(f"offset={offset:g} m: the best-effort start puts the {a} into "
-                                  f"the {b} (start=exact refuses this offset)")
+                raise ConfigError(
+                    f"offset={offset:g} m: the best-effort start puts the {a} into "
+                    f"the {b} (start=exact refuses this offset)"
+                )
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Apply forces ``[f_s, f_p]`` (each component clipped to ±force_limit) for one step."""
@@ -718,35 +854,57 @@ class DualArmPegInHoleEnv(gym.Env):
         o0, o1 = self._orn0
         w0, w1 = self._weight_up
         k_r, k_d = self._k_r, self._k_d
-        _setMotors(c0[0], ARM_JOINTS, _TORQUE, physicsClientId=cid,
-                   forces=_arm_torques(c0, o0, f[0], f[1], f[2], w0, k_r, k_d))
-        _setMotors(c1[0], ARM_JOINTS, _TORQUE, physicsClientId=cid,
-                   forces=_arm_torques(c1, o1, f[3], f[4], f[5], w1, k_r, k_d))
+        _setMotors(
+            c0[0],
+            ARM_JOINTS,
+            _TORQUE,
+            physicsClientId=cid,
+            forces=_arm_torques(c0, o0, f[0], f[1], f[2], w0, k_r, k_d),
+        )
+        _setMotors(
+            c1[0],
+            ARM_JOINTS,
+            _TORQUE,
+            physicsClientId=cid,
+            forces=_arm_torques(c1, o1, f[3], f[4], f[5], w1, k_r, k_d),
+        )
         _stepSimulation(cid)
         self._t += 1
         s = self._read_state()
         truncated = self._t >= self.horizon
         w_d, w_v, w_f, w_T = self._w
-        force = -w_f * (math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
-                        + math.sqrt(f[3] * f[3] + f[4] * f[4] + f[5] * f[5]))
+        force = -w_f * (
+            math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+            + math.sqrt(f[3] * f[3] + f[4] * f[4] + f[5] * f[5])
+        )
         bound = self._blowup
         if not (math.isfinite(sum(s)) and -bound < min(s) and max(s) < bound):
             d = self._last_finite_distance
             terms = {"distance": -w_d * d, "velocity": 0.0, "force": force, "terminal": -w_T * d}
-            info = {"distance": d, "is_success": False, "reward_terms": terms,
-                    "physics_blowup": True}
+            info = {
+                "distance": d,
+                "is_success": False,
+                "reward_terms": terms,
+                "physics_blowup": True,
+            }
             obs = np.array(self._state, dtype=np.float32)
             return obs, terms["distance"] + force + terms["terminal"], True, truncated, info
         self._state = s
         d = _dist(s)
         self._last_finite_distance = d
         dist = -w_d * d
-        vel = -w_v * (math.sqrt(s[3] * s[3] + s[4] * s[4] + s[5] * s[5])
-                      + math.sqrt(s[9] * s[9] + s[10] * s[10] + s[11] * s[11]))
+        vel = -w_v * (
+            math.sqrt(s[3] * s[3] + s[4] * s[4] + s[5] * s[5])
+            + math.sqrt(s[9] * s[9] + s[10] * s[10] + s[11] * s[11])
+        )
         term = -w_T * d if truncated else 0.0
         terms = {"distance": dist, "velocity": vel, "force": force, "terminal": term}
-        info = {"distance": d, "is_success": d < self.success_threshold, "reward_terms": terms,
-                "physics_blowup": False}
+        info = {
+            "distance": d,
+            "is_success": d < self.success_threshold,
+            "reward_terms": terms,
+            "physics_blowup": False,
+        }
         return np.array(s, dtype=np.float32), dist + vel + force + term, False, truncated, info
 
     def render(self) -> np.ndarray | None:
@@ -754,8 +912,9 @@ class DualArmPegInHoleEnv(gym.Env):
         if self.render_mode != "rgb_array":
             return None
         w, h = int(self.cfg["render_width"]), int(self.cfg["render_height"])
-        img = pb.getCameraImage(w, h, self._view, self._proj, renderer=pb.ER_TINY_RENDERER,
-                                physicsClientId=self._cid)[2]
+        img = pb.getCameraImage(
+            w, h, self._view, self._proj, renderer=pb.ER_TINY_RENDERER, physicsClientId=self._cid
+        )[2]
         return np.asarray(img, dtype=np.uint8).reshape(h, w, 4)[:, :, :3].copy()
 
     def close(self) -> None:
@@ -770,8 +929,13 @@ class DualArmPegInHoleEnv(gym.Env):
     @property
     def bodies(self) -> dict[str, int]:
         """PyBullet body ids: ``socket_arm``, ``peg_arm``, ``socket``, ``peg``, ``plane``."""
-        return {"socket_arm": self._arms[0], "peg_arm": self._arms[1],
-                "socket": self._objects[0], "peg": self._objects[1], "plane": self._plane}
+        return {
+            "socket_arm": self._arms[0],
+            "peg_arm": self._arms[1],
+            "socket": self._objects[0],
+            "peg": self._objects[1],
+            "plane": self._plane,
+        }
 
     @property
     def client(self) -> int | None:
@@ -786,8 +950,9 @@ class DualArmPegInHoleEnv(gym.Env):
         """
         out = []
         for arm, loc in zip(self._arms, self._ref_in_grasp, strict=True):
-            ls = pb.getLinkState(arm, self._grasp, computeForwardKinematics=1,
-                                 physicsClientId=self._cid)
+            ls = pb.getLinkState(
+                arm, self._grasp, computeForwardKinematics=1, physicsClientId=self._cid
+            )
             out.append(np.array(ls[0]) + _rotate(np.array(ls[1]), loc))
         return np.array(out)
 
@@ -795,44 +960,101 @@ class DualArmPegInHoleEnv(gym.Env):
         """The joint torques (2, 7) that ``step(action)`` would apply now (default: zero action)."""
         raw = [0.0] * 6 if action is None else np.asarray(action, float).reshape(6).tolist()
         f = [min(max(x, -self.force_limit), self.force_limit) for x in raw]
-        return np.array([
-            _arm_torques(c, o, f[3 * i], f[3 * i + 1], f[3 * i + 2], self._weight_up[i],
-                         self._k_r, self._k_d)
-            for i, (c, o) in enumerate(zip(self._cache, self._orn0, strict=True))
-        ])
+        return np.array(
+            [
+                _arm_torques(
+                    c,
+                    o,
+                    f[3 * i],
+                    f[3 * i + 1],
+                    f[3 * i + 2],
+                    self._weight_up[i],
+                    self._k_r,
+                    self._k_d,
+                )
+                for i, (c, o) in enumerate(zip(self._cache, self._orn0, strict=True))
+            ]
+        )
+
+
+#: Keys of the environment config that must be positive, or non-negative, numbers.
+_POSITIVE = (
+    "time_step",
+    "force_limit",
+    "success_threshold",
+    "peg_radius",
+    "peg_height",
+    "peg_mass",
+    "socket_hole",
+    "socket_mass",
+    "ik_tolerance",
+    "ik_orientation_tolerance",
+    "constraint_force",
+    "blowup_limit",
+    "finger_force",
+    "camera_distance",
+)
+_NON_NEGATIVE = (
+    "k_r",
+    "k_d",
+    "start_noise",
+    "kinematics_cache_tolerance",
+    "friction",
+    "reward_distance",
+    "reward_velocity",
+    "reward_force",
+    "reward_terminal",
+)
+#: Keys that are lists of numbers, with their lengths.
+_VECTORS = (
+    ("socket_base", 3),
+    ("peg_base", 3),
+    ("socket_target", 3),
+    ("peg_target", 3),
+    ("socket_euler", 3),
+    ("peg_euler", 3),
+    ("peg_grip", 3),
+    ("socket_grip", 3),
+    ("socket_box", 3),
+    ("camera_target", 3),
+    ("socket_home", 7),
+    ("peg_home", 7),
+)
 
 
 def _validate(cfg: dict[str, Any], p: str = "") -> None:
-    """One-line ConfigErrors for malformed values of the environment config."""
-    for key in ("time_step", "force_limit", "success_threshold", "peg_radius", "peg_height",
-                "peg_mass", "socket_hole", "socket_mass", "ik_tolerance",
-                "ik_orientation_tolerance", "constraint_force", "blowup_limit", "finger_force",
-                "camera_distance"):
-        require(is_number(cfg[key]) and cfg[key] > 0,
-                f"{p}{key}={cfg[key]!r} must be a positive number")
-    for key in ("k_r", "k_d", "start_noise", "kinematics_cache_tolerance", "friction",
-                "reward_distance", "reward_velocity", "reward_force", "reward_terminal"):
-        require(is_number(cfg[key]) and cfg[key] >= 0,
-                f"{p}{key}={cfg[key]!r} must be a non-negative number")
+    """One-line ConfigErrors for malformed values of the environment config (``p`` prefixes the
+    key names)."""
+    for key in _POSITIVE:
+        require(
+            is_number(cfg[key]) and cfg[key] > 0, f"{p}{key}={cfg[key]!r} must be a positive number"
+        )
+    for key in _NON_NEGATIVE:
+        require(
+            is_number(cfg[key]) and cfg[key] >= 0,
+            f"{p}{key}={cfg[key]!r} must be a non-negative number",
+        )
     for key in ("offset", "gravity", "camera_yaw", "camera_pitch"):
         require(is_number(cfg[key]), f"{p}{key}={cfg[key]!r} must be a finite number")
     require(cfg["gravity"] <= 0, f"{p}gravity={cfg['gravity']!r} must be <= 0 (world z is up)")
     h = cfg["horizon"]
-    require(isinstance(h, int) and not isinstance(h, bool) and h >= 1,
-            f"{p}horizon={h!r} must be a positive integer")
-    for key, n in (("socket_base", 3), ("peg_base", 3), ("socket_target", 3), ("peg_target", 3),
-                   ("socket_euler", 3), ("peg_euler", 3), ("peg_grip", 3), ("socket_grip", 3),
-                   ("socket_box", 3), ("camera_target", 3), ("socket_home", 7), ("peg_home", 7)):
+    require(is_int(h) and h >= 1, f"{p}horizon={h!r} must be a positive integer")
+    for key, n in _VECTORS:
         v = cfg[key]
-        require(isinstance(v, list | tuple) and len(v) == n and all(map(is_number, v)),
-                f"{p}{key}={v!r} must be a list of {n} finite numbers")
-    require(cfg["start"] in STARTS,
-            f"{p}start={cfg['start']!r} is unknown (choose from: {', '.join(STARTS)})")
-    require(isinstance(cfg["joint_limits"], bool),
-            f"{p}joint_limits={cfg['joint_limits']!r} must be true or false")
+        require(
+            isinstance(v, list | tuple) and len(v) == n and all(map(is_number, v)),
+            f"{p}{key}={v!r} must be a list of {n} finite numbers",
+        )
+    require(
+        cfg["start"] in STARTS,
+        f"{p}start={cfg['start']!r} is unknown (choose from: {', '.join(STARTS)})",
+    )
+    require(
+        isinstance(cfg["joint_limits"], bool),
+        f"{p}joint_limits={cfg['joint_limits']!r} must be true or false",
+    )
     fo = cfg["finger_opening"]
     require(is_number(fo) and 0 <= fo <= 0.04, f"{p}finger_opening={fo!r} must be in [0, 0.04] m")
     for key in ("render_width", "render_height"):
         v = cfg[key]
-        require(isinstance(v, int) and not isinstance(v, bool) and 16 <= v <= 4096,
-                f"{p}{key}={v!r} must be an integer in [16, 4096]")
+        require(is_int(v) and 16 <= v <= 4096, f"{p}{key}={v!r} must be an integer in [16, 4096]")

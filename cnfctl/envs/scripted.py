@@ -50,12 +50,14 @@ class LinearConsensus:
     returned action inside the action space).
     """
 
-    def __init__(self, k: float | None = None, c: float | None = None,
-                 force_limit: float | None = None) -> None:
+    def __init__(
+        self, k: float | None = None, c: float | None = None, force_limit: float | None = None
+    ) -> None:
         self.k = _pick(k, "linear", "k")
         self.c = _pick(c, "linear", "c")
-        self.force_limit = float(_defaults()["env"]["force_limit"] if force_limit is None
-                                 else force_limit)
+        self.force_limit = float(
+            _defaults()["env"]["force_limit"] if force_limit is None else force_limit
+        )
         require(self.k >= 0 and self.c >= 0, f"linear gains k={self.k}, c={self.c} must be >= 0")
 
     def reset(self) -> None:
@@ -99,8 +101,9 @@ class ScriptedInserter:
         env = _defaults()["env"]
         self.time_step = float(env["time_step"] if time_step is None else time_step)
         self.force_limit = float(env["force_limit"] if force_limit is None else force_limit)
-        require(self.hover > self.depth,
-                f"scripted hover={self.hover} must be above depth={self.depth}")
+        require(
+            self.hover > self.depth, f"scripted hover={self.hover} must be above depth={self.depth}"
+        )
         require(self.descent_speed > 0, f"scripted descent_speed={self.descent_speed} must be > 0")
         self.reset()
 
@@ -125,8 +128,9 @@ class ScriptedInserter:
         return np.clip(np.concatenate([f_s, f_p]), -lim, lim).astype(np.float32)
 
 
-def rollout(env: Any, controller: Any, seed: int | None = None,
-            options: dict[str, Any] | None = None) -> dict[str, Any]:
+def rollout(
+    env: Any, controller: Any, seed: int | None = None, options: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """Run one episode of ``controller`` on ``env``; return distances, actions and the outcome.
 
     Keys: ``distance`` (per step, including the start), ``actions``, ``obs``, ``reward``

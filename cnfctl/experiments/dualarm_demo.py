@@ -58,22 +58,29 @@ class DualArmDemoResult:
 
 def validate(cfg: DictConfig) -> None:
     """Check the demo keys; a one-line :class:`ConfigError` names the bad value."""
-    require(cfg.demo_controller in CONTROLLERS,
-            f"demo_controller='{cfg.demo_controller}' is not allowed "
-            f"(choose from: {', '.join(CONTROLLERS)})")
+    require(
+        cfg.demo_controller in CONTROLLERS,
+        f"demo_controller='{cfg.demo_controller}' is not allowed "
+        f"(choose from: {', '.join(CONTROLLERS)})",
+    )
     for key, low in (("episodes", 1), ("gif_every", 1), ("seed", 0)):
         v = cfg[key]
         require(is_int(v) and v >= low, f"{key}={v!r} must be an integer >= {low}")
-    require(is_number(cfg.gif_fps) and cfg.gif_fps > 0,
-            f"gif_fps={cfg.gif_fps!r} must be a positive number")
+    require(
+        is_number(cfg.gif_fps) and cfg.gif_fps > 0,
+        f"gif_fps={cfg.gif_fps!r} must be a positive number",
+    )
     require(isinstance(cfg.mlflow, bool), f"mlflow={cfg.mlflow!r} must be true or false")
 
 
 def _controller(cfg: DictConfig, time_step: float, force_limit: float) -> Any:
     if cfg.demo_controller == "linear":
         return LinearConsensus(k=cfg.linear.k, c=cfg.linear.c, force_limit=force_limit)
-    return ScriptedInserter(**OmegaConf.to_container(cfg.scripted, resolve=True),
-                            time_step=time_step, force_limit=force_limit)
+    return ScriptedInserter(
+        **OmegaConf.to_container(cfg.scripted, resolve=True),
+        time_step=time_step,
+        force_limit=force_limit,
+    )
 
 
 def run_demo(cfg: DictConfig) -> DualArmDemoResult:
@@ -118,18 +125,32 @@ def run_demo(cfg: DictConfig) -> DualArmDemoResult:
             writer.writeheader()
             writer.writerows(rows)
         OmegaConf.save(cfg, tmp / "config.yaml")
-    result = DualArmDemoResult(out, out / "dualarm.gif", out / "distances.csv", cfg.episodes,
-                               successes, finals)
+    result = DualArmDemoResult(
+        out, out / "dualarm.gif", out / "distances.csv", cfg.episodes, successes, finals
+    )
     if cfg.mlflow:
         result.run_id = _log(cfg, result)
     return result
 
 
-def _row(episode: int, seed: int, step: int, dt: float, obs: np.ndarray, info: dict[str, Any],
-         reward: float) -> dict[str, Any]:
-    row: dict[str, Any] = {"episode": episode, "seed": seed, "step": step,
-                           "time_s": round(step * dt, 6), "distance": float(info["distance"]),
-                           "reward": float(reward), "is_success": bool(info["is_success"])}
+def _row(
+    episode: int,
+    seed: int,
+    step: int,
+    dt: float,
+    obs: np.ndarray,
+    info: dict[str, Any],
+    reward: float,
+) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "episode": episode,
+        "seed": seed,
+        "step": step,
+        "time_s": round(step * dt, 6),
+        "distance": float(info["distance"]),
+        "reward": float(reward),
+        "is_success": bool(info["is_success"]),
+    }
     for name, offset in (("p_s", 0), ("p_p", 6)):
         for k, axis in enumerate("xyz"):
             row[f"{name}_{axis}"] = float(obs[offset + k])

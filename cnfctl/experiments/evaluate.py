@@ -335,7 +335,9 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 def format_cell(
-    successes: int | None, trials: int, reached: dict[str, float] | None = None,
+    successes: int | None,
+    trials: int,
+    reached: dict[str, float] | None = None,
     interval: bool = False,
 ) -> str:
     """``"3/5"``; ``"n/a"`` for an unreachable displacement; with ``interval`` the 95 % Wilson
@@ -397,17 +399,20 @@ def plain_table(rows: list[list[str]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def markdown_table(rows: list[list[str]], trials: int, pooled: bool = False,
-                   start: str = "exact") -> str:
+def markdown_table(
+    rows: list[list[str]], trials: int, pooled: bool = False, start: str = "exact"
+) -> str:
     head = rows[0][:3] + [f"{h} m" for h in rows[0][3:]]
     what = (
         f"successful insertions / ({trials} trials x the runs of the policy), with the 95 % "
-        "Wilson interval of the success rate" if pooled
+        "Wilson interval of the success rate"
+        if pooled
         else f"successful insertions / {trials} trials"
     )
     starts = (
-        "n/a: the arms cannot reach that start exactly (start=exact)." if start == "exact" else
-        "Starts out of the arms' reach are best-effort (env.start=best_effort, as the paper's "
+        "n/a: the arms cannot reach that start exactly (start=exact)."
+        if start == "exact"
+        else "Starts out of the arms' reach are best-effort (env.start=best_effort, as the paper's "
         "+z column): `(peg +0.11)` gives the mean vertical displacement an arm actually reached "
         "where it fell short; n/a: no valid start."
     )
@@ -423,7 +428,6 @@ def markdown_table(rows: list[list[str]], trials: int, pooled: bool = False,
     return "\n".join(lines) + "\n"
 
 
-
 # ----------------------------------------------------------------------------- the command
 
 
@@ -435,21 +439,32 @@ EPISODE_COLUMNS = [
 ]  # fmt: skip
 
 
-def episode_row(label: str, run: str, direction: int, offset: float, j: int, seed: int,
-                ep: dict[str, Any]) -> list[Any]:
+def episode_row(
+    label: str, run: str, direction: int, offset: float, j: int, seed: int, ep: dict[str, Any]
+) -> list[Any]:
     """One row of ``episodes.csv`` (:data:`EPISODE_COLUMNS`)."""
-    return [label, run, direction, offset, j, seed, ep["success"], ep["distance"], ep["return"],
-            *ep["start_dz"], *ep["start_gap"]]
+    return [
+        label,
+        run,
+        direction,
+        offset,
+        j,
+        seed,
+        ep["success"],
+        ep["distance"],
+        ep["return"],
+        *ep["start_dz"],
+        *ep["start_gap"],
+    ]
 
 
-def _write_tables(out: Path, cfg: DictConfig, cells: list[Cell], rows: list[list[str]],
-                  trials: int, seed: int) -> None:
+def _write_tables(
+    out: Path, cfg: DictConfig, cells: list[Cell], rows: list[list[str]], trials: int, seed: int
+) -> None:
     """``table.csv``, ``table.md``, ``episodes.csv`` (one row per episode) and ``config.yaml``."""
     with (out / "table.csv").open("w", newline="") as f:
         csv.writer(f).writerows(rows)
-    (out / "table.md").write_text(
-        markdown_table(rows, trials, bool(cfg.pool), str(cfg.env.start))
-    )
+    (out / "table.md").write_text(markdown_table(rows, trials, bool(cfg.pool), str(cfg.env.start)))
     with (out / "episodes.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(EPISODE_COLUMNS)
@@ -497,8 +512,16 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
     finally:
         env.close()
     cells = [
-        Cell(label, record_id(recs[0]), d, o, None, trials * len(recs), reason=why[d, o],
-             run_ids=[record_id(r) for r in recs])
+        Cell(
+            label,
+            record_id(recs[0]),
+            d,
+            o,
+            None,
+            trials * len(recs),
+            reason=why[d, o],
+            run_ids=[record_id(r) for r in recs],
+        )
         for label, recs in evaluated.items()
         for d in directions
         for o in offsets
@@ -509,8 +532,15 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
     episodes = map_calls(
         eval_cell,
         [
-            (env_cfg, str((runs[rid].path / "model.zip").resolve()), c.direction * c.offset,
-             seed, trials, threads, algo_of(runs[rid].path))
+            (
+                env_cfg,
+                str((runs[rid].path / "model.zip").resolve()),
+                c.direction * c.offset,
+                seed,
+                trials,
+                threads,
+                algo_of(runs[rid].path),
+            )
             for c, rid in todo
         ],
         launcher,

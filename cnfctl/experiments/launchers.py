@@ -291,4 +291,3 @@ def map_calls(fn: Any, arg_list: Sequence[tuple], launcher: dict[str, Any]) -> l
     executor = submitit_executor(launcher)
     sjobs = executor.map_array(fn, *[list(col) for col in zip(*calls, strict=True)])
     return [sj.result() for sj in sjobs]
-

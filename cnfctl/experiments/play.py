@@ -106,8 +106,9 @@ def play(cfg: DictConfig) -> PlayResult:
     rid = record_id(rec)
     out = Path(cfg.out) if cfg.out else default_out(Path("runs/play") / rid)
     with atomic_folder(out, replaces=PLAY_FILES) as tmp:
-        iio.imwrite(tmp / "play.gif", np.stack(frames), duration=1000.0 / float(cfg.gif_fps),
-                    loop=0)
+        iio.imwrite(
+            tmp / "play.gif", np.stack(frames), duration=1000.0 / float(cfg.gif_fps), loop=0
+        )
         with (tmp / "episodes.csv").open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(EPISODE_COLUMNS)

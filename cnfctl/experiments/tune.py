@@ -33,7 +33,6 @@ Fairness: trials and budget are set in ``conf/tune.yaml`` for all policies alike
 file holds only ``params``), so ``nn`` is tuned as hard as the CNF policies.
 """
 
-
 from __future__ import annotations
 
 import json
@@ -202,6 +201,7 @@ def recover(study: Any, url: str) -> list[str]:
         st.set_trial_state_values(tid, TrialState.FAIL)
     return [t.user_attrs["mlflow_run_id"] for t in stale if "mlflow_run_id" in t.user_attrs]
 
+
 def epoch_value(row: dict[str, Any], return_weight: float) -> float:
     """The per-epoch value the pruner sees: success rate + return_weight x mean return."""
     return float(row["success_rate"]) + return_weight * float(row["return_mean"])
@@ -257,7 +257,6 @@ def run_trial(cfg: dict[str, Any], run_id: str, ref: dict[str, Any]) -> dict[str
 
     result = train_one(cfg, run_id, on_epoch=on_epoch)
     return {"result": result.to_dict(), "rows": rows, "pruned": pruned}
-
 
 
 # ----------------------------------------------------------------------------- tracked runs

@@ -103,7 +103,6 @@ def _encode(choice: Any) -> Any:
     return json.dumps(choice)
 
 
-
 def space_file(name: str) -> Path:
     """``conf/tune/<name>.yaml``, or ``name`` itself if it is a path to a YAML file."""
     if name.endswith((".yaml", ".yml")) or "/" in name:

@@ -584,9 +584,7 @@ def validate_flow(flow: dict[str, Any]) -> None:
         flow["init"] in FLOW_INITS,
         f"flow.init={flow['init']!r} is unknown (choose from: {', '.join(FLOW_INITS)})",
     )
-    require(
-        is_number(bound) and bound > 0, f"flow.scale_bound={bound!r} must be a positive number"
-    )
+    require(is_number(bound) and bound > 0, f"flow.scale_bound={bound!r} must be a positive number")
     require(
         isinstance(flow["axis_scale"], bool),
         f"flow.axis_scale={flow['axis_scale']!r} must be true/false",

@@ -127,8 +127,7 @@ def _validate_nets(cfg: dict[str, Any]) -> None:
         f"(choose from: {', '.join(ACTIVATION_NAMES)})",
     )
     require(
-        isinstance(algo["value_net"], list)
-        and all(is_int(w) and w > 0 for w in algo["value_net"]),
+        isinstance(algo["value_net"], list) and all(is_int(w) and w > 0 for w in algo["value_net"]),
         f"algo.value_net={algo['value_net']!r} must be a list of positive layer widths",
     )
     if cfg["policy"]["kind"] == "mlp":
