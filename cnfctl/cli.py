@@ -349,7 +349,7 @@ def study(
         raise typer.Exit(result.exit_code)
 
 
-# --- evaluation, playback and the MLflow UI (cnfctl/evaluate.py) ------------------------------
+# --- evaluation, playback and the MLflow UI (cnfctl/experiments/evaluate.py, play.py) -----
 
 
 def _runs_override(overrides: list[str]) -> list[str]:

@@ -1,7 +1,7 @@
 # `cnfctl eval-offsets`: generalization to untrained start positions (docs/experiments.md, "Table I"; the paper's Table I).
 # The best finished training run of each policy (highest final eval success rate, ties by eval
 # return) is rolled out deterministically (mean action) with both start targets displaced along z
-# by direction * offset; cells of the table are successes / trials. cnfctl/evaluate.py.
+# by direction * offset; cells of the table are successes / trials. cnfctl/experiments/evaluate.py.
 #
 #   cnfctl eval-offsets                                   # best run per policy in runs/train
 #   cnfctl eval-offsets runs=ID1,ID2 trials=10

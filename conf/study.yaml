@@ -1,6 +1,6 @@
 # `cnfctl study` (`make study`): the whole study (docs/experiments.md) — every policy below x its seeds at the
 # training budget of conf/train/default.yaml, exported run by run into the committed `results` tree,
-# then `cnfctl eval-offsets` on the best run of each policy, then results/README.md. cnfctl/study.py.
+# then `cnfctl eval-offsets` on the best run of each policy, then results/README.md. cnfctl/experiments/study.py.
 #
 #   cnfctl study                                    # launcher=local launcher.jobs=2 (below)
 #   cnfctl study algo.use_sde=true                  # any other KEY=VALUE goes to every training run

@@ -1,5 +1,5 @@
-"""The per-axis scale in front of a flow (cnfctl/axis_scale.py): still a diffeomorphism, odd when
-the inner flow is, exact Jacobian, identity at the start, trainable."""
+"""The per-axis scale in front of a flow (cnfctl/core/axis_scale.py): still a diffeomorphism, odd
+when the inner flow is, exact Jacobian, identity at the start, trainable."""
 
 from __future__ import annotations
 

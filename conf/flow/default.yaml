@@ -9,11 +9,11 @@ hidden: 16         # width of the coupling MLPs s and t (2 hidden layers, SELU)
 init: identity
 scale_bound: 2.0   # log-scales bounded smoothly: s = b tanh(raw / b)
 # A learned per-axis log-scale in front of the couplings, phi(x) = phi_c(diag(e^a) x), a = 0 at the
-# start (cnfctl/axis_scale.py; odd, so CNF-TI keeps its guarantees). With layers=0 the flow is just
+# start (cnfctl/core/axis_scale.py; odd, so CNF-TI keeps its guarantees). With layers=0 the flow is just
 # that diagonal map: linear consensus with learned per-axis gains. Not in the paper.
 axis_scale: false
 # The flow acts on coordinates in units of this length [m]: phi(x) = l phi_c(x / l)
-# (cnfctl/axis_scale.py, LengthScaledFlow). 1.0 = metres, as the paper. Smaller values let the
+# (cnfctl/core/axis_scale.py, LengthScaledFlow). 1.0 = metres, as the paper. Smaller values let the
 # conditioner networks see O(1) inputs (the errors are 0.05-0.3 m), so their weights act at the
 # task's scale; the same family of (odd) diffeomorphisms, identity at the start.
 length_scale: 1.0

@@ -1,4 +1,4 @@
-# The training loop of `cnfctl train` (cnfctl/train.py). Defaults = the published budget:
+# The training loop of `cnfctl train` (cnfctl/learners/loop.py). Defaults = the published budget:
 # 200 epochs x 20 episodes x 250 steps (env.horizon) = 10^6 env steps per run.
 epochs: 200
 episodes_per_epoch: 20    # one epoch = one PPO rollout + update of episodes_per_epoch * horizon steps
