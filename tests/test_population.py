@@ -99,3 +99,31 @@ def test_wrong_weight_shape_is_refused() -> None:
     pop = PopulationMean(build_cnf_mean("cnf_ti", flow_layers=1, flow_hidden=4))
     with pytest.raises(ValueError, match="expected"):
         pop(np.zeros((2, pop.n_params + 1)), np.zeros((2, 1, 12)))
+
+
+def test_searching_the_heads_only_keeps_the_hidden_layers_fixed() -> None:
+    """search=heads: the vector holds the output layers and the axis scale; the population mean
+    with those entries perturbed equals the module with only those parameters changed."""
+    from gymnasium import spaces
+
+    from cnfctl.learners.policies import MeanPolicy
+
+    obs_space, act_space = spaces.Box(-10, 10, (12,)), spaces.Box(-10, 10, (6,))
+    pol = MeanPolicy(obs_space, act_space, kind="cnf_ti", flow_axis_scale=True, search="heads")
+    pol = pol.double()
+    names = pol.searched()
+    assert names and all(n.endswith(("_W3", "raw")) for n in names)  # odd flow: no b3
+    n = sum(p.numel() for p in pol.parameters())
+    assert n == 4 * 2 * 16 * 3 // 2 + 3  # 4 couplings: s, t heads of 16 x (2 or 1), + 3 scales
+    pop = PopulationMean(pol.mean, names)
+    assert pop.n_params == n < sum(p.numel() for p in pol.mean.parameters()) / 10
+    w = torch.nn.utils.parameters_to_vector(pol.parameters()).detach()
+    w = w + 0.3 * torch.randn(
+        w.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(3)
+    )
+    obs = 0.2 * torch.randn(1, 4, 12, dtype=torch.float64)
+    out = pop(w[None].numpy(), obs.numpy())
+    torch.nn.utils.vector_to_parameters(w, pol.parameters())
+    with torch.no_grad():
+        ref = pol.mean(obs[0]).numpy()
+    np.testing.assert_allclose(out[0], ref, rtol=1e-10, atol=1e-10)

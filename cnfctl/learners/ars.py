@@ -122,6 +122,16 @@ def validate(cfg: dict[str, Any]) -> None:
         is_int(a["validation_episodes"]) and a["validation_episodes"] > 0,
         f"algo.validation_episodes={a['validation_episodes']!r} must be a positive integer",
     )
+    from cnfctl.learners.policies import SEARCHES
+
+    require(
+        a["search"] in SEARCHES,
+        f"algo.search={a['search']!r} is unknown (choose from: {', '.join(SEARCHES)})",
+    )
+    require(
+        a["search"] == "all" or cfg["policy"]["kind"] != "mlp",
+        "algo.search=heads needs a CNF policy (the heads are the flow's output layers)",
+    )
     require(
         isinstance(a["normalize_observations"], bool),
         f"algo.normalize_observations={a['normalize_observations']!r} must be true/false",
@@ -227,7 +237,7 @@ class BatchedARS(ARS):
             self._setup_without_parameters()
         else:
             super()._setup_model()
-        self.population = PopulationMean(self.policy.mean)
+        self.population = PopulationMean(self.policy.mean, self.policy.searched())
         self.last_episodes: list[dict[str, float]] = []
         self.stop: Any = None
 
@@ -365,8 +375,12 @@ def _silence(model: Any) -> None:
 def policy_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
     """Keyword arguments of :class:`~cnfctl.learners.policies.MeanPolicy` from ``policy.*``,
     ``flow.*``, ``controller.*`` and ``algo.normalize_observations``."""
-    kind = cfg["policy"]["kind"]
-    base = {"kind": kind, "normalize_observations": bool(cfg["algo"]["normalize_observations"])}
+    kind, a = cfg["policy"]["kind"], cfg["algo"]
+    base = {
+        "kind": kind,
+        "normalize_observations": bool(a["normalize_observations"]),
+        "search": str(a["search"]),
+    }
     if kind == "mlp":
         return {
             **base,

@@ -429,6 +429,10 @@ class MLPMean(nn.Module):
         return h
 
 
+#: ``algo.search`` values of parameter-space search (see :class:`MeanPolicy`).
+SEARCHES = ("all", "heads")
+
+
 class MeanPolicy(BasePolicy):
     """A deterministic SB3 policy whose action is a mean module (parameter-space search, ARS).
 
@@ -442,6 +446,12 @@ class MeanPolicy(BasePolicy):
     ``normalize_observations`` (NN only): the mean sees ``(obs − μ) / σ``, with the running
     statistics ``obs_mean``, ``obs_var``, ``obs_count`` (buffers, not searched) that the learner
     updates after every update from the observations it collected (ARS V2).
+
+    ``search`` (:data:`SEARCHES`): ``all`` searches every parameter of the mean; ``heads`` only
+    the output layers of the flow's conditioner networks (``W3``, ``b3``) and the per-axis scale:
+    the hidden layers keep their initial (random) weights, so the searched ``s`` and ``t`` are
+    linear in fixed random features — a 14x smaller search space for the 2 x 16 flow. What
+    :meth:`parameters` yields (and the search perturbs); every tensor is still in the state dict.
     """
 
     def __init__(
@@ -453,15 +463,20 @@ class MeanPolicy(BasePolicy):
         net_arch: list[int] | None = None,
         activation: str = "tanh",
         normalize_observations: bool = False,
+        search: str = "all",
         **cnf_kwargs: Any,
     ) -> None:
         super().__init__(observation_space, action_space, squash_output=False)
         obs_dim, act_dim = observation_space.shape[0], action_space.shape[0]
+        if search not in SEARCHES:
+            raise ConfigError(f"search={search!r} is unknown (choose from: {', '.join(SEARCHES)})")
+        self.search = search
         self._kwargs = {
             "kind": kind,
             "net_arch": list(net_arch or []),
             "activation": activation,
             "normalize_observations": bool(normalize_observations),
+            "search": search,
             **cnf_kwargs,
         }
         if kind == "mlp":
@@ -472,6 +487,18 @@ class MeanPolicy(BasePolicy):
         self.register_buffer("obs_mean", torch.zeros(obs_dim))
         self.register_buffer("obs_var", torch.ones(obs_dim))
         self.register_buffer("obs_count", torch.zeros(()))
+
+    def searched(self) -> list[str]:
+        """Names (within :attr:`mean`) of the parameters the search perturbs, in order."""
+        names = [name for name, _ in self.mean.named_parameters()]
+        if self.search == "all":
+            return names
+        return [n for n in names if n.endswith(("_W3", "_b3", ".raw", "raw"))]
+
+    def parameters(self, recurse: bool = True) -> Any:  # noqa: ARG002
+        """The searched parameters of the mean (see ``search``)."""
+        own = dict(self.mean.named_parameters())
+        return iter([own[n] for n in self.searched()])
 
     def normalize(self, obs: torch.Tensor) -> torch.Tensor:
         """``(obs − μ) / σ`` with ``normalize_observations``, else ``obs``."""

@@ -70,9 +70,15 @@ class PopulationMean:
     constants are read (its own parameter values are not used).
     """
 
-    def __init__(self, mean: Any) -> None:
-        self.layout = [(name, tuple(p.shape)) for name, p in mean.named_parameters()]
+    def __init__(self, mean: Any, searched: list[str] | None = None) -> None:
+        params = dict(mean.named_parameters())
+        names = list(params) if searched is None else list(searched)
+        self.layout = [(name, tuple(params[name].shape)) for name in names]
         self.n_params = sum(math.prod(s) for _, s in self.layout)
+        #: parameters that are not searched: their values, the same for every candidate
+        self.fixed = {
+            n: p.detach().double().numpy().copy() for n, p in params.items() if n not in names
+        }
         self.kind = getattr(mean, "kind", "mlp")
         if self.kind == "mlp":
             self.activation = mean.activation_name
@@ -109,6 +115,8 @@ class PopulationMean:
             n = math.prod(shape)
             out[name] = w[:, i : i + n].reshape(w.shape[0], *shape)
             i += n
+        for name, value in self.fixed.items():
+            out[name] = np.broadcast_to(value, (w.shape[0], *value.shape))
         return out
 
     # ------------------------------------------------------------------ the flow

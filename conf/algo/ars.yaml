@@ -21,6 +21,11 @@ algo:
   # states (the ranking of directions is then not confounded by how hard their starts were).
   starts: paired
   normalize_observations: false  # ARS V2 running observation statistics (policy=nn only)
+  # What is searched. all: every parameter of the mean. heads (CNF policies): the flow's output
+  # layers (W3, b3 of every s and t network) and the per-axis scale; the hidden layers keep their
+  # random initial weights (s, t linear in fixed random features): 192 instead of 2688 numbers
+  # for CNF-TI's 2 x 16 flow.
+  search: all
   # Which parameters a run reports (final model.zip, final evaluation). last: the search point at
   # the end. best: the best of the search points evaluated on validation_episodes validation starts
   # at the end of every epoch; those episodes are part of the epoch (counted in the budget) and
