@@ -28,14 +28,16 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from cnfctl.errors import ConfigError, first_line, require
 
 __all__ = [
     "CONF_DIR",
     "ConfigError",
+    "GROUP_KEY",
     "compose",
+    "default_choices",
     "did_you_mean",
     "expand_sweep",
     "group_options",
@@ -127,12 +129,13 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
     us so that a key of one primary config may share its name with a group of another, e.g. the
     point-mass demo's ``controller=cnf_ti`` beside the training group ``controller``.)
 
+    The option chosen in each group is recorded under :data:`GROUP_KEY` (``group.policy``,
+    ``group.exploration``, ``group.algo``…), so a run's params and ``config.yaml`` say which
+    options composed it; it is written after the overrides (an override cannot fake it).
+
     Unknown keys, unknown group options and malformed overrides raise :class:`ConfigError` with a
     one-line message (and a did-you-mean where one is close).
     """
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
@@ -155,16 +158,7 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
         parsed = OverridesParser.create().parse_overrides(value_overrides)
     except HydraException as exc:
         raise ConfigError(f"bad override in {value_overrides}: {first_line(exc)}") from None
-    GlobalHydra.instance().clear()
-    try:
-        with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
-            cfg = hydra_compose(config_name=config_name, overrides=group_overrides)
-    except (HydraException, OmegaConfBaseException) as exc:
-        raise ConfigError(
-            f"cannot compose '{config_name}' with {group_overrides}: {first_line(exc)}"
-        ) from None
-    finally:
-        GlobalHydra.instance().clear()
+    cfg, choices = _hydra_compose(config_name, group_overrides)
     known = known_keys(cfg)
     for ov in parsed:
         key = ov.key_or_group
@@ -187,6 +181,9 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
             raise ConfigError(
                 f"override '{ov.input_line}' is not allowed: {first_line(exc)}"
             ) from None
+    if choices:
+        with open_dict(cfg):
+            cfg[GROUP_KEY] = choices
     try:
         OmegaConf.resolve(cfg)
     except OmegaConfBaseException as exc:
@@ -196,6 +193,65 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
 
 
 _MISSING = object()
+
+
+def _hydra_compose(
+    config_name: str, group_overrides: Sequence[str]
+) -> tuple[DictConfig, dict[str, str | None]]:
+    """Hydra's composition of ``conf/<config_name>.yaml`` with the group overrides, and the
+    option chosen in each group (:func:`_choices`)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+            cfg = hydra_compose(
+                config_name=config_name, overrides=list(group_overrides), return_hydra_config=True
+            )
+    except (HydraException, OmegaConfBaseException) as exc:
+        raise ConfigError(
+            f"cannot compose '{config_name}' with {list(group_overrides)}: {first_line(exc)}"
+        ) from None
+    finally:
+        GlobalHydra.instance().clear()
+    return cfg, _choices(cfg, list(default_choices(config_name)))
+
+
+#: The key of a composed config that records its group choices (``group.policy: cnf_ti``).
+GROUP_KEY = "group"
+
+
+def _choices(cfg: DictConfig, order: Sequence[str]) -> dict[str, str | None]:
+    """The option chosen in every config group (``{"policy": "cnf_ti", "tuned": None, …}``,
+    groups in ``order`` first), from Hydra's record of the composition, which is then removed
+    from ``cfg``."""
+    with open_dict(cfg):
+        hydra = cfg.pop("hydra")
+    choices = OmegaConf.to_container(hydra.runtime.choices)
+    assert isinstance(choices, dict)
+    groups = [str(k) for k in choices if not str(k).startswith("hydra/")]
+    groups.sort(key=lambda g: order.index(g) if g in order else len(order))
+    return {g: choices[g] for g in groups}
+
+
+def default_choices(config_name: str) -> dict[str, str | None]:
+    """The group options of the defaults list of ``conf/<config_name>.yaml``, as written there
+    (``{"policy": "cnf_ti", "algo": "ppo", "tuned": None, …}``).
+
+    >>> default_choices("train")["exploration"]
+    'white'
+    """
+    defaults = OmegaConf.load(CONF_DIR / f"{config_name}.yaml").get("defaults", []) or []
+    out: dict[str, str | None] = {}
+    for item in defaults:
+        if isinstance(item, Mapping) or OmegaConf.is_dict(item):
+            for k, v in item.items():
+                out[str(k).removeprefix("override ").split("@")[0].strip()] = v
+    return out
 
 
 def _option_with_key(key: str, groups: set[str]) -> str:
