@@ -39,9 +39,19 @@ VERSIONED = ("cnfctl", "torch", "stable-baselines3", "gymnasium", "pybullet", "n
 #: Metric columns whose values depend on the machine's speed, not on the seed.
 TIMING_COLUMNS = ("env_steps_per_s", "wall_clock_s", "rollout_s", "update_s")
 #: Keys of a run's config that say where and how it ran, not what it computes: the tracking
-#: store, the launcher, the root of the run folders and the progress bar. Comparisons of run
-#: configs ignore them and exported configs leave them out.
-MACHINE_KEYS = ("launcher", "tracking", "train.out", "train.progress")
+#: store, the launcher (and the group choices naming them), the root of the run folders, the
+#: progress bar and the rollout GIF. Comparisons of run configs ignore them and exported configs
+#: leave them out.
+MACHINE_KEYS = (
+    "launcher",
+    "tracking",
+    "group.launcher",
+    "group.tracking",
+    "train.out",
+    "train.progress",
+    "train.gif",
+    "train.gif_frames",
+)
 
 
 def run_dir(cfg: dict[str, Any], run_id: str) -> Path:
@@ -215,7 +225,14 @@ def command_line(command: str | None = None) -> str:
 # ----------------------------------------------------------------------------- comparing configs
 
 
-def _under(key: str, prefixes: Iterable[str]) -> bool:
+def under(key: str, prefixes: Iterable[str]) -> bool:
+    """Is the dotted ``key`` one of ``prefixes`` or below one of them?
+
+    >>> under("train.out", ["train.out"]), under("launcher.jobs", ["launcher"])
+    (True, True)
+    >>> under("train.outer", ["train.out"])
+    False
+    """
     return any(key == p or key.startswith(p + ".") for p in prefixes)
 
 
@@ -227,7 +244,7 @@ def comparable(cfg: Mapping[str, Any], ignore: Sequence[str] = MACHINE_KEYS) -> 
     """
     from cnfctl.config import to_flat_dict
 
-    return {k: v for k, v in to_flat_dict(cfg).items() if not _under(k, ignore)}
+    return {k: v for k, v in to_flat_dict(cfg).items() if not under(k, ignore)}
 
 
 def first_difference(
@@ -268,7 +285,7 @@ def without_machine_keys(cfg: Mapping[str, Any]) -> dict[str, Any]:
         out = {}
         for k, v in node.items():
             key = f"{prefix}{k}"
-            if _under(key, MACHINE_KEYS):
+            if under(key, MACHINE_KEYS):
                 continue
             out[k] = strip(v, key + ".") if isinstance(v, Mapping) else v
         return out

@@ -17,4 +17,8 @@ eval_episodes: 20
 eval_seed: 1000000
 torch_threads: 1          # per job: tiny nets, batch n_envs; more threads only add contention
 progress: true            # a tqdm bar per run (stderr)
+# At the end of a finished run: learning_curve.png always; gif=true also renders rollout.gif, one
+# deterministic episode from reset(seed=eval_seed) in gif_frames frames (a few seconds per run).
+gif: true
+gif_frames: 12
 out: runs/train           # run folders: <out>/<experiment>/<run_id>/
