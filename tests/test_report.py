@@ -59,7 +59,8 @@ def test_report_exports_and_summarises(tmp_path: Path) -> None:
     assert "| nn | 1 | 0 | not reached |" in text
     recs = report.load_runs(export)
     labels = report.plot_learning_curves(recs, tmp_path / "curves.png")
-    assert labels == ["cnf_ti (3 seeds)", "nn (1 seeds)"]  # one curve per policy
+    # one curve per configuration (the fake folders' config.yaml has no policy: its name)
+    assert labels == ["cnf_ti: mean ± 1 std of 3 seeds", "nn: seed 0"]
     assert [(r.policy, r.seed) for r in recs] == [
         ("cnf_ti", 0),
         ("cnf_ti", 1),

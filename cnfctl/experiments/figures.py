@@ -87,6 +87,43 @@ def _curve(group: Sequence[Any], key: str) -> tuple[np.ndarray, np.ndarray, np.n
     return steps[at], values[:, at].mean(0), values[:, at].std(0)
 
 
+#: Line styles and markers of the curves, in turn: curves that coincide (all at 0 success)
+#: stay distinguishable.
+LINESTYLES = ("-", "--", "-.", ":")
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
+
+
+def curve_style(k: int, n_groups: int, n_points: int) -> dict[str, Any]:
+    """Line style and markers of the ``k``-th of ``n_groups`` curves of ``n_points`` points:
+    each curve its own line style and marker, the markers about 8 to a curve and shifted from
+    one curve to the next, so that curves on top of each other still show every one.
+
+    >>> curve_style(1, 2, 16)
+    {'linestyle': '--', 'marker': 's', 'markersize': 5, 'markevery': (1, 2)}
+    """
+    every = max(1, n_points // 8)
+    return {
+        "linestyle": LINESTYLES[k % len(LINESTYLES)],
+        "marker": MARKERS[k % len(MARKERS)],
+        "markersize": 5,
+        "markevery": ((k * every) // max(1, n_groups) % every, every),
+    }
+
+
+def curve_label(label: str, group: Sequence[Any]) -> str:
+    """The legend entry of a group of runs: what the curve is over how many seeds.
+
+    >>> from types import SimpleNamespace as R
+    >>> curve_label("CNF-TI (PPO)", [R(seed=0), R(seed=1)])
+    'CNF-TI (PPO): mean ± 1 std of 2 seeds'
+    >>> curve_label("CNF-TI (PPO)", [R(seed=3)])
+    'CNF-TI (PPO): seed 3'
+    """
+    if len(group) == 1:
+        return f"{label}: seed {getattr(group[0], 'seed', '?')}"
+    return f"{label}: mean ± 1 std of {len(group)} seeds"
+
+
 def plot_curves(
     groups: Mapping[str, Sequence[Any]],
     path: Path,
@@ -103,7 +140,6 @@ def plot_curves(
 
     fig, axes = plt.subplots(1, len(panels), figsize=(6.4 * len(panels), 4.6), squeeze=False)
     axes = axes[0]
-    styles = ["-", "--", "-.", ":"]
     for k, (label, group) in enumerate(groups.items()):
         for ax, (key, ylabel) in zip(axes, panels, strict=True):
             steps, mean, std = _curve(group, key)
@@ -113,9 +149,9 @@ def plot_curves(
             (line,) = ax.plot(
                 x,
                 smooth(mean, window),
-                linestyle=styles[k // 10 % len(styles)],
                 lw=2,
-                label=f"{label}: mean ± 1 std of {len(group)} seeds",
+                label=curve_label(label, group),
+                **curve_style(k, len(groups), x.size),
             )
             color = line.get_color()
             ax.plot(x, mean, color=color, lw=0.7, alpha=0.5)

@@ -22,6 +22,7 @@ import numpy as np
 
 from cnfctl import runs, tracking
 from cnfctl.errors import ConfigError
+from cnfctl.experiments.figures import EVAL_PANELS, TRAIN_PANELS, plot_curves, run_label
 
 RUN_FILES = ("config.yaml", "metrics.csv", "final.json", "command.txt", "model.zip")
 
@@ -152,49 +153,30 @@ def write_yaml(path: Path, data: dict) -> None:
     path.write_text(OmegaConf.to_yaml(OmegaConf.create(data)))
 
 
+def record_label(rec: RunRecord) -> str:
+    """The human name of a run's configuration (:func:`cnfctl.experiments.figures.run_label`
+    of its ``config.yaml``; the policy's name if the folder has no full config)."""
+    cfg = runs.read_yaml(rec.path / "config.yaml") or {}
+    if not isinstance(cfg.get("policy"), dict) or "kind" not in cfg["policy"]:
+        return rec.policy
+    tuned = (cfg.get("group") or {}).get("tuned")
+    return run_label(cfg, tuned=str(tuned) if tuned else None)
+
+
 def plot_learning_curves(records: list[RunRecord], path: Path, title: str = "") -> list[str]:
-    """Mean ± std over seeds per policy of (a) return and (b) success rate of the training
-    episodes against env steps, and (c) the deterministic evaluations' success rate (the epochs
-    where every seed of the policy was evaluated: ``train.eval_every``).
+    """Mean ± 1 std over seeds per configuration (:func:`record_label`) of (a) return and (b)
+    success rate of the training episodes against env steps, and (c) the deterministic
+    evaluations' success rate (the epochs where every seed was evaluated: ``train.eval_every``),
+    drawn by :func:`cnfctl.experiments.figures.plot_curves` (smoothed, raw mean thin, legend
+    below the panels).
 
-    Writes the figure to ``path``; returns the legend labels, one curve per policy and panel.
+    Writes the figure to ``path``; returns the legend labels, one per configuration.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    for policy in sorted({r.policy for r in records}):
-        group = [r for r in records if r.policy == policy]
-        n = min(len(r.metrics["epoch"]) for r in group)
-        steps = group[0].column("env_steps")[:n]
-        for ax, key, label in (
-            (axes[0], "return_mean", "training episodes: return"),
-            (axes[1], "success_rate", "training episodes: success rate"),
-            (axes[2], "eval_success_rate", "deterministic evaluation: success rate"),
-        ):
-            values = np.stack([r.column(key)[:n] for r in group])
-            at = ~np.isnan(values).any(0)  # eval: only the epochs every seed was evaluated at
-            mean, std = values[:, at].mean(0), values[:, at].std(0)
-            style = {"marker": "o", "markersize": 3} if key.startswith("eval") else {}
-            (line,) = ax.plot(steps[at], mean, label=f"{policy} ({len(group)} seeds)", **style)
-            ax.fill_between(steps[at], mean - std, mean + std, color=line.get_color(), alpha=0.2)
-            ax.set_xlabel("env steps")
-            ax.set_ylabel(label)
-    for ax in axes:
-        ax.grid(alpha=0.3)
-        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
-    for ax in axes[1:]:
-        ax.set_ylim(-0.02, 1.02)
-    axes[1].legend(loc="lower right")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return [line.get_label() for line in axes[1].get_lines()]
+    groups: dict[str, list[RunRecord]] = {}
+    for r in sorted(records, key=lambda r: (record_label(r), r.seed)):
+        groups.setdefault(record_label(r), []).append(r)
+    fig = plot_curves(groups, path, panels=(*TRAIN_PANELS, EVAL_PANELS[1]), title=title)
+    return [t.get_text() for t in fig.legends[0].get_texts()]
 
 
 def summary_markdown(records: list[RunRecord], last: int = 10) -> str:
@@ -286,10 +268,10 @@ def write_report(
         [
             "![learning curves](learning_curves.png)",
             "",
-            "Curves: mean ± std over seeds of the training episodes of each epoch (stochastic "
+            "Curves: mean ± 1 std over seeds of the training episodes of each epoch (stochastic "
             "actions), and of the deterministic evaluations (mean actions, seeded episodes, "
-            "every `train.eval_every` epochs). *Final eval success*: the evaluation at the end "
-            "of training.",
+            "every `train.eval_every` epochs); thick: smoothed over 5 points, thin: raw. "
+            "*Final eval success*: the evaluation at the end of training.",
             "",
             policy_summary_markdown(records),
             "",
