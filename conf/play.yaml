@@ -16,3 +16,10 @@ gif_fps: 24           # GIF playback rate [frames/s]
 torch_threads: 1
 env:
   start: best_effort  # an offset out of the arms' reach starts where the IK lands (as eval-offsets)
+  # The GIF's camera: beside the socket, slightly above, so the peg is seen going into the hole.
+  render_width: 640
+  render_height: 480
+  camera_target: [0.24, 0.36, 0.50]
+  camera_distance: 0.75
+  camera_yaw: 90.0
+  camera_pitch: -25.0

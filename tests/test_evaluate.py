@@ -298,7 +298,7 @@ def test_play_writes_gif(store: dict) -> None:
     assert [float(e[7]) for e in episodes[1:]] == pytest.approx(dists, rel=1e-9)
     assert (tmp / "play/config.yaml").is_file()
     frames = iio.imread(tmp / "play/play.gif")
-    assert frames.shape[0] == 1 + 20 // 5 and frames.shape[1:3] == (240, 320)
+    assert frames.shape[0] == 1 + 20 // 5 and frames.shape[1:3] == (480, 640)  # conf/play.yaml
     assert frames.std() > 0  # a rendered scene, not a blank image
 
 
