@@ -76,6 +76,7 @@ POSITIVE_TRAIN_KEYS = (
     "eval_every",
     "eval_episodes",
     "torch_threads",
+    "gif_frames",
 )
 
 OnEpoch = Callable[[dict[str, Any]], bool]
@@ -109,10 +110,12 @@ def train_one(
     run_id: str,
     position: int | None = None,
     on_epoch: OnEpoch | None = None,
+    desc: str | None = None,
 ) -> RunResult:
     """Train one configuration into the existing tracked run ``run_id``; return how it ended.
 
-    ``position`` is the row of this run's progress bar (parallel launchers give one per worker).
+    ``position`` is the row of this run's progress bar (parallel launchers give one per worker),
+    ``desc`` what its bar says first (a sweep's ``run k/N``).
     If the run folder holds a checkpoint, training continues from the last one.
     ``on_epoch`` (optional) is called with a copy of each epoch's metrics row; if it returns True
     the run stops there (checkpoint, status KILLED), e.g. an Optuna trial being pruned.
@@ -130,7 +133,7 @@ def train_one(
     tracking.claim_run(run_id, folder)
     try:
         with graceful_stop():
-            _train(cfg, run_id, folder, result, position, on_epoch)
+            _train(cfg, run_id, folder, result, (position, desc), on_epoch)
     except KeyboardInterrupt:
         result.status, result.message = "KILLED", "aborted (second Ctrl-C), no final checkpoint"
         with contextlib.suppress(Exception):
@@ -148,7 +151,7 @@ def _train(
     run_id: str,
     folder: Path,
     result: RunResult,
-    position: int | None,
+    bar_at: tuple[int | None, str | None],
     on_epoch: OnEpoch | None,
 ) -> None:
     """The training loop: build the envs and the model (or resume), train epoch by epoch,
@@ -161,7 +164,7 @@ def _train(
         run = _start(cfg, run_id, folder, algo, vec_env)
         run.t_start = t_start
         result.epochs, result.env_steps = run.epoch, int(run.model.num_timesteps)
-        bar = _progress_bar(cfg, run.epoch, position)
+        bar = _progress_bar(cfg, run.epoch, *bar_at)
         while run.epoch < epochs and not STOP.requested():
             row = algo.train_epoch(run.model, vec_env, cfg, run.epoch + 1)
             if row is None:  # rollout stopped by a signal
@@ -173,10 +176,8 @@ def _train(
             row["wall_clock_s"] = run.wall_clock()
             run.rows.append(row)
             result.epochs, result.env_steps = run.epoch, int(run.model.num_timesteps)
-            bar.update(1)
-            bar.set_postfix(
-                succ=f"{row['success_rate']:.2f}", ret=f"{row['return_mean']:.1f}", refresh=False
-            )
+            bar.set_postfix(_bar_postfix(run.rows), refresh=False)
+            bar.update(1)  # draws the bar with this epoch's postfix
             if run.epoch % t["checkpoint_every"] == 0 or run.epoch == epochs:
                 run.checkpoint()
             if on_epoch is not None and on_epoch(dict(row)):
@@ -311,16 +312,30 @@ def _failed(run_id: str, folder: Path, result: RunResult, exc: Exception) -> Non
         tracking.terminate(run_id, "FAILED")
 
 
-def _progress_bar(cfg: dict[str, Any], epoch: int, position: int | None) -> Any:
+def _bar_postfix(rows: list[dict[str, Any]]) -> dict[str, str]:
+    """What the bar shows after an epoch: that epoch's training return and success rate, and
+    the latest deterministic evaluation's success rate (``eval``)."""
+    row = rows[-1]
+    out = {"ret": f"{row['return_mean']:.1f}", "succ": f"{row['success_rate']:.2f}"}
+    evals = [r for r in rows if "eval_success_rate" in r]
+    if evals:
+        out["eval"] = f"{evals[-1]['eval_success_rate']:.2f}"
+    return out
+
+
+def _progress_bar(
+    cfg: dict[str, Any], epoch: int, position: int | None, desc: str | None = None
+) -> Any:
     from tqdm.auto import tqdm
 
+    name = f"{cfg['policy']['name']} s{cfg['seed']}"
     return tqdm(
         total=int(cfg["train"]["epochs"]),
         initial=epoch,
         position=position,
         leave=position in (None, 0),
-        desc=f"{cfg['policy']['name']} s{cfg['seed']}",
-        unit="ep",
+        desc=f"{desc}: {name}" if desc else name,
+        unit="epoch",
         file=sys.stderr,
         disable=not cfg["train"]["progress"],
         dynamic_ncols=True,
@@ -352,6 +367,7 @@ def validate(cfg: dict[str, Any]) -> None:
         is_int(t["eval_seed"]) and t["eval_seed"] >= 0,
         f"train.eval_seed={t['eval_seed']!r} must be a non-negative integer",
     )
+    require(isinstance(t["gif"], bool), f"train.gif={t['gif']!r} must be true or false")
     factory.validate(cfg["env"])
     policies.validate(cfg)
     name = cfg["algo"].get("name")
