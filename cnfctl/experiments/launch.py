@@ -31,17 +31,17 @@ from __future__ import annotations
 import contextlib
 import json
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from cnfctl import runs, tracking
-from cnfctl.config import compose, expand_sweep
+from cnfctl.config import GROUP_KEY, compose, default_choices, expand_sweep
 from cnfctl.envs.factory import check_env
 from cnfctl.errors import ConfigError
 from cnfctl.experiments.launchers import Job, run_jobs, validate_launcher
+from cnfctl.experiments.run_artifacts import write_run_artifacts
 from cnfctl.learners.loop import RunResult, validate
 from cnfctl.learners.stop import STOP
 
@@ -151,19 +151,100 @@ def check_envs(cfgs: Sequence[dict[str, Any]]) -> None:
             check_env(cfg["env"], cfg["train"]["eval_seed"])
 
 
+#: Overrides that never name a run: where and how it runs, and what the name shows anyway.
+UNNAMED_KEYS = (*runs.MACHINE_KEYS, "seed", "experiment", "policy.name")
+#: The longest run name written [characters] (MLflow shows about 40 in the runs table).
+NAME_LIMIT = 160
+
+
+def _cut(text: str, limit: int = NAME_LIMIT) -> str:
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def _label_parts(cfg: dict[str, Any], overrides: Sequence[str]) -> tuple[list[str], list[str]]:
+    """(policy, algorithm and non-default groups; value overrides) of :func:`config_label`."""
+    defaults = default_choices("train")
+    groups = cfg.get(GROUP_KEY, {})
+    head = [str(cfg["policy"]["name"]), str(cfg["algo"]["name"])]
+    head += [
+        f"{g}={option}"
+        for g, option in groups.items()
+        if g not in ("policy", "algo", "launcher", "tracking") and option != defaults.get(g)
+    ]
+    tail = []
+    for ov in overrides:
+        key = ov.split("=", 1)[0].lstrip("+~")
+        if key not in groups and not runs.under(key, UNNAMED_KEYS):
+            tail.append(ov.lstrip("+~"))
+    return head, tail
+
+
+def config_label(cfg: dict[str, Any], overrides: Sequence[str] = ()) -> str:
+    """What distinguishes a run's configuration, seed aside: the policy's name, the algorithm,
+    the group options that are not the defaults of conf/train.yaml, and the value overrides
+    (``overrides``, e.g. ``flow.layers=0``) that are not about the machine.
+
+    >>> cfg = {"policy": {"name": "cnf_ti"}, "algo": {"name": "ppo"}, "seed": 3,
+    ...        "group": {"policy": "cnf_ti", "algo": "ppo", "exploration": "gains"}}
+    >>> config_label(cfg, ["exploration=gains", "flow.layers=0", "seed=3", "launcher.jobs=2"])
+    'cnf_ti ppo exploration=gains flow.layers=0'
+    >>> run_name(cfg, ["exploration=gains", "flow.layers=0", "seed=3"])
+    'cnf_ti ppo exploration=gains s3 flow.layers=0'
+    """
+    head, tail = _label_parts(cfg, overrides)
+    return " ".join(head + tail)
+
+
+def run_name(cfg: dict[str, Any], overrides: Sequence[str] = ()) -> str:
+    """The MLflow name of a training run: :func:`config_label` with the seed after the
+    policy, algorithm and groups (``cnf_ti ppo exploration=gains s3 flow.layers=0``)."""
+    head, tail = _label_parts(cfg, overrides)
+    return _cut(" ".join([*head, f"s{cfg['seed']}", *tail]))
+
+
+def sweep_name(points: Sequence[tuple[Sequence[str], dict[str, Any]]]) -> str:
+    """The MLflow name of a sweep's parent run: what its configurations share, what tells them
+    apart, its seeds and how many runs it holds.
+
+    >>> cfg = {"policy": {"name": "cnf_ti"}, "algo": {"name": "ppo"}, "seed": 0, "group": {}}
+    >>> sweep_name([([], {**cfg, "seed": s}) for s in range(10)])
+    'cnf_ti ppo, seeds 0-9 (10 runs)'
+    >>> nn = {**cfg, "policy": {"name": "nn"}}
+    >>> sweep_name([(["flow.layers=0"], cfg), (["flow.layers=0"], nn)])
+    'cnf_ti | nn: ppo flow.layers=0, seed 0 (2 runs)'
+    """
+    labels = [config_label(cfg, ov).split() for ov, cfg in points]
+    common = [w for w in labels[0] if all(w in words for words in labels)]
+    apart = list(dict.fromkeys(" ".join(w for w in ws if w not in common) for ws in labels))
+    what = " ".join(common)
+    if apart != [""]:
+        what = f"{' | '.join(a or '(defaults)' for a in apart)}: {what}".rstrip(": ")
+    seeds = sorted({int(cfg["seed"]) for _, cfg in points})
+    contiguous = len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1))
+    shown = f"{seeds[0]}-{seeds[-1]}" if contiguous else ",".join(map(str, seeds))
+    n = len(points)
+    return _cut(
+        f"{what}, {'seed' if len(seeds) == 1 else 'seeds'} {shown} ({n} run{'s' * (n != 1)})"
+    )
+
+
 def create_runs(
     points: list[tuple[list[str], dict[str, Any]]], overrides: Sequence[str], command: str
 ) -> tuple[str, list[Job]]:
     """One parent run and a child run per ``(overrides, resolved config)`` point, created up
     front (before any fan-out, so parallel workers only write to existing runs); returns the
-    parent's id and one :class:`~cnfctl.experiments.launchers.Job` per child."""
+    parent's id and one :class:`~cnfctl.experiments.launchers.Job` per child.
+
+    Names say what distinguishes the runs (:func:`run_name`, :func:`sweep_name`); each child
+    carries its :func:`config_label` as the tag ``cnfctl.label``, by which the parent's
+    aggregate (:func:`cnfctl.tracking.update_aggregate`) groups its seeds."""
     first = points[0][1]
     experiment = str(first["experiment"])
     prov = tracking.provenance_tags(command)
     sweep = " ".join(overrides)
     parent_id = tracking.create_run(
         experiment,
-        f"sweep-{time.strftime('%Y%m%d-%H%M%S')}",
+        sweep_name(points),
         {**prov, "cnfctl.sweep": sweep, "cnfctl.n_runs": len(points), "cnfctl.role": "sweep"},
         {
             "sweep": sweep or "(none)",
@@ -180,11 +261,11 @@ def create_runs(
                 "policy": cfg["policy"]["name"],
                 "seed": cfg["seed"],
                 "cnfctl.overrides": " ".join(ov),
+                "cnfctl.label": config_label(cfg, ov),
                 "cnfctl.role": "run",
             }
-            name = f"{cfg['policy']['name']}-s{cfg['seed']}"
             run_id = tracking.create_run(
-                experiment, name, tags, config=cfg, command=command, status="SCHEDULED"
+                experiment, run_name(cfg, ov), tags, config=cfg, command=command, status="SCHEDULED"
             )
             jobs.append(Job(cfg=cfg, run_id=run_id, index=index, overrides=ov))
     except BaseException:
@@ -196,10 +277,24 @@ def create_runs(
 
 
 def finish_parent(parent_id: str, results: list[RunResult]) -> None:
-    """Log the summary table to the parent run and end it with its children's roll-up
-    (:func:`cnfctl.tracking.rolled_up`)."""
+    """Log the summary table and the aggregate (:func:`cnfctl.tracking.update_aggregate`) to
+    the parent run and end it with its children's roll-up (:func:`cnfctl.tracking.rolled_up`)."""
     tracking.log_text(parent_id, summary_table(results), "summary.txt")
+    with contextlib.suppress(Exception):  # bookkeeping: the parent must end regardless
+        tracking.update_aggregate(parent_id)
     tracking.terminate(parent_id, tracking.rolled_up(r.status for r in results))
+
+
+def after_run(job: Job, result: RunResult) -> None:
+    """What follows each training run in the launching process (:func:`run_jobs`'s
+    ``on_result``): a finished run's figures (:func:`write_run_artifacts`), then its sweep
+    parent's aggregate, so the parent shows the seeds done while the sweep goes on."""
+    if result.status == "FINISHED" and not STOP.requested():
+        write_run_artifacts(job.cfg, job.run_id, Path(result.run_dir))
+    run = tracking.get_run(job.run_id)
+    parent = run.data.tags.get("mlflow.parentRunId") if run is not None else None
+    if parent:
+        tracking.update_aggregate(parent)
 
 
 def end_unended(parent_id: str, jobs: list[Job]) -> None:
@@ -226,7 +321,7 @@ def run_sweep(overrides: Sequence[str], command: str | None = None) -> SweepResu
     )
     results: list[RunResult] = []
     try:
-        results = run_jobs(jobs, first["launcher"])
+        results = run_jobs(jobs, first["launcher"], after_run)
     finally:
         if not results:  # aborted (second Ctrl-C): end whatever is not ended
             end_unended(parent_id, jobs)
@@ -284,7 +379,7 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     if launcher != base["launcher"]:
         validate_launcher(launcher)
     print(f"resuming {len(jobs)} run(s) with launcher {launcher['name']}", file=sys.stderr)
-    results = run_jobs(jobs, launcher)
+    results = run_jobs(jobs, launcher, after_run)
     if parent_id:
         tracking.update_parent(parent_id)
     return SweepResult(parent_id or run_id, results, STOP.signum)

@@ -20,7 +20,7 @@ import shutil
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -80,11 +80,74 @@ def validate_launcher(launcher: dict[str, Any]) -> None:
 # ----------------------------------------------------------------------------- launchers
 
 
-def _run_serial(jobs: list[Job]) -> list[RunResult]:
+#: Called in the launching process with every job that ran and its result (e.g. to log the
+#: run's figures and update its sweep's aggregate).
+OnResult = Callable[[Job, RunResult], None]
+
+
+def duration(seconds: float) -> str:
+    """``1:02:03`` (or ``4:05`` under an hour).
+
+    >>> duration(3723.4), duration(245)
+    ('1:02:03', '4:05')
+    """
+    m, s = divmod(round(seconds), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+class SweepProgress:
+    """A sweep's progress across its runs: "run k of N" for each run's bar, and after each run
+    a line on stderr with the runs done and the ETA of the whole sweep (elapsed time per run
+    done so far, times the runs left: with parallel workers that is their joint pace)."""
+
+    def __init__(self, jobs: Sequence[Job], on_result: OnResult | None = None) -> None:
+        self.total, self.done, self.on_result = len(jobs), 0, on_result
+        self.t0 = time.monotonic()
+
+    def eta(self) -> str:
+        """The ETA of the runs left ('' before the first run has ended)."""
+        if not self.done:
+            return ""
+        return duration((time.monotonic() - self.t0) / self.done * (self.total - self.done))
+
+    def desc(self, job: Job) -> str | None:
+        """The progress bar's prefix of ``job``: ``run k/N`` (with the sweep ETA once known);
+        None for a single run."""
+        if self.total < 2:
+            return None
+        eta = self.eta()
+        return f"run {job.index + 1}/{self.total}" + (f", sweep ETA {eta}" if eta else "")
+
+    def ended(self, job: Job, result: RunResult, ran: bool = True) -> None:
+        """Count ``job``'s end; call ``on_result`` for a job that ran (its errors are reported,
+        never raised: a figure must not stop a sweep); print the sweep's progress."""
+        self.done += 1
+        if ran and self.on_result is not None:
+            try:
+                self.on_result(job, result)
+            except Exception as exc:  # noqa: BLE001 - bookkeeping after the run
+                print(
+                    f"warning: after run {job.run_id}: {type(exc).__name__}: {exc}", file=sys.stderr
+                )
+        if self.total > 1 and ran:
+            left = self.total - self.done
+            eta = f", ETA {self.eta()}" if left and not STOP.requested() else ""
+            print(
+                f"sweep: run {job.index + 1} of {self.total} {result.status} "
+                f"({self.done} done, {left} left{eta})",
+                file=sys.stderr,
+                flush=True,
+            )
+
+
+def _run_serial(jobs: list[Job], progress: SweepProgress) -> list[RunResult]:
     results = []
     with graceful_stop():
         for job in jobs:
-            results.append(train_one(job.cfg, job.run_id, position=None))
+            result = train_one(job.cfg, job.run_id, position=None, desc=progress.desc(job))
+            results.append(result)
+            progress.ended(job, result, ran=result.message != "stopped before it started")
     return results
 
 
@@ -101,8 +164,8 @@ def _worker_init(counter: Any, stop: Any) -> None:
         counter.value += 1
 
 
-def _local_job(cfg: dict[str, Any], run_id: str) -> RunResult:
-    return train_one(cfg, run_id, position=_WORKER_SLOT)
+def _local_job(cfg: dict[str, Any], run_id: str, desc: str | None = None) -> RunResult:
+    return train_one(cfg, run_id, position=_WORKER_SLOT, desc=desc)
 
 
 @contextlib.contextmanager
@@ -121,7 +184,9 @@ def _signals_ignored() -> Any:
             signal.signal(s, h)
 
 
-def _run_local(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
+def _run_local(
+    jobs: list[Job], launcher: dict[str, Any], progress: SweepProgress
+) -> list[RunResult]:
     """``launcher.jobs`` spawned worker processes; a stop sets a shared event the workers poll
     (at every env step), so no signal is sent to a worker that may still be starting."""
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -140,13 +205,17 @@ def _run_local(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
         ) as pool,
     ):
         with _signals_ignored():  # workers are spawned by submit()
-            futures = {pool.submit(_local_job, job.cfg, job.run_id): job for job in jobs}
+            futures = {
+                pool.submit(_local_job, job.cfg, job.run_id, progress.desc(job)): job
+                for job in jobs
+            }
         pending = set(futures)
         while pending:
             done, pending = wait(pending, timeout=0.3, return_when=FIRST_COMPLETED)
             for fut in done:
                 job = futures[fut]
                 results[job.index] = _future_result(fut, job, stop.is_set())
+                progress.ended(job, results[job.index])
             if STOP.requested() and not stop.is_set():
                 stop.set()
                 for fut in list(pending):
@@ -212,7 +281,9 @@ def submitit_executor(launcher: dict[str, Any]) -> Any:
     return executor
 
 
-def _run_slurm(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
+def _run_slurm(
+    jobs: list[Job], launcher: dict[str, Any], progress: SweepProgress
+) -> list[RunResult]:
     executor = submitit_executor(launcher)
     results: dict[int, RunResult] = {}
     with graceful_stop():
@@ -234,6 +305,7 @@ def _run_slurm(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
                         last = (str(exc).strip().splitlines() or [""])[-1]
                         status = "KILLED" if cancelled else "FAILED"
                         results[i] = _crashed(jobs[i], f"{type(exc).__name__}: {last}", status)
+                    progress.ended(jobs[i], results[i])
             if STOP.requested() and not cancelled:
                 cancelled = True
                 for sj in waiting.values():
@@ -252,13 +324,19 @@ def _cancel_submitit(job: Any) -> None:
         job.cancel(check=False)
 
 
-def run_jobs(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
-    """Run the jobs with the configured launcher; every launcher calls :func:`train_one`."""
+def run_jobs(
+    jobs: list[Job], launcher: dict[str, Any], on_result: OnResult | None = None
+) -> list[RunResult]:
+    """Run the jobs with the configured launcher; every launcher calls :func:`train_one`.
+
+    ``on_result(job, result)`` is called in this process as each job that ran ends (in the
+    order they end); the sweep's progress (:class:`SweepProgress`) is printed meanwhile."""
+    progress = SweepProgress(jobs, on_result)
     if launcher["name"] == "local":
-        return _run_local(jobs, launcher)
+        return _run_local(jobs, launcher, progress)
     if launcher["name"] == "slurm":
-        return _run_slurm(jobs, launcher)
-    return _run_serial(jobs)
+        return _run_slurm(jobs, launcher, progress)
+    return _run_serial(jobs, progress)
 
 
 def map_calls(fn: Any, arg_list: Sequence[tuple], launcher: dict[str, Any]) -> list[Any]:

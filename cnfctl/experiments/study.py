@@ -464,7 +464,7 @@ def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> lis
     folders = [Path(str(u.folder)) for u in todo]
     try:
         with Exporter(folders, Path(cfg["results"])):
-            results = run_jobs(jobs, dict(cfg["launcher"]))
+            results = run_jobs(jobs, dict(cfg["launcher"]), launch.after_run)
     finally:
         _update_parents([u for u in todo if u.action != "new"])
         if parent_id is not None:

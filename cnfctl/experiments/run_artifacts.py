@@ -1,0 +1,74 @@
+"""What a finished training run shows at a glance: its learning curve and a short rollout GIF.
+
+:func:`write_run_artifacts` is called in the launching process after each run that FINISHED
+(:func:`cnfctl.experiments.launch.after_run`). Into the run folder, and logged to its MLflow run:
+
+- ``learning_curve.png``: training return and success rate per epoch and the deterministic
+  evaluations' success rate against env steps (:func:`cnfctl.experiments.figures.plot_curves`;
+  the curve is named by :func:`~cnfctl.experiments.figures.run_label`);
+- ``rollout.gif`` (``train.gif: true``, the default): one deterministic episode of the final
+  model from ``reset(seed=train.eval_seed)`` -- the first evaluation episode -- in
+  ``train.gif_frames`` frames at the env's render size, each annotated with the step, the
+  distance and whether the peg is in (:class:`cnfctl.experiments.play.Overlay`).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cnfctl import tracking
+from cnfctl.envs.factory import make_env
+from cnfctl.experiments.evaluate import load_policy, rollout
+from cnfctl.experiments.figures import EVAL_PANELS, TRAIN_PANELS, plot_curves, run_label
+from cnfctl.experiments.play import Overlay
+from cnfctl.experiments.report import load_run
+
+#: The panels of a run's learning curve: training return and success, evaluation success.
+RUN_PANELS = (*TRAIN_PANELS, EVAL_PANELS[1])
+#: Frame rate of ``rollout.gif`` [frames/s].
+GIF_FPS = 4
+
+
+def learning_curve(cfg: dict[str, Any], folder: Path, title: str = "") -> Path:
+    """``learning_curve.png`` of the run folder ``folder`` (which holds ``metrics.csv``)."""
+    rec = load_run(folder)
+    path = folder / "learning_curve.png"
+    plot_curves({run_label(cfg): [rec]}, path, panels=RUN_PANELS, title=title, window=3)
+    return path
+
+
+def rollout_gif(cfg: dict[str, Any], folder: Path) -> Path:
+    """``rollout.gif``: the final model's first evaluation episode in ``train.gif_frames``
+    annotated frames (the start, evenly spaced steps, the end)."""
+    import imageio.v3 as iio
+    import torch
+
+    torch.set_num_threads(int(cfg["train"]["torch_threads"]))
+    model = load_policy(folder / "model.zip", str(cfg["algo"]["name"]))
+    env = Overlay(make_env(cfg["env"], render=True))
+    every = math.ceil(int(cfg["env"]["horizon"]) / max(1, int(cfg["train"]["gif_frames"]) - 1))
+    frames: list[np.ndarray] = []
+    try:
+        rollout(model, env, int(cfg["train"]["eval_seed"]), 0.0, frames, every)
+    finally:
+        env.close()
+    path = folder / "rollout.gif"
+    iio.imwrite(path, np.stack(frames), duration=1000.0 / GIF_FPS, loop=0)
+    return path
+
+
+def write_run_artifacts(cfg: dict[str, Any], run_id: str, folder: Path) -> list[Path]:
+    """The learning curve (and, with ``train.gif``, the rollout GIF) of a finished run, written
+    into its folder and logged as artifacts of ``run_id``; returns the files written."""
+    run = tracking.get_run(run_id)
+    title = run.info.run_name if run is not None else ""
+    written = [learning_curve(cfg, folder, title)]
+    if cfg["train"].get("gif", False):
+        written.append(rollout_gif(cfg, folder))
+    for path in written:
+        tracking.log_artifact(run_id, path)
+    return written
