@@ -134,6 +134,46 @@ def simulate(cfg: DictConfig) -> dict[str, Trajectory]:
     return out
 
 
+#: Relative precision floor of V(t) and of the consensus error in the figure: below this
+#: fraction of its start value a curve is rounding noise (float64), and is not drawn.
+PRECISION_FLOOR = 1e-12
+
+
+def above_floor(values: np.ndarray, floor: float = PRECISION_FLOOR) -> np.ndarray:
+    """``values`` (a decaying curve) up to where it first falls below ``floor`` times its start
+    value; NaN from there on (matplotlib leaves NaN out).
+
+    >>> above_floor(np.array([1.0, 1e-6, 1e-13, 1e-9]))
+    array([1.e+00, 1.e-06,    nan,    nan])
+    """
+    v = np.asarray(values, dtype=float).copy()
+    low = np.flatnonzero(v < floor * abs(v[0])) if v.size else []
+    if len(low):
+        v[low[0] :] = np.nan
+    return v
+
+
+def _trajectory_key(ax: Any, n_agents: int, styles: list, translated: bool) -> None:
+    """The trajectory panel's key, below it: one line style per agent, the start and end
+    markers, and what the colours are."""
+    from matplotlib.lines import Line2D
+
+    handles = [
+        Line2D([], [], color="0.3", ls=styles[i % len(styles)], label=f"agent {i + 1}")
+        for i in range(n_agents)
+    ]
+    handles += [
+        Line2D([], [], color="0.3", marker="o", ls="", ms=4, label="start"),
+        Line2D([], [], color="0.3", marker="*", ls="", ms=8, label="end"),
+    ]
+    colours = "colour: initial state (instance)"
+    title = colours + (", faded: translated start" if translated else "")
+    ax.legend(
+        handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=min(4, len(handles)),
+        fontsize=8, frameon=False, title=title, title_fontsize=8,
+    )  # fmt: skip
+
+
 def plot(trajs: dict[str, Trajectory], cfg: DictConfig, path: Path) -> None:
     """Trajectories (colour = instance, line style = agent) plus V(t) and the consensus error."""
     import matplotlib
@@ -170,17 +210,23 @@ def plot(trajs: dict[str, Trajectory], cfg: DictConfig, path: Path) -> None:
     ax.set_xlabel("$x_1$")
     ax.set_ylabel("$x_2$" if cfg.d > 1 else "t")
     ax.set_aspect("equal" if cfg.d > 1 else "auto", adjustable="datalim")
+    _trajectory_key(ax, traj.x.shape[2], styles, "translated" in trajs)
     t = base.t.numpy()
+    err = base.consensus_error()
     for b in range(base.x.shape[0]):
-        axes[1].semilogy(t, base.V[b].clamp_min(1e-30).numpy(), color=colours[b % 10])
-        err = base.consensus_error()[b].clamp_min(1e-16).numpy()
-        axes[2].semilogy(t, err, color=colours[b % 10])
+        axes[1].semilogy(t, above_floor(base.V[b].numpy()), color=colours[b % 10])
+        axes[2].semilogy(t, above_floor(err[b].numpy()), color=colours[b % 10])
     axes[1].set_title("Lyapunov function V(t)", fontsize=10)
     axes[1].set_xlabel("t [s]")
     axes[2].set_title("consensus error max$_{ij}$ |x$_i$ − x$_j$|", fontsize=10)
     axes[2].set_xlabel("t [s]")
     for a in axes[1:]:
         a.grid(alpha=0.3)
+        a.set_xlim(t[0], t[-1])
+        a.text(
+            0.98, 0.98, f"drawn down to {PRECISION_FLOOR:.0e} of its start (rounding below)",
+            transform=a.transAxes, ha="right", va="top", fontsize=7, color="0.4",
+        )  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
