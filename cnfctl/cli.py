@@ -45,8 +45,25 @@ def fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
+def unwrap(doc: str | None) -> str | None:
+    r"""A docstring with the lines of each paragraph joined, so that the help re-wraps it to the
+    terminal's width (Rich keeps single line breaks: a docstring's own wrapping comes out
+    ragged). Paragraphs stay apart.
+
+    >>> unwrap("One\n    two.\n\n    Three\n    four.")
+    'One two.\n\nThree four.'
+    """
+    if doc is None:
+        return None
+    import inspect
+
+    paragraphs = inspect.cleandoc(doc).split("\n\n")
+    return "\n\n".join(" ".join(line.strip() for line in p.splitlines()) for p in paragraphs)
+
+
 def friendly(fn: F) -> F:
-    """Turn configuration mistakes into one-line errors and Ctrl-C into exit code 130."""
+    """Turn configuration mistakes into one-line errors and Ctrl-C into exit code 130 (and
+    unwrap the help text: :func:`unwrap`)."""
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -58,7 +75,20 @@ def friendly(fn: F) -> F:
             typer.echo("interrupted", err=True)
             raise typer.Exit(130) from None
 
+    wrapper.__doc__ = unwrap(fn.__doc__)
     return wrapper  # type: ignore[return-value]
+
+
+def split_overrides(args: list[str]) -> tuple[list[str], list[str]]:
+    """``(KEY=VALUE overrides, other arguments)`` of a command's positional arguments.
+
+    >>> split_overrides(["runs/x", "tracking.uri=sqlite:///a.db", "+k=1"])
+    (['tracking.uri=sqlite:///a.db', '+k=1'], ['runs/x'])
+    """
+    import re
+
+    is_override = re.compile(r"^[+~]?[A-Za-z_][\w.@/-]*=").match
+    return [a for a in args if is_override(a)], [a for a in args if not is_override(a)]
 
 
 def option_overrides(**options: Any) -> list[str]:
@@ -90,7 +120,7 @@ def demo_pointmass(
     ] = None,
     mass: Annotated[float | None, typer.Option(help="Mass of every agent.")] = None,
     steps: Annotated[int | None, typer.Option(help="Integration steps.")] = None,
-    dt: Annotated[float | None, typer.Option(help="Fixed integration step [s].")] = None,
+    dt: Annotated[float | None, typer.Option(help="Fixed integration step \\[s].")] = None,
     seed: Annotated[
         int | None, typer.Option(help="Seed of the flow weights and initial states.")
     ] = None,
@@ -146,7 +176,7 @@ def demo_dualarm(
     episodes: Annotated[int | None, typer.Option(help="Rollouts; the GIF shows the first.")] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of the first episode.")] = None,
     offset: Annotated[
-        float | None, typer.Option(help="Vertical offset of both start targets [m].")
+        float | None, typer.Option(help="Vertical offset of both start targets \\[m].")
     ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Output folder (default: runs/demo/...).")
@@ -229,21 +259,41 @@ def tune(overrides: Overrides = None) -> None:
         raise typer.Exit(1)
 
 
+def _report_args(
+    args: list[str], experiment: str | None, notes: Path | None, offsets_table: Path | None
+) -> tuple[list[str], Path | None]:
+    """``report``'s arguments checked: (its KEY=VALUE overrides, its RUNS folder or None)."""
+    overrides, folders = split_overrides(args)
+    if len(folders) > 1:
+        raise ConfigError(f"give one RUNS folder, got {len(folders)}: {' '.join(folders)}")
+    runs = Path(folders[0]) if folders else None
+    if runs is not None and experiment is not None:
+        raise ConfigError("give a RUNS folder or --experiment NAME, not both")
+    if notes is not None and not notes.is_file():
+        raise ConfigError(f"--notes {notes}: no such file")
+    if offsets_table is not None and not offsets_table.is_file():
+        raise ConfigError(f"--offsets-table {offsets_table}: no such file")
+    return overrides, runs
+
+
 @app.command("report")
 @friendly
 def report(
-    runs: Annotated[
-        Path | None,
+    args: Annotated[
+        list[str] | None,
         typer.Argument(
-            help="Folder holding finished run folders (searched recursively); "
-            "default results/runs, or use --experiment."
+            metavar="RUNS|KEY=VALUE",
+            help="RUNS: a folder holding finished run folders (searched recursively; default "
+            "results/runs, or use --experiment). KEY=VALUE: overrides of conf/report.yaml "
+            "(tracking.uri=...).",
         ),
     ] = None,
     experiment: Annotated[
         str | None,
         typer.Option(
-            help="Report the FINISHED training runs of this MLflow experiment (tracking.uri of "
-            "conf/tracking/default.yaml or MLFLOW_TRACKING_URI) instead of a folder."
+            help="Report the FINISHED training runs of this MLflow experiment (in tracking.uri: "
+            "conf/tracking/default.yaml, MLFLOW_TRACKING_URI or tracking.uri=...) instead of a "
+            "folder."
         ),
     ] = None,
     out: Annotated[
@@ -271,18 +321,13 @@ def report(
         bool, typer.Option("--mlflow/--no-mlflow", help="Also log the report to MLflow (reports).")
     ] = True,
 ) -> None:
-    """Learning curves (mean ± std over seeds per policy), a per-run table and the latest
-    generalization table (Table I) from run folders or an MLflow experiment."""
-    from cnfctl.config import load_defaults
+    """Learning curves (mean ± 1 std over seeds per configuration), a per-run table and the
+    latest generalization table (Table I) from run folders or an MLflow experiment."""
+    from cnfctl.config import compose
     from cnfctl.experiments import report as rep
 
-    if runs is not None and experiment is not None:
-        raise ConfigError("give a RUNS folder or --experiment NAME, not both")
-    if notes is not None and not notes.is_file():
-        raise ConfigError(f"--notes {notes}: no such file")
-    if offsets_table is not None and not offsets_table.is_file():
-        raise ConfigError(f"--offsets-table {offsets_table}: no such file")
-    uri = str(load_defaults("tracking/default")["uri"])
+    overrides, runs = _report_args(args or [], experiment, notes, offsets_table)
+    uri = str(compose("report", overrides).tracking.uri)
     if experiment is not None:
         records = rep.load_store_runs(uri, experiment)
         name, default_title = experiment, f"Training runs: experiment {experiment}"
@@ -387,7 +432,7 @@ def play(
     run: Annotated[str, typer.Argument(help="A run folder (with model.zip) or a run id.")],
     overrides: Overrides = None,
     offset: Annotated[
-        float | None, typer.Option(help="Vertical offset of both start targets [m].")
+        float | None, typer.Option(help="Vertical offset of both start targets \\[m].")
     ] = None,
     episodes: Annotated[int | None, typer.Option(help="Rollouts; the GIF shows the first.")] = None,
     out: Annotated[
@@ -415,23 +460,33 @@ def play(
 @app.command("ui")
 @friendly
 def ui(
-    port: Annotated[int, typer.Option(help="Port of the MLflow UI.")] = 5000,
+    overrides: Overrides = None,
+    port: Annotated[
+        int | None, typer.Option(help="Port of the MLflow UI (default: port of conf/ui.yaml).")
+    ] = None,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="Print the URL and the command, do not start.")
     ] = False,
 ) -> None:
-    """Start the MLflow UI on the project's store (tracking.uri), bound to 127.0.0.1."""
-    import subprocess
+    """The MLflow UI on the project's store (tracking.uri), bound to 127.0.0.1.
 
-    from cnfctl.config import load_defaults
+    Every experiment opens on its runs table, with the view `cnfctl` (final eval success, the
+    sweeps' mean ± std and seeds done, the group choices); the URLs are printed once the server
+    answers (about 20 s). Ctrl-C or SIGTERM stops the server and all its processes. Defaults
+    are in conf/ui.yaml, e.g. `cnfctl ui tracking.uri=sqlite:///other.db port=5001`.
+    """
+    from cnfctl.config import compose
+    from cnfctl.experiments.ui import serve
     from cnfctl.tracking import ui_command
 
-    cmd = ui_command(str(load_defaults("tracking/default")["uri"]), port)
-    typer.echo(f"MLflow UI: http://127.0.0.1:{port}")
+    cfg = compose("ui", [*(overrides or []), *option_overrides(port=port)])
+    uri, port = str(cfg.tracking.uri), cfg.port
+    cmd = ui_command(uri, port)
     if dry_run:
+        typer.echo(f"MLflow UI: http://127.0.0.1:{port}")
         typer.echo(" ".join(cmd))
         return
-    raise typer.Exit(subprocess.call(cmd))
+    raise typer.Exit(serve(uri, port, say=typer.echo))
 
 
 def main() -> None:  # pragma: no cover - console entry

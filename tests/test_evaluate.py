@@ -307,9 +307,8 @@ def test_ui_dry_run(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     url, cmd = proc.stdout.splitlines()
     assert url == "MLflow UI: http://127.0.0.1:5055"
-    assert cmd.endswith(
-        f"mlflow ui --backend-store-uri sqlite:///{tmp_path}/mlflow.db --host 127.0.0.1 --port 5055"
-    )
+    assert f"mlflow ui --backend-store-uri sqlite:///{tmp_path}/mlflow.db --host 127.0.0.1 " in cmd
+    assert "--port 5055 --workers 1" in cmd
 
 
 def test_exact_starts_make_unreachable_cells_na(store: dict) -> None:
