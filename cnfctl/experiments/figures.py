@@ -106,7 +106,7 @@ def curve_style(k: int, n_groups: int, n_points: int) -> dict[str, Any]:
         "linestyle": LINESTYLES[k % len(LINESTYLES)],
         "marker": MARKERS[k % len(MARKERS)],
         "markersize": 5,
-        "markevery": ((k * every) // max(1, n_groups) % every, every),
+        "markevery": (k * max(1, every // max(1, n_groups)) % every, every),
     }
 
 

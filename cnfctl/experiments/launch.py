@@ -153,8 +153,8 @@ def check_envs(cfgs: Sequence[dict[str, Any]]) -> None:
 
 #: Overrides that never name a run: where and how it runs, and what the name shows anyway.
 UNNAMED_KEYS = (*runs.MACHINE_KEYS, "seed", "experiment", "policy.name")
-#: The longest run name written [characters] (MLflow shows about 40 in the runs table).
-NAME_LIMIT = 160
+#: The longest run name written [characters] (MLflow stores 250; its table shows about 40).
+NAME_LIMIT = 250
 
 
 def _cut(text: str, limit: int = NAME_LIMIT) -> str:
@@ -223,9 +223,8 @@ def sweep_name(points: Sequence[tuple[Sequence[str], dict[str, Any]]]) -> str:
     contiguous = len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1))
     shown = f"{seeds[0]}-{seeds[-1]}" if contiguous else ",".join(map(str, seeds))
     n = len(points)
-    return _cut(
-        f"{what}, {'seed' if len(seeds) == 1 else 'seeds'} {shown} ({n} run{'s' * (n != 1)})"
-    )
+    tail = f", {'seed' if len(seeds) == 1 else 'seeds'} {shown} ({n} run{'s' * (n != 1)})"
+    return _cut(what, NAME_LIMIT - len(tail)) + tail
 
 
 def create_runs(

@@ -174,8 +174,9 @@ def _trajectory_key(ax: Any, n_agents: int, styles: list, translated: bool) -> N
     )  # fmt: skip
 
 
-def plot(trajs: dict[str, Trajectory], cfg: DictConfig, path: Path) -> None:
-    """Trajectories (colour = instance, line style = agent) plus V(t) and the consensus error."""
+def plot(trajs: dict[str, Trajectory], cfg: DictConfig, path: Path) -> Any:
+    """Trajectories (colour = instance, line style = agent) plus V(t) and the consensus error;
+    saves ``path`` and returns the (closed) matplotlib figure."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -230,6 +231,7 @@ def plot(trajs: dict[str, Trajectory], cfg: DictConfig, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    return fig
 
 
 def run_demo(cfg: DictConfig) -> DemoResult:

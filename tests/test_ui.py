@@ -1,0 +1,200 @@
+"""`cnfctl ui` on a small store, read through MLflow's REST API as the browser reads it: the
+runs table opens on model training, the sweep parent carries its children's aggregate, the
+runs are named by what distinguishes them, every group choice is a param, the finished runs
+have their figures; SIGTERM stops the server and every process it started. Also: the
+progress bar and the sweep's progress lines of the tiny sweep behind it."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.parse
+import urllib.request
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from cnfctl import tracking
+from cnfctl.experiments.ui import alive, descendants
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
+TINY = [
+    "train.epochs=2",
+    "train.episodes_per_epoch=2",
+    "env.horizon=20",
+    "train.n_envs=1",
+    "train.eval_episodes=2",
+    "train.eval_every=1",
+]
+
+
+def _env(tmp: Path) -> dict[str, str]:
+    return {
+        **os.environ,
+        "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db",
+        "PYTHONWARNINGS": "ignore",
+        "COLUMNS": "200",
+    }
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """A sweep of two tiny runs (exploration=gains, seeds 0 and 1, progress bar on)."""
+    tmp = tmp_path_factory.mktemp("uistore")
+    proc = subprocess.run(
+        [CNFCTL, "train", "exploration=gains", "seed=0,1", *TINY, "train.progress=true"],
+        cwd=tmp,
+        env=_env(tmp),
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
+    assert proc.returncode == 0, proc.stderr
+    parent = proc.stdout.strip().splitlines()[-1].split(":", 1)[1].strip()
+    return {"tmp": tmp, "parent": parent, "stderr": proc.stderr}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def rest(base: str, path: str, body: dict | None = None) -> dict:
+    """GET (or POST ``body`` as JSON to) MLflow's REST API."""
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(
+        base + path, data=data, headers={"Content-Type": "application/json"}
+    )
+    with urllib.request.urlopen(req, timeout=30) as r:  # noqa: S310 - localhost
+        return json.loads(r.read())
+
+
+def wait_for_line(proc: subprocess.Popen, prefix: str, timeout: float) -> list[str]:
+    """The lines ``proc`` printed up to the first one starting with ``prefix``."""
+    lines, t0 = [], time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        line = proc.stdout.readline()
+        if not line and proc.poll() is not None:
+            break
+        lines.append(line.rstrip("\n"))
+        if line.startswith(prefix):
+            return lines
+    raise AssertionError(f"no line '{prefix}…' within {timeout} s: {lines}")
+
+
+def test_ui_serves_the_runs_and_stops_every_process(sweep: dict) -> None:
+    tmp, port = sweep["tmp"], free_port()
+    proc = subprocess.Popen(
+        [CNFCTL, "ui", f"tracking.uri=sqlite:///{tmp}/mlflow.db", f"port={port}"],
+        cwd=tmp,
+        env=_env(tmp),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    try:
+        lines = wait_for_line(proc, "MLflow UI:", timeout=180)
+        assert lines[0].startswith("starting the MLflow UI")  # a sign of life at once
+        train_link = proc.stdout.readline().strip()
+        base = f"http://127.0.0.1:{port}"
+        exp = rest(base, "/api/2.0/mlflow/experiments/get-by-name?experiment_name=train")
+        exp = exp["experiment"]
+        tags = {t["key"]: t["value"] for t in exp["tags"]}
+        assert tags[tracking.KIND_TAG] == tracking.KIND  # opens on runs, not GenAI traces
+        assert tracking.view_state() == tags[f"mlflow.sharedViewState.{tracking.VIEW_KEY}"]
+        assert train_link == (
+            f"train: {base}/#/experiments/{exp['experiment_id']}/runs?workflowType="
+            f"machine_learning&viewStateShareKey={tracking.VIEW_KEY}"
+        )
+        found = rest(
+            base, "/api/2.0/mlflow/runs/search", {"experiment_ids": [exp["experiment_id"]]}
+        )
+        check_runs(base, found["runs"], sweep["parent"])
+        family = [proc.pid, *descendants(proc.pid)]
+        assert len(family) >= 3  # cnfctl, mlflow ui, its server process
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=60)
+    assert code == 128 + signal.SIGTERM
+    time.sleep(0.5)
+    assert not [p for p in family if alive(p)], "processes left after SIGTERM"
+    with pytest.raises(OSError):
+        urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=2)  # noqa: S310
+
+
+def check_runs(base: str, found: list[dict], parent_id: str) -> None:
+    """The parent's aggregate and the runs' names, params and artifacts, as the UI reads them."""
+    runs = {r["info"]["run_id"]: r for r in found}
+    parent = runs.pop(parent_id)
+    budget = " ".join(TINY)
+    assert (
+        parent["info"]["run_name"] == f"cnf_ti ppo exploration=gains {budget}, seeds 0,1 (2 runs)"
+    )
+    metrics = {m["key"]: m["value"] for m in parent["data"]["metrics"]}
+    children = sorted(runs.values(), key=lambda r: r["info"]["run_name"])
+    finals = []
+    for seed, child in enumerate(children):
+        assert child["info"]["run_name"] == f"cnf_ti ppo exploration=gains s{seed} {budget}"
+        params = {p["key"]: p["value"] for p in child["data"]["params"]}
+        assert params["group.exploration"] == "gains" and params["group.algo"] == "ppo"
+        assert params["group.policy"] == "cnf_ti" and params["seed"] == str(seed)
+        finals.append({m["key"]: m["value"] for m in child["data"]["metrics"]}["eval_success_rate"])
+        arts = rest(base, f"/api/2.0/mlflow/artifacts/list?run_id={child['info']['run_id']}")
+        assert {"learning_curve.png", "rollout.gif"} <= {f["path"] for f in arts["files"]}
+    mean = sum(finals) / 2
+    assert metrics["eval_success_mean"] == pytest.approx(mean)
+    assert metrics["eval_success_std"] == pytest.approx(abs(finals[0] - finals[1]) / 2)
+    assert metrics["seeds_done"] == 2 and metrics["seeds_total"] == 2
+    tags = {t["key"]: t["value"] for t in parent["data"]["tags"]}
+    assert (
+        tags["eval_success"] == f"{mean:.2f} ± {abs(finals[0] - finals[1]) / 2:.2f} (2 of 2 seeds)"
+    )
+    query = urllib.parse.urlencode({"run_id": parent_id, "metric_key": "seeds_done"})
+    history = rest(base, f"/api/2.0/mlflow/metrics/get-history?{query}")["metrics"]
+    assert sorted({int(m["step"]) for m in history}) == [1, 2]  # updated as each run finished
+
+
+def test_the_bars_show_the_epoch_just_finished_and_the_sweep_progress(sweep: dict) -> None:
+    """Each bar's last line names the run k/N and shows ret=/succ= of its last epoch (not the
+    one before) and eval=; after each run a line gives the runs done and the sweep's ETA."""
+    from cnfctl.runs import read_metrics_csv
+
+    err = sweep["stderr"].replace("\r", "\n")
+    folders = sorted((sweep["tmp"] / "runs/train/train").iterdir(), key=lambda p: p.stat().st_mtime)
+    for k, folder in enumerate(folders):
+        last = read_metrics_csv(folder / "metrics.csv")[-1]
+        bars = [ln for ln in err.splitlines() if ln.startswith(f"run {k + 1}/2") and "2/2" in ln]
+        assert bars, err
+        assert f"ret={last['return_mean']:.1f}" in bars[-1]
+        assert f"succ={last['success_rate']:.2f}" in bars[-1]
+        assert f"eval={last['eval_success_rate']:.2f}" in bars[-1]
+        assert "epoch/s" in bars[-1] or "s/epoch" in bars[-1]
+        assert "ep/s" not in bars[-1].replace("epoch/s", "")
+    assert "sweep: run 1 of 2 FINISHED (1 done, 1 left, ETA " in err
+    assert "sweep: run 2 of 2 FINISHED (2 done, 0 left)" in err
+
+
+def test_aggregate_groups_configurations_and_counts_only_finished_runs() -> None:
+    def run(label: str, status: str, value: float | None) -> SimpleNamespace:
+        metrics = {} if value is None else {"eval_success_rate": value}
+        return SimpleNamespace(
+            info=SimpleNamespace(status=status),
+            data=SimpleNamespace(tags={"cnfctl.label": label}, metrics=metrics),
+        )
+
+    stats = tracking.aggregate(
+        [run("a", "FINISHED", 1.0), run("a", "FINISHED", 0.5), run("a", "RUNNING", 0.0)]
+        + [run("b", "KILLED", 0.2), run("b", "SCHEDULED", None)]
+    )
+    assert stats["a"] == {"mean": 0.75, "std": 0.25, "seeds_done": 2.0, "seeds": 3.0}
+    assert stats["b"]["seeds_done"] == 0 and stats["b"]["seeds"] == 2
+    assert tracking.aggregate_text(stats) == "a: 0.75 ± 0.25 (2 of 3 seeds)\nb: - (0 of 2 seeds)"
