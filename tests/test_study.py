@@ -88,15 +88,19 @@ def test_study_writes_the_results_tree_and_readme(tree) -> None:
     assert "layers: 0" in linear and "kind: cnf_ti" in linear
     table = (results / "offsets" / "table.md").read_text()
     assert "| cnf_ti |" in table and "| linear |" in table
+    pooled = (results / "offsets_pooled" / "table.md").read_text()
+    assert "| cnf_ti | 2 runs | +z | " in pooled and "/2 [" in pooled  # 2 runs x 1 trial
     text = (results / "README.md").read_text()
     assert (results / "learning_curves.png").stat().st_size > 10_000
     for part in (
         "## Targets",
-        "| cnf_ti: final eval success above 90% on at least 8 of 10 seeds | 0 of 2",
+        "| cnf_ti: final eval success ≥ 90% on at least 8 of 10 seeds | 0 of 2",
         "not met yet",
         "**Incomplete**",
         "seed 1",
         "## Generalization to untrained offsets (Table I)",
+        "From `offsets_pooled/` (`cnfctl eval-offsets`, every run of each entry).",
+        "`cnf_ti` = CNF-TI (PPO), `linear` = linear consensus (PPO).",
         "Ablation: `cnf_ti` vs `linear` (cnf_ti with flow.layers=0) on seeds 0, 1:",
         "\ncnfctl study --report-only\n",
         "command line): `train.epochs=2 train.checkpoint_every=1",
@@ -204,18 +208,31 @@ def test_committed_results_readme_is_what_report_only_writes(tmp_path: Path) -> 
     )
 
 
-def fake_results(root: Path, runs: dict[str, list[list[float]]]) -> None:
-    """A results tree: ``runs[name][seed]`` = training success per epoch (final eval = last)."""
-    import yaml
+TARGETS = {
+    "threshold": 0.9,
+    "seeds_above": [
+        {"policy": "cnf_ti", "at_least": 8, "of": 10},
+        {"policy": "cnf_n", "at_least": 8, "of": 10},
+    ],
+    "steps_to_threshold": [{"policy": "cnf_ti", "at_most": 500000}],
+    "offsets": [{"policy": "cnf_ti", "at_least": 55}],
+    "offsets_pooled": [{"policy": "cnf_ti", "at_least": 0.85}],
+}
 
-    from cnfctl.config import load_defaults
+
+def fake_results(root: Path, runs: dict[str, list[list[float]]]) -> None:
+    """A results tree: ``runs[name][seed]`` = eval success per epoch (final eval = last)."""
+    import yaml
 
     for name, seeds in runs.items():
         for seed, success in enumerate(seeds):
             folder = root / "runs" / name / f"seed{seed}"
             folder.mkdir(parents=True)
-            rows = ["epoch,env_steps,return_mean,success_rate"]
-            rows += [f"{i + 1},{(i + 1) * 5000},{-40 + 10 * s},{s}" for i, s in enumerate(success)]
+            rows = ["epoch,env_steps,return_mean,success_rate,eval_success_rate,eval_return"]
+            rows += [
+                f"{i + 1},{(i + 1) * 5000},{-40 + 10 * s},{s},{s},{-40 + 10 * s}"
+                for i, s in enumerate(success)
+            ]
             (folder / "metrics.csv").write_text("\n".join(rows) + "\n")
             (folder / "config.yaml").write_text(yaml.safe_dump({"seed": seed}))
             final = {
@@ -234,7 +251,7 @@ def fake_results(root: Path, runs: dict[str, list[list[float]]]) -> None:
         "extra": [],
         "results": "results",
         "offsets": [],
-        "targets": load_defaults("study")["targets"],
+        "targets": TARGETS,
         "policies": [
             {"name": n, "policy": n, "seeds": list(range(10)), "overrides": []} for n in runs
         ],
@@ -255,11 +272,17 @@ def test_targets_are_computed_from_the_data(tmp_path: Path) -> None:
         {"cnf_ti": [good] * 9 + [[0.0, 0.0, 0.5]], "cnf_n": [good, good, [0.0, 0.2, 0.3]]},
     )
     text = study_readme.readme_text(tmp_path)
-    assert "| cnf_ti: final eval success above 90% on at least 8 of 10 seeds | 9 of 10" in text
+    assert "| cnf_ti: final eval success ≥ 90% on at least 8 of 10 seeds | 9 of 10" in text
     assert "seeds | 9 of 10 finished seeds | **met** |" in text
     # cnf_n: 2 of 3 above, 7 seeds to go: not decided yet
     assert "| 2 of 3 finished seeds | not met yet (3 of 10 seeds finished) |" in text
-    assert "| 14 of 15 trials (unreachable n/a cells: 1) | **missed** (only 15 of the 60" in text
+    assert (
+        "| cnf_ti: Table I, best run: at least 55 | 14 of 15 trials (1 n/a cells) | **missed**"
+        in text
+    )
+    assert (
+        "| cnf_ti: Table I, every run pooled: at least 85% of the trials | no table yet |" in text
+    )
     assert "| 1e+04 (10 seeds) | **met** |" in text
     assert "**Incomplete**: cnf_ti 10 of 10 seeds, cnf_n 3 of 10 seeds finished" in text
     assert "seeds finished for every policy: 0, 1, 2." in text

@@ -106,7 +106,7 @@ class StudyResult:
     units: list[Unit]
     trained: list[RunResult] = field(default_factory=list)  # this sitting's runs
     readme: Path | None = None
-    offsets: Path | None = None
+    offsets: list[Path] = field(default_factory=list)
     signum: int | None = None
 
     @property
@@ -525,7 +525,14 @@ def record_sitting(
 # ----------------------------------------------------------------------------- Table I
 
 
-def _offsets_config(cfg: dict[str, Any], extra: Sequence[str], store: dict[str, Any]) -> Any:
+#: Table I of the study: ``(folder under <results>, pool)``: the best run of each entry (the
+#: paper's protocol) and every run of each entry pooled.
+OFFSET_TABLES = (("offsets", False), ("offsets_pooled", True))
+
+
+def _offsets_config(
+    cfg: dict[str, Any], extra: Sequence[str], store: dict[str, Any], name: str, pool: bool
+) -> Any:
     from omegaconf import OmegaConf
 
     results = Path(cfg["results"]).resolve()
@@ -536,7 +543,8 @@ def _offsets_config(cfg: dict[str, Any], extra: Sequence[str], store: dict[str, 
             *env_ov,
             *cfg["offsets"],
             f"runs_dir={json.dumps(str(results / 'runs'))}",
-            f"out={json.dumps(str(results / 'offsets'))}",
+            f"out={json.dumps(str(results / name))}",
+            f"pool={str(pool).lower()}",
         ],
     )
     data = OmegaConf.to_container(ev, resolve=True)
@@ -556,28 +564,37 @@ def _same_offsets(out: Path, ev: Any, best: dict[str, Any]) -> bool:
         return False
     old = OmegaConf.to_container(OmegaConf.load(out / "config.yaml"), resolve=True)
     assert isinstance(old, dict)
-    for key in ("env", "offsets", "directions", "trials", "seed", "runs"):
+    for key in ("env", "offsets", "directions", "trials", "seed", "runs", "pool"):
         if old.get(key) != OmegaConf.to_container(ev, resolve=True).get(key):
             return False
+    if ev.pool:  # pooled: the same runs are listed in episodes.csv
+        with (out / "episodes.csv").open() as f:
+            have = {(r["policy"], r["run"]) for r in csv.DictReader(f)}
+        want = {(r.policy, record_id(r)) for r in finished_runs(Path(str(ev.runs_dir)))}
+        return have == want
     with (out / "table.csv").open() as f:
         rows = list(csv.reader(f))[1:]
     return {(r[0], r[1]) for r in rows} == {(k, record_id(v)) for k, v in best.items()}
 
 
-def run_offsets(cfg: dict[str, Any], extra: Sequence[str], store: dict[str, Any]) -> Path:
-    """``cnfctl eval-offsets`` on the best exported run of each policy, into ``<results>/offsets``
-    (skipped when that table is already of the same runs and settings); ``store`` is the
-    ``tracking`` group to log to."""
-    ev = _offsets_config(cfg, extra, store)
-    out = Path(str(ev.out))
-    best = best_per_policy(finished_runs(Path(str(ev.runs_dir))))
-    if _same_offsets(out, ev, best):
-        print(f"study: {out}/table.md is up to date (same runs and settings)", file=sys.stderr)
-        return out
-    print(f"study: eval-offsets on {', '.join(best)} -> {out}", file=sys.stderr)
-    result = eval_offsets(ev)
-    sys.stdout.write(result.table)
-    return result.out
+def run_offsets(cfg: dict[str, Any], extra: Sequence[str], store: dict[str, Any]) -> list[Path]:
+    """``cnfctl eval-offsets`` into ``<results>/offsets`` (the best exported run of each entry)
+    and ``<results>/offsets_pooled`` (every run of each entry, pooled), each skipped when its
+    table is already of the same runs and settings; ``store`` is the ``tracking`` group."""
+    outs = []
+    for name, pool in OFFSET_TABLES:
+        ev = _offsets_config(cfg, extra, store, name, pool)
+        out = Path(str(ev.out))
+        best = best_per_policy(finished_runs(Path(str(ev.runs_dir))))
+        if _same_offsets(out, ev, best):
+            print(f"study: {out}/table.md is up to date (same runs and settings)", file=sys.stderr)
+        else:
+            what = "every run of" if pool else "the best run of"
+            print(f"study: eval-offsets on {what} {', '.join(best)} -> {out}", file=sys.stderr)
+            result = eval_offsets(ev)
+            sys.stdout.write(result.table)
+        outs.append(out)
+    return outs
 
 
 # ----------------------------------------------------------------------------- the command

@@ -29,8 +29,10 @@ def read_study_json(results: Path) -> dict[str, Any]:
 
 
 def steps_to(rec: Any, threshold: float) -> float:
-    """Env steps at the first epoch whose training success rate reached ``threshold`` (inf)."""
-    hits = np.flatnonzero(rec.column("success_rate") >= threshold)
+    """Env steps at the first deterministic evaluation whose success rate reached ``threshold``
+    (inf if none did)."""
+    success = rec.column("eval_success_rate")
+    hits = np.flatnonzero(~np.isnan(success) & (success >= threshold))
     return float(rec.column("env_steps")[hits[0]]) if hits.size else math.inf
 
 
@@ -53,7 +55,8 @@ def _plan(study: dict[str, Any], records: Sequence[Any]) -> dict[str, list[int]]
 
 
 def offsets_counts(table_csv: Path, policy: str) -> tuple[int, int, int]:
-    """``(successes, trials, n/a cells)`` of one policy's rows of an eval-offsets table.csv."""
+    """``(successes, trials, n/a cells)`` of one policy's rows of an eval-offsets table.csv
+    (cells ``3/5``, ``45/50 [0.79, 0.96]``, ``2/5 (peg +0.11)`` or ``n/a``)."""
     import csv
 
     ok = trials = na = 0
@@ -66,7 +69,7 @@ def offsets_counts(table_csv: Path, policy: str) -> tuple[int, int, int]:
             if cell == "n/a":
                 na += 1
             else:
-                a, b = cell.split("/")
+                a, b = cell.split(" ")[0].split("/")
                 ok, trials = ok + int(a), trials + int(b)
     return ok, trials, na
 
@@ -77,11 +80,66 @@ def _status(met: bool, decided: bool, n: int, of: int) -> str:
     return "**missed**" if decided else f"not met yet ({n} of {of} seeds finished)"
 
 
+def _seeds_above_rows(t: dict[str, Any], records: Sequence[Any], thr: float) -> list[str]:
+    rows = []
+    for goal in t.get("seeds_above", []):
+        policy, need, of = goal["policy"], int(goal["at_least"]), int(goal["of"])
+        runs = [r for r in records if r.policy == policy]
+        above = sum((r.final.get("eval_success_rate") or 0.0) >= thr for r in runs)
+        left = max(of - len(runs), 0)
+        rows.append(
+            f"| {policy}: final eval success ≥ {thr:.0%} on at least {need} of {of} seeds "
+            f"| {above} of {len(runs)} finished seeds "
+            f"| {_status(above >= need, above + left < need, len(runs), of)} |"
+        )
+    return rows
+
+
+def _steps_rows(t: dict[str, Any], planned: dict, records: Sequence[Any], thr: float) -> list:
+    rows = []
+    for goal in t.get("steps_to_threshold", []):
+        policy, limit = goal["policy"], float(goal["at_most"])
+        runs = [r for r in records if r.policy == policy]
+        if runs:
+            median = float(np.median([steps_to(r, thr) for r in runs]))
+            status = "**met**" if median <= limit else "**missed**"
+            if len(runs) < len(planned.get(policy, [])):
+                status += f" on the {len(runs)} of {len(planned[policy])} seeds finished so far"
+            shown = f"{_fmt_steps(median)} ({len(runs)} seeds)"
+        else:
+            shown, status = "no finished runs", "not measured yet"
+        rows.append(
+            f"| {policy}: median env steps to the first evaluation ≥ {thr:.0%} at most "
+            f"{limit:.3g} | {shown} | {status} |"
+        )
+    return rows
+
+
+def _offsets_rows(t: dict[str, Any], results: Path) -> list[str]:
+    rows = []
+    for key, folder, what in (
+        ("offsets", "offsets", "Table I, best run"),
+        ("offsets_pooled", "offsets_pooled", "Table I, every run pooled"),
+    ):
+        table = results / folder / "table.csv"
+        for goal in t.get(key, []):
+            policy, need = goal["policy"], float(goal["at_least"])
+            want = f"at least {need:.0%} of the trials" if need <= 1 else f"at least {need:g}"
+            if not table.is_file():
+                rows.append(f"| {policy}: {what}: {want} | no table yet | not measured yet |")
+                continue
+            ok, trials, na = offsets_counts(table, policy)
+            got = ok / trials if need <= 1 and trials else ok
+            shown = f"{ok} of {trials} trials" + (f" ({na} n/a cells)" if na else "")
+            rows.append(
+                f"| {policy}: {what}: {want} | {shown} "
+                f"| {'**met**' if trials and got >= need else '**missed**'} |"
+            )
+    return rows
+
+
 def targets_markdown(
-    study: dict[str, Any],
-    planned: dict[str, list[int]],
-    records: Sequence[Any],
-    offsets_csv: Path | None,
+    study: dict[str, Any], planned: dict[str, list[int]], records: Sequence[Any], results: Path
 ) -> str:
     """The study's targets (``targets`` of study.json), each with what was measured and met /
     missed, from the data."""
@@ -90,47 +148,9 @@ def targets_markdown(
         return "No targets recorded in study.json."
     thr = float(t["threshold"])
     lines = ["| target | measured | status |", "| --- | --- | --- |"]
-    sa = t["seeds_above"]
-    for policy in sa["policies"]:
-        runs = [r for r in records if r.policy == policy]
-        above = sum((r.final.get("eval_success_rate") or 0.0) > thr for r in runs)
-        left = int(sa["of"]) - len(runs)
-        met = above >= int(sa["at_least"])
-        lines.append(
-            f"| {policy}: final eval success above {thr:.0%} on at least {sa['at_least']} of "
-            f"{sa['of']} seeds | {above} of {len(runs)} finished seeds "
-            f"| {_status(met, above + max(left, 0) < int(sa['at_least']), len(runs), sa['of'])} |"
-        )
-    ot = t["offsets"]
-    if offsets_csv is not None and offsets_csv.is_file():
-        ok, trials, na = offsets_counts(offsets_csv, ot["policy"])
-        shown = f"{ok} of {trials} trials" + (f" (unreachable n/a cells: {na})" if na else "")
-        met = ok >= int(ot["at_least"])
-        status = "**met**" if met else "**missed**"
-        if not met and trials < int(ot["of"]):
-            status += f" (only {trials} of the {ot['of']} trials are reachable)"
-    else:
-        shown, status = "no offsets table yet", "not measured yet"
-    lines.append(
-        f"| {ot['policy']}: at least {ot['at_least']} of the {ot['of']} offset trials "
-        f"(Table I) | {shown} | {status} |"
-    )
-    st = t["steps_to_threshold"]
-    runs = [r for r in records if r.policy == st["policy"]]
-    if runs:
-        median = float(np.median([steps_to(r, thr) for r in runs]))
-        met = median < float(st["below"])
-        n_planned = len(planned.get(st["policy"], []))
-        status = "**met**" if met else "**missed**"
-        if len(runs) < n_planned:
-            status += f" on the {len(runs)} of {n_planned} seeds finished so far"
-        shown = f"{_fmt_steps(median)} ({len(runs)} seeds)"
-    else:
-        shown, status = "no finished runs", "not measured yet"
-    lines.append(
-        f"| {st['policy']}: median env steps to first reach {thr:.0%} training success below "
-        f"{float(st['below']):.3g} | {shown} | {status} |"
-    )
+    lines += _seeds_above_rows(t, records, thr)
+    lines += _steps_rows(t, planned, records, thr)
+    lines += _offsets_rows(t, results)
     return "\n".join(lines)
 
 
@@ -155,7 +175,7 @@ def seed_grid_markdown(planned: dict[str, list[int]], records: Sequence[Any], th
     """policy × seed grid of final eval success (— = not finished)."""
     seeds = sorted({s for v in planned.values() for s in v})
     by = {(r.policy, r.seed): r for r in records}
-    head = "| policy | " + " | ".join(f"seed {s}" for s in seeds) + f" | above {thr:.0%} |"
+    head = "| entry | " + " | ".join(f"seed {s}" for s in seeds) + f" | ≥ {thr:.0%} |"
     lines = [head, "|" + " --- |" * (len(seeds) + 2)]
     for name in planned:
         cells = []
@@ -163,7 +183,7 @@ def seed_grid_markdown(planned: dict[str, list[int]], records: Sequence[Any], th
             rec = by.get((name, s))
             cells.append(_fmt_rate(rec.final.get("eval_success_rate")) if rec else "—")
         runs = [r for r in records if r.policy == name]
-        above = sum((r.final.get("eval_success_rate") or 0.0) > thr for r in runs)
+        above = sum((r.final.get("eval_success_rate") or 0.0) >= thr for r in runs)
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {above} of {len(runs)} |")
     return "\n".join(lines)
 
@@ -195,9 +215,10 @@ def ablation_markdown(study: dict[str, Any], records: Sequence[Any]) -> str:
 
 
 def steps_markdown(planned: dict[str, list[int]], records: Sequence[Any], thr: float) -> str:
-    """Per policy: median env steps to first reach ``thr`` training success, and per seed."""
+    """Per entry: median env steps to the first evaluation ≥ ``thr``, and per seed."""
     lines = [
-        f"| policy | finished seeds | median env steps to {thr:.0%} training success | per seed |",
+        f"| entry | finished seeds | median env steps to the first evaluation ≥ {thr:.0%} "
+        "| per seed |",
         "| --- | --- | --- | --- |",
     ]
     for name in planned:
@@ -283,6 +304,48 @@ def provenance_markdown(study: dict[str, Any], records: Sequence[Any]) -> str:
     return "\n".join(text)
 
 
+def entry_labels(study: dict[str, Any], records: Sequence[Any]) -> dict[str, str]:
+    """entry name -> human curve name (``CNF-TI (ARS)``, ``NN (PPO, tuned)``) from the exported
+    config of its first run and the entry's overrides in study.json."""
+    from cnfctl.experiments.figures import run_label
+
+    overrides = {p["name"]: p.get("overrides", []) for p in study.get("policies", [])}
+    labels = {}
+    for rec in records:
+        if rec.policy not in labels:
+            cfg = read_yaml(rec.path / "config.yaml") or {}
+            tuned = [
+                o.split("=", 1)[1] for o in overrides.get(rec.policy, []) if o.startswith("tuned=")
+            ]
+            labels[rec.policy] = run_label(cfg, tuned[0] if tuned else None)
+    return labels
+
+
+def speed_markdown(planned: dict[str, list[int]], records: Sequence[Any]) -> str:
+    """Per entry: runs, mean wall clock per run, mean env steps/s."""
+    lines = [
+        "| entry | runs | wall clock per run (mean) | env steps/s (mean) |",
+        "| --- | --- | --- | --- |",
+    ]
+    for name in planned:
+        runs = [r for r in records if r.policy == name]
+        if not runs:
+            continue
+        wall = np.mean([float(r.final.get("wall_clock_s") or math.nan) for r in runs])
+        speed = np.mean([float(r.final.get("env_steps_per_s") or math.nan) for r in runs])
+        lines.append(f"| {name} | {len(runs)} | {wall / 60:.1f} min | {speed:.0f} |")
+    return "\n".join(lines)
+
+
+def _table_section(results: Path, folder: str, what: str) -> list[str]:
+    table_md = results / folder / "table.md"
+    if not table_md.is_file():
+        return ["Not evaluated yet.", ""]
+    lines = table_md.read_text().splitlines()
+    body = "\n".join(lines[1:] if lines and lines[0].startswith("# ") else lines).strip()
+    return [f"From `{folder}/` (`cnfctl eval-offsets`, {what}).", "", body, ""]
+
+
 def readme_text(results: Path) -> str:
     """The README of a results tree, from its files only (deterministic)."""
     from cnfctl.experiments.report import load_runs
@@ -291,8 +354,7 @@ def readme_text(results: Path) -> str:
     records = load_runs(results / "runs")
     planned = _plan(study, records)
     thr = float(study.get("targets", {}).get("threshold", 0.9))
-    table_md = results / "offsets" / "table.md"
-    table_csv = results / "offsets" / "table.csv"
+    labels = entry_labels(study, records)
     notes = results / "NOTES.md"
     text = [
         "# The study",
@@ -308,53 +370,66 @@ def readme_text(results: Path) -> str:
         "",
         "## Targets",
         "",
-        targets_markdown(study, planned, records, table_csv if table_csv.is_file() else None),
+        targets_markdown(study, planned, records, results),
         "",
         "## Learning curves",
         "",
         "![learning curves](learning_curves.png)",
         "",
-        "Mean ± std over the finished seeds of each policy, training episodes of each epoch "
-        "(stochastic actions) against env steps: return (left) and success rate (right).",
+        "Laid out like the paper's Fig. 6b/6c: return (left) and success rate (right) of the "
+        "deterministic evaluations (the same 20 seeded starts for every run and epoch) against env "
+        "steps; per entry the mean over its finished seeds, smoothed over 5 evaluations (thick), "
+        "the raw mean (thin) and ±1 std over seeds (band). Entries: "
+        + ", ".join(f"`{n}` = {labels[n]}" for n in planned if n in labels)
+        + ".",
         "",
         "## Final success per seed",
         "",
-        f"Final eval success: deterministic actions, seeded evaluation episodes at the end of "
-        f"training (`final.json`); above {thr:.0%} means strictly more.",
+        "Final eval success: deterministic actions on the 20 seeded evaluation starts at the end "
+        "of training (`final.json`).",
         "",
         seed_grid_markdown(planned, records, thr),
         "",
         *([ablation, ""] if (ablation := ablation_markdown(study, records)) else []),
-        f"## Env steps to {thr:.0%} training success",
+        f"## Env steps to the first evaluation ≥ {thr:.0%}",
         "",
         steps_markdown(planned, records, thr),
         "",
         "## Runs: wall clock and speed",
         "",
+        speed_markdown(planned, records),
+        "",
         runs_markdown(planned, records),
         "",
         "## Generalization to untrained offsets (Table I)",
         "",
+        *_table_section(results, "offsets", "the best run of each entry, the paper's protocol"),
+        "Pooled over every finished run of each entry, so that one lucky seed does not decide it:",
+        "",
+        *_table_section(results, "offsets_pooled", "every run of each entry"),
+        "## How this was made",
+        "",
+        provenance_markdown(study, records),
+        "",
     ]
-    if table_md.is_file():
-        lines = table_md.read_text().splitlines()
-        body = "\n".join(lines[1:] if lines and lines[0].startswith("# ") else lines).strip()
-        text += ["From `offsets/` (`cnfctl eval-offsets`, best run of each policy).", "", body, ""]
-    else:
-        text += ["Not evaluated yet.", ""]
-    text += ["## How this was made", "", provenance_markdown(study, records), ""]
     return "\n".join(text)
 
 
 def write_readme(results: Path, out: Path | None = None) -> Path:
     """``README.md`` and ``learning_curves.png`` of the results tree into ``out`` (default:
     ``results`` itself)."""
-    from cnfctl.experiments.report import load_runs, plot_learning_curves
+    from cnfctl.experiments.figures import plot_curves
+    from cnfctl.experiments.report import load_runs
 
     out = out or results
     out.mkdir(parents=True, exist_ok=True)
     text = readme_text(results)
-    plot_learning_curves(load_runs(results / "runs"), out / "learning_curves.png")
+    records = load_runs(results / "runs")
+    study = read_study_json(results)
+    labels = entry_labels(study, records)
+    planned = _plan(study, records)
+    groups = {labels[n]: [r for r in records if r.policy == n] for n in planned if n in labels}
+    plot_curves(groups, out / "learning_curves.png")
     path = out / "README.md"
     path.write_text(text)
     return path
