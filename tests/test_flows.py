@@ -1,5 +1,5 @@
-"""Property tests of the flow φ (docs/method.md, "The flow φ"): bijectivity, exact Jacobian,
-oddness, trainability."""
+"""Property tests of the flow φ (docs/method.md, The flow): bijectivity, exact Jacobian, oddness,
+trainability. Every test runs on both paths: the numba kernels and the torch reference."""
 
 from __future__ import annotations
 
@@ -7,15 +7,34 @@ import itertools
 
 import pytest
 import torch
-from hypothesis import assume, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from cnfctl.config import ConfigError
-from cnfctl.core.flows import Flow
+from cnfctl.core.flows import KERNEL_MODES, Flow, kernels, kernels_enabled, set_kernels
+from cnfctl.errors import ConfigError
 
 DIMS = (1, 2, 3, 6)
 DEPTHS = (0, 1, 2, 3)
 ALL = list(itertools.product(DIMS, DEPTHS, (False, True), ("identity", "xavier")))
+
+
+@pytest.fixture(autouse=True, params=KERNEL_MODES)
+def path(request: pytest.FixtureRequest) -> str:
+    """Runs the test with the numba fast path, then with the torch reference."""
+    with kernels(request.param):
+        yield request.param
+
+
+def close(a: torch.Tensor, b: torch.Tensor, tol: float) -> bool:
+    """``|a - b| <= tol (1 + max |b|)``: agreement to ``tol`` relative to the scale of ``b``."""
+    a, b = a.detach(), b.detach()
+    return bool(((a - b).abs() <= tol * (1.0 + b.abs().max())).all())
+
+
+# The kernels' exp is a polynomial (relative error ~3e-14): the fast path agrees with the
+# reference to 1e-10 relative to the scale in float64, the reference with itself to 1e-12.
+def tol64(path: str) -> float:
+    return 1e-10 if path == "numba" else 1e-12
 
 
 def _ids(case: tuple) -> str:
@@ -63,13 +82,13 @@ def test_inverse_roundtrip(case: tuple, n: int) -> None:
 
 @pytest.mark.parametrize("case", ALL, ids=_ids)
 @pytest.mark.parametrize("n", [1, 5])
-def test_jacobian_matches_autograd(case: tuple, n: int) -> None:
+def test_jacobian_matches_autograd(case: tuple, n: int, path: str) -> None:
     flow = make_flow(*case)
     x = 1.5 * torch.randn(n, flow.d, dtype=torch.float64)
     phi, jac = flow(x)
     assert phi.shape == (n, flow.d) and jac.shape == (n, flow.d, flow.d)
-    assert torch.allclose(phi, flow.phi(x), atol=1e-12, rtol=0)
-    assert torch.allclose(jac, reference_jacobian(flow, x), atol=1e-10, rtol=0)
+    assert close(phi, flow.phi(x), tol64(path))
+    assert close(jac, reference_jacobian(flow, x), 1e-10)
 
 
 @pytest.mark.parametrize("d", DIMS)
@@ -245,7 +264,9 @@ def test_wrong_input_dimension_raises() -> None:
         Flow(3)(torch.zeros(2, 4))
 
 
-@settings(max_examples=40, deadline=None)
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(
     d=st.integers(1, 6),
     layers=st.integers(1, 3),
@@ -258,7 +279,7 @@ def test_random_flows_are_exact_diffeomorphisms(
     d: int, layers: int, odd: bool, scale: float, seed: int, n: int
 ) -> None:
     flow = randomize_all(
-        Flow(d, layers=layers, hidden=6, odd=odd, init="xavier").double(), scale=scale, seed=seed
+        Flow(d, layers=layers, hidden=8, odd=odd, init="xavier").double(), scale=scale, seed=seed
     )
     x = torch.randn(n, d, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
     phi, jac = flow(x)
@@ -280,19 +301,25 @@ def test_random_flows_are_exact_diffeomorphisms(
 @pytest.mark.parametrize("layers", [1, 2])
 @pytest.mark.parametrize("odd", [False, True])
 @pytest.mark.parametrize("n", [1, 3])
-def test_flow_function_gradcheck(d: int, layers: int, odd: bool, n: int) -> None:
-    """The hand-written backward of the training path (all couplings as one autograd node,
-    value + Jacobian) is the exact gradient w.r.t. x and every parameter (float64 gradcheck)."""
-    from cnfctl.core.flows import _FlowFunction
-
+def test_flow_gradcheck(d: int, layers: int, odd: bool, n: int) -> None:
+    """The training path (φ and J as functions of x and every parameter) has the exact gradient
+    (float64 gradcheck): on the fast path the one autograd node with the fused backward kernel, on
+    the reference path ordinary autograd."""
     flow = randomize_all(
         Flow(d, layers=layers, hidden=4, odd=odd, init="xavier").double(),
         scale=0.8,
         seed=d + 10 * layers + 100 * odd,
     )
     x = torch.randn(n, d, dtype=torch.float64, requires_grad=True)
-    params = [flow._parameters[name] for names in flow._names for name in names]
-    assert torch.autograd.gradcheck(lambda *a: _FlowFunction.apply(flow, *a), (x, *params))
+    names = [name for names in flow._names for name in names]
+
+    def fn(x: torch.Tensor, *params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        for name, p in zip(names, params, strict=True):
+            flow._parameters[name] = p
+        return flow(x)
+
+    params = [flow._parameters[name].detach().clone().requires_grad_(True) for name in names]
+    assert torch.autograd.gradcheck(fn, (x, *params))
 
 
 @pytest.mark.parametrize("d", [2, 3, 4])
@@ -325,36 +352,120 @@ def test_training_path_gradients_match_autograd_reference(d: int, odd: bool, n: 
                 assert torch.allclose(g, w, atol=1e-9, rtol=1e-9)
 
 
-# --------------------------------------------------------------------------- small no-grad path
+def test_reference_path_is_twice_differentiable(path: str) -> None:
+    """The reference supports higher derivatives (e.g. a Hessian-vector product through J)."""
+    if path != "reference":
+        pytest.skip("the fast path is once differentiable")
+    flow = randomize_all(make_flow(3, 1, odd=True, init="xavier"))
+    x = torch.randn(4, 3, dtype=torch.float64, requires_grad=True)
+    (g,) = torch.autograd.grad(flow(x)[1].square().sum(), x, create_graph=True)
+    (h,) = torch.autograd.grad(g.sum(), x)
+    assert torch.isfinite(h).all() and h.abs().max() > 0
+
+
+# --------------------------------------------------------------------------- fast vs reference
+def _results(
+    flow: Flow, x: torch.Tensor, w_phi: torch.Tensor, w_jac: torch.Tensor
+) -> list[torch.Tensor]:
+    """φ and J without autograd, then φ, J and the gradients of a loss w.r.t. x and every
+    parameter, in float64."""
+    with torch.no_grad():
+        nograd = flow(x)
+    xg = x.clone().requires_grad_(True)
+    phi, jac = flow(xg)
+    loss = (w_phi.to(x.dtype) * phi).sum() + (w_jac.to(x.dtype) * jac).sum()
+    grads = torch.autograd.grad(loss, [xg, *flow.parameters()])
+    return [t.detach().double() for t in (*nograd, phi, jac, *grads)]
+
+
+def _error(got: torch.Tensor, want: torch.Tensor) -> float:
+    return float((got - want).abs().max() / (1.0 + want.abs().max()))
+
+
 @pytest.mark.parametrize("d", [2, 3, 5])
 @pytest.mark.parametrize("odd", [False, True])
+@pytest.mark.parametrize("n", [1, 7, 64, 100])
+def test_fast_path_matches_the_reference(d: int, odd: bool, n: int) -> None:
+    """φ, J and the gradients w.r.t. x and every parameter of the numba path equal the torch
+    reference (batches through the row kernel and through the lane kernel, with and without
+    autograd): to 1e-10 in float64; in float32 both are within round-off of the float64 values
+    (1e-5 of the scale, or a few times the reference's own float32 error)."""
+    flow = randomize_all(Flow(d, layers=2, hidden=8, odd=odd, init="xavier"), scale=0.5)
+    g = torch.Generator().manual_seed(n)
+    x = torch.randn(n, d, generator=g, dtype=torch.float64)
+    w_phi = torch.randn(n, d, generator=g, dtype=torch.float64)
+    w_jac = torch.randn(n, d, d, generator=g, dtype=torch.float64)
+    results = {}
+    for dtype in (torch.float64, torch.float32):
+        flow = flow.to(dtype)
+        for mode in KERNEL_MODES:
+            with kernels(mode):
+                results[mode, dtype] = _results(flow, x.to(dtype), w_phi, w_jac)
+    truth = results["reference", torch.float64]
+    for fast, ref in zip(results["numba", torch.float64], truth, strict=True):
+        assert fast.shape == ref.shape and _error(fast, ref) <= 1e-10
+    for fast, ref, want in zip(
+        results["numba", torch.float32], results["reference", torch.float32], truth, strict=True
+    ):
+        assert _error(fast, want) <= 4 * _error(ref, want) + 1e-5
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_small_nograd_batches_match_the_torch_path(d: int, odd: bool, dtype: torch.dtype) -> None:
-    """Small no-grad batches run on numpy views of the parameters (the control loop): same φ and
-    Jacobian as the autograd path, leading dimensions included, and parameter updates (in place
-    or by ``.to``) are seen at once."""
-    flow = randomize_all(Flow(d, layers=2, hidden=8, odd=odd, init="xavier"), scale=0.5).to(dtype)
-    tol = 1e-5 if dtype == torch.float32 else 1e-12
-    for shape in [(1, d), (4, d), (64, d), (2, 3, d)]:
-        x = torch.randn(*shape, dtype=dtype)
-        phi_ref, jac_ref = flow(x)  # grad enabled: the torch path
+def test_parameter_updates_are_seen_at_once(dtype: torch.dtype) -> None:
+    """The kernels read the parameters in place: updates in place (an optimizer step), by
+    ``.to``, by ``vector_to_parameters`` and by ``load_state_dict`` all show in the next call."""
+    flow = randomize_all(Flow(3, layers=2, hidden=8, odd=True, init="xavier"), scale=0.5).to(dtype)
+    x = torch.randn(3, 3, dtype=dtype)
+
+    def check() -> None:
         with torch.no_grad():
-            phi, jac = flow(x)
-        assert phi.dtype == dtype and phi.shape == phi_ref.shape and jac.shape == jac_ref.shape
-        # float32: round-off of both paths (relative to the largest entry; same in float64)
-        scale = 1.0 + phi_ref.abs().max().item() + jac_ref.abs().max().item()
-        assert torch.allclose(phi, phi_ref, atol=tol * scale, rtol=0)
-        assert torch.allclose(jac, jac_ref, atol=tol * scale, rtol=0)
-    x = torch.randn(3, d, dtype=dtype)
+            got = flow(x)
+            with kernels("reference"):
+                want = flow(x)
+        for a, b in zip(got, want, strict=True):
+            assert close(a, b, 2e-5 if a.dtype == torch.float32 else 1e-10)
+
+    check()
     with torch.no_grad():
-        before = flow(x)[0].clone()
-        flow.c0_W1.mul_(1.5)  # in place, as an optimizer step
-        after = flow(x)[0]
-    assert not torch.allclose(before, after)
-    ref = flow(x)[0]
-    assert torch.allclose(after, ref, atol=tol * (1.0 + ref.abs().max().item()), rtol=0)
-    flow.double()  # new storage: the views are rebuilt
-    with torch.no_grad():
-        phi64 = flow(x.double())[0]
-    assert phi64.dtype == torch.float64
-    assert torch.allclose(phi64, flow(x.double())[0], atol=1e-12, rtol=0)
+        flow.c0_W1.mul_(1.5)
+    check()
+    flow.double()
+    x = x.double()
+    check()
+    vec = torch.nn.utils.parameters_to_vector(flow.parameters()) * 0.9
+    torch.nn.utils.vector_to_parameters(vec, flow.parameters())
+    check()
+    other = randomize_all(Flow(3, layers=2, hidden=8, odd=True, init="xavier"), seed=7).double()
+    flow.load_state_dict(other.state_dict())
+    check()
+    flow.load_state_dict(randomize_all(other, seed=8).state_dict(), assign=True)
+    check()
+
+
+def test_kernel_switch() -> None:
+    """``set_kernels`` selects the path and refuses unknown modes."""
+    previous = set_kernels("reference")
+    try:
+        assert not kernels_enabled()
+        set_kernels("numba")
+        assert kernels_enabled()
+        with pytest.raises(ConfigError, match="unknown"):
+            set_kernels("torch.compile")
+    finally:
+        set_kernels(previous)
+
+
+@pytest.mark.parametrize("value, enabled", [("reference", False), ("numba", True), ("jit", None)])
+def test_kernel_environment_variable(value: str, enabled: bool | None) -> None:
+    """``CNFCTL_KERNELS`` selects the path at import (an unknown value is refused there)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "CNFCTL_KERNELS": value}
+    code = "from cnfctl.core.flows import kernels_enabled; print(kernels_enabled())"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    if enabled is None:
+        assert out.returncode != 0 and "CNFCTL_KERNELS='jit' is unknown" in out.stderr
+    else:
+        assert out.returncode == 0 and out.stdout.strip() == str(enabled)

@@ -1,4 +1,5 @@
-"""The population mean of parameter-space search equals the torch policy, candidate by candidate."""
+"""The population mean of parameter-space search equals the torch policy, candidate by candidate,
+on both paths (numba kernels and the numpy reference)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from cnfctl.core.flows import KERNEL_MODES, kernels
 from cnfctl.learners.policies import MLPMean, build_cnf_mean
 from cnfctl.learners.population import PopulationMean
 
@@ -25,6 +27,14 @@ CNF_CASES = [
 ]
 
 
+@pytest.fixture(autouse=True, params=KERNEL_MODES)
+def path(request: pytest.FixtureRequest) -> str:
+    """Runs the test with the numba kernels, then with the numpy reference (the torch module the
+    results are compared with runs on the reference path)."""
+    with kernels(request.param):
+        yield request.param
+
+
 def _check(mean: torch.nn.Module, scale: float = 0.3, P: int = 4, R: int = 3) -> None:
     """Every candidate's forces from the batched call equal the module with its vector loaded."""
     mean = mean.double()
@@ -37,7 +47,7 @@ def _check(mean: torch.nn.Module, scale: float = 0.3, P: int = 4, R: int = 3) ->
     assert out.shape == (P, R, 6)
     for p in range(P):
         torch.nn.utils.vector_to_parameters(W[p], mean.parameters())
-        with torch.no_grad():
+        with torch.no_grad(), kernels("reference"):
             ref = mean(obs[p]).numpy()
         np.testing.assert_allclose(out[p], ref, rtol=1e-10, atol=1e-10)
 
@@ -127,3 +137,27 @@ def test_searching_the_heads_only_keeps_the_hidden_layers_fixed() -> None:
     with torch.no_grad():
         ref = pol.mean(obs[0]).numpy()
     np.testing.assert_allclose(out[0], ref, rtol=1e-10, atol=1e-10)
+
+
+def test_paths_agree_at_the_ars_setting() -> None:
+    """CNF-TI 2 x 16 with the axis scale, 32 candidates, one observation each: the numba kernels
+    equal the numpy reference (float64, 1e-10)."""
+    mean = build_cnf_mean(
+        "cnf_ti",
+        flow_layers=2,
+        flow_hidden=16,
+        flow_axis_scale=True,
+        damping_kind="flow",
+        saturation=30.0,
+        flow_init="xavier",
+    ).double()
+    pop = PopulationMean(mean)
+    rng = np.random.default_rng(3)
+    w0 = torch.nn.utils.parameters_to_vector(mean.parameters()).detach().numpy()
+    W = w0 + 0.3 * rng.normal(size=(32, pop.n_params))
+    obs = 0.3 * rng.normal(size=(32, 1, 12))
+    with kernels("numba"):
+        fast = pop(W, obs)
+    with kernels("reference"):
+        ref = pop(W, obs)
+    np.testing.assert_allclose(fast, ref, rtol=1e-10, atol=1e-10)

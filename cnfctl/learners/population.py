@@ -2,8 +2,8 @@
 
 Parameter-space search (:mod:`cnfctl.learners.ars`) evaluates many perturbed copies of one
 policy at once: candidate ``p`` has its own parameter vector ``w[p]`` and drives its own
-environments. :class:`PopulationMean` computes every candidate's mean action in one call of
-batched numpy operations (no loop over candidates, no torch), from
+environments. :class:`PopulationMean` computes every candidate's mean action in one call (no
+torch), from
 
 - the policy's mean module (:class:`~cnfctl.learners.policies.CNFMean` or the MLP mean of
   :class:`~cnfctl.learners.policies.MLPMean`), read once for its structure (flow depth, odd or
@@ -14,7 +14,11 @@ batched numpy operations (no loop over candidates, no torch), from
 
 It returns ``(P, R, 6)`` forces, the same numbers the torch module computes with
 ``w[p]`` loaded (``tests/test_population.py`` checks every policy kind and flow variant against
-it, in float64 to 1e-10).
+it, in float64 to 1e-10, on both paths).
+
+Two paths, selected with :func:`cnfctl.core.flows.set_kernels` like the flow's: the numba kernels of
+:mod:`cnfctl.core.flow_kernels` (default; one row at a time, each with its candidate's
+parameters), and the reference below, batched numpy operations over all candidates.
 
 The flow arithmetic is that of :class:`cnfctl.flows.Flow` (docs/method.md, "The flow"): per
 coupling ``z_b' = z_b ⊙ exp(s(z_a)) + t(z_a)`` with ``s = b tanh(raw / b)``, for the odd flow
@@ -39,6 +43,8 @@ import math
 from typing import Any
 
 import numpy as np
+
+from cnfctl.core.flows import kernels_enabled
 
 __all__ = ["PopulationMean"]
 
@@ -79,10 +85,13 @@ class PopulationMean:
         self.fixed = {
             n: p.detach().double().numpy().copy() for n, p in params.items() if n not in names
         }
+        self._full_layout(params, names)
         self.kind = getattr(mean, "kind", "mlp")
         if self.kind == "mlp":
             self.activation = mean.activation_name
             self.n_layers = len(mean.layers)
+            widths = [mean.layers[0].in_features] + [layer.out_features for layer in mean.layers]
+            self.widths = np.array(widths, dtype=np.int64)
             return
         from cnfctl.core.axis_scale import AxisScaledFlow, LengthScaledFlow
 
@@ -104,6 +113,22 @@ class PopulationMean:
         self.stiffness, self.damping = float(mean.stiffness), float(mean.damping)
         self.damping_kind = mean.damping_kind
         self.saturation = mean.saturation
+        self.hidden = int(getattr(inner, "hidden", 1))
+
+    def _full_layout(self, params: dict[str, Any], names: list[str]) -> None:
+        """For the kernels, which read every parameter: the full vector of the fixed values
+        (``base``) and the positions in it of the searched entries (``None``: all searched)."""
+        if not self.fixed:
+            self.base, self.index = None, None
+            return
+        pos, i = {}, 0
+        for name, param in params.items():
+            pos[name] = np.arange(i, i + param.numel())
+            i += param.numel()
+        self.base = np.concatenate(
+            [p.detach().double().numpy().reshape(-1) for p in params.values()]
+        )
+        self.index = np.concatenate([pos[n] for n in names]) if names else np.zeros(0, np.int64)
 
     # ------------------------------------------------------------------ parameters
     def unpack(self, w: np.ndarray) -> dict[str, np.ndarray]:
@@ -184,8 +209,11 @@ class PopulationMean:
     # ------------------------------------------------------------------ the means
     def __call__(self, w: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Forces (P, R, 6) of candidates ``w`` (P, n_params) at observations ``obs`` (P, R, 12)."""
-        p = self.unpack(np.asarray(w, dtype=np.float64))
-        obs = np.asarray(obs, dtype=np.float64)
+        w = np.ascontiguousarray(w, dtype=np.float64)
+        p = self.unpack(w)
+        obs = np.ascontiguousarray(obs, dtype=np.float64)
+        if kernels_enabled():
+            return self._kernel(w, obs)
         if self.kind == "mlp":
             return self._mlp(p, obs)
         u = self._cnf(p, obs)
@@ -193,6 +221,35 @@ class PopulationMean:
             b = self.saturation
             u = b * np.tanh(u / b)
         return u
+
+    def _kernel(self, w: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """The numba path (:func:`cnfctl.core.flow_kernels.population_cnf`, ``population_mlp``),
+        on the full parameter vectors."""
+        from cnfctl.core import flow_kernels as pk
+
+        if self.index is not None:  # the fixed parameters around the searched ones
+            full = np.repeat(self.base[None], w.shape[0], 0)
+            full[:, self.index] = w
+            w = full
+        if self.kind == "mlp":
+            return pk.population_mlp(w, obs, self.widths, pk.ACTIVATION_CODES[self.activation])
+        spec = (
+            self.n_couplings,
+            self.odd,
+            self.bound,
+            self.length,
+            self.axis_scale,
+            self.axis_bound if self.axis_scale else 1.0,
+        )
+        sat = -1.0 if self.saturation is None else float(self.saturation)
+        law = (
+            self.kind == "cnf_ti",
+            self.stiffness,
+            self.damping,
+            self.damping_kind == "flow",
+            sat,
+        )
+        return pk.population_cnf((0,) * self.hidden, self.hidden, w, obs, spec, law)
 
     def _mlp(self, p: dict[str, np.ndarray], obs: np.ndarray) -> np.ndarray:
         h = obs
