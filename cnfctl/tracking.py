@@ -555,7 +555,7 @@ VIEW_COLUMNS = (
 
 def view_state(columns: Sequence[str] = VIEW_COLUMNS) -> str:
     """The JSON of a runs-table view (MLflow's shared view state): ``columns`` shown, newest
-    runs first, parent runs expanded."""
+    runs first, every run visible in the charts."""
     import json
 
     return json.dumps(
