@@ -171,7 +171,11 @@ def test_serial_and_local_launchers_give_the_same_six_runs(tmp):
         assert len(kids) == 6 and all(r.info.status == "FINISHED" for r in kids)
         out = {}
         for r in kids:
-            params = {k: v for k, v in r.data.params.items() if not k.startswith("launcher.")}
+            params = {
+                k: v
+                for k, v in r.data.params.items()
+                if not k.startswith("launcher.") and k != "group.launcher"
+            }
             metrics = {k: v for k, v in r.data.metrics.items() if k not in TIMING}
             out[(r.data.tags["policy"], r.data.tags["seed"])] = (params, metrics)
         return out
