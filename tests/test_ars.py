@@ -155,18 +155,28 @@ def test_a_stopped_run_resumes_exactly(tmp, monkeypatch):
     assert OmegaConf.load(folder / "config.yaml").algo.name == "ars"
 
 
-def test_select_best_reports_the_best_validated_parameters(tmp):
-    args = [*TINY, "algo.select=best", "algo.validation_episodes=2", "train.episodes_per_epoch=10"]
-    proc = cnfctl(tmp, "train.epochs=3", *args)
+def test_select_best_reports_the_best_validated_snapshot(tmp):
+    """select=best: 2 training epochs (snapshots at 1 and 2), then 2 validation epochs that make
+    no update and validate one snapshot each on the same validation starts (in the budget); the
+    model reported is the best validated snapshot."""
+    args = [*TINY, "algo.select=best", "algo.select_epochs=2", "algo.snapshot_every=1"]
+    proc = cnfctl(tmp, "train.epochs=4", "train.checkpoint_every=1", *args)
     assert proc.returncode == 0, proc.stderr
     (folder,) = run_folders(tmp)
     epochs = rows(folder)
-    # an epoch = one update of 8 episodes + 2 validation episodes, all in the budget
-    assert [r["env_steps"] for r in epochs] == [200, 400, 600]
-    assert all("validation_success_rate" in r for r in epochs)
-    scores = [(r["validation_success_rate"], r["validation_return"]) for r in epochs]
-    best = max(range(3), key=lambda i: scores[i])
-    assert epochs[-1]["best_epoch"] == best + 1
+    assert [r["env_steps"] for r in epochs] == [160, 320, 480, 640]
+    assert [r.get("validated_epoch") for r in epochs[2:]] == [1, 2]
+    scores = [(r["validation_success_rate"], r["validation_return"]) for r in epochs[2:]]
+    best = 1 + max(range(2), key=lambda i: scores[i])
+    assert epochs[-1]["best_epoch"] == best
+    from cnfctl.experiments.evaluate import load_policy
+
+    final = load_policy(folder / "model.zip", "ars").weights
+    snap = load_policy(folder / f"checkpoints/epoch_{best:04d}/model.zip", "ars").weights
+    assert torch.equal(final, snap)
+    last = load_policy(folder / "checkpoints/epoch_0002/model.zip", "ars").weights
+    at_end = load_policy(folder / "checkpoints/epoch_0004/model.zip", "ars")
+    assert torch.equal(at_end.weights, last) or best == 2  # no update while validating
 
 
 def test_linear_consensus_has_nothing_to_search_and_still_runs(tmp):
@@ -195,6 +205,7 @@ def _no_runs(tmp: Path) -> bool:
         (["algo=ars", "algo.lr_final=0"], "algo.lr_final=0 must be a fraction in (0, 1]"),
         (["algo=ars", "algo.starts=same"], "algo.starts='same' is unknown"),
         (["algo=ars", "algo.select=top"], "algo.select='top' is unknown"),
+        (["algo=ars", "algo.select=best", "algo.select_epochs=20"], "do not fit in the 105"),
         (["algo=ars", "algo.normalize_observations=true"], "needs policy=nn"),
     ],
 )

@@ -21,9 +21,8 @@ REPO = Path(__file__).resolve().parent.parent
 CITING = ("cnfctl", "conf", "tests", "bench", "docs", "README.md")
 #: A citation of the project's external specification, or of an issue by number.
 CITATION = re.compile(r"\b" + "SP" + r"EC\b|(?i:\bissues?\s*#?\s*\d+)")
-#: Files whose citations wait for another branch: flows.py is rewritten on the numba branch (its
-#: content is left as it is here); remove the entry when that branch is merged.
-PENDING = {"cnfctl/core/flows.py"}
+#: Files whose citations wait for another branch (none now).
+PENDING: set[str] = set()
 #: An absolute path under a temporary, checkout or home folder; a relative path that merely
 #: contains such a folder name is fine (see the last test).
 MACHINE_PATH = re.compile(r"(?<![\w.~-])/(?:" + "tmp|work|root|home|Users" + r")/")

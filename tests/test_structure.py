@@ -39,7 +39,7 @@ ALLOWED = {
     "envs": {"errors", "config", "core", "envs"},
 }
 #: Third-party packages the math core may use (besides the standard library).
-CORE_THIRD_PARTY = {"torch", "numpy"}
+CORE_THIRD_PARTY = {"torch", "numpy", "numba"}  # numba: the compiled fast path of the flow
 #: The longest function allowed [lines].
 MAX_FUNCTION_LINES = 80
 

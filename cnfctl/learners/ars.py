@@ -21,9 +21,11 @@ same seeded state. The budget counts every env step of those rollouts.
 One epoch (``train.episodes_per_epoch`` episodes) is ``episodes_per_epoch / (2 n_delta E)``
 updates (``E = algo.episodes_per_direction``), so the budget ``epochs × episodes_per_epoch ×
 horizon`` is the same for PPO and ARS. Selection (``algo.select``): ``last`` reports the final
-parameters; ``best`` evaluates the mean parameters on ``algo.validation_episodes`` validation
-starts (seeds disjoint from the evaluation starts and Table I's) at the end of every epoch,
-counts those episodes in the budget, and reports the best parameters seen so far.
+parameters. ``best``: the search point is kept every ``algo.snapshot_every`` epochs; the last
+``algo.select_epochs`` epochs of the budget do no update but each evaluates one of the latest
+snapshots on the epoch's episodes from validation starts (the same for every snapshot, disjoint
+from the evaluation starts and Table I's); the run reports the snapshot with the best validation
+success (then return). Those episodes are part of the budget.
 """
 
 from __future__ import annotations
@@ -69,17 +71,15 @@ def episodes_per_update(cfg: dict[str, Any]) -> int:
     return 2 * int(a["n_delta"]) * int(a["episodes_per_direction"])
 
 
-def validation_episodes(cfg: dict[str, Any]) -> int:
-    """Validation episodes per epoch: ``algo.validation_episodes`` with ``algo.select=best``."""
-    a = cfg["algo"]
-    return int(a["validation_episodes"]) if a["select"] == "best" else 0
-
-
 def updates_per_epoch(cfg: dict[str, Any]) -> int:
-    """ARS updates in one epoch of ``train.episodes_per_epoch`` episodes (the validation
-    episodes of ``algo.select=best`` are part of the epoch)."""
-    per_epoch = int(cfg["train"]["episodes_per_epoch"]) - validation_episodes(cfg)
-    return per_epoch // episodes_per_update(cfg)
+    """ARS updates in one training epoch of ``train.episodes_per_epoch`` episodes."""
+    return int(cfg["train"]["episodes_per_epoch"]) // episodes_per_update(cfg)
+
+
+def validation_epochs(cfg: dict[str, Any]) -> int:
+    """The last epochs that validate snapshots (``algo.select_epochs`` with ``select=best``)."""
+    a = cfg["algo"]
+    return int(a["select_epochs"]) if a["select"] == "best" else 0
 
 
 def _own_keys() -> set[str]:
@@ -118,9 +118,14 @@ def validate(cfg: dict[str, Any]) -> None:
         a["select"] in SELECTIONS,
         f"algo.select={a['select']!r} is unknown (choose from: {', '.join(SELECTIONS)})",
     )
+    for key in ("select_epochs", "snapshot_every"):
+        require(is_int(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be a positive integer")
+    epochs, n_val = int(cfg["train"]["epochs"]), validation_epochs(cfg)
     require(
-        is_int(a["validation_episodes"]) and a["validation_episodes"] > 0,
-        f"algo.validation_episodes={a['validation_episodes']!r} must be a positive integer",
+        n_val == 0 or n_val * int(a["snapshot_every"]) <= epochs - n_val,
+        f"algo.select_epochs={a['select_epochs']} snapshots every algo.snapshot_every="
+        f"{a['snapshot_every']} epochs do not fit in the {epochs - n_val} training epochs of "
+        f"train.epochs={epochs}",
     )
     from cnfctl.learners.policies import SEARCHES
 
@@ -142,23 +147,18 @@ def validate(cfg: dict[str, Any]) -> None:
         "physical positions and velocities",
     )
     per_epoch, per_update = int(cfg["train"]["episodes_per_epoch"]), episodes_per_update(cfg)
-    val = validation_episodes(cfg)
     require(
-        per_epoch > val and (per_epoch - val) % per_update == 0,
+        per_epoch % per_update == 0,
         f"algo.n_delta={a['n_delta']} x algo.episodes_per_direction={a['episodes_per_direction']}"
         f" gives {per_update} episodes per update (+ and - of each direction), which must divide "
-        f"train.episodes_per_epoch={per_epoch}"
-        + (f" minus the {val} validation episodes" if val else "")
-        + " (every epoch holds whole updates)",
+        f"train.episodes_per_epoch={per_epoch} (every epoch holds whole updates)",
     )
 
 
 def n_envs(cfg: dict[str, Any]) -> int:
     """Environments an ARS run steps in lockstep: one per episode of an update (and at least
     ``train.eval_episodes`` for the evaluation)."""
-    return max(
-        episodes_per_update(cfg), int(cfg["train"]["eval_episodes"]), validation_episodes(cfg)
-    )
+    return max(episodes_per_update(cfg), int(cfg["train"]["eval_episodes"]))
 
 
 # ----------------------------------------------------------------------------- rollouts
@@ -426,31 +426,34 @@ def run_epoch(
         * int(cfg["train"]["episodes_per_epoch"])
         * int(cfg["env"]["horizon"])
     )
-    snapshot = (
+    before = (
         model.weights.clone(),
         {k: v.clone() for k, v in model.policy.state_dict().items()},
         model.num_timesteps,
         model._n_updates,
-        getattr(model, "best", None),
+        dict(getattr(model, "selection", None) or {}),
     )
     model.last_episodes = []
     model.stop = stop
     steps0 = model.num_timesteps
     t0 = time.perf_counter()
+    validating = epoch > int(cfg["train"]["epochs"]) - validation_epochs(cfg)
     try:
-        for _ in range(per_epoch_updates):
-            model._update_current_progress_remaining(model.num_timesteps, budget)
-            model._do_one_update(None, None)
+        if validating:
+            row = _validation_epoch(model, cfg, epoch)
+        else:
+            for _ in range(per_epoch_updates):
+                model._update_current_progress_remaining(model.num_timesteps, budget)
+                model._do_one_update(None, None)
+            row = _epoch_row(model, epoch, model.last_episodes)
+            _keep_snapshot(model, cfg, epoch)
         rollout_s = time.perf_counter() - t0
-        row = _epoch_row(model, epoch, model.last_episodes)
-        if cfg["algo"]["select"] == "best":
-            _validate_and_keep_best(model, cfg, row)
     except Stopped:
-        weights, state, steps, updates, best = snapshot
+        weights, state, steps, updates, selection = before
         model.weights = weights
         model.policy.load_state_dict(state)
         model.num_timesteps, model._n_updates = steps, updates
-        model.best = best
+        model.selection = selection
         return None
     finally:
         model.stop = None
@@ -462,30 +465,52 @@ def run_epoch(
     return row
 
 
-def _validate_and_keep_best(model: BatchedARS, cfg: dict[str, Any], row: dict[str, Any]) -> None:
-    """``algo.select=best``: evaluate the current parameters on the validation starts (counted in
-    the budget) and remember them if they are the best so far (success, then return)."""
-    n = int(cfg["algo"]["validation_episodes"])
+def _keep_snapshot(model: BatchedARS, cfg: dict[str, Any], epoch: int) -> None:
+    """``select=best``: keep the search point every ``snapshot_every`` epochs (the latest
+    ``select_epochs`` of them)."""
+    n = validation_epochs(cfg)
+    if n == 0 or epoch % int(cfg["algo"]["snapshot_every"]):
+        return
+    selection = getattr(model, "selection", None) or {}
+    snapshots = [*selection.get("snapshots", []), (epoch, model.weights.clone())][-n:]
+    model.selection = {**selection, "snapshots": snapshots}
+
+
+def _validation_epoch(model: BatchedARS, cfg: dict[str, Any], epoch: int) -> dict[str, Any]:
+    """One of the last ``select_epochs`` epochs: the next snapshot on the validation starts;
+    the best so far (validation success, then return) becomes the reported parameters."""
+    selection = dict(model.selection)
+    k = epoch - (int(cfg["train"]["epochs"]) - validation_epochs(cfg)) - 1
+    snap_epoch, weights = selection["snapshots"][k]
+    n = int(cfg["train"]["episodes_per_epoch"])
     out = rollout(
         model.env.envs[:n],
-        model.act(model.weights.double().numpy()[None], n),
+        model.act(weights.double().numpy()[None], n),
         [VALIDATION_SEED + j for j in range(n)],
         model.stop,
     )
     model.num_timesteps += out.steps
-    success = float(np.mean([e["success"] for e in out.episodes]))
-    score = (success, float(np.mean(out.returns)))
-    row["validation_success_rate"], row["validation_return"] = score
-    best = getattr(model, "best", None)
+    score = (float(np.mean([e["success"] for e in out.episodes])), float(np.mean(out.returns)))
+    best = selection.get("best")
     if best is None or score > tuple(best["score"]):
-        model.best = {"score": list(score), "weights": model.weights.clone(), "epoch": row["epoch"]}
-    row["best_epoch"] = model.best["epoch"]
+        selection["best"] = {"score": list(score), "weights": weights, "epoch": snap_epoch}
+    model.selection = selection
+    return {
+        "epoch": epoch,
+        "return_mean": math.nan,  # no training episodes in a validation epoch
+        "success_rate": math.nan,
+        "validation_success_rate": score[0],
+        "validation_return": score[1],
+        "validated_epoch": snap_epoch,
+        "best_epoch": selection["best"]["epoch"],
+        "episodes": len(out.episodes),
+    }
 
 
 def reported_weights(model: BatchedARS) -> torch.Tensor:
-    """The parameters a finished run reports: the best on validation (``algo.select=best``),
-    else the search point."""
-    best = getattr(model, "best", None)
+    """The parameters a run reports: with ``select=best`` the best validated snapshot once one
+    is validated, else the search point."""
+    best = (getattr(model, "selection", None) or {}).get("best")
     return model.weights if best is None else best["weights"]
 
 

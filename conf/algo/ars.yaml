@@ -27,11 +27,13 @@ algo:
   # for CNF-TI's 2 x 16 flow.
   search: all
   # Which parameters a run reports (final model.zip, final evaluation). last: the search point at
-  # the end. best: the best of the search points evaluated on validation_episodes validation starts
-  # at the end of every epoch; those episodes are part of the epoch (counted in the budget) and
-  # their starts are disjoint from the evaluation's and Table I's.
+  # the end. best: the search point is kept every snapshot_every epochs; the last select_epochs
+  # epochs of the budget make no update, each evaluates one of the latest snapshots on the epoch's
+  # episodes from validation starts (the same for all, disjoint from the evaluation's and Table
+  # I's; counted in the budget), and the best validated snapshot is reported.
   select: last
-  validation_episodes: 8
+  select_epochs: 10
+  snapshot_every: 5
 train:
   episodes_per_epoch: 32    # one update of 16 directions (+/-) per epoch
   epochs: 125               # 125 x 32 x 250 = 10^6 env steps, the published budget
