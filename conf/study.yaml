@@ -30,9 +30,11 @@ policies:
   cnf_n: {policy: cnf_n}
   nn: {policy: nn, overrides: [tuned=nn]}  # the tuned settings beat nn's defaults (results/tune/)
   linear: {policy: cnf_ti, seeds: 0..2, overrides: [flow.layers=0]}  # ablation: identity flow
-  cnf_ti_ars: {policy: cnf_ti, overrides: [algo=ars]}
-  cnf_n_ars: {policy: cnf_n, overrides: [algo=ars]}
-  nn_ars: {policy: nn, overrides: [algo=ars]}
+  # ARS: conf/algo/ars.yaml, reporting the best of the last snapshots on validation starts
+  # (algo.select=best, its episodes counted in the budget); NN with ARS V2's observation statistics
+  cnf_ti_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best]}
+  cnf_n_ars: {policy: cnf_n, overrides: [algo=ars, algo.select=best]}
+  nn_ars: {policy: nn, overrides: [algo=ars, algo.select=best, algo.normalize_observations=true]}
   linear_ars: {policy: cnf_ti, seeds: 0..2, overrides: [algo=ars, flow.layers=0]}
 offsets: []           # overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]
 # What the generated README checks (docs/experiments.md, "The study"). "Above" a threshold: final eval success > it.
