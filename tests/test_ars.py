@@ -215,3 +215,41 @@ def test_bad_ars_input_is_one_line_and_leaves_no_run(tmp, args, needle):
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], proc.stderr
     assert "Traceback" not in proc.stderr and _no_runs(tmp)
+
+
+CMA = [
+    "algo=cma",
+    "algo.n_delta=2",
+    "train.episodes_per_epoch=8",
+    "env.horizon=20",
+    "train.eval_episodes=4",
+    "train.eval_every=1",
+    "train.progress=false",
+]
+
+
+def test_cma_es_runs_resumes_exactly_and_reports_its_step_size(tmp, monkeypatch):
+    """algo=cma: 2 x 2 candidates x 2 shared episodes per generation; a run stopped after
+    epoch 2 and resumed equals the uninterrupted run (the CMA-ES state is checkpointed)."""
+    ref = cnfctl(tmp, "train.epochs=4", "train.checkpoint_every=1", "experiment=ref", *CMA)
+    assert ref.returncode == 0, ref.stderr
+    (ref_folder,) = run_folders(tmp, "ref")
+    epochs = rows(ref_folder)
+    assert [r["env_steps"] for r in epochs] == [160, 320, 480, 640]
+    assert all(r["delta_std"] > 0 for r in epochs) and epochs[0]["delta_std"] != 0.03
+    from mlflow.tracking import MlflowClient
+
+    from cnfctl import tracking
+    from cnfctl.experiments.launch import create_runs, prepare
+    from cnfctl.learners.loop import train_one
+
+    monkeypatch.chdir(tmp)
+    points = prepare(["train.epochs=4", "train.checkpoint_every=1", *CMA])
+    cfg = points[0][1]
+    cfg["tracking"]["uri"] = f"sqlite:///{tmp}/mlflow.db"
+    tracking.configure(cfg["tracking"]["uri"])
+    _, (job,) = create_runs(points, [], "test")
+    assert train_one(job.cfg, job.run_id, on_epoch=lambda r: r["epoch"] == 2).status == "KILLED"
+    assert train_one(job.cfg, job.run_id).status == "FINISHED"
+    folder = Path(MlflowClient().get_run(job.run_id).data.tags["cnfctl.run_dir"])
+    assert rows(folder) == rows(ref_folder)

@@ -82,34 +82,52 @@ def validation_epochs(cfg: dict[str, Any]) -> int:
     return int(a["select_epochs"]) if a["select"] == "best" else 0
 
 
-def _own_keys() -> set[str]:
-    """The keys of ``algo`` in conf/algo/ars.yaml (the only keys an ARS config may have)."""
-    return set(load_defaults("algo/ars")["algo"])
+def check_own_keys(cfg: dict[str, Any]) -> None:
+    """The ``algo`` keys must be those of conf/algo/<algo.name>.yaml (parameter-space search)."""
+    name = cfg["algo"]["name"]
+    foreign = sorted(set(cfg["algo"]) - set(load_defaults(f"algo/{name}")["algo"]))
+    require(
+        not foreign,
+        f"algo.{foreign[0] if foreign else ''} is not a setting of algo={name} (set by "
+        "exploration=gains? it shapes PPO's action noise; parameter-space search explores in "
+        "parameter space: use exploration=white)",
+    )
 
 
 def validate(cfg: dict[str, Any]) -> None:
     """Check ``algo.*`` of an ARS config (one-line :class:`ConfigError` at the first problem)."""
+    check_own_keys(cfg)
     a = cfg["algo"]
-    foreign = sorted(set(a) - _own_keys())
     require(
-        not foreign,
-        f"algo.{foreign[0] if foreign else ''} is not a setting of algo=ars (set by "
-        "exploration=gains? it shapes PPO's action noise; ARS explores in parameter space: "
-        "use exploration=white)",
+        is_int(a["n_top"]) and a["n_top"] > 0,
+        f"algo.n_top={a['n_top']!r} must be a positive integer",
     )
-    for key in ("n_delta", "n_top", "episodes_per_direction"):
-        require(is_int(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be a positive integer")
     require(
-        a["n_top"] <= a["n_delta"],
+        not is_int(a["n_delta"]) or a["n_top"] <= a["n_delta"],
         f"algo.n_top={a['n_top']} must not exceed algo.n_delta={a['n_delta']}",
     )
-    for key in ("delta_std", "learning_rate"):
-        require(is_number(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be > 0")
+    require(
+        is_number(a["learning_rate"]) and a["learning_rate"] > 0,
+        f"algo.learning_rate={a['learning_rate']!r} must be > 0",
+    )
     for key, of in (("lr_final", "learning_rate"), ("delta_std_final", "delta_std")):
         require(
             is_number(a[key]) and 0 < a[key] <= 1,
             f"algo.{key}={a[key]!r} must be a fraction in (0, 1] of algo.{of} (1 = constant)",
         )
+    validate_search(cfg)
+
+
+def validate_search(cfg: dict[str, Any]) -> None:
+    """The keys parameter-space searches share (ARS, CMA-ES): population, starts, selection,
+    what is searched, observation statistics, and whole updates per epoch."""
+    a = cfg["algo"]
+    for key in ("n_delta", "episodes_per_direction"):
+        require(is_int(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be a positive integer")
+    require(
+        is_number(a["delta_std"]) and a["delta_std"] > 0,
+        f"algo.delta_std={a['delta_std']!r} must be > 0",
+    )
     require(
         a["starts"] in STARTS,
         f"algo.starts={a['starts']!r} is unknown (choose from: {', '.join(STARTS)})",
@@ -346,7 +364,7 @@ def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedARS:
     )
     model.run_seed = int(cfg["seed"])
     model.starts = str(a["starts"])
-    _silence(model)
+    silence(model)
     return model
 
 
@@ -359,14 +377,20 @@ def _schedule(value: float, final: float) -> Any:
 def load_model(path: Any, vec_env: Any = None, cfg: dict[str, Any] | None = None) -> BatchedARS:
     """A saved :class:`BatchedARS` (``model.zip``, also of an older cnfctl) on the CPU, with
     ``vec_env``; ``cfg`` gives the seed and the starts of further updates."""
-    model = BatchedARS.load(path, env=vec_env, device="cpu", custom_objects=custom_objects(path))
+    return load_with(BatchedARS, path, vec_env, cfg)
+
+
+def load_with(cls: type, path: Any, vec_env: Any, cfg: dict[str, Any] | None) -> Any:
+    """``cls.load`` (BatchedARS or a subclass) with the run's seed and starts set."""
+    model = cls.load(path, env=vec_env, device="cpu", custom_objects=custom_objects(path))
     model.run_seed = int(cfg["seed"]) if cfg is not None else 0
     model.starts = str(cfg["algo"]["starts"]) if cfg is not None else "paired"
-    _silence(model)
+    silence(model)
     return model
 
 
-def _silence(model: Any) -> None:
+def silence(model: Any) -> None:
+    """No SB3 logger output (the epoch rows read its recorded values)."""
     from stable_baselines3.common.logger import Logger
 
     model.set_logger(Logger(folder=None, output_formats=[]))

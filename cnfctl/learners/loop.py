@@ -67,7 +67,7 @@ __all__ = [
 ]
 
 #: ``algo.name`` values (conf/algo/): PPO, or parameter-space search (ARS).
-ALGOS = ("ppo", "ars")
+ALGOS = ("ppo", "ars", "cma")
 #: ``train.*`` keys that must be positive integers.
 POSITIVE_TRAIN_KEYS = (
     "epochs",
@@ -363,10 +363,15 @@ def learner(cfg: dict[str, Any]) -> Any:
     """The learner module of ``algo.name``: :mod:`cnfctl.learners.ppo` or
     :mod:`cnfctl.learners.ars`. Both provide ``validate``, ``n_envs``, ``wrap_env``,
     ``build_model``, ``load_model``, ``train_epoch``, ``evaluate_model`` and ``finalize``."""
-    if cfg["algo"]["name"] == "ars":
+    name = cfg["algo"]["name"]
+    if name == "ars":
         from cnfctl.learners import ars
 
         return ars
+    if name == "cma":
+        from cnfctl.learners import cma
+
+        return cma
     from cnfctl.learners import ppo
 
     return ppo

@@ -1,0 +1,100 @@
+"""CMA-ES over the same parameter vector as ARS (the ``cma`` package), rollouts batched as ARS's.
+
+A lever beside ARS (docs/learning.md): where ARS steps along ``Σ (r⁺ − r⁻) δ`` scaled by the
+returns' spread, CMA-ES (Hansen) moves its mean to the weighted average of the best of
+``2 n_delta`` candidates drawn from ``N(m, σ² C)``, adapts the step size σ from the evolution path
+and (``algo.diagonal=true``, the separable variant for thousands of parameters) a per-parameter
+variance. Rank-based, so an outcome that flips one episode's return weighs no more than its rank.
+
+Everything else is :class:`~cnfctl.learners.ars.BatchedARS`'s: the policy, the batched population
+mean, the start seeds (``algo.starts``; ``shared`` is the natural choice, all candidates ranked
+on the same starts), the budget, ``algo.select``, checkpoints and resume (the CMA-ES state is
+saved with the model). Only the update differs.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from cnfctl.errors import require
+from cnfctl.learners import ars
+from cnfctl.learners.ars import BatchedARS
+
+
+class BatchedCMA(BatchedARS):
+    """:class:`BatchedARS` whose update is one CMA-ES generation (see the module doc)."""
+
+    es: Any = None
+    diagonal: bool = True
+
+    def _do_one_update(self, callback: Any, async_eval: Any) -> None:  # noqa: ARG002
+        import cma
+
+        if self.es is None:
+            opts = {
+                "popsize": self.pop_size,
+                "seed": int(self.run_seed) + 1,
+                "verbose": -9,
+                "CMA_diagonal": bool(self.diagonal),
+            }
+            start = self.weights.double().numpy()
+            self.es = cma.CMAEvolutionStrategy(start, float(self.delta_std_schedule(1.0)), opts)
+        X = np.asarray(self.es.ask())
+        with torch.no_grad():
+            returns = self.evaluate_candidates(torch.as_tensor(X), None, None)
+        self.es.tell(list(X), list(-returns.double().numpy()))  # CMA-ES minimizes
+        self.weights = torch.as_tensor(self.es.mean, dtype=torch.float32)
+        self.policy.load_from_vector(self.weights.cpu())
+        self.logger.record("train/delta_std", float(self.es.sigma))
+        self.logger.record("rollout/return_std", float(returns.std()))
+        self._n_updates += 1
+
+
+def validate(cfg: dict[str, Any]) -> None:
+    """Check ``algo.*`` of a CMA-ES config (one-line ConfigError)."""
+    ars.check_own_keys(cfg)
+    require(
+        isinstance(cfg["algo"]["diagonal"], bool),
+        f"algo.diagonal={cfg['algo']['diagonal']!r} must be true/false",
+    )
+    ars.validate_search(cfg)
+
+
+def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedCMA:
+    """A fresh :class:`BatchedCMA` with the run's policy, seeded (``seed``)."""
+    from cnfctl.learners.policies import MeanPolicy
+
+    a = cfg["algo"]
+    model = BatchedCMA(
+        MeanPolicy,
+        vec_env,
+        n_delta=int(a["n_delta"]),
+        delta_std=float(a["delta_std"]),
+        zero_policy=False,
+        n_eval_episodes=int(a["episodes_per_direction"]),
+        policy_kwargs=ars.policy_kwargs(cfg),
+        seed=int(cfg["seed"]),
+        device="cpu",
+        verbose=0,
+    )
+    model.run_seed, model.starts, model.diagonal = int(cfg["seed"]), a["starts"], a["diagonal"]
+    ars.silence(model)
+    return model
+
+
+def load_model(path: Any, vec_env: Any = None, cfg: dict[str, Any] | None = None) -> BatchedCMA:
+    """A saved :class:`BatchedCMA` (with its CMA-ES state), to evaluate or resume."""
+    model = ars.load_with(BatchedCMA, path, vec_env, cfg)
+    if cfg is not None:
+        model.diagonal = bool(cfg["algo"]["diagonal"])
+    return model
+
+
+n_envs = ars.n_envs
+wrap_env = ars.wrap_env
+train_epoch = ars.train_epoch
+evaluate_model = ars.evaluate_model
+finalize = ars.finalize
