@@ -1,18 +1,22 @@
-"""Throughput of the full PPO loop of `cnfctl train` (collection + update), side by side.
+"""Throughput of the training loops of `cnfctl train`, side by side, and the study's wall clock.
 
-    .venv/bin/python bench/train.py [--epochs 2] [--skip-parallel]
+    .venv/bin/python bench/train.py [--epochs 2] [--skip-parallel] [--skip-study]
 
-1. CNF-TI, CNF-N and NN with the default settings (conf/train.yaml: 4 envs, 20 episodes x 250
-   steps per epoch, PPO 10 x minibatch 128), epochs interleaved round-robin so that machine noise
-   hits all three alike; env steps/s per policy (median over epochs), split into collection and
-   update time, plus the bare env (zero actions, same envs) for reference.
-2. ``launcher=local launcher.jobs=2``: two real jobs through the launcher (spawned workers, SQLite
-   MLflow store) against one job alone; aggregate env steps/s from the runs' own per-epoch
-   ``env_steps_per_s``.
+1. PPO (conf defaults: one env per episode of the epoch, 20 episodes x 250 steps, 10 x minibatch
+   128) for NN, CNF-TI and CNF-N, epochs interleaved round-robin so that machine noise hits all
+   alike; env steps/s per policy (median over epochs, collection + update), and the bare
+   environment: the same envs stepped with zero actions.
+2. ARS (conf/algo/ars.yaml: 32 candidate episodes per epoch, one batched policy call per step)
+   for CNF-TI, against the bare rate of its own 32 envs.
+3. The projected wall clock of the whole study: every entry of conf/study.yaml x its seeds at the
+   training budget, from each entry's measured env steps/s (one timed epoch after a warm-up) and
+   one measured deterministic evaluation, with ``launcher.jobs`` runs in parallel (one core
+   each), plus Table I (best run and pooled) at the measured single-env evaluation rate.
+4. ``launcher=local launcher.jobs=2``: two real jobs against one job alone (aggregate rate).
 
-Targets (README, "Benchmarks"): CNF-TI >= 0.7x NN; NN >= 1000 env steps/s on one core;
-jobs=2 >= 1.7x one job.
-Each line prints PASS or MISS. Ratios are measured in this one run, on this machine.
+Targets, PASS or MISS per line, all ratios measured in this one run: PPO CNF-TI >= 0.8x PPO NN;
+PPO NN >= 0.35x its bare environment; ARS CNF-TI >= 0.6x its bare environment; the study
+<= 2 h on this machine; jobs=2 >= 1.7x one job.
 """
 
 from __future__ import annotations
@@ -30,80 +34,152 @@ import torch
 from omegaconf import OmegaConf
 
 from cnfctl.config import compose
-from cnfctl.learners.loop import make_vec_env, steps_per_epoch, validate
-from cnfctl.learners.ppo import build_model, run_epoch
+from cnfctl.learners.epochs import steps_per_epoch
+from cnfctl.learners.loop import learner, make_vec_env, validate
 
-POLICIES = ("cnf_ti", "cnf_n", "nn")
+PPO_POLICIES = ("nn", "cnf_ti", "cnf_n")
 
 
-def config(policy: str, *overrides: str) -> dict:
-    cfg = OmegaConf.to_container(compose("train", [f"policy={policy}", *overrides]), resolve=True)
+def config(*overrides: str) -> dict:
+    cfg = OmegaConf.to_container(compose("train", list(overrides)), resolve=True)
     validate(cfg)
     return cfg
 
 
 def bare_env_rate(vec_env, steps: int) -> float:
-    """Env steps/s of the same vectorized envs with zero actions (no policy, no learning)."""
-    vec_env.reset()
-    zeros = np.zeros((vec_env.num_envs, 6), dtype=np.float32)
+    """Env steps/s of these envs with zero actions (no policy, no learning), each from a reset."""
+    envs = vec_env.envs
+    for i, env in enumerate(envs):
+        env.reset(seed=i)
+    zero = np.zeros(6, dtype=np.float32)
     t0 = time.perf_counter()
-    for _ in range(steps // vec_env.num_envs):
-        vec_env.step(zeros)
-    return steps / (time.perf_counter() - t0)
+    for _ in range(max(1, steps // len(envs))):
+        for env in envs:
+            env.step(zero)
+    return len(envs) * max(1, steps // len(envs)) / (time.perf_counter() - t0)
 
 
-def time_env_steps(vec_env) -> list[float]:
-    """Accumulate the time spent inside ``env.step`` (the physics) into the returned cell."""
-    spent = [0.0]
-    for env in vec_env.envs:
-        step = env.step
+class Job:
+    """A model and its envs, trained epoch by epoch (the code path of `cnfctl train`)."""
 
-        def timed(action, step=step):
-            t0 = time.perf_counter()
-            out = step(action)
-            spent[0] += time.perf_counter() - t0
-            return out
+    def __init__(self, cfg: dict) -> None:
+        self.cfg, self.algo = cfg, learner(cfg)
+        self.vec_env = make_vec_env(cfg)
+        self.model = self.algo.build_model(cfg, self.vec_env)
+        self.epoch, self.rates, self.bare = 0, [], []
 
-        env.step = timed
-    return spent
+    def epoch_rate(self) -> float:
+        self.epoch += 1
+        steps0, t0 = self.model.num_timesteps, time.perf_counter()
+        self.algo.train_epoch(self.model, self.vec_env, self.cfg, self.epoch)
+        rate = (self.model.num_timesteps - steps0) / (time.perf_counter() - t0)
+        self.rates.append(rate)
+        return rate
+
+    def eval_seconds(self) -> float:
+        t0 = time.perf_counter()
+        self.algo.evaluate_model(self.model, self.vec_env, self.cfg)
+        return time.perf_counter() - t0
 
 
-def single_process(epochs: int) -> dict[str, dict[str, float]]:
-    torch.set_num_threads(1)
-    torch.distributions.Distribution.set_default_validate_args(False)
-    setups = {}
-    for name in POLICIES:
-        cfg = config(name)
-        vec_env = make_vec_env(cfg)
-        setups[name] = (cfg, vec_env, build_model(cfg, vec_env), time_env_steps(vec_env))
-    rows: dict[str, list[dict]] = {name: [] for name in POLICIES}
-    for epoch in range(1, epochs + 1):
-        for name, (cfg, vec_env, model, spent) in setups.items():
-            spent[0] = 0.0
-            c0 = time.thread_time()
-            row = run_epoch(model, vec_env, 0, epoch, steps_per_epoch(cfg))
-            row["cpu_s"] = time.thread_time() - c0
-            row["env_s"] = spent[0]
-            rows[name].append(row)
+def interleaved(cfgs: dict[str, dict], epochs: int) -> dict[str, Job]:
+    """Build every job, then ``epochs`` rounds after one warm-up epoch each: per round and job,
+    its bare envs (zero actions) and one timed epoch, back to back, so that machine noise hits
+    a loop and its bare environment alike."""
+    jobs = {name: Job(cfg) for name, cfg in cfgs.items()}
+    for job in jobs.values():
+        job.epoch_rate()  # warm-up (numba kernels load, caches fill)
+        job.rates.clear()
+    for _ in range(epochs):
+        for job in jobs.values():
+            job.bare.append(bare_env_rate(job.vec_env, 2000))
+            job.epoch_rate()
+    return jobs
+
+
+def verdict(ok: bool) -> str:
+    return "PASS" if ok else "MISS"
+
+
+def loops(epochs: int) -> dict[str, float]:
+    """Parts 1 and 2: PPO for the three policies, ARS for CNF-TI, and their bare envs."""
+    cfgs = {f"ppo {p}": config(f"policy={p}") for p in PPO_POLICIES}
+    cfgs["ars cnf_ti"] = config("policy=cnf_ti", "algo=ars")
+    jobs = interleaved(cfgs, epochs)
+    print(f"{'loop':12s} {'envs':>5s} {'steps/s':>8s} {'bare env/s':>11s} {'ratio':>6s}")
     out = {}
-    for name, (cfg, vec_env, _, _) in setups.items():
-        r = rows[name]
-        per = steps_per_epoch(cfg)
-        med = {k: statistics.median(x[k] for x in r) for k in ("rollout_s", "update_s", "env_s")}
-        out[name] = {
-            "steps_per_s": statistics.median(x["env_steps_per_s"] for x in r),
-            "cpu_steps_per_s": per / statistics.median(x["cpu_s"] for x in r),
-            **med,
-            "collect_steps_per_s": per / med["rollout_s"],
-            "policy_side_steps_per_s": per / (med["rollout_s"] + med["update_s"] - med["env_s"]),
-            "bare_env_steps_per_s": bare_env_rate(vec_env, 2000),
-        }
-        vec_env.close()
+    for name, job in jobs.items():
+        rate, bare = statistics.median(job.rates), statistics.median(job.bare)
+        out[name], out[f"{name} bare"] = rate, bare
+        print(f"{name:12s} {job.vec_env.num_envs:5d} {rate:8.0f} {bare:11.0f} {rate / bare:6.2f}")
+        job.vec_env.close()
+    nn, ti = out["ppo nn"], out["ppo cnf_ti"]
+    print(f"PPO CNF-TI / PPO NN = {ti / nn:.2f} (target >= 0.80)  {verdict(ti / nn >= 0.8)}")
+    r = nn / out["ppo nn bare"]
+    print(f"PPO NN / bare env = {r:.2f} (target >= 0.35)  {verdict(r >= 0.35)}")
+    r = out["ars cnf_ti"] / out["ars cnf_ti bare"]
+    print(f"ARS CNF-TI / bare env = {r:.2f} (target >= 0.60)  {verdict(r >= 0.6)}")
     return out
 
 
-def launcher_rate(jobs: int, epochs: int, tmp: Path) -> tuple[float, float]:
-    """(aggregate env steps/s from per-epoch metrics, from wall clock incl. start-up) of a sweep."""
+def study_projection() -> float:
+    """Part 3: the projected wall clock [h] of `cnfctl study` (conf/study.yaml) on this machine."""
+    from cnfctl.experiments import study
+
+    cfg, extra = study.load_config([])
+    jobs = int(cfg["launcher"]["jobs"]) if cfg["launcher"]["name"] == "local" else 1
+    entries = study.entries(cfg)
+    total, print_rows = 0.0, []
+    for e in entries:
+        run = study.compose_run(cfg, e, e.seeds[0], extra)
+        run["train"]["progress"] = False
+        job = Job(run)
+        job.epoch_rate()  # warm-up
+        rate = job.epoch_rate()
+        evals = int(run["train"]["epochs"]) // int(run["train"]["eval_every"]) + 1
+        per_run = steps_per_epoch(run) * int(run["train"]["epochs"]) / rate
+        per_run += evals * job.eval_seconds()
+        job.vec_env.close()
+        total += per_run * len(e.seeds)
+        print_rows.append((e.name, len(e.seeds), rate, per_run))
+    print(f"{'entry':12s} {'seeds':>5s} {'steps/s':>8s} {'per run':>8s}")
+    for name, n, rate, per_run in print_rows:
+        print(f"{name:12s} {n:5d} {rate:8.0f} {per_run / 60:6.1f} m")
+    table_i = table_i_seconds(cfg, entries)
+    hours = (total / jobs + table_i / jobs) / 3600
+    print(
+        f"study: {sum(len(e.seeds) for e in entries)} runs, {total / 3600:.2f} h of run time on "
+        f"{jobs} parallel job(s) + Table I {table_i / 60:.0f} min -> {hours:.2f} h projected "
+        f"(target <= 2 h)  {verdict(hours <= 2.0)}"
+    )
+    return hours
+
+
+def table_i_seconds(cfg: dict, entries: list) -> float:
+    """Table I's episodes (best run: trials per cell; pooled: x every seed) at the rate of one
+    deterministic episode, measured here with an untrained CNF-TI (eval-offsets' code path)."""
+    from cnfctl.config import load_defaults
+    from cnfctl.envs.factory import make_env
+
+    ev = load_defaults("eval_offsets")
+    cells = len(ev["offsets"]) * len(ev["directions"])
+    episodes = sum(cells * int(ev["trials"]) * (1 + len(e.seeds)) for e in entries)
+    run = config("policy=cnf_ti")
+    job = Job(run)
+    env = make_env(run["env"])
+    t0 = time.perf_counter()
+    obs, _ = env.reset(seed=0)
+    for _ in range(run["env"]["horizon"]):
+        action, _ = job.model.predict(obs, deterministic=True)
+        obs, *_ = env.step(action)
+    per_episode = time.perf_counter() - t0
+    env.close()
+    job.vec_env.close()
+    return episodes * per_episode
+
+
+def launcher_rate(jobs: int, epochs: int, tmp: Path) -> float:
+    """Aggregate env steps/s (from the runs' own per-epoch metrics) of a CNF-TI sweep."""
     from cnfctl.experiments.launch import run_sweep
     from cnfctl.runs import read_metrics_csv
 
@@ -112,98 +188,52 @@ def launcher_rate(jobs: int, epochs: int, tmp: Path) -> tuple[float, float]:
     os.chdir(tmp)
     try:
         launcher = ["launcher=local", f"launcher.jobs={jobs}"] if jobs > 1 else []
-        t0 = time.perf_counter()
-        sweep = run_sweep(
-            [
-                f"seed=0..{jobs - 1}",
-                "policy=cnf_ti",
-                f"train.epochs={epochs}",
-                "train.progress=false",
-                f"train.eval_every={epochs + 1}",
-                "train.eval_episodes=4",
-                f"experiment=bench-{jobs}",
-                *launcher,
-            ],
-            command="bench/train.py",
-        )
-        wall = time.perf_counter() - t0
+        overrides = [f"seed=0..{jobs - 1}", "policy=cnf_ti", f"train.epochs={epochs}"]
+        overrides += ["train.progress=false", f"train.eval_every={epochs + 1}", "train.gif=false"]
+        sweep = run_sweep([*overrides, f"experiment=bench-{jobs}", *launcher], command="bench")
     finally:
         os.chdir(cwd)
     assert all(r.status == "FINISHED" for r in sweep.results), sweep.results
-    per_job = []
-    for r in sweep.results:
-        rows = read_metrics_csv(Path(r.run_dir) / "metrics.csv")
-        per_job.append(statistics.median(x["env_steps_per_s"] for x in rows))
-    total_steps = sum(r.env_steps for r in sweep.results)
-    return sum(per_job), total_steps / wall
+    return sum(
+        statistics.median(
+            x["env_steps_per_s"] for x in read_metrics_csv(Path(r.run_dir) / "metrics.csv")
+        )
+        for r in sweep.results
+    )
 
 
-def verdict(ok: bool) -> str:
-    return "PASS" if ok else "MISS"
+def load_note() -> str:
+    load, cores = os.getloadavg()[0], os.cpu_count() or 1
+    return f"load average {load:.1f} on {cores} cores" + (
+        "  (machine busy: absolute figures are pessimistic, ratios less so)"
+        if load > 0.5 * cores
+        else ""
+    )
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--epochs", type=int, default=2, help="epochs per policy (default 2)")
-    parser.add_argument("--skip-parallel", action="store_true", help="only the single-process part")
+    parser.add_argument("--epochs", type=int, default=2, help="timed epochs per loop (default 2)")
+    parser.add_argument("--skip-parallel", action="store_true", help="no launcher=local part")
+    parser.add_argument("--skip-study", action="store_true", help="no study projection")
     args = parser.parse_args()
-
-    print(
-        f"PPO loop, default settings, {args.epochs} interleaved epochs per policy "
-        f"(5000 env steps each), torch threads 1"
-    )
-    print(load_note())
-    res = single_process(args.epochs)
-    print(
-        f"{'policy':8s} {'steps/s':>8s} {'cpu st/s':>9s} {'collect/s':>10s} {'rollout s':>10s}"
-        f" {'in env s':>9s} {'update s':>9s} {'w/o env/s':>10s} {'bare env/s':>11s}"
-    )
-    for name, r in res.items():
+    torch.set_num_threads(1)
+    torch.distributions.Distribution.set_default_validate_args(False)
+    print(f"training loops, {args.epochs} interleaved epochs each after a warm-up; {load_note()}")
+    loops(args.epochs)
+    if not args.skip_study:
+        print(f"\nthe study (conf/study.yaml); {load_note()}")
+        study_projection()
+    if not args.skip_parallel:
+        epochs = max(args.epochs, 3)
+        print(f"\nlauncher=local jobs=2; {load_note()}")
+        with tempfile.TemporaryDirectory() as tmp:
+            one, two = launcher_rate(1, epochs, Path(tmp)), launcher_rate(2, epochs, Path(tmp))
         print(
-            f"{name:8s} {r['steps_per_s']:8.0f} {r['cpu_steps_per_s']:9.0f} "
-            f"{r['collect_steps_per_s']:10.0f} "
-            f"{r['rollout_s']:10.2f} {r['env_s']:9.2f} {r['update_s']:9.2f} "
-            f"{r['policy_side_steps_per_s']:10.0f} {r['bare_env_steps_per_s']:11.0f}"
+            f"jobs=2 aggregate {two:.0f} vs one job {one:.0f} env steps/s = {two / one:.2f}x "
+            f"(target >= 1.70)  {verdict(two / one >= 1.7)}"
         )
-    print(
-        "  cpu st/s: per second of this thread's CPU time (robust to other load on the machine);\n"
-        "  in env s: time inside env.step during the rollout (more for policies that move the "
-        "arms);\n  w/o env/s: steps/s of all but env.step; bare env: the same envs, zero actions"
-    )
-    ti, cn, nn = (res[p]["steps_per_s"] for p in POLICIES)
-    cti, ccn, cnn = (res[p]["cpu_steps_per_s"] for p in POLICIES)
-    print(f"CNF-TI / NN = {ti / nn:.2f} (target >= 0.70)  {verdict(ti / nn >= 0.7)}")
-    print(f"CNF-N  / NN = {cn / nn:.2f} (for reference)")
-    print(
-        f"on CPU time: CNF-TI / NN = {cti / cnn:.2f}, CNF-N / NN = {ccn / cnn:.2f}, "
-        f"NN = {cnn:.0f} steps per CPU-second"
-    )
-    print(f"NN = {nn:.0f} env steps/s on one core (target >= 1000)  {verdict(nn >= 1000)}")
-    if args.skip_parallel:
-        return 0
-    epochs = max(args.epochs, 3)
-    print(load_note())
-    with tempfile.TemporaryDirectory() as tmp:
-        one, one_wall = launcher_rate(1, epochs, Path(tmp))
-        two, two_wall = launcher_rate(2, epochs, Path(tmp))
-    print(
-        f"launcher=local jobs=2 (CNF-TI, {epochs} epochs per job): aggregate {two:.0f} steps/s "
-        f"vs one job {one:.0f} steps/s = {two / one:.2f}x (target >= 1.70)  "
-        f"{verdict(two / one >= 1.7)}"
-    )
-    print(
-        f"  wall clock incl. start-up and evaluation: {two_wall:.0f} vs {one_wall:.0f} steps/s "
-        f"= {two_wall / one_wall:.2f}x; cores: {os.cpu_count()}"
-    )
     return 0
-
-
-def load_note() -> str:
-    load = os.getloadavg()[0]
-    cores = os.cpu_count() or 1
-    return f"load average {load:.1f} on {cores} cores" + (
-        "  (machine busy: wall-clock figures are pessimistic)" if load > 0.5 * cores else ""
-    )
 
 
 if __name__ == "__main__":
