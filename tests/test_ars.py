@@ -207,6 +207,7 @@ def _no_runs(tmp: Path) -> bool:
         (["algo=ars", "algo.select=top"], "algo.select='top' is unknown"),
         (["algo=ars", "algo.select=best", "algo.select_epochs=20"], "do not fit in the 105"),
         (["algo=ars", "algo.normalize_observations=true"], "needs policy=nn"),
+        (["algo=ars", "algo.warm_start_epochs=2"], "needs a CNF policy with flow.axis_scale=true"),
     ],
 )
 def test_bad_ars_input_is_one_line_and_leaves_no_run(tmp, args, needle):
@@ -253,3 +254,28 @@ def test_cma_es_runs_resumes_exactly_and_reports_its_step_size(tmp, monkeypatch)
     assert train_one(job.cfg, job.run_id).status == "FINISHED"
     folder = Path(MlflowClient().get_run(job.run_id).data.tags["cnfctl.run_dir"])
     assert rows(folder) == rows(ref_folder)
+
+
+def test_warm_start_searches_the_axis_scale_first(tmp):
+    """algo.warm_start_epochs=1: epoch 1 moves only the per-axis scale; epoch 2 the rest too."""
+    args = [*TINY, "flow.axis_scale=true", "algo.warm_start_epochs=1", "train.checkpoint_every=1"]
+    proc = cnfctl(tmp, "train.epochs=2", "train.gif=false", *args)
+    assert proc.returncode == 0, proc.stderr
+    (folder,) = run_folders(tmp)
+    from omegaconf import OmegaConf
+
+    from cnfctl.config import compose
+    from cnfctl.experiments.evaluate import load_policy
+    from cnfctl.learners import ars
+    from cnfctl.learners.loop import make_vec_env
+
+    cfg = OmegaConf.to_container(compose("train", [*args, "train.epochs=2"]), resolve=True)
+    start = ars.build_model(cfg, make_vec_env(cfg))
+    names = start.policy.searched()
+    sizes = [p.numel() for p in start.policy.parameters()]
+    axis = torch.cat([torch.full((n,), name.endswith("raw")) for name, n in zip(names, sizes)])
+    w0 = start.weights
+    w1 = load_policy(folder / "checkpoints/epoch_0001/model.zip", "ars").weights
+    w2 = load_policy(folder / "checkpoints/epoch_0002/model.zip", "ars").weights
+    assert torch.equal(w1[~axis], w0[~axis]) and not torch.equal(w1[axis], w0[axis])
+    assert not torch.equal(w2[~axis], w1[~axis])

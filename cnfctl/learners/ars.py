@@ -115,6 +115,16 @@ def validate(cfg: dict[str, Any]) -> None:
             is_number(a[key]) and 0 < a[key] <= 1,
             f"algo.{key}={a[key]!r} must be a fraction in (0, 1] of algo.{of} (1 = constant)",
         )
+    warm = a["warm_start_epochs"]
+    require(
+        is_int(warm) and warm >= 0,
+        f"algo.warm_start_epochs={warm!r} must be an integer >= 0",
+    )
+    require(
+        warm == 0 or (cfg["policy"]["kind"] != "mlp" and cfg["flow"]["axis_scale"]),
+        f"algo.warm_start_epochs={warm} searches the flow's per-axis scale first: it needs a CNF "
+        "policy with flow.axis_scale=true",
+    )
     validate_search(cfg)
 
 
@@ -245,6 +255,41 @@ class BatchedARS(ARS):
     """
 
     run_seed: int = 0
+    #: updates at the start that perturb only the flow's per-axis scale (``warm_start_epochs``)
+    warm_updates: int = 0
+
+    def _do_one_update(self, callback: Any, async_eval: Any) -> None:
+        """sb3-contrib's update; during the first :attr:`warm_updates` updates the same rule
+        (L1, docs/learning.md) with the directions restricted to the per-axis scale: the
+        couplings start from a learned diagonal (the same random draws as sb3-contrib's)."""
+        if self._n_updates >= self.warm_updates:
+            return super()._do_one_update(callback, async_eval)
+        std = self.delta_std_schedule(self._current_progress_remaining)
+        lr = self.lr_schedule(self._current_progress_remaining)
+        deltas = torch.normal(mean=0.0, std=1.0, size=(self.n_delta, self.n_params))
+        deltas = deltas * self._axis_mask()
+        candidates = torch.cat([self.weights + std * deltas, self.weights - std * deltas])
+        with torch.no_grad():
+            returns = self.evaluate_candidates(candidates, callback, async_eval)
+        plus, minus = returns[: self.n_delta], returns[self.n_delta :]
+        top = torch.argsort(torch.maximum(plus, minus), descending=True)[: self.n_top]
+        spread = torch.cat([plus[top], minus[top]]).std()
+        step = lr / (self.n_top * spread + 1e-6)
+        self.weights = self.weights + step * ((plus[top] - minus[top]) @ deltas[top])
+        self.policy.load_from_vector(self.weights.cpu())
+        self.logger.record("train/delta_std", std)
+        self.logger.record("train/learning_rate", lr)
+        self.logger.record("train/step_size", float(step))
+        self.logger.record("rollout/return_std", float(spread))
+        self._n_updates += 1
+
+    def _axis_mask(self) -> torch.Tensor:
+        """1 on the per-axis scale's entries of the parameter vector, 0 elsewhere."""
+        mask = [
+            torch.full((p.numel(),), float(name.endswith("raw")))
+            for name, p in zip(self.policy.searched(), self.policy.parameters(), strict=True)
+        ]
+        return torch.cat(mask)
 
     def _setup_model(self) -> None:
         if not list(
@@ -364,6 +409,7 @@ def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedARS:
     )
     model.run_seed = int(cfg["seed"])
     model.starts = str(a["starts"])
+    model.warm_updates = int(a["warm_start_epochs"]) * updates_per_epoch(cfg)
     silence(model)
     return model
 
@@ -385,6 +431,8 @@ def load_with(cls: type, path: Any, vec_env: Any, cfg: dict[str, Any] | None) ->
     model = cls.load(path, env=vec_env, device="cpu", custom_objects=custom_objects(path))
     model.run_seed = int(cfg["seed"]) if cfg is not None else 0
     model.starts = str(cfg["algo"]["starts"]) if cfg is not None else "paired"
+    if cfg is not None and "warm_start_epochs" in cfg["algo"]:
+        model.warm_updates = int(cfg["algo"]["warm_start_epochs"]) * updates_per_epoch(cfg)
     silence(model)
     return model
 

@@ -26,6 +26,9 @@ algo:
   # random initial weights (s, t linear in fixed random features): 192 instead of 2688 numbers
   # for CNF-TI's 2 x 16 flow.
   search: all
+  # Epochs at the start whose directions perturb only the flow's per-axis scale
+  # (flow.axis_scale=true): the couplings then start from a learned diagonal. 0 = off.
+  warm_start_epochs: 0
   # Which parameters a run reports (final model.zip, final evaluation). last: the search point at
   # the end. best: the search point is kept every snapshot_every epochs; the last select_epochs
   # epochs of the budget make no update, each evaluates one of the latest snapshots on the epoch's
