@@ -273,7 +273,8 @@ def test_warm_start_searches_the_axis_scale_first(tmp):
     start = ars.build_model(cfg, make_vec_env(cfg))
     names = start.policy.searched()
     sizes = [p.numel() for p in start.policy.parameters()]
-    axis = torch.cat([torch.full((n,), name.endswith("raw")) for name, n in zip(names, sizes)])
+    pairs = zip(names, sizes, strict=True)
+    axis = torch.cat([torch.full((n,), name.endswith("raw")) for name, n in pairs])
     w0 = start.weights
     w1 = load_policy(folder / "checkpoints/epoch_0001/model.zip", "ars").weights
     w2 = load_policy(folder / "checkpoints/epoch_0002/model.zip", "ars").weights
