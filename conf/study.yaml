@@ -36,7 +36,14 @@ policies:
   cnf_n_ars: {policy: cnf_n, overrides: [algo=ars, algo.select=best]}
   nn_ars: {policy: nn, overrides: [algo=ars, algo.select=best, algo.normalize_observations=true]}
   linear_ars: {policy: cnf_ti, seeds: 0..2, overrides: [algo=ars, flow.layers=0]}
+  # the flow's parts under ARS: the per-axis scale alone (diagonal gains), and with the couplings
+  diag_ars: {policy: cnf_ti, seeds: 0..2, overrides: [algo=ars, algo.select=best, flow.layers=0, flow.axis_scale=true]}
+  axis_ars: {policy: cnf_ti, seeds: 0..2, overrides: [algo=ars, algo.select=best, flow.axis_scale=true]}
 offsets: []           # overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]
+# Groups of entries shown side by side in the README (same learner and budget).
+ablations:
+  - [linear, cnf_ti]                              # PPO: identity flow vs the RealNVP flow
+  - [linear_ars, diag_ars, cnf_ti_ars, axis_ars]  # ARS: identity, diagonal, RealNVP, both
 # What the generated README checks (docs/experiments.md, "The study"). "Above" a threshold: final eval success > it.
 targets:
   threshold: 0.9      # success level: final deterministic evaluation success >= it

@@ -101,7 +101,8 @@ def test_study_writes_the_results_tree_and_readme(tree) -> None:
         "## Generalization to untrained offsets (Table I)",
         "From `offsets_pooled/` (`cnfctl eval-offsets`, every run of each entry).",
         "`cnf_ti` = CNF-TI (PPO), `linear` = linear consensus (PPO).",
-        "Ablation: `cnf_ti` vs `linear` (cnf_ti with flow.layers=0) on seeds 0, 1:",
+        "## Ablations",
+        "| linear | linear consensus (PPO) | 2 | ",
         "\ncnfctl study --report-only\n",
         "command line): `train.epochs=2 train.checkpoint_every=1",
     ):

@@ -67,6 +67,7 @@ STUDY_KEYS = (
     "policies",
     "offsets",
     "targets",
+    "ablations",
 )
 #: Overrides the study sets itself.
 RESERVED = ("policy", "seed", "experiment")
@@ -187,7 +188,17 @@ def load_config(overrides: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
         f"experiment={cfg['experiment']!r} must be a name",
     )
     validate_launcher(cfg["launcher"])
-    entries(cfg)  # every entry valid
+    names = [e.name for e in entries(cfg)]  # every entry valid
+    groups = cfg.get("ablations") or []
+    require(
+        isinstance(groups, list) and all(isinstance(g, list) for g in groups),
+        f"ablations={groups!r} must be a list of lists of entry names",
+    )
+    bad = [n for g in groups for n in g if n not in names]
+    require(
+        not bad,
+        f"ablations: unknown entry {bad[0] if bad else ''!r} (entries: {', '.join(names)})",
+    )
     return cfg, run_ov
 
 
@@ -497,6 +508,7 @@ def study_record(cfg: dict[str, Any], extra: Sequence[str] = ()) -> dict[str, An
             for e in entries(cfg)
         ],
         "targets": cfg["targets"],
+        "ablations": [list(g) for g in cfg.get("ablations") or []],
         "offsets": list(cfg["offsets"]),
     }
 

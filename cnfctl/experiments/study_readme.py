@@ -189,28 +189,24 @@ def seed_grid_markdown(planned: dict[str, list[int]], records: Sequence[Any], th
 
 
 def ablation_markdown(study: dict[str, Any], records: Sequence[Any]) -> str:
-    """For each entry that is another entry's policy with overrides (``linear`` = ``cnf_ti``
-    with ``flow.layers=0``): mean final eval success of both on the seeds both finished."""
-    names = {p["name"] for p in study.get("policies", [])}
+    """One table per group of ``ablations`` (entries at the same learner and budget): final eval
+    success per entry, mean ± std over its finished seeds, and per seed."""
+    labels = entry_labels(study, records)
     out = []
-    for p in study.get("policies", []):
-        base = p["policy"]
-        if p["name"] == base or base not in names:
-            continue
-        mine = {r.seed: r for r in records if r.policy == p["name"]}
-        theirs = {r.seed: r for r in records if r.policy == base}
-        common = sorted(set(mine) & set(theirs))
-        if not common:
-            continue
-        ours, base_mean = (
-            float(np.mean([runs[s].final.get("eval_success_rate") or 0.0 for s in common]))
-            for runs in (mine, theirs)
-        )
-        out.append(
-            f"Ablation: `{base}` vs `{p['name']}` ({base} with {' '.join(p['overrides'])}) on "
-            f"seeds {', '.join(map(str, common))}: mean final eval success "
-            f"{base_mean:.2f} vs {ours:.2f}."
-        )
+    for group in study.get("ablations", []):
+        lines = [
+            "| entry | what | seeds | final eval success, mean ± std | per seed |",
+            "| --- | --- | --- | --- | --- |",
+        ]
+        for name in group:
+            runs = sorted((r for r in records if r.policy == name), key=lambda r: r.seed)
+            vals = [float(r.final.get("eval_success_rate") or 0.0) for r in runs]
+            stat = f"{np.mean(vals):.2f} ± {np.std(vals):.2f}" if vals else "—"
+            per = ", ".join(f"{r.seed}: {v:.2f}" for r, v in zip(runs, vals, strict=True))
+            lines.append(
+                f"| {name} | {labels.get(name, '—')} | {len(runs)} | {stat} | {per or '—'} |"
+            )
+        out.append("\n".join(lines))
     return "\n\n".join(out)
 
 
@@ -390,7 +386,11 @@ def readme_text(results: Path) -> str:
         "",
         seed_grid_markdown(planned, records, thr),
         "",
-        *([ablation, ""] if (ablation := ablation_markdown(study, records)) else []),
+        *(
+            ["## Ablations", "", "Entries at the same learner and budget.", "", ablation, ""]
+            if (ablation := ablation_markdown(study, records))
+            else []
+        ),
         f"## Env steps to the first evaluation ≥ {thr:.0%}",
         "",
         steps_markdown(planned, records, thr),
