@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from cnfctl import runs
-from cnfctl.errors import ConfigError, is_int, require
+from cnfctl.errors import ConfigError, first_line, is_int, require
 
 T = TypeVar("T")
 
@@ -55,27 +55,62 @@ class TrackingError(ConfigError):
     """The tracking store cannot be used (one-line message naming the URI and what to do)."""
 
 
-def configure(uri: str, artifact_root: str | None = None) -> str:
-    """Point MLflow at ``uri`` after checking it can be reached; return the URI actually used.
+#: How long a process waits for another one that is creating a new SQLite store's tables [s].
+LOCK_TIMEOUT = 300.0
 
-    A relative SQLite path (``sqlite:///runs/mlflow.db``) is relative to the working directory; its
-    folder is created. An ``http(s)`` URI must answer within a few seconds.
+#: The SQLite store in use: its path and the (device, inode) of its file, to notice a store that
+#: is deleted (or replaced) while a command runs.
+_STORE: dict[str, Any] = {}
+
+
+def sqlite_path(uri: str) -> Path | None:
+    """The file of a ``sqlite:///`` URI (None for other stores).
+
+    >>> str(sqlite_path("sqlite:////tmp/m.db")), sqlite_path("http://host:5000")
+    ('/tmp/m.db', None)
     """
-    import mlflow
+    return Path(uri[len("sqlite:///") :]) if uri.startswith("sqlite:///") else None
 
-    _quiet()
-    if uri.startswith("sqlite:///"):
-        path = Path(uri[len("sqlite:///") :])
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise TrackingError(
-                f"tracking URI '{uri}' is not usable: cannot create {path.parent} ({exc.strerror})"
-            ) from None
-        if not os.access(path.parent, os.W_OK):
-            raise TrackingError(
-                f"tracking URI '{uri}' is not usable: {path.parent} is not writable"
-            )
+
+def store_exists(uri: str) -> bool:
+    """Does the store ``uri`` exist (a SQLite file, a file store's folder; servers: True)?
+    Commands that only read or continue runs check this, so as not to create an empty store."""
+    path = sqlite_path(uri)
+    if path is not None:
+        return path.is_file()
+    if uri.startswith(("http://", "https://")):
+        return True
+    return _file_store_folder(uri).is_dir()
+
+
+def _file_store_folder(uri: str) -> Path:
+    if uri.startswith("file:///"):
+        return Path("/" + uri[len("file:///") :])
+    return Path(uri[len("file:") :].lstrip("/") if uri.startswith("file:") else uri)
+
+
+def _check_sqlite(uri: str, path: Path) -> None:
+    """The folder of a SQLite store exists (created) and is writable, and so is the file."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise TrackingError(
+            f"tracking URI '{uri}' is not usable: cannot create {path.parent} ({exc.strerror})"
+        ) from None
+    if not os.access(path.parent, os.W_OK):
+        raise TrackingError(f"tracking URI '{uri}' is not usable: {path.parent} is not writable")
+    if path.exists() and not (path.is_file() and os.access(path, os.W_OK)):
+        raise TrackingError(
+            f"tracking store {path} is read-only (or not a file): make it writable "
+            f"(chmod u+w {path}) or use another tracking.uri=sqlite:///FILE"
+        )
+
+
+def _check_uri(uri: str) -> None:
+    """A store URI that can be used: a writable SQLite file, a file store, a live server."""
+    path = sqlite_path(uri)
+    if path is not None:
+        _check_sqlite(uri, path)
     elif uri.startswith(("http://", "https://")):
         try:
             urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=3)  # noqa: S310
@@ -85,21 +120,77 @@ def configure(uri: str, artifact_root: str | None = None) -> str:
                 "or use the default tracking.uri=sqlite:///runs/mlflow.db"
             ) from None
     elif uri.startswith("file:") or "://" not in uri:
-        folder = Path(uri[len("file:") :].lstrip("/") if uri.startswith("file:") else uri)
-        if uri.startswith("file:///"):
-            folder = Path("/" + uri[len("file:///") :])
         try:
-            folder.mkdir(parents=True, exist_ok=True)
+            _file_store_folder(uri).mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise TrackingError(f"tracking URI '{uri}' is not usable ({exc.strerror})") from None
     else:
         raise TrackingError(
             f"tracking URI '{uri}' has an unsupported scheme (use sqlite:///, file:, http:// or https://)"
         )
+
+
+def configure(uri: str, artifact_root: str | None = None) -> str:
+    """Point MLflow at ``uri`` after checking it can be used; return the URI actually used.
+
+    A relative SQLite path (``sqlite:///runs/mlflow.db``) is relative to the working directory; its
+    folder is created. A new SQLite store's tables are created here, under a file lock beside it
+    (``<store>.lock``), so that processes started together on a new store wait for the first
+    instead of migrating it at the same time. An ``http(s)`` URI must answer within a few
+    seconds.
+    """
+    import mlflow
+
+    _quiet()
+    _check_uri(uri)
+    _STORE.clear()
     mlflow.set_tracking_uri(uri)
+    path = sqlite_path(uri)
     if artifact_root is not None:
         os.environ["CNFCTL_ARTIFACT_ROOT"] = str(Path(artifact_root).resolve())
+    if path is not None:
+        _open_sqlite(path)
     return uri
+
+
+def _open_sqlite(path: Path) -> None:
+    """Open the SQLite store (creating or migrating its tables) holding ``<store>.lock``."""
+    from filelock import FileLock, Timeout
+
+    lock = f"{path}.lock"
+    try:
+        with FileLock(lock, timeout=LOCK_TIMEOUT):
+            retry(lambda: _client().search_experiments(max_results=1))
+    except Timeout:
+        raise TrackingError(
+            f"tracking store {path}: another process has held {lock} for over "
+            f"{LOCK_TIMEOUT:.0f} s (creating the store's tables?); try again"
+        ) from None
+    except TrackingError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a broken store: one line, not alembic's traceback
+        raise TrackingError(f"tracking store {path} cannot be opened: {first_line(exc)}") from None
+    st = path.stat()
+    _STORE.update(path=path, id=(st.st_dev, st.st_ino))
+
+
+def check_store() -> None:
+    """Raise :class:`TrackingError` if the SQLite store opened by :func:`configure` was deleted
+    or replaced since (a new empty file in its place has none of our runs)."""
+    path = _STORE.get("path")
+    if path is None:
+        return
+    try:
+        st = path.stat()
+        same = (st.st_dev, st.st_ino) == _STORE["id"]
+    except OSError:
+        same = False
+    if not same:
+        _STORE.clear()
+        raise TrackingError(
+            f"the tracking store {path} was deleted (or replaced) while cnfctl was using it; "
+            "run folders and checkpoints are kept: restore the store and --resume"
+        )
 
 
 def experiment_id(name: str) -> str:
@@ -125,9 +216,11 @@ def retry(fn: Callable[[], T], attempts: int = 8, first_wait: float = 0.2) -> T:
     """
     wait = first_wait
     for i in range(attempts):
+        check_store()
         try:
             return fn()
         except Exception as exc:  # noqa: BLE001
+            check_store()  # a store deleted under us: say so, not SQLite's "no such table"
             text = str(exc).lower()
             transient = "locked" in text or "unique constraint" in text or "already exists" in text
             if not transient or i == attempts - 1:

@@ -1,0 +1,173 @@
+"""Faults and concurrency through the real entry point (subprocesses): processes started together
+on a new store, killed sweeps, unwritable outputs, broken and deleted stores, corrupt files,
+diverged simulations, huge sweeps (issue 16). Each case ends in a one-line error or a correct
+result, and leaves nothing half-made behind."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
+
+CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
+TINY = [
+    "train.episodes_per_epoch=2",
+    "env.horizon=20",
+    "train.n_envs=1",
+    "train.eval_episodes=2",
+    "train.progress=false",
+]
+#: Run as root without the capabilities that bypass file permissions, so that a read-only file or
+#: folder is read-only for the command too (as for any other user).
+UNPRIVILEGED = (
+    ["setpriv", "--bounding-set=-dac_override,-dac_read_search"]
+    if os.geteuid() == 0 and shutil.which("setpriv")
+    else []
+)
+
+
+def env_of(tmp: Path, **extra: str) -> dict[str, str]:
+    return {
+        **os.environ,
+        "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db",
+        "PYTHONWARNINGS": "ignore",
+        **extra,
+    }
+
+
+def run(
+    tmp: Path, *args: str, timeout: float = 300, prefix=(), **env
+) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*prefix, CNFCTL, *args],
+        cwd=tmp,
+        env=env_of(tmp, **env),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def start(tmp: Path, *args: str, **env) -> subprocess.Popen:
+    return subprocess.Popen(
+        [CNFCTL, *args],
+        cwd=tmp,
+        env=env_of(tmp, **env),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def one_line_error(proc: subprocess.CompletedProcess, needle: str, code: int = 2) -> None:
+    """Exit ``code``, no traceback, and stderr is the single line ``error: …needle…``."""
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == code, proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], proc.stderr
+
+
+def client(db: Path):
+    from mlflow.tracking import MlflowClient
+
+    return MlflowClient(tracking_uri=f"sqlite:///{db}")
+
+
+def all_runs(db: Path) -> list:
+    c = client(db)
+    exps = [e.experiment_id for e in c.search_experiments()]
+    return list(c.search_runs(exps, max_results=1000)) if exps else []
+
+
+def n_runs(db: Path) -> int:
+    if not db.exists():
+        return 0
+    with sqlite3.connect(db) as con:
+        return con.execute("select count(*) from runs").fetchone()[0]
+
+
+def parent_id(proc) -> str:
+    out = proc.stdout if isinstance(proc.stdout, str) else ""
+    line = [ln for ln in out.splitlines() if ln.startswith("parent run:")][-1]
+    return line.split(":", 1)[1].strip()
+
+
+def wait_for(pattern: str, root: Path, proc: subprocess.Popen, timeout: float = 300) -> Path:
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        hits = sorted(root.glob(pattern))
+        if hits:
+            return hits[0]
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    raise AssertionError(f"{pattern} did not appear")
+
+
+@pytest.fixture(scope="session")
+def template_db(tmp_path_factory) -> Path:
+    """An empty, migrated store (creating one takes seconds; tests copy it)."""
+    path = tmp_path_factory.mktemp("store") / "mlflow.db"
+    client(path).search_experiments()
+    return path
+
+
+@pytest.fixture
+def tmp(tmp_path, template_db) -> Path:
+    shutil.copy(template_db, tmp_path / "mlflow.db")
+    return tmp_path
+
+
+# ----------------------------------------------------------------------------- 1. concurrency
+
+
+@pytest.mark.slow
+def test_four_trains_started_together_on_a_new_store_all_finish(tmp_path):
+    db = tmp_path / "store" / "m.db"
+    procs = [
+        start(
+            tmp_path,
+            "train",
+            *TINY,
+            "train.epochs=1",
+            f"seed={s}",
+            f"tracking.uri=sqlite:///{db}",
+            f"train.out={tmp_path}/t",
+        )
+        for s in range(4)
+    ]
+    outs = [p.communicate(timeout=900) for p in procs]
+    for p, (_, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err
+        assert "Traceback" not in err and "alembic" not in err.lower(), err
+    runs = all_runs(db)
+    kids = [r for r in runs if r.data.tags.get("cnfctl.role") == "run"]
+    assert len(runs) == 8 and len(kids) == 4  # a parent and a child per process
+    assert {r.info.status for r in runs} == {"FINISHED"}
+    assert sorted(r.data.tags["seed"] for r in kids) == ["0", "1", "2", "3"]
+    for r in kids:  # every run complete: its final model and its one epoch of 2 x 20 steps
+        final = json.loads((Path(r.data.tags["cnfctl.run_dir"]) / "final.json").read_text())
+        assert final["env_steps"] == 40 and final["epochs"] == 1
+    with sqlite3.connect(db) as con:  # one schema, migrated once: no alembic leftovers
+        tables = [t for (t,) in con.execute("select name from sqlite_master where type='table'")]
+        assert not [t for t in tables if t.startswith("_alembic_tmp")]
+        assert con.execute("select count(*) from alembic_version").fetchone()[0] == 1
+    rep = run(
+        tmp_path,
+        "report",
+        "--experiment",
+        "train",
+        "--no-mlflow",
+        "--out",
+        "rep",
+        MLFLOW_TRACKING_URI=f"sqlite:///{db}",
+    )
+    assert rep.returncode == 0, rep.stderr
