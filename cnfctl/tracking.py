@@ -510,18 +510,18 @@ def run_alive(run: Any) -> bool:
         return True
 
 
+def process_tags() -> dict[str, str]:
+    """Tags ``cnfctl.host`` and ``cnfctl.pid`` naming this process (what :func:`run_alive`
+    checks): set on a run by the process that trains it, and on a sweep's parent run by the
+    process that launches it."""
+    return {"cnfctl.host": socket.gethostname(), "cnfctl.pid": str(os.getpid())}
+
+
 def claim_run(run_id: str, folder: Path) -> None:
     """Mark a run as running in this process: status RUNNING, tags ``cnfctl.host``,
-    ``cnfctl.pid`` (what :func:`run_alive` checks) and ``cnfctl.run_dir``."""
+    ``cnfctl.pid`` (:func:`process_tags`) and ``cnfctl.run_dir``."""
     set_status(run_id, "RUNNING")
-    set_tags(
-        run_id,
-        {
-            "cnfctl.host": socket.gethostname(),
-            "cnfctl.pid": str(os.getpid()),
-            "cnfctl.run_dir": str(folder.resolve()),
-        },
-    )
+    set_tags(run_id, {**process_tags(), "cnfctl.run_dir": str(folder.resolve())})
 
 
 def ui_command(uri: str, port: int) -> list[str]:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import sqlite3
 import subprocess
 import sys
@@ -171,3 +172,84 @@ def test_four_trains_started_together_on_a_new_store_all_finish(tmp_path):
         MLFLOW_TRACKING_URI=f"sqlite:///{db}",
     )
     assert rep.returncode == 0, rep.stderr
+
+
+# ----------------------------------------------------------------------------- 2. killed sweeps
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is dead
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+def test_sigkilled_local_sweep_leaves_no_worker_and_resumes_to_finished_runs(tmp):
+    """SIGKILL of the launcher: its workers stop their runs (checkpoint, KILLED) and exit; the
+    stdout/stderr pipes they share with it close; `--resume PARENT` finishes the sweep."""
+    sweep = ["seed=0..2", "train.epochs=6", "train.checkpoint_every=1", *TINY, "launcher=local"]
+    proc = start(tmp, "train", *sweep, "launcher.jobs=2")
+    wait_for("runs/train/train/*/checkpoints/epoch_0001/state.json", tmp, proc)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=120)  # returns once every worker holding the pipes has exited
+    runs = all_runs(tmp / "mlflow.db")
+    (parent,) = [r for r in runs if r.data.tags.get("cnfctl.role") == "sweep"]
+    kids = [r for r in runs if r.data.tags.get("cnfctl.role") == "run"]
+    assert parent.info.status == "RUNNING" and len(kids) == 3
+    pids = [int(r.data.tags["cnfctl.pid"]) for r in kids if "cnfctl.pid" in r.data.tags]
+    assert len(pids) == 2 and not any(pid_alive(p) for p in pids)
+    assert {r.info.status for r in kids if "cnfctl.pid" in r.data.tags} == {"KILLED"}
+    res = run(tmp, "train", "--resume", parent.info.run_id, "launcher.jobs=2")
+    assert res.returncode == 0, res.stderr
+    c = client(tmp / "mlflow.db")
+    assert c.get_run(parent.info.run_id).info.status == "FINISHED"
+    for r in kids:
+        assert c.get_run(r.info.run_id).info.status == "FINISHED"
+        steps = [m.step for m in c.get_metric_history(r.info.run_id, "epoch")]
+        assert steps == [40 * e for e in range(1, 7)]  # every epoch once
+
+
+def _finished_sweep(tmp: Path) -> tuple[str, str]:
+    proc = run(tmp, "train", *TINY, "train.epochs=1")
+    assert proc.returncode == 0, proc.stderr
+    parent = parent_id(proc)
+    (child,) = [r for r in all_runs(tmp / "mlflow.db") if r.data.tags.get("cnfctl.role") == "run"]
+    return parent, child.info.run_id
+
+
+def test_resume_ends_a_parent_left_running_when_every_child_finished(tmp):
+    """A launcher SIGKILLed after its last child finished leaves the parent RUNNING: `--resume`
+    of the parent or of the child ends it FINISHED (and says so) instead of 'nothing to do'."""
+    parent, child = _finished_sweep(tmp)
+    c = client(tmp / "mlflow.db")
+    for target in (parent, child):
+        c.update_run(parent, status="RUNNING")  # what the SIGKILL leaves (its pid is gone)
+        res = run(tmp, "train", "--resume", target)
+        assert res.returncode == 0, res.stderr
+        assert "Traceback" not in res.stderr and "is now FINISHED" in res.stderr
+        assert c.get_run(parent).info.status == "FINISHED"
+        assert child in res.stdout and "FINISHED" in res.stdout  # the summary table
+    res = run(tmp, "train", "--resume", parent)  # ended: nothing left to do
+    one_line_error(res, f"every run of sweep '{parent}' is FINISHED; nothing to resume")
+
+
+def test_resume_refuses_a_run_whose_process_is_alive(tmp):
+    proc = start(tmp, "train", *TINY, "train.epochs=100000", "train.checkpoint_every=1")
+    try:
+        first = wait_for("runs/train/train/*/checkpoints/epoch_0001/state.json", tmp, proc)
+        run_id = first.parents[2].name
+        res = run(tmp, "train", "--resume", run_id)
+        one_line_error(res, f"run '{run_id}' is still RUNNING (pid {proc.pid}); stop it first")
+        parent = client(tmp / "mlflow.db").get_run(run_id).data.tags["mlflow.parentRunId"]
+        res = run(tmp, "train", "--resume", parent)
+        one_line_error(res, f"sweep '{parent}' is still running (pid {proc.pid})")
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert client(tmp / "mlflow.db").get_run(run_id).info.status == "KILLED"

@@ -164,7 +164,13 @@ def create_runs(
     parent_id = tracking.create_run(
         experiment,
         f"sweep-{time.strftime('%Y%m%d-%H%M%S')}",
-        {**prov, "cnfctl.sweep": sweep, "cnfctl.n_runs": len(points), "cnfctl.role": "sweep"},
+        {
+            **prov,
+            **tracking.process_tags(),  # a sweep still running is not resumed a second time
+            "cnfctl.sweep": sweep,
+            "cnfctl.n_runs": len(points),
+            "cnfctl.role": "sweep",
+        },
         {
             "sweep": sweep or "(none)",
             "n_runs": len(points),
@@ -239,8 +245,9 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     """``cnfctl train --resume RUN_ID``: continue a run from its last checkpoint (same run).
 
     ``RUN_ID`` may be a sweep's parent run: then every child that is not FINISHED is resumed.
-    Only ``tracking.*`` (to find the store) and ``launcher.*`` overrides are accepted; the run's own
-    config is fixed (it is read from its run folder).
+    A parent left RUNNING by a killed launcher is ended with its children's roll-up, also when
+    nothing is left to train. Only ``tracking.*`` (to find the store) and ``launcher.*``
+    overrides are accepted; the run's own config is fixed (it is read from its run folder).
     """
     from omegaconf import OmegaConf
 
@@ -254,25 +261,21 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     assert isinstance(base, dict)
     validate_launcher(base["launcher"])
     base = absolute_paths(base)
-    uri = tracking.configure(base["tracking"]["uri"], base["tracking"].get("artifact_root"))
+    uri = base["tracking"]["uri"]
+    if not tracking.store_exists(uri):  # do not create an empty store to look for the run
+        raise ConfigError(f"no run '{run_id}': the tracking store {uri} does not exist")
+    tracking.configure(uri, base["tracking"].get("artifact_root"))
     run = tracking.get_run(run_id)
     if run is None:
         raise ConfigError(f"no run '{run_id}' in the tracking store {uri}")
     parent_id, targets = _resume_targets(run)
+    if not targets:
+        return _repaired(run, parent_id)
     command = runs.command_line(command)
     jobs = []
     for index, r in enumerate(sorted(targets, key=lambda r: r.info.start_time or 0)):
-        if tracking.run_alive(r):
-            raise ConfigError(
-                f"run '{r.info.run_id}' is still RUNNING (pid "
-                f"{r.data.tags.get('cnfctl.pid')}); stop it first"
-            )
+        _check_resumable(r)
         folder = Path(r.data.tags.get("cnfctl.run_dir", ""))
-        if not (folder / "config.yaml").is_file():
-            raise ConfigError(
-                f"run '{r.info.run_id}' has no run folder with config.yaml "
-                f"(tag cnfctl.run_dir={str(folder)!r}); cannot resume it"
-            )
         job = resume_job(r, folder, base, command, index)
         job.cfg["tracking"]["uri"] = uri
         jobs.append(job)
@@ -290,18 +293,89 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     return SweepResult(parent_id or run_id, results, STOP.signum)
 
 
+def _check_resumable(run: Any) -> None:
+    """Refuse a run whose process is still alive, or that has no run folder."""
+    if tracking.run_alive(run):
+        raise ConfigError(
+            f"run '{run.info.run_id}' is still RUNNING (pid "
+            f"{run.data.tags.get('cnfctl.pid')}); stop it first"
+        )
+    folder = Path(run.data.tags.get("cnfctl.run_dir", ""))
+    if not (folder / "config.yaml").is_file():
+        raise ConfigError(
+            f"run '{run.info.run_id}' has no run folder with config.yaml "
+            f"(tag cnfctl.run_dir={str(folder)!r}); cannot resume it"
+        )
+
+
 def _resume_targets(run: Any) -> tuple[str | None, list[Any]]:
     """``(parent id, runs to resume)`` of ``--resume RUN``: a sweep's unfinished children, or
-    the run itself (a one-line error if nothing is left to do)."""
+    the run itself. Nothing to resume is ``[]`` when a parent is left to repair (unended while
+    its launcher is gone), else a one-line error."""
     children = tracking.child_runs(run)
     run_id = run.info.run_id
-    parent_id = run_id if children else run.data.tags.get("mlflow.parentRunId")
-    targets = [c for c in children if c.info.status != "FINISHED"] if children else [run]
-    if not targets:
-        raise ConfigError(f"every run of sweep '{run_id}' is FINISHED; nothing to resume")
-    if not children and run.info.status == "FINISHED":
-        raise ConfigError(f"run '{run_id}' is FINISHED; nothing to resume")
+    if children:
+        if tracking.run_alive(run):
+            raise ConfigError(
+                f"sweep '{run_id}' is still running (pid {run.data.tags.get('cnfctl.pid')}); "
+                "stop it first"
+            )
+        parent_id = run_id
+        targets = [c for c in children if c.info.status != "FINISHED"]
+    else:
+        parent_id = run.data.tags.get("mlflow.parentRunId")
+        targets = [] if run.info.status == "FINISHED" else [run]
+    if not targets and not _needs_repair(parent_id):
+        what = f"every run of sweep '{run_id}' is" if children else f"run '{run_id}' is"
+        raise ConfigError(f"{what} FINISHED; nothing to resume")
     return parent_id, targets
+
+
+def _needs_repair(parent_id: str | None) -> bool:
+    """Is ``parent_id`` a sweep's parent left unended by a launcher that is gone?"""
+    parent = tracking.get_run(parent_id) if parent_id else None
+    return (
+        parent is not None
+        and parent.info.status not in tracking.TERMINAL
+        and not tracking.run_alive(parent)
+    )
+
+
+def _repaired(run: Any, parent_id: str | None) -> SweepResult:
+    """Nothing to train, but the parent was left unended by a launcher that is gone: end it
+    with its children's roll-up and report its runs as they are."""
+    assert parent_id is not None
+    tracking.update_parent(parent_id)
+    parent = tracking.get_run(parent_id)
+    kids = tracking.child_runs(parent) if parent is not None else [run]
+    status = parent.info.status if parent is not None else "?"
+    what = (
+        "every run of the sweep is FINISHED"
+        if run.info.run_id == parent_id
+        else f"run '{run.info.run_id}' is FINISHED"
+    )
+    print(
+        f"nothing to resume: {what}; its parent run {parent_id}, left unended by a launcher "
+        f"that is gone, is now {status}",
+        file=sys.stderr,
+    )
+    return SweepResult(parent_id, [_result_of(k) for k in kids])
+
+
+def _result_of(run: Any) -> RunResult:
+    """The :class:`RunResult` of a tracked run that has ended, from its tags and metrics."""
+    m, t = run.data.metrics, run.data.tags
+    return RunResult(
+        run.info.run_id,
+        t.get("policy", "?"),
+        int(t.get("seed", 0)),
+        run.info.status,
+        epochs=int(m.get("epoch", 0)),
+        eval_success_rate=m.get("eval_success_rate"),
+        eval_return=m.get("eval_return"),
+        wall_clock_s=float(m.get("wall_clock_total_s", 0.0)),
+        run_dir=t.get("cnfctl.run_dir", ""),
+    )
 
 
 def resume_job(run: Any, folder: Path, current: dict[str, Any], command: str, index: int) -> Job:

@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import os
 import shutil
 import signal
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -89,20 +91,65 @@ def _run_serial(jobs: list[Job]) -> list[RunResult]:
 
 
 _WORKER_SLOT: int | None = None
+#: Set in a local worker while it runs a job, and once its launcher process is gone.
+_BUSY, _ORPHANED = threading.Event(), threading.Event()
+#: How often a local worker checks that its launcher process is alive [s].
+PARENT_POLL_S = 0.5
 
 
-def _worker_init(counter: Any, stop: Any) -> None:
+def _worker_init(counter: Any, stop: Any, launcher_pid: int) -> None:
     """Local worker processes: stop handlers for life (and the parent's stop event); a fixed
-    progress-bar row per worker."""
+    progress-bar row per worker; death with the launcher (:func:`_watch_launcher`)."""
     global _WORKER_SLOT
     install_stop_handlers(stop)
     with counter.get_lock():
         _WORKER_SLOT = counter.value
         counter.value += 1
+    _watch_launcher(launcher_pid)
+
+
+def _watch_launcher(launcher_pid: int) -> None:
+    """A worker dies with its launcher process (a SIGKILLed `cnfctl train`): a daemon thread
+    notices that the worker's parent changed (it is re-parented; with forkserver, the fork server
+    exits with the launcher) or the launcher is gone; a run in progress then stops as on SIGTERM
+    (checkpoint, KILLED) and the worker exits after it; an idle worker exits at once."""
+    parent = os.getppid()
+
+    def gone() -> bool:
+        if os.getppid() != parent:
+            return True
+        try:
+            os.kill(launcher_pid, 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            pass
+        return False
+
+    def watch() -> None:
+        while not gone():
+            time.sleep(PARENT_POLL_S)
+        _ORPHANED.set()
+        STOP.request(signal.SIGTERM)
+        if not _BUSY.is_set():
+            os._exit(1)
+
+    threading.Thread(target=watch, name="cnfctl-watch-launcher", daemon=True).start()
 
 
 def _local_job(cfg: dict[str, Any], run_id: str) -> RunResult:
-    return train_one(cfg, run_id, position=_WORKER_SLOT)
+    return _busy_call(train_one, cfg, run_id, position=_WORKER_SLOT)
+
+
+def _busy_call(fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)`` in a local worker, which exits after it if its launcher died."""
+    _BUSY.set()
+    try:
+        return fn(*args, **kwargs)
+    finally:
+        _BUSY.clear()
+        if _ORPHANED.is_set():  # nobody waits for the result (a run has ended), so go
+            os._exit(1)
 
 
 @contextlib.contextmanager
@@ -136,7 +183,7 @@ def _run_local(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
             max_workers=n_workers,
             mp_context=ctx,
             initializer=_worker_init,
-            initargs=(counter, stop),
+            initargs=(counter, stop, os.getpid()),
         ) as pool,
     ):
         with _signals_ignored():  # workers are spawned by submit()
@@ -283,8 +330,10 @@ def map_calls(fn: Any, arg_list: Sequence[tuple], launcher: dict[str, Any]) -> l
 
         ctx = multiprocessing.get_context(launcher["start_method"])
         n = min(int(launcher["jobs"]), len(calls))
-        with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
-            futures = [pool.submit(fn, *a) for a in calls]
+        with ProcessPoolExecutor(
+            max_workers=n, mp_context=ctx, initializer=_watch_launcher, initargs=(os.getpid(),)
+        ) as pool:
+            futures = [pool.submit(_busy_call, fn, *a) for a in calls]
             return [f.result() for f in futures]
     launcher = dict(launcher)
     launcher["folder"] = str(Path(str(launcher.get("folder") or "runs/submitit")).resolve())

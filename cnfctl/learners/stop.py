@@ -45,6 +45,12 @@ class Stop:
                 flush=True,
             )
 
+    def request(self, signum: int = signal.SIGTERM) -> None:
+        """Request a stop from code, as if ``signum`` had arrived (e.g. a worker whose launcher
+        process died); no message is printed (stderr may be gone with the launcher)."""
+        if self.signum is None:
+            self.signum = signum
+
     def requested(self) -> bool:
         """True once a stop was requested (by a signal, or by the launcher's event)."""
         if self.signum is None and self.event is not None and self.event.is_set():
