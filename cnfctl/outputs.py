@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 import time
@@ -36,6 +37,29 @@ def check_free(out: Path) -> None:
     """Refuse an output folder that exists and is not empty (or is a file)."""
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise ConfigError(f"output folder {out} exists and is not empty; choose another out=...")
+
+
+def check_writable(folder: Path, what: str) -> None:
+    """Refuse a folder that cannot be created or written into, creating nothing that stays: the
+    nearest part of ``folder`` that exists must be a folder in which a probe folder can be made
+    (and is removed at once). ``what`` names the setting in the one-line error (``train.out``).
+    """
+    folder = Path(folder)
+    probe = folder.absolute()
+    while not (probe.exists() or probe.is_symlink()) and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        where = "is a file" if probe == folder.absolute() else f"is inside the file {probe}"
+        raise ConfigError(f"{what}={folder} {where}, not a folder; choose another {what}=...")
+    try:
+        if not os.access(probe, os.W_OK | os.X_OK):
+            raise PermissionError(13, "Permission denied")
+        os.rmdir(tempfile.mkdtemp(prefix=".cnfctl-probe-", dir=probe))
+    except OSError as exc:
+        raise ConfigError(
+            f"{what}={folder} is not writable ({exc.strerror} in {probe}); "
+            f"choose another {what}=..."
+        ) from None
 
 
 def check_replaceable(out: Path, replaces: tuple[str, ...] = ()) -> None:

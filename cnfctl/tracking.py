@@ -31,6 +31,7 @@ from typing import Any, TypeVar
 
 from cnfctl import runs
 from cnfctl.errors import ConfigError, first_line, is_int, require
+from cnfctl.outputs import check_writable
 
 T = TypeVar("T")
 
@@ -137,7 +138,8 @@ def configure(uri: str, artifact_root: str | None = None) -> str:
     folder is created. A new SQLite store's tables are created here, under a file lock beside it
     (``<store>.lock``), so that processes started together on a new store wait for the first
     instead of migrating it at the same time. An ``http(s)`` URI must answer within a few
-    seconds.
+    seconds. ``artifact_root`` must be a folder that can be created or written (nothing is
+    created here).
     """
     import mlflow
 
@@ -147,6 +149,7 @@ def configure(uri: str, artifact_root: str | None = None) -> str:
     mlflow.set_tracking_uri(uri)
     path = sqlite_path(uri)
     if artifact_root is not None:
+        check_writable(Path(artifact_root), "tracking.artifact_root")
         os.environ["CNFCTL_ARTIFACT_ROOT"] = str(Path(artifact_root).resolve())
     if path is not None:
         _open_sqlite(path)

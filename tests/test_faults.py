@@ -253,3 +253,35 @@ def test_resume_refuses_a_run_whose_process_is_alive(tmp):
         proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM
     assert client(tmp / "mlflow.db").get_run(run_id).info.status == "KILLED"
+
+
+# ----------------------------------------------------------------------------- 3. outputs
+
+
+def tree(root: Path) -> set[str]:
+    return {str(p.relative_to(root)) for p in root.rglob("*")}
+
+
+@pytest.mark.parametrize(
+    "where,needle",
+    [
+        ("file", "train.out={tmp}/notes.txt is a file, not a folder"),
+        ("inside_file", "train.out={tmp}/notes.txt/out is inside the file {tmp}/notes.txt"),
+        ("read_only", "train.out={tmp}/ro/out is not writable (Permission denied in {tmp}/ro)"),
+        ("proc", "tracking.artifact_root=/proc/x is not writable"),
+    ],
+)
+def test_unwritable_output_locations_are_refused_before_anything_exists(tmp, where, needle):
+    (tmp / "notes.txt").write_text("a file\n")
+    (tmp / "ro").mkdir(mode=0o555)
+    arg = {
+        "file": f"train.out={tmp}/notes.txt",
+        "inside_file": f"train.out={tmp}/notes.txt/out",
+        "read_only": f"train.out={tmp}/ro/out",
+        "proc": "tracking.artifact_root=/proc/x",
+    }[where]
+    before = tree(tmp)
+    proc = run(tmp, "train", *TINY, arg, prefix=UNPRIVILEGED if where == "read_only" else ())
+    one_line_error(proc, needle.format(tmp=tmp))
+    assert n_runs(tmp / "mlflow.db") == 0
+    assert tree(tmp) == before  # no run folder, no runs/ folder, no probe left

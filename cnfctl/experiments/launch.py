@@ -44,6 +44,7 @@ from cnfctl.errors import ConfigError
 from cnfctl.experiments.launchers import Job, run_jobs, validate_launcher
 from cnfctl.learners.loop import RunResult, validate
 from cnfctl.learners.stop import STOP
+from cnfctl.outputs import check_writable
 
 
 @dataclass
@@ -139,6 +140,16 @@ def prepare(
     return points
 
 
+def check_outputs(cfg: dict[str, Any]) -> None:
+    """The folders a run writes — ``train.out`` and, if set, ``tracking.artifact_root`` — can be
+    created or written (one-line ConfigError; nothing is created): checked before any run exists,
+    so that a bad location never leaves runs or run folders behind. (:func:`cnfctl.tracking.
+    configure` checks the store.)"""
+    check_writable(Path(cfg["train"]["out"]), "train.out")
+    if cfg["tracking"].get("artifact_root"):
+        check_writable(Path(cfg["tracking"]["artifact_root"]), "tracking.artifact_root")
+
+
 def check_envs(cfgs: Sequence[dict[str, Any]]) -> None:
     """Build and reset each distinct ``env`` group of ``cfgs`` once
     (:func:`cnfctl.envs.factory.check_env`): an unreachable start is a one-line error before
@@ -222,6 +233,7 @@ def run_sweep(overrides: Sequence[str], command: str | None = None) -> SweepResu
     """``cnfctl train OVERRIDES...``: validate, create runs, fan out, summarize (see module doc)."""
     points = prepare(overrides)
     first = points[0][1]
+    check_outputs(first)
     tracking.configure(first["tracking"]["uri"], first["tracking"].get("artifact_root"))
     command = runs.command_line(command)
     parent_id, jobs = create_runs(points, overrides, command)

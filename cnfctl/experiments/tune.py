@@ -47,12 +47,13 @@ from cnfctl import runs, tracking
 from cnfctl.config import compose, expand_sweep, to_flat_dict
 from cnfctl.envs.factory import check_env
 from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
-from cnfctl.experiments.launch import absolute_paths
+from cnfctl.experiments.launch import absolute_paths, check_outputs
 from cnfctl.experiments.launchers import map_calls, validate_launcher
 from cnfctl.experiments.tune_report import TuneResult, counted, finish, short
 from cnfctl.experiments.tune_space import Setup, load_space, set_values, space_file
 from cnfctl.learners.loop import steps_per_epoch, train_one, validate
 from cnfctl.learners.stop import STOP, graceful_stop
+from cnfctl.outputs import check_writable
 
 #: Keys of the base config that may differ between reruns of one study.
 VOLATILE = (*runs.MACHINE_KEYS, "experiment")
@@ -86,6 +87,9 @@ def prepare(overrides: Sequence[str], env_check: bool = True) -> Setup:
     path = space_file(str(tune["space"]))
     space = load_space(path, cfg)
     storage = Path(str(tune["storage"])).resolve()
+    check_outputs(cfg)  # before the study, its storage or any run exists
+    check_writable(storage.parent, "tune.storage")
+    check_writable(Path(str(tune["out"])), "tune.out")
     if env_check:
         check_env(cfg["env"], cfg["train"]["eval_seed"])
     return Setup(cfg, tune, space, path, f"sqlite:///{storage}", epochs, list(points[0]))
