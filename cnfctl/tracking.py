@@ -47,9 +47,12 @@ os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
 
 
 def _quiet() -> None:
-    """MLflow's SQLite store and alembic are chatty at INFO; users want our output, not theirs."""
+    """MLflow's SQLite store and alembic are chatty at INFO; users want our output, not theirs.
+    The store's own log of a database error (a traceback at ERROR) is left out: the exception
+    itself reaches us, and becomes one line (:class:`TrackingError`) or a FAILED run."""
     for name in ("alembic", "mlflow", "urllib3"):
         logging.getLogger(name).setLevel(logging.WARNING)
+    logging.getLogger("mlflow.store.db.utils").setLevel(logging.CRITICAL)
 
 
 class TrackingError(ConfigError):
@@ -188,8 +191,7 @@ def check_store() -> None:
         same = (st.st_dev, st.st_ino) == _STORE["id"]
     except OSError:
         same = False
-    if not same:
-        _STORE.clear()
+    if not same:  # and every later call says the same, without reaching the store again
         raise TrackingError(
             f"the tracking store {path} was deleted (or replaced) while cnfctl was using it; "
             "run folders and checkpoints are kept: restore the store and --resume"

@@ -285,3 +285,35 @@ def test_unwritable_output_locations_are_refused_before_anything_exists(tmp, whe
     one_line_error(proc, needle.format(tmp=tmp))
     assert n_runs(tmp / "mlflow.db") == 0
     assert tree(tmp) == before  # no run folder, no runs/ folder, no probe left
+
+
+# ----------------------------------------------------------------------------- 4. the store
+
+
+def test_read_only_store_is_one_line_and_leaves_nothing(tmp):
+    (tmp / "mlflow.db").chmod(0o444)
+    before = tree(tmp)
+    proc = run(tmp, "train", *TINY, prefix=UNPRIVILEGED)
+    one_line_error(proc, f"tracking store {tmp}/mlflow.db is read-only")
+    assert tree(tmp) == before and n_runs(tmp / "mlflow.db") == 0
+
+
+def test_store_deleted_mid_run_is_one_line_and_the_run_folder_is_kept(tmp):
+    proc = start(tmp, "train", *TINY, "seed=0..1", "train.epochs=500", "train.checkpoint_every=1")
+    ckpt = wait_for("runs/train/train/*/checkpoints/epoch_0002/state.json", tmp, proc)
+    (tmp / "mlflow.db").unlink()
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in err, err
+    errors = [ln for ln in err.splitlines() if ln.startswith("error: ")]
+    assert errors == [
+        f"error: the tracking store {tmp}/mlflow.db was deleted (or replaced) while cnfctl was "
+        "using it; run folders and checkpoints are kept: restore the store and --resume"
+    ]
+    assert len([ln for ln in err.splitlines() if ln.strip()]) <= 2  # the sweep's line, the error
+    folder = ckpt.parents[2]
+    from cnfctl.runs import last_checkpoint, load_checkpoint
+
+    state, _, rows = load_checkpoint(last_checkpoint(folder / "checkpoints"))
+    assert state["epoch"] >= 2 and len(rows) == state["epoch"]  # every checkpoint whole
+    assert "TrackingError" in (folder / "error.txt").read_text()
+    assert (folder / "config.yaml").is_file() and (folder / "metrics.csv").is_file()

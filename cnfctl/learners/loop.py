@@ -121,7 +121,12 @@ def train_one(
     folder = runs.run_dir(cfg, run_id)
     result = RunResult(run_id, str(cfg["policy"]["name"]), int(cfg["seed"]), "FAILED")
     result.run_dir = str(folder)
-    tracking.configure(cfg["tracking"]["uri"], cfg["tracking"].get("artifact_root"))
+    uri = cfg["tracking"]["uri"]
+    if not tracking.store_exists(uri):  # the launcher created it: it was deleted since
+        raise tracking.TrackingError(
+            f"the tracking store {uri} does not exist (deleted?); run {run_id} not started"
+        )
+    tracking.configure(uri, cfg["tracking"].get("artifact_root"))
     if STOP.requested():  # a sweep that is stopping handed us a job: do not start it
         tracking.mark_not_started(run_id)
         result.status, result.message = "KILLED", "stopped before it started"
@@ -135,6 +140,9 @@ def train_one(
         result.status, result.message = "KILLED", "aborted (second Ctrl-C), no final checkpoint"
         with contextlib.suppress(Exception):
             tracking.terminate(run_id, "KILLED")
+        raise
+    except tracking.TrackingError as exc:  # the store is gone: the run folder is what is left
+        _failed(run_id, folder, result, exc)
         raise
     except Exception as exc:  # noqa: BLE001 - any failure ends the run FAILED, the sweep goes on
         _failed(run_id, folder, result, exc)
@@ -222,10 +230,11 @@ class _Run:
         }
         ckpt = self.folder / "checkpoints"
         path = runs.save_checkpoint(ckpt, self.epoch, self.model, state, self.rng, self.rows)
+        runs.write_metrics_csv(self.folder / "metrics.csv", self.rows)  # the folder first
+        self.last_saved = self.epoch
         tracking.log_artifact(self.run_id, path, f"checkpoints/{path.name}")
         tracking.log_rows(self.run_id, self.rows[self.flushed :])
-        runs.write_metrics_csv(self.folder / "metrics.csv", self.rows)
-        self.flushed, self.last_saved = len(self.rows), self.epoch
+        self.flushed = len(self.rows)
 
 
 def _start(cfg: dict[str, Any], run_id: str, folder: Path, algo: Any, vec_env: Any) -> _Run:
