@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from cnfctl.errors import ConfigError, first_line
+
 #: Packages whose versions are recorded with every run.
 VERSIONED = ("cnfctl", "torch", "stable-baselines3", "gymnasium", "pybullet", "numpy", "mlflow")
 
@@ -148,20 +150,57 @@ def save_checkpoint(
     return final
 
 
+def checkpoints(folder: Path) -> list[Path]:
+    """The complete checkpoints under ``folder``, the highest epoch first."""
+    if not folder.is_dir():
+        return []
+    done = [p for p in folder.glob("epoch_*") if (p / "state.json").is_file()]
+    return sorted(done, key=lambda p: int(p.name.split("_")[1]), reverse=True)
+
+
 def last_checkpoint(folder: Path) -> Path | None:
     """The complete checkpoint with the highest epoch under ``folder`` (None if there is none)."""
-    if not folder.is_dir():
-        return None
-    done = [p for p in folder.glob("epoch_*") if (p / "state.json").is_file()]
-    return max(done, key=lambda p: int(p.name.split("_")[1])) if done else None
+    done = checkpoints(folder)
+    return done[0] if done else None
 
 
 def load_checkpoint(path: Path) -> tuple[dict[str, Any], dict[str, Any], list[dict[str, Any]]]:
-    """``(state, rng, rows)`` of a checkpoint folder; the model is ``path / "model.zip"``."""
-    state = json.loads((path / "state.json").read_text())
-    with (path / "rng.pkl").open("rb") as f:
-        rng = pickle.load(f)  # noqa: S301 - our own file
-    return state, rng, read_metrics_csv(path / "metrics.csv")
+    """``(state, rng, rows)`` of a checkpoint folder; the model is ``path / "model.zip"``.
+
+    A damaged checkpoint (a file truncated or garbled, rows that do not match its epoch, a
+    model.zip that fails its checks) raises :class:`ConfigError` naming the file.
+    """
+    try:
+        state = json.loads((path / "state.json").read_text())
+        with (path / "rng.pkl").open("rb") as f:
+            rng = pickle.load(f)  # noqa: S301 - our own file
+        rows = read_metrics_csv(path / "metrics.csv")
+        epoch, steps = int(state["epoch"]), int(state["env_steps"])
+    except Exception as exc:  # noqa: BLE001 - any damage: which file and why, in one line
+        raise ConfigError(
+            f"checkpoint {path} is damaged ({type(exc).__name__}: {first_line(exc)})"
+        ) from None
+    if len(rows) != epoch or (rows and int(rows[-1]["env_steps"]) != steps):
+        raise ConfigError(f"checkpoint {path} is damaged (metrics.csv does not end at its epoch)")
+    check_zip(path / "model.zip")
+    return state, rng, rows
+
+
+def check_zip(path: Path, members: Sequence[str] = ("data",)) -> None:
+    """Refuse a damaged zip file (a truncated or corrupted ``model.zip``; an SB3 model holds
+    ``data``): a one-line :class:`ConfigError` naming it."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            bad = z.testzip()
+            missing = [m for m in members if m not in z.namelist()]
+    except Exception as exc:  # noqa: BLE001 - missing, truncated, not a zip at all
+        raise ConfigError(f"{path} is damaged ({type(exc).__name__}: {first_line(exc)})") from None
+    if bad is not None:
+        raise ConfigError(f"{path} is damaged ({bad} fails its CRC check)")
+    if missing:  # a truncated file can end in the central directory of a zip stored inside it
+        raise ConfigError(f"{path} is damaged (no {missing[0]!r} in it: truncated?)")
 
 
 def git_commit() -> str:

@@ -317,3 +317,81 @@ def test_store_deleted_mid_run_is_one_line_and_the_run_folder_is_kept(tmp):
     assert state["epoch"] >= 2 and len(rows) == state["epoch"]  # every checkpoint whole
     assert "TrackingError" in (folder / "error.txt").read_text()
     assert (folder / "config.yaml").is_file() and (folder / "metrics.csv").is_file()
+
+
+# ----------------------------------------------------------------------------- 5. corrupt files
+
+
+@pytest.fixture(scope="session")
+def finished_tree(tmp_path_factory, template_db) -> Path:
+    """``<root>/runs/train/train/<run id>/``: one finished tiny run (tests copy ``root``)."""
+    root = tmp_path_factory.mktemp("finished")
+    shutil.copy(template_db, root / "mlflow.db")
+    proc = run(root, "train", *TINY, "train.epochs=1")
+    assert proc.returncode == 0, proc.stderr
+    return root
+
+
+def damage(path: Path, how: str) -> None:
+    if how == "truncated":
+        data = path.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    else:
+        path.write_text('{"policy": "cnf_ti", "seed": 0, "eval_succ')
+
+
+@pytest.mark.parametrize(
+    "command,file",
+    [
+        ("play", "model.zip"),
+        ("eval-offsets", "model.zip"),
+        ("play", "final.json"),
+        ("eval-offsets", "final.json"),
+        ("report", "final.json"),
+        ("report", "metrics.csv"),
+    ],
+)
+def test_corrupt_run_files_are_one_line_errors(tmp_path, finished_tree, command, file):
+    shutil.copytree(finished_tree, tmp_path, dirs_exist_ok=True)
+    (folder,) = (tmp_path / "runs" / "train" / "train").iterdir()
+    if file == "metrics.csv":
+        (folder / file).write_text("epoch,env_steps,return_mean\n1,40,abc\n")
+    else:
+        damage(folder / file, "truncated" if file == "model.zip" else "garbled")
+    args = {
+        "play": ["play", str(folder), "env.horizon=20"],
+        "eval-offsets": ["eval-offsets", "trials=1", "offsets=[0.05]", "env.horizon=20"],
+        "report": ["report", "runs/train", "--no-mlflow", "--out", "rep"],
+    }[command]
+    before = n_runs(tmp_path / "mlflow.db")
+    proc = run(tmp_path, *args, timeout=120)
+    one_line_error(proc, f"{folder.name}/{file} is damaged")
+    assert n_runs(tmp_path / "mlflow.db") == before  # no run of the failed command
+    assert not (tmp_path / "rep").exists() and not (tmp_path / "runs" / "play").exists()
+
+
+def test_resume_falls_back_from_a_damaged_last_checkpoint(tmp):
+    budget = ["train.epochs=8", "train.checkpoint_every=1", *TINY]
+    budget[budget.index("env.horizon=20")] = "env.horizon=40"  # slower epochs: time to kill
+    proc = start(tmp, "train", *budget)
+    first = wait_for("runs/train/train/*/checkpoints/epoch_0002/state.json", tmp, proc)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=60)
+    folder, run_id = first.parents[2], first.parents[2].name
+    assert not (folder / "final.json").exists(), "the run finished before it was killed"
+    from cnfctl.runs import last_checkpoint
+
+    last = last_checkpoint(folder / "checkpoints")
+    damage(last / "model.zip", "truncated")
+    epoch = int(last.name.split("_")[1])
+    res = run(tmp, "train", "--resume", run_id)
+    assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr
+    assert f"{last / 'model.zip'} is damaged" in res.stderr
+    assert f"resuming from epoch_{epoch - 1:04d} instead of the damaged {last.name}" in res.stderr
+    c = client(tmp / "mlflow.db")
+    assert c.get_run(run_id).info.status == "FINISHED"
+    assert [m.step for m in c.get_metric_history(run_id, "epoch")] == [80 * e for e in range(1, 9)]
+    assert json.loads((folder / "final.json").read_text())["env_steps"] == 640
+    from cnfctl.runs import read_metrics_csv
+
+    assert [r["epoch"] for r in read_metrics_csv(folder / "metrics.csv")] == list(range(1, 9))

@@ -28,7 +28,6 @@ the files as artifacts.
 from __future__ import annotations
 
 import csv
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,9 +39,9 @@ from omegaconf import DictConfig, OmegaConf
 from cnfctl import runs, tracking
 from cnfctl.config import to_flat_dict
 from cnfctl.envs.factory import make_env
-from cnfctl.errors import ConfigError, is_int, is_number, require
+from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
 from cnfctl.experiments.launchers import map_calls, validate_launcher
-from cnfctl.experiments.report import RunRecord, load_runs
+from cnfctl.experiments.report import RunRecord, load_runs, read_final
 from cnfctl.outputs import atomic_folder, check_replaceable, default_out
 
 
@@ -232,7 +231,7 @@ def algo_of(folder: Path) -> str:
     ``config.yaml``; runs from before parameter-space search are PPO."""
     final = folder / "final.json"
     if final.is_file():
-        name = json.loads(final.read_text()).get("algo")
+        name = read_final(final).get("algo")
         if name:
             return str(name)
     cfg = runs.read_yaml(folder / "config.yaml") or {}
@@ -243,13 +242,20 @@ def load_policy(model_zip: Path, algo: str = "ppo") -> Any:
     """The trained model of a run folder (``algo`` ``ppo`` | ``ars``; also one saved by an older
     cnfctl) on the CPU, no env attached; ``model.predict(obs, deterministic=True)`` is its mean
     action."""
-    if algo == "ars":
-        from cnfctl.learners import ars
+    runs.check_zip(model_zip)  # truncated or garbled: one line naming it
+    try:
+        if algo == "ars":
+            from cnfctl.learners import ars
 
-        return ars.load_model(model_zip)
-    from cnfctl.learners import ppo
+            return ars.load_model(model_zip)
+        from cnfctl.learners import ppo
 
-    return ppo.load_model(model_zip)
+        return ppo.load_model(model_zip)
+    except Exception as exc:  # noqa: BLE001 - a zip that is no model of ours
+        raise ConfigError(
+            f"{model_zip} cannot be loaded as a {algo} model ({type(exc).__name__}: "
+            f"{first_line(exc)})"
+        ) from None
 
 
 def rollout(
@@ -488,6 +494,12 @@ def _evaluated(cfg: DictConfig) -> dict[str, list[RunRecord]]:
     }
 
 
+def _check_models(evaluated: dict[str, list[RunRecord]]) -> None:
+    """Every model to evaluate is a whole zip (one-line error naming a damaged one)."""
+    for path in {r.path for recs in evaluated.values() for r in recs}:
+        runs.check_zip(path / "model.zip")
+
+
 def eval_offsets(cfg: DictConfig) -> EvalResult:
     """Evaluate the chosen runs on every (direction, offset) cell; write and log the table.
 
@@ -500,6 +512,7 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
     if cfg.out:
         check_replaceable(Path(cfg.out), _TABLE_FILES)  # before any work
     evaluated = _evaluated(cfg)  # empty store / unknown run id: before any work
+    _check_models(evaluated)  # a damaged model.zip: before any rollout
     offsets = [float(o) for o in cfg.offsets]
     directions = [int(d) for d in cfg.directions]
     trials, seed = int(cfg.trials), int(cfg.seed)

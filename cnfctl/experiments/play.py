@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from cnfctl import runs
 from cnfctl.envs.factory import make_env
 from cnfctl.errors import ConfigError, is_int, is_number, require
 from cnfctl.experiments.evaluate import (
@@ -91,6 +92,7 @@ def play(cfg: DictConfig) -> PlayResult:
     if cfg.out:
         check_replaceable(Path(cfg.out), PLAY_FILES)  # before any work
     rec = find_run(str(cfg.run), Path(str(cfg.runs_dir)))
+    runs.check_zip(rec.path / "model.zip")  # a damaged model: one line, before any work
     torch.set_num_threads(int(cfg.torch_threads))
     model = load_policy(rec.path / "model.zip", algo_of(rec.path))
     env = make_env(OmegaConf.to_container(cfg.env, resolve=True), render=True)

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from cnfctl import runs, tracking
-from cnfctl.errors import ConfigError
+from cnfctl.errors import ConfigError, first_line
 
 RUN_FILES = ("config.yaml", "metrics.csv", "final.json", "command.txt", "model.zip")
 
@@ -42,14 +42,19 @@ class RunRecord:
 
 def read_metrics(path: Path) -> dict[str, np.ndarray]:
     """``metrics.csv`` as columns of floats (empty cells become NaN)."""
-    with path.open() as fh:
-        rows = list(csv.DictReader(fh))
-    if not rows:
-        raise ConfigError(f"{path} has no epochs yet")
-    return {
-        k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows])
-        for k in rows[0]
-    }
+    try:
+        with path.open() as fh:
+            rows = list(csv.DictReader(fh))
+        if not rows:
+            raise ConfigError(f"{path} has no epochs yet")
+        return {
+            k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows])
+            for k in rows[0]
+        }
+    except (OSError, ValueError, TypeError, csv.Error) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(f"{path} is damaged ({type(exc).__name__}: {first_line(exc)})") from None
 
 
 def load_run(folder: Path) -> RunRecord:
@@ -57,7 +62,7 @@ def load_run(folder: Path) -> RunRecord:
     final_path = folder / "final.json"
     if not final_path.is_file():
         raise ConfigError(f"{folder} is not a finished run folder (no final.json)")
-    final = json.loads(final_path.read_text())
+    final = read_final(final_path)
     return RunRecord(
         folder,
         str(final["policy"]),
@@ -65,6 +70,20 @@ def load_run(folder: Path) -> RunRecord:
         read_metrics(folder / "metrics.csv"),
         final,
     )
+
+
+def read_final(path: Path) -> dict:
+    """A run's ``final.json``; a damaged one (not JSON, not an object, no policy or seed) is a
+    one-line :class:`ConfigError` naming it."""
+    try:
+        final = json.loads(path.read_text())
+        if not isinstance(final, dict):
+            raise ValueError("not a JSON object")
+        str(final["policy"]), int(final["seed"])
+    except (OSError, ValueError, TypeError, KeyError) as exc:
+        why = f"no {exc}" if isinstance(exc, KeyError) else first_line(exc)
+        raise ConfigError(f"{path} is damaged ({type(exc).__name__}: {why})") from None
+    return final
 
 
 def load_runs(root: Path) -> list[RunRecord]:

@@ -51,7 +51,7 @@ from typing import Any
 
 from cnfctl import runs, tracking
 from cnfctl.envs import factory
-from cnfctl.errors import is_int, require
+from cnfctl.errors import ConfigError, first_line, is_int, require
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.stop import STOP, graceful_stop
 
@@ -214,6 +214,7 @@ class _Run:
     t_start: float = field(default_factory=time.perf_counter)
     flushed: int = 0  # rows logged to the store
     last_saved: int = 0  # epoch of the last checkpoint
+    logged: set[int] = field(default_factory=set)  # env steps of the rows the store had at start
 
     def __post_init__(self) -> None:
         self.flushed, self.last_saved = len(self.rows), self.epoch
@@ -233,25 +234,60 @@ class _Run:
         runs.write_metrics_csv(self.folder / "metrics.csv", self.rows)  # the folder first
         self.last_saved = self.epoch
         tracking.log_artifact(self.run_id, path, f"checkpoints/{path.name}")
-        tracking.log_rows(self.run_id, self.rows[self.flushed :])
+        new = [r for r in self.rows[self.flushed :] if int(r["env_steps"]) not in self.logged]
+        tracking.log_rows(self.run_id, new)
         self.flushed = len(self.rows)
 
 
 def _start(cfg: dict[str, Any], run_id: str, folder: Path, algo: Any, vec_env: Any) -> _Run:
-    """A fresh model, or the last checkpoint of the run folder with its RNG states and rows
-    (logging the rows a killed run did not flush to the store)."""
-    ckpt = runs.last_checkpoint(folder / "checkpoints")
-    if ckpt is None:
+    """A fresh model, or the last good checkpoint of the run folder with its RNG states and rows
+    (logging the rows a killed run did not flush to the store). Rows the store has already are
+    never logged again, also those of the epochs redone after a damaged checkpoint."""
+    done = tracking.logged_steps(run_id)
+    restored = _restore(folder / "checkpoints", run_id, algo, vec_env, cfg)
+    if restored is None:
         tracking.log_artifact(run_id, folder / "config.yaml")
         tracking.log_artifact(run_id, folder / "command.txt")
-        return _Run(run_id, folder, algo.build_model(cfg, vec_env), [], 0, 0.0)
-    state, rng, rows = runs.load_checkpoint(ckpt)
-    model = algo.load_model(ckpt / "model.zip", vec_env, cfg)
+        run = _Run(run_id, folder, algo.build_model(cfg, vec_env), [], 0, 0.0)
+        run.logged = done
+        return run
+    state, rng, rows, model = restored
     runs.set_rng_state(rng)
     model.num_timesteps = int(state["env_steps"])
-    done = tracking.logged_steps(run_id)
     tracking.log_rows(run_id, [r for r in rows if int(r["env_steps"]) not in done])
-    return _Run(run_id, folder, model, rows, int(state["epoch"]), float(state["wall_clock_s"]))
+    run = _Run(run_id, folder, model, rows, int(state["epoch"]), float(state["wall_clock_s"]))
+    run.logged = done
+    return run
+
+
+def _restore(ckpts: Path, run_id: str, algo: Any, vec_env: Any, cfg: dict[str, Any]) -> Any:
+    """``(state, rng, rows, model)`` of the newest checkpoint that loads, None if there is none;
+    a damaged checkpoint is named on stderr and the one before it is tried (the damaged folder
+    is left as it is, and replaced when the run reaches its epoch again)."""
+    damaged = []
+    for ckpt in runs.checkpoints(ckpts):
+        try:
+            state, rng, rows = runs.load_checkpoint(ckpt)
+            model = algo.load_model(ckpt / "model.zip", vec_env, cfg)
+        except Exception as exc:  # noqa: BLE001 - any damage: fall back to the one before
+            damaged.append(ckpt.name)
+            why = (
+                first_line(exc)
+                if isinstance(exc, ConfigError)
+                else (f"checkpoint {ckpt} is damaged ({type(exc).__name__}: {first_line(exc)})")
+            )
+            print(f"run {run_id}: {why}", file=sys.stderr)
+            continue
+        if damaged:
+            print(
+                f"run {run_id}: resuming from {ckpt.name} instead of the damaged "
+                f"{', '.join(damaged)}",
+                file=sys.stderr,
+            )
+        return state, rng, rows, model
+    if damaged:
+        print(f"run {run_id}: no usable checkpoint; starting it over", file=sys.stderr)
+    return None
 
 
 def _finish(cfg: dict[str, Any], run: _Run, algo: Any, result: RunResult) -> None:
