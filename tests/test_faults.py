@@ -395,3 +395,56 @@ def test_resume_falls_back_from_a_damaged_last_checkpoint(tmp):
     from cnfctl.runs import read_metrics_csv
 
     assert [r["epoch"] for r in read_metrics_csv(folder / "metrics.csv")] == list(range(1, 9))
+
+
+# ----------------------------------------------------------------------------- 6. divergence
+
+
+def test_diverged_point_mass_simulation_fails_naming_dt(tmp):
+    proc = run(tmp, "demo", "pointmass", "--dt", "0.5", "--steps", "200", "--out", "demo")
+    one_line_error(proc, "the simulation diverged")
+    assert "dt=0.5 is too large a step" in proc.stderr and "--dt" in proc.stderr
+    assert n_runs(tmp / "mlflow.db") == 0  # no run at all, so none FINISHED
+    assert not (tmp / "demo").exists() and not (tmp / "runs").exists()
+
+
+ARS_TINY = [
+    "algo=ars",
+    "algo.n_delta=2",
+    "algo.n_top=1",
+    "train.episodes_per_epoch=4",
+    "env.horizon=20",
+    "train.eval_episodes=2",
+    "train.progress=false",
+]
+
+
+@pytest.mark.parametrize("algo", ["ppo", "ars"])
+def test_training_episodes_whose_physics_blows_up_are_counted_and_never_reach_the_update(tmp, algo):
+    """``env.blowup_limit`` below the arms' coordinates: every episode's physics "blows up" at
+    its first step and ends at its last finite state; the run counts them and stays finite."""
+    budget = [*(TINY if algo == "ppo" else ARS_TINY), "train.epochs=2", "env.blowup_limit=0.45"]
+    proc = run(tmp, "train", *budget)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    (r,) = [r for r in all_runs(tmp / "mlflow.db") if r.data.tags.get("cnfctl.role") == "run"]
+    folder = Path(r.data.tags["cnfctl.run_dir"])
+    from cnfctl.runs import read_metrics_csv
+
+    rows = read_metrics_csv(folder / "metrics.csv")
+    assert all(row["blowups"] == row["episodes"] > 0 for row in rows)  # every episode, counted
+    total = int(sum(row["blowups"] for row in rows))
+    assert json.loads((folder / "final.json").read_text())["blowups"] == total
+    assert r.data.tags["cnfctl.blowups"] == str(total) and r.info.status == "FINISHED"
+    assert f"the physics blew up in {total} training episode(s)" in proc.stderr
+    import math
+
+    keys = ["return_mean", "final_distance"] + (
+        ["value_loss", "policy_loss"] if algo == "ppo" else []
+    )
+    assert all(math.isfinite(row[k]) for row in rows for k in keys)  # present, and finite
+    import torch
+
+    from cnfctl.experiments.evaluate import load_policy
+
+    model = load_policy(folder / "model.zip", algo)
+    assert all(torch.isfinite(p).all() for p in model.policy.parameters())

@@ -19,7 +19,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from cnfctl import runs, tracking
-from cnfctl.config import to_flat_dict
+from cnfctl.config import load_defaults, to_flat_dict
 from cnfctl.core import graphs
 from cnfctl.core.flows import Flow
 from cnfctl.core.pointmass import CONTROLLERS, INTEGRATORS, Simulation, Trajectory, random_states
@@ -134,6 +134,33 @@ def simulate(cfg: DictConfig) -> dict[str, Trajectory]:
     return out
 
 
+#: V above this multiple of its start means the integration is unstable (V cannot grow).
+V_GROWTH_LIMIT = 1e3
+
+
+def check_stable(trajs: dict[str, Trajectory], cfg: DictConfig) -> None:
+    """Refuse a diverged simulation (a non-finite state, or V grown :data:`V_GROWTH_LIMIT`-fold,
+    which the closed loop cannot do): a one-line :class:`ConfigError` naming the step and dt."""
+    for traj in trajs.values():
+        x_ok = torch.isfinite(traj.x).flatten(2).all(-1)  # (B, T+1)
+        finite = x_ok & torch.isfinite(traj.xdot).flatten(2).all(-1)
+        finite &= torch.isfinite(traj.V)
+        grown = V_GROWTH_LIMIT * traj.V[:, :1].clamp_min(1e-300) < traj.V
+        bad = (~finite | grown).any(0).nonzero()
+        if len(bad):
+            k = int(bad[0])
+            what = (
+                "a non-finite state"
+                if not bool(finite[:, k].all())
+                else f"V grown {V_GROWTH_LIMIT:g}-fold"
+            )
+            raise ConfigError(
+                f"the simulation diverged ({what} at step {k}, t={float(traj.t[k]):.3g} s): "
+                f"dt={cfg.dt} is too large a step for {cfg.integrator} on this system; use a "
+                f"smaller --dt (default {load_defaults('pointmass')['dt']})"
+            )
+
+
 def plot(trajs: dict[str, Trajectory], cfg: DictConfig, path: Path) -> None:
     """Trajectories (colour = instance, line style = agent) plus V(t) and the consensus error."""
     import matplotlib
@@ -193,6 +220,7 @@ def run_demo(cfg: DictConfig) -> DemoResult:
     is renamed to ``out`` at the end, so an interrupted demo leaves no half-written folder.
     """
     trajs = simulate(cfg)
+    check_stable(trajs, cfg)  # a diverged simulation: an error, before any output or run
     tracking.configure(cfg.tracking.uri, cfg.tracking.artifact_root)
     name = f"pointmass-{cfg.controller}-n{cfg.n}-"
     out = Path(cfg.out) if cfg.out else default_out(Path("runs/demo"), name)

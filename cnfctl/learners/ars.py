@@ -304,6 +304,8 @@ class BatchedARS(ARS):
         if self.policy.normalize_observations:
             self._update_obs_stats(out)
         returns = out.returns.reshape(self.pop_size, E).sum(1)
+        if not np.isfinite(returns).all():  # blown-up episodes end finite: this is a bug
+            raise FloatingPointError("a candidate's return is not finite; no update is made")
         return torch.as_tensor(returns, dtype=candidate_weights.dtype)
 
     def _update_obs_stats(self, out: Rollout) -> None:

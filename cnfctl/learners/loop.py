@@ -22,7 +22,9 @@ between parallel jobs (and change floating-point reduction order).
 ``return_mean``, ``success_rate``, ``final_distance`` and the reward terms (``reward_<term>``,
 episode sums) over the epoch's episodes, the learner's own (PPO: ``policy_loss``,
 ``value_loss``, ``entropy``, ``approx_kl``, ``clip_fraction``, ``explained_variance``, ``std``),
-``env_steps_per_s``. Every ``train.eval_every`` epochs and at the end: ``eval_success_rate``,
+``env_steps_per_s``, ``blowups`` (episodes whose physics blew up: each ends at its last finite
+state, so no NaN reaches the learner; counted in ``final.json`` and named on stderr). Every
+``train.eval_every`` epochs and at the end: ``eval_success_rate``,
 ``eval_return``, ``eval_final_distance`` of ``train.eval_episodes`` deterministic (mean-action)
 episodes.
 
@@ -294,6 +296,7 @@ def _finish(cfg: dict[str, Any], run: _Run, algo: Any, result: RunResult) -> Non
     """Record how the run ended; a complete run saves ``model.zip`` and ``final.json``."""
     wall = run.wall_clock()
     evals = [r for r in run.rows if "eval_success_rate" in r]
+    blowups = _flag_blowups(run)
     result.wall_clock_s = wall
     if evals:
         result.eval_success_rate = evals[-1]["eval_success_rate"]
@@ -322,12 +325,27 @@ def _finish(cfg: dict[str, Any], run: _Run, algo: Any, result: RunResult) -> Non
         "env_steps_per_s": model.num_timesteps / train_s if train_s > 0 else None,
         "eval_success_rate": result.eval_success_rate,
         "eval_return": result.eval_return,
+        "blowups": blowups,
     }
     runs.write_json(run.folder / "final.json", final)
     for name in ("metrics.csv", "final.json", "model.zip", "command.txt"):
         tracking.log_artifact(run.run_id, run.folder / name)
     tracking.log_metrics(run.run_id, {"wall_clock_total_s": wall}, step=int(model.num_timesteps))
     result.status = "FINISHED"
+
+
+def _flag_blowups(run: _Run) -> int:
+    """The training episodes whose physics blew up (metric ``blowups`` of the epochs): named on
+    stderr and in the tag ``cnfctl.blowups`` if there were any; returns how many."""
+    n = sum(int(v) for r in run.rows if (v := r.get("blowups")) is not None and v == v)
+    if n:
+        tracking.set_tags(run.run_id, {"cnfctl.blowups": n})
+        print(
+            f"run {run.run_id}: the physics blew up in {n} training episode(s) (metric blowups); "
+            "each ended at its last finite state, no NaN reached the update",
+            file=sys.stderr,
+        )
+    return n
 
 
 def _set_up_process(cfg: dict[str, Any], folder: Path) -> None:

@@ -7,7 +7,8 @@ epoch holds whole episodes: the environments are reset at its start with seeds d
 number — which is what makes a resumed run continue exactly as the uninterrupted one would.
 
 Logged per epoch: ``return_mean``, ``success_rate``, ``final_distance`` and the reward terms over
-the epoch's episodes; PPO's ``policy_loss``, ``value_loss``, ``entropy``, ``approx_kl``,
+the epoch's episodes, ``blowups`` (how many ended because their physics blew up, at their last
+finite state); PPO's ``policy_loss``, ``value_loss``, ``entropy``, ``approx_kl``,
 ``clip_fraction``, ``explained_variance``; the learned ``std``; timings.
 """
 
@@ -232,6 +233,7 @@ def _episode_callback(n_envs: int) -> Any:
 
         def _on_rollout_end(self) -> None:
             self.rollout_s = time.perf_counter() - self._t0
+            check_finite_rollout(self.model.rollout_buffer)  # before the update uses it
 
         def _on_step(self) -> bool:
             rewards, dones, infos = (
@@ -249,6 +251,7 @@ def _episode_callback(n_envs: int) -> Any:
                         "return": float(self._ret[i]),
                         "success": float(bool(info.get("is_success", False))),
                         "final_distance": float(info.get("distance", math.nan)),
+                        "blowup": float(bool(info.get("physics_blowup", False))),
                     }
                     ep.update({f"reward_{k}": v for k, v in acc.items()})
                     self.episodes.append(ep)
@@ -257,6 +260,17 @@ def _episode_callback(n_envs: int) -> Any:
             return not STOP.requested()
 
     return EpisodeStats()
+
+
+def check_finite_rollout(buffer: Any) -> None:
+    """Refuse to update from a rollout with a non-finite observation, reward, value or return
+    (an episode whose physics blew up ends at its last finite state, so this means a bug): the
+    run fails instead of training on NaN."""
+    for name in ("observations", "rewards", "values", "returns", "advantages", "log_probs"):
+        if not np.isfinite(getattr(buffer, name)).all():
+            raise FloatingPointError(
+                f"the rollout holds a non-finite {name[:-1]}; no update is made from it"
+            )
 
 
 def _reset_for_epoch(model: Any, vec_env: Any, seed: int, epoch: int) -> None:
@@ -340,13 +354,16 @@ def _epoch_row(
     import torch
 
     row: dict[str, Any] = {"epoch": epoch, "env_steps": env_steps}
-    keys = ["return", "success", "final_distance"] + sorted(
+    keys = ["return", "success", "final_distance", "blowup"] + sorted(
         {k for ep in episodes for k in ep if k.startswith("reward_")}
     )
-    names = {"return": "return_mean", "success": "success_rate"}
+    names = {"return": "return_mean", "success": "success_rate", "blowup": "blowups"}
     for k in keys:
         vals = [ep[k] for ep in episodes if k in ep]
-        row[names.get(k, k)] = float(np.mean(vals)) if vals else math.nan
+        if k == "blowup":  # how many episodes
+            row["blowups"] = int(sum(vals))
+        else:
+            row[names.get(k, k)] = float(np.mean(vals)) if vals else math.nan
     logged = model.logger.name_to_value
     for ours, sb3 in (
         ("policy_loss", "train/policy_gradient_loss"),
