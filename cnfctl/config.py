@@ -38,10 +38,12 @@ __all__ = [
     "compose",
     "did_you_mean",
     "expand_sweep",
+    "first_point",
     "group_options",
     "known_keys",
     "load_defaults",
     "require",
+    "sweep_size",
     "to_flat_dict",
 ]
 
@@ -215,28 +217,64 @@ def _option_with_key(key: str, groups: set[str]) -> str:
     return ""
 
 
-def _expand_value(key: str, value: str) -> list[str]:
+def _range(key: str, value: str) -> range | None:
+    """The integers of a range value ``a..b`` (None if ``value`` is no range)."""
     match = _RANGE.match(value)
-    if match:
-        a, b = match.group("a").strip(), match.group("b").strip()
-        try:
-            lo, hi = int(a), int(b)
-        except ValueError:
-            raise ConfigError(
-                f"range '{key}={value}' needs integers on both sides of '..' (e.g. {key}=0..9)"
-            ) from None
-        if lo > hi:
-            raise ConfigError(
-                f"range '{key}={value}' is empty: the start must not exceed the end "
-                f"(e.g. {key}={hi}..{lo})"
-            )
-        return [str(v) for v in range(lo, hi + 1)]
+    if not match:
+        return None
+    a, b = match.group("a").strip(), match.group("b").strip()
+    try:
+        lo, hi = int(a), int(b)
+    except ValueError:
+        raise ConfigError(
+            f"range '{key}={value}' needs integers on both sides of '..' (e.g. {key}=0..9)"
+        ) from None
+    if lo > hi:
+        raise ConfigError(
+            f"range '{key}={value}' is empty: the start must not exceed the end "
+            f"(e.g. {key}={hi}..{lo})"
+        )
+    return range(lo, hi + 1)
+
+
+def _expand_value(key: str, value: str) -> list[str]:
+    numbers = _range(key, value)
+    if numbers is not None:
+        return [str(v) for v in numbers]
     if "," in value and not value.strip().startswith(("[", "{")):
         items = [v.strip() for v in value.split(",")]
         if any(not v for v in items):
             raise ConfigError(f"comma list '{key}={value}' has an empty item")
         return items
     return [value]
+
+
+def sweep_size(overrides: Sequence[str]) -> int:
+    """How many jobs :func:`expand_sweep` would make, from the axes alone (nothing is built).
+
+    >>> sweep_size(["seed=0..999999", "policy=cnf_n,nn", "flow.layers=2"])
+    2000000
+    """
+    size = 1
+    for ov in overrides:
+        key, value = _split_override(ov)
+        numbers = _range(key, value)
+        size *= len(numbers) if numbers is not None else len(_expand_value(key, value))
+    return size
+
+
+def first_point(overrides: Sequence[str]) -> list[str]:
+    """The first job of :func:`expand_sweep` (the first value of every axis), built alone.
+
+    >>> first_point(["seed=3..999999", "policy=cnf_n,nn"])
+    ['seed=3', 'policy=cnf_n']
+    """
+    point = []
+    for ov in overrides:
+        key, value = _split_override(ov)
+        numbers = _range(key, value)
+        point.append(f"{key}={numbers[0] if numbers is not None else _expand_value(key, value)[0]}")
+    return point
 
 
 def expand_sweep(overrides: Sequence[str]) -> list[list[str]]:

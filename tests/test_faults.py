@@ -448,3 +448,29 @@ def test_training_episodes_whose_physics_blows_up_are_counted_and_never_reach_th
 
     model = load_policy(folder / "model.zip", algo)
     assert all(torch.isfinite(p).all() for p in model.policy.parameters())
+
+
+# ----------------------------------------------------------------------------- 7. huge sweeps
+
+
+def test_a_huge_sweep_is_refused_at_once_from_its_size(tmp):
+    t0 = time.time()
+    proc = run(tmp, "train", *TINY, "seed=0..1000000", "policy=cnf_n,nn", timeout=60)
+    one_line_error(
+        proc,
+        "the sweep has 2000002 runs, more than launcher.max_runs=1000: split it, or raise "
+        "launcher.max_runs=2000002 to run it",
+    )
+    assert time.time() - t0 < 30  # from the axes: no config of the 2 million is built
+    assert n_runs(tmp / "mlflow.db") == 0 and not (tmp / "runs").exists()
+    proc = run(tmp, "train", *TINY, "seed=0..2", "launcher.max_runs=2")
+    one_line_error(proc, "the sweep has 3 runs, more than launcher.max_runs=2")
+
+
+def test_a_sweep_prints_its_size_before_it_builds_the_configs(tmp):
+    proc = run(tmp, "train", *TINY, "seed=0..2", "policy=cnf_n,nn", "train.epochs=0")
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert lines == [
+        "sweep: 6 runs; checking their configs",
+        "error: train.epochs=0 must be a positive integer",
+    ]

@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from cnfctl import runs, tracking
-from cnfctl.config import compose, expand_sweep
+from cnfctl.config import compose, expand_sweep, first_point, sweep_size
 from cnfctl.envs.factory import check_env
 from cnfctl.errors import ConfigError
 from cnfctl.experiments.launchers import Job, run_jobs, validate_launcher
@@ -122,6 +122,7 @@ def prepare(
     """
     from omegaconf import OmegaConf
 
+    check_size(overrides)
     points = []
     for ov in expand_sweep(list(overrides)):
         cfg = OmegaConf.to_container(compose("train", ov), resolve=True)
@@ -148,6 +149,26 @@ def check_outputs(cfg: dict[str, Any]) -> None:
     check_writable(Path(cfg["train"]["out"]), "train.out")
     if cfg["tracking"].get("artifact_root"):
         check_writable(Path(cfg["tracking"]["artifact_root"]), "tracking.artifact_root")
+
+
+def check_size(overrides: Sequence[str]) -> int:
+    """The number of runs of a sweep, from its axes alone: printed at once if above one, and
+    refused above ``launcher.max_runs`` (of its first point) before any config is built."""
+    from omegaconf import OmegaConf
+
+    n = sweep_size(list(overrides))
+    launcher = OmegaConf.to_container(compose("train", first_point(list(overrides))).launcher)
+    assert isinstance(launcher, dict)
+    validate_launcher(launcher)
+    most = int(launcher["max_runs"])
+    if n > most:
+        raise ConfigError(
+            f"the sweep has {n} runs, more than launcher.max_runs={most}: split it, or raise "
+            f"launcher.max_runs={n} to run it"
+        )
+    if n > 1:
+        print(f"sweep: {n} runs; checking their configs", file=sys.stderr, flush=True)
+    return n
 
 
 def check_envs(cfgs: Sequence[dict[str, Any]]) -> None:

@@ -56,6 +56,8 @@ def validate_launcher(launcher: dict[str, Any]) -> None:
     )
     jobs = launcher.get("jobs")
     require(is_int(jobs) and jobs >= 1, f"launcher.jobs={jobs!r} must be a positive integer")
+    most = launcher.get("max_runs", 1)  # the largest sweep (conf/launcher/*.yaml)
+    require(is_int(most) and most >= 1, f"launcher.max_runs={most!r} must be a positive integer")
     if name == "local":
         method = launcher.get("start_method")
         require(

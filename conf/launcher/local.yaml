@@ -3,3 +3,4 @@
 name: local
 jobs: 2
 start_method: spawn   # spawn | forkserver (never fork: torch and PyBullet do not survive it)
+max_runs: 1000       # a sweep of more runs is refused (its size is printed at once); raise it to run one

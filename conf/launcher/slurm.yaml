@@ -9,3 +9,4 @@ time: 240             # minutes per job (timeout_min); the published budget take
 cpus: 1               # cpus per task (= train.torch_threads plus the env)
 mem_gb: 4
 folder: runs/submitit # submitit's pickles and logs (%j = job id)
+max_runs: 1000       # a sweep of more runs is refused (its size is printed at once); raise it to run one
