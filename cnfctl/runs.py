@@ -23,6 +23,7 @@ import math
 import os
 import pickle
 import random
+import re
 import shlex
 import shutil
 import subprocess
@@ -72,7 +73,9 @@ def _cell(value: Any) -> Any:
 
 
 def read_metrics_csv(path: Path) -> list[dict[str, Any]]:
-    """Read a metrics CSV: ``epoch``/``env_steps`` int, other cells float, empty cells absent."""
+    """Read a metrics CSV: ``epoch``/``env_steps`` and every cell written as an integer (``8``)
+    int, other cells float (``8.0``), empty cells absent — so that rows restored from a
+    checkpoint are written again exactly as they were."""
     rows = []
     with Path(path).open(newline="") as f:
         for raw in csv.DictReader(f):
@@ -80,9 +83,12 @@ def read_metrics_csv(path: Path) -> list[dict[str, Any]]:
             for k, v in raw.items():
                 if v == "" or v is None:
                     continue
-                row[k] = int(v) if k in ("epoch", "env_steps") else float(v)
+                row[k] = int(v) if k in ("epoch", "env_steps") or _INTEGER.match(v) else float(v)
             rows.append(row)
     return rows
+
+
+_INTEGER = re.compile(r"^[+-]?\d+$")
 
 
 def read_yaml(path: Path) -> dict[str, Any] | None:

@@ -141,8 +141,9 @@ def configure(uri: str, artifact_root: str | None = None) -> str:
     folder is created. A new SQLite store's tables are created here, under a file lock beside it
     (``<store>.lock``), so that processes started together on a new store wait for the first
     instead of migrating it at the same time. An ``http(s)`` URI must answer within a few
-    seconds. ``artifact_root`` must be a folder that can be created or written (nothing is
-    created here).
+    seconds. Artifacts of new experiments go to ``artifact_root`` (a folder that can be created
+    or written; nothing is created here) or, without one, follow the store: beside a SQLite file
+    (``<its folder>/mlartifacts``), inside a file store, where a server keeps them.
     """
     import mlflow
 
@@ -153,7 +154,12 @@ def configure(uri: str, artifact_root: str | None = None) -> str:
     path = sqlite_path(uri)
     if artifact_root is not None:
         check_writable(Path(artifact_root), "tracking.artifact_root")
+    elif path is not None:  # artifacts follow the store
+        artifact_root = str(path.parent / "mlartifacts")
+    if artifact_root is not None:
         os.environ["CNFCTL_ARTIFACT_ROOT"] = str(Path(artifact_root).resolve())
+    else:  # a file store or a server keeps them where it keeps them
+        os.environ.pop("CNFCTL_ARTIFACT_ROOT", None)
     if path is not None:
         _open_sqlite(path)
     return uri
@@ -201,6 +207,8 @@ def check_store() -> None:
 def experiment_id(name: str) -> str:
     """The id of experiment ``name``, created (with artifacts under ``artifact_root``) if needed."""
     import mlflow
+
+    require(bool(str(name).strip()), f"experiment={name!r} must be a name (an MLflow experiment)")
 
     def get_or_create() -> str:
         exp = mlflow.get_experiment_by_name(name)

@@ -474,3 +474,67 @@ def test_a_sweep_prints_its_size_before_it_builds_the_configs(tmp):
         "sweep: 6 runs; checking their configs",
         "error: train.epochs=0 must be a positive integer",
     ]
+
+
+# ----------------------------------------------------------------------------- 8. smaller ones
+
+
+def test_empty_experiment_is_a_one_line_error(tmp):
+    proc = run(tmp, "train", *TINY, "experiment=")
+    one_line_error(proc, "experiment='' must be a name")
+    assert n_runs(tmp / "mlflow.db") == 0 and not (tmp / "runs").exists()
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["train", "--resume", "0123456789abcdef"], "no run '0123456789abcdef': the tracking"),
+        (["report", "--experiment", "nope"], "no finished training runs in sqlite:///"),
+    ],
+)
+def test_looking_up_a_run_in_a_missing_store_does_not_create_it(tmp_path, args, needle):
+    proc = run(tmp_path, *args)
+    one_line_error(proc, needle)
+    assert "does not exist" in proc.stderr
+    assert sorted(tree(tmp_path)) == []  # no store file, no lock, no folder
+
+
+def test_artifacts_follow_the_store_given_by_tracking_uri(tmp):
+    store = tmp / "elsewhere" / "m.db"
+    proc = run(tmp, "train", *TINY, "train.epochs=1", f"tracking.uri=sqlite:///{store}")
+    assert proc.returncode == 0, proc.stderr
+    exp = client(store).get_experiment_by_name("train")
+    assert exp.artifact_location == (store.parent / "mlartifacts" / "train").as_uri()
+    assert list((store.parent / "mlartifacts" / "train").rglob("model.zip"))
+    assert not (tmp / "runs" / "mlartifacts").exists()
+
+
+def test_restored_rows_keep_their_integers(tmp):
+    """A resumed run writes the rows it restored from its checkpoint as they were (``2``, not
+    ``2.0``): its metrics.csv is the same text as an uninterrupted run's, timings aside."""
+    proc = start(tmp, "train", *TINY, "train.epochs=400", "train.checkpoint_every=1")
+    first = wait_for("runs/train/train/*/checkpoints/epoch_0002/state.json", tmp, proc)
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=120)
+    folder = first.parents[2]
+    import csv
+
+    with (folder / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert rows and all(r["episodes"] == "2" and r["blowups"] == "0" for r in rows)
+    from cnfctl.runs import last_checkpoint, read_metrics_csv, write_metrics_csv
+
+    restored = read_metrics_csv(last_checkpoint(folder / "checkpoints") / "metrics.csv")
+    write_metrics_csv(tmp / "again.csv", restored)
+    assert (tmp / "again.csv").read_text() == (folder / "metrics.csv").read_text()
+
+
+def test_no_pybullet_banner_before_an_environment_error(tmp):
+    proc = run(tmp, "demo", "dualarm", "--offset", "5", "--out", "d")
+    one_line_error(proc, "offset=5 m is unreachable")
+    code = "import gymnasium, cnfctl.envs; gymnasium.make(cnfctl.envs.ENV_ID, offset=5).reset()"
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp, env=env_of(tmp)
+    )
+    assert proc.returncode == 1 and "offset=5 m is unreachable" in proc.stderr
+    assert "pybullet build time" not in proc.stderr and "pybullet" not in proc.stdout

@@ -86,12 +86,14 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import pybullet as pb
 import pybullet_data
 from gymnasium import spaces
 
 from cnfctl.config import load_defaults
+from cnfctl.envs.quiet import import_pybullet_quietly
 from cnfctl.errors import ConfigError, is_int, is_number, require
+
+pb = import_pybullet_quietly()  # without its build-time banner on stderr
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)

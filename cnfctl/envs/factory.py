@@ -11,29 +11,14 @@
 
 from __future__ import annotations
 
-import os
-import sys
 from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 
+from cnfctl.envs.quiet import import_pybullet_quietly
+
 __all__ = ["check_env", "import_pybullet_quietly", "make_env", "make_vec_env", "validate"]
-
-
-def import_pybullet_quietly() -> None:
-    """Import pybullet with its C-level "pybullet build time" banner on stderr silenced."""
-    if "pybullet" in sys.modules:
-        return
-    saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
-    try:
-        sys.stderr.flush()
-        os.dup2(null, 2)
-        import pybullet  # noqa: F401
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        os.close(null)
 
 
 def make_env(env_cfg: Mapping[str, Any], render: bool = False) -> Any:

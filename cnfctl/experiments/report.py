@@ -104,6 +104,8 @@ def store_run_folders(uri: str, experiment: str) -> list[Path]:
     empty = (
         f"no finished training runs in {uri} (experiment {experiment}) — run `cnfctl train` first"
     )
+    if not tracking.store_exists(uri):  # not an empty new store, to find nothing in
+        raise ConfigError(f"{empty} (the store does not exist)")
     tracking.configure(uri)
     query = "attributes.status = 'FINISHED' and tags.`cnfctl.role` = 'run'"
     found = tracking.search_runs(experiment, query)

@@ -408,6 +408,12 @@ def validate(cfg: dict[str, Any]) -> None:
         is_int(seed) and seed >= 0,
         f"seed={seed!r} must be a non-negative integer (sweep: seed=0..9)",
     )
+    exp = cfg["experiment"]
+    require(
+        isinstance(exp, str) and exp.strip() != "",
+        f"experiment={exp!r} must be a name (the MLflow experiment; run folders go to "
+        "<train.out>/<experiment>/), e.g. experiment=train",
+    )
     t = cfg["train"]
     for key in POSITIVE_TRAIN_KEYS:
         require(is_int(t[key]) and t[key] > 0, f"train.{key}={t[key]!r} must be a positive integer")

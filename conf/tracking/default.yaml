@@ -2,4 +2,6 @@
 # an explicit override (tracking.uri=...) wins over both.
 uri: ${oc.env:MLFLOW_TRACKING_URI,sqlite:///runs/mlflow.db}
 # Where artifacts of a new experiment go (a folder; relative paths are relative to the working dir).
-artifact_root: runs/mlartifacts
+# null: they follow the store: beside a SQLite file (<its folder>/mlartifacts, so runs/mlartifacts
+# for the default store), inside a file store, where an MLflow server keeps them.
+artifact_root: null
