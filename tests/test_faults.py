@@ -538,3 +538,128 @@ def test_no_pybullet_banner_before_an_environment_error(tmp):
     )
     assert proc.returncode == 1 and "offset=5 m is unreachable" in proc.stderr
     assert "pybullet build time" not in proc.stderr and "pybullet" not in proc.stdout
+
+
+# ----------------------------------------------------------------------------- failure isolation
+
+
+def test_a_run_that_crashes_mid_training_fails_alone_and_the_sweep_goes_on(tmp):
+    """learning_rate=1e30 makes the first update's policy NaN: the run's second epoch raises in
+    the environment (NaN forces); it ends FAILED with error.txt and its first checkpoint, and
+    the next run of the sweep trains to the end."""
+    sweep = [*TINY, "train.epochs=3", "train.checkpoint_every=1", "algo.learning_rate=1e30,3e-4"]
+    proc = run(tmp, "train", *sweep)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    runs = all_runs(tmp / "mlflow.db")
+    (parent,) = [r for r in runs if r.data.tags.get("cnfctl.role") == "sweep"]
+    kids = {
+        r.data.params["algo.learning_rate"]: r for r in runs if r.data.tags["cnfctl.role"] == "run"
+    }
+    crashed, fine = kids["1e+30"], kids["0.0003"]
+    assert parent.info.status == "FAILED"
+    assert crashed.info.status == "FAILED" and fine.info.status == "FINISHED"
+    assert "action contains NaN" in crashed.data.tags["cnfctl.error"]
+    assert f"{crashed.info.run_id}: FAILED — ValueError: action contains NaN" in proc.stdout
+    folder = Path(crashed.data.tags["cnfctl.run_dir"])
+    error = (folder / "error.txt").read_text()
+    assert error.startswith("Traceback") and "ValueError: action contains NaN" in error
+    assert (folder / "checkpoints" / "epoch_0001" / "state.json").is_file()
+    assert not (folder / "final.json").exists()
+    c = client(tmp / "mlflow.db")
+    assert [m.step for m in c.get_metric_history(crashed.info.run_id, "epoch")] == [40]
+    assert [m.step for m in c.get_metric_history(fine.info.run_id, "epoch")] == [40, 80, 120]
+    assert {a.path for a in c.list_artifacts(crashed.info.run_id)} >= {"error.txt", "metrics.csv"}
+
+
+@pytest.mark.slow
+def test_a_local_worker_that_dies_fails_its_run(tmp):
+    proc = start(tmp, "train", *TINY, "train.epochs=100000", "launcher=local", "launcher.jobs=1")
+    wait_for("runs/train/train/*/checkpoints", tmp, proc)
+    c, pid = client(tmp / "mlflow.db"), None
+    while pid is None:
+        (r,) = [r for r in all_runs(tmp / "mlflow.db") if r.data.tags.get("cnfctl.role") == "run"]
+        pid = r.data.tags.get("cnfctl.pid")
+        time.sleep(0.2)
+    assert int(pid) != proc.pid  # the job runs in a worker process
+    os.kill(int(pid), signal.SIGKILL)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1 and "Traceback" not in err, err
+    run_ = c.get_run(r.info.run_id)
+    assert run_.info.status == "FAILED" and "BrokenProcessPool" in run_.data.tags["cnfctl.error"]
+    assert c.get_run(run_.data.tags["mlflow.parentRunId"]).info.status == "FAILED"
+    assert f"{r.info.run_id}: FAILED — BrokenProcessPool" in out
+
+
+def test_tune_stops_when_every_trial_of_a_round_failed(tmp):
+    """A search space whose every setting makes training fail (learning rates that turn the
+    policy into NaN): the first round fails, the study stops there (exit 1) instead of running
+    every trial, and the parent run ends KILLED."""
+    space = tmp / "space.yaml"
+    space.write_text("params:\n  algo.learning_rate: {low: 1.0e+29, high: 1.0e+30, log: true}\n")
+    proc = run(
+        tmp,
+        "tune",
+        f"tune.space={space}",
+        "tune.trials=5",
+        "tune.budget=80",  # two epochs: the second one's rollout meets the NaN policy
+        f"tune.out={tmp}/tune",
+        f"tune.write_to={tmp}/tuned.yaml",
+        f"train.out={tmp}/train",
+        *[a for a in TINY if not a.startswith("train.progress")],
+    )
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "trial 0: FAIL" in proc.stderr and "trial 1:" not in proc.stderr
+    assert "every trial of the last round failed" in proc.stderr
+    runs = all_runs(tmp / "mlflow.db")
+    trials = [r for r in runs if r.data.tags.get("cnfctl.role") == "trial"]
+    (parent,) = [r for r in runs if r.data.tags.get("cnfctl.role") == "tune"]
+    assert len(trials) == 1 and trials[0].data.tags["tune.state"] == "FAIL"
+    assert trials[0].info.status == "FAILED" and parent.info.status == "KILLED"
+    assert not (tmp / "tuned.yaml").exists()  # no best trial, no tuned config
+
+
+def test_tracking_retries_a_locked_store(tmp):
+    """Another process holds the store's write lock for longer than SQLite waits (5 s): the
+    command's first store call fails with "database is locked", is retried, and the run ends
+    FINISHED."""
+    import threading
+
+    con = sqlite3.connect(tmp / "mlflow.db", isolation_level=None, check_same_thread=False)
+    con.execute("BEGIN EXCLUSIVE")
+    release = threading.Timer(12.0, con.rollback)
+    release.start()
+    t0 = time.time()
+    try:
+        proc = run(tmp, "train", *TINY, "train.epochs=1")
+    finally:
+        release.join()
+        con.close()
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    assert time.time() - t0 > 12.0  # it did wait for the lock
+    (r,) = [r for r in all_runs(tmp / "mlflow.db") if r.data.tags.get("cnfctl.role") == "run"]
+    assert r.info.status == "FINISHED"
+
+
+def test_retry_gives_up_on_errors_that_are_not_transient():
+    from cnfctl.tracking import retry
+
+    calls = []
+
+    def flaky(fails: int, message: str):
+        def fn():
+            calls.append(message)
+            if len(calls) <= fails:
+                raise RuntimeError(message)
+            return len(calls)
+
+        return fn
+
+    assert retry(flaky(2, "(sqlite3.OperationalError) database is locked"), first_wait=0) == 3
+    calls.clear()
+    with pytest.raises(RuntimeError, match="no such column"):
+        retry(flaky(1, "no such column: x"), first_wait=0)
+    assert len(calls) == 1  # not retried
+    calls.clear()
+    with pytest.raises(RuntimeError, match="locked"):
+        retry(flaky(99, "database is locked"), attempts=4, first_wait=0)
+    assert len(calls) == 4
