@@ -79,7 +79,11 @@ def test_ars_trains_every_policy_with_an_exact_budget_and_a_loadable_model(tmp, 
     epochs = rows(folder)
     assert [r["env_steps"] for r in epochs] == [160, 320]
     assert all(r["episodes"] == 8 for r in epochs)
-    assert all(0 <= r["eval_success_rate"] <= 1 and r["eval_return"] < 0 for r in epochs)
+    # 4 evaluation episodes every epoch: rates k/4; rewards are costs; the last is the final
+    assert all(4 * r["eval_success_rate"] in (0, 1, 2, 3, 4) for r in epochs)
+    assert all(r["eval_return"] < 0 for r in epochs)
+    assert final["eval_success_rate"] == epochs[-1]["eval_success_rate"]
+    assert final["eval_return"] == epochs[-1]["eval_return"]
     # the saved model is the search point: its torch mean equals the batched population mean
     from cnfctl.experiments.evaluate import load_policy
 

@@ -236,6 +236,118 @@ def test_cnf_ti_tree_lyapunov_decreases(kind: str, graph: str, n: int, cycles: b
     assert (dV <= 1e-12).all()
 
 
+# --------------------------------------------------------------------------- passivity
+def _forced_cases():
+    """(name, controller u(x, ẋ), V(x, ẋ), damping matrices D'(x) per agent) of every
+    controller, on a small graph, with both damping kinds."""
+    d = 3
+    plain, odd = flow_of(d, odd=False, seed=11), flow_of(d, odd=True, seed=12)
+    L = lap(adjacency("ring", 4, dtype=DT))
+    A = adjacency("path", 3, dtype=DT)
+    for kind in KINDS:
+
+        def eye(x, n):
+            return [DAMP * torch.eye(d, dtype=DT).expand(x.shape[0], d, d)] * n
+
+        yield (
+            f"cnf_n-{kind}",
+            4,
+            lambda x, v, k=kind: C.cnf_n(plain, x, v, L, K, DAMP, k),
+            lambda x, v, m: C.V_cnf_n(plain, x, v, L, K, m),
+            lambda x, k=kind: (
+                eye(x, 4) if k == "constant" else [_flow_damping(plain, x[:, i]) for i in range(4)]
+            ),
+        )
+        yield (
+            f"cnf_ti-{kind}",
+            2,
+            lambda x, v, k=kind: C.cnf_ti(odd, x, v, K, DAMP, k),
+            lambda x, v, m: C.V_cnf_ti(odd, x, v, K, m),
+            lambda x, k=kind: (
+                eye(x, 2)
+                if k == "constant"
+                else [_flow_damping(odd, s * (x[:, 0] - x[:, 1])) for s in (1, -1)]
+            ),
+        )
+        yield (
+            f"cnf_ti_tree-{kind}",
+            3,
+            lambda x, v, k=kind: C.cnf_ti_tree(odd, x, v, A, K, DAMP, k),
+            lambda x, v, m: C.V_cnf_ti_tree(odd, x, v, A, K, m),
+            lambda x, k=kind: (
+                eye(x, 3)
+                if k == "constant"
+                else [
+                    torch.stack(
+                        [_flow_damping(odd, x[:, i] - x[:, j]) for j in range(3) if A[i, j]]
+                    ).mean(0)
+                    for i in range(3)
+                ]
+            ),
+        )
+
+
+FORCED = {case[0]: case[1:] for case in _forced_cases()}
+
+
+@pytest.mark.parametrize("name", list(FORCED))
+def test_passive_from_the_external_force_to_the_velocity(name: str) -> None:
+    """Under M ẍ = u(x, ẋ) + τ_ext the storage V obeys V̇ = −ẋᵀ D' ẋ + ẋᵀ τ_ext at every state
+    (docs/method.md, "Controllers"): passivity from τ_ext to ẋ, whatever φ."""
+    n, u, V, D = FORCED[name]
+    d, B = 3, 6
+    mass = torch.linspace(0.4, 1.6, n, dtype=DT)
+    x, xdot = state((B,), n, d, seed=13)
+    tau = 3.0 * torch.randn(B, n, d, generator=torch.Generator().manual_seed(14), dtype=DT)
+    dV = _dV_dt(lambda a, b: V(a, b, mass), u(x, xdot) + tau, x, xdot, mass)
+    supplied = (xdot * tau).sum((-1, -2))
+    assert torch.allclose(dV, _dissipation(D(x), xdot) + supplied, atol=1e-8)
+    assert (dV <= supplied + 1e-12).all()  # the force supplies at most its power
+    assert (dV - supplied).abs().max() > 1e-3  # and the damping takes some of it
+
+
+@torch.no_grad()
+def test_forced_closed_loop_stores_what_the_force_supplies_minus_the_damping() -> None:
+    """Integrated along a forced trajectory (RK4, a sinusoidal τ_ext per agent): V(T) − V(0)
+    equals ∫ (ẋᵀ τ_ext − c |ẋ|²) dt up to the integration error, the force does work, and the
+    damping dissipates (V(T) − V(0) < ∫ ẋᵀ τ_ext dt)."""
+    n, d, dt, steps = 4, 2, 2e-3, 1000
+    flow = flow_of(d, odd=False, seed=15)
+    L = lap(adjacency("ring", n, dtype=DT))
+    mass = torch.linspace(0.5, 1.5, n, dtype=DT).reshape(n, 1)
+    phase = torch.linspace(0, 3, n * d, dtype=DT).reshape(1, n, d)
+
+    def tau(t: float) -> torch.Tensor:
+        return 2.0 * torch.sin(3.0 * t + phase)
+
+    def accel(t: float, x: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        return (C.cnf_n(flow, x, v, L, K, DAMP, "constant") + tau(t)) / mass
+
+    x, v = (0.3 * s for s in state((1,), n, d, seed=16))
+    V, work, loss = [], [], []
+    for k in range(steps + 1):
+        t = k * dt
+        V.append(float(C.V_cnf_n(flow, x, v, L, K, mass.reshape(n))))
+        work.append(float((v * tau(t)).sum()))
+        loss.append(float(DAMP * (v * v).sum()))
+        if k == steps:
+            break
+        k1x, k1v = v, accel(t, x, v)
+        k2x, k2v = v + dt / 2 * k1v, accel(t + dt / 2, x + dt / 2 * k1x, v + dt / 2 * k1v)
+        k3x, k3v = v + dt / 2 * k2v, accel(t + dt / 2, x + dt / 2 * k2x, v + dt / 2 * k2v)
+        k4x, k4v = v + dt * k3v, accel(t + dt, x + dt * k3x, v + dt * k3v)
+        x = x + dt / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
+        v = v + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+
+    def integral(f: list[float]) -> float:  # trapezoid rule
+        return dt * (sum(f) - (f[0] + f[-1]) / 2)
+
+    supplied, dissipated, stored = integral(work), integral(loss), V[-1] - V[0]
+    assert stored == pytest.approx(supplied - dissipated, rel=1e-3)
+    assert supplied > 1.0 and dissipated > 1.0  # both terms matter
+    assert stored < supplied
+
+
 def test_potentials_vanish_exactly_at_consensus() -> None:
     flow = flow_of(3, odd=True)
     x = torch.randn(4, 1, 3, dtype=DT).expand(4, 3, 3)

@@ -46,6 +46,16 @@ def test_check_env_passes():
     e = gymnasium.make(cnfctl.envs.ENV_ID, render_mode="rgb_array", horizon=20).unwrapped
     try:
         check_env(e, skip_render_check=False)
+        assert e.observation_space.shape == (12,) and e.action_space.shape == (6,)
+        assert (e.action_space.low == -10).all() and (e.action_space.high == 10).all()
+        a, _ = e.reset(seed=4)
+        b, _ = e.reset(seed=4)
+        c, _ = e.reset(seed=5)
+        assert e.observation_space.contains(a) and np.array_equal(a, b)  # seeded starts
+        assert not np.array_equal(a, c)
+        frame = e.render()
+        assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+        assert frame.std() > 1  # an image, not a blank frame
     finally:
         e.close()
 
@@ -410,6 +420,24 @@ def test_scripted_inserter_inserts_fast(env):
     results = [rollout(env, ctrl, seed=s) for s in range(3)]
     assert sum(r["is_success"] for r in results) >= 2
     assert all(not r["physics_blowup"] for r in results)
+
+
+def test_success_means_within_the_tasks_one_centimetre():
+    """The task (paper, docs/environment.md): success = final distance below 1 cm. A scripted
+    inserter that stops its descent 2 cm above the hole's bottom ends near 2 cm: not a success
+    at 1 cm, a success if the threshold were 3 cm; the full descent ends well within 1 cm."""
+    assert CFG["success_threshold"] == 0.01
+    shallow = ScriptedInserter(depth=0.02)
+    for threshold, shallow_succeeds in ((CFG["success_threshold"], False), (0.03, True)):
+        e = DualArmPegInHoleEnv(success_threshold=threshold)
+        try:
+            full = rollout(e, ScriptedInserter(), seed=0)
+            near = rollout(e, shallow, seed=0)
+        finally:
+            e.close()
+        assert full["is_success"] and full["final_distance"] < 0.005
+        assert 0.015 < near["final_distance"] < 0.025
+        assert near["is_success"] is shallow_succeeds
 
 
 @pytest.mark.slow

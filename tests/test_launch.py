@@ -4,8 +4,11 @@ real entry point are in test_train_cli.py)."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from cnfctl.config import ConfigError
@@ -124,7 +127,13 @@ def test_summary_table_and_exit_codes():
 def test_epoch_seeds_differ_between_envs_epochs_and_seeds():
     seeds = {epoch_seed(s, i, e) for s in range(3) for i in range(4) for e in range(1, 50)}
     assert len(seeds) == 3 * 4 * 49
-    assert epoch_seed(2, 1, 7) == epoch_seed(2, 1, 7)
+    # a function of (seed * 1000 + env, epoch) alone: the same in another process (a resumed
+    # run, a worker), whatever was drawn before
+    np.random.seed(123)
+    here = epoch_seed(2, 1, 7)
+    code = "from cnfctl.learners.epochs import epoch_seed; print(epoch_seed(2, 1, 7))"
+    there = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert here == int(there.stdout) == np.random.SeedSequence([2001, 7]).generate_state(1)[0]
 
 
 def test_metrics_csv_round_trip_and_checkpoint_discovery(in_tmp):

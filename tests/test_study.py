@@ -83,7 +83,10 @@ def test_study_writes_the_results_tree_and_readme(tree) -> None:
             assert {"epoch", "env_steps", "return_mean", "success_rate"} <= set(rows[0])
             final = json.loads((folder / "final.json").read_text())
             assert final["policy"] == name and final["seed"] == seed
-            assert final["env_steps"] == 80 and 0 <= final["eval_success_rate"] <= 1
+            assert final["env_steps"] == 80
+            # 2 evaluation episodes at the end: a rate of k/2, the last row's evaluation
+            assert final["eval_success_rate"] == float(rows[-1]["eval_success_rate"])
+            assert final["eval_success_rate"] in (0.0, 0.5, 1.0)
     linear = (results / "runs/linear/seed0/config.yaml").read_text()
     assert "layers: 0" in linear and "kind: cnf_ti" in linear
     table = (results / "offsets" / "table.md").read_text()

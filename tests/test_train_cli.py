@@ -147,7 +147,12 @@ def test_each_policy_trains_to_a_finished_run_with_metrics_and_artifacts(tmp):
         assert folder.parent == tmp / "runs" / "train" / "train"
         final = json.loads((folder / "final.json").read_text())
         assert final["env_steps"] == 80 and final["policy"] == run.data.tags["policy"]
-        assert 0.0 <= final["eval_success_rate"] <= 1.0
+        # the final evaluation is reproduced by model.zip on the same starts (2 episodes)
+        from cnfctl.learners.ppo import evaluate
+
+        again = evaluate(PPO.load(folder / "model.zip", device="cpu"), [env], 2, 1_000_000)
+        assert final["eval_success_rate"] == again["eval_success_rate"] in (0.0, 0.5, 1.0)
+        assert final["eval_return"] == pytest.approx(again["eval_return"], rel=1e-6)
         assert (folder / "checkpoints" / "epoch_0002" / "model.zip").is_file()
         assert len(deterministic_rows(folder)) == 2
         model = PPO.load(folder / "model.zip", device="cpu")

@@ -14,6 +14,7 @@ import pytest
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
 CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
+CONF = Path(__file__).resolve().parent.parent / "conf"
 #: One epoch of 2 episodes x 20 steps per trial: tune.budget = 40 env steps.
 TINY = [
     "env.horizon=20",
@@ -63,7 +64,17 @@ def test_study_runs_three_trials_then_a_rerun_runs_exactly_one_more(tmp_path, mo
     assert all("success_rate" in r.data.metrics and "objective" in r.data.metrics for r in kids)
     summary = (tmp_path / "tune" / "cnf_ti" / "summary.md").read_text()
     assert "Best value" in summary and "## Top 5 trials" in summary
-    assert (tmp_path / "tune" / "cnf_ti" / "importance.png").is_file() or ("importances" in summary)
+    # fANOVA importances of every searched key (normalized: they sum to 1), and their plot
+    import yaml
+
+    space = yaml.safe_load((CONF / "tune" / "cnf_ti.yaml").read_text())["params"]
+    section = summary.split("## Parameter importances", 1)[1].splitlines()
+    shares = {
+        ln.split("`")[1]: float(ln.rsplit(":", 1)[1]) for ln in section if ln.startswith("- `")
+    }
+    assert set(shares) == set(space) and sum(shares.values()) == pytest.approx(1, abs=0.01)
+    png = (tmp_path / "tune" / "cnf_ti" / "importance.png").read_bytes()
+    assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 10_000
 
     proc = tune(tmp_path, "policy=cnf_ti", "tune.trials=4", *base, "launcher=local")
     assert proc.returncode == 0, proc.stderr
