@@ -1,6 +1,6 @@
 """Faults and concurrency through the real entry point (subprocesses): processes started together
 on a new store, killed sweeps, unwritable outputs, broken and deleted stores, corrupt files,
-diverged simulations, huge sweeps (issue 16). Each case ends in a one-line error or a correct
+diverged simulations, huge sweeps. Each case ends in a one-line error or a correct
 result, and leaves nothing half-made behind."""
 
 from __future__ import annotations
