@@ -159,18 +159,28 @@ def test_a_stopped_run_resumes_exactly(tmp, monkeypatch):
     assert OmegaConf.load(folder / "config.yaml").algo.name == "ars"
 
 
-def test_select_best_reports_the_best_validated_parameters(tmp):
-    args = [*TINY, "algo.select=best", "algo.validation_episodes=2", "train.episodes_per_epoch=10"]
-    proc = cnfctl(tmp, "train.epochs=3", *args)
+def test_select_best_reports_the_best_validated_snapshot(tmp):
+    """select=best: 2 training epochs (snapshots at 1 and 2), then 2 validation epochs that make
+    no update and validate one snapshot each on the same validation starts (in the budget); the
+    model reported is the best validated snapshot."""
+    args = [*TINY, "algo.select=best", "algo.select_epochs=2", "algo.snapshot_every=1"]
+    proc = cnfctl(tmp, "train.epochs=4", "train.checkpoint_every=1", *args)
     assert proc.returncode == 0, proc.stderr
     (folder,) = run_folders(tmp)
     epochs = rows(folder)
-    # an epoch = one update of 8 episodes + 2 validation episodes, all in the budget
-    assert [r["env_steps"] for r in epochs] == [200, 400, 600]
-    assert all("validation_success_rate" in r for r in epochs)
-    scores = [(r["validation_success_rate"], r["validation_return"]) for r in epochs]
-    best = max(range(3), key=lambda i: scores[i])
-    assert epochs[-1]["best_epoch"] == best + 1
+    assert [r["env_steps"] for r in epochs] == [160, 320, 480, 640]
+    assert [r.get("validated_epoch") for r in epochs[2:]] == [1, 2]
+    scores = [(r["validation_success_rate"], r["validation_return"]) for r in epochs[2:]]
+    best = 1 + max(range(2), key=lambda i: scores[i])
+    assert epochs[-1]["best_epoch"] == best
+    from cnfctl.experiments.evaluate import load_policy
+
+    final = load_policy(folder / "model.zip", "ars").weights
+    snap = load_policy(folder / f"checkpoints/epoch_{best:04d}/model.zip", "ars").weights
+    assert torch.equal(final, snap)
+    last = load_policy(folder / "checkpoints/epoch_0002/model.zip", "ars").weights
+    at_end = load_policy(folder / "checkpoints/epoch_0004/model.zip", "ars")
+    assert torch.equal(at_end.weights, last) or best == 2  # no update while validating
 
 
 def test_linear_consensus_has_nothing_to_search_and_still_runs(tmp):
@@ -199,7 +209,9 @@ def _no_runs(tmp: Path) -> bool:
         (["algo=ars", "algo.lr_final=0"], "algo.lr_final=0 must be a fraction in (0, 1]"),
         (["algo=ars", "algo.starts=same"], "algo.starts='same' is unknown"),
         (["algo=ars", "algo.select=top"], "algo.select='top' is unknown"),
+        (["algo=ars", "algo.select=best", "algo.select_epochs=20"], "do not fit in the 105"),
         (["algo=ars", "algo.normalize_observations=true"], "needs policy=nn"),
+        (["algo=ars", "algo.warm_start_epochs=2"], "needs a CNF policy with flow.axis_scale=true"),
     ],
 )
 def test_bad_ars_input_is_one_line_and_leaves_no_run(tmp, args, needle):
@@ -208,3 +220,67 @@ def test_bad_ars_input_is_one_line_and_leaves_no_run(tmp, args, needle):
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], proc.stderr
     assert "Traceback" not in proc.stderr and _no_runs(tmp)
+
+
+CMA = [
+    "algo=cma",
+    "algo.n_delta=2",
+    "train.episodes_per_epoch=8",
+    "env.horizon=20",
+    "train.eval_episodes=4",
+    "train.eval_every=1",
+    "train.progress=false",
+]
+
+
+def test_cma_es_runs_resumes_exactly_and_reports_its_step_size(tmp, monkeypatch):
+    """algo=cma: 2 x 2 candidates x 2 shared episodes per generation; a run stopped after
+    epoch 2 and resumed equals the uninterrupted run (the CMA-ES state is checkpointed)."""
+    ref = cnfctl(tmp, "train.epochs=4", "train.checkpoint_every=1", "experiment=ref", *CMA)
+    assert ref.returncode == 0, ref.stderr
+    (ref_folder,) = run_folders(tmp, "ref")
+    epochs = rows(ref_folder)
+    assert [r["env_steps"] for r in epochs] == [160, 320, 480, 640]
+    assert all(r["delta_std"] > 0 for r in epochs) and epochs[0]["delta_std"] != 0.03
+    from mlflow.tracking import MlflowClient
+
+    from cnfctl import tracking
+    from cnfctl.experiments.launch import create_runs, prepare
+    from cnfctl.learners.loop import train_one
+
+    monkeypatch.chdir(tmp)
+    points = prepare(["train.epochs=4", "train.checkpoint_every=1", *CMA])
+    cfg = points[0][1]
+    cfg["tracking"]["uri"] = f"sqlite:///{tmp}/mlflow.db"
+    tracking.configure(cfg["tracking"]["uri"])
+    _, (job,) = create_runs(points, [], "test")
+    assert train_one(job.cfg, job.run_id, on_epoch=lambda r: r["epoch"] == 2).status == "KILLED"
+    assert train_one(job.cfg, job.run_id).status == "FINISHED"
+    folder = Path(MlflowClient().get_run(job.run_id).data.tags["cnfctl.run_dir"])
+    assert rows(folder) == rows(ref_folder)
+
+
+def test_warm_start_searches_the_axis_scale_first(tmp):
+    """algo.warm_start_epochs=1: epoch 1 moves only the per-axis scale; epoch 2 the rest too."""
+    args = [*TINY, "flow.axis_scale=true", "algo.warm_start_epochs=1", "train.checkpoint_every=1"]
+    proc = cnfctl(tmp, "train.epochs=2", "train.gif=false", *args)
+    assert proc.returncode == 0, proc.stderr
+    (folder,) = run_folders(tmp)
+    from omegaconf import OmegaConf
+
+    from cnfctl.config import compose
+    from cnfctl.experiments.evaluate import load_policy
+    from cnfctl.learners import ars
+    from cnfctl.learners.loop import make_vec_env
+
+    cfg = OmegaConf.to_container(compose("train", [*args, "train.epochs=2"]), resolve=True)
+    start = ars.build_model(cfg, make_vec_env(cfg))
+    names = start.policy.searched()
+    sizes = [p.numel() for p in start.policy.parameters()]
+    pairs = zip(names, sizes, strict=True)
+    axis = torch.cat([torch.full((n,), name.endswith("raw")) for name, n in pairs])
+    w0 = start.weights
+    w1 = load_policy(folder / "checkpoints/epoch_0001/model.zip", "ars").weights
+    w2 = load_policy(folder / "checkpoints/epoch_0002/model.zip", "ars").weights
+    assert torch.equal(w1[~axis], w0[~axis]) and not torch.equal(w1[axis], w0[axis])
+    assert not torch.equal(w2[~axis], w1[~axis])

@@ -298,7 +298,7 @@ def test_play_writes_gif(store: dict) -> None:
     assert [float(e[7]) for e in episodes[1:]] == pytest.approx(dists, rel=1e-9)
     assert (tmp / "play/config.yaml").is_file()
     frames = iio.imread(tmp / "play/play.gif")
-    assert frames.shape[0] == 1 + 20 // 5 and frames.shape[1:3] == (240, 320)
+    assert frames.shape[0] == 1 + 20 // 5 and frames.shape[1:3] == (480, 640)  # conf/play.yaml
     assert frames.std() > 0  # a rendered scene, not a blank image
 
 
@@ -307,9 +307,8 @@ def test_ui_dry_run(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     url, cmd = proc.stdout.splitlines()
     assert url == "MLflow UI: http://127.0.0.1:5055"
-    assert cmd.endswith(
-        f"mlflow ui --backend-store-uri sqlite:///{tmp_path}/mlflow.db --host 127.0.0.1 --port 5055"
-    )
+    assert f"mlflow ui --backend-store-uri sqlite:///{tmp_path}/mlflow.db --host 127.0.0.1 " in cmd
+    assert "--port 5055 --workers 1" in cmd
 
 
 def test_exact_starts_make_unreachable_cells_na(store: dict) -> None:
