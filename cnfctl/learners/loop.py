@@ -22,7 +22,9 @@ between parallel jobs (and change floating-point reduction order).
 ``return_mean``, ``success_rate``, ``final_distance`` and the reward terms (``reward_<term>``,
 episode sums) over the epoch's episodes, the learner's own (PPO: ``policy_loss``,
 ``value_loss``, ``entropy``, ``approx_kl``, ``clip_fraction``, ``explained_variance``, ``std``),
-``env_steps_per_s``. Every ``train.eval_every`` epochs and at the end: ``eval_success_rate``,
+``env_steps_per_s``, ``blowups`` (episodes whose physics blew up: each ends at its last finite
+state, so no NaN reaches the learner; counted in ``final.json`` and named on stderr). Every
+``train.eval_every`` epochs and at the end: ``eval_success_rate``,
 ``eval_return``, ``eval_final_distance`` of ``train.eval_episodes`` deterministic (mean-action)
 episodes.
 
@@ -51,7 +53,7 @@ from typing import Any
 
 from cnfctl import runs, tracking
 from cnfctl.envs import factory
-from cnfctl.errors import is_int, require
+from cnfctl.errors import ConfigError, first_line, is_int, require
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.stop import STOP, graceful_stop
 
@@ -124,7 +126,12 @@ def train_one(
     folder = runs.run_dir(cfg, run_id)
     result = RunResult(run_id, str(cfg["policy"]["name"]), int(cfg["seed"]), "FAILED")
     result.run_dir = str(folder)
-    tracking.configure(cfg["tracking"]["uri"], cfg["tracking"].get("artifact_root"))
+    uri = cfg["tracking"]["uri"]
+    if not tracking.store_exists(uri):  # the launcher created it: it was deleted since
+        raise tracking.TrackingError(
+            f"the tracking store {uri} does not exist (deleted?); run {run_id} not started"
+        )
+    tracking.configure(uri, cfg["tracking"].get("artifact_root"))
     if STOP.requested():  # a sweep that is stopping handed us a job: do not start it
         tracking.mark_not_started(run_id)
         result.status, result.message = "KILLED", "stopped before it started"
@@ -138,6 +145,9 @@ def train_one(
         result.status, result.message = "KILLED", "aborted (second Ctrl-C), no final checkpoint"
         with contextlib.suppress(Exception):
             tracking.terminate(run_id, "KILLED")
+        raise
+    except tracking.TrackingError as exc:  # the store is gone: the run folder is what is left
+        _failed(run_id, folder, result, exc)
         raise
     except Exception as exc:  # noqa: BLE001 - any failure ends the run FAILED, the sweep goes on
         _failed(run_id, folder, result, exc)
@@ -207,6 +217,7 @@ class _Run:
     t_start: float = field(default_factory=time.perf_counter)
     flushed: int = 0  # rows logged to the store
     last_saved: int = 0  # epoch of the last checkpoint
+    logged: set[int] = field(default_factory=set)  # env steps of the rows the store had at start
 
     def __post_init__(self) -> None:
         self.flushed, self.last_saved = len(self.rows), self.epoch
@@ -223,33 +234,70 @@ class _Run:
         }
         ckpt = self.folder / "checkpoints"
         path = runs.save_checkpoint(ckpt, self.epoch, self.model, state, self.rng, self.rows)
+        runs.write_metrics_csv(self.folder / "metrics.csv", self.rows)  # the folder first
+        self.last_saved = self.epoch
         tracking.log_artifact(self.run_id, path, f"checkpoints/{path.name}")
-        tracking.log_rows(self.run_id, self.rows[self.flushed :])
-        runs.write_metrics_csv(self.folder / "metrics.csv", self.rows)
-        self.flushed, self.last_saved = len(self.rows), self.epoch
+        new = [r for r in self.rows[self.flushed :] if int(r["env_steps"]) not in self.logged]
+        tracking.log_rows(self.run_id, new)
+        self.flushed = len(self.rows)
 
 
 def _start(cfg: dict[str, Any], run_id: str, folder: Path, algo: Any, vec_env: Any) -> _Run:
-    """A fresh model, or the last checkpoint of the run folder with its RNG states and rows
-    (logging the rows a killed run did not flush to the store)."""
-    ckpt = runs.last_checkpoint(folder / "checkpoints")
-    if ckpt is None:
+    """A fresh model, or the last good checkpoint of the run folder with its RNG states and rows
+    (logging the rows a killed run did not flush to the store). Rows the store has already are
+    never logged again, also those of the epochs redone after a damaged checkpoint."""
+    done = tracking.logged_steps(run_id)
+    restored = _restore(folder / "checkpoints", run_id, algo, vec_env, cfg)
+    if restored is None:
         tracking.log_artifact(run_id, folder / "config.yaml")
         tracking.log_artifact(run_id, folder / "command.txt")
-        return _Run(run_id, folder, algo.build_model(cfg, vec_env), [], 0, 0.0)
-    state, rng, rows = runs.load_checkpoint(ckpt)
-    model = algo.load_model(ckpt / "model.zip", vec_env, cfg)
+        run = _Run(run_id, folder, algo.build_model(cfg, vec_env), [], 0, 0.0)
+        run.logged = done
+        return run
+    state, rng, rows, model = restored
     runs.set_rng_state(rng)
     model.num_timesteps = int(state["env_steps"])
-    done = tracking.logged_steps(run_id)
     tracking.log_rows(run_id, [r for r in rows if int(r["env_steps"]) not in done])
-    return _Run(run_id, folder, model, rows, int(state["epoch"]), float(state["wall_clock_s"]))
+    run = _Run(run_id, folder, model, rows, int(state["epoch"]), float(state["wall_clock_s"]))
+    run.logged = done
+    return run
+
+
+def _restore(ckpts: Path, run_id: str, algo: Any, vec_env: Any, cfg: dict[str, Any]) -> Any:
+    """``(state, rng, rows, model)`` of the newest checkpoint that loads, None if there is none;
+    a damaged checkpoint is named on stderr and the one before it is tried (the damaged folder
+    is left as it is, and replaced when the run reaches its epoch again)."""
+    damaged = []
+    for ckpt in runs.checkpoints(ckpts):
+        try:
+            state, rng, rows = runs.load_checkpoint(ckpt)
+            model = algo.load_model(ckpt / "model.zip", vec_env, cfg)
+        except Exception as exc:  # noqa: BLE001 - any damage: fall back to the one before
+            damaged.append(ckpt.name)
+            why = (
+                first_line(exc)
+                if isinstance(exc, ConfigError)
+                else (f"checkpoint {ckpt} is damaged ({type(exc).__name__}: {first_line(exc)})")
+            )
+            print(f"run {run_id}: {why}", file=sys.stderr)
+            continue
+        if damaged:
+            print(
+                f"run {run_id}: resuming from {ckpt.name} instead of the damaged "
+                f"{', '.join(damaged)}",
+                file=sys.stderr,
+            )
+        return state, rng, rows, model
+    if damaged:
+        print(f"run {run_id}: no usable checkpoint; starting it over", file=sys.stderr)
+    return None
 
 
 def _finish(cfg: dict[str, Any], run: _Run, algo: Any, result: RunResult) -> None:
     """Record how the run ended; a complete run saves ``model.zip`` and ``final.json``."""
     wall = run.wall_clock()
     evals = [r for r in run.rows if "eval_success_rate" in r]
+    blowups = _flag_blowups(run)
     result.wall_clock_s = wall
     if evals:
         result.eval_success_rate = evals[-1]["eval_success_rate"]
@@ -278,12 +326,27 @@ def _finish(cfg: dict[str, Any], run: _Run, algo: Any, result: RunResult) -> Non
         "env_steps_per_s": model.num_timesteps / train_s if train_s > 0 else None,
         "eval_success_rate": result.eval_success_rate,
         "eval_return": result.eval_return,
+        "blowups": blowups,
     }
     runs.write_json(run.folder / "final.json", final)
     for name in ("metrics.csv", "final.json", "model.zip", "command.txt"):
         tracking.log_artifact(run.run_id, run.folder / name)
     tracking.log_metrics(run.run_id, {"wall_clock_total_s": wall}, step=int(model.num_timesteps))
     result.status = "FINISHED"
+
+
+def _flag_blowups(run: _Run) -> int:
+    """The training episodes whose physics blew up (metric ``blowups`` of the epochs): named on
+    stderr and in the tag ``cnfctl.blowups`` if there were any; returns how many."""
+    n = sum(int(v) for r in run.rows if (v := r.get("blowups")) is not None and v == v)
+    if n:
+        tracking.set_tags(run.run_id, {"cnfctl.blowups": n})
+        print(
+            f"run {run.run_id}: the physics blew up in {n} training episode(s) (metric blowups); "
+            "each ended at its last finite state, no NaN reached the update",
+            file=sys.stderr,
+        )
+    return n
 
 
 def _set_up_process(cfg: dict[str, Any], folder: Path) -> None:
@@ -359,6 +422,12 @@ def validate(cfg: dict[str, Any]) -> None:
     require(
         is_int(seed) and seed >= 0,
         f"seed={seed!r} must be a non-negative integer (sweep: seed=0..9)",
+    )
+    exp = cfg["experiment"]
+    require(
+        isinstance(exp, str) and exp.strip() != "",
+        f"experiment={exp!r} must be a name (the MLflow experiment; run folders go to "
+        "<train.out>/<experiment>/), e.g. experiment=train",
     )
     t = cfg["train"]
     for key in POSITIVE_TRAIN_KEYS:
