@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # pytest workers for `make test` (CI machines have 2 cores)
 JOBS    ?= 2
 
-.PHONY: demo test test-slow bench study lint format clean-venv
+.PHONY: demo test test-slow test-slurm slurm-up slurm-down bench study lint format clean-venv
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "error: $(PY) not found — cnfctl needs Python 3.11 (set PY=/path/to/python3.11)"; exit 1; }
@@ -29,6 +29,19 @@ test: $(STAMP)
 ## test-slow: the long checks (e.g. the scripted controller over 20 seeded episodes)
 test-slow: $(STAMP)
 	$(BIN)/pytest -q -m slow
+
+## test-slurm: launcher=slurm against a real Slurm cluster (tests/test_slurm.py, ~6 min); if no
+## cluster answers, first starts the local one-node cluster (scripts/slurm-local.sh up: root, apt)
+test-slurm: $(STAMP)
+	@sinfo >/dev/null 2>&1 || scripts/slurm-local.sh up
+	$(BIN)/pytest -q -m slow tests/test_slurm.py
+
+## slurm-up / slurm-down: start / stop and remove the local one-node Slurm cluster
+slurm-up:
+	scripts/slurm-local.sh up
+
+slurm-down:
+	scripts/slurm-local.sh down
 
 ## bench: speed benchmarks, ratios measured side by side in one run
 bench: $(STAMP)
