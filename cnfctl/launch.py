@@ -105,12 +105,17 @@ def validate_launcher(launcher: dict[str, Any]) -> None:
             cluster in ("slurm", "local"),
             f"launcher.cluster={cluster!r} is unknown (choose from: slurm, local)",
         )
-        for key in ("time", "cpus", "mem_gb"):
-            v = launcher.get(key)
+        for key in ("time", "cpus", "mem_gb", "signal_delay_s"):
+            v = launcher.get(key, 90)
             require(
                 isinstance(v, int | float) and not isinstance(v, bool) and v > 0,
                 f"launcher.{key}={v!r} must be a positive number",
             )
+        v = launcher.get("max_timeouts", 3)
+        require(
+            isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+            f"launcher.max_timeouts={v!r} must be an integer >= 0",
+        )
         if cluster == "slurm":
             require(
                 shutil.which("sbatch") is not None and shutil.which("srun") is not None,
@@ -452,32 +457,22 @@ def _crashed(job: Job, message: str, status: str = "FAILED") -> RunResult:
 
 
 def submitit_executor(launcher: dict[str, Any]) -> Any:
-    """The submitit executor of ``launcher.*``: Slurm (partition, time, cpus, mem, array
-    parallelism = ``launcher.jobs``) or, with ``launcher.cluster=local``, its local executor."""
-    import submitit
+    """The submitit executor of ``launcher.*`` (:func:`cnfctl.slurm.executor`)."""
+    from cnfctl import slurm
 
-    folder = Path(launcher["folder"]) / "%j"
-    cluster = str(launcher["cluster"])  # "slurm", or "local" (submitit's LocalExecutor)
-    executor = submitit.AutoExecutor(folder=folder, cluster=cluster)
-    params: dict[str, Any] = {
-        "name": "cnfctl-train",
-        "timeout_min": int(launcher["time"]),
-        "cpus_per_task": int(launcher["cpus"]),
-        "mem_gb": float(launcher["mem_gb"]),
-    }
-    if cluster == "slurm":
-        params["slurm_array_parallelism"] = int(launcher["jobs"])
-        if launcher.get("partition"):
-            params["slurm_partition"] = str(launcher["partition"])
-    executor.update_parameters(**params)
-    return executor
+    return slurm.executor(launcher)
 
 
 def _run_slurm(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
+    from cnfctl import slurm
+
     executor = submitit_executor(launcher)
     results: dict[int, RunResult] = {}
     with graceful_stop():
-        sjobs = executor.map_array(train_one, [j.cfg for j in jobs], [j.run_id for j in jobs])
+        sjobs = executor.map_array(
+            slurm.TrainJob(), [j.cfg for j in jobs], [j.run_id for j in jobs]
+        )
+        slurm.watch(sjobs)
         print(
             f"submitted {len(sjobs)} job(s) via submitit ({launcher['cluster']}); logs in "
             f"{launcher['folder']}",
@@ -489,18 +484,34 @@ def _run_slurm(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
             for i, sj in list(waiting.items()):
                 if sj.done():
                     del waiting[i]
+                    log = f"log: {slurm.log_path(sj)}"
                     try:
                         results[i] = sj.result()
+                        if results[i].status == "FAILED":
+                            results[i].message = f"{results[i].message}; {log}"
                     except Exception as exc:  # noqa: BLE001 - the job died (killed, timeout, ...)
-                        last = (str(exc).strip().splitlines() or [""])[-1]
+                        last = _job_error(exc)
                         status = "KILLED" if cancelled else "FAILED"
-                        results[i] = _crashed(jobs[i], f"{type(exc).__name__}: {last}", status)
+                        results[i] = _crashed(
+                            jobs[i], f"{type(exc).__name__}: {last}; {log}", status
+                        )
             if STOP.requested() and not cancelled:
                 cancelled = True
                 for sj in waiting.values():
                     _cancel_submitit(sj)
             time.sleep(0.5)
     return [results[j.index] for j in jobs]
+
+
+def _job_error(exc: BaseException) -> str:
+    """The telling line of a submitit job error: the exception of its traceback, or the state
+    of a job that ended without a result ("... has not produced any output (state: FAILED)")."""
+    lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
+    for ln in lines:
+        if "has not produced any output" in ln:
+            return "the job ended without a result " + ln.split("output", 1)[1].strip()
+    tb = [ln for ln in lines if not ln.startswith(("-", "You can check", "or at paths", "- /"))]
+    return (tb or [""])[-1]
 
 
 def _cancel_submitit(job: Any) -> None:
@@ -549,8 +560,10 @@ def map_calls(fn: Any, arg_list: Sequence[tuple], launcher: dict[str, Any]) -> l
             return [f.result() for f in futures]
     launcher = dict(launcher)
     launcher["folder"] = str(Path(str(launcher.get("folder") or "runs/submitit")).resolve())
+    from cnfctl import slurm
+
     executor = submitit_executor(launcher)
-    sjobs = executor.map_array(fn, *[list(col) for col in zip(*calls, strict=True)])
+    sjobs = slurm.watch(executor.map_array(fn, *[list(col) for col in zip(*calls, strict=True)]))
     return [sj.result() for sj in sjobs]
 
 

@@ -79,7 +79,7 @@ class RunResult:
     run_id: str
     policy: str
     seed: int
-    status: str  # FINISHED | FAILED | KILLED
+    status: str  # FINISHED | FAILED | KILLED (REQUEUED: only inside a requeued Slurm job)
     epochs: int = 0
     env_steps: int = 0
     eval_success_rate: float | None = None
@@ -223,7 +223,9 @@ def epoch_seed(seed: int, env_index: int, epoch: int) -> int:
 class _Stop:
     """A stop request: SIGTERM / SIGINT in this process, or the launcher's shared ``event``.
 
-    The run in progress checkpoints after its current update and ends KILLED.
+    The run in progress checkpoints after its current update and ends KILLED — or, if
+    ``requeue`` says why (a Slurm job at its time limit or requeued, :mod:`cnfctl.slurm`), goes
+    back to SCHEDULED to be resumed by the requeued job (status REQUEUED).
     """
 
     def __init__(self) -> None:
@@ -231,9 +233,10 @@ class _Stop:
         self.sigints = 0
         self.installed = False
         self.event: Any = None  # a multiprocessing.Event set by a launcher's parent process
+        self.requeue: str | None = None  # "time limit", "requeued by Slurm" (cnfctl.slurm)
 
     def reset(self) -> None:
-        self.signum, self.sigints = None, 0
+        self.signum, self.sigints, self.requeue = None, 0, None
 
     def handler(self, signum: int, frame: Any) -> None:  # noqa: ARG002
         if signum == signal.SIGINT:
@@ -242,9 +245,14 @@ class _Stop:
                 raise KeyboardInterrupt
         if self.signum is None:
             self.signum = signum
+            then = (
+                f"the job is requeued ({self.requeue}) and resumes the run"
+                if self.requeue
+                else "run KILLED"
+            )
             print(
                 f"\n{signal.Signals(signum).name}: stopping after the current update "
-                "(checkpoint, run KILLED); Ctrl-C again aborts",
+                f"(checkpoint, {then}); Ctrl-C again aborts",
                 file=sys.stderr,
                 flush=True,
             )
@@ -483,6 +491,10 @@ def train_one(
     )
     tracking.configure(cfg["tracking"]["uri"], cfg["tracking"].get("artifact_root"))
     client = _client()
+    if STOP.requested() and STOP.requeue:  # requeued before it started: nothing to save
+        result.status, result.message = "REQUEUED", f"{STOP.requeue} before it started"
+        _mark_requeued(client, run_id, result.message)
+        return result
     if STOP.requested():  # a sweep that is stopping handed us a job: do not start it
         mark_not_started(run_id)
         result.status, result.message = "KILLED", "stopped before it started"
@@ -524,8 +536,22 @@ def train_one(
         with contextlib.suppress(Exception):
             _terminate(client, run_id, "FAILED")
         return result
+    if result.status == "REQUEUED":  # the requeued job resumes this run: not ended
+        _mark_requeued(client, run_id, result.message)
+        return result
     _terminate(client, run_id, result.status)
     return result
+
+
+def _mark_requeued(client: Any, run_id: str, message: str) -> None:
+    """A run whose Slurm job was requeued goes back to SCHEDULED (tags ``cnfctl.requeues``,
+    ``cnfctl.note``); the requeued job resumes it."""
+    from cnfctl import tracking
+
+    tags = tracking.retry(lambda: client.get_run(run_id)).data.tags
+    n = int(tags.get("cnfctl.requeues", "0")) + 1
+    set_tags(client, run_id, {"cnfctl.requeues": str(n), "cnfctl.note": message})
+    tracking.retry(lambda: client.update_run(run_id, status="SCHEDULED"))
 
 
 def _train(
@@ -622,6 +648,11 @@ def _train(
         if evals:
             result.eval_success_rate = evals[-1]["eval_success_rate"]
             result.eval_return = evals[-1]["eval_return"]
+        if epoch < epochs and STOP.requeue and STOP.signum:
+            result.status = "REQUEUED"
+            result.message = f"{STOP.requeue} at epoch {epoch}: checkpointed, the job resumes it"
+            _log_artifact(client, run_id, folder / "metrics.csv")
+            return
         if epoch < epochs:
             result.status = "KILLED"
             result.message = (

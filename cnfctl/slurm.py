@@ -1,0 +1,362 @@
+"""``launcher=slurm`` on a real Slurm cluster: how jobs are submitted, stopped, requeued, watched.
+
+What :func:`executor` submits (measured on a one-node Slurm 22.05, ``scripts/slurm-local.sh``):
+
+- **python is the batch script** (``exec python -m submitit.core._submit …``, no ``srun``). Under
+  ``srun``, Slurm's SIGTERM at a requeue, a preemption, ``scancel`` or the time limit reaches
+  ``srun`` too, which answers it with SIGKILL to its task at once: the run could never checkpoint.
+  As the batch script itself, the training process gets the SIGTERM and ``KillWait`` seconds
+  (30 by default) to checkpoint.
+- ``--signal=B:USR2@<launcher.signal_delay_s>``: USR2 that many seconds before the time limit
+  (Slurm sends it up to ~30 s earlier still), to the batch script, i.e. to the training process
+  (ignored until the process has its handler, instead of killing it).
+
+What the job, :class:`TrainJob`, does with the signals (submitit's checkpointing protocol: a
+callable with a ``checkpoint`` method that returns a :class:`submitit.helpers.DelayedSubmission`):
+
+- **USR2** (time limit ahead), or **SIGTERM at the time limit**: the run stops after its current
+  update and checkpoints, its MLflow run goes back to SCHEDULED, then submitit's own handler calls
+  :meth:`TrainJob.checkpoint` and requeues the job (``scontrol requeue``); the requeued job calls
+  :func:`cnfctl.train.train_one` again on the same run id, which resumes from that checkpoint into
+  the same MLflow run. After ``launcher.max_timeouts`` time limits the run ends KILLED (resumable
+  with ``cnfctl train --resume``).
+- **SIGTERM of a requeue or preemption** (``scontrol requeue``; Slurm has already put the job back
+  in the queue: its restart count went up): checkpoint, SCHEDULED, exit without a result; the
+  job runs again and resumes the same way.
+- **SIGTERM of ``scancel``** (or anything else): checkpoint and end KILLED, as everywhere.
+
+The sweep's process watches the jobs with ``sacct`` when it works; on a cluster without accounting
+(``sacct``: "Slurm accounting storage is disabled") submitit's watcher would warn at every poll and
+never see a job that died without writing its result (it would wait forever), so
+:class:`SlurmWatcher` reads ``squeue`` instead. :func:`quiet_submitit_logging` prints each submitit
+warning once, on stderr only.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+#: Slurm job states after which a job will not run again (squeue ``%T``).
+FINAL_STATES = frozenset(
+    {
+        "BOOT_FAIL",
+        "CANCELLED",
+        "COMPLETED",
+        "DEADLINE",
+        "FAILED",
+        "NODE_FAIL",
+        "OUT_OF_MEMORY",
+        "PREEMPTED_CANCELLED",
+        "REVOKED",
+        "TIMEOUT",
+    }
+)
+#: Why a job's run stops when Slurm has requeued the job (``scontrol requeue``, preemption).
+REQUEUED_BY_SLURM = "requeued by Slurm"
+#: The state :class:`SlurmWatcher` gives a job that ``squeue`` no longer knows (ended and purged
+#: after ``MinJobAge``).
+GONE = "NOT_IN_QUEUE"
+
+
+# ----------------------------------------------------------------------------- submission
+
+
+def signal_delay_s(launcher: dict[str, Any]) -> int:
+    """Seconds before the time limit at which a job is told to checkpoint and requeue itself:
+    ``launcher.signal_delay_s``, at most a quarter of ``launcher.time`` (so that a short time
+    limit still leaves the job time to start before the signal comes)."""
+    return max(1, min(int(launcher.get("signal_delay_s", 90)), int(float(launcher["time"]) * 15)))
+
+
+def executor(launcher: dict[str, Any]) -> Any:
+    """The submitit executor of ``launcher.*``: Slurm (partition, time, cpus, mem, array
+    parallelism = ``launcher.jobs``, python as the batch script, USR2 before the time limit) or,
+    with ``launcher.cluster=local``, submitit's local executor (same job, subprocesses here)."""
+    import submitit
+
+    quiet_submitit_logging()
+    folder = Path(launcher["folder"]) / "%j"
+    cluster = str(launcher["cluster"])  # "slurm", or "local" (submitit's LocalExecutor)
+    kwargs: dict[str, Any] = {}
+    if cluster == "slurm":
+        kwargs = {
+            # the array executor submitit makes for map_array reuses this command line
+            "slurm_python": "exec " + shlex.quote(sys.executable),
+            "slurm_max_num_timeout": int(launcher.get("max_timeouts", 3)),
+        }
+    ex = submitit.AutoExecutor(folder=folder, cluster=cluster, **kwargs)
+    params: dict[str, Any] = {
+        "name": "cnfctl-train",
+        "timeout_min": int(launcher["time"]),
+        "cpus_per_task": int(launcher["cpus"]),
+        "mem_gb": float(launcher["mem_gb"]),
+    }
+    if cluster == "slurm":
+        params["slurm_array_parallelism"] = int(launcher["jobs"])
+        params["slurm_use_srun"] = False
+        # a USR2 that comes before python has its handler is ignored, not fatal (the SIGTERM at
+        # the time limit then does the same: checkpoint, requeue)
+        params["slurm_setup"] = ["trap '' USR2"]
+        params["slurm_additional_parameters"] = {"signal": f"B:USR2@{signal_delay_s(launcher)}"}
+        if launcher.get("partition"):
+            params["slurm_partition"] = str(launcher["partition"])
+    ex.update_parameters(**params)
+    return ex
+
+
+def watch(jobs: list[Any]) -> list[Any]:
+    """Let :class:`SlurmWatcher` follow these submitit Slurm jobs (local jobs are left alone)."""
+    for job in jobs:
+        if type(job).__name__ == "SlurmJob":
+            job.watcher = _watcher()
+    return jobs
+
+
+def log_path(job: Any) -> str:
+    """The log file of a submitit job (its stderr: tracebacks, warnings; stdout is beside it)."""
+    try:
+        return str(job.paths.stderr)
+    except Exception:  # noqa: BLE001 - only for messages
+        return "?"
+
+
+# ----------------------------------------------------------------------------- the job
+
+
+class TrainJob:
+    """:func:`cnfctl.train.train_one` as a submitit job that survives time limits, requeues and
+    preemption in the same MLflow run (see the module doc). Picklable, stateless."""
+
+    def __call__(self, cfg: dict[str, Any], run_id: str) -> Any:
+        from cnfctl.train import STOP, install_stop_handlers, mark_not_started, train_one
+
+        requeue = signal.getsignal(signal.SIGUSR2)  # submitit's checkpoint_and_try_requeue
+        install_stop_handlers()
+        signal.signal(signal.SIGTERM, _on_sigterm)
+        signal.signal(signal.SIGUSR2, _on_sigusr2)
+        signal.signal(signal.SIGCONT, signal.SIG_DFL)  # Slurm sends it with every signal
+        result = train_one(cfg, run_id)
+        if result.status != "REQUEUED":
+            return result
+        if STOP.requeue == REQUEUED_BY_SLURM:  # the job is back in the queue: end, no result
+            print(f"run {run_id}: checkpointed; Slurm requeued the job", file=sys.stderr)
+            sys.stderr.flush()
+            raise SystemExit(0)
+        # our time limit: submitit calls self.checkpoint(), requeues the job and exits
+        try:
+            if not callable(requeue):
+                raise RuntimeError("not running as a submitit job")
+            requeue(signal.SIGUSR2, None)
+        except Exception as exc:  # noqa: BLE001 - e.g. timed out too many times
+            text = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+            if "too many times" in text:
+                text = f"launcher.max_timeouts={cfg['launcher'].get('max_timeouts', 3)} reached"
+            result.status = "KILLED"
+            result.message = (
+                f"stopped at the time limit at epoch {result.epochs}, not requeued ({text}); "
+                f"continue it with: cnfctl train --resume {run_id}"
+            )
+            mark_not_started(run_id, "KILLED", result.message)
+        return result
+
+    def checkpoint(self, cfg: dict[str, Any], run_id: str) -> Any:
+        """The job to requeue: the same call; ``train_one`` resumes from the run's checkpoint."""
+        from submitit.helpers import DelayedSubmission
+
+        return DelayedSubmission(self, cfg, run_id)
+
+
+def _on_sigusr2(signum: int, frame: Any) -> None:
+    from cnfctl.train import STOP
+
+    if STOP.signum is None:
+        STOP.requeue = "time limit"
+    STOP.handler(signum, frame)
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    from cnfctl.train import STOP
+
+    why = slurm_stop_reason()
+    if STOP.signum is None or STOP.requeue:
+        STOP.requeue = why  # a scancel after USR2 wins: no requeue then
+    STOP.handler(signum, frame)
+
+
+def slurm_stop_reason() -> str | None:
+    """Why Slurm sends this job SIGTERM: :data:`REQUEUED_BY_SLURM` (``scontrol requeue``,
+    preemption: its restart count went up), ``"time limit"``, or None (``scancel``, anything
+    else; and outside a Slurm job)."""
+    if os.environ.get("SUBMITIT_EXECUTOR") != "slurm" or "SLURM_JOB_ID" not in os.environ:
+        return None
+    info = job_info(os.environ["SLURM_JOB_ID"])
+    try:
+        restarts = int(info.get("Restarts", "0"))
+    except ValueError:
+        restarts = 0
+    if restarts > int(os.environ.get("SLURM_RESTART_COUNT", "0") or 0):
+        return REQUEUED_BY_SLURM
+    if info.get("Reason") == "TimeLimit" or info.get("JobState") == "TIMEOUT":
+        return "time limit"
+    return None
+
+
+def job_info(job_id: str) -> dict[str, str]:
+    """``scontrol show job -o JOB_ID`` as a dict ({} if it fails)."""
+    try:
+        out = subprocess.run(
+            ["scontrol", "show", "job", "-o", str(job_id)],
+            capture_output=True,
+            text=True,
+            timeout=20,
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return {}
+    return dict(re.findall(r"(\w+)=(\S*)", out))
+
+
+# ----------------------------------------------------------------------------- watching
+
+
+@functools.lru_cache(maxsize=1)
+def sacct_works() -> bool:
+    """Does ``sacct`` answer on this cluster (accounting enabled)?"""
+    try:
+        proc = subprocess.run(
+            ["sacct", "--noheader", "-X", "-j", "1", "-o", "JobID"],
+            capture_output=True,
+            timeout=60,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return proc.returncode == 0
+
+
+def _watcher_class() -> type:
+    from submitit.core import logger as submitit_logger
+    from submitit.slurm.slurm import SlurmInfoWatcher
+
+    class SlurmWatcher(SlurmInfoWatcher):
+        """submitit's job-state watcher, with ``squeue`` where ``sacct`` does not work.
+
+        A job ``squeue`` no longer lists is ended (state :data:`GONE`); a job is done once its
+        state is final (:data:`FINAL_STATES`), so a job that died without writing its result
+        (SIGKILL, node failure) ends the wait instead of hanging it.
+        """
+
+        def __init__(self, delay_s: int = 30) -> None:
+            super().__init__(delay_s=delay_s)
+            self.squeue: bool | None = None  # decided at the first update
+
+        def _make_command(self) -> list[str] | None:
+            command = super()._make_command()  # sacct ... -j ID -j ID ...
+            if command is None or not self.squeue:
+                return command
+            ids = [command[i + 1] for i, arg in enumerate(command) if arg == "-j"]
+            return [
+                "squeue",
+                "--noheader",
+                "--array",
+                "--states=all",
+                "--format=%i|%T|%N",
+                "--jobs=" + ",".join(sorted(ids)),
+            ]
+
+        def update(self) -> None:
+            if self.squeue is None:
+                self.squeue = not sacct_works()
+            if not self.squeue:
+                super().update()  # sacct; its warnings are printed once (quiet_submitit_logging)
+                return
+            command = self._make_command()
+            if command is None:
+                return
+            self._num_calls += 1
+            try:
+                proc = subprocess.run(command, capture_output=True, text=True, timeout=60)
+            except (OSError, subprocess.SubprocessError) as exc:
+                submitit_logger.get_logger().warning(f"squeue failed ({exc}); job states unknown")
+                return
+            if proc.returncode != 0 and "Invalid job id" not in proc.stderr:
+                submitit_logger.get_logger().warning(
+                    f"squeue failed: {proc.stderr.strip() or proc.returncode}; job states unknown"
+                )
+                return
+            info = self.read_squeue(proc.stdout)
+            for job_id in self._registered - self._finished:
+                self._info_dict[job_id] = info.get(job_id, {"JobID": job_id, "State": GONE})
+            self._last_status_check = time.time()
+            for job_id in self._registered - self._finished:
+                if self.is_done(job_id, mode="cache"):
+                    self._finished.add(job_id)
+
+        @staticmethod
+        def read_squeue(text: str) -> dict[str, dict[str, str]]:
+            out: dict[str, dict[str, str]] = {}
+            for line in text.splitlines():
+                parts = line.strip().split("|")
+                if len(parts) >= 2 and parts[0]:
+                    out[parts[0]] = {"JobID": parts[0], "State": parts[1], "NodeList": parts[-1]}
+            return out
+
+        def is_done(self, job_id: str, mode: str = "standard") -> bool:
+            if not self.squeue:
+                return super().is_done(job_id, mode=mode)
+            state = self.get_state(job_id, mode=mode).split()[0].upper()
+            return state in FINAL_STATES or state == GONE
+
+    return SlurmWatcher
+
+
+@functools.lru_cache(maxsize=1)
+def _watcher() -> Any:
+    return _watcher_class()()
+
+
+# ----------------------------------------------------------------------------- logging
+
+
+class _Once(logging.Filter):
+    """Let each distinct message through once (``Call #N - `` prefixes ignored)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: set[str] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno < logging.WARNING:
+            return True
+        key = re.sub(r"^Call #\d+ - ", "", record.getMessage())
+        if key in self.seen:
+            return False
+        self.seen.add(key)
+        return True
+
+
+def _below_warning(record: logging.LogRecord) -> bool:
+    return record.levelno < logging.WARNING
+
+
+def quiet_submitit_logging() -> None:
+    """In the process that submits and watches: every submitit warning once, on stderr only
+    (submitit prints warnings to stdout and stderr both)."""
+    import submitit  # noqa: F401 - configures its logger
+
+    log = logging.getLogger("submitit")
+    if any(isinstance(f, _Once) for f in log.filters):
+        return
+    log.addFilter(_Once())
+    for handler in log.handlers:
+        stream = getattr(handler, "stream", None)
+        if stream is sys.stdout or getattr(stream, "name", "") == "<stdout>":
+            handler.addFilter(_below_warning)
