@@ -122,6 +122,9 @@ def validate_launcher(launcher: dict[str, Any]) -> None:
                 "launcher=slurm needs Slurm's sbatch and srun, which are not on PATH "
                 "(launcher.cluster=local runs the same path on this machine)",
             )
+            from cnfctl import slurm
+
+            slurm.check_submission(launcher)  # partition, time, cpus, mem the cluster accepts
 
 
 def with_new_keys(old: dict[str, Any], current: dict[str, Any]) -> dict[str, Any]:
@@ -469,9 +472,12 @@ def _run_slurm(jobs: list[Job], launcher: dict[str, Any]) -> list[RunResult]:
     executor = submitit_executor(launcher)
     results: dict[int, RunResult] = {}
     with graceful_stop():
-        sjobs = executor.map_array(
-            slurm.TrainJob(), [j.cfg for j in jobs], [j.run_id for j in jobs]
-        )
+        try:
+            sjobs = executor.map_array(
+                slurm.TrainJob(), [j.cfg for j in jobs], [j.run_id for j in jobs]
+            )
+        except Exception as exc:  # noqa: BLE001 - sbatch refused: one line, the runs end KILLED
+            raise ConfigError(f"submitting the jobs failed: {_job_error(exc)}") from None
         slurm.watch(sjobs)
         print(
             f"submitted {len(sjobs)} job(s) via submitit ({launcher['cluster']}); logs in "
@@ -610,10 +616,16 @@ def end_unended(parent_id: str, jobs: list[Job]) -> None:
 
 def run_alive(run: Any) -> bool:
     """Is this RUNNING MLflow run's process still alive on this host (tags ``cnfctl.host``,
-    ``cnfctl.pid``)? Then it must not be resumed a second time."""
+    ``cnfctl.pid``), or its Slurm job (tag ``cnfctl.slurm_job``) still in the queue? Then it must
+    not be resumed a second time."""
     import socket
 
     tags = run.data.tags
+    if run.info.status in ("RUNNING", "SCHEDULED") and tags.get("cnfctl.slurm_job"):
+        from cnfctl import slurm
+
+        if slurm.job_in_queue(tags["cnfctl.slurm_job"]):  # queued, requeued or running
+            return True
     if run.info.status != "RUNNING" or tags.get("cnfctl.host") != socket.gethostname():
         return False
     try:
@@ -679,8 +691,13 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     for index, r in enumerate(sorted(targets, key=lambda r: r.info.start_time or 0)):
         if run_alive(r):
             raise ConfigError(
-                f"run '{r.info.run_id}' is still RUNNING (pid "
-                f"{r.data.tags.get('cnfctl.pid')}); stop it first"
+                f"run '{r.info.run_id}' is still {r.info.status} ("
+                + (
+                    f"Slurm job {r.data.tags['cnfctl.slurm_job']}"
+                    if r.data.tags.get("cnfctl.slurm_job")
+                    else f"pid {r.data.tags.get('cnfctl.pid')}"
+                )
+                + "); stop it first"
             )
         folder = Path(r.data.tags.get("cnfctl.run_dir", ""))
         if not (folder / "config.yaml").is_file():

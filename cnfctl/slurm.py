@@ -114,6 +114,42 @@ def executor(launcher: dict[str, Any]) -> Any:
     return ex
 
 
+def check_submission(launcher: dict[str, Any]) -> None:
+    """Would Slurm accept jobs with ``launcher.partition``, ``time``, ``cpus`` and ``mem_gb``?
+    ``sbatch --test-only`` (nothing is submitted); a one-line ConfigError if not."""
+    _check_submission(
+        launcher.get("partition") or None,
+        int(launcher["time"]),
+        int(launcher["cpus"]),
+        int(float(launcher["mem_gb"]) * 1024),
+    )
+
+
+@functools.lru_cache(maxsize=16)
+def _check_submission(partition: str | None, minutes: int, cpus: int, mem_mb: int) -> None:
+    from cnfctl.config import ConfigError
+
+    args = [f"--time={minutes}", f"--cpus-per-task={cpus}", f"--mem={mem_mb}M"]
+    if partition:
+        args.append(f"--partition={partition}")
+    try:
+        proc = subprocess.run(
+            ["sbatch", "--test-only", *args, "--wrap=true"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    except (OSError, subprocess.SubprocessError) as exc:
+        raise ConfigError(f"launcher=slurm: sbatch --test-only failed ({exc})") from None
+    if proc.returncode != 0:
+        why = "; ".join(ln.strip() for ln in proc.stderr.splitlines() if ln.strip())
+        settings = (
+            f"launcher.partition={partition or 'null'} launcher.time={minutes} "
+            f"launcher.cpus={cpus} launcher.mem_gb={mem_mb / 1024:g}"
+        )
+        raise ConfigError(f"Slurm refuses jobs with {settings}: {why or proc.returncode}")
+
+
 def watch(jobs: list[Any]) -> list[Any]:
     """Let :class:`SlurmWatcher` follow these submitit Slurm jobs (local jobs are left alone)."""
     for job in jobs:
@@ -141,6 +177,8 @@ class TrainJob:
         from cnfctl.train import STOP, install_stop_handlers, mark_not_started, train_one
 
         requeue = signal.getsignal(signal.SIGUSR2)  # submitit's checkpoint_and_try_requeue
+        if this_job():  # for `--resume`: this run is not to be resumed while its job is queued
+            _tag(cfg, run_id, {"cnfctl.slurm_job": str(this_job())})
         install_stop_handlers()
         signal.signal(signal.SIGTERM, _on_sigterm)
         signal.signal(signal.SIGUSR2, _on_sigusr2)
@@ -156,7 +194,7 @@ class TrainJob:
         try:
             if not callable(requeue):
                 raise RuntimeError("not running as a submitit job")
-            requeue(signal.SIGUSR2, None)
+            requeue(STOP.signum or signal.SIGUSR2, None)
         except Exception as exc:  # noqa: BLE001 - e.g. timed out too many times
             text = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
             if "too many times" in text:
@@ -174,6 +212,40 @@ class TrainJob:
         from submitit.helpers import DelayedSubmission
 
         return DelayedSubmission(self, cfg, run_id)
+
+
+def _tag(cfg: dict[str, Any], run_id: str, tags: dict[str, str]) -> None:
+    from cnfctl import tracking
+    from cnfctl.train import _client, set_tags
+
+    tracking.configure(cfg["tracking"]["uri"], cfg["tracking"].get("artifact_root"))
+    set_tags(_client(), run_id, tags)
+
+
+def this_job() -> str | None:
+    """This process's Slurm job (``ARRAY_TASK`` for an array task), None outside a Slurm job."""
+    if os.environ.get("SUBMITIT_EXECUTOR") != "slurm" or "SLURM_JOB_ID" not in os.environ:
+        return None
+    array, task = os.environ.get("SLURM_ARRAY_JOB_ID"), os.environ.get("SLURM_ARRAY_TASK_ID")
+    return f"{array}_{task}" if array and task else os.environ["SLURM_JOB_ID"]
+
+
+def job_in_queue(job: str) -> bool:
+    """Is cnfctl's Slurm job ``job`` pending, running or requeued (False if Slurm cannot say)?"""
+    try:
+        proc = subprocess.run(
+            ["squeue", "--noheader", "--array", f"--jobs={job}", "--format=%i|%j|%T"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return False
+    for line in proc.stdout.splitlines():
+        jid, name, state = (line.strip().split("|") + ["", ""])[:3]
+        if jid == job and name == "cnfctl-train" and state not in FINAL_STATES:
+            return True
+    return False
 
 
 def _on_sigusr2(signum: int, frame: Any) -> None:
@@ -197,7 +269,7 @@ def slurm_stop_reason() -> str | None:
     """Why Slurm sends this job SIGTERM: :data:`REQUEUED_BY_SLURM` (``scontrol requeue``,
     preemption: its restart count went up), ``"time limit"``, or None (``scancel``, anything
     else; and outside a Slurm job)."""
-    if os.environ.get("SUBMITIT_EXECUTOR") != "slurm" or "SLURM_JOB_ID" not in os.environ:
+    if this_job() is None:
         return None
     info = job_info(os.environ["SLURM_JOB_ID"])
     try:
@@ -357,6 +429,5 @@ def quiet_submitit_logging() -> None:
         return
     log.addFilter(_Once())
     for handler in log.handlers:
-        stream = getattr(handler, "stream", None)
-        if stream is sys.stdout or getattr(stream, "name", "") == "<stdout>":
+        if handler.get_name() == "submitit_out":  # submitit's stdout handler (every level)
             handler.addFilter(_below_warning)

@@ -338,3 +338,35 @@ def test_ctrl_c_cancels_the_jobs_which_checkpoint_and_end_killed(tmp_path):
     assert "stopped by SIGTERM at epoch" in out, out
     wait_for(lambda: not squeue_ids("PD", "R", "CG"), timeout=60, what="an empty queue")
     assert_no_repeated_warnings(out + err)
+
+
+def test_settings_the_cluster_refuses_are_one_line_and_create_nothing(tmp_path):
+    proc = train(tmp_path, *TINY, "train.epochs=1", "launcher=slurm", "launcher.partition=nope")
+    assert proc.returncode == 2, proc.stderr
+    (line,) = proc.stderr.strip().splitlines()
+    assert line.startswith("error: Slurm refuses jobs with launcher.partition=nope"), line
+    assert "invalid partition" in line.lower()
+    assert not (tmp_path / "mlflow.db").exists() and not (tmp_path / "runs").exists()
+
+
+def test_jobs_outlive_a_killed_sweep_and_are_not_resumed_twice(tmp_path):
+    """The sweep's process dies (terminal closed): the job goes on and finishes its run; while it
+    is queued or running, `--resume` refuses to start a second job on the same run."""
+    proc = start(tmp_path, *TINY, "policy=cnf_ti", "seed=0", "train.epochs=150", "launcher=slurm")
+    try:
+        wait_for(lambda: len(checkpoints(tmp_path)) >= 1, what="a checkpoint")
+        proc.kill()
+        proc.communicate()
+        (run,) = runs_of(tmp_path)
+        again = train(tmp_path, "--resume", run.info.run_id, timeout=120)
+        assert again.returncode == 2, again.stdout + again.stderr
+        (line,) = again.stderr.strip().splitlines()
+        assert f"run '{run.info.run_id}' is still RUNNING (Slurm job " in line, line
+        wait_for(
+            lambda: client(tmp_path).get_run(run.info.run_id).info.status == "FINISHED",
+            what="the job to finish its run",
+        )
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert_each_epoch_once(tmp_path, runs_of(tmp_path)[0], 150)
