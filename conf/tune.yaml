@@ -1,4 +1,4 @@
-# `cnfctl tune policy=cnf_ti [OVERRIDES...]`: an Optuna study of short training runs (cnfctl/tune.py).
+# `cnfctl tune policy=cnf_ti [OVERRIDES...]`: an Optuna study of short training runs (cnfctl/experiments/tune.py).
 #
 #   cnfctl tune policy=cnf_ti                      # 24 trials x 10^5 env steps, TPE + median pruner
 #   cnfctl tune policy=nn launcher=local launcher.jobs=2
@@ -45,7 +45,7 @@ tune:
   # (with exploration noise; 20 episodes per epoch at the published settings, so 100 episodes),
   # plus return_weight x their mean episode return as a tie-break (1e-6: a return of -500 weighs
   # 5e-4, less than one more success in 100 episodes). Deterministic evaluations are logged, not
-  # optimized; the offsets evaluation (SPEC §7) is never an objective.
+  # optimized; Table I (eval-offsets) is never an objective.
   objective_epochs: 5
   return_weight: 1.0e-6
   # Median pruner on the per-epoch value (that epoch's success rate + return_weight x return):

@@ -1,13 +1,13 @@
-"""The per-axis scale in front of a flow (cnfctl/axis_scale.py): still a diffeomorphism, odd when
-the inner flow is, exact Jacobian, identity at the start, trainable."""
+"""The per-axis scale in front of a flow (cnfctl/core/axis_scale.py): still a diffeomorphism, odd
+when the inner flow is, exact Jacobian, identity at the start, trainable."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from cnfctl.axis_scale import AxisScaledFlow
-from cnfctl.flows import Flow
+from cnfctl.core.axis_scale import AxisScaledFlow
+from cnfctl.core.flows import Flow
 
 
 def scaled(layers: int, odd: bool, seed: int = 0) -> AxisScaledFlow:

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cnfctl import report
+from cnfctl.experiments import report
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -67,6 +67,20 @@ def test_report_exports_and_summarises(tmp_path: Path) -> None:
         ("nn", 0),
     ]
     np.testing.assert_allclose(recs[0].column("success_rate"), [0.0, 0.5, 1.0])
+
+
+def test_an_exported_config_keeps_what_reproduces_the_run(tmp_path: Path) -> None:
+    """export_run drops the machine's keys (tracking store, launcher, run-folder root, progress
+    bar) from config.yaml and keeps everything else."""
+    fake_run(tmp_path / "run", "cnf_ti", 3, [0.0, 1.0])
+    (tmp_path / "run" / "config.yaml").write_text(
+        "seed: 3\ntrain: {epochs: 2, out: " + str(tmp_path) + ", progress: true}\n"
+        "tracking: {uri: 'sqlite:///" + str(tmp_path) + "/m.db'}\nlauncher: {name: local}\n"
+    )
+    dest = report.export_run(tmp_path / "run", tmp_path / "results")
+    assert dest == tmp_path / "results" / "cnf_ti" / "seed3"
+    assert (dest / "config.yaml").read_text() == "seed: 3\ntrain:\n  epochs: 2\n"
+    assert (dest / "metrics.csv").read_bytes() == (tmp_path / "run" / "metrics.csv").read_bytes()
 
 
 def test_report_on_empty_folder_is_one_line_error(tmp_path: Path) -> None:
@@ -131,9 +145,7 @@ def test_report_from_experiment_finished_runs_only(trained: dict, tmp_path: Path
     for policy, status in (("nn_running", "RUNNING"), ("nn_done", "FINISHED")):
         folder = tmp_path / "fake" / policy
         fake_run(folder, policy, 0, [0.0, 1.0])
-        run = client.create_run(
-            exp, tags={"cnfctl.role": "run", "cnfctl.run_dir": str(folder)}
-        )
+        run = client.create_run(exp, tags={"cnfctl.role": "run", "cnfctl.run_dir": str(folder)})
         if status == "FINISHED":
             client.set_terminated(run.info.run_id, status)
     res = _cli(tmp, db, "report", "--experiment", "x", "--out", str(tmp_path / "r2"))
@@ -177,7 +189,7 @@ def test_report_empty_store_one_line(tmp_path: Path) -> None:
 
 
 TABLE = (
-    "# Generalization to untrained start positions (SPEC §7)\n\n"
+    "# Generalization to untrained start positions (paper Table I)\n\n"
     "| policy | run | direction | 0.05 m |\n| --- | --- | --- | --- |\n"
     "| cnf_ti | {rid} | -z | {cell} |\n"
 )
@@ -217,9 +229,13 @@ def test_report_is_logged_to_mlflow(tmp_path: Path) -> None:
     runs = tmp_path / "runs_in"
     fake_run(runs / "a", "cnf_ti", 0, [0.0, 1.0])
     env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{tmp_path}/mlflow.db"}
-    res = subprocess.run([sys.executable, "-m", "cnfctl.cli", "report", str(runs), "--out",
-                          str(tmp_path / "rep")], capture_output=True, text=True, cwd=tmp_path,
-                         env=env)
+    res = subprocess.run(
+        [sys.executable, "-m", "cnfctl.cli", "report", str(runs), "--out", str(tmp_path / "rep")],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=env,
+    )
     assert res.returncode == 0, res.stderr
     import mlflow
 

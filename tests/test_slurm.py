@@ -1,4 +1,4 @@
-"""`cnfctl train … launcher=slurm` against a real Slurm cluster (issue 16, "The Slurm path").
+"""`cnfctl train … launcher=slurm` against a real Slurm cluster (docs/experiments.md, "Slurm").
 
 Needs a cluster that answers `sbatch`/`sinfo`: `scripts/slurm-local.sh up` starts a one-node one
 on this machine (`make test-slurm` does it when no cluster answers). Skipped without one.

@@ -1,4 +1,4 @@
-"""cnfctl.slurm without a cluster (stub Slurm commands on PATH): the batch script, the squeue
+"""cnfctl.experiments.slurm without a cluster (stub Slurm commands on PATH): the batch script, the squeue
 watcher, submitit's warnings, the error lines of dead jobs. tests/test_slurm.py runs the real
 thing."""
 
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from cnfctl import slurm
+from cnfctl.experiments import slurm
 
 
 @pytest.fixture
@@ -68,7 +68,7 @@ def test_without_sacct_the_watcher_reads_squeue_and_ends_jobs_it_no_longer_lists
     stub_slurm, monkeypatch
 ):
     monkeypatch.setenv("SQUEUE_OUT", "7_0|RUNNING|vm\\n7_1|COMPLETED|vm\\n7_2|PENDING|\\n")
-    watcher = slurm._watcher_class()(delay_s=1)
+    watcher = slurm.SlurmWatcher(delay_s=1)
     for job in ("7_0", "7_1", "7_2", "7_3", "8"):
         watcher.register_job(job)
     watcher.update()
@@ -102,24 +102,22 @@ def test_each_submitit_warning_is_printed_once_and_only_on_stderr():
 
 
 def test_the_error_line_of_a_dead_job():
-    from cnfctl.launch import _job_error
-
     failed = (
         "Job (task=0) failed during processing with trace:\n----------------------\n"
         "Traceback (most recent call last):\n  File x\nValueError: boom\n"
         "----------------------\nYou can check full logs with 'job.stderr(0)' and "
         "'job.stdout(0)'or at paths:\n  - /a/1_0_log.err\n  - /a/1_0_log.out"
     )
-    assert _job_error(Exception(failed)) == "ValueError: boom"
+    assert slurm.job_error(Exception(failed)) == "ValueError: boom"
     gone = (
         "Job 5_0 (task: 0) with path /a/5_0_0_result.pkl\nhas not produced any output "
         "(state: FAILED)\nError stream produced:\n----\nslurmstepd: error: *** JOB 5 ***"
     )
-    assert _job_error(Exception(gone)) == "the job ended without a result (state: FAILED)"
+    assert slurm.job_error(Exception(gone)) == "the job ended without a result (state: FAILED)"
 
 
 def test_refused_settings_are_one_line_before_anything_is_created(stub_slurm):
-    from cnfctl.config import ConfigError
+    from cnfctl.errors import ConfigError
 
     (stub_slurm / "bin" / "sbatch").write_text(
         "#!/bin/sh\necho 'sbatch: error: invalid partition specified: nope' >&2\nexit 1\n"

@@ -1,4 +1,6 @@
-"""Hand-written controllers for the dual-arm task (SPEC §6): baselines and a solvability check.
+"""Hand-written controllers for the dual-arm task: baselines and a solvability check.
+
+What they achieve on the environment: docs/environment.md, "Facts measured on this environment".
 
 Both are callables ``obs (12,) -> action (6,)`` on the environment's observation
 ``[p_s, v_s, p_p, v_p]`` (agent 0 = socket, agent 1 = peg); call :meth:`reset` at the start of an
@@ -6,8 +8,8 @@ episode. Defaults: the ``linear`` and ``scripted`` sections of ``conf/dualarm.ya
 force limit from ``conf/env/dual_arm.yaml``).
 
 - :class:`LinearConsensus`: ``f_p = -k (x_p - x_s) - c v_p``, ``f_s = +k (x_p - x_s) - c v_s`` — the
-  consensus controller with an identity flow (SPEC §3, gains convention of the contract).
-- :class:`ScriptedInserter`: the two-phase controller of SPEC §6 on the shifted error
+  consensus controller with an identity flow (docs/method.md, "Controllers": the gains convention).
+- :class:`ScriptedInserter`: the two-phase controller (hover, then descend) on the shifted error
   ``e = (x_p - x_s) - h z``: ``f_p = -k e - c v_p``, ``f_s = +k e - c v_s``, clipped; ``h`` stays at
   the hover height until the peg tip is within ``xy_tolerance`` (horizontally) and ``z_tolerance``
   (vertically) of the hover point ``x_s + h z``, then decreases at ``descent_speed`` to ``depth``.
@@ -26,7 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from cnfctl.config import load_defaults, require
+from cnfctl.config import load_defaults
+from cnfctl.errors import require
 
 
 @lru_cache(maxsize=1)
@@ -47,12 +50,14 @@ class LinearConsensus:
     returned action inside the action space).
     """
 
-    def __init__(self, k: float | None = None, c: float | None = None,
-                 force_limit: float | None = None) -> None:
+    def __init__(
+        self, k: float | None = None, c: float | None = None, force_limit: float | None = None
+    ) -> None:
         self.k = _pick(k, "linear", "k")
         self.c = _pick(c, "linear", "c")
-        self.force_limit = float(_defaults()["env"]["force_limit"] if force_limit is None
-                                 else force_limit)
+        self.force_limit = float(
+            _defaults()["env"]["force_limit"] if force_limit is None else force_limit
+        )
         require(self.k >= 0 and self.c >= 0, f"linear gains k={self.k}, c={self.c} must be >= 0")
 
     def reset(self) -> None:
@@ -68,7 +73,7 @@ class LinearConsensus:
 
 
 class ScriptedInserter:
-    """Two-phase insertion of SPEC §6: hover above the hole, then descend into it.
+    """Two-phase insertion: hover above the hole, then descend into it.
 
     ``phase`` is ``"hover"`` or ``"descend"``; ``h`` the current vertical set-point of the peg tip
     above the socket reference point [m].
@@ -96,8 +101,9 @@ class ScriptedInserter:
         env = _defaults()["env"]
         self.time_step = float(env["time_step"] if time_step is None else time_step)
         self.force_limit = float(env["force_limit"] if force_limit is None else force_limit)
-        require(self.hover > self.depth,
-                f"scripted hover={self.hover} must be above depth={self.depth}")
+        require(
+            self.hover > self.depth, f"scripted hover={self.hover} must be above depth={self.depth}"
+        )
         require(self.descent_speed > 0, f"scripted descent_speed={self.descent_speed} must be > 0")
         self.reset()
 
@@ -122,20 +128,9 @@ class ScriptedInserter:
         return np.clip(np.concatenate([f_s, f_p]), -lim, lim).astype(np.float32)
 
 
-def make_controller(name: str, time_step: float | None = None,
-                    force_limit: float | None = None) -> LinearConsensus | ScriptedInserter:
-    """``"scripted"`` -> :class:`ScriptedInserter`, ``"linear"`` -> :class:`LinearConsensus`."""
-    if name == "scripted":
-        return ScriptedInserter(time_step=time_step, force_limit=force_limit)
-    if name == "linear":
-        return LinearConsensus(force_limit=force_limit)
-    from cnfctl.config import ConfigError
-
-    raise ConfigError(f"unknown controller '{name}' (choose from: linear, scripted)")
-
-
-def rollout(env: Any, controller: Any, seed: int | None = None,
-            options: dict[str, Any] | None = None) -> dict[str, Any]:
+def rollout(
+    env: Any, controller: Any, seed: int | None = None, options: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """Run one episode of ``controller`` on ``env``; return distances, actions and the outcome.
 
     Keys: ``distance`` (per step, including the start), ``actions``, ``obs``, ``reward``

@@ -38,8 +38,12 @@ import torch
 from sb3_contrib import ARS
 from stable_baselines3.common.utils import LinearSchedule
 
-from cnfctl.config import require
+from cnfctl.config import load_defaults
+from cnfctl.errors import is_int, is_number, require
+from cnfctl.learners.epochs import epoch_seed
+from cnfctl.learners.policies import MeanPolicy, custom_objects
 from cnfctl.learners.population import PopulationMean
+from cnfctl.learners.stop import STOP
 
 #: ``algo.starts`` values: each direction's + and − candidate from one start state of its own
 #: (``paired``), or every candidate of an update from the same start states (``shared``).
@@ -57,14 +61,6 @@ class Stopped(Exception):
 
 
 # ----------------------------------------------------------------------------- config
-
-
-def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def episodes_per_update(cfg: dict[str, Any]) -> int:
@@ -88,8 +84,6 @@ def updates_per_epoch(cfg: dict[str, Any]) -> int:
 
 def _own_keys() -> set[str]:
     """The keys of ``algo`` in conf/algo/ars.yaml (the only keys an ARS config may have)."""
-    from cnfctl.config import load_defaults
-
     return set(load_defaults("algo/ars")["algo"])
 
 
@@ -104,16 +98,16 @@ def validate(cfg: dict[str, Any]) -> None:
         "use exploration=white)",
     )
     for key in ("n_delta", "n_top", "episodes_per_direction"):
-        require(_is_int(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be a positive integer")
+        require(is_int(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be a positive integer")
     require(
         a["n_top"] <= a["n_delta"],
         f"algo.n_top={a['n_top']} must not exceed algo.n_delta={a['n_delta']}",
     )
     for key in ("delta_std", "learning_rate"):
-        require(_is_number(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be > 0")
+        require(is_number(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be > 0")
     for key, of in (("lr_final", "learning_rate"), ("delta_std_final", "delta_std")):
         require(
-            _is_number(a[key]) and 0 < a[key] <= 1,
+            is_number(a[key]) and 0 < a[key] <= 1,
             f"algo.{key}={a[key]!r} must be a fraction in (0, 1] of algo.{of} (1 = constant)",
         )
     require(
@@ -125,7 +119,7 @@ def validate(cfg: dict[str, Any]) -> None:
         f"algo.select={a['select']!r} is unknown (choose from: {', '.join(SELECTIONS)})",
     )
     require(
-        _is_int(a["validation_episodes"]) and a["validation_episodes"] > 0,
+        is_int(a["validation_episodes"]) and a["validation_episodes"] > 0,
         f"algo.validation_episodes={a['validation_episodes']!r} must be a positive integer",
     )
     require(
@@ -279,8 +273,6 @@ class BatchedARS(ARS):
         """Reset seeds of the ``2 n_delta × E`` candidate episodes of update ``update`` (1-based):
         candidate p (p < n_delta: +δ_p, else −δ_{p − n_delta}), episode e; with
         ``starts="shared"`` every candidate gets the same E starts."""
-        from cnfctl.train import epoch_seed
-
         E = self.n_eval_episodes
         shared = getattr(self, "starts", "paired") == "shared"
         return [
@@ -326,8 +318,6 @@ class BatchedARS(ARS):
 
 def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedARS:
     """A fresh :class:`BatchedARS` with the run's policy, seeded (``seed``)."""
-    from cnfctl.policies import MeanPolicy
-
     a = cfg["algo"]
     lr, std = float(a["learning_rate"]), float(a["delta_std"])
     model = BatchedARS(
@@ -356,12 +346,12 @@ def _schedule(value: float, final: float) -> Any:
     return value if final == 1 else LinearSchedule(value, value * final, 1.0)
 
 
-def load_model(path: Any, vec_env: Any, cfg: dict[str, Any]) -> BatchedARS:
-    import cnfctl.policies  # noqa: F401 - the policy class the zip refers to
-
-    model = BatchedARS.load(path, env=vec_env, device="cpu")
-    model.run_seed = int(cfg["seed"])
-    model.starts = str(cfg["algo"]["starts"])
+def load_model(path: Any, vec_env: Any = None, cfg: dict[str, Any] | None = None) -> BatchedARS:
+    """A saved :class:`BatchedARS` (``model.zip``, also of an older cnfctl) on the CPU, with
+    ``vec_env``; ``cfg`` gives the seed and the starts of further updates."""
+    model = BatchedARS.load(path, env=vec_env, device="cpu", custom_objects=custom_objects(path))
+    model.run_seed = int(cfg["seed"]) if cfg is not None else 0
+    model.starts = str(cfg["algo"]["starts"]) if cfg is not None else "paired"
     _silence(model)
     return model
 
@@ -373,8 +363,8 @@ def _silence(model: Any) -> None:
 
 
 def policy_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
-    """Keyword arguments of :class:`~cnfctl.policies.MeanPolicy` from ``policy.*``, ``flow.*``,
-    ``controller.*`` and ``algo.normalize_observations``."""
+    """Keyword arguments of :class:`~cnfctl.learners.policies.MeanPolicy` from ``policy.*``,
+    ``flow.*``, ``controller.*`` and ``algo.normalize_observations``."""
     kind = cfg["policy"]["kind"]
     base = {"kind": kind, "normalize_observations": bool(cfg["algo"]["normalize_observations"])}
     if kind == "mlp":
@@ -517,8 +507,6 @@ def train_epoch(
     model: BatchedARS, vec_env: Any, cfg: dict[str, Any], epoch: int
 ) -> dict[str, Any] | None:  # noqa: ARG001
     """Epoch ``epoch`` (1-based) of an ARS run (:func:`run_epoch`), stoppable by a signal."""
-    from cnfctl.train import STOP
-
     return run_epoch(model, cfg, epoch, STOP.requested)
 
 

@@ -1,10 +1,10 @@
-"""PPO policies for the dual-arm task (SPEC §6): Gaussian mean = a CNF controller, or an MLP.
+"""Policies for the dual-arm task (docs/learning.md): Gaussian mean = a CNF controller, or an MLP.
 
 - :class:`CNFPolicy` — an SB3 :class:`~stable_baselines3.common.policies.ActorCriticPolicy` whose
   Gaussian mean is the CNF-N (Theorem 1) or CNF-TI (Theorem 2) controller of
-  :mod:`cnfctl.controllers` on the two object points, with a learned flow
-  (:class:`cnfctl.flows.Flow`, odd for CNF-TI) and a learned state-independent log-std. The value
-  function is SB3's MLP on the observation. The policy "latent" is the raw observation
+  :mod:`cnfctl.core.controllers` on the two object points, with a learned flow
+  (:class:`cnfctl.core.flows.Flow`, odd for CNF-TI) and a learned state-independent log-std. The
+  value function is SB3's MLP on the observation. The policy "latent" is the raw observation
   (``net_arch["pi"] == []``); SB3's linear ``action_net`` is replaced by :class:`CNFMean` and the
   optimizer rebuilt, so every optimized parameter is used (flow, log-std, value net).
 - The NN baseline is SB3's own ``MlpPolicy`` (:func:`policy_spec` with ``policy.kind=mlp``).
@@ -28,6 +28,7 @@ tensor([[ 10.,   0.,   0., -10.,   0.,   0.]])
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -37,12 +38,19 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from cnfctl.config import ConfigError
-from cnfctl.train import ACTIVATION_NAMES, CNF_KINDS, POLICY_KINDS, SDE_FEATURES
+from cnfctl.core import controllers, graphs
+from cnfctl.core.axis_scale import AxisScaledFlow, LengthScaledFlow
+from cnfctl.core.flows import Flow
+from cnfctl.errors import ConfigError, is_int, is_number, require
 
-#: Policy kinds of ``policy.kind``.
+#: ``policy.kind`` values whose Gaussian mean is a CNF controller.
+CNF_KINDS = ("cnf_n", "cnf_ti")
+#: ``policy.kind`` values: the CNF policies and the NN baseline (an MLP mean).
+POLICY_KINDS = (*CNF_KINDS, "mlp")
 KINDS = POLICY_KINDS
-
+#: What gSDE's noise depends on (``algo.sde_features``): SB3's latent (the observation), or
+#: the objects' relative position (:func:`relative_position`).
+SDE_FEATURES = ("latent", "relative")
 #: Activation names of the config (``policy.activation``, ``algo.value_activation``).
 ACTIVATIONS: dict[str, type[nn.Module]] = {
     "relu": nn.ReLU,
@@ -50,7 +58,9 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {
     "elu": nn.ELU,
     "selu": nn.SELU,
 }
-assert tuple(ACTIVATIONS) == ACTIVATION_NAMES
+ACTIVATION_NAMES = tuple(ACTIVATIONS)
+#: ``flow.init`` values (:class:`cnfctl.core.flows.Flow`).
+FLOW_INITS = ("identity", "xavier")
 
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
@@ -77,10 +87,10 @@ class CNFMean(nn.Module):
     """The Gaussian mean of a CNF policy: observation (..., 12) -> forces ``[f_s, f_p]`` (..., 6).
 
     ``kind="cnf_ti"``: ``u = controllers.cnf_ti(flow, x, xdot, stiffness, damping, damping_kind)``
-    (SPEC §3, Theorem 2; the flow must be odd). ``kind="cnf_n"``: ``u = controllers.cnf_n(flow, x,
-    xdot, L, ...)`` with ``L`` the unnormalized Laplacian of the complete graph on 2 agents
-    (Theorem 1). Gains follow the shared convention (identity flow -> ``u_i = -k (x_i - x_j) - c
-    xdot_i``); they are constants, only the flow is learned.
+    (docs/method.md, "Controllers", Theorem 2; the flow must be odd). ``kind="cnf_n"``: ``u =
+    controllers.cnf_n(flow, x, xdot, L, ...)`` with ``L`` the unnormalized Laplacian of the complete
+    graph on 2 agents (Theorem 1). Gains follow the shared convention (identity flow -> ``u_i = -k
+    (x_i - x_j) - c xdot_i``); they are constants, only the flow is learned.
 
     ``saturation`` (N, optional): the mean becomes ``b tanh(u / b)`` per component, a smooth
     version of the clipping the environment applies anyway (``|f| <= force_limit``). Without it,
@@ -100,8 +110,6 @@ class CNFMean(nn.Module):
         super().__init__()
         if kind not in CNF_KINDS:
             raise ConfigError(f"CNFMean kind '{kind}' is not a CNF policy (choose cnf_n or cnf_ti)")
-        from cnfctl import controllers, graphs  # the math core (imported here: NN needs none)
-
         self.kind = kind
         self.flow = flow
         self.stiffness = float(stiffness)
@@ -175,12 +183,12 @@ class GainNoise(StateDependentNoiseDistribution):
 
 
 class CNFPolicy(ActorCriticPolicy):
-    """SB3 actor-critic policy with a CNF controller as Gaussian mean (SPEC §6).
+    """SB3 actor-critic policy with a CNF controller as Gaussian mean (docs/learning.md).
 
     Extra keyword arguments (all plain values, so ``PPO.save``/``PPO.load`` round-trip them):
     ``kind`` (``cnf_n`` | ``cnf_ti``), ``flow_layers``, ``flow_hidden``, ``flow_init``
     (``identity`` | ``xavier``), ``scale_bound``, ``flow_axis_scale`` (a learned per-axis scale in
-    front of the flow, :class:`cnfctl.axis_scale.AxisScaledFlow`), ``stiffness``, ``damping``,
+    front of the flow, :class:`cnfctl.core.axis_scale.AxisScaledFlow`), ``stiffness``, ``damping``,
     ``damping_kind``,
     ``saturation`` (None or N, see :class:`CNFMean`); with gSDE (``use_sde=True``)
     ``sde_features`` (``latent``: SB3's, the raw observation; ``relative``: the objects' relative
@@ -499,22 +507,116 @@ def build_cnf_mean(
     damping_kind: str = "constant",
     saturation: float | None = None,
 ) -> CNFMean:
-    """A :class:`CNFMean` with its flow: odd for CNF-TI, behind a per-axis scale if asked, on
-    coordinates in units of ``flow_length_scale`` [m] (docs/method.md, F4, F5)."""
-    from cnfctl.flows import Flow
+    """A :class:`CNFMean` with its flow (:func:`build_flow`)."""
+    flow = build_flow(
+        kind, flow_layers, flow_hidden, flow_init, scale_bound, flow_axis_scale, flow_length_scale
+    )
+    return CNFMean(kind, flow, float(stiffness), float(damping), damping_kind, saturation)
 
+
+def build_flow(
+    kind: str,
+    layers: int,
+    hidden: int,
+    init: str = "identity",
+    scale_bound: float = 2.0,
+    axis_scale: bool = False,
+    length_scale: float = 1.0,
+) -> nn.Module:
+    """The flow φ: R^3 -> R^3 of a CNF policy (the ``flow`` group): odd for CNF-TI, behind a
+    learned per-axis scale with ``axis_scale``, on coordinates in units of ``length_scale`` [m]
+    (docs/method.md, "The flow φ", F4 and F5)."""
     flow: nn.Module = Flow(
         3,
-        layers=int(flow_layers),
-        hidden=int(flow_hidden),
+        layers=int(layers),
+        hidden=int(hidden),
         odd=kind == "cnf_ti",
-        init=flow_init,
+        init=init,
         scale_bound=float(scale_bound),
     )
-    from cnfctl.axis_scale import AxisScaledFlow, LengthScaledFlow
-
-    if flow_axis_scale:
+    if axis_scale:
         flow = AxisScaledFlow(flow)
-    if float(flow_length_scale) != 1.0:
-        flow = LengthScaledFlow(flow, float(flow_length_scale))
-    return CNFMean(kind, flow, float(stiffness), float(damping), damping_kind, saturation)
+    if float(length_scale) != 1.0:
+        flow = LengthScaledFlow(flow, float(length_scale))
+    return flow
+
+
+# ----------------------------------------------------------------------------- configuration
+
+
+def validate(cfg: dict[str, Any]) -> None:
+    """Check the keys a policy is built from: ``policy.*``, ``flow.*`` and ``controller.*`` of a
+    resolved training config (a one-line ConfigError at the first problem)."""
+    kind = cfg["policy"]["kind"]
+    require(
+        kind in POLICY_KINDS,
+        f"policy.kind={kind!r} is unknown (choose from: {', '.join(POLICY_KINDS)})",
+    )
+    validate_flow(cfg["flow"])
+    controllers.check_settings(cfg["controller"])
+    sat = cfg["controller"]["saturation"]
+    require(
+        sat is None or (is_number(sat) and sat > 0),
+        f"controller.saturation={sat!r} must be null (none) or a positive force [N]",
+    )
+    if kind == "mlp":
+        arch = cfg["policy"].get("net_arch")
+        require(
+            isinstance(arch, list) and all(is_int(w) and w > 0 for w in arch),
+            f"policy.net_arch={arch!r} must be a list of positive layer widths",
+        )
+        act = cfg["policy"].get("activation")
+        require(
+            act in ACTIVATION_NAMES,
+            f"policy.activation={act!r} is unknown (choose from: {', '.join(ACTIVATION_NAMES)})",
+        )
+
+
+def validate_flow(flow: dict[str, Any]) -> None:
+    """Check the ``flow`` group (the settings of :func:`build_flow`)."""
+    layers, hidden, bound = flow["layers"], flow["hidden"], flow["scale_bound"]
+    require(
+        is_int(layers) and layers >= 0,
+        f"flow.layers={layers!r} must be an integer >= 0 (0 = identity flow)",
+    )
+    require(is_int(hidden) and hidden > 0, f"flow.hidden={hidden!r} must be a positive integer")
+    require(
+        flow["init"] in FLOW_INITS,
+        f"flow.init={flow['init']!r} is unknown (choose from: {', '.join(FLOW_INITS)})",
+    )
+    require(is_number(bound) and bound > 0, f"flow.scale_bound={bound!r} must be a positive number")
+    require(
+        isinstance(flow["axis_scale"], bool),
+        f"flow.axis_scale={flow['axis_scale']!r} must be true/false",
+    )
+    require(
+        is_number(flow["length_scale"]) and flow["length_scale"] > 0,
+        f"flow.length_scale={flow['length_scale']!r} must be a positive length [m]",
+    )
+
+
+# ----------------------------------------------------------------------------- saved models
+
+
+def custom_objects(model_zip: Path) -> dict[str, Any]:
+    """What ``PPO.load`` / ``ARS.load`` must be given to load ``model_zip``: the policy class if
+    the zip names it by the module path of an older cnfctl (``cnfctl.policies.CNFPolicy``, before
+    the policies moved here), else nothing. The class name is read from the zip's ``data``
+    without unpickling anything.
+    """
+    import base64
+    import json
+    import pickletools
+    import zipfile
+
+    with zipfile.ZipFile(model_zip) as z:
+        data = json.loads(z.read("data"))
+    serialized = (data.get("policy_class") or {}).get(":serialized:")
+    if not serialized:
+        return {}
+    ops = pickletools.genops(base64.b64decode(serialized))
+    strings = [arg for _, arg, _ in ops if isinstance(arg, str)]
+    if len(strings) < 2 or strings[0] != "cnfctl.policies":
+        return {}
+    cls = {"CNFPolicy": CNFPolicy, "MeanPolicy": MeanPolicy}.get(strings[1])
+    return {} if cls is None else {"policy_class": cls}

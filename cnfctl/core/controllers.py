@@ -1,9 +1,11 @@
-"""CNF controllers (SPEC §3): CNF-N, CNF-TI, CNF-TI on trees, their Lyapunov functions, their
-first-order (kinematic) variants and their per-agent (distributed) forms.
+"""CNF controllers: CNF-N, CNF-TI, CNF-TI on trees, their Lyapunov functions, their first-order
+(kinematic) variants and their per-agent (distributed) forms (docs/method.md, "Controllers":
+the equations C0-C4 cited below).
 
 Shapes: ``x``, ``xdot`` are ``(..., n, d)`` (any leading batch dimensions, agent axis ``-2``); every
 controller returns the command ``u`` of the same shape. Gravity is **not** included (the dual-arm
-environment compensates it, SPEC §6): add ``g_i(x_i)`` yourself for uncompensated dynamics.
+environment compensates it, docs/environment.md, "Torque law"): add ``g_i(x_i)`` yourself for
+uncompensated dynamics.
 
 Gains convention (shared by the whole project). ``stiffness`` ``k`` and ``damping`` ``c`` are
 scalars chosen so that with an identity flow (``Flow(d, layers=0)``) **every** controller is plain
@@ -14,7 +16,7 @@ linear consensus
 for CNF-N on the unnormalized Laplacian and for CNF-TI (n = 2: ``u_i = −k (x_i − x_j) − c ẋ_i``).
 Precisely, with the damping ``D'`` below:
 
-- CNF-N (Theorem 1, SPEC §3):  ``u = −D' ẋ − k J̄(x)^T (L ⊗ I_d) φ̄(x)``,
+- CNF-N (Theorem 1, C1):  ``u = −D' ẋ − k J̄(x)^T (L ⊗ I_d) φ̄(x)``,
   ``V = (k/2) φ̄^T (L ⊗ I_d) φ̄ + ½ ẋ^T M ẋ``. (``stiffness`` is the gain applied once; the
   reference prototype applies its K twice, i.e. its K corresponds to ``stiffness = K²``.)
 - CNF-TI (Theorem 2, n = 2, S = (k/2) I):
@@ -39,12 +41,13 @@ connected (GraphError otherwise). CNF-TI on a graph with cycles is refused unles
 differences are dependent and V may have non-consensus critical points).
 
 The per-agent forms (``*_agent``) compute agent i's command from ``x_i``, ``ẋ_i`` and its
-neighbours' ``x_j`` only (every agent knows φ): the distributed execution of SPEC §3.
+neighbours' ``x_j`` only (every agent knows φ): the distributed execution (docs/method.md,
+"Controllers").
 
 Example (two agents in the plane, identity flow = linear consensus):
 
 >>> import torch
->>> from cnfctl.flows import Flow
+>>> from cnfctl.core.flows import Flow
 >>> x = torch.tensor([[1.0, 0.0], [0.0, 0.0]]); v = torch.tensor([[0.0, 0.0], [0.0, 2.0]])
 >>> cnf_ti(Flow(2, layers=0), x, v, stiffness=10.0, damping=1.0) + 0.0
 tensor([[-10.,   0.],
@@ -53,13 +56,14 @@ tensor([[-10.,   0.],
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import torch
 from torch import Tensor
 
-from cnfctl.config import ConfigError
-from cnfctl.graphs import GraphError, check_connected, edges, is_tree, validate_adjacency
+from cnfctl.core.graphs import check_connected, edges, is_tree, validate_adjacency
+from cnfctl.errors import ConfigError, GraphError, is_number, require
 
 __all__ = [
     "DAMPING_KINDS",
@@ -74,6 +78,7 @@ __all__ = [
     "cnf_ti_first_order",
     "cnf_ti_tree",
     "cnf_ti_tree_agent",
+    "check_settings",
     "kinetic_energy",
     "potential_cnf_n",
     "potential_cnf_ti",
@@ -90,10 +95,30 @@ _add = torch.add
 
 
 # --------------------------------------------------------------------------- validation
+def check_settings(ctrl: Mapping[str, Any], prefix: str = "controller.") -> None:
+    """Check the gains of a configuration (the ``controller`` group of a training config):
+    ``stiffness`` and ``damping`` positive numbers, ``damping_kind`` one of
+    :data:`DAMPING_KINDS`; a one-line ConfigError naming ``<prefix><key>`` otherwise.
+
+    >>> check_settings({"stiffness": 100.0, "damping": 0, "damping_kind": "constant"})
+    Traceback (most recent call last):
+        ...
+    cnfctl.errors.ConfigError: controller.damping=0 must be a positive number (D > 0)
+    """
+    k, c, kind = ctrl["stiffness"], ctrl["damping"], ctrl["damping_kind"]
+    require(is_number(k) and k > 0, f"{prefix}stiffness={k!r} must be a positive number")
+    require(is_number(c) and c > 0, f"{prefix}damping={c!r} must be a positive number (D > 0)")
+    require(
+        kind in DAMPING_KINDS,
+        f"{prefix}damping_kind={kind!r} is unknown (choose from: {', '.join(DAMPING_KINDS)})",
+    )
+
+
 def _check_gains(stiffness: Any, damping: Any, damping_kind: str) -> None:
     if damping_kind not in DAMPING_KINDS:
-        raise ConfigError(f"damping_kind='{damping_kind}' is unknown; allowed: "
-                          f"{', '.join(DAMPING_KINDS)}")
+        raise ConfigError(
+            f"damping_kind='{damping_kind}' is unknown; allowed: {', '.join(DAMPING_KINDS)}"
+        )
     if isinstance(stiffness, int | float) and not stiffness > 0:
         raise ConfigError(f"stiffness={stiffness!r} must be > 0")
     if isinstance(damping, int | float) and not damping >= 0:
@@ -116,8 +141,10 @@ def _check_state(flow: Any, x: Tensor, xdot: Tensor | None) -> tuple[int, int]:
 
 def _require_odd(flow: Any, name: str) -> None:
     if not (getattr(flow, "odd", False) or getattr(flow, "layers", None) == 0):
-        raise ConfigError(f"{name} needs an odd flow (phi(0) = 0, phi(-x) = -phi(x)): build it "
-                          "with Flow(..., odd=True), or use layers=0 (identity)")
+        raise ConfigError(
+            f"{name} needs an odd flow (phi(0) = 0, phi(-x) = -phi(x)): build it "
+            "with Flow(..., odd=True), or use layers=0 (identity)"
+        )
 
 
 # Validated graph data, cached by content (the controllers run once per control step).
@@ -183,9 +210,11 @@ def _tree(A: Tensor, n: int, allow_cycles: bool, like: Tensor) -> tuple[Tensor, 
         raise GraphError(f"adjacency has {A.shape[0]} agents but x has n={n}")
     check_connected(A)
     if not allow_cycles and not is_tree(A):
-        raise ConfigError(f"cnf_ti_tree needs a tree ({n} agents, {n - 1} edges), this graph has "
-                          f"{int(A.sum().item()) // 2} edges (cycles); pass allow_cycles=True to "
-                          "run it anyway, without a consensus guarantee")
+        raise ConfigError(
+            f"cnf_ti_tree needs a tree ({n} agents, {n - 1} edges), this graph has "
+            f"{int(A.sum().item()) // 2} edges (cycles); pass allow_cycles=True to "
+            "run it anyway, without a consensus guarantee"
+        )
     E = edges(A)
     B = torch.zeros(n, len(E), dtype=torch.float64)
     S = torch.zeros(n, 2 * len(E), dtype=torch.float64)
@@ -252,18 +281,25 @@ def _mm(a: Tensor, b: Tensor) -> Tensor:
 
 
 # --------------------------------------------------------------------------- CNF-N
-def cnf_n(flow: Any, x: Tensor, xdot: Tensor, L: Tensor, stiffness: float | Tensor,
-          damping: float | Tensor, damping_kind: str = "constant") -> Tensor:
-    """CNF-N (Theorem 1, SPEC §3): ``u = −D' ẋ − k J̄(x)^T (L ⊗ I_d) φ̄(x)`` for any connected
+def cnf_n(
+    flow: Any,
+    x: Tensor,
+    xdot: Tensor,
+    L: Tensor,
+    stiffness: float | Tensor,
+    damping: float | Tensor,
+    damping_kind: str = "constant",
+) -> Tensor:
+    """CNF-N (Theorem 1, C1): ``u = −D' ẋ − k J̄(x)^T (L ⊗ I_d) φ̄(x)`` for any connected
     graph with Laplacian ``L`` (n × n, possibly normalized/weighted). The flow is evaluated once
     on all agents stacked; ``D' = c I`` or ``c J(x_i)^T J(x_i)``."""
     n, _ = _check_state(flow, x, xdot)
     _check_gains(stiffness, damping, damping_kind)
     L = _laplacian(L, n, x)
     d = x.shape[-1]
-    phi, jac = flow(x.reshape(-1, d))                   # all agents at once: (N, d), (N, d, d)
+    phi, jac = flow(x.reshape(-1, d))  # all agents at once: (N, d), (N, d, d)
     phi = phi.view(x.shape)
-    if phi.dim() == 3:                                  # (L ⊗ I) φ̄, agent-wise
+    if phi.dim() == 3:  # (L ⊗ I) φ̄, agent-wise
         Lphi = _bmm(L.expand(phi.shape[0], n, n), phi).view(-1, d)
     else:
         Lphi = _matmul(L, phi).reshape(-1, d)
@@ -273,9 +309,16 @@ def cnf_n(flow: Any, x: Tensor, xdot: Tensor, L: Tensor, stiffness: float | Tens
     return -_jt_v(jac, w).view(x.shape)
 
 
-def cnf_n_agent(flow: Any, x_i: Tensor, xdot_i: Tensor, x_neighbors: Tensor,
-                weights: Tensor | list[float], stiffness: float | Tensor,
-                damping: float | Tensor, damping_kind: str = "constant") -> Tensor:
+def cnf_n_agent(
+    flow: Any,
+    x_i: Tensor,
+    xdot_i: Tensor,
+    x_neighbors: Tensor,
+    weights: Tensor | list[float],
+    stiffness: float | Tensor,
+    damping: float | Tensor,
+    damping_kind: str = "constant",
+) -> Tensor:
     """Agent i's CNF-N command from its own ``x_i``, ``xdot_i`` (..., d) and its neighbours'
     positions ``x_neighbors`` (..., m, d) with edge weights ``a_ij`` ``weights`` (m,) (for a
     Laplacian L: ``a_ij = −L_ij``): ``u_i = −D'_i ẋ_i − k J(x_i)^T Σ_j a_ij (φ(x_i) − φ(x_j))``."""
@@ -291,21 +334,22 @@ def cnf_n_agent(flow: Any, x_i: Tensor, xdot_i: Tensor, x_neighbors: Tensor,
 
 
 def potential_cnf_n(flow: Any, x: Tensor, L: Tensor, stiffness: float | Tensor) -> Tensor:
-    """``(k/2) φ̄^T (L ⊗ I_d) φ̄`` (SPEC §3, Theorem 1), shape (...)."""
+    """``(k/2) φ̄^T (L ⊗ I_d) φ̄`` (Theorem 1, C1), shape (...)."""
     n, _ = _check_state(flow, x, None)
     L = _laplacian(L, n, x)
     phi = flow.phi(x) if hasattr(flow, "phi") else flow(x)[0]
     return 0.5 * stiffness * (phi * _matmul(L, phi)).sum((-1, -2))
 
 
-def V_cnf_n(flow: Any, x: Tensor, xdot: Tensor, L: Tensor, stiffness: float | Tensor,
-            mass: float | Tensor) -> Tensor:
-    """Lyapunov function of CNF-N: ``(k/2) φ̄^T (L ⊗ I) φ̄ + ½ ẋ^T M ẋ`` (SPEC §3)."""
+def V_cnf_n(
+    flow: Any, x: Tensor, xdot: Tensor, L: Tensor, stiffness: float | Tensor, mass: float | Tensor
+) -> Tensor:
+    """Lyapunov function of CNF-N: ``(k/2) φ̄^T (L ⊗ I) φ̄ + ½ ẋ^T M ẋ`` (C1)."""
     return potential_cnf_n(flow, x, L, stiffness) + kinetic_energy(xdot, mass)
 
 
 def cnf_n_first_order(flow: Any, x: Tensor, L: Tensor, stiffness: float | Tensor) -> Tensor:
-    """Kinematic CNF-N (SPEC §3): ``ẋ_i = −k J(x_i)^{-1} ((L ⊗ I) φ̄)_i`` by a linear solve. Then
+    """Kinematic CNF-N (C4): ``ẋ_i = −k J(x_i)^{-1} ((L ⊗ I) φ̄)_i`` by a linear solve. Then
     ``d/dt φ̄ = −k (L ⊗ I) φ̄`` (linear consensus in φ-space) and the potential decreases."""
     n, _ = _check_state(flow, x, None)
     L = _laplacian(L, n, x)
@@ -316,13 +360,21 @@ def cnf_n_first_order(flow: Any, x: Tensor, L: Tensor, stiffness: float | Tensor
 # --------------------------------------------------------------------------- CNF-TI (n = 2)
 def _check_two(n: int, name: str) -> None:
     if n != 2:
-        raise ConfigError(f"{name} is Theorem 2 for n = 2 agents, got n={n}; use cnf_ti_tree "
-                          "for n >= 2 agents on a tree graph")
+        raise ConfigError(
+            f"{name} is Theorem 2 for n = 2 agents, got n={n}; use cnf_ti_tree "
+            "for n >= 2 agents on a tree graph"
+        )
 
 
-def cnf_ti(flow: Any, x: Tensor, xdot: Tensor, stiffness: float | Tensor,
-           damping: float | Tensor, damping_kind: str = "constant") -> Tensor:
-    """CNF-TI (Theorem 2, SPEC §3), n = 2, odd φ, S = (k/2) I:
+def cnf_ti(
+    flow: Any,
+    x: Tensor,
+    xdot: Tensor,
+    stiffness: float | Tensor,
+    damping: float | Tensor,
+    damping_kind: str = "constant",
+) -> Tensor:
+    """CNF-TI (Theorem 2, C2), n = 2, odd φ, S = (k/2) I:
     ``u_i = −D' ẋ_i − J(e_i)^T S φ(e_i) + J(−e_i)^T S φ(−e_i)``, ``e_i = x_i − x_{−i}``.
 
     Depends on ``x_0 − x_1`` only (translation invariant). Uses the odd-flow identities
@@ -334,28 +386,39 @@ def cnf_ti(flow: Any, x: Tensor, xdot: Tensor, stiffness: float | Tensor,
     _require_odd(flow, "cnf_ti")
     _check_gains(stiffness, damping, damping_kind)
     x0, x1 = x.unbind(-2)
-    phi, jac = flow(x0 - x1)                            # (..., d), (..., d, d)
+    phi, jac = flow(x0 - x1)  # (..., d), (..., d, d)
     if damping_kind == "constant":
         # u = ∓k J^T φ − c ẋ: rows (−, +) of k J^T φ (kept as a (..., 1, d) row).
-        return _addcmul(xdot * _const(-damping, x), _mm(phi.unsqueeze(-2), jac), _signs(x),
-                        value=-stiffness)
+        return _addcmul(
+            xdot * _const(-damping, x), _mm(phi.unsqueeze(-2), jac), _signs(x), value=-stiffness
+        )
     # u_i = −J^T (c J ẋ_i ± k φ)
-    w = _addcmul(_mm(xdot, jac.mT) * _const(damping, x), phi.unsqueeze(-2), _signs(x),
-                 value=stiffness)
+    w = _addcmul(
+        _mm(xdot, jac.mT) * _const(damping, x), phi.unsqueeze(-2), _signs(x), value=stiffness
+    )
     return -_mm(w, jac)
 
 
-def cnf_ti_agent(flow: Any, x_i: Tensor, xdot_i: Tensor, x_other: Tensor,
-                 stiffness: float | Tensor, damping: float | Tensor,
-                 damping_kind: str = "constant") -> Tensor:
+def cnf_ti_agent(
+    flow: Any,
+    x_i: Tensor,
+    xdot_i: Tensor,
+    x_other: Tensor,
+    stiffness: float | Tensor,
+    damping: float | Tensor,
+    damping_kind: str = "constant",
+) -> Tensor:
     """Agent i's CNF-TI command from ``x_i``, ``xdot_i`` and the other agent's ``x_other`` (..., d):
     the literal Theorem 2 formula, evaluating the flow at ``e_i`` and ``−e_i``."""
     _require_odd(flow, "cnf_ti_agent")
     _check_gains(stiffness, damping, damping_kind)
     e = x_i - x_other
     phi, jac = flow(torch.stack([e, -e], -2))
-    force = 0.5 * stiffness * (_jt_v(jac[..., 0, :, :], phi[..., 0, :])
-                               - _jt_v(jac[..., 1, :, :], phi[..., 1, :]))
+    force = (
+        0.5
+        * stiffness
+        * (_jt_v(jac[..., 0, :, :], phi[..., 0, :]) - _jt_v(jac[..., 1, :, :], phi[..., 1, :]))
+    )
     if damping_kind == "flow":
         j = jac[..., 0, :, :]
         return -force - damping * _jt_v(j, _j_v(j, xdot_i))
@@ -363,7 +426,7 @@ def cnf_ti_agent(flow: Any, x_i: Tensor, xdot_i: Tensor, x_other: Tensor,
 
 
 def potential_cnf_ti(flow: Any, x: Tensor, stiffness: float | Tensor) -> Tensor:
-    """``½ Σ_i φ(e_i)^T S φ(e_i)`` with ``S = (k/2) I`` (SPEC §3, Theorem 2), shape (...)."""
+    """``½ Σ_i φ(e_i)^T S φ(e_i)`` with ``S = (k/2) I`` (Theorem 2, C2), shape (...)."""
     n, _ = _check_state(flow, x, None)
     _check_two(n, "potential_cnf_ti")
     x0, x1 = x.unbind(-2)
@@ -372,14 +435,15 @@ def potential_cnf_ti(flow: Any, x: Tensor, stiffness: float | Tensor) -> Tensor:
     return 0.25 * stiffness * phi.square().sum((-1, -2))
 
 
-def V_cnf_ti(flow: Any, x: Tensor, xdot: Tensor, stiffness: float | Tensor,
-             mass: float | Tensor) -> Tensor:
+def V_cnf_ti(
+    flow: Any, x: Tensor, xdot: Tensor, stiffness: float | Tensor, mass: float | Tensor
+) -> Tensor:
     """Lyapunov function of CNF-TI: ``½ Σ_i φ(e_i)^T S φ(e_i) + ½ ẋ^T M ẋ``, ``S = (k/2) I``."""
     return potential_cnf_ti(flow, x, stiffness) + kinetic_energy(xdot, mass)
 
 
 def cnf_ti_first_order(flow: Any, x: Tensor, stiffness: float | Tensor) -> Tensor:
-    """Kinematic CNF-TI (SPEC §3), n = 2: ``ẋ_i = −k J(e_i)^{-1} φ(e_i)`` by a linear solve.
+    """Kinematic CNF-TI (C4), n = 2: ``ẋ_i = −k J(e_i)^{-1} φ(e_i)`` by a linear solve.
     With an odd flow ``d/dt φ(e) = −2k φ(e)``: φ(e), hence e, decays exponentially."""
     n, _ = _check_state(flow, x, None)
     _check_two(n, "cnf_ti_first_order")
@@ -390,10 +454,17 @@ def cnf_ti_first_order(flow: Any, x: Tensor, stiffness: float | Tensor) -> Tenso
 
 
 # --------------------------------------------------------------------------- CNF-TI on trees
-def cnf_ti_tree(flow: Any, x: Tensor, xdot: Tensor, A: Tensor, stiffness: float | Tensor,
-                damping: float | Tensor, damping_kind: str = "constant",
-                allow_cycles: bool = False) -> Tensor:
-    """CNF-TI on a tree (SPEC §3, n >= 2): ``u_i = −D'_i ẋ_i − k Σ_{j ∈ N_i} J(x_i − x_j)^T
+def cnf_ti_tree(
+    flow: Any,
+    x: Tensor,
+    xdot: Tensor,
+    A: Tensor,
+    stiffness: float | Tensor,
+    damping: float | Tensor,
+    damping_kind: str = "constant",
+    allow_cycles: bool = False,
+) -> Tensor:
+    """CNF-TI on a tree (C3, n >= 2): ``u_i = −D'_i ẋ_i − k Σ_{j ∈ N_i} J(x_i − x_j)^T
     φ(x_i − x_j)``, the gradient of ``V = (k/2) Σ_{(i,j) ∈ E} |φ(x_i − x_j)|²`` (odd φ).
 
     ``A`` is the adjacency; the flow is evaluated once per edge (i < j). Flow damping averages
@@ -403,7 +474,7 @@ def cnf_ti_tree(flow: Any, x: Tensor, xdot: Tensor, A: Tensor, stiffness: float 
     _require_odd(flow, "cnf_ti_tree")
     _check_gains(stiffness, damping, damping_kind)
     B, S, w = _tree(A, n, allow_cycles, x)
-    phi, jac = flow(_matmul(B.T, x))                    # edges e = (i, j): φ(x_i − x_j)
+    phi, jac = flow(_matmul(B.T, x))  # edges e = (i, j): φ(x_i − x_j)
     if damping_kind == "constant":
         return -stiffness * _matmul(B, _jt_v(jac, phi)) - damping * xdot
     # Half-edges h = (e, end): agent a(h), sign +1 (first end) or −1 (second end).
@@ -412,14 +483,20 @@ def cnf_ti_tree(flow: Any, x: Tensor, xdot: Tensor, A: Tensor, stiffness: float 
     return -_matmul(S, _jt_v(jac_h, v_h))
 
 
-def cnf_ti_tree_agent(flow: Any, x_i: Tensor, xdot_i: Tensor, x_neighbors: Tensor,
-                      stiffness: float | Tensor, damping: float | Tensor,
-                      damping_kind: str = "constant") -> Tensor:
+def cnf_ti_tree_agent(
+    flow: Any,
+    x_i: Tensor,
+    xdot_i: Tensor,
+    x_neighbors: Tensor,
+    stiffness: float | Tensor,
+    damping: float | Tensor,
+    damping_kind: str = "constant",
+) -> Tensor:
     """Agent i's CNF-TI-tree command from ``x_i``, ``xdot_i`` (..., d) and its neighbours'
     ``x_neighbors`` (..., m, d): ``−k Σ_j J(x_i − x_j)^T φ(x_i − x_j) − D'_i ẋ_i``."""
     _require_odd(flow, "cnf_ti_tree_agent")
     _check_gains(stiffness, damping, damping_kind)
-    phi, jac = flow(x_i.unsqueeze(-2) - x_neighbors)   # (..., m, d), (..., m, d, d)
+    phi, jac = flow(x_i.unsqueeze(-2) - x_neighbors)  # (..., m, d), (..., m, d, d)
     force = stiffness * _jt_v(jac, phi).sum(-2)
     if damping_kind == "flow":
         jv = _j_v(jac, xdot_i.unsqueeze(-2).expand_as(phi))
@@ -427,8 +504,9 @@ def cnf_ti_tree_agent(flow: Any, x_i: Tensor, xdot_i: Tensor, x_neighbors: Tenso
     return -force - damping * xdot_i
 
 
-def potential_cnf_ti_tree(flow: Any, x: Tensor, A: Tensor, stiffness: float | Tensor,
-                          allow_cycles: bool = False) -> Tensor:
+def potential_cnf_ti_tree(
+    flow: Any, x: Tensor, A: Tensor, stiffness: float | Tensor, allow_cycles: bool = False
+) -> Tensor:
     """``(k/2) Σ_{(i,j) ∈ E} |φ(x_i − x_j)|²``, shape (...)."""
     n, _ = _check_state(flow, x, None)
     B, _, _ = _tree(A, n, allow_cycles, x)
@@ -437,11 +515,17 @@ def potential_cnf_ti_tree(flow: Any, x: Tensor, A: Tensor, stiffness: float | Te
     return 0.5 * stiffness * phi.square().sum((-1, -2))
 
 
-def V_cnf_ti_tree(flow: Any, x: Tensor, xdot: Tensor, A: Tensor, stiffness: float | Tensor,
-                  mass: float | Tensor, allow_cycles: bool = False) -> Tensor:
+def V_cnf_ti_tree(
+    flow: Any,
+    x: Tensor,
+    xdot: Tensor,
+    A: Tensor,
+    stiffness: float | Tensor,
+    mass: float | Tensor,
+    allow_cycles: bool = False,
+) -> Tensor:
     """Lyapunov function of CNF-TI on a tree: ``(k/2) Σ_E |φ(x_i − x_j)|² + ½ ẋ^T M ẋ``."""
-    return (potential_cnf_ti_tree(flow, x, A, stiffness, allow_cycles)
-            + kinetic_energy(xdot, mass))
+    return potential_cnf_ti_tree(flow, x, A, stiffness, allow_cycles) + kinetic_energy(xdot, mass)
 
 
 # --------------------------------------------------------------------------- energy
@@ -450,8 +534,10 @@ def kinetic_energy(xdot: Tensor, mass: float | Tensor) -> Tensor:
     (n,) (broadcastable to (..., n)); shape (...)."""
     m = torch.as_tensor(mass, dtype=xdot.dtype, device=xdot.device)
     if m.dim() > 0 and m.shape[-1] != xdot.shape[-2]:
-        raise ConfigError(f"mass has shape {tuple(m.shape)}; expected a scalar or one mass per "
-                          f"agent (n={xdot.shape[-2]})")
+        raise ConfigError(
+            f"mass has shape {tuple(m.shape)}; expected a scalar or one mass per "
+            f"agent (n={xdot.shape[-2]})"
+        )
     if bool((m <= 0).any()):
         raise ConfigError(f"masses must be > 0, got {m.tolist()}")
     return 0.5 * (m * xdot.square().sum(-1)).sum(-1)

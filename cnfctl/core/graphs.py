@@ -1,4 +1,6 @@
-"""Communication graphs of the agents and their Laplacians (SPEC §1).
+"""Communication graphs of the agents and their Laplacians.
+
+docs/method.md, "Agents, graphs and consensus".
 
 An undirected, static graph on ``n >= 2`` agents is given by its adjacency matrix ``A``: square,
 symmetric, entries 0/1, zero diagonal. Built-in graphs: ``complete``, ``path``, ``ring`` (needs
@@ -7,7 +9,8 @@ The Laplacian is ``L = D_g − A`` with the degree matrix ``D_g``; ``normalize=T
 (the reference prototype's scaling for the complete graph).
 
 The consensus theorems need a **connected** graph; :func:`check_connected` rejects any other with
-a :class:`GraphError` saying so. CNF-TI on trees (SPEC §3) additionally needs :func:`is_tree`.
+a :class:`GraphError` saying so. CNF-TI on trees (docs/method.md, "Controllers") also needs
+:func:`is_tree`.
 
 >>> A = adjacency("path", 3)
 >>> A.tolist()
@@ -25,7 +28,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from cnfctl.config import ConfigError
+from cnfctl.errors import GraphError
 
 __all__ = [
     "GRAPHS",
@@ -48,14 +51,11 @@ __all__ = [
 GRAPHS = ("complete", "path", "ring", "star")
 
 
-class GraphError(ConfigError):
-    """A graph that is malformed or violates a theorem's assumption (one-line message)."""
-
-
 def _check_n(n: object, name: str, minimum: int = 2) -> int:
     if isinstance(n, bool) or not isinstance(n, int) or n < minimum:
-        raise GraphError(f"{name} graph needs an integer number of agents n >= {minimum}, "
-                         f"got n={n!r}")
+        raise GraphError(
+            f"{name} graph needs an integer number of agents n >= {minimum}, got n={n!r}"
+        )
     return n
 
 
@@ -92,8 +92,9 @@ def star(n: int, dtype: torch.dtype | None = None) -> Tensor:
 _BUILDERS = {"complete": complete, "path": path, "ring": ring, "star": star}
 
 
-def validate_adjacency(A: Tensor | Sequence[Sequence[float]],
-                       dtype: torch.dtype | None = None) -> Tensor:
+def validate_adjacency(
+    A: Tensor | Sequence[Sequence[float]], dtype: torch.dtype | None = None
+) -> Tensor:
     """``A`` as a float tensor after checking it is an adjacency matrix, else :class:`GraphError`.
 
     Checks: 2-D and square with ``n >= 2``, entries 0 or 1, zero diagonal, symmetric.
@@ -108,26 +109,36 @@ def validate_adjacency(A: Tensor | Sequence[Sequence[float]],
     if n < 2:
         raise GraphError(f"adjacency must describe n >= 2 agents, got n={n}")
     if not bool(((A == 0) | (A == 1)).all()):
-        raise GraphError("adjacency entries must be 0 or 1 (an unweighted graph), got "
-                         f"{sorted(set(A.flatten().tolist()) - {0.0, 1.0})[:3]}")
+        raise GraphError(
+            "adjacency entries must be 0 or 1 (an unweighted graph), got "
+            f"{sorted(set(A.flatten().tolist()) - {0.0, 1.0})[:3]}"
+        )
     if bool(A.diagonal().any()):
-        raise GraphError("adjacency must have a zero diagonal (no self-loops), got "
-                         f"A[i, i] = 1 for i in {A.diagonal().nonzero().flatten().tolist()}")
+        raise GraphError(
+            "adjacency must have a zero diagonal (no self-loops), got "
+            f"A[i, i] = 1 for i in {A.diagonal().nonzero().flatten().tolist()}"
+        )
     if not torch.equal(A, A.T):
         i, j = (A != A.T).nonzero()[0].tolist()
-        raise GraphError(f"adjacency must be symmetric (undirected graph), but A[{i}, {j}] = "
-                         f"{A[i, j].item():g} != A[{j}, {i}] = {A[j, i].item():g}")
+        raise GraphError(
+            f"adjacency must be symmetric (undirected graph), but A[{i}, {j}] = "
+            f"{A[i, j].item():g} != A[{j}, {i}] = {A[j, i].item():g}"
+        )
     return A
 
 
-def adjacency(graph: str | Tensor | Sequence[Sequence[float]], n: int | None = None,
-              dtype: torch.dtype | None = None) -> Tensor:
+def adjacency(
+    graph: str | Tensor | Sequence[Sequence[float]],
+    n: int | None = None,
+    dtype: torch.dtype | None = None,
+) -> Tensor:
     """Adjacency of a built-in graph by name (``complete``, ``path``, ``ring``, ``star``) with
     ``n`` agents, or a user-given matrix, validated (``n``, if given, must match its size)."""
     if isinstance(graph, str):
         if graph not in _BUILDERS:
-            raise GraphError(f"unknown graph '{graph}'; allowed: {', '.join(GRAPHS)} or an "
-                             "adjacency matrix")
+            raise GraphError(
+                f"unknown graph '{graph}'; allowed: {', '.join(GRAPHS)} or an adjacency matrix"
+            )
         if n is None:
             raise GraphError(f"graph '{graph}' needs the number of agents n")
         return _BUILDERS[graph](n, dtype)
@@ -138,7 +149,7 @@ def adjacency(graph: str | Tensor | Sequence[Sequence[float]], n: int | None = N
 
 
 def laplacian(A: Tensor, normalize: bool = False) -> Tensor:
-    """Graph Laplacian ``L = D_g − A`` (SPEC §1), or ``(D_g − A) / n`` with ``normalize=True``."""
+    """Graph Laplacian ``L = D_g − A``, or ``(D_g − A) / n`` with ``normalize=True``."""
     A = validate_adjacency(A, A.dtype if isinstance(A, Tensor) else None)
     L = torch.diag(A.sum(1)) - A
     return L / A.shape[0] if normalize else L
@@ -195,10 +206,12 @@ def is_tree(A: Tensor) -> bool:
 
 
 def check_connected(A: Tensor) -> None:
-    """Raise :class:`GraphError` unless the graph is connected (SPEC §1, Theorems 1-2)."""
+    """Raise :class:`GraphError` unless the graph is connected (Theorems 1-2 need it)."""
     A = validate_adjacency(A, A.dtype if isinstance(A, Tensor) else None)
     comps = _components(A)
     if len(comps) > 1:
-        raise GraphError(f"graph is disconnected: {len(comps)} components "
-                         f"{', '.join(str(c) for c in comps[:4])}; the consensus theorems need "
-                         "a connected graph")
+        raise GraphError(
+            f"graph is disconnected: {len(comps)} components "
+            f"{', '.join(str(c) for c in comps[:4])}; the consensus theorems need "
+            "a connected graph"
+        )

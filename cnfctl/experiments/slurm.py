@@ -17,9 +17,9 @@ callable with a ``checkpoint`` method that returns a :class:`submitit.helpers.De
 - **USR2** (time limit ahead), or **SIGTERM at the time limit**: the run stops after its current
   update and checkpoints, its MLflow run goes back to SCHEDULED, then submitit's own handler calls
   :meth:`TrainJob.checkpoint` and requeues the job (``scontrol requeue``); the requeued job calls
-  :func:`cnfctl.train.train_one` again on the same run id, which resumes from that checkpoint into
-  the same MLflow run. After ``launcher.max_timeouts`` time limits the run ends KILLED (resumable
-  with ``cnfctl train --resume``).
+  :func:`cnfctl.learners.loop.train_one` again on the same run id, which resumes from that
+  checkpoint into the same MLflow run. After ``launcher.max_timeouts`` time limits the run ends
+  KILLED (resumable with ``cnfctl train --resume``).
 - **SIGTERM of a requeue or preemption** (``scontrol requeue``; Slurm has already put the job back
   in the queue: its restart count went up): checkpoint, SCHEDULED, exit without a result; the
   job runs again and resumes the same way.
@@ -39,12 +39,35 @@ import logging
 import os
 import re
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any
+
+import submitit
+from submitit.core import logger as submitit_logger
+from submitit.helpers import DelayedSubmission
+from submitit.slurm.slurm import SlurmInfoWatcher
+
+from cnfctl import tracking
+from cnfctl.errors import ConfigError
+from cnfctl.learners.loop import RunResult, train_one
+from cnfctl.learners.stop import STOP, install_stop_handlers
+
+__all__ = [
+    "SlurmWatcher",
+    "TrainJob",
+    "check_submission",
+    "executor",
+    "job_error",
+    "log_path",
+    "queued",
+    "quiet_submitit_logging",
+    "watch",
+]
 
 #: Slurm job states after which a job will not run again (squeue ``%T``).
 FINAL_STATES = frozenset(
@@ -82,8 +105,6 @@ def executor(launcher: dict[str, Any]) -> Any:
     """The submitit executor of ``launcher.*``: Slurm (partition, time, cpus, mem, array
     parallelism = ``launcher.jobs``, python as the batch script, USR2 before the time limit) or,
     with ``launcher.cluster=local``, submitit's local executor (same job, subprocesses here)."""
-    import submitit
-
     quiet_submitit_logging()
     folder = Path(launcher["folder"]) / "%j"
     cluster = str(launcher["cluster"])  # "slurm", or "local" (submitit's LocalExecutor)
@@ -127,8 +148,6 @@ def check_submission(launcher: dict[str, Any]) -> None:
 
 @functools.lru_cache(maxsize=16)
 def _check_submission(partition: str | None, minutes: int, cpus: int, mem_mb: int) -> None:
-    from cnfctl.config import ConfigError
-
     args = [f"--time={minutes}", f"--cpus-per-task={cpus}", f"--mem={mem_mb}M"]
     if partition:
         args.append(f"--partition={partition}")
@@ -158,6 +177,17 @@ def watch(jobs: list[Any]) -> list[Any]:
     return jobs
 
 
+def job_error(exc: BaseException) -> str:
+    """The telling line of a submitit job error: the exception of its traceback, or the state
+    of a job that ended without a result ("... has not produced any output (state: FAILED)")."""
+    lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
+    for ln in lines:
+        if "has not produced any output" in ln:
+            return "the job ended without a result " + ln.split("output", 1)[1].strip()
+    tb = [ln for ln in lines if not ln.startswith(("-", "You can check", "or at paths", "- /"))]
+    return (tb or [""])[-1]
+
+
 def log_path(job: Any) -> str:
     """The log file of a submitit job (its stderr: tracebacks, warnings; stdout is beside it)."""
     try:
@@ -170,12 +200,10 @@ def log_path(job: Any) -> str:
 
 
 class TrainJob:
-    """:func:`cnfctl.train.train_one` as a submitit job that survives time limits, requeues and
-    preemption in the same MLflow run (see the module doc). Picklable, stateless."""
+    """:func:`cnfctl.learners.loop.train_one` as a submitit job that survives time limits,
+    requeues and preemption in the same MLflow run (see the module doc). Picklable, stateless."""
 
-    def __call__(self, cfg: dict[str, Any], run_id: str) -> Any:
-        from cnfctl.train import STOP, install_stop_handlers, mark_not_started, train_one
-
+    def __call__(self, cfg: dict[str, Any], run_id: str) -> RunResult:
         requeue = signal.getsignal(signal.SIGUSR2)  # submitit's checkpoint_and_try_requeue
         if this_job():  # for `--resume`: this run is not to be resumed while its job is queued
             _tag(cfg, run_id, {"cnfctl.slurm_job": str(this_job())})
@@ -204,22 +232,17 @@ class TrainJob:
                 f"stopped at the time limit at epoch {result.epochs}, not requeued ({text}); "
                 f"continue it with: cnfctl train --resume {run_id}"
             )
-            mark_not_started(run_id, "KILLED", result.message)
+            tracking.end_run(run_id, "KILLED", {"cnfctl.note": result.message}, force=True)
         return result
 
     def checkpoint(self, cfg: dict[str, Any], run_id: str) -> Any:
         """The job to requeue: the same call; ``train_one`` resumes from the run's checkpoint."""
-        from submitit.helpers import DelayedSubmission
-
         return DelayedSubmission(self, cfg, run_id)
 
 
 def _tag(cfg: dict[str, Any], run_id: str, tags: dict[str, str]) -> None:
-    from cnfctl import tracking
-    from cnfctl.train import _client, set_tags
-
     tracking.configure(cfg["tracking"]["uri"], cfg["tracking"].get("artifact_root"))
-    set_tags(_client(), run_id, tags)
+    tracking.set_tags(run_id, tags)
 
 
 def this_job() -> str | None:
@@ -230,8 +253,12 @@ def this_job() -> str | None:
     return f"{array}_{task}" if array and task else os.environ["SLURM_JOB_ID"]
 
 
-def job_in_queue(job: str) -> bool:
-    """Is cnfctl's Slurm job ``job`` pending, running or requeued (False if Slurm cannot say)?"""
+def queued(run: Any) -> bool:
+    """Is the Slurm job of this not-ended run (tag ``cnfctl.slurm_job``) still pending, running
+    or requeued? Then the run must not be resumed a second time (False if Slurm cannot say)."""
+    job = run.data.tags.get("cnfctl.slurm_job")
+    if run.info.status not in ("RUNNING", "SCHEDULED") or not job or not shutil.which("squeue"):
+        return False
     try:
         proc = subprocess.run(
             ["squeue", "--noheader", "--array", f"--jobs={job}", "--format=%i|%j|%T"],
@@ -249,16 +276,12 @@ def job_in_queue(job: str) -> bool:
 
 
 def _on_sigusr2(signum: int, frame: Any) -> None:
-    from cnfctl.train import STOP
-
     if STOP.signum is None:
         STOP.requeue = "time limit"
     STOP.handler(signum, frame)
 
 
 def _on_sigterm(signum: int, frame: Any) -> None:
-    from cnfctl.train import STOP
-
     why = slurm_stop_reason()
     if STOP.signum is None or STOP.requeue:
         STOP.requeue = why  # a scancel after USR2 wins: no requeue then
@@ -314,85 +337,79 @@ def sacct_works() -> bool:
     return proc.returncode == 0
 
 
-def _watcher_class() -> type:
-    from submitit.core import logger as submitit_logger
-    from submitit.slurm.slurm import SlurmInfoWatcher
+class SlurmWatcher(SlurmInfoWatcher):
+    """submitit's job-state watcher, with ``squeue`` where ``sacct`` does not work.
 
-    class SlurmWatcher(SlurmInfoWatcher):
-        """submitit's job-state watcher, with ``squeue`` where ``sacct`` does not work.
+    A job ``squeue`` no longer lists is ended (state :data:`GONE`); a job is done once its
+    state is final (:data:`FINAL_STATES`), so a job that died without writing its result
+    (SIGKILL, node failure) ends the wait instead of hanging it.
+    """
 
-        A job ``squeue`` no longer lists is ended (state :data:`GONE`); a job is done once its
-        state is final (:data:`FINAL_STATES`), so a job that died without writing its result
-        (SIGKILL, node failure) ends the wait instead of hanging it.
-        """
+    def __init__(self, delay_s: int = 30) -> None:
+        super().__init__(delay_s=delay_s)
+        self.squeue: bool | None = None  # decided at the first update
 
-        def __init__(self, delay_s: int = 30) -> None:
-            super().__init__(delay_s=delay_s)
-            self.squeue: bool | None = None  # decided at the first update
+    def _make_command(self) -> list[str] | None:
+        command = super()._make_command()  # sacct ... -j ID -j ID ...
+        if command is None or not self.squeue:
+            return command
+        ids = [command[i + 1] for i, arg in enumerate(command) if arg == "-j"]
+        return [
+            "squeue",
+            "--noheader",
+            "--array",
+            "--states=all",
+            "--format=%i|%T|%N",
+            "--jobs=" + ",".join(sorted(ids)),
+        ]
 
-        def _make_command(self) -> list[str] | None:
-            command = super()._make_command()  # sacct ... -j ID -j ID ...
-            if command is None or not self.squeue:
-                return command
-            ids = [command[i + 1] for i, arg in enumerate(command) if arg == "-j"]
-            return [
-                "squeue",
-                "--noheader",
-                "--array",
-                "--states=all",
-                "--format=%i|%T|%N",
-                "--jobs=" + ",".join(sorted(ids)),
-            ]
+    def update(self) -> None:
+        if self.squeue is None:
+            self.squeue = not sacct_works()
+        if not self.squeue:
+            super().update()  # sacct; its warnings are printed once (quiet_submitit_logging)
+            return
+        command = self._make_command()
+        if command is None:
+            return
+        self._num_calls += 1
+        try:
+            proc = subprocess.run(command, capture_output=True, text=True, timeout=60)
+        except (OSError, subprocess.SubprocessError) as exc:
+            submitit_logger.get_logger().warning(f"squeue failed ({exc}); job states unknown")
+            return
+        if proc.returncode != 0 and "Invalid job id" not in proc.stderr:
+            submitit_logger.get_logger().warning(
+                f"squeue failed: {proc.stderr.strip() or proc.returncode}; job states unknown"
+            )
+            return
+        info = self.read_squeue(proc.stdout)
+        for job_id in self._registered - self._finished:
+            self._info_dict[job_id] = info.get(job_id, {"JobID": job_id, "State": GONE})
+        self._last_status_check = time.time()
+        for job_id in self._registered - self._finished:
+            if self.is_done(job_id, mode="cache"):
+                self._finished.add(job_id)
 
-        def update(self) -> None:
-            if self.squeue is None:
-                self.squeue = not sacct_works()
-            if not self.squeue:
-                super().update()  # sacct; its warnings are printed once (quiet_submitit_logging)
-                return
-            command = self._make_command()
-            if command is None:
-                return
-            self._num_calls += 1
-            try:
-                proc = subprocess.run(command, capture_output=True, text=True, timeout=60)
-            except (OSError, subprocess.SubprocessError) as exc:
-                submitit_logger.get_logger().warning(f"squeue failed ({exc}); job states unknown")
-                return
-            if proc.returncode != 0 and "Invalid job id" not in proc.stderr:
-                submitit_logger.get_logger().warning(
-                    f"squeue failed: {proc.stderr.strip() or proc.returncode}; job states unknown"
-                )
-                return
-            info = self.read_squeue(proc.stdout)
-            for job_id in self._registered - self._finished:
-                self._info_dict[job_id] = info.get(job_id, {"JobID": job_id, "State": GONE})
-            self._last_status_check = time.time()
-            for job_id in self._registered - self._finished:
-                if self.is_done(job_id, mode="cache"):
-                    self._finished.add(job_id)
+    @staticmethod
+    def read_squeue(text: str) -> dict[str, dict[str, str]]:
+        out: dict[str, dict[str, str]] = {}
+        for line in text.splitlines():
+            parts = line.strip().split("|")
+            if len(parts) >= 2 and parts[0]:
+                out[parts[0]] = {"JobID": parts[0], "State": parts[1], "NodeList": parts[-1]}
+        return out
 
-        @staticmethod
-        def read_squeue(text: str) -> dict[str, dict[str, str]]:
-            out: dict[str, dict[str, str]] = {}
-            for line in text.splitlines():
-                parts = line.strip().split("|")
-                if len(parts) >= 2 and parts[0]:
-                    out[parts[0]] = {"JobID": parts[0], "State": parts[1], "NodeList": parts[-1]}
-            return out
-
-        def is_done(self, job_id: str, mode: str = "standard") -> bool:
-            if not self.squeue:
-                return super().is_done(job_id, mode=mode)
-            state = self.get_state(job_id, mode=mode).split()[0].upper()
-            return state in FINAL_STATES or state == GONE
-
-    return SlurmWatcher
+    def is_done(self, job_id: str, mode: str = "standard") -> bool:
+        if not self.squeue:
+            return super().is_done(job_id, mode=mode)
+        state = self.get_state(job_id, mode=mode).split()[0].upper()
+        return state in FINAL_STATES or state == GONE
 
 
 @functools.lru_cache(maxsize=1)
-def _watcher() -> Any:
-    return _watcher_class()()
+def _watcher() -> SlurmWatcher:
+    return SlurmWatcher()
 
 
 # ----------------------------------------------------------------------------- logging
@@ -422,8 +439,6 @@ def _below_warning(record: logging.LogRecord) -> bool:
 def quiet_submitit_logging() -> None:
     """In the process that submits and watches: every submitit warning once, on stderr only
     (submitit prints warnings to stdout and stderr both)."""
-    import submitit  # noqa: F401 - configures its logger
-
     log = logging.getLogger("submitit")
     if any(isinstance(f, _Once) for f in log.filters):
         return
