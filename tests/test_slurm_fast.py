@@ -1,6 +1,6 @@
-"""cnfctl.experiments.slurm without a cluster (stub Slurm commands on PATH): the batch script, the squeue
-watcher, submitit's warnings, the error lines of dead jobs. tests/test_slurm.py runs the real
-thing."""
+"""cnfctl.experiments.slurm without a cluster (stub Slurm commands on PATH): the batch script,
+the squeue watcher, submitit's warnings, the error lines of dead jobs. tests/test_slurm.py runs
+the real thing."""
 
 from __future__ import annotations
 
