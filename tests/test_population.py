@@ -1,4 +1,5 @@
-"""The population mean of parameter-space search equals the torch policy, candidate by candidate."""
+"""The population mean of parameter-space search equals the torch policy, candidate by candidate,
+on both paths (numba kernels and the numpy reference)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from cnfctl.core.flows import KERNEL_MODES, kernels
 from cnfctl.learners.policies import MLPMean, build_cnf_mean
 from cnfctl.learners.population import PopulationMean
 
@@ -25,6 +27,14 @@ CNF_CASES = [
 ]
 
 
+@pytest.fixture(autouse=True, params=KERNEL_MODES)
+def path(request: pytest.FixtureRequest) -> str:
+    """Runs the test with the numba kernels, then with the numpy reference (the torch module the
+    results are compared with runs on the reference path)."""
+    with kernels(request.param):
+        yield request.param
+
+
 def _check(mean: torch.nn.Module, scale: float = 0.3, P: int = 4, R: int = 3) -> None:
     """Every candidate's forces from the batched call equal the module with its vector loaded."""
     mean = mean.double()
@@ -37,7 +47,7 @@ def _check(mean: torch.nn.Module, scale: float = 0.3, P: int = 4, R: int = 3) ->
     assert out.shape == (P, R, 6)
     for p in range(P):
         torch.nn.utils.vector_to_parameters(W[p], mean.parameters())
-        with torch.no_grad():
+        with torch.no_grad(), kernels("reference"):
             ref = mean(obs[p]).numpy()
         np.testing.assert_allclose(out[p], ref, rtol=1e-10, atol=1e-10)
 
@@ -99,3 +109,55 @@ def test_wrong_weight_shape_is_refused() -> None:
     pop = PopulationMean(build_cnf_mean("cnf_ti", flow_layers=1, flow_hidden=4))
     with pytest.raises(ValueError, match="expected"):
         pop(np.zeros((2, pop.n_params + 1)), np.zeros((2, 1, 12)))
+
+
+def test_searching_the_heads_only_keeps_the_hidden_layers_fixed() -> None:
+    """search=heads: the vector holds the output layers and the axis scale; the population mean
+    with those entries perturbed equals the module with only those parameters changed."""
+    from gymnasium import spaces
+
+    from cnfctl.learners.policies import MeanPolicy
+
+    obs_space, act_space = spaces.Box(-10, 10, (12,)), spaces.Box(-10, 10, (6,))
+    pol = MeanPolicy(obs_space, act_space, kind="cnf_ti", flow_axis_scale=True, search="heads")
+    pol = pol.double()
+    names = pol.searched()
+    assert names and all(n.endswith(("_W3", "raw")) for n in names)  # odd flow: no b3
+    n = sum(p.numel() for p in pol.parameters())
+    assert n == 4 * 2 * 16 * 3 // 2 + 3  # 4 couplings: s, t heads of 16 x (2 or 1), + 3 scales
+    pop = PopulationMean(pol.mean, names)
+    assert pop.n_params == n < sum(p.numel() for p in pol.mean.parameters()) / 10
+    w = torch.nn.utils.parameters_to_vector(pol.parameters()).detach()
+    w = w + 0.3 * torch.randn(
+        w.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(3)
+    )
+    obs = 0.2 * torch.randn(1, 4, 12, dtype=torch.float64)
+    out = pop(w[None].numpy(), obs.numpy())
+    torch.nn.utils.vector_to_parameters(w, pol.parameters())
+    with torch.no_grad():
+        ref = pol.mean(obs[0]).numpy()
+    np.testing.assert_allclose(out[0], ref, rtol=1e-10, atol=1e-10)
+
+
+def test_paths_agree_at_the_ars_setting() -> None:
+    """CNF-TI 2 x 16 with the axis scale, 32 candidates, one observation each: the numba kernels
+    equal the numpy reference (float64, 1e-10)."""
+    mean = build_cnf_mean(
+        "cnf_ti",
+        flow_layers=2,
+        flow_hidden=16,
+        flow_axis_scale=True,
+        damping_kind="flow",
+        saturation=30.0,
+        flow_init="xavier",
+    ).double()
+    pop = PopulationMean(mean)
+    rng = np.random.default_rng(3)
+    w0 = torch.nn.utils.parameters_to_vector(mean.parameters()).detach().numpy()
+    W = w0 + 0.3 * rng.normal(size=(32, pop.n_params))
+    obs = 0.3 * rng.normal(size=(32, 1, 12))
+    with kernels("numba"):
+        fast = pop(W, obs)
+    with kernels("reference"):
+        ref = pop(W, obs)
+    np.testing.assert_allclose(fast, ref, rtol=1e-10, atol=1e-10)
