@@ -8,9 +8,9 @@ uninterrupted run; a job that dies is reported with its log; Ctrl-C cancels the 
 warning is printed twice.
 
 Slurm holds a requeued job back for about two minutes before it may start again; to keep the tests
-short a helper thread lets such jobs of this test start 5 s after they were requeued
-(`scontrol update JobId=… StartTime=now`; sooner, slurmd may still refuse the job's revoked
-credential).
+short a helper thread lets such jobs of this test start once their previous run has left the node
+(no job and no node COMPLETING, 5 s after the requeue at the earliest: `scontrol update
+JobId=… StartTime=now`; sooner, slurmd refuses the job's revoked credential and the job FAILS).
 """
 
 from __future__ import annotations
@@ -136,6 +136,12 @@ def assert_no_repeated_warnings(text: str) -> None:
     assert not twice, text
 
 
+def job_logs(tmp: Path) -> str:
+    """Every job log of the test (for assertion messages)."""
+    logs = sorted((tmp / "runs" / "submitit").rglob("*_log.*"))
+    return "".join(f"\n== {p}\n{p.read_text()}" for p in logs)
+
+
 def job_starts(tmp: Path) -> int:
     """How many times submitit started a job (all its logs; requeued jobs append to theirs)."""
     logs = (tmp / "runs" / "submitit").rglob("*_log.out")
@@ -169,6 +175,10 @@ def requeued_jobs_start_soon():
     """Let this test's requeued jobs start 5 s after they were requeued (see the module doc)."""
     stop = threading.Event()
 
+    def completing() -> bool:
+        nodes = subprocess.run(["sinfo", "-h", "-N", "-o", "%T"], capture_output=True, text=True)
+        return bool(squeue_ids("CG")) or "completing" in nodes.stdout
+
     def loop() -> None:
         first_seen: dict[str, float] = {}
         while not stop.is_set():
@@ -182,7 +192,7 @@ def requeued_jobs_start_soon():
                 if reason != "BeginTime":
                     continue
                 first_seen.setdefault(job, time.time())
-                if time.time() - first_seen[job] > 5:
+                if time.time() - first_seen[job] > 5 and not completing():
                     subprocess.run(
                         ["scontrol", "update", f"JobId={job}", "StartTime=now"],
                         capture_output=True,
@@ -257,10 +267,10 @@ def test_a_job_at_its_time_limit_checkpoints_requeues_and_resumes_the_same_run(t
         proc = train(
             tmp_path, *LONG, "launcher=slurm", "launcher.time=1", "launcher.max_timeouts=10"
         )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.returncode == 0, proc.stdout + proc.stderr + job_logs(tmp_path)
     (run,) = runs_of(tmp_path)
     assert run.info.status == "FINISHED"
-    assert int(run.data.tags["cnfctl.requeues"]) >= 1
+    assert int(run.data.tags["cnfctl.requeues"]) >= 1, job_logs(tmp_path)
     assert "time limit at epoch" in run.data.tags["cnfctl.note"]
     assert job_starts(tmp_path) == int(run.data.tags["cnfctl.requeues"]) + 1
     stopped_at = int(re.search(r"epoch (\d+)", run.data.tags["cnfctl.note"]).group(1))
@@ -283,10 +293,10 @@ def test_a_requeued_job_checkpoints_and_resumes_the_same_run(tmp_path, reference
         finally:
             if proc.poll() is None:
                 proc.kill()
-    assert proc.returncode == 0, out + err
+    assert proc.returncode == 0, out + err + job_logs(tmp_path)
     (run,) = runs_of(tmp_path)
     assert run.info.status == "FINISHED"
-    assert run.data.tags["cnfctl.requeues"] == "1"
+    assert run.data.tags.get("cnfctl.requeues") == "1", job_logs(tmp_path)
     assert "requeued by Slurm at epoch" in run.data.tags["cnfctl.note"]
     assert job_starts(tmp_path) == 2
     assert_each_epoch_once(tmp_path, run, 300)
