@@ -31,7 +31,7 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(BIN)/pytest -q -m slow
 
-## test-slurm: launcher=slurm against a real Slurm cluster (tests/test_slurm.py, ~6 min); if no
+## test-slurm: launcher=slurm against a real Slurm cluster (tests/test_slurm.py, ~8 min); if no
 ## cluster answers, first starts the local one-node cluster (scripts/slurm-local.sh up: root, apt)
 test-slurm: $(STAMP)
 	@sinfo >/dev/null 2>&1 || scripts/slurm-local.sh up

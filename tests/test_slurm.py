@@ -2,7 +2,7 @@
 
 Needs a cluster that answers `sbatch`/`sinfo`: `scripts/slurm-local.sh up` starts a one-node one
 on this machine (`make test-slurm` does it when no cluster answers). Skipped without one.
-Slow (about 6 minutes on 2 cores): a sweep as a job array; a job at its time limit and a job
+Slow (about 8 minutes on 2 cores): a sweep as a job array; a job at its time limit and a job
 requeued with `scontrol requeue` both checkpoint and resume in the same MLflow run, exactly as an
 uninterrupted run; a job that dies is reported with its log; Ctrl-C cancels the jobs cleanly; no
 warning is printed twice.
@@ -63,7 +63,9 @@ TINY = [
     "train.eval_episodes=2",
     "train.progress=false",
 ]
-LONG = [*TINY, "policy=cnf_ti", "seed=0", "train.epochs=300"]  # ~40 s of training on 2 cores
+#: ~80 s of training on 2 cores (more under load): longer than launcher.time=1 in any case
+EPOCHS = 600
+LONG = [*TINY, "policy=cnf_ti", "seed=0", f"train.epochs={EPOCHS}"]
 TIMING = {"env_steps_per_s", "wall_clock_s", "rollout_s", "update_s", "wall_clock_total_s"}
 NAME = "cnfctl-train"  # the Slurm job name of cnfctl's jobs
 
@@ -275,7 +277,7 @@ def test_a_job_at_its_time_limit_checkpoints_requeues_and_resumes_the_same_run(t
     assert job_starts(tmp_path) == int(run.data.tags["cnfctl.requeues"]) + 1
     stopped_at = int(re.search(r"epoch (\d+)", run.data.tags["cnfctl.note"]).group(1))
     assert any(p.name == f"epoch_{stopped_at:04d}" for p in checkpoints(tmp_path))
-    assert_each_epoch_once(tmp_path, run, 300)
+    assert_each_epoch_once(tmp_path, run, EPOCHS)
     assert deterministic_rows(run) == reference  # as if it had never been interrupted
     assert_no_repeated_warnings(proc.stdout + proc.stderr)
 
@@ -299,7 +301,7 @@ def test_a_requeued_job_checkpoints_and_resumes_the_same_run(tmp_path, reference
     assert run.data.tags.get("cnfctl.requeues") == "1", job_logs(tmp_path)
     assert "requeued by Slurm at epoch" in run.data.tags["cnfctl.note"]
     assert job_starts(tmp_path) == 2
-    assert_each_epoch_once(tmp_path, run, 300)
+    assert_each_epoch_once(tmp_path, run, EPOCHS)
     assert deterministic_rows(run) == reference
     assert_no_repeated_warnings(out + err)
 
