@@ -309,7 +309,8 @@ def test_store_deleted_mid_run_is_one_line_and_the_run_folder_is_kept(tmp):
         f"error: the tracking store {tmp}/mlflow.db was deleted (or replaced) while cnfctl was "
         "using it; run folders and checkpoints are kept: restore the store and --resume"
     ]
-    assert len([ln for ln in err.splitlines() if ln.strip()]) <= 2  # the sweep's line, the error
+    # the sweep's size, its launcher line, the error
+    assert len([ln for ln in err.splitlines() if ln.strip()]) <= 3, err
     folder = ckpt.parents[2]
     from cnfctl.runs import last_checkpoint, load_checkpoint
 

@@ -428,11 +428,18 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
 
 
 def _check_resumable(run: Any) -> None:
-    """Refuse a run whose process is still alive, or that has no run folder."""
-    if tracking.run_alive(run):
+    """Refuse a run whose process is still alive (or whose Slurm job is still queued), or
+    that has no run folder."""
+    from cnfctl.experiments import slurm
+
+    if tracking.run_alive(run) or slurm.queued(run):
+        where = (
+            f"Slurm job {run.data.tags['cnfctl.slurm_job']}"
+            if slurm.queued(run)
+            else f"pid {run.data.tags.get('cnfctl.pid')}"
+        )
         raise ConfigError(
-            f"run '{run.info.run_id}' is still RUNNING (pid "
-            f"{run.data.tags.get('cnfctl.pid')}); stop it first"
+            f"run '{run.info.run_id}' is still {run.info.status} ({where}); stop it first"
         )
     folder = Path(run.data.tags.get("cnfctl.run_dir", ""))
     if not (folder / "config.yaml").is_file():

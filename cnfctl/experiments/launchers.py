@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from cnfctl import runs, tracking
-from cnfctl.errors import is_int, is_number, require
+from cnfctl.errors import ConfigError, is_int, is_number, require
 from cnfctl.learners.loop import RunResult, train_one
 from cnfctl.learners.stop import STOP, graceful_stop, install_stop_handlers
 
@@ -70,15 +70,20 @@ def validate_launcher(launcher: dict[str, Any]) -> None:
             cluster in ("slurm", "local"),
             f"launcher.cluster={cluster!r} is unknown (choose from: slurm, local)",
         )
-        for key in ("time", "cpus", "mem_gb"):
-            v = launcher.get(key)
+        for key in ("time", "cpus", "mem_gb", "signal_delay_s"):
+            v = launcher.get(key, 90)
             require(is_number(v) and v > 0, f"launcher.{key}={v!r} must be a positive number")
+        v = launcher.get("max_timeouts", 3)
+        require(is_int(v) and v >= 0, f"launcher.max_timeouts={v!r} must be an integer >= 0")
         if cluster == "slurm":
             require(
                 shutil.which("sbatch") is not None and shutil.which("srun") is not None,
                 "launcher=slurm needs Slurm's sbatch and srun, which are not on PATH "
                 "(launcher.cluster=local runs the same path on this machine)",
             )
+            from cnfctl.experiments import slurm
+
+            slurm.check_submission(launcher)  # partition, time, cpus, mem the cluster accepts
 
 
 # ----------------------------------------------------------------------------- launchers
@@ -309,34 +314,29 @@ def _crashed(job: Job, message: str, status: str = "FAILED") -> RunResult:
 
 
 def submitit_executor(launcher: dict[str, Any]) -> Any:
-    """The submitit executor of ``launcher.*``: Slurm (partition, time, cpus, mem, array
-    parallelism = ``launcher.jobs``) or, with ``launcher.cluster=local``, its local executor."""
-    import submitit
+    """The submitit executor of ``launcher.*`` (:func:`cnfctl.experiments.slurm.executor`)."""
+    from cnfctl.experiments import slurm
 
-    folder = Path(launcher["folder"]) / "%j"
-    cluster = str(launcher["cluster"])  # "slurm", or "local" (submitit's LocalExecutor)
-    executor = submitit.AutoExecutor(folder=folder, cluster=cluster)
-    params: dict[str, Any] = {
-        "name": "cnfctl-train",
-        "timeout_min": int(launcher["time"]),
-        "cpus_per_task": int(launcher["cpus"]),
-        "mem_gb": float(launcher["mem_gb"]),
-    }
-    if cluster == "slurm":
-        params["slurm_array_parallelism"] = int(launcher["jobs"])
-        if launcher.get("partition"):
-            params["slurm_partition"] = str(launcher["partition"])
-    executor.update_parameters(**params)
-    return executor
+    return slurm.executor(launcher)
 
 
 def _run_slurm(
     jobs: list[Job], launcher: dict[str, Any], progress: SweepProgress
 ) -> list[RunResult]:
+    """One job array (a :class:`~cnfctl.experiments.slurm.TrainJob` per job), watched until every
+    job has a result; a stop cancels the jobs (they checkpoint and end KILLED)."""
+    from cnfctl.experiments import slurm
+
     executor = submitit_executor(launcher)
     results: dict[int, RunResult] = {}
     with graceful_stop():
-        sjobs = executor.map_array(train_one, [j.cfg for j in jobs], [j.run_id for j in jobs])
+        try:
+            sjobs = executor.map_array(
+                slurm.TrainJob(), [j.cfg for j in jobs], [j.run_id for j in jobs]
+            )
+        except Exception as exc:  # noqa: BLE001 - sbatch refused: one line, the runs end KILLED
+            raise ConfigError(f"submitting the jobs failed: {slurm.job_error(exc)}") from None
+        slurm.watch(sjobs)
         print(
             f"submitted {len(sjobs)} job(s) via submitit ({launcher['cluster']}); logs in "
             f"{launcher['folder']}",
@@ -348,12 +348,7 @@ def _run_slurm(
             for i, sj in list(waiting.items()):
                 if sj.done():
                     del waiting[i]
-                    try:
-                        results[i] = sj.result()
-                    except Exception as exc:  # noqa: BLE001 - the job died (killed, timeout, ...)
-                        last = (str(exc).strip().splitlines() or [""])[-1]
-                        status = "KILLED" if cancelled else "FAILED"
-                        results[i] = _crashed(jobs[i], f"{type(exc).__name__}: {last}", status)
+                    results[i] = _slurm_result(sj, jobs[i], cancelled)
                     progress.ended(jobs[i], results[i])
             if STOP.requested() and not cancelled:
                 cancelled = True
@@ -361,6 +356,22 @@ def _run_slurm(
                     _cancel_submitit(sj)
             time.sleep(0.5)
     return [results[j.index] for j in jobs]
+
+
+def _slurm_result(sj: Any, job: Job, cancelled: bool) -> RunResult:
+    """The RunResult of a finished submitit job; a job that failed or died without a result
+    ends FAILED (KILLED if cancelled), and the message names its log file."""
+    from cnfctl.experiments import slurm
+
+    log = f"log: {slurm.log_path(sj)}"
+    try:
+        result = sj.result()
+    except Exception as exc:  # noqa: BLE001 - the job died (killed, timeout, ...)
+        status = "KILLED" if cancelled else "FAILED"
+        return _crashed(job, f"{type(exc).__name__}: {slurm.job_error(exc)}; {log}", status)
+    if result.status == "FAILED":
+        result.message = f"{result.message}; {log}"
+    return result
 
 
 def _cancel_submitit(job: Any) -> None:
@@ -417,6 +428,8 @@ def map_calls(fn: Any, arg_list: Sequence[tuple], launcher: dict[str, Any]) -> l
             return [f.result() for f in futures]
     launcher = dict(launcher)
     launcher["folder"] = str(Path(str(launcher.get("folder") or "runs/submitit")).resolve())
+    from cnfctl.experiments import slurm
+
     executor = submitit_executor(launcher)
-    sjobs = executor.map_array(fn, *[list(col) for col in zip(*calls, strict=True)])
+    sjobs = slurm.watch(executor.map_array(fn, *[list(col) for col in zip(*calls, strict=True)]))
     return [sj.result() for sj in sjobs]

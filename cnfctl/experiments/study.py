@@ -415,11 +415,13 @@ def _resume_job(unit: Unit, index: int, command: str) -> Job:
 def _known_run(unit: Unit) -> bool:
     """Does the tracking store hold the run of ``unit``'s folder? (A one-line error if that run
     is still running: another `cnfctl study` is at work.)"""
+    from cnfctl.experiments import slurm
+
     run = tracking.get_run(str(unit.run_id))
     if run is None:
         return False
     require(
-        not tracking.run_alive(run),
+        not tracking.run_alive(run) and not slurm.queued(run),
         f"run {unit.run_id} ({unit.key}) is still RUNNING (pid {run.data.tags.get('cnfctl.pid')})"
         " — is another `cnfctl study` running?",
     )

@@ -36,7 +36,9 @@ Calling ``train_one`` on a run whose folder holds a checkpoint continues from it
 
 **Status.** FINISHED; FAILED (exception; traceback in ``error.txt`` and the tag
 ``cnfctl.error``); KILLED (SIGTERM or Ctrl-C: the run stops after the current update, checkpoints
-and ends; a second Ctrl-C aborts at once; :mod:`cnfctl.learners.stop`).
+and ends; a second Ctrl-C aborts at once; :mod:`cnfctl.learners.stop`). In a Slurm job at its
+time limit or requeued (:mod:`cnfctl.experiments.slurm`) the run checkpoints the same way and
+goes back to SCHEDULED (RunResult status REQUEUED): the requeued job resumes it.
 """
 
 from __future__ import annotations
@@ -91,7 +93,7 @@ class RunResult:
     run_id: str
     policy: str
     seed: int
-    status: str  # FINISHED | FAILED | KILLED
+    status: str  # FINISHED | FAILED | KILLED (REQUEUED: only inside a requeued Slurm job)
     epochs: int = 0
     env_steps: int = 0
     eval_success_rate: float | None = None
@@ -132,6 +134,10 @@ def train_one(
             f"the tracking store {uri} does not exist (deleted?); run {run_id} not started"
         )
     tracking.configure(uri, cfg["tracking"].get("artifact_root"))
+    if STOP.requested() and STOP.requeue:  # requeued before it started: nothing to save
+        result.status, result.message = "REQUEUED", f"{STOP.requeue} before it started"
+        _requeued(run_id, result.message)
+        return result
     if STOP.requested():  # a sweep that is stopping handed us a job: do not start it
         tracking.mark_not_started(run_id)
         result.status, result.message = "KILLED", "stopped before it started"
@@ -151,6 +157,9 @@ def train_one(
         raise
     except Exception as exc:  # noqa: BLE001 - any failure ends the run FAILED, the sweep goes on
         _failed(run_id, folder, result, exc)
+        return result
+    if result.status == "REQUEUED":  # the requeued job resumes this run: it has not ended
+        _requeued(run_id, result.message)
         return result
     tracking.terminate(run_id, result.status)
     return result
@@ -302,6 +311,11 @@ def _finish(cfg: dict[str, Any], run: _Run, algo: Any, result: RunResult) -> Non
     if evals:
         result.eval_success_rate = evals[-1]["eval_success_rate"]
         result.eval_return = evals[-1]["eval_return"]
+    if run.epoch < int(cfg["train"]["epochs"]) and STOP.requeue and STOP.signum:
+        result.status = "REQUEUED"
+        result.message = f"{STOP.requeue} at epoch {run.epoch}: checkpointed, the job resumes it"
+        tracking.log_artifact(run.run_id, run.folder / "metrics.csv")
+        return
     if run.epoch < int(cfg["train"]["epochs"]):
         result.status = "KILLED"
         result.message = (
@@ -347,6 +361,15 @@ def _flag_blowups(run: _Run) -> int:
             file=sys.stderr,
         )
     return n
+
+
+def _requeued(run_id: str, message: str) -> None:
+    """A run whose Slurm job was requeued goes back to SCHEDULED (tags ``cnfctl.requeues``,
+    ``cnfctl.note``); the requeued job resumes it."""
+    run = tracking.get_run(run_id)
+    n = int(run.data.tags.get("cnfctl.requeues", "0")) + 1 if run is not None else 1
+    tracking.set_tags(run_id, {"cnfctl.requeues": str(n), "cnfctl.note": message})
+    tracking.set_status(run_id, "SCHEDULED")
 
 
 def _set_up_process(cfg: dict[str, Any], folder: Path) -> None:

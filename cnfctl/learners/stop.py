@@ -20,16 +20,21 @@ __all__ = ["STOP", "Stop", "graceful_stop", "install_stop_handlers"]
 
 
 class Stop:
-    """A stop request: SIGTERM / SIGINT in this process, or the launcher's shared ``event``."""
+    """A stop request: SIGTERM / SIGINT in this process, or the launcher's shared ``event``.
+
+    ``requeue`` says why when the run is to be resumed by its requeued Slurm job rather than end
+    KILLED ("time limit", "requeued by Slurm"; :mod:`cnfctl.experiments.slurm` sets it).
+    """
 
     def __init__(self) -> None:
         self.signum: int | None = None
         self.sigints = 0
         self.installed = False
         self.event: Any = None  # a multiprocessing.Event set by a launcher's parent process
+        self.requeue: str | None = None
 
     def reset(self) -> None:
-        self.signum, self.sigints = None, 0
+        self.signum, self.sigints, self.requeue = None, 0, None
 
     def handler(self, signum: int, frame: Any) -> None:  # noqa: ARG002
         if signum == signal.SIGINT:
@@ -38,9 +43,14 @@ class Stop:
                 raise KeyboardInterrupt
         if self.signum is None:
             self.signum = signum
+            then = (
+                f"the job is requeued ({self.requeue}) and resumes the run"
+                if self.requeue
+                else "run KILLED"
+            )
             print(
                 f"\n{signal.Signals(signum).name}: stopping after the current update "
-                "(checkpoint, run KILLED); Ctrl-C again aborts",
+                f"(checkpoint, {then}); Ctrl-C again aborts",
                 file=sys.stderr,
                 flush=True,
             )
