@@ -44,7 +44,7 @@ offsets: []           # overrides of `cnfctl eval-offsets` (conf/eval_offsets.ya
 ablations:
   - [linear, cnf_ti]                              # PPO: identity flow vs the RealNVP flow
   - [linear_ars, diag_ars, cnf_ti_ars, axis_ars]  # ARS: identity, diagonal, RealNVP, both
-# What the generated README checks (docs/experiments.md, "The study"). "Above" a threshold: final eval success > it.
+# What the generated README checks (docs/experiments.md, "The study"), each met / missed / open from the files.
 targets:
   threshold: 0.9      # success level: final deterministic evaluation success >= it
   seeds_above:        # final eval success >= threshold on at least N of M seeds
