@@ -219,9 +219,11 @@ def check_zip(path: Path, members: Sequence[str] = ("data",)) -> None:
         raise ConfigError(f"{path} is damaged (no {missing[0]!r} in it: truncated?)")
 
 
-def git_commit() -> str:
-    """``<sha>`` of the source tree (``<sha>-dirty`` with uncommitted changes), or ``unknown``."""
-    root = Path(__file__).resolve().parent.parent
+def git_commit(root: Path | None = None) -> str:
+    """``<sha>`` of the source tree at ``root`` (default: this checkout; ``<sha>-dirty`` with
+    uncommitted changes outside ``results/``, the committed outputs a running study rewrites),
+    or ``unknown``."""
+    root = root or Path(__file__).resolve().parent.parent
     try:
         sha = subprocess.run(
             ["git", "-C", str(root), "rev-parse", "HEAD"],
@@ -231,7 +233,10 @@ def git_commit() -> str:
             check=True,
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            [
+                *("git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"),
+                *("--", ".", ":(exclude)results"),
+            ],
             capture_output=True,
             text=True,
             timeout=5,

@@ -91,3 +91,29 @@ def test_the_patterns_catch_what_they_should() -> None:
         assert MACHINE_PATH.search(path), path
     for path in ("runs/tmp/x", "results/runs/train", "https://example.org/home/x"):
         assert not MACHINE_PATH.search(path), path
+
+
+def test_the_recorded_commit_is_dirty_for_source_changes_not_for_results(tmp_path: Path) -> None:
+    from cnfctl.runs import git_commit
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", "-C", str(tmp_path), "-c", "user.name=t", "-c", "user.email=t@t", *args],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "table.csv").write_text("a\n")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-qm", "init")
+    sha = git("rev-parse", "HEAD")
+    assert git_commit(tmp_path) == sha
+    (tmp_path / "results" / "table.csv").unlink()  # a study replacing committed results
+    assert git_commit(tmp_path) == sha
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert git_commit(tmp_path) == f"{sha}-dirty"
+    assert git_commit(tmp_path / "no-such-folder") == "unknown"
