@@ -337,3 +337,23 @@ def test_play_unreachable_offset_one_line(store: dict) -> None:
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     assert "offset=0.2" in proc.stderr and "[-0.30, +0.05]" in proc.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "ref,needle",
+    [
+        ("run=abc", "give the run as the first argument, without run= (cnfctl play abc)"),
+        ("no-such-id", "no finished run 'no-such-id' in"),
+    ],
+)
+def test_play_names_a_bad_run_in_one_line(store: dict, ref: str, needle: str) -> None:
+    tmp = store["tmp"]
+    proc = cli(tmp, "play", ref, "runs_dir=runs/train")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.count("\n") == 1 and needle in proc.stderr, proc.stderr
+
+
+def test_play_without_a_runs_folder_names_the_run(tmp_path: Path) -> None:
+    proc = cli(tmp_path, "play", "abc123")
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert "no run 'abc123': not a folder, and there is no runs/train" in proc.stderr

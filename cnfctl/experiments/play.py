@@ -118,6 +118,14 @@ def find_run(ref: str, runs_dir: Path) -> RunRecord:
             f"{path} holds no model.zip (not a finished training run folder)",
         )
         return load_run(path)
+    require(
+        not ref.startswith("run="),
+        f"'{ref}': give the run as the first argument, without run= (cnfctl play {ref[4:]})",
+    )
+    require(
+        path.exists() or runs_dir.is_dir(),
+        f"no run '{ref}': not a folder, and there is no {runs_dir} to look its id up in",
+    )
     for rec in finished_runs(runs_dir):
         if record_id(rec) == ref:
             return rec
