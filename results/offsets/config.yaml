@@ -34,6 +34,7 @@ env:
   - 0.0
   start_noise: 0.05
   offset: 0.0
+  start: best_effort
   socket_home:
   - -0.145
   - -0.918
@@ -105,3 +106,8 @@ seed: 0
 out: results/offsets
 experiment: eval-offsets
 torch_threads: 1
+pool: false
+group:
+  env: dual_arm
+  tracking: default
+  launcher: serial
