@@ -245,3 +245,18 @@ def test_report_is_logged_to_mlflow(tmp_path: Path) -> None:
     assert len(found) == 1 and found[0].data.tags["cnfctl.role"] == "report"
     names = {a.path for a in mlflow.MlflowClient().list_artifacts(found[0].info.run_id)}
     assert {"README.md", "learning_curves.png"} <= names
+
+
+def test_summaries_count_a_final_of_exactly_the_threshold_and_skip_validation_epochs(
+    tmp_path: Path,
+) -> None:
+    """A seed ending at 0.90 counts as >= 90 % (as the study's targets); the late training success
+    is over the epochs that trained (``algo.select=best`` ends with validation epochs: no value)."""
+    folder = tmp_path / "runs" / "a"
+    fake_run(folder, "cnf_ti", 0, [0.2, 0.4, 0.6, 0.9])
+    rows = (folder / "metrics.csv").read_text().splitlines()
+    rows += ["5,25000,,", "6,30000,,"]  # two validation epochs: no training episodes
+    (folder / "metrics.csv").write_text("\n".join(rows) + "\n")
+    recs = report.load_runs(tmp_path / "runs")
+    assert "| cnf_ti | 0 | 1 | 0.75 | 0.90 |" in report.summary_markdown(recs, last=2)
+    assert "| cnf_ti | 1 | 1 | 2e+04 |" in report.policy_summary_markdown(recs, threshold=0.9)

@@ -7,7 +7,7 @@ or what :func:`export_run` copies into the committed ``results/`` tree
 
 >>> records = []            # load_runs(Path("results/learning_check")) on a real tree
 >>> summary_markdown(records).splitlines()[0]  # doctest: +ELLIPSIS
-'| policy | seed | first epoch with an insertion | mean success, last 10 epochs | ...'
+'| policy | seed | first epoch with an insertion | mean success, last 10 training epochs | ...'
 """
 
 from __future__ import annotations
@@ -201,14 +201,18 @@ def plot_learning_curves(records: list[RunRecord], path: Path, title: str = "") 
 
 
 def summary_markdown(records: list[RunRecord], last: int = 10) -> str:
-    """A Markdown table per run: first insertion, late training success, final eval success."""
+    """A Markdown table per run: first insertion, late training success (over the last ``last``
+    epochs that trained: validation epochs of ``algo.select=best`` have none), final eval
+    success."""
     lines = [
-        f"| policy | seed | first epoch with an insertion | mean success, last {last} epochs "
-        "| final eval success | env steps | env steps/s |",
+        "| policy | seed | first epoch with an insertion "
+        f"| mean success, last {last} training epochs | final eval success "
+        "| env steps | env steps/s |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in records:
-        tail = np.nanmean(r.column("success_rate")[-last:])
+        trained = r.column("success_rate")[~np.isnan(r.column("success_rate"))]
+        tail = trained[-last:].mean() if trained.size else float("nan")
         hits = np.flatnonzero(r.column("success_rate") > 0)
         first = str(int(r.column("epoch")[hits[0]])) if hits.size else "never"
         lines.append(
@@ -225,13 +229,13 @@ def policy_summary_markdown(records: list[RunRecord], threshold: float = 0.9) ->
     env steps at which training success first reached ``threshold`` (the study's targets,
     docs/experiments.md, "The study")."""
     lines = [
-        f"| policy | seeds | seeds above {threshold:.0%} final eval success "
+        f"| policy | seeds | seeds with final eval success ≥ {threshold:.0%} "
         f"| median env steps to {threshold:.0%} training success |",
         "| --- | --- | --- | --- |",
     ]
     for policy in sorted({r.policy for r in records}):
         group = [r for r in records if r.policy == policy]
-        above = sum(r.final.get("eval_success_rate", 0.0) > threshold for r in group)
+        above = sum(r.final.get("eval_success_rate", 0.0) >= threshold for r in group)
         reached = []
         for r in group:
             hits = np.flatnonzero(r.column("success_rate") >= threshold)
