@@ -17,7 +17,7 @@ defaults:
 
 experiment: study     # MLflow experiment; run folders in <train.out>/study/<run_id>/
 results: results      # committed tree: runs/<name>/seed<k>/, offsets/, study.json, README.md
-seeds: 0..9           # seeds of every policy entry without its own `seeds` ("a..b" inclusive, or a list)
+seeds: 0..9           # seeds of every policy entry without its own `seeds` ("a..b" inclusive, or a list); `seeds=` on the command line trains a subset in one sitting, the plan stays this
 only: null            # null = every entry of `policies`; or a list of names to train in this sitting
 extra: []             # overrides applied to every training run (e.g. exploration settings)
 # name -> `policy` (a file of conf/policy/), optional `seeds` and `overrides` for that entry only.

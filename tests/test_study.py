@@ -163,8 +163,11 @@ def test_an_interrupted_run_is_resumed_into_the_same_run(tree) -> None:
 
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp}/mlflow.db")
     assert client.get_run(rid).info.status == "FINISHED"
-    sittings = json.loads((results / "study.json").read_text())["sittings"]
-    assert [s["runs"] for s in sittings][-1] == ["cnf_ti/seed1"]
+    record = json.loads((results / "study.json").read_text())
+    assert [s["runs"] for s in record["sittings"]][-1] == ["cnf_ti/seed1"]
+    # `seeds=0..1` trained a subset in these sittings: the plan is still conf/study.yaml's
+    plan = {p["name"]: p["seeds"] for p in record["policies"]}
+    assert plan["cnf_ti"] == list(range(10)) and plan["linear"] == [0, 1]
 
 
 def test_an_exported_run_of_another_config_is_a_one_line_error(tree) -> None:

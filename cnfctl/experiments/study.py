@@ -533,7 +533,15 @@ def record_sitting(
                 "runs": list(keys),
             }
         )
-    runs.write_json(results / "study.json", {**study_record(cfg, extra), "sittings": sittings})
+    plan = {**cfg, "seeds": planned_seeds()}  # `seeds=` of a sitting trains a subset of the plan
+    runs.write_json(results / "study.json", {**study_record(plan, extra), "sittings": sittings})
+
+
+def planned_seeds() -> Any:
+    """``seeds`` of conf/study.yaml: the study's plan, whatever subset one sitting trains."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(compose("study", [])).get("seeds")
 
 
 # ----------------------------------------------------------------------------- Table I
