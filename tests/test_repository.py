@@ -117,3 +117,22 @@ def test_the_recorded_commit_is_dirty_for_source_changes_not_for_results(tmp_pat
     (tmp_path / "code.py").write_text("x = 2\n")
     assert git_commit(tmp_path) == f"{sha}-dirty"
     assert git_commit(tmp_path / "no-such-folder") == "unknown"
+
+
+def test_no_committed_store_or_model_names_a_machines_folders() -> None:
+    """SQLite stores (results/tune/optuna.db) and model zips are read as bytes (zips member by
+    member): a path they hold would follow the results to every other machine."""
+    import zipfile
+
+    bad = []
+    for path in tracked_files():
+        if path.suffix == ".db":
+            blobs = [path.read_bytes()]
+        elif path.suffix == ".zip":
+            with zipfile.ZipFile(path) as z:
+                blobs = [z.read(n) for n in z.namelist()]
+        else:
+            continue
+        if any(MACHINE_PATH.search(b.decode("latin-1")) for b in blobs):
+            bad.append(str(path.relative_to(REPO)))
+    assert not bad, "machine paths in committed stores or models: " + ", ".join(bad)
