@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # pytest workers for `make test` (CI machines have 2 cores)
 JOBS    ?= 2
 
-.PHONY: demo test test-slow test-slurm slurm-up slurm-down bench study lint format clean-venv
+.PHONY: demo test test-slow test-slurm slurm-up slurm-down bench faults study lint format clean-venv
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "error: $(PY) not found — cnfctl needs Python 3.11 (set PY=/path/to/python3.11)"; exit 1; }
@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/cnfctl demo pointmass --n 4
 
-## test: the test suite (fast: a few minutes on 2 cores)
+## test: the test suite and the package's doctests (fast: a few minutes on 2 cores)
 test: $(STAMP)
 	$(BIN)/ruff check cnfctl tests bench
 	$(BIN)/ruff format --check cnfctl tests bench
@@ -47,8 +47,12 @@ slurm-down:
 ## bench: speed benchmarks, ratios measured side by side in one run
 bench: $(STAMP)
 	$(BIN)/python bench/controllers.py
-	@if [ -f bench/env.py ]; then $(BIN)/python bench/env.py; fi
-	@if [ -f bench/train.py ]; then $(BIN)/python bench/train.py; fi
+	$(BIN)/python bench/env.py
+	$(BIN)/python bench/train.py
+
+## faults: replay every known fault against cnfctl and say what each left behind (not a benchmark)
+faults: $(STAMP)
+	$(BIN)/python bench/faults.py $(ARGS)
 
 ## study: the whole study, restartable (cnfctl study; ARGS="KEY=VALUE ..." for every run)
 study: $(STAMP)

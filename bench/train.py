@@ -124,7 +124,7 @@ def loops(epochs: int) -> dict[str, float]:
 
 def study_projection() -> float:
     """Part 3: the projected wall clock [h] of `cnfctl study` (conf/study.yaml) on this machine."""
-    from cnfctl.experiments import study
+    from cnfctl.experiments.study import study
 
     cfg, extra = study.load_config([])
     jobs = int(cfg["launcher"]["jobs"]) if cfg["launcher"]["name"] == "local" else 1
@@ -180,7 +180,7 @@ def table_i_seconds(cfg: dict, entries: list) -> float:
 
 def launcher_rate(jobs: int, epochs: int, tmp: Path) -> float:
     """Aggregate env steps/s (from the runs' own per-epoch metrics) of a CNF-TI sweep."""
-    from cnfctl.experiments.launch import run_sweep
+    from cnfctl.experiments.launch.sweep import run_sweep
     from cnfctl.runs import read_metrics_csv
 
     os.environ["MLFLOW_TRACKING_URI"] = f"sqlite:///{tmp}/mlflow.db"

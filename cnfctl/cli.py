@@ -228,8 +228,8 @@ def train(
 
     Defaults (the published budget) are in conf/train.yaml and its groups.
     """
-    from cnfctl.experiments.launch import resume as resume_runs
-    from cnfctl.experiments.launch import run_sweep, summary_table
+    from cnfctl.experiments.launch.sweep import resume as resume_runs
+    from cnfctl.experiments.launch.sweep import run_sweep, summary_table
 
     sweep = resume_runs(resume, overrides or []) if resume else run_sweep(overrides or [])
     typer.echo(summary_table(sweep.results), nl=False)
@@ -247,7 +247,7 @@ def tune(overrides: Overrides = None) -> None:
     A rerun continues the study (runs/tune/optuna.db). The best settings go to
     conf/tuned/<study>.yaml: `cnfctl train tuned=cnf_ti`. Defaults are in conf/tune.yaml.
     """
-    from cnfctl.experiments.tune import run_tune
+    from cnfctl.experiments.tune.tune import run_tune
 
     result = run_tune(overrides or [])
     typer.echo(result.summary, nl=False)
@@ -379,7 +379,7 @@ def study(
     resumed. Keys of conf/study.yaml (seeds=0..2, only, launcher.jobs=2, results=DIR)
     configure the study; any other KEY=VALUE (e.g. algo.use_sde=true) goes to every run.
     """
-    from cnfctl.experiments import study as st
+    from cnfctl.experiments.study import study as st
 
     if report_only:
         cfg, _ = st.load_config(overrides or [])

@@ -1,17 +1,26 @@
-"""Run folders of `cnfctl train`: layout, learning-curve CSV, checkpoints, provenance.
+"""Run folders of `cnfctl train`: one owner of their files (:class:`RunFolder`), the reader of a
+finished run (:class:`RunRecord`), learning-curve CSV, checkpoints, provenance.
 
 A run folder ``<train.out>/<experiment>/<run_id>/`` is self-describing::
 
-    config.yaml        the resolved config of the run (what `train_one` was given)
-    command.txt        the command line that created it (and every `--resume` after it)
-    metrics.csv        one row per epoch (epoch, env_steps, return_mean, ..., eval columns)
-    final.json         eval_success_rate, eval_return, env_steps, wall_clock_s, seed, policy, ...
-    model.zip          the final SB3 model (``PPO.load``)
+    config.yaml          the resolved config of the run (what `train_one` was given)
+    command.txt          the command line that created it (and every `--resume` after it)
+    metrics.csv          one row per epoch (epoch, env_steps, return_mean, ..., eval columns)
+    final.json           eval_success_rate, eval_return, env_steps, wall_clock_s, seed, policy, ...
+    model.zip            the final model (the learner's ``load``, cnfctl.learners.registry)
     checkpoints/epoch_0005/{model.zip, state.json, rng.pkl, metrics.csv}
-    error.txt          the traceback, if the run FAILED
+    learning_curve.png   training and evaluation curves of a finished run
+    rollout.gif          one deterministic episode of the final model (``train.gif``)
+    error.txt            the traceback, if the run FAILED
 
-A checkpoint folder is written under a temporary name and renamed when complete, so the last
-checkpoint (:func:`last_checkpoint`) is always a whole one, even after a SIGKILL.
+Every one of these names is written here only (tests/test_structure.py checks it): code elsewhere
+asks a :class:`RunFolder` for the file. A checkpoint folder is written under a temporary name and
+renamed when complete, so the last checkpoint (:func:`last_checkpoint`) is always a whole one,
+even after a SIGKILL.
+
+>>> folder = RunFolder(Path("runs/train/train/abc"))
+>>> folder.final.name, folder.checkpoints.name, folder.finished()
+('final.json', 'checkpoints', False)
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ import shutil
 import subprocess
 import sys
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +70,233 @@ MACHINE_KEYS = (
 def run_dir(cfg: dict[str, Any], run_id: str) -> Path:
     """``<train.out>/<experiment>/<run_id>`` of a resolved config."""
     return Path(cfg["train"]["out"]) / str(cfg["experiment"]) / run_id
+
+
+# ----------------------------------------------------------------------------- the run folder
+
+#: The files of a run folder (module doc) and of a checkpoint folder; outputs of other commands
+#: (eval-offsets, play, the demos) keep their resolved config as ``CONFIG`` too.
+CONFIG = "config.yaml"
+COMMAND = "command.txt"
+METRICS = "metrics.csv"
+FINAL = "final.json"
+MODEL = "model.zip"
+CHECKPOINTS = "checkpoints"
+STATE = "state.json"
+RNG = "rng.pkl"
+CURVE = "learning_curve.png"
+GIF = "rollout.gif"
+ERROR = "error.txt"
+#: What an exported run folder (``cnfctl report --export``, results/) copies.
+EXPORTED = (CONFIG, METRICS, FINAL, COMMAND, MODEL)
+
+
+class RunFolder:
+    """The files of one run folder (module doc): their paths, and reading and writing them."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+
+    def __repr__(self) -> str:
+        return f"RunFolder({str(self.path)!r})"
+
+    def __truediv__(self, name: str) -> Path:
+        return self.path / name
+
+    @property
+    def config(self) -> Path:
+        return self.path / CONFIG
+
+    @property
+    def command(self) -> Path:
+        return self.path / COMMAND
+
+    @property
+    def metrics(self) -> Path:
+        return self.path / METRICS
+
+    @property
+    def final(self) -> Path:
+        return self.path / FINAL
+
+    @property
+    def model(self) -> Path:
+        return self.path / MODEL
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.path / CHECKPOINTS
+
+    @property
+    def curve(self) -> Path:
+        return self.path / CURVE
+
+    @property
+    def gif(self) -> Path:
+        return self.path / GIF
+
+    @property
+    def error(self) -> Path:
+        return self.path / ERROR
+
+    def finished(self) -> bool:
+        """Does the folder hold a finished run (``final.json``)?"""
+        return self.final.is_file()
+
+    def has_model(self) -> bool:
+        return self.model.is_file()
+
+    def create(self, cfg: Mapping[str, Any], command: str | None = None) -> None:
+        """The folder with ``config.yaml`` (kept if there is one: a resumed run's) and, given
+        ``command``, ``command.txt`` holding it."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        if not self.config.exists():
+            write_yaml(self.config, cfg)
+        if command is not None:
+            self.command.write_text(command + "\n")
+
+    def append_command(self, command: str) -> None:
+        """One more line of ``command.txt`` (a ``--resume``)."""
+        with self.command.open("a") as f:
+            f.write(command + "\n")
+
+    def read_command(self) -> str:
+        """``command.txt`` (stripped), '' if there is none."""
+        return self.command.read_text().strip() if self.command.is_file() else ""
+
+    def read_config(self) -> dict[str, Any] | None:
+        """``config.yaml`` as a dict (None if missing or damaged)."""
+        return read_yaml(self.config)
+
+    def write_metrics(self, rows: Sequence[dict[str, Any]]) -> None:
+        write_metrics_csv(self.metrics, rows)
+
+    def read_final(self) -> dict[str, Any]:
+        return read_final(self.final)
+
+    def write_final(self, data: dict[str, Any]) -> None:
+        write_json(self.final, data)
+
+    def write_error(self, text: str) -> None:
+        self.error.write_text(text)
+
+    def algo(self) -> str | None:
+        """``algo.name`` of the run: ``final.json``'s ``algo``, else ``config.yaml``'s; None if
+        neither says (a run from before the learner was recorded)."""
+        if self.finished():
+            name = self.read_final().get("algo")
+            if name:
+                return str(name)
+        cfg = self.read_config() or {}
+        name = (cfg.get("algo") or {}).get("name")
+        return str(name) if name else None
+
+    def save_checkpoint(
+        self,
+        epoch: int,
+        model: Any,
+        state: dict[str, Any],
+        rng: dict[str, Any],
+        rows: Sequence[dict[str, Any]],
+    ) -> Path:
+        """``checkpoints/epoch_XXXX/`` (:func:`save_checkpoint`) and ``metrics.csv`` of the
+        folder: the checkpoint first."""
+        path = save_checkpoint(self.checkpoints, epoch, model, state, rng, rows)
+        self.write_metrics(rows)
+        return path
+
+    def last_checkpoint(self) -> Path | None:
+        return last_checkpoint(self.checkpoints)
+
+    def record(self) -> RunRecord:
+        """The finished run (:class:`RunRecord`; needs ``metrics.csv`` and ``final.json``)."""
+        if not self.finished():
+            raise ConfigError(f"{self.path} is not a finished run folder (no {FINAL})")
+        final = self.read_final()
+        metrics = read_metrics(self.metrics)
+        return RunRecord(self.path, str(final["policy"]), int(final["seed"]), metrics, final)
+
+
+def checkpoint_model(checkpoint: Path) -> Path:
+    """The ``model.zip`` of a checkpoint folder."""
+    return checkpoint / MODEL
+
+
+@dataclass
+class RunRecord:
+    """One finished training run: its folder, policy, seed, per-epoch metrics (columns of
+    floats) and final evaluation."""
+
+    path: Path
+    policy: str
+    seed: int
+    metrics: dict[str, np.ndarray]
+    final: dict
+
+    def column(self, name: str) -> np.ndarray:
+        return self.metrics.get(name, np.full(len(self.metrics["epoch"]), np.nan))
+
+    @property
+    def folder(self) -> RunFolder:
+        return RunFolder(self.path)
+
+
+def read_metrics(path: Path) -> dict[str, np.ndarray]:
+    """``metrics.csv`` as columns of floats (empty cells become NaN)."""
+    try:
+        with path.open() as fh:
+            rows = list(csv.DictReader(fh))
+        if not rows:
+            raise ConfigError(f"{path} has no epochs yet")
+        return {
+            k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows])
+            for k in rows[0]
+        }
+    except (OSError, ValueError, TypeError, csv.Error) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(f"{path} is damaged ({type(exc).__name__}: {first_line(exc)})") from None
+
+
+def read_final(path: Path) -> dict:
+    """A run's ``final.json``; a damaged one (not JSON, not an object, no policy or seed) is a
+    one-line :class:`ConfigError` naming it."""
+    try:
+        final = json.loads(path.read_text())
+        if not isinstance(final, dict):
+            raise ValueError("not a JSON object")
+        str(final["policy"]), int(final["seed"])
+    except (OSError, ValueError, TypeError, KeyError) as exc:
+        why = f"no {exc}" if isinstance(exc, KeyError) else first_line(exc)
+        raise ConfigError(f"{path} is damaged ({type(exc).__name__}: {why})") from None
+    return final
+
+
+def load_run(folder: Path) -> RunRecord:
+    """Read one run folder (needs ``metrics.csv`` and ``final.json``)."""
+    return RunFolder(folder).record()
+
+
+def finished_folders(root: Path) -> list[Path]:
+    """The finished run folders below ``root`` (those holding ``final.json``), sorted."""
+    return [p.parent for p in sorted(Path(root).rglob(FINAL))]
+
+
+def load_runs(root: Path) -> list[RunRecord]:
+    """Every finished run folder below ``root``, sorted by policy and seed."""
+    if not root.is_dir():
+        raise ConfigError(f"no run folders: {root} does not exist")
+    records = [load_run(p) for p in finished_folders(root)]
+    if not records:
+        raise ConfigError(f"no finished training runs below {root} — run `cnfctl train` first")
+    return sorted(records, key=lambda r: (r.policy, r.seed))
+
+
+def write_yaml(path: Path, data: Mapping[str, Any]) -> None:
+    """``data`` (plain or OmegaConf) as YAML at ``path``."""
+    from omegaconf import OmegaConf
+
+    Path(path).write_text(OmegaConf.to_yaml(OmegaConf.create(data)))
 
 
 def write_metrics_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
@@ -155,11 +392,11 @@ def save_checkpoint(
     tmp = folder / f".tmp-{checkpoint_name(epoch)}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
-    model.save(tmp / "model.zip")
-    with (tmp / "rng.pkl").open("wb") as f:
+    model.save(tmp / MODEL)
+    with (tmp / RNG).open("wb") as f:
         pickle.dump(rng, f)
-    write_metrics_csv(tmp / "metrics.csv", rows)
-    write_json(tmp / "state.json", {**state, "epoch": epoch})
+    write_metrics_csv(tmp / METRICS, rows)
+    write_json(tmp / STATE, {**state, "epoch": epoch})
     if final.exists():  # a resumed run re-reaching an epoch whose checkpoint survived
         shutil.rmtree(final)
     os.rename(tmp, final)
@@ -170,7 +407,7 @@ def checkpoints(folder: Path) -> list[Path]:
     """The complete checkpoints under ``folder``, the highest epoch first."""
     if not folder.is_dir():
         return []
-    done = [p for p in folder.glob("epoch_*") if (p / "state.json").is_file()]
+    done = [p for p in folder.glob("epoch_*") if (p / STATE).is_file()]
     return sorted(done, key=lambda p: int(p.name.split("_")[1]), reverse=True)
 
 
@@ -181,16 +418,16 @@ def last_checkpoint(folder: Path) -> Path | None:
 
 
 def load_checkpoint(path: Path) -> tuple[dict[str, Any], dict[str, Any], list[dict[str, Any]]]:
-    """``(state, rng, rows)`` of a checkpoint folder; the model is ``path / "model.zip"``.
+    """``(state, rng, rows)`` of a checkpoint folder; the model is :func:`checkpoint_model`.
 
     A damaged checkpoint (a file truncated or garbled, rows that do not match its epoch, a
     model.zip that fails its checks) raises :class:`ConfigError` naming the file.
     """
     try:
-        state = json.loads((path / "state.json").read_text())
-        with (path / "rng.pkl").open("rb") as f:
+        state = json.loads((path / STATE).read_text())
+        with (path / RNG).open("rb") as f:
             rng = pickle.load(f)  # noqa: S301 - our own file
-        rows = read_metrics_csv(path / "metrics.csv")
+        rows = read_metrics_csv(path / METRICS)
         epoch, steps = int(state["epoch"]), int(state["env_steps"])
     except Exception as exc:  # noqa: BLE001 - any damage: which file and why, in one line
         raise ConfigError(
@@ -198,7 +435,7 @@ def load_checkpoint(path: Path) -> tuple[dict[str, Any], dict[str, Any], list[di
         ) from None
     if len(rows) != epoch or (rows and int(rows[-1]["env_steps"]) != steps):
         raise ConfigError(f"checkpoint {path} is damaged (metrics.csv does not end at its epoch)")
-    check_zip(path / "model.zip")
+    check_zip(path / MODEL)
     return state, rng, rows
 
 

@@ -321,13 +321,9 @@ def create_run(
 
 def write_run_folder(config: dict[str, Any], run_id: str, command: str) -> Path:
     """``<train.out>/<experiment>/<run_id>/`` with ``config.yaml`` and ``command.txt``."""
-    from omegaconf import OmegaConf
-
-    folder = runs.run_dir(config, run_id)
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(config)))
-    (folder / "command.txt").write_text(command + "\n")
-    return folder
+    folder = runs.RunFolder(runs.run_dir(config, run_id))
+    folder.create(config, command)
+    return folder.path
 
 
 @contextlib.contextmanager

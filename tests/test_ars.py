@@ -4,20 +4,17 @@ exact budgets, antithetic starts, determinism, resume, selection, and bad input.
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import sqlite3
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import CNFCTL, cli_env
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
-CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
 # 2 x 4 directions = 8 episodes per update = one epoch of 8 x 20 env steps
 TINY = [
     "algo=ars",
@@ -33,26 +30,14 @@ TIMING = {"env_steps_per_s", "wall_clock_s", "rollout_s", "update_s"}
 
 
 def cnfctl(tmp: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db"}
-    env["PYTHONWARNINGS"] = "ignore"
     return subprocess.run(
-        [CNFCTL, "train", *args], cwd=tmp, env=env, capture_output=True, text=True, timeout=timeout
+        [CNFCTL, "train", *args],
+        cwd=tmp,
+        env=cli_env(tmp),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
-
-
-@pytest.fixture(scope="session")
-def template_db(tmp_path_factory) -> Path:
-    from mlflow.tracking import MlflowClient
-
-    path = tmp_path_factory.mktemp("mlflow-template") / "mlflow.db"
-    MlflowClient(tracking_uri=f"sqlite:///{path}").search_experiments()
-    return path
-
-
-@pytest.fixture
-def tmp(tmp_path, template_db) -> Path:
-    shutil.copy(template_db, tmp_path / "mlflow.db")
-    return tmp_path
 
 
 def run_folders(tmp: Path, experiment: str = "train") -> list[Path]:
@@ -85,7 +70,7 @@ def test_ars_trains_every_policy_with_an_exact_budget_and_a_loadable_model(tmp, 
     assert final["eval_success_rate"] == epochs[-1]["eval_success_rate"]
     assert final["eval_return"] == epochs[-1]["eval_return"]
     # the saved model is the search point: its torch mean equals the batched population mean
-    from cnfctl.experiments.evaluate import load_policy
+    from cnfctl.learners.registry import load_policy
 
     model = load_policy(folder / "model.zip", "ars")
     obs = np.random.default_rng(0).normal(size=(5, 12)) * 0.2
@@ -141,8 +126,8 @@ def test_a_stopped_run_resumes_exactly(tmp, monkeypatch):
     from omegaconf import OmegaConf
 
     from cnfctl import tracking
-    from cnfctl.experiments.launch import create_runs, prepare
-    from cnfctl.learners.loop import train_one
+    from cnfctl.experiments.launch.job import train_one
+    from cnfctl.experiments.launch.sweep import create_runs, prepare
 
     monkeypatch.chdir(tmp)
     points = prepare(["train.epochs=4", "train.checkpoint_every=1", *TINY])
@@ -173,7 +158,7 @@ def test_select_best_reports_the_best_validated_snapshot(tmp):
     scores = [(r["validation_success_rate"], r["validation_return"]) for r in epochs[2:]]
     best = 1 + max(range(2), key=lambda i: scores[i])
     assert epochs[-1]["best_epoch"] == best
-    from cnfctl.experiments.evaluate import load_policy
+    from cnfctl.learners.registry import load_policy
 
     final = load_policy(folder / "model.zip", "ars").weights
     snap = load_policy(folder / f"checkpoints/epoch_{best:04d}/model.zip", "ars").weights
@@ -245,8 +230,8 @@ def test_cma_es_runs_resumes_exactly_and_reports_its_step_size(tmp, monkeypatch)
     from mlflow.tracking import MlflowClient
 
     from cnfctl import tracking
-    from cnfctl.experiments.launch import create_runs, prepare
-    from cnfctl.learners.loop import train_one
+    from cnfctl.experiments.launch.job import train_one
+    from cnfctl.experiments.launch.sweep import create_runs, prepare
 
     monkeypatch.chdir(tmp)
     points = prepare(["train.epochs=4", "train.checkpoint_every=1", *CMA])
@@ -269,9 +254,9 @@ def test_warm_start_searches_the_axis_scale_first(tmp):
     from omegaconf import OmegaConf
 
     from cnfctl.config import compose
-    from cnfctl.experiments.evaluate import load_policy
     from cnfctl.learners import ars
     from cnfctl.learners.loop import make_vec_env
+    from cnfctl.learners.registry import load_policy
 
     cfg = OmegaConf.to_container(compose("train", [*args, "train.epochs=2"]), resolve=True)
     start = ars.build_model(cfg, make_vec_env(cfg))

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import cli_env
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -19,19 +20,11 @@ H = "env.horizon=20"
 EVAL = [H, "offsets=[0.05,0.3]", "trials=3"]
 
 
-def _env(tmp: Path) -> dict[str, str]:
-    return {
-        **os.environ,
-        "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db",
-        "PYTHONWARNINGS": "ignore",
-    }
-
-
 def cli(tmp: Path, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "cnfctl.cli", *args],
         cwd=tmp,
-        env=_env(tmp),
+        env=cli_env(tmp),
         capture_output=True,
         text=True,
         timeout=240,
@@ -265,7 +258,7 @@ def test_empty_store_one_line(tmp_path: Path) -> None:
 
 def test_best_run_per_policy(tmp_path: Path) -> None:
     from cnfctl.experiments.evaluate import best_per_policy
-    from cnfctl.experiments.report import RunRecord
+    from cnfctl.runs import RunRecord
 
     def rec(rid: str, policy: str, succ: float, ret: float) -> RunRecord:
         final = {"run_id": rid, "eval_success_rate": succ, "eval_return": ret}

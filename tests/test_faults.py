@@ -16,17 +16,10 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import CNFCTL, TINY, cli_env
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
-CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
-TINY = [
-    "train.episodes_per_epoch=2",
-    "env.horizon=20",
-    "train.n_envs=1",
-    "train.eval_episodes=2",
-    "train.progress=false",
-]
 #: Run as root without the capabilities that bypass file permissions, so that a read-only file or
 #: folder is read-only for the command too (as for any other user).
 UNPRIVILEGED = (
@@ -36,13 +29,7 @@ UNPRIVILEGED = (
 )
 
 
-def env_of(tmp: Path, **extra: str) -> dict[str, str]:
-    return {
-        **os.environ,
-        "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db",
-        "PYTHONWARNINGS": "ignore",
-        **extra,
-    }
+env_of = cli_env
 
 
 def run(
@@ -111,20 +98,6 @@ def wait_for(pattern: str, root: Path, proc: subprocess.Popen, timeout: float = 
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.05)
     raise AssertionError(f"{pattern} did not appear")
-
-
-@pytest.fixture(scope="session")
-def template_db(tmp_path_factory) -> Path:
-    """An empty, migrated store (creating one takes seconds; tests copy it)."""
-    path = tmp_path_factory.mktemp("store") / "mlflow.db"
-    client(path).search_experiments()
-    return path
-
-
-@pytest.fixture
-def tmp(tmp_path, template_db) -> Path:
-    shutil.copy(template_db, tmp_path / "mlflow.db")
-    return tmp_path
 
 
 # ----------------------------------------------------------------------------- 1. concurrency
@@ -445,7 +418,7 @@ def test_training_episodes_whose_physics_blows_up_are_counted_and_never_reach_th
     assert all(math.isfinite(row[k]) for row in rows for k in keys)  # present, and finite
     import torch
 
-    from cnfctl.experiments.evaluate import load_policy
+    from cnfctl.learners.registry import load_policy
 
     model = load_policy(folder / "model.zip", algo)
     assert all(torch.isfinite(p).all() for p in model.policy.parameters())

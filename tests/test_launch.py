@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from cnfctl.config import ConfigError
-from cnfctl.experiments.launch import SweepResult, prepare, resume, summary_table
-from cnfctl.experiments.launchers import validate_launcher
+from cnfctl.experiments.launch.launchers import validate_launcher
+from cnfctl.experiments.launch.sweep import SweepResult, prepare, resume, summary_table
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.loop import RunResult
 from cnfctl.runs import last_checkpoint, read_metrics_csv, write_metrics_csv
@@ -155,7 +155,7 @@ def test_metrics_csv_round_trip_and_checkpoint_discovery(in_tmp):
 
 def test_slurm_submission_carries_partition_time_cpus_and_parallelism(in_tmp, monkeypatch):
     """The sbatch script submitit would submit (stub srun/sbatch on PATH; no cluster needed)."""
-    from cnfctl.experiments.launchers import submitit_executor
+    from cnfctl.experiments.launch.launchers import submitit_executor
 
     bin_dir = in_tmp / "bin"
     bin_dir.mkdir()
@@ -201,7 +201,7 @@ def test_slurm_submission_carries_partition_time_cpus_and_parallelism(in_tmp, mo
 def test_map_calls_in_order_and_raises(launcher: dict) -> None:
     import operator
 
-    from cnfctl.experiments.launchers import map_calls
+    from cnfctl.experiments.launch.launchers import map_calls
 
     calls = [(i, 10 * i) for i in range(5)]
     assert map_calls(operator.add, calls, launcher) == [11 * i for i in range(5)]

@@ -16,18 +16,17 @@ JobId=… StartTime=now`; sooner, slurmd refuses the job's revoked credential an
 from __future__ import annotations
 
 import contextlib
-import os
 import re
 import shutil
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections import Counter
 from pathlib import Path
 
 import pytest
+from conftest import CNFCTL, TINY, cli_env
 
 pytestmark = [
     pytest.mark.slow,
@@ -55,14 +54,6 @@ _PROBLEM = _cluster_problem()
 if _PROBLEM:
     pytestmark.append(pytest.mark.skip(reason=_PROBLEM))
 
-CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
-TINY = [
-    "env.horizon=20",
-    "train.episodes_per_epoch=2",
-    "train.n_envs=1",
-    "train.eval_episodes=2",
-    "train.progress=false",
-]
 #: ~80 s of training on 2 cores (more under load): longer than launcher.time=1 in any case
 EPOCHS = 600
 LONG = [*TINY, "policy=cnf_ti", "seed=0", f"train.epochs={EPOCHS}"]
@@ -70,19 +61,11 @@ TIMING = {"env_steps_per_s", "wall_clock_s", "rollout_s", "update_s", "wall_cloc
 NAME = "cnfctl-train"  # the Slurm job name of cnfctl's jobs
 
 
-def _env(tmp: Path) -> dict[str, str]:
-    return {
-        **os.environ,
-        "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db",
-        "PYTHONWARNINGS": "ignore",
-    }
-
-
 def train(tmp: Path, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     return subprocess.run(
         [CNFCTL, "train", *args],
         cwd=tmp,
-        env=_env(tmp),
+        env=cli_env(tmp),
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -93,7 +76,7 @@ def start(tmp: Path, *args: str) -> subprocess.Popen:
     return subprocess.Popen(
         [CNFCTL, "train", *args],
         cwd=tmp,
-        env=_env(tmp),
+        env=cli_env(tmp),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

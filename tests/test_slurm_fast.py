@@ -1,6 +1,6 @@
-"""cnfctl.experiments.slurm without a cluster (stub Slurm commands on PATH): the batch script,
-the squeue watcher, submitit's warnings, the error lines of dead jobs. tests/test_slurm.py runs
-the real thing."""
+"""cnfctl.experiments.launch.slurm without a cluster (stub Slurm commands on PATH): the batch
+script, the squeue watcher, submitit's warnings, the error lines of dead jobs. tests/test_slurm.py
+runs the real thing."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from cnfctl.experiments import slurm
+from cnfctl.experiments.launch import slurm
 
 
 @pytest.fixture

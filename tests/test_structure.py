@@ -193,8 +193,8 @@ def test_a_model_saved_before_the_move_still_loads() -> None:
     the policies moved to cnfctl.learners.policies); they load, and act."""
     import numpy as np
 
-    from cnfctl.experiments.evaluate import load_policy
     from cnfctl.learners.policies import CNFPolicy, custom_objects
+    from cnfctl.learners.registry import load_policy
 
     zips = sorted((REPO / "results").glob("**/cnf_ti/seed0/model.zip"))
     if not zips:
@@ -208,3 +208,164 @@ def test_a_model_saved_before_the_move_still_loads() -> None:
     if nn_zips:  # SB3's own MlpPolicy: nothing to replace
         assert custom_objects(nn_zips[0]) == {}
         assert load_policy(nn_zips[0]).predict(np.zeros(12, dtype=np.float32))[0].shape == (6,)
+
+
+#: Modules allowed over :data:`MAX_MODULE_LINES`, with the reason.
+LONG_MODULES = {
+    # numba kernels: each compiled kernel is written out with its tested reference path beside it
+    "cnfctl/core/flow_kernels.py",
+    # split in the next commits (one room, one idea)
+    "cnfctl/envs/dual_arm.py",
+    "cnfctl/experiments/study/study.py",
+    "cnfctl/learners/policies.py",
+    "cnfctl/tracking.py",
+}
+#: The longest module allowed [lines] (one room, one idea).
+MAX_MODULE_LINES = 600
+#: The files of a run folder: written as literals only in cnfctl/runs.py (its owner).
+RUN_FOLDER_FILES = {
+    "config.yaml",
+    "command.txt",
+    "metrics.csv",
+    "final.json",
+    "model.zip",
+    "checkpoints",
+    "state.json",
+    "rng.pkl",
+    "learning_curve.png",
+    "rollout.gif",
+    "error.txt",
+}
+
+
+def string_constants(path: Path) -> list[tuple[str, int]]:
+    """Every string literal of ``path`` outside docstrings, with its line."""
+    tree = ast.parse(path.read_text())
+    docstrings = {
+        id(node.body[0].value)
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef)
+        and node.body
+        and isinstance(node.body[0], ast.Expr)
+        and isinstance(node.body[0].value, ast.Constant)
+    }
+    found = []
+    for node in ast.walk(tree):
+        if (
+            isinstance(node, ast.Constant)
+            and isinstance(node.value, str)
+            and id(node) not in docstrings
+        ):
+            found.append((node.value, node.lineno))
+    return found
+
+
+def test_no_module_is_longer_than_600_lines() -> None:
+    long = [
+        f"{path.relative_to(REPO)}: {n} lines"
+        for path in MODULES.values()
+        if (n := len(path.read_text().splitlines())) > MAX_MODULE_LINES
+        and str(path.relative_to(REPO)) not in LONG_MODULES
+    ]
+    assert not long, "\n".join(long)
+
+
+def test_the_learners_do_not_import_tracking() -> None:
+    """The training loop emits events; the experiment layer tracks them."""
+    bad = [
+        f"{path.relative_to(REPO)}:{line} imports {dep}"
+        for name, path in MODULES.items()
+        if part(name) == "learners"
+        for dep, line in package_deps(path)
+        if part(dep) == "tracking"
+    ]
+    assert not bad, "\n".join(bad)
+
+
+def test_learner_names_are_compared_in_the_registry_only() -> None:
+    """``algo.name`` is looked up in cnfctl/learners/registry.py; no other module compares a
+    value to a learner's name (``== "ppo"``, ``in ("ars", "cma")``, ``{"ppo": ...}[name]``)."""
+    from cnfctl.learners.registry import ALGOS
+
+    names = set(ALGOS)
+    bad = []
+    for path in MODULES.values():
+        if path.relative_to(REPO) == Path("cnfctl/learners/registry.py"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Compare):
+                operands = [node.left, *node.comparators]
+                literals = [
+                    c.value
+                    for o in operands
+                    for c in ([o] if isinstance(o, ast.Constant) else getattr(o, "elts", []))
+                    if isinstance(c, ast.Constant)
+                ]
+                if names & set(literals):
+                    bad.append(f"{path.relative_to(REPO)}:{node.lineno} compares to {literals}")
+            elif isinstance(node, ast.Dict):
+                keys = {k.value for k in node.keys if isinstance(k, ast.Constant)}
+                if names & keys:
+                    bad.append(f"{path.relative_to(REPO)}:{node.lineno} maps {sorted(keys)}")
+            elif (
+                isinstance(node, ast.MatchValue)
+                and isinstance(node.value, ast.Constant)
+                and node.value.value in names
+            ):
+                bad.append(f"{path.relative_to(REPO)}:{node.lineno} matches {node.value.value}")
+    assert not bad, "\n".join(bad)
+
+
+def test_run_folder_file_names_are_written_in_runs_only() -> None:
+    """cnfctl/runs.py owns the run folder: every other module asks a RunFolder for a file."""
+    bad = [
+        f"{path.relative_to(REPO)}:{line} {value!r}"
+        for path in MODULES.values()
+        if path.relative_to(REPO) != Path("cnfctl/runs.py")
+        for value, line in string_constants(path)
+        if value in RUN_FOLDER_FILES
+        or any(value.endswith(f"/{f}") or value.startswith(f"{f}/") for f in RUN_FOLDER_FILES)
+    ]
+    assert not bad, "\n".join(bad)
+
+
+@pytest.mark.parametrize(
+    ("source", "caught"),
+    [
+        ('if cfg["algo"]["name"] == "ppo":\n    pass\n', True),
+        ('ok = name in ("ars", "cma")\n', True),
+        ('LABELS = {"ppo": "PPO"}\n', True),
+        ('if cfg["algo"]["name"] == registry.DEFAULT:\n    pass\n', False),
+    ],
+)
+def test_the_learner_name_check_catches_a_comparison(monkeypatch, source, caught) -> None:
+    """The check above is not vacuous: a module comparing ``algo.name`` to a literal fails it."""
+    fake = PACKAGE / "experiments" / "_probe_algo_name.py"
+    monkeypatch.setitem(MODULES, "cnfctl.experiments._probe_algo_name", fake)
+    monkeypatch.setattr(Path, "read_text", _reading({fake: source}))
+    if caught:
+        with pytest.raises(AssertionError, match="_probe_algo_name"):
+            test_learner_names_are_compared_in_the_registry_only()
+    else:
+        test_learner_names_are_compared_in_the_registry_only()
+
+
+def test_the_file_name_check_catches_a_literal(monkeypatch) -> None:
+    """A module writing ``folder / "final.json"`` itself fails the run-folder check."""
+    fake = PACKAGE / "experiments" / "_probe_file_name.py"
+    monkeypatch.setitem(MODULES, "cnfctl.experiments._probe_file_name", fake)
+    monkeypatch.setattr(
+        Path, "read_text", _reading({fake: 'def f(d):\n    return d / "final.json"\n'})
+    )
+    with pytest.raises(AssertionError, match="_probe_file_name.py:2 'final.json'"):
+        test_run_folder_file_names_are_written_in_runs_only()
+
+
+def _reading(fakes: dict[Path, str]):
+    """``Path.read_text`` that answers ``fakes`` for their paths and reads every other file."""
+    real = Path.read_text
+
+    def read_text(self: Path, *args, **kwargs) -> str:
+        return fakes[self] if self in fakes else real(self, *args, **kwargs)
+
+    return read_text

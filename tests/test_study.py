@@ -5,21 +5,20 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import CNFCTL, cli_env
 
 from cnfctl.config import ConfigError
-from cnfctl.experiments import study, study_readme
+from cnfctl.experiments.study import readme as study_readme
+from cnfctl.experiments.study import study
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
 REPO = Path(__file__).resolve().parent.parent
-CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
 NAMES = ("cnf_ti", "linear")
 TINY = [
     "only=[cnf_ti,linear]",
@@ -37,15 +36,10 @@ TINY = [
 
 
 def run(tmp: Path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
-    env = {
-        **os.environ,
-        "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db",
-        "PYTHONWARNINGS": "ignore",
-    }
     return subprocess.run(
         [CNFCTL, "study", *args],
         cwd=tmp,
-        env=env,
+        env=cli_env(tmp),
         capture_output=True,
         text=True,
         timeout=timeout,

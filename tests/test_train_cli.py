@@ -5,26 +5,17 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import sqlite3
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+from conftest import CNFCTL, TINY, cli_env
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
-CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
-TINY = [
-    "train.episodes_per_epoch=2",
-    "env.horizon=20",
-    "train.n_envs=1",
-    "train.eval_episodes=2",
-    "train.progress=false",
-]
 TIMING = {"env_steps_per_s", "wall_clock_s", "rollout_s", "update_s", "wall_clock_total_s"}
 
 
@@ -32,19 +23,11 @@ def cnfctl(tmp: Path, *args: str, timeout: float = 240) -> subprocess.CompletedP
     return subprocess.run(
         [CNFCTL, "train", *args],
         cwd=tmp,
-        env=_env(tmp),
+        env=cli_env(tmp),
         capture_output=True,
         text=True,
         timeout=timeout,
     )
-
-
-def _env(tmp: Path) -> dict[str, str]:
-    return {
-        **os.environ,
-        "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db",
-        "PYTHONWARNINGS": "ignore",
-    }
 
 
 def client(tmp: Path):
@@ -75,21 +58,6 @@ def deterministic_rows(run_dir: Path) -> list[dict]:
         {k: v for k, v in r.items() if k not in TIMING}
         for r in read_metrics_csv(run_dir / "metrics.csv")
     ]
-
-
-@pytest.fixture(scope="session")
-def template_db(tmp_path_factory) -> Path:
-    """An empty, migrated MLflow SQLite store (creating one takes seconds; each test copies it)."""
-    path = tmp_path_factory.mktemp("mlflow-template") / "mlflow.db"
-    client(path.parent).search_experiments()
-    return path
-
-
-@pytest.fixture
-def tmp(tmp_path, template_db) -> Path:
-    """The test's working directory, with its own copy of the empty store."""
-    shutil.copy(template_db, tmp_path / "mlflow.db")
-    return tmp_path
 
 
 PER_EPOCH = [
@@ -229,7 +197,7 @@ def test_interrupted_run_resumes_to_exactly_the_configured_budget(tmp, sig):
     proc = subprocess.Popen(
         [CNFCTL, "train", "seed=1", *budget],
         cwd=tmp,
-        env=_env(tmp),
+        env=cli_env(tmp),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -292,7 +260,7 @@ def test_ctrl_c_stops_a_parallel_sweep_cleanly_and_the_sweep_resumes(tmp):
             "launcher.jobs=2",
         ],
         cwd=tmp,
-        env=_env(tmp),
+        env=cli_env(tmp),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -6,14 +6,13 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import CNFCTL
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
-CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
 CONF = Path(__file__).resolve().parent.parent / "conf"
 #: One epoch of 2 episodes x 20 steps per trial: tune.budget = 40 env steps.
 TINY = [
@@ -118,7 +117,7 @@ BAD_SPACES = {
 @pytest.mark.parametrize("name", list(BAD_SPACES))
 def test_a_bad_search_space_is_refused_in_one_line(tmp_path, name):
     from cnfctl.config import ConfigError
-    from cnfctl.experiments.tune import prepare
+    from cnfctl.experiments.tune.tune import prepare
 
     line, expected = BAD_SPACES[name]
     path = tmp_path / "space.yaml"
@@ -140,7 +139,7 @@ def test_shipped_search_spaces_are_valid_and_tune_composes_like_train():
     from omegaconf import OmegaConf
 
     from cnfctl.config import CONF_DIR
-    from cnfctl.experiments.tune import prepare
+    from cnfctl.experiments.tune.tune import prepare
 
     for policy in ("cnf_n", "cnf_ti", "nn"):
         setup = prepare([f"policy={policy}"], env_check=False)
@@ -154,7 +153,7 @@ def test_trials_left_running_by_a_killed_process_fail_and_do_not_count(tmp_path)
     import optuna
     from optuna.trial import TrialState
 
-    from cnfctl.experiments.tune import counted, recover
+    from cnfctl.experiments.tune.tune import counted, recover
 
     url = f"sqlite:///{tmp_path}/o.db"
     study = optuna.create_study(storage=url, study_name="s")

@@ -7,11 +7,9 @@ progress bar and the sweep's progress lines of the tiny sweep behind it."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
-import sys
 import time
 import urllib.parse
 import urllib.request
@@ -19,13 +17,13 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
+from conftest import CNFCTL, cli_env
 
 from cnfctl import tracking
 from cnfctl.experiments.ui import alive, descendants
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
-CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
 TINY = [
     "train.epochs=2",
     "train.episodes_per_epoch=2",
@@ -37,12 +35,7 @@ TINY = [
 
 
 def _env(tmp: Path) -> dict[str, str]:
-    return {
-        **os.environ,
-        "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db",
-        "PYTHONWARNINGS": "ignore",
-        "COLUMNS": "200",
-    }
+    return cli_env(tmp, COLUMNS="200")
 
 
 @pytest.fixture(scope="module")

@@ -20,13 +20,16 @@ Example:
 
 >>> import torch
 >>> from cnfctl.core.flows import Flow
+>>> _ = torch.manual_seed(0)
 >>> f = AxisScaledFlow(Flow(3, layers=2, hidden=8, odd=True, init="xavier"))
 >>> with torch.no_grad():
 ...     _ = f.raw.copy_(torch.tensor([0.3, -0.2, 0.1]))
 >>> x = torch.randn(4, 3)
 >>> phi, jac = f(x)
->>> bool(torch.allclose(f.inverse(phi), x, atol=1e-5)), bool(torch.allclose(f.phi(-x), -phi))
-(True, True)
+>>> bool(torch.allclose(f.inverse(phi), x, atol=1e-5))
+True
+>>> bool(torch.allclose(f.phi(-x), -phi, atol=1e-5))  # odd (to float32 rounding)
+True
 """
 
 from __future__ import annotations

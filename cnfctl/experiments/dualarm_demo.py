@@ -124,7 +124,7 @@ def run_demo(cfg: DictConfig) -> DualArmDemoResult:
             writer = csv.DictWriter(f, fieldnames=list(rows[0]))
             writer.writeheader()
             writer.writerows(rows)
-        OmegaConf.save(cfg, tmp / "config.yaml")
+        OmegaConf.save(cfg, tmp / runs.CONFIG)
     result = DualArmDemoResult(
         out, out / "dualarm.gif", out / "distances.csv", cfg.episodes, successes, finals
     )

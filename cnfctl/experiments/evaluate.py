@@ -39,10 +39,11 @@ from omegaconf import DictConfig, OmegaConf
 from cnfctl import runs, tracking
 from cnfctl.config import to_flat_dict
 from cnfctl.envs.factory import make_env
-from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
-from cnfctl.experiments.launchers import map_calls, validate_launcher
-from cnfctl.experiments.report import RunRecord, load_runs, read_final
+from cnfctl.errors import ConfigError, is_int, is_number, require
+from cnfctl.experiments.launch.launchers import map_calls, validate_launcher
+from cnfctl.learners.registry import DEFAULT, algo_of, load_policy
 from cnfctl.outputs import atomic_folder, check_replaceable, default_out
+from cnfctl.runs import RunFolder, RunRecord, load_runs
 
 
 @dataclass
@@ -165,7 +166,7 @@ def finished_runs(runs_dir: Path) -> list[RunRecord]:
         raise
     seen: dict[str, RunRecord] = {}
     for rec in records:
-        if (rec.path / "model.zip").is_file():
+        if rec.folder.has_model():
             seen.setdefault(record_id(rec), rec)
     if not seen:
         raise ConfigError(empty)
@@ -226,38 +227,6 @@ def select_runs(cfg: DictConfig) -> dict[str, RunRecord]:
 # ----------------------------------------------------------------------------- rollouts
 
 
-def algo_of(folder: Path) -> str:
-    """The learner (``algo.name``) of a run folder: ``final.json``'s ``algo``, else its
-    ``config.yaml``; runs from before parameter-space search are PPO."""
-    final = folder / "final.json"
-    if final.is_file():
-        name = read_final(final).get("algo")
-        if name:
-            return str(name)
-    cfg = runs.read_yaml(folder / "config.yaml") or {}
-    return str((cfg.get("algo") or {}).get("name", "ppo"))
-
-
-def load_policy(model_zip: Path, algo: str = "ppo") -> Any:
-    """The trained model of a run folder (``algo`` ``ppo`` | ``ars``; also one saved by an older
-    cnfctl) on the CPU, no env attached; ``model.predict(obs, deterministic=True)`` is its mean
-    action."""
-    runs.check_zip(model_zip)  # truncated or garbled: one line naming it
-    try:
-        if algo == "ars":
-            from cnfctl.learners import ars
-
-            return ars.load_model(model_zip)
-        from cnfctl.learners import ppo
-
-        return ppo.load_model(model_zip)
-    except Exception as exc:  # noqa: BLE001 - a zip that is no model of ours
-        raise ConfigError(
-            f"{model_zip} cannot be loaded as a {algo} model ({type(exc).__name__}: "
-            f"{first_line(exc)})"
-        ) from None
-
-
 def rollout(
     model: Any, env: Any, seed: int, offset: float, frames: list | None = None, every: int = 5
 ) -> dict[str, Any]:
@@ -296,7 +265,7 @@ def eval_cell(
     seed: int,
     trials: int,
     torch_threads: int = 1,
-    algo: str = "ppo",
+    algo: str = DEFAULT,
 ) -> list[dict[str, Any]]:
     """One cell of the table as a plain picklable call (any launcher runs it): episodes
     ``j = 0..trials-1`` of ``model_zip`` from ``reset(seed=seed + j, options={"offset": offset})``
@@ -437,7 +406,7 @@ def markdown_table(
 # ----------------------------------------------------------------------------- the command
 
 
-_TABLE_FILES = ("table.csv", "table.md", "episodes.csv", "config.yaml")  # what eval-offsets writes
+_TABLE_FILES = ("table.csv", "table.md", "episodes.csv", runs.CONFIG)  # what eval-offsets writes
 #: The columns of ``episodes.csv`` (eval-offsets and play).
 EPISODE_COLUMNS = [
     "policy", "run", "direction", "offset", "episode", "seed", "is_success", "final_distance",
@@ -478,7 +447,7 @@ def _write_tables(
             for k, ep in enumerate(c.episodes):
                 run, j = c.run_ids[k // trials], k % trials
                 w.writerow(episode_row(c.label, run, c.direction, c.offset, j, seed + j, ep))
-    OmegaConf.save(OmegaConf.create(written_config(cfg)), out / "config.yaml")
+    OmegaConf.save(OmegaConf.create(written_config(cfg)), out / runs.CONFIG)
 
 
 def _evaluated(cfg: DictConfig) -> dict[str, list[RunRecord]]:
@@ -497,14 +466,14 @@ def _evaluated(cfg: DictConfig) -> dict[str, list[RunRecord]]:
 def _check_models(evaluated: dict[str, list[RunRecord]]) -> None:
     """Every model to evaluate is a whole zip (one-line error naming a damaged one)."""
     for path in {r.path for recs in evaluated.values() for r in recs}:
-        runs.check_zip(path / "model.zip")
+        runs.check_zip(RunFolder(path).model)
 
 
 def eval_offsets(cfg: DictConfig) -> EvalResult:
     """Evaluate the chosen runs on every (direction, offset) cell; write and log the table.
 
     The reachable cells run through the launcher ``cfg.launcher``
-    (:func:`cnfctl.experiments.launchers.map_calls`: serial in this process, local worker
+    (:func:`cnfctl.experiments.launch.launchers.map_calls`: serial in this process, local worker
     processes, or submitit), one :func:`eval_cell` per run and cell; pooled cells add the
     episodes of all runs of the policy.
     """
@@ -547,7 +516,7 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
         [
             (
                 env_cfg,
-                str((runs[rid].path / "model.zip").resolve()),
+                str(runs[rid].folder.model.resolve()),
                 c.direction * c.offset,
                 seed,
                 trials,

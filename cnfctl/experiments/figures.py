@@ -23,9 +23,10 @@ from typing import Any
 
 import numpy as np
 
-#: Human names of ``policy.kind`` and ``algo.name``.
+from cnfctl.learners import registry
+
+#: Human names of ``policy.kind`` (those of ``algo.name``: :func:`cnfctl.learners.registry.label`).
 KIND_NAMES = {"cnf_ti": "CNF-TI", "cnf_n": "CNF-N", "mlp": "NN"}
-ALGO_NAMES = {"ppo": "PPO", "ars": "ARS"}
 
 #: Panels of the study figure: (metrics.csv column, axis label).
 EVAL_PANELS = (
@@ -54,7 +55,7 @@ def run_label(cfg: Mapping[str, Any], tuned: str | None = None) -> str:
     name = KIND_NAMES.get(kind, kind)
     if kind in ("cnf_ti", "cnf_n") and _get(cfg, "flow.layers") == 0:
         name = "diagonal flow" if _get(cfg, "flow.axis_scale") else "linear consensus"
-    notes = [ALGO_NAMES.get(str(_get(cfg, "algo.name", "ppo")), str(_get(cfg, "algo.name")))]
+    notes = [registry.label(str(_get(cfg, "algo.name", registry.DEFAULT)))]
     if tuned:
         notes.append("tuned")
     if _get(cfg, "algo.sde_features") == "relative":

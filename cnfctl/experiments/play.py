@@ -26,18 +26,17 @@ from cnfctl.envs.factory import make_env
 from cnfctl.errors import ConfigError, is_int, is_number, require
 from cnfctl.experiments.evaluate import (
     EPISODE_COLUMNS,
-    algo_of,
     episode_row,
     finished_runs,
-    load_policy,
     record_id,
     rollout,
 )
-from cnfctl.experiments.report import RunRecord, load_run
+from cnfctl.learners.registry import algo_of, load_policy
 from cnfctl.outputs import atomic_folder, check_replaceable, default_out
+from cnfctl.runs import RunFolder, RunRecord
 
 #: What play writes into its output folder.
-PLAY_FILES = ("play.gif", "episodes.csv", "config.yaml")
+PLAY_FILES = ("play.gif", "episodes.csv", runs.CONFIG)
 
 
 @dataclass
@@ -113,11 +112,12 @@ def find_run(ref: str, runs_dir: Path) -> RunRecord:
     """A run folder given as a path (holding ``model.zip``) or a run id below ``runs_dir``."""
     path = Path(ref)
     if path.is_dir():
+        folder = RunFolder(path)
         require(
-            (path / "model.zip").is_file(),
-            f"{path} holds no model.zip (not a finished training run folder)",
+            folder.has_model(),
+            f"{path} holds no {folder.model.name} (not a finished training run folder)",
         )
-        return load_run(path)
+        return folder.record()
     require(
         not ref.startswith("run="),
         f"'{ref}': give the run as the first argument, without run= (cnfctl play {ref[4:]})",
@@ -152,9 +152,9 @@ def play(cfg: DictConfig) -> PlayResult:
     if cfg.out:
         check_replaceable(Path(cfg.out), PLAY_FILES)  # before any work
     rec = find_run(str(cfg.run), Path(str(cfg.runs_dir)))
-    runs.check_zip(rec.path / "model.zip")  # a damaged model: one line, before any work
+    runs.check_zip(rec.folder.model)  # a damaged model: one line, before any work
     torch.set_num_threads(int(cfg.torch_threads))
-    model = load_policy(rec.path / "model.zip", algo_of(rec.path))
+    model = load_policy(rec.folder.model, algo_of(rec.path))
     env = Overlay(make_env(OmegaConf.to_container(cfg.env, resolve=True), render=True))
     frames: list[np.ndarray] = []
     episodes = []
@@ -176,5 +176,5 @@ def play(cfg: DictConfig) -> PlayResult:
             w.writerow(EPISODE_COLUMNS)
             for i, ep in enumerate(episodes):
                 w.writerow(episode_row(rec.policy, rid, 1, offset, i, seed + i, ep))
-        OmegaConf.save(cfg, tmp / "config.yaml")
+        OmegaConf.save(cfg, tmp / runs.CONFIG)
     return PlayResult(out / "play.gif", rid, episodes)

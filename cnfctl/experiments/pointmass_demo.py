@@ -285,7 +285,7 @@ def run_demo(cfg: DictConfig) -> DemoResult:
                 }
             )
         np.savez(tmp / "trajectories.npz", t=trajs["base"].t.numpy(), **arrays)
-        OmegaConf.save(cfg, tmp / "config.yaml")
+        OmegaConf.save(cfg, tmp / runs.CONFIG)
     err = trajs["base"].consensus_error()
     final_error = float(err[:, -1].max())
     run_id = _log(cfg, out, err, trajs)

@@ -12,96 +12,25 @@ or what :func:`export_run` copies into the committed ``results/`` tree
 
 from __future__ import annotations
 
-import csv
-import json
 import shutil
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from cnfctl import runs, tracking
-from cnfctl.errors import ConfigError, first_line
+from cnfctl.errors import ConfigError
 from cnfctl.experiments.figures import EVAL_PANELS, TRAIN_PANELS, plot_curves, run_label
+from cnfctl.runs import RunFolder, RunRecord, load_run
 
-RUN_FILES = ("config.yaml", "metrics.csv", "final.json", "command.txt", "model.zip")
-
-
-@dataclass
-class RunRecord:
-    """One training run: its folder, policy, seed, per-epoch metrics and final evaluation."""
-
-    path: Path
-    policy: str
-    seed: int
-    metrics: dict[str, np.ndarray]
-    final: dict
-
-    def column(self, name: str) -> np.ndarray:
-        return self.metrics.get(name, np.full(len(self.metrics["epoch"]), np.nan))
-
-
-def read_metrics(path: Path) -> dict[str, np.ndarray]:
-    """``metrics.csv`` as columns of floats (empty cells become NaN)."""
-    try:
-        with path.open() as fh:
-            rows = list(csv.DictReader(fh))
-        if not rows:
-            raise ConfigError(f"{path} has no epochs yet")
-        return {
-            k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows])
-            for k in rows[0]
-        }
-    except (OSError, ValueError, TypeError, csv.Error) as exc:
-        if isinstance(exc, ConfigError):
-            raise
-        raise ConfigError(f"{path} is damaged ({type(exc).__name__}: {first_line(exc)})") from None
-
-
-def load_run(folder: Path) -> RunRecord:
-    """Read one run folder (needs ``metrics.csv`` and ``final.json``)."""
-    final_path = folder / "final.json"
-    if not final_path.is_file():
-        raise ConfigError(f"{folder} is not a finished run folder (no final.json)")
-    final = read_final(final_path)
-    return RunRecord(
-        folder,
-        str(final["policy"]),
-        int(final["seed"]),
-        read_metrics(folder / "metrics.csv"),
-        final,
-    )
-
-
-def read_final(path: Path) -> dict:
-    """A run's ``final.json``; a damaged one (not JSON, not an object, no policy or seed) is a
-    one-line :class:`ConfigError` naming it."""
-    try:
-        final = json.loads(path.read_text())
-        if not isinstance(final, dict):
-            raise ValueError("not a JSON object")
-        str(final["policy"]), int(final["seed"])
-    except (OSError, ValueError, TypeError, KeyError) as exc:
-        why = f"no {exc}" if isinstance(exc, KeyError) else first_line(exc)
-        raise ConfigError(f"{path} is damaged ({type(exc).__name__}: {why})") from None
-    return final
-
-
-def load_runs(root: Path) -> list[RunRecord]:
-    """Every finished run folder below ``root``, sorted by policy and seed."""
-    if not root.is_dir():
-        raise ConfigError(f"no run folders: {root} does not exist")
-    records = [load_run(p.parent) for p in sorted(root.rglob("final.json"))]
-    if not records:
-        raise ConfigError(f"no finished training runs below {root} — run `cnfctl train` first")
-    return sorted(records, key=lambda r: (r.policy, r.seed))
+#: What an exported run folder keeps (:func:`export_run`).
+RUN_FILES = runs.EXPORTED
 
 
 def store_run_folders(uri: str, experiment: str) -> list[Path]:
     """The run folders of the FINISHED training runs (sweep children) of ``experiment`` in the
     store ``uri``, from their ``cnfctl.run_dir`` tag (set by
-    :func:`cnfctl.learners.loop.train_one`); runs whose folder is gone are left out. A one-line
-    ConfigError if there are none."""
+    :func:`cnfctl.experiments.launch.job.train_one`); runs whose folder is gone are left out. A
+    one-line ConfigError if there are none."""
     empty = (
         f"no finished training runs in {uri} (experiment {experiment}) — run `cnfctl train` first"
     )
@@ -117,7 +46,7 @@ def store_run_folders(uri: str, experiment: str) -> list[Path]:
             Path(r.data.tags["cnfctl.run_dir"])
             for r in found
             if "cnfctl.run_dir" in r.data.tags
-            and (Path(r.data.tags["cnfctl.run_dir"]) / "final.json").is_file()
+            and RunFolder(r.data.tags["cnfctl.run_dir"]).finished()
         }
     )
     if not folders:
@@ -161,23 +90,16 @@ def export_run(folder: Path, dest_root: Path) -> Path:
     for name in RUN_FILES:
         if (folder / name).is_file():
             shutil.copy2(folder / name, dest / name)
-    cfg = runs.read_yaml(folder / "config.yaml")
+    cfg = RunFolder(folder).read_config()
     if cfg is not None:
-        write_yaml(dest / "config.yaml", runs.without_machine_keys(cfg))
+        runs.write_yaml(RunFolder(dest).config, runs.without_machine_keys(cfg))
     return dest
-
-
-def write_yaml(path: Path, data: dict) -> None:
-    """``data`` as YAML (as OmegaConf writes a run's ``config.yaml``)."""
-    from omegaconf import OmegaConf
-
-    path.write_text(OmegaConf.to_yaml(OmegaConf.create(data)))
 
 
 def record_label(rec: RunRecord) -> str:
     """The human name of a run's configuration (:func:`cnfctl.experiments.figures.run_label`
     of its ``config.yaml``; the policy's name if the folder has no full config)."""
-    cfg = runs.read_yaml(rec.path / "config.yaml") or {}
+    cfg = rec.folder.read_config() or {}
     if not isinstance(cfg.get("policy"), dict) or "kind" not in cfg["policy"]:
         return rec.policy
     tuned = (cfg.get("group") or {}).get("tuned")
@@ -279,13 +201,7 @@ def write_report(
     ``offsets_table`` if given, commands) into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     plot_learning_curves(records, out / "learning_curves.png", title)
-    commands = sorted(
-        {
-            (r.path / "command.txt").read_text().strip()
-            for r in records
-            if (r.path / "command.txt").is_file()
-        }
-    )
+    commands = sorted({r.folder.read_command() for r in records if r.folder.command.is_file()})
     text = [f"# {title}", ""]
     if notes:
         text += [notes.strip(), ""]

@@ -1,7 +1,8 @@
 """What a finished training run shows at a glance: its learning curve and a short rollout GIF.
 
 :func:`write_run_artifacts` is called in the launching process after each run that FINISHED
-(:func:`cnfctl.experiments.launch.after_run`). Into the run folder, and logged to its MLflow run:
+(:func:`cnfctl.experiments.launch.sweep.after_run`). Into the run folder, and logged to its MLflow
+run:
 
 - ``learning_curve.png``: training return and success rate per epoch and the deterministic
   evaluations' success rate against env steps (:func:`cnfctl.experiments.figures.plot_curves`;
@@ -22,10 +23,11 @@ import numpy as np
 
 from cnfctl import tracking
 from cnfctl.envs.factory import make_env
-from cnfctl.experiments.evaluate import load_policy, rollout
+from cnfctl.experiments.evaluate import rollout
 from cnfctl.experiments.figures import EVAL_PANELS, TRAIN_PANELS, plot_curves, run_label
 from cnfctl.experiments.play import Overlay
-from cnfctl.experiments.report import load_run
+from cnfctl.learners.registry import load_policy
+from cnfctl.runs import RunFolder
 
 #: The panels of a run's learning curve: training return and success, evaluation success.
 RUN_PANELS = (*TRAIN_PANELS, EVAL_PANELS[1])
@@ -35,8 +37,8 @@ GIF_FPS = 4
 
 def learning_curve(cfg: dict[str, Any], folder: Path, title: str = "") -> Path:
     """``learning_curve.png`` of the run folder ``folder`` (which holds ``metrics.csv``)."""
-    rec = load_run(folder)
-    path = folder / "learning_curve.png"
+    run = RunFolder(folder)
+    rec, path = run.record(), run.curve
     plot_curves({run_label(cfg): [rec]}, path, panels=RUN_PANELS, title=title, window=3)
     return path
 
@@ -48,7 +50,7 @@ def rollout_gif(cfg: dict[str, Any], folder: Path) -> Path:
     import torch
 
     torch.set_num_threads(int(cfg["train"]["torch_threads"]))
-    model = load_policy(folder / "model.zip", str(cfg["algo"]["name"]))
+    model = load_policy(RunFolder(folder).model, str(cfg["algo"]["name"]))
     env = Overlay(make_env(cfg["env"], render=True))
     every = math.ceil(int(cfg["env"]["horizon"]) / max(1, int(cfg["train"]["gif_frames"]) - 1))
     frames: list[np.ndarray] = []
@@ -56,7 +58,7 @@ def rollout_gif(cfg: dict[str, Any], folder: Path) -> Path:
         rollout(model, env, int(cfg["train"]["eval_seed"]), 0.0, frames, every)
     finally:
         env.close()
-    path = folder / "rollout.gif"
+    path = RunFolder(folder).gif
     iio.imwrite(path, np.stack(frames), duration=1000.0 / GIF_FPS, loop=0)
     return path
 

@@ -6,14 +6,15 @@ returns' spread, CMA-ES (Hansen) moves its mean to the weighted average of the b
 and (``algo.diagonal=true``, the separable variant for thousands of parameters) a per-parameter
 variance. Rank-based, so an outcome that flips one episode's return weighs no more than its rank.
 
-Everything else is :class:`~cnfctl.learners.ars.BatchedARS`'s: the policy, the batched population
-mean, the start seeds (``algo.starts``; ``shared`` is the natural choice, all candidates ranked
-on the same starts), the budget, ``algo.select``, checkpoints and resume (the CMA-ES state is
-saved with the model). Only the update differs.
+Everything else is :class:`~cnfctl.learners.ars.BatchedARS`'s and :mod:`cnfctl.learners.search`'s:
+the policy, the batched population mean, the start seeds (``algo.starts``; ``shared`` is the
+natural choice, all candidates ranked on the same starts), the budget, ``algo.select``,
+checkpoints and resume (the CMA-ES state is saved with the model). Only the update differs.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,8 @@ import torch
 from cnfctl.errors import require
 from cnfctl.learners import ars
 from cnfctl.learners.ars import BatchedARS
+from cnfctl.learners.base import Config
+from cnfctl.learners.search import SearchLearner, check_own_keys, validate_search
 
 
 class BatchedCMA(BatchedARS):
@@ -55,12 +58,12 @@ class BatchedCMA(BatchedARS):
 
 def validate(cfg: dict[str, Any]) -> None:
     """Check ``algo.*`` of a CMA-ES config (one-line ConfigError)."""
-    ars.check_own_keys(cfg)
+    check_own_keys(cfg)
     require(
         isinstance(cfg["algo"]["diagonal"], bool),
         f"algo.diagonal={cfg['algo']['diagonal']!r} must be true/false",
     )
-    ars.validate_search(cfg)
+    validate_search(cfg)
 
 
 def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedCMA:
@@ -93,8 +96,19 @@ def load_model(path: Any, vec_env: Any = None, cfg: dict[str, Any] | None = None
     return model
 
 
-n_envs = ars.n_envs
-wrap_env = ars.wrap_env
-train_epoch = ars.train_epoch
-evaluate_model = ars.evaluate_model
-finalize = ars.finalize
+class CMALearner(SearchLearner):
+    """The :class:`~cnfctl.learners.base.Learner` of ``algo=cma`` (the module doc)."""
+
+    name = "cma"
+
+    def validate(self, cfg: Config) -> None:
+        validate(cfg)
+
+    def build(self, cfg: Config, vec_env: Any) -> BatchedCMA:
+        return build_model(cfg, vec_env)
+
+    def load(self, path: Path, vec_env: Any = None, cfg: Config | None = None) -> BatchedCMA:
+        return load_model(path, vec_env, cfg)
+
+
+LEARNER = CMALearner()

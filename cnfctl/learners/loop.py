@@ -1,11 +1,12 @@
-"""One training run: :func:`train_one` is the job every launcher runs (docs/experiments.md).
+"""The training loop of one run: :func:`train` (docs/experiments.md).
 
-``train_one(cfg, run_id)`` takes a resolved config (a plain dict, e.g. from
-``cnfctl.config.compose("train", overrides)``) and the id of a tracked run that already exists
-(:mod:`cnfctl.experiments.launch` creates it), trains, and returns a :class:`RunResult`. It is a
-plain function of its arguments, so the serial, local and Slurm launchers run the same code, and
-a test can call it directly. The learner is ``algo.name``: PPO (:mod:`cnfctl.learners.ppo`) or
-parameter-space search (:mod:`cnfctl.learners.ars`), docs/learning.md.
+``train(cfg, folder, sink, result)`` takes a resolved config (a plain dict, e.g. from
+``cnfctl.config.compose("train", overrides)``) and the run folder, trains with the learner of
+``algo.name`` (:data:`cnfctl.learners.registry.ALGOS`, one :class:`~cnfctl.learners.base.Learner`
+each), writes the folder (:class:`cnfctl.runs.RunFolder`) and tells ``sink`` each step
+(:mod:`cnfctl.learners.events`). The job every launcher runs,
+:func:`cnfctl.experiments.launch.job.train_one`, wraps it with the run's lifecycle in the tracking
+store; this module never talks to the store.
 
 **Epochs** (:mod:`cnfctl.learners.epochs`): one epoch holds ``train.episodes_per_epoch`` whole
 episodes of ``env.horizon`` steps, the environments reset from seeds derived from the run's seed,
@@ -30,48 +31,48 @@ episodes.
 
 **Checkpoints and resume.** Every ``train.checkpoint_every`` epochs, at the end, and when stopped
 by SIGTERM/Ctrl-C, the model (with optimizer), the RNG states and the metrics so far are written to
-``checkpoints/epoch_XXXX/``. Metrics reach the tracking store right after each checkpoint, never
-ahead of it: when a killed run is resumed from its last checkpoint, no epoch is logged twice.
-Calling ``train_one`` on a run whose folder holds a checkpoint continues from it (``--resume``).
+``checkpoints/epoch_XXXX/``, and only then told to the sink (:class:`~cnfctl.learners.events.
+Checkpointed` with the rows since the last one): when a killed run is resumed from its last
+checkpoint, no epoch is told twice. Training a run whose folder holds a checkpoint continues from
+it (``--resume``).
 
-**Status.** FINISHED; FAILED (exception; traceback in ``error.txt`` and the tag
-``cnfctl.error``); KILLED (SIGTERM or Ctrl-C: the run stops after the current update, checkpoints
-and ends; a second Ctrl-C aborts at once; :mod:`cnfctl.learners.stop`). In a Slurm job at its
-time limit or requeued (:mod:`cnfctl.experiments.slurm`) the run checkpoints the same way and
-goes back to SCHEDULED (RunResult status REQUEUED): the requeued job resumes it.
+**Status.** FINISHED; KILLED (SIGTERM or Ctrl-C: the run stops after the current update,
+checkpoints and ends; a second Ctrl-C aborts at once; :mod:`cnfctl.learners.stop`); REQUEUED (in
+a Slurm job at its time limit or requeued, :mod:`cnfctl.experiments.launch.slurm`: the requeued
+job resumes it). An exception propagates: the job ends the run FAILED.
 """
 
 from __future__ import annotations
 
-import contextlib
 import signal
 import sys
 import time
-import traceback
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cnfctl import runs, tracking
+from cnfctl import runs
 from cnfctl.envs import factory
 from cnfctl.errors import ConfigError, first_line, is_int, require
+from cnfctl.learners import registry
+from cnfctl.learners.base import Config, Learner, Model, Row
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
-from cnfctl.learners.stop import STOP, graceful_stop
+from cnfctl.learners.events import Checkpointed, EpochDone, Evaluated, Finished, Sink, Started
+from cnfctl.learners.stop import STOP
+from cnfctl.runs import RunFolder
 
 __all__ = [
-    "ALGOS",
     "RunResult",
     "epoch_seed",
     "learner",
     "make_vec_env",
+    "set_up_process",
     "steps_per_epoch",
-    "train_one",
+    "train",
     "validate",
 ]
 
-#: ``algo.name`` values (conf/algo/): PPO, or parameter-space search (ARS).
-ALGOS = ("ppo", "ars", "cma")
 #: ``train.*`` keys that must be positive integers.
 POSITIVE_TRAIN_KEYS = (
     "epochs",
@@ -106,81 +107,29 @@ class RunResult:
         return asdict(self)
 
 
-# ----------------------------------------------------------------------------- the job
+# ----------------------------------------------------------------------------- the loop
 
 
-def train_one(
-    cfg: dict[str, Any],
-    run_id: str,
-    position: int | None = None,
-    on_epoch: OnEpoch | None = None,
-    desc: str | None = None,
-) -> RunResult:
-    """Train one configuration into the existing tracked run ``run_id``; return how it ended.
-
-    ``position`` is the row of this run's progress bar (parallel launchers give one per worker),
-    ``desc`` what its bar says first (a sweep's ``run k/N``).
-    If the run folder holds a checkpoint, training continues from the last one.
-    ``on_epoch`` (optional) is called with a copy of each epoch's metrics row; if it returns True
-    the run stops there (checkpoint, status KILLED), e.g. an Optuna trial being pruned.
-    """
-    validate(cfg)
-    folder = runs.run_dir(cfg, run_id)
-    result = RunResult(run_id, str(cfg["policy"]["name"]), int(cfg["seed"]), "FAILED")
-    result.run_dir = str(folder)
-    uri = cfg["tracking"]["uri"]
-    if not tracking.store_exists(uri):  # the launcher created it: it was deleted since
-        raise tracking.TrackingError(
-            f"the tracking store {uri} does not exist (deleted?); run {run_id} not started"
-        )
-    tracking.configure(uri, cfg["tracking"].get("artifact_root"))
-    if STOP.requested() and STOP.requeue:  # requeued before it started: nothing to save
-        result.status, result.message = "REQUEUED", f"{STOP.requeue} before it started"
-        _requeued(run_id, result.message)
-        return result
-    if STOP.requested():  # a sweep that is stopping handed us a job: do not start it
-        tracking.mark_not_started(run_id)
-        result.status, result.message = "KILLED", "stopped before it started"
-        return result
-    _set_up_process(cfg, folder)
-    tracking.claim_run(run_id, folder)
-    try:
-        with graceful_stop():
-            _train(cfg, run_id, folder, result, (position, desc), on_epoch)
-    except KeyboardInterrupt:
-        result.status, result.message = "KILLED", "aborted (second Ctrl-C), no final checkpoint"
-        with contextlib.suppress(Exception):
-            tracking.terminate(run_id, "KILLED")
-        raise
-    except tracking.TrackingError as exc:  # the store is gone: the run folder is what is left
-        _failed(run_id, folder, result, exc)
-        raise
-    except Exception as exc:  # noqa: BLE001 - any failure ends the run FAILED, the sweep goes on
-        _failed(run_id, folder, result, exc)
-        return result
-    if result.status == "REQUEUED":  # the requeued job resumes this run: it has not ended
-        _requeued(run_id, result.message)
-        return result
-    tracking.terminate(run_id, result.status)
-    return result
-
-
-def _train(
-    cfg: dict[str, Any],
-    run_id: str,
-    folder: Path,
+def train(
+    cfg: Config,
+    folder: RunFolder,
+    sink: Sink,
     result: RunResult,
-    bar_at: tuple[int | None, str | None],
-    on_epoch: OnEpoch | None,
+    bar_at: tuple[int | None, str | None] = (None, None),
+    on_epoch: OnEpoch | None = None,
 ) -> None:
-    """The training loop: build the envs and the model (or resume), train epoch by epoch,
-    evaluate, checkpoint, and save the final model."""
+    """The training loop of one run in ``folder``: build the envs and the model (or resume from
+    the folder's last good checkpoint), train epoch by epoch, evaluate, checkpoint, and save the
+    final model; every step is told to ``sink`` (:mod:`cnfctl.learners.events`) and ``result``
+    says how far it got. ``bar_at`` is the progress bar's row and first words; ``on_epoch``
+    (optional) is called with a copy of each epoch's metrics row, and if it returns True the run
+    stops there (checkpoint, status KILLED), e.g. an Optuna trial being pruned."""
     t_start, t = time.perf_counter(), cfg["train"]
     epochs = int(t["epochs"])
     algo = learner(cfg)
     vec_env = make_vec_env(cfg)
     try:
-        run = _start(cfg, run_id, folder, algo, vec_env)
+        run = _start(cfg, result.run_id, folder, algo, vec_env, sink)
         run.t_start = t_start
         result.epochs, result.env_steps = run.epoch, int(run.model.num_timesteps)
         bar = _progress_bar(cfg, run.epoch, *bar_at)
@@ -191,9 +140,12 @@ def _train(
             run.epoch += 1
             run.rng = runs.rng_state()
             if run.epoch % t["eval_every"] == 0 or run.epoch == epochs:
-                row.update(algo.evaluate_model(run.model, vec_env, cfg))
+                metrics = algo.evaluate(run.model, vec_env, cfg)
+                row.update(metrics)
+                sink(Evaluated(run.epoch, dict(metrics)))
             row["wall_clock_s"] = run.wall_clock()
             run.rows.append(row)
+            sink(EpochDone(run.epoch, dict(row)))
             result.epochs, result.env_steps = run.epoch, int(run.model.num_timesteps)
             bar.set_postfix(_bar_postfix(run.rows), refresh=False)
             bar.update(1)  # draws the bar with this epoch's postfix
@@ -204,7 +156,7 @@ def _train(
         bar.close()
         if run.epoch > run.last_saved:  # stopped between checkpoints: keep what was done
             run.checkpoint()
-        _finish(cfg, run, algo, result)
+        _finish(cfg, run, result)
     finally:
         vec_env.close()
 
@@ -214,73 +166,80 @@ def _train(
 
 @dataclass
 class _Run:
-    """A run in progress: its model, epoch rows and what reached the checkpoints and the store."""
+    """A run in progress: its model, epoch rows and what reached the checkpoints and the sink."""
 
     run_id: str
-    folder: Path
-    model: Any
-    rows: list[dict[str, Any]]
+    folder: RunFolder
+    algo: Learner
+    model: Model
+    rows: list[Row]
     epoch: int
     wall_before: float  # wall clock of the sittings before this one [s]
+    sink: Sink
     rng: dict[str, Any] = field(default_factory=runs.rng_state)  # at the end of the last epoch
     t_start: float = field(default_factory=time.perf_counter)
-    flushed: int = 0  # rows logged to the store
+    told: int = 0  # rows sent with a checkpoint (or restored from one)
     last_saved: int = 0  # epoch of the last checkpoint
-    logged: set[int] = field(default_factory=set)  # env steps of the rows the store had at start
 
     def __post_init__(self) -> None:
-        self.flushed, self.last_saved = len(self.rows), self.epoch
+        self.told, self.last_saved = len(self.rows), self.epoch
 
     def wall_clock(self) -> float:
         return self.wall_before + time.perf_counter() - self.t_start
 
     def checkpoint(self) -> None:
-        """Checkpoint the current epoch, then log the rows the store does not have yet."""
+        """Checkpoint the current epoch (and the folder's metrics.csv), then tell the sink."""
         state = {
             "env_steps": int(self.model.num_timesteps),
             "wall_clock_s": self.wall_clock(),
             "run_id": self.run_id,
         }
-        ckpt = self.folder / "checkpoints"
-        path = runs.save_checkpoint(ckpt, self.epoch, self.model, state, self.rng, self.rows)
-        runs.write_metrics_csv(self.folder / "metrics.csv", self.rows)  # the folder first
+        saver = _Saver(self.algo, self.model)
+        path = self.folder.save_checkpoint(self.epoch, saver, state, self.rng, self.rows)
         self.last_saved = self.epoch
-        tracking.log_artifact(self.run_id, path, f"checkpoints/{path.name}")
-        new = [r for r in self.rows[self.flushed :] if int(r["env_steps"]) not in self.logged]
-        tracking.log_rows(self.run_id, new)
-        self.flushed = len(self.rows)
+        self.sink(Checkpointed(self.epoch, path, [dict(r) for r in self.rows[self.told :]]))
+        self.told = len(self.rows)
 
 
-def _start(cfg: dict[str, Any], run_id: str, folder: Path, algo: Any, vec_env: Any) -> _Run:
-    """A fresh model, or the last good checkpoint of the run folder with its RNG states and rows
-    (logging the rows a killed run did not flush to the store). Rows the store has already are
-    never logged again, also those of the epochs redone after a damaged checkpoint."""
-    done = tracking.logged_steps(run_id)
-    restored = _restore(folder / "checkpoints", run_id, algo, vec_env, cfg)
+@dataclass
+class _Saver:
+    """``model.save(path)`` through the learner's own ``save`` (what a checkpoint calls)."""
+
+    algo: Learner
+    model: Model
+
+    def save(self, path: Path) -> None:
+        self.algo.save(self.model, path)
+
+
+def _start(
+    cfg: Config, run_id: str, folder: RunFolder, algo: Learner, vec_env: Any, sink: Sink
+) -> _Run:
+    """A fresh model, or the last good checkpoint of the run folder with its RNG states and
+    rows (which the sink gets with :class:`Started`, to track those it does not have yet)."""
+    restored = _restore(folder, run_id, algo, vec_env, cfg)
     if restored is None:
-        tracking.log_artifact(run_id, folder / "config.yaml")
-        tracking.log_artifact(run_id, folder / "command.txt")
-        run = _Run(run_id, folder, algo.build_model(cfg, vec_env), [], 0, 0.0)
-        run.logged = done
-        return run
+        sink(Started([]))
+        return _Run(run_id, folder, algo, algo.build(cfg, vec_env), [], 0, 0.0, sink)
     state, rng, rows, model = restored
     runs.set_rng_state(rng)
     model.num_timesteps = int(state["env_steps"])
-    tracking.log_rows(run_id, [r for r in rows if int(r["env_steps"]) not in done])
-    run = _Run(run_id, folder, model, rows, int(state["epoch"]), float(state["wall_clock_s"]))
-    run.logged = done
-    return run
+    sink(Started([dict(r) for r in rows]))
+    epoch, wall = int(state["epoch"]), float(state["wall_clock_s"])
+    return _Run(run_id, folder, algo, model, rows, epoch, wall, sink)
 
 
-def _restore(ckpts: Path, run_id: str, algo: Any, vec_env: Any, cfg: dict[str, Any]) -> Any:
+def _restore(
+    folder: RunFolder, run_id: str, algo: Learner, vec_env: Any, cfg: Config
+) -> tuple[dict[str, Any], dict[str, Any], list[Row], Model] | None:
     """``(state, rng, rows, model)`` of the newest checkpoint that loads, None if there is none;
     a damaged checkpoint is named on stderr and the one before it is tried (the damaged folder
     is left as it is, and replaced when the run reaches its epoch again)."""
     damaged = []
-    for ckpt in runs.checkpoints(ckpts):
+    for ckpt in runs.checkpoints(folder.checkpoints):
         try:
             state, rng, rows = runs.load_checkpoint(ckpt)
-            model = algo.load_model(ckpt / "model.zip", vec_env, cfg)
+            model = algo.load(runs.checkpoint_model(ckpt), vec_env, cfg)
         except Exception as exc:  # noqa: BLE001 - any damage: fall back to the one before
             damaged.append(ckpt.name)
             why = (
@@ -302,59 +261,63 @@ def _restore(ckpts: Path, run_id: str, algo: Any, vec_env: Any, cfg: dict[str, A
     return None
 
 
-def _finish(cfg: dict[str, Any], run: _Run, algo: Any, result: RunResult) -> None:
+def _finish(cfg: Config, run: _Run, result: RunResult) -> None:
     """Record how the run ended; a complete run saves ``model.zip`` and ``final.json``."""
     wall = run.wall_clock()
     evals = [r for r in run.rows if "eval_success_rate" in r]
-    blowups = _flag_blowups(run)
+    blowups = _count_blowups(run)
     result.wall_clock_s = wall
     if evals:
         result.eval_success_rate = evals[-1]["eval_success_rate"]
         result.eval_return = evals[-1]["eval_return"]
-    if run.epoch < int(cfg["train"]["epochs"]) and STOP.requeue and STOP.signum:
-        result.status = "REQUEUED"
-        result.message = f"{STOP.requeue} at epoch {run.epoch}: checkpointed, the job resumes it"
-        tracking.log_artifact(run.run_id, run.folder / "metrics.csv")
-        return
+    steps = int(run.model.num_timesteps)
     if run.epoch < int(cfg["train"]["epochs"]):
-        result.status = "KILLED"
-        result.message = (
-            f"stopped by {signal.Signals(STOP.signum).name} at epoch {run.epoch}"
-            if STOP.signum
-            else f"stopped at epoch {run.epoch}"
-        )
-        tracking.log_artifact(run.run_id, run.folder / "metrics.csv")
+        if STOP.requeue and STOP.signum:
+            result.status = "REQUEUED"
+            result.message = (
+                f"{STOP.requeue} at epoch {run.epoch}: checkpointed, the job resumes it"
+            )
+        else:
+            result.status = "KILLED"
+            result.message = (
+                f"stopped by {signal.Signals(STOP.signum).name} at epoch {run.epoch}"
+                if STOP.signum
+                else f"stopped at epoch {run.epoch}"
+            )
+        run.sink(Finished(result.status, run.epoch, steps, wall, blowups, [run.folder.metrics]))
         return
-    model = run.model
-    algo.finalize(model)
-    model.save(run.folder / "model.zip")
+    run.algo.finalize(run.model)
+    run.algo.save(run.model, run.folder.model)
     train_s = sum(r["rollout_s"] + r["update_s"] for r in run.rows)
-    final = {
-        "run_id": run.run_id,
-        "policy": cfg["policy"]["name"],
-        "algo": cfg["algo"]["name"],
-        "seed": int(cfg["seed"]),
-        "epochs": run.epoch,
-        "env_steps": int(model.num_timesteps),
-        "wall_clock_s": wall,
-        "env_steps_per_s": model.num_timesteps / train_s if train_s > 0 else None,
-        "eval_success_rate": result.eval_success_rate,
-        "eval_return": result.eval_return,
-        "blowups": blowups,
-    }
-    runs.write_json(run.folder / "final.json", final)
-    for name in ("metrics.csv", "final.json", "model.zip", "command.txt"):
-        tracking.log_artifact(run.run_id, run.folder / name)
-    tracking.log_metrics(run.run_id, {"wall_clock_total_s": wall}, step=int(model.num_timesteps))
+    run.folder.write_final(
+        {
+            "run_id": run.run_id,
+            "policy": cfg["policy"]["name"],
+            "algo": run.algo.name,
+            "seed": int(cfg["seed"]),
+            "epochs": run.epoch,
+            "env_steps": steps,
+            "wall_clock_s": wall,
+            "env_steps_per_s": steps / train_s if train_s > 0 else None,
+            "eval_success_rate": result.eval_success_rate,
+            "eval_return": result.eval_return,
+            "blowups": blowups,
+        }
+    )
     result.status = "FINISHED"
+    f = run.folder
+    run.sink(
+        Finished(
+            "FINISHED", run.epoch, steps, wall, blowups, [f.metrics, f.final, f.model, f.command]
+        )
+    )
 
 
-def _flag_blowups(run: _Run) -> int:
-    """The training episodes whose physics blew up (metric ``blowups`` of the epochs): named on
-    stderr and in the tag ``cnfctl.blowups`` if there were any; returns how many."""
+def _count_blowups(run: _Run) -> int:
+    """The training episodes whose physics blew up (metric ``blowups`` of the epochs), named on
+    stderr if there were any; returns how many."""
     n = sum(int(v) for r in run.rows if (v := r.get("blowups")) is not None and v == v)
     if n:
-        tracking.set_tags(run.run_id, {"cnfctl.blowups": n})
         print(
             f"run {run.run_id}: the physics blew up in {n} training episode(s) (metric blowups); "
             "each ended at its last finite state, no NaN reached the update",
@@ -363,42 +326,16 @@ def _flag_blowups(run: _Run) -> int:
     return n
 
 
-def _requeued(run_id: str, message: str) -> None:
-    """A run whose Slurm job was requeued goes back to SCHEDULED (tags ``cnfctl.requeues``,
-    ``cnfctl.note``); the requeued job resumes it."""
-    run = tracking.get_run(run_id)
-    n = int(run.data.tags.get("cnfctl.requeues", "0")) + 1 if run is not None else 1
-    tracking.set_tags(run_id, {"cnfctl.requeues": str(n), "cnfctl.note": message})
-    tracking.set_status(run_id, "SCHEDULED")
-
-
-def _set_up_process(cfg: dict[str, Any], folder: Path) -> None:
+def set_up_process(cfg: Config, folder: RunFolder) -> None:
     """torch's threads of this job, and the run folder with its ``config.yaml``."""
     import torch
 
     torch.set_num_threads(int(cfg["train"]["torch_threads"]))
     torch.distributions.Distribution.set_default_validate_args(False)
-    folder.mkdir(parents=True, exist_ok=True)
-    if not (folder / "config.yaml").exists():
-        from omegaconf import OmegaConf
-
-        (folder / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(cfg)))
+    folder.create(cfg)
 
 
-def _failed(run_id: str, folder: Path, result: RunResult, exc: Exception) -> None:
-    """End a run that raised: ``error.txt`` (traceback), tag ``cnfctl.error``, status FAILED."""
-    (folder / "error.txt").write_text(traceback.format_exc())
-    result.status = "FAILED"
-    result.message = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
-    with contextlib.suppress(Exception):
-        tracking.set_tags(run_id, {"cnfctl.error": result.message})
-        tracking.log_artifact(run_id, folder / "error.txt")
-        tracking.log_artifact(run_id, folder / "metrics.csv")
-    with contextlib.suppress(Exception):
-        tracking.terminate(run_id, "FAILED")
-
-
-def _bar_postfix(rows: list[dict[str, Any]]) -> dict[str, str]:
+def _bar_postfix(rows: list[Row]) -> dict[str, str]:
     """What the bar shows after an epoch: that epoch's training return and success rate, and
     the latest deterministic evaluation's success rate (``eval``)."""
     row = rows[-1]
@@ -409,9 +346,7 @@ def _bar_postfix(rows: list[dict[str, Any]]) -> dict[str, str]:
     return out
 
 
-def _progress_bar(
-    cfg: dict[str, Any], epoch: int, position: int | None, desc: str | None = None
-) -> Any:
+def _progress_bar(cfg: Config, epoch: int, position: int | None, desc: str | None = None) -> Any:
     from tqdm.auto import tqdm
 
     name = f"{cfg['policy']['name']} s{cfg['seed']}"
@@ -462,32 +397,18 @@ def validate(cfg: dict[str, Any]) -> None:
     require(isinstance(t["gif"], bool), f"train.gif={t['gif']!r} must be true or false")
     factory.validate(cfg["env"])
     policies.validate(cfg)
-    name = cfg["algo"].get("name")
-    require(name in ALGOS, f"algo.name={name!r} is unknown (choose from: {', '.join(ALGOS)})")
+    registry.check(cfg["algo"].get("name"))
     learner(cfg).validate(cfg)
 
 
-def learner(cfg: dict[str, Any]) -> Any:
-    """The learner module of ``algo.name``: :mod:`cnfctl.learners.ppo` or
-    :mod:`cnfctl.learners.ars`. Both provide ``validate``, ``n_envs``, ``wrap_env``,
-    ``build_model``, ``load_model``, ``train_epoch``, ``evaluate_model`` and ``finalize``."""
-    name = cfg["algo"]["name"]
-    if name == "ars":
-        from cnfctl.learners import ars
-
-        return ars
-    if name == "cma":
-        from cnfctl.learners import cma
-
-        return cma
-    from cnfctl.learners import ppo
-
-    return ppo
+def learner(cfg: Config) -> Learner:
+    """The learner of ``algo.name`` (:data:`cnfctl.learners.registry.ALGOS`)."""
+    return registry.of(cfg)
 
 
-def make_vec_env(cfg: dict[str, Any]) -> Any:
-    """The learner's environments (PPO: ``train.n_envs``), stepped in lockstep in this process,
-    each as the learner sees it (``wrap_env``)."""
+def make_vec_env(cfg: Config) -> Any:
+    """The learner's environments, stepped in lockstep in this process, each as the learner
+    sees it (``wrap_env``)."""
     algo = learner(cfg)
     return factory.make_vec_env(
         lambda: algo.wrap_env(cfg, factory.make_env(cfg["env"])), algo.n_envs(cfg)

@@ -21,7 +21,7 @@ linear consensus, the gains convention of the whole code base:
 >>> pol = CNFPolicy(obs_space, act_space, lambda _: 3e-4, kind="cnf_ti", flow_layers=0,
 ...                 stiffness=100.0, damping=10.0)
 >>> obs = torch.tensor([[0.0, 0, 0, 0, 0, 0, 0.1, 0, 0, 0, 0, 0]])
->>> pol.mean_actions(obs)                       # f_s = +k * 0.1, f_p = -k * 0.1 along x
+>>> pol.mean_actions(obs) + 0.0                 # f_s = +k * 0.1, f_p = -k * 0.1 along x
 tensor([[ 10.,   0.,   0., -10.,   0.,   0.]])
 """
 

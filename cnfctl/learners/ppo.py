@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from cnfctl.errors import is_int, is_number, require
+from cnfctl.learners.base import Config, Row
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.policies import (
     ACTIVATION_NAMES,
@@ -407,3 +408,39 @@ def train_epoch(model: Any, vec_env: Any, cfg: dict[str, Any], epoch: int) -> di
 
 def finalize(model: Any) -> None:
     """Nothing to do: PPO reports its final policy."""
+
+
+class PPOLearner:
+    """The :class:`~cnfctl.learners.base.Learner` of ``algo=ppo`` (the module doc)."""
+
+    name = "ppo"
+
+    def validate(self, cfg: Config) -> None:
+        validate(cfg)
+
+    def n_envs(self, cfg: Config) -> int:
+        return n_envs(cfg)
+
+    def wrap_env(self, cfg: Config, env: Any) -> Any:
+        return wrap_env(cfg, env)
+
+    def build(self, cfg: Config, vec_env: Any) -> Any:
+        return build_model(cfg, vec_env)
+
+    def train_epoch(self, model: Any, vec_env: Any, cfg: Config, epoch: int) -> Row | None:
+        return train_epoch(model, vec_env, cfg, epoch)
+
+    def evaluate(self, model: Any, vec_env: Any, cfg: Config) -> dict[str, float]:
+        return evaluate_model(model, vec_env, cfg)
+
+    def finalize(self, model: Any) -> None:
+        finalize(model)
+
+    def save(self, model: Any, path: Path) -> None:
+        model.save(path)
+
+    def load(self, path: Path, vec_env: Any = None, cfg: Config | None = None) -> Any:
+        return load_model(path, vec_env, cfg)
+
+
+LEARNER = PPOLearner()

@@ -23,7 +23,7 @@ class Stop:
     """A stop request: SIGTERM / SIGINT in this process, or the launcher's shared ``event``.
 
     ``requeue`` says why when the run is to be resumed by its requeued Slurm job rather than end
-    KILLED ("time limit", "requeued by Slurm"; :mod:`cnfctl.experiments.slurm` sets it).
+    KILLED ("time limit", "requeued by Slurm"; :mod:`cnfctl.experiments.launch.slurm` sets it).
     """
 
     def __init__(self) -> None:

@@ -12,8 +12,9 @@
 3. one parent run for the invocation and one child run per sweep point (status SCHEDULED,
    params = the flattened resolved config, tags ``policy``, ``seed``, command line, git commit,
    package versions) and its run folder (``config.yaml``, ``command.txt``) are created;
-4. the jobs :func:`cnfctl.learners.loop.train_one` run through the launcher ``launcher.name``
-   (:mod:`cnfctl.experiments.launchers`: serial, local worker processes, or Slurm);
+4. the jobs (:func:`cnfctl.experiments.launch.job.train_one`) run through the launcher
+   ``launcher.name``
+   (:mod:`cnfctl.experiments.launch.launchers`: serial, local worker processes, or Slurm);
 5. a summary table is printed; the parent run ends FINISHED (all children finished), FAILED
    (one failed) or KILLED (stopped by SIGTERM / Ctrl-C: running jobs checkpoint and end KILLED,
    jobs not started end KILLED).
@@ -47,11 +48,12 @@ from cnfctl.config import (
 )
 from cnfctl.envs.factory import check_env
 from cnfctl.errors import ConfigError
-from cnfctl.experiments.launchers import Job, run_jobs, validate_launcher
+from cnfctl.experiments.launch.launchers import Job, run_jobs, validate_launcher
 from cnfctl.experiments.run_artifacts import write_run_artifacts
 from cnfctl.learners.loop import RunResult, validate
 from cnfctl.learners.stop import STOP
 from cnfctl.outputs import check_writable
+from cnfctl.runs import RunFolder
 
 
 @dataclass
@@ -97,7 +99,7 @@ def saved_config(folder: Path, current: dict[str, Any]) -> dict[str, Any]:
     the keys added since it started, at their values in ``current`` (:func:`with_new_keys`)."""
     from omegaconf import OmegaConf
 
-    cfg = OmegaConf.to_container(OmegaConf.load(folder / "config.yaml"), resolve=True)
+    cfg = OmegaConf.to_container(OmegaConf.load(RunFolder(folder).config), resolve=True)
     assert isinstance(cfg, dict)
     return with_new_keys(cfg, current)
 
@@ -271,7 +273,7 @@ def create_runs(
 ) -> tuple[str, list[Job]]:
     """One parent run and a child run per ``(overrides, resolved config)`` point, created up
     front (before any fan-out, so parallel workers only write to existing runs); returns the
-    parent's id and one :class:`~cnfctl.experiments.launchers.Job` per child.
+    parent's id and one :class:`~cnfctl.experiments.launch.launchers.Job` per child.
 
     Names say what distinguishes the runs (:func:`run_name`, :func:`sweep_name`); each child
     carries its :func:`config_label` as the tag ``cnfctl.label``, by which the parent's
@@ -430,7 +432,7 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
 def _check_resumable(run: Any) -> None:
     """Refuse a run whose process is still alive (or whose Slurm job is still queued), or
     that has no run folder."""
-    from cnfctl.experiments import slurm
+    from cnfctl.experiments.launch import slurm
 
     if tracking.run_alive(run) or slurm.queued(run):
         where = (
@@ -442,7 +444,7 @@ def _check_resumable(run: Any) -> None:
             f"run '{run.info.run_id}' is still {run.info.status} ({where}); stop it first"
         )
     folder = Path(run.data.tags.get("cnfctl.run_dir", ""))
-    if not (folder / "config.yaml").is_file():
+    if not RunFolder(folder).config.is_file():
         raise ConfigError(
             f"run '{run.info.run_id}' has no run folder with config.yaml "
             f"(tag cnfctl.run_dir={str(folder)!r}); cannot resume it"
@@ -524,8 +526,7 @@ def resume_job(run: Any, folder: Path, current: dict[str, Any], command: str, in
     the keys added since, from ``current``: :func:`saved_config`); the command is appended to
     ``command.txt`` and the tag ``cnfctl.resumes`` counts the resumes."""
     cfg = saved_config(folder, current)
-    with (folder / "command.txt").open("a") as f:
-        f.write(f"# resumed: {command}\n")
+    RunFolder(folder).append_command(f"# resumed: {command}")
     n = int(run.data.tags.get("cnfctl.resumes", "0")) + 1
     tracking.set_tags(run.info.run_id, {"cnfctl.resumes": n})
     return Job(cfg=cfg, run_id=run.info.run_id, index=index)

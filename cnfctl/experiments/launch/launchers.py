@@ -4,9 +4,9 @@
   through ``launcher.name``: ``serial`` (in this process), ``local`` (``launcher.jobs`` worker
   processes, ``ProcessPoolExecutor`` with spawn/forkserver) or ``slurm`` (submitit;
   ``launcher.cluster=local`` runs the same path through submitit's local executor). Every
-  launcher calls :func:`cnfctl.learners.loop.train_one`; a stop (SIGTERM / Ctrl-C) reaches the
-  running jobs, which checkpoint and end KILLED, and jobs not started end KILLED; a worker that
-  dies ends its run FAILED.
+  launcher calls :func:`cnfctl.experiments.launch.job.train_one`; a stop (SIGTERM / Ctrl-C)
+  reaches the running jobs, which checkpoint and end KILLED, and jobs not started end KILLED; a
+  worker that dies ends its run FAILED.
 - :func:`map_calls` fans out plain picklable calls the same ways (the cells of
   ``cnfctl eval-offsets``, the trials of ``cnfctl tune``).
 - :func:`validate_launcher` checks the ``launcher`` group.
@@ -29,7 +29,8 @@ from typing import Any
 
 from cnfctl import runs, tracking
 from cnfctl.errors import ConfigError, is_int, is_number, require
-from cnfctl.learners.loop import RunResult, train_one
+from cnfctl.experiments.launch.job import train_one
+from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP, graceful_stop, install_stop_handlers
 
 __all__ = ["LAUNCHERS", "Job", "map_calls", "run_jobs", "submitit_executor", "validate_launcher"]
@@ -81,7 +82,7 @@ def validate_launcher(launcher: dict[str, Any]) -> None:
                 "launcher=slurm needs Slurm's sbatch and srun, which are not on PATH "
                 "(launcher.cluster=local runs the same path on this machine)",
             )
-            from cnfctl.experiments import slurm
+            from cnfctl.experiments.launch import slurm
 
             slurm.check_submission(launcher)  # partition, time, cpus, mem the cluster accepts
 
@@ -314,8 +315,9 @@ def _crashed(job: Job, message: str, status: str = "FAILED") -> RunResult:
 
 
 def submitit_executor(launcher: dict[str, Any]) -> Any:
-    """The submitit executor of ``launcher.*`` (:func:`cnfctl.experiments.slurm.executor`)."""
-    from cnfctl.experiments import slurm
+    """The submitit executor of ``launcher.*``
+    (:func:`~cnfctl.experiments.launch.slurm.executor`)."""
+    from cnfctl.experiments.launch import slurm
 
     return slurm.executor(launcher)
 
@@ -323,9 +325,9 @@ def submitit_executor(launcher: dict[str, Any]) -> Any:
 def _run_slurm(
     jobs: list[Job], launcher: dict[str, Any], progress: SweepProgress
 ) -> list[RunResult]:
-    """One job array (a :class:`~cnfctl.experiments.slurm.TrainJob` per job), watched until every
-    job has a result; a stop cancels the jobs (they checkpoint and end KILLED)."""
-    from cnfctl.experiments import slurm
+    """One job array (a :class:`~cnfctl.experiments.launch.slurm.TrainJob` per job), watched until
+    every job has a result; a stop cancels the jobs (they checkpoint and end KILLED)."""
+    from cnfctl.experiments.launch import slurm
 
     executor = submitit_executor(launcher)
     results: dict[int, RunResult] = {}
@@ -361,7 +363,7 @@ def _run_slurm(
 def _slurm_result(sj: Any, job: Job, cancelled: bool) -> RunResult:
     """The RunResult of a finished submitit job; a job that failed or died without a result
     ends FAILED (KILLED if cancelled), and the message names its log file."""
-    from cnfctl.experiments import slurm
+    from cnfctl.experiments.launch import slurm
 
     log = f"log: {slurm.log_path(sj)}"
     try:
@@ -428,7 +430,7 @@ def map_calls(fn: Any, arg_list: Sequence[tuple], launcher: dict[str, Any]) -> l
             return [f.result() for f in futures]
     launcher = dict(launcher)
     launcher["folder"] = str(Path(str(launcher.get("folder") or "runs/submitit")).resolve())
-    from cnfctl.experiments import slurm
+    from cnfctl.experiments.launch import slurm
 
     executor = submitit_executor(launcher)
     sjobs = slurm.watch(executor.map_array(fn, *[list(col) for col in zip(*calls, strict=True)]))

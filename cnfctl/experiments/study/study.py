@@ -23,7 +23,7 @@
 3. **Table I.** ``cnfctl eval-offsets`` on the best exported run of each policy
    (``runs_dir=<results>/runs``, ``out=<results>/offsets``); skipped when the table there already
    evaluates the same runs with the same settings.
-4. **README.** :func:`cnfctl.experiments.study_readme.write_readme` regenerates
+4. **README.** :func:`cnfctl.experiments.study.readme.write_readme` regenerates
    ``<results>/README.md`` from the files in ``<results>`` only (runs, ``offsets/``, ``study.json``,
    an optional ``NOTES.md``): no clock, no current commit, so the committed README can be checked
    byte for byte (``cnfctl study --report-only``).
@@ -47,14 +47,14 @@ from typing import Any
 from cnfctl import runs, tracking
 from cnfctl.config import compose, expand_sweep, group_options
 from cnfctl.errors import ConfigError, require
-from cnfctl.experiments import launch
 from cnfctl.experiments.evaluate import best_per_policy, eval_offsets, finished_runs, record_id
-from cnfctl.experiments.launchers import Job, run_jobs, validate_launcher
+from cnfctl.experiments.launch import sweep as launch
+from cnfctl.experiments.launch.launchers import Job, run_jobs, validate_launcher
 from cnfctl.experiments.report import export_run, machine_description
-from cnfctl.experiments.study_readme import read_study_json, write_readme
+from cnfctl.experiments.study.readme import read_study_json, write_readme
 from cnfctl.learners.loop import RunResult, validate
 from cnfctl.learners.stop import STOP
-from cnfctl.runs import read_yaml
+from cnfctl.runs import RunFolder, read_yaml
 
 #: Top-level keys of conf/study.yaml (overrides of these configure the study itself).
 STUDY_KEYS = (
@@ -281,7 +281,7 @@ def run_folders(train_out: Path, experiment: str) -> dict[tuple[str, int], list[
     """Run folders of the study's experiment, by ``(policy.name, seed)`` of their config."""
     found: dict[tuple[str, int], list[Path]] = {}
     base = train_out / experiment
-    for path in sorted(base.glob("*/config.yaml")) if base.is_dir() else []:
+    for path in sorted(base.glob(f"*/{runs.CONFIG}")) if base.is_dir() else []:
         data = read_yaml(path)
         try:
             key = (str(data["policy"]["name"]), int(data["seed"]))  # type: ignore[index]
@@ -292,15 +292,15 @@ def run_folders(train_out: Path, experiment: str) -> dict[tuple[str, int], list[
 
 
 def _checkpoint_epoch(folder: Path) -> int:
-    ckpt = runs.last_checkpoint(folder / "checkpoints")
+    ckpt = RunFolder(folder).last_checkpoint()
     return int(ckpt.name.split("_")[1]) if ckpt else 0
 
 
 def _classify(unit: Unit, candidates: list[Path], exports: Path) -> None:
     """Set ``unit.action``: done / export / resume / reuse / new (see the module doc)."""
     dest = exports / unit.entry.name / f"seed{unit.seed}"
-    if (dest / "final.json").is_file():
-        have = read_yaml(dest / "config.yaml") or {}
+    if RunFolder(dest).finished():
+        have = RunFolder(dest).read_config() or {}
         diff = runs.first_difference(have, unit.cfg)
         require(
             not diff,
@@ -311,7 +311,7 @@ def _classify(unit: Unit, candidates: list[Path], exports: Path) -> None:
         return
     matching = []
     for folder in candidates:
-        have = read_yaml(folder / "config.yaml") or {}
+        have = RunFolder(folder).read_config() or {}
         diff = runs.first_difference(have, unit.cfg)
         if diff:
             print(
@@ -319,7 +319,7 @@ def _classify(unit: Unit, candidates: list[Path], exports: Path) -> None:
             )
             continue
         matching.append(folder)
-    finished = [f for f in matching if (f / "final.json").is_file()]
+    finished = [f for f in matching if RunFolder(f).finished()]
     if finished:
         unit.action, unit.folder = "export", finished[0]
     elif matching:
@@ -396,7 +396,7 @@ class Exporter:
         """Export every pending folder that is finished."""
         with self._lock:
             for folder in list(self.pending):
-                if (folder / "final.json").is_file() and (folder / "model.zip").is_file():
+                if RunFolder(folder).finished() and RunFolder(folder).has_model():
                     dest = export(folder, self.results)
                     self.pending.remove(folder)
                     self.exported.append(dest)
@@ -415,7 +415,7 @@ def _resume_job(unit: Unit, index: int, command: str) -> Job:
 def _known_run(unit: Unit) -> bool:
     """Does the tracking store hold the run of ``unit``'s folder? (A one-line error if that run
     is still running: another `cnfctl study` is at work.)"""
-    from cnfctl.experiments import slurm
+    from cnfctl.experiments.launch import slurm
 
     run = tracking.get_run(str(unit.run_id))
     if run is None:
@@ -582,9 +582,9 @@ def _same_offsets(out: Path, ev: Any, best: dict[str, Any]) -> bool:
 
     from omegaconf import OmegaConf
 
-    if not (out / "table.csv").is_file() or not (out / "config.yaml").is_file():
+    if not (out / "table.csv").is_file() or not (out / runs.CONFIG).is_file():
         return False
-    old = OmegaConf.to_container(OmegaConf.load(out / "config.yaml"), resolve=True)
+    old = OmegaConf.to_container(OmegaConf.load(out / runs.CONFIG), resolve=True)
     assert isinstance(old, dict)
     for key in ("env", "offsets", "directions", "trials", "seed", "runs", "pool"):
         if old.get(key) != OmegaConf.to_container(ev, resolve=True).get(key):

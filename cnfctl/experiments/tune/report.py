@@ -20,7 +20,7 @@ from typing import Any
 from cnfctl import runs, tracking
 from cnfctl.config import CONF_DIR
 from cnfctl.errors import first_line
-from cnfctl.experiments.tune_space import FIXED, TUNABLE, Setup
+from cnfctl.experiments.tune.space import FIXED, TUNABLE, Setup
 
 __all__ = [
     "TuneResult",

@@ -86,7 +86,7 @@ class Param:
 @dataclass
 class Setup:
     """A validated study: the base training config of its trials, the ``tune`` block, the
-    search space and where the study is stored (``cnfctl.experiments.tune.prepare``)."""
+    search space and where the study is stored (``cnfctl.experiments.tune.tune.prepare``)."""
 
     cfg: dict[str, Any]
     tune: dict[str, Any]

@@ -6,7 +6,7 @@
    and the search space ``conf/tune/<tune.space>.yaml`` is read and checked: every key must be a
    training key under ``algo``/``controller``/``flow``/``policy``, every range non-empty
    (``low < high``, ``low > 0`` when ``log``), every choice list non-empty, and every bound and
-   choice must pass :func:`cnfctl.learners.loop.validate` (:mod:`cnfctl.experiments.tune_space`).
+   choice must pass :func:`cnfctl.learners.loop.validate` (:mod:`cnfctl.experiments.tune.space`).
    Any mistake is a one-line :class:`~cnfctl.errors.ConfigError` before a study, a run or a
    trial exists.
 2. The Optuna study ``tune.study`` is created or continued in the SQLite file ``tune.storage``
@@ -16,10 +16,11 @@
    refused (use another ``tune.study``).
 3. Each trial is a short training run (``tune.budget`` env steps, rounded up to whole epochs):
    the parent process asks TPE for the trial's settings, creates its tracked child run (under
-   one parent run per study, reused by reruns), and runs :func:`cnfctl.learners.loop.train_one`
-   through :func:`cnfctl.experiments.launchers.map_calls` (``launcher=serial|local|slurm``), in
-   rounds of ``launcher.jobs`` trials. The training job reports every epoch's value to the
-   study's storage and stops when the median pruner says so (status KILLED, tag
+   one parent run per study, reused by reruns), and runs
+   :func:`cnfctl.experiments.launch.job.train_one` through
+   :func:`cnfctl.experiments.launch.launchers.map_calls` (``launcher=serial|local|slurm``), in
+   rounds of ``launcher.jobs`` trials. The training job reports every epoch's value to the study's
+   storage and stops when the median pruner says so (status KILLED, tag
    ``tune.state=PRUNED``).
 4. Objective (maximized): the mean training success rate over the last ``tune.objective_epochs``
    epochs plus ``tune.return_weight`` x their mean return (a tie-break). Deterministic evaluations
@@ -27,7 +28,7 @@
 5. The best trial's settings are written as ``conf/tuned/<study>.yaml`` (or ``tune.write_to``),
    which ``cnfctl train tuned=<study>`` composes; ``summary.md`` (best value, top trials,
    parameter importances) and ``importance.png`` go to ``<tune.out>/<study>/`` and are logged to
-   the parent run (:mod:`cnfctl.experiments.tune_report`).
+   the parent run (:mod:`cnfctl.experiments.tune.report`).
 
 Fairness: trials and budget are set in ``conf/tune.yaml`` for all policies alike (a search space
 file holds only ``params``), so ``nn`` is tuned as hard as the CNF policies.
@@ -47,11 +48,13 @@ from cnfctl import runs, tracking
 from cnfctl.config import compose, expand_sweep, to_flat_dict
 from cnfctl.envs.factory import check_env
 from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
-from cnfctl.experiments.launch import absolute_paths, check_outputs
-from cnfctl.experiments.launchers import map_calls, validate_launcher
-from cnfctl.experiments.tune_report import TuneResult, counted, finish, short
-from cnfctl.experiments.tune_space import Setup, load_space, set_values, space_file
-from cnfctl.learners.loop import steps_per_epoch, train_one, validate
+from cnfctl.experiments.launch.job import train_one
+from cnfctl.experiments.launch.launchers import map_calls, validate_launcher
+from cnfctl.experiments.launch.sweep import absolute_paths, check_outputs
+from cnfctl.experiments.tune.report import TuneResult, counted, finish, short
+from cnfctl.experiments.tune.space import Setup, load_space, set_values, space_file
+from cnfctl.learners import registry
+from cnfctl.learners.loop import steps_per_epoch, validate
 from cnfctl.learners.stop import STOP, graceful_stop
 from cnfctl.outputs import check_writable
 
@@ -97,8 +100,7 @@ def prepare(overrides: Sequence[str], env_check: bool = True) -> Setup:
 
 def default_name(cfg: dict[str, Any]) -> str:
     """The search space and study of a policy and learner: ``cnf_ti`` (PPO), ``ars_cnf_ti``."""
-    name = str(cfg["policy"]["name"])
-    return name if cfg["algo"]["name"] == "ppo" else f"{cfg['algo']['name']}_{name}"
+    return registry.study_prefix(str(cfg["algo"]["name"])) + str(cfg["policy"]["name"])
 
 
 def _validate_tune(t: dict[str, Any]) -> None:

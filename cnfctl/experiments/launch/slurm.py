@@ -17,7 +17,7 @@ callable with a ``checkpoint`` method that returns a :class:`submitit.helpers.De
 - **USR2** (time limit ahead), or **SIGTERM at the time limit**: the run stops after its current
   update and checkpoints, its MLflow run goes back to SCHEDULED, then submitit's own handler calls
   :meth:`TrainJob.checkpoint` and requeues the job (``scontrol requeue``); the requeued job calls
-  :func:`cnfctl.learners.loop.train_one` again on the same run id, which resumes from that
+  :func:`cnfctl.experiments.launch.job.train_one` again on the same run id, which resumes from that
   checkpoint into the same MLflow run. After ``launcher.max_timeouts`` time limits the run ends
   KILLED (resumable with ``cnfctl train --resume``).
 - **SIGTERM of a requeue or preemption** (``scontrol requeue``; Slurm has already put the job back
@@ -54,7 +54,8 @@ from submitit.slurm.slurm import SlurmInfoWatcher
 
 from cnfctl import tracking
 from cnfctl.errors import ConfigError
-from cnfctl.learners.loop import RunResult, train_one
+from cnfctl.experiments.launch.job import train_one
+from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP, install_stop_handlers
 
 __all__ = [
@@ -200,7 +201,7 @@ def log_path(job: Any) -> str:
 
 
 class TrainJob:
-    """:func:`cnfctl.learners.loop.train_one` as a submitit job that survives time limits,
+    """:func:`cnfctl.experiments.launch.job.train_one` as a submitit job that survives time limits,
     requeues and preemption in the same MLflow run (see the module doc). Picklable, stateless."""
 
     def __call__(self, cfg: dict[str, Any], run_id: str) -> RunResult:

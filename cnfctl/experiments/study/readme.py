@@ -20,8 +20,6 @@ from typing import Any
 
 import numpy as np
 
-from cnfctl.runs import read_yaml
-
 
 def read_study_json(results: Path) -> dict[str, Any]:
     path = results / "study.json"
@@ -262,7 +260,7 @@ def provenance_markdown(study: dict[str, Any], records: Sequence[Any]) -> str:
     commands = list(dict.fromkeys(s["command"] for s in sittings))
     budget = ""
     if records:
-        cfg = read_yaml(records[0].path / "config.yaml") or {}
+        cfg = records[0].folder.read_config() or {}
         with_train = cfg.get("train", {})
         if with_train:
             budget = (
@@ -309,7 +307,7 @@ def entry_labels(study: dict[str, Any], records: Sequence[Any]) -> dict[str, str
     labels = {}
     for rec in records:
         if rec.policy not in labels:
-            cfg = read_yaml(rec.path / "config.yaml") or {}
+            cfg = rec.folder.read_config() or {}
             tuned = [
                 o.split("=", 1)[1] for o in overrides.get(rec.policy, []) if o.startswith("tuned=")
             ]
@@ -344,7 +342,7 @@ def _table_section(results: Path, folder: str, what: str) -> list[str]:
 
 def readme_text(results: Path) -> str:
     """The README of a results tree, from its files only (deterministic)."""
-    from cnfctl.experiments.report import load_runs
+    from cnfctl.runs import load_runs
 
     study = read_study_json(results)
     records = load_runs(results / "runs")
@@ -419,7 +417,7 @@ def write_readme(results: Path, out: Path | None = None) -> Path:
     """``README.md`` and ``learning_curves.png`` of the results tree into ``out`` (default:
     ``results`` itself)."""
     from cnfctl.experiments.figures import plot_curves
-    from cnfctl.experiments.report import load_runs
+    from cnfctl.runs import load_runs
 
     out = out or results
     out.mkdir(parents=True, exist_ok=True)

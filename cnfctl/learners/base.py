@@ -1,0 +1,88 @@
+"""What every learner provides (docs/learning.md, "Adding a learner"): the :class:`Learner`
+protocol and the :class:`Model` it trains.
+
+A learner is one module under ``cnfctl/learners/`` with one class satisfying :class:`Learner`,
+registered by one line in :data:`cnfctl.learners.registry.ALGOS` and configured by one file
+``conf/algo/<name>.yaml``. The training loop (:mod:`cnfctl.learners.loop`) calls only these
+methods, in this order: ``validate`` (before any run exists), ``n_envs`` and ``wrap_env`` (its
+environments), ``build`` or ``load`` (fresh or resumed), then per epoch ``train_epoch`` and, every
+``train.eval_every`` epochs, ``evaluate``; ``save`` at each checkpoint; at the end ``finalize``
+and ``save``. Loading a trained model to play or evaluate it is ``load(path)`` with no
+environment and no config.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+#: One epoch's metrics (a row of ``metrics.csv``: ``epoch``, ``env_steps``, ``return_mean``, ...).
+Row = dict[str, Any]
+#: A resolved config (plain dicts, e.g. from ``cnfctl.config.compose("train", overrides)``).
+Config = dict[str, Any]
+
+
+@runtime_checkable
+class Model(Protocol):
+    """A trained or training model: SB3's ``PPO`` or a parameter-space search (``BatchedARS``)."""
+
+    num_timesteps: int
+
+    def predict(
+        self, observation: np.ndarray, deterministic: bool = True
+    ) -> tuple[np.ndarray, Any]:
+        """The action of ``observation`` (``deterministic``: the policy's mean, the controller)."""
+        ...
+
+    def save(self, path: Path) -> None:
+        """Write the model (and what resuming it needs) to the zip ``path``."""
+        ...
+
+
+@runtime_checkable
+class Learner(Protocol):
+    """One learner of ``algo.name`` (module doc): build, one epoch, evaluate, save, load."""
+
+    #: ``algo.name`` (the key of :data:`cnfctl.learners.registry.ALGOS`)
+    name: str
+
+    def validate(self, cfg: Config) -> None:
+        """Check ``algo.*`` (and what the learner needs of ``train.*``): a one-line ConfigError."""
+        ...
+
+    def n_envs(self, cfg: Config) -> int:
+        """How many environments the learner steps in lockstep."""
+        ...
+
+    def wrap_env(self, cfg: Config, env: Any) -> Any:
+        """One training environment as the learner sees it."""
+        ...
+
+    def build(self, cfg: Config, vec_env: Any) -> Model:
+        """A fresh model of the run's policy, seeded by ``cfg["seed"]``."""
+        ...
+
+    def train_epoch(self, model: Model, vec_env: Any, cfg: Config, epoch: int) -> Row | None:
+        """Epoch ``epoch`` (1-based, docs/experiments.md "Epochs"); its metrics row, or None if a
+        stop signal cut it short (the model is left as it was before the epoch)."""
+        ...
+
+    def evaluate(self, model: Model, vec_env: Any, cfg: Config) -> dict[str, float]:
+        """``eval_success_rate``, ``eval_return``, ``eval_final_distance`` of the
+        ``train.eval_episodes`` deterministic episodes from ``reset(seed=train.eval_seed + j)``."""
+        ...
+
+    def finalize(self, model: Model) -> None:
+        """Make ``model`` hold what the run reports (e.g. the best validated parameters)."""
+        ...
+
+    def save(self, model: Model, path: Path) -> None:
+        """Write ``model`` to the zip ``path`` (a checkpoint's or the run's ``model.zip``)."""
+        ...
+
+    def load(self, path: Path, vec_env: Any = None, cfg: Config | None = None) -> Model:
+        """A saved model on the CPU (also one saved by an older cnfctl): with ``vec_env`` and
+        ``cfg`` to resume training, without them to play or evaluate."""
+        ...

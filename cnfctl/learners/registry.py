@@ -1,0 +1,99 @@
+"""The one registry of learners: ``algo.name`` -> its :class:`~cnfctl.learners.base.Learner`.
+
+Training (:mod:`cnfctl.learners.loop`), loading a model (:func:`load_policy`), the figures'
+names and the tune's default study names all look the learner up here; nothing else in the
+package compares ``algo.name`` to a learner's name (tests/test_structure.py checks it). Adding a
+learner is one module, one line of :data:`ALGOS` and one ``conf/algo/<name>.yaml``
+(docs/learning.md, "Adding a learner"). A learner's module is imported when it is first used, so
+reading the registry costs no SB3 import.
+
+>>> sorted(ALGOS)
+['ars', 'cma', 'ppo']
+>>> ALGOS["cma"].label, label("ppo"), label("sac")
+('CMA-ES', 'PPO', 'sac')
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cnfctl import runs
+from cnfctl.errors import ConfigError, first_line, require
+from cnfctl.learners.base import Config, Learner, Model
+
+__all__ = ["ALGOS", "DEFAULT", "Entry", "get", "label", "load_policy", "of", "study_prefix"]
+
+
+@dataclass(frozen=True)
+class Entry:
+    """A registered learner: its human name, its module and (lazily) its :class:`Learner`."""
+
+    label: str  # in figures and run names: ``CNF-TI (ARS)``
+    module: str  # the module whose ``LEARNER`` it is
+    prefix: str  # of the tune's default search space and study: ``ars_cnf_ti``
+
+    @property
+    def learner(self) -> Learner:
+        return importlib.import_module(self.module).LEARNER
+
+
+#: ``algo.name`` (conf/algo/<name>.yaml) -> its learner.
+ALGOS: dict[str, Entry] = {
+    "ppo": Entry("PPO", "cnfctl.learners.ppo", ""),
+    "ars": Entry("ARS", "cnfctl.learners.ars", "ars_"),
+    "cma": Entry("CMA-ES", "cnfctl.learners.cma", "cma_"),
+}
+#: The learner of runs saved before ``algo.name`` was recorded (PPO was the only one).
+DEFAULT = "ppo"
+
+
+def check(name: Any) -> str:
+    """``name`` if it is registered, else a one-line ConfigError naming the choices."""
+    require(name in ALGOS, f"algo.name={name!r} is unknown (choose from: {', '.join(ALGOS)})")
+    return str(name)
+
+
+def get(name: str) -> Learner:
+    """The learner registered as ``name`` (:func:`check` first)."""
+    return ALGOS[check(name)].learner
+
+
+def of(cfg: Config) -> Learner:
+    """The learner of a resolved config (``algo.name``)."""
+    return get(cfg["algo"]["name"])
+
+
+def label(name: str) -> str:
+    """The human name of ``algo.name`` (``PPO``, ``ARS``, ``CMA-ES``; an unknown name as it is)."""
+    entry = ALGOS.get(name)
+    return entry.label if entry is not None else name
+
+
+def study_prefix(name: str) -> str:
+    """What the tune's default search space and study name start with for ``algo.name``."""
+    entry = ALGOS.get(name)
+    return entry.prefix if entry is not None else f"{name}_"
+
+
+def algo_of(folder: Path) -> str:
+    """The learner (``algo.name``) of a run folder: ``final.json``'s ``algo``, else its
+    ``config.yaml``; runs from before the learner was recorded are :data:`DEFAULT`."""
+    return runs.RunFolder(folder).algo() or DEFAULT
+
+
+def load_policy(model_zip: Path, algo: str = DEFAULT) -> Model:
+    """The trained model ``model_zip`` of learner ``algo`` (also one saved by an older cnfctl)
+    on the CPU, no env attached; ``model.predict(obs, deterministic=True)`` is its mean action.
+    A damaged zip, or one that is no model of ``algo``: a one-line ConfigError naming it."""
+    runs.check_zip(model_zip)  # truncated or garbled: one line naming it
+    learner = get(algo)
+    try:
+        return learner.load(model_zip)
+    except Exception as exc:  # noqa: BLE001 - a zip that is no model of ours
+        raise ConfigError(
+            f"{model_zip} cannot be loaded as a {algo} model ({type(exc).__name__}: "
+            f"{first_line(exc)})"
+        ) from None
