@@ -4,7 +4,7 @@
 
 Setting of the learned policies: n = 2 agents, d = 3, flows of 2 layers of width 16 (Xavier init,
 odd for CNF-TI), observation (B, 12) -> mean force (B, 6) through
-:class:`cnfctl.learners.policies.CNFMean` as the policies call it (torch tensors in and out).
+:class:`cnfctl.learners.means.CNFMean` as the policies call it (torch tensors in and out).
 Compared against an MLP [16, 16] (Tanh, SB3's default activation) on the same 12-dim input with
 output 6. The CNF means run on the numba fast path (``fast``) and, for reference, on the eager torch
 reference (``reference``, ``cnfctl.core.flows.set_kernels``).
@@ -42,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from cnfctl.config import load_defaults  # noqa: E402
 from cnfctl.core.flows import kernels  # noqa: E402
-from cnfctl.learners.policies import build_cnf_mean  # noqa: E402
+from cnfctl.learners.means import build_cnf_mean  # noqa: E402
 from cnfctl.learners.population import PopulationMean  # noqa: E402
 
 _FLOW, _GAINS = load_defaults("flow/default"), load_defaults("controller/default")
@@ -221,7 +221,7 @@ def _pop_call(pop: PopulationMean, W: np.ndarray, obs: np.ndarray, mode: str) ->
 
 
 def _mlp_mean() -> nn.Module:
-    from cnfctl.learners.policies import MLPMean
+    from cnfctl.learners.means import MLPMean
 
     mean = MLPMean(12, 6, [HIDDEN, HIDDEN], "tanh")
     with torch.no_grad():

@@ -13,7 +13,8 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from cnfctl.config import compose
-from cnfctl.learners.policies import CNFMean, CNFPolicy, GainNoise, policy_spec, split_agents
+from cnfctl.learners.means import split_agents
+from cnfctl.learners.policies import CNFMean, CNFPolicy, GainNoise, policy_spec
 from cnfctl.learners.ppo import freeze_policy
 
 OBS = gym.spaces.Box(-np.inf, np.inf, (12,), np.float32)

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from cnfctl.core.flows import KERNEL_MODES, kernels
-from cnfctl.learners.policies import MLPMean, build_cnf_mean
+from cnfctl.learners.means import MLPMean, build_cnf_mean
 from cnfctl.learners.population import PopulationMean
 
 CNF_CASES = [
@@ -116,7 +116,7 @@ def test_searching_the_heads_only_keeps_the_hidden_layers_fixed() -> None:
     with those entries perturbed equals the module with only those parameters changed."""
     from gymnasium import spaces
 
-    from cnfctl.learners.policies import MeanPolicy
+    from cnfctl.learners.means import MeanPolicy
 
     obs_space, act_space = spaces.Box(-10, 10, (12,)), spaces.Box(-10, 10, (6,))
     pol = MeanPolicy(obs_space, act_space, kind="cnf_ti", flow_axis_scale=True, search="heads")

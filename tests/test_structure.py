@@ -143,7 +143,7 @@ def test_only_tracking_talks_to_mlflow() -> None:
         for module, _, _ in imports(path)
         if module.split(".")[0] == "mlflow"
     }
-    assert users == {"cnfctl/tracking.py"}, users
+    assert users and all(u.startswith("cnfctl/tracking/") for u in users), users
 
 
 def test_no_module_uses_another_modules_private_names() -> None:
@@ -193,7 +193,8 @@ def test_a_model_saved_before_the_move_still_loads() -> None:
     the policies moved to cnfctl.learners.policies); they load, and act."""
     import numpy as np
 
-    from cnfctl.learners.policies import CNFPolicy, custom_objects
+    from cnfctl.learners.compat import custom_objects
+    from cnfctl.learners.policies import CNFPolicy
     from cnfctl.learners.registry import load_policy
 
     zips = sorted((REPO / "results").glob("**/cnf_ti/seed0/model.zip"))
@@ -215,10 +216,7 @@ LONG_MODULES = {
     # numba kernels: each compiled kernel is written out with its tested reference path beside it
     "cnfctl/core/flow_kernels.py",
     # split in the next commits (one room, one idea)
-    "cnfctl/envs/dual_arm.py",
     "cnfctl/experiments/study/study.py",
-    "cnfctl/learners/policies.py",
-    "cnfctl/tracking.py",
 }
 #: The longest module allowed [lines] (one room, one idea).
 MAX_MODULE_LINES = 600

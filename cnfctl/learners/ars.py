@@ -34,8 +34,9 @@ from stable_baselines3.common.utils import LinearSchedule
 
 from cnfctl.errors import is_int, is_number, require
 from cnfctl.learners.base import Config
+from cnfctl.learners.compat import custom_objects
 from cnfctl.learners.epochs import epoch_seed
-from cnfctl.learners.policies import MeanPolicy, custom_objects
+from cnfctl.learners.means import CNFSpec, MeanPolicy
 from cnfctl.learners.population import PopulationMean
 from cnfctl.learners.search import (
     Rollout,
@@ -287,7 +288,7 @@ def silence(model: Any) -> None:
 
 
 def policy_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
-    """Keyword arguments of :class:`~cnfctl.learners.policies.MeanPolicy` from ``policy.*``,
+    """Keyword arguments of :class:`~cnfctl.learners.means.MeanPolicy` from ``policy.*``,
     ``flow.*``, ``controller.*`` and ``algo.normalize_observations``."""
     kind, a = cfg["policy"]["kind"], cfg["algo"]
     base = {
@@ -301,20 +302,7 @@ def policy_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
             "net_arch": [int(w) for w in cfg["policy"]["net_arch"]],
             "activation": str(cfg["policy"]["activation"]),
         }
-    flow, ctrl = cfg["flow"], cfg["controller"]
-    return {
-        **base,
-        "flow_layers": int(flow["layers"]),
-        "flow_hidden": int(flow["hidden"]),
-        "flow_init": str(flow["init"]),
-        "scale_bound": float(flow["scale_bound"]),
-        "flow_axis_scale": bool(flow["axis_scale"]),
-        "flow_length_scale": float(flow["length_scale"]),
-        "stiffness": float(ctrl["stiffness"]),
-        "damping": float(ctrl["damping"]),
-        "damping_kind": str(ctrl["damping_kind"]),
-        "saturation": None if ctrl["saturation"] is None else float(ctrl["saturation"]),
-    }
+    return {**base, **CNFSpec.from_config(cfg).kwargs()}
 
 
 class ARSLearner(SearchLearner):

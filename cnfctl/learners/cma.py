@@ -68,7 +68,7 @@ def validate(cfg: dict[str, Any]) -> None:
 
 def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedCMA:
     """A fresh :class:`BatchedCMA` with the run's policy, seeded (``seed``)."""
-    from cnfctl.learners.policies import MeanPolicy
+    from cnfctl.learners.means import MeanPolicy
 
     a = cfg["algo"]
     model = BatchedCMA(

@@ -372,9 +372,9 @@ def validate(cfg: dict[str, Any]) -> None:
 
     Each group is checked by its owner: ``seed`` and ``train.*`` here, ``env.*`` by the
     environment, ``policy.*``, ``flow.*`` and ``controller.*`` by the policies
-    (:func:`cnfctl.learners.policies.validate`), ``algo.*`` by the learner of ``algo.name``.
+    (:func:`cnfctl.learners.policy_config.validate`), ``algo.*`` by the learner of ``algo.name``.
     """
-    from cnfctl.learners import policies
+    from cnfctl.learners import policy_config
 
     seed = cfg["seed"]
     require(
@@ -396,7 +396,7 @@ def validate(cfg: dict[str, Any]) -> None:
     )
     require(isinstance(t["gif"], bool), f"train.gif={t['gif']!r} must be true or false")
     factory.validate(cfg["env"])
-    policies.validate(cfg)
+    policy_config.validate(cfg)
     registry.check(cfg["algo"].get("name"))
     learner(cfg).validate(cfg)
 

@@ -1,4 +1,5 @@
-"""Policies for the dual-arm task (docs/learning.md): Gaussian mean = a CNF controller, or an MLP.
+"""PPO's policies for the dual-arm task (docs/learning.md): Gaussian mean = a CNF controller, or an
+MLP. The means themselves and parameter-space search's policy: :mod:`cnfctl.learners.means`.
 
 - :class:`CNFPolicy` — an SB3 :class:`~stable_baselines3.common.policies.ActorCriticPolicy` whose
   Gaussian mean is the CNF-N (Theorem 1) or CNF-TI (Theorem 2) controller of
@@ -28,41 +29,36 @@ tensor([[ 10.,   0.,   0., -10.,   0.,   0.]])
 from __future__ import annotations
 
 import math
-from pathlib import Path
+from functools import lru_cache
 from typing import Any
 
 import torch
 from gymnasium import spaces
 from stable_baselines3.common.distributions import StateDependentNoiseDistribution
-from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from cnfctl.core import controllers, graphs
-from cnfctl.core.axis_scale import AxisScaledFlow, LengthScaledFlow
-from cnfctl.core.flows import Flow
-from cnfctl.errors import ConfigError, is_int, is_number, require
+from cnfctl.config import load_defaults
+from cnfctl.errors import ConfigError
+from cnfctl.learners.means import (
+    CNF_KEYS,
+    CNF_KINDS,
+    KINDS,
+    CNFMean,
+    CNFSpec,
+    MeanPolicy,
+    activation,
+    build_cnf_mean,
+)
 
-#: ``policy.kind`` values whose Gaussian mean is a CNF controller.
-CNF_KINDS = ("cnf_n", "cnf_ti")
-#: ``policy.kind`` values: the CNF policies and the NN baseline (an MLP mean).
-POLICY_KINDS = (*CNF_KINDS, "mlp")
-KINDS = POLICY_KINDS
+#: MeanPolicy is named here too: models of parameter-space search saved before the means moved to
+#: cnfctl.learners.means name it ``cnfctl.learners.policies.MeanPolicy``.
+__all__ = ["CNFMean", "CNFPolicy", "GainNoise", "MeanPolicy", "policy_spec"]
+
 #: What gSDE's noise depends on (``algo.sde_features``): SB3's latent (the observation), or
 #: the objects' relative position (:func:`relative_position`).
 SDE_FEATURES = ("latent", "relative")
-#: Activation names of the config (``policy.activation``, ``algo.value_activation``).
-ACTIVATIONS: dict[str, type[nn.Module]] = {
-    "relu": nn.ReLU,
-    "tanh": nn.Tanh,
-    "elu": nn.ELU,
-    "selu": nn.SELU,
-}
-ACTIVATION_NAMES = tuple(ACTIVATIONS)
-#: ``flow.init`` values (:class:`cnfctl.core.flows.Flow`).
-FLOW_INITS = ("identity", "xavier")
-
-
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 #: Adam settings of every policy: SB3's eps, and torch's fused CPU kernel (one kernel for all
@@ -70,78 +66,16 @@ _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 OPTIMIZER_KWARGS = {"eps": 1e-5, "fused": True}
 
 
-def activation(name: str) -> type[nn.Module]:
-    """The torch activation class for a config name (``relu``, ``tanh``, ``elu``, ``selu``)."""
-    if name not in ACTIVATIONS:
-        raise ConfigError(f"unknown activation '{name}' (choose from: {', '.join(ACTIVATIONS)})")
-    return ACTIVATIONS[name]
+@lru_cache(maxsize=1)
+def _sde_defaults() -> dict[str, Any]:
+    """gSDE's settings of ``conf/algo/ppo.yaml`` (for a model saved without them)."""
+    algo = load_defaults("algo/ppo")
+    return {k: algo[k] for k in ("sde_features", "sde_feature_scale", "sde_white_std")}
 
 
-def split_agents(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``obs (..., 12) = [p_s, v_s, p_p, v_p]`` -> ``x, xdot`` of shape ``(..., 2, 3)``."""
-    o = obs.reshape(*obs.shape[:-1], 4, 3)
-    return o[..., 0::2, :], o[..., 1::2, :]
-
-
-class CNFMean(nn.Module):
-    """The Gaussian mean of a CNF policy: observation (..., 12) -> forces ``[f_s, f_p]`` (..., 6).
-
-    ``kind="cnf_ti"``: ``u = controllers.cnf_ti(flow, x, xdot, stiffness, damping, damping_kind)``
-    (docs/method.md, "Controllers", Theorem 2; the flow must be odd). ``kind="cnf_n"``: ``u =
-    controllers.cnf_n(flow, x, xdot, L, ...)`` with ``L`` the unnormalized Laplacian of the complete
-    graph on 2 agents (Theorem 1). Gains follow the shared convention (identity flow -> ``u_i = -k
-    (x_i - x_j) - c xdot_i``); they are constants, only the flow is learned.
-
-    ``saturation`` (N, optional): the mean becomes ``b tanh(u / b)`` per component, a smooth
-    version of the clipping the environment applies anyway (``|f| <= force_limit``). Without it,
-    a mean beyond the bound is clipped by the env, so the return does not depend on it and its
-    policy gradient is noise; with it the mean stays in the action box and keeps a gradient.
-    """
-
-    def __init__(
-        self,
-        kind: str,
-        flow: nn.Module,
-        stiffness: float,
-        damping: float,
-        damping_kind: str = "constant",
-        saturation: float | None = None,
-    ) -> None:
-        super().__init__()
-        if kind not in CNF_KINDS:
-            raise ConfigError(f"CNFMean kind '{kind}' is not a CNF policy (choose cnf_n or cnf_ti)")
-        self.kind = kind
-        self.flow = flow
-        self.stiffness = float(stiffness)
-        self.damping = float(damping)
-        self.damping_kind = damping_kind
-        self.saturation = None if saturation is None else float(saturation)
-        self._law = controllers.cnf_ti if kind == "cnf_ti" else controllers.cnf_n
-        if kind == "cnf_n":
-            lap = graphs.laplacian(graphs.adjacency("complete", 2))
-            self.register_buffer(
-                "laplacian", torch.as_tensor(lap, dtype=torch.float32), persistent=False
-            )
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        x, xdot = split_agents(obs)
-        if self.kind == "cnf_ti":
-            u = self._law(self.flow, x, xdot, self.stiffness, self.damping, self.damping_kind)
-        else:
-            u = self._law(
-                self.flow, x, xdot, self.laplacian, self.stiffness, self.damping, self.damping_kind
-            )
-        u = u.reshape(*obs.shape[:-1], 6)
-        if self.saturation is not None:
-            b = self.saturation
-            u = torch.tanh(u * (1.0 / b)) * b
-        return u
-
-    def extra_repr(self) -> str:
-        return (
-            f"kind={self.kind}, stiffness={self.stiffness}, damping={self.damping}, "
-            f"damping_kind={self.damping_kind}, saturation={self.saturation}"
-        )
+def _value_net() -> list[int]:
+    """The value net of ``conf/algo/ppo.yaml``."""
+    return [int(w) for w in load_defaults("algo/ppo")["value_net"]]
 
 
 def relative_position(obs: torch.Tensor, scale: float) -> torch.Tensor:
@@ -186,13 +120,12 @@ class CNFPolicy(ActorCriticPolicy):
     """SB3 actor-critic policy with a CNF controller as Gaussian mean (docs/learning.md).
 
     Extra keyword arguments (all plain values, so ``PPO.save``/``PPO.load`` round-trip them):
-    ``kind`` (``cnf_n`` | ``cnf_ti``), ``flow_layers``, ``flow_hidden``, ``flow_init``
-    (``identity`` | ``xavier``), ``scale_bound``, ``flow_axis_scale`` (a learned per-axis scale in
-    front of the flow, :class:`cnfctl.core.axis_scale.AxisScaledFlow`), ``stiffness``, ``damping``,
-    ``damping_kind``,
-    ``saturation`` (None or N, see :class:`CNFMean`); with gSDE (``use_sde=True``)
+    ``kind`` (``cnf_n`` | ``cnf_ti``) and the settings of its :class:`~cnfctl.learners.means.
+    CNFSpec` (:data:`~cnfctl.learners.means.CNF_KEYS`: ``flow_layers``, ..., ``stiffness``,
+    ``damping``, ``damping_kind``, ``saturation``); with gSDE (``use_sde=True``)
     ``sde_features`` (``latent``: SB3's, the raw observation; ``relative``: the objects' relative
-    position / ``sde_feature_scale``) and ``sde_white_std`` (N, see :class:`GainNoise`).
+    position / ``sde_feature_scale``) and ``sde_white_std`` (N, see :class:`GainNoise`). A setting
+    not given (a model saved by an older cnfctl) has its value of conf/.
     The rest goes to :class:`ActorCriticPolicy`; ``net_arch`` must keep ``pi=[]`` (the mean needs
     the raw observation) and sets the value net with ``vf=[...]``.
     Trainable parameters: the flow, ``log_std`` ((6,), or gSDE's (features, 6)) and the value
@@ -205,25 +138,14 @@ class CNFPolicy(ActorCriticPolicy):
         action_space: spaces.Space,
         lr_schedule: Schedule,
         *,
-        kind: str = "cnf_ti",
-        flow_layers: int = 2,
-        flow_hidden: int = 16,
-        flow_init: str = "identity",
-        scale_bound: float = 2.0,
-        flow_axis_scale: bool = False,
-        flow_length_scale: float = 1.0,
-        stiffness: float = 100.0,
-        damping: float = 10.0,
-        damping_kind: str = "constant",
-        saturation: float | None = None,
-        sde_features: str = "latent",
-        sde_feature_scale: float = 0.05,
-        sde_white_std: float = 0.0,
+        kind: str,
         **kwargs: Any,
     ) -> None:
-        if sde_features not in SDE_FEATURES:
+        cnf = {k: kwargs.pop(k) for k in CNF_KEYS if k in kwargs}
+        sde = {k: kwargs.pop(k, v) for k, v in _sde_defaults().items()}
+        if sde["sde_features"] not in SDE_FEATURES:
             raise ConfigError(
-                f"CNFPolicy sde_features '{sde_features}' is unknown "
+                f"CNFPolicy sde_features '{sde['sde_features']}' is unknown "
                 f"(choose from: {', '.join(SDE_FEATURES)})"
             )
         if kind not in CNF_KINDS:
@@ -233,43 +155,22 @@ class CNFPolicy(ActorCriticPolicy):
                 f"CNFPolicy needs observations (12,) and actions (6,), got "
                 f"{observation_space.shape} and {action_space.shape}"
             )
-        net_arch = kwargs.pop("net_arch", None) or {"pi": [], "vf": [32, 32]}
+        net_arch = kwargs.pop("net_arch", None) or {"pi": [], "vf": _value_net()}
         if not isinstance(net_arch, dict) or net_arch.get("pi"):
             raise ConfigError(f"CNFPolicy net_arch must be dict(pi=[], vf=[...]), got {net_arch}")
         self._cnf_kwargs = {
             "kind": kind,
-            "flow_layers": int(flow_layers),
-            "flow_hidden": int(flow_hidden),
-            "flow_init": flow_init,
-            "scale_bound": float(scale_bound),
-            "flow_axis_scale": bool(flow_axis_scale),
-            "flow_length_scale": float(flow_length_scale),
-            "stiffness": float(stiffness),
-            "damping": float(damping),
-            "damping_kind": damping_kind,
-            "saturation": None if saturation is None else float(saturation),
-            "sde_features": sde_features,
-            "sde_feature_scale": float(sde_feature_scale),
-            "sde_white_std": float(sde_white_std),
+            **CNFSpec.from_kwargs(kind, cnf).kwargs(),
+            "sde_features": str(sde["sde_features"]),
+            "sde_feature_scale": float(sde["sde_feature_scale"]),
+            "sde_white_std": float(sde["sde_white_std"]),
         }
         super().__init__(observation_space, action_space, lr_schedule, net_arch=net_arch, **kwargs)
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)  # value net (orthogonal init), log_std, a Linear action_net
         c = self._cnf_kwargs
-        mean_keys = (
-            "flow_layers",
-            "flow_hidden",
-            "flow_init",
-            "scale_bound",
-            "flow_axis_scale",
-            "flow_length_scale",
-            "stiffness",
-            "damping",
-            "damping_kind",
-            "saturation",
-        )
-        self.action_net = build_cnf_mean(c["kind"], **{k: c[k] for k in mean_keys})
+        self.action_net = build_cnf_mean(c["kind"], **{k: c[k] for k in CNF_KEYS})
         if self.use_sde and (c["sde_features"] == "relative" or c["sde_white_std"] > 0):
             dist = self.action_dist
             self.action_dist = GainNoise(
@@ -366,21 +267,11 @@ def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]
         }
     if kind not in KINDS:
         raise ConfigError(f"unknown policy.kind '{kind}' (choose from: {', '.join(KINDS)})")
-    flow, ctrl = cfg["flow"], cfg["controller"]
     sde = {"full_std": bool(algo["sde_full_std"])} if algo["use_sde"] else {}
     return CNFPolicy, {
         **sde,
         "kind": kind,
-        "flow_layers": int(flow["layers"]),
-        "flow_hidden": int(flow["hidden"]),
-        "flow_init": str(flow["init"]),
-        "scale_bound": float(flow["scale_bound"]),
-        "flow_axis_scale": bool(flow["axis_scale"]),
-        "flow_length_scale": float(flow["length_scale"]),
-        "stiffness": float(ctrl["stiffness"]),
-        "damping": float(ctrl["damping"]),
-        "damping_kind": str(ctrl["damping_kind"]),
-        "saturation": None if ctrl["saturation"] is None else float(ctrl["saturation"]),
+        **CNFSpec.from_config(cfg).kwargs(),
         "sde_features": str(algo["sde_features"]),
         "sde_feature_scale": float(algo["sde_feature_scale"]),
         "sde_white_std": float(algo["sde_white_std"]),
@@ -389,261 +280,3 @@ def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]
         "log_std_init": float(algo["log_std_init"]),
         "optimizer_kwargs": dict(OPTIMIZER_KWARGS),
     }
-
-
-# ----------------------------------------------------------------------------- parameter search
-
-
-class MLPMean(nn.Module):
-    """The NN baseline's mean for parameter-space search: an MLP observation (12) -> forces (6).
-
-    ``net_arch`` hidden widths, ``activation`` (``tanh`` | ``relu`` | ``elu`` | ``selu``) between
-    the layers, none after the last. The last layer starts at zero (zero force, the arms hold
-    still), the others with PyTorch's default init. Parameters ``layers.{i}.weight`` (out, in),
-    ``layers.{i}.bias``.
-    """
-
-    kind = "mlp"
-
-    def __init__(self, obs_dim: int, act_dim: int, net_arch: list[int], activation: str) -> None:
-        super().__init__()
-        widths = [obs_dim, *[int(w) for w in net_arch], act_dim]
-        pairs = zip(widths[:-1], widths[1:], strict=True)
-        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in pairs)
-        self.activation_name = activation
-        self.act = ACTIVATIONS[activation]() if activation in ACTIVATIONS else None
-        if self.act is None:
-            raise ConfigError(
-                f"unknown activation '{activation}' (choose from: {', '.join(ACTIVATIONS)})"
-            )
-        with torch.no_grad():
-            self.layers[-1].weight.zero_()
-            self.layers[-1].bias.zero_()
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        h = obs
-        for i, layer in enumerate(self.layers):
-            h = layer(h)
-            if i < len(self.layers) - 1:
-                h = self.act(h)
-        return h
-
-
-#: ``algo.search`` values of parameter-space search (see :class:`MeanPolicy`).
-SEARCHES = ("all", "heads")
-
-
-class MeanPolicy(BasePolicy):
-    """A deterministic SB3 policy whose action is a mean module (parameter-space search, ARS).
-
-    ``kind`` ``cnf_ti`` | ``cnf_n``: :class:`CNFMean` with the same keyword arguments as
-    :class:`CNFPolicy` (``flow_layers``, ``flow_hidden``, ``flow_init``, ``scale_bound``,
-    ``flow_axis_scale``, ``stiffness``, ``damping``, ``damping_kind``, ``saturation``), starting
-    at its identity flow (linear consensus); ``kind="mlp"``: :class:`MLPMean` (``net_arch``,
-    ``activation``). The trainable parameters are the mean's and nothing else: the vector that
-    :func:`torch.nn.utils.parameters_to_vector` lays out and the search perturbs.
-
-    ``normalize_observations`` (NN only): the mean sees ``(obs − μ) / σ``, with the running
-    statistics ``obs_mean``, ``obs_var``, ``obs_count`` (buffers, not searched) that the learner
-    updates after every update from the observations it collected (ARS V2).
-
-    ``search`` (:data:`SEARCHES`): ``all`` searches every parameter of the mean; ``heads`` only
-    the output layers of the flow's conditioner networks (``W3``, ``b3``) and the per-axis scale:
-    the hidden layers keep their initial (random) weights, so the searched ``s`` and ``t`` are
-    linear in fixed random features — a 14x smaller search space for the 2 x 16 flow. What
-    :meth:`parameters` yields (and the search perturbs); every tensor is still in the state dict.
-    """
-
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Space,
-        *,
-        kind: str = "cnf_ti",
-        net_arch: list[int] | None = None,
-        activation: str = "tanh",
-        normalize_observations: bool = False,
-        search: str = "all",
-        **cnf_kwargs: Any,
-    ) -> None:
-        super().__init__(observation_space, action_space, squash_output=False)
-        obs_dim, act_dim = observation_space.shape[0], action_space.shape[0]
-        if search not in SEARCHES:
-            raise ConfigError(f"search={search!r} is unknown (choose from: {', '.join(SEARCHES)})")
-        self.search = search
-        self._kwargs = {
-            "kind": kind,
-            "net_arch": list(net_arch or []),
-            "activation": activation,
-            "normalize_observations": bool(normalize_observations),
-            "search": search,
-            **cnf_kwargs,
-        }
-        if kind == "mlp":
-            self.mean = MLPMean(obs_dim, act_dim, list(net_arch or []), activation)
-        else:
-            self.mean = build_cnf_mean(kind, **cnf_kwargs)
-        self.normalize_observations = bool(normalize_observations)
-        self.register_buffer("obs_mean", torch.zeros(obs_dim))
-        self.register_buffer("obs_var", torch.ones(obs_dim))
-        self.register_buffer("obs_count", torch.zeros(()))
-
-    def searched(self) -> list[str]:
-        """Names (within :attr:`mean`) of the parameters the search perturbs, in order."""
-        names = [name for name, _ in self.mean.named_parameters()]
-        if self.search == "all":
-            return names
-        return [n for n in names if n.endswith(("_W3", "_b3", ".raw", "raw"))]
-
-    def parameters(self, recurse: bool = True) -> Any:  # noqa: ARG002
-        """The searched parameters of the mean (see ``search``)."""
-        own = dict(self.mean.named_parameters())
-        return iter([own[n] for n in self.searched()])
-
-    def normalize(self, obs: torch.Tensor) -> torch.Tensor:
-        """``(obs − μ) / σ`` with ``normalize_observations``, else ``obs``."""
-        if not self.normalize_observations:
-            return obs
-        return (obs - self.obs_mean) / torch.sqrt(self.obs_var + 1e-8)
-
-    def forward(self, obs: torch.Tensor, deterministic: bool = True) -> torch.Tensor:  # noqa: ARG002
-        return self.mean(self.normalize(obs))
-
-    def _predict(self, observation: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
-        return self.forward(observation)
-
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        return {
-            "observation_space": self.observation_space,
-            "action_space": self.action_space,
-            **self._kwargs,
-        }
-
-
-def build_cnf_mean(
-    kind: str,
-    *,
-    flow_layers: int = 2,
-    flow_hidden: int = 16,
-    flow_init: str = "identity",
-    scale_bound: float = 2.0,
-    flow_axis_scale: bool = False,
-    flow_length_scale: float = 1.0,
-    stiffness: float = 100.0,
-    damping: float = 10.0,
-    damping_kind: str = "constant",
-    saturation: float | None = None,
-) -> CNFMean:
-    """A :class:`CNFMean` with its flow (:func:`build_flow`)."""
-    flow = build_flow(
-        kind, flow_layers, flow_hidden, flow_init, scale_bound, flow_axis_scale, flow_length_scale
-    )
-    return CNFMean(kind, flow, float(stiffness), float(damping), damping_kind, saturation)
-
-
-def build_flow(
-    kind: str,
-    layers: int,
-    hidden: int,
-    init: str = "identity",
-    scale_bound: float = 2.0,
-    axis_scale: bool = False,
-    length_scale: float = 1.0,
-) -> nn.Module:
-    """The flow φ: R^3 -> R^3 of a CNF policy (the ``flow`` group): odd for CNF-TI, behind a
-    learned per-axis scale with ``axis_scale``, on coordinates in units of ``length_scale`` [m]
-    (docs/method.md, "The flow φ", F4 and F5)."""
-    flow: nn.Module = Flow(
-        3,
-        layers=int(layers),
-        hidden=int(hidden),
-        odd=kind == "cnf_ti",
-        init=init,
-        scale_bound=float(scale_bound),
-    )
-    if axis_scale:
-        flow = AxisScaledFlow(flow)
-    if float(length_scale) != 1.0:
-        flow = LengthScaledFlow(flow, float(length_scale))
-    return flow
-
-
-# ----------------------------------------------------------------------------- configuration
-
-
-def validate(cfg: dict[str, Any]) -> None:
-    """Check the keys a policy is built from: ``policy.*``, ``flow.*`` and ``controller.*`` of a
-    resolved training config (a one-line ConfigError at the first problem)."""
-    kind = cfg["policy"]["kind"]
-    require(
-        kind in POLICY_KINDS,
-        f"policy.kind={kind!r} is unknown (choose from: {', '.join(POLICY_KINDS)})",
-    )
-    validate_flow(cfg["flow"])
-    controllers.check_settings(cfg["controller"])
-    sat = cfg["controller"]["saturation"]
-    require(
-        sat is None or (is_number(sat) and sat > 0),
-        f"controller.saturation={sat!r} must be null (none) or a positive force [N]",
-    )
-    if kind == "mlp":
-        arch = cfg["policy"].get("net_arch")
-        require(
-            isinstance(arch, list) and all(is_int(w) and w > 0 for w in arch),
-            f"policy.net_arch={arch!r} must be a list of positive layer widths",
-        )
-        act = cfg["policy"].get("activation")
-        require(
-            act in ACTIVATION_NAMES,
-            f"policy.activation={act!r} is unknown (choose from: {', '.join(ACTIVATION_NAMES)})",
-        )
-
-
-def validate_flow(flow: dict[str, Any]) -> None:
-    """Check the ``flow`` group (the settings of :func:`build_flow`)."""
-    layers, hidden, bound = flow["layers"], flow["hidden"], flow["scale_bound"]
-    require(
-        is_int(layers) and layers >= 0,
-        f"flow.layers={layers!r} must be an integer >= 0 (0 = identity flow)",
-    )
-    require(is_int(hidden) and hidden > 0, f"flow.hidden={hidden!r} must be a positive integer")
-    require(
-        flow["init"] in FLOW_INITS,
-        f"flow.init={flow['init']!r} is unknown (choose from: {', '.join(FLOW_INITS)})",
-    )
-    require(is_number(bound) and bound > 0, f"flow.scale_bound={bound!r} must be a positive number")
-    require(
-        isinstance(flow["axis_scale"], bool),
-        f"flow.axis_scale={flow['axis_scale']!r} must be true/false",
-    )
-    require(
-        is_number(flow["length_scale"]) and flow["length_scale"] > 0,
-        f"flow.length_scale={flow['length_scale']!r} must be a positive length [m]",
-    )
-
-
-# ----------------------------------------------------------------------------- saved models
-
-
-def custom_objects(model_zip: Path) -> dict[str, Any]:
-    """What ``PPO.load`` / ``ARS.load`` must be given to load ``model_zip``: the policy class if
-    the zip names it by the module path of an older cnfctl (``cnfctl.policies.CNFPolicy``, before
-    the policies moved here), else nothing. The class name is read from the zip's ``data``
-    without unpickling anything.
-    """
-    import base64
-    import json
-    import pickletools
-    import zipfile
-
-    with zipfile.ZipFile(model_zip) as z:
-        data = json.loads(z.read("data"))
-    serialized = (data.get("policy_class") or {}).get(":serialized:")
-    if not serialized:
-        return {}
-    ops = pickletools.genops(base64.b64decode(serialized))
-    strings = [arg for _, arg, _ in ops if isinstance(arg, str)]
-    if len(strings) < 2 or strings[0] != "cnfctl.policies":
-        return {}
-    cls = {"CNFPolicy": CNFPolicy, "MeanPolicy": MeanPolicy}.get(strings[1])
-    return {} if cls is None else {"policy_class": cls}

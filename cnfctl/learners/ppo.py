@@ -24,14 +24,10 @@ import numpy as np
 
 from cnfctl.errors import is_int, is_number, require
 from cnfctl.learners.base import Config, Row
+from cnfctl.learners.compat import custom_objects
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
-from cnfctl.learners.policies import (
-    ACTIVATION_NAMES,
-    CNF_KINDS,
-    SDE_FEATURES,
-    custom_objects,
-    policy_spec,
-)
+from cnfctl.learners.means import ACTIVATION_NAMES, CNF_KINDS
+from cnfctl.learners.policies import SDE_FEATURES, policy_spec
 from cnfctl.learners.stop import STOP
 
 

@@ -1,6 +1,6 @@
 """Parameter-space search (ARS, CMA-ES; docs/learning.md): what its learners share.
 
-Both search the same parameter vector of :class:`~cnfctl.learners.policies.MeanPolicy` with whole
+Both search the same parameter vector of :class:`~cnfctl.learners.means.MeanPolicy` with whole
 deterministic episodes per candidate: this module holds their shared configuration
 (``algo.n_delta``, ``episodes_per_direction``, ``starts``, ``select``, ``search``), the batched
 :func:`rollout` of a population, the epochs of whole updates with ``algo.select=best``
@@ -134,7 +134,7 @@ def validate_search(cfg: Config) -> None:
         f"{a['snapshot_every']} epochs do not fit in the {epochs - n_val} training epochs of "
         f"train.epochs={epochs}",
     )
-    from cnfctl.learners.policies import SEARCHES
+    from cnfctl.learners.means import SEARCHES
 
     require(
         a["search"] in SEARCHES,

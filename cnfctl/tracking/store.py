@@ -1,4 +1,5 @@
-"""MLflow at the edge: the only module that talks to the tracking store.
+"""The tracking store and its runs (MLflow): the store's URI, experiments, creating, writing,
+ending and reading runs, and which process holds a run.
 
 Everything a command records goes through the functions here: the store's URI
 (:func:`configure`), experiments, run creation (:func:`create_run`: tags, params in batches,
@@ -30,7 +31,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from cnfctl import runs
-from cnfctl.errors import ConfigError, first_line, is_int, require
+from cnfctl.errors import ConfigError, first_line, require
 from cnfctl.outputs import check_writable
 
 T = TypeVar("T")
@@ -172,7 +173,7 @@ def _open_sqlite(path: Path) -> None:
     lock = f"{path}.lock"
     try:
         with FileLock(lock, timeout=LOCK_TIMEOUT):
-            retry(lambda: _client().search_experiments(max_results=1))
+            retry(lambda: mlflow_client().search_experiments(max_results=1))
     except Timeout:
         raise TrackingError(
             f"tracking store {path}: another process has held {lock} for over "
@@ -221,7 +222,7 @@ def experiment_id(name: str) -> str:
         exp = mlflow.get_experiment_by_name(name)
         if exp is not None:
             if exp.tags.get(KIND_TAG) != KIND:
-                _client().set_experiment_tag(exp.experiment_id, KIND_TAG, KIND)
+                mlflow_client().set_experiment_tag(exp.experiment_id, KIND_TAG, KIND)
             return exp.experiment_id
         root = os.environ.get("CNFCTL_ARTIFACT_ROOT")
         location = Path(root, name).as_uri() if root else None
@@ -252,7 +253,7 @@ def retry(fn: Callable[[], T], attempts: int = 8, first_wait: float = 0.2) -> T:
     raise AssertionError("unreachable")  # pragma: no cover
 
 
-def _client() -> Any:
+def mlflow_client() -> Any:
     from mlflow.tracking import MlflowClient
 
     _quiet()  # mlflow resets its own loggers to INFO on import ("Creating initial … tables")
@@ -301,7 +302,7 @@ def create_run(
     """
     from cnfctl.config import to_flat_dict
 
-    client = _client()
+    client = mlflow_client()
     exp = experiment_id(experiment)
     clean = {k: str(v)[:TAG_LIMIT] for k, v in tags.items()}
     run_id = retry(lambda: client.create_run(exp, run_name=name, tags=clean)).info.run_id
@@ -351,7 +352,7 @@ def set_tags(run_id: str, tags: Mapping[str, Any]) -> None:
     """Set several tags of a run in one batch (values cut to :data:`TAG_LIMIT`)."""
     from mlflow.entities import RunTag
 
-    client = _client()
+    client = mlflow_client()
     batch = [RunTag(k, str(v)[:TAG_LIMIT]) for k, v in tags.items()]
     if batch:
         retry(lambda: client.log_batch(run_id, tags=batch))
@@ -361,7 +362,7 @@ def log_params(run_id: str, params: Mapping[str, Any]) -> None:
     """Log params (strings cut to :data:`PARAM_LIMIT`), 100 per batch."""
     from mlflow.entities import Param
 
-    client = _client()
+    client = mlflow_client()
     items = [Param(k, str(v)[:PARAM_LIMIT]) for k, v in params.items()]
     for i in range(0, len(items), 100):
         retry(lambda b=items[i : i + 100]: client.log_batch(run_id, params=b))
@@ -377,7 +378,7 @@ def log_rows(run_id: str, rows: Sequence[Mapping[str, Any]], step_key: str = "en
     900 per batch; None and NaN values are left out."""
     from mlflow.entities import Metric
 
-    client = _client()
+    client = mlflow_client()
     now = int(time.time() * 1000)
     metrics = [
         Metric(key=k, value=float(v), timestamp=now, step=int(row[step_key]))
@@ -391,13 +392,13 @@ def log_rows(run_id: str, rows: Sequence[Mapping[str, Any]], step_key: str = "en
 
 def logged_steps(run_id: str) -> set[int]:
     """Env-step counts of the epochs already logged for ``run_id`` (metric ``epoch``)."""
-    client = _client()
+    client = mlflow_client()
     return {int(m.step) for m in retry(lambda: client.get_metric_history(run_id, "epoch"))}
 
 
 def log_artifact(run_id: str, path: Path, artifact_path: str | None = None) -> None:
     """Log a file or a folder's contents as artifacts (nothing if ``path`` does not exist)."""
-    client = _client()
+    client = mlflow_client()
     if path.is_dir():
         retry(lambda: client.log_artifacts(run_id, str(path), artifact_path))
     elif path.exists():
@@ -406,7 +407,7 @@ def log_artifact(run_id: str, path: Path, artifact_path: str | None = None) -> N
 
 def log_text(run_id: str, text: str, name: str) -> None:
     """Log ``text`` as the artifact ``name``."""
-    client = _client()
+    client = mlflow_client()
     retry(lambda: client.log_text(run_id, text, name))
 
 
@@ -415,13 +416,13 @@ def log_text(run_id: str, text: str, name: str) -> None:
 
 def set_status(run_id: str, status: str) -> None:
     """Set the status of a run that has not ended (``SCHEDULED``, ``RUNNING``)."""
-    client = _client()
+    client = mlflow_client()
     retry(lambda: client.update_run(run_id, status=status))
 
 
 def terminate(run_id: str, status: str) -> None:
     """End a run with ``status`` (FINISHED, FAILED or KILLED)."""
-    client = _client()
+    client = mlflow_client()
     retry(lambda: client.set_terminated(run_id, status=status))
 
 
@@ -455,108 +456,6 @@ def rolled_up(statuses: Iterable[str]) -> str:
     return "FINISHED" if s <= {"FINISHED"} else "FAILED" if "FAILED" in s else "KILLED"
 
 
-def update_parent(parent_id: str) -> None:
-    """End a sweep's parent run with the roll-up (:func:`rolled_up`) of its children, and
-    bring its aggregate (:func:`update_aggregate`) up to date."""
-    parent = get_run(parent_id)
-    if parent is not None:
-        children = child_runs(parent)
-        update_aggregate(parent_id, parent, children)
-        terminate(parent_id, rolled_up(c.info.status for c in children))
-
-
-# ----------------------------------------------------------------------------- a sweep's aggregate
-
-#: The final evaluation metric a parent aggregates over its FINISHED children.
-AGGREGATED = "eval_success_rate"
-
-
-def metric_key(text: str) -> str:
-    """``text`` as a valid MLflow metric key (characters MLflow refuses become ``:``).
-
-    >>> metric_key("eval_success_mean/cnf_ti ppo flow.layers=0")
-    'eval_success_mean/cnf_ti ppo flow.layers:0'
-    """
-    return "".join(c if c.isalnum() or c in "_-./ :" else ":" for c in text)
-
-
-def aggregate(children: Sequence[Any]) -> dict[str, dict[str, float]]:
-    """Per configuration (the children's tag ``cnfctl.label``; '' without one): the mean and
-    std (over seeds, ddof 0, as the figures) of the final ``eval_success_rate`` of the FINISHED
-    children, how many finished (``seeds_done``) and how many there are (``seeds``)."""
-    import numpy as np
-
-    groups: dict[str, list[Any]] = {}
-    for c in children:
-        groups.setdefault(c.data.tags.get("cnfctl.label", ""), []).append(c)
-    out = {}
-    for label, group in groups.items():
-        done = [c for c in group if c.info.status == "FINISHED" and AGGREGATED in c.data.metrics]
-        values = np.array([c.data.metrics[AGGREGATED] for c in done], dtype=float)
-        out[label] = {
-            "mean": float(values.mean()) if values.size else math.nan,
-            "std": float(values.std()) if values.size else math.nan,
-            "seeds_done": float(len(done)),
-            "seeds": float(len(group)),
-        }
-    return out
-
-
-def aggregate_text(stats: Mapping[str, Mapping[str, float]]) -> str:
-    """One line per configuration: ``label: 0.85 ± 0.10 (3 of 10 seeds)``.
-
-    >>> aggregate_text({"cnf_ti ppo": {"mean": 0.85, "std": 0.1, "seeds_done": 3, "seeds": 10}})
-    'cnf_ti ppo: 0.85 ± 0.10 (3 of 10 seeds)'
-    """
-    lines = []
-    for label, st in stats.items():
-        value = "-" if math.isnan(st["mean"]) else f"{st['mean']:.2f} ± {st['std']:.2f}"
-        seeds = f"({st['seeds_done']:.0f} of {st['seeds']:.0f} seeds)"
-        lines.append(f"{label + ': ' if label else ''}{value} {seeds}")
-    return "\n".join(lines)
-
-
-def update_aggregate(
-    parent_id: str, parent: Any | None = None, children: Sequence[Any] | None = None
-) -> None:
-    """Log a sweep's aggregate on its parent run: metrics ``eval_success_mean``,
-    ``eval_success_std`` (final eval success of the FINISHED children, over all of them) and
-    ``seeds_done``, ``seeds_total``; with several configurations also per configuration
-    (``eval_success_mean/<label>``…); the tag ``eval_success`` (``0.85 ± 0.10 (3 of 10
-    seeds)``) and a description with the same per configuration. The metrics' step is the
-    number of finished children, so the latest value is always that of the most finished."""
-    parent = parent if parent is not None else get_run(parent_id)
-    if parent is None:
-        return
-    children = list(children) if children is not None else child_runs(parent)
-    if not children:
-        return
-    stats = aggregate(children)
-    whole = aggregate([_relabelled(c) for c in children])[""]
-    metrics = {
-        "eval_success_mean": whole["mean"],
-        "eval_success_std": whole["std"],
-        "seeds_done": whole["seeds_done"],
-        "seeds_total": whole["seeds"],
-    }
-    if len(stats) > 1:
-        for label, st in stats.items():
-            for key in ("mean", "std"):
-                metrics[metric_key(f"eval_success_{key}/{label}")] = st[key]
-            metrics[metric_key(f"seeds_done/{label}")] = st["seeds_done"]
-    log_metrics(parent_id, metrics, step=int(whole["seeds_done"]))
-    text = aggregate_text(stats if len(stats) > 1 else {"": whole})
-    note = f"Final eval success (mean ± std over seeds):\n\n{text}"
-    set_tags(parent_id, {"eval_success": text.replace("\n", "; "), "mlflow.note.content": note})
-
-
-def _relabelled(run: Any) -> Any:
-    """``run`` seen without its configuration label (for the aggregate over all children)."""
-    from types import SimpleNamespace
-
-    return SimpleNamespace(info=run.info, data=SimpleNamespace(tags={}, metrics=run.data.metrics))
-
-
 # ----------------------------------------------------------------------------- reading
 
 
@@ -564,7 +463,7 @@ def get_run(run_id: str) -> Any | None:
     """The MLflow run ``run_id`` (``run.info``, ``run.data.tags``…), None if the store has none."""
     from mlflow.exceptions import MlflowException
 
-    client = _client()
+    client = mlflow_client()
     try:
         return retry(lambda: client.get_run(run_id))
     except MlflowException:
@@ -579,7 +478,7 @@ def status_of(run_id: str) -> str | None:
 
 def child_runs(run: Any) -> list[Any]:
     """The runs whose parent is ``run`` (a sweep's or a study's children)."""
-    client = _client()
+    client = mlflow_client()
     query = f"tags.mlflow.parentRunId = '{run.info.run_id}'"
     return list(
         retry(lambda: client.search_runs([run.info.experiment_id], query, max_results=10000))
@@ -589,7 +488,7 @@ def child_runs(run: Any) -> list[Any]:
 def search_runs(experiment: str, query: str, max_results: int = 50000) -> list[Any] | None:
     """The runs of experiment ``experiment`` (by name) matching ``query``; None if there is no
     such experiment."""
-    client = _client()
+    client = mlflow_client()
     exp = retry(lambda: client.get_experiment_by_name(experiment))
     if exp is None:
         return None
@@ -634,77 +533,3 @@ def claim_run(run_id: str, folder: Path) -> None:
     ``cnfctl.pid`` (:func:`process_tags`) and ``cnfctl.run_dir``."""
     set_status(run_id, "RUNNING")
     set_tags(run_id, {**process_tags(), "cnfctl.run_dir": str(folder.resolve())})
-
-
-#: The key of the runs-table view :func:`prepare_ui` stores on every experiment (MLflow's
-#: shared view state: ``#/experiments/<id>?viewStateShareKey=<key>`` opens it).
-VIEW_KEY = "cnfctl"
-#: The columns of that view: what compares training runs and sweeps at a glance.
-VIEW_COLUMNS = (
-    "metrics.`eval_success_rate`",
-    "metrics.`eval_success_mean`",
-    "metrics.`eval_success_std`",
-    "metrics.`seeds_done`",
-    "metrics.`success_rate`",
-    "metrics.`return_mean`",
-    "params.`group.policy`",
-    "params.`group.algo`",
-    "params.`group.exploration`",
-    "params.`seed`",
-    "attributes.`Duration`",
-)
-
-
-def view_state(columns: Sequence[str] = VIEW_COLUMNS) -> str:
-    """The JSON of a runs-table view (MLflow's shared view state): ``columns`` shown, newest
-    runs first, every run visible in the charts."""
-    import json
-
-    return json.dumps(
-        {
-            "selectedColumns": list(columns),
-            "orderByKey": "attributes.start_time",
-            "orderByAsc": False,
-            "runsHiddenMode": "SHOW_ALL",
-        }
-    )
-
-
-def prepare_ui() -> dict[str, str]:
-    """Ready the store of :func:`configure` for the MLflow UI: every experiment is marked as
-    model training (:data:`KIND_TAG`: the UI opens on its runs table) and holds the view
-    :data:`VIEW_KEY` (:func:`view_state`). Returns ``{experiment name: id}`` (active ones)."""
-    client = _client()
-    found = {}
-    for exp in retry(lambda: client.search_experiments()):
-        found[exp.name] = exp.experiment_id
-        tags = {KIND_TAG: KIND, f"mlflow.sharedViewState.{VIEW_KEY}": view_state()}
-        for key, value in tags.items():
-            if exp.tags.get(key) != value:
-                eid = exp.experiment_id
-                retry(lambda e=eid, k=key, v=value: client.set_experiment_tag(e, k, v))
-    return found
-
-
-def ui_command(uri: str, port: int) -> list[str]:
-    """The ``mlflow ui`` command line on the store ``uri``, bound to 127.0.0.1, one worker
-    (one user)."""
-    import sys
-
-    require(is_int(port) and 0 < port < 65536, f"--port {port!r} must be in 1..65535")
-    return [
-        sys.executable,
-        "-m",
-        "mlflow",
-        "ui",
-        "--backend-store-uri",
-        uri,
-        "--host",
-        "127.0.0.1",
-        "--port",
-        str(port),
-        "--workers",
-        "1",
-        "--uvicorn-opts",
-        "--log-level warning",
-    ]

@@ -1,0 +1,39 @@
+"""Models saved by an older cnfctl: what loading them needs (docs/learning.md).
+
+Committed models (results/) name their policy class by the module path it had when they were
+saved: ``cnfctl.policies.CNFPolicy`` before the policies moved to ``cnfctl.learners``. Settings a
+model was saved without take their values of conf/ (:meth:`cnfctl.learners.means.CNFSpec.
+from_kwargs`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from cnfctl.learners.means import MeanPolicy
+from cnfctl.learners.policies import CNFPolicy
+
+
+def custom_objects(model_zip: Path) -> dict[str, Any]:
+    """What ``PPO.load`` / ``ARS.load`` must be given to load ``model_zip``: the policy class if
+    the zip names it by the module path of an older cnfctl (``cnfctl.policies.CNFPolicy``, before
+    the policies moved here), else nothing. The class name is read from the zip's ``data``
+    without unpickling anything.
+    """
+    import base64
+    import json
+    import pickletools
+    import zipfile
+
+    with zipfile.ZipFile(model_zip) as z:
+        data = json.loads(z.read("data"))
+    serialized = (data.get("policy_class") or {}).get(":serialized:")
+    if not serialized:
+        return {}
+    ops = pickletools.genops(base64.b64decode(serialized))
+    strings = [arg for _, arg, _ in ops if isinstance(arg, str)]
+    if len(strings) < 2 or strings[0] != "cnfctl.policies":
+        return {}
+    cls = {"CNFPolicy": CNFPolicy, "MeanPolicy": MeanPolicy}.get(strings[1])
+    return {} if cls is None else {"policy_class": cls}

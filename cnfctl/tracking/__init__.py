@@ -1,0 +1,113 @@
+"""MLflow at the edge: the only package that talks to the tracking store (tests/test_structure.py
+checks that no other module imports MLflow).
+
+- :mod:`~cnfctl.tracking.store` — the store and its runs: URI, experiments, creating, writing,
+  ending and reading runs, which process holds a run;
+- :mod:`~cnfctl.tracking.aggregates` — a sweep's aggregate on its parent run;
+- :mod:`~cnfctl.tracking.view` — what the MLflow UI shows (``cnfctl ui``).
+
+The package's names are those of its modules: ``from cnfctl import tracking`` and
+``tracking.log_rows(...)``, ``tracking.update_aggregate(...)``, ``tracking.prepare_ui()``.
+"""
+
+from __future__ import annotations
+
+from cnfctl.tracking.aggregates import (
+    AGGREGATED,
+    aggregate,
+    aggregate_text,
+    metric_key,
+    update_aggregate,
+    update_parent,
+)
+from cnfctl.tracking.store import (
+    KIND,
+    KIND_TAG,
+    LOCK_TIMEOUT,
+    PARAM_LIMIT,
+    TAG_LIMIT,
+    TERMINAL,
+    TrackingError,
+    check_store,
+    child_runs,
+    claim_run,
+    configure,
+    create_run,
+    end_run,
+    experiment_id,
+    get_run,
+    log_artifact,
+    log_metrics,
+    log_params,
+    log_rows,
+    log_text,
+    logged_steps,
+    mark_not_started,
+    mlflow_client,
+    process_tags,
+    provenance_tags,
+    retry,
+    rolled_up,
+    run_alive,
+    search_runs,
+    set_status,
+    set_tags,
+    sqlite_path,
+    started_run,
+    status_of,
+    store_exists,
+    terminate,
+    write_run_folder,
+)
+from cnfctl.tracking.view import VIEW_COLUMNS, VIEW_KEY, prepare_ui, ui_command, view_state
+
+__all__ = [
+    "AGGREGATED",
+    "KIND",
+    "KIND_TAG",
+    "LOCK_TIMEOUT",
+    "PARAM_LIMIT",
+    "TAG_LIMIT",
+    "TERMINAL",
+    "VIEW_COLUMNS",
+    "VIEW_KEY",
+    "TrackingError",
+    "aggregate",
+    "aggregate_text",
+    "check_store",
+    "child_runs",
+    "claim_run",
+    "configure",
+    "create_run",
+    "end_run",
+    "experiment_id",
+    "get_run",
+    "log_artifact",
+    "log_metrics",
+    "log_params",
+    "log_rows",
+    "log_text",
+    "logged_steps",
+    "mark_not_started",
+    "metric_key",
+    "mlflow_client",
+    "prepare_ui",
+    "process_tags",
+    "provenance_tags",
+    "retry",
+    "rolled_up",
+    "run_alive",
+    "search_runs",
+    "set_status",
+    "set_tags",
+    "sqlite_path",
+    "started_run",
+    "status_of",
+    "store_exists",
+    "terminate",
+    "ui_command",
+    "update_aggregate",
+    "update_parent",
+    "view_state",
+    "write_run_folder",
+]

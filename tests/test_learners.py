@@ -1,0 +1,64 @@
+"""Every registered learner's model, through the real entry point: a tiny `cnfctl train` run of
+each (its folder holds model.zip, learning_curve.png and rollout.gif), played by `cnfctl play`
+and evaluated by `cnfctl eval-offsets` (docs/learning.md, "Adding a learner")."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+from conftest import CNFCTL, TINY, cli_env
+
+from cnfctl.learners import registry
+
+#: The smallest run of each learner (one epoch of two 20-step episodes).
+RUNS = {
+    "ppo": ["algo=ppo", *TINY],
+    "ars": ["algo=ars", "algo.n_delta=1", "algo.n_top=1", *TINY],
+    "cma": ["algo=cma", "algo.n_delta=1", *TINY],
+}
+
+
+def cnfctl(tmp: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [CNFCTL, *args], cwd=tmp, env=cli_env(tmp), capture_output=True, text=True, timeout=600
+    )
+
+
+def test_every_registered_learner_is_played_here() -> None:
+    assert set(RUNS) == set(registry.ALGOS)
+
+
+@pytest.mark.parametrize("name", sorted(registry.ALGOS))
+def test_a_model_of_every_learner_plays_and_is_evaluated(tmp: Path, name: str) -> None:
+    proc = cnfctl(tmp, "train", "policy=cnf_ti", "train.epochs=1", *RUNS[name])
+    assert proc.returncode == 0, proc.stderr
+    (folder,) = [p.parent for p in (tmp / "runs" / "train" / "train").glob("*/final.json")]
+    assert json.loads((folder / "final.json").read_text())["algo"] == name
+    for artifact in ("model.zip", "learning_curve.png", "rollout.gif"):
+        assert (folder / artifact).stat().st_size > 0, artifact
+
+    played = cnfctl(tmp, "play", str(folder), "episodes=1", "env.horizon=20", "out=played")
+    assert played.returncode == 0, played.stderr
+    with (tmp / "played" / "episodes.csv").open() as f:
+        (episode,) = list(csv.DictReader(f))
+    assert float(episode["final_distance"]) > 0 and episode["is_success"] in ("True", "False")
+
+    table = cnfctl(
+        tmp,
+        "eval-offsets",
+        f"runs={folder.name}",
+        "offsets=[0.05]",
+        "directions=[1]",
+        "trials=1",
+        "env.horizon=20",
+        "out=table",
+    )
+    assert table.returncode == 0, table.stderr
+    with (tmp / "table" / "episodes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 1 and rows[0]["is_success"] in ("True", "False")
+    assert float(rows[0]["final_distance"]) > 0 and float(rows[0]["start_dz_peg"]) > 0.04
