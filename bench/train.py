@@ -124,7 +124,7 @@ def loops(epochs: int) -> dict[str, float]:
 
 def study_projection() -> float:
     """Part 3: the projected wall clock [h] of `cnfctl study` (conf/study.yaml) on this machine."""
-    from cnfctl.experiments.study import study
+    from cnfctl.experiments.study import plan as study
 
     cfg, extra = study.load_config([])
     jobs = int(cfg["launcher"]["jobs"]) if cfg["launcher"]["name"] == "local" else 1

@@ -91,6 +91,16 @@ ERROR = "error.txt"
 EXPORTED = (CONFIG, METRICS, FINAL, COMMAND, MODEL)
 
 
+class _File:
+    """A file of a run folder as an attribute: ``folder.final`` is ``folder.path / FINAL``."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __get__(self, folder: RunFolder | None, owner: type | None = None) -> Any:
+        return self if folder is None else folder.path / self.name
+
+
 class RunFolder:
     """The files of one run folder (module doc): their paths, and reading and writing them."""
 
@@ -103,41 +113,15 @@ class RunFolder:
     def __truediv__(self, name: str) -> Path:
         return self.path / name
 
-    @property
-    def config(self) -> Path:
-        return self.path / CONFIG
-
-    @property
-    def command(self) -> Path:
-        return self.path / COMMAND
-
-    @property
-    def metrics(self) -> Path:
-        return self.path / METRICS
-
-    @property
-    def final(self) -> Path:
-        return self.path / FINAL
-
-    @property
-    def model(self) -> Path:
-        return self.path / MODEL
-
-    @property
-    def checkpoints(self) -> Path:
-        return self.path / CHECKPOINTS
-
-    @property
-    def curve(self) -> Path:
-        return self.path / CURVE
-
-    @property
-    def gif(self) -> Path:
-        return self.path / GIF
-
-    @property
-    def error(self) -> Path:
-        return self.path / ERROR
+    config = _File(CONFIG)
+    command = _File(COMMAND)
+    metrics = _File(METRICS)
+    final = _File(FINAL)
+    model = _File(MODEL)
+    checkpoints = _File(CHECKPOINTS)
+    curve = _File(CURVE)
+    gif = _File(GIF)
+    error = _File(ERROR)
 
     def finished(self) -> bool:
         """Does the folder hold a finished run (``final.json``)?"""

@@ -1,7 +1,8 @@
 """What the tests share: the CLI they run, the tiny training budget, the environment of a CLI
 subprocess and a fresh tracking store per test.
 
-Test modules import the constants (``from conftest import CNFCTL, TINY, cli_env``); the fixtures
+Test modules import the constants and helpers (``from conftest import CNFCTL, TINY, cli_env,
+run_cli``); the fixtures
 ``template_db`` and ``tmp`` are found by pytest.
 """
 
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -36,6 +38,13 @@ def cli_env(tmp: Path, **extra: str) -> dict[str, str]:
         "PYTHONWARNINGS": "ignore",
         **extra,
     }
+
+
+def run_cli(tmp: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    """``cnfctl ARGS...`` run in ``tmp`` (:func:`cli_env`), its output captured."""
+    return subprocess.run(
+        [CNFCTL, *args], cwd=tmp, env=cli_env(tmp), capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.fixture(scope="session")

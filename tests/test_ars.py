@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import CNFCTL, cli_env
+from conftest import run_cli
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -30,14 +30,7 @@ TIMING = {"env_steps_per_s", "wall_clock_s", "rollout_s", "update_s"}
 
 
 def cnfctl(tmp: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [CNFCTL, "train", *args],
-        cwd=tmp,
-        env=cli_env(tmp),
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return run_cli(tmp, "train", *args, timeout=timeout)
 
 
 def run_folders(tmp: Path, experiment: str = "train") -> list[Path]:

@@ -10,7 +10,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL, TINY, cli_env
+from conftest import TINY, run_cli
 
 from cnfctl.learners import registry
 
@@ -18,14 +18,12 @@ from cnfctl.learners import registry
 RUNS = {
     "ppo": ["algo=ppo", *TINY],
     "ars": ["algo=ars", "algo.n_delta=1", "algo.n_top=1", *TINY],
-    "cma": ["algo=cma", "algo.n_delta=1", *TINY],
+    "cma": ["algo=cma", "algo.n_delta=1", "algo.episodes_per_direction=1", *TINY],
 }
 
 
 def cnfctl(tmp: Path, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [CNFCTL, *args], cwd=tmp, env=cli_env(tmp), capture_output=True, text=True, timeout=600
-    )
+    return run_cli(tmp, *args, timeout=600)
 
 
 def test_every_registered_learner_is_played_here() -> None:

@@ -26,7 +26,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL, TINY, cli_env
+from conftest import CNFCTL, TINY, cli_env, run_cli
 
 pytestmark = [
     pytest.mark.slow,
@@ -62,14 +62,7 @@ NAME = "cnfctl-train"  # the Slurm job name of cnfctl's jobs
 
 
 def train(tmp: Path, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [CNFCTL, "train", *args],
-        cwd=tmp,
-        env=cli_env(tmp),
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return run_cli(tmp, "train", *args, timeout=timeout)
 
 
 def start(tmp: Path, *args: str) -> subprocess.Popen:

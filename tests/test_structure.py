@@ -215,8 +215,6 @@ def test_a_model_saved_before_the_move_still_loads() -> None:
 LONG_MODULES = {
     # numba kernels: each compiled kernel is written out with its tested reference path beside it
     "cnfctl/core/flow_kernels.py",
-    # split in the next commits (one room, one idea)
-    "cnfctl/experiments/study/study.py",
 }
 #: The longest module allowed [lines] (one room, one idea).
 MAX_MODULE_LINES = 600

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL, TINY, cli_env
+from conftest import CNFCTL, TINY, cli_env, run_cli
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -20,14 +20,7 @@ TIMING = {"env_steps_per_s", "wall_clock_s", "rollout_s", "update_s", "wall_cloc
 
 
 def cnfctl(tmp: Path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [CNFCTL, "train", *args],
-        cwd=tmp,
-        env=cli_env(tmp),
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return run_cli(tmp, "train", *args, timeout=timeout)
 
 
 def client(tmp: Path):
