@@ -18,10 +18,38 @@ from cnfctl.errors import ConfigError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+
+def plain_help() -> None:
+    """Typer's help as click writes it: a flag shows no ``<bool>`` type (``--dry-run``,
+    ``--mlflow/--no-mlflow``: their names say it), and a required argument reads ``RUN`` in the
+    usage line, not ``{RUN}`` (recent Typer releases write both; tests/test_help.py checks)."""
+    from typer import core
+
+    if getattr(core.TyperOption, "_cnfctl_plain", False):
+        return
+    typed = core.TyperOption.display_type_rich
+
+    def display_type_rich(self: Any, ctx: Any) -> str | None:
+        return None if self.is_flag else typed(self, ctx)
+
+    def usage_name(self: Any) -> str:
+        name = self.display_name_raw if self.required else f"[{self.display_name_raw}]"
+        return name + ("..." if self.nargs != 1 else "")
+
+    core.TyperOption.display_type_rich = display_type_rich
+    if hasattr(core.TyperArgument, "_usage_display_name"):
+        core.TyperArgument._usage_display_name = usage_name
+    core.TyperOption._cnfctl_plain = True
+
+
+plain_help()
+
 app = typer.Typer(
     help=(
         "Consensus-based normalizing-flow (CNF) control: point-mass demos, the dual-arm "
-        "peg-in-hole environment, PPO training, evaluation and reports.\n\n"
+        "peg-in-hole environment, training of CNF-N, CNF-TI and NN policies with PPO "
+        "(algo=ppo, the default), ARS (algo=ars) or CMA-ES (algo=cma), hyperparameter "
+        "studies, evaluation (Table I) and reports (docs/learning.md).\n\n"
         "Every command takes Hydra-style KEY=VALUE overrides of the configs in conf/."
     ),
     no_args_is_help=True,
@@ -37,6 +65,30 @@ app.add_typer(demo_app, name="demo")
 Overrides = Annotated[
     list[str] | None, typer.Argument(help="KEY=VALUE overrides of the config (see conf/).")
 ]
+
+
+@functools.cache
+def _conf(config: str) -> dict[str, Any]:
+    from cnfctl.config import load_defaults
+
+    return load_defaults(config)
+
+
+def conf_default(config: str, key: str, unit: str = "") -> str:
+    """The help's ``[default: …]`` of an option whose default is ``key`` of
+    ``conf/<config>.yaml`` (read from there, not repeated here); the file's name if it cannot
+    be read (a damaged conf/ is reported when a command composes it).
+
+    >>> conf_default("play", "episodes")
+    '1 in conf/play.yaml'
+    """
+    try:
+        value: Any = _conf(config)
+        for part in key.split("."):
+            value = value[part]
+    except Exception:  # noqa: BLE001 - help must render whatever conf/ holds
+        return f"conf/{config}.yaml"
+    return f"{value}{unit} in conf/{config}.yaml"
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -105,29 +157,69 @@ def option_overrides(**options: Any) -> list[str]:
     return out
 
 
+#: The configs whose keys some options set (their defaults are shown from there).
+PM, DUALARM, PLAY = "pointmass", "dualarm", "play"
+
+
 @demo_app.command("pointmass")
 @friendly
 def demo_pointmass(
     overrides: Overrides = None,
-    n: Annotated[int | None, typer.Option(help="Number of agents (>= 2).")] = None,
-    controller: Annotated[str | None, typer.Option(help="cnf_n | cnf_ti.")] = None,
+    n: Annotated[
+        int | None,
+        typer.Option(help="Number of agents (>= 2).", show_default=conf_default(PM, "n")),
+    ] = None,
+    controller: Annotated[
+        str | None,
+        typer.Option(help="cnf_n | cnf_ti.", show_default=conf_default(PM, "controller")),
+    ] = None,
     graph: Annotated[
-        str | None, typer.Option(help="complete | path | ring | star | custom.")
+        str | None,
+        typer.Option(
+            help="complete | path | ring | star | custom.", show_default=conf_default(PM, "graph")
+        ),
     ] = None,
-    layers: Annotated[int | None, typer.Option(help="Flow depth (0 = identity flow).")] = None,
+    layers: Annotated[
+        int | None,
+        typer.Option(
+            help="Flow depth (0 = identity flow).", show_default=conf_default(PM, "layers")
+        ),
+    ] = None,
     instances: Annotated[
-        int | None, typer.Option(help="Random initial states to simulate.")
+        int | None,
+        typer.Option(
+            help="Random initial states to simulate.", show_default=conf_default(PM, "instances")
+        ),
     ] = None,
-    mass: Annotated[float | None, typer.Option(help="Mass of every agent.")] = None,
-    steps: Annotated[int | None, typer.Option(help="Integration steps.")] = None,
-    dt: Annotated[float | None, typer.Option(help="Fixed integration step \\[s].")] = None,
+    mass: Annotated[
+        float | None,
+        typer.Option(
+            help="Mass of every agent \\[kg].", show_default=conf_default(PM, "mass", " kg")
+        ),
+    ] = None,
+    steps: Annotated[
+        int | None,
+        typer.Option(help="Integration steps.", show_default=conf_default(PM, "steps")),
+    ] = None,
+    dt: Annotated[
+        float | None,
+        typer.Option(
+            help="Fixed integration step \\[s].", show_default=conf_default(PM, "dt", " s")
+        ),
+    ] = None,
     seed: Annotated[
-        int | None, typer.Option(help="Seed of the flow weights and initial states.")
+        int | None,
+        typer.Option(
+            help="Seed of the flow weights and initial states.",
+            show_default=conf_default(PM, "seed"),
+        ),
     ] = None,
     translate: Annotated[
         bool | None,
         typer.Option(
-            "--translate/--no-translate", help="Also run every instance translated (Fig. 5b)."
+            "--translate/--no-translate",
+            help="Also run every instance translated (Fig. 5b).",
+            show_default=conf_default(PM, "translate"),
         ),
     ] = None,
     out: Annotated[
@@ -171,12 +263,29 @@ def demo_pointmass(
 def demo_dualarm(
     overrides: Overrides = None,
     controller: Annotated[
-        str | None, typer.Option(help="scripted (two-phase inserter) | linear (linear consensus).")
+        str | None,
+        typer.Option(
+            help="scripted (two-phase inserter) | linear (linear consensus).",
+            show_default=conf_default(DUALARM, "demo_controller"),
+        ),
     ] = None,
-    episodes: Annotated[int | None, typer.Option(help="Rollouts; the GIF shows the first.")] = None,
-    seed: Annotated[int | None, typer.Option(help="Seed of the first episode.")] = None,
+    episodes: Annotated[
+        int | None,
+        typer.Option(
+            help="Rollouts; the GIF shows the first.",
+            show_default=conf_default(DUALARM, "episodes"),
+        ),
+    ] = None,
+    seed: Annotated[
+        int | None,
+        typer.Option(help="Seed of the first episode.", show_default=conf_default(DUALARM, "seed")),
+    ] = None,
     offset: Annotated[
-        float | None, typer.Option(help="Vertical offset of both start targets \\[m].")
+        float | None,
+        typer.Option(
+            help="Vertical offset of both start targets \\[m].",
+            show_default=conf_default("env/dual_arm", "offset", " m"),
+        ),
     ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Output folder (default: runs/demo/...).")
@@ -215,7 +324,10 @@ def train(
         ),
     ] = None,
 ) -> None:
-    """PPO on the dual-arm peg-in-hole task with CNF-N, CNF-TI or NN policies (docs/learning.md).
+    """Train CNF-N, CNF-TI or NN policies on the dual-arm peg-in-hole task (docs/learning.md).
+
+    Learners: `algo=ppo` (the paper's, the default), `algo=ars` (parameter-space search,
+    conf/algo/ars.yaml) or `algo=cma` (CMA-ES, conf/algo/cma.yaml).
 
     Sweeps: `seed=0..9` (inclusive range), `policy=cnf_n,cnf_ti,nn` (comma list), cross products.
 
@@ -223,9 +335,11 @@ def train(
 
     Parallel: `launcher=local launcher.jobs=2`, or `launcher=slurm launcher.partition=NAME`.
 
-    What learns the insertion (not the paper's defaults):
-    `exploration=gains flow.layers=0 flow.axis_scale=true` (README, results/learning_check_axis/).
+    What learns the insertion: ARS, e.g. `cnfctl train algo=ars policy=cnf_ti` (results/README.md:
+    deterministic success 0.85-1.00); PPO stays near the linear prior.
 
+    --resume unpickles the run's checkpoint (model.zip, rng.pkl): resume only runs you trust
+    (README, "Runs from others").
     Defaults (the published budget) are in conf/train.yaml and its groups.
     """
     from cnfctl.experiments.launch import resume as resume_runs
@@ -241,7 +355,10 @@ def train(
 @app.command("tune")
 @friendly
 def tune(overrides: Overrides = None) -> None:
-    """Optuna study (TPE, median pruner) of short PPO runs over conf/tune/<policy>.yaml.
+    """Optuna study (TPE, median pruner) of short training runs over a search space.
+
+    Learners: PPO (the default; space conf/tune/<policy>.yaml) or ARS (`algo=ars`; space
+    conf/tune/ars_<policy>.yaml); CMA-ES (`algo=cma`) has no search space in conf/tune/.
 
     `cnfctl tune policy=nn tune.trials=24 tune.budget=100000 launcher=local launcher.jobs=2`.
     A rerun continues the study (runs/tune/optuna.db). The best settings go to
@@ -255,8 +372,10 @@ def tune(overrides: Overrides = None) -> None:
     if result.tuned is not None:
         typer.echo(f"tuned config: {result.tuned}")
     typer.echo(f"parent run: {result.parent_run_id}")
-    if result.stopped:
-        raise typer.Exit(1)
+    if result.stopped:  # by a signal: 128 + its number (SIGTERM 143, Ctrl-C 130), as train's
+        from cnfctl.learners.stop import STOP
+
+        raise typer.Exit(128 + STOP.signum if STOP.signum else 1)
 
 
 def _report_args(
@@ -313,8 +432,9 @@ def report(
     offsets_table: Annotated[
         Path | None,
         typer.Option(
-            help="The eval-offsets table.md to include as Table I "
-            "(default: the newest runs/eval_offsets/*/table.md, if any)."
+            help="The eval-offsets table.md to include as Table I (default: offsets/table.md "
+            "beside RUNS, as `cnfctl study` writes it, else the newest "
+            "runs/eval_offsets/*/table.md, if any)."
         ),
     ] = None,
     log: Annotated[
@@ -334,19 +454,21 @@ def report(
     else:
         runs = runs if runs is not None else Path("results/runs")
         records = rep.load_runs(runs)
-        name, default_title = runs.name, f"Training runs: {runs.name}"
+        name, default_title = rep.report_names(runs)
     if export is not None:
         for r in records:
             rep.export_run(r.path, export)
         records = rep.load_runs(export)
     dest = out or export or Path("runs/reports") / name
     text = notes.read_text() if notes is not None else ""
-    table = offsets_table or rep.latest_offsets_table()
+    table = offsets_table or (
+        rep.offsets_table_for(runs) if runs is not None else rep.latest_offsets_table()
+    )
     title = title or default_title
     path = rep.write_report(records, dest, title, text, table)
     typer.echo(f"report: {path}")
     if log:
-        typer.echo(f"mlflow run: {rep.log_report(dest, title, uri)} ({uri})")
+        typer.echo(f"mlflow run: {rep.log_report(dest, title, uri, name=name)} ({uri})")
     typer.echo(f"curves: {dest / 'learning_curves.png'}")
     if table is not None:
         typer.echo(f"table I: {table}")
@@ -359,7 +481,9 @@ def study(
     report_only: Annotated[
         bool,
         typer.Option(
-            "--report-only", help="Only regenerate RESULTS/README.md from the files in RESULTS."
+            "--report-only",
+            help="Only regenerate README.md and learning_curves.png of the results folder "
+            "(`results=DIR`, default results/) from the files in it.",
         ),
     ] = False,
     no_train: Annotated[
@@ -413,7 +537,9 @@ def _runs_override(overrides: list[str]) -> list[str]:
 def eval_offsets(overrides: Overrides = None) -> None:
     """Table I (docs/experiments.md): the best run per policy at start offsets ±z.
 
-    `runs=ID,ID` picks runs; `trials=10`, `offsets=[0.05,0.1]`, `runs_dir=results/NAME`.
+    `runs=ID,ID` picks runs; `trials=10`, `offsets=[0.05,0.1]` (start offsets ±z in m),
+    `runs_dir=results/NAME`. Loading a run's model.zip unpickles it: evaluate only runs you
+    trust (README, "Runs from others").
 
     Defaults are in conf/eval_offsets.yaml (and conf/env/dual_arm.yaml, e.g. `env.horizon=250`).
     """
@@ -429,19 +555,34 @@ def eval_offsets(overrides: Overrides = None) -> None:
 @app.command("play")
 @friendly
 def play(
-    run: Annotated[str, typer.Argument(help="A run folder (with model.zip) or a run id.")],
+    run: Annotated[
+        str,
+        typer.Argument(
+            metavar="RUN", help="A run folder (with model.zip) or a run id.", show_default=False
+        ),
+    ],
     overrides: Overrides = None,
     offset: Annotated[
-        float | None, typer.Option(help="Vertical offset of both start targets \\[m].")
+        float | None,
+        typer.Option(
+            help="Vertical offset of both start targets \\[m].",
+            show_default=conf_default(PLAY, "offset", " m"),
+        ),
     ] = None,
-    episodes: Annotated[int | None, typer.Option(help="Rollouts; the GIF shows the first.")] = None,
+    episodes: Annotated[
+        int | None,
+        typer.Option(
+            help="Rollouts; the GIF shows the first.", show_default=conf_default(PLAY, "episodes")
+        ),
+    ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Output folder (default: runs/play/...).")
     ] = None,
 ) -> None:
     """Roll out a trained policy deterministically; write a GIF, print distance and success.
 
-    Defaults are in conf/play.yaml.
+    Loading a model.zip unpickles it: it can run code of whoever made it, so play only runs you
+    trust (README, "Runs from others"). Defaults are in conf/play.yaml.
     """
     from cnfctl.config import compose
     from cnfctl.experiments.play import play as run_play

@@ -56,6 +56,51 @@ CONF_DIR = Path(os.environ.get("CNFCTL_CONF", Path(__file__).resolve().parent.pa
 _RANGE = re.compile(r"^(?P<a>[^.,\[\]]*)\.\.(?P<b>[^.,\[\]]*)$")
 
 
+def yaml_syntax_error(root: Path | None = None) -> str | None:
+    """The first YAML syntax error in the files of ``root`` (default :data:`CONF_DIR`), as one
+    line naming the file, line and column; None if every file parses.
+
+    >>> import tempfile
+    >>> d = Path(tempfile.mkdtemp()); _ = (d / "a.yaml").write_text("x: 1\ny: [2\n")
+    >>> yaml_syntax_error(d)  # doctest: +ELLIPSIS
+    "...a.yaml, line 3, column 1: YAML syntax error (while parsing a flow sequence...)"
+    """
+    import yaml
+
+    root = root or CONF_DIR
+    for path in sorted(root.rglob("*.yaml")):
+        try:
+            yaml.safe_load(path.read_text())
+        except yaml.MarkedYAMLError as exc:
+            mark = exc.problem_mark or exc.context_mark
+            where = f", line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+            what = " ".join(str(x) for x in (exc.context, exc.problem) if x)
+            shown = path.relative_to(root.parent) if root.parent in path.parents else path
+            return f"{shown}{where}: YAML syntax error ({what})"
+        except (yaml.YAMLError, OSError, UnicodeDecodeError) as exc:
+            return f"{path}: cannot be read as YAML ({first_line(exc)})"
+    return None
+
+
+def _yaml_checked(fn: Any) -> Any:
+    """``fn`` with any failure first checked against the YAML of conf/: a syntax error there is
+    reported as one :class:`ConfigError` naming file, line and column (not yaml's traceback)."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except Exception:
+            found = yaml_syntax_error()
+            if found is not None:
+                raise ConfigError(found) from None
+            raise
+
+    return wrapper
+
+
+@_yaml_checked
 def load_defaults(group_file: str) -> dict[str, Any]:
     """The resolved contents of ``conf/<group_file>.yaml`` as a plain dict (no Hydra).
 
@@ -111,6 +156,20 @@ def _split_override(override: str) -> tuple[str, str]:
     return key, value
 
 
+def unquoted_space(overrides: Sequence[str]) -> str | None:
+    """The message for the first override whose value has a space but no quotes (Hydra's lexer
+    rejects it), saying how to quote it; None if there is none.
+
+    >>> unquoted_space(["seed=1", "train.out=my runs"])
+    "override 'train.out=my runs': quote the value: train.out='my runs'"
+    """
+    for ov in overrides:
+        key, _, value = ov.partition("=")
+        if " " in value.strip() and not value.strip().startswith(("'", '"', "[", "{")):
+            return f"override '{ov}': quote the value: {key}='{value.strip()}'"
+    return None
+
+
 def known_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
     """Every key of ``cfg`` as a dotted path, groups and leaves (``["flow", "flow.layers", …]``)."""
     keys = []
@@ -122,6 +181,7 @@ def known_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
     return keys
 
 
+@_yaml_checked
 def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
     """Compose ``conf/<config_name>.yaml`` with overrides into a resolved, read-only config.
 
@@ -159,7 +219,10 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
     try:
         parsed = OverridesParser.create().parse_overrides(value_overrides)
     except HydraException as exc:
-        raise ConfigError(f"bad override in {value_overrides}: {first_line(exc)}") from None
+        raise ConfigError(
+            unquoted_space(value_overrides)
+            or (f"bad override in {value_overrides}: {first_line(exc)}")
+        ) from None
     cfg, choices = _hydra_compose(config_name, group_overrides)
     known = known_keys(cfg)
     for ov in parsed:
@@ -240,6 +303,7 @@ def _choices(cfg: DictConfig, order: Sequence[str]) -> dict[str, str | None]:
     return {g: choices[g] for g in groups}
 
 
+@_yaml_checked
 def default_choices(config_name: str) -> dict[str, str | None]:
     """The group options of the defaults list of ``conf/<config_name>.yaml``, as written there
     (``{"policy": "cnf_ti", "algo": "ppo", "tuned": None, …}``).

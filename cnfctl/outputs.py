@@ -70,6 +70,13 @@ def check_replaceable(out: Path, replaces: tuple[str, ...] = ()) -> None:
         check_free(out)
 
 
+def current_umask() -> int:
+    """The process's umask (read by setting it and setting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_folder(out: Path, replaces: tuple[str, ...] = ()) -> Iterator[Path]:
     """Yield a temporary folder beside ``out``; rename it to ``out`` when the block succeeds.
@@ -84,7 +91,7 @@ def atomic_folder(out: Path, replaces: tuple[str, ...] = ()) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=out.parent))
     try:
         yield tmp
-        tmp.chmod(0o755)
+        tmp.chmod(0o777 & ~current_umask())  # mkdtemp's 0o700, as a plain mkdir would have
         old = None
         if out.exists():
             old = out.with_name(f"{tmp.name}-old")

@@ -2,10 +2,18 @@
 
 :func:`run_label` names a run by what distinguishes it (``CNF-TI (ARS)``, ``NN (PPO, tuned)``,
 ``linear consensus (PPO)``, ``CNF-TI (PPO, exploration=gains, axis scale)``), from its resolved
-config, so two configurations never share a curve name. :func:`plot_curves` draws, for each
-group of runs (one label), the mean over its seeds of a metric against env steps, smoothed, with
-the raw mean as a thin line and a ±1 std band; the legend sits below the axes (it hides no curve)
-and says how many seeds each curve averages.
+config, so two configurations never share a curve name; :mod:`cnfctl.experiments.palette` gives
+each policy its colour in every figure. Three figures:
+
+- :func:`plot_curves`: the study's ``learning_curves.png`` (Fig. 6 counterpart: return and
+  success rate of the deterministic evaluations) and ``cnfctl report``'s (training episodes
+  too): one row per learner (PPO, ARS, ...) on the same axes, one column per metric;
+- :func:`plot_run`: a run's ``learning_curve.png``, return and success of one run stacked.
+
+Each curve is the mean over a group's seeds, smoothed (thick), the raw mean (thin) and a ±1 std
+band; a key in the legend says so. :func:`figure_spec` summarises a drawn figure (size, axes,
+titles, labels, legend entries, y-limits) for ``<figure>.json`` beside a committed PNG: the
+tests compare it with what the code draws.
 
 >>> run_label({"policy": {"kind": "cnf_ti"}, "algo": {"name": "ars"}, "flow": {"layers": 2}})
 'CNF-TI (ARS)'
@@ -23,9 +31,11 @@ from typing import Any
 
 import numpy as np
 
+from cnfctl.experiments.palette import colour, split_label
+
 #: Human names of ``policy.kind`` and ``algo.name``.
 KIND_NAMES = {"cnf_ti": "CNF-TI", "cnf_n": "CNF-N", "mlp": "NN"}
-ALGO_NAMES = {"ppo": "PPO", "ars": "ARS"}
+ALGO_NAMES = {"ppo": "PPO", "ars": "ARS", "cma": "CMA-ES"}
 
 #: Panels of the study figure: (metrics.csv column, axis label).
 EVAL_PANELS = (
@@ -124,58 +134,238 @@ def curve_label(label: str, group: Sequence[Any]) -> str:
     return f"{label}: mean ± 1 std of {len(group)} seeds"
 
 
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def steps_axis(ax: Any) -> None:
+    """An env-steps x axis: about 6 ticks in engineering notation (``250k``, ``1M``), which
+    stay apart for short runs too."""
+    from matplotlib.ticker import EngFormatter, MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(nbins=6, min_n_ticks=3))
+    ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+    ax.set_xlabel("env steps")
+    ax.grid(alpha=0.3)
+
+
+def line_key(window: int, what: str = "points", note: str = "") -> list[Any]:
+    """Legend entries saying what the line widths and the band are (and ``note``, if any)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    keys = [
+        Line2D([], [], color="0.35", lw=2, label=f"thick: mean, smoothed over {window} {what}"),
+        Line2D([], [], color="0.35", lw=0.8, alpha=0.7, label="thin: mean, raw"),
+        Patch(color="0.35", alpha=0.2, lw=0, label="band: ±1 std over seeds"),
+    ]
+    if note:
+        keys.append(Line2D([], [], ls="", label=note))
+    return keys
+
+
+def _draw_group(ax: Any, k: int, n: int, label: str, group: Sequence[Any], key: str, window: int):
+    """One group's curve on ``ax``: smoothed mean, raw mean, ±1 std band; the smoothed line."""
+    steps, mean, std = _curve(group, key)
+    if steps.size == 0:
+        return None
+    c = colour(label)
+    style = curve_style(k, n, steps.size)
+    (line,) = ax.plot(
+        steps, smooth(mean, window), lw=2, color=c, label=curve_label(label, group), **style
+    )
+    ax.plot(steps, mean, color=c, lw=0.7, alpha=0.6)
+    ax.fill_between(steps, mean - std, mean + std, color=c, alpha=0.15, lw=0)
+    return line
+
+
+def by_learner(groups: Mapping[str, Sequence[Any]]) -> dict[str, dict[str, Sequence[Any]]]:
+    """``groups`` (curve name -> runs) split into rows by learner, the first note of each name
+    (``CNF-TI (ARS)`` -> ``ARS``): PPO, ARS, CMA-ES, then any other.
+
+    >>> list(by_learner({"CNF-TI (PPO)": [], "NN (ARS)": [], "NN (PPO, tuned)": []}).items())
+    [('PPO', {'CNF-TI (PPO)': [], 'NN (PPO, tuned)': []}), ('ARS', {'NN (ARS)': []})]
+    """
+    rows: dict[str, dict[str, Sequence[Any]]] = {}
+    for label, group in groups.items():
+        learner = (split_label(label)[1] or ["?"])[0]
+        rows.setdefault(learner, {})[label] = group
+    order = list(ALGO_NAMES.values())
+    return dict(sorted(rows.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else 9))
+
+
+def robust_limits(values: Sequence[np.ndarray], pad: float = 0.12) -> tuple[float, float]:
+    """Limits that hold every curve of ``values`` (smoothed means), padded by ``pad`` of their
+    range: a band or a raw dip beyond them is cut, not allowed to squeeze the rest.
+
+    >>> robust_limits([np.array([-40.0, -30.0]), np.array([-80.0])])
+    (-86.0, -24.0)
+    """
+    finite = np.concatenate([v[np.isfinite(v)] for v in values]) if values else np.array([])
+    if finite.size == 0:
+        return (0.0, 1.0)
+    lo, hi = float(finite.min()), float(finite.max())
+    span = max(hi - lo, 1e-9)
+    return (round(lo - pad * span, 6), round(hi + pad * span, 6))
+
+
+#: The note on a return axis whose limits are :func:`robust_limits`.
+RETURN_NOTE = "return axes: range of the smoothed means (bands beyond it are cut)"
+
+
+def plot_rows(
+    rows: Mapping[str, Mapping[str, Sequence[Any]]],
+    path: Path,
+    panels: Sequence[tuple[str, str]] = EVAL_PANELS,
+    title: str = "",
+    window: int = 5,
+    spec: bool = True,
+) -> Any:
+    """One row per learner (``rows``: learner -> curve name -> runs), one column per panel
+    (metric), every row on the same axes: a success axis from 0 to 1, a return axis
+    :func:`robust_limits` of all smoothed means; one legend per row beside it, the line key
+    below. Saves ``path`` (and, with ``spec``, its :func:`figure_spec`); returns the figure."""
+    plt = _pyplot()
+    n = len(panels)
+    fig, axes = plt.subplots(
+        max(1, len(rows)), n + 1, figsize=(4.6 * n + 3.4, 3.4 * max(1, len(rows)) + 0.8),
+        squeeze=False, gridspec_kw={"width_ratios": [1] * n + [0.7]}, layout="constrained",
+    )  # fmt: skip
+    means: dict[str, list[np.ndarray]] = {}
+    for r, (learner, groups) in enumerate(rows.items()):
+        for k, (label, group) in enumerate(groups.items()):
+            for ax, (key, _) in zip(axes[r], panels, strict=False):
+                _draw_group(ax, k, len(groups), label, group, key, window)
+                means.setdefault(key, []).append(smooth(_curve(group, key)[1], window))
+        for ax, (_, ylabel) in zip(axes[r], panels, strict=False):
+            steps_axis(ax)
+            ax.set_ylabel(ylabel.split(" (")[0])
+            ax.set_title(f"{learner}: {ylabel}", fontsize=9.5)
+            if ax is not axes[0][0]:
+                ax.sharex(axes[0][0])
+        handles, labels = axes[r][0].get_legend_handles_labels()
+        axes[r][n].axis("off")
+        axes[r][n].legend(handles, labels, loc="center left", frameon=False, fontsize=8.5)
+    for c, (key, _) in enumerate(panels):
+        lims = (-0.03, 1.03) if "success" in key else robust_limits(means.get(key, []))
+        for r in range(len(rows)):
+            axes[r][c].set_ylim(*lims)
+    note = RETURN_NOTE if any("return" in key for key, _ in panels) else ""
+    key = line_key(window, "points", note)
+    fig.legend(handles=key, loc="outside lower center", ncol=2, frameon=False, fontsize=8.5)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    save(fig, path, spec=spec)
+    return fig
+
+
 def plot_curves(
     groups: Mapping[str, Sequence[Any]],
     path: Path,
     panels: Sequence[tuple[str, str]] = EVAL_PANELS,
     title: str = "",
     window: int = 5,
+    spec: bool = True,
 ) -> Any:
-    """One panel per metric, one curve per group: mean over seeds (smoothed over ``window``
-    points, the raw mean thin), ±1 std band. Saves ``path``; returns the matplotlib figure."""
-    import matplotlib
+    """``cnfctl report``'s figure and the study's (Fig. 6 counterpart): :func:`plot_rows` of
+    ``groups`` (curve name -> runs) in rows by learner (:func:`by_learner`)."""
+    return plot_rows(by_learner(groups), path, panels, title, window, spec)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(panels), figsize=(6.4 * len(panels), 4.6), squeeze=False)
-    axes = axes[0]
-    for k, (label, group) in enumerate(groups.items()):
-        for ax, (key, ylabel) in zip(axes, panels, strict=True):
-            steps, mean, std = _curve(group, key)
-            if steps.size == 0:
-                continue
-            x = steps / 1e6
-            (line,) = ax.plot(
-                x,
-                smooth(mean, window),
-                lw=2,
-                label=curve_label(label, group),
-                **curve_style(k, len(groups), x.size),
-            )
-            color = line.get_color()
-            ax.plot(x, mean, color=color, lw=0.7, alpha=0.5)
-            ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.15, lw=0)
-            ax.set_ylabel(ylabel)
-    for ax, (key, _) in zip(axes, panels, strict=True):
-        ax.set_xlabel("env steps (×10⁶)")
-        ax.grid(alpha=0.3)
-        if "success" in key:
-            ax.set_ylim(-0.03, 1.03)
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(
-        handles,
-        labels,
-        loc="lower center",
-        ncol=min(2, max(1, len(labels))),
-        frameon=False,
-        fontsize=9,
+def plot_run(
+    rec: Any, label: str, path: Path, subtitle: str = "", window: int = 3, spec: bool = False
+) -> Any:
+    """A run's ``learning_curve.png``: return (top) and success rate (bottom) of its training
+    episodes per epoch (thin: raw, thick: smoothed over ``window`` epochs) and of its
+    deterministic evaluations (markers), against env steps; titled ``label, seed k`` over the
+    overrides that set the run apart (``subtitle``). Saves ``path`` (and, with ``spec``, its
+    :func:`figure_spec`)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 1, figsize=(8.4, 6.4), sharex=True, layout="constrained")
+    c = colour(label)
+    steps = rec.column("env_steps")
+    panels = (
+        ("return_mean", "eval_return", "return"),
+        ("success_rate", "eval_success_rate", "success rate"),
     )
-    rows = (len(labels) + 1) // 2
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.06 * rows + 0.02, 1, 1))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    for ax, (train_key, eval_key, ylabel) in zip(axes, panels, strict=True):
+        y = rec.column(train_key)
+        ax.plot(steps, y, color=c, lw=0.8, alpha=0.7, label="training episodes, per epoch")
+        ax.plot(
+            steps,
+            smooth(y, window),
+            color=c,
+            lw=2.2,
+            label=f"training episodes, smoothed over {window} epochs",
+        )
+        ev = rec.column(eval_key)
+        at = ~np.isnan(ev)
+        ax.plot(
+            steps[at],
+            ev[at],
+            color="black",
+            lw=1,
+            marker="o",
+            ms=4,
+            label="deterministic evaluation",
+        )
+        ax.set_ylabel(ylabel)
+        steps_axis(ax)
+    axes[0].set_xlabel("")
+    axes[1].set_ylim(-0.03, 1.03)
+    handles, labels = axes[1].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=3, frameon=False, fontsize=8.5)
+    fig.suptitle(f"{label}, seed {rec.seed}", fontsize=12)
+    if subtitle:  # smaller, under the title
+        axes[0].set_title(subtitle, fontsize=8.5, color="0.3")
+    save(fig, path, spec=spec)
     return fig
+
+
+def figure_spec(fig: Any, png: Path) -> dict[str, Any]:
+    """What a drawn figure shows, for comparing a committed PNG with the code (not pixels): the
+    PNG's size in pixels, the title, and per visible axes its title, labels, y-limits and
+    legend entries, and the figure legends' entries."""
+    from PIL import Image
+
+    with Image.open(png) as im:
+        size = list(im.size)
+    axes = []
+    for ax in fig.axes:
+        legend = ax.get_legend()
+        entry = {
+            "title": ax.get_title(),
+            "xlabel": ax.get_xlabel(),
+            "ylabel": ax.get_ylabel(),
+            "ylim": [round(float(v), 4) for v in ax.get_ylim()],
+            "legend": [t.get_text() for t in legend.get_texts()] if legend else [],
+        }
+        if not ax.axison:
+            entry = {"legend": entry["legend"]}
+        axes.append(entry)
+    title = fig._suptitle.get_text() if fig._suptitle is not None else ""
+    legends = [[t.get_text() for t in leg.get_texts()] for leg in fig.legends]
+    return {"size_px": size, "title": title, "axes": axes, "legends": legends}
+
+
+def spec_path(png: Path) -> Path:
+    """Where the figure spec of ``png`` goes: ``<name>.json`` beside it."""
+    return png.with_suffix(".json")
+
+
+def save(fig: Any, path: Path, spec: bool = True, dpi: int = 110) -> None:
+    """Save ``fig`` as ``path`` (with ``spec``, its :func:`figure_spec` beside it); close it."""
+    import json
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    if spec:
+        spec_path(path).write_text(
+            json.dumps(figure_spec(fig, path), indent=1, ensure_ascii=False) + "\n"
+        )
+    _pyplot().close(fig)

@@ -534,10 +534,20 @@ def resume_job(run: Any, folder: Path, current: dict[str, Any], command: str, in
 # ----------------------------------------------------------------------------- summary
 
 
+def learner_of(result: RunResult) -> str:
+    """The learner (``algo.name``: ppo, ars, cma) of a run, from its folder's ``config.yaml``;
+    ``-`` if the run never wrote one."""
+    cfg = runs.read_yaml(Path(result.run_dir) / "config.yaml") if result.run_dir else None
+    algo = (cfg or {}).get("algo") if isinstance(cfg, dict) else None
+    return str(algo.get("name", "-")) if isinstance(algo, dict) else "-"
+
+
 def summary_table(results: Sequence[RunResult]) -> str:
-    """Plain-text table: policy, seed, run id, status, final eval success/return, wall clock."""
+    """Plain-text table: policy, learner, seed, run id, status, final eval success/return,
+    wall clock (the learner from the run folder's ``config.yaml``: :func:`learner_of`)."""
     head = (
         "policy",
+        "learner",
         "seed",
         "run id",
         "status",
@@ -551,6 +561,7 @@ def summary_table(results: Sequence[RunResult]) -> str:
         rows.append(
             (
                 r.policy,
+                learner_of(r),
                 str(r.seed),
                 r.run_id,
                 r.status,

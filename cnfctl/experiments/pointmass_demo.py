@@ -24,6 +24,7 @@ from cnfctl.core import graphs
 from cnfctl.core.flows import Flow
 from cnfctl.core.pointmass import CONTROLLERS, INTEGRATORS, Simulation, Trajectory, random_states
 from cnfctl.errors import ConfigError, require
+from cnfctl.experiments.figures import save
 from cnfctl.outputs import atomic_folder, default_out
 
 GRAPHS = (*graphs.GRAPHS, "custom")
@@ -180,6 +181,24 @@ def above_floor(values: np.ndarray, floor: float = PRECISION_FLOOR) -> np.ndarra
     return v
 
 
+def floor_time(t: np.ndarray, V: np.ndarray, floor: float = PRECISION_FLOOR) -> float:
+    """The time by which every instance's V (rows of ``V``) has first fallen below ``floor``
+    times its start, plus a 15 % margin (at most ``t[-1]``); ``t[-1]`` if one never does: the
+    end of the figure's time axis.
+
+    >>> floor_time(np.arange(5.0), np.array([[1.0, 1e-3, 1e-13, 0, 0], [1.0, 1e-13, 0, 0, 0]]))
+    2.3
+    """
+    first = []
+    for v in np.asarray(V, dtype=float):
+        low = np.flatnonzero(v < floor * abs(v[0]))
+        if not low.size:
+            return float(t[-1])
+        first.append(t[low[0]])
+    end = max(first)
+    return float(min(t[-1], t[0] + 1.15 * (end - t[0])))
+
+
 def _trajectory_key(ax: Any, n_agents: int, styles: list, translated: bool) -> None:
     """The trajectory panel's key, below it: one line style per agent, the start and end
     markers, and what the colours are."""
@@ -201,9 +220,11 @@ def _trajectory_key(ax: Any, n_agents: int, styles: list, translated: bool) -> N
     )  # fmt: skip
 
 
-def plot(trajs: dict[str, Trajectory], cfg: DictConfig, path: Path) -> Any:
-    """Trajectories (colour = instance, line style = agent) plus V(t) and the consensus error;
-    saves ``path`` and returns the (closed) matplotlib figure."""
+def plot(trajs: dict[str, Trajectory], cfg: DictConfig, path: Path, spec: bool = False) -> Any:
+    """Trajectories (colour = instance, line style = agent) plus V(t) and the consensus error
+    against time up to where V reaches its floor (:func:`floor_time`); saves ``path`` (with
+    ``spec``, its :func:`cnfctl.experiments.figures.figure_spec` beside it) and returns the
+    (closed) matplotlib figure."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -235,8 +256,8 @@ def plot(trajs: dict[str, Trajectory], cfg: DictConfig, path: Path) -> Any:
     if "translated" in trajs:
         title += " (faded: translated start)"
     ax.set_title(title, fontsize=10)
-    ax.set_xlabel("$x_1$")
-    ax.set_ylabel("$x_2$" if cfg.d > 1 else "t")
+    ax.set_xlabel("$x_1$ [m]")
+    ax.set_ylabel("$x_2$ [m]" if cfg.d > 1 else "t [s]")
     ax.set_aspect("equal" if cfg.d > 1 else "auto", adjustable="datalim")
     _trajectory_key(ax, traj.x.shape[2], styles, "translated" in trajs)
     t = base.t.numpy()
@@ -250,14 +271,13 @@ def plot(trajs: dict[str, Trajectory], cfg: DictConfig, path: Path) -> Any:
     axes[2].set_xlabel("t [s]")
     for a in axes[1:]:
         a.grid(alpha=0.3)
-        a.set_xlim(t[0], t[-1])
+        a.set_xlim(t[0], floor_time(t, base.V.numpy()))
         a.text(
             0.98, 0.98, f"drawn down to {PRECISION_FLOOR:.0e} of its start (rounding below)",
             transform=a.transAxes, ha="right", va="top", fontsize=7, color="0.4",
         )  # fmt: skip
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path, spec=spec)
     return fig
 
 

@@ -7,7 +7,7 @@ or what :func:`export_run` copies into the committed ``results/`` tree
 
 >>> records = []            # load_runs(Path("results/learning_check")) on a real tree
 >>> summary_markdown(records).splitlines()[0]  # doctest: +ELLIPSIS
-'| policy | seed | first epoch with an insertion | mean success, last 10 training epochs | ...'
+'| configuration | seed | mean training success, last 10 epochs | best eval success | ...'
 """
 
 from __future__ import annotations
@@ -131,6 +131,29 @@ def load_store_runs(uri: str, experiment: str) -> list[RunRecord]:
     return sorted(records, key=lambda r: (r.policy, r.seed))
 
 
+def report_names(runs_folder: Path) -> tuple[str, str]:
+    """``(name, title)`` of a report on ``runs_folder``: its path (``results-runs``, the
+    default output folder and MLflow run name) and a title naming it (the study's runs, if a
+    ``study.json`` sits beside the folder: ``cnfctl study``'s results tree).
+
+    >>> report_names(Path("some/runs"))
+    ('some-runs', 'Training runs: some/runs')
+    """
+    shown = runs_folder.as_posix().rstrip("/")
+    name = shown.strip("./").replace("/", "-") or "runs"
+    if (runs_folder.parent / "study.json").is_file():
+        return name, f"The study's training runs ({shown})"
+    return name, f"Training runs: {shown}"
+
+
+def offsets_table_for(runs_folder: Path) -> Path | None:
+    """The Table I of a results tree: ``offsets/table.md`` beside ``runs_folder`` (what
+    ``cnfctl study`` writes), else the newest of ``cnfctl eval-offsets``
+    (:func:`latest_offsets_table`)."""
+    beside = runs_folder.parent / "offsets" / "table.md"
+    return beside if beside.is_file() else latest_offsets_table()
+
+
 def latest_offsets_table(base: Path = Path("runs/eval_offsets")) -> Path | None:
     """The newest ``table.md`` of ``cnfctl eval-offsets`` below ``base`` (None if there is none)."""
     tables = [p for p in base.glob("*/table.md") if p.is_file()] if base.is_dir() else []
@@ -188,8 +211,8 @@ def plot_learning_curves(records: list[RunRecord], path: Path, title: str = "") 
     """Mean ± 1 std over seeds per configuration (:func:`record_label`) of (a) return and (b)
     success rate of the training episodes against env steps, and (c) the deterministic
     evaluations' success rate (the epochs where every seed was evaluated: ``train.eval_every``),
-    drawn by :func:`cnfctl.experiments.figures.plot_curves` (smoothed, raw mean thin, legend
-    below the panels).
+    drawn by :func:`cnfctl.experiments.figures.plot_curves` (a row per learner, smoothed, raw
+    mean thin, a legend beside each row).
 
     Writes the figure to ``path``; returns the legend labels, one per configuration.
     """
@@ -197,26 +220,26 @@ def plot_learning_curves(records: list[RunRecord], path: Path, title: str = "") 
     for r in sorted(records, key=lambda r: (record_label(r), r.seed)):
         groups.setdefault(record_label(r), []).append(r)
     fig = plot_curves(groups, path, panels=(*TRAIN_PANELS, EVAL_PANELS[1]), title=title)
-    return [t.get_text() for t in fig.legends[0].get_texts()]
+    legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+    return [t.get_text() for leg in legends for t in leg.get_texts()]
 
 
 def summary_markdown(records: list[RunRecord], last: int = 10) -> str:
-    """A Markdown table per run: first insertion, late training success (over the last ``last``
-    epochs that trained: validation epochs of ``algo.select=best`` have none), final eval
-    success."""
+    """A Markdown table per run (named by :func:`record_label`, as in the figure): late training
+    success (over the last ``last`` epochs that trained: validation epochs of
+    ``algo.select=best`` have none), the best and the final deterministic evaluation's success."""
     lines = [
-        "| policy | seed | first epoch with an insertion "
-        f"| mean success, last {last} training epochs | final eval success "
-        "| env steps | env steps/s |",
+        f"| configuration | seed | mean training success, last {last} epochs "
+        "| best eval success | final eval success | env steps | env steps/s |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in records:
         trained = r.column("success_rate")[~np.isnan(r.column("success_rate"))]
         tail = trained[-last:].mean() if trained.size else float("nan")
-        hits = np.flatnonzero(r.column("success_rate") > 0)
-        first = str(int(r.column("epoch")[hits[0]])) if hits.size else "never"
+        evals = r.column("eval_success_rate")[~np.isnan(r.column("eval_success_rate"))]
+        best = f"{evals.max():.2f}" if evals.size else "-"
         lines.append(
-            f"| {r.policy} | {r.seed} | {first} | {tail:.2f} "
+            f"| {record_label(r)} | {r.seed} | {tail:.2f} | {best} "
             f"| {r.final.get('eval_success_rate', float('nan')):.2f} "
             f"| {int(r.final.get('env_steps', 0))} "
             f"| {r.final.get('env_steps_per_s', float('nan')):.0f} |"
@@ -224,26 +247,75 @@ def summary_markdown(records: list[RunRecord], last: int = 10) -> str:
     return "\n".join(lines)
 
 
+def first_reaching(r: RunRecord, column: str, threshold: float) -> float:
+    """Env steps at the first epoch whose ``column`` is ≥ ``threshold`` (inf if none)."""
+    hits = np.flatnonzero(r.column(column) >= threshold)
+    return float(r.column("env_steps")[hits[0]]) if hits.size else np.inf
+
+
+def _median_steps(steps: list[float]) -> str:
+    finite = [s for s in steps if np.isfinite(s)]
+    if not finite:
+        return "not reached"
+    median = float(np.median(steps))
+    shown = f"{median:.3g}" if np.isfinite(median) else "not reached by half"
+    return f"{shown} ({len(finite)} of {len(steps)} seeds reach it)"
+
+
 def policy_summary_markdown(records: list[RunRecord], threshold: float = 0.9) -> str:
-    """Per policy: how many seeds end above ``threshold`` final eval success, and the median
-    env steps at which training success first reached ``threshold`` (the study's targets,
-    docs/experiments.md, "The study")."""
+    """Per configuration (:func:`record_label`): seeds, final eval success as mean ± std over
+    seeds, how many seeds end ≥ ``threshold``, and the median env steps to the first
+    deterministic evaluation ≥ ``threshold`` (and to the first epoch whose training episodes
+    reach it); the study's targets, docs/experiments.md, "The study"."""
     lines = [
-        f"| policy | seeds | seeds with final eval success ≥ {threshold:.0%} "
-        f"| median env steps to {threshold:.0%} training success |",
-        "| --- | --- | --- | --- |",
+        "| configuration | seeds | final eval success, mean ± std "
+        f"| seeds with final eval success ≥ {threshold:.0%} "
+        f"| median env steps to the first evaluation ≥ {threshold:.0%} "
+        f"| median env steps to training success ≥ {threshold:.0%} |",
+        "| --- | --- | --- | --- | --- | --- |",
     ]
-    for policy in sorted({r.policy for r in records}):
-        group = [r for r in records if r.policy == policy]
-        above = sum(r.final.get("eval_success_rate", 0.0) >= threshold for r in group)
-        reached = []
-        for r in group:
-            hits = np.flatnonzero(r.column("success_rate") >= threshold)
-            reached.append(r.column("env_steps")[hits[0]] if hits.size else np.inf)
-        median = float(np.median(reached))
-        shown = f"{median:.3g}" if np.isfinite(median) else "not reached"
-        lines.append(f"| {policy} | {len(group)} | {above} | {shown} |")
+    groups: dict[str, list[RunRecord]] = {}
+    for r in records:
+        groups.setdefault(record_label(r), []).append(r)
+    for label, group in sorted(groups.items()):
+        final = np.array([r.final.get("eval_success_rate", np.nan) for r in group], dtype=float)
+        above = int(np.sum(final >= threshold))
+        evals = _median_steps([first_reaching(r, "eval_success_rate", threshold) for r in group])
+        train = _median_steps([first_reaching(r, "success_rate", threshold) for r in group])
+        lines.append(
+            f"| {label} | {len(group)} | {np.nanmean(final):.2f} ± {np.nanstd(final):.2f} "
+            f"| {above} | {evals} | {train} |"
+        )
     return "\n".join(lines)
+
+
+def commands_markdown(records: list[RunRecord]) -> list[str]:
+    """The commands that made the runs (their ``command.txt``), collapsed: what every command
+    shares once, then what each invocation added (``# resumed:`` lines counted, not repeated)."""
+    import shlex
+
+    lines = []
+    for r in records:
+        if (r.path / "command.txt").is_file():
+            lines += [ln.strip() for ln in (r.path / "command.txt").read_text().splitlines()]
+    resumed = {ln.removeprefix("# resumed:").strip() for ln in lines if ln.startswith("# resumed:")}
+    started = {ln for ln in lines if ln and not ln.startswith("#")}
+    unique = sorted(started | resumed)
+    if len(unique) <= 1:
+        return ["```", *unique, "```"]
+    words = [shlex.split(c) for c in unique]
+    common = [w for w in words[0] if all(w in ws for ws in words)]
+    parts = sorted({shlex.join([w for w in ws if w not in common]) for ws in words})
+    return [
+        f"{len(unique)} invocations ({len(resumed)} of them also resumed interrupted runs), "
+        "each the command",
+        "",
+        "```",
+        shlex.join(common) + " …",
+        "```",
+        "",
+        "with at `…`: " + "; ".join(f"`{p}`" if p else "nothing" for p in parts) + ".",
+    ]
 
 
 def machine_description() -> str:
@@ -279,13 +351,6 @@ def write_report(
     ``offsets_table`` if given, commands) into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     plot_learning_curves(records, out / "learning_curves.png", title)
-    commands = sorted(
-        {
-            (r.path / "command.txt").read_text().strip()
-            for r in records
-            if (r.path / "command.txt").is_file()
-        }
-    )
     text = [f"# {title}", ""]
     if notes:
         text += [notes.strip(), ""]
@@ -295,8 +360,9 @@ def write_report(
             "",
             "Curves: mean ± 1 std over seeds of the training episodes of each epoch (stochastic "
             "actions), and of the deterministic evaluations (mean actions, seeded episodes, "
-            "every `train.eval_every` epochs); thick: smoothed over 5 points, thin: raw. "
-            "*Final eval success*: the evaluation at the end of training.",
+            "every `train.eval_every` epochs); thick: smoothed over 5 points, thin: raw, band: "
+            "±1 std over seeds. *Final eval success*: the evaluation at the end of training; "
+            "*best eval success*: the best evaluation during training.",
             "",
             policy_summary_markdown(records),
             "",
@@ -304,14 +370,9 @@ def write_report(
             "",
         ]
         + ([offsets_section(offsets_table)] if offsets_table is not None else [])
+        + ["## How this was made", ""]
+        + commands_markdown(records)
         + [
-            "## How this was made",
-            "",
-            "```",
-        ]
-        + commands
-        + [
-            "```",
             "",
             f"- report written from commit `{runs.git_commit()}`",
             f"- machine: {machine_description()}",
@@ -323,10 +384,13 @@ def write_report(
     return path
 
 
-def log_report(folder: Path, title: str, uri: str, experiment: str = "reports") -> str:
-    """Log a written report folder (PNGs, Markdown) as a tracked run of ``experiment``."""
+def log_report(
+    folder: Path, title: str, uri: str, experiment: str = "reports", name: str = ""
+) -> str:
+    """Log a written report folder (PNGs, Markdown) as a tracked run ``name`` (default: the
+    folder's name) of ``experiment``."""
     tracking.configure(uri)
     tags = {"cnfctl.role": "report", "cnfctl.title": title}
-    with tracking.started_run(experiment, folder.name, tags) as run_id:
+    with tracking.started_run(experiment, name or folder.name, tags) as run_id:
         tracking.log_artifact(run_id, folder)
     return run_id

@@ -3,9 +3,10 @@
 :func:`write_run_artifacts` is called in the launching process after each run that FINISHED
 (:func:`cnfctl.experiments.launch.after_run`). Into the run folder, and logged to its MLflow run:
 
-- ``learning_curve.png``: training return and success rate per epoch and the deterministic
-  evaluations' success rate against env steps (:func:`cnfctl.experiments.figures.plot_curves`;
-  the curve is named by :func:`~cnfctl.experiments.figures.run_label`);
+- ``learning_curve.png``: return (top) and success rate (bottom) of the training episodes per
+  epoch and of the deterministic evaluations against env steps
+  (:func:`cnfctl.experiments.figures.plot_run`), titled by
+  :func:`~cnfctl.experiments.figures.run_label` and the seed over what else sets the run apart;
 - ``rollout.gif`` (``train.gif: true``, the default): one deterministic episode of the final
   model from ``reset(seed=train.eval_seed)`` -- the first evaluation episode -- in
   ``train.gif_frames`` frames at the env's render size, each annotated with the step, the
@@ -23,21 +24,31 @@ import numpy as np
 from cnfctl import tracking
 from cnfctl.envs.factory import make_env
 from cnfctl.experiments.evaluate import load_policy, rollout
-from cnfctl.experiments.figures import EVAL_PANELS, TRAIN_PANELS, plot_curves, run_label
+from cnfctl.experiments.figures import plot_run, run_label
 from cnfctl.experiments.play import Overlay
 from cnfctl.experiments.report import load_run
 
-#: The panels of a run's learning curve: training return and success, evaluation success.
-RUN_PANELS = (*TRAIN_PANELS, EVAL_PANELS[1])
 #: Frame rate of ``rollout.gif`` [frames/s].
 GIF_FPS = 4
 
 
-def learning_curve(cfg: dict[str, Any], folder: Path, title: str = "") -> Path:
+def distinguishing(run_name: str, cfg: dict[str, Any]) -> str:
+    """The words of a run's MLflow name (:func:`cnfctl.experiments.launch.run_name`) that the
+    figure's title does not already say: the policy, the learner and the seed left out.
+
+    >>> cfg = {"policy": {"name": "cnf_ti"}, "algo": {"name": "ppo"}, "seed": 0}
+    >>> distinguishing("cnf_ti ppo s0 train.epochs=3 env.horizon=50", cfg)
+    'train.epochs=3  env.horizon=50'
+    """
+    known = {str(cfg["policy"]["name"]), str(cfg["algo"]["name"]), f"s{cfg['seed']}"}
+    return "  ".join(w for w in run_name.split() if w not in known)
+
+
+def learning_curve(cfg: dict[str, Any], folder: Path, run_name: str = "") -> Path:
     """``learning_curve.png`` of the run folder ``folder`` (which holds ``metrics.csv``)."""
     rec = load_run(folder)
     path = folder / "learning_curve.png"
-    plot_curves({run_label(cfg): [rec]}, path, panels=RUN_PANELS, title=title, window=3)
+    plot_run(rec, run_label(cfg), path, distinguishing(run_name, cfg) if run_name else "")
     return path
 
 

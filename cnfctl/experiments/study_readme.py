@@ -374,8 +374,10 @@ def readme_text(results: Path) -> str:
         "",
         "Laid out like the paper's Fig. 6b/6c: return (left) and success rate (right) of the "
         "deterministic evaluations (the same 20 seeded starts for every run and epoch) against env "
-        "steps; per entry the mean over its finished seeds, smoothed over 5 evaluations (thick), "
-        "the raw mean (thin) and ±1 std over seeds (band). Entries: "
+        "steps, one row per learner on the same axes, one colour per policy; per entry the mean "
+        "over its finished seeds, smoothed over 5 evaluations (thick), the raw mean (thin) and ±1 "
+        "std over seeds (band). The return axis spans the smoothed means: a band or a raw dip "
+        "beyond it is cut. Entries: "
         + ", ".join(f"`{n}` = {labels[n]}" for n in planned if n in labels)
         + ".",
         "",
@@ -429,7 +431,8 @@ def write_readme(results: Path, out: Path | None = None) -> Path:
     labels = entry_labels(study, records)
     planned = _plan(study, records)
     groups = {labels[n]: [r for r in records if r.policy == n] for n in planned if n in labels}
-    plot_curves(groups, out / "learning_curves.png")
+    title = "The study: deterministic evaluations (20 seeded starts) against env steps"
+    plot_curves(groups, out / "learning_curves.png", title=title)
     path = out / "README.md"
     path.write_text(text)
     return path
