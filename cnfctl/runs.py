@@ -16,6 +16,7 @@ checkpoint (:func:`last_checkpoint`) is always a whole one, even after a SIGKILL
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import importlib.metadata
 import json
@@ -152,18 +153,54 @@ def save_checkpoint(
     """Write ``folder/epoch_XXXX/`` atomically (temp folder, then rename); return its path."""
     folder.mkdir(parents=True, exist_ok=True)
     final = folder / checkpoint_name(epoch)
+    for partial in folder.glob(".tmp-epoch_*"):  # left by a write that failed (disk full, kill)
+        shutil.rmtree(partial, ignore_errors=True)
     tmp = folder / f".tmp-{checkpoint_name(epoch)}-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
-    model.save(tmp / "model.zip")
-    with (tmp / "rng.pkl").open("wb") as f:
-        pickle.dump(rng, f)
-    write_metrics_csv(tmp / "metrics.csv", rows)
-    write_json(tmp / "state.json", {**state, "epoch": epoch})
+    try:
+        model.save(tmp / "model.zip")
+        with (tmp / "rng.pkl").open("wb") as f:
+            pickle.dump(rng, f)
+        write_metrics_csv(tmp / "metrics.csv", rows)
+        write_json(tmp / "state.json", {**state, "epoch": epoch})
+    except BaseException:  # nothing half-written stays: the last complete checkpoint is kept
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     if final.exists():  # a resumed run re-reaching an epoch whose checkpoint survived
         shutil.rmtree(final)
     os.rename(tmp, final)
     return final
+
+
+def write_error(folder: Path, text: str) -> bool:
+    """``folder/error.txt`` (a failed run's traceback); if it cannot be written whole (the disk
+    is full), no file rather than an empty or truncated one. True if written."""
+    path = folder / "error.txt"
+    try:
+        path.write_text(text)
+    except OSError:
+        with contextlib.suppress(OSError):
+            path.unlink()
+        return False
+    return True
+
+
+def failure_message(exc: BaseException, folder: Path) -> str:
+    """One line saying why a run failed (tag ``cnfctl.error``, the sweep's summary); a full disk
+    names the folder and what to do.
+
+    >>> import errno
+    >>> failure_message(OSError(errno.ENOSPC, "No space left on device"), Path("runs/train/x"))
+    'no space left on device writing runs/train/x: free space, or train.out=... elsewhere'
+    >>> failure_message(ValueError("bad\nmore"), Path("x"))
+    'ValueError: bad'
+    """
+    import errno
+
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"no space left on device writing {folder}: free space, or train.out=... elsewhere"
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    return f"{type(exc).__name__}: {text}"
 
 
 def checkpoints(folder: Path) -> list[Path]:

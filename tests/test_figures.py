@@ -4,13 +4,16 @@ point-mass figure's precision floor and key, and play's frame overlay."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from cnfctl.experiments import figures, report
+from cnfctl.experiments import figures, palette, report
+
+REPO = Path(__file__).resolve().parent.parent
 
 
 class Run(SimpleNamespace):
@@ -58,16 +61,26 @@ def test_curves_are_named_and_the_legend_hides_no_data(tmp_path: Path) -> None:
     }
     fig = figures.plot_curves(groups, tmp_path / "c.png", panels=figures.TRAIN_PANELS)
     assert (tmp_path / "c.png").stat().st_size > 10_000
-    (legend,) = fig.legends
+    data_axes = [ax for ax in fig.axes if ax.axison]
+    (legend,) = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
     assert [t.get_text() for t in legend.get_texts()] == [
         "CNF-TI (PPO): mean ± 1 std of 2 seeds",
         "CNF-N (PPO): mean ± 1 std of 2 seeds",
         "NN (PPO): seed 2",
     ]
+    (key,) = fig.legends  # what the line widths and the band mean
+    texts = [t.get_text() for t in key.get_texts()]
+    assert texts[:3] == [
+        "thick: mean, smoothed over 5 points",
+        "thin: mean, raw",
+        "band: ±1 std over seeds",
+    ]
     legends, axes = boxes(fig)
-    assert legends and not any(lg.overlaps(ax) for lg in legends for ax in axes)
-    for ax, (_, ylabel) in zip(fig.axes, figures.TRAIN_PANELS, strict=True):
-        assert ax.get_xlabel() == "env steps (×10⁶)" and ax.get_ylabel() == ylabel
+    data_boxes = [ax.get_window_extent() for ax in data_axes]
+    assert legends and not any(lg.overlaps(ax) for lg in legends for ax in data_boxes)
+    del axes
+    for ax, (_, ylabel) in zip(data_axes, figures.TRAIN_PANELS, strict=True):
+        assert ax.get_xlabel() == "env steps" and ax.get_title() == f"PPO: {ylabel}"
         named = [ln for ln in ax.get_lines() if not ln.get_label().startswith("_")]
         assert len(named) == 3
         # the two curves at 0 coincide: their styles and marker positions differ
@@ -75,7 +88,64 @@ def test_curves_are_named_and_the_legend_hides_no_data(tmp_path: Path) -> None:
         np.testing.assert_array_equal(a.get_ydata(), b.get_ydata())
         assert a.get_linestyle() != b.get_linestyle() and a.get_marker() != b.get_marker()
         assert a.get_markevery() != b.get_markevery()
-    assert fig.axes[1].get_xlim()[1] == pytest.approx(0.1, rel=0.1)  # 10^5 steps = 0.1 x 10^6
+        assert [ln.get_color() for ln in named] == [
+            palette.colour(label) for label in groups
+        ]  # the palette's colours, the same in every figure
+    assert data_axes[1].get_xlim()[1] == pytest.approx(1e5, rel=0.1)  # 20 epochs x 5000 steps
+
+
+def test_learners_get_a_row_each_on_the_same_axes(tmp_path: Path) -> None:
+    """PPO and ARS curves in two rows whose return axes are the same and span the smoothed
+    means, not a band: one wide band (an outlier seed) does not set the scale."""
+    wild = fake(1, [0.0] * 20, ret=-40.0)
+    wild.metrics["eval_return"] = np.where(np.isnan(wild.metrics["eval_return"]), np.nan, -400.0)
+    groups = {
+        "CNF-TI (ARS)": [fake(0, [0.5] * 20, ret=-30.0)],
+        "NN (PPO)": [fake(0, [0.0] * 20, ret=-60.0), wild],  # mean -230 with a huge std
+        "CNF-TI (PPO)": [fake(0, [0.1] * 20, ret=-41.0)],
+    }
+    fig = figures.plot_curves(groups, tmp_path / "s.png")
+    ret_ppo, suc_ppo, leg_ppo, ret_ars, suc_ars, leg_ars = fig.axes
+    assert ret_ppo.get_title().startswith("PPO") and ret_ars.get_title().startswith("ARS")
+    assert ret_ppo.get_ylim() == ret_ars.get_ylim() and suc_ppo.get_ylim() == suc_ars.get_ylim()
+    lo, hi = ret_ppo.get_ylim()
+    assert lo == pytest.approx(-230 - 0.12 * 200) and hi == pytest.approx(-30 + 0.12 * 200)
+    assert [t.get_text() for t in leg_ars.get_legend().get_texts()] == ["CNF-TI (ARS): seed 0"]
+    assert figures.RETURN_NOTE in [t.get_text() for t in fig.legends[0].get_texts()]
+    spec = figures.figure_spec(fig, tmp_path / "s.png")
+    assert spec == json.loads((tmp_path / "s.json").read_text())  # written beside the PNG
+
+
+def test_a_short_run_s_ticks_do_not_overlap(tmp_path: Path) -> None:
+    """A 3-epoch run of 100 env steps each: the env-steps ticks (engineering notation) stay
+    apart, the title is the run's reader name and seed, the legend says thin from thick."""
+    run = fake(0, [0.0, 0.5, 1.0])
+    run.metrics["env_steps"] = np.array([100.0, 200.0, 300.0])
+    fig = figures.plot_run(run, "CNF-TI (PPO)", tmp_path / "r.png", "train.epochs=3")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    ax = fig.axes[1]
+    labels = [t for t in ax.get_xticklabels() if t.get_text() and t.get_visible()]
+    assert len(labels) >= 3
+    extents = [t.get_window_extent(renderer) for t in labels]
+    assert not any(a.overlaps(b) for i, a in enumerate(extents) for b in extents[i + 1 :])
+    assert all(len(t.get_text()) <= 5 for t in labels)  # "100", "150", ... not 0.000100
+    assert fig._suptitle.get_text() == "CNF-TI (PPO), seed 0"
+    assert fig.axes[0].get_title() == "train.epochs=3"
+    (legend,) = fig.legends
+    assert [t.get_text() for t in legend.get_texts()] == [
+        "training episodes, per epoch",
+        "training episodes, smoothed over 3 epochs",
+        "deterministic evaluation",
+    ]
+    from PIL import Image
+
+    with Image.open(tmp_path / "r.png") as im:
+        width, height = im.size
+    assert 800 <= width <= 1300 and 600 <= height <= 900  # readable at preview size
 
 
 def test_report_names_curves_by_their_configuration(tmp_path: Path) -> None:
@@ -118,6 +188,11 @@ def test_pointmass_figure_stops_at_the_precision_floor_and_has_a_key(tmp_path: P
         assert drawn.min() >= pm.PRECISION_FLOOR * v[0]  # ... the figure does not
         assert np.isnan(y[-1])
     assert v_ax.get_xlim() == err_ax.get_xlim()
+    t = trajs["base"].t.numpy()
+    floor_at = max(t[np.flatnonzero(v < pm.PRECISION_FLOOR * v[0])[0]] for v in V)
+    assert floor_at < v_ax.get_xlim()[1] <= 1.2 * floor_at < t[-1]  # cropped to the floor
+    assert traj_ax.get_xlabel() == "$x_1$ [m]" and traj_ax.get_ylabel() == "$x_2$ [m]"
+    assert v_ax.get_xlabel() == "t [s]"
     key = traj_ax.get_legend()
     assert [t.get_text() for t in key.get_texts()] == [
         "agent 1",
@@ -143,3 +218,60 @@ def test_play_overlay_says_step_distance_and_success() -> None:
     assert (out[60:] == frame[60:]).all()  # the scene below is untouched
     grey = annotate(frame, ["step 0/250"], inserted=False)
     assert (grey[:10] == (40, 40, 40)).all(-1).mean() > 0.5
+
+
+def _same_spec(drawn: dict, committed: dict) -> None:
+    """Two figure specs agree: sizes, texts and legends exactly, y-limits to 1e-3."""
+    assert drawn["size_px"] == committed["size_px"]
+    assert drawn["title"] == committed["title"] and drawn["legends"] == committed["legends"]
+    assert len(drawn["axes"]) == len(committed["axes"])
+    for a, b in zip(drawn["axes"], committed["axes"], strict=True):
+        assert {k: v for k, v in a.items() if k != "ylim"} == {
+            k: v for k, v in b.items() if k != "ylim"
+        }
+        assert a.get("ylim", [0, 0]) == pytest.approx(b.get("ylim", [0, 0]), abs=1e-3)
+
+
+def _png_size(path: Path) -> list[int]:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return list(im.size)
+
+
+@pytest.mark.parametrize("name", ["docs/learning_curve.png", "docs/pointmass.png"])
+def test_committed_doc_figures_are_what_the_code_draws(name: str, tmp_path: Path) -> None:
+    """docs/learning_curve.png (a run's curve) and docs/pointmass.png (Fig. 4) redrawn from the
+    committed files by their code: the same size and figure spec (not pixels)."""
+    from cnfctl.experiments import doc_figures
+
+    committed = REPO / name
+    drawn = doc_figures.DOC_FIGURES[Path(name)](tmp_path / Path(name).name)
+    spec = json.loads(figures.spec_path(drawn).read_text())
+    _same_spec(spec, json.loads(figures.spec_path(committed).read_text()))
+    assert _png_size(committed) == spec["size_px"]
+
+
+def test_committed_study_figure_is_what_the_study_draws(tmp_path: Path) -> None:
+    """results/learning_curves.png is `cnfctl study --report-only`'s: redrawn into another
+    folder, the same size and figure spec; a row per learner; CNF-TI the palette's blue."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "cnfctl.cli", "study", "--report-only", "--out", str(tmp_path)],
+        capture_output=True, text=True, cwd=REPO, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    committed = REPO / "results" / "learning_curves.png"
+    spec = json.loads((tmp_path / "learning_curves.json").read_text())
+    _same_spec(spec, json.loads(figures.spec_path(committed).read_text()))
+    assert _png_size(committed) == spec["size_px"] == _png_size(tmp_path / "learning_curves.png")
+    titles = [a["title"] for a in spec["axes"] if "title" in a]
+    assert titles == [
+        "PPO: return (deterministic evaluation)",
+        "PPO: success rate (deterministic evaluation)",
+        "ARS: return (deterministic evaluation)",
+        "ARS: success rate (deterministic evaluation)",
+    ]
+    assert (tmp_path / "README.md").read_text() == (REPO / "results" / "README.md").read_text()

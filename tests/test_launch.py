@@ -113,7 +113,8 @@ def test_summary_table_and_exit_codes():
     killed = RunResult("r2", "nn", 1, "KILLED", epochs=2, message="stopped by SIGTERM at epoch 2")
     table = summary_table([ok, killed])
     lines = table.splitlines()
-    assert lines[0].split()[:4] == ["policy", "seed", "run", "id"]
+    assert lines[0].split()[:5] == ["policy", "learner", "seed", "run", "id"]
+    assert lines[2].split()[1] == "-"  # no run folder with a config.yaml: learner unknown
     assert (
         "cnf_ti" in lines[2] and "0.50" in lines[2] and "-12.3" in lines[2] and "61 s" in lines[2]
     )
@@ -210,3 +211,13 @@ def test_map_calls_in_order_and_raises(launcher: dict) -> None:
         map_calls(operator.truediv, [(1, 1), (1, 0)], launcher)
     with pytest.raises(ConfigError, match="launcher.jobs=0"):
         map_calls(operator.add, calls, {**launcher, "jobs": 0})
+
+
+def test_summary_table_names_the_learner(tmp_path: Path) -> None:
+    """An ARS sweep's table says ars (from each run folder's config.yaml), a PPO one ppo."""
+    for name, algo in (("a", "ars"), ("b", "ppo")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "config.yaml").write_text(f"algo: {{name: {algo}}}\nseed: 0\n")
+    results = [RunResult(n, "cnf_ti", 0, "FINISHED", run_dir=str(tmp_path / n)) for n in ("a", "b")]
+    rows = [line.split() for line in summary_table(results).splitlines()[2:4]]
+    assert [(r[0], r[1]) for r in rows] == [("cnf_ti", "ars"), ("cnf_ti", "ppo")]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -50,13 +51,17 @@ def test_report_exports_and_summarises(tmp_path: Path) -> None:
     assert (export / "cnf_ti" / "seed1" / "metrics.csv").is_file()
     assert (export / "learning_curves.png").stat().st_size > 10_000
     text = (export / "README.md").read_text()
-    assert "| cnf_ti | 0 | 2 |" in text  # first insertion in epoch 2
-    assert "| nn | 0 | never |" in text
-    assert "cnfctl train policy=nn seed=0" in text
-    # per policy: seeds above 90 % final eval success, median steps to 90 % training success
-    # cnf_ti: 90 % first reached at 15000, never, 10000 env steps -> median 15000
-    assert "| cnf_ti | 3 | 2 | 1.5e+04 |" in text
-    assert "| nn | 1 | 0 | not reached |" in text
+    assert "| cnf_ti | 0 | 0.50 | - | 1.00 |" in text  # late training, best and final eval
+    assert "| nn | 0 | 0.00 | - | 0.00 |" in text
+    # the four commands: what they share once, what each added
+    assert "cnfctl train …" in text and "`policy=nn seed=0`" in text
+    assert "cnfctl train policy=nn seed=0\n" not in text
+    # per policy: final eval success mean ± std, seeds ≥ 90 %, median steps to 90 % (the
+    # fake runs have no evaluations; training: 15000, never, 10000 env steps -> median 15000)
+    assert (
+        "| cnf_ti | 3 | 0.83 ± 0.24 | 2 | not reached | 1.5e+04 (2 of 3 seeds reach it) |" in text
+    )
+    assert "| nn | 1 | 0.00 ± 0.00 | 0 | not reached | not reached |" in text
     recs = report.load_runs(export)
     labels = report.plot_learning_curves(recs, tmp_path / "curves.png")
     # one curve per configuration (the fake folders' config.yaml has no policy: its name)
@@ -136,7 +141,9 @@ def test_report_from_experiment_finished_runs_only(trained: dict, tmp_path: Path
     assert res.returncode == 0, res.stderr
     text = (tmp_path / "r1" / "README.md").read_text()
     assert text.startswith("# Training runs: experiment x")
-    assert "| cnf_ti | 0 |" in text and "| cnf_ti | 1 | 0 |" in text  # one seed, none above 90 %
+    # named as in the figure; one seed, none above 90 %
+    assert "| CNF-TI (PPO) | 0 |" in text and "| CNF-TI (PPO) | 1 | " in text
+    assert re.search(r"\| CNF-TI \(PPO\) \| 1 \| \d\.\d\d ± 0\.00 \| 0 \|", text)
     assert (tmp_path / "r1" / "learning_curves.png").stat().st_size > 10_000
     assert "Table I" not in text  # no eval-offsets table in this working directory
 
@@ -152,7 +159,7 @@ def test_report_from_experiment_finished_runs_only(trained: dict, tmp_path: Path
     res = _cli(tmp, db, "report", "--experiment", "x", "--out", str(tmp_path / "r2"))
     assert res.returncode == 0, res.stderr
     text = (tmp_path / "r2" / "README.md").read_text()
-    assert "| nn_done | 0 |" in text and "| cnf_ti | 0 |" in text
+    assert "| nn_done | 0 |" in text and "| CNF-TI (PPO) | 0 |" in text
     assert "nn_running" not in text
 
 
@@ -243,6 +250,7 @@ def test_report_is_logged_to_mlflow(tmp_path: Path) -> None:
     mlflow.set_tracking_uri(env["MLFLOW_TRACKING_URI"])
     found = mlflow.search_runs(experiment_names=["reports"], output_format="list")
     assert len(found) == 1 and found[0].data.tags["cnfctl.role"] == "report"
+    assert found[0].info.run_name == report.report_names(runs)[0]  # the folder's path
     names = {a.path for a in mlflow.MlflowClient().list_artifacts(found[0].info.run_id)}
     assert {"README.md", "learning_curves.png"} <= names
 
@@ -258,5 +266,37 @@ def test_summaries_count_a_final_of_exactly_the_threshold_and_skip_validation_ep
     rows += ["5,25000,,", "6,30000,,"]  # two validation epochs: no training episodes
     (folder / "metrics.csv").write_text("\n".join(rows) + "\n")
     recs = report.load_runs(tmp_path / "runs")
-    assert "| cnf_ti | 0 | 1 | 0.75 | 0.90 |" in report.summary_markdown(recs, last=2)
-    assert "| cnf_ti | 1 | 1 | 2e+04 |" in report.policy_summary_markdown(recs, threshold=0.9)
+    assert "| cnf_ti | 0 | 0.75 | - | 0.90 |" in report.summary_markdown(recs, last=2)
+    assert (
+        "| cnf_ti | 1 | 0.90 ± 0.00 | 1 | not reached | 2e+04 (1 of 1 seeds reach it) |"
+        in report.policy_summary_markdown(recs, threshold=0.9)
+    )
+
+
+def test_report_of_a_results_tree_names_it_and_finds_its_table_i(tmp_path: Path) -> None:
+    """`cnfctl report res/runs` beside a study.json: titled as the study's runs, written to
+    runs/reports/res-runs, Table I from res/offsets/table.md; the steps to 90 % are the
+    deterministic evaluations' (here 2 of 2 seeds reach 0.9 there, never in training)."""
+    for seed in (0, 1):
+        folder = tmp_path / "res" / "runs" / "cnf_ti_ars" / f"seed{seed}"
+        fake_run(folder, "cnf_ti_ars", seed, [0.2, 0.3])
+        rows = ["epoch,env_steps,return_mean,success_rate,eval_success_rate"]
+        rows += ["1,5000,-40,0.2,", f"2,10000,-39,0.3,{0.9 + 0.05 * seed}"]
+        (folder / "metrics.csv").write_text("\n".join(rows) + "\n")
+        (folder / "config.yaml").write_text(
+            f"seed: {seed}\npolicy: {{name: cnf_ti, kind: cnf_ti}}\nalgo: {{name: ars}}\n"
+            "flow: {layers: 2, axis_scale: false}\n"
+        )
+    (tmp_path / "res" / "study.json").write_text("{}")
+    (tmp_path / "res" / "offsets").mkdir()
+    (tmp_path / "res" / "offsets" / "table.md").write_text(TABLE.format(rid="abc", cell="4/5"))
+    res = subprocess.run(
+        [sys.executable, "-m", "cnfctl.cli", "report", "res/runs", "--no-mlflow"],
+        capture_output=True, text=True, cwd=tmp_path,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    text = (tmp_path / "runs" / "reports" / "res-runs" / "README.md").read_text()
+    assert text.startswith("# The study's training runs (res/runs)\n")
+    assert "| CNF-TI (ARS) | 0 |" in text  # reader names, as the figure's legend
+    assert "| abc | -z | 4/5 |" in text and "From `res/offsets/table.md`" in text
+    assert "first evaluation ≥ 90%" in text and "| 1e+04 (2 of 2 seeds reach it) |" in text

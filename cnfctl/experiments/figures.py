@@ -210,7 +210,7 @@ def robust_limits(values: Sequence[np.ndarray], pad: float = 0.12) -> tuple[floa
     if finite.size == 0:
         return (0.0, 1.0)
     lo, hi = float(finite.min()), float(finite.max())
-    span = max(hi - lo, 1e-9)
+    span = hi - lo if hi - lo > 1e-9 else max(abs(hi), 1.0)  # flat curves: a visible range
     return (round(lo - pad * span, 6), round(hi + pad * span, 6))
 
 

@@ -387,9 +387,9 @@ def _set_up_process(cfg: dict[str, Any], folder: Path) -> None:
 
 def _failed(run_id: str, folder: Path, result: RunResult, exc: Exception) -> None:
     """End a run that raised: ``error.txt`` (traceback), tag ``cnfctl.error``, status FAILED."""
-    (folder / "error.txt").write_text(traceback.format_exc())
+    runs.write_error(folder, traceback.format_exc())  # none if the disk is full
     result.status = "FAILED"
-    result.message = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    result.message = runs.failure_message(exc, folder)
     with contextlib.suppress(Exception):
         tracking.set_tags(run_id, {"cnfctl.error": result.message})
         tracking.log_artifact(run_id, folder / "error.txt")
