@@ -1,0 +1,79 @@
+"""The help texts, as a user reads them (`cnfctl … --help` in a subprocess): every learner named,
+no claim the results contradict, flags without a ``<bool>`` type, defaults read from conf/,
+units, and usage lines in plain words."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cnfctl.config import load_defaults
+
+COMMANDS = [
+    [],
+    ["train"],
+    ["tune"],
+    ["report"],
+    ["study"],
+    ["eval-offsets"],
+    ["play"],
+    ["ui"],
+    ["demo", "pointmass"],
+    ["demo", "dualarm"],
+]
+
+
+def help_of(*command: str) -> str:
+    proc = subprocess.run(
+        [str(Path(sys.executable).with_name("cnfctl")), *command, "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={"COLUMNS": "200", "PATH": "/usr/bin:/bin", "TERM": "dumb"},
+    )
+    assert proc.returncode == 0, proc.stderr
+    return " ".join(proc.stdout.split())  # one line: the terminal's wrapping undone
+
+
+@pytest.fixture(scope="module")
+def helps() -> dict[str, str]:
+    return {" ".join(c) or "cnfctl": help_of(*c) for c in COMMANDS}
+
+
+def test_no_flag_reads_bool_and_usage_is_plain(helps: dict[str, str]) -> None:
+    for name, text in helps.items():
+        assert "<bool>" not in text, name
+        assert re.search(r"\{[A-Za-z_]+\}", text) is None, name  # no {RUN}
+    assert "Usage: cnfctl play [OPTIONS] RUN [overrides]..." in helps["play"]
+    assert "--dry-run" in helps["study"] and "--mlflow --no-mlflow" in helps["report"]
+
+
+def test_every_learner_is_named_and_nothing_false_is_claimed(helps: dict[str, str]) -> None:
+    for name in ("cnfctl", "train"):
+        for learner in ("algo=ppo", "algo=ars", "algo=cma"):
+            assert learner in helps[name], (name, learner)
+    assert "algo=ars" in helps["tune"] and "algo=cma" in helps["tune"]
+    assert "short PPO runs" not in helps["tune"]
+    # what learns the insertion is ARS (results/README.md), not PPO's gains exploration
+    assert "What learns the insertion: ARS" in helps["train"]
+    assert "exploration=gains flow.layers=0" not in helps["train"]
+    assert "RESULTS/README.md" not in helps["study"]
+
+
+def test_defaults_are_shown_from_conf_with_units(helps: dict[str, str]) -> None:
+    pm, play = load_defaults("pointmass"), load_defaults("play")
+    text = helps["demo pointmass"]
+    assert f"[default: ({pm['n']} in conf/pointmass.yaml)]" in text
+    assert f"[default: ({pm['steps']} in conf/pointmass.yaml)]" in text
+    assert "Mass of every agent [kg]" in text and f"({pm['mass']} kg in" in text
+    assert f"[default: ({play['episodes']} in conf/play.yaml)]" in helps["play"]
+    assert "offsets=[0.05,0.1]` (start offsets ±z in m)" in helps["eval-offsets"]
+
+
+def test_loading_others_runs_is_said_to_unpickle(helps: dict[str, str]) -> None:
+    for name in ("play", "eval-offsets", "train"):
+        assert "unpickle" in helps[name], name
