@@ -12,7 +12,18 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from test_faults import TINY, all_runs, env_of, one_line_error, run, start, template_db, tmp
+from test_faults import (
+    CNFCTL,
+    TINY,
+    all_runs,
+    env_of,
+    one_line_error,
+    run,
+    start,
+    template_db,
+    tmp,
+    wait_for,
+)
 
 __all__ = ["template_db", "tmp"]  # fixtures used here
 
@@ -75,7 +86,7 @@ def test_output_folders_follow_the_umask(tmp: Path) -> None:
     forced 0o755."""
     out = tmp / "demo"
     proc = subprocess.run(
-        [shutil.which("cnfctl") or "cnfctl", "demo", "pointmass", "--steps", "20",
+        [CNFCTL, "demo", "pointmass", "--steps", "20",
          "--instances", "1", "--out", str(out)],
         cwd=tmp, env=env_of(tmp), capture_output=True, text=True, timeout=300,
         preexec_fn=lambda: os.umask(0o027),
@@ -94,9 +105,7 @@ def test_a_signal_during_tune_exits_128_plus_its_number(tmp: Path, sig: int) -> 
         *[a for a in TINY if not a.startswith("train.progress")],
     )  # fmt: skip
     try:
-        from test_faults import wait_for
-
-        wait_for("train/**/checkpoints/epoch_0001/state.json", tmp, proc)
+        wait_for("train/*/*/checkpoints/epoch_0001/state.json", tmp, proc)
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=240)
     finally:
