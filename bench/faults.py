@@ -537,6 +537,10 @@ def run_crashing_mid_training(tmp: Path) -> Outcome:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import faults_last  # the last cases (YAML in conf/, quoting, umask, tune signals, disk full)
+
+    CASES.update(faults_last.CASES)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", default="", help="comma-separated case names")
     parser.add_argument("--keep", action="store_true", help="keep the case folders")

@@ -275,3 +275,14 @@ def test_committed_study_figure_is_what_the_study_draws(tmp_path: Path) -> None:
         "ARS: success rate (deterministic evaluation)",
     ]
     assert (tmp_path / "README.md").read_text() == (REPO / "results" / "README.md").read_text()
+
+
+def test_committed_axis_1e6_figure_is_what_report_draws(tmp_path: Path) -> None:
+    """results/axis_1e6/learning_curves.png is `cnfctl report`'s figure of its run folders
+    (the title, given on its command line, aside): the same size and figure spec."""
+    committed = REPO / "results" / "axis_1e6" / "learning_curves.png"
+    spec = json.loads(figures.spec_path(committed).read_text())
+    records = report.load_runs(REPO / "results" / "axis_1e6" / "cnf_ti")
+    report.plot_learning_curves(records, tmp_path / "c.png", spec["title"])
+    _same_spec(json.loads((tmp_path / "c.json").read_text()), spec)
+    assert _png_size(committed) == spec["size_px"]

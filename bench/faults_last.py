@@ -1,0 +1,139 @@
+"""The last fault cases of `bench/faults.py` (kept apart so that each file stays small): a YAML
+syntax error in conf/, an override value Hydra cannot read, the umask of output folders, SIGTERM
+during `tune`, and a disk that fills up during a run (a 160 KiB tmpfs; needs root).
+
+`bench/faults.py` adds :data:`CASES` to its own; run them with
+``.venv/bin/python bench/faults.py --only yaml_syntax_error_in_conf,disk_full_during_a_run``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+from collections.abc import Callable
+from pathlib import Path
+
+from faults import (
+    CNFCTL,
+    TINY,
+    Outcome,
+    cli,
+    describe,
+    env_of,
+    files,
+    new_store,
+    one_line_error,
+    refused,
+    runs_in,
+    start,
+    wait_for,
+)
+
+CONF = Path(__file__).resolve().parent.parent / "conf"
+CASES: dict[str, Callable[[Path], Outcome]] = {}
+
+
+def case(fn: Callable[[Path], Outcome]) -> Callable[[Path], Outcome]:
+    CASES[fn.__name__] = fn
+    return fn
+
+
+def _run(tmp: Path, *args: str, umask: int | None = None, **env: str):
+    return subprocess.run(
+        [CNFCTL, *args], cwd=tmp, env={**env_of(tmp), **env}, capture_output=True, text=True,
+        timeout=600, preexec_fn=None if umask is None else (lambda: os.umask(umask)),
+    )  # fmt: skip
+
+
+@case
+def yaml_syntax_error_in_conf(tmp: Path) -> Outcome:
+    """conf/tracking/default.yaml (composed by every command) with an unclosed list: train and
+    ui say the file, line and column in one line, exit 2, and write nothing."""
+    out, conf = Outcome(), tmp / "conf"
+    shutil.copytree(CONF, conf)
+    path = conf / "tracking" / "default.yaml"
+    path.write_text(path.read_text() + "broken: [1, 2\n")
+    before = files(tmp)
+    for args in (["train", *TINY, "train.epochs=1"], ["ui", "--dry-run"]):
+        proc = _run(tmp, *args, CNFCTL_CONF=str(conf))
+        one_line_error(out, proc, "conf/tracking/default.yaml, line ")
+    out.left = describe(tmp, before)
+    out.expect(files(tmp) == before, "files were created")
+    return out
+
+
+@case
+def unquoted_space_in_an_override(tmp: Path) -> Outcome:
+    return refused(tmp, ["train", "train.out=my runs (old)"], "quote the value: train.out=")
+
+
+@case
+def output_folder_under_umask_027(tmp: Path) -> Outcome:
+    """A demo's output folder gets the mode the umask gives (rwxr-x---), not a forced 0o755."""
+    out = Outcome()
+    new_store(tmp)
+    proc = _run(tmp, "demo", "pointmass", "--steps", "20", "--instances", "1", "--out",
+                str(tmp / "demo"), umask=0o027)  # fmt: skip
+    out.saw(proc)
+    mode = (tmp / "demo").stat().st_mode & 0o777 if (tmp / "demo").is_dir() else None
+    out.expect(proc.returncode == 0, f"exit {proc.returncode}")
+    out.expect(mode == 0o750, f"mode {oct(mode) if mode is not None else 'none'}")
+    out.left = f"demo folder mode {oct(mode) if mode is not None else '-'}"
+    return out
+
+
+@case
+def sigterm_during_tune(tmp: Path) -> Outcome:
+    """SIGTERM once the first trial has a checkpoint: exit 143 (as train and eval-offsets), the
+    study's parent run KILLED."""
+    out = Outcome()
+    new_store(tmp)
+    tiny = [a for a in TINY if not a.startswith("train.progress")]
+    proc = start(tmp, "tune", "tune.trials=3", "tune.budget=400", f"tune.out={tmp}/tune",
+                 f"tune.write_to={tmp}/tuned.yaml", f"train.out={tmp}/train",
+                 "train.checkpoint_every=1", *tiny)  # fmt: skip
+    wait_for(tmp, "train/*/*/checkpoints/epoch_0001/state.json", proc)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=300)
+    out.saw((proc.returncode, stdout, stderr))
+    parents = [s for _, s, role in runs_in(tmp / "m.db") if role == "tune"]
+    out.expect(proc.returncode == 143, f"exit {proc.returncode}, not 143")
+    out.expect(parents == ["KILLED"], f"parent {parents}")
+    out.left = describe(tmp).split(";")[0]
+    return out
+
+
+@case
+def disk_full_during_a_run(tmp: Path) -> Outcome:
+    """A 160 KiB tmpfs as train.out fills up at a checkpoint: one line, exit 1, run and sweep
+    FAILED, error.txt whole or absent, no partial checkpoint; with room again, --resume
+    finishes it and removes a partial checkpoint left there."""
+    out = Outcome()
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        out.left = "skipped: mounting a tmpfs needs root"
+        return out
+    new_store(tmp)
+    full = tmp / "full"
+    full.mkdir()
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=160k", "tmpfs", str(full)], check=True)
+    try:
+        proc = cli(tmp, "train", f"train.out={full}", "train.epochs=6", "train.gif=false", *TINY)
+        out.saw(proc)
+        status = sorted(s for _, s, role in runs_in(tmp / "m.db") if role in ("run", "sweep"))
+        out.expect(proc.returncode == 1 and not out.traceback, f"exit {proc.returncode}")
+        out.expect(status == ["FAILED", "FAILED"], f"runs {status}")
+        (folder,) = (full / "train").iterdir()
+        error = folder / "error.txt"
+        out.expect(not error.exists() or error.stat().st_size > 0, "an empty error.txt")
+        out.expect(not list(folder.glob("checkpoints/.tmp-*")), "a partial checkpoint")
+        subprocess.run(["mount", "-o", "remount,size=64m", str(full)], check=True)
+        (folder / "checkpoints" / ".tmp-epoch_0009-1").mkdir()
+        resumed = cli(tmp, "train", "--resume", folder.name)
+        out.expect(resumed.returncode == 0, f"resume exit {resumed.returncode}")
+        out.expect(not list(folder.glob("checkpoints/.tmp-*")), "a partial checkpoint after resume")
+        out.left = f"run {status}, resumed: exit {resumed.returncode}"
+    finally:
+        subprocess.run(["umount", "-l", str(full)], check=False)
+    return out
