@@ -221,15 +221,17 @@ def test_play_overlay_says_step_distance_and_success() -> None:
 
 
 def _same_spec(drawn: dict, committed: dict) -> None:
-    """Two figure specs agree: sizes, texts and legends exactly, y-limits to 1e-3."""
+    """Two figure specs agree: sizes, texts and legends exactly, axis limits to 1e-3."""
     assert drawn["size_px"] == committed["size_px"]
     assert drawn["title"] == committed["title"] and drawn["legends"] == committed["legends"]
     assert len(drawn["axes"]) == len(committed["axes"])
     for a, b in zip(drawn["axes"], committed["axes"], strict=True):
-        assert {k: v for k, v in a.items() if k != "ylim"} == {
-            k: v for k, v in b.items() if k != "ylim"
+        limits = ("xlim", "ylim")
+        assert {k: v for k, v in a.items() if k not in limits} == {
+            k: v for k, v in b.items() if k not in limits
         }
-        assert a.get("ylim", [0, 0]) == pytest.approx(b.get("ylim", [0, 0]), abs=1e-3)
+        for k in limits:
+            assert a.get(k, [0, 0]) == pytest.approx(b.get(k, [0, 0]), abs=1e-3), k
 
 
 def _png_size(path: Path) -> list[int]:

@@ -329,8 +329,8 @@ def plot_run(
 
 def figure_spec(fig: Any, png: Path) -> dict[str, Any]:
     """What a drawn figure shows, for comparing a committed PNG with the code (not pixels): the
-    PNG's size in pixels, the title, and per visible axes its title, labels, y-limits and
-    legend entries, and the figure legends' entries."""
+    PNG's size in pixels, the title, and per visible axes its title, labels, x- and y-limits
+    and legend entries, and the figure legends' entries."""
     from PIL import Image
 
     with Image.open(png) as im:
@@ -342,6 +342,7 @@ def figure_spec(fig: Any, png: Path) -> dict[str, Any]:
             "title": ax.get_title(),
             "xlabel": ax.get_xlabel(),
             "ylabel": ax.get_ylabel(),
+            "xlim": [round(float(v), 4) for v in ax.get_xlim()],
             "ylim": [round(float(v), 4) for v in ax.get_ylim()],
             "legend": [t.get_text() for t in legend.get_texts()] if legend else [],
         }
