@@ -14,35 +14,12 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
+from cnfctl.cli_help import conf_option, plain_help
 from cnfctl.errors import ConfigError
 
 F = TypeVar("F", bound=Callable[..., Any])
-
-
-def plain_help() -> None:
-    """Typer's help as click writes it: a flag shows no ``<bool>`` type (``--dry-run``,
-    ``--mlflow/--no-mlflow``: their names say it), and a required argument reads ``RUN`` in the
-    usage line, not ``{RUN}`` (recent Typer releases write both; tests/test_help.py checks)."""
-    from typer import core
-
-    if getattr(core.TyperOption, "_cnfctl_plain", False):
-        return
-    typed = core.TyperOption.display_type_rich
-
-    def display_type_rich(self: Any, ctx: Any) -> str | None:
-        return None if self.is_flag else typed(self, ctx)
-
-    def usage_name(self: Any) -> str:
-        name = self.display_name_raw if self.required else f"[{self.display_name_raw}]"
-        return name + ("..." if self.nargs != 1 else "")
-
-    core.TyperOption.display_type_rich = display_type_rich
-    if hasattr(core.TyperArgument, "_usage_display_name"):
-        core.TyperArgument._usage_display_name = usage_name
-    core.TyperOption._cnfctl_plain = True
-
-
 plain_help()
+
 
 app = typer.Typer(
     help=(
@@ -65,30 +42,6 @@ app.add_typer(demo_app, name="demo")
 Overrides = Annotated[
     list[str] | None, typer.Argument(help="KEY=VALUE overrides of the config (see conf/).")
 ]
-
-
-@functools.cache
-def _conf(config: str) -> dict[str, Any]:
-    from cnfctl.config import load_defaults
-
-    return load_defaults(config)
-
-
-def conf_default(config: str, key: str, unit: str = "") -> str:
-    """The help's ``[default: …]`` of an option whose default is ``key`` of
-    ``conf/<config>.yaml`` (read from there, not repeated here); the file's name if it cannot
-    be read (a damaged conf/ is reported when a command composes it).
-
-    >>> conf_default("play", "episodes")
-    '1 in conf/play.yaml'
-    """
-    try:
-        value: Any = _conf(config)
-        for part in key.split("."):
-            value = value[part]
-    except Exception:  # noqa: BLE001 - help must render whatever conf/ holds
-        return f"conf/{config}.yaml"
-    return f"{value}{unit} in conf/{config}.yaml"
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -165,61 +118,35 @@ PM, DUALARM, PLAY = "pointmass", "dualarm", "play"
 @friendly
 def demo_pointmass(
     overrides: Overrides = None,
-    n: Annotated[
-        int | None,
-        typer.Option(help="Number of agents (>= 2).", show_default=conf_default(PM, "n")),
-    ] = None,
-    controller: Annotated[
-        str | None,
-        typer.Option(help="cnf_n | cnf_ti.", show_default=conf_default(PM, "controller")),
-    ] = None,
+    n: Annotated[int | None, conf_option("Number of agents (>= 2).", PM, "n")] = None,
+    controller: Annotated[str | None, conf_option("cnf_n | cnf_ti.", PM, "controller")] = None,
     graph: Annotated[
-        str | None,
-        typer.Option(
-            help="complete | path | ring | star | custom.", show_default=conf_default(PM, "graph")
-        ),
+        str | None, conf_option("complete | path | ring | star | custom.", PM, "graph")
     ] = None,
     layers: Annotated[
-        int | None,
-        typer.Option(
-            help="Flow depth (0 = identity flow).", show_default=conf_default(PM, "layers")
-        ),
+        int | None, conf_option("Flow depth (0 = identity flow).", PM, "layers")
     ] = None,
     instances: Annotated[
-        int | None,
-        typer.Option(
-            help="Random initial states to simulate.", show_default=conf_default(PM, "instances")
-        ),
+        int | None, conf_option("Random initial states to simulate.", PM, "instances")
     ] = None,
     mass: Annotated[
-        float | None,
-        typer.Option(
-            help="Mass of every agent \\[kg].", show_default=conf_default(PM, "mass", " kg")
-        ),
+        float | None, conf_option("Mass of every agent \\[kg].", PM, "mass", " kg")
     ] = None,
-    steps: Annotated[
-        int | None,
-        typer.Option(help="Integration steps.", show_default=conf_default(PM, "steps")),
-    ] = None,
+    steps: Annotated[int | None, conf_option("Integration steps.", PM, "steps")] = None,
     dt: Annotated[
-        float | None,
-        typer.Option(
-            help="Fixed integration step \\[s].", show_default=conf_default(PM, "dt", " s")
-        ),
+        float | None, conf_option("Fixed integration step \\[s].", PM, "dt", " s")
     ] = None,
     seed: Annotated[
-        int | None,
-        typer.Option(
-            help="Seed of the flow weights and initial states.",
-            show_default=conf_default(PM, "seed"),
-        ),
+        int | None, conf_option("Seed of the flow weights and initial states.", PM, "seed")
     ] = None,
     translate: Annotated[
         bool | None,
-        typer.Option(
+        conf_option(
+            "Also run every instance translated (Fig. 5b).",
+            PM,
+            "translate",
+            "",
             "--translate/--no-translate",
-            help="Also run every instance translated (Fig. 5b).",
-            show_default=conf_default(PM, "translate"),
         ),
     ] = None,
     out: Annotated[
@@ -264,28 +191,17 @@ def demo_dualarm(
     overrides: Overrides = None,
     controller: Annotated[
         str | None,
-        typer.Option(
-            help="scripted (two-phase inserter) | linear (linear consensus).",
-            show_default=conf_default(DUALARM, "demo_controller"),
+        conf_option(
+            "scripted (two-phase inserter) | linear (linear consensus).", DUALARM, "demo_controller"
         ),
     ] = None,
     episodes: Annotated[
-        int | None,
-        typer.Option(
-            help="Rollouts; the GIF shows the first.",
-            show_default=conf_default(DUALARM, "episodes"),
-        ),
+        int | None, conf_option("Rollouts; the GIF shows the first.", DUALARM, "episodes")
     ] = None,
-    seed: Annotated[
-        int | None,
-        typer.Option(help="Seed of the first episode.", show_default=conf_default(DUALARM, "seed")),
-    ] = None,
+    seed: Annotated[int | None, conf_option("Seed of the first episode.", DUALARM, "seed")] = None,
     offset: Annotated[
         float | None,
-        typer.Option(
-            help="Vertical offset of both start targets \\[m].",
-            show_default=conf_default("env/dual_arm", "offset", " m"),
-        ),
+        conf_option("Vertical offset of both start targets \\[m].", "env/dual_arm", "offset", " m"),
     ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Output folder (default: runs/demo/...).")
@@ -564,16 +480,10 @@ def play(
     overrides: Overrides = None,
     offset: Annotated[
         float | None,
-        typer.Option(
-            help="Vertical offset of both start targets \\[m].",
-            show_default=conf_default(PLAY, "offset", " m"),
-        ),
+        conf_option("Vertical offset of both start targets \\[m].", PLAY, "offset", " m"),
     ] = None,
     episodes: Annotated[
-        int | None,
-        typer.Option(
-            help="Rollouts; the GIF shows the first.", show_default=conf_default(PLAY, "episodes")
-        ),
+        int | None, conf_option("Rollouts; the GIF shows the first.", PLAY, "episodes")
     ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Output folder (default: runs/play/...).")

@@ -32,6 +32,7 @@ RANKS = {
     "learners": 4,
     "experiments": 5,
     "cli": 6,
+    "cli_help": 6,
 }
 #: What each layer may import of the package (besides its own layer's modules).
 ALLOWED = {

@@ -218,18 +218,30 @@ def robust_limits(values: Sequence[np.ndarray], pad: float = 0.12) -> tuple[floa
 RETURN_NOTE = "return axes: range of the smoothed means (bands beyond it are cut)"
 
 
-def plot_rows(
-    rows: Mapping[str, Mapping[str, Sequence[Any]]],
+def plot_curves(
+    groups: Mapping[str, Sequence[Any]],
     path: Path,
     panels: Sequence[tuple[str, str]] = EVAL_PANELS,
     title: str = "",
     window: int = 5,
     spec: bool = True,
 ) -> Any:
-    """One row per learner (``rows``: learner -> curve name -> runs), one column per panel
-    (metric), every row on the same axes: a success axis from 0 to 1, a return axis
-    :func:`robust_limits` of all smoothed means; one legend per row beside it, the line key
-    below. Saves ``path`` (and, with ``spec``, its :func:`figure_spec`); returns the figure."""
+    """``cnfctl report``'s figure and the study's (Fig. 6 counterpart): ``groups`` (curve name
+    -> runs) in one row per learner (:func:`by_learner`), one column per panel (metric), every
+    row on the same axes: a success axis from 0 to 1, a return axis :func:`robust_limits` of
+    all smoothed means; one legend per row beside it, the line key below. Saves ``path`` (and,
+    with ``spec``, its :func:`figure_spec`); returns the figure."""
+    fig = _rows_figure(by_learner(groups), panels, window)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    save(fig, path, spec=spec)
+    return fig
+
+
+def _rows_figure(
+    rows: Mapping[str, Mapping[str, Sequence[Any]]], panels: Sequence[tuple[str, str]], window: int
+) -> Any:
+    """The figure of :func:`plot_curves` (``rows``: learner -> curve name -> runs)."""
     plt = _pyplot()
     n = len(panels)
     fig, axes = plt.subplots(
@@ -258,23 +270,7 @@ def plot_rows(
     note = RETURN_NOTE if any("return" in key for key, _ in panels) else ""
     key = line_key(window, "points", note)
     fig.legend(handles=key, loc="outside lower center", ncol=2, frameon=False, fontsize=8.5)
-    if title:
-        fig.suptitle(title, fontsize=11)
-    save(fig, path, spec=spec)
     return fig
-
-
-def plot_curves(
-    groups: Mapping[str, Sequence[Any]],
-    path: Path,
-    panels: Sequence[tuple[str, str]] = EVAL_PANELS,
-    title: str = "",
-    window: int = 5,
-    spec: bool = True,
-) -> Any:
-    """``cnfctl report``'s figure and the study's (Fig. 6 counterpart): :func:`plot_rows` of
-    ``groups`` (curve name -> runs) in rows by learner (:func:`by_learner`)."""
-    return plot_rows(by_learner(groups), path, panels, title, window, spec)
 
 
 def plot_run(

@@ -1,0 +1,61 @@
+"""How the `cnfctl` help reads: flags without a ``<bool>`` type, plain usage lines, and the
+defaults of options shown from conf/ (not repeated in code)."""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import typer
+
+
+def plain_help() -> None:
+    """Typer's help as click writes it: a flag shows no ``<bool>`` type (``--dry-run``,
+    ``--mlflow/--no-mlflow``: their names say it), and a required argument reads ``RUN`` in the
+    usage line, not ``{RUN}`` (recent Typer releases write both; tests/test_help.py checks)."""
+    from typer import core
+
+    if getattr(core.TyperOption, "_cnfctl_plain", False):
+        return
+    typed = core.TyperOption.display_type_rich
+
+    def display_type_rich(self: Any, ctx: Any) -> str | None:
+        return None if self.is_flag else typed(self, ctx)
+
+    def usage_name(self: Any) -> str:
+        name = self.display_name_raw if self.required else f"[{self.display_name_raw}]"
+        return name + ("..." if self.nargs != 1 else "")
+
+    core.TyperOption.display_type_rich = display_type_rich
+    if hasattr(core.TyperArgument, "_usage_display_name"):
+        core.TyperArgument._usage_display_name = usage_name
+    core.TyperOption._cnfctl_plain = True
+
+
+@functools.cache
+def _conf(config: str) -> dict[str, Any]:
+    from cnfctl.config import load_defaults
+
+    return load_defaults(config)
+
+
+def conf_default(config: str, key: str, unit: str = "") -> str:
+    """The help's ``[default: …]`` of an option whose default is ``key`` of
+    ``conf/<config>.yaml`` (read from there, not repeated here); the file's name if it cannot
+    be read (a damaged conf/ is reported when a command composes it).
+
+    >>> conf_default("play", "episodes")
+    '1 in conf/play.yaml'
+    """
+    try:
+        value: Any = _conf(config)
+        for part in key.split("."):
+            value = value[part]
+    except Exception:  # noqa: BLE001 - help must render whatever conf/ holds
+        return f"conf/{config}.yaml"
+    return f"{value}{unit} in conf/{config}.yaml"
+
+
+def conf_option(help: str, config: str, key: str, unit: str = "", *decls: str) -> Any:
+    """A ``typer.Option`` whose shown default is ``key`` of ``conf/<config>.yaml``."""
+    return typer.Option(*decls, help=help, show_default=conf_default(config, key, unit))
