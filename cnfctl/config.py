@@ -57,7 +57,7 @@ _RANGE = re.compile(r"^(?P<a>[^.,\[\]]*)\.\.(?P<b>[^.,\[\]]*)$")
 
 
 def yaml_syntax_error(root: Path | None = None) -> str | None:
-    """The first YAML syntax error in the files of ``root`` (default :data:`CONF_DIR`), as one
+    r"""The first YAML syntax error in the files of ``root`` (default :data:`CONF_DIR`), as one
     line naming the file, line and column; None if every file parses.
 
     >>> import tempfile

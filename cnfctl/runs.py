@@ -186,7 +186,7 @@ def write_error(folder: Path, text: str) -> bool:
 
 
 def failure_message(exc: BaseException, folder: Path) -> str:
-    """One line saying why a run failed (tag ``cnfctl.error``, the sweep's summary); a full disk
+    r"""One line saying why a run failed (tag ``cnfctl.error``, the sweep's summary); a full disk
     names the folder and what to do.
 
     >>> import errno
