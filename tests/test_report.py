@@ -289,7 +289,8 @@ def test_report_of_a_results_tree_names_it_and_finds_its_table_i(tmp_path: Path)
         )
     (tmp_path / "res" / "study.json").write_text("{}")
     (tmp_path / "res" / "offsets").mkdir()
-    (tmp_path / "res" / "offsets" / "table.md").write_text(TABLE.format(rid="abc", cell="4/5"))
+    table = TABLE.format(rid="abc", cell="4/5").replace("| cnf_ti |", "| cnf_ti_ars |")
+    (tmp_path / "res" / "offsets" / "table.md").write_text(table)
     res = subprocess.run(
         [sys.executable, "-m", "cnfctl.cli", "report", "res/runs", "--no-mlflow"],
         capture_output=True, text=True, cwd=tmp_path,
@@ -299,4 +300,5 @@ def test_report_of_a_results_tree_names_it_and_finds_its_table_i(tmp_path: Path)
     assert text.startswith("# The study's training runs (res/runs)\n")
     assert "| CNF-TI (ARS) | 0 |" in text  # reader names, as the figure's legend
     assert "| abc | -z | 4/5 |" in text and "From `res/offsets/table.md`" in text
+    assert "Policies: `cnf_ti_ars` = CNF-TI (ARS)." in text  # Table I's names explained
     assert "first evaluation ≥ 90%" in text and "| 1e+04 (2 of 2 seeds reach it) |" in text

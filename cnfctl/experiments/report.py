@@ -15,6 +15,7 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -163,13 +164,17 @@ def latest_offsets_table(base: Path = Path("runs/eval_offsets")) -> Path | None:
 OFFSETS_HEADING = "## Generalization to untrained offsets (Table I)"
 
 
-def offsets_section(table: Path) -> str:
-    """The eval-offsets ``table.md`` under :data:`OFFSETS_HEADING` (its own title dropped)."""
+def offsets_section(table: Path, records: Sequence[RunRecord] = ()) -> str:
+    """The eval-offsets ``table.md`` under :data:`OFFSETS_HEADING` (its own title dropped), and
+    the reader's name (:func:`record_label`) of each policy of ``records`` it names."""
     lines = table.read_text().splitlines()
     if lines and lines[0].startswith("# "):
         lines = lines[1:]
     body = "\n".join(lines).strip()
-    return f"{OFFSETS_HEADING}\n\nFrom `{table}` (`cnfctl eval-offsets`).\n\n{body}\n"
+    names = {r.policy: record_label(r) for r in records}
+    named = [f"`{p}` = {n}" for p, n in sorted(names.items()) if f"| {p} |" in body and p != n]
+    key = f" Policies: {', '.join(named)}." if named else ""
+    return f"{OFFSETS_HEADING}\n\nFrom `{table}` (`cnfctl eval-offsets`).{key}\n\n{body}\n"
 
 
 def export_run(folder: Path, dest_root: Path) -> Path:
@@ -369,7 +374,7 @@ def write_report(
             summary_markdown(records),
             "",
         ]
-        + ([offsets_section(offsets_table)] if offsets_table is not None else [])
+        + ([offsets_section(offsets_table, records)] if offsets_table is not None else [])
         + ["## How this was made", ""]
         + commands_markdown(records)
         + [
