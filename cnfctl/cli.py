@@ -14,14 +14,19 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
+from cnfctl.cli_help import conf_option, plain_help
 from cnfctl.errors import ConfigError
 
 F = TypeVar("F", bound=Callable[..., Any])
+plain_help()
+
 
 app = typer.Typer(
     help=(
         "Consensus-based normalizing-flow (CNF) control: point-mass demos, the dual-arm "
-        "peg-in-hole environment, PPO training, evaluation and reports.\n\n"
+        "peg-in-hole environment, training of CNF-N, CNF-TI and NN policies with PPO "
+        "(algo=ppo, the default), ARS (algo=ars) or CMA-ES (algo=cma), hyperparameter "
+        "studies, evaluation (Table I) and reports (docs/learning.md).\n\n"
         "Every command takes Hydra-style KEY=VALUE overrides of the configs in conf/."
     ),
     no_args_is_help=True,
@@ -105,29 +110,43 @@ def option_overrides(**options: Any) -> list[str]:
     return out
 
 
+#: The configs whose keys some options set (their defaults are shown from there).
+PM, DUALARM, PLAY = "pointmass", "dualarm", "play"
+
+
 @demo_app.command("pointmass")
 @friendly
 def demo_pointmass(
     overrides: Overrides = None,
-    n: Annotated[int | None, typer.Option(help="Number of agents (>= 2).")] = None,
-    controller: Annotated[str | None, typer.Option(help="cnf_n | cnf_ti.")] = None,
+    n: Annotated[int | None, conf_option("Number of agents (>= 2).", PM, "n")] = None,
+    controller: Annotated[str | None, conf_option("cnf_n | cnf_ti.", PM, "controller")] = None,
     graph: Annotated[
-        str | None, typer.Option(help="complete | path | ring | star | custom.")
+        str | None, conf_option("complete | path | ring | star | custom.", PM, "graph")
     ] = None,
-    layers: Annotated[int | None, typer.Option(help="Flow depth (0 = identity flow).")] = None,
+    layers: Annotated[
+        int | None, conf_option("Flow depth (0 = identity flow).", PM, "layers")
+    ] = None,
     instances: Annotated[
-        int | None, typer.Option(help="Random initial states to simulate.")
+        int | None, conf_option("Random initial states to simulate.", PM, "instances")
     ] = None,
-    mass: Annotated[float | None, typer.Option(help="Mass of every agent.")] = None,
-    steps: Annotated[int | None, typer.Option(help="Integration steps.")] = None,
-    dt: Annotated[float | None, typer.Option(help="Fixed integration step \\[s].")] = None,
+    mass: Annotated[
+        float | None, conf_option("Mass of every agent \\[kg].", PM, "mass", " kg")
+    ] = None,
+    steps: Annotated[int | None, conf_option("Integration steps.", PM, "steps")] = None,
+    dt: Annotated[
+        float | None, conf_option("Fixed integration step \\[s].", PM, "dt", " s")
+    ] = None,
     seed: Annotated[
-        int | None, typer.Option(help="Seed of the flow weights and initial states.")
+        int | None, conf_option("Seed of the flow weights and initial states.", PM, "seed")
     ] = None,
     translate: Annotated[
         bool | None,
-        typer.Option(
-            "--translate/--no-translate", help="Also run every instance translated (Fig. 5b)."
+        conf_option(
+            "Also run every instance translated (Fig. 5b).",
+            PM,
+            "translate",
+            "",
+            "--translate/--no-translate",
         ),
     ] = None,
     out: Annotated[
@@ -171,12 +190,18 @@ def demo_pointmass(
 def demo_dualarm(
     overrides: Overrides = None,
     controller: Annotated[
-        str | None, typer.Option(help="scripted (two-phase inserter) | linear (linear consensus).")
+        str | None,
+        conf_option(
+            "scripted (two-phase inserter) | linear (linear consensus).", DUALARM, "demo_controller"
+        ),
     ] = None,
-    episodes: Annotated[int | None, typer.Option(help="Rollouts; the GIF shows the first.")] = None,
-    seed: Annotated[int | None, typer.Option(help="Seed of the first episode.")] = None,
+    episodes: Annotated[
+        int | None, conf_option("Rollouts; the GIF shows the first.", DUALARM, "episodes")
+    ] = None,
+    seed: Annotated[int | None, conf_option("Seed of the first episode.", DUALARM, "seed")] = None,
     offset: Annotated[
-        float | None, typer.Option(help="Vertical offset of both start targets \\[m].")
+        float | None,
+        conf_option("Vertical offset of both start targets \\[m].", "env/dual_arm", "offset", " m"),
     ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Output folder (default: runs/demo/...).")
@@ -215,7 +240,10 @@ def train(
         ),
     ] = None,
 ) -> None:
-    """PPO on the dual-arm peg-in-hole task with CNF-N, CNF-TI or NN policies (docs/learning.md).
+    """Train CNF-N, CNF-TI or NN policies on the dual-arm peg-in-hole task (docs/learning.md).
+
+    Learners: `algo=ppo` (the paper's, the default), `algo=ars` (parameter-space search,
+    conf/algo/ars.yaml) or `algo=cma` (CMA-ES, conf/algo/cma.yaml).
 
     Sweeps: `seed=0..9` (inclusive range), `policy=cnf_n,cnf_ti,nn` (comma list), cross products.
 
@@ -223,9 +251,11 @@ def train(
 
     Parallel: `launcher=local launcher.jobs=2`, or `launcher=slurm launcher.partition=NAME`.
 
-    What learns the insertion (not the paper's defaults):
-    `exploration=gains flow.layers=0 flow.axis_scale=true` (README, results/learning_check_axis/).
+    What learns the insertion: ARS, e.g. `cnfctl train algo=ars policy=cnf_ti` (results/README.md:
+    deterministic success 0.85-1.00); PPO stays near the linear prior.
 
+    --resume unpickles the run's checkpoint (model.zip, rng.pkl): resume only runs you trust
+    (README, "Runs from others").
     Defaults (the published budget) are in conf/train.yaml and its groups.
     """
     from cnfctl.experiments.launch import resume as resume_runs
@@ -241,7 +271,10 @@ def train(
 @app.command("tune")
 @friendly
 def tune(overrides: Overrides = None) -> None:
-    """Optuna study (TPE, median pruner) of short PPO runs over conf/tune/<policy>.yaml.
+    """Optuna study (TPE, median pruner) of short training runs over a search space.
+
+    Learners: PPO (the default; space conf/tune/<policy>.yaml) or ARS (`algo=ars`; space
+    conf/tune/ars_<policy>.yaml); CMA-ES (`algo=cma`) has no search space in conf/tune/.
 
     `cnfctl tune policy=nn tune.trials=24 tune.budget=100000 launcher=local launcher.jobs=2`.
     A rerun continues the study (runs/tune/optuna.db). The best settings go to
@@ -255,8 +288,10 @@ def tune(overrides: Overrides = None) -> None:
     if result.tuned is not None:
         typer.echo(f"tuned config: {result.tuned}")
     typer.echo(f"parent run: {result.parent_run_id}")
-    if result.stopped:
-        raise typer.Exit(1)
+    if result.stopped:  # by a signal: 128 + its number (SIGTERM 143, Ctrl-C 130), as train's
+        from cnfctl.learners.stop import STOP
+
+        raise typer.Exit(128 + STOP.signum if STOP.signum else 1)
 
 
 def _report_args(
@@ -313,8 +348,9 @@ def report(
     offsets_table: Annotated[
         Path | None,
         typer.Option(
-            help="The eval-offsets table.md to include as Table I "
-            "(default: the newest runs/eval_offsets/*/table.md, if any)."
+            help="The eval-offsets table.md to include as Table I (default: offsets/table.md "
+            "beside RUNS, as `cnfctl study` writes it, else the newest "
+            "runs/eval_offsets/*/table.md, if any)."
         ),
     ] = None,
     log: Annotated[
@@ -334,19 +370,21 @@ def report(
     else:
         runs = runs if runs is not None else Path("results/runs")
         records = rep.load_runs(runs)
-        name, default_title = runs.name, f"Training runs: {runs.name}"
+        name, default_title = rep.report_names(runs)
     if export is not None:
         for r in records:
             rep.export_run(r.path, export)
         records = rep.load_runs(export)
     dest = out or export or Path("runs/reports") / name
     text = notes.read_text() if notes is not None else ""
-    table = offsets_table or rep.latest_offsets_table()
+    table = offsets_table or (
+        rep.offsets_table_for(runs) if runs is not None else rep.latest_offsets_table()
+    )
     title = title or default_title
     path = rep.write_report(records, dest, title, text, table)
     typer.echo(f"report: {path}")
     if log:
-        typer.echo(f"mlflow run: {rep.log_report(dest, title, uri)} ({uri})")
+        typer.echo(f"mlflow run: {rep.log_report(dest, title, uri, name=name)} ({uri})")
     typer.echo(f"curves: {dest / 'learning_curves.png'}")
     if table is not None:
         typer.echo(f"table I: {table}")
@@ -359,7 +397,9 @@ def study(
     report_only: Annotated[
         bool,
         typer.Option(
-            "--report-only", help="Only regenerate RESULTS/README.md from the files in RESULTS."
+            "--report-only",
+            help="Only regenerate README.md and learning_curves.png of the results folder "
+            "(`results=DIR`, default results/) from the files in it.",
         ),
     ] = False,
     no_train: Annotated[
@@ -413,7 +453,9 @@ def _runs_override(overrides: list[str]) -> list[str]:
 def eval_offsets(overrides: Overrides = None) -> None:
     """Table I (docs/experiments.md): the best run per policy at start offsets ±z.
 
-    `runs=ID,ID` picks runs; `trials=10`, `offsets=[0.05,0.1]`, `runs_dir=results/NAME`.
+    `runs=ID,ID` picks runs; `trials=10`, `offsets=[0.05,0.1]` (start offsets ±z in m),
+    `runs_dir=results/NAME`. Loading a run's model.zip unpickles it: evaluate only runs you
+    trust (README, "Runs from others").
 
     Defaults are in conf/eval_offsets.yaml (and conf/env/dual_arm.yaml, e.g. `env.horizon=250`).
     """
@@ -429,19 +471,28 @@ def eval_offsets(overrides: Overrides = None) -> None:
 @app.command("play")
 @friendly
 def play(
-    run: Annotated[str, typer.Argument(help="A run folder (with model.zip) or a run id.")],
+    run: Annotated[
+        str,
+        typer.Argument(
+            metavar="RUN", help="A run folder (with model.zip) or a run id.", show_default=False
+        ),
+    ],
     overrides: Overrides = None,
     offset: Annotated[
-        float | None, typer.Option(help="Vertical offset of both start targets \\[m].")
+        float | None,
+        conf_option("Vertical offset of both start targets \\[m].", PLAY, "offset", " m"),
     ] = None,
-    episodes: Annotated[int | None, typer.Option(help="Rollouts; the GIF shows the first.")] = None,
+    episodes: Annotated[
+        int | None, conf_option("Rollouts; the GIF shows the first.", PLAY, "episodes")
+    ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Output folder (default: runs/play/...).")
     ] = None,
 ) -> None:
     """Roll out a trained policy deterministically; write a GIF, print distance and success.
 
-    Defaults are in conf/play.yaml.
+    Loading a model.zip unpickles it: it can run code of whoever made it, so play only runs you
+    trust (README, "Runs from others"). Defaults are in conf/play.yaml.
     """
     from cnfctl.config import compose
     from cnfctl.experiments.play import play as run_play
