@@ -394,6 +394,44 @@ def study(
         raise typer.Exit(result.exit_code)
 
 
+@app.command("verify")
+@friendly
+def verify(
+    args: Annotated[
+        list[str] | None,
+        typer.Argument(
+            metavar="RUN...|KEY=VALUE",
+            help="RUN: a finished run folder (results/runs/<name>/seed<k>, runs/train/<exp>/<id>) "
+            "or a run id. KEY=VALUE: overrides of conf/verify.yaml (epochs=3).",
+        ),
+    ] = None,
+    study: Annotated[
+        bool,
+        typer.Option("--study", help="Also verify seed 0 of every entry of conf/study.yaml."),
+    ] = False,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            help="Also write every line, the command, commit and machine to OUT/README.md."
+        ),
+    ] = None,
+) -> None:
+    """Retrain a run's first epochs from its config.yaml and compare them with its metrics.csv;
+    re-evaluate its model.zip and compare with final.json (docs/experiments.md, "Checking a run").
+
+    One line per check: `ok`, `MISMATCH` (with both numbers) or `--` (not compared: timing). Exit
+    code 1 on any mismatch. Every column but the timing ones must be bit-identical (conf/verify.yaml
+    `tolerance` lists exceptions); the output names the code files changed since the run's commit.
+    Defaults are in conf/verify.yaml.
+    """
+    from cnfctl.experiments.verify import run_verify
+
+    overrides, refs = split_overrides(args or [])
+    code = run_verify(refs, overrides, typer.echo, study=study, out=out)
+    if code:
+        raise typer.Exit(code)
+
+
 # --- evaluation, playback and the MLflow UI (cnfctl/experiments/evaluate.py, play.py) -----
 
 
