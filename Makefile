@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # pytest workers for `make test` (CI machines have 2 cores)
 JOBS    ?= 2
 
-.PHONY: demo test test-slow test-slurm slurm-up slurm-down bench study lint format clean-venv
+.PHONY: demo test test-slow test-slurm slurm-up slurm-down bench study verify lint format clean-venv
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "error: $(PY) not found — cnfctl needs Python 3.11 (set PY=/path/to/python3.11)"; exit 1; }
@@ -53,6 +53,11 @@ bench: $(STAMP)
 ## study: the whole study, restartable (cnfctl study; ARGS="KEY=VALUE ..." for every run)
 study: $(STAMP)
 	$(BIN)/cnfctl study $(ARGS)
+
+## verify: cnfctl verify on seed 0 of every entry of conf/study.yaml, retraining 2 epochs each
+## (docs/experiments.md, "Checking a run"); the lines, command, commit and machine in results/verify/
+verify: $(STAMP)
+	$(BIN)/cnfctl verify --study epochs=2 progress=false --out results/verify
 
 lint: $(STAMP)
 	$(BIN)/ruff check cnfctl tests bench
