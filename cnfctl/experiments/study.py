@@ -51,6 +51,7 @@ from cnfctl.experiments import launch
 from cnfctl.experiments.evaluate import best_per_policy, eval_offsets, finished_runs, record_id
 from cnfctl.experiments.launchers import Job, run_jobs, validate_launcher
 from cnfctl.experiments.report import export_run, machine_description
+from cnfctl.experiments.study_projection import projection
 from cnfctl.experiments.study_readme import read_study_json, write_readme
 from cnfctl.learners.loop import RunResult, validate
 from cnfctl.learners.stop import STOP
@@ -635,6 +636,8 @@ def run_study(
     sys.stdout.write(plan_table(units))
     result = StudyResult(units)
     if dry_run:
+        planned = entries({**cfg, "seeds": planned_seeds(), "only": None})
+        sys.stdout.write(projection(Path(cfg["results"]), cfg["launcher"], planned, units))
         return result
     results = Path(cfg["results"])
     for u in units:

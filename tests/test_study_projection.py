@@ -1,0 +1,39 @@
+"""`cnfctl study --dry-run` prints the study's projected wall clock from the exported runs'
+measured wall clock (cnfctl/experiments/study_projection.py), through the real entry point."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
+
+
+def test_dry_run_projects_the_study_from_the_measured_runs(tmp_path):
+    runs = tmp_path / "results" / "runs" / "cnf_ti"
+    for seed, wall in ((0, 600.0), (1, 1200.0)):
+        (runs / f"seed{seed}").mkdir(parents=True)
+        (runs / f"seed{seed}" / "final.json").write_text(json.dumps({"wall_clock_s": wall}))
+    env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{tmp_path}/mlflow.db"}
+    proc = subprocess.run(
+        [CNFCTL, "study", "--dry-run", "results=results", "only=[cnf_ti]", "seeds=0..2"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout.splitlines()
+    assert "cnf_ti/seed0         done (exported)" in out and "cnf_ti/seed2         new run" in out
+    row = next(ln for ln in out if ln.startswith("cnf_ti "))
+    assert row.split() == ["cnf_ti", "10", "2", "15.0", "m"]  # 10 planned seeds, 2 measured
+    assert next(ln for ln in out if ln.startswith("cnf_n ")).split()[-1] == "n/a"
+    # from scratch: 10 runs x 900 s on 2 jobs = 1.25 h; this sitting: seed 2 alone, 0.12 h
+    (last,) = [ln for ln in out if ln.startswith("projection")]
+    assert "2 job(s) in parallel" in last and "from scratch 1.25 h, this sitting 0.12 h" in last
+    assert "not counted: cnf_n, nn, linear" in last
+    assert not (tmp_path / "results" / "study.json").exists()  # a dry run writes nothing
