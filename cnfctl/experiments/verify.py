@@ -186,7 +186,7 @@ def provenance(folder: Path, tracking_uri: str) -> Provenance:
             run = None
         if run is not None:
             prov.commit = run.data.tags.get("cnfctl.git_commit", "")
-            prov.source = f"tag cnfctl.git_commit of run {folder.name} in {tracking_uri}"
+            prov.source = f"tag cnfctl.git_commit of its MLflow run {folder.name}"
     return prov
 
 
@@ -205,6 +205,11 @@ def code_changes(commit: str, paths: Sequence[str]) -> list[str] | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return [ln for ln in out.splitlines() if ln.strip()]
+
+
+def _short(commit: str) -> str:
+    """A commit's first 12 hex digits, keeping ``-dirty``."""
+    return commit[:12] + ("-dirty" if commit.endswith("-dirty") else "")
 
 
 def machine_type(description: str) -> str:
@@ -233,7 +238,9 @@ def provenance_checks(prov: Provenance, code: Sequence[str]) -> list[str]:
     else:
         changed = code_changes(prov.commit, code)
         head = runs.git_commit(ROOT)
-        out.append(f"run's commit {prov.commit[:12]} ({prov.source}); this checkout {head[:12]}")
+        out.append(
+            f"run's commit {_short(prov.commit)} ({prov.source}); this checkout {_short(head)}"
+        )
         if prov.commit.endswith("-dirty"):
             out.append("note: the run's commit had uncommitted changes: its code is not known")
         if changed is None:
