@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # pytest workers for `make test` (CI machines have 2 cores)
 JOBS    ?= 2
 
-.PHONY: demo test test-slow test-slurm slurm-up slurm-down bench study lint format clean-venv
+.PHONY: demo browser test test-slow test-slurm slurm-up slurm-down bench study lint format clean-venv
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "error: $(PY) not found — cnfctl needs Python 3.11 (set PY=/path/to/python3.11)"; exit 1; }
@@ -20,6 +20,17 @@ $(STAMP): pyproject.toml
 ## demo: the point-mass consensus demo of Fig. 4 (writes runs/demo/..., logs to runs/mlflow.db)
 demo: $(STAMP)
 	$(BIN)/cnfctl demo pointmass --n 4
+
+## browser: what the headless-browser tests of `cnfctl ui` need (tests/test_ui_browser.py; they
+## skip without it): Debian's chromium (root, apt) and playwright (the `ui` extra), which drives
+## that chromium (playwright's own browser downloads are not used)
+BROWSER := $(VENV)/.browser
+browser: $(BROWSER)
+
+$(BROWSER): $(STAMP)
+	@command -v chromium >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; }
+	$(BIN)/pip install --quiet -e ".[dev,ui]"
+	@touch $(BROWSER)
 
 ## test: the test suite (fast: a few minutes on 2 cores)
 test: $(STAMP)

@@ -478,8 +478,8 @@ AGGREGATED = "eval_success_rate"
 def metric_key(text: str) -> str:
     """``text`` as a valid MLflow metric key (characters MLflow refuses become ``:``).
 
-    >>> metric_key("eval_success_mean/cnf_ti ppo flow.layers=0")
-    'eval_success_mean/cnf_ti ppo flow.layers:0'
+    >>> metric_key("eval_mean/cnf_ti flow.layers=0")
+    'eval_mean/cnf_ti flow.layers:0'
     """
     return "".join(c if c.isalnum() or c in "_-./ :" else ":" for c in text)
 
@@ -520,15 +520,37 @@ def aggregate_text(stats: Mapping[str, Mapping[str, float]]) -> str:
     return "\n".join(lines)
 
 
+#: A parent's aggregate metrics (:func:`update_aggregate`): short enough for the UI's columns.
+MEAN, STD = "eval_mean", "eval_std"
+
+
+def distinct_labels(labels: Sequence[str]) -> dict[str, str]:
+    """Each configuration label by what tells it apart from the others: the words every label
+    shares (a sweep's common overrides) left out; ``defaults`` for a label with nothing of its own.
+
+    >>> distinct_labels(["cnf_ti ppo train.epochs=3", "nn ppo train.epochs=3"])
+    {'cnf_ti ppo train.epochs=3': 'cnf_ti', 'nn ppo train.epochs=3': 'nn'}
+    >>> distinct_labels(["cnf_ti ppo", "cnf_ti ppo flow.layers=0"])["cnf_ti ppo"]
+    'defaults'
+    """
+    words = [label.split() for label in labels]
+    common = set.intersection(*(set(w) for w in words)) if words else set()
+    return {
+        label: " ".join(x for x in w if x not in common) or "defaults"
+        for label, w in zip(labels, words, strict=True)
+    }
+
+
 def update_aggregate(
     parent_id: str, parent: Any | None = None, children: Sequence[Any] | None = None
 ) -> None:
-    """Log a sweep's aggregate on its parent run: metrics ``eval_success_mean``,
-    ``eval_success_std`` (final eval success of the FINISHED children, over all of them) and
-    ``seeds_done``, ``seeds_total``; with several configurations also per configuration
-    (``eval_success_mean/<label>``…); the tag ``eval_success`` (``0.85 ± 0.10 (3 of 10
-    seeds)``) and a description with the same per configuration. The metrics' step is the
-    number of finished children, so the latest value is always that of the most finished."""
+    """Log a sweep's aggregate on its parent run: metrics :data:`MEAN` and :data:`STD` (final
+    eval success of the FINISHED children, over all of them), ``seeds_done`` and
+    ``seeds_total``; with several configurations also per configuration, named by what tells
+    it apart (:func:`distinct_labels`: ``eval_mean/cnf_ti``…); the tag ``eval_success``
+    (``0.85 ± 0.10 (3 of 10 seeds)``) and a description with the same per configuration. The
+    metrics' step is the number of finished children, so the latest value is always that of
+    the most finished."""
     parent = parent if parent is not None else get_run(parent_id)
     if parent is None:
         return
@@ -538,15 +560,17 @@ def update_aggregate(
     stats = aggregate(children)
     whole = aggregate([_relabelled(c) for c in children])[""]
     metrics = {
-        "eval_success_mean": whole["mean"],
-        "eval_success_std": whole["std"],
+        MEAN: whole["mean"],
+        STD: whole["std"],
         "seeds_done": whole["seeds_done"],
         "seeds_total": whole["seeds"],
     }
     if len(stats) > 1:
+        short = distinct_labels(list(stats))
+        stats = {short[label]: st for label, st in stats.items()}
         for label, st in stats.items():
-            for key in ("mean", "std"):
-                metrics[metric_key(f"eval_success_{key}/{label}")] = st[key]
+            metrics[metric_key(f"{MEAN}/{label}")] = st["mean"]
+            metrics[metric_key(f"{STD}/{label}")] = st["std"]
             metrics[metric_key(f"seeds_done/{label}")] = st["seeds_done"]
     log_metrics(parent_id, metrics, step=int(whole["seeds_done"]))
     text = aggregate_text(stats if len(stats) > 1 else {"": whole})
@@ -640,50 +664,16 @@ def claim_run(run_id: str, folder: Path) -> None:
     set_tags(run_id, {**process_tags(), "cnfctl.run_dir": str(folder.resolve())})
 
 
-#: The key of the runs-table view :func:`prepare_ui` stores on every experiment (MLflow's
-#: shared view state: ``#/experiments/<id>?viewStateShareKey=<key>`` opens it).
-VIEW_KEY = "cnfctl"
-#: The columns of that view: what compares training runs and sweeps at a glance.
-VIEW_COLUMNS = (
-    "metrics.`eval_success_rate`",
-    "metrics.`eval_success_mean`",
-    "metrics.`eval_success_std`",
-    "metrics.`seeds_done`",
-    "metrics.`success_rate`",
-    "metrics.`return_mean`",
-    "params.`group.policy`",
-    "params.`group.algo`",
-    "params.`group.exploration`",
-    "params.`seed`",
-    "attributes.`Duration`",
-)
-
-
-def view_state(columns: Sequence[str] = VIEW_COLUMNS) -> str:
-    """The JSON of a runs-table view (MLflow's shared view state): ``columns`` shown, newest
-    runs first, every run visible in the charts."""
-    import json
-
-    return json.dumps(
-        {
-            "selectedColumns": list(columns),
-            "orderByKey": "attributes.start_time",
-            "orderByAsc": False,
-            "runsHiddenMode": "SHOW_ALL",
-        }
-    )
-
-
-def prepare_ui() -> dict[str, str]:
+def prepare_ui(tags: Mapping[str, str]) -> dict[str, str]:
     """Ready the store of :func:`configure` for the MLflow UI: every experiment is marked as
-    model training (:data:`KIND_TAG`: the UI opens on its runs table) and holds the view
-    :data:`VIEW_KEY` (:func:`view_state`). Returns ``{experiment name: id}`` (active ones)."""
+    model training (:data:`KIND_TAG`: the UI opens on its runs table) and carries the experiment
+    tags ``tags`` (e.g. a shared runs-table view). Returns ``{experiment name: id}`` (active
+    ones)."""
     client = _client()
     found = {}
     for exp in retry(lambda: client.search_experiments()):
         found[exp.name] = exp.experiment_id
-        tags = {KIND_TAG: KIND, f"mlflow.sharedViewState.{VIEW_KEY}": view_state()}
-        for key, value in tags.items():
+        for key, value in {KIND_TAG: KIND, **tags}.items():
             if exp.tags.get(key) != value:
                 eid = exp.experiment_id
                 retry(lambda e=eid, k=key, v=value: client.set_experiment_tag(e, k, v))
@@ -695,7 +685,7 @@ def ui_command(uri: str, port: int) -> list[str]:
     (one user)."""
     import sys
 
-    require(is_int(port) and 0 < port < 65536, f"--port {port!r} must be in 1..65535")
+    require(is_int(port) and 0 < port < 65536, f"port={port} must be a port number in 1..65535")
     return [
         sys.executable,
         "-m",

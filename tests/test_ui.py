@@ -21,7 +21,7 @@ from types import SimpleNamespace
 import pytest
 
 from cnfctl import tracking
-from cnfctl.experiments.ui import alive, descendants
+from cnfctl.experiments.ui import VIEW_KEY, VIEW_TAG, alive, descendants, view_state
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
@@ -110,10 +110,10 @@ def test_ui_serves_the_runs_and_stops_every_process(sweep: dict) -> None:
         exp = exp["experiment"]
         tags = {t["key"]: t["value"] for t in exp["tags"]}
         assert tags[tracking.KIND_TAG] == tracking.KIND  # opens on runs, not GenAI traces
-        assert tracking.view_state() == tags[f"mlflow.sharedViewState.{tracking.VIEW_KEY}"]
+        assert view_state() == tags[VIEW_TAG]
         assert train_link == (
             f"train: {base}/#/experiments/{exp['experiment_id']}/runs?workflowType="
-            f"machine_learning&viewStateShareKey={tracking.VIEW_KEY}"
+            f"machine_learning&viewStateShareKey={VIEW_KEY}"
         )
         found = rest(
             base, "/api/2.0/mlflow/runs/search", {"experiment_ids": [exp["experiment_id"]]}
@@ -137,7 +137,7 @@ def check_runs(base: str, found: list[dict], parent_id: str) -> None:
     parent = runs.pop(parent_id)
     budget = " ".join(TINY)
     assert (
-        parent["info"]["run_name"] == f"cnf_ti ppo exploration=gains {budget}, seeds 0,1 (2 runs)"
+        parent["info"]["run_name"] == f"seeds 0,1 — cnf_ti ppo exploration=gains {budget} (2 runs)"
     )
     metrics = {m["key"]: m["value"] for m in parent["data"]["metrics"]}
     children = sorted(runs.values(), key=lambda r: r["info"]["run_name"])
@@ -147,12 +147,14 @@ def check_runs(base: str, found: list[dict], parent_id: str) -> None:
         params = {p["key"]: p["value"] for p in child["data"]["params"]}
         assert params["group.exploration"] == "gains" and params["group.algo"] == "ppo"
         assert params["group.policy"] == "cnf_ti" and params["seed"] == str(seed)
+        tags = {t["key"]: t["value"] for t in child["data"]["tags"]}  # the view's columns
+        assert (tags["policy"], tags["algo"], tags["exploration"]) == ("cnf_ti", "ppo", "gains")
         finals.append({m["key"]: m["value"] for m in child["data"]["metrics"]}["eval_success_rate"])
         arts = rest(base, f"/api/2.0/mlflow/artifacts/list?run_id={child['info']['run_id']}")
         assert {"learning_curve.png", "rollout.gif"} <= {f["path"] for f in arts["files"]}
     mean = sum(finals) / 2
-    assert metrics["eval_success_mean"] == pytest.approx(mean)
-    assert metrics["eval_success_std"] == pytest.approx(abs(finals[0] - finals[1]) / 2)
+    assert metrics[tracking.MEAN] == pytest.approx(mean)
+    assert metrics[tracking.STD] == pytest.approx(abs(finals[0] - finals[1]) / 2)
     assert metrics["seeds_done"] == 2 and metrics["seeds_total"] == 2
     tags = {t["key"]: t["value"] for t in parent["data"]["tags"]}
     assert (
@@ -198,3 +200,26 @@ def test_aggregate_groups_configurations_and_counts_only_finished_runs() -> None
     assert stats["a"] == {"mean": 0.75, "std": 0.25, "seeds_done": 2.0, "seeds": 3.0}
     assert stats["b"]["seeds_done"] == 0 and stats["b"]["seeds"] == 2
     assert tracking.aggregate_text(stats) == "a: 0.75 ± 0.25 (2 of 3 seeds)\nb: - (0 of 2 seeds)"
+
+
+def test_ui_refuses_a_port_in_use_and_a_bad_port_in_one_line(tmp_path: Path) -> None:
+    """A second `cnfctl ui` on a port in use says so at once (before any server starts, whose
+    health check the other server would answer); a port out of range is named as typed."""
+    with socket.socket() as other:
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        port = other.getsockname()[1]
+        busy = subprocess.run(
+            [CNFCTL, "ui", f"port={port}"], cwd=tmp_path, env=_env(tmp_path),
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+    assert busy.returncode == 2, busy.stderr
+    assert busy.stderr.startswith(f"error: port={port} is in use on 127.0.0.1")
+    assert len(busy.stderr.splitlines()) == 1 and "MLflow UI" not in busy.stdout
+    assert not (tmp_path / "mlflow.db").exists()  # refused before the store was touched
+    bad = subprocess.run(
+        [CNFCTL, "ui", "port=99999"], cwd=tmp_path, env=_env(tmp_path),
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert bad.returncode == 2
+    assert bad.stderr == "error: port=99999 must be a port number in 1..65535\n"

@@ -242,15 +242,16 @@ def run_name(cfg: dict[str, Any], overrides: Sequence[str] = ()) -> str:
 
 
 def sweep_name(points: Sequence[tuple[Sequence[str], dict[str, Any]]]) -> str:
-    """The MLflow name of a sweep's parent run: what its configurations share, what tells them
-    apart, its seeds and how many runs it holds.
+    """The MLflow name of a sweep's parent run: its seeds first (what tells apart sweeps of one
+    configuration, and the UI's run-name column shows about 30 characters), then what its
+    configurations share, what tells them apart, and how many runs it holds.
 
     >>> cfg = {"policy": {"name": "cnf_ti"}, "algo": {"name": "ppo"}, "seed": 0, "group": {}}
     >>> sweep_name([([], {**cfg, "seed": s}) for s in range(10)])
-    'cnf_ti ppo, seeds 0-9 (10 runs)'
+    'seeds 0-9 — cnf_ti ppo (10 runs)'
     >>> nn = {**cfg, "policy": {"name": "nn"}}
     >>> sweep_name([(["flow.layers=0"], cfg), (["flow.layers=0"], nn)])
-    'cnf_ti | nn: ppo flow.layers=0, seed 0 (2 runs)'
+    'seed 0 — cnf_ti | nn: ppo flow.layers=0 (2 runs)'
     """
     labels = [config_label(cfg, ov).split() for ov, cfg in points]
     common = [w for w in labels[0] if all(w in words for words in labels)]
@@ -262,8 +263,9 @@ def sweep_name(points: Sequence[tuple[Sequence[str], dict[str, Any]]]) -> str:
     contiguous = len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1))
     shown = f"{seeds[0]}-{seeds[-1]}" if contiguous else ",".join(map(str, seeds))
     n = len(points)
-    tail = f", {'seed' if len(seeds) == 1 else 'seeds'} {shown} ({n} run{'s' * (n != 1)})"
-    return _cut(what, NAME_LIMIT - len(tail)) + tail
+    head = f"{'seed' if len(seeds) == 1 else 'seeds'} {shown} — "
+    tail = f" ({n} run{'s' * (n != 1)})"
+    return head + _cut(what, NAME_LIMIT - len(head) - len(tail)) + tail
 
 
 def create_runs(
@@ -302,7 +304,10 @@ def create_runs(
             tags = {
                 **prov,
                 "mlflow.parentRunId": parent_id,
+                # short names for the UI's columns (cnfctl/experiments/ui.py: VIEW_COLUMNS)
                 "policy": cfg["policy"]["name"],
+                "algo": cfg["algo"]["name"],
+                "exploration": cfg.get(GROUP_KEY, {}).get("exploration", ""),
                 "seed": cfg["seed"],
                 "cnfctl.overrides": " ".join(ov),
                 "cnfctl.label": config_label(cfg, ov),

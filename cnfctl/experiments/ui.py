@@ -1,7 +1,8 @@
 """`cnfctl ui`: the MLflow UI on the project's store, opening on the runs table.
 
-:func:`serve` readies the store (:func:`cnfctl.tracking.prepare_ui`: every experiment marked as
-model training, with the runs-table view ``cnfctl``), starts ``mlflow ui`` bound to
+:func:`serve` refuses a port already in use, readies the store
+(:func:`cnfctl.tracking.prepare_ui`: every experiment marked as model training, with the
+runs-table view ``cnfctl`` of :func:`view_state`), starts ``mlflow ui`` bound to
 ``127.0.0.1`` in its own process group, says so every few seconds until the server answers
 (it takes ~20 s), then prints the URL of each experiment's runs table. SIGTERM and SIGINT
 (Ctrl-C) stop the server and every process it started (the whole process group, then whatever
@@ -11,8 +12,10 @@ of its descendants is left), and so does the server ending on its own.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
+import socket
 import subprocess
 import time
 import urllib.request
@@ -21,10 +24,30 @@ from pathlib import Path
 from typing import Any
 
 from cnfctl import tracking
+from cnfctl.errors import ConfigError
 
-#: Query of the links :func:`serve` prints: the model-training side of MLflow 3's UI and the
-#: view of :func:`cnfctl.tracking.prepare_ui`.
-LINK_QUERY = f"workflowType=machine_learning&viewStateShareKey={tracking.VIEW_KEY}"
+#: The key of the runs-table view :func:`serve` stores on every experiment (MLflow's shared
+#: view state: ``#/experiments/<id>/runs?viewStateShareKey=<key>`` opens it).
+VIEW_KEY = "cnfctl"
+#: The experiment tag that holds that view.
+VIEW_TAG = f"mlflow.sharedViewState.{VIEW_KEY}"
+#: Query of the links :func:`serve` prints: the model-training side of the UI and the view.
+LINK_QUERY = f"workflowType=machine_learning&viewStateShareKey={VIEW_KEY}"
+#: The columns of that view: what compares training runs and sweeps at a glance. Every header
+#: but ``eval_success_rate``'s fits MLflow's fixed column width (about 14 characters).
+VIEW_COLUMNS = (
+    f"metrics.`{tracking.MEAN}`",
+    f"metrics.`{tracking.STD}`",
+    "metrics.`seeds_done`",
+    "metrics.`eval_success_rate`",
+    "metrics.`success_rate`",
+    "metrics.`return_mean`",
+    "tags.`policy`",
+    "tags.`algo`",
+    "tags.`exploration`",
+    "tags.`seed`",
+    "attributes.`Duration`",
+)
 #: Seconds between two "still starting" lines.
 TICK = 5.0
 
@@ -40,6 +63,57 @@ def links(base: str, experiments: dict[str, str]) -> dict[str, str]:
         for name, eid in sorted(experiments.items())
         if name != "Default"
     }
+
+
+def view_state(columns: tuple[str, ...] = VIEW_COLUMNS) -> str:
+    """The JSON of the runs-table view (MLflow 3.8's shared view state, every key of it: a
+    missing one breaks the page): ``columns`` shown, sorted by the sweeps' mean final eval
+    success (:data:`cnfctl.tracking.MEAN`, best first; parents only carry it, so they come
+    first and the runs after them), every run visible in the charts."""
+    return json.dumps(
+        {
+            "searchFilter": "",
+            "orderByKey": f"metrics.`{tracking.MEAN}`",
+            "orderByAsc": False,
+            "startTime": "ALL",
+            "lifecycleFilter": "Active",
+            "modelVersionFilter": "All Runs",
+            "datasetsFilter": [],
+            "selectedColumns": list(columns),
+            "runsExpanded": {},
+            "runsPinned": [],
+            "runsHidden": [],
+            "runsVisibilityMap": {},
+            "runsHiddenMode": "SHOW_ALL",
+            "viewMaximized": False,
+            "runListHidden": False,
+            "isAccordionReordered": False,
+            "useGroupedValuesInCharts": True,
+            "hideEmptyCharts": True,
+            "groupBy": None,
+            "groupsExpanded": {},
+            "autoRefreshEnabled": True,
+            "globalLineChartConfig": {
+                "xAxisKey": "step",
+                "lineSmoothness": 0,
+                "selectedXAxisMetricKey": "",
+            },
+        }
+    )
+
+
+def check_port_free(port: int) -> None:
+    """Raise :class:`~cnfctl.errors.ConfigError` if something listens on ``127.0.0.1:port``
+    (another `cnfctl ui`, maybe on another store: its health check would answer for ours)."""
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server: TIME_WAIT is free
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as exc:
+            raise ConfigError(
+                f"port={port} is in use on 127.0.0.1 ({exc.strerror}; another `cnfctl ui`?): "
+                "stop it or choose another port=N"
+            ) from None
 
 
 def answers(url: str) -> bool:
@@ -106,11 +180,18 @@ def _raise_stopped(signum: int, frame: Any) -> None:  # noqa: ARG001
 def serve(uri: str, port: int, say: Callable[[str], None] = print) -> int:
     """Run the MLflow UI on ``uri`` at ``127.0.0.1:port`` until it ends or a signal stops it;
     return the exit code (128 + signal when stopped by one)."""
-    tracking.configure(uri)
-    experiments = tracking.prepare_ui()
     cmd = tracking.ui_command(uri, port)
+    check_port_free(port)
+    tracking.configure(uri)
+    experiments = tracking.prepare_ui({VIEW_TAG: view_state()})
     base = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false", "PYTHONWARNINGS": "ignore"}
+    env = {
+        **os.environ,
+        "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false",
+        "PYTHONWARNINGS": "ignore",
+        "MLFLOW_DISABLE_TELEMETRY": "true",  # no usage data sent from the server or the UI
+        "DO_NOT_TRACK": "true",
+    }
     previous = {s: signal.signal(s, _raise_stopped) for s in (signal.SIGTERM, signal.SIGINT)}
     proc = None
     try:
@@ -143,7 +224,8 @@ def _wait(
             last = time.monotonic()
             say(f"  … still starting ({last - t0:.0f} s)")
         time.sleep(0.5)
-    say(f"MLflow UI: {base} (up after {time.monotonic() - t0:.0f} s; Ctrl-C stops it)")
+    home = f"{base}/#/experiments?workflowType=machine_learning"  # not the GenAI welcome page
+    say(f"MLflow UI: {home} (up after {time.monotonic() - t0:.0f} s; Ctrl-C stops it)")
     for name, url in links(base, experiments).items():
         say(f"  {name}: {url}")
     return proc.wait()

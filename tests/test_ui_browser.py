@@ -1,0 +1,201 @@
+"""`cnfctl ui` in a headless browser (Debian's chromium driven by playwright; `make browser`
+installs both) on a store with two tiny sweeps: every link it prints, a run page and the compare
+page show MLflow's model-training view (no GenAI sidebar, no assistant panel), the comparison
+columns' headers are readable, the sweep parents come first sorted by the mean final eval
+success, and the `cnfctl ui` terminal holds no traceback."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import urllib.parse
+from pathlib import Path
+
+import pytest
+
+from cnfctl import tracking
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+try:
+    from playwright.sync_api import sync_playwright
+except ImportError:  # pragma: no cover - depends on the machine
+    sync_playwright = None
+if sync_playwright is None or not os.path.exists(CHROMIUM):
+    pytest.skip(
+        "needs playwright and Debian's chromium: run `make browser`", allow_module_level=True
+    )
+
+CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
+TINY = [
+    "train.epochs=2",
+    "train.episodes_per_epoch=2",
+    "env.horizon=20",
+    "train.n_envs=1",
+    "train.eval_episodes=2",
+    "train.eval_every=1",
+    "train.gif=false",
+    "train.progress=false",
+]
+#: Chromium's flags: headless, no network of its own (updates, sync, QUIC), a fresh profile.
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+#: Text only MLflow's GenAI side or its assistant shows.
+GENAI = ("Judges", "Evaluation runs", "MLflow Assistant", "Ask a question")
+
+
+def _env(tmp: Path) -> dict[str, str]:
+    return {
+        **os.environ,
+        "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db",
+        "PYTHONWARNINGS": "ignore",
+    }
+
+
+@pytest.fixture(scope="module")
+def ui(tmp_path_factory: pytest.TempPathFactory):
+    """Two tiny sweeps (exploration=gains over seeds 0,1; cnf_ti and nn over seeds 0,1), then
+    `cnfctl ui` on them: (links printed, base URL, terminal file, store folder)."""
+    tmp = tmp_path_factory.mktemp("browser")
+    for sweep in (["exploration=gains", "seed=0,1"], ["policy=cnf_ti,nn", "seed=0,1"]):
+        proc = subprocess.run(
+            [CNFCTL, "train", *sweep, *TINY], cwd=tmp, env=_env(tmp), capture_output=True,
+            text=True, timeout=600,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr[-2000:]
+    port = free_port()
+    out = tmp / "ui.log"
+    with open(out, "w") as log:
+        proc = subprocess.Popen(
+            [CNFCTL, "ui", f"tracking.uri=sqlite:///{tmp}/mlflow.db", f"port={port}"],
+            cwd=tmp, env=_env(tmp), stdout=subprocess.PIPE, stderr=log, text=True,
+        )  # fmt: skip
+        try:
+            lines = []
+            while not (lines and lines[-1].startswith("  train: ")):
+                line = proc.stdout.readline()
+                assert line, f"cnfctl ui ended: {lines}"
+                lines.append(line.rstrip("\n"))
+            links = [re.search(r"http://\S+", ln).group(0) for ln in lines if "http://" in ln]
+            yield {"links": links, "base": f"http://127.0.0.1:{port}", "log": out, "tmp": tmp}
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=60)
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            tempfile.mkdtemp(prefix="chromium-"), executable_path=CHROMIUM, args=ARGS,
+            headless=True, viewport={"width": 1600, "height": 900},
+        )  # fmt: skip
+        yield ctx
+        ctx.close()
+
+
+def visit(browser, url: str, wait_for: str) -> str:
+    """The text of the page at ``url`` once ``wait_for`` shows on it."""
+    page = browser.new_page()
+    try:
+        page.goto(url)
+        page.get_by_text(wait_for, exact=False).first.wait_for(timeout=60_000)
+        page.wait_for_timeout(1500)  # the rest of the page's requests
+        return page.inner_text("body")
+    finally:
+        page.close()
+
+
+def runs(tmp: Path) -> dict[str, dict]:
+    tracking.configure(f"sqlite:///{tmp}/mlflow.db")
+    found = tracking.search_runs("train", "")
+    return {r.info.run_id: r for r in found}
+
+
+def test_every_printed_link_opens_the_model_training_view(ui: dict, browser) -> None:
+    assert len(ui["links"]) == 2  # the experiments' list, the runs table of `train`
+    for url in ui["links"]:
+        assert "workflowType=machine_learning" in url
+        text = visit(browser, url, "train")
+        assert "Welcome to MLflow" not in text and "Log traces" not in text, url
+        assert not [w for w in GENAI if w in text], url
+
+
+def test_a_run_page_and_the_compare_page_are_model_training(ui: dict, browser) -> None:
+    found = runs(ui["tmp"])
+    children = [r for r in found.values() if r.data.tags.get("cnfctl.role") == "run"]
+    eid = children[0].info.experiment_id
+    text = visit(browser, f"{ui['base']}/#/experiments/{eid}/runs/{children[0].info.run_id}",
+                 "Model metrics")  # fmt: skip
+    assert children[0].info.run_name in text
+    assert not [w for w in GENAI if w in text]
+    ids = json.dumps([c.info.run_id for c in children[:3]])
+    query = urllib.parse.urlencode({"runs": ids, "experiments": json.dumps([eid])})
+    text = visit(browser, f"{ui['base']}/#/compare-runs?{query}", "Comparing 3 Runs")
+    assert not [w for w in GENAI if w in text]
+    assert "group.exploration" in text  # the parameters, side by side
+
+
+HEADERS = """() => [...document.querySelectorAll('.ag-header-cell')].map(c => {
+  const t = c.querySelector('.ag-header-cell-text') || c;
+  return {text: t.textContent.trim(), cut: t.scrollWidth > t.clientWidth + 1}; })"""
+ROWS = """() => [...document.querySelectorAll('.ag-center-cols-container .ag-row')]
+  .sort((a, b) => a.getAttribute('row-index') - b.getAttribute('row-index'))
+  .map(r => r.getAttribute('row-id'))"""
+
+
+def test_the_runs_table_is_readable_and_sorted_by_the_sweep_mean(ui: dict, browser) -> None:
+    page = browser.new_page()
+    try:
+        page.goto(ui["links"][-1])
+        page.locator(".ag-header-cell-text", has_text="seeds_done").wait_for(timeout=60_000)
+        page.wait_for_timeout(2000)
+        headers = {h["text"]: h["cut"] for h in page.evaluate(HEADERS) if h["text"]}
+        names = page.locator("[data-testid='run-name'], .ag-row a").all_inner_texts()
+    finally:
+        page.close()
+    shown = [tracking.MEAN, tracking.STD, "seeds_done", "success_rate", "return_mean", "policy",
+             "algo", "exploration", "seed"]  # fmt: skip
+    for key in shown:
+        assert headers.get(key) is False, (key, headers)  # shown, and not cut
+    found = runs(ui["tmp"])
+    parents = sorted(
+        (r for r in found.values() if r.data.tags.get("cnfctl.role") == "sweep"),
+        key=lambda r: -r.data.metrics[tracking.MEAN],
+    )
+    mixed = next(p for p in parents if "nn" in p.info.run_name)
+    assert {"eval_mean/cnf_ti", "eval_mean/nn"} <= set(mixed.data.metrics)  # what differs only
+    first = [n for n in names if n.strip()][: len(parents)]
+    assert [n.split(" — ")[0] for n in first] == [
+        p.info.run_name.split(" — ")[0] for p in parents
+    ], names
+    assert all(n.startswith("seed") for n in first)
+
+
+def test_the_ui_terminal_holds_no_traceback(ui: dict, browser) -> None:
+    visit(browser, ui["links"][-1], "seeds_done")
+    log = ui["log"].read_text()
+    assert "Traceback" not in log and "presigned" not in log.lower(), log[-3000:]
