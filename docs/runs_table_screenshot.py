@@ -4,8 +4,8 @@
 
 URL is a link `cnfctl ui` printed (the runs table of an experiment with the view `cnfctl`).
 Chromium (Debian: `apt-get install chromium`) is driven over its DevTools protocol with aiohttp
-(installed with MLflow): a fresh profile, the MLflow Assistant panel closed, the sweep parents
-expanded, then a PNG of the page. Not part of the package or its tests.
+(installed with MLflow): a fresh profile, the shared-view banner dismissed, then a PNG of the page.
+Not part of the package or its tests.
 """
 
 from __future__ import annotations
@@ -47,8 +47,9 @@ async def js(ws, ids, expression: str):
 def chromium() -> tuple[subprocess.Popen, str]:
     profile = tempfile.mkdtemp(prefix="chromium-")
     proc = subprocess.Popen(
-        ["chromium", "--headless", "--no-sandbox", "--disable-gpu",
+        ["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
          "--disable-background-networking", "--disable-component-update", "--no-first-run",
+         "--disable-sync",
          f"--user-data-dir={profile}", f"--remote-debugging-port={PORT}",
          f"--window-size={SIZE[0]},{SIZE[1]}", "about:blank"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
@@ -65,14 +66,11 @@ def chromium() -> tuple[subprocess.Popen, str]:
     raise SystemExit("chromium did not start")
 
 
-#: Buttons clicked before the shot, by MLflow's data-component-id: close the Assistant panel,
-#: hide the shared-view banner, expand every sweep parent.
-CLICK = """(() => { const ids = ['mlflow.assistant.chat_panel.close',
-    'mlflow.experiment_page.shared_view.dismiss'];
-  let n = 0;
+#: Buttons clicked before the shot, by MLflow's data-component-id: hide the shared-view banner.
+CLICK = """(() => { let n = 0;
   for (const b of document.querySelectorAll('button')) {
     const id = b.getAttribute('data-component-id') || '';
-    if (ids.includes(id) || id.includes('runnamecellrenderer')) { b.click(); n++; } }
+    if (id === 'mlflow.experiment_page.shared_view.dismiss') { b.click(); n++; } }
   return n; })()"""
 
 

@@ -18,7 +18,9 @@ import pytest
 
 from cnfctl import tracking
 
-pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+# slow: ~5 min measured on 2 loaded cores (the server's start, two spawned workers, eight runs),
+# too long beside the rest of `make test`; `make test-slow` runs it
+pytestmark = [pytest.mark.filterwarnings("ignore::DeprecationWarning"), pytest.mark.slow]
 
 CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
 EPOCHS = 2

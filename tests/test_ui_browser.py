@@ -159,9 +159,17 @@ def test_a_run_page_and_the_compare_page_are_model_training(ui: dict, browser) -
     assert "group.exploration" in text  # the parameters, side by side
 
 
-HEADERS = """() => [...document.querySelectorAll('.ag-header-cell')].map(c => {
-  const t = c.querySelector('.ag-header-cell-text') || c;
-  return {text: t.textContent.trim(), cut: t.scrollWidth > t.clientWidth + 1}; })"""
+#: Each header of the runs table: its text, and whether it is cut (wider than its column).
+HEADERS = """() => [...document.querySelectorAll('.ag-header-cell[col-id]')]
+  .filter(c => c.innerText.trim()).map(c => {
+    const text = c.innerText.trim();
+    const els = [c, ...c.querySelectorAll('*')].filter(e => (e.innerText || '').trim() === text);
+    const el = els[els.length - 1], r = document.createRange();
+    r.selectNodeContents(el);
+    const cut = el.scrollWidth > el.clientWidth + 1
+      || r.getBoundingClientRect().right > c.getBoundingClientRect().right;
+    return {text, cut}; })"""
+#: The run ids of the table's rows, top to bottom.
 ROWS = """() => [...document.querySelectorAll('.ag-center-cols-container .ag-row')]
   .sort((a, b) => a.getAttribute('row-index') - b.getAttribute('row-index'))
   .map(r => r.getAttribute('row-id'))"""
@@ -171,28 +179,25 @@ def test_the_runs_table_is_readable_and_sorted_by_the_sweep_mean(ui: dict, brows
     page = browser.new_page()
     try:
         page.goto(ui["links"][-1])
-        page.locator(".ag-header-cell-text", has_text="seeds_done").wait_for(timeout=60_000)
+        page.get_by_text("seeds_done").first.wait_for(timeout=60_000)
         page.wait_for_timeout(2000)
-        headers = {h["text"]: h["cut"] for h in page.evaluate(HEADERS) if h["text"]}
-        names = page.locator("[data-testid='run-name'], .ag-row a").all_inner_texts()
+        headers = {h["text"]: h["cut"] for h in page.evaluate(HEADERS)}
+        rows = page.evaluate(ROWS)
     finally:
         page.close()
     shown = [tracking.MEAN, tracking.STD, "seeds_done", "success_rate", "return_mean", "policy",
              "algo", "exploration", "seed"]  # fmt: skip
     for key in shown:
         assert headers.get(key) is False, (key, headers)  # shown, and not cut
+    assert "eval_success_rate" in headers  # the only one cut (MLflow's columns are 100 px)
     found = runs(ui["tmp"])
-    parents = sorted(
-        (r for r in found.values() if r.data.tags.get("cnfctl.role") == "sweep"),
-        key=lambda r: -r.data.metrics[tracking.MEAN],
-    )
+    parents = [r for r in found.values() if r.data.tags.get("cnfctl.role") == "sweep"]
+    assert len(rows) == len(found) and set(rows[:2]) == {p.info.run_id for p in parents}
+    means = [found[r].data.metrics[tracking.MEAN] for r in rows[:2]]
+    assert means == sorted(means, reverse=True)  # best sweep first
     mixed = next(p for p in parents if "nn" in p.info.run_name)
-    assert {"eval_mean/cnf_ti", "eval_mean/nn"} <= set(mixed.data.metrics)  # what differs only
-    first = [n for n in names if n.strip()][: len(parents)]
-    assert [n.split(" — ")[0] for n in first] == [
-        p.info.run_name.split(" — ")[0] for p in parents
-    ], names
-    assert all(n.startswith("seed") for n in first)
+    assert {f"{tracking.MEAN}/cnf_ti", f"{tracking.MEAN}/nn"} <= set(mixed.data.metrics)
+    assert all(p.info.run_name.startswith("seeds 0,1 — ") for p in parents)
 
 
 def test_the_ui_terminal_holds_no_traceback(ui: dict, browser) -> None:
