@@ -33,17 +33,11 @@ if sync_playwright is None or not os.path.exists(CHROMIUM):
         "needs playwright and Debian's chromium: run `make browser`", allow_module_level=True
     )
 
+from test_ui import TINY as UI_TINY  # noqa: E402 - after the skip above
+from test_ui import free_port  # noqa: E402
+
 CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
-TINY = [
-    "train.epochs=2",
-    "train.episodes_per_epoch=2",
-    "env.horizon=20",
-    "train.n_envs=1",
-    "train.eval_episodes=2",
-    "train.eval_every=1",
-    "train.gif=false",
-    "train.progress=false",
-]
+TINY = [*UI_TINY, "train.gif=false", "train.progress=false"]  # no rollout.gif: not looked at
 #: Chromium's flags: headless, no network of its own (updates, sync, QUIC), a fresh profile.
 ARGS = [
     "--headless",
@@ -96,14 +90,6 @@ def ui(tmp_path_factory: pytest.TempPathFactory):
         finally:
             proc.send_signal(signal.SIGTERM)
             proc.wait(timeout=60)
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
