@@ -36,7 +36,7 @@ $(BROWSER): $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check cnfctl tests bench
 	$(BIN)/ruff format --check cnfctl tests bench
-	$(BIN)/pytest -q -n $(JOBS) -m "not slow"
+	$(BIN)/pytest -q -n $(JOBS) --dist loadgroup -m "not slow"
 
 ## test-slow: the long checks (e.g. the scripted controller over 20 seeded episodes)
 test-slow: $(STAMP)

@@ -21,7 +21,11 @@ import pytest
 
 from cnfctl import tracking
 
-pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+# one worker builds the store and the server for all of them (`make test`: --dist loadgroup)
+pytestmark = [
+    pytest.mark.filterwarnings("ignore::DeprecationWarning"),
+    pytest.mark.xdist_group("browser"),
+]
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 try:
