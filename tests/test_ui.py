@@ -71,9 +71,9 @@ def free_port() -> int:
 def rest(base: str, path: str, body: dict | None = None) -> dict:
     """GET (or POST ``body`` as JSON to) MLflow's REST API."""
     data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(
-        base + path, data=data, headers={"Content-Type": "application/json"}
-    )
+    # a GET with a JSON content type has its query ignored by MLflow 3.8 (it reads the empty body)
+    headers = {} if body is None else {"Content-Type": "application/json"}
+    req = urllib.request.Request(base + path, data=data, headers=headers)
     with urllib.request.urlopen(req, timeout=30) as r:  # noqa: S310 - localhost
         return json.loads(r.read())
 
