@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # pytest workers for `make test` (CI machines have 2 cores)
 JOBS    ?= 2
 
-.PHONY: demo test test-slow test-slurm slurm-up slurm-down bench faults study lint format clean-venv
+.PHONY: demo browser test test-slow test-slurm slurm-up slurm-down bench faults study verify lint format clean-venv
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "error: $(PY) not found — cnfctl needs Python 3.11 (set PY=/path/to/python3.11)"; exit 1; }
@@ -21,11 +21,22 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/cnfctl demo pointmass --n 4
 
+## browser: what the headless-browser tests of `cnfctl ui` need (tests/test_ui_browser.py; they
+## skip without it): Debian's chromium (root, apt) and playwright (the `ui` extra), which drives
+## that chromium (playwright's own browser downloads are not used)
+BROWSER := $(VENV)/.browser
+browser: $(BROWSER)
+
+$(BROWSER): $(STAMP)
+	@command -v chromium >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; }
+	$(BIN)/pip install --quiet -e ".[dev,ui]"
+	@touch $(BROWSER)
+
 ## test: the test suite and the package's doctests (fast: a few minutes on 2 cores)
 test: $(STAMP)
 	$(BIN)/ruff check cnfctl tests bench
 	$(BIN)/ruff format --check cnfctl tests bench
-	$(BIN)/pytest -q -n $(JOBS) -m "not slow"
+	$(BIN)/pytest -q -n $(JOBS) --dist loadgroup -m "not slow"
 
 ## test-slow: the long checks (e.g. the scripted controller over 20 seeded episodes)
 test-slow: $(STAMP)
@@ -57,6 +68,11 @@ faults: $(STAMP)
 ## study: the whole study, restartable (cnfctl study; ARGS="KEY=VALUE ..." for every run)
 study: $(STAMP)
 	$(BIN)/cnfctl study $(ARGS)
+
+## verify: cnfctl verify on seed 0 of every entry of conf/study.yaml, retraining 2 epochs each
+## (docs/experiments.md, "Checking a run"); the lines, command, commit and machine in results/verify/
+verify: $(STAMP)
+	$(BIN)/cnfctl verify --study epochs=2 progress=false --out results/verify
 
 lint: $(STAMP)
 	$(BIN)/ruff check cnfctl tests bench

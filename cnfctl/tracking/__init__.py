@@ -4,7 +4,7 @@ checks that no other module imports MLflow).
 - :mod:`~cnfctl.tracking.store` — the store and its runs: URI, experiments, creating, writing,
   ending and reading runs, which process holds a run;
 - :mod:`~cnfctl.tracking.aggregates` — a sweep's aggregate on its parent run;
-- :mod:`~cnfctl.tracking.view` — what the MLflow UI shows (``cnfctl ui``).
+- :mod:`~cnfctl.tracking.view` — what the MLflow UI needs of the store (``cnfctl ui``).
 
 The package's names are those of its modules: ``from cnfctl import tracking`` and
 ``tracking.log_rows(...)``, ``tracking.update_aggregate(...)``, ``tracking.prepare_ui()``.
@@ -14,8 +14,11 @@ from __future__ import annotations
 
 from cnfctl.tracking.aggregates import (
     AGGREGATED,
+    MEAN,
+    STD,
     aggregate,
     aggregate_text,
+    distinct_labels,
     metric_key,
     update_aggregate,
     update_parent,
@@ -59,7 +62,7 @@ from cnfctl.tracking.store import (
     terminate,
     write_run_folder,
 )
-from cnfctl.tracking.view import VIEW_COLUMNS, VIEW_KEY, prepare_ui, ui_command, view_state
+from cnfctl.tracking.view import prepare_ui, ui_command
 
 __all__ = [
     "AGGREGATED",
@@ -69,12 +72,13 @@ __all__ = [
     "PARAM_LIMIT",
     "TAG_LIMIT",
     "TERMINAL",
-    "VIEW_COLUMNS",
-    "VIEW_KEY",
+    "MEAN",
+    "STD",
     "TrackingError",
     "aggregate",
     "aggregate_text",
     "check_store",
+    "distinct_labels",
     "child_runs",
     "claim_run",
     "configure",
@@ -108,6 +112,5 @@ __all__ = [
     "ui_command",
     "update_aggregate",
     "update_parent",
-    "view_state",
     "write_run_folder",
 ]

@@ -2,8 +2,8 @@
 configuration and over all of them, and the parent's status from theirs (docs/experiments.md,
 "Sweeps and launchers").
 
->>> aggregate_text({"cnf_ti ppo": {"mean": 0.85, "std": 0.1, "seeds_done": 3, "seeds": 10}})
-'cnf_ti ppo: 0.85 ± 0.10 (3 of 10 seeds)'
+>>> distinct_labels(["cnf_ti ppo train.epochs=3", "nn ppo train.epochs=3"])["nn ppo train.epochs=3"]
+'nn'
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ AGGREGATED = "eval_success_rate"
 def metric_key(text: str) -> str:
     """``text`` as a valid MLflow metric key (characters MLflow refuses become ``:``).
 
-    >>> metric_key("eval_success_mean/cnf_ti ppo flow.layers=0")
-    'eval_success_mean/cnf_ti ppo flow.layers:0'
+    >>> metric_key("eval_mean/cnf_ti flow.layers=0")
+    'eval_mean/cnf_ti flow.layers:0'
     """
     return "".join(c if c.isalnum() or c in "_-./ :" else ":" for c in text)
 
@@ -61,7 +61,11 @@ def aggregate(children: Sequence[Any]) -> dict[str, dict[str, float]]:
 
 
 def aggregate_text(stats: Mapping[str, Mapping[str, float]]) -> str:
-    """One line per configuration: ``label: 0.85 ± 0.10 (3 of 10 seeds)``."""
+    """One line per configuration: ``label: 0.85 ± 0.10 (3 of 10 seeds)``.
+
+    >>> aggregate_text({"cnf_ti ppo": {"mean": 0.85, "std": 0.1, "seeds_done": 3, "seeds": 10}})
+    'cnf_ti ppo: 0.85 ± 0.10 (3 of 10 seeds)'
+    """
     lines = []
     for label, st in stats.items():
         value = "-" if math.isnan(st["mean"]) else f"{st['mean']:.2f} ± {st['std']:.2f}"
@@ -70,15 +74,37 @@ def aggregate_text(stats: Mapping[str, Mapping[str, float]]) -> str:
     return "\n".join(lines)
 
 
+#: A parent's aggregate metrics (:func:`update_aggregate`): short enough for the UI's columns.
+MEAN, STD = "eval_mean", "eval_std"
+
+
+def distinct_labels(labels: Sequence[str]) -> dict[str, str]:
+    """Each configuration label by what tells it apart from the others: the words every label
+    shares (a sweep's common overrides) left out; ``defaults`` for a label with nothing of its own.
+
+    >>> distinct_labels(["cnf_ti ppo train.epochs=3", "nn ppo train.epochs=3"])
+    {'cnf_ti ppo train.epochs=3': 'cnf_ti', 'nn ppo train.epochs=3': 'nn'}
+    >>> distinct_labels(["cnf_ti ppo", "cnf_ti ppo flow.layers=0"])["cnf_ti ppo"]
+    'defaults'
+    """
+    words = [label.split() for label in labels]
+    common = set.intersection(*(set(w) for w in words)) if words else set()
+    return {
+        label: " ".join(x for x in w if x not in common) or "defaults"
+        for label, w in zip(labels, words, strict=True)
+    }
+
+
 def update_aggregate(
     parent_id: str, parent: Any | None = None, children: Sequence[Any] | None = None
 ) -> None:
-    """Log a sweep's aggregate on its parent run: metrics ``eval_success_mean``,
-    ``eval_success_std`` (final eval success of the FINISHED children, over all of them) and
-    ``seeds_done``, ``seeds_total``; with several configurations also per configuration
-    (``eval_success_mean/<label>``…); the tag ``eval_success`` (``0.85 ± 0.10 (3 of 10
-    seeds)``) and a description with the same per configuration. The metrics' step is the
-    number of finished children, so the latest value is always that of the most finished."""
+    """Log a sweep's aggregate on its parent run: metrics :data:`MEAN` and :data:`STD` (final
+    eval success of the FINISHED children, over all of them), ``seeds_done`` and
+    ``seeds_total``; with several configurations also per configuration, named by what tells
+    it apart (:func:`distinct_labels`: ``eval_mean/cnf_ti``…); the tag ``eval_success``
+    (``0.85 ± 0.10 (3 of 10 seeds)``) and a description with the same per configuration. The
+    metrics' step is the number of finished children, so the latest value is always that of
+    the most finished."""
     parent = parent if parent is not None else get_run(parent_id)
     if parent is None:
         return
@@ -88,15 +114,17 @@ def update_aggregate(
     stats = aggregate(children)
     whole = aggregate([_relabelled(c) for c in children])[""]
     metrics = {
-        "eval_success_mean": whole["mean"],
-        "eval_success_std": whole["std"],
+        MEAN: whole["mean"],
+        STD: whole["std"],
         "seeds_done": whole["seeds_done"],
         "seeds_total": whole["seeds"],
     }
     if len(stats) > 1:
+        short = distinct_labels(list(stats))
+        stats = {short[label]: st for label, st in stats.items()}
         for label, st in stats.items():
-            for key in ("mean", "std"):
-                metrics[metric_key(f"eval_success_{key}/{label}")] = st[key]
+            metrics[metric_key(f"{MEAN}/{label}")] = st["mean"]
+            metrics[metric_key(f"{STD}/{label}")] = st["std"]
             metrics[metric_key(f"seeds_done/{label}")] = st["seeds_done"]
     log_metrics(parent_id, metrics, step=int(whole["seeds_done"]))
     text = aggregate_text(stats if len(stats) > 1 else {"": whole})

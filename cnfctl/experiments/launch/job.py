@@ -137,9 +137,9 @@ def _requeued(run_id: str, message: str) -> None:
 
 def _failed(run_id: str, folder: RunFolder, result: RunResult, exc: Exception) -> None:
     """End a run that raised: ``error.txt`` (traceback), tag ``cnfctl.error``, status FAILED."""
-    folder.write_error(traceback.format_exc())
+    folder.write_error(traceback.format_exc())  # none if the disk is full
     result.status = "FAILED"
-    result.message = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    result.message = runs.failure_message(exc, folder.path)
     with contextlib.suppress(Exception):
         tracking.set_tags(run_id, {"cnfctl.error": result.message})
         tracking.log_artifact(run_id, folder.error)

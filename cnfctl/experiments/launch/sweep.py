@@ -244,15 +244,16 @@ def run_name(cfg: dict[str, Any], overrides: Sequence[str] = ()) -> str:
 
 
 def sweep_name(points: Sequence[tuple[Sequence[str], dict[str, Any]]]) -> str:
-    """The MLflow name of a sweep's parent run: what its configurations share, what tells them
-    apart, its seeds and how many runs it holds.
+    """The MLflow name of a sweep's parent run: its seeds first (what tells apart sweeps of one
+    configuration, and the UI's run-name column shows about 30 characters), then what its
+    configurations share, what tells them apart, and how many runs it holds.
 
     >>> cfg = {"policy": {"name": "cnf_ti"}, "algo": {"name": "ppo"}, "seed": 0, "group": {}}
     >>> sweep_name([([], {**cfg, "seed": s}) for s in range(10)])
-    'cnf_ti ppo, seeds 0-9 (10 runs)'
+    'seeds 0-9 — cnf_ti ppo (10 runs)'
     >>> nn = {**cfg, "policy": {"name": "nn"}}
     >>> sweep_name([(["flow.layers=0"], cfg), (["flow.layers=0"], nn)])
-    'cnf_ti | nn: ppo flow.layers=0, seed 0 (2 runs)'
+    'seed 0 — cnf_ti | nn: ppo flow.layers=0 (2 runs)'
     """
     labels = [config_label(cfg, ov).split() for ov, cfg in points]
     common = [w for w in labels[0] if all(w in words for words in labels)]
@@ -264,8 +265,9 @@ def sweep_name(points: Sequence[tuple[Sequence[str], dict[str, Any]]]) -> str:
     contiguous = len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1))
     shown = f"{seeds[0]}-{seeds[-1]}" if contiguous else ",".join(map(str, seeds))
     n = len(points)
-    tail = f", {'seed' if len(seeds) == 1 else 'seeds'} {shown} ({n} run{'s' * (n != 1)})"
-    return _cut(what, NAME_LIMIT - len(tail)) + tail
+    head = f"{'seed' if len(seeds) == 1 else 'seeds'} {shown} — "
+    tail = f" ({n} run{'s' * (n != 1)})"
+    return head + _cut(what, NAME_LIMIT - len(head) - len(tail)) + tail
 
 
 def create_runs(
@@ -304,7 +306,10 @@ def create_runs(
             tags = {
                 **prov,
                 "mlflow.parentRunId": parent_id,
+                # short names for the UI's columns (cnfctl/experiments/ui.py: VIEW_COLUMNS)
                 "policy": cfg["policy"]["name"],
+                "algo": cfg["algo"]["name"],
+                "exploration": cfg.get(GROUP_KEY, {}).get("exploration", ""),
                 "seed": cfg["seed"],
                 "cnfctl.overrides": " ".join(ov),
                 "cnfctl.label": config_label(cfg, ov),
@@ -535,10 +540,20 @@ def resume_job(run: Any, folder: Path, current: dict[str, Any], command: str, in
 # ----------------------------------------------------------------------------- summary
 
 
+def learner_of(result: RunResult) -> str:
+    """The learner (``algo.name``: ppo, ars, cma) of a run, from its folder's ``config.yaml``;
+    ``-`` if the run never wrote one."""
+    cfg = RunFolder(result.run_dir).read_config() if result.run_dir else None
+    algo = (cfg or {}).get("algo") if isinstance(cfg, dict) else None
+    return str(algo.get("name", "-")) if isinstance(algo, dict) else "-"
+
+
 def summary_table(results: Sequence[RunResult]) -> str:
-    """Plain-text table: policy, seed, run id, status, final eval success/return, wall clock."""
+    """Plain-text table: policy, learner, seed, run id, status, final eval success/return,
+    wall clock (the learner from the run folder's ``config.yaml``: :func:`learner_of`)."""
     head = (
         "policy",
+        "learner",
         "seed",
         "run id",
         "status",
@@ -552,6 +567,7 @@ def summary_table(results: Sequence[RunResult]) -> str:
         rows.append(
             (
                 r.policy,
+                learner_of(r),
                 str(r.seed),
                 r.run_id,
                 r.status,

@@ -51,6 +51,7 @@ from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.launchers import Job, run_jobs
 from cnfctl.experiments.report import export_run, machine_description
 from cnfctl.experiments.study.plan import Unit, entries, load_config, plan, plan_table, top_key
+from cnfctl.experiments.study.projection import projection
 from cnfctl.experiments.study.readme import read_study_json, write_readme
 from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP
@@ -349,6 +350,8 @@ def run_study(
     sys.stdout.write(plan_table(units))
     result = StudyResult(units)
     if dry_run:
+        planned = entries({**cfg, "seeds": planned_seeds(), "only": None})
+        sys.stdout.write(projection(Path(cfg["results"]), cfg["launcher"], planned, units))
         return result
     results = Path(cfg["results"])
     for u in units:
