@@ -426,6 +426,24 @@ def eval_offsets(overrides: Overrides = None) -> None:
     typer.echo(f"mlflow run: {result.mlflow_run_id}")
 
 
+@app.command("eval-heldout")
+@friendly
+def eval_heldout(overrides: Overrides = None) -> None:
+    """The precise final evaluation (docs/experiments.md): held-out starts, 95 % intervals.
+
+    Re-evaluates every finished run below `runs_dir` (default results/runs) that lacks the
+    held-out keys in its final.json and adds them (other keys unchanged); `controller=[scripted,
+    linear_best]` also evaluates the reference controllers. Defaults: conf/eval_heldout.yaml.
+    """
+    from cnfctl.config import compose
+    from cnfctl.experiments.heldout_eval import eval_heldout as run_eval
+
+    out, table, rid = run_eval(compose("eval_heldout", overrides or []))
+    typer.echo(table, nl=False)
+    typer.echo(f"table: {out / 'table.md'}")
+    typer.echo(f"mlflow run: {rid}")
+
+
 @app.command("play")
 @friendly
 def play(

@@ -9,6 +9,9 @@
 #   cnfctl eval-offsets launcher=local launcher.jobs=4   # cells (policy, direction, offset) in parallel
 #   cnfctl eval-offsets pool=true runs_dir=results/runs   # every run of each policy, pooled
 #   cnfctl eval-offsets env.start=exact                    # only exactly reachable starts (+z: n/a)
+#   cnfctl eval-offsets controller=[scripted,linear_best]  # + rows of the reference controllers
+#   cnfctl eval-offsets learned=false controller=scripted env.horizon=500  # a reference alone
+#   cnfctl eval-offsets start_rule=relative               # the socket lowered by the peg's shortfall
 #
 # The environment of the evaluation is the `env` group below (not the training runs' own env
 # config), so `env.horizon=...` etc. apply to every evaluated policy alike.
@@ -31,6 +34,15 @@ torch_threads: 1      # torch threads for the policy forward (tiny nets)
 # true = every finished run of each chosen policy, pooled (runs x trials a cell), with 95 % Wilson
 # intervals, so that one lucky seed does not decide the table.
 pool: false
+# Reference controllers (conf/references.yaml: scripted, linear_best), rows of the same table:
+# null = none; a name or a list. They are hand-written, not learned (docs/environment.md).
+controller: null
+learned: true         # false: only the reference controllers (no training runs needed)
+# How a displacement z sets the start targets (docs/experiments.md, "Table I"):
+#   paper    = both start targets displaced by z (best-effort where an arm cannot reach; Table I);
+#   relative = the same, then the socket target is lowered by what the peg arm could not reach,
+#              so the peg starts where training put it relative to the socket.
+start_rule: paper
 env:
   # Starts the arms cannot reach exactly are best-effort, as the paper's +z column was measured
   # (the table shows the displacement reached); env.start=exact makes them n/a instead.

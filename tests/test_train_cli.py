@@ -24,6 +24,7 @@ TINY = [
     "train.n_envs=1",
     "train.eval_episodes=2",
     "train.progress=false",
+    "train.heldout_episodes=2",
 ]
 TIMING = {"env_steps_per_s", "wall_clock_s", "rollout_s", "update_s", "wall_clock_total_s"}
 
@@ -147,6 +148,11 @@ def test_each_policy_trains_to_a_finished_run_with_metrics_and_artifacts(tmp):
         assert folder.parent == tmp / "runs" / "train" / "train"
         final = json.loads((folder / "final.json").read_text())
         assert final["env_steps"] == 80 and final["policy"] == run.data.tags["policy"]
+        # the precise final evaluation on the held-out starts, with its Wilson interval
+        assert final["heldout_episodes"] == 2 and final["heldout_success_rate"] in (0.0, 0.5, 1.0)
+        lo, hi = final["heldout_ci95"]
+        assert 0.0 <= lo <= final["heldout_success_rate"] <= hi <= 1.0
+        assert [s for s, _ in history(tmp, rid, "heldout_success_rate")] == [80]
         # the final evaluation is reproduced by model.zip on the same starts (2 episodes)
         from cnfctl.learners.ppo import evaluate
 

@@ -755,7 +755,9 @@ class DualArmPegInHoleEnv(gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start an episode; ``options={"offset": z}`` sets the vertical offset of both targets.
+        """Start an episode; ``options={"offset": z}`` sets the vertical offset of both targets,
+        ``"socket_offset": z_s`` that of the socket's alone (the relative start rule of
+        docs/experiments.md, "Table I").
 
         Restores the snapshot taken at construction (no URDF is reloaded), samples the start
         perturbation from ``np_random``, solves the IK and places the objects. ``info`` has
@@ -767,7 +769,12 @@ class DualArmPegInHoleEnv(gym.Env):
             o = options["offset"]
             require(is_number(o), f"offset={o!r} must be a finite number [m]")
             offset = float(o)
-        nominal = self._nominal_q(offset)
+        offsets = [offset, offset]
+        if options and options.get("socket_offset") is not None:
+            o = options["socket_offset"]
+            require(is_number(o), f"socket_offset={o!r} must be a finite number [m]")
+            offsets[SOCKET] = float(o)
+        nominal = [self._nominal_q(offsets[i])[i] for i in (SOCKET, PEG)]
         n = float(self.cfg["start_noise"])
         noise = self.np_random.uniform(-n, n, size=(2, 2))
         pb.restoreState(self._saved, physicsClientId=self._cid)
@@ -778,7 +785,7 @@ class DualArmPegInHoleEnv(gym.Env):
             q_nom, dq_dxy = nominal[i]
             seed_q = q_nom.copy()
             seed_q[:7] += dq_dxy @ noise[i]
-            target = self._targets[i] + [noise[i, 0], noise[i, 1], offset]
+            target = self._targets[i] + [noise[i, 0], noise[i, 1], offsets[i]]
             q, pe, ae = self._start_ik(i, seed_q, target)
             why = self._start_violation(i, q, target) if self._joint_limits or best_effort else ""
             if pe > tol_p or ae > tol_a or why:  # pragma: no cover - the corners were checked

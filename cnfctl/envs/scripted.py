@@ -46,19 +46,29 @@ def _pick(value: float | None, section: str, key: str) -> float:
 class LinearConsensus:
     """Linear consensus ``f_i = -k (x_i - x_j) - c v_i`` (CNF-TI with an identity flow).
 
+    ``k`` is a number or one stiffness per axis ``(k_x, k_y, k_z)`` (``K = diag(k)``).
     ``force_limit`` clips each component (the environment clips anyway; clipping here keeps the
     returned action inside the action space).
     """
 
     def __init__(
-        self, k: float | None = None, c: float | None = None, force_limit: float | None = None
+        self,
+        k: float | list[float] | None = None,
+        c: float | None = None,
+        force_limit: float | None = None,
     ) -> None:
-        self.k = _pick(k, "linear", "k")
+        gains = _defaults()["linear"]["k"] if k is None else k
+        self.k = np.asarray(gains, dtype=np.float64) if np.ndim(gains) else float(gains)
         self.c = _pick(c, "linear", "c")
         self.force_limit = float(
             _defaults()["env"]["force_limit"] if force_limit is None else force_limit
         )
-        require(self.k >= 0 and self.c >= 0, f"linear gains k={self.k}, c={self.c} must be >= 0")
+        require(
+            np.shape(self.k) in ((), (3,))
+            and bool(np.all(np.asarray(self.k) >= 0))
+            and self.c >= 0,
+            f"linear gains k={gains}, c={self.c} must be >= 0 (k: a number or 3 per-axis values)",
+        )
 
     def reset(self) -> None:
         """Stateless; present for a uniform controller interface."""

@@ -19,10 +19,10 @@ per episode: seed, success, final distance) and ``config.yaml``; and one MLflow 
 (``success_p0.05_cnf_ti`` = success rate at +0.05 m, ``success_m0.05_cnf_ti`` at -0.05 m) and
 the files as artifacts.
 
->>> format_cell(3, 5), format_cell(None, 5)
-('3/5', 'n/a')
->>> metric_name("cnf_ti", -1, 0.05)
-'success_m0.05_cnf_ti'
+The cells' text: :mod:`cnfctl.experiments.offsets_table`. Reference controllers
+(``controller=[scripted,linear_best]``, conf/references.yaml) are rows like the policies' (run
+``reference``); ``start_rule=relative`` lowers the socket's start by what the peg arm could not
+reach (:func:`relative_options`); every episode's ``time_to_insert`` is in ``episodes.csv``.
 """
 
 from __future__ import annotations
@@ -41,7 +41,15 @@ from cnfctl.config import to_flat_dict
 from cnfctl.envs.factory import make_env
 from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
 from cnfctl.experiments.launchers import map_calls, validate_launcher
+from cnfctl.experiments.offsets_table import (
+    markdown_table,
+    metric_name,
+    plain_table,
+    table_rows,
+)
+from cnfctl.experiments.references import controller_names, load_reference
 from cnfctl.experiments.report import RunRecord, load_runs, read_final
+from cnfctl.learners.heldout import rollout
 from cnfctl.outputs import atomic_folder, check_replaceable, default_out
 
 
@@ -93,6 +101,9 @@ class EvalResult:
 
 #: A start that misses its displacement by more than this [m] is marked in the table.
 SHORT_BY = 0.005
+#: ``start_rule`` values: both start targets displaced (the paper's), or the socket's lowered by
+#: what the peg arm could not reach (docs/experiments.md, "Table I").
+START_RULES = ("paper", "relative")
 
 
 # ----------------------------------------------------------------------------- validation
@@ -144,6 +155,16 @@ def validate(cfg: DictConfig) -> None:
     )
     run_ids(cfg.runs)
     require(isinstance(cfg.pool, bool), f"pool={cfg.pool!r} must be true or false")
+    require(isinstance(cfg.learned, bool), f"learned={cfg.learned!r} must be true or false")
+    refs = controller_names(cfg.controller)  # an unknown name: one line
+    require(
+        cfg.learned or bool(refs),
+        "learned=false needs reference controllers, e.g. controller=[scripted,linear_best]",
+    )
+    require(
+        cfg.start_rule in START_RULES,
+        f"start_rule={cfg.start_rule!r} is unknown (choose from: {', '.join(START_RULES)})",
+    )
     launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
     assert isinstance(launcher, dict)
     validate_launcher(launcher)
@@ -258,35 +279,19 @@ def load_policy(model_zip: Path, algo: str = "ppo") -> Any:
         ) from None
 
 
-def rollout(
-    model: Any, env: Any, seed: int, offset: float, frames: list | None = None, every: int = 5
-) -> dict[str, Any]:
-    """One deterministic episode from ``reset(seed=seed, options={"offset": offset})``.
+def load_source(source: str, algo: str) -> Any:
+    """What a cell rolls out: the reference controller ``source`` (``algo="reference"``,
+    conf/references.yaml) or the trained model in the zip ``source``."""
+    return load_reference(source) if algo == "reference" else load_policy(Path(source), algo)
 
-    Returns ``success`` and ``distance`` of the last step, the episode ``return``, and the start
-    reached (``start_dz``: vertical displacement of the socket's and the peg's grasp frame;
-    ``start_gap``: ``p_p − p_s`` at the start); with ``frames`` a list, appends a rendered frame
-    at the start, every ``every`` steps and at the end.
-    """
-    obs, info = env.reset(seed=seed, options={"offset": offset})
-    start = {"start_dz": list(info["start_dz"]), "start_gap": list(info["start_gap"])}
-    if frames is not None:
-        frames.append(env.render())
-    step, done, ret = 0, False, 0.0
-    while not done:
-        action, _ = model.predict(obs, deterministic=True)
-        obs, reward, terminated, truncated, info = env.step(action)
-        ret += float(reward)
-        step += 1
-        done = terminated or truncated
-        if frames is not None and (step % every == 0 or done):
-            frames.append(env.render())
-    return {
-        "success": bool(info["is_success"]),
-        "distance": float(info["distance"]),
-        "return": ret,
-        **start,
-    }
+
+def relative_options(env: Any, seed: int, offset: float) -> dict[str, Any]:
+    """``start_rule=relative``: where the peg arm falls short of ``offset`` (best-effort start),
+    the socket target is lowered by the same amount, so that the peg starts where training put
+    it relative to the socket ({} where the peg reaches its target)."""
+    _, info = env.reset(seed=seed, options={"offset": offset})
+    peg_dz = float(info["start_dz"][1])
+    return {"socket_offset": peg_dz} if offset - peg_dz > SHORT_BY else {}
 
 
 def eval_cell(
@@ -297,17 +302,29 @@ def eval_cell(
     trials: int,
     torch_threads: int = 1,
     algo: str = "ppo",
+    start_rule: str = "paper",
 ) -> list[dict[str, Any]]:
     """One cell of the table as a plain picklable call (any launcher runs it): episodes
-    ``j = 0..trials-1`` of ``model_zip`` from ``reset(seed=seed + j, options={"offset": offset})``
-    in a fresh environment built from ``env_cfg``; one :func:`rollout` result each."""
+    ``j = 0..trials-1`` of ``model_zip`` (or the reference named so, ``algo="reference"``) from
+    ``reset(seed=seed + j, options={"offset": offset})`` in a fresh environment built from
+    ``env_cfg`` (``start_rule="relative"``: :func:`relative_options` too); one
+    :func:`~cnfctl.learners.heldout.rollout` result each."""
     import torch
 
     torch.set_num_threads(int(torch_threads))
-    model = load_policy(Path(model_zip), algo)
+    model = load_source(model_zip, algo)
     env = make_env(env_cfg)
     try:
-        return [rollout(model, env, seed + j, offset) for j in range(trials)]
+        return [
+            rollout(
+                model,
+                env,
+                seed + j,
+                offset,
+                options=relative_options(env, seed + j, offset) if start_rule == "relative" else {},
+            )
+            for j in range(trials)
+        ]
     finally:
         env.close()
 
@@ -324,116 +341,6 @@ def unreachable_reason(env: Any, offset: float, seed: int) -> str:
 # ----------------------------------------------------------------------------- table
 
 
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """The 95 % Wilson score interval of a success rate ``k / n``.
-
-    >>> [round(v, 3) for v in wilson(45, 50)]
-    [0.786, 0.957]
-    >>> wilson(0, 5)[0], round(wilson(5, 5)[1], 6)
-    (0.0, 1.0)
-    """
-    if n <= 0:
-        return math.nan, math.nan
-    p, z2 = k / n, z * z
-    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
-    half = z / (1 + z2 / n) * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
-def format_cell(
-    successes: int | None,
-    trials: int,
-    reached: dict[str, float] | None = None,
-    interval: bool = False,
-) -> str:
-    """``"3/5"``; ``"n/a"`` for an unreachable displacement; with ``interval`` the 95 % Wilson
-    interval; with ``reached`` the displacement a best-effort start actually reached.
-
-    >>> format_cell(3, 5), format_cell(None, 5), format_cell(2, 5, {"peg": 0.108})
-    ('3/5', 'n/a', '2/5 (peg +0.11)')
-    >>> format_cell(45, 50, interval=True)
-    '45/50 [0.79, 0.96]'
-    """
-    if successes is None:
-        return "n/a"
-    text = f"{successes}/{trials}"
-    if interval:
-        lo, hi = wilson(successes, trials)
-        text += f" [{lo:.2f}, {hi:.2f}]"
-    if reached:
-        text += " (" + ", ".join(f"{arm} {dz:+.2f}" for arm, dz in reached.items()) + ")"
-    return text
-
-
-def metric_name(label: str, direction: int, offset: float, what: str = "success") -> str:
-    """MLflow metric of a cell: ``success_p0.05_cnf_ti`` (+0.05 m), ``success_m0.10_nn``;
-    ``what="start_dz_peg"``: the peg's reached displacement."""
-    return f"{what}_{'p' if direction > 0 else 'm'}{offset:.2f}_{label}"
-
-
-def _direction(d: int) -> str:
-    return "+z" if d > 0 else "-z"
-
-
-def table_rows(cells: list[Cell], offsets: list[float], pooled: bool = False) -> list[list[str]]:
-    """Header + one row per (policy, direction): ``policy, run id, direction, cells...``
-    (pooled: the run column counts the runs, cells carry 95 % Wilson intervals)."""
-    header = ["policy", "run", "direction"] + [f"{o:.2f}" for o in offsets]
-    rows: list[list[str]] = [header]
-    keys: list[tuple[str, int]] = []
-    for c in cells:
-        if (c.label, c.direction) not in keys:
-            keys.append((c.label, c.direction))
-    for label, d in keys:
-        mine = {c.offset: c for c in cells if c.label == label and c.direction == d}
-        first = next(iter(mine.values()))
-        run = f"{len(first.run_ids)} runs" if pooled else first.run_id
-        rows.append(
-            [label, run, _direction(d)]
-            + [
-                format_cell(mine[o].successes, mine[o].trials, mine[o].reached(), pooled)
-                for o in offsets
-            ]
-        )
-    return rows
-
-
-def plain_table(rows: list[list[str]]) -> str:
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip() for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines) + "\n"
-
-
-def markdown_table(
-    rows: list[list[str]], trials: int, pooled: bool = False, start: str = "exact"
-) -> str:
-    head = rows[0][:3] + [f"{h} m" for h in rows[0][3:]]
-    what = (
-        f"successful insertions / ({trials} trials x the runs of the policy), with the 95 % "
-        "Wilson interval of the success rate"
-        if pooled
-        else f"successful insertions / {trials} trials"
-    )
-    starts = (
-        "n/a: the arms cannot reach that start exactly (start=exact)."
-        if start == "exact"
-        else "Starts out of the arms' reach are best-effort (env.start=best_effort, as the paper's "
-        "+z column): `(peg +0.11)` gives the mean vertical displacement an arm actually reached "
-        "where it fell short; n/a: no valid start."
-    )
-    lines = [
-        "# Generalization to untrained start positions (paper Table I)",
-        "",
-        f"Cells: {what} (deterministic actions, seeded starts). {starts}",
-        "",
-        "| " + " | ".join(head) + " |",
-        "|" + " --- |" * len(head),
-    ]
-    lines += ["| " + " | ".join(r) + " |" for r in rows[1:]]
-    return "\n".join(lines) + "\n"
-
-
 # ----------------------------------------------------------------------------- the command
 
 
@@ -442,6 +349,7 @@ _TABLE_FILES = ("table.csv", "table.md", "episodes.csv", "config.yaml")  # what 
 EPISODE_COLUMNS = [
     "policy", "run", "direction", "offset", "episode", "seed", "is_success", "final_distance",
     "return", "start_dz_socket", "start_dz_peg", "start_gap_x", "start_gap_y", "start_gap_z",
+    "time_to_insert",
 ]  # fmt: skip
 
 
@@ -461,6 +369,7 @@ def episode_row(
         ep["return"],
         *ep["start_dz"],
         *ep["start_gap"],
+        "" if ep.get("time_to_insert") is None else ep["time_to_insert"],
     ]
 
 
@@ -470,7 +379,19 @@ def _write_tables(
     """``table.csv``, ``table.md``, ``episodes.csv`` (one row per episode) and ``config.yaml``."""
     with (out / "table.csv").open("w", newline="") as f:
         csv.writer(f).writerows(rows)
-    (out / "table.md").write_text(markdown_table(rows, trials, bool(cfg.pool), str(cfg.env.start)))
+    md = markdown_table(rows, trials, bool(cfg.pool), str(cfg.env.start))
+    if cfg.start_rule == "relative":
+        md += (
+            "\nStart rule `relative`: where the peg arm falls short of its displaced start "
+            "target, the socket target is lowered by the same amount (docs/experiments.md).\n"
+        )
+    refs = controller_names(cfg.controller)
+    if refs:
+        md += (
+            f"\nRows {', '.join(refs)}: reference controllers (conf/references.yaml), "
+            f"hand-written, not learned; horizon {cfg.env.horizon} steps.\n"
+        )
+    (out / "table.md").write_text(md)
     with (out / "episodes.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(EPISODE_COLUMNS)
@@ -481,9 +402,15 @@ def _write_tables(
     OmegaConf.save(OmegaConf.create(written_config(cfg)), out / "config.yaml")
 
 
+#: What a row rolls out: ``(id, model zip or reference name, algo)`` per evaluated run.
+Source = tuple[str, str, str]
+
+
 def _evaluated(cfg: DictConfig) -> dict[str, list[RunRecord]]:
     """Row label -> the runs evaluated for it: the chosen run, or with ``pool`` every finished
-    run of the policy."""
+    run of the policy (none with ``learned=false``)."""
+    if not cfg.learned:
+        return {}
     chosen = select_runs(cfg)
     if not cfg.pool:
         return {label: [rec] for label, rec in chosen.items()}
@@ -494,14 +421,42 @@ def _evaluated(cfg: DictConfig) -> dict[str, list[RunRecord]]:
     }
 
 
+def _sources(cfg: DictConfig, evaluated: dict[str, list[RunRecord]]) -> dict[str, list[Source]]:
+    """Row label -> its :data:`Source` s: the evaluated runs, then the reference controllers
+    (``controller``; run id ``reference``)."""
+    out = {
+        label: [
+            (record_id(r), str((r.path / "model.zip").resolve()), algo_of(r.path)) for r in recs
+        ]
+        for label, recs in evaluated.items()
+    }
+    for name in controller_names(cfg.controller):
+        out[name] = [("reference", name, "reference")]
+    return out
+
+
 def _check_models(evaluated: dict[str, list[RunRecord]]) -> None:
     """Every model to evaluate is a whole zip (one-line error naming a damaged one)."""
     for path in {r.path for recs in evaluated.values() for r in recs}:
         runs.check_zip(path / "model.zip")
 
 
+def _unreachable(cfg: DictConfig, env_cfg: dict) -> dict[tuple[int, float], str]:
+    """(direction, offset) -> why the arms cannot start there ('' where they can)."""
+    env = make_env(env_cfg)
+    try:
+        return {
+            (d, float(o)): unreachable_reason(env, d * float(o), int(cfg.seed))
+            for d in cfg.directions
+            for o in cfg.offsets
+        }
+    finally:
+        env.close()
+
+
 def eval_offsets(cfg: DictConfig) -> EvalResult:
-    """Evaluate the chosen runs on every (direction, offset) cell; write and log the table.
+    """Evaluate the chosen runs and reference controllers on every (direction, offset) cell;
+    write and log the table.
 
     The reachable cells run through the launcher ``cfg.launcher``
     (:func:`cnfctl.experiments.launchers.map_calls`: serial in this process, local worker
@@ -513,48 +468,27 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
         check_replaceable(Path(cfg.out), _TABLE_FILES)  # before any work
     evaluated = _evaluated(cfg)  # empty store / unknown run id: before any work
     _check_models(evaluated)  # a damaged model.zip: before any rollout
+    sources = _sources(cfg, evaluated)
     offsets = [float(o) for o in cfg.offsets]
-    directions = [int(d) for d in cfg.directions]
     trials, seed = int(cfg.trials), int(cfg.seed)
     launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
     assert isinstance(launcher, dict)
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
-    env = make_env(env_cfg)
-    try:
-        why = {(d, o): unreachable_reason(env, d * o, seed) for d in directions for o in offsets}
-    finally:
-        env.close()
+    why = _unreachable(cfg, env_cfg)
     cells = [
-        Cell(
-            label,
-            record_id(recs[0]),
-            d,
-            o,
-            None,
-            trials * len(recs),
-            reason=why[d, o],
-            run_ids=[record_id(r) for r in recs],
-        )
-        for label, recs in evaluated.items()
-        for d in directions
+        Cell(label, srcs[0][0], int(d), o, None, trials * len(srcs), reason=why[d, o],
+             run_ids=[s[0] for s in srcs])
+        for label, srcs in sources.items()
+        for d in cfg.directions
         for o in offsets
-    ]
-    runs = {record_id(r): r for recs in evaluated.values() for r in recs}
-    todo = [(c, rid) for c in cells if not c.reason for rid in c.run_ids]
-    threads = int(cfg.torch_threads)
+    ]  # fmt: skip
+    todo = [(c, src) for c in cells if not c.reason for src in sources[c.label]]
+    threads, rule = int(cfg.torch_threads), str(cfg.start_rule)
     episodes = map_calls(
         eval_cell,
         [
-            (
-                env_cfg,
-                str((runs[rid].path / "model.zip").resolve()),
-                c.direction * c.offset,
-                seed,
-                trials,
-                threads,
-                algo_of(runs[rid].path),
-            )
-            for c, rid in todo
+            (env_cfg, zip_, c.direction * c.offset, seed, trials, threads, algo, rule)
+            for c, (_, zip_, algo) in todo
         ],
         launcher,
     )
@@ -568,7 +502,7 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
     # complete tables or none; an earlier table in ``out`` is replaced, anything else refused
     with atomic_folder(out, replaces=_TABLE_FILES) as tmp:
         _write_tables(tmp, cfg, cells, rows, trials, seed)
-    labels = {label: ",".join(record_id(r) for r in recs) for label, recs in evaluated.items()}
+    labels = {label: ",".join(s[0] for s in srcs) for label, srcs in sources.items()}
     result = EvalResult(out, cells, labels, plain_table(rows))
     result.mlflow_run_id = _log(cfg, result)
     return result

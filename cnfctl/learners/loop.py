@@ -56,6 +56,7 @@ from typing import Any
 from cnfctl import runs, tracking
 from cnfctl.envs import factory
 from cnfctl.errors import ConfigError, first_line, is_int, require
+from cnfctl.learners import heldout
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.stop import STOP, graceful_stop
 
@@ -341,12 +342,47 @@ def _finish(cfg: dict[str, Any], run: _Run, algo: Any, result: RunResult) -> Non
         "eval_success_rate": result.eval_success_rate,
         "eval_return": result.eval_return,
         "blowups": blowups,
+        **_heldout(cfg, model),
     }
     runs.write_json(run.folder / "final.json", final)
     for name in ("metrics.csv", "final.json", "model.zip", "command.txt"):
         tracking.log_artifact(run.run_id, run.folder / name)
     tracking.log_metrics(run.run_id, {"wall_clock_total_s": wall}, step=int(model.num_timesteps))
+    tracking.log_metrics(run.run_id, heldout_metrics(final), step=int(model.num_timesteps))
     result.status = "FINISHED"
+
+
+def _heldout(cfg: dict[str, Any], model: Any) -> dict[str, Any]:
+    """The precise final evaluation: ``model`` on the held-out starts (``train.heldout_*``; a
+    config saved before they existed takes them from ``conf/train/default.yaml``)."""
+    train = heldout_train(cfg["train"])
+    env = factory.make_env(cfg["env"])
+    try:
+        return heldout.summary(heldout.evaluate_heldout(model, env, train))
+    finally:
+        env.close()
+
+
+def heldout_train(train: dict[str, Any]) -> dict[str, Any]:
+    """``train`` with the ``heldout_*`` keys of ``conf/train/default.yaml`` where it has none
+    (a run configured before they existed)."""
+    from omegaconf import OmegaConf
+
+    from cnfctl.config import CONF_DIR
+
+    defaults = OmegaConf.load(CONF_DIR / "train" / "default.yaml")
+    return {**{k: defaults[k] for k in ("heldout_episodes", "heldout_seed")}, **train}
+
+
+def heldout_metrics(final: dict[str, Any]) -> dict[str, float]:
+    """The MLflow metrics of a held-out evaluation: rate, episodes, interval bounds."""
+    lo, hi = final["heldout_ci95"]
+    return {
+        "heldout_success_rate": float(final["heldout_success_rate"]),
+        "heldout_episodes": float(final["heldout_episodes"]),
+        "heldout_ci95_low": float(lo),
+        "heldout_ci95_high": float(hi),
+    }
 
 
 def _flag_blowups(run: _Run) -> int:
@@ -460,6 +496,7 @@ def validate(cfg: dict[str, Any]) -> None:
         f"train.eval_seed={t['eval_seed']!r} must be a non-negative integer",
     )
     require(isinstance(t["gif"], bool), f"train.gif={t['gif']!r} must be true or false")
+    heldout.validate_heldout(heldout_train(t))
     factory.validate(cfg["env"])
     policies.validate(cfg)
     name = cfg["algo"].get("name")

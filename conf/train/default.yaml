@@ -15,6 +15,12 @@ eval_episodes: 20
 # Evaluation episode j starts from env.reset(seed=eval_seed + j): the same held-out starts for every
 # run, policy and epoch. Training: env i of a run with seed s is seeded from (s * 1000 + i, epoch).
 eval_seed: 1000000
+# The precise final evaluation of a finished run (final.json: heldout_success_rate,
+# heldout_episodes, heldout_ci95 = 95 % Wilson interval): episode j from reset(seed=heldout_seed + j),
+# offset 0, disjoint from the training, evaluation, validation and Table I starts
+# (cnfctl/learners/heldout.py; docs/experiments.md, "Held-out starts").
+heldout_episodes: 100
+heldout_seed: 3000000
 torch_threads: 1          # per job: tiny nets, batch n_envs; more threads only add contention
 progress: true            # a tqdm bar per run (stderr)
 # At the end of a finished run: learning_curve.png always; gif=true also renders rollout.gif, one

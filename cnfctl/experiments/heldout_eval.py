@@ -1,0 +1,240 @@
+"""``cnfctl eval-heldout``: the precise final evaluation of finished runs and of the reference
+controllers on the held-out starts (docs/experiments.md, "Held-out starts").
+
+:func:`eval_heldout` takes the composed ``conf/eval_heldout.yaml``. Every finished run folder
+below ``runs_dir`` (``final.json`` + ``model.zip``) is rolled out deterministically from the
+held-out starts (:mod:`cnfctl.learners.heldout`: ``train.heldout_seed + j``, ``j <
+train.heldout_episodes``) in the environment of its own ``config.yaml``, and its ``final.json``
+gets the keys ``heldout_success_rate``, ``heldout_episodes`` and ``heldout_ci95`` (the 95 % Wilson
+interval); its other keys are kept as they are. A run that already has them for that number of
+episodes is skipped (``redo=true`` evaluates it again). The reference controllers named by
+``controller`` (conf/references.yaml) are rolled out in the ``env`` of this config from the same
+held-out starts and from the 20 evaluation starts (``train.eval_seed + j``).
+
+Written into ``out`` (default ``runs/eval_heldout/<timestamp>/``): ``table.md`` and
+``table.csv`` (one row per run or reference: success on each set of starts with its interval,
+mean time-to-insert), ``episodes.csv`` (one row per episode) and ``config.yaml``; one MLflow run
+(experiment ``eval-heldout``) with a metric per row and the files as artifacts.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from cnfctl import runs, tracking
+from cnfctl.envs.factory import make_env
+from cnfctl.errors import ConfigError, is_int, require
+from cnfctl.experiments.evaluate import algo_of, finished_runs, load_source, written_config
+from cnfctl.experiments.launchers import map_calls, validate_launcher
+from cnfctl.experiments.references import controller_names
+from cnfctl.learners import heldout
+from cnfctl.outputs import atomic_folder, check_replaceable, default_out
+
+_FILES = ("table.csv", "table.md", "episodes.csv", "config.yaml")
+#: Columns of ``episodes.csv``.
+COLUMNS = [
+    "label", "run", "starts", "episode", "seed", "is_success", "final_distance", "return",
+    "time_to_insert", "start_gap_x", "start_gap_y", "start_gap_z",
+]  # fmt: skip
+#: Runs are evaluated and their ``final.json`` written in chunks of this many (an interrupted
+#: re-evaluation keeps what it finished).
+CHUNK = 8
+
+
+def validate(cfg: DictConfig) -> None:
+    """Check the keys of ``conf/eval_heldout.yaml``; a one-line ConfigError at the first one."""
+    heldout.validate_heldout(OmegaConf.to_container(cfg.train, resolve=True))
+    require(isinstance(cfg.redo, bool), f"redo={cfg.redo!r} must be true or false")
+    require(isinstance(cfg.learned, bool), f"learned={cfg.learned!r} must be true or false")
+    require(
+        is_int(cfg.torch_threads) and cfg.torch_threads >= 1,
+        f"torch_threads={cfg.torch_threads!r} must be an integer >= 1",
+    )
+    refs = controller_names(cfg.controller)  # an unknown name: one line
+    require(
+        cfg.learned or bool(refs),
+        "learned=false needs reference controllers, e.g. controller=[scripted,linear_best]",
+    )
+    launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
+    assert isinstance(launcher, dict)
+    validate_launcher(launcher)
+
+
+def episodes_call(
+    env_cfg: dict, source: str, algo: str, seeds: list[int], torch_threads: int = 1
+) -> list[dict[str, Any]]:
+    """The deterministic episodes of one run's model (or reference, ``algo="reference"``) from
+    ``reset(seed=s)`` for each of ``seeds``, offset 0, in a fresh environment (picklable)."""
+    import torch
+
+    torch.set_num_threads(int(torch_threads))
+    model = load_source(source, algo)
+    env = make_env(env_cfg)
+    try:
+        return [heldout.rollout(model, env, s, 0.0) for s in seeds]
+    finally:
+        env.close()
+
+
+def _todo(cfg: DictConfig, n: int) -> list[Any]:
+    """The finished runs below ``runs_dir`` to evaluate (all with ``redo``), by folder."""
+    if not cfg.learned:
+        return []
+    records = sorted(finished_runs(Path(str(cfg.runs_dir))), key=lambda r: str(r.path))
+    for rec in records:
+        runs.check_zip(rec.path / "model.zip")  # a damaged zip: before any rollout
+    return [r for r in records if cfg.redo or r.final.get("heldout_episodes") != n]
+
+
+def _update_final(folder: Path, keys: dict[str, Any]) -> None:
+    """Add the held-out keys to ``folder/final.json``, every other key as it was."""
+    path = folder / "final.json"
+    data = json.loads(path.read_text())
+    data.update(keys)
+    runs.write_json(path, data)
+
+
+def _run_env(folder: Path) -> dict[str, Any]:
+    cfg = runs.read_yaml(folder / "config.yaml") or {}
+    if "env" not in cfg:
+        raise ConfigError(f"{folder / 'config.yaml'} has no env section to evaluate the run in")
+    return dict(cfg["env"])
+
+
+def eval_heldout(cfg: DictConfig) -> tuple[Path, str, str | None]:
+    """Evaluate and write as the module says; returns ``(out, plain table, MLflow run id)``."""
+    validate(cfg)
+    out = Path(cfg.out) if cfg.out else default_out(Path("runs/eval_heldout"))
+    check_replaceable(out, _FILES)
+    train = OmegaConf.to_container(cfg.train, resolve=True)
+    assert isinstance(train, dict)
+    held = heldout.heldout_seeds(train)
+    evals = [int(train["eval_seed"]) + j for j in range(int(train["eval_episodes"]))]
+    launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
+    assert isinstance(launcher, dict)
+    threads = int(cfg.torch_threads)
+    rows: list[dict[str, Any]] = []
+    todo = _todo(cfg, len(held))
+    for i in range(0, len(todo), CHUNK):
+        chunk = todo[i : i + CHUNK]
+        calls = [
+            (
+                _run_env(r.path),
+                str((r.path / "model.zip").resolve()),
+                algo_of(r.path),
+                held,
+                threads,
+            )
+            for r in chunk
+        ]
+        for rec, eps in zip(chunk, map_calls(episodes_call, calls, launcher), strict=True):
+            keys = heldout.summary(eps)
+            _update_final(rec.path, keys)
+            run = str(rec.final.get("run_id") or rec.path.name)
+            rows.append(
+                {"label": rec.policy, "run": run, "seed": rec.seed, "sets": {"heldout": eps}}
+            )
+    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    names = controller_names(cfg.controller)
+    calls = [(env_cfg, n, "reference", s, threads) for n in names for s in (held, evals)]
+    results = map_calls(episodes_call, calls, launcher)
+    for k, name in enumerate(names):
+        sets = {"heldout": results[2 * k], "eval": results[2 * k + 1]}
+        rows.append({"label": name, "run": "reference", "seed": "", "sets": sets})
+    table = _table(rows)
+    with atomic_folder(out, replaces=_FILES) as tmp:
+        _write(tmp, cfg, rows, table, held, evals)
+    return out, _plain(table), _log(cfg, out, rows)
+
+
+def _rate(eps: list[dict[str, Any]]) -> str:
+    if not eps:
+        return ""
+    k, n = sum(e["success"] for e in eps), len(eps)
+    lo, hi = heldout.wilson(k, n)
+    return f"{k}/{n} [{lo:.2f}, {hi:.2f}]"
+
+
+def _table(rows: list[dict[str, Any]]) -> list[list[str]]:
+    """Header + one row per run or reference."""
+    head = ["policy", "run", "seed", "held-out starts", "evaluation starts", "mean time-to-insert"]
+    out = [head]
+    for r in rows:
+        t = heldout.mean_time(r["sets"]["heldout"])
+        out.append(
+            [
+                r["label"],
+                r["run"],
+                str(r["seed"]),
+                _rate(r["sets"].get("heldout", [])),
+                _rate(r["sets"].get("eval", [])),
+                "" if math.isnan(t) else f"{t:.0f} steps (held-out)",
+            ]
+        )
+    return out
+
+
+def _plain(table: list[list[str]]) -> str:
+    widths = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
+    return "".join(
+        "  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip() + "\n" for r in table
+    )
+
+
+def _write(
+    out: Path,
+    cfg: DictConfig,
+    rows: list[dict[str, Any]],
+    table: list[list[str]],
+    held: list[int],
+    evals: list[int],
+) -> None:
+    with (out / "table.csv").open("w", newline="") as f:
+        csv.writer(f).writerows(table)
+    md = [
+        "# Held-out starts (docs/experiments.md)",
+        "",
+        f"Cells: successful insertions / episodes with the 95 % Wilson interval (deterministic "
+        f"actions, offset 0). Held-out starts: reset seeds {held[0]}..{held[-1]}; evaluation "
+        f"starts: {evals[0]}..{evals[-1]}. Time-to-insert: first step from which the distance "
+        "stays below the success radius (inserted episodes only).",
+        "",
+        "| " + " | ".join(table[0]) + " |",
+        "|" + " --- |" * len(table[0]),
+        *["| " + " | ".join(r) + " |" for r in table[1:]],
+    ]
+    (out / "table.md").write_text("\n".join(md) + "\n")
+    with (out / "episodes.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(COLUMNS)
+        for r in rows:
+            for name, eps in r["sets"].items():
+                seeds = held if name == "heldout" else evals
+                for j, (s, e) in enumerate(zip(seeds, eps, strict=True)):
+                    t = e["time_to_insert"]
+                    w.writerow(
+                        [r["label"], r["run"], name, j, s, e["success"], e["distance"],
+                         e["return"], "" if t is None else t, *e["start_gap"]]
+                    )  # fmt: skip
+    OmegaConf.save(OmegaConf.create(written_config(cfg)), out / "config.yaml")
+
+
+def _log(cfg: DictConfig, out: Path, rows: list[dict[str, Any]]) -> str:
+    """One MLflow run (experiment ``cfg.experiment``): a held-out success metric per row."""
+    tracking.configure(cfg.tracking.uri, cfg.tracking.get("artifact_root"))
+    metrics = {}
+    for r in rows:
+        name = r["label"] if r["run"] == "reference" else f"{r['label']}_s{r['seed']}"
+        for what, eps in r["sets"].items():
+            metrics[f"{what}_success_rate_{name}"] = sum(e["success"] for e in eps) / len(eps)
+    tags = {"cnfctl.out": str(out.resolve())}
+    with tracking.started_run(str(cfg.experiment), f"eval-heldout-{out.name}", tags, {}) as rid:
+        tracking.log_metrics(rid, metrics)
+        tracking.log_artifact(rid, out)
+    return rid
