@@ -40,6 +40,10 @@ policies:
   diag_ars: {policy: cnf_ti, seeds: 0..2, overrides: [algo=ars, algo.select=best, flow.layers=0, flow.axis_scale=true]}
   axis_ars: {policy: cnf_ti, seeds: 0..2, overrides: [algo=ars, algo.select=best, flow.axis_scale=true]}
 offsets: []           # overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]
+# Reference controllers (conf/references.yaml), rows of the study's Table I (offsets/, the best
+# run of each entry) next to the learned policies: same cells, trials and start rule;
+# hand-written, not learned.
+references: [scripted, linear_best]
 # Groups of entries shown side by side in the README (same learner and budget).
 ablations:
   - [linear, cnf_ti]                              # PPO: identity flow vs the RealNVP flow
@@ -59,3 +63,5 @@ targets:
     - {policy: cnf_n_ars, at_least: 35}
   offsets_pooled:     # Table I pooled over every run: success rate of all trials
     - {policy: cnf_ti_ars, at_least: 0.85}
+  heldout_mean:       # mean over the finished runs of final.json's heldout_success_rate
+    - {policy: cnf_ti_ars, at_least: 0.90}

@@ -15,6 +15,7 @@ import pytest
 
 from cnfctl.config import ConfigError
 from cnfctl.experiments import study, study_readme
+from cnfctl.learners.heldout import wilson
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -224,6 +225,10 @@ TARGETS = {
     "steps_to_threshold": [{"policy": "cnf_ti", "at_most": 500000}],
     "offsets": [{"policy": "cnf_ti", "at_least": 55}],
     "offsets_pooled": [{"policy": "cnf_ti", "at_least": 0.85}],
+    "heldout_mean": [
+        {"policy": "cnf_ti", "at_least": 0.9},
+        {"policy": "cnf_n", "at_least": 0.9},
+    ],
 }
 
 
@@ -252,6 +257,10 @@ def fake_results(root: Path, runs: dict[str, list[list[float]]]) -> None:
                 "wall_clock_s": 7200.0,
                 "env_steps_per_s": 500.0,
             }
+            if name == "cnf_ti":  # held-out: 95 of 100 on seeds 0-4, 80 of 100 on the others
+                rate = 0.95 if seed < 5 else 0.8
+                ci = [round(v, 4) for v in wilson(round(100 * rate), 100)]
+                final.update(heldout_success_rate=rate, heldout_episodes=100, heldout_ci95=ci)
             (folder / "final.json").write_text(json.dumps(final))
     cfg = {
         "experiment": "study",
@@ -293,7 +302,18 @@ def test_targets_are_computed_from_the_data(tmp_path: Path) -> None:
     assert "| 1e+04 (10 seeds) | **met** |" in text
     assert "**Incomplete**: cnf_ti 10 of 10 seeds, cnf_n 3 of 10 seeds finished" in text
     assert "seeds finished for every policy: 0, 1, 2." in text
-    assert "| cnf_ti | 9 | `cnf_ti9` | 0.50 | -1.0 | 15000 | 2.00 h | 500 |" in text
+    assert (
+        "| cnf_ti | 9 | `cnf_ti9` | 0.50 | 0.80 [0.71, 0.87] of 100 | -1.0 | 15000 | 2.00 h |"
+        in text
+    )
+    assert "| cnf_n | 0 | `cnf_n0` | 0.95 | — | -1.0 |" in text
+    # held-out: mean 0.875 of the 10 cnf_ti runs < 0.90; pooled 875 of 1000 with its interval
+    assert (
+        "| cnf_ti: mean held-out success at least 90% | 0.875 over 10 runs | **missed** |" in text
+    )
+    assert "| cnf_n: mean held-out success at least 90% | no held-out evaluation yet |" in text
+    lo, hi = wilson(875, 1000)
+    assert f"| cnf_ti | 10 | 0.875 | 0.80 – 0.95 | 875/1000 [{lo:.3f}, {hi:.3f}] |" in text
     assert "- trained at commit(s): `abc`" in text
     fake_results(tmp_path / "b", {"cnf_ti": [good] * 10, "cnf_n": [[0.0]] * 3})
     text = study_readme.readme_text(tmp_path / "b")

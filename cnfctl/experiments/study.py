@@ -50,6 +50,7 @@ from cnfctl.errors import ConfigError, require
 from cnfctl.experiments import launch
 from cnfctl.experiments.evaluate import best_per_policy, eval_offsets, finished_runs, record_id
 from cnfctl.experiments.launchers import Job, run_jobs, validate_launcher
+from cnfctl.experiments.references import controller_names
 from cnfctl.experiments.report import export_run, machine_description
 from cnfctl.experiments.study_readme import read_study_json, write_readme
 from cnfctl.learners.loop import RunResult, validate
@@ -66,6 +67,7 @@ STUDY_KEYS = (
     "extra",
     "policies",
     "offsets",
+    "references",
     "targets",
     "ablations",
 )
@@ -177,6 +179,7 @@ def load_config(overrides: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
     study_ov, run_ov = split_overrides(overrides)
     cfg = OmegaConf.to_container(compose("study", study_ov), resolve=True)
     assert isinstance(cfg, dict)
+    controller_names(cfg["references"])  # an unknown reference: one line
     for key in ("extra", "offsets"):
         require(
             isinstance(cfg[key], list) and all(isinstance(o, str) and "=" in o for o in cfg[key]),
@@ -512,6 +515,7 @@ def study_record(cfg: dict[str, Any], extra: Sequence[str] = ()) -> dict[str, An
         "targets": cfg["targets"],
         "ablations": [list(g) for g in cfg.get("ablations") or []],
         "offsets": list(cfg["offsets"]),
+        "references": controller_names(cfg["references"]),
     }
 
 
@@ -567,6 +571,7 @@ def _offsets_config(
             f"runs_dir={json.dumps(str(results / 'runs'))}",
             f"out={json.dumps(str(results / name))}",
             f"pool={str(pool).lower()}",
+            f"controller={json.dumps([] if pool else controller_names(cfg['references']))}",
         ],
     )
     data = OmegaConf.to_container(ev, resolve=True)
@@ -584,19 +589,25 @@ def _same_offsets(out: Path, ev: Any, best: dict[str, Any]) -> bool:
 
     if not (out / "table.csv").is_file() or not (out / "config.yaml").is_file():
         return False
+    refs = {(name, "reference") for name in controller_names(ev.controller)}
     old = OmegaConf.to_container(OmegaConf.load(out / "config.yaml"), resolve=True)
     assert isinstance(old, dict)
-    for key in ("env", "offsets", "directions", "trials", "seed", "runs", "pool"):
-        if old.get(key) != OmegaConf.to_container(ev, resolve=True).get(key):
+    new = OmegaConf.to_container(ev, resolve=True)
+    old = {"start_rule": "paper", **old, "controller": controller_names(old.get("controller"))}
+    new = {**new, "controller": controller_names(new.get("controller"))}
+    for key in ("env", "offsets", "directions", "trials", "seed", "runs", "pool", "controller"):
+        if old.get(key) != new.get(key):
             return False
+    if old["start_rule"] != new["start_rule"]:
+        return False
     if ev.pool:  # pooled: the same runs are listed in episodes.csv
         with (out / "episodes.csv").open() as f:
             have = {(r["policy"], r["run"]) for r in csv.DictReader(f)}
         want = {(r.policy, record_id(r)) for r in finished_runs(Path(str(ev.runs_dir)))}
-        return have == want
+        return have == want | refs
     with (out / "table.csv").open() as f:
         rows = list(csv.reader(f))[1:]
-    return {(r[0], r[1]) for r in rows} == {(k, record_id(v)) for k, v in best.items()}
+    return {(r[0], r[1]) for r in rows} == {(k, record_id(v)) for k, v in best.items()} | refs
 
 
 def run_offsets(cfg: dict[str, Any], extra: Sequence[str], store: dict[str, Any]) -> list[Path]:

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from cnfctl.learners.heldout import wilson
 from cnfctl.runs import read_yaml
 
 
@@ -42,6 +43,15 @@ def _fmt_steps(v: float) -> str:
 
 def _fmt_rate(v: Any) -> str:
     return "—" if v is None or not math.isfinite(float(v)) else f"{float(v):.2f}"
+
+
+def _fmt_heldout(final: dict[str, Any]) -> str:
+    """``0.93 [0.86, 0.97] of 100`` from a ``final.json``; ``—`` without the keys."""
+    if not final.get("heldout_episodes"):
+        return "—"
+    lo, hi = final["heldout_ci95"]
+    rate, n = float(final["heldout_success_rate"]), int(final["heldout_episodes"])
+    return f"{rate:.2f} [{lo:.2f}, {hi:.2f}] of {n}"
 
 
 def _plan(study: dict[str, Any], records: Sequence[Any]) -> dict[str, list[int]]:
@@ -138,6 +148,54 @@ def _offsets_rows(t: dict[str, Any], results: Path) -> list[str]:
     return rows
 
 
+def _heldout(records: Sequence[Any]) -> list[Any]:
+    """The runs that have the held-out evaluation (``final.json``)."""
+    return [r for r in records if r.final.get("heldout_episodes")]
+
+
+def _heldout_rows(t: dict[str, Any], planned: dict, records: Sequence[Any]) -> list[str]:
+    rows = []
+    for goal in t.get("heldout_mean", []):
+        policy, need = goal["policy"], float(goal["at_least"])
+        runs = _heldout([r for r in records if r.policy == policy])
+        want = f"| {policy}: mean held-out success at least {need:.0%} "
+        if not runs:
+            rows.append(want + "| no held-out evaluation yet | not measured yet |")
+            continue
+        mean = float(np.mean([r.final["heldout_success_rate"] for r in runs]))
+        status = "**met**" if mean >= need else "**missed**"
+        if len(runs) < len(planned.get(policy, [])):
+            status += f" on the {len(runs)} of {len(planned[policy])} seeds evaluated so far"
+        rows.append(want + f"| {mean:.3f} over {len(runs)} runs | {status} |")
+    return rows
+
+
+def heldout_markdown(planned: dict[str, list[int]], records: Sequence[Any]) -> str:
+    """Per entry: the held-out success of its runs (mean, range) and pooled with its 95 %
+    Wilson interval."""
+    lines = [
+        "| entry | runs | mean held-out success | min – max | pooled [95 % interval] |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for name in planned:
+        runs = _heldout([r for r in records if r.policy == name])
+        if not runs:
+            continue
+        rates = [float(r.final["heldout_success_rate"]) for r in runs]
+        n = sum(int(r.final["heldout_episodes"]) for r in runs)
+        k = round(
+            sum(
+                rate * int(r.final["heldout_episodes"]) for rate, r in zip(rates, runs, strict=True)
+            )
+        )
+        lo, hi = wilson(k, n)
+        lines.append(
+            f"| {name} | {len(runs)} | {np.mean(rates):.3f} | {min(rates):.2f} – {max(rates):.2f} "
+            f"| {k}/{n} [{lo:.3f}, {hi:.3f}] |"
+        )
+    return "\n".join(lines)
+
+
 def targets_markdown(
     study: dict[str, Any], planned: dict[str, list[int]], records: Sequence[Any], results: Path
 ) -> str:
@@ -151,6 +209,7 @@ def targets_markdown(
     lines += _seeds_above_rows(t, records, thr)
     lines += _steps_rows(t, planned, records, thr)
     lines += _offsets_rows(t, results)
+    lines += _heldout_rows(t, planned, records)
     return "\n".join(lines)
 
 
@@ -231,9 +290,9 @@ def steps_markdown(planned: dict[str, list[int]], records: Sequence[Any], thr: f
 def runs_markdown(planned: dict[str, list[int]], records: Sequence[Any]) -> str:
     """Per run: run id, final eval success and return, env steps, wall clock, env steps/s."""
     lines = [
-        "| policy | seed | run id | final eval success | final eval return | env steps "
-        "| wall clock | env steps/s |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| policy | seed | run id | final eval success | held-out success [95 %] "
+        "| final eval return | env steps | wall clock | env steps/s |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     order = {n: i for i, n in enumerate(planned)}
     for r in sorted(records, key=lambda r: (order.get(r.policy, len(order)), r.seed)):
@@ -241,7 +300,7 @@ def runs_markdown(planned: dict[str, list[int]], records: Sequence[Any]) -> str:
         wall = f.get("wall_clock_s")
         lines.append(
             f"| {r.policy} | {r.seed} | `{f.get('run_id', '')}` "
-            f"| {_fmt_rate(f.get('eval_success_rate'))} "
+            f"| {_fmt_rate(f.get('eval_success_rate'))} | {_fmt_heldout(f)} "
             f"| {float(f.get('eval_return') or math.nan):.1f} | {int(f.get('env_steps', 0))} "
             f"| {'—' if wall is None else f'{float(wall) / 3600:.2f} h'} "
             f"| {float(f.get('env_steps_per_s') or math.nan):.0f} |"
@@ -333,13 +392,15 @@ def speed_markdown(planned: dict[str, list[int]], records: Sequence[Any]) -> str
     return "\n".join(lines)
 
 
-def _table_section(results: Path, folder: str, what: str) -> list[str]:
+def _table_section(
+    results: Path, folder: str, what: str, command: str = "eval-offsets"
+) -> list[str]:
     table_md = results / folder / "table.md"
     if not table_md.is_file():
         return ["Not evaluated yet.", ""]
     lines = table_md.read_text().splitlines()
     body = "\n".join(lines[1:] if lines and lines[0].startswith("# ") else lines).strip()
-    return [f"From `{folder}/` (`cnfctl eval-offsets`, {what}).", "", body, ""]
+    return [f"From `{folder}/` (`cnfctl {command}`, {what}).", "", body, ""]
 
 
 def readme_text(results: Path) -> str:
@@ -391,6 +452,15 @@ def readme_text(results: Path) -> str:
             if (ablation := ablation_markdown(study, records))
             else []
         ),
+        "## Held-out starts",
+        "",
+        "Every finished run once on the held-out starts (`final.json` `heldout_*`: training "
+        "distribution, reset seeds disjoint from training, validation, the 20 evaluation starts "
+        "and Table I; docs/experiments.md), deterministic actions.",
+        "",
+        heldout_markdown(planned, records),
+        "",
+        *_table_section(results, "references/starts", "the reference controllers", "eval-heldout"),
         f"## Env steps to the first evaluation ≥ {thr:.0%}",
         "",
         steps_markdown(planned, records, thr),
@@ -407,6 +477,14 @@ def readme_text(results: Path) -> str:
         "Pooled over every finished run of each entry, so that one lucky seed does not decide it:",
         "",
         *_table_section(results, "offsets_pooled", "every run of each entry"),
+        "The reference controllers at twice the horizon (500 steps, 2.08 s), a named variant "
+        "that separates what cannot be done from what cannot be done in 1.04 s:",
+        "",
+        *_table_section(results, "references/offsets_h500", "env.horizon=500"),
+        "The alternative start rule (`start_rule=relative`: the socket lowered by what the peg "
+        "arm could not reach), the best cnf_ti_ars and cnf_n_ars runs and the references:",
+        "",
+        *_table_section(results, "offsets_relative", "start_rule=relative"),
         "## How this was made",
         "",
         provenance_markdown(study, records),

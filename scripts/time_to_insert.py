@@ -1,0 +1,128 @@
+"""Time-to-insert from committed episodes (docs/environment.md, "Time-to-insert").
+
+Reads the ``episodes.csv`` of the study's Table I (results/offsets/: best run of each entry and
+the reference controllers), of the references at twice the horizon
+(results/references/offsets_h500/), and of the held-out starts (results/heldout/: every run;
+results/references/starts/: the references), and writes beside the references
+``time_to_insert.md`` (tables) and ``time_to_insert.png`` (the plot):
+
+- per Table I cell: inserted / trials and the median time-to-insert [steps] of the inserted;
+- on held-out starts: time-to-insert against the lateral gap |Δy| of the start, in bins.
+
+    .venv/bin/python scripts/time_to_insert.py results
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROWS = ("scripted", "linear_best", "cnf_ti_ars", "cnf_n_ars", "axis_ars")
+GAP_BINS = (0.15, 0.20, 0.225, 0.25, 0.275, 0.30, 0.35)
+
+
+def read(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def times(eps: list[dict[str, str]]) -> list[int]:
+    return [int(e["time_to_insert"]) for e in eps if e.get("time_to_insert")]
+
+
+def cell_table(eps: list[dict[str, str]], label: str, title: str) -> list[str]:
+    """Markdown rows: per policy, per signed offset ``k/n, median t``."""
+    offs = sorted({int(e["direction"]) * float(e["offset"]) for e in eps})
+    lines = [f"**{title}** (inserted/trials, median time-to-insert of the inserted [steps])", ""]
+    lines += ["| policy | " + " | ".join(f"{o:+.2f}" for o in offs) + " |"]
+    lines += ["|" + " --- |" * (len(offs) + 1)]
+    for name in [r for r in ROWS if any(e[label] == r for e in eps)]:
+        cells = []
+        for o in offs:
+            mine = [e for e in eps if e[label] == name
+                    and abs(int(e["direction"]) * float(e["offset"]) - o) < 1e-9]  # fmt: skip
+            t = times(mine)
+            k = sum(e["is_success"] == "True" for e in mine)
+            cells.append(f"{k}/{len(mine)}" + (f", {np.median(t):.0f}" if t else ""))
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
+def gap_table(eps: list[dict[str, str]]) -> list[str]:
+    """Markdown rows: per policy and |Δy| bin of held-out starts: inserted/n, median time."""
+    bins = list(zip(GAP_BINS[:-1], GAP_BINS[1:], strict=True))
+    head = "| policy | " + " | ".join(f"{a:.3f}–{b:.3f} m" for a, b in bins) + " |"
+    lines = ["**Held-out starts by lateral gap |Δy|** (inserted/episodes, median time [steps])",
+             "", head, "|" + " --- |" * (len(bins) + 1)]  # fmt: skip
+    for name in [r for r in ROWS if any(e["label"] == r for e in eps)]:
+        mine = [e for e in eps if e["label"] == name and e["starts"] == "heldout"]
+        cells = []
+        for a, b in bins:
+            inbin = [e for e in mine if a <= abs(float(e["start_gap_y"])) < b]
+            t = times(inbin)
+            k = sum(e["is_success"] == "True" for e in inbin)
+            cells.append(f"{k}/{len(inbin)}" + (f", {np.median(t):.0f}" if t else ""))
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
+def plot(offsets: list, h500: list, held: list, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5))
+    for eps, style, suffix in ((offsets, "-o", ""), (h500, "--s", " (horizon 500)")):
+        for name in ROWS:
+            mine = [e for e in eps if e["policy"] == name]
+            if not mine:
+                continue
+            offs = sorted({int(e["direction"]) * float(e["offset"]) for e in mine})
+            med = []
+            for o in offs:
+                t = times(
+                    [e for e in mine if abs(int(e["direction"]) * float(e["offset"]) - o) < 1e-9]
+                )
+                med.append(np.median(t) if t else np.nan)
+            a.plot(offs, med, style, label=name + suffix)
+    a.axhline(250, color="k", lw=0.8, ls=":")
+    a.set(xlabel="start offset z [m] (Table I, paper's rule)")
+    a.set(ylabel="median time-to-insert [steps]", title="Table I cells: inserted episodes only")
+    a.legend(fontsize=7)
+    for name in ROWS:
+        mine = [e for e in held if e["label"] == name and e["time_to_insert"]]
+        if mine:
+            gy = [abs(float(e["start_gap_y"])) for e in mine]
+            b.scatter(gy, times(mine), s=6, alpha=0.5, label=name)
+    b.axhline(250, color="k", lw=0.8, ls=":")
+    b.set(xlabel="lateral start gap |Δy| [m] (held-out starts)", ylabel="time-to-insert [steps]",
+          title="Held-out starts, offset 0: inserted episodes")  # fmt: skip
+    b.legend(fontsize=7, markerscale=3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+
+
+def main(results: Path) -> None:
+    offsets = read(results / "offsets" / "episodes.csv")
+    h500 = read(results / "references" / "offsets_h500" / "episodes.csv")
+    held = read(results / "heldout" / "episodes.csv") + read(
+        results / "references" / "starts" / "episodes.csv"
+    )
+    text = ["# Time-to-insert", "", "Generated by `scripts/time_to_insert.py results` from the "
+            "committed episodes.csv files named in it; a step is 1/240 s, the horizon 250 steps "
+            "(500 in the h500 table).", ""]  # fmt: skip
+    text += cell_table(offsets, "policy", "Table I (results/offsets/), horizon 250")
+    text += cell_table(
+        h500, "policy", "Table I, references at horizon 500 (results/references/offsets_h500/)"
+    )
+    text += gap_table(held)
+    (results / "references" / "time_to_insert.md").write_text("\n".join(text))
+    plot(offsets, h500, held, results / "references" / "time_to_insert.png")
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]))
