@@ -8,16 +8,17 @@
 #       linear   = linear consensus with per-axis gains (LinearConsensus; CNF-TI with an identity flow).
 scripted:
   # Tuned for speed on starts of the TRAINING distribution only (offset 0, reset seeds
-  # 5000000 + j, disjoint from the evaluation, validation, held-out and Table I starts):
-  # results/references/tuning.md (scripts/tune_references.py). The demo's defaults
-  # (conf/dualarm.yaml: k 500, c 20, descent 0.3 m/s) are slower.
+  # 5000000 + j, j < 20, disjoint from the evaluation, validation, held-out and Table I starts;
+  # tests/test_heldout.py): scripts/tune_references.py, results/references/tuning_coarse.csv then
+  # tuning_fine.csv. The chosen setting inserts 20/20 there in 138 steps on average (max 166);
+  # the demo's (conf/dualarm.yaml: k 500, descent 0.3 m/s) takes 226 (xy_tolerance 0.008).
   kind: scripted
-  k: 500.0            # stiffness [N/m]
+  k: 2000.0           # stiffness [N/m] (the 10 N force limit clips it far from the set-point)
   c: 20.0             # damping [N s/m]
   hover: 0.10         # first set-point: peg tip this far above the hole's bottom centre [m]
   depth: -0.005       # final set-point [m]
-  descent_speed: 0.3  # rate at which the set-point is lowered once aligned [m/s]
-  xy_tolerance: 0.004 # alignment needed to descend: horizontal distance to the hover point [m]
+  descent_speed: 1.0  # rate at which the set-point is lowered once aligned [m/s]
+  xy_tolerance: 0.016 # alignment needed to descend: horizontal distance to the hover point [m]
   z_tolerance: 0.01   # ... and vertical distance [m]
 linear_best:
   # The best hand-set linear consensus found (results/learning_check/EXPLORATION.md, session 2:

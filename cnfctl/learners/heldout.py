@@ -100,7 +100,7 @@ def rollout(
         "success": bool(info["is_success"]),
         "distance": float(info["distance"]),
         "return": ret,
-        "time_to_insert": time_to_insert(distances, float(env.success_threshold)),
+        "time_to_insert": time_to_insert(distances, float(env.unwrapped.success_threshold)),
         "steps": len(distances),
         **start,
     }
