@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cnfctl.config import load_defaults
+
 ROWS = ("scripted", "linear_best", "cnf_ti_ars", "cnf_n_ars", "axis_ars")
 GAP_BINS = (0.15, 0.20, 0.225, 0.25, 0.275, 0.30, 0.35)
 
@@ -66,6 +68,33 @@ def gap_table(eps: list[dict[str, str]]) -> list[str]:
             k = sum(e["is_success"] == "True" for e in inbin)
             cells.append(f"{k}/{len(inbin)}" + (f", {np.median(t):.0f}" if t else ""))
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
+def geometry_table(eps: list[dict[str, str]], title: str) -> list[str]:
+    """Markdown rows per +z offset: the start reached (socket and peg displacement, the peg
+    tip's height above the socket rim = start_gap_z - socket wall height) and each policy's
+    median final distance."""
+    rim = float(load_defaults("env/dual_arm")["socket_box"][2])  # wall height above the hole bottom
+    up = [e for e in eps if int(e["direction"]) > 0]
+    offs = sorted({float(e["offset"]) for e in up})
+    names = [r for r in ROWS if any(e["policy"] == r for e in up)]
+    lines = [f"**{title}** (means over the cell's starts; final distances: median [cm])", ""]
+    lines += ["| offset | socket dz | peg dz | peg tip above rim | "
+              + " | ".join(f"{n} final" for n in names) + " |"]  # fmt: skip
+    lines += ["|" + " --- |" * (4 + len(names))]
+    for o in offs:
+        cell = [e for e in up if abs(float(e["offset"]) - o) < 1e-9]
+        first = [e for e in cell if e["policy"] == names[0]]
+        dz_s = np.mean([float(e["start_dz_socket"]) for e in first])
+        dz_p = np.mean([float(e["start_dz_peg"]) for e in first])
+        tip = np.mean([float(e["start_gap_z"]) for e in first]) - rim
+        finals = [
+            np.median([float(e["final_distance"]) for e in cell if e["policy"] == n]) * 100
+            for n in names
+        ]
+        lines.append(f"| +{o:.2f} | {dz_s:+.3f} | {dz_p:+.3f} | {tip:+.3f} m | "
+                     + " | ".join(f"{f:.1f}" for f in finals) + " |")  # fmt: skip
     return [*lines, ""]
 
 
@@ -120,6 +149,11 @@ def main(results: Path) -> None:
         h500, "policy", "Table I, references at horizon 500 (results/references/offsets_h500/)"
     )
     text += gap_table(held)
+    text += geometry_table(offsets, "+z starts, paper's rule (results/offsets/)")
+    relative = results / "offsets_relative" / "episodes.csv"
+    text += geometry_table(
+        read(relative), "+z starts, start_rule=relative (results/offsets_relative/)"
+    )
     (results / "references" / "time_to_insert.md").write_text("\n".join(text))
     plot(offsets, h500, held, results / "references" / "time_to_insert.png")
 

@@ -70,16 +70,18 @@ def episodes_call(
     env_cfg: dict, source: str, algo: str, seeds: list[int], torch_threads: int = 1
 ) -> list[dict[str, Any]]:
     """The deterministic episodes of one run's model (or reference, ``algo="reference"``) from
-    ``reset(seed=s)`` for each of ``seeds``, offset 0, in a fresh environment (picklable)."""
+    ``reset(seed=s)`` for each of ``seeds``, offset 0, in fresh environments stepped in lockstep
+    (:func:`cnfctl.learners.heldout.rollouts`; picklable)."""
     import torch
 
     torch.set_num_threads(int(torch_threads))
     model = load_source(source, algo)
-    env = make_env(env_cfg)
+    envs = [make_env(env_cfg) for _ in range(min(heldout.LOCKSTEP, len(seeds)))]
     try:
-        return [heldout.rollout(model, env, s, 0.0) for s in seeds]
+        return heldout.rollouts(model, envs, seeds)
     finally:
-        env.close()
+        for env in envs:
+            env.close()
 
 
 def _todo(cfg: DictConfig, n: int) -> list[Any]:

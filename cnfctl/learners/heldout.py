@@ -33,6 +33,8 @@ import numpy as np
 
 from cnfctl.errors import is_int, require
 
+#: Environments stepped in lockstep by a held-out evaluation (one batched policy call per step).
+LOCKSTEP = 20
 #: The keys a held-out evaluation adds to ``final.json``.
 HELDOUT_KEYS = ("heldout_success_rate", "heldout_episodes", "heldout_ci95")
 
@@ -106,6 +108,58 @@ def rollout(
     }
 
 
+def rollouts(model: Any, envs: list[Any], seeds: Sequence[int], offset: float = 0.0) -> list[dict]:
+    """:func:`rollout` from each of ``seeds``, ``len(envs)`` episodes at a time in lockstep:
+    one batched ``model.predict`` per step for all of them (a reference controller, which has
+    ``reset_episode`` and a state per episode, runs them one after the other)."""
+    if hasattr(model, "reset_episode"):
+        return [rollout(model, envs[0], s, offset) for s in seeds]
+    out: list[dict] = []
+    for i in range(0, len(seeds), len(envs)):
+        batch = list(seeds[i : i + len(envs)])
+        out += _lockstep(model, envs[: len(batch)], batch, offset)
+    return out
+
+
+def _lockstep(model: Any, envs: list[Any], seeds: list[int], offset: float) -> list[dict]:
+    resets = [
+        env.reset(seed=int(s), options={"offset": offset})
+        for env, s in zip(envs, seeds, strict=True)
+    ]
+    obs = np.stack([o for o, _ in resets])
+    eps = [
+        {"return": 0.0, "distances": [], "start_dz": list(info["start_dz"]),
+         "start_gap": list(info["start_gap"]), "info": info}
+        for _, info in resets
+    ]  # fmt: skip
+    live = list(range(len(envs)))
+    while live:
+        actions = list(model.predict(obs[live], deterministic=True)[0])
+        still = []
+        for i, action in zip(live, actions, strict=True):
+            o, reward, terminated, truncated, info = envs[i].step(action)
+            obs[i], e = o, eps[i]
+            e["return"] += float(reward)
+            e["distances"].append(float(info["distance"]))
+            e["info"] = info
+            if not (terminated or truncated):
+                still.append(i)
+        live = still
+    radius = float(envs[0].unwrapped.success_threshold)
+    return [
+        {
+            "success": bool(e["info"]["is_success"]),
+            "distance": float(e["info"]["distance"]),
+            "return": e["return"],
+            "time_to_insert": time_to_insert(e["distances"], radius),
+            "steps": len(e["distances"]),
+            "start_dz": e["start_dz"],
+            "start_gap": e["start_gap"],
+        }
+        for e in eps
+    ]
+
+
 def heldout_seeds(train: dict[str, Any]) -> list[int]:
     """Reset seeds of the held-out starts: ``train.heldout_seed + j``, ``j <
     train.heldout_episodes``."""
@@ -127,9 +181,10 @@ def summary(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def evaluate_heldout(model: Any, env: Any, train: dict[str, Any]) -> list[dict[str, Any]]:
-    """The deterministic episodes of ``model`` from the held-out starts (offset 0)."""
-    return [rollout(model, env, s, 0.0) for s in heldout_seeds(train)]
+def evaluate_heldout(model: Any, envs: list[Any], train: dict[str, Any]) -> list[dict[str, Any]]:
+    """The deterministic episodes of ``model`` from the held-out starts (offset 0), in lockstep
+    over ``envs`` (:func:`rollouts`)."""
+    return rollouts(model, envs, heldout_seeds(train))
 
 
 def validate_heldout(train: dict[str, Any]) -> None:

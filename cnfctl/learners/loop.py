@@ -356,11 +356,12 @@ def _heldout(cfg: dict[str, Any], model: Any) -> dict[str, Any]:
     """The precise final evaluation: ``model`` on the held-out starts (``train.heldout_*``; a
     config saved before they existed takes them from ``conf/train/default.yaml``)."""
     train = heldout_train(cfg["train"])
-    env = factory.make_env(cfg["env"])
+    envs = [factory.make_env(cfg["env"]) for _ in range(heldout.LOCKSTEP)]
     try:
-        return heldout.summary(heldout.evaluate_heldout(model, env, train))
+        return heldout.summary(heldout.evaluate_heldout(model, envs, train))
     finally:
-        env.close()
+        for env in envs:
+            env.close()
 
 
 def heldout_train(train: dict[str, Any]) -> dict[str, Any]:
