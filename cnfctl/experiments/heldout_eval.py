@@ -76,12 +76,19 @@ def episodes_call(
 
     torch.set_num_threads(int(torch_threads))
     model = load_source(source, algo)
-    envs = [make_env(env_cfg) for _ in range(min(heldout.LOCKSTEP, len(seeds)))]
-    try:
-        return heldout.rollouts(model, envs, seeds)
-    finally:
-        for env in envs:
-            env.close()
+    return heldout.rollouts(model, _envs(env_cfg, min(heldout.LOCKSTEP, len(seeds))), seeds)
+
+
+#: Environments of this process by their config: building one costs more than an episode, so
+#: the runs evaluated in one process share them (every episode starts from its own seeded reset).
+_ENVS: dict[str, list[Any]] = {}
+
+
+def _envs(env_cfg: dict, n: int) -> list[Any]:
+    key = json.dumps(env_cfg, sort_keys=True)
+    envs = _ENVS.setdefault(key, [])
+    envs += [make_env(env_cfg) for _ in range(n - len(envs))]
+    return envs[:n]
 
 
 def _todo(cfg: DictConfig, n: int) -> list[Any]:

@@ -121,6 +121,18 @@ def rollouts(model: Any, envs: list[Any], seeds: Sequence[int], offset: float = 
     return out
 
 
+def batched_act(model: Any, n: int) -> Any:
+    """``obs (n, 12) -> actions (n, 6)`` of ``model``'s deterministic policy in one call: a
+    parameter-space search model through its own batched mean at its reported parameters (the
+    path of its evaluations during training), any other through ``predict``."""
+    if hasattr(model, "act") and hasattr(model, "weights"):
+        from cnfctl.learners.ars import reported_weights
+
+        fn = model.act(reported_weights(model).double().numpy()[None], n)
+        return lambda obs: fn(np.asarray(obs, dtype=np.float64))
+    return lambda obs: model.predict(obs, deterministic=True)[0]
+
+
 def _lockstep(model: Any, envs: list[Any], seeds: list[int], offset: float) -> list[dict]:
     resets = [
         env.reset(seed=int(s), options={"offset": offset})
@@ -132,12 +144,13 @@ def _lockstep(model: Any, envs: list[Any], seeds: list[int], offset: float) -> l
          "start_gap": list(info["start_gap"]), "info": info}
         for _, info in resets
     ]  # fmt: skip
+    act = batched_act(model, len(envs))
     live = list(range(len(envs)))
     while live:
-        actions = list(model.predict(obs[live], deterministic=True)[0])
+        actions = act(obs)  # every row (finished episodes' are ignored)
         still = []
-        for i, action in zip(live, actions, strict=True):
-            o, reward, terminated, truncated, info = envs[i].step(action)
+        for i in live:
+            o, reward, terminated, truncated, info = envs[i].step(actions[i])
             obs[i], e = o, eps[i]
             e["return"] += float(reward)
             e["distances"].append(float(info["distance"]))
