@@ -77,6 +77,30 @@ def test_time_to_insert_is_the_first_step_of_the_final_stretch_inside_the_radius
         assert t == 1 or d[t - 2] >= 0.01  # ... and not from step t - 1
 
 
+@pytest.mark.parametrize("run", ["cnf_ti_ars/seed0", "cnf_ti/seed0"])  # ARS's own batch; PPO
+def test_lockstep_episodes_are_the_one_by_one_episodes(run):
+    """The held-out evaluation steps its episodes in lockstep (one batched policy call per
+    step); each is the episode :func:`rollout` gives from the same seed."""
+    from cnfctl.experiments.evaluate import algo_of, load_policy
+    from cnfctl.learners.heldout import rollouts
+
+    folder = REPO / "results" / "runs" / run
+    model = load_policy(folder / "model.zip", algo_of(folder))
+    envs = [make_env({"horizon": 80}) for _ in range(2)]
+    try:
+        seeds = [3_000_000, 3_000_001, 3_000_002]  # two in lockstep, then one
+        one = [rollout(model, envs[0], s, 0.0) for s in seeds]
+        many = rollouts(model, envs, seeds)
+    finally:
+        for env in envs:
+            env.close()
+    for a, b in zip(one, many, strict=True):
+        assert a["success"] == b["success"] and a["time_to_insert"] == b["time_to_insert"]
+        assert a["distance"] == pytest.approx(b["distance"], abs=1e-5)
+        assert a["return"] == pytest.approx(b["return"], rel=1e-5)
+        assert a["start_gap"] == b["start_gap"]
+
+
 def test_summary_carries_the_wilson_interval_of_the_rate():
     eps = [{"success": i % 4 != 0} for i in range(100)]
     s = summary(eps)

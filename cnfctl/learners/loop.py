@@ -356,7 +356,8 @@ def _heldout(cfg: dict[str, Any], model: Any) -> dict[str, Any]:
     """The precise final evaluation: ``model`` on the held-out starts (``train.heldout_*``; a
     config saved before they existed takes them from ``conf/train/default.yaml``)."""
     train = heldout_train(cfg["train"])
-    envs = [factory.make_env(cfg["env"]) for _ in range(heldout.LOCKSTEP)]
+    n = min(heldout.LOCKSTEP, int(train["heldout_episodes"]))
+    envs = [factory.make_env(cfg["env"]) for _ in range(n)]
     try:
         return heldout.summary(heldout.evaluate_heldout(model, envs, train))
     finally:
