@@ -107,6 +107,11 @@ out: results/offsets
 experiment: eval-offsets
 torch_threads: 1
 pool: false
+controller:
+- scripted
+- linear_best
+learned: true
+start_rule: paper
 group:
   env: dual_arm
   tracking: default
