@@ -403,6 +403,41 @@ def _table_section(
     return [f"From `{folder}/` (`cnfctl {command}`, {what}).", "", body, ""]
 
 
+def _heldout_section(results: Path, planned: dict, records: Sequence[Any]) -> list[str]:
+    return [
+        "## Held-out starts",
+        "",
+        "Every finished run once on the held-out starts (`final.json` `heldout_*`: training "
+        "distribution, reset seeds disjoint from training, validation, the 20 evaluation starts "
+        "and Table I; docs/experiments.md), deterministic actions.",
+        "",
+        heldout_markdown(planned, records),
+        "",
+        *_table_section(results, "references/starts", "the reference controllers", "eval-heldout"),
+    ]
+
+
+def _offsets_sections(results: Path) -> list[str]:
+    """Table I (best run, with the references' rows), pooled, the references at 500 steps and
+    the relative start rule."""
+    return [
+        "## Generalization to untrained offsets (Table I)",
+        "",
+        *_table_section(results, "offsets", "the best run of each entry, the paper's protocol"),
+        "Pooled over every finished run of each entry, so that one lucky seed does not decide it:",
+        "",
+        *_table_section(results, "offsets_pooled", "every run of each entry"),
+        "The reference controllers at twice the horizon (500 steps, 2.08 s), a named variant "
+        "that separates what cannot be done from what cannot be done in 1.04 s:",
+        "",
+        *_table_section(results, "references/offsets_h500", "env.horizon=500"),
+        "The alternative start rule (`start_rule=relative`: the socket lowered by what the peg "
+        "arm could not reach), the best cnf_ti_ars and cnf_n_ars runs and the references:",
+        "",
+        *_table_section(results, "offsets_relative", "start_rule=relative"),
+    ]
+
+
 def readme_text(results: Path) -> str:
     """The README of a results tree, from its files only (deterministic)."""
     from cnfctl.experiments.report import load_runs
@@ -452,15 +487,7 @@ def readme_text(results: Path) -> str:
             if (ablation := ablation_markdown(study, records))
             else []
         ),
-        "## Held-out starts",
-        "",
-        "Every finished run once on the held-out starts (`final.json` `heldout_*`: training "
-        "distribution, reset seeds disjoint from training, validation, the 20 evaluation starts "
-        "and Table I; docs/experiments.md), deterministic actions.",
-        "",
-        heldout_markdown(planned, records),
-        "",
-        *_table_section(results, "references/starts", "the reference controllers", "eval-heldout"),
+        *_heldout_section(results, planned, records),
         f"## Env steps to the first evaluation ≥ {thr:.0%}",
         "",
         steps_markdown(planned, records, thr),
@@ -471,20 +498,7 @@ def readme_text(results: Path) -> str:
         "",
         runs_markdown(planned, records),
         "",
-        "## Generalization to untrained offsets (Table I)",
-        "",
-        *_table_section(results, "offsets", "the best run of each entry, the paper's protocol"),
-        "Pooled over every finished run of each entry, so that one lucky seed does not decide it:",
-        "",
-        *_table_section(results, "offsets_pooled", "every run of each entry"),
-        "The reference controllers at twice the horizon (500 steps, 2.08 s), a named variant "
-        "that separates what cannot be done from what cannot be done in 1.04 s:",
-        "",
-        *_table_section(results, "references/offsets_h500", "env.horizon=500"),
-        "The alternative start rule (`start_rule=relative`: the socket lowered by what the peg "
-        "arm could not reach), the best cnf_ti_ars and cnf_n_ars runs and the references:",
-        "",
-        *_table_section(results, "offsets_relative", "start_rule=relative"),
+        *_offsets_sections(results),
         "## How this was made",
         "",
         provenance_markdown(study, records),
