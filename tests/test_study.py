@@ -33,6 +33,7 @@ TINY = [
     "env.horizon=20",
     "train.eval_episodes=2",
     "train.progress=false",
+    "train.heldout_episodes=2",
     "offsets=['trials=1','offsets=[0.05]']",
 ]
 
@@ -88,10 +89,14 @@ def test_study_writes_the_results_tree_and_readme(tree) -> None:
             # 2 evaluation episodes at the end: a rate of k/2, the last row's evaluation
             assert final["eval_success_rate"] == float(rows[-1]["eval_success_rate"])
             assert final["eval_success_rate"] in (0.0, 0.5, 1.0)
+            assert final["heldout_episodes"] == 2 and final["heldout_success_rate"] in (0, 0.5, 1)
     linear = (results / "runs/linear/seed0/config.yaml").read_text()
     assert "layers: 0" in linear and "kind: cnf_ti" in linear
     table = (results / "offsets" / "table.md").read_text()
     assert "| cnf_ti |" in table and "| linear |" in table
+    # the reference controllers' rows (references of conf/study.yaml), only in the best-run table
+    assert "| scripted | reference | +z |" in table and "| linear_best | reference | -z |" in table
+    assert "| scripted |" not in (results / "offsets_pooled" / "table.md").read_text()
     pooled = (results / "offsets_pooled" / "table.md").read_text()
     assert "| cnf_ti | 2 runs | +z | " in pooled and "/2 [" in pooled  # 2 runs x 1 trial
     text = (results / "README.md").read_text()
@@ -103,6 +108,7 @@ def test_study_writes_the_results_tree_and_readme(tree) -> None:
         "**Incomplete**",
         "seed 1",
         "## Generalization to untrained offsets (Table I)",
+        "## Held-out starts",
         "From `offsets_pooled/` (`cnfctl eval-offsets`, every run of each entry).",
         "`cnf_ti` = CNF-TI (PPO), `linear` = linear consensus (PPO).",
         "## Ablations",
