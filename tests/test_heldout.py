@@ -124,7 +124,10 @@ def cli(tmp: Path, *args: str) -> subprocess.CompletedProcess:
 def test_eval_heldout_adds_the_keys_to_a_committed_run_and_keeps_the_others(tmp_path):
     runs = tmp_path / "runs" / "cnf_ti_ars" / "seed0"
     shutil.copytree(RUN, runs)
-    before = json.loads((runs / "final.json").read_text())
+    # a run from before the held-out evaluation: its final.json without the keys
+    before = {k: v for k, v in json.loads((runs / "final.json").read_text()).items()
+              if not k.startswith("heldout_")}  # fmt: skip
+    (runs / "final.json").write_text(json.dumps(before))
     args = ["eval-heldout", "runs_dir=runs", "train.heldout_episodes=3", "env.horizon=60"]
     proc = cli(tmp_path, *args, "out=h1", "controller=linear_best")
     assert proc.returncode == 0, proc.stderr
