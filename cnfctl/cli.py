@@ -14,7 +14,7 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
-from cnfctl.cli_help import conf_option, plain_help
+from cnfctl.cli_help import conf_option, plain_help, unwrap
 from cnfctl.errors import ConfigError
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -48,22 +48,6 @@ def fail(message: str, code: int = 2) -> None:
     """Print a one-line error and exit (no traceback)."""
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code)
-
-
-def unwrap(doc: str | None) -> str | None:
-    r"""A docstring with the lines of each paragraph joined, so that the help re-wraps it to the
-    terminal's width (Rich keeps single line breaks: a docstring's own wrapping comes out
-    ragged). Paragraphs stay apart.
-
-    >>> unwrap("One\n    two.\n\n    Three\n    four.")
-    'One two.\n\nThree four.'
-    """
-    if doc is None:
-        return None
-    import inspect
-
-    paragraphs = inspect.cleandoc(doc).split("\n\n")
-    return "\n\n".join(" ".join(line.strip() for line in p.splitlines()) for p in paragraphs)
 
 
 def friendly(fn: F) -> F:
@@ -504,6 +488,24 @@ def eval_offsets(overrides: Overrides = None) -> None:
     typer.echo(result.table, nl=False)
     typer.echo(f"table: {result.out / 'table.md'}")
     typer.echo(f"mlflow run: {result.mlflow_run_id}")
+
+
+@app.command("eval-heldout")
+@friendly
+def eval_heldout(overrides: Overrides = None) -> None:
+    """The precise final evaluation (docs/experiments.md): held-out starts, 95 % intervals.
+
+    Re-evaluates every finished run below `runs_dir` (default results/runs) that lacks the
+    held-out keys in its final.json and adds them (other keys unchanged); `controller=[scripted,
+    linear_best]` also evaluates the reference controllers. Defaults: conf/eval_heldout.yaml.
+    """
+    from cnfctl.config import compose
+    from cnfctl.experiments.heldout_eval import eval_heldout as run_eval
+
+    out, table, rid = run_eval(compose("eval_heldout", overrides or []))
+    typer.echo(table, nl=False)
+    typer.echo(f"table: {out / 'table.md'}")
+    typer.echo(f"mlflow run: {rid}")
 
 
 @app.command("play")

@@ -59,3 +59,19 @@ def conf_default(config: str, key: str, unit: str = "") -> str:
 def conf_option(help: str, config: str, key: str, unit: str = "", *decls: str) -> Any:
     """A ``typer.Option`` whose shown default is ``key`` of ``conf/<config>.yaml``."""
     return typer.Option(*decls, help=help, show_default=conf_default(config, key, unit))
+
+
+def unwrap(doc: str | None) -> str | None:
+    r"""A docstring with the lines of each paragraph joined, so that the help re-wraps it to the
+    terminal's width (Rich keeps single line breaks: a docstring's own wrapping comes out
+    ragged). Paragraphs stay apart.
+
+    >>> unwrap("One\n    two.\n\n    Three\n    four.")
+    'One two.\n\nThree four.'
+    """
+    if doc is None:
+        return None
+    import inspect
+
+    paragraphs = inspect.cleandoc(doc).split("\n\n")
+    return "\n\n".join(" ".join(line.strip() for line in p.splitlines()) for p in paragraphs)

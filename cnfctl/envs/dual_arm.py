@@ -147,7 +147,9 @@ class DualArmPegInHoleEnv(Scene, Starts, Camera, gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start an episode; ``options={"offset": z}`` sets the vertical offset of both targets.
+        """Start an episode; ``options={"offset": z}`` sets the vertical offset of both targets,
+        ``"socket_offset": z_s`` that of the socket's alone (the relative start rule of
+        docs/experiments.md, "Table I").
 
         Restores the snapshot taken at construction (no URDF is reloaded), samples the start
         perturbation from ``np_random``, solves the IK and places the objects. ``info`` has
@@ -159,11 +161,16 @@ class DualArmPegInHoleEnv(Scene, Starts, Camera, gym.Env):
             o = options["offset"]
             require(is_number(o), f"offset={o!r} must be a finite number [m]")
             offset = float(o)
-        nominal = self._nominal_q(offset)
+        offsets = [offset, offset]
+        if options and options.get("socket_offset") is not None:
+            o = options["socket_offset"]
+            require(is_number(o), f"socket_offset={o!r} must be a finite number [m]")
+            offsets[SOCKET] = float(o)
+        nominal = [self._nominal_q(offsets[i])[i] for i in (SOCKET, PEG)]
         n = float(self.cfg["start_noise"])
         noise = self.np_random.uniform(-n, n, size=(2, 2))
         pb.restoreState(self._saved, physicsClientId=self._cid)
-        start_dz = self._start_arms(offset, nominal, noise)
+        start_dz = self._start_arms(offsets, nominal, noise, offset)
         self._place_objects()
         if self.cfg["start"] == "best_effort":
             self._refuse_collisions(offset)

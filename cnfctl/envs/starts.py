@@ -227,10 +227,15 @@ class Starts:
         return bounds[0], bounds[1]
 
     def _start_arms(
-        self, offset: float, nominal: list[tuple[np.ndarray, np.ndarray]], noise: np.ndarray
+        self,
+        offsets: list[float],
+        nominal: list[tuple[np.ndarray, np.ndarray]],
+        noise: np.ndarray,
+        offset: float,
     ) -> list[float]:
-        """Put both arms at their start for ``offset`` and the perturbation ``noise`` (2, 2) by
-        IK from the nominal solutions; the vertical displacement each grasp frame reached."""
+        """Put each arm at its start for its vertical offset ``offsets[i]`` (``offset``: the
+        episode's, named in errors) and the perturbation ``noise`` (2, 2) by IK from the nominal
+        solutions; the vertical displacement each grasp frame reached."""
         tol_p, tol_a = float(self.cfg["ik_tolerance"]), float(self.cfg["ik_orientation_tolerance"])
         best_effort = self.cfg["start"] == "best_effort"
         start_dz = []
@@ -238,7 +243,7 @@ class Starts:
             q_nom, dq_dxy = nominal[i]
             seed_q = q_nom.copy()
             seed_q[:7] += dq_dxy @ noise[i]
-            target = self._targets[i] + [noise[i, 0], noise[i, 1], offset]
+            target = self._targets[i] + [noise[i, 0], noise[i, 1], offsets[i]]
             q, pe, ae = self._start_ik(i, seed_q, target)
             why = self._start_violation(i, q, target) if self._joint_limits or best_effort else ""
             if pe > tol_p or ae > tol_a or why:  # pragma: no cover - the corners were checked

@@ -63,7 +63,8 @@ class Finished:
     """The run ended with ``status`` (FINISHED, KILLED or REQUEUED; a failure raises instead).
 
     ``files`` are the run folder's files that describe it now (FINISHED: metrics, final, model,
-    command; else the metrics so far); ``blowups`` the training episodes whose physics blew up.
+    command; else the metrics so far); ``blowups`` the training episodes whose physics blew up;
+    ``metrics`` what a finished run measured at its end (the held-out evaluation).
     """
 
     status: str
@@ -72,6 +73,7 @@ class Finished:
     wall_clock_s: float
     blowups: int
     files: list[Path]
+    metrics: dict[str, float] = field(default_factory=dict)
 
 
 Event = Started | EpochDone | Evaluated | Checkpointed | Finished

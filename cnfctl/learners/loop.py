@@ -55,7 +55,7 @@ from typing import Any
 from cnfctl import runs
 from cnfctl.envs import factory
 from cnfctl.errors import ConfigError, first_line, is_int, require
-from cnfctl.learners import registry
+from cnfctl.learners import heldout, registry
 from cnfctl.learners.base import Config, Learner, Model, Row
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.events import Checkpointed, EpochDone, Evaluated, Finished, Sink, Started
@@ -289,28 +289,60 @@ def _finish(cfg: Config, run: _Run, result: RunResult) -> None:
     run.algo.finalize(run.model)
     run.algo.save(run.model, run.folder.model)
     train_s = sum(r["rollout_s"] + r["update_s"] for r in run.rows)
-    run.folder.write_final(
-        {
-            "run_id": run.run_id,
-            "policy": cfg["policy"]["name"],
-            "algo": run.algo.name,
-            "seed": int(cfg["seed"]),
-            "epochs": run.epoch,
-            "env_steps": steps,
-            "wall_clock_s": wall,
-            "env_steps_per_s": steps / train_s if train_s > 0 else None,
-            "eval_success_rate": result.eval_success_rate,
-            "eval_return": result.eval_return,
-            "blowups": blowups,
-        }
-    )
+    final = {
+        "run_id": run.run_id,
+        "policy": cfg["policy"]["name"],
+        "algo": run.algo.name,
+        "seed": int(cfg["seed"]),
+        "epochs": run.epoch,
+        "env_steps": steps,
+        "wall_clock_s": wall,
+        "env_steps_per_s": steps / train_s if train_s > 0 else None,
+        "eval_success_rate": result.eval_success_rate,
+        "eval_return": result.eval_return,
+        "blowups": blowups,
+        **_heldout(cfg, run.model),
+    }
+    run.folder.write_final(final)
     result.status = "FINISHED"
     f = run.folder
-    run.sink(
-        Finished(
-            "FINISHED", run.epoch, steps, wall, blowups, [f.metrics, f.final, f.model, f.command]
-        )
-    )
+    files = [f.metrics, f.final, f.model, f.command]
+    run.sink(Finished("FINISHED", run.epoch, steps, wall, blowups, files, heldout_metrics(final)))
+
+
+def _heldout(cfg: dict[str, Any], model: Any) -> dict[str, Any]:
+    """The precise final evaluation: ``model`` on the held-out starts (``train.heldout_*``; a
+    config saved before they existed takes them from ``conf/train/default.yaml``)."""
+    train = heldout_train(cfg["train"])
+    n = min(heldout.LOCKSTEP, int(train["heldout_episodes"]))
+    envs = [factory.make_env(cfg["env"]) for _ in range(n)]
+    try:
+        return heldout.summary(heldout.evaluate_heldout(model, envs, train))
+    finally:
+        for env in envs:
+            env.close()
+
+
+def heldout_train(train: dict[str, Any]) -> dict[str, Any]:
+    """``train`` with the ``heldout_*`` keys of ``conf/train/default.yaml`` where it has none
+    (a run configured before they existed)."""
+    from omegaconf import OmegaConf
+
+    from cnfctl.config import CONF_DIR
+
+    defaults = OmegaConf.load(CONF_DIR / "train" / "default.yaml")
+    return {**{k: defaults[k] for k in ("heldout_episodes", "heldout_seed")}, **train}
+
+
+def heldout_metrics(final: dict[str, Any]) -> dict[str, float]:
+    """The MLflow metrics of a held-out evaluation: rate, episodes, interval bounds."""
+    lo, hi = final["heldout_ci95"]
+    return {
+        "heldout_success_rate": float(final["heldout_success_rate"]),
+        "heldout_episodes": float(final["heldout_episodes"]),
+        "heldout_ci95_low": float(lo),
+        "heldout_ci95_high": float(hi),
+    }
 
 
 def _count_blowups(run: _Run) -> int:
@@ -395,6 +427,7 @@ def validate(cfg: dict[str, Any]) -> None:
         f"train.eval_seed={t['eval_seed']!r} must be a non-negative integer",
     )
     require(isinstance(t["gif"], bool), f"train.gif={t['gif']!r} must be true or false")
+    heldout.validate_heldout(heldout_train(t))
     factory.validate(cfg["env"])
     policy_config.validate(cfg)
     registry.check(cfg["algo"].get("name"))

@@ -67,6 +67,7 @@ class TrackingSink:
         if event.status == "FINISHED":
             total = {"wall_clock_total_s": event.wall_clock_s}
             tracking.log_metrics(self.run_id, total, step=event.env_steps)
+            tracking.log_metrics(self.run_id, event.metrics, step=event.env_steps)
 
 
 def train_one(

@@ -17,6 +17,7 @@ from cnfctl.config import compose, expand_sweep, group_options
 from cnfctl.errors import require
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.launchers import validate_launcher
+from cnfctl.experiments.references import controller_names
 from cnfctl.learners.loop import validate
 from cnfctl.runs import RunFolder, read_yaml
 
@@ -30,6 +31,7 @@ STUDY_KEYS = (
     "extra",
     "policies",
     "offsets",
+    "references",
     "targets",
     "ablations",
 )
@@ -126,6 +128,7 @@ def load_config(overrides: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
     study_ov, run_ov = split_overrides(overrides)
     cfg = OmegaConf.to_container(compose("study", study_ov), resolve=True)
     assert isinstance(cfg, dict)
+    controller_names(cfg["references"])  # an unknown reference: one line
     for key in ("extra", "offsets"):
         require(
             isinstance(cfg[key], list) and all(isinstance(o, str) and "=" in o for o in cfg[key]),

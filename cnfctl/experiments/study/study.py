@@ -49,6 +49,7 @@ from cnfctl.errors import ConfigError, require
 from cnfctl.experiments.evaluate import best_per_policy, eval_offsets, finished_runs, record_id
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.launchers import Job, run_jobs
+from cnfctl.experiments.references import controller_names
 from cnfctl.experiments.report import export_run, machine_description
 from cnfctl.experiments.study.plan import Unit, entries, load_config, plan, plan_table, top_key
 from cnfctl.experiments.study.projection import projection
@@ -227,6 +228,7 @@ def study_record(cfg: dict[str, Any], extra: Sequence[str] = ()) -> dict[str, An
         "targets": cfg["targets"],
         "ablations": [list(g) for g in cfg.get("ablations") or []],
         "offsets": list(cfg["offsets"]),
+        "references": controller_names(cfg["references"]),
     }
 
 
@@ -282,6 +284,7 @@ def _offsets_config(
             f"runs_dir={json.dumps(str(results / 'runs'))}",
             f"out={json.dumps(str(results / name))}",
             f"pool={str(pool).lower()}",
+            f"controller={json.dumps([] if pool else controller_names(cfg['references']))}",
         ],
     )
     data = OmegaConf.to_container(ev, resolve=True)
@@ -299,19 +302,25 @@ def _same_offsets(out: Path, ev: Any, best: dict[str, Any]) -> bool:
 
     if not (out / "table.csv").is_file() or not (out / runs.CONFIG).is_file():
         return False
+    refs = {(name, "reference") for name in controller_names(ev.controller)}
     old = OmegaConf.to_container(OmegaConf.load(out / runs.CONFIG), resolve=True)
     assert isinstance(old, dict)
-    for key in ("env", "offsets", "directions", "trials", "seed", "runs", "pool"):
-        if old.get(key) != OmegaConf.to_container(ev, resolve=True).get(key):
+    new = OmegaConf.to_container(ev, resolve=True)
+    old = {"start_rule": "paper", **old, "controller": controller_names(old.get("controller"))}
+    new = {**new, "controller": controller_names(new.get("controller"))}
+    for key in ("env", "offsets", "directions", "trials", "seed", "runs", "pool", "controller"):
+        if old.get(key) != new.get(key):
             return False
+    if old["start_rule"] != new["start_rule"]:
+        return False
     if ev.pool:  # pooled: the same runs are listed in episodes.csv
         with (out / "episodes.csv").open() as f:
             have = {(r["policy"], r["run"]) for r in csv.DictReader(f)}
         want = {(r.policy, record_id(r)) for r in finished_runs(Path(str(ev.runs_dir)))}
-        return have == want
+        return have == want | refs
     with (out / "table.csv").open() as f:
         rows = list(csv.reader(f))[1:]
-    return {(r[0], r[1]) for r in rows} == {(k, record_id(v)) for k, v in best.items()}
+    return {(r[0], r[1]) for r in rows} == {(k, record_id(v)) for k, v in best.items()} | refs
 
 
 def run_offsets(cfg: dict[str, Any], extra: Sequence[str], store: dict[str, Any]) -> list[Path]:
