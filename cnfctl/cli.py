@@ -345,6 +345,7 @@ def report(
     latest generalization table (Table I) from run folders or an MLflow experiment."""
     from cnfctl.config import compose
     from cnfctl.experiments import report as rep
+    from cnfctl.runs import load_runs
 
     overrides, runs = _report_args(args or [], experiment, notes, offsets_table)
     uri = str(compose("report", overrides).tracking.uri)
@@ -353,12 +354,12 @@ def report(
         name, default_title = experiment, f"Training runs: experiment {experiment}"
     else:
         runs = runs if runs is not None else Path("results/runs")
-        records = rep.load_runs(runs)
+        records = load_runs(runs)
         name, default_title = rep.report_names(runs)
     if export is not None:
         for r in records:
             rep.export_run(r.path, export)
-        records = rep.load_runs(export)
+        records = load_runs(export)
     dest = out or export or Path("runs/reports") / name
     text = notes.read_text() if notes is not None else ""
     table = offsets_table or (

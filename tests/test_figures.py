@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from cnfctl.experiments import figures, palette, report
+from cnfctl.runs import load_runs
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -164,7 +165,7 @@ def test_report_names_curves_by_their_configuration(tmp_path: Path) -> None:
             f"flow: {{layers: {layers}, axis_scale: false}}\n"
         )
         (folder / "final.json").write_text(f'{{"policy": "cnf_ti", "seed": {seed}}}')
-    records = report.load_runs(tmp_path)
+    records = load_runs(tmp_path)
     labels = report.plot_learning_curves(records, tmp_path / "curves.png", "t")
     assert labels == [
         "CNF-TI (PPO): mean ± 1 std of 2 seeds",
@@ -284,7 +285,7 @@ def test_committed_axis_1e6_figure_is_what_report_draws(tmp_path: Path) -> None:
     (the title, given on its command line, aside): the same size and figure spec."""
     committed = REPO / "results" / "axis_1e6" / "learning_curves.png"
     spec = json.loads(figures.spec_path(committed).read_text())
-    records = report.load_runs(REPO / "results" / "axis_1e6" / "cnf_ti")
+    records = load_runs(REPO / "results" / "axis_1e6" / "cnf_ti")
     report.plot_learning_curves(records, tmp_path / "c.png", spec["title"])
     _same_spec(json.loads((tmp_path / "c.json").read_text()), spec)
     assert _png_size(committed) == spec["size_px"]

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from cnfctl.experiments import report
+from cnfctl.runs import load_runs
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -62,7 +63,7 @@ def test_report_exports_and_summarises(tmp_path: Path) -> None:
         "| cnf_ti | 3 | 0.83 ± 0.24 | 2 | not reached | 1.5e+04 (2 of 3 seeds reach it) |" in text
     )
     assert "| nn | 1 | 0.00 ± 0.00 | 0 | not reached | not reached |" in text
-    recs = report.load_runs(export)
+    recs = load_runs(export)
     labels = report.plot_learning_curves(recs, tmp_path / "curves.png")
     # one curve per configuration (the fake folders' config.yaml has no policy: its name)
     assert labels == ["cnf_ti: mean ± 1 std of 3 seeds", "nn: seed 0"]
@@ -265,7 +266,7 @@ def test_summaries_count_a_final_of_exactly_the_threshold_and_skip_validation_ep
     rows = (folder / "metrics.csv").read_text().splitlines()
     rows += ["5,25000,,", "6,30000,,"]  # two validation epochs: no training episodes
     (folder / "metrics.csv").write_text("\n".join(rows) + "\n")
-    recs = report.load_runs(tmp_path / "runs")
+    recs = load_runs(tmp_path / "runs")
     assert "| cnf_ti | 0 | 0.75 | - | 0.90 |" in report.summary_markdown(recs, last=2)
     assert (
         "| cnf_ti | 1 | 0.90 ± 0.00 | 1 | not reached | 2e+04 (1 of 1 seeds reach it) |"
