@@ -209,6 +209,8 @@ def _no_runs(tmp: Path) -> bool:
         (["algo=ars", "algo.lr_final=0"], "algo.lr_final=0 must be a fraction in (0, 1]"),
         (["algo=ars", "algo.starts=same"], "algo.starts='same' is unknown"),
         (["algo=ars", "algo.select=top"], "algo.select='top' is unknown"),
+        (["algo=ars", "algo.fitness=ranks"], "algo.fitness='ranks' is unknown"),
+        (["algo=ars", "algo.validation_starts=wide"], "algo.validation_starts='wide' is unknown"),
         (["algo=ars", "algo.select=best", "algo.select_epochs=30"], "do not fit in the 95"),
         (["algo=ars", "algo.normalize_observations=true"], "needs policy=nn"),
         (["algo=ars", "algo.warm_start_epochs=2"], "needs a CNF policy with flow.axis_scale=true"),

@@ -46,10 +46,17 @@ from cnfctl.learners.epochs import epoch_seed
 from cnfctl.learners.policies import MeanPolicy, custom_objects
 from cnfctl.learners.population import PopulationMean
 from cnfctl.learners.stop import STOP
+from cnfctl.learners.strata import centered_ranks, stratified_seeds, validation_seeds
 
 #: ``algo.starts`` values: each direction's + and − candidate from one start state of its own
-#: (``paired``), or every candidate of an update from the same start states (``shared``).
-STARTS = ("paired", "shared")
+#: (``paired``; ``stratified``: those starts cover the cells of the start square,
+#: :mod:`cnfctl.learners.strata`), or every candidate of an update from the same start states
+#: (``shared``).
+STARTS = ("paired", "shared", "stratified")
+#: ``algo.validation_starts``: ``VALIDATION_SEED + j``, or stratified over the start square.
+VALIDATION_STARTS = ("uniform", "stratified")
+#: ``algo.fitness``: the update (L1) on the candidates' returns, or on their centered ranks.
+FITNESS = ("returns", "rank")
 #: ``algo.select`` values: report the final parameters, or the best on validation starts.
 SELECTIONS = ("last", "best")
 #: Validation episode j of a run starts from ``reset(seed=VALIDATION_SEED + j)``: disjoint from the
@@ -125,6 +132,10 @@ def validate(cfg: dict[str, Any]) -> None:
         f"algo.warm_start_epochs={warm} searches the flow's per-axis scale first: it needs a CNF "
         "policy with flow.axis_scale=true",
     )
+    require(
+        a["fitness"] in FITNESS,
+        f"algo.fitness={a['fitness']!r} is unknown (choose from: {', '.join(FITNESS)})",
+    )
     validate_search(cfg)
 
 
@@ -141,6 +152,11 @@ def validate_search(cfg: dict[str, Any]) -> None:
     require(
         a["starts"] in STARTS,
         f"algo.starts={a['starts']!r} is unknown (choose from: {', '.join(STARTS)})",
+    )
+    require(
+        a["validation_starts"] in VALIDATION_STARTS,
+        f"algo.validation_starts={a['validation_starts']!r} is unknown (choose from: "
+        f"{', '.join(VALIDATION_STARTS)})",
     )
     require(
         a["select"] in SELECTIONS,
@@ -345,9 +361,14 @@ class BatchedARS(ARS):
     def start_seeds(self, update: int) -> list[int]:
         """Reset seeds of the ``2 n_delta × E`` candidate episodes of update ``update`` (1-based):
         candidate p (p < n_delta: +δ_p, else −δ_{p − n_delta}), episode e; with
-        ``starts="shared"`` every candidate gets the same E starts."""
+        ``starts="shared"`` every candidate gets the same E starts; ``"stratified"``: as paired,
+        the ``n_delta × E`` starts stratified over the start square."""
         E = self.n_eval_episodes
-        shared = getattr(self, "starts", "paired") == "shared"
+        starts = getattr(self, "starts", "paired")
+        if starts == "stratified":
+            own = stratified_seeds([self.run_seed, update], self.n_delta * E)
+            return [own[(p % self.n_delta) * E + e] for p in range(self.pop_size) for e in range(E)]
+        shared = starts == "shared"
         return [
             epoch_seed(self.run_seed, e if shared else (p % self.n_delta) * E + e, update)
             for p in range(self.pop_size)
@@ -369,6 +390,8 @@ class BatchedARS(ARS):
         returns = out.returns.reshape(self.pop_size, E).sum(1)
         if not np.isfinite(returns).all():  # blown-up episodes end finite: this is a bug
             raise FloatingPointError("a candidate's return is not finite; no update is made")
+        if getattr(self, "fitness", "returns") == "rank":
+            returns = centered_ranks(returns)
         return torch.as_tensor(returns, dtype=candidate_weights.dtype)
 
     def _update_obs_stats(self, out: Rollout) -> None:
@@ -410,7 +433,7 @@ def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedARS:
         verbose=0,
     )
     model.run_seed = int(cfg["seed"])
-    model.starts = str(a["starts"])
+    model.starts, model.fitness = str(a["starts"]), str(a["fitness"])
     model.warm_updates = int(a["warm_start_epochs"]) * updates_per_epoch(cfg)
     silence(model)
     return model
@@ -433,6 +456,8 @@ def load_with(cls: type, path: Any, vec_env: Any, cfg: dict[str, Any] | None) ->
     model = cls.load(path, env=vec_env, device="cpu", custom_objects=custom_objects(path))
     model.run_seed = int(cfg["seed"]) if cfg is not None else 0
     model.starts = str(cfg["algo"]["starts"]) if cfg is not None else "paired"
+    if cfg is not None and "fitness" in cfg["algo"]:
+        model.fitness = str(cfg["algo"]["fitness"])
     if cfg is not None and "warm_start_epochs" in cfg["algo"]:
         model.warm_updates = int(cfg["algo"]["warm_start_epochs"]) * updates_per_epoch(cfg)
     silence(model)
@@ -560,7 +585,7 @@ def _validation_epoch(model: BatchedARS, cfg: dict[str, Any], epoch: int) -> dic
     out = rollout(
         model.env.envs[:n],
         model.act(weights.double().numpy()[None], n),
-        [VALIDATION_SEED + j for j in range(n)],
+        validation_seeds(cfg["algo"]["validation_starts"], VALIDATION_SEED, n),
         model.stop,
     )
     model.num_timesteps += out.steps

@@ -19,7 +19,13 @@ algo:
   # paired: the + and - candidate of a direction start from the same states, each direction from
   # its own; shared: every candidate of an update starts from the same episodes_per_direction
   # states (the ranking of directions is then not confounded by how hard their starts were).
+  # stratified: as paired, and the n_delta x E starts of every update cover the 16 cells of the
+  # start square (the signs of the socket's and the peg's x and y perturbation), each cell
+  # uniform: the paper's start distribution, every corner in every update (docs/learning.md).
   starts: paired
+  # The update's fitness: returns (the candidates' episode returns), or rank (their centered
+  # ranks in [-0.5, 0.5], as in evolution strategies; one flipped episode weighs its rank).
+  fitness: returns
   normalize_observations: false  # ARS V2 running observation statistics (policy=nn only)
   # What is searched. all: every parameter of the mean. heads (CNF policies): the flow's output
   # layers (W3, b3 of every s and t network) and the per-axis scale; the hidden layers keep their
@@ -35,6 +41,9 @@ algo:
   # episodes from validation starts (the same for all, disjoint from the evaluation's and Table
   # I's; counted in the budget), and the best validated snapshot is reported.
   select: last
+  # The validation starts of select=best: uniform (reset seeds 2000000 + j), or stratified over
+  # the 16 cells of the start square (like algo.starts=stratified), so they hold the wide gaps.
+  validation_starts: uniform
   select_epochs: 10
   snapshot_every: 5
 train:

@@ -12,10 +12,11 @@ algo:
   delta_std: 0.03           # sigma0, the initial step size per parameter
   diagonal: true            # separable CMA-ES (per-parameter variances; a full C is 2688^2)
   episodes_per_direction: 2 # episodes per candidate per generation
-  starts: shared            # every candidate ranked on the same start states
+  starts: shared            # every candidate ranked on the same start states (see conf/algo/ars.yaml)
   normalize_observations: false  # ARS V2's observation statistics (policy=nn only)
   search: all               # all | heads (see conf/algo/ars.yaml)
   select: last              # last | best (see conf/algo/ars.yaml)
+  validation_starts: uniform  # uniform | stratified (see conf/algo/ars.yaml)
   select_epochs: 10
   snapshot_every: 5
 train:
