@@ -48,10 +48,13 @@ def failures(replay: Path) -> str:
     if not replay.exists():
         return "not replayed"
     bad = [r for r in _rows(replay) if r["is_success"] != "True"]
-    return ", ".join(
-        f"{r['episode']} ({_num(r['start_gap_y']):+.3f}, {100 * _num(r['final_distance']):.1f})"
-        for r in bad
-    ) or "none"
+    return (
+        ", ".join(
+            f"{r['episode']} ({_num(r['start_gap_y']):+.3f}, {100 * _num(r['final_distance']):.1f})"
+            for r in bad
+        )
+        or "none"
+    )
 
 
 def table(tree: Path) -> tuple[str, str]:
@@ -89,8 +92,10 @@ def main(trees: list[str]) -> None:
         text, row = table(Path(t))
         print(text, end="\n\n")
         summaries.append(row)
-    print("| runs | seeds | seeds >= 0.9 | final eval success per seed | median env steps to first"
-          " eval >= 0.9 |")
+    print(
+        "| runs | seeds | seeds >= 0.9 | final eval success per seed | median env steps to first"
+        " eval >= 0.9 |"
+    )
     print("| --- | --- | --- | --- | --- |")
     print("\n".join(summaries))
 
