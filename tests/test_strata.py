@@ -14,14 +14,9 @@ from cnfctl.learners.strata import CELLS, cell_of, centered_ranks, stratified_se
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
-TINY = [
-    "algo=ars",
-    "algo.n_delta=4",
-    "algo.n_top=2",
-    "train.episodes_per_epoch=8",
-    "env.horizon=20",
-    "train.eval_episodes=4",
-]
+# 2 x 4 candidates per update, few environments (the rollouts are fabricated below)
+TINY = ["algo=ars", "algo.n_delta=4", "algo.n_top=2", "train.episodes_per_epoch=8"]
+TINY += ["train.eval_episodes=4"]
 
 
 def _gaps(env, seed: int) -> np.ndarray:
