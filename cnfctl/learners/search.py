@@ -36,6 +36,7 @@ from cnfctl.config import load_defaults
 from cnfctl.errors import is_int, is_number, require
 from cnfctl.learners.base import Config, Row
 from cnfctl.learners.stop import STOP
+from cnfctl.learners.strata import validation_seeds
 
 
 class Search(Protocol):
@@ -61,8 +62,12 @@ class Search(Protocol):
 
 
 #: ``algo.starts`` values: each direction's + and − candidate from one start state of its own
-#: (``paired``), or every candidate of an update from the same start states (``shared``).
-STARTS = ("paired", "shared")
+#: (``paired``; ``stratified``: those starts cover the cells of the start square,
+#: :mod:`cnfctl.learners.strata`), or every candidate of an update from the same start states
+#: (``shared``).
+STARTS = ("paired", "shared", "stratified")
+#: ``algo.validation_starts``: ``VALIDATION_SEED + j``, or stratified over the start square.
+VALIDATION_STARTS = ("uniform", "stratified")
 #: ``algo.select`` values: report the final parameters, or the best on validation starts.
 SELECTIONS = ("last", "best")
 #: Validation episode j of a run starts from ``reset(seed=VALIDATION_SEED + j)``: disjoint from the
@@ -120,6 +125,11 @@ def validate_search(cfg: Config) -> None:
     require(
         a["starts"] in STARTS,
         f"algo.starts={a['starts']!r} is unknown (choose from: {', '.join(STARTS)})",
+    )
+    require(
+        a["validation_starts"] in VALIDATION_STARTS,
+        f"algo.validation_starts={a['validation_starts']!r} is unknown (choose from: "
+        f"{', '.join(VALIDATION_STARTS)})",
     )
     require(
         a["select"] in SELECTIONS,
@@ -303,7 +313,7 @@ def _validation_epoch(model: Search, cfg: Config, epoch: int) -> Row:
     out = rollout(
         model.env.envs[:n],
         model.act(weights.double().numpy()[None], n),
-        [VALIDATION_SEED + j for j in range(n)],
+        validation_seeds(cfg["algo"]["validation_starts"], VALIDATION_SEED, n),
         model.stop,
     )
     model.num_timesteps += out.steps
