@@ -38,7 +38,6 @@ from cnfctl.learners.compat import custom_objects
 from cnfctl.learners.epochs import epoch_seed
 from cnfctl.learners.means import CNFSpec, MeanPolicy
 from cnfctl.learners.population import PopulationMean
-from cnfctl.learners.strata import centered_ranks, stratified_seeds
 from cnfctl.learners.search import (
     Rollout,
     SearchLearner,
@@ -47,6 +46,7 @@ from cnfctl.learners.search import (
     updates_per_epoch,
     validate_search,
 )
+from cnfctl.learners.strata import centered_ranks, stratified_seeds
 
 #: ``algo.fitness``: the update (L1) on the candidates' returns, or on their centered ranks.
 FITNESS = ("returns", "rank")
