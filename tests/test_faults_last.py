@@ -20,12 +20,8 @@ from test_faults import (
     one_line_error,
     run,
     start,
-    template_db,
-    tmp,
     wait_for,
 )
-
-__all__ = ["template_db", "tmp"]  # fixtures used here
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 

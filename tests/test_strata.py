@@ -71,7 +71,7 @@ def test_stratified_directions_cover_the_square_with_plus_and_minus_from_the_sam
 
 
 def test_stratified_validation_starts_cover_the_square_apart_from_the_evaluation():
-    from cnfctl.learners.ars import VALIDATION_SEED
+    from cnfctl.learners.search import VALIDATION_SEED
     from cnfctl.learners.strata import validation_seeds
 
     uniform = validation_seeds("uniform", VALIDATION_SEED, 32)
