@@ -10,15 +10,14 @@ import os
 import shutil
 import sqlite3
 import subprocess
-import sys
 import zipfile
 from pathlib import Path
 
 import pytest
+from conftest import CNFCTL
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
-CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
 #: Tiny budgets per learner (as tests/test_train_cli.py and tests/test_ars.py): 3 epochs of a
 #: few 20-step episodes, evaluated every epoch.
 COMMON = [
