@@ -16,7 +16,7 @@
 
 Targets, PASS or MISS per line, all ratios measured in this one run: PPO CNF-TI >= 0.8x PPO NN;
 PPO NN >= 0.35x its bare environment; ARS CNF-TI >= 0.6x its bare environment; the study
-<= 2 h on this machine; jobs=2 >= 1.7x one job.
+<= 2 h on this machine; jobs=2 >= 1.8x one job.
 """
 
 from __future__ import annotations
@@ -40,8 +40,12 @@ from cnfctl.learners.loop import learner, make_vec_env, validate
 PPO_POLICIES = ("nn", "cnf_ti", "cnf_n")
 
 
+#: ``--override`` values (e.g. a tiny budget for the smoke test), applied to every loop.
+EXTRA: list[str] = []
+
+
 def config(*overrides: str) -> dict:
-    cfg = OmegaConf.to_container(compose("train", list(overrides)), resolve=True)
+    cfg = OmegaConf.to_container(compose("train", [*overrides, *EXTRA]), resolve=True)
     validate(cfg)
     return cfg
 
@@ -65,7 +69,7 @@ class Job:
     def __init__(self, cfg: dict) -> None:
         self.cfg, self.algo = cfg, learner(cfg)
         self.vec_env = make_vec_env(cfg)
-        self.model = self.algo.build_model(cfg, self.vec_env)
+        self.model = self.algo.build(cfg, self.vec_env)
         self.epoch, self.rates, self.bare = 0, [], []
 
     def epoch_rate(self) -> float:
@@ -78,7 +82,7 @@ class Job:
 
     def eval_seconds(self) -> float:
         t0 = time.perf_counter()
-        self.algo.evaluate_model(self.model, self.vec_env, self.cfg)
+        self.algo.evaluate(self.model, self.vec_env, self.cfg)
         return time.perf_counter() - t0
 
 
@@ -216,7 +220,15 @@ def main() -> int:
     parser.add_argument("--epochs", type=int, default=2, help="timed epochs per loop (default 2)")
     parser.add_argument("--skip-parallel", action="store_true", help="no launcher=local part")
     parser.add_argument("--skip-study", action="store_true", help="no study projection")
+    parser.add_argument(
+        "--override",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config override for every loop of part 1-2 (repeatable; e.g. env.horizon=20)",
+    )
     args = parser.parse_args()
+    EXTRA.extend(args.override)
     torch.set_num_threads(1)
     torch.distributions.Distribution.set_default_validate_args(False)
     print(f"training loops, {args.epochs} interleaved epochs each after a warm-up; {load_note()}")
@@ -231,7 +243,7 @@ def main() -> int:
             one, two = launcher_rate(1, epochs, Path(tmp)), launcher_rate(2, epochs, Path(tmp))
         print(
             f"jobs=2 aggregate {two:.0f} vs one job {one:.0f} env steps/s = {two / one:.2f}x "
-            f"(target >= 1.70)  {verdict(two / one >= 1.7)}"
+            f"(target >= 1.80)  {verdict(two / one >= 1.8)}"
         )
     return 0
 

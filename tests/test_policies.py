@@ -408,3 +408,70 @@ def test_axis_scaled_flow_starts_as_linear_consensus_and_round_trips(layers, tmp
             -1,
         )
         torch.testing.assert_close(fresh.mean_actions(x), expected, rtol=1e-5, atol=1e-4)
+
+
+ORDERS = ["xyz", "xzy", "yxz", "yzx", "zxy", "zyx"]
+
+
+@pytest.mark.parametrize("order", ORDERS)
+@pytest.mark.parametrize("kind", ["cnf_n", "cnf_ti"])
+def test_every_flow_order_starts_as_linear_consensus(kind, order):
+    """At the identity flow the axes' order cannot matter (a wrong inverse permutation would)."""
+    from cnfctl.learners.means import build_cnf_mean
+
+    mean = build_cnf_mean(kind, flow_layers=1, flow_order=order, stiffness=37.0, damping=4.5)
+    obs = random_obs(16, seed=3)
+    p_s, v_s, p_p, v_p = obs[:, 0:3], obs[:, 3:6], obs[:, 6:9], obs[:, 9:12]
+    expected = torch.cat([-37.0 * (p_s - p_p) - 4.5 * v_s, -37.0 * (p_p - p_s) - 4.5 * v_p], 1)
+    with torch.no_grad():
+        torch.testing.assert_close(mean(obs), expected, rtol=1e-5, atol=1e-5)
+
+
+class _Permuted(torch.nn.Module):
+    """φ(x) = Pᵀ φ_c(P x), J = Pᵀ J_c(P x) P: docs/method.md F6 written out."""
+
+    def __init__(self, flow: torch.nn.Module, perm: list[int]) -> None:
+        super().__init__()
+        self.flow, self.perm, self.odd, self.d = flow, perm, flow.odd, flow.d
+        self.inv = [perm.index(i) for i in range(len(perm))]
+
+    def forward(self, x):
+        phi, jac = self.flow(x[..., self.perm])
+        return phi[..., self.inv], jac[..., self.inv, :][..., :, self.inv]
+
+
+@pytest.mark.parametrize("damping_kind", ["constant", "flow"])
+@pytest.mark.parametrize("kind", ["cnf_n", "cnf_ti"])
+def test_flow_order_is_the_permuted_flow_in_the_core_law(kind, damping_kind):
+    from cnfctl.core import controllers, graphs
+    from cnfctl.learners.means import build_cnf_mean
+
+    mean = build_cnf_mean(
+        kind,
+        flow_layers=1,
+        flow_hidden=6,
+        flow_init="xavier",
+        flow_order="yzx",
+        damping_kind=damping_kind,
+    ).double()
+    assert mean.perm == [1, 2, 0]
+    flow = _Permuted(mean.flow, mean.perm)
+    obs = random_obs(8, seed=4).double()
+    x, xdot = split_agents(obs)
+    with torch.no_grad():
+        if kind == "cnf_ti":
+            u = controllers.cnf_ti(flow, x, xdot, mean.stiffness, mean.damping, damping_kind)
+        else:
+            lap = torch.as_tensor(graphs.laplacian(graphs.adjacency("complete", 2)))
+            u = controllers.cnf_n(
+                flow, x, xdot, lap.double(), mean.stiffness, mean.damping, damping_kind
+            )
+        torch.testing.assert_close(mean(obs), u.reshape(8, 6), rtol=1e-9, atol=1e-9)
+
+
+def test_a_flow_order_that_is_not_a_permutation_is_refused():
+    from cnfctl.errors import ConfigError
+    from cnfctl.learners.means import build_cnf_mean
+
+    with pytest.raises(ConfigError, match="flow.order='xxz' is invalid; it must be a permutation"):
+        build_cnf_mean("cnf_ti", flow_order="xxz")

@@ -68,6 +68,16 @@ def test_cnf_population_matches_the_policy_mean(case: tuple) -> None:
     _check(mean)
 
 
+@pytest.mark.parametrize("order", ["yxz", "yzx", "zxy"])
+@pytest.mark.parametrize("kind", ["cnf_ti", "cnf_n"])
+def test_population_with_a_flow_order_matches_the_policy_mean(kind: str, order: str) -> None:
+    """flow.order (docs/method.md, F6): the batched law reorders the axes like the module."""
+    mean = build_cnf_mean(
+        kind, flow_layers=1, flow_hidden=5, flow_order=order, saturation=10.0, flow_init="xavier"
+    )
+    _check(mean)
+
+
 @pytest.mark.parametrize("activation", ["tanh", "relu", "elu", "selu"])
 def test_mlp_population_matches_the_policy_mean(activation: str) -> None:
     mean = MLPMean(12, 6, [7, 5], activation)

@@ -47,6 +47,19 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {
 ACTIVATION_NAMES = tuple(ACTIVATIONS)
 #: ``flow.init`` values (:class:`cnfctl.core.flows.Flow`).
 FLOW_INITS = ("identity", "xavier")
+#: The workspace axes, in the observation's order; ``flow.order`` is a permutation of them.
+AXES = "xyz"
+
+
+def axis_permutation(order: str) -> list[int] | None:
+    """The indices ``perm`` with ``x_flow = x[perm]`` for ``flow.order`` (docs/method.md, F6), or
+    ``None`` for the observation's own order.
+
+    >>> axis_permutation("yxz"), axis_permutation("xyz")
+    ([1, 0, 2], None)
+    """
+    perm = [AXES.index(a) for a in order]
+    return None if perm == list(range(len(AXES))) else perm
 
 
 def activation(name: str) -> type[nn.Module]:
@@ -69,10 +82,18 @@ class CNFSpec:
     scale_bound: float
     flow_axis_scale: bool
     flow_length_scale: float
+    flow_order: str
     stiffness: float
     damping: float
     damping_kind: str
     saturation: float | None
+
+    def __post_init__(self) -> None:
+        if sorted(self.flow_order) != list(AXES):
+            raise ConfigError(
+                f"flow.order={self.flow_order!r} is invalid; it must be a permutation of "
+                f"{AXES!r} (e.g. yxz)"
+            )
 
     @classmethod
     def from_config(cls, cfg: dict[str, Any]) -> CNFSpec:
@@ -86,6 +107,7 @@ class CNFSpec:
             scale_bound=float(flow["scale_bound"]),
             flow_axis_scale=bool(flow["axis_scale"]),
             flow_length_scale=float(flow["length_scale"]),
+            flow_order=str(flow["order"]),
             stiffness=float(ctrl["stiffness"]),
             damping=float(ctrl["damping"]),
             damping_kind=str(ctrl["damping_kind"]),
@@ -152,6 +174,7 @@ class CNFMean(nn.Module):
         damping: float,
         damping_kind: str,
         saturation: float | None,
+        order: str,
     ) -> None:
         super().__init__()
         if kind not in CNF_KINDS:
@@ -163,6 +186,9 @@ class CNFMean(nn.Module):
         self.damping_kind = damping_kind
         self.saturation = None if saturation is None else float(saturation)
         self._law = controllers.cnf_ti if kind == "cnf_ti" else controllers.cnf_n
+        self.order = order
+        self.perm = axis_permutation(order)  # the flow's axes (F6); None: the observation's
+        self.inverse_perm = None if self.perm is None else [self.perm.index(i) for i in range(3)]
         if kind == "cnf_n":
             lap = graphs.laplacian(graphs.adjacency("complete", 2))
             self.register_buffer(
@@ -170,6 +196,8 @@ class CNFMean(nn.Module):
             )
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.perm is not None:  # the law on the flow's axes (F6), the forces back after it
+            obs = obs.reshape(*obs.shape[:-1], 4, 3)[..., self.perm].reshape(obs.shape)
         x, xdot = split_agents(obs)
         if self.kind == "cnf_ti":
             u = self._law(self.flow, x, xdot, self.stiffness, self.damping, self.damping_kind)
@@ -178,6 +206,8 @@ class CNFMean(nn.Module):
                 self.flow, x, xdot, self.laplacian, self.stiffness, self.damping, self.damping_kind
             )
         u = u.reshape(*obs.shape[:-1], 6)
+        if self.inverse_perm is not None:
+            u = u.reshape(*obs.shape[:-1], 2, 3)[..., self.inverse_perm].reshape(u.shape)
         if self.saturation is not None:
             b = self.saturation
             u = torch.tanh(u * (1.0 / b)) * b
@@ -186,7 +216,7 @@ class CNFMean(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"kind={self.kind}, stiffness={self.stiffness}, damping={self.damping}, "
-            f"damping_kind={self.damping_kind}, saturation={self.saturation}"
+            f"damping_kind={self.damping_kind}, saturation={self.saturation}, order={self.order}"
         )
 
 
@@ -203,7 +233,7 @@ def build_cnf_mean(kind: str, **kwargs: Any) -> CNFMean:
         s.flow_axis_scale,
         s.flow_length_scale,
     )
-    return CNFMean(kind, flow, s.stiffness, s.damping, s.damping_kind, s.saturation)
+    return CNFMean(kind, flow, s.stiffness, s.damping, s.damping_kind, s.saturation, s.flow_order)
 
 
 def build_flow(

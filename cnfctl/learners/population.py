@@ -112,6 +112,7 @@ class PopulationMean:
         self.stiffness, self.damping = float(mean.stiffness), float(mean.damping)
         self.damping_kind = mean.damping_kind
         self.saturation = mean.saturation
+        self.perm, self.inverse_perm = mean.perm, mean.inverse_perm  # flow.order (F6)
         self.hidden = int(getattr(inner, "hidden", 1))
 
     def _full_layout(self, params: dict[str, Any], names: list[str]) -> None:
@@ -211,15 +212,22 @@ class PopulationMean:
         w = np.ascontiguousarray(w, dtype=np.float64)
         p = self.unpack(w)
         obs = np.ascontiguousarray(obs, dtype=np.float64)
-        if kernels_enabled():
-            return self._kernel(w, obs)
         if self.kind == "mlp":
-            return self._mlp(p, obs)
-        u = self._cnf(p, obs)
-        if self.saturation is not None:
-            b = self.saturation
-            u = b * np.tanh(u / b)
+            return self._kernel(w, obs) if kernels_enabled() else self._mlp(p, obs)
+        if self.perm is not None:  # the law on the flow's axes (F6), the forces back after it
+            obs = np.ascontiguousarray(obs.reshape(*obs.shape[:-1], 4, 3)[..., self.perm])
+            obs = obs.reshape(*obs.shape[:-2], 12)
+        u = self._kernel(w, obs) if kernels_enabled() else self._saturated(self._cnf(p, obs))
+        if self.inverse_perm is not None:
+            u = u.reshape(*u.shape[:-1], 2, 3)[..., self.inverse_perm].reshape(u.shape)
         return u
+
+    def _saturated(self, u: np.ndarray) -> np.ndarray:
+        """``b tanh(u / b)`` per component with ``b = controller.saturation`` (or ``u``)."""
+        if self.saturation is None:
+            return u
+        b = self.saturation
+        return b * np.tanh(u / b)
 
     def _kernel(self, w: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """The numba path (:func:`cnfctl.core.flow_kernels.population_cnf`, ``population_mlp``),

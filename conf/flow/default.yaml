@@ -17,3 +17,8 @@ axis_scale: false
 # conditioner networks see O(1) inputs (the errors are 0.05-0.3 m), so their weights act at the
 # task's scale; the same family of (odd) diffeomorphisms, identity at the start.
 length_scale: 1.0
+# The order of the axes the flow sees, a permutation of xyz: phi(x) = P^T phi_c(P x) (docs/method.md,
+# F6). The first axis named is the first block z_a of every layer's first coupling; with one layer
+# (CNF-N) `xyz` makes phi_z independent of the lateral axis y, `yxz` conditions x and z on y.
+# xyz is the paper's.
+order: xyz
