@@ -39,6 +39,11 @@ policies:
   # the flow's parts under ARS: the per-axis scale alone (diagonal gains), and with the couplings
   diag_ars: {policy: cnf_ti, seeds: 0..2, overrides: [algo=ars, algo.select=best, flow.layers=0, flow.axis_scale=true]}
   axis_ars: {policy: cnf_ti, seeds: 0..2, overrides: [algo=ars, algo.select=best, flow.axis_scale=true]}
+  # CNF-N's one layer with the partition (y | x, z) instead of (x | y, z) (flow.order=yxz, docs/method.md
+  # F6): the same architecture and parameter count; the paper does not say which axes form z_a.
+  # With xyz, phi_y and phi_z depend on x only, so no term of the law turns the lateral gap into
+  # a vertical force (results/levers/wide_start_trace.txt).
+  cnf_n_yxz_ars: {policy: cnf_n, overrides: [algo=ars, algo.select=best, flow.order=yxz]}
 offsets: []           # overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]
 # Reference controllers (conf/references.yaml), rows of the study's Table I (offsets/, the best
 # run of each entry) next to the learned policies: same cells, trials and start rule;
@@ -52,15 +57,17 @@ ablations:
 targets:
   threshold: 0.9      # success level: final deterministic evaluation success >= it
   seeds_above:        # final eval success >= threshold on at least N of M seeds
-    - {policy: cnf_ti_ars, at_least: 8, of: 10}
+    - {policy: cnf_ti_ars, at_least: 10, of: 10}
     - {policy: cnf_n_ars, at_least: 7, of: 10}
+    - {policy: cnf_n_yxz_ars, at_least: 7, of: 10}
     - {policy: cnf_ti, at_least: 8, of: 10}   # the paper's claim for its learner (PPO)
     - {policy: cnf_n, at_least: 8, of: 10}
   steps_to_threshold:  # median env steps to the first deterministic evaluation >= threshold
-    - {policy: cnf_ti_ars, at_most: 500000}
+    - {policy: cnf_ti_ars, at_most: 300000}
   offsets:            # Table I of the best run: successful trials of the 60 (12 cells x 5)
     - {policy: cnf_ti_ars, at_least: 55}
     - {policy: cnf_n_ars, at_least: 35}
+    - {policy: cnf_n_yxz_ars, at_least: 35}
   offsets_pooled:     # Table I pooled over every run: success rate of all trials
     - {policy: cnf_ti_ars, at_least: 0.85}
   heldout_mean:       # mean over the finished runs of final.json's heldout_success_rate

@@ -73,6 +73,8 @@ def run_label(cfg: Mapping[str, Any], tuned: str | None = None) -> str:
         notes.append("axis scale")
     if _get(cfg, "flow.length_scale", 1.0) not in (1.0, None):
         notes.append(f"length scale {_get(cfg, 'flow.length_scale'):g} m")
+    if _get(cfg, "flow.order", "xyz") != "xyz":
+        notes.append(f"flow axes {_get(cfg, 'flow.order')}")
     if _get(cfg, "algo.search", "all") != "all":
         notes.append(f"search {_get(cfg, 'algo.search')}")
     return f"{name} ({', '.join(notes)})"
