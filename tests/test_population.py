@@ -27,6 +27,15 @@ CNF_CASES = [
 ]
 
 
+@pytest.fixture(autouse=True)
+def seeded() -> None:
+    """The xavier initialisations draw from torch's global generator: seeded per test, so that a
+    case is the same draw whichever tests ran before it in the worker (unseeded, an occasional
+    draw with Jacobian entries ~10^2 made the cancelling terms of the law differ between the
+    numpy and torch summation orders by ~10^-9 relative)."""
+    torch.manual_seed(0)
+
+
 @pytest.fixture(autouse=True, params=KERNEL_MODES)
 def path(request: pytest.FixtureRequest) -> str:
     """Runs the test with the numba kernels, then with the numpy reference (the torch module the

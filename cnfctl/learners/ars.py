@@ -25,7 +25,7 @@ CMA-ES: :mod:`cnfctl.learners.search`.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -47,6 +47,9 @@ from cnfctl.learners.search import (
     validate_search,
 )
 from cnfctl.learners.strata import centered_ranks, stratified_seeds
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.vec_env import VecEnv
 
 #: ``algo.fitness``: the update (L1) on the candidates' returns, or on their centered ranks.
 FITNESS = ("returns", "rank")
@@ -247,7 +250,7 @@ class BatchedARS(ARS):
             pol.obs_count.fill_(total)
 
 
-def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedARS:
+def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> BatchedARS:
     """A fresh :class:`BatchedARS` with the run's policy, seeded (``seed``)."""
     a = cfg["algo"]
     lr, std = float(a["learning_rate"]), float(a["delta_std"])
@@ -278,13 +281,15 @@ def _schedule(value: float, final: float) -> Any:
     return value if final == 1 else LinearSchedule(value, value * final, 1.0)
 
 
-def load_model(path: Any, vec_env: Any = None, cfg: dict[str, Any] | None = None) -> BatchedARS:
+def load_model(
+    path: Any, vec_env: VecEnv | None = None, cfg: dict[str, Any] | None = None
+) -> BatchedARS:
     """A saved :class:`BatchedARS` (``model.zip``, also of an older cnfctl) on the CPU, with
     ``vec_env``; ``cfg`` gives the seed and the starts of further updates."""
     return load_with(BatchedARS, path, vec_env, cfg)
 
 
-def load_with(cls: type, path: Any, vec_env: Any, cfg: dict[str, Any] | None) -> Any:
+def load_with(cls: type, path: Any, vec_env: VecEnv, cfg: dict[str, Any] | None) -> Any:
     """``cls.load`` (BatchedARS or a subclass) with the run's seed and starts set."""
     model = cls.load(path, env=vec_env, device="cpu", custom_objects=custom_objects(path))
     model.run_seed = int(cfg["seed"]) if cfg is not None else 0
@@ -330,10 +335,12 @@ class ARSLearner(SearchLearner):
     def validate(self, cfg: Config) -> None:
         validate(cfg)
 
-    def build(self, cfg: Config, vec_env: Any) -> BatchedARS:
+    def build(self, cfg: Config, vec_env: VecEnv) -> BatchedARS:
         return build_model(cfg, vec_env)
 
-    def load(self, path: Path, vec_env: Any = None, cfg: Config | None = None) -> BatchedARS:
+    def load(
+        self, path: Path, vec_env: VecEnv | None = None, cfg: Config | None = None
+    ) -> BatchedARS:
         return load_model(path, vec_env, cfg)
 
 

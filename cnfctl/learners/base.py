@@ -14,9 +14,13 @@ environment and no config.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import VecEnv
 
 #: One epoch's metrics (a row of ``metrics.csv``: ``epoch``, ``env_steps``, ``return_mean``, ...).
 Row = dict[str, Any]
@@ -56,20 +60,20 @@ class Learner(Protocol):
         """How many environments the learner steps in lockstep."""
         ...
 
-    def wrap_env(self, cfg: Config, env: Any) -> Any:
+    def wrap_env(self, cfg: Config, env: gym.Env) -> gym.Env:
         """One training environment as the learner sees it."""
         ...
 
-    def build(self, cfg: Config, vec_env: Any) -> Model:
+    def build(self, cfg: Config, vec_env: VecEnv) -> Model:
         """A fresh model of the run's policy, seeded by ``cfg["seed"]``."""
         ...
 
-    def train_epoch(self, model: Model, vec_env: Any, cfg: Config, epoch: int) -> Row | None:
+    def train_epoch(self, model: Model, vec_env: VecEnv, cfg: Config, epoch: int) -> Row | None:
         """Epoch ``epoch`` (1-based, docs/experiments.md "Epochs"); its metrics row, or None if a
         stop signal cut it short (the model is left as it was before the epoch)."""
         ...
 
-    def evaluate(self, model: Model, vec_env: Any, cfg: Config) -> dict[str, float]:
+    def evaluate(self, model: Model, vec_env: VecEnv, cfg: Config) -> dict[str, float]:
         """``eval_success_rate``, ``eval_return``, ``eval_final_distance`` of the
         ``train.eval_episodes`` deterministic episodes from ``reset(seed=train.eval_seed + j)``."""
         ...
@@ -82,7 +86,7 @@ class Learner(Protocol):
         """Write ``model`` to the zip ``path`` (a checkpoint's or the run's ``model.zip``)."""
         ...
 
-    def load(self, path: Path, vec_env: Any = None, cfg: Config | None = None) -> Model:
+    def load(self, path: Path, vec_env: VecEnv | None = None, cfg: Config | None = None) -> Model:
         """A saved model on the CPU (also one saved by an older cnfctl): with ``vec_env`` and
         ``cfg`` to resume training, without them to play or evaluate."""
         ...

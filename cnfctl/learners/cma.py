@@ -15,7 +15,7 @@ checkpoints and resume (the CMA-ES state is saved with the model). Only the upda
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -25,6 +25,9 @@ from cnfctl.learners import ars
 from cnfctl.learners.ars import BatchedARS
 from cnfctl.learners.base import Config
 from cnfctl.learners.search import SearchLearner, check_own_keys, validate_search
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.vec_env import VecEnv
 
 
 class BatchedCMA(BatchedARS):
@@ -66,7 +69,7 @@ def validate(cfg: dict[str, Any]) -> None:
     validate_search(cfg)
 
 
-def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedCMA:
+def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> BatchedCMA:
     """A fresh :class:`BatchedCMA` with the run's policy, seeded (``seed``)."""
     from cnfctl.learners.means import MeanPolicy
 
@@ -88,7 +91,9 @@ def build_model(cfg: dict[str, Any], vec_env: Any) -> BatchedCMA:
     return model
 
 
-def load_model(path: Any, vec_env: Any = None, cfg: dict[str, Any] | None = None) -> BatchedCMA:
+def load_model(
+    path: Any, vec_env: VecEnv | None = None, cfg: dict[str, Any] | None = None
+) -> BatchedCMA:
     """A saved :class:`BatchedCMA` (with its CMA-ES state), to evaluate or resume."""
     model = ars.load_with(BatchedCMA, path, vec_env, cfg)
     if cfg is not None:
@@ -104,10 +109,12 @@ class CMALearner(SearchLearner):
     def validate(self, cfg: Config) -> None:
         validate(cfg)
 
-    def build(self, cfg: Config, vec_env: Any) -> BatchedCMA:
+    def build(self, cfg: Config, vec_env: VecEnv) -> BatchedCMA:
         return build_model(cfg, vec_env)
 
-    def load(self, path: Path, vec_env: Any = None, cfg: Config | None = None) -> BatchedCMA:
+    def load(
+        self, path: Path, vec_env: VecEnv | None = None, cfg: Config | None = None
+    ) -> BatchedCMA:
         return load_model(path, vec_env, cfg)
 
 

@@ -50,7 +50,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from cnfctl import runs
 from cnfctl.envs import factory
@@ -61,6 +61,9 @@ from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.events import Checkpointed, EpochDone, Evaluated, Finished, Sink, Started
 from cnfctl.learners.stop import STOP
 from cnfctl.runs import RunFolder
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.vec_env import VecEnv
 
 __all__ = [
     "RunResult",
@@ -213,7 +216,7 @@ class _Saver:
 
 
 def _start(
-    cfg: Config, run_id: str, folder: RunFolder, algo: Learner, vec_env: Any, sink: Sink
+    cfg: Config, run_id: str, folder: RunFolder, algo: Learner, vec_env: VecEnv, sink: Sink
 ) -> _Run:
     """A fresh model, or the last good checkpoint of the run folder with its RNG states and
     rows (which the sink gets with :class:`Started`, to track those it does not have yet)."""
@@ -230,7 +233,7 @@ def _start(
 
 
 def _restore(
-    folder: RunFolder, run_id: str, algo: Learner, vec_env: Any, cfg: Config
+    folder: RunFolder, run_id: str, algo: Learner, vec_env: VecEnv, cfg: Config
 ) -> tuple[dict[str, Any], dict[str, Any], list[Row], Model] | None:
     """``(state, rng, rows, model)`` of the newest checkpoint that loads, None if there is none;
     a damaged checkpoint is named on stderr and the one before it is tried (the damaged folder
@@ -439,7 +442,7 @@ def learner(cfg: Config) -> Learner:
     return registry.of(cfg)
 
 
-def make_vec_env(cfg: Config) -> Any:
+def make_vec_env(cfg: Config) -> VecEnv:
     """The learner's environments, stepped in lockstep in this process, each as the learner
     sees it (``wrap_env``)."""
     algo = learner(cfg)

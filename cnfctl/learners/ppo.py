@@ -18,7 +18,7 @@ import math
 import time
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,6 +29,12 @@ from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.means import ACTIVATION_NAMES, CNF_KINDS
 from cnfctl.learners.policies import SDE_FEATURES, policy_spec
 from cnfctl.learners.stop import STOP
+
+if TYPE_CHECKING:  # SB3 is imported where it is used (import time of the CLI)
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.buffers import RolloutBuffer
+    from stable_baselines3.common.vec_env import VecEnv
 
 
 def validate(cfg: dict[str, Any]) -> None:
@@ -170,13 +176,13 @@ def ppo_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _silence(model: Any) -> None:
+def _silence(model: PPO) -> None:
     from stable_baselines3.common.logger import Logger
 
     model.set_logger(Logger(folder=None, output_formats=[]))
 
 
-def build_model(cfg: dict[str, Any], vec_env: Any) -> Any:
+def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> PPO:
     """A fresh ``PPO`` with the run's policy (:func:`cnfctl.learners.policies.policy_spec`),
     seeded."""
     from stable_baselines3 import PPO
@@ -199,7 +205,7 @@ def build_model(cfg: dict[str, Any], vec_env: Any) -> Any:
     return model
 
 
-def load_model(path: Path, vec_env: Any = None, cfg: dict[str, Any] | None = None) -> Any:  # noqa: ARG001
+def load_model(path: Path, vec_env: VecEnv | None = None, cfg: dict[str, Any] | None = None) -> Any:  # noqa: ARG001
     """A saved ``PPO`` (``model.zip``, also of an older cnfctl) on the CPU, with ``vec_env``."""
     from stable_baselines3 import PPO
 
@@ -259,7 +265,7 @@ def _episode_callback(n_envs: int) -> Any:
     return EpisodeStats()
 
 
-def check_finite_rollout(buffer: Any) -> None:
+def check_finite_rollout(buffer: RolloutBuffer) -> None:
     """Refuse to update from a rollout with a non-finite observation, reward, value or return
     (an episode whose physics blew up ends at its last finite state, so this means a bug): the
     run fails instead of training on NaN."""
@@ -270,13 +276,13 @@ def check_finite_rollout(buffer: Any) -> None:
             )
 
 
-def _reset_for_epoch(model: Any, vec_env: Any, seed: int, epoch: int) -> None:
+def _reset_for_epoch(model: PPO, vec_env: VecEnv, seed: int, epoch: int) -> None:
     obs = [env.reset(seed=epoch_seed(seed, i, epoch))[0] for i, env in enumerate(vec_env.envs)]
     model._last_obs = np.stack(obs).astype(np.float32)
     model._last_episode_starts = np.ones(vec_env.num_envs, dtype=bool)
 
 
-def freeze_policy(model: Any, frozen: bool) -> None:
+def freeze_policy(model: PPO, frozen: bool) -> None:
     """Freeze (or unfreeze) every policy parameter but the value function's (value-only
     updates: ``algo.policy_warmup_epochs``). Frozen parameters get no gradient, so Adam skips
     them and their moment estimates start at the first real update."""
@@ -288,7 +294,7 @@ def freeze_policy(model: Any, frozen: bool) -> None:
 
 
 def run_epoch(
-    model: Any, vec_env: Any, seed: int, epoch: int, per_epoch: int
+    model: PPO, vec_env: VecEnv, seed: int, epoch: int, per_epoch: int
 ) -> dict[str, Any] | None:
     """Epoch ``epoch`` (1-based): seeded reset, one PPO rollout + update; its metrics row.
 
@@ -307,7 +313,7 @@ def run_epoch(
     )
 
 
-def evaluate(model: Any, envs: list[Any], episodes: int, seed0: int) -> dict[str, float]:
+def evaluate(model: PPO, envs: list[Any], episodes: int, seed0: int) -> dict[str, float]:
     """Deterministic (mean-action) episodes from ``reset(seed=seed0 + j)``, batched over ``envs``.
 
     Returns ``eval_success_rate``, ``eval_return`` and ``eval_final_distance`` (means).
@@ -340,7 +346,7 @@ def evaluate(model: Any, envs: list[Any], episodes: int, seed0: int) -> dict[str
 
 
 def _epoch_row(
-    model: Any,
+    model: PPO,
     epoch: int,
     env_steps: int,
     episodes: list[dict[str, float]],
@@ -390,19 +396,21 @@ def wrap_env(cfg: dict[str, Any], env: Any) -> Any:
     return _horizon_terminal_wrapper()(env) if cfg["algo"]["horizon_is_terminal"] else env
 
 
-def evaluate_model(model: Any, vec_env: Any, cfg: dict[str, Any]) -> dict[str, float]:
+def evaluate_model(model: PPO, vec_env: VecEnv, cfg: dict[str, Any]) -> dict[str, float]:
     """The deterministic evaluation of the current policy (``train.eval_episodes``)."""
     t = cfg["train"]
     return evaluate(model, vec_env.envs, int(t["eval_episodes"]), int(t["eval_seed"]))
 
 
-def train_epoch(model: Any, vec_env: Any, cfg: dict[str, Any], epoch: int) -> dict[str, Any] | None:
+def train_epoch(
+    model: PPO, vec_env: VecEnv, cfg: dict[str, Any], epoch: int
+) -> dict[str, Any] | None:
     """Epoch ``epoch`` (1-based) of a PPO run (value-only during ``algo.policy_warmup_epochs``)."""
     freeze_policy(model, epoch <= cfg["algo"]["policy_warmup_epochs"])
     return run_epoch(model, vec_env, int(cfg["seed"]), epoch, steps_per_epoch(cfg))
 
 
-def finalize(model: Any) -> None:
+def finalize(model: PPO) -> None:
     """Nothing to do: PPO reports its final policy."""
 
 
@@ -417,25 +425,25 @@ class PPOLearner:
     def n_envs(self, cfg: Config) -> int:
         return n_envs(cfg)
 
-    def wrap_env(self, cfg: Config, env: Any) -> Any:
+    def wrap_env(self, cfg: Config, env: gym.Env) -> gym.Env:
         return wrap_env(cfg, env)
 
-    def build(self, cfg: Config, vec_env: Any) -> Any:
+    def build(self, cfg: Config, vec_env: VecEnv) -> PPO:
         return build_model(cfg, vec_env)
 
-    def train_epoch(self, model: Any, vec_env: Any, cfg: Config, epoch: int) -> Row | None:
+    def train_epoch(self, model: PPO, vec_env: VecEnv, cfg: Config, epoch: int) -> Row | None:
         return train_epoch(model, vec_env, cfg, epoch)
 
-    def evaluate(self, model: Any, vec_env: Any, cfg: Config) -> dict[str, float]:
+    def evaluate(self, model: PPO, vec_env: VecEnv, cfg: Config) -> dict[str, float]:
         return evaluate_model(model, vec_env, cfg)
 
-    def finalize(self, model: Any) -> None:
+    def finalize(self, model: PPO) -> None:
         finalize(model)
 
-    def save(self, model: Any, path: Path) -> None:
+    def save(self, model: PPO, path: Path) -> None:
         model.save(path)
 
-    def load(self, path: Path, vec_env: Any = None, cfg: Config | None = None) -> Any:
+    def load(self, path: Path, vec_env: VecEnv | None = None, cfg: Config | None = None) -> PPO:
         return load_model(path, vec_env, cfg)
 
 

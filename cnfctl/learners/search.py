@@ -27,7 +27,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import torch
@@ -37,6 +37,10 @@ from cnfctl.errors import is_int, is_number, require
 from cnfctl.learners.base import Config, Row
 from cnfctl.learners.stop import STOP
 from cnfctl.learners.strata import validation_seeds
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import VecEnv
 
 
 class Search(Protocol):
@@ -364,7 +368,7 @@ def _epoch_row(model: Search, epoch: int, episodes: list[dict[str, float]]) -> R
     return row
 
 
-def evaluate_model(model: Search, vec_env: Any, cfg: Config) -> dict[str, float]:
+def evaluate_model(model: Search, vec_env: VecEnv, cfg: Config) -> dict[str, float]:
     """Deterministic evaluation of the parameters the run would report now
     (:func:`reported_weights`) on the ``train.eval_episodes`` evaluation starts."""
     t = cfg["train"]
@@ -387,21 +391,21 @@ class SearchLearner:
     def n_envs(self, cfg: Config) -> int:
         return n_envs(cfg)
 
-    def wrap_env(self, cfg: Config, env: Any) -> Any:  # noqa: ARG002
+    def wrap_env(self, cfg: Config, env: gym.Env) -> gym.Env:  # noqa: ARG002
         """A search sums the rewards of whole episodes: the env as it is."""
         return env
 
-    def train_epoch(self, model: Any, vec_env: Any, cfg: Config, epoch: int) -> Row | None:  # noqa: ARG002
+    def train_epoch(self, model: Search, vec_env: VecEnv, cfg: Config, epoch: int) -> Row | None:  # noqa: ARG002
         """Epoch ``epoch`` (1-based, :func:`run_epoch`), stoppable by a signal."""
         return run_epoch(model, cfg, epoch, STOP.requested)
 
-    def evaluate(self, model: Any, vec_env: Any, cfg: Config) -> dict[str, float]:
+    def evaluate(self, model: Search, vec_env: VecEnv, cfg: Config) -> dict[str, float]:
         return evaluate_model(model, vec_env, cfg)
 
-    def finalize(self, model: Any) -> None:
+    def finalize(self, model: Search) -> None:
         """Load the reported parameters into the policy (what ``model.zip`` keeps)."""
         model.weights = reported_weights(model).clone()
         model.policy.load_from_vector(model.weights.cpu())
 
-    def save(self, model: Any, path: Path) -> None:
+    def save(self, model: Search, path: Path) -> None:
         model.save(path)
