@@ -2,7 +2,7 @@
 installs both) on a store with two tiny sweeps: every link it prints, a run page and the compare
 page show MLflow's model-training view (no GenAI sidebar, no assistant panel), the comparison
 columns' headers are readable, the sweep parents come first sorted by the mean final eval
-success, and the `cnfctl ui` terminal holds no traceback."""
+success, and the `cnfctl ui` terminal holds no traceback and none of the server's start-up noise."""
 
 from __future__ import annotations
 
@@ -194,3 +194,4 @@ def test_the_ui_terminal_holds_no_traceback(ui: dict, browser) -> None:
     visit(browser, ui["links"][-1], "seeds_done")
     log = ui["log"].read_text()
     assert "Traceback" not in log and "presigned" not in log.lower(), log[-3000:]
+    assert "INFO alembic" not in log and "Registry store URI" not in log, log[:3000]

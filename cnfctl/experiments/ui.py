@@ -6,7 +6,8 @@ runs-table view ``cnfctl`` of :func:`view_state`), starts ``mlflow ui`` bound to
 ``127.0.0.1`` in its own process group, says so every few seconds until the server answers
 (it takes ~20 s), then prints the URL of each experiment's runs table. SIGTERM and SIGINT
 (Ctrl-C) stop the server and every process it started (the whole process group, then whatever
-of its descendants is left), and so does the server ending on its own.
+of its descendants is left), and so does the server ending on its own. The server's own output
+reaches the terminal (stderr) without the lines of :data:`QUIET`.
 """
 
 from __future__ import annotations
@@ -14,9 +15,12 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
+import sys
+import threading
 import time
 import urllib.request
 from collections.abc import Callable
@@ -50,6 +54,28 @@ VIEW_COLUMNS = (
 )
 #: Seconds between two "still starting" lines.
 TICK = 5.0
+#: Lines of the server's start that tell a user of `cnfctl ui` nothing: the INFO log of its
+#: database migrations (alembic), and notes on options `cnfctl ui` sets (the registry store, the
+#: localhost-only binding). Everything else it prints (warnings, errors) is passed on.
+QUIET = re.compile(
+    r" INFO alembic\.|^Registry store URI not provided|^\[MLflow\] Security middleware enabled"
+)
+
+
+def forward(stream: Any, out: Any = None) -> None:
+    """Copy the lines of ``stream`` to ``out`` (default stderr) until it ends, but :data:`QUIET`.
+
+    >>> import io
+    >>> sink = io.StringIO()
+    >>> forward(io.StringIO("x INFO alembic.runtime.migration: Context\\nWARNING a\\n"), sink)
+    >>> sink.getvalue()
+    'WARNING a\\n'
+    """
+    out = sys.stderr if out is None else out
+    for line in stream:
+        if not QUIET.search(line):
+            out.write(line)
+            out.flush()
 
 
 def links(base: str, experiments: dict[str, str]) -> dict[str, str]:
@@ -195,7 +221,11 @@ def serve(uri: str, port: int, say: Callable[[str], None] = print) -> int:
     previous = {s: signal.signal(s, _raise_stopped) for s in (signal.SIGTERM, signal.SIGINT)}
     proc = None
     try:
-        proc = subprocess.Popen(cmd, env=env, start_new_session=True)  # noqa: S603
+        proc = subprocess.Popen(  # noqa: S603
+            cmd, env=env, start_new_session=True, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True, bufsize=1, errors="replace",
+        )  # fmt: skip
+        threading.Thread(target=forward, args=(proc.stdout,), daemon=True).start()
         say(f"starting the MLflow UI on {uri} (pid {proc.pid}; about 20 s) …")
         return _wait(proc, base, experiments, say)
     except _Stopped as exc:
