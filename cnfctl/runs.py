@@ -88,6 +88,9 @@ RNG = "rng.pkl"
 CURVE = "learning_curve.png"
 GIF = "rollout.gif"
 ERROR = "error.txt"
+#: An exported run replayed on the 20 evaluation starts (play's ``episodes.csv``, committed beside
+#: it: results/README.md, "Where each entry still fails").
+REPLAY = "replay_episodes.csv"
 #: What an exported run folder (``cnfctl report --export``, results/) copies.
 EXPORTED = (CONFIG, METRICS, FINAL, COMMAND, MODEL)
 

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from cnfctl.experiments.study.failures import failures_markdown
 from cnfctl.learners.heldout import wilson
 
 
@@ -500,6 +501,10 @@ def readme_text(results: Path) -> str:
         runs_markdown(planned, records),
         "",
         *_offsets_sections(results),
+        "## Where each entry still fails",
+        "",
+        failures_markdown(results, list(planned), study.get("references", [])),
+        "",
         "## How this was made",
         "",
         provenance_markdown(study, records),
