@@ -175,11 +175,11 @@ def test_the_runs_table_is_readable_and_sorted_by_the_sweep_mean(ui: dict, brows
         rows = page.evaluate(ROWS)
     finally:
         page.close()
-    shown = [tracking.MEAN, tracking.STD, "seeds_done", "success_rate", "return_mean", "policy",
-             "algo", "exploration", "seed"]  # fmt: skip
+    shown = [tracking.MEAN, tracking.STD, "seeds_done", tracking.FINAL_SUCCESS, "success_rate",
+             "return_mean", "policy", "algo", "exploration", "seed"]  # fmt: skip
     for key in shown:
         assert headers.get(key) is False, (key, headers)  # shown, and not cut
-    assert "eval_success_rate" in headers  # the only one cut (MLflow's columns are 100 px)
+    assert not any(headers.values()), headers  # no header is cut
     found = runs(ui["tmp"])
     parents = [r for r in found.values() if r.data.tags.get("cnfctl.role") == "sweep"]
     assert len(rows) == len(found) and set(rows[:2]) == {p.info.run_id for p in parents}

@@ -38,12 +38,13 @@ VIEW_TAG = f"mlflow.sharedViewState.{VIEW_KEY}"
 #: Query of the links :func:`serve` prints: the model-training side of the UI and the view.
 LINK_QUERY = f"workflowType=machine_learning&viewStateShareKey={VIEW_KEY}"
 #: The columns of that view: what compares training runs and sweeps at a glance. Every header
-#: but ``eval_success_rate``'s fits MLflow's fixed column width (about 14 characters).
+#: fits MLflow's fixed column width (about 14 characters): a run's final eval success is shown as
+#: :data:`cnfctl.tracking.FINAL_SUCCESS` (``eval_success_rate`` would be cut).
 VIEW_COLUMNS = (
     f"metrics.`{tracking.MEAN}`",
     f"metrics.`{tracking.STD}`",
     "metrics.`seeds_done`",
-    "metrics.`eval_success_rate`",
+    f"metrics.`{tracking.FINAL_SUCCESS}`",
     "metrics.`success_rate`",
     "metrics.`return_mean`",
     "tags.`policy`",

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from cnfctl.tracking.aggregates import (
     AGGREGATED,
+    FINAL_SUCCESS,
     MEAN,
     STD,
     aggregate,
@@ -72,6 +73,7 @@ __all__ = [
     "PARAM_LIMIT",
     "TAG_LIMIT",
     "TERMINAL",
+    "FINAL_SUCCESS",
     "MEAN",
     "STD",
     "TrackingError",

@@ -76,6 +76,10 @@ def aggregate_text(stats: Mapping[str, Mapping[str, float]]) -> str:
 
 #: A parent's aggregate metrics (:func:`update_aggregate`): short enough for the UI's columns.
 MEAN, STD = "eval_mean", "eval_std"
+#: A finished run's final eval success (final.json's ``eval_success_rate``) as one metric whose
+#: name fits the runs table's column (``eval_success_rate`` is cut there); the parents' MEAN/STD
+#: are over it.
+FINAL_SUCCESS = "final_success"
 
 
 def distinct_labels(labels: Sequence[str]) -> dict[str, str]:

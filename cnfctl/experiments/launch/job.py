@@ -66,6 +66,9 @@ class TrackingSink:
             tracking.log_artifact(self.run_id, path)
         if event.status == "FINISHED":
             total = {"wall_clock_total_s": event.wall_clock_s}
+            final = self.folder.read_final().get("eval_success_rate")
+            if final is not None:  # the runs table's column (short enough to read there)
+                total[tracking.FINAL_SUCCESS] = float(final)
             tracking.log_metrics(self.run_id, total, step=event.env_steps)
             tracking.log_metrics(self.run_id, event.metrics, step=event.env_steps)
 
