@@ -26,6 +26,8 @@ from pathlib import Path
 
 from cnfctl import runs
 
+#: At most this many missed starts are named per entry (the most often missed first).
+SHOWN = 6
 #: Final distances [m] below which a failure is "near" the hole bottom, and from which "beside".
 NEAR, BESIDE = 0.025, 0.09
 BANDS = {
@@ -75,11 +77,14 @@ def starts_line(rows: Sequence[dict[str, str]]) -> str:
         by_start[r["episode"]].append(r)
     worst = sorted(by_start.items(), key=lambda kv: (-len(kv[1]), int(kv[0])))
     starts = ", ".join(
-        f"start {ep} (Δy {float(rs[0]['start_gap_y']):+.3f} m) on {len(rs)}" for ep, rs in worst
+        f"start {ep} (Δy {float(rs[0]['start_gap_y']):+.3f} m) on {len(rs)}/{n_runs}"
+        for ep, rs in worst[:SHOWN]
     )
+    if len(worst) > SHOWN:
+        starts += f" (and {len(worst) - SHOWN} more starts)"
     return (
-        f"{len(failed)} of {len(rows)} episodes failed ({n_runs} runs): {starts} of {n_runs} "
-        f"runs; final distance {_bands(failed)}."
+        f"{len(failed)} of {len(rows)} episodes failed ({n_runs} runs), missed on runs: {starts}; "
+        f"final distance {_bands(failed)}."
     )
 
 
