@@ -55,7 +55,8 @@ def test_the_section_counts_starts_and_cells_from_the_files(tmp_path: Path) -> N
     table += cell_rows("scripted", {}, miss=0.0) + cell_rows("linear_best", {("1", "0.10"): 1}, 0.1)
     write(tmp_path / "offsets" / "episodes.csv", CELL_COLS, table)
     text = failures_markdown(tmp_path, ["p", "q"], ["scripted", "linear_best"])
-    assert "3 of 16 episodes failed (2 runs), missed on runs: start 1 (Δy -0.290 m) on 2/2, start 6" in text
+    assert "3 of 16 episodes failed (2 runs), missed on runs: start 1 (Δy -0.290 m) on 2/2," in text
+    assert "start 6 (Δy -0.240 m) on 1/2;" in text
     assert "3 ≥ 9 cm" in text
     assert "+z 2 0 (linear_best 2 1, scripted 2 2); −z 1 2" in text
     assert "final distance of the 3 misses: 3 < 2.5 cm" in text
