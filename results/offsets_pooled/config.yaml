@@ -107,6 +107,9 @@ out: results/offsets_pooled
 experiment: eval-offsets
 torch_threads: 1
 pool: true
+controller: []
+learned: true
+start_rule: paper
 group:
   env: dual_arm
   tracking: default
