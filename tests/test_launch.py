@@ -75,6 +75,7 @@ def test_defaults_are_the_published_budget_and_reference_values():
         (["seed=-1"], "seed=-1"),
         (["controller.damping_kind=wobbly"], "controller.damping_kind='wobbly'"),
         (["flow.init=zeros"], "flow.init='zeros'"),
+        (["flow.order=xxz"], "flow.order='xxz' is invalid; it must be a permutation of 'xyz'"),
         (["launcher=local", "launcher.jobs=0"], "launcher.jobs=0"),
         (["launcher=local", "launcher.start_method=fork"], "launcher.start_method='fork'"),
         (["launcher=local", "launcher.jobs=1,2"], "'launcher' cannot vary"),

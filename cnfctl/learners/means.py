@@ -51,6 +51,14 @@ FLOW_INITS = ("identity", "xavier")
 AXES = "xyz"
 
 
+def check_order(order: Any) -> None:
+    """Raise a one-line ConfigError unless ``flow.order`` is a permutation of :data:`AXES`."""
+    if not (isinstance(order, str) and sorted(order) == list(AXES)):
+        raise ConfigError(
+            f"flow.order={order!r} is invalid; it must be a permutation of {AXES!r} (e.g. yxz)"
+        )
+
+
 def axis_permutation(order: str) -> list[int] | None:
     """The indices ``perm`` with ``x_flow = x[perm]`` for ``flow.order`` (docs/method.md, F6), or
     ``None`` for the observation's own order.
@@ -89,11 +97,7 @@ class CNFSpec:
     saturation: float | None
 
     def __post_init__(self) -> None:
-        if sorted(self.flow_order) != list(AXES):
-            raise ConfigError(
-                f"flow.order={self.flow_order!r} is invalid; it must be a permutation of "
-                f"{AXES!r} (e.g. yxz)"
-            )
+        check_order(self.flow_order)
 
     @classmethod
     def from_config(cls, cfg: dict[str, Any]) -> CNFSpec:

@@ -8,7 +8,7 @@ from typing import Any
 
 from cnfctl.core import controllers
 from cnfctl.errors import is_int, is_number, require
-from cnfctl.learners.means import ACTIVATION_NAMES, FLOW_INITS, POLICY_KINDS
+from cnfctl.learners.means import ACTIVATION_NAMES, FLOW_INITS, POLICY_KINDS, check_order
 
 
 def validate(cfg: dict[str, Any]) -> None:
@@ -60,3 +60,4 @@ def validate_flow(flow: dict[str, Any]) -> None:
         is_number(flow["length_scale"]) and flow["length_scale"] > 0,
         f"flow.length_scale={flow['length_scale']!r} must be a positive length [m]",
     )
+    check_order(flow["order"])
