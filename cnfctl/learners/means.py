@@ -51,6 +51,14 @@ FLOW_INITS = ("identity", "xavier")
 AXES = "xyz"
 
 
+def reorder_axes(a: Any, perm: list[int] | None) -> Any:
+    """``a`` (..., 3k), torch or numpy, with each 3-vector's components taken in the order
+    ``perm`` (``None``: ``a`` itself) — the observation or forces on the flow's axes (F6)."""
+    if perm is None:
+        return a
+    return a.reshape(*a.shape[:-1], -1, 3)[..., perm].reshape(a.shape)
+
+
 def check_order(order: Any) -> None:
     """Raise a one-line ConfigError unless ``flow.order`` is a permutation of :data:`AXES`."""
     if not (isinstance(order, str) and sorted(order) == list(AXES)):
@@ -200,8 +208,7 @@ class CNFMean(nn.Module):
             )
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        if self.perm is not None:  # the law on the flow's axes (F6), the forces back after it
-            obs = obs.reshape(*obs.shape[:-1], 4, 3)[..., self.perm].reshape(obs.shape)
+        obs = reorder_axes(obs, self.perm)  # the law on the flow's axes (F6), forces back after
         x, xdot = split_agents(obs)
         if self.kind == "cnf_ti":
             u = self._law(self.flow, x, xdot, self.stiffness, self.damping, self.damping_kind)
@@ -210,8 +217,7 @@ class CNFMean(nn.Module):
                 self.flow, x, xdot, self.laplacian, self.stiffness, self.damping, self.damping_kind
             )
         u = u.reshape(*obs.shape[:-1], 6)
-        if self.inverse_perm is not None:
-            u = u.reshape(*obs.shape[:-1], 2, 3)[..., self.inverse_perm].reshape(u.shape)
+        u = reorder_axes(u, self.inverse_perm)
         if self.saturation is not None:
             b = self.saturation
             u = torch.tanh(u * (1.0 / b)) * b

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from cnfctl.core.flows import kernels_enabled
+from cnfctl.learners.means import reorder_axes
 
 __all__ = ["PopulationMean"]
 
@@ -214,13 +215,9 @@ class PopulationMean:
         obs = np.ascontiguousarray(obs, dtype=np.float64)
         if self.kind == "mlp":
             return self._kernel(w, obs) if kernels_enabled() else self._mlp(p, obs)
-        if self.perm is not None:  # the law on the flow's axes (F6), the forces back after it
-            obs = np.ascontiguousarray(obs.reshape(*obs.shape[:-1], 4, 3)[..., self.perm])
-            obs = obs.reshape(*obs.shape[:-2], 12)
+        obs = reorder_axes(obs, self.perm)  # the law on the flow's axes (F6), forces back after
         u = self._kernel(w, obs) if kernels_enabled() else self._saturated(self._cnf(p, obs))
-        if self.inverse_perm is not None:
-            u = u.reshape(*u.shape[:-1], 2, 3)[..., self.inverse_perm].reshape(u.shape)
-        return u
+        return reorder_axes(u, self.inverse_perm)
 
     def _saturated(self, u: np.ndarray) -> np.ndarray:
         """``b tanh(u / b)`` per component with ``b = controller.saturation`` (or ``u``)."""
