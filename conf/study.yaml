@@ -44,6 +44,9 @@ policies:
   # With xyz, phi_y and phi_z depend on x only, so no term of the law turns the lateral gap into
   # a vertical force (results/levers/wide_start_trace.txt).
   cnf_n_yxz_ars: {policy: cnf_n, overrides: [algo=ars, algo.select=best, flow.order=yxz]}
+  # CNF-TI's two layers with the same partition: its first layer then couples the lateral gap
+  # into the vertical force as well (results/levers/order/, seeds 0-2).
+  cnf_ti_yxz_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.order=yxz]}
 offsets: []           # overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]
 # Reference controllers (conf/references.yaml), rows of the study's Table I (offsets/, the best
 # run of each entry) next to the learned policies: same cells, trials and start rule;
@@ -60,15 +63,20 @@ targets:
     - {policy: cnf_ti_ars, at_least: 10, of: 10}
     - {policy: cnf_n_ars, at_least: 7, of: 10}
     - {policy: cnf_n_yxz_ars, at_least: 7, of: 10}
+    - {policy: cnf_ti_yxz_ars, at_least: 10, of: 10}
     - {policy: cnf_ti, at_least: 8, of: 10}   # the paper's claim for its learner (PPO)
     - {policy: cnf_n, at_least: 8, of: 10}
   steps_to_threshold:  # median env steps to the first deterministic evaluation >= threshold
     - {policy: cnf_ti_ars, at_most: 300000}
+    - {policy: cnf_ti_yxz_ars, at_most: 300000}
   offsets:            # Table I of the best run: successful trials of the 60 (12 cells x 5)
     - {policy: cnf_ti_ars, at_least: 55}
     - {policy: cnf_n_ars, at_least: 35}
     - {policy: cnf_n_yxz_ars, at_least: 35}
+    - {policy: cnf_ti_yxz_ars, at_least: 55}
   offsets_pooled:     # Table I pooled over every run: success rate of all trials
     - {policy: cnf_ti_ars, at_least: 0.85}
+    - {policy: cnf_ti_yxz_ars, at_least: 0.85}
   heldout_mean:       # mean over the finished runs of final.json's heldout_success_rate
     - {policy: cnf_ti_ars, at_least: 0.90}
+    - {policy: cnf_ti_yxz_ars, at_least: 0.90}
