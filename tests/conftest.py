@@ -40,10 +40,15 @@ def cli_env(tmp: Path, **extra: str) -> dict[str, str]:
     }
 
 
-def run_cli(tmp: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    """``cnfctl ARGS...`` run in ``tmp`` (:func:`cli_env`), its output captured."""
+def run_cli(tmp: Path, *args: str, timeout: float = 300, **env: str) -> subprocess.CompletedProcess:
+    """``cnfctl ARGS...`` run in ``tmp`` (:func:`cli_env`, plus ``env``), its output captured."""
     return subprocess.run(
-        [CNFCTL, *args], cwd=tmp, env=cli_env(tmp), capture_output=True, text=True, timeout=timeout
+        [CNFCTL, *args],
+        cwd=tmp,
+        env=cli_env(tmp, **env),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
 
 

@@ -13,6 +13,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from cnfctl.config import compose
+from cnfctl.learners.base import silence
 from cnfctl.learners.means import split_agents
 from cnfctl.learners.policies import CNFMean, CNFPolicy, GainNoise, policy_spec
 from cnfctl.learners.ppo import freeze_policy
@@ -163,6 +164,7 @@ def _trained(policy, policy_kwargs, tmp_path):
         verbose=0,
     )
     before = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    silence(model)  # no SB3-<date> folder in the temporary directory
     model.learn(128)
     after = model.policy.state_dict()
     assert any(not torch.equal(before[k], after[k]) for k in before), "training changed nothing"
@@ -279,6 +281,7 @@ def test_gsde_exploration_trains_saves_and_reloads(name, tmp_path):
         device="cpu",
     )
     before = model.policy.log_std.detach().clone()
+    silence(model)
     model.learn(128)
     assert model.policy.log_std.shape == (12 if name == "cnf_ti" else 32, 1)  # per latent feature
     assert not torch.equal(before, model.policy.log_std)
@@ -340,6 +343,7 @@ def test_gain_exploration_is_a_random_feedback_on_the_relative_position():
 
 def test_gain_exploration_trains_saves_and_reloads(tmp_path):
     model = _gains_model()
+    silence(model)
     model.learn(128)
     model.save(tmp_path / "m.zip")
     loaded = PPO.load(tmp_path / "m.zip", device="cpu")
@@ -370,6 +374,7 @@ def test_frozen_policy_updates_only_the_value_function(name):
     assert value
     before = {n: p.detach().clone() for n, p in model.policy.named_parameters()}
     freeze_policy(model, True)
+    silence(model)
     model.learn(64)
     for n, p in model.policy.named_parameters():
         assert torch.equal(before[n], p) != (n in value), n

@@ -22,8 +22,8 @@ TINY = [*BASE_TINY, "train.heldout_episodes=2"]
 TIMING = {"env_steps_per_s", "wall_clock_s", "rollout_s", "update_s", "wall_clock_total_s"}
 
 
-def cnfctl(tmp: Path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
-    return run_cli(tmp, "train", *args, timeout=timeout)
+def cnfctl(tmp: Path, *args: str, timeout: float = 240, **env: str) -> subprocess.CompletedProcess:
+    return run_cli(tmp, "train", *args, timeout=timeout, **env)
 
 
 def client(tmp: Path):
@@ -76,8 +76,11 @@ PER_EPOCH = [
 
 
 def test_each_policy_trains_to_a_finished_run_with_metrics_and_artifacts(tmp):
-    proc = cnfctl(tmp, "policy=cnf_n,cnf_ti,nn", "train.epochs=2", *TINY)
+    system_tmp = tmp / "system_tmp"
+    system_tmp.mkdir()
+    proc = cnfctl(tmp, "policy=cnf_n,cnf_ti,nn", "train.epochs=2", *TINY, TMPDIR=str(system_tmp))
     assert proc.returncode == 0, proc.stderr
+    assert not list(system_tmp.glob("SB3-*")), "a run left SB3 logger folders in the temp dir"
     kids = children(tmp, parent_id(proc))
     assert sorted(r.data.tags["policy"] for r in kids) == ["cnf_n", "cnf_ti", "nn"]
     assert client(tmp).get_run(parent_id(proc)).info.status == "FINISHED"

@@ -33,7 +33,7 @@ from sb3_contrib import ARS
 from stable_baselines3.common.utils import LinearSchedule
 
 from cnfctl.errors import is_int, is_number, require
-from cnfctl.learners.base import Config
+from cnfctl.learners.base import Config, silence
 from cnfctl.learners.compat import custom_objects
 from cnfctl.learners.epochs import epoch_seed
 from cnfctl.learners.means import CNFSpec, MeanPolicy
@@ -300,13 +300,6 @@ def load_with(cls: type, path: Any, vec_env: VecEnv, cfg: dict[str, Any] | None)
         model.warm_updates = int(cfg["algo"]["warm_start_epochs"]) * updates_per_epoch(cfg)
     silence(model)
     return model
-
-
-def silence(model: Any) -> None:
-    """No SB3 logger output (the epoch rows read its recorded values)."""
-    from stable_baselines3.common.logger import Logger
-
-    model.set_logger(Logger(folder=None, output_formats=[]))
 
 
 def policy_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:

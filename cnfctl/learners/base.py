@@ -90,3 +90,13 @@ class Learner(Protocol):
         """A saved model on the CPU (also one saved by an older cnfctl): with ``vec_env`` and
         ``cfg`` to resume training, without them to play or evaluate."""
         ...
+
+
+def silence(model: Any) -> None:
+    """Give an SB3 model a logger without outputs: no terminal lines, and no empty ``SB3-<date>``
+    folder in the system's temporary directory, which SB3 creates for a model without one at its
+    first ``learn``. The epoch rows read the recorded values (``model.logger.name_to_value``).
+    """
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))

@@ -23,7 +23,7 @@ import torch
 from cnfctl.errors import require
 from cnfctl.learners import ars
 from cnfctl.learners.ars import BatchedARS
-from cnfctl.learners.base import Config
+from cnfctl.learners.base import Config, silence
 from cnfctl.learners.search import SearchLearner, check_own_keys, validate_search
 
 if TYPE_CHECKING:
@@ -87,7 +87,7 @@ def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> BatchedCMA:
         verbose=0,
     )
     model.run_seed, model.starts, model.diagonal = int(cfg["seed"]), a["starts"], a["diagonal"]
-    ars.silence(model)
+    silence(model)
     return model
 
 

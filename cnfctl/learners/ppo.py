@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cnfctl.errors import is_int, is_number, require
-from cnfctl.learners.base import Config, Row
+from cnfctl.learners.base import Config, Row, silence
 from cnfctl.learners.compat import custom_objects
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.means import ACTIVATION_NAMES, CNF_KINDS
@@ -176,12 +176,6 @@ def ppo_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _silence(model: PPO) -> None:
-    from stable_baselines3.common.logger import Logger
-
-    model.set_logger(Logger(folder=None, output_formats=[]))
-
-
 def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> PPO:
     """A fresh ``PPO`` with the run's policy (:func:`cnfctl.learners.policies.policy_spec`),
     seeded."""
@@ -201,7 +195,7 @@ def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> PPO:
             verbose=0,
             **ppo_kwargs(cfg),
         )
-    _silence(model)
+    silence(model)
     return model
 
 
@@ -212,7 +206,7 @@ def load_model(path: Path, vec_env: VecEnv | None = None, cfg: dict[str, Any] | 
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*mini-batch.*")
         model = PPO.load(path, env=vec_env, device="cpu", custom_objects=custom_objects(path))
-    _silence(model)
+    silence(model)
     return model
 
 
