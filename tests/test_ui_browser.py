@@ -13,7 +13,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import urllib.parse
 from pathlib import Path
 
@@ -97,10 +96,11 @@ def ui(tmp_path_factory: pytest.TempPathFactory):
 
 
 @pytest.fixture(scope="module")
-def browser():
+def browser(tmp_path_factory: pytest.TempPathFactory):
+    profile = tmp_path_factory.mktemp("chromium")  # pytest's temp folders, not left in /tmp
     with sync_playwright() as p:
         ctx = p.chromium.launch_persistent_context(
-            tempfile.mkdtemp(prefix="chromium-"), executable_path=CHROMIUM, args=ARGS,
+            profile, executable_path=CHROMIUM, args=ARGS,
             headless=True, viewport={"width": 1600, "height": 900},
         )  # fmt: skip
         yield ctx
