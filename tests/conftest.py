@@ -18,14 +18,19 @@ import pytest
 
 #: The installed ``cnfctl`` entry point of this interpreter's environment.
 CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
+#: The end of a tiny run, for tests that do not look at it: a held-out evaluation of 2 episodes
+#: (not conf/train's 100) and no rollout.gif (learning_curve.png is always written). A test of
+#: those artifacts sets them back (tests/test_learners.py, tests/test_ui.py).
+QUICK_END = ["train.heldout_episodes=2", "train.gif=false"]
 #: The smallest PPO training run: one env, two episodes of 20 steps per epoch, two evaluation
-#: episodes, no progress bar.
+#: episodes, no progress bar, :data:`QUICK_END`.
 TINY = [
     "train.episodes_per_epoch=2",
     "env.horizon=20",
     "train.n_envs=1",
     "train.eval_episodes=2",
     "train.progress=false",
+    *QUICK_END,
 ]
 
 

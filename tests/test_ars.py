@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import run_cli
+from conftest import QUICK_END, run_cli
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -25,6 +25,7 @@ TINY = [
     "train.eval_episodes=4",
     "train.eval_every=1",
     "train.progress=false",
+    *QUICK_END,
 ]
 TIMING = {"env_steps_per_s", "wall_clock_s", "rollout_s", "update_s"}
 
@@ -103,12 +104,12 @@ def test_plus_and_minus_candidates_start_from_the_same_states():
 
 
 def test_same_seed_same_curve_and_other_seed_another(tmp):
-    for exp in ("a", "b"):
-        assert cnfctl(tmp, "train.epochs=2", f"experiment={exp}", *TINY).returncode == 0
-    assert cnfctl(tmp, "train.epochs=2", "seed=1", "experiment=c", *TINY).returncode == 0
-    (a,), (b,), (c,) = (run_folders(tmp, e) for e in "abc")
-    assert rows(a) == rows(b)
-    assert rows(a) != rows(c)
+    assert cnfctl(tmp, "train.epochs=2", "experiment=a", "seed=0,1", *TINY).returncode == 0
+    assert cnfctl(tmp, "train.epochs=2", "experiment=b", *TINY).returncode == 0
+    by_seed = {json.loads((f / "final.json").read_text())["seed"]: f for f in run_folders(tmp, "a")}
+    (b,) = run_folders(tmp, "b")
+    assert rows(by_seed[0]) == rows(b)  # seed 0 again, in another process
+    assert rows(by_seed[0]) != rows(by_seed[1])
 
 
 def test_a_stopped_run_resumes_exactly(tmp, monkeypatch):

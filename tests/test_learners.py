@@ -16,9 +16,9 @@ from cnfctl.learners import registry
 
 #: The smallest run of each learner (one epoch of two 20-step episodes).
 RUNS = {
-    "ppo": ["algo=ppo", *TINY],
-    "ars": ["algo=ars", "algo.n_delta=1", "algo.n_top=1", *TINY],
-    "cma": ["algo=cma", "algo.n_delta=1", "algo.episodes_per_direction=1", *TINY],
+    "ppo": ["algo=ppo", *TINY, "train.gif=true"],
+    "ars": ["algo=ars", "algo.n_delta=1", "algo.n_top=1", *TINY, "train.gif=true"],
+    "cma": ["algo=cma", "algo.n_delta=1", "algo.episodes_per_direction=1", *TINY, "train.gif=true"],
 }
 
 

@@ -15,6 +15,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from conftest import QUICK_END
 
 from cnfctl import tracking
 
@@ -31,8 +32,8 @@ TINY = [
     "train.n_envs=1",
     "train.eval_episodes=1",
     "train.eval_every=1",
-    "train.gif=false",
     "train.progress=false",
+    *QUICK_END,
 ]
 
 

@@ -10,7 +10,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL, cli_env
+from conftest import CNFCTL, QUICK_END, cli_env
 
 from cnfctl.config import ConfigError
 from cnfctl.experiments.study import readme as study_readme
@@ -32,7 +32,7 @@ TINY = [
     "env.horizon=20",
     "train.eval_episodes=2",
     "train.progress=false",
-    "train.heldout_episodes=2",
+    *QUICK_END,
     "offsets=['trials=1','offsets=[0.05]']",
 ]
 

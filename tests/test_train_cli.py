@@ -17,8 +17,8 @@ from conftest import TINY as BASE_TINY
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
-#: The shared tiny budget, with a held-out evaluation of 2 episodes at the end.
-TINY = [*BASE_TINY, "train.heldout_episodes=2"]
+#: The shared tiny budget (a held-out evaluation of 2 episodes at the end, no rollout.gif).
+TINY = BASE_TINY
 TIMING = {"env_steps_per_s", "wall_clock_s", "rollout_s", "update_s", "wall_clock_total_s"}
 
 
@@ -136,8 +136,8 @@ def test_each_policy_trains_to_a_finished_run_with_metrics_and_artifacts(tmp):
     assert "policy" in proc.stdout and "FINISHED" in proc.stdout  # the summary table
 
 
-def test_serial_and_local_launchers_give_the_same_six_runs(tmp):
-    sweep = ["seed=0..2", "policy=cnf_n,cnf_ti", "train.epochs=1", *TINY]
+def test_serial_and_local_launchers_give_the_same_four_runs(tmp):
+    sweep = ["seed=0..1", "policy=cnf_n,cnf_ti", "train.epochs=1", *TINY]
     serial = cnfctl(tmp, *sweep)
     assert serial.returncode == 0, serial.stderr
     local = cnfctl(tmp, *sweep, "launcher=local", "launcher.jobs=2")
@@ -145,7 +145,7 @@ def test_serial_and_local_launchers_give_the_same_six_runs(tmp):
 
     def runs_of(proc):
         kids = children(tmp, parent_id(proc))
-        assert len(kids) == 6 and all(r.info.status == "FINISHED" for r in kids)
+        assert len(kids) == 4 and all(r.info.status == "FINISHED" for r in kids)
         out = {}
         for r in kids:
             params = {
@@ -159,11 +159,11 @@ def test_serial_and_local_launchers_give_the_same_six_runs(tmp):
 
     a, b = runs_of(serial), runs_of(local)
     assert (
-        sorted(a) == sorted(b) == sorted((p, str(s)) for s in range(3) for p in ("cnf_n", "cnf_ti"))
+        sorted(a) == sorted(b) == sorted((p, str(s)) for s in range(2) for p in ("cnf_n", "cnf_ti"))
     )
     for key in a:
         assert a[key] == b[key], key  # same params, same first-epoch metrics (determinism)
-    assert len({json.dumps(m, sort_keys=True) for _, m in a.values()}) == 6  # seeds/policies differ
+    assert len({json.dumps(m, sort_keys=True) for _, m in a.values()}) == 4  # seeds/policies differ
 
 
 def test_slurm_launcher_runs_through_submitits_local_executor(tmp):

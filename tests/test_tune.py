@@ -9,7 +9,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL
+from conftest import CNFCTL, QUICK_END
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -21,6 +21,7 @@ TINY = [
     "train.n_envs=2",
     "train.eval_episodes=2",
     "tune.budget=40",
+    *QUICK_END,
 ]
 
 

@@ -31,6 +31,7 @@ TINY = [
     "train.n_envs=1",
     "train.eval_episodes=2",
     "train.eval_every=1",
+    "train.heldout_episodes=2",  # rollout.gif stays: the artifact view is checked
 ]
 
 

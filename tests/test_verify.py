@@ -14,7 +14,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL
+from conftest import CNFCTL, QUICK_END
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -25,7 +25,7 @@ COMMON = [
     "train.epochs=3",
     "train.eval_every=1",
     "train.progress=false",
-    "train.gif=false",
+    *QUICK_END,
 ]
 TINY = {
     "ppo": ["train.episodes_per_epoch=2", "train.n_envs=1", "train.eval_episodes=2"],

@@ -44,19 +44,20 @@ def projection(
     sitting trains); ``units``: this sitting's runs (:func:`cnfctl.experiments.study.plan`)."""
     jobs = int(launcher["jobs"]) if launcher["name"] != "serial" else 1
     per_run: dict[str, float] = {}
-    lines = ["", f"{'entry':<12} {'seeds':>5} {'measured':>8} {'per run':>9}"]
+    w = max([len("entry"), *(len(e.name) for e in planned)])
+    lines = ["", f"{'entry':<{w}} {'seeds':>5} {'measured':>8} {'per run':>9}"]
     unmeasured = []
     scratch = 0.0
     for e in planned:
         walls = measured_wall_clock(results, e.name)
         if not walls:
             unmeasured.append(e.name)
-            lines.append(f"{e.name:<12} {len(e.seeds):>5} {0:>8} {'n/a':>9}")
+            lines.append(f"{e.name:<{w}} {len(e.seeds):>5} {0:>8} {'n/a':>9}")
             continue
         per_run[e.name] = sum(walls) / len(walls)
         scratch += per_run[e.name] * len(e.seeds)
         lines.append(
-            f"{e.name:<12} {len(e.seeds):>5} {len(walls):>8} {per_run[e.name] / 60:>7.1f} m"
+            f"{e.name:<{w}} {len(e.seeds):>5} {len(walls):>8} {per_run[e.name] / 60:>7.1f} m"
         )
     left = 0.0
     for u in units:
