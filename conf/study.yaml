@@ -44,8 +44,8 @@ policies:
   # With xyz, phi_y and phi_z depend on x only, so no term of the law turns the lateral gap into
   # a vertical force (results/levers/wide_start_trace.txt).
   cnf_n_yxz_ars: {policy: cnf_n, overrides: [algo=ars, algo.select=best, flow.order=yxz]}
-  # CNF-TI's two layers with the same partition: its first layer then couples the lateral gap
-  # into the vertical force as well (results/levers/order/, seeds 0-2).
+  # CNF-TI's two layers with the same partition (results/README.md: it does not help CNF-TI,
+  # whose second layer already conditions phi_z on y with the default split).
   cnf_ti_yxz_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.order=yxz]}
 offsets: []           # overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]
 # Reference controllers (conf/references.yaml), rows of the study's Table I (offsets/, the best
