@@ -43,6 +43,11 @@ learned: true         # false: only the reference controllers (no training runs 
 #   relative = the same, then the socket target is lowered by what the peg arm could not reach,
 #              so the peg starts where training put it relative to the socket.
 start_rule: paper
+# true: where `out` already holds a table written with the same settings (its config.yaml; only
+# the chosen runs may differ), the cells of the runs it holds are read back from its episodes.csv
+# instead of rolled out again, and only new runs and cells are evaluated (a run id names one
+# model.zip; reference controllers are always rolled out). cnfctl/experiments/offsets_reuse.py.
+reuse: false
 env:
   # Starts the arms cannot reach exactly are best-effort, as the paper's +z column was measured
   # (the table shows the displacement reached); env.start=exact makes them n/a instead.

@@ -47,7 +47,10 @@ policies:
   # CNF-TI's two layers with the same partition (results/README.md: it does not help CNF-TI,
   # whose second layer already conditions phi_z on y with the default split).
   cnf_ti_yxz_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.order=yxz]}
-offsets: []           # overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]
+# Overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]. reuse=true: a
+# sitting that adds runs evaluates only them; the cells of runs already in the committed tables
+# are read back from their episodes.csv (same settings only; docs/experiments.md, "Table I").
+offsets: [reuse=true]
 # Reference controllers (conf/references.yaml), rows of the study's Table I (offsets/, the best
 # run of each entry) next to the learned policies: same cells, trials and start rule;
 # hand-written, not learned.

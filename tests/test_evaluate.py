@@ -172,6 +172,38 @@ def test_counts_with_successes_and_rerun_identical(store: dict) -> None:
     assert read_csv(res.out / "table.csv")[1] == ["cnf_ti", ids["cnf_ti"], "-z", "2/3"]
 
 
+def test_reuse_evaluates_only_new_runs_and_equals_a_full_evaluation(store: dict) -> None:
+    """reuse=true: a table of one run, extended by a second, equals the evaluation of both from
+    scratch (read-back episodes are the rolled-out ones to the bit); other settings reuse
+    nothing."""
+    from cnfctl.config import compose
+    from cnfctl.experiments.evaluate import eval_offsets
+
+    tmp, ids = store["tmp"], store["ids"]
+    base = [*EVAL, f"runs_dir={tmp}/runs/train", f"tracking.uri=sqlite:///{tmp}/mlflow.db"]
+    out = tmp / "reuse"
+    first = eval_offsets(compose("eval_offsets", [*base, f"out={out}", f"runs=['{ids['nn']}']"]))
+    assert {c.label for c in first.cells} == {"nn"}
+    # mark one episode of the first table: if it is rolled out again, the mark is gone
+    orig = read_csv(out / "episodes.csv")
+    rows = [list(r) for r in orig]
+    rows[1][rows[0].index("final_distance")] = "0.123456789"
+    with (out / "episodes.csv").open("w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    both = eval_offsets(compose("eval_offsets", [*base, f"out={out}", "reuse=true"]))
+    assert {c.label for c in both.cells} == {"cnf_ti", "nn"}
+    again = read_csv(out / "episodes.csv")
+    assert rows[1] in again  # the nn cells were read back, not rolled out
+    # everything else is the evaluation of both runs from scratch (the fixture's), to the bit
+    full = [rows[1] if r == orig[1] else r for r in read_csv(store["out"] / "episodes.csv")]
+    assert sorted(map(tuple, again)) == sorted(map(tuple, full))
+    # the same settings spelled out read back again; other settings read back nothing
+    eval_offsets(compose("eval_offsets", [*base, f"out={out}", "reuse=true", "seed=0"]))
+    assert rows[1] in read_csv(out / "episodes.csv")
+    eval_offsets(compose("eval_offsets", [*base, f"out={out}", "reuse=true", "trials=2"]))
+    assert rows[1] not in read_csv(out / "episodes.csv")
+
+
 @pytest.mark.parametrize(
     "launcher",
     [

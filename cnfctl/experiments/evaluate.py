@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import csv
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,6 +42,7 @@ from cnfctl.config import to_flat_dict
 from cnfctl.envs.factory import make_env
 from cnfctl.errors import ConfigError, is_int, is_number, require
 from cnfctl.experiments.launch.launchers import map_calls, validate_launcher
+from cnfctl.experiments.offsets_reuse import Reusable, reusable
 from cnfctl.experiments.offsets_table import (
     markdown_table,
     metric_name,
@@ -156,6 +158,7 @@ def validate(cfg: DictConfig) -> None:
     )
     run_ids(cfg.runs)
     require(isinstance(cfg.pool, bool), f"pool={cfg.pool!r} must be true or false")
+    require(isinstance(cfg.reuse, bool), f"reuse={cfg.reuse!r} must be true or false")
     require(isinstance(cfg.learned, bool), f"learned={cfg.learned!r} must be true or false")
     refs = controller_names(cfg.controller)  # an unknown name: one line
     require(
@@ -450,16 +453,17 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
         for o in offsets
     ]  # fmt: skip
     todo = [(c, src) for c in cells if not c.reason for src in sources[c.label]]
+    earlier = _reusable(cfg, trials)  # references are never in it
+    got = [earlier.get((src[0], c.direction, c.offset)) for c, src in todo]
+    fresh = [i for i, eps in enumerate(got) if eps is None]
     threads, rule = int(cfg.torch_threads), str(cfg.start_rule)
-    episodes = map_calls(
-        eval_cell,
-        [
-            (env_cfg, zip_, c.direction * c.offset, seed, trials, threads, algo, rule)
-            for c, (_, zip_, algo) in todo
-        ],
-        launcher,
-    )
-    for (cell, _), eps in zip(todo, episodes, strict=True):
+    args = [
+        (env_cfg, zip_, c.direction * c.offset, seed, trials, threads, algo, rule)
+        for c, (_, zip_, algo) in (todo[i] for i in fresh)
+    ]
+    for i, eps in zip(fresh, map_calls(eval_cell, args, launcher), strict=True):
+        got[i] = eps
+    for (cell, _), eps in zip(todo, got, strict=True):
         cell.episodes.extend(eps)
     for cell in cells:
         if not cell.reason:
@@ -473,6 +477,17 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
     result = EvalResult(out, cells, labels, plain_table(rows))
     result.mlflow_run_id = _log(cfg, result)
     return result
+
+
+def _reusable(cfg: DictConfig, trials: int) -> Reusable:
+    """With ``reuse``, the complete cells of learned runs in the table already at ``out``
+    (:mod:`cnfctl.experiments.offsets_reuse`); reported on stderr."""
+    if not (cfg.reuse and cfg.out):
+        return {}
+    earlier = reusable(Path(cfg.out), written_config(cfg), trials)
+    if earlier:
+        print(f"eval-offsets: {len(earlier)} cells of runs taken from {cfg.out}", file=sys.stderr)
+    return earlier
 
 
 def _log(cfg: DictConfig, result: EvalResult) -> str:
