@@ -64,6 +64,7 @@ def yaml_syntax_error(root: Path | None = None) -> str | None:
     >>> d = Path(tempfile.mkdtemp()); _ = (d / "a.yaml").write_text("x: 1\ny: [2\n")
     >>> yaml_syntax_error(d)  # doctest: +ELLIPSIS
     "...a.yaml, line 3, column 1: YAML syntax error (while parsing a flow sequence...)"
+    >>> import shutil; shutil.rmtree(d)
     """
     import yaml
 

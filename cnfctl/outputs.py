@@ -7,6 +7,7 @@
 ...     _ = (tmp / "a.txt").write_text("done")
 >>> sorted(p.name for p in out.iterdir())
 ['a.txt']
+>>> shutil.rmtree(out.parent)
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ leaves no half-written folder. With ``mlflow=true`` the run is also tracked (par
 
 >>> from cnfctl.config import compose
 >>> import tempfile
->>> out = f"out={tempfile.mkdtemp()}/demo"
+>>> out = f"out={tempfile.gettempdir()}/cnfctl-doc/demo"
 >>> cfg = compose("dualarm", ["env.horizon=20", "gif_every=10", out])
 >>> result = run_demo(cfg)                                       # doctest: +SKIP
 >>> result.gif.name, result.episodes                             # doctest: +SKIP
