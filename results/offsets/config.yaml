@@ -112,6 +112,7 @@ controller:
 - linear_best
 learned: true
 start_rule: paper
+reuse: true
 group:
   env: dual_arm
   tracking: default

@@ -110,6 +110,7 @@ pool: true
 controller: []
 learned: true
 start_rule: paper
+reuse: true
 group:
   env: dual_arm
   tracking: default
