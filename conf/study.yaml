@@ -47,6 +47,11 @@ policies:
   # CNF-TI's two layers with the same partition (results/README.md: it does not help CNF-TI,
   # whose second layer already conditions phi_z on y with the default split).
   cnf_ti_yxz_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.order=yxz]}
+  # CNF-TI whose flow starts at the gains of the reference linear_best (conf/references.yaml):
+  # per-axis scale from K = diag(1000, 1000, 50) (flow.axis_gains, docs/method.md F4), couplings
+  # at identity, so the untrained policy IS linear_best; ARS learns both from there. Not the
+  # paper's start (k = 100 on every axis).
+  cnf_ti_gains_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.axis_scale=true, "flow.axis_gains=[1000,1000,50]"]}
 # Overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]. reuse=true: a
 # sitting that adds runs evaluates only them; the cells of runs already in the committed tables
 # are read back from their episodes.csv (same settings only; docs/experiments.md, "Table I").
@@ -69,17 +74,22 @@ targets:
     - {policy: cnf_ti_yxz_ars, at_least: 10, of: 10}
     - {policy: cnf_ti, at_least: 8, of: 10}   # the paper's claim for its learner (PPO)
     - {policy: cnf_n, at_least: 8, of: 10}
+    - {policy: cnf_ti_gains_ars, at_least: 10, of: 10}
   steps_to_threshold:  # median env steps to the first deterministic evaluation >= threshold
     - {policy: cnf_ti_ars, at_most: 300000}
     - {policy: cnf_ti_yxz_ars, at_most: 300000}
+    - {policy: cnf_ti_gains_ars, at_most: 300000}
   offsets:            # Table I of the best run: successful trials of the 60 (12 cells x 5)
     - {policy: cnf_ti_ars, at_least: 55}
     - {policy: cnf_n_ars, at_least: 35}
     - {policy: cnf_n_yxz_ars, at_least: 35}
     - {policy: cnf_ti_yxz_ars, at_least: 55}
+    - {policy: cnf_ti_gains_ars, at_least: 55}
   offsets_pooled:     # Table I pooled over every run: success rate of all trials
     - {policy: cnf_ti_ars, at_least: 0.85}
     - {policy: cnf_ti_yxz_ars, at_least: 0.85}
+    - {policy: cnf_ti_gains_ars, at_least: 0.85}
   heldout_mean:       # mean over the finished runs of final.json's heldout_success_rate
     - {policy: cnf_ti_ars, at_least: 0.90}
     - {policy: cnf_ti_yxz_ars, at_least: 0.90}
+    - {policy: cnf_ti_gains_ars, at_least: 0.90}

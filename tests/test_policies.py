@@ -415,6 +415,45 @@ def test_axis_scaled_flow_starts_as_linear_consensus_and_round_trips(layers, tmp
         torch.testing.assert_close(fresh.mean_actions(x), expected, rtol=1e-5, atol=1e-4)
 
 
+@pytest.mark.parametrize("layers", [0, 2])
+def test_axis_gains_start_the_policy_at_the_linear_best_reference(layers):
+    """flow.axis_gains=K: the untrained CNF-TI policy (identity couplings) acts as the reference
+    linear consensus with those per-axis gains (conf/references.yaml, linear_best)."""
+    from cnfctl.config import load_defaults
+    from cnfctl.experiments.references import load_reference
+
+    gains = list(load_defaults("references")["linear_best"]["k"])
+    axis_gains = "flow.axis_gains=[" + ",".join(map(str, gains)) + "]"
+    overrides = ["flow.axis_scale=true", f"flow.layers={layers}", axis_gains]
+    policy, kwargs = policy_spec(cfg_for("cnf_ti", *overrides))
+    assert kwargs["flow_axis_gains"] == [float(g) for g in gains]
+    model = policy(OBS, ACT, lambda _: 3e-4, **kwargs)
+    obs = random_obs(40, seed=14) * 0.005  # within the force limits of both
+    ref = load_reference("linear_best")
+    expected = np.stack([ref.predict(o)[0] for o in obs.numpy()])
+    assert np.abs(expected).max() < 10.0
+    with torch.no_grad():
+        np.testing.assert_allclose(model.mean_actions(obs).numpy(), expected, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("flow.axis_gains=[1000,50]", "must be null or 3 gains"),
+        ("flow.axis_gains=[1000,0,50]", "must be positive gains"),
+        ("flow.axis_gains=[1e6,1000,50]", "too far from controller.stiffness=100.0"),
+    ],
+)
+def test_bad_axis_gains_are_one_line_errors(override, message):
+    from cnfctl.errors import ConfigError
+    from cnfctl.learners.policy_config import validate
+
+    with pytest.raises(ConfigError, match=message):
+        validate(cfg_for("cnf_ti", "flow.axis_scale=true", override))
+    with pytest.raises(ConfigError, match="needs flow.axis_scale=true"):
+        validate(cfg_for("cnf_ti", "flow.axis_gains=[1000,1000,50]"))
+
+
 ORDERS = ["xyz", "xzy", "yxz", "yzx", "zxy", "zyx"]
 
 

@@ -6,9 +6,10 @@ axis, no shift, so an odd ``flow`` stays odd: ``φ(−x) = −φ(x)``) with ``fl
     φ(x) = φ_c(D x),    J(x) = J_c(D x) D,    φ⁻¹(y) = D⁻¹ φ_c⁻¹(y)
 
 a diffeomorphism whenever ``flow`` is one. The log-scales are bounded smoothly like the couplings'
-(``a = b · tanh(raw / b)``, ``b = flow.scale_bound``, or 2 for an identity flow) and start at 0:
-at the start ``φ = φ_c``. With ``flow.layers = 0`` the whole flow is the diagonal map, and the
-CNF-TI controller is linear consensus with learned per-axis gains ``k e^{2 a_i}``.
+(``a = b · tanh(raw / b)``, ``b = flow.scale_bound``, or 2 for an identity flow) and start at 0,
+so at the start ``φ = φ_c``, unless a start value is given (``flow.axis_gains``). With
+``flow.layers = 0`` the whole flow is the diagonal map, and the CNF-TI controller is linear
+consensus with learned per-axis gains ``k e^{2 a_i}``.
 
 Why: a per-axis rescaling is what the dual-arm task's detour needs first (a lower vertical than
 horizontal gain; results/learning_check/EXPLORATION.md), and the RealNVP couplings at their
@@ -30,9 +31,13 @@ Example:
 True
 >>> bool(torch.allclose(f.phi(-x), -phi, atol=1e-5))  # odd (to float32 rounding)
 True
+>>> AxisScaledFlow(Flow(3, layers=0), log_scale=[0.5, 0.0, -0.5]).log_scale  # a given start
+tensor([ 0.5000,  0.0000, -0.5000], grad_fn=<MulBackward0>)
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
@@ -47,12 +52,17 @@ class AxisScaledFlow(nn.Module):
     ``raw`` (d) is the trainable parameter, ``log_scale`` the bounded ``a``.
     """
 
-    def __init__(self, flow: nn.Module) -> None:
+    def __init__(self, flow: nn.Module, log_scale: Sequence[float] | None = None) -> None:
+        """``log_scale``: the start value of ``a`` (d numbers inside ``(−bound, bound)``);
+        ``None``: zeros, ``φ = φ_c``."""
         super().__init__()
         self.flow = flow
         self.d, self.odd, self.layers = flow.d, flow.odd, flow.layers
         self.bound = float(getattr(flow, "scale_bound", 2.0))
-        self.raw = nn.Parameter(torch.zeros(flow.d))
+        a = torch.zeros(flow.d) if log_scale is None else torch.tensor(log_scale, dtype=torch.float)
+        if a.shape != (flow.d,) or not bool((a.abs() < self.bound).all()):
+            raise ValueError(f"log_scale={log_scale!r}: need {flow.d} numbers in ±{self.bound}")
+        self.raw = nn.Parameter(torch.atanh(a / self.bound) * self.bound)  # a = b tanh(raw / b)
 
     @property
     def log_scale(self) -> Tensor:

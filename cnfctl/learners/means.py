@@ -17,6 +17,7 @@ tensor([[ 10.,   0.,   0., -10.,   0.,   0.]])
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
 from typing import Any
@@ -97,6 +98,7 @@ class CNFSpec:
     flow_init: str
     scale_bound: float
     flow_axis_scale: bool
+    flow_axis_gains: list[float] | None
     flow_length_scale: float
     flow_order: str
     stiffness: float
@@ -118,6 +120,7 @@ class CNFSpec:
             flow_init=str(flow["init"]),
             scale_bound=float(flow["scale_bound"]),
             flow_axis_scale=bool(flow["axis_scale"]),
+            flow_axis_gains=_gains(flow.get("axis_gains")),
             flow_length_scale=float(flow["length_scale"]),
             flow_order=str(flow["order"]),
             stiffness=float(ctrl["stiffness"]),
@@ -242,8 +245,25 @@ def build_cnf_mean(kind: str, **kwargs: Any) -> CNFMean:
         s.scale_bound,
         s.flow_axis_scale,
         s.flow_length_scale,
+        axis_log_scale(s.flow_axis_gains, s.stiffness),
     )
     return CNFMean(kind, flow, s.stiffness, s.damping, s.damping_kind, s.saturation, s.flow_order)
+
+
+def _gains(value: Any) -> list[float] | None:
+    """``flow.axis_gains`` as a list of floats (``None``: not set)."""
+    return None if value is None else [float(g) for g in value]
+
+
+def axis_log_scale(gains: list[float] | None, stiffness: float) -> list[float] | None:
+    """The per-axis log-scales ``a_i = ½ ln(K_i / k)`` at which the CNF policy with identity
+    couplings is linear consensus with gains ``K = diag(gains)`` (``k``: ``stiffness``;
+    docs/method.md, F4: ``K_i = k e^{2 a_i}``). ``None``: no start value.
+
+    >>> [round(a, 4) for a in axis_log_scale([1000.0, 1000.0, 50.0], 100.0)]
+    [1.1513, 1.1513, -0.3466]
+    """
+    return None if gains is None else [0.5 * math.log(g / stiffness) for g in gains]
 
 
 def build_flow(
@@ -254,10 +274,12 @@ def build_flow(
     scale_bound: float,
     axis_scale: bool,
     length_scale: float,
+    axis_start: list[float] | None = None,
 ) -> nn.Module:
     """The flow φ: R^3 -> R^3 of a CNF policy (the ``flow`` group): odd for CNF-TI, behind a
-    learned per-axis scale with ``axis_scale``, on coordinates in units of ``length_scale`` [m]
-    (docs/method.md, "The flow φ", F4 and F5)."""
+    learned per-axis scale with ``axis_scale`` (starting at the log-scales ``axis_start``,
+    default 0), on coordinates in units of ``length_scale`` [m] (docs/method.md, "The flow φ",
+    F4 and F5)."""
     flow: nn.Module = Flow(
         3,
         layers=int(layers),
@@ -267,7 +289,7 @@ def build_flow(
         scale_bound=float(scale_bound),
     )
     if axis_scale:
-        flow = AxisScaledFlow(flow)
+        flow = AxisScaledFlow(flow, axis_start)
     if float(length_scale) != 1.0:
         flow = LengthScaledFlow(flow, float(length_scale))
     return flow

@@ -4,11 +4,18 @@ of a resolved training config (one-line :class:`~cnfctl.errors.ConfigError` at t
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from cnfctl.core import controllers
 from cnfctl.errors import is_int, is_number, require
-from cnfctl.learners.means import ACTIVATION_NAMES, FLOW_INITS, POLICY_KINDS, check_order
+from cnfctl.learners.means import (
+    ACTIVATION_NAMES,
+    FLOW_INITS,
+    POLICY_KINDS,
+    axis_log_scale,
+    check_order,
+)
 
 
 def validate(cfg: dict[str, Any]) -> None:
@@ -21,6 +28,7 @@ def validate(cfg: dict[str, Any]) -> None:
     )
     validate_flow(cfg["flow"])
     controllers.check_settings(cfg["controller"])
+    validate_axis_gains(cfg["flow"], cfg["controller"]["stiffness"])
     sat = cfg["controller"]["saturation"]
     require(
         sat is None or (is_number(sat) and sat > 0),
@@ -61,3 +69,31 @@ def validate_flow(flow: dict[str, Any]) -> None:
         f"flow.length_scale={flow['length_scale']!r} must be a positive length [m]",
     )
     check_order(flow["order"])
+
+
+def validate_axis_gains(flow: dict[str, Any], stiffness: float) -> None:
+    """Check ``flow.axis_gains``: null, or 3 positive gains [N/m] the per-axis scale can start at
+    (``flow.axis_scale=true``; ``|½ ln(K_i / k)| < flow.scale_bound``)."""
+    gains = flow.get("axis_gains")
+    if gains is None:
+        return
+    require(
+        isinstance(gains, list | tuple) and len(gains) == 3 and all(is_number(g) for g in gains),
+        f"flow.axis_gains={gains!r} must be null or 3 gains [N/m] (x, y, z), e.g. [1000,1000,50]",
+    )
+    require(
+        all(g > 0 for g in gains), f"flow.axis_gains={list(gains)} must be positive gains [N/m]"
+    )
+    require(
+        flow["axis_scale"] is True,
+        f"flow.axis_gains={list(gains)} sets the start of the per-axis scale: it needs "
+        "flow.axis_scale=true",
+    )
+    bound = flow["scale_bound"]
+    for g, a in zip(gains, axis_log_scale(list(gains), stiffness), strict=True):
+        require(
+            abs(a) < bound,
+            f"flow.axis_gains: {g} is too far from controller.stiffness={stiffness} for "
+            f"flow.scale_bound={bound} (allowed: k e^(±2 bound), i.e. "
+            f"{stiffness * math.exp(-2 * bound):.3g} to {stiffness * math.exp(2 * bound):.3g} N/m)",
+        )

@@ -12,6 +12,11 @@ scale_bound: 2.0   # log-scales bounded smoothly: s = b tanh(raw / b)
 # start (cnfctl/core/axis_scale.py; odd, so CNF-TI keeps its guarantees). With layers=0 the flow is just
 # that diagonal map: linear consensus with learned per-axis gains. Not in the paper.
 axis_scale: false
+# Where that per-axis scale starts, as gains [N/m] per axis (x, y, z): a_i = 1/2 ln(K_i / k) with
+# k = controller.stiffness, so the untrained policy (identity couplings) is linear consensus with
+# K = diag(axis_gains). null = a = 0 (K_i = k). Needs axis_scale=true. E.g. [1000,1000,50], the
+# gains of the reference linear_best (conf/references.yaml). Not in the paper.
+axis_gains: null
 # The flow acts on coordinates in units of this length [m]: phi(x) = l phi_c(x / l)
 # (cnfctl/core/axis_scale.py, LengthScaledFlow). 1.0 = metres, as the paper. Smaller values let the
 # conditioner networks see O(1) inputs (the errors are 0.05-0.3 m), so their weights act at the
