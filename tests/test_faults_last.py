@@ -91,10 +91,11 @@ def test_output_folders_follow_the_umask(tmp: Path) -> None:
     assert out.stat().st_mode & 0o777 == 0o750
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
-def test_a_signal_during_tune_exits_128_plus_its_number(tmp: Path, sig: int) -> None:
-    """SIGTERM during `tune` exits 143 and Ctrl-C 130, as `train` and `eval-offsets` do; the
-    trial and the study's parent end KILLED."""
+def test_a_signal_during_tune_exits_128_plus_its_number(tmp: Path) -> None:
+    """SIGTERM during `tune` exits 143, as `train` and `eval-offsets` do; the trial and the
+    study's parent end KILLED. (Ctrl-C goes through the same stop handler, cnfctl/learners/stop.py,
+    to 128 + its number: tests/test_train_cli.py and test_slurm.py check 130 for SIGINT.)"""
+    sig = signal.SIGTERM
     proc = start(
         tmp, "tune", "tune.trials=3", "tune.budget=400", f"tune.out={tmp}/tune",
         f"tune.write_to={tmp}/tuned.yaml", f"train.out={tmp}/train", "train.checkpoint_every=1",

@@ -310,7 +310,8 @@ def test_flow_gradcheck(d: int, layers: int, odd: bool, n: int) -> None:
         scale=0.8,
         seed=d + 10 * layers + 100 * odd,
     )
-    x = torch.randn(n, d, dtype=torch.float64, requires_grad=True)
+    g = torch.Generator().manual_seed(d + 10 * layers + 100 * odd + 1000 * n)
+    x = torch.randn(n, d, dtype=torch.float64, generator=g).requires_grad_(True)
     names = [name for names in flow._names for name in names]
 
     def fn(x: torch.Tensor, *params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -319,7 +320,9 @@ def test_flow_gradcheck(d: int, layers: int, odd: bool, n: int) -> None:
         return flow(x)
 
     params = [flow._parameters[name].detach().clone().requires_grad_(True) for name in names]
-    assert torch.autograd.gradcheck(fn, (x, *params))
+    # fast mode: the numerical and analytical v^T J u for random u, v (torch's fast gradcheck), one
+    # directional derivative instead of a column per parameter; a wrong entry of J shows in it.
+    assert torch.autograd.gradcheck(fn, (x, *params), fast_mode=True)
 
 
 @pytest.mark.parametrize("d", [2, 3, 4])

@@ -493,7 +493,7 @@ def test_flow_order_is_the_permuted_flow_in_the_core_law(kind, damping_kind):
     mean = build_cnf_mean(
         kind,
         flow_layers=1,
-        flow_hidden=6,
+        flow_hidden=8,
         flow_init="xavier",
         flow_order="yzx",
         damping_kind=damping_kind,

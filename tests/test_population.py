@@ -67,7 +67,7 @@ def test_cnf_population_matches_the_policy_mean(case: tuple) -> None:
     mean = build_cnf_mean(
         kind,
         flow_layers=layers,
-        flow_hidden=5,
+        flow_hidden=8,
         flow_axis_scale=axis,
         flow_length_scale=length,
         damping_kind=damping,
@@ -82,7 +82,7 @@ def test_cnf_population_matches_the_policy_mean(case: tuple) -> None:
 def test_population_with_a_flow_order_matches_the_policy_mean(kind: str, order: str) -> None:
     """flow.order (docs/method.md, F6): the batched law reorders the axes like the module."""
     mean = build_cnf_mean(
-        kind, flow_layers=1, flow_hidden=5, flow_order=order, saturation=10.0, flow_init="xavier"
+        kind, flow_layers=1, flow_hidden=8, flow_order=order, saturation=10.0, flow_init="xavier"
     )
     _check(mean)
 
@@ -125,7 +125,7 @@ def test_cnf_ti_population_is_translation_invariant_and_antisymmetric() -> None:
 
 
 def test_wrong_weight_shape_is_refused() -> None:
-    pop = PopulationMean(build_cnf_mean("cnf_ti", flow_layers=1, flow_hidden=4))
+    pop = PopulationMean(build_cnf_mean("cnf_ti", flow_layers=1, flow_hidden=8))
     with pytest.raises(ValueError, match="expected"):
         pop(np.zeros((2, pop.n_params + 1)), np.zeros((2, 1, 12)))
 

@@ -97,7 +97,7 @@ class LengthScaledFlow(nn.Module):
 
     >>> import torch
     >>> from cnfctl.core.flows import Flow
-    >>> f = LengthScaledFlow(Flow(3, layers=1, hidden=4, odd=True, init="xavier"), 0.05)
+    >>> f = LengthScaledFlow(Flow(3, layers=1, hidden=8, odd=True, init="xavier"), 0.05)
     >>> x = torch.randn(6, 3) * 0.1
     >>> phi, jac = f(x)
     >>> bool(torch.allclose(f.inverse(phi), x, atol=1e-6)), bool(torch.allclose(f.phi(-x), -phi))
