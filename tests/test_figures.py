@@ -289,3 +289,18 @@ def test_committed_axis_1e6_figure_is_what_report_draws(tmp_path: Path) -> None:
     report.plot_learning_curves(records, tmp_path / "c.png", spec["title"])
     _same_spec(json.loads((tmp_path / "c.json").read_text()), spec)
     assert _png_size(committed) == spec["size_px"]
+
+
+def test_run_label_names_the_start_gains() -> None:
+    """Runs started from given per-axis gains (flow.axis_gains) are not drawn as the plain
+    axis-scale variant."""
+    from cnfctl.experiments.figures import run_label
+
+    cfg = {"policy": {"kind": "cnf_ti"}, "algo": {"name": "ars"}}
+    axis = {"layers": 2, "axis_scale": True, "axis_gains": None}
+    assert run_label({**cfg, "flow": axis}) == "CNF-TI (ARS, axis scale)"
+    started = {**axis, "axis_gains": [1000.0, 1000.0, 50.0]}
+    assert (
+        run_label({**cfg, "flow": started})
+        == "CNF-TI (ARS, axis scale, from K = diag(1000, 1000, 50))"
+    )

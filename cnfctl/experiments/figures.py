@@ -71,6 +71,9 @@ def run_label(cfg: Mapping[str, Any], tuned: str | None = None) -> str:
         notes.append("exploration=gains")
     if _get(cfg, "flow.axis_scale") and _get(cfg, "flow.layers", 0) > 0:
         notes.append("axis scale")
+    gains = _get(cfg, "flow.axis_gains")
+    if gains is not None:
+        notes.append("from K = diag(" + ", ".join(f"{float(g):g}" for g in gains) + ")")
     if _get(cfg, "flow.length_scale", 1.0) not in (1.0, None):
         notes.append(f"length scale {_get(cfg, 'flow.length_scale'):g} m")
     if _get(cfg, "flow.order", "xyz") != "xyz":
