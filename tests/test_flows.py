@@ -306,7 +306,7 @@ def test_flow_gradcheck(d: int, layers: int, odd: bool, n: int) -> None:
     (float64 gradcheck): on the fast path the one autograd node with the fused backward kernel, on
     the reference path ordinary autograd."""
     flow = randomize_all(
-        Flow(d, layers=layers, hidden=4, odd=odd, init="xavier").double(),
+        Flow(d, layers=layers, hidden=8, odd=odd, init="xavier").double(),
         scale=0.8,
         seed=d + 10 * layers + 100 * odd,
     )
