@@ -126,17 +126,21 @@ def loops(epochs: int) -> dict[str, float]:
     return out
 
 
-def study_projection() -> float:
-    """Part 3: the projected wall clock [h] of `cnfctl study` (conf/study.yaml) on this machine."""
+def study_projection(bare_rate: float | None = None) -> float:
+    """Part 3: the projected wall clock [h] of `cnfctl study` (conf/study.yaml) on this machine;
+    with ``bare_rate`` (env steps/s of the bare environment, part 2) also its floor: every run's
+    env steps at the bare rate, no policy and no learning, which no speed-up of ours goes below."""
     from cnfctl.experiments.study import plan as study
 
     cfg, extra = study.load_config([])
     jobs = int(cfg["launcher"]["jobs"]) if cfg["launcher"]["name"] == "local" else 1
     entries = study.entries(cfg)
     total, print_rows = 0.0, []
+    steps = 0
     for e in entries:
         run = study.compose_run(cfg, e, e.seeds[0], extra)
         run["train"]["progress"] = False
+        steps += steps_per_epoch(run) * int(run["train"]["epochs"]) * len(e.seeds)
         job = Job(run)
         job.epoch_rate()  # warm-up
         rate = job.epoch_rate()
@@ -156,6 +160,12 @@ def study_projection() -> float:
         f"{jobs} parallel job(s) + Table I {table_i / 60:.0f} min -> {hours:.2f} h projected "
         f"(target <= 2 h)  {verdict(hours <= 2.0)}"
     )
+    if bare_rate:
+        floor = steps / bare_rate / jobs / 3600
+        print(
+            f"floor: {steps:.3g} env steps at the bare environment's {bare_rate:.0f} env steps/s "
+            f"on {jobs} job(s) = {floor:.2f} h (no policy, no learning, no evaluation)"
+        )
     return hours
 
 
@@ -232,10 +242,10 @@ def main() -> int:
     torch.set_num_threads(1)
     torch.distributions.Distribution.set_default_validate_args(False)
     print(f"training loops, {args.epochs} interleaved epochs each after a warm-up; {load_note()}")
-    loops(args.epochs)
+    rates = loops(args.epochs)
     if not args.skip_study:
         print(f"\nthe study (conf/study.yaml); {load_note()}")
-        study_projection()
+        study_projection(rates["ars cnf_ti bare"])
     if not args.skip_parallel:
         epochs = max(args.epochs, 3)
         print(f"\nlauncher=local jobs=2; {load_note()}")
