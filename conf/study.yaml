@@ -52,6 +52,11 @@ policies:
   # at identity, so the untrained policy IS linear_best; ARS learns both from there. Not the
   # paper's start (k = 100 on every axis).
   cnf_ti_gains_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.axis_scale=true, "flow.axis_gains=[1000,1000,50]"]}
+  # The same with k_z = 100 instead of 50: the untrained policy descends twice as fast and cuts
+  # the corner on half the evaluation starts (9 of 20), so the search must learn the approach
+  # from above into the flow rather than get it from a slow z (results/learning_check/EXPLORATION.md,
+  # session 10). Not the paper's start.
+  cnf_ti_gz100_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.axis_scale=true, "flow.axis_gains=[1000,1000,100]"]}
 # Overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]. reuse=true: a
 # sitting that adds runs evaluates only them; the cells of runs already in the committed tables
 # are read back from their episodes.csv (same settings only; docs/experiments.md, "Table I").
@@ -75,21 +80,26 @@ targets:
     - {policy: cnf_ti, at_least: 8, of: 10}   # the paper's claim for its learner (PPO)
     - {policy: cnf_n, at_least: 8, of: 10}
     - {policy: cnf_ti_gains_ars, at_least: 10, of: 10}
+    - {policy: cnf_ti_gz100_ars, at_least: 10, of: 10}
   steps_to_threshold:  # median env steps to the first deterministic evaluation >= threshold
     - {policy: cnf_ti_ars, at_most: 300000}
     - {policy: cnf_ti_yxz_ars, at_most: 300000}
     - {policy: cnf_ti_gains_ars, at_most: 300000}
+    - {policy: cnf_ti_gz100_ars, at_most: 300000}
   offsets:            # Table I of the best run: successful trials of the 60 (12 cells x 5)
     - {policy: cnf_ti_ars, at_least: 55}
     - {policy: cnf_n_ars, at_least: 35}
     - {policy: cnf_n_yxz_ars, at_least: 35}
     - {policy: cnf_ti_yxz_ars, at_least: 55}
     - {policy: cnf_ti_gains_ars, at_least: 55}
+    - {policy: cnf_ti_gz100_ars, at_least: 55}
   offsets_pooled:     # Table I pooled over every run: success rate of all trials
     - {policy: cnf_ti_ars, at_least: 0.85}
     - {policy: cnf_ti_yxz_ars, at_least: 0.85}
     - {policy: cnf_ti_gains_ars, at_least: 0.85}
+    - {policy: cnf_ti_gz100_ars, at_least: 0.85}
   heldout_mean:       # mean over the finished runs of final.json's heldout_success_rate
     - {policy: cnf_ti_ars, at_least: 0.90}
     - {policy: cnf_ti_yxz_ars, at_least: 0.90}
     - {policy: cnf_ti_gains_ars, at_least: 0.90}
+    - {policy: cnf_ti_gz100_ars, at_least: 0.90}
