@@ -1,0 +1,75 @@
+"""Linear consensus (CNF-TI with an identity flow) at hand-set per-axis gains, through the same
+starts as the learned policies: the 20 evaluation starts and the 12 Table I cells (5 trials each,
+the paper's start rule). What an ARS run started at ``flow.axis_gains=K`` begins from.
+
+    python scripts/linear_gains_scan.py "1000,1000,50" "1000,1000,100" [...] > table.md
+
+Deterministic; episode j of the evaluation starts from ``reset(seed=1000000 + j)`` (conf/train),
+trial j of a Table I cell from ``reset(seed=j, options={"offset": ±z})`` (conf/eval_offsets).
+"""
+
+from __future__ import annotations
+
+import sys
+
+from omegaconf import OmegaConf
+
+from cnfctl.config import compose, load_defaults
+from cnfctl.envs.factory import make_env
+from cnfctl.envs.scripted import LinearConsensus
+from cnfctl.experiments.references import Reference
+from cnfctl.learners.heldout import rollout
+
+
+def scan(gains: list[float], env, train: dict, offsets: dict) -> list[str]:
+    """One Markdown row: evaluation starts inserted, then the +z and the -z cells."""
+    ref = Reference(
+        "linear", LinearConsensus(k=gains, c=load_defaults("references")["linear_best"]["c"])
+    )
+    ev = [
+        rollout(ref, env, int(train["eval_seed"]) + j, 0.0)
+        for j in range(int(train["eval_episodes"]))
+    ]
+    cells = []
+    for sign in offsets["directions"]:
+        for off in offsets["offsets"]:
+            eps = [
+                rollout(ref, env, int(offsets["seed"]) + j, sign * off)
+                for j in range(offsets["trials"])
+            ]
+            cells.append(sum(e["success"] for e in eps))
+    half = len(offsets["offsets"])
+    return [
+        ", ".join(f"{g:g}" for g in gains),
+        f"{sum(e['success'] for e in ev)}/{len(ev)}",
+        " ".join(map(str, cells[:half])),
+        " ".join(map(str, cells[half:])),
+        str(sum(cells)),
+    ]
+
+
+def main(argv: list[str]) -> int:
+    env_cfg = load_defaults("env/dual_arm")
+    env_cfg["start"] = "best_effort"
+    train = OmegaConf.to_container(compose("train", [])["train"], resolve=True)
+    offsets = load_defaults("eval_offsets")
+    env = make_env(env_cfg)
+    print(
+        "| K = diag(k_x, k_y, k_z) [N/m] | evaluation starts | Table I +z (0.05 … 0.30 m) "
+        "| Table I −z | Table I of 60 |"
+    )
+    print("| --- | --- | --- | --- | --- |")
+    try:
+        for arg in argv:
+            print(
+                "| "
+                + " | ".join(scan([float(x) for x in arg.split(",")], env, train, offsets))
+                + " |"
+            )
+    finally:
+        env.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
