@@ -1,0 +1,67 @@
+"""The relative start of the +z Table I cells over an episode: does a policy approach from above?
+
+    python scripts/plus_z_trace.py RUN [RUN ...] [--offset 0.25] > trace.txt
+
+For each exported run folder (its ``model.zip``, learner from its config) and trial j < 5 of the
+cell +offset (``reset(seed=j, options={"offset": offset})``, best-effort starts, the paper's rule,
+as `cnfctl eval-offsets`): every 25 steps the lateral gap |(e_x, e_y)| and the vertical gap e_z
+of ``e = p_p - p_s`` (peg tip over the hole's bottom centre, m; the socket's rim is 0.05 above
+it, docs/environment.md), and e_z when the lateral gap first comes within 0.11 m, where the peg
+meets the socket's outside wall unless its tip is above the rim (e_z > +0.05).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from cnfctl.config import load_defaults
+from cnfctl.envs.factory import make_env
+from cnfctl.experiments.evaluate import load_source
+
+
+def trace(model, env, seed: int, offset: float) -> str:
+    obs, _ = env.reset(seed=seed, options={"offset": offset})
+    cols, at_wall, info = [], None, {}
+    for t in range(env.horizon):
+        e = obs[6:9] - obs[0:3]
+        lateral = float(np.hypot(e[0], e[1]))
+        if at_wall is None and lateral <= 0.11:
+            at_wall = float(e[2])
+        if t % 25 == 0:
+            cols.append(f"{t:3d}: {lateral:.3f}/{e[2]:+.3f}")
+        obs, _, terminated, truncated, info = env.step(model.predict(obs, deterministic=True)[0])
+        if terminated or truncated:
+            break
+    ok = "inserted" if info.get("is_success") else "missed  "
+    wall = "never" if at_wall is None else f"{at_wall:+.3f}"
+    return f"  trial {seed}  {ok}  e_z at 0.11 m: {wall}  | " + "  ".join(cols)
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument("--offset", type=float, default=0.25)
+    args = parser.parse_args(argv)
+    env_cfg = load_defaults("env/dual_arm")
+    env_cfg["start"] = "best_effort"
+    env = make_env(env_cfg)
+    print(f"+z cell {args.offset:.2f} m; columns: step: lateral gap / e_z [m]")
+    try:
+        for run in args.runs:
+            algo = yaml.safe_load((run / "config.yaml").read_text())["algo"]["name"]
+            model = load_source(str(run / "model.zip"), algo)
+            print(run.as_posix())
+            for j in range(5):
+                print(trace(model, env, j, args.offset))
+    finally:
+        env.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
