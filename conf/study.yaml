@@ -52,10 +52,10 @@ policies:
   # at identity, so the untrained policy IS linear_best; ARS learns both from there. Not the
   # paper's start (k = 100 on every axis).
   cnf_ti_gains_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.axis_scale=true, "flow.axis_gains=[1000,1000,50]"]}
-  # The same with k_z = 100 instead of 50: the untrained policy descends twice as fast and cuts
-  # the corner on half the evaluation starts (9 of 20), so the search must learn the approach
-  # from above into the flow rather than get it from a slow z (results/learning_check/EXPLORATION.md,
-  # session 10). Not the paper's start.
+  # The same with k_z = 100 instead of 50: the untrained policy descends twice as fast and meets
+  # the socket's outside wall on 11 of the 20 evaluation starts, so the search must learn the
+  # approach from above into the flow rather than get it from a slow z (results/levers/gains_z/).
+  # Not the paper's start.
   cnf_ti_gz100_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.axis_scale=true, "flow.axis_gains=[1000,1000,100]"]}
 # Overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]. reuse=true: a
 # sitting that adds runs evaluates only them; the cells of runs already in the committed tables

@@ -22,7 +22,8 @@ from cnfctl.learners.heldout import rollout
 
 
 def scan(gains: list[float], env, train: dict, offsets: dict) -> list[str]:
-    """One Markdown row: evaluation starts inserted, then the +z and the -z cells."""
+    """One Markdown row: evaluation starts inserted, the final distances of those missed (a
+    miss at >= 9 cm ends beside the socket, against its outside wall), then the +z and -z cells."""
     ref = Reference(
         "linear", LinearConsensus(k=gains, c=load_defaults("references")["linear_best"]["c"])
     )
@@ -42,6 +43,7 @@ def scan(gains: list[float], env, train: dict, offsets: dict) -> list[str]:
     return [
         ", ".join(f"{g:g}" for g in gains),
         f"{sum(e['success'] for e in ev)}/{len(ev)}",
+        " ".join(f"{100 * e['distance']:.1f}" for e in ev if not e["success"]) or "none",
         " ".join(map(str, cells[:half])),
         " ".join(map(str, cells[half:])),
         str(sum(cells)),
@@ -55,10 +57,10 @@ def main(argv: list[str]) -> int:
     offsets = load_defaults("eval_offsets")
     env = make_env(env_cfg)
     print(
-        "| K = diag(k_x, k_y, k_z) [N/m] | evaluation starts | Table I +z (0.05 … 0.30 m) "
-        "| Table I −z | Table I of 60 |"
+        "| K = diag(k_x, k_y, k_z) [N/m] | evaluation starts | misses' final distance [cm] "
+        "| Table I +z (0.05 … 0.30 m) | Table I −z | Table I of 60 |"
     )
-    print("| --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- |")
     try:
         for arg in argv:
             print(
