@@ -31,8 +31,9 @@ out: null             # output folder; null = runs/eval_offsets/<timestamp>/
 experiment: eval-offsets  # MLflow experiment of the evaluation run
 torch_threads: 1      # torch threads for the policy forward (tiny nets)
 # pool: false = one run per policy (the best, or those of `runs`), 5 trials a cell as the paper;
-# true = every finished run of each chosen policy, pooled (runs x trials a cell), with 95 % Wilson
-# intervals, so that one lucky seed does not decide the table.
+# true = every finished run of each policy, pooled (runs x trials a cell), with 95 % Wilson
+# intervals, so that one lucky seed does not decide the table; with `runs`, just those runs,
+# pooled per policy.
 pool: false
 # Reference controllers (conf/references.yaml: scripted, linear_best), rows of the same table:
 # null = none; a name or a list. They are hand-written, not learned (docs/environment.md).

@@ -308,6 +308,28 @@ def test_best_run_per_policy(tmp_path: Path) -> None:
     assert {k: v.final["run_id"] for k, v in best.items()} == {"cnf_ti": "d", "nn": "c"}
 
 
+def test_pool_with_runs_pools_just_those_runs(store: dict, tmp_path: Path) -> None:
+    """pool=true pools every finished run of each policy; with runs=..., only the named ones
+    (one row per policy either way)."""
+    import shutil
+
+    from cnfctl.config import compose
+    from cnfctl.experiments.evaluate import _evaluated, record_id
+
+    src = run_dir(store["tmp"], store["ids"]["nn"])
+    for rid in ("aaa", "bbb", "ccc"):
+        shutil.copytree(src, tmp_path / rid)
+        final = json.loads((tmp_path / rid / "final.json").read_text())
+        (tmp_path / rid / "final.json").write_text(json.dumps({**final, "run_id": rid}))
+
+    def pooled(*args: str) -> dict[str, list[str]]:
+        cfg = compose("eval_offsets", [f"runs_dir={tmp_path}", "pool=true", *args])
+        return {label: [record_id(r) for r in recs] for label, recs in _evaluated(cfg).items()}
+
+    assert pooled() == {"nn": ["aaa", "bbb", "ccc"]}
+    assert pooled("runs=[ccc,aaa]") == {"nn": ["aaa", "ccc"]}
+
+
 def test_play_writes_gif(store: dict) -> None:
     import imageio.v3 as iio
 

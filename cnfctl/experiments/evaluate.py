@@ -386,11 +386,23 @@ def _evaluated(cfg: DictConfig) -> dict[str, list[RunRecord]]:
     chosen = select_runs(cfg)
     if not cfg.pool:
         return {label: [rec] for label, rec in chosen.items()}
-    records = finished_runs(Path(str(cfg.runs_dir)))
-    return {
-        label: sorted((r for r in records if r.policy == rec.policy), key=record_id)
-        for label, rec in chosen.items()
-    }
+    if run_ids(cfg.runs) is not None:
+        return pooled_by_policy(list(chosen.values()))
+    return pooled_by_policy(finished_runs(Path(str(cfg.runs_dir))))
+
+
+def pooled_by_policy(records: list[RunRecord]) -> dict[str, list[RunRecord]]:
+    """``pool=true``: policy -> its runs among ``records`` (every finished run of ``runs_dir``,
+    or the runs named by ``runs``), in run-id order; one row per policy.
+
+    >>> from pathlib import Path
+    >>> rec = lambda rid, policy: RunRecord(Path(rid), policy, 0, {}, {"run_id": rid})
+    >>> out = pooled_by_policy([rec("b", "nn"), rec("c", "cnf_ti"), rec("a", "nn")])
+    >>> {k: [record_id(r) for r in v] for k, v in out.items()}
+    {'nn': ['a', 'b'], 'cnf_ti': ['c']}
+    """
+    policies = dict.fromkeys(r.policy for r in records)
+    return {p: sorted((r for r in records if r.policy == p), key=record_id) for p in policies}
 
 
 def _sources(cfg: DictConfig, evaluated: dict[str, list[RunRecord]]) -> dict[str, list[Source]]:
