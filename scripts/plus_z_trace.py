@@ -2,7 +2,7 @@
 
     python scripts/plus_z_trace.py RUN [RUN ...] [--offset 0.25] > trace.txt
 
-For each exported run folder (its ``model.zip``, learner from its config) and trial j < 5 of the
+For each exported run folder (its ``model.zip``, learner from the folder) and trial j < 5 of the
 cell +offset (``reset(seed=j, options={"offset": offset})``, best-effort starts, the paper's rule,
 as `cnfctl eval-offsets`): every 25 steps the lateral gap |(e_x, e_y)| and the vertical gap e_z
 of ``e = p_p - p_s`` (peg tip over the hole's bottom centre, m; the socket's rim is 0.05 above
@@ -17,11 +17,10 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from cnfctl.config import load_defaults
 from cnfctl.envs.factory import make_env
-from cnfctl.experiments.evaluate import load_source
+from cnfctl.learners.registry import algo_of, load_policy
 
 
 def trace(model, env, seed: int, offset: float) -> str:
@@ -53,8 +52,7 @@ def main(argv: list[str]) -> int:
     print(f"+z cell {args.offset:.2f} m; columns: step: lateral gap / e_z [m]")
     try:
         for run in args.runs:
-            algo = yaml.safe_load((run / "config.yaml").read_text())["algo"]["name"]
-            model = load_source(str(run / "model.zip"), algo)
+            model = load_policy(run / "model.zip", algo_of(run))
             print(run.as_posix())
             for j in range(5):
                 print(trace(model, env, j, args.offset))
