@@ -18,7 +18,7 @@ from cnfctl.config import compose, load_defaults
 from cnfctl.envs.factory import make_env
 from cnfctl.envs.scripted import LinearConsensus
 from cnfctl.experiments.references import Reference
-from cnfctl.learners.heldout import rollout
+from cnfctl.learners.heldout import rollouts
 
 
 def scan(gains: list[float], env, train: dict, offsets: dict) -> list[str]:
@@ -27,17 +27,13 @@ def scan(gains: list[float], env, train: dict, offsets: dict) -> list[str]:
     ref = Reference(
         "linear", LinearConsensus(k=gains, c=load_defaults("references")["linear_best"]["c"])
     )
-    ev = [
-        rollout(ref, env, int(train["eval_seed"]) + j, 0.0)
-        for j in range(int(train["eval_episodes"]))
-    ]
+    first = int(train["eval_seed"])
+    ev = rollouts(ref, [env], range(first, first + int(train["eval_episodes"])))
     cells = []
     for sign in offsets["directions"]:
         for off in offsets["offsets"]:
-            eps = [
-                rollout(ref, env, int(offsets["seed"]) + j, sign * off)
-                for j in range(offsets["trials"])
-            ]
+            seeds = range(int(offsets["seed"]), int(offsets["seed"]) + int(offsets["trials"]))
+            eps = rollouts(ref, [env], seeds, sign * off)
             cells.append(sum(e["success"] for e in eps))
     half = len(offsets["offsets"])
     return [
