@@ -57,6 +57,10 @@ policies:
   # approach from above into the flow rather than get it from a slow z (results/levers/gains_z/).
   # Not the paper's start.
   cnf_ti_gz100_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.axis_scale=true, "flow.axis_gains=[1000,1000,100]"]}
+  # The same, with every ARS update's starts stratified over the 16 cells of the start square
+  # (algo.starts=stratified: the paper's start distribution, every corner in every update) and
+  # validation on stratified starts (results/levers/gains_z_stratified/). Not the paper's start.
+  cnf_ti_gz100s_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.axis_scale=true, "flow.axis_gains=[1000,1000,100]", algo.starts=stratified, algo.validation_starts=stratified]}
 # Overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]. reuse=true: a
 # sitting that adds runs evaluates only them; the cells of runs already in the committed tables
 # are read back from their episodes.csv (same settings only; docs/experiments.md, "Table I").
@@ -81,11 +85,13 @@ targets:
     - {policy: cnf_n, at_least: 8, of: 10}
     - {policy: cnf_ti_gains_ars, at_least: 10, of: 10}
     - {policy: cnf_ti_gz100_ars, at_least: 10, of: 10}
+    - {policy: cnf_ti_gz100s_ars, at_least: 10, of: 10}
   steps_to_threshold:  # median env steps to the first deterministic evaluation >= threshold
     - {policy: cnf_ti_ars, at_most: 300000}
     - {policy: cnf_ti_yxz_ars, at_most: 300000}
     - {policy: cnf_ti_gains_ars, at_most: 300000}
     - {policy: cnf_ti_gz100_ars, at_most: 300000}
+    - {policy: cnf_ti_gz100s_ars, at_most: 300000}
   offsets:            # Table I of the best run: successful trials of the 60 (12 cells x 5)
     - {policy: cnf_ti_ars, at_least: 55}
     - {policy: cnf_n_ars, at_least: 35}
@@ -93,13 +99,16 @@ targets:
     - {policy: cnf_ti_yxz_ars, at_least: 55}
     - {policy: cnf_ti_gains_ars, at_least: 55}
     - {policy: cnf_ti_gz100_ars, at_least: 55}
+    - {policy: cnf_ti_gz100s_ars, at_least: 55}
   offsets_pooled:     # Table I pooled over every run: success rate of all trials
     - {policy: cnf_ti_ars, at_least: 0.85}
     - {policy: cnf_ti_yxz_ars, at_least: 0.85}
     - {policy: cnf_ti_gains_ars, at_least: 0.85}
     - {policy: cnf_ti_gz100_ars, at_least: 0.85}
+    - {policy: cnf_ti_gz100s_ars, at_least: 0.85}
   heldout_mean:       # mean over the finished runs of final.json's heldout_success_rate
     - {policy: cnf_ti_ars, at_least: 0.90}
     - {policy: cnf_ti_yxz_ars, at_least: 0.90}
     - {policy: cnf_ti_gains_ars, at_least: 0.90}
     - {policy: cnf_ti_gz100_ars, at_least: 0.90}
+    - {policy: cnf_ti_gz100s_ars, at_least: 0.90}
