@@ -72,3 +72,47 @@ def tmp(tmp_path: Path, template_db: Path) -> Path:
     """A test's folder holding a copy of the empty store (``mlflow.db``)."""
     shutil.copy(template_db, tmp_path / "mlflow.db")
     return tmp_path
+
+
+def shared_store(tmp_path_factory: pytest.TempPathFactory, template_db: Path, name: str) -> Path:
+    """A new session folder ``name`` holding a copy of the empty store (``mlflow.db``)."""
+    root = tmp_path_factory.mktemp(name)
+    shutil.copy(template_db, root / "mlflow.db")
+    return root
+
+
+#: One finished tiny run of each learner: 3 epochs of a few 20-step episodes, evaluated every
+#: epoch on 4 episodes, with its rollout.gif. tests/test_verify.py retrains and verifies them,
+#: tests/test_learners.py plays and evaluates them (both modules are in the xdist group
+#: ``learner_runs``, so that one worker trains them once).
+LEARNER_RUNS = {
+    "ppo": ["train.episodes_per_epoch=2", "train.n_envs=1"],
+    "ars": ["algo=ars", "algo.n_delta=4", "algo.n_top=2", "train.episodes_per_epoch=8"],
+    "cma": ["algo=cma", "algo.n_delta=2", "train.episodes_per_epoch=8"],
+}
+LEARNER_COMMON = [
+    "policy=cnf_ti",
+    "env.horizon=20",
+    "train.epochs=3",
+    "train.eval_every=1",
+    "train.eval_episodes=4",
+    "train.progress=false",
+    *QUICK_END,
+    "train.gif=true",
+]
+
+
+@pytest.fixture(scope="session")
+def learner_runs(
+    tmp_path_factory: pytest.TempPathFactory, template_db: Path
+) -> tuple[Path, dict[str, Path]]:
+    """:data:`LEARNER_RUNS` trained by the CLI (experiment = the learner's name): ``(working
+    folder, {learner: run folder})``; the folder's ``mlflow.db`` is their store."""
+    cwd = shared_store(tmp_path_factory, template_db, "learner_runs")
+    folders = {}
+    for algo, tiny in LEARNER_RUNS.items():
+        proc = run_cli(cwd, "train", *LEARNER_COMMON, *tiny, f"experiment={algo}", timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        (folder,) = (p.parent for p in (cwd / "runs" / "train" / algo).glob("*/final.json"))
+        folders[algo] = folder
+    return cwd, folders

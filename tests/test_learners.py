@@ -1,6 +1,7 @@
 """Every registered learner's model, through the real entry point: a tiny `cnfctl train` run of
-each (its folder holds model.zip, learning_curve.png and rollout.gif), played by `cnfctl play`
-and evaluated by `cnfctl eval-offsets` (docs/learning.md, "Adding a learner")."""
+each (its folder holds model.zip, learning_curve.png and rollout.gif; the session's learner
+runs, tests/conftest.py, which tests/test_verify.py verifies too), played by `cnfctl play` and
+evaluated by `cnfctl eval-offsets` (docs/learning.md, "Adding a learner")."""
 
 from __future__ import annotations
 
@@ -10,16 +11,12 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from conftest import TINY, run_cli
+from conftest import LEARNER_RUNS, run_cli
 
 from cnfctl.learners import registry
 
-#: The smallest run of each learner (one epoch of two 20-step episodes).
-RUNS = {
-    "ppo": ["algo=ppo", *TINY, "train.gif=true"],
-    "ars": ["algo=ars", "algo.n_delta=1", "algo.n_top=1", *TINY, "train.gif=true"],
-    "cma": ["algo=cma", "algo.n_delta=1", "algo.episodes_per_direction=1", *TINY, "train.gif=true"],
-}
+# the runs are shared with tests/test_verify.py: one worker trains them once
+pytestmark = pytest.mark.xdist_group("learner_runs")
 
 
 def cnfctl(tmp: Path, *args: str) -> subprocess.CompletedProcess:
@@ -27,14 +24,15 @@ def cnfctl(tmp: Path, *args: str) -> subprocess.CompletedProcess:
 
 
 def test_every_registered_learner_is_played_here() -> None:
-    assert set(RUNS) == set(registry.ALGOS)
+    assert set(LEARNER_RUNS) == set(registry.ALGOS)
 
 
 @pytest.mark.parametrize("name", sorted(registry.ALGOS))
-def test_a_model_of_every_learner_plays_and_is_evaluated(tmp: Path, name: str) -> None:
-    proc = cnfctl(tmp, "train", "policy=cnf_ti", "train.epochs=1", *RUNS[name])
-    assert proc.returncode == 0, proc.stderr
-    (folder,) = [p.parent for p in (tmp / "runs" / "train" / "train").glob("*/final.json")]
+def test_a_model_of_every_learner_plays_and_is_evaluated(
+    tmp: Path, learner_runs: tuple[Path, dict[str, Path]], name: str
+) -> None:
+    root, folders = learner_runs  # trained by `cnfctl train` (tests/conftest.py)
+    folder = folders[name]
     assert json.loads((folder / "final.json").read_text())["algo"] == name
     for artifact in ("model.zip", "learning_curve.png", "rollout.gif"):
         assert (folder / artifact).stat().st_size > 0, artifact
@@ -48,6 +46,7 @@ def test_a_model_of_every_learner_plays_and_is_evaluated(tmp: Path, name: str) -
     table = cnfctl(
         tmp,
         "eval-offsets",
+        f"runs_dir={root}/runs/train",
         f"runs={folder.name}",
         "offsets=[0.05]",
         "directions=[1]",

@@ -1,6 +1,7 @@
-"""`cnfctl verify RUN` through the real entry point, on tiny runs trained here: a fresh run of
-each learner verifies (every non-timing column bit-identical, model.zip re-evaluated exactly),
-and one changed number in metrics.csv, a changed weight or a truncated model.zip fail it."""
+"""`cnfctl verify RUN` through the real entry point, on tiny runs it trained (the session's
+learner runs, tests/conftest.py): a fresh run of each learner verifies (every non-timing column
+bit-identical, model.zip re-evaluated exactly), and one changed number in metrics.csv, a
+changed weight or a truncated model.zip fail it."""
 
 from __future__ import annotations
 
@@ -14,24 +15,13 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL, QUICK_END
+from conftest import CNFCTL
 
-pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
-
-#: Tiny budgets per learner (as tests/test_train_cli.py and tests/test_ars.py): 3 epochs of a
-#: few 20-step episodes, evaluated every epoch.
-COMMON = [
-    "env.horizon=20",
-    "train.epochs=3",
-    "train.eval_every=1",
-    "train.progress=false",
-    *QUICK_END,
+pytestmark = [
+    pytest.mark.filterwarnings("ignore::DeprecationWarning"),  # SQLAlchemy in mlflow
+    # the runs are shared with tests/test_learners.py: one worker trains them once
+    pytest.mark.xdist_group("learner_runs"),
 ]
-TINY = {
-    "ppo": ["train.episodes_per_epoch=2", "train.n_envs=1", "train.eval_episodes=2"],
-    "ars": ["algo=ars", "algo.n_delta=4", "algo.n_top=2", "train.episodes_per_epoch=8"],
-    "cma": ["algo=cma", "algo.n_delta=2", "train.episodes_per_epoch=8"],
-}
 
 
 def run(cwd: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -47,17 +37,12 @@ def n_runs(cwd: Path) -> int:
         return db.execute("select count(*) from runs").fetchone()[0]
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory) -> tuple[Path, dict[str, Path]]:
-    """One finished tiny run per learner: ``(working folder, {learner: run folder})``."""
-    cwd = tmp_path_factory.mktemp("verify")
-    folders = {}
-    for algo, tiny in TINY.items():
-        proc = run(cwd, "train", *COMMON, *tiny, "train.eval_episodes=4", f"experiment={algo}")
-        assert proc.returncode == 0, proc.stderr
-        (folder,) = (p.parent for p in (cwd / "runs" / "train" / algo).glob("*/final.json"))
-        folders[algo] = folder
-    return cwd, folders
+@pytest.fixture
+def trained(learner_runs) -> tuple[Path, dict[str, Path]]:
+    """One finished tiny run per learner (tests/conftest.py, :data:`conftest.LEARNER_RUNS`: 3
+    epochs of a few 20-step episodes, evaluated every epoch on 4 episodes): ``(working folder,
+    {learner: run folder})``."""
+    return learner_runs
 
 
 def verify(cwd: Path, *args: str) -> subprocess.CompletedProcess:
