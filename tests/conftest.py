@@ -116,3 +116,31 @@ def learner_runs(
         (folder,) = (p.parent for p in (cwd / "runs" / "train" / algo).glob("*/final.json"))
         folders[algo] = folder
     return cwd, folders
+
+
+#: The budget of the tiny sweep behind tests/test_ui.py and tests/test_ui_browser.py: 2 epochs
+#: of 2 episodes of 20 steps, evaluated every epoch (rollout.gif stays: test_ui checks the
+#: artifact view).
+UI_TINY = [
+    "train.epochs=2",
+    "train.episodes_per_epoch=2",
+    "env.horizon=20",
+    "train.n_envs=1",
+    "train.eval_episodes=2",
+    "train.eval_every=1",
+    "train.heldout_episodes=2",
+]
+
+
+@pytest.fixture(scope="session")
+def ui_sweep(tmp_path_factory: pytest.TempPathFactory, template_db: Path) -> dict:
+    """A sweep of two tiny runs through the CLI (exploration=gains, seeds 0 and 1,
+    :data:`UI_TINY`, progress bar on, 200 columns): ``{"tmp": its folder and store, "parent":
+    the sweep's run id, "stderr": its progress}``. tests/test_ui.py reads it; test_ui_browser.py
+    copies its store (both modules are in the xdist group ``ui``: one worker runs it once)."""
+    tmp = shared_store(tmp_path_factory, template_db, "uistore")
+    args = ["train", "exploration=gains", "seed=0,1", *UI_TINY, "train.progress=true"]
+    proc = run_cli(tmp, *args, timeout=400, COLUMNS="200")
+    assert proc.returncode == 0, proc.stderr
+    parent = proc.stdout.strip().splitlines()[-1].split(":", 1)[1].strip()
+    return {"tmp": tmp, "parent": parent, "stderr": proc.stderr}

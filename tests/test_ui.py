@@ -17,43 +17,30 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
-from conftest import CNFCTL, cli_env
+from conftest import CNFCTL, UI_TINY, cli_env
 
 from cnfctl import tracking
 from cnfctl.experiments.ui import VIEW_KEY, VIEW_TAG, alive, descendants, view_state
 
-pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
-
-TINY = [
-    "train.epochs=2",
-    "train.episodes_per_epoch=2",
-    "env.horizon=20",
-    "train.n_envs=1",
-    "train.eval_episodes=2",
-    "train.eval_every=1",
-    "train.heldout_episodes=2",  # rollout.gif stays: the artifact view is checked
+pytestmark = [
+    pytest.mark.filterwarnings("ignore::DeprecationWarning"),
+    # the sweep is shared with tests/test_ui_browser.py: one worker runs it once
+    pytest.mark.xdist_group("ui"),
 ]
+
+#: The sweep's budget (tests/conftest.py).
+TINY = UI_TINY
 
 
 def _env(tmp: Path) -> dict[str, str]:
     return cli_env(tmp, COLUMNS="200")
 
 
-@pytest.fixture(scope="module")
-def sweep(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """A sweep of two tiny runs (exploration=gains, seeds 0 and 1, progress bar on)."""
-    tmp = tmp_path_factory.mktemp("uistore")
-    proc = subprocess.run(
-        [CNFCTL, "train", "exploration=gains", "seed=0,1", *TINY, "train.progress=true"],
-        cwd=tmp,
-        env=_env(tmp),
-        capture_output=True,
-        text=True,
-        timeout=400,
-    )
-    assert proc.returncode == 0, proc.stderr
-    parent = proc.stdout.strip().splitlines()[-1].split(":", 1)[1].strip()
-    return {"tmp": tmp, "parent": parent, "stderr": proc.stderr}
+@pytest.fixture
+def sweep(ui_sweep: dict) -> dict:
+    """The session's sweep of two tiny runs (exploration=gains, seeds 0 and 1, progress bar on;
+    tests/conftest.py)."""
+    return ui_sweep
 
 
 def free_port() -> int:

@@ -20,10 +20,11 @@ import pytest
 
 from cnfctl import tracking
 
-# one worker builds the store and the server for all of them (`make test`: --dist loadgroup)
+# one worker builds the store and the server for all of them (`make test`: --dist loadgroup),
+# the worker that runs tests/test_ui.py, whose sweep is the store's first
 pytestmark = [
     pytest.mark.filterwarnings("ignore::DeprecationWarning"),
-    pytest.mark.xdist_group("browser"),
+    pytest.mark.xdist_group("ui"),
 ]
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
@@ -36,7 +37,7 @@ if sync_playwright is None or not os.path.exists(CHROMIUM):
         "needs playwright and Debian's chromium: run `make browser`", allow_module_level=True
     )
 
-from test_ui import TINY as UI_TINY  # noqa: E402 - after the skip above
+from conftest import UI_TINY  # noqa: E402 - after the skip above
 from test_ui import free_port  # noqa: E402
 
 CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
@@ -65,16 +66,17 @@ def _env(tmp: Path) -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def ui(tmp_path_factory: pytest.TempPathFactory):
-    """Two tiny sweeps (exploration=gains over seeds 0,1; cnf_ti and nn over seeds 0,1), then
-    `cnfctl ui` on them: (links printed, base URL, terminal file, store folder)."""
+def ui(tmp_path_factory: pytest.TempPathFactory, ui_sweep: dict):
+    """Two tiny sweeps (exploration=gains over seeds 0,1: the session's, tests/conftest.py, in
+    a copy of its store; cnf_ti and nn over seeds 0,1, run here), then `cnfctl ui` on them:
+    (links printed, base URL, terminal file, store folder)."""
     tmp = tmp_path_factory.mktemp("browser")
-    for sweep in (["exploration=gains", "seed=0,1"], ["policy=cnf_ti,nn", "seed=0,1"]):
-        proc = subprocess.run(
-            [CNFCTL, "train", *sweep, *TINY], cwd=tmp, env=_env(tmp), capture_output=True,
-            text=True, timeout=600,
-        )  # fmt: skip
-        assert proc.returncode == 0, proc.stderr[-2000:]
+    shutil.copy(ui_sweep["tmp"] / "mlflow.db", tmp / "mlflow.db")
+    proc = subprocess.run(
+        [CNFCTL, "train", "policy=cnf_ti,nn", "seed=0,1", *TINY], cwd=tmp, env=_env(tmp),
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
     port = free_port()
     out = tmp / "ui.log"
     with open(out, "w") as log:
