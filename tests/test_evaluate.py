@@ -14,7 +14,12 @@ import numpy as np
 import pytest
 from conftest import cli_env
 
-pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
+pytestmark = [
+    pytest.mark.filterwarnings("ignore::DeprecationWarning"),  # SQLAlchemy in mlflow
+    # one worker runs the module (`make test`: --dist loadgroup): the other does not wait for
+    # the store below while this one trains it
+    pytest.mark.xdist_group("eval_store"),
+]
 
 H = "env.horizon=20"
 EVAL = [H, "offsets=[0.05,0.3]", "trials=3"]

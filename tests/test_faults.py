@@ -314,6 +314,7 @@ def damage(path: Path, how: str) -> None:
         path.write_text('{"policy": "cnf_ti", "seed": 0, "eval_succ')
 
 
+@pytest.mark.xdist_group("finished_tree")  # one worker: the run is trained once
 @pytest.mark.parametrize(
     "command,file",
     [

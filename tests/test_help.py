@@ -13,6 +13,10 @@ import pytest
 
 from cnfctl.config import load_defaults
 
+# every test reads the help texts of the module fixture: one worker runs them all (`make test`:
+# --dist loadgroup), so each `--help` subprocess runs once
+pytestmark = pytest.mark.xdist_group("help")
+
 COMMANDS = [
     [],
     ["train"],

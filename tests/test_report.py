@@ -119,6 +119,11 @@ def _cli(cwd: Path, db: Path, *args: str) -> subprocess.CompletedProcess:
     )
 
 
+#: The tests of the store below: one worker runs them all, so it is trained once (`make test`:
+#: --dist loadgroup).
+ON_STORE = pytest.mark.xdist_group("report_store")
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """One tiny finished training run (cnf_ti) in experiment x of a fresh SQLite store."""
@@ -134,6 +139,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict:
     return {"tmp": tmp, "db": db, "run_id": json.loads(final.read_text())["run_id"]}
 
 
+@ON_STORE
 def test_report_from_experiment_finished_runs_only(trained: dict, tmp_path: Path) -> None:
     from mlflow.tracking import MlflowClient
 
@@ -164,6 +170,7 @@ def test_report_from_experiment_finished_runs_only(trained: dict, tmp_path: Path
     assert "nn_running" not in text
 
 
+@ON_STORE
 @pytest.mark.parametrize("experiment", ["nope", "no-training-runs"])
 def test_report_experiment_without_runs_one_line(trained: dict, experiment: str) -> None:
     tmp, db = trained["tmp"], trained["db"]
@@ -204,6 +211,7 @@ TABLE = (
 )
 
 
+@ON_STORE
 def test_report_includes_latest_offsets_table(trained: dict, tmp_path: Path) -> None:
     import os
 

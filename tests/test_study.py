@@ -56,6 +56,11 @@ def finals(results: Path) -> dict[str, float]:
     }
 
 
+#: The tests of the tiny study's tree: one worker runs them all, so the study is run once
+#: (`make test`: --dist loadgroup).
+ON_TREE = pytest.mark.xdist_group("study_tree")
+
+
 @pytest.fixture(scope="module")
 def tree(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess]:
     """One tiny study (2 entries x 2 seeds; serial: spawning workers costs more than the runs)."""
@@ -65,6 +70,7 @@ def tree(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.Com
     return tmp, proc
 
 
+@ON_TREE
 def test_study_writes_the_results_tree_and_readme(tree) -> None:
     tmp, proc = tree
     results = tmp / "results"
@@ -116,6 +122,7 @@ def test_study_writes_the_results_tree_and_readme(tree) -> None:
     assert order == ["cnf_ti/seed0", "linear/seed0", "cnf_ti/seed1", "linear/seed1"]
 
 
+@ON_TREE
 def test_rerun_skips_everything_and_regenerates_the_same_readme(tree) -> None:
     tmp, _ = tree
     results = tmp / "results"
@@ -133,6 +140,7 @@ def test_rerun_skips_everything_and_regenerates_the_same_readme(tree) -> None:
     assert (out / "README.md").read_bytes() == readme
 
 
+@ON_TREE
 def test_an_interrupted_run_is_resumed_into_the_same_run(tree) -> None:
     tmp, _ = tree
     results = tmp / "results"
@@ -171,6 +179,7 @@ def test_an_interrupted_run_is_resumed_into_the_same_run(tree) -> None:
     assert plan["cnf_ti"] == list(range(10)) and plan["linear"] == [0, 1]
 
 
+@ON_TREE
 def test_an_exported_run_of_another_config_is_a_one_line_error(tree) -> None:
     tmp, _ = tree
     proc = run(tmp, "results=results", "--dry-run", *TINY, "algo.ent_coef=0.01")
