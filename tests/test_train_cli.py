@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import sqlite3
 import subprocess
@@ -189,15 +190,28 @@ def _wait_for(path_glob: str, root: Path, proc: subprocess.Popen, timeout: float
     raise AssertionError(f"{path_glob} did not appear")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
-def test_interrupted_run_resumes_to_exactly_the_configured_budget(tmp, sig):
-    budget = ["train.epochs=8", "train.checkpoint_every=1", "train.eval_every=2", *TINY]
-    budget[budget.index("env.horizon=20")] = "env.horizon=40"  # slower epochs: time to interrupt
-    ref = cnfctl(tmp, "seed=1", *budget, "experiment=reference")
-    assert ref.returncode == 0, ref.stderr
-    (ref_run,) = children(tmp, parent_id(ref))
-    ref_rows = deterministic_rows(Path(ref_run.data.tags["cnfctl.run_dir"]))
+#: The budget of the interrupted runs: 8 epochs of 2 x 40 steps (slower epochs than TINY's: time
+#: to interrupt), a checkpoint every epoch.
+INTERRUPTED = ["train.epochs=8", "train.checkpoint_every=1", "train.eval_every=2", *TINY]
+INTERRUPTED[INTERRUPTED.index("env.horizon=20")] = "env.horizon=40"
 
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory: pytest.TempPathFactory, template_db: Path) -> list[dict]:
+    """The deterministic rows of the uninterrupted run of :data:`INTERRUPTED` (seed 1) through
+    the CLI, which each interrupted and resumed run must equal."""
+    ref_tmp = tmp_path_factory.mktemp("uninterrupted")
+    shutil.copy(template_db, ref_tmp / "mlflow.db")
+    ref = cnfctl(ref_tmp, "seed=1", *INTERRUPTED, "experiment=reference")
+    assert ref.returncode == 0, ref.stderr
+    (ref_run,) = children(ref_tmp, parent_id(ref))
+    return deterministic_rows(Path(ref_run.data.tags["cnfctl.run_dir"]))
+
+
+@pytest.mark.xdist_group("uninterrupted")  # one worker: the reference run is trained once
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+def test_interrupted_run_resumes_to_exactly_the_configured_budget(tmp, uninterrupted, sig):
+    budget, ref_rows = INTERRUPTED, uninterrupted
     proc = subprocess.Popen(
         [CNFCTL, "train", "seed=1", *budget],
         cwd=tmp,
