@@ -211,6 +211,7 @@ CMA = [
     "train.eval_episodes=4",
     "train.eval_every=1",
     "train.progress=false",
+    *QUICK_END,
 ]
 
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import cli_env
+from conftest import QUICK_END, cli_env
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore::DeprecationWarning"),  # SQLAlchemy in mlflow
@@ -57,7 +57,7 @@ def store(tmp_path_factory: pytest.TempPathFactory, worker_id: str) -> dict:
             tmp.mkdir(exist_ok=True)
             proc = cli(
                 tmp, "train", "policy=cnf_ti,nn", "train.epochs=1", "train.episodes_per_epoch=2",
-                H, "train.n_envs=1", "train.eval_episodes=2", "train.progress=false",
+                H, "train.n_envs=1", "train.eval_episodes=2", "train.progress=false", *QUICK_END,
             )  # fmt: skip
             assert proc.returncode == 0, proc.stderr
             finals = [json.loads(p.read_text()) for p in (tmp / "runs/train").rglob("final.json")]

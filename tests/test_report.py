@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import QUICK_END
 
 from cnfctl.experiments import report
 from cnfctl.runs import load_runs
@@ -132,7 +133,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict:
     proc = _cli(
         tmp, db, "train", "policy=cnf_ti", "train.epochs=1", "train.episodes_per_epoch=2",
         "env.horizon=20", "train.n_envs=1", "train.eval_episodes=2", "train.progress=false",
-        "experiment=x",
+        "experiment=x", *QUICK_END,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     (final,) = list((tmp / "runs/train/x").rglob("final.json"))
