@@ -61,6 +61,10 @@ policies:
   # (algo.starts=stratified: the paper's start distribution, every corner in every update) and
   # validation on stratified starts (results/levers/gains_z_stratified/). Not the paper's start.
   cnf_ti_gz100s_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.axis_scale=true, "flow.axis_gains=[1000,1000,100]", algo.starts=stratified, algo.validation_starts=stratified]}
+  # The same, with the step size and the perturbation decaying over the budget (algo.lr_final=0.2,
+  # algo.delta_std_final=0.5, conf/algo/ars.yaml): chosen on seeds 4 and 6, the two seeds of
+  # cnf_ti_gz100s_ars below 0.9 (results/levers/gains_z_stratified/). Not the paper's start.
+  cnf_ti_gz100s_sched_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.axis_scale=true, "flow.axis_gains=[1000,1000,100]", algo.starts=stratified, algo.validation_starts=stratified, algo.lr_final=0.2, algo.delta_std_final=0.5]}
 # Overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]. reuse=true: a
 # sitting that adds runs evaluates only them; the cells of runs already in the committed tables
 # are read back from their episodes.csv (same settings only; docs/experiments.md, "Table I").
@@ -86,12 +90,14 @@ targets:
     - {policy: cnf_ti_gains_ars, at_least: 10, of: 10}
     - {policy: cnf_ti_gz100_ars, at_least: 10, of: 10}
     - {policy: cnf_ti_gz100s_ars, at_least: 10, of: 10}
+    - {policy: cnf_ti_gz100s_sched_ars, at_least: 10, of: 10}
   steps_to_threshold:  # median env steps to the first deterministic evaluation >= threshold
     - {policy: cnf_ti_ars, at_most: 300000}
     - {policy: cnf_ti_yxz_ars, at_most: 300000}
     - {policy: cnf_ti_gains_ars, at_most: 300000}
     - {policy: cnf_ti_gz100_ars, at_most: 300000}
     - {policy: cnf_ti_gz100s_ars, at_most: 300000}
+    - {policy: cnf_ti_gz100s_sched_ars, at_most: 300000}
   offsets:            # Table I of the best run: successful trials of the 60 (12 cells x 5)
     - {policy: cnf_ti_ars, at_least: 55}
     - {policy: cnf_n_ars, at_least: 35}
@@ -100,15 +106,18 @@ targets:
     - {policy: cnf_ti_gains_ars, at_least: 55}
     - {policy: cnf_ti_gz100_ars, at_least: 55}
     - {policy: cnf_ti_gz100s_ars, at_least: 55}
+    - {policy: cnf_ti_gz100s_sched_ars, at_least: 55}
   offsets_pooled:     # Table I pooled over every run: success rate of all trials
     - {policy: cnf_ti_ars, at_least: 0.85}
     - {policy: cnf_ti_yxz_ars, at_least: 0.85}
     - {policy: cnf_ti_gains_ars, at_least: 0.85}
     - {policy: cnf_ti_gz100_ars, at_least: 0.85}
     - {policy: cnf_ti_gz100s_ars, at_least: 0.85}
+    - {policy: cnf_ti_gz100s_sched_ars, at_least: 0.85}
   heldout_mean:       # mean over the finished runs of final.json's heldout_success_rate
     - {policy: cnf_ti_ars, at_least: 0.90}
     - {policy: cnf_ti_yxz_ars, at_least: 0.90}
     - {policy: cnf_ti_gains_ars, at_least: 0.90}
     - {policy: cnf_ti_gz100_ars, at_least: 0.90}
     - {policy: cnf_ti_gz100s_ars, at_least: 0.90}
+    - {policy: cnf_ti_gz100s_sched_ars, at_least: 0.90}
