@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL, TINY, cli_env
+from conftest import CNFCTL, TINY, cli_env, shared_store
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -299,8 +299,7 @@ def test_store_deleted_mid_run_is_one_line_and_the_run_folder_is_kept(tmp):
 @pytest.fixture(scope="session")
 def finished_tree(tmp_path_factory, template_db) -> Path:
     """``<root>/runs/train/train/<run id>/``: one finished tiny run (tests copy ``root``)."""
-    root = tmp_path_factory.mktemp("finished")
-    shutil.copy(template_db, root / "mlflow.db")
+    root = shared_store(tmp_path_factory, template_db, "finished")
     proc = run(root, "train", *TINY, "train.epochs=1")
     assert proc.returncode == 0, proc.stderr
     return root

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import sqlite3
 import subprocess
@@ -13,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL, cli_env, run_cli
+from conftest import CNFCTL, cli_env, run_cli, shared_store
 from conftest import TINY as BASE_TINY
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
@@ -200,8 +199,7 @@ INTERRUPTED[INTERRUPTED.index("env.horizon=20")] = "env.horizon=40"
 def uninterrupted(tmp_path_factory: pytest.TempPathFactory, template_db: Path) -> list[dict]:
     """The deterministic rows of the uninterrupted run of :data:`INTERRUPTED` (seed 1) through
     the CLI, which each interrupted and resumed run must equal."""
-    ref_tmp = tmp_path_factory.mktemp("uninterrupted")
-    shutil.copy(template_db, ref_tmp / "mlflow.db")
+    ref_tmp = shared_store(tmp_path_factory, template_db, "uninterrupted")
     ref = cnfctl(ref_tmp, "seed=1", *INTERRUPTED, "experiment=reference")
     assert ref.returncode == 0, ref.stderr
     (ref_run,) = children(ref_tmp, parent_id(ref))
