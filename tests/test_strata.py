@@ -120,3 +120,24 @@ def test_rank_fitness_makes_the_update_blind_to_monotone_transforms(monkeypatch)
     plain = _update(monkeypatch, "returns", lambda r: r)
     assert not torch.allclose(_update(monkeypatch, "returns", squash), plain)
     assert not torch.allclose(plain, rank)
+
+
+def test_wide_validation_starts_are_the_widest_lateral_gaps_the_environment_draws():
+    from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
+    from cnfctl.learners.search import VALIDATION_SEED
+    from cnfctl.learners.strata import WIDE, validation_seeds, widening
+
+    nominal = _gaps(DualArmPegInHoleEnv(start_noise=0.0, horizon=2), 0)
+    env = DualArmPegInHoleEnv(horizon=2)
+    seeds = validation_seeds("wide", VALIDATION_SEED, 32)
+    assert seeds[0::2] == validation_seeds("stratified", VALIDATION_SEED, 16)
+    assert len(set(seeds)) == 32
+    for s in seeds[1::2]:
+        shift = _gaps(env, s) - nominal
+        # the peg-socket gap in y is wider than nominal by the perturbations' difference
+        assert shift[1] - shift[3] >= WIDE * 0.05 - 4e-3
+        assert widening(s) >= WIDE
+    # the failing evaluation starts (results/failing_starts/) are wide, the rest of the 20 not all
+    assert [j for j in range(20) if widening(10**6 + j) >= WIDE] == [1, 2, 6]
+    taken = set(range(10**6, 10**6 + 10**4)) | set(range(1000))
+    assert not taken & set(seeds)

@@ -70,8 +70,9 @@ class Search(Protocol):
 #: :mod:`cnfctl.learners.strata`), or every candidate of an update from the same start states
 #: (``shared``).
 STARTS = ("paired", "shared", "stratified")
-#: ``algo.validation_starts``: ``VALIDATION_SEED + j``, or stratified over the start square.
-VALIDATION_STARTS = ("uniform", "stratified")
+#: ``algo.validation_starts``: ``VALIDATION_SEED + j``, stratified over the start square, or
+#: half of them from the widest lateral gaps (:mod:`cnfctl.learners.strata`).
+VALIDATION_STARTS = ("uniform", "stratified", "wide")
 #: ``algo.select`` values: report the final parameters, or the best on validation starts.
 SELECTIONS = ("last", "best")
 #: Validation episode j of a run starts from ``reset(seed=VALIDATION_SEED + j)``: disjoint from the

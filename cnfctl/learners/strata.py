@@ -19,6 +19,14 @@ mapped to ``[−0.5, 0.5]`` (as in evolution strategies): one episode flipping b
 hole" and "against the wall" then moves a candidate by its rank, not by the return gap, and
 the update (L1) steps by ``α / (n_top σ_R)`` of rank differences.
 
+**Wide validation starts.** The lateral gap between peg and socket widens by
+``start_noise (u_sy − u_py)`` (:func:`widening`, at most ``2 start_noise``); the evaluation
+starts every CNF-TI seed below 0.9 misses are the ones with ``u_sy − u_py`` ≥ 1.1
+(results/failing_starts/), about the widest 10 % of the square. ``validation_starts=wide``
+(:func:`validation_seeds`) takes every other validation start from that tail
+(:func:`wide_seeds`) and the rest stratified: still starts of the paper's square, but the
+selection sees the widest gaps in half of its episodes instead of in about 1 in 10.
+
 >>> centered_ranks(np.array([3.0, -10.0, 7.0]))
 array([ 0. , -0.5,  0.5])
 """
@@ -28,21 +36,46 @@ from __future__ import annotations
 import numpy as np
 from gymnasium.utils import seeding
 
-__all__ = ["CELLS", "cell_of", "centered_ranks", "stratified_seeds", "validation_seeds"]
+__all__ = [
+    "CELLS",
+    "WIDE",
+    "cell_of",
+    "centered_ranks",
+    "stratified_seeds",
+    "validation_seeds",
+    "wide_seeds",
+    "widening",
+]
 
 #: cells of the start perturbation square: the signs of socket x, socket y, peg x, peg y
 CELLS = 16
+#: a wide start: ``u_sy − u_py`` (:func:`widening`) at least this (of at most 2)
+WIDE = 1.1
 #: seeds tried per slot before giving up (each lands in a given cell with probability 1/16)
 _TRIES = 2000
+
+
+def _perturbation(seed: int) -> np.ndarray:
+    """(socket x, socket y, peg x, peg y) of the start perturbation that ``reset(seed=seed)``
+    draws, in units of ``start_noise`` (``U(−n, n)`` is ``n (2U − 1)``)."""
+    rng, _ = seeding.np_random(int(seed))
+    return rng.uniform(-1.0, 1.0, size=(2, 2)).reshape(-1)
 
 
 def cell_of(seed: int) -> int:
     """The cell (0–15) of the start perturbation that ``reset(seed=seed)`` draws: bit k is set
     when coordinate k of (socket x, socket y, peg x, peg y) is above its target. The sign does
-    not depend on ``start_noise`` (``U(−n, n)`` is ``n (2U − 1)``)."""
-    rng, _ = seeding.np_random(int(seed))
-    u = rng.uniform(-1.0, 1.0, size=(2, 2)).reshape(-1)
+    not depend on ``start_noise``."""
+    u = _perturbation(seed)
     return int(sum(1 << k for k in range(4) if u[k] > 0))
+
+
+def widening(seed: int) -> float:
+    """How much wider than nominal the lateral gap of ``reset(seed=seed)``'s start is, in
+    units of ``start_noise``: ``u_sy − u_py`` in ``[−2, 2]`` (socket towards +y, peg towards
+    −y widen it)."""
+    u = _perturbation(seed)
+    return float(u[1] - u[3])
 
 
 def _cells(key: list[int], n: int) -> list[int]:
@@ -68,11 +101,31 @@ def stratified_seeds(key: list[int], n: int) -> list[int]:
     return out
 
 
+def wide_seeds(key: list[int], n: int) -> list[int]:
+    """``n`` reset seeds of wide starts (:func:`widening` ≥ :data:`WIDE`): slot ``i`` takes the
+    first seed of its stream ``SeedSequence([*key, i + 1, try])`` that is wide. Within the tail
+    the start is the paper's (uniform on the square, conditioned on the gap)."""
+    out = []
+    for i in range(n):
+        for t in range(_TRIES):
+            s = int(np.random.SeedSequence([*key, i + 1, t]).generate_state(1)[0])
+            if widening(s) >= WIDE:
+                out.append(s)
+                break
+        else:  # pragma: no cover - probability (0.9)^2000
+            raise RuntimeError(f"no wide start after {_TRIES} tries")
+    return out
+
+
 def validation_seeds(kind: str, seed0: int, n: int) -> list[int]:
     """Reset seeds of the ``n`` validation episodes (``algo.validation_starts``): ``seed0 + j``
-    (``uniform``), or ``stratified``: :func:`stratified_seeds` keyed by ``seed0``."""
+    (``uniform``), ``stratified``: :func:`stratified_seeds` keyed by ``seed0``, or ``wide``:
+    the odd slots :func:`wide_seeds`, the even ones stratified (see the module doc)."""
     if kind == "stratified":
         return stratified_seeds([seed0], n)
+    if kind == "wide":
+        even, odd = stratified_seeds([seed0], n - n // 2), wide_seeds([seed0, 1], n // 2)
+        return [even[j // 2] if j % 2 == 0 else odd[j // 2] for j in range(n)]
     return [seed0 + j for j in range(n)]
 
 

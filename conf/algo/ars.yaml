@@ -41,8 +41,10 @@ algo:
   # episodes from validation starts (the same for all, disjoint from the evaluation's and Table
   # I's; counted in the budget), and the best validated snapshot is reported.
   select: last
-  # The validation starts of select=best: uniform (reset seeds 2000000 + j), or stratified over
-  # the 16 cells of the start square (like algo.starts=stratified), so they hold the wide gaps.
+  # The validation starts of select=best: uniform (reset seeds 2000000 + j), stratified over
+  # the 16 cells of the start square (like algo.starts=stratified), so they hold the wide gaps,
+  # or wide: every other one stratified, the rest from the widest ~10 % of the square's lateral
+  # gaps (socket y - peg y perturbation >= 1.1 start_noise; docs/learning.md).
   validation_starts: uniform
   select_epochs: 10
   snapshot_every: 5

@@ -16,7 +16,7 @@ algo:
   normalize_observations: false  # ARS V2's observation statistics (policy=nn only)
   search: all               # all | heads (see conf/algo/ars.yaml)
   select: last              # last | best (see conf/algo/ars.yaml)
-  validation_starts: uniform  # uniform | stratified (see conf/algo/ars.yaml)
+  validation_starts: uniform  # uniform | stratified | wide (see conf/algo/ars.yaml)
   select_epochs: 10
   snapshot_every: 5
 train:
