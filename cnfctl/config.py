@@ -20,7 +20,6 @@ that needs its defaults when constructed directly, e.g. by ``gymnasium.make``.
 
 from __future__ import annotations
 
-import difflib
 import itertools
 import os
 import re
@@ -30,7 +29,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from cnfctl.errors import ConfigError, first_line, require
+from cnfctl.errors import ConfigError, did_you_mean, first_line, require
 
 __all__ = [
     "CONF_DIR",
@@ -38,7 +37,6 @@ __all__ = [
     "GROUP_KEY",
     "compose",
     "default_choices",
-    "did_you_mean",
     "expand_sweep",
     "first_point",
     "group_options",
@@ -135,16 +133,6 @@ def _primary_groups(config_name: str) -> set[str]:
         if isinstance(item, Mapping) or OmegaConf.is_dict(item):
             groups.update(str(k).removeprefix("override ").split("@")[0].strip() for k in item)
     return groups
-
-
-def did_you_mean(word: str, choices: Sequence[str]) -> str:
-    """`` — did you mean 'x'?`` for the closest of ``choices`` ('' if none is close).
-
-    >>> did_you_mean("polcy", ["policy", "seed"])
-    " — did you mean 'policy'?"
-    """
-    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.5)
-    return f" — did you mean '{close[0]}'?" if close else ""
 
 
 def _split_override(override: str) -> tuple[str, str]:

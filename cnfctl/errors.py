@@ -10,14 +10,29 @@ exits with code 2. :class:`GraphError` is the same for a graph the consensus gua
 Traceback (most recent call last):
     ...
 cnfctl.errors.ConfigError: seed=-1 must be a non-negative integer
+>>> require_choice("select", "bets", ["last", "best"])
+Traceback (most recent call last):
+    ...
+cnfctl.errors.ConfigError: select='bets' is unknown — did you mean 'best'? (choose from: last, best)
 """
 
 from __future__ import annotations
 
+import difflib
 import math
+from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["ConfigError", "GraphError", "first_line", "is_int", "is_number", "require"]
+__all__ = [
+    "ConfigError",
+    "GraphError",
+    "did_you_mean",
+    "first_line",
+    "is_int",
+    "is_number",
+    "require",
+    "require_choice",
+]
 
 
 class ConfigError(ValueError):
@@ -32,6 +47,26 @@ def require(condition: bool, message: str) -> None:
     """Raise :class:`ConfigError` with ``message`` unless ``condition`` holds (for value checks)."""
     if not condition:
         raise ConfigError(message)
+
+
+def did_you_mean(word: str, choices: Sequence[str]) -> str:
+    """`` — did you mean 'x'?`` for the closest of ``choices`` ('' if none is close).
+
+    >>> did_you_mean("polcy", ["policy", "seed"])
+    " — did you mean 'policy'?"
+    """
+    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.5)
+    return f" — did you mean '{close[0]}'?" if close else ""
+
+
+def require_choice(name: str, value: Any, choices: Sequence[Any]) -> None:
+    """Raise ``name='value' is unknown — did you mean …? (choose from: …)`` unless ``value`` is
+    one of ``choices``."""
+    choices = list(choices)
+    if value not in choices:
+        hint = did_you_mean(value, choices) if isinstance(value, str) else ""
+        listed = ", ".join(str(c) for c in choices)
+        raise ConfigError(f"{name}={value!r} is unknown{hint} (choose from: {listed})")
 
 
 def is_int(v: Any) -> bool:

@@ -189,7 +189,10 @@ def _no_runs(tmp: Path) -> bool:
         (["algo=ars", "algo.starts=same"], "algo.starts='same' is unknown"),
         (["algo=ars", "algo.select=top"], "algo.select='top' is unknown"),
         (["algo=ars", "algo.fitness=ranks"], "algo.fitness='ranks' is unknown"),
-        (["algo=ars", "algo.validation_starts=wide"], "algo.validation_starts='wide' is unknown"),
+        (
+            ["algo=ars", "algo.validation_starts=wid"],
+            "algo.validation_starts='wid' is unknown — did you mean 'wide'? (choose from: ",
+        ),
         (["algo=ars", "algo.select=best", "algo.select_epochs=30"], "do not fit in the 95"),
         (["algo=ars", "algo.normalize_observations=true"], "needs policy=nn"),
         (["algo=ars", "algo.warm_start_epochs=2"], "needs a CNF policy with flow.axis_scale=true"),

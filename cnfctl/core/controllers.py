@@ -63,7 +63,7 @@ import torch
 from torch import Tensor
 
 from cnfctl.core.graphs import check_connected, edges, is_tree, validate_adjacency
-from cnfctl.errors import ConfigError, GraphError, is_number, require
+from cnfctl.errors import ConfigError, GraphError, is_number, require, require_choice
 
 __all__ = [
     "DAMPING_KINDS",
@@ -108,10 +108,7 @@ def check_settings(ctrl: Mapping[str, Any], prefix: str = "controller.") -> None
     k, c, kind = ctrl["stiffness"], ctrl["damping"], ctrl["damping_kind"]
     require(is_number(k) and k > 0, f"{prefix}stiffness={k!r} must be a positive number")
     require(is_number(c) and c > 0, f"{prefix}damping={c!r} must be a positive number (D > 0)")
-    require(
-        kind in DAMPING_KINDS,
-        f"{prefix}damping_kind={kind!r} is unknown (choose from: {', '.join(DAMPING_KINDS)})",
-    )
+    require_choice(f"{prefix}damping_kind", kind, DAMPING_KINDS)
 
 
 def _check_gains(stiffness: Any, damping: Any, damping_kind: str) -> None:

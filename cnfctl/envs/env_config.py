@@ -16,7 +16,7 @@ from functools import lru_cache
 from typing import Any
 
 from cnfctl.config import load_defaults
-from cnfctl.errors import ConfigError, is_int, is_number, require
+from cnfctl.errors import ConfigError, is_int, is_number, require, require_choice
 
 #: ``start`` values (conf/env/dual_arm.yaml)
 STARTS = ("exact", "best_effort")
@@ -122,10 +122,7 @@ def _validate(cfg: dict[str, Any], p: str = "") -> None:
             isinstance(v, list | tuple) and len(v) == n and all(map(is_number, v)),
             f"{p}{key}={v!r} must be a list of {n} finite numbers",
         )
-    require(
-        cfg["start"] in STARTS,
-        f"{p}start={cfg['start']!r} is unknown (choose from: {', '.join(STARTS)})",
-    )
+    require_choice(f"{p}start", cfg["start"], STARTS)
     require(
         isinstance(cfg["joint_limits"], bool),
         f"{p}joint_limits={cfg['joint_limits']!r} must be true or false",

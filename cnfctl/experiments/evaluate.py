@@ -40,7 +40,7 @@ from omegaconf import DictConfig, OmegaConf
 from cnfctl import runs, tracking
 from cnfctl.config import to_flat_dict
 from cnfctl.envs.factory import make_env
-from cnfctl.errors import ConfigError, is_int, is_number, require
+from cnfctl.errors import ConfigError, is_int, is_number, require, require_choice
 from cnfctl.experiments.launch.launchers import map_calls, validate_launcher
 from cnfctl.experiments.offsets_reuse import Reusable, reusable
 from cnfctl.experiments.offsets_table import (
@@ -165,10 +165,7 @@ def validate(cfg: DictConfig) -> None:
         cfg.learned or bool(refs),
         "learned=false needs reference controllers, e.g. controller=[scripted,linear_best]",
     )
-    require(
-        cfg.start_rule in START_RULES,
-        f"start_rule={cfg.start_rule!r} is unknown (choose from: {', '.join(START_RULES)})",
-    )
+    require_choice("start_rule", cfg.start_rule, START_RULES)
     launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
     assert isinstance(launcher, dict)
     validate_launcher(launcher)

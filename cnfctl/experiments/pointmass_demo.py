@@ -23,7 +23,7 @@ from cnfctl.config import load_defaults, to_flat_dict
 from cnfctl.core import graphs
 from cnfctl.core.flows import Flow
 from cnfctl.core.pointmass import CONTROLLERS, INTEGRATORS, Simulation, Trajectory, random_states
-from cnfctl.errors import ConfigError, require
+from cnfctl.errors import ConfigError, require, require_choice
 from cnfctl.experiments.figures import save
 from cnfctl.outputs import atomic_folder, default_out
 
@@ -45,17 +45,9 @@ def validate(cfg: DictConfig) -> None:
     """Check the demo config; raise a one-line :class:`ConfigError` naming the bad value."""
     require(isinstance(cfg.n, int) and cfg.n >= 2, f"n={cfg.n} is not allowed: need n >= 2 agents")
     require(isinstance(cfg.d, int) and cfg.d >= 1, f"d={cfg.d} is not allowed: need d >= 1")
-    require(
-        cfg.controller in CONTROLLERS,
-        f"controller '{cfg.controller}' is unknown (choose from: {', '.join(CONTROLLERS)})",
-    )
-    require(
-        cfg.graph in GRAPHS, f"graph '{cfg.graph}' is unknown (choose from: {', '.join(GRAPHS)})"
-    )
-    require(
-        cfg.integrator in INTEGRATORS,
-        f"integrator '{cfg.integrator}' is unknown (choose from: {', '.join(INTEGRATORS)})",
-    )
+    require_choice("controller", cfg.controller, CONTROLLERS)
+    require_choice("graph", cfg.graph, GRAPHS)
+    require_choice("integrator", cfg.integrator, INTEGRATORS)
     for key in ("steps", "instances"):
         require(
             isinstance(cfg[key], int) and cfg[key] >= 1,

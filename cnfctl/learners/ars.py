@@ -32,7 +32,7 @@ import torch
 from sb3_contrib import ARS
 from stable_baselines3.common.utils import LinearSchedule
 
-from cnfctl.errors import is_int, is_number, require
+from cnfctl.errors import is_int, is_number, require, require_choice
 from cnfctl.learners.base import Config, silence
 from cnfctl.learners.compat import custom_objects
 from cnfctl.learners.epochs import epoch_seed
@@ -88,10 +88,7 @@ def validate(cfg: dict[str, Any]) -> None:
         f"algo.warm_start_epochs={warm} searches the flow's per-axis scale first: it needs a CNF "
         "policy with flow.axis_scale=true",
     )
-    require(
-        a["fitness"] in FITNESS,
-        f"algo.fitness={a['fitness']!r} is unknown (choose from: {', '.join(FITNESS)})",
-    )
+    require_choice("algo.fitness", a["fitness"], FITNESS)
     validate_search(cfg)
 
 

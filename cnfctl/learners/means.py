@@ -31,7 +31,7 @@ from cnfctl.config import load_defaults
 from cnfctl.core import controllers, graphs
 from cnfctl.core.axis_scale import AxisScaledFlow, LengthScaledFlow
 from cnfctl.core.flows import Flow
-from cnfctl.errors import ConfigError
+from cnfctl.errors import ConfigError, require_choice
 
 #: ``policy.kind`` values whose Gaussian mean is a CNF controller.
 CNF_KINDS = ("cnf_n", "cnf_ti")
@@ -371,8 +371,7 @@ class MeanPolicy(BasePolicy):
     ) -> None:
         super().__init__(observation_space, action_space, squash_output=False)
         obs_dim, act_dim = observation_space.shape[0], action_space.shape[0]
-        if search not in SEARCHES:
-            raise ConfigError(f"search={search!r} is unknown (choose from: {', '.join(SEARCHES)})")
+        require_choice("search", search, SEARCHES)
         self.search = search
         self._kwargs = {
             "kind": kind,

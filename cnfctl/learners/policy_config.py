@@ -8,7 +8,7 @@ import math
 from typing import Any
 
 from cnfctl.core import controllers
-from cnfctl.errors import is_int, is_number, require
+from cnfctl.errors import is_int, is_number, require, require_choice
 from cnfctl.learners.means import (
     ACTIVATION_NAMES,
     FLOW_INITS,
@@ -22,10 +22,7 @@ def validate(cfg: dict[str, Any]) -> None:
     """Check the keys a policy is built from: ``policy.*``, ``flow.*`` and ``controller.*`` of a
     resolved training config (a one-line ConfigError at the first problem)."""
     kind = cfg["policy"]["kind"]
-    require(
-        kind in POLICY_KINDS,
-        f"policy.kind={kind!r} is unknown (choose from: {', '.join(POLICY_KINDS)})",
-    )
+    require_choice("policy.kind", kind, POLICY_KINDS)
     validate_flow(cfg["flow"])
     controllers.check_settings(cfg["controller"])
     validate_axis_gains(cfg["flow"], cfg["controller"]["stiffness"])
@@ -41,10 +38,7 @@ def validate(cfg: dict[str, Any]) -> None:
             f"policy.net_arch={arch!r} must be a list of positive layer widths",
         )
         act = cfg["policy"].get("activation")
-        require(
-            act in ACTIVATION_NAMES,
-            f"policy.activation={act!r} is unknown (choose from: {', '.join(ACTIVATION_NAMES)})",
-        )
+        require_choice("policy.activation", act, ACTIVATION_NAMES)
 
 
 def validate_flow(flow: dict[str, Any]) -> None:
@@ -55,10 +49,7 @@ def validate_flow(flow: dict[str, Any]) -> None:
         f"flow.layers={layers!r} must be an integer >= 0 (0 = identity flow)",
     )
     require(is_int(hidden) and hidden > 0, f"flow.hidden={hidden!r} must be a positive integer")
-    require(
-        flow["init"] in FLOW_INITS,
-        f"flow.init={flow['init']!r} is unknown (choose from: {', '.join(FLOW_INITS)})",
-    )
+    require_choice("flow.init", flow["init"], FLOW_INITS)
     require(is_number(bound) and bound > 0, f"flow.scale_bound={bound!r} must be a positive number")
     require(
         isinstance(flow["axis_scale"], bool),

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from cnfctl import runs
-from cnfctl.errors import ConfigError, first_line, require
+from cnfctl.errors import ConfigError, first_line, require_choice
 from cnfctl.learners.base import Config, Learner, Model
 
 __all__ = ["ALGOS", "DEFAULT", "Entry", "get", "label", "load_policy", "of", "study_prefix"]
@@ -52,7 +52,7 @@ DEFAULT = "ppo"
 
 def check(name: Any) -> str:
     """``name`` if it is registered, else a one-line ConfigError naming the choices."""
-    require(name in ALGOS, f"algo.name={name!r} is unknown (choose from: {', '.join(ALGOS)})")
+    require_choice("algo.name", name, ALGOS)
     return str(name)
 
 

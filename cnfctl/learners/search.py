@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from cnfctl.config import load_defaults
-from cnfctl.errors import is_int, is_number, require
+from cnfctl.errors import is_int, is_number, require, require_choice
 from cnfctl.learners.base import Config, Row
 from cnfctl.learners.stop import STOP
 from cnfctl.learners.strata import validation_seeds
@@ -127,19 +127,9 @@ def validate_search(cfg: Config) -> None:
         is_number(a["delta_std"]) and a["delta_std"] > 0,
         f"algo.delta_std={a['delta_std']!r} must be > 0",
     )
-    require(
-        a["starts"] in STARTS,
-        f"algo.starts={a['starts']!r} is unknown (choose from: {', '.join(STARTS)})",
-    )
-    require(
-        a["validation_starts"] in VALIDATION_STARTS,
-        f"algo.validation_starts={a['validation_starts']!r} is unknown (choose from: "
-        f"{', '.join(VALIDATION_STARTS)})",
-    )
-    require(
-        a["select"] in SELECTIONS,
-        f"algo.select={a['select']!r} is unknown (choose from: {', '.join(SELECTIONS)})",
-    )
+    require_choice("algo.starts", a["starts"], STARTS)
+    require_choice("algo.validation_starts", a["validation_starts"], VALIDATION_STARTS)
+    require_choice("algo.select", a["select"], SELECTIONS)
     for key in ("select_epochs", "snapshot_every"):
         require(is_int(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be a positive integer")
     epochs, n_val = int(cfg["train"]["epochs"]), validation_epochs(cfg)
@@ -151,10 +141,7 @@ def validate_search(cfg: Config) -> None:
     )
     from cnfctl.learners.means import SEARCHES
 
-    require(
-        a["search"] in SEARCHES,
-        f"algo.search={a['search']!r} is unknown (choose from: {', '.join(SEARCHES)})",
-    )
+    require_choice("algo.search", a["search"], SEARCHES)
     require(
         a["search"] == "all" or cfg["policy"]["kind"] != "mlp",
         "algo.search=heads needs a CNF policy (the heads are the flow's output layers)",

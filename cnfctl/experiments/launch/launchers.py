@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from cnfctl import runs, tracking
-from cnfctl.errors import ConfigError, is_int, is_number, require
+from cnfctl.errors import ConfigError, is_int, is_number, require, require_choice
 from cnfctl.experiments.launch.job import train_one
 from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP, graceful_stop, install_stop_handlers
@@ -51,10 +51,7 @@ class Job:
 def validate_launcher(launcher: dict[str, Any]) -> None:
     """Check ``launcher.*`` (one-line :class:`ConfigError`)."""
     name = launcher.get("name")
-    require(
-        name in LAUNCHERS,
-        f"launcher.name={name!r} is unknown (choose from: {', '.join(LAUNCHERS)})",
-    )
+    require_choice("launcher.name", name, LAUNCHERS)
     jobs = launcher.get("jobs")
     require(is_int(jobs) and jobs >= 1, f"launcher.jobs={jobs!r} must be a positive integer")
     most = launcher.get("max_runs", 1)  # the largest sweep (conf/launcher/*.yaml)
@@ -67,10 +64,7 @@ def validate_launcher(launcher: dict[str, Any]) -> None:
         )
     if name == "slurm":
         cluster = launcher.get("cluster")
-        require(
-            cluster in ("slurm", "local"),
-            f"launcher.cluster={cluster!r} is unknown (choose from: slurm, local)",
-        )
+        require_choice("launcher.cluster", cluster, ("slurm", "local"))
         for key in ("time", "cpus", "mem_gb", "signal_delay_s"):
             v = launcher.get(key, 90)
             require(is_number(v) and v > 0, f"launcher.{key}={v!r} must be a positive number")

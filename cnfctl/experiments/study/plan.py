@@ -14,7 +14,7 @@ from typing import Any
 
 from cnfctl import runs
 from cnfctl.config import compose, expand_sweep, group_options
-from cnfctl.errors import require
+from cnfctl.errors import require, require_choice
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.launchers import validate_launcher
 from cnfctl.experiments.references import controller_names
@@ -171,10 +171,7 @@ def entries(cfg: dict[str, Any], selected_only: bool = False) -> list[Entry]:
         unknown = set(spec) - {"policy", "seeds", "overrides"}
         require(not unknown, f"policies.{name}: unknown key(s) {sorted(unknown)}")
         policy = spec.get("policy")
-        require(
-            policy in known,
-            f"policies.{name}.policy={policy!r} is unknown (choose from: {', '.join(known)})",
-        )
+        require_choice(f"policies.{name}.policy", policy, known)
         seeds_value = spec.get("seeds", cfg["seeds"])
         where = f"policies.{name}.seeds" if "seeds" in spec else "seeds"
         ov = spec.get("overrides") or []

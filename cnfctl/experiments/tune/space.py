@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cnfctl.config import CONF_DIR, did_you_mean, group_options, known_keys
-from cnfctl.errors import ConfigError, first_line, is_number, require
+from cnfctl.config import CONF_DIR, group_options, known_keys
+from cnfctl.errors import ConfigError, did_you_mean, first_line, is_number, require
 from cnfctl.learners.loop import validate
 
 __all__ = [
