@@ -1,6 +1,6 @@
 """The package's structure: the import graph follows the layers, MLflow has one home, no module
-reaches into another's private names, functions stay short, and models saved by an older layout
-still load.
+reaches into another's private names, functions stay short, models saved by an older layout
+still load, and a bad training config is refused before torch or SB3 is imported.
 
 Layers, lowest first (README, "Layout"): ``errors`` < ``core`` (the math: torch and numpy only) <
 the utilities ``config``, ``runs``, ``outputs``, ``tracking`` < ``envs`` < ``learners`` <
@@ -11,6 +11,8 @@ environments use only ``errors`` and ``config`` of the utilities. Imports inside
 from __future__ import annotations
 
 import ast
+import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -186,6 +188,46 @@ def test_no_function_is_longer_than_80_lines() -> None:
                 if n > MAX_FUNCTION_LINES:
                     long.append(f"{path.relative_to(REPO)}:{node.lineno} {node.name}: {n} lines")
     assert not long, "\n".join(long)
+
+
+#: A bad config of each learner (overrides of ``cnfctl train``) and its one-line error: the
+#: learner's check runs last, so every check of the config before it ran too.
+BAD_TRAIN_CONFIGS = {
+    "ars": (["algo=ars", "algo.n_delta=0"], "algo.n_top=8 must not exceed algo.n_delta=0"),
+    "ppo": (["algo=ppo", "algo.gamma=2"], "algo.gamma=2 must be in (0, 1]"),
+    "cma": (["algo=cma", "algo.diagonal=3"], "algo.diagonal=3 must be true/false"),
+}
+#: Refuses each config as ``cnfctl train`` does (compose and validate every sweep point), then
+#: says which of torch and SB3 were imported.
+REFUSE_AND_LIST = """
+import json, sys
+from cnfctl.errors import ConfigError
+from cnfctl.experiments.launch.sweep import prepare
+errors = {}
+for name, (overrides, _) in json.loads(sys.argv[1]).items():
+    try:
+        prepare(overrides)
+    except ConfigError as exc:
+        errors[name] = str(exc)
+heavy = [m for m in ("torch", "stable_baselines3", "sb3_contrib") if m in sys.modules]
+print(json.dumps({"errors": errors, "imported": heavy}))
+"""
+
+
+def test_a_bad_training_config_is_refused_before_torch_is_imported(tmp_path) -> None:
+    """Checking a training config (cnfctl.learners.train_config, the policies' and each
+    learner's config module) imports neither torch nor SB3: a bad input costs no torch start."""
+    proc = subprocess.run(
+        [sys.executable, "-c", REFUSE_AND_LIST, json.dumps(BAD_TRAIN_CONFIGS)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout.splitlines()[-1])
+    assert out["errors"] == {name: msg for name, (_, msg) in BAD_TRAIN_CONFIGS.items()}
+    assert out["imported"] == [], f"validating imported {out['imported']}"
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning")

@@ -33,6 +33,8 @@ Damping ``damping_kind``: ``"constant"`` is ``D' = c I``; ``"flow"`` is the flow
 and, for trees, averaged over the edges incident to agent i,
 ``D'_i = (c / deg_i) Σ_{j ∈ N_i} J(x_i − x_j)^T J(x_i − x_j)`` (on the 2-path this is CNF-TI's).
 Both keep ``V̇ = −ẋ^T D' ẋ <= 0`` along ``M ẍ = u`` (the tests check it with autograd).
+A configuration's gains and damping kind are checked, without torch, by
+:func:`cnfctl.core.controller_settings.check_settings`.
 
 CNF-TI needs an odd flow (``Flow(..., odd=True)``; or the identity): a ConfigError otherwise,
 because Theorem 2's equilibrium argument needs φ(0) = 0 and φ(−e) = −φ(e). Graphs must be
@@ -56,14 +58,14 @@ tensor([[-10.,   0.],
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Any
 
 import torch
 from torch import Tensor
 
+from cnfctl.core.controller_settings import DAMPING_KINDS
 from cnfctl.core.graphs import check_connected, edges, is_tree, validate_adjacency
-from cnfctl.errors import ConfigError, GraphError, is_number, require, require_choice
+from cnfctl.errors import ConfigError, GraphError
 
 __all__ = [
     "DAMPING_KINDS",
@@ -78,15 +80,11 @@ __all__ = [
     "cnf_ti_first_order",
     "cnf_ti_tree",
     "cnf_ti_tree_agent",
-    "check_settings",
     "kinetic_energy",
     "potential_cnf_n",
     "potential_cnf_ti",
     "potential_cnf_ti_tree",
 ]
-
-#: Allowed values of ``damping_kind``.
-DAMPING_KINDS = ("constant", "flow")
 
 _matmul = torch.matmul
 _bmm = torch.bmm
@@ -95,22 +93,6 @@ _add = torch.add
 
 
 # --------------------------------------------------------------------------- validation
-def check_settings(ctrl: Mapping[str, Any], prefix: str = "controller.") -> None:
-    """Check the gains of a configuration (the ``controller`` group of a training config):
-    ``stiffness`` and ``damping`` positive numbers, ``damping_kind`` one of
-    :data:`DAMPING_KINDS`; a one-line ConfigError naming ``<prefix><key>`` otherwise.
-
-    >>> check_settings({"stiffness": 100.0, "damping": 0, "damping_kind": "constant"})
-    Traceback (most recent call last):
-        ...
-    cnfctl.errors.ConfigError: controller.damping=0 must be a positive number (D > 0)
-    """
-    k, c, kind = ctrl["stiffness"], ctrl["damping"], ctrl["damping_kind"]
-    require(is_number(k) and k > 0, f"{prefix}stiffness={k!r} must be a positive number")
-    require(is_number(c) and c > 0, f"{prefix}damping={c!r} must be a positive number (D > 0)")
-    require_choice(f"{prefix}damping_kind", kind, DAMPING_KINDS)
-
-
 def _check_gains(stiffness: Any, damping: Any, damping_kind: str) -> None:
     if damping_kind not in DAMPING_KINDS:
         raise ConfigError(

@@ -49,7 +49,7 @@ from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.job import train_one
 from cnfctl.experiments.report import machine_description
-from cnfctl.learners.loop import learner, make_vec_env, validate
+from cnfctl.learners import loop, train_config
 from cnfctl.learners.stop import STOP
 from cnfctl.runs import RunFolder
 
@@ -294,7 +294,7 @@ def retrain_config(folder: Path, scratch: Path, progress: bool) -> tuple[dict[st
     cfg["train"].update(out=str(scratch / "runs"), progress=progress, gif=False)
     cfg["tracking"] = {"uri": f"sqlite:///{scratch / 'mlflow.db'}", "artifact_root": None}
     cfg["launcher"] = current["launcher"]
-    validate(cfg)
+    train_config.validate(cfg)
     return launch.absolute_paths(cfg), added
 
 
@@ -386,9 +386,9 @@ def compare_metrics(
 
 def evaluate_zip(cfg: dict[str, Any], model_zip: Path) -> dict[str, float]:
     """The learner's deterministic evaluation of ``model_zip`` on the run's evaluation starts."""
-    algo = learner(cfg)
+    algo = loop.learner(cfg)
     runs.check_zip(model_zip)
-    vec_env = make_vec_env(cfg)
+    vec_env = loop.make_vec_env(cfg)
     try:
         try:
             model = algo.load(model_zip, vec_env, cfg)

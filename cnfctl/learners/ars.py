@@ -18,8 +18,9 @@ seeding and save/load it keeps): :meth:`BatchedARS.evaluate_candidates` runs the
 PopulationMean` per env step for all of them; the + and − candidate of a direction start from the
 same seeded state. The budget counts every env step of those rollouts.
 
-Epochs, selection (``algo.select``), the evaluation and the configuration ARS shares with
-CMA-ES: :mod:`cnfctl.learners.search`.
+Epochs, selection (``algo.select``) and the evaluation ARS shares with CMA-ES:
+:mod:`cnfctl.learners.search`. The check of ``algo.*`` (before torch is imported):
+:mod:`cnfctl.learners.ars_config`.
 """
 
 from __future__ import annotations
@@ -32,65 +33,18 @@ import torch
 from sb3_contrib import ARS
 from stable_baselines3.common.utils import LinearSchedule
 
-from cnfctl.errors import is_int, is_number, require, require_choice
+from cnfctl.learners import ars_config
 from cnfctl.learners.base import Config, silence
 from cnfctl.learners.compat import custom_objects
 from cnfctl.learners.epochs import epoch_seed
 from cnfctl.learners.means import CNFSpec, MeanPolicy
 from cnfctl.learners.population import PopulationMean
-from cnfctl.learners.search import (
-    Rollout,
-    SearchLearner,
-    check_own_keys,
-    rollout,
-    updates_per_epoch,
-    validate_search,
-)
+from cnfctl.learners.search import Rollout, SearchLearner, rollout
+from cnfctl.learners.search_config import updates_per_epoch
 from cnfctl.learners.strata import centered_ranks, stratified_seeds
 
 if TYPE_CHECKING:
     from stable_baselines3.common.vec_env import VecEnv
-
-#: ``algo.fitness``: the update (L1) on the candidates' returns, or on their centered ranks.
-FITNESS = ("returns", "rank")
-
-# ----------------------------------------------------------------------------- config
-
-
-def validate(cfg: dict[str, Any]) -> None:
-    """Check ``algo.*`` of an ARS config (one-line :class:`ConfigError` at the first problem)."""
-    check_own_keys(cfg)
-    a = cfg["algo"]
-    require(
-        is_int(a["n_top"]) and a["n_top"] > 0,
-        f"algo.n_top={a['n_top']!r} must be a positive integer",
-    )
-    require(
-        not is_int(a["n_delta"]) or a["n_top"] <= a["n_delta"],
-        f"algo.n_top={a['n_top']} must not exceed algo.n_delta={a['n_delta']}",
-    )
-    require(
-        is_number(a["learning_rate"]) and a["learning_rate"] > 0,
-        f"algo.learning_rate={a['learning_rate']!r} must be > 0",
-    )
-    for key, of in (("lr_final", "learning_rate"), ("delta_std_final", "delta_std")):
-        require(
-            is_number(a[key]) and 0 < a[key] <= 1,
-            f"algo.{key}={a[key]!r} must be a fraction in (0, 1] of algo.{of} (1 = constant)",
-        )
-    warm = a["warm_start_epochs"]
-    require(
-        is_int(warm) and warm >= 0,
-        f"algo.warm_start_epochs={warm!r} must be an integer >= 0",
-    )
-    require(
-        warm == 0 or (cfg["policy"]["kind"] != "mlp" and cfg["flow"]["axis_scale"]),
-        f"algo.warm_start_epochs={warm} searches the flow's per-axis scale first: it needs a CNF "
-        "policy with flow.axis_scale=true",
-    )
-    require_choice("algo.fitness", a["fitness"], FITNESS)
-    validate_search(cfg)
-
 
 # ----------------------------------------------------------------------------- the algorithm
 
@@ -323,7 +277,7 @@ class ARSLearner(SearchLearner):
     name = "ars"
 
     def validate(self, cfg: Config) -> None:
-        validate(cfg)
+        ars_config.validate(cfg)
 
     def build(self, cfg: Config, vec_env: VecEnv) -> BatchedARS:
         return build_model(cfg, vec_env)

@@ -4,11 +4,12 @@ protocol and the :class:`Model` it trains.
 A learner is one module under ``cnfctl/learners/`` with one class satisfying :class:`Learner`,
 registered by one line in :data:`cnfctl.learners.registry.ALGOS` and configured by one file
 ``conf/algo/<name>.yaml``. The training loop (:mod:`cnfctl.learners.loop`) calls only these
-methods, in this order: ``validate`` (before any run exists), ``n_envs`` and ``wrap_env`` (its
-environments), ``build`` or ``load`` (fresh or resumed), then per epoch ``train_epoch`` and, every
-``train.eval_every`` epochs, ``evaluate``; ``save`` at each checkpoint; at the end ``finalize``
-and ``save``. Loading a trained model to play or evaluate it is ``load(path)`` with no
-environment and no config.
+methods, in this order: ``validate`` (before any run exists; the checks of a training config
+call the learner's torch-free config module instead when its registry entry names one),
+``n_envs`` and ``wrap_env`` (its environments), ``build`` or ``load`` (fresh or resumed), then
+per epoch ``train_epoch`` and, every ``train.eval_every`` epochs, ``evaluate``; ``save`` at each
+checkpoint; at the end ``finalize`` and ``save``. Loading a trained model to play or evaluate it
+is ``load(path)`` with no environment and no config.
 """
 
 from __future__ import annotations

@@ -10,6 +10,7 @@ Everything else is :class:`~cnfctl.learners.ars.BatchedARS`'s and :mod:`cnfctl.l
 the policy, the batched population mean, the start seeds (``algo.starts``; ``shared`` is the
 natural choice, all candidates ranked on the same starts), the budget, ``algo.select``,
 checkpoints and resume (the CMA-ES state is saved with the model). Only the update differs.
+The check of ``algo.*`` (before torch is imported): :mod:`cnfctl.learners.cma_config`.
 """
 
 from __future__ import annotations
@@ -20,11 +21,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from cnfctl.errors import require
-from cnfctl.learners import ars
+from cnfctl.learners import ars, cma_config
 from cnfctl.learners.ars import BatchedARS
 from cnfctl.learners.base import Config, silence
-from cnfctl.learners.search import SearchLearner, check_own_keys, validate_search
+from cnfctl.learners.search import SearchLearner
 
 if TYPE_CHECKING:
     from stable_baselines3.common.vec_env import VecEnv
@@ -57,16 +57,6 @@ class BatchedCMA(BatchedARS):
         self.logger.record("train/delta_std", float(self.es.sigma))
         self.logger.record("rollout/return_std", float(returns.std()))
         self._n_updates += 1
-
-
-def validate(cfg: dict[str, Any]) -> None:
-    """Check ``algo.*`` of a CMA-ES config (one-line ConfigError)."""
-    check_own_keys(cfg)
-    require(
-        isinstance(cfg["algo"]["diagonal"], bool),
-        f"algo.diagonal={cfg['algo']['diagonal']!r} must be true/false",
-    )
-    validate_search(cfg)
 
 
 def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> BatchedCMA:
@@ -107,7 +97,7 @@ class CMALearner(SearchLearner):
     name = "cma"
 
     def validate(self, cfg: Config) -> None:
-        validate(cfg)
+        cma_config.validate(cfg)
 
     def build(self, cfg: Config, vec_env: VecEnv) -> BatchedCMA:
         return build_model(cfg, vec_env)

@@ -6,7 +6,9 @@
 each), writes the folder (:class:`cnfctl.runs.RunFolder`) and tells ``sink`` each step
 (:mod:`cnfctl.learners.events`). The job every launcher runs,
 :func:`cnfctl.experiments.launch.job.train_one`, wraps it with the run's lifecycle in the tracking
-store; this module never talks to the store.
+store; this module never talks to the store. The config is checked before any run exists, without
+torch, by :func:`cnfctl.learners.train_config.validate` (also importable from here as
+``validate``, for the benchmarks).
 
 **Epochs** (:mod:`cnfctl.learners.epochs`): one epoch holds ``train.episodes_per_epoch`` whole
 episodes of ``env.horizon`` steps, the environments reset from seeds derived from the run's seed,
@@ -54,12 +56,13 @@ from typing import TYPE_CHECKING, Any
 
 from cnfctl import runs
 from cnfctl.envs import factory
-from cnfctl.errors import ConfigError, first_line, is_int, require
+from cnfctl.errors import ConfigError, first_line
 from cnfctl.learners import heldout, registry
 from cnfctl.learners.base import Config, Learner, Model, Row
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.events import Checkpointed, EpochDone, Evaluated, Finished, Sink, Started
 from cnfctl.learners.stop import STOP
+from cnfctl.learners.train_config import heldout_train, validate
 from cnfctl.runs import RunFolder
 
 if TYPE_CHECKING:
@@ -75,17 +78,6 @@ __all__ = [
     "train",
     "validate",
 ]
-
-#: ``train.*`` keys that must be positive integers.
-POSITIVE_TRAIN_KEYS = (
-    "epochs",
-    "episodes_per_epoch",
-    "checkpoint_every",
-    "eval_every",
-    "eval_episodes",
-    "torch_threads",
-    "gif_frames",
-)
 
 OnEpoch = Callable[[dict[str, Any]], bool]
 
@@ -326,17 +318,6 @@ def _heldout(cfg: dict[str, Any], model: Any) -> dict[str, Any]:
             env.close()
 
 
-def heldout_train(train: dict[str, Any]) -> dict[str, Any]:
-    """``train`` with the ``heldout_*`` keys of ``conf/train/default.yaml`` where it has none
-    (a run configured before they existed)."""
-    from omegaconf import OmegaConf
-
-    from cnfctl.config import CONF_DIR
-
-    defaults = OmegaConf.load(CONF_DIR / "train" / "default.yaml")
-    return {**{k: defaults[k] for k in ("heldout_episodes", "heldout_seed")}, **train}
-
-
 def heldout_metrics(final: dict[str, Any]) -> dict[str, float]:
     """The MLflow metrics of a held-out evaluation: rate, episodes, interval bounds."""
     lo, hi = final["heldout_ci95"]
@@ -399,42 +380,7 @@ def _progress_bar(cfg: Config, epoch: int, position: int | None, desc: str | Non
     )
 
 
-# ----------------------------------------------------------------------------- configuration
-
-
-def validate(cfg: dict[str, Any]) -> None:
-    """Check a resolved training config; a one-line ConfigError at the first problem.
-
-    Each group is checked by its owner: ``seed`` and ``train.*`` here, ``env.*`` by the
-    environment, ``policy.*``, ``flow.*`` and ``controller.*`` by the policies
-    (:func:`cnfctl.learners.policy_config.validate`), ``algo.*`` by the learner of ``algo.name``.
-    """
-    from cnfctl.learners import policy_config
-
-    seed = cfg["seed"]
-    require(
-        is_int(seed) and seed >= 0,
-        f"seed={seed!r} must be a non-negative integer (sweep: seed=0..9)",
-    )
-    exp = cfg["experiment"]
-    require(
-        isinstance(exp, str) and exp.strip() != "",
-        f"experiment={exp!r} must be a name (the MLflow experiment; run folders go to "
-        "<train.out>/<experiment>/), e.g. experiment=train",
-    )
-    t = cfg["train"]
-    for key in POSITIVE_TRAIN_KEYS:
-        require(is_int(t[key]) and t[key] > 0, f"train.{key}={t[key]!r} must be a positive integer")
-    require(
-        is_int(t["eval_seed"]) and t["eval_seed"] >= 0,
-        f"train.eval_seed={t['eval_seed']!r} must be a non-negative integer",
-    )
-    require(isinstance(t["gif"], bool), f"train.gif={t['gif']!r} must be true or false")
-    heldout.validate_heldout(heldout_train(t))
-    factory.validate(cfg["env"])
-    policy_config.validate(cfg)
-    registry.check(cfg["algo"].get("name"))
-    learner(cfg).validate(cfg)
+# ----------------------------------------------------------------------------- the learner
 
 
 def learner(cfg: Config) -> Learner:

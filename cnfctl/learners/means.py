@@ -5,7 +5,8 @@ perturbs (ARS, CMA-ES; :mod:`cnfctl.learners.population` evaluates it for a popu
 The CNF settings are one frozen record, :class:`CNFSpec` (``policy.kind``, ``flow.*``,
 ``controller.*``), built from a resolved config; a model saved without some of them (by an older
 cnfctl) gets the values of ``conf/`` for those (:meth:`CNFSpec.from_kwargs`): conf/ is the only
-home of the defaults.
+home of the defaults. The values the settings may take, and their checks, are
+:mod:`cnfctl.learners.policy_config`'s (no torch).
 
 >>> spec = CNFSpec.from_kwargs("cnf_ti", {"flow_layers": 0})
 >>> spec.flow_layers, spec.stiffness, spec.damping        # the rest: conf/flow, conf/controller
@@ -17,7 +18,6 @@ tensor([[ 10.,   0.,   0., -10.,   0.,   0.]])
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
 from typing import Any
@@ -32,24 +32,19 @@ from cnfctl.core import controllers, graphs
 from cnfctl.core.axis_scale import AxisScaledFlow, LengthScaledFlow
 from cnfctl.core.flows import Flow
 from cnfctl.errors import ConfigError, require_choice
+from cnfctl.learners.policy_config import (
+    ACTIVATION_NAMES,
+    AXES,
+    CNF_KINDS,
+    axis_log_scale,
+    check_order,
+)
+from cnfctl.learners.search_config import SEARCHES
 
-#: ``policy.kind`` values whose Gaussian mean is a CNF controller.
-CNF_KINDS = ("cnf_n", "cnf_ti")
-#: ``policy.kind`` values: the CNF policies and the NN baseline (an MLP mean).
-POLICY_KINDS = (*CNF_KINDS, "mlp")
-KINDS = POLICY_KINDS
-#: Activation names of the config (``policy.activation``, ``algo.value_activation``).
-ACTIVATIONS: dict[str, type[nn.Module]] = {
-    "relu": nn.ReLU,
-    "tanh": nn.Tanh,
-    "elu": nn.ELU,
-    "selu": nn.SELU,
-}
-ACTIVATION_NAMES = tuple(ACTIVATIONS)
-#: ``flow.init`` values (:class:`cnfctl.core.flows.Flow`).
-FLOW_INITS = ("identity", "xavier")
-#: The workspace axes, in the observation's order; ``flow.order`` is a permutation of them.
-AXES = "xyz"
+#: The torch class of each activation name of the config (:data:`ACTIVATION_NAMES`, in order).
+ACTIVATIONS: dict[str, type[nn.Module]] = dict(
+    zip(ACTIVATION_NAMES, (nn.ReLU, nn.Tanh, nn.ELU, nn.SELU), strict=True)
+)
 
 
 def reorder_axes(a: Any, perm: list[int] | None) -> Any:
@@ -58,14 +53,6 @@ def reorder_axes(a: Any, perm: list[int] | None) -> Any:
     if perm is None:
         return a
     return a.reshape(*a.shape[:-1], -1, 3)[..., perm].reshape(a.shape)
-
-
-def check_order(order: Any) -> None:
-    """Raise a one-line ConfigError unless ``flow.order`` is a permutation of :data:`AXES`."""
-    if not (isinstance(order, str) and sorted(order) == list(AXES)):
-        raise ConfigError(
-            f"flow.order={order!r} is invalid; it must be a permutation of {AXES!r} (e.g. yxz)"
-        )
 
 
 def axis_permutation(order: str) -> list[int] | None:
@@ -255,17 +242,6 @@ def _gains(value: Any) -> list[float] | None:
     return None if value is None else [float(g) for g in value]
 
 
-def axis_log_scale(gains: list[float] | None, stiffness: float) -> list[float] | None:
-    """The per-axis log-scales ``a_i = ½ ln(K_i / k)`` at which the CNF policy with identity
-    couplings is linear consensus with gains ``K = diag(gains)`` (``k``: ``stiffness``;
-    docs/method.md, F4: ``K_i = k e^{2 a_i}``). ``None``: no start value.
-
-    >>> [round(a, 4) for a in axis_log_scale([1000.0, 1000.0, 50.0], 100.0)]
-    [1.1513, 1.1513, -0.3466]
-    """
-    return None if gains is None else [0.5 * math.log(g / stiffness) for g in gains]
-
-
 def build_flow(
     kind: str,
     layers: int,
@@ -331,10 +307,6 @@ class MLPMean(nn.Module):
             if i < len(self.layers) - 1:
                 h = self.act(h)
         return h
-
-
-#: ``algo.search`` values of parameter-space search (see :class:`MeanPolicy`).
-SEARCHES = ("all", "heads")
 
 
 class MeanPolicy(BasePolicy):

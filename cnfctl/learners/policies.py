@@ -43,22 +43,19 @@ from cnfctl.config import load_defaults
 from cnfctl.errors import ConfigError
 from cnfctl.learners.means import (
     CNF_KEYS,
-    CNF_KINDS,
-    KINDS,
     CNFMean,
     CNFSpec,
     MeanPolicy,
     activation,
     build_cnf_mean,
 )
+from cnfctl.learners.policy_config import CNF_KINDS, POLICY_KINDS
+from cnfctl.learners.ppo_config import SDE_FEATURES
 
 #: MeanPolicy is named here too: models of parameter-space search saved before the means moved to
 #: cnfctl.learners.means name it ``cnfctl.learners.policies.MeanPolicy``.
 __all__ = ["CNFMean", "CNFPolicy", "GainNoise", "MeanPolicy", "policy_spec"]
 
-#: What gSDE's noise depends on (``algo.sde_features``): SB3's latent (the observation), or
-#: the objects' relative position (:func:`relative_position`).
-SDE_FEATURES = ("latent", "relative")
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 #: Adam settings of every policy: SB3's eps, and torch's fused CPU kernel (one kernel for all
@@ -265,8 +262,8 @@ def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]
             "optimizer_kwargs": dict(OPTIMIZER_KWARGS),
             **({"full_std": bool(algo["sde_full_std"])} if algo["use_sde"] else {}),
         }
-    if kind not in KINDS:
-        raise ConfigError(f"unknown policy.kind '{kind}' (choose from: {', '.join(KINDS)})")
+    if kind not in POLICY_KINDS:
+        raise ConfigError(f"unknown policy.kind '{kind}' (choose from: {', '.join(POLICY_KINDS)})")
     sde = {"full_std": bool(algo["sde_full_std"])} if algo["use_sde"] else {}
     return CNFPolicy, {
         **sde,

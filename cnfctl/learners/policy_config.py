@@ -1,5 +1,16 @@
-"""Checking the settings a policy is built from: ``policy.*``, ``flow.*`` and ``controller.*``
-of a resolved training config (one-line :class:`~cnfctl.errors.ConfigError` at the first problem).
+"""The settings a policy is built from, checked: ``policy.*``, ``flow.*`` and ``controller.*`` of
+a resolved training config (one-line :class:`~cnfctl.errors.ConfigError` at the first problem),
+and the values they may take.
+
+Plain Python (no torch, no Stable-Baselines3), so a bad setting is refused before the policies'
+modules are imported; :mod:`cnfctl.learners.means` and :mod:`cnfctl.learners.policies` take the
+values from here.
+
+>>> validate_flow({"layers": 1, "hidden": 8, "init": "xavier", "scale_bound": 2.0,
+...                "axis_scale": False, "length_scale": 1.0, "order": "xzz"})
+Traceback (most recent call last):
+    ...
+cnfctl.errors.ConfigError: flow.order='xzz' is invalid; it must be a permutation of 'xyz' (e.g. yxz)
 """
 
 from __future__ import annotations
@@ -7,15 +18,51 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from cnfctl.core import controllers
-from cnfctl.errors import is_int, is_number, require, require_choice
-from cnfctl.learners.means import (
-    ACTIVATION_NAMES,
-    FLOW_INITS,
-    POLICY_KINDS,
-    axis_log_scale,
-    check_order,
-)
+from cnfctl.core.controller_settings import check_settings
+from cnfctl.errors import ConfigError, is_int, is_number, require, require_choice
+
+__all__ = [
+    "ACTIVATION_NAMES",
+    "AXES",
+    "CNF_KINDS",
+    "FLOW_INITS",
+    "POLICY_KINDS",
+    "axis_log_scale",
+    "check_order",
+    "validate",
+    "validate_axis_gains",
+    "validate_flow",
+]
+
+#: ``policy.kind`` values whose Gaussian mean is a CNF controller.
+CNF_KINDS = ("cnf_n", "cnf_ti")
+#: ``policy.kind`` values: the CNF policies and the NN baseline (an MLP mean).
+POLICY_KINDS = (*CNF_KINDS, "mlp")
+#: Activation names of the config (``policy.activation``, ``algo.value_activation``).
+ACTIVATION_NAMES = ("relu", "tanh", "elu", "selu")
+#: ``flow.init`` values (:class:`cnfctl.core.flows.Flow`).
+FLOW_INITS = ("identity", "xavier")
+#: The workspace axes, in the observation's order; ``flow.order`` is a permutation of them.
+AXES = "xyz"
+
+
+def check_order(order: Any) -> None:
+    """Raise a one-line ConfigError unless ``flow.order`` is a permutation of :data:`AXES`."""
+    if not (isinstance(order, str) and sorted(order) == list(AXES)):
+        raise ConfigError(
+            f"flow.order={order!r} is invalid; it must be a permutation of {AXES!r} (e.g. yxz)"
+        )
+
+
+def axis_log_scale(gains: list[float] | None, stiffness: float) -> list[float] | None:
+    """The per-axis log-scales ``a_i = ½ ln(K_i / k)`` at which the CNF policy with identity
+    couplings is linear consensus with gains ``K = diag(gains)`` (``k``: ``stiffness``;
+    docs/method.md, F4: ``K_i = k e^{2 a_i}``). ``None``: no start value.
+
+    >>> [round(a, 4) for a in axis_log_scale([1000.0, 1000.0, 50.0], 100.0)]
+    [1.1513, 1.1513, -0.3466]
+    """
+    return None if gains is None else [0.5 * math.log(g / stiffness) for g in gains]
 
 
 def validate(cfg: dict[str, Any]) -> None:
@@ -24,7 +71,7 @@ def validate(cfg: dict[str, Any]) -> None:
     kind = cfg["policy"]["kind"]
     require_choice("policy.kind", kind, POLICY_KINDS)
     validate_flow(cfg["flow"])
-    controllers.check_settings(cfg["controller"])
+    check_settings(cfg["controller"])
     validate_axis_gains(cfg["flow"], cfg["controller"]["stiffness"])
     sat = cfg["controller"]["saturation"]
     require(
@@ -42,7 +89,7 @@ def validate(cfg: dict[str, Any]) -> None:
 
 
 def validate_flow(flow: dict[str, Any]) -> None:
-    """Check the ``flow`` group (the settings of :func:`build_flow`)."""
+    """Check the ``flow`` group (the settings of :func:`cnfctl.learners.means.build_flow`)."""
     layers, hidden, bound = flow["layers"], flow["hidden"], flow["scale_bound"]
     require(
         is_int(layers) and layers >= 0,

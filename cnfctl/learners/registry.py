@@ -5,7 +5,8 @@ names and the tune's default study names all look the learner up here; nothing e
 package compares ``algo.name`` to a learner's name (tests/test_structure.py checks it). Adding a
 learner is one module, one line of :data:`ALGOS` and one ``conf/algo/<name>.yaml``
 (docs/learning.md, "Adding a learner"). A learner's module is imported when it is first used, so
-reading the registry costs no SB3 import.
+reading the registry costs no SB3 import, and :func:`validate` checks ``algo.*`` through the
+learner's torch-free config module (``Entry.config``) without importing the learner at all.
 
 >>> sorted(ALGOS)
 ['ars', 'cma', 'ppo']
@@ -24,16 +25,30 @@ from cnfctl import runs
 from cnfctl.errors import ConfigError, first_line, require_choice
 from cnfctl.learners.base import Config, Learner, Model
 
-__all__ = ["ALGOS", "DEFAULT", "Entry", "get", "label", "load_policy", "of", "study_prefix"]
+__all__ = [
+    "ALGOS",
+    "DEFAULT",
+    "Entry",
+    "get",
+    "label",
+    "load_policy",
+    "of",
+    "study_prefix",
+    "validate",
+]
 
 
 @dataclass(frozen=True)
 class Entry:
-    """A registered learner: its human name, its module and (lazily) its :class:`Learner`."""
+    """A registered learner: its human name, its module and (lazily) its :class:`Learner`, and
+    the module that checks its ``algo.*`` keys."""
 
     label: str  # in figures and run names: ``CNF-TI (ARS)``
     module: str  # the module whose ``LEARNER`` it is
     prefix: str  # of the tune's default search space and study: ``ars_cnf_ti``
+    #: the module whose ``validate(cfg)`` checks ``algo.*`` without importing torch or SB3
+    #: (``None``: the learner's own ``validate``, which imports :attr:`module`)
+    config: str | None = None
 
     @property
     def learner(self) -> Learner:
@@ -42,9 +57,9 @@ class Entry:
 
 #: ``algo.name`` (conf/algo/<name>.yaml) -> its learner.
 ALGOS: dict[str, Entry] = {
-    "ppo": Entry("PPO", "cnfctl.learners.ppo", ""),
-    "ars": Entry("ARS", "cnfctl.learners.ars", "ars_"),
-    "cma": Entry("CMA-ES", "cnfctl.learners.cma", "cma_"),
+    "ppo": Entry("PPO", "cnfctl.learners.ppo", "", "cnfctl.learners.ppo_config"),
+    "ars": Entry("ARS", "cnfctl.learners.ars", "ars_", "cnfctl.learners.ars_config"),
+    "cma": Entry("CMA-ES", "cnfctl.learners.cma", "cma_", "cnfctl.learners.cma_config"),
 }
 #: The learner of runs saved before ``algo.name`` was recorded (PPO was the only one).
 DEFAULT = "ppo"
@@ -54,6 +69,16 @@ def check(name: Any) -> str:
     """``name`` if it is registered, else a one-line ConfigError naming the choices."""
     require_choice("algo.name", name, ALGOS)
     return str(name)
+
+
+def validate(cfg: Config) -> None:
+    """Check ``algo.name`` (:func:`check`), then ``algo.*`` with the learner's config module
+    (:attr:`Entry.config`; no torch, no SB3), or its own ``validate`` if it has none."""
+    entry = ALGOS[check(cfg["algo"].get("name"))]
+    if entry.config is None:
+        entry.learner.validate(cfg)
+    else:
+        importlib.import_module(entry.config).validate(cfg)
 
 
 def get(name: str) -> Learner:

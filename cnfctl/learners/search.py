@@ -1,10 +1,9 @@
 """Parameter-space search (ARS, CMA-ES; docs/learning.md): what its learners share.
 
 Both search the same parameter vector of :class:`~cnfctl.learners.means.MeanPolicy` with whole
-deterministic episodes per candidate: this module holds their shared configuration
-(``algo.n_delta``, ``episodes_per_direction``, ``starts``, ``select``, ``search``), the batched
-:func:`rollout` of a population, the epochs of whole updates with ``algo.select=best``
-(snapshots, validation on their own starts), the evaluation, and :class:`SearchLearner`, the
+deterministic episodes per candidate: this module holds the batched :func:`rollout` of a
+population, the epochs of whole updates with ``algo.select=best`` (snapshots, validation on
+their own starts), the evaluation, and :class:`SearchLearner`, the
 part of the :class:`~cnfctl.learners.base.Learner` that does not depend on the update rule. The
 update rules are :class:`cnfctl.learners.ars.Search` and :class:`cnfctl.learners.cma.BatchedCMA`.
 
@@ -15,10 +14,9 @@ parameters. ``best``: the search point is kept every ``algo.snapshot_every`` epo
 ``algo.select_epochs`` epochs of the budget do no update but each evaluates one of the latest
 snapshots on the epoch's episodes from validation starts (the same for every snapshot, disjoint
 from the evaluation starts and Table I's); the run reports the snapshot with the best validation
-success (then return). Those episodes are part of the budget.
-
->>> episodes_per_update({"algo": {"n_delta": 8, "episodes_per_direction": 1}})
-16
+success (then return). Those episodes are part of the budget. Their shared configuration
+(``algo.n_delta``, ``episodes_per_direction``, ``starts``, ``select``, ``search``) is checked by
+:mod:`cnfctl.learners.search_config`.
 """
 
 from __future__ import annotations
@@ -32,9 +30,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 import torch
 
-from cnfctl.config import load_defaults
-from cnfctl.errors import is_int, is_number, require, require_choice
 from cnfctl.learners.base import Config, Row
+from cnfctl.learners.search_config import episodes_per_update, updates_per_epoch, validation_epochs
 from cnfctl.learners.stop import STOP
 from cnfctl.learners.strata import validation_seeds
 
@@ -65,16 +62,6 @@ class Search(Protocol):
     def save(self, path: Path) -> None: ...
 
 
-#: ``algo.starts`` values: each direction's + and − candidate from one start state of its own
-#: (``paired``; ``stratified``: those starts cover the cells of the start square,
-#: :mod:`cnfctl.learners.strata`), or every candidate of an update from the same start states
-#: (``shared``).
-STARTS = ("paired", "shared", "stratified")
-#: ``algo.validation_starts``: ``VALIDATION_SEED + j``, stratified over the start square, or
-#: half of them from the widest lateral gaps (:mod:`cnfctl.learners.strata`).
-VALIDATION_STARTS = ("uniform", "stratified", "wide")
-#: ``algo.select`` values: report the final parameters, or the best on validation starts.
-SELECTIONS = ("last", "best")
 #: Validation episode j of a run starts from ``reset(seed=VALIDATION_SEED + j)``: disjoint from the
 #: training seeds (SeedSequence hashes), the evaluation starts (``train.eval_seed`` + j, 10^6 by
 #: default) and Table I's (``eval_offsets.seed`` + j).
@@ -86,82 +73,6 @@ class Stopped(Exception):
 
 
 # ----------------------------------------------------------------------------- config
-
-
-def episodes_per_update(cfg: Config) -> int:
-    """``2 n_delta × episodes_per_direction``: the episodes of one ARS update."""
-    a = cfg["algo"]
-    return 2 * int(a["n_delta"]) * int(a["episodes_per_direction"])
-
-
-def updates_per_epoch(cfg: Config) -> int:
-    """ARS updates in one training epoch of ``train.episodes_per_epoch`` episodes."""
-    return int(cfg["train"]["episodes_per_epoch"]) // episodes_per_update(cfg)
-
-
-def validation_epochs(cfg: Config) -> int:
-    """The last epochs that validate snapshots (``algo.select_epochs`` with ``select=best``)."""
-    a = cfg["algo"]
-    return int(a["select_epochs"]) if a["select"] == "best" else 0
-
-
-def check_own_keys(cfg: Config) -> None:
-    """The ``algo`` keys must be those of conf/algo/<algo.name>.yaml (parameter-space search)."""
-    name = cfg["algo"]["name"]
-    foreign = sorted(set(cfg["algo"]) - set(load_defaults(f"algo/{name}")["algo"]))
-    require(
-        not foreign,
-        f"algo.{foreign[0] if foreign else ''} is not a setting of algo={name} (set by "
-        "exploration=gains? it shapes PPO's action noise; parameter-space search explores in "
-        "parameter space: use exploration=white)",
-    )
-
-
-def validate_search(cfg: Config) -> None:
-    """The keys parameter-space searches share (ARS, CMA-ES): population, starts, selection,
-    what is searched, observation statistics, and whole updates per epoch."""
-    a = cfg["algo"]
-    for key in ("n_delta", "episodes_per_direction"):
-        require(is_int(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be a positive integer")
-    require(
-        is_number(a["delta_std"]) and a["delta_std"] > 0,
-        f"algo.delta_std={a['delta_std']!r} must be > 0",
-    )
-    require_choice("algo.starts", a["starts"], STARTS)
-    require_choice("algo.validation_starts", a["validation_starts"], VALIDATION_STARTS)
-    require_choice("algo.select", a["select"], SELECTIONS)
-    for key in ("select_epochs", "snapshot_every"):
-        require(is_int(a[key]) and a[key] > 0, f"algo.{key}={a[key]!r} must be a positive integer")
-    epochs, n_val = int(cfg["train"]["epochs"]), validation_epochs(cfg)
-    require(
-        n_val == 0 or n_val * int(a["snapshot_every"]) <= epochs - n_val,
-        f"algo.select_epochs={a['select_epochs']} snapshots every algo.snapshot_every="
-        f"{a['snapshot_every']} epochs do not fit in the {epochs - n_val} training epochs of "
-        f"train.epochs={epochs}",
-    )
-    from cnfctl.learners.means import SEARCHES
-
-    require_choice("algo.search", a["search"], SEARCHES)
-    require(
-        a["search"] == "all" or cfg["policy"]["kind"] != "mlp",
-        "algo.search=heads needs a CNF policy (the heads are the flow's output layers)",
-    )
-    require(
-        isinstance(a["normalize_observations"], bool),
-        f"algo.normalize_observations={a['normalize_observations']!r} must be true/false",
-    )
-    require(
-        not a["normalize_observations"] or cfg["policy"]["kind"] == "mlp",
-        "algo.normalize_observations=true needs policy=nn: the CNF controllers act on the "
-        "physical positions and velocities",
-    )
-    per_epoch, per_update = int(cfg["train"]["episodes_per_epoch"]), episodes_per_update(cfg)
-    require(
-        per_epoch % per_update == 0,
-        f"algo.n_delta={a['n_delta']} x algo.episodes_per_direction={a['episodes_per_direction']}"
-        f" gives {per_update} episodes per update (+ and - of each direction), which must divide "
-        f"train.episodes_per_epoch={per_epoch} (every epoch holds whole updates)",
-    )
 
 
 def n_envs(cfg: Config) -> int:

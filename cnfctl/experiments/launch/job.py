@@ -27,8 +27,9 @@ from typing import Any
 from cnfctl import runs, tracking
 from cnfctl.learners.base import Row
 from cnfctl.learners.events import Checkpointed, Event, Finished, Started
-from cnfctl.learners.loop import OnEpoch, RunResult, set_up_process, train, validate
+from cnfctl.learners.loop import OnEpoch, RunResult, set_up_process, train
 from cnfctl.learners.stop import STOP, graceful_stop
+from cnfctl.learners.train_config import validate
 from cnfctl.runs import RunFolder
 
 __all__ = ["TrackingSink", "train_one"]

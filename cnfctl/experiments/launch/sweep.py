@@ -50,8 +50,9 @@ from cnfctl.envs.factory import check_env
 from cnfctl.errors import ConfigError
 from cnfctl.experiments.launch.launchers import Job, run_jobs, validate_launcher
 from cnfctl.experiments.run_artifacts import write_run_artifacts
-from cnfctl.learners.loop import RunResult, validate
+from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP
+from cnfctl.learners.train_config import validate
 from cnfctl.outputs import check_writable
 from cnfctl.runs import RunFolder
 

@@ -18,7 +18,7 @@ from cnfctl.errors import require, require_choice
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.launchers import validate_launcher
 from cnfctl.experiments.references import controller_names
-from cnfctl.learners.loop import validate
+from cnfctl.learners.train_config import validate
 from cnfctl.runs import RunFolder, read_yaml
 
 #: Top-level keys of conf/study.yaml (overrides of these configure the study itself).

@@ -6,9 +6,9 @@
    and the search space ``conf/tune/<tune.space>.yaml`` is read and checked: every key must be a
    training key under ``algo``/``controller``/``flow``/``policy``, every range non-empty
    (``low < high``, ``low > 0`` when ``log``), every choice list non-empty, and every bound and
-   choice must pass :func:`cnfctl.learners.loop.validate` (:mod:`cnfctl.experiments.tune.space`).
-   Any mistake is a one-line :class:`~cnfctl.errors.ConfigError` before a study, a run or a
-   trial exists.
+   choice must pass :func:`cnfctl.learners.train_config.validate`
+   (:mod:`cnfctl.experiments.tune.space`). Any mistake is a one-line
+   :class:`~cnfctl.errors.ConfigError` before a study, a run or a trial exists.
 2. The Optuna study ``tune.study`` is created or continued in the SQLite file ``tune.storage``
    (default ``runs/tune/optuna.db``). A rerun continues it: COMPLETE and PRUNED trials count toward
    ``tune.trials``; trials left RUNNING by a killed process are marked FAIL and not counted. The
@@ -54,8 +54,9 @@ from cnfctl.experiments.launch.sweep import absolute_paths, check_outputs
 from cnfctl.experiments.tune.report import TuneResult, counted, finish, short
 from cnfctl.experiments.tune.space import Setup, load_space, set_values, space_file
 from cnfctl.learners import registry
-from cnfctl.learners.loop import steps_per_epoch, validate
+from cnfctl.learners.loop import steps_per_epoch
 from cnfctl.learners.stop import STOP, graceful_stop
+from cnfctl.learners.train_config import validate
 from cnfctl.outputs import check_writable
 
 #: Keys of the base config that may differ between reruns of one study.
