@@ -136,10 +136,8 @@ def find_run(ref: str, runs_dir: Path) -> RunRecord:
 
 
 def play(cfg: DictConfig) -> PlayResult:
-    """Deterministic rollouts of a trained run; a GIF of the first episode (``cfg.out``)."""
-    import imageio.v3 as iio
-    import torch
-
+    """Deterministic rollouts of a trained run; a GIF of the first episode (``cfg.out``). The
+    settings and the run are checked before torch is imported."""
     require(cfg.run is not None, "run=null: name a run folder or a run id (cnfctl play RUN)")
     for key, low in (("episodes", 1), ("seed", 0), ("gif_every", 1), ("torch_threads", 1)):
         v = cfg[key]
@@ -153,6 +151,9 @@ def play(cfg: DictConfig) -> PlayResult:
         check_replaceable(Path(cfg.out), PLAY_FILES)  # before any work
     rec = find_run(str(cfg.run), Path(str(cfg.runs_dir)))
     runs.check_zip(rec.folder.model)  # a damaged model: one line, before any work
+    import imageio.v3 as iio
+    import torch
+
     torch.set_num_threads(int(cfg.torch_threads))
     model = load_policy(rec.folder.model, algo_of(rec.path))
     env = Overlay(make_env(OmegaConf.to_container(cfg.env, resolve=True), render=True))
