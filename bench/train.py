@@ -35,7 +35,8 @@ from omegaconf import OmegaConf
 
 from cnfctl.config import compose
 from cnfctl.learners.epochs import steps_per_epoch
-from cnfctl.learners.loop import learner, make_vec_env, validate
+from cnfctl.learners.loop import learner, make_vec_env
+from cnfctl.learners.train_config import validate
 
 PPO_POLICIES = ("nn", "cnf_ti", "cnf_n")
 

@@ -7,8 +7,7 @@ each), writes the folder (:class:`cnfctl.runs.RunFolder`) and tells ``sink`` eac
 (:mod:`cnfctl.learners.events`). The job every launcher runs,
 :func:`cnfctl.experiments.launch.job.train_one`, wraps it with the run's lifecycle in the tracking
 store; this module never talks to the store. The config is checked before any run exists, without
-torch, by :func:`cnfctl.learners.train_config.validate` (also importable from here as
-``validate``, for the benchmarks).
+torch, by :func:`cnfctl.learners.train_config.validate`.
 
 **Epochs** (:mod:`cnfctl.learners.epochs`): one epoch holds ``train.episodes_per_epoch`` whole
 episodes of ``env.horizon`` steps, the environments reset from seeds derived from the run's seed,
@@ -62,7 +61,7 @@ from cnfctl.learners.base import Config, Learner, Model, Row
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.events import Checkpointed, EpochDone, Evaluated, Finished, Sink, Started
 from cnfctl.learners.stop import STOP
-from cnfctl.learners.train_config import heldout_train, validate
+from cnfctl.learners.train_config import heldout_train
 from cnfctl.runs import RunFolder
 
 if TYPE_CHECKING:
@@ -76,7 +75,6 @@ __all__ = [
     "set_up_process",
     "steps_per_epoch",
     "train",
-    "validate",
 ]
 
 OnEpoch = Callable[[dict[str, Any]], bool]
