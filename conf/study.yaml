@@ -70,6 +70,11 @@ policies:
   # epochs: epochs 10-105 of the 105 that train). Training is cnf_ti_gz100s_ars's up to epoch 105.
   # Chosen on seeds 4 and 6 (results/levers/wide_selection/). Not the paper's start.
   cnf_ti_gz100w_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.axis_scale=true, "flow.axis_gains=[1000,1000,100]", algo.starts=stratified, algo.validation_starts=wide, algo.select_epochs=20]}
+  # cnf_ti_gz100w_ars with nothing of the per-axis scale learned (algo.search=couplings): the
+  # paper's CNF-TI flow (2 x 16, odd couplings, identity start) and law in fixed per-axis-scaled
+  # coordinates, i.e. fixed consensus gains K = diag(1000, 1000, 100) instead of k = 100 on every
+  # axis (the consensus-gains lever). Not the paper's gains.
+  cnf_ti_fixed_gains_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.axis_scale=true, "flow.axis_gains=[1000,1000,100]", algo.search=couplings, algo.starts=stratified, algo.validation_starts=wide, algo.select_epochs=20]}
 # Overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]. reuse=true: a
 # sitting that adds runs evaluates only them; the cells of runs already in the committed tables
 # are read back from their episodes.csv (same settings only; docs/experiments.md, "Table I").
@@ -97,6 +102,7 @@ targets:
     - {policy: cnf_ti_gz100s_ars, at_least: 10, of: 10}
     - {policy: cnf_ti_gz100s_sched_ars, at_least: 10, of: 10}
     - {policy: cnf_ti_gz100w_ars, at_least: 10, of: 10}
+    - {policy: cnf_ti_fixed_gains_ars, at_least: 10, of: 10}
   steps_to_threshold:  # median env steps to the first deterministic evaluation >= threshold
     - {policy: cnf_ti_ars, at_most: 300000}
     - {policy: cnf_ti_yxz_ars, at_most: 300000}
@@ -105,6 +111,7 @@ targets:
     - {policy: cnf_ti_gz100s_ars, at_most: 300000}
     - {policy: cnf_ti_gz100s_sched_ars, at_most: 300000}
     - {policy: cnf_ti_gz100w_ars, at_most: 300000}
+    - {policy: cnf_ti_fixed_gains_ars, at_most: 300000}
   offsets:            # Table I of the best run: successful trials of the 60 (12 cells x 5)
     - {policy: cnf_ti_ars, at_least: 55}
     - {policy: cnf_n_ars, at_least: 35}
@@ -115,6 +122,7 @@ targets:
     - {policy: cnf_ti_gz100s_ars, at_least: 55}
     - {policy: cnf_ti_gz100s_sched_ars, at_least: 55}
     - {policy: cnf_ti_gz100w_ars, at_least: 55}
+    - {policy: cnf_ti_fixed_gains_ars, at_least: 55}
   offsets_pooled:     # Table I pooled over every run: success rate of all trials
     - {policy: cnf_ti_ars, at_least: 0.85}
     - {policy: cnf_ti_yxz_ars, at_least: 0.85}
@@ -123,6 +131,7 @@ targets:
     - {policy: cnf_ti_gz100s_ars, at_least: 0.85}
     - {policy: cnf_ti_gz100s_sched_ars, at_least: 0.85}
     - {policy: cnf_ti_gz100w_ars, at_least: 0.85}
+    - {policy: cnf_ti_fixed_gains_ars, at_least: 0.85}
   heldout_mean:       # mean over the finished runs of final.json's heldout_success_rate
     - {policy: cnf_ti_ars, at_least: 0.90}
     - {policy: cnf_ti_yxz_ars, at_least: 0.90}
@@ -131,3 +140,4 @@ targets:
     - {policy: cnf_ti_gz100s_ars, at_least: 0.90}
     - {policy: cnf_ti_gz100s_sched_ars, at_least: 0.90}
     - {policy: cnf_ti_gz100w_ars, at_least: 0.90}
+    - {policy: cnf_ti_fixed_gains_ars, at_least: 0.90}

@@ -196,6 +196,17 @@ def _no_runs(tmp: Path) -> bool:
         (["algo=ars", "algo.select=best", "algo.select_epochs=30"], "do not fit in the 95"),
         (["algo=ars", "algo.normalize_observations=true"], "needs policy=nn"),
         (["algo=ars", "algo.warm_start_epochs=2"], "needs a CNF policy with flow.axis_scale=true"),
+        (["algo=ars", "algo.search=couplings"], "it needs flow.axis_scale=true"),
+        (
+            [
+                "algo=ars",
+                "flow.axis_scale=true",
+                "algo.search=couplings",
+                "algo.warm_start_epochs=2",
+            ],
+            "which algo.search=couplings keeps fixed",
+        ),
+        (["algo=ars", "policy=nn", "algo.search=couplings"], "needs a CNF policy"),
     ],
 )
 def test_bad_ars_input_is_one_line_and_leaves_no_run(tmp, args, needle):
@@ -269,3 +280,20 @@ def test_warm_start_searches_the_axis_scale_first(tmp):
     w2 = load_policy(folder / "checkpoints/epoch_0002/model.zip", "ars").weights
     assert torch.equal(w1[~axis], w0[~axis]) and not torch.equal(w1[axis], w0[axis])
     assert not torch.equal(w2[~axis], w1[~axis])
+
+
+def test_searching_the_couplings_keeps_the_axis_gains(tmp):
+    """algo.search=couplings: a trained run moves the couplings; its per-axis scale is still the
+    start's, so the gains K = k e^{2a} are flow.axis_gains."""
+    gains = "flow.axis_gains=[1000,1000,100]"
+    args = [*TINY, "flow.axis_scale=true", gains, "algo.search=couplings"]
+    proc = cnfctl(tmp, "train.epochs=1", "train.gif=false", *args)
+    assert proc.returncode == 0, proc.stderr
+    (folder,) = run_folders(tmp)
+    from cnfctl.learners.registry import load_policy
+
+    mean = load_policy(folder / "model.zip", "ars").policy.mean
+    K = 100.0 * torch.exp(2 * mean.flow.log_scale.detach())
+    torch.testing.assert_close(K, torch.tensor([1000.0, 1000.0, 100.0]), rtol=1e-5, atol=1e-3)
+    heads = [p for n, p in mean.named_parameters() if n.endswith("_W3")]
+    assert any(bool(p.abs().max() > 0) for p in heads)  # identity start: W3 = 0 until searched

@@ -158,6 +158,42 @@ def test_searching_the_heads_only_keeps_the_hidden_layers_fixed() -> None:
     np.testing.assert_allclose(out[0], ref, rtol=1e-10, atol=1e-10)
 
 
+def test_searching_the_couplings_keeps_the_axis_gains_fixed() -> None:
+    """search=couplings: every parameter but the per-axis scale, which stays at axis_gains; the
+    population mean with the couplings perturbed equals the module with only those changed."""
+    from gymnasium import spaces
+
+    from cnfctl.learners.means import MeanPolicy
+
+    gains = [1000.0, 1000.0, 100.0]
+    obs_space, act_space = spaces.Box(-10, 10, (12,)), spaces.Box(-10, 10, (6,))
+    pol = MeanPolicy(
+        obs_space,
+        act_space,
+        kind="cnf_ti",
+        flow_axis_scale=True,
+        flow_axis_gains=gains,
+        search="couplings",
+    ).double()
+    names = pol.searched()
+    every = [n for n, _ in pol.mean.named_parameters()]
+    assert [n for n in every if n not in names] == ["flow.raw"]
+    pop = PopulationMean(pol.mean, names)
+    assert pop.n_params == sum(p.numel() for p in pol.mean.parameters()) - 3
+    w = torch.nn.utils.parameters_to_vector(pol.parameters()).detach()
+    w = w + 0.3 * torch.randn(
+        w.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(4)
+    )
+    obs = 0.2 * torch.randn(1, 4, 12, dtype=torch.float64)
+    out = pop(w[None].numpy(), obs.numpy())
+    torch.nn.utils.vector_to_parameters(w, pol.parameters())
+    K = 100.0 * torch.exp(2 * pol.mean.flow.log_scale)  # still the start gains
+    np.testing.assert_allclose(K.detach().numpy(), gains, rtol=1e-6)
+    with torch.no_grad():
+        ref = pol.mean(obs[0]).numpy()
+    np.testing.assert_allclose(out[0], ref, rtol=1e-10, atol=1e-10)
+
+
 def test_paths_agree_at_the_ars_setting() -> None:
     """CNF-TI 2 x 16 with the axis scale, 32 candidates, one observation each: the numba kernels
     equal the numpy reference (float64, 1e-10)."""

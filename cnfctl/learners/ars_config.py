@@ -49,5 +49,10 @@ def validate(cfg: Config) -> None:
         f"algo.warm_start_epochs={warm} searches the flow's per-axis scale first: it needs a CNF "
         "policy with flow.axis_scale=true",
     )
+    require(
+        warm == 0 or a["search"] != "couplings",
+        f"algo.warm_start_epochs={warm} searches the per-axis scale, which algo.search=couplings "
+        "keeps fixed: use one of the two",
+    )
     require_choice("algo.fitness", a["fitness"], FITNESS)
     validate_search(cfg)

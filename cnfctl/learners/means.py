@@ -325,7 +325,10 @@ class MeanPolicy(BasePolicy):
     ``search`` (:data:`SEARCHES`): ``all`` searches every parameter of the mean; ``heads`` only
     the output layers of the flow's conditioner networks (``W3``, ``b3``) and the per-axis scale:
     the hidden layers keep their initial (random) weights, so the searched ``s`` and ``t`` are
-    linear in fixed random features — a 14x smaller search space for the 2 x 16 flow. What
+    linear in fixed random features — a 14x smaller search space for the 2 x 16 flow;
+    ``couplings`` every parameter but the per-axis scale (``flow.axis_scale=true``), which keeps
+    its start ``flow.axis_gains``: the paper's couplings in fixed per-axis-scaled coordinates,
+    i.e. fixed consensus gains ``K = diag(axis_gains)`` at the identity flow. What
     :meth:`parameters` yields (and the search perturbs); every tensor is still in the state dict.
     """
 
@@ -367,6 +370,8 @@ class MeanPolicy(BasePolicy):
         names = [name for name, _ in self.mean.named_parameters()]
         if self.search == "all":
             return names
+        if self.search == "couplings":
+            return [n for n in names if not n.endswith("raw")]
         return [n for n in names if n.endswith(("_W3", "_b3", ".raw", "raw"))]
 
     def parameters(self, recurse: bool = True) -> Any:  # noqa: ARG002

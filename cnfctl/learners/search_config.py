@@ -40,9 +40,9 @@ STARTS = ("paired", "shared", "stratified")
 VALIDATION_STARTS = ("uniform", "stratified", "wide")
 #: ``algo.select`` values: report the final parameters, or the best on validation starts.
 SELECTIONS = ("last", "best")
-#: ``algo.search`` values: every parameter of the mean, or only the flow's output layers
-#: (:class:`cnfctl.learners.means.MeanPolicy`).
-SEARCHES = ("all", "heads")
+#: ``algo.search`` values: every parameter of the mean, only the flow's output layers, or every
+#: parameter but the per-axis scale (:class:`cnfctl.learners.means.MeanPolicy`).
+SEARCHES = ("all", "heads", "couplings")
 
 
 def episodes_per_update(cfg: Config) -> int:
@@ -99,7 +99,12 @@ def validate_search(cfg: Config) -> None:
     require_choice("algo.search", a["search"], SEARCHES)
     require(
         a["search"] == "all" or cfg["policy"]["kind"] != "mlp",
-        "algo.search=heads needs a CNF policy (the heads are the flow's output layers)",
+        f"algo.search={a['search']} needs a CNF policy (it names parts of the flow)",
+    )
+    require(
+        a["search"] != "couplings" or cfg["flow"]["axis_scale"] is True,
+        "algo.search=couplings keeps the per-axis scale fixed: it needs flow.axis_scale=true "
+        "(without the scale every parameter is a coupling's: use algo.search=all)",
     )
     require(
         isinstance(a["normalize_observations"], bool),

@@ -30,7 +30,9 @@ algo:
   # What is searched. all: every parameter of the mean. heads (CNF policies): the flow's output
   # layers (W3, b3 of every s and t network) and the per-axis scale; the hidden layers keep their
   # random initial weights (s, t linear in fixed random features): 192 instead of 2688 numbers
-  # for CNF-TI's 2 x 16 flow.
+  # for CNF-TI's 2 x 16 flow. couplings (flow.axis_scale=true): every parameter but the per-axis
+  # scale, which stays at flow.axis_gains: the paper's couplings with fixed consensus gains
+  # K = diag(axis_gains) (docs/learning.md).
   search: all
   # Epochs at the start whose directions perturb only the flow's per-axis scale
   # (flow.axis_scale=true): the couplings then start from a learned diagonal. 0 = off.

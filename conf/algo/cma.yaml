@@ -14,7 +14,7 @@ algo:
   episodes_per_direction: 2 # episodes per candidate per generation
   starts: shared            # every candidate ranked on the same start states (see conf/algo/ars.yaml)
   normalize_observations: false  # ARS V2's observation statistics (policy=nn only)
-  search: all               # all | heads (see conf/algo/ars.yaml)
+  search: all               # all | heads | couplings (see conf/algo/ars.yaml)
   select: last              # last | best (see conf/algo/ars.yaml)
   validation_starts: uniform  # uniform | stratified | wide (see conf/algo/ars.yaml)
   select_epochs: 10
