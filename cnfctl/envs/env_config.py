@@ -11,12 +11,11 @@ cnfctl.errors.ConfigError: unknown dual-arm environment key 'horizn' — did you
 
 from __future__ import annotations
 
-import difflib
 from functools import lru_cache
 from typing import Any
 
 from cnfctl.config import load_defaults
-from cnfctl.errors import ConfigError, is_int, is_number, require, require_choice
+from cnfctl.errors import ConfigError, did_you_mean, is_int, is_number, require, require_choice
 
 #: ``start`` values (conf/env/dual_arm.yaml)
 STARTS = ("exact", "best_effort")
@@ -36,8 +35,7 @@ def checked_config(overrides: dict[str, Any], prefix: str = "") -> dict[str, Any
     defaults = default_config()
     unknown = sorted(set(overrides) - set(defaults))
     if unknown:
-        close = difflib.get_close_matches(unknown[0], list(defaults), n=1)
-        hint = f" — did you mean '{prefix}{close[0]}'?" if close else ""
+        hint = did_you_mean(prefix + unknown[0], [prefix + key for key in defaults])
         raise ConfigError(
             f"unknown dual-arm environment key '{prefix}{unknown[0]}'{hint} "
             f"(keys of conf/env/dual_arm.yaml: {', '.join(sorted(defaults))})"
