@@ -293,7 +293,7 @@ def test_committed_axis_1e6_figure_is_what_report_draws(tmp_path: Path) -> None:
 
 def test_run_label_names_the_start_gains() -> None:
     """Runs started from given per-axis gains (flow.axis_gains) are not drawn as the plain
-    axis-scale variant."""
+    axis-scale variant; with the scale not searched (algo.search=couplings) the gains are fixed."""
     from cnfctl.experiments.figures import run_label
 
     cfg = {"policy": {"kind": "cnf_ti"}, "algo": {"name": "ars"}}
@@ -304,3 +304,5 @@ def test_run_label_names_the_start_gains() -> None:
         run_label({**cfg, "flow": started})
         == "CNF-TI (ARS, axis scale, from K = diag(1000, 1000, 50))"
     )
+    fixed = {**cfg, "algo": {"name": "ars", "search": "couplings"}, "flow": started}
+    assert run_label(fixed) == "CNF-TI (ARS, fixed K = diag(1000, 1000, 50))"

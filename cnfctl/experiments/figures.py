@@ -69,16 +69,18 @@ def run_label(cfg: Mapping[str, Any], tuned: str | None = None) -> str:
         notes.append("tuned")
     if _get(cfg, "algo.sde_features") == "relative":
         notes.append("exploration=gains")
-    if _get(cfg, "flow.axis_scale") and _get(cfg, "flow.layers", 0) > 0:
+    fixed = _get(cfg, "algo.search") == "couplings"  # the per-axis scale is not searched
+    if _get(cfg, "flow.axis_scale") and _get(cfg, "flow.layers", 0) > 0 and not fixed:
         notes.append("axis scale")
     gains = _get(cfg, "flow.axis_gains")
     if gains is not None:
-        notes.append("from K = diag(" + ", ".join(f"{float(g):g}" for g in gains) + ")")
+        K = "K = diag(" + ", ".join(f"{float(g):g}" for g in gains) + ")"
+        notes.append(f"fixed {K}" if fixed else f"from {K}")
     if _get(cfg, "flow.length_scale", 1.0) not in (1.0, None):
         notes.append(f"length scale {_get(cfg, 'flow.length_scale'):g} m")
     if _get(cfg, "flow.order", "xyz") != "xyz":
         notes.append(f"flow axes {_get(cfg, 'flow.order')}")
-    if _get(cfg, "algo.search", "all") != "all":
+    if _get(cfg, "algo.search", "all") not in ("all", "couplings"):
         notes.append(f"search {_get(cfg, 'algo.search')}")
     return f"{name} ({', '.join(notes)})"
 
