@@ -130,25 +130,25 @@ def test_wrong_weight_shape_is_refused() -> None:
         pop(np.zeros((2, pop.n_params + 1)), np.zeros((2, 1, 12)))
 
 
-def test_searching_the_heads_only_keeps_the_hidden_layers_fixed() -> None:
-    """search=heads: the vector holds the output layers and the axis scale; the population mean
-    with those entries perturbed equals the module with only those parameters changed."""
+def _search_policy(search: str, **kwargs: object):
+    """A float64 CNF-TI :class:`MeanPolicy` with the per-axis scale and ``search``."""
     from gymnasium import spaces
 
     from cnfctl.learners.means import MeanPolicy
 
     obs_space, act_space = spaces.Box(-10, 10, (12,)), spaces.Box(-10, 10, (6,))
-    pol = MeanPolicy(obs_space, act_space, kind="cnf_ti", flow_axis_scale=True, search="heads")
-    pol = pol.double()
-    names = pol.searched()
-    assert names and all(n.endswith(("_W3", "raw")) for n in names)  # odd flow: no b3
-    n = sum(p.numel() for p in pol.parameters())
-    assert n == 4 * 2 * 16 * 3 // 2 + 3  # 4 couplings: s, t heads of 16 x (2 or 1), + 3 scales
-    pop = PopulationMean(pol.mean, names)
-    assert pop.n_params == n < sum(p.numel() for p in pol.mean.parameters()) / 10
+    return MeanPolicy(
+        obs_space, act_space, kind="cnf_ti", flow_axis_scale=True, search=search, **kwargs
+    ).double()
+
+
+def _assert_population_equals_module(pol, seed: int) -> None:
+    """The population mean of the searched vector, perturbed, equals the module with only the
+    searched parameters changed (float64, 1e-10)."""
+    pop = PopulationMean(pol.mean, pol.searched())
     w = torch.nn.utils.parameters_to_vector(pol.parameters()).detach()
     w = w + 0.3 * torch.randn(
-        w.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(3)
+        w.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)
     )
     obs = 0.2 * torch.randn(1, 4, 12, dtype=torch.float64)
     out = pop(w[None].numpy(), obs.numpy())
@@ -156,42 +156,32 @@ def test_searching_the_heads_only_keeps_the_hidden_layers_fixed() -> None:
     with torch.no_grad():
         ref = pol.mean(obs[0]).numpy()
     np.testing.assert_allclose(out[0], ref, rtol=1e-10, atol=1e-10)
+
+
+def test_searching_the_heads_only_keeps_the_hidden_layers_fixed() -> None:
+    """search=heads: the vector holds the output layers and the axis scale; the population mean
+    with those entries perturbed equals the module with only those parameters changed."""
+    pol = _search_policy("heads")
+    names = pol.searched()
+    assert names and all(n.endswith(("_W3", "raw")) for n in names)  # odd flow: no b3
+    n = sum(p.numel() for p in pol.parameters())
+    assert n == 4 * 2 * 16 * 3 // 2 + 3  # 4 couplings: s, t heads of 16 x (2 or 1), + 3 scales
+    assert PopulationMean(pol.mean, names).n_params == n
+    assert n < sum(p.numel() for p in pol.mean.parameters()) / 10
+    _assert_population_equals_module(pol, seed=3)
 
 
 def test_searching_the_couplings_keeps_the_axis_gains_fixed() -> None:
     """search=couplings: every parameter but the per-axis scale, which stays at axis_gains; the
     population mean with the couplings perturbed equals the module with only those changed."""
-    from gymnasium import spaces
-
-    from cnfctl.learners.means import MeanPolicy
-
     gains = [1000.0, 1000.0, 100.0]
-    obs_space, act_space = spaces.Box(-10, 10, (12,)), spaces.Box(-10, 10, (6,))
-    pol = MeanPolicy(
-        obs_space,
-        act_space,
-        kind="cnf_ti",
-        flow_axis_scale=True,
-        flow_axis_gains=gains,
-        search="couplings",
-    ).double()
+    pol = _search_policy("couplings", flow_axis_gains=gains)
     names = pol.searched()
     every = [n for n, _ in pol.mean.named_parameters()]
     assert [n for n in every if n not in names] == ["flow.raw"]
-    pop = PopulationMean(pol.mean, names)
-    assert pop.n_params == sum(p.numel() for p in pol.mean.parameters()) - 3
-    w = torch.nn.utils.parameters_to_vector(pol.parameters()).detach()
-    w = w + 0.3 * torch.randn(
-        w.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(4)
-    )
-    obs = 0.2 * torch.randn(1, 4, 12, dtype=torch.float64)
-    out = pop(w[None].numpy(), obs.numpy())
-    torch.nn.utils.vector_to_parameters(w, pol.parameters())
+    _assert_population_equals_module(pol, seed=4)
     K = 100.0 * torch.exp(2 * pol.mean.flow.log_scale)  # still the start gains
     np.testing.assert_allclose(K.detach().numpy(), gains, rtol=1e-6)
-    with torch.no_grad():
-        ref = pol.mean(obs[0]).numpy()
-    np.testing.assert_allclose(out[0], ref, rtol=1e-10, atol=1e-10)
 
 
 def test_paths_agree_at_the_ars_setting() -> None:
