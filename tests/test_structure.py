@@ -196,9 +196,10 @@ BAD_TRAIN_CONFIGS = {
     "ars": (["algo=ars", "algo.n_delta=0"], "algo.n_top=8 must not exceed algo.n_delta=0"),
     "ppo": (["algo=ppo", "algo.gamma=2"], "algo.gamma=2 must be in (0, 1]"),
     "cma": (["algo=cma", "algo.diagonal=3"], "algo.diagonal=3 must be true/false"),
+    "env": (["env.horizon=0"], "env.horizon=0 must be a positive integer"),
 }
 #: Refuses each config as ``cnfctl train`` does (compose and validate every sweep point), then
-#: says which of torch and SB3 were imported.
+#: says which of torch, SB3 and PyBullet were imported.
 REFUSE_AND_LIST = """
 import json, sys
 from cnfctl.errors import ConfigError
@@ -209,14 +210,15 @@ for name, (overrides, _) in json.loads(sys.argv[1]).items():
         prepare(overrides)
     except ConfigError as exc:
         errors[name] = str(exc)
-heavy = [m for m in ("torch", "stable_baselines3", "sb3_contrib") if m in sys.modules]
+heavy = [m for m in ("torch", "stable_baselines3", "sb3_contrib", "pybullet") if m in sys.modules]
 print(json.dumps({"errors": errors, "imported": heavy}))
 """
 
 
 def test_a_bad_training_config_is_refused_before_torch_is_imported(tmp_path) -> None:
     """Checking a training config (cnfctl.learners.train_config, the policies' and each
-    learner's config module) imports neither torch nor SB3: a bad input costs no torch start."""
+    learner's config module, the environment's) imports neither torch, SB3 nor PyBullet: a bad
+    input costs no torch start."""
     proc = subprocess.run(
         [sys.executable, "-c", REFUSE_AND_LIST, json.dumps(BAD_TRAIN_CONFIGS)],
         cwd=tmp_path,

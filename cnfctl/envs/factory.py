@@ -30,8 +30,8 @@ def make_env(env_cfg: Mapping[str, Any], render: bool = False) -> Any:
 
 
 def validate(env_cfg: Mapping[str, Any]) -> None:
-    """The environment's checks of every key of ``env_cfg`` (``env.<key>=…`` in the message)."""
-    import_pybullet_quietly()
+    """The environment's checks of every key of ``env_cfg`` (``env.<key>=…`` in the message);
+    neither PyBullet nor torch is imported for them."""
     from cnfctl.envs.env_config import checked_config
 
     checked_config(dict(env_cfg), prefix="env.")
