@@ -34,6 +34,22 @@ TINY = [
 ]
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    """With pytest-xdist workers (``make test``), before they start: compile the numba kernels
+    the suite uses into numba's cache, in three processes (tests/compile_kernels.py), so that no
+    worker or CLI subprocess compiles one again. Only speed depends on it."""
+    parallel = getattr(config.option, "numprocesses", None)
+    if hasattr(config, "workerinput") or not parallel:
+        return
+    if os.environ.get("CNFCTL_KERNELS", "numba") != "numba":
+        return
+    script = str(Path(__file__).with_name("compile_kernels.py"))
+    parts = ("float32", "float64", "population")
+    procs = [subprocess.Popen([sys.executable, script, part]) for part in parts]
+    for proc in procs:
+        proc.wait()
+
+
 def cli_env(tmp: Path, **extra: str) -> dict[str, str]:
     """The environment of a ``cnfctl`` subprocess run in ``tmp``: its store ``tmp/mlflow.db``,
     no Python warnings on stderr (the tests read stderr), plus ``extra``."""
