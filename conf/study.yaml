@@ -73,7 +73,7 @@ policies:
   # cnf_ti_gz100w_ars with nothing of the per-axis scale learned (algo.search=couplings): the
   # paper's CNF-TI flow (2 x 16, odd couplings, identity start) and law in fixed per-axis-scaled
   # coordinates, i.e. fixed consensus gains K = diag(1000, 1000, 100) instead of k = 100 on every
-  # axis (the consensus-gains lever). Not the paper's gains.
+  # axis (the consensus-gains lever; results/levers/fixed_gains/). Not the paper's gains.
   cnf_ti_fixed_gains_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.axis_scale=true, "flow.axis_gains=[1000,1000,100]", algo.search=couplings, algo.starts=stratified, algo.validation_starts=wide, algo.select_epochs=20]}
 # Overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]. reuse=true: a
 # sitting that adds runs evaluates only them; the cells of runs already in the committed tables

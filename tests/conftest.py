@@ -35,11 +35,13 @@ TINY = [
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """With pytest-xdist workers (``make test``), before they start: compile the numba kernels
-    the suite uses into numba's cache, in three processes (tests/compile_kernels.py), so that no
-    worker or CLI subprocess compiles one again. Only speed depends on it."""
+    """For the whole suite on pytest-xdist workers (``make test``), before they start: compile
+    the numba kernels the suite uses into numba's cache, in three processes
+    (tests/compile_kernels.py), so that no worker or CLI subprocess compiles one again. Only
+    speed depends on it; a run of chosen test files skips it."""
     parallel = getattr(config.option, "numprocesses", None)
-    if hasattr(config, "workerinput") or not parallel:
+    whole = config.args_source == pytest.Config.ArgsSource.TESTPATHS
+    if hasattr(config, "workerinput") or not parallel or not whole:
         return
     if os.environ.get("CNFCTL_KERNELS", "numba") != "numba":
         return
