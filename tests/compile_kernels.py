@@ -3,16 +3,18 @@
 On a fresh clone the cache (``cnfctl/core/__pycache__``) is empty, and every pytest worker and
 every CLI subprocess that reaches a kernel first compiles it itself (tens of seconds per kernel
 and hidden width, cnfctl/core/flow_kernels.py), several of them at once. tests/conftest.py runs
-this script in three processes (the float32 flows, the float64 flows, the population means;
-about 110, 100 and 60 CPU seconds) before the workers start, so that every later process loads
-the kernels instead. Only speed depends on it: a kernel it misses is compiled where it is first
-called, as without it.
+this script before the workers start; it compiles in three processes (:data:`PARTS`: the float32
+flows, the float64 flows, the population means; about 110, 100 and 60 CPU seconds), so that
+every later process loads the kernels instead. Only speed depends on it: a kernel it misses is
+compiled where it is first called, as without it.
 
-    python tests/compile_kernels.py float32 | float64 | population
+    python tests/compile_kernels.py            # every part, each in its own process
+    python tests/compile_kernels.py float32    # one part (float32 | float64 | population)
 """
 
 from __future__ import annotations
 
+import subprocess
 import sys
 
 import numpy as np
@@ -61,9 +63,15 @@ PARTS = {
 }
 
 
-def main(part: str) -> None:
-    PARTS[part]()
+def main(part: str | None = None) -> None:
+    """Compile ``part``, or every part of :data:`PARTS` in a process of its own."""
+    if part is not None:
+        PARTS[part]()
+        return
+    procs = [subprocess.Popen([sys.executable, __file__, name]) for name in PARTS]
+    for proc in procs:
+        proc.wait()
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(*sys.argv[1:2])

@@ -36,20 +36,16 @@ TINY = [
 
 def pytest_configure(config: pytest.Config) -> None:
     """For the whole suite on pytest-xdist workers (``make test``), before they start: compile
-    the numba kernels the suite uses into numba's cache, in three processes
-    (tests/compile_kernels.py), so that no worker or CLI subprocess compiles one again. Only
-    speed depends on it; a run of chosen test files skips it."""
+    the numba kernels the suite uses into numba's cache (tests/compile_kernels.py, in parallel
+    processes), so that no worker or CLI subprocess compiles one again. Only speed depends on it;
+    a run of chosen test files skips it."""
     parallel = getattr(config.option, "numprocesses", None)
     whole = config.args_source == pytest.Config.ArgsSource.TESTPATHS
     if hasattr(config, "workerinput") or not parallel or not whole:
         return
     if os.environ.get("CNFCTL_KERNELS", "numba") != "numba":
         return
-    script = str(Path(__file__).with_name("compile_kernels.py"))
-    parts = ("float32", "float64", "population")
-    procs = [subprocess.Popen([sys.executable, script, part]) for part in parts]
-    for proc in procs:
-        proc.wait()
+    subprocess.run([sys.executable, str(Path(__file__).with_name("compile_kernels.py"))])
 
 
 def cli_env(tmp: Path, **extra: str) -> dict[str, str]:
