@@ -42,7 +42,17 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-__all__ = ["AxisScaledFlow", "LengthScaledFlow"]
+__all__ = ["AxisScaledFlow", "LengthScaledFlow", "is_axis_scale"]
+
+
+def is_axis_scale(name: str) -> bool:
+    """Whether the parameter named ``name`` (a dotted path in a module) is the raw per-axis
+    scale :attr:`AxisScaledFlow.raw` of a flow.
+
+    >>> is_axis_scale("flow.raw"), is_axis_scale("raw"), is_axis_scale("flow.flow.c0_s_W3")
+    (True, True, False)
+    """
+    return name.rsplit(".", 1)[-1] == AxisScaledFlow.SCALE
 
 
 class AxisScaledFlow(nn.Module):
@@ -51,6 +61,9 @@ class AxisScaledFlow(nn.Module):
     Attributes ``d``, ``odd``, ``layers`` are the inner flow's (what the controllers check);
     ``raw`` (d) is the trainable parameter, ``log_scale`` the bounded ``a``.
     """
+
+    #: The name of the trainable per-axis parameter (what the searches pick out by name).
+    SCALE = "raw"
 
     def __init__(self, flow: nn.Module, log_scale: Sequence[float] | None = None) -> None:
         """``log_scale``: the start value of ``a`` (d numbers inside ``(−bound, bound)``);

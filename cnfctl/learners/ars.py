@@ -33,6 +33,7 @@ import torch
 from sb3_contrib import ARS
 from stable_baselines3.common.utils import LinearSchedule
 
+from cnfctl.core.axis_scale import is_axis_scale
 from cnfctl.learners import ars_config
 from cnfctl.learners.base import Config, silence
 from cnfctl.learners.compat import custom_objects
@@ -89,7 +90,7 @@ class BatchedARS(ARS):
     def _axis_mask(self) -> torch.Tensor:
         """1 on the per-axis scale's entries of the parameter vector, 0 elsewhere."""
         mask = [
-            torch.full((p.numel(),), float(name.endswith("raw")))
+            torch.full((p.numel(),), float(is_axis_scale(name)))
             for name, p in zip(self.policy.searched(), self.policy.parameters(), strict=True)
         ]
         return torch.cat(mask)

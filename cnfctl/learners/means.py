@@ -29,7 +29,7 @@ from torch import nn
 
 from cnfctl.config import load_defaults
 from cnfctl.core import controllers, graphs
-from cnfctl.core.axis_scale import AxisScaledFlow, LengthScaledFlow
+from cnfctl.core.axis_scale import AxisScaledFlow, LengthScaledFlow, is_axis_scale
 from cnfctl.core.flows import Flow
 from cnfctl.errors import ConfigError, require_choice
 from cnfctl.learners.policy_config import (
@@ -371,8 +371,8 @@ class MeanPolicy(BasePolicy):
         if self.search == "all":
             return names
         if self.search == "couplings":
-            return [n for n in names if not n.endswith("raw")]
-        return [n for n in names if n.endswith(("_W3", "_b3", ".raw", "raw"))]
+            return [n for n in names if not is_axis_scale(n)]
+        return [n for n in names if n.endswith(("_W3", "_b3")) or is_axis_scale(n)]
 
     def parameters(self, recurse: bool = True) -> Any:  # noqa: ARG002
         """The searched parameters of the mean (see ``search``)."""

@@ -101,7 +101,7 @@ class PopulationMean:
             self.length, flow, prefix = flow.length, flow.flow, prefix + "flow."
         self.axis_scale = isinstance(flow, AxisScaledFlow)  # φ_c(diag(e^a) x)
         self.axis_bound = float(getattr(flow, "bound", 0.0))
-        self.axis_key = prefix + "raw"
+        self.axis_key = prefix + AxisScaledFlow.SCALE
         inner = flow.flow if self.axis_scale else flow
         self.prefix = prefix + "flow." if self.axis_scale else prefix
         self.layers = int(inner.layers)
