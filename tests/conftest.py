@@ -2,8 +2,10 @@
 subprocess and a fresh tracking store per test.
 
 Test modules import the constants and helpers (``from conftest import CNFCTL, TINY, cli_env,
-run_cli``); the fixtures
-``template_db`` and ``tmp`` are found by pytest.
+run_cli``); the fixtures ``template_db`` and ``tmp`` are found by pytest. A blocking ``cnfctl``
+command runs through :func:`run_command` (``subprocess.run`` with the output captured, the
+process forked from a warm one: tests/forked_cli.py); a test that signals the process, or looks
+at what a fresh interpreter imports, starts it with ``subprocess`` itself.
 """
 
 from __future__ import annotations
@@ -15,9 +17,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from forked_cli import CNFCTL, run_command  # noqa: F401 (the test modules import them here)
 
-#: The installed ``cnfctl`` entry point of this interpreter's environment.
-CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
 #: The end of a tiny run, for tests that do not look at it: a held-out evaluation of 2 episodes
 #: (not conf/train's 100) and no rollout.gif (learning_curve.png is always written). A test of
 #: those artifacts sets them back (tests/test_learners.py, tests/test_ui.py).
@@ -60,15 +61,9 @@ def cli_env(tmp: Path, **extra: str) -> dict[str, str]:
 
 
 def run_cli(tmp: Path, *args: str, timeout: float = 300, **env: str) -> subprocess.CompletedProcess:
-    """``cnfctl ARGS...`` run in ``tmp`` (:func:`cli_env`, plus ``env``), its output captured."""
-    return subprocess.run(
-        [CNFCTL, *args],
-        cwd=tmp,
-        env=cli_env(tmp, **env),
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    """``cnfctl ARGS...`` run in ``tmp`` (:func:`cli_env`, plus ``env``), its output captured
+    (a process forked from a warm one: tests/forked_cli.py)."""
+    return run_command([CNFCTL, *args], cwd=tmp, env=cli_env(tmp, **env), timeout=timeout)
 
 
 @pytest.fixture(scope="session")

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import QUICK_END, cli_env
+from conftest import QUICK_END, cli_env, run_command
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore::DeprecationWarning"),  # SQLAlchemy in mlflow
@@ -26,14 +26,7 @@ EVAL = [H, "offsets=[0.05,0.3]", "trials=3"]
 
 
 def cli(tmp: Path, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "cnfctl.cli", *args],
-        cwd=tmp,
-        env=cli_env(tmp),
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
+    return run_command([sys.executable, "-m", "cnfctl.cli", *args], tmp, cli_env(tmp), 240)
 
 
 def read_csv(path: Path) -> list[list[str]]:

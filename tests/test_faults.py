@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL, TINY, cli_env, shared_store
+from conftest import CNFCTL, TINY, cli_env, run_command, shared_store
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -35,14 +35,7 @@ env_of = cli_env
 def run(
     tmp: Path, *args: str, timeout: float = 300, prefix=(), **env
 ) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [*prefix, CNFCTL, *args],
-        cwd=tmp,
-        env=env_of(tmp, **env),
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return run_command([*prefix, CNFCTL, *args], tmp, env_of(tmp, **env), timeout)
 
 
 def start(tmp: Path, *args: str, **env) -> subprocess.Popen:

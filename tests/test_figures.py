@@ -258,12 +258,13 @@ def test_committed_doc_figures_are_what_the_code_draws(name: str, tmp_path: Path
 def test_committed_study_figure_is_what_the_study_draws(tmp_path: Path) -> None:
     """results/learning_curves.png is `cnfctl study --report-only`'s: redrawn into another
     folder, the same size and figure spec; a row per learner; CNF-TI the palette's blue."""
-    import subprocess
     import sys
 
-    proc = subprocess.run(
+    from conftest import run_command
+
+    proc = run_command(
         [sys.executable, "-m", "cnfctl.cli", "study", "--report-only", "--out", str(tmp_path)],
-        capture_output=True, text=True, cwd=REPO, timeout=300,
+        cwd=REPO, timeout=300,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     committed = REPO / "results" / "learning_curves.png"

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_command
 from omegaconf import OmegaConf
 
 from cnfctl.config import CONF_DIR, load_defaults
@@ -115,10 +116,7 @@ def cli(tmp: Path, *args: str) -> subprocess.CompletedProcess:
         "MLFLOW_TRACKING_URI": f"sqlite:///{tmp}/mlflow.db",
         "PYTHONWARNINGS": "ignore",
     }
-    return subprocess.run(
-        [sys.executable, "-m", "cnfctl.cli", *args],
-        cwd=tmp, env=env, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+    return run_command([sys.executable, "-m", "cnfctl.cli", *args], tmp, env, 300)
 
 
 def test_eval_heldout_adds_the_keys_to_a_committed_run_and_keeps_the_others(tmp_path):

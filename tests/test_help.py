@@ -5,11 +5,9 @@ units, and usage lines in plain words."""
 from __future__ import annotations
 
 import re
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
+from conftest import CNFCTL, run_command
 
 from cnfctl.config import load_defaults
 
@@ -32,10 +30,8 @@ COMMANDS = [
 
 
 def help_of(*command: str) -> str:
-    proc = subprocess.run(
-        [str(Path(sys.executable).with_name("cnfctl")), *command, "--help"],
-        capture_output=True,
-        text=True,
+    proc = run_command(
+        [CNFCTL, *command, "--help"],
         timeout=120,
         env={"COLUMNS": "200", "PATH": "/usr/bin:/bin", "TERM": "dumb"},
     )

@@ -15,7 +15,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from conftest import QUICK_END
+from conftest import CNFCTL, QUICK_END, run_command
 
 from cnfctl import tracking
 
@@ -23,7 +23,6 @@ from cnfctl import tracking
 # too long beside the rest of `make test`; `make test-slow` runs it
 pytestmark = [pytest.mark.filterwarnings("ignore::DeprecationWarning"), pytest.mark.slow]
 
-CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
 EPOCHS = 2
 TINY = [
     f"train.epochs={EPOCHS}",
@@ -77,14 +76,7 @@ def test_eight_parallel_trains_against_an_mlflow_server(server: str, tmp_path: P
     work.mkdir()
     env = {**os.environ, "MLFLOW_TRACKING_URI": server, "PYTHONWARNINGS": "ignore"}
     args = ["train", "seed=0..7", *TINY, "launcher=local", "launcher.jobs=2"]
-    proc = subprocess.run(
-        [CNFCTL, *args, f"tracking.uri={server}"],
-        cwd=work,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    proc = run_command([CNFCTL, *args, f"tracking.uri={server}"], work, env, 600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     parent_id = proc.stdout.strip().splitlines()[-1].split(":", 1)[1].strip()
 

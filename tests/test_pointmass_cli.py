@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_command
 
 CNFCTL = [sys.executable, "-m", "cnfctl.cli"]
 
@@ -18,14 +19,7 @@ V_TOL = 1e-8
 
 def run(args: list[str], tmp_path: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{tmp_path}/mlflow.db"}
-    return subprocess.run(
-        [*CNFCTL, "demo", "pointmass", *args],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    return run_command([*CNFCTL, "demo", "pointmass", *args], tmp_path, env, 300)
 
 
 def pairwise(x: np.ndarray) -> np.ndarray:

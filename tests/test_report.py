@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import QUICK_END
+from conftest import QUICK_END, run_command
 
 from cnfctl.experiments import report
 from cnfctl.runs import load_runs
@@ -43,10 +43,8 @@ def test_report_exports_and_summarises(tmp_path: Path) -> None:
     fake_run(runs / "c", "nn", 0, [0.0, 0.0, 0.0])
     fake_run(runs / "d", "cnf_ti", 2, [0.0, 1.0, 1.0])
     export = tmp_path / "results"
-    res = subprocess.run(
+    res = run_command(
         [sys.executable, "-m", "cnfctl.cli", "report", str(runs), "--export", str(export)],
-        capture_output=True,
-        text=True,
         cwd=tmp_path,
     )
     assert res.returncode == 0, res.stderr
@@ -92,10 +90,8 @@ def test_an_exported_config_keeps_what_reproduces_the_run(tmp_path: Path) -> Non
 
 
 def test_report_on_empty_folder_is_one_line_error(tmp_path: Path) -> None:
-    res = subprocess.run(
+    res = run_command(
         [sys.executable, "-m", "cnfctl.cli", "report", str(tmp_path)],
-        capture_output=True,
-        text=True,
         cwd=tmp_path,
     )
     assert res.returncode == 2
@@ -110,12 +106,10 @@ def _cli(cwd: Path, db: Path, *args: str) -> subprocess.CompletedProcess:
     import os
 
     env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{db}", "PYTHONWARNINGS": "ignore"}
-    return subprocess.run(
+    return run_command(
         [sys.executable, "-m", "cnfctl.cli", *args],
         cwd=cwd,
         env=env,
-        capture_output=True,
-        text=True,
         timeout=240,
     )
 
@@ -247,10 +241,8 @@ def test_report_is_logged_to_mlflow(tmp_path: Path) -> None:
     runs = tmp_path / "runs_in"
     fake_run(runs / "a", "cnf_ti", 0, [0.0, 1.0])
     env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{tmp_path}/mlflow.db"}
-    res = subprocess.run(
+    res = run_command(
         [sys.executable, "-m", "cnfctl.cli", "report", str(runs), "--out", str(tmp_path / "rep")],
-        capture_output=True,
-        text=True,
         cwd=tmp_path,
         env=env,
     )
@@ -301,9 +293,9 @@ def test_report_of_a_results_tree_names_it_and_finds_its_table_i(tmp_path: Path)
     (tmp_path / "res" / "offsets").mkdir()
     table = TABLE.format(rid="abc", cell="4/5").replace("| cnf_ti |", "| cnf_ti_ars |")
     (tmp_path / "res" / "offsets" / "table.md").write_text(table)
-    res = subprocess.run(
+    res = run_command(
         [sys.executable, "-m", "cnfctl.cli", "report", "res/runs", "--no-mlflow"],
-        capture_output=True, text=True, cwd=tmp_path,
+        cwd=tmp_path,
     )  # fmt: skip
     assert res.returncode == 0, res.stderr
     text = (tmp_path / "runs" / "reports" / "res-runs" / "README.md").read_text()

@@ -10,7 +10,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL, QUICK_END, cli_env
+from conftest import CNFCTL, QUICK_END, cli_env, run_command
 
 from cnfctl.config import ConfigError
 from cnfctl.experiments.study import readme as study_readme
@@ -38,14 +38,7 @@ TINY = [
 
 
 def run(tmp: Path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [CNFCTL, "study", *args],
-        cwd=tmp,
-        env=cli_env(tmp),
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return run_command([CNFCTL, "study", *args], tmp, cli_env(tmp), timeout)
 
 
 def finals(results: Path) -> dict[str, float]:

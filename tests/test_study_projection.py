@@ -5,11 +5,8 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
-from pathlib import Path
 
-CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
+from conftest import CNFCTL, run_command
 
 
 def test_dry_run_projects_the_study_from_the_measured_runs(tmp_path):
@@ -18,13 +15,11 @@ def test_dry_run_projects_the_study_from_the_measured_runs(tmp_path):
         (runs / f"seed{seed}").mkdir(parents=True)
         (runs / f"seed{seed}" / "final.json").write_text(json.dumps({"wall_clock_s": wall}))
     env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{tmp_path}/mlflow.db"}
-    proc = subprocess.run(
+    proc = run_command(
         [CNFCTL, "study", "--dry-run", "results=results", "only=[cnf_ti]", "seeds=0..2"],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
+        tmp_path,
+        env,
+        300,
     )
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout.splitlines()

@@ -9,7 +9,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL, QUICK_END
+from conftest import CNFCTL, QUICK_END, run_command
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -33,14 +33,8 @@ def tune(tmp: Path, *args: str, timeout: float = 240) -> subprocess.CompletedPro
         f"tune.out={tmp}/tune",
         f"tune.write_to={tmp}/tuned/cnf_ti.yaml",
     ]
-    return subprocess.run(
-        [CNFCTL, "tune", *outputs, *args],
-        cwd=tmp,
-        env={**os.environ, "PYTHONWARNINGS": "ignore"},
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    return run_command([CNFCTL, "tune", *outputs, *args], tmp, env, timeout)
 
 
 def trial_runs(tmp: Path) -> tuple[list, set[str]]:

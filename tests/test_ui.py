@@ -17,7 +17,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
-from conftest import CNFCTL, UI_TINY, cli_env
+from conftest import CNFCTL, UI_TINY, cli_env, run_command
 
 from cnfctl import tracking
 from cnfctl.experiments.ui import VIEW_KEY, VIEW_TAG, alive, descendants, view_state
@@ -193,17 +193,11 @@ def test_ui_refuses_a_port_in_use_and_a_bad_port_in_one_line(tmp_path: Path) -> 
         other.bind(("127.0.0.1", 0))
         other.listen()
         port = other.getsockname()[1]
-        busy = subprocess.run(
-            [CNFCTL, "ui", f"port={port}"], cwd=tmp_path, env=_env(tmp_path),
-            capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
+        busy = run_command([CNFCTL, "ui", f"port={port}"], tmp_path, _env(tmp_path), 120)
     assert busy.returncode == 2, busy.stderr
     assert busy.stderr.startswith(f"error: port={port} is in use on 127.0.0.1")
     assert len(busy.stderr.splitlines()) == 1 and "MLflow UI" not in busy.stdout
     assert not (tmp_path / "mlflow.db").exists()  # refused before the store was touched
-    bad = subprocess.run(
-        [CNFCTL, "ui", "port=99999"], cwd=tmp_path, env=_env(tmp_path),
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+    bad = run_command([CNFCTL, "ui", "port=99999"], tmp_path, _env(tmp_path), 120)
     assert bad.returncode == 2
     assert bad.stderr == "error: port=99999 must be a port number in 1..65535\n"

@@ -12,7 +12,6 @@ import re
 import shutil
 import signal
 import subprocess
-import sys
 import urllib.parse
 from pathlib import Path
 
@@ -37,10 +36,9 @@ if sync_playwright is None or not os.path.exists(CHROMIUM):
         "needs playwright and Debian's chromium: run `make browser`", allow_module_level=True
     )
 
-from conftest import UI_TINY  # noqa: E402 - after the skip above
+from conftest import CNFCTL, UI_TINY, run_command  # noqa: E402 - after the skip above
 from test_ui import free_port  # noqa: E402
 
-CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
 TINY = [*UI_TINY, "train.gif=false", "train.progress=false"]  # no rollout.gif: not looked at
 #: Chromium's flags: headless, no network of its own (updates, sync, QUIC), a fresh profile.
 ARGS = [
@@ -72,10 +70,9 @@ def ui(tmp_path_factory: pytest.TempPathFactory, ui_sweep: dict):
     (links printed, base URL, terminal file, store folder)."""
     tmp = tmp_path_factory.mktemp("browser")
     shutil.copy(ui_sweep["tmp"] / "mlflow.db", tmp / "mlflow.db")
-    proc = subprocess.run(
-        [CNFCTL, "train", "policy=cnf_ti,nn", "seed=0,1", *TINY], cwd=tmp, env=_env(tmp),
-        capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+    proc = run_command(
+        [CNFCTL, "train", "policy=cnf_ti,nn", "seed=0,1", *TINY], tmp, _env(tmp), 600
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     port = free_port()
     out = tmp / "ui.log"
