@@ -75,6 +75,9 @@ policies:
   # coordinates, i.e. fixed consensus gains K = diag(1000, 1000, 100) instead of k = 100 on every
   # axis (the consensus-gains lever; results/levers/fixed_gains/). Not the paper's gains.
   cnf_ti_fixed_gains_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.axis_scale=true, "flow.axis_gains=[1000,1000,100]", algo.search=couplings, algo.starts=stratified, algo.validation_starts=wide, algo.select_epochs=20]}
+  # cnf_ti_fixed_gains_ars with the vertical gain 150 instead of 100: K = diag(1000, 1000, 150),
+  # still fixed, the paper's flow. Chosen on fresh seeds 100-102 (results/levers/gains_z_fixed/).
+  cnf_ti_fixed_kz150_ars: {policy: cnf_ti, overrides: [algo=ars, algo.select=best, flow.axis_scale=true, "flow.axis_gains=[1000,1000,150]", algo.search=couplings, algo.starts=stratified, algo.validation_starts=wide, algo.select_epochs=20]}
 # Overrides of `cnfctl eval-offsets` (conf/eval_offsets.yaml), e.g. [trials=5]. reuse=true: a
 # sitting that adds runs evaluates only them; the cells of runs already in the committed tables
 # are read back from their episodes.csv (same settings only; docs/experiments.md, "Table I").
@@ -103,6 +106,7 @@ targets:
     - {policy: cnf_ti_gz100s_sched_ars, at_least: 10, of: 10}
     - {policy: cnf_ti_gz100w_ars, at_least: 10, of: 10}
     - {policy: cnf_ti_fixed_gains_ars, at_least: 10, of: 10}
+    - {policy: cnf_ti_fixed_kz150_ars, at_least: 10, of: 10}
   steps_to_threshold:  # median env steps to the first deterministic evaluation >= threshold
     - {policy: cnf_ti_ars, at_most: 300000}
     - {policy: cnf_ti_yxz_ars, at_most: 300000}
@@ -112,6 +116,7 @@ targets:
     - {policy: cnf_ti_gz100s_sched_ars, at_most: 300000}
     - {policy: cnf_ti_gz100w_ars, at_most: 300000}
     - {policy: cnf_ti_fixed_gains_ars, at_most: 300000}
+    - {policy: cnf_ti_fixed_kz150_ars, at_most: 300000}
   offsets:            # Table I of the best run: successful trials of the 60 (12 cells x 5)
     - {policy: cnf_ti_ars, at_least: 55}
     - {policy: cnf_n_ars, at_least: 35}
@@ -123,6 +128,7 @@ targets:
     - {policy: cnf_ti_gz100s_sched_ars, at_least: 55}
     - {policy: cnf_ti_gz100w_ars, at_least: 55}
     - {policy: cnf_ti_fixed_gains_ars, at_least: 55}
+    - {policy: cnf_ti_fixed_kz150_ars, at_least: 55}
   offsets_pooled:     # Table I pooled over every run: success rate of all trials
     - {policy: cnf_ti_ars, at_least: 0.85}
     - {policy: cnf_ti_yxz_ars, at_least: 0.85}
@@ -132,6 +138,7 @@ targets:
     - {policy: cnf_ti_gz100s_sched_ars, at_least: 0.85}
     - {policy: cnf_ti_gz100w_ars, at_least: 0.85}
     - {policy: cnf_ti_fixed_gains_ars, at_least: 0.85}
+    - {policy: cnf_ti_fixed_kz150_ars, at_least: 0.85}
   heldout_mean:       # mean over the finished runs of final.json's heldout_success_rate
     - {policy: cnf_ti_ars, at_least: 0.90}
     - {policy: cnf_ti_yxz_ars, at_least: 0.90}
@@ -141,3 +148,4 @@ targets:
     - {policy: cnf_ti_gz100s_sched_ars, at_least: 0.90}
     - {policy: cnf_ti_gz100w_ars, at_least: 0.90}
     - {policy: cnf_ti_fixed_gains_ars, at_least: 0.90}
+    - {policy: cnf_ti_fixed_kz150_ars, at_least: 0.90}
