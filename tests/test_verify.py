@@ -15,7 +15,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL
+from conftest import CNFCTL, run_command
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore::DeprecationWarning"),  # SQLAlchemy in mlflow
@@ -27,9 +27,7 @@ pytestmark = [
 def run(cwd: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{cwd}/mlflow.db"}
     env["PYTHONWARNINGS"] = "ignore"
-    return subprocess.run(
-        [CNFCTL, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
-    )
+    return run_command([CNFCTL, *args], cwd, env, timeout)
 
 
 def n_runs(cwd: Path) -> int:
