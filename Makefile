@@ -32,7 +32,7 @@ $(BROWSER): $(STAMP)
 	$(BIN)/pip install --quiet -e ".[dev,ui]"
 	@touch $(BROWSER)
 
-## test: the test suite and the package's doctests (about 15 min on 2 cores)
+## test: the test suite and the package's doctests (about 8 min on 2 cores)
 test: $(STAMP)
 	$(BIN)/ruff check cnfctl tests bench
 	$(BIN)/ruff format --check cnfctl tests bench
