@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -126,7 +127,7 @@ def run_command(
         }
         code = _SERVER.call(request)
         stdout, stderr = out.read_text(errors="replace"), err.read_text(errors="replace")
-    if timeout is not None and code == -14:  # SIGALRM: the timeout
+    if timeout is not None and code == -signal.SIGALRM:  # the child's alarm: the timeout
         raise subprocess.TimeoutExpired(cmd, timeout, output=stdout, stderr=stderr)
     return subprocess.CompletedProcess(cmd, code, stdout, stderr)
 
@@ -138,7 +139,6 @@ def _child(request: dict[str, Any], filters: list) -> None:
     """In the forked child: become the command, run it and exit with its code (never returns)."""
     import io
     import random
-    import signal
     import warnings
 
     os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
