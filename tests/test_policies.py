@@ -519,3 +519,52 @@ def test_a_flow_order_that_is_not_a_permutation_is_refused():
 
     with pytest.raises(ConfigError, match="flow.order='xxz' is invalid; it must be a permutation"):
         build_cnf_mean("cnf_ti", flow_order="xxz")
+
+
+def test_ppo_with_the_couplings_only_keeps_the_fixed_gains(tmp_path):
+    """algo.search=couplings under PPO: the update moves the couplings, the log-std and the value
+    net, never the per-axis scale, so the gains stay K = diag(flow.axis_gains) — through a
+    value-only warm-up and unfreeze, and after save/load."""
+    gains = "flow.axis_gains=[1000,1000,150]"
+    cfg = cfg_for("cnf_ti", "flow.axis_scale=true", gains, "algo.search=couplings")
+    policy, kwargs = policy_spec(cfg)
+    assert kwargs["fixed_axis_scale"] is True
+    model = PPO(
+        policy,
+        SpacesEnv(),
+        policy_kwargs=kwargs,
+        n_steps=64,
+        batch_size=32,
+        n_epochs=2,
+        learning_rate=1e-2,
+        seed=0,
+        device="cpu",
+    )
+    silence(model)
+    raw = model.policy.flow.raw
+    start = raw.detach().clone()
+    heads = {n: p.detach().clone() for n, p in model.policy.named_parameters() if n.endswith("_W3")}
+    assert all(raw is not p for g in model.policy.optimizer.param_groups for p in g["params"])
+    freeze_policy(model, True)
+    model.learn(64)
+    freeze_policy(model, False)
+    model.learn(128, reset_num_timesteps=False)
+    assert torch.equal(raw.detach(), start)
+    K = 100.0 * torch.exp(2 * model.policy.flow.log_scale.detach())
+    torch.testing.assert_close(K, torch.tensor([1000.0, 1000.0, 150.0]), rtol=1e-5, atol=1e-3)
+    assert any(not torch.equal(p, model.policy.get_parameter(n)) for n, p in heads.items())
+    model.save(tmp_path / "model.zip")
+    loaded = PPO.load(tmp_path / "model.zip", device="cpu")
+    assert loaded.policy.fixed_parameters() and not loaded.policy.flow.raw.requires_grad
+
+
+def test_ppo_search_couplings_needs_the_axis_scale():
+    from cnfctl.errors import ConfigError
+    from cnfctl.learners import ppo_config
+
+    with pytest.raises(ConfigError, match="it needs flow.axis_scale=true"):
+        ppo_config.validate(cfg_for("cnf_ti", "algo.search=couplings"))
+    with pytest.raises(ConfigError, match="needs a CNF policy"):
+        ppo_config.validate(cfg_for("nn", "algo.search=couplings"))
+    with pytest.raises(ConfigError, match="did you mean 'couplings'"):
+        ppo_config.validate(cfg_for("cnf_ti", "algo.search=coupling"))

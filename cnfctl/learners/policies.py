@@ -40,6 +40,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from cnfctl.config import load_defaults
+from cnfctl.core.axis_scale import is_axis_scale
 from cnfctl.errors import ConfigError
 from cnfctl.learners.means import (
     CNF_KEYS,
@@ -140,6 +141,7 @@ class CNFPolicy(ActorCriticPolicy):
     ) -> None:
         cnf = {k: kwargs.pop(k) for k in CNF_KEYS if k in kwargs}
         sde = {k: kwargs.pop(k, v) for k, v in _sde_defaults().items()}
+        fixed_axis_scale = bool(kwargs.pop("fixed_axis_scale", False))
         if sde["sde_features"] not in SDE_FEATURES:
             raise ConfigError(
                 f"CNFPolicy sde_features '{sde['sde_features']}' is unknown "
@@ -161,6 +163,7 @@ class CNFPolicy(ActorCriticPolicy):
             "sde_features": str(sde["sde_features"]),
             "sde_feature_scale": float(sde["sde_feature_scale"]),
             "sde_white_std": float(sde["sde_white_std"]),
+            "fixed_axis_scale": fixed_axis_scale,
         }
         super().__init__(observation_space, action_space, lr_schedule, net_arch=net_arch, **kwargs)
 
@@ -184,10 +187,23 @@ class CNFPolicy(ActorCriticPolicy):
                 latent_sde_dim=n_features,
                 log_std_init=self.log_std_init,
             )
-        # The optimizer built by super() holds the discarded Linear: rebuild it over what is used.
+        for p in self.fixed_parameters():
+            p.requires_grad_(False)
+        # The optimizer built by super() holds the discarded Linear: rebuild it over what is
+        # used and learned.
+        fixed = {id(p) for p in self.fixed_parameters()}
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
-            self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+            [p for p in self.parameters() if id(p) not in fixed],
+            lr=lr_schedule(1),
+            **self.optimizer_kwargs,
         )
+
+    def fixed_parameters(self) -> list[nn.Parameter]:
+        """Parameters no update changes: the flow's per-axis scale with ``algo.search=couplings``
+        (``fixed_axis_scale``; fixed consensus gains ``K = diag(flow.axis_gains)``), else none."""
+        if not self._cnf_kwargs["fixed_axis_scale"]:
+            return []
+        return [p for n, p in self.action_net.named_parameters() if is_axis_scale(n)]
 
     def forward(
         self, obs: torch.Tensor, deterministic: bool = False
@@ -272,6 +288,7 @@ def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]
         "sde_features": str(algo["sde_features"]),
         "sde_feature_scale": float(algo["sde_feature_scale"]),
         "sde_white_std": float(algo["sde_white_std"]),
+        "fixed_axis_scale": algo["search"] == "couplings",
         "net_arch": {"pi": [], "vf": vf},
         "activation_fn": activation(algo["value_activation"]),
         "log_std_init": float(algo["log_std_init"]),

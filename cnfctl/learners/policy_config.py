@@ -29,6 +29,7 @@ __all__ = [
     "POLICY_KINDS",
     "axis_log_scale",
     "check_order",
+    "check_search_scale",
     "validate",
     "validate_axis_gains",
     "validate_flow",
@@ -52,6 +53,21 @@ def check_order(order: Any) -> None:
         raise ConfigError(
             f"flow.order={order!r} is invalid; it must be a permutation of {AXES!r} (e.g. yxz)"
         )
+
+
+def check_search_scale(cfg: dict[str, Any], search: str) -> None:
+    """The policy side of ``algo.search`` (every learner's): a value other than ``all`` names
+    parts of the flow, and ``couplings`` (every parameter but the per-axis scale, i.e. fixed
+    consensus gains ``K = diag(flow.axis_gains)``) needs that scale."""
+    require(
+        search == "all" or cfg["policy"]["kind"] != "mlp",
+        f"algo.search={search} needs a CNF policy (it names parts of the flow)",
+    )
+    require(
+        search != "couplings" or cfg["flow"]["axis_scale"] is True,
+        "algo.search=couplings keeps the per-axis scale fixed: it needs flow.axis_scale=true "
+        "(without the scale every parameter is a coupling's: use algo.search=all)",
+    )
 
 
 def axis_log_scale(gains: list[float] | None, stiffness: float) -> list[float] | None:

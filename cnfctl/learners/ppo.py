@@ -177,8 +177,9 @@ def freeze_policy(model: PPO, frozen: bool) -> None:
     them and their moment estimates start at the first real update."""
     pol = model.policy
     value = {id(p) for m in (pol.value_net, pol.mlp_extractor.value_net) for p in m.parameters()}
+    fixed = {id(p) for p in getattr(pol, "fixed_parameters", list)()}
     for p in pol.parameters():
-        if id(p) not in value:
+        if id(p) not in value and id(p) not in fixed:
             p.requires_grad_(not frozen)
 
 

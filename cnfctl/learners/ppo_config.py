@@ -8,15 +8,19 @@ Plain Python (no torch, no Stable-Baselines3): the registry
 
 from __future__ import annotations
 
-from cnfctl.errors import is_int, is_number, require
+from cnfctl.errors import is_int, is_number, require, require_choice
 from cnfctl.learners.base import Config
-from cnfctl.learners.policy_config import ACTIVATION_NAMES, CNF_KINDS
+from cnfctl.learners.policy_config import ACTIVATION_NAMES, CNF_KINDS, check_search_scale
 
-__all__ = ["SDE_FEATURES", "validate"]
+__all__ = ["SDE_FEATURES", "SEARCHES", "validate"]
 
 #: What gSDE's noise depends on (``algo.sde_features``): SB3's latent (the observation), or
 #: the objects' relative position (:func:`cnfctl.learners.policies.relative_position`).
 SDE_FEATURES = ("latent", "relative")
+
+#: What PPO's update changes of a CNF mean (``algo.search``): every parameter, or every one but
+#: the per-axis scale (fixed consensus gains ``K = diag(flow.axis_gains)``).
+SEARCHES = ("all", "couplings")
 
 
 def validate(cfg: Config) -> None:
@@ -58,6 +62,13 @@ def validate(cfg: Config) -> None:
     )
     _validate_sde(cfg)
     _validate_nets(cfg)
+    _validate_search(cfg)
+
+
+def _validate_search(cfg: Config) -> None:
+    """``algo.search``: couplings keeps a CNF policy's per-axis scale fixed."""
+    require_choice("algo.search", cfg["algo"]["search"], SEARCHES)
+    check_search_scale(cfg, cfg["algo"]["search"])
 
 
 def _validate_sde(cfg: Config) -> None:

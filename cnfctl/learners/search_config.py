@@ -16,6 +16,7 @@ from __future__ import annotations
 from cnfctl.config import load_defaults
 from cnfctl.errors import is_int, is_number, require, require_choice
 from cnfctl.learners.base import Config
+from cnfctl.learners.policy_config import check_search_scale
 
 __all__ = [
     "SEARCHES",
@@ -97,15 +98,7 @@ def validate_search(cfg: Config) -> None:
         f"train.epochs={epochs}",
     )
     require_choice("algo.search", a["search"], SEARCHES)
-    require(
-        a["search"] == "all" or cfg["policy"]["kind"] != "mlp",
-        f"algo.search={a['search']} needs a CNF policy (it names parts of the flow)",
-    )
-    require(
-        a["search"] != "couplings" or cfg["flow"]["axis_scale"] is True,
-        "algo.search=couplings keeps the per-axis scale fixed: it needs flow.axis_scale=true "
-        "(without the scale every parameter is a coupling's: use algo.search=all)",
-    )
+    check_search_scale(cfg, a["search"])
     require(
         isinstance(a["normalize_observations"], bool),
         f"algo.normalize_observations={a['normalize_observations']!r} must be true/false",

@@ -39,3 +39,8 @@ sde_white_std: 0.0        # [N] white per-step noise added to gSDE's (relative n
 # epoch 1 the critic is untrained; with gSDE the first update alone could wreck the policy
 # (approx-KL 8.5, success 0.35 -> 0, results/learning_check_gains/).
 policy_warmup_epochs: 0
+# What the update changes of a CNF policy's mean. all: every parameter. couplings
+# (flow.axis_scale=true): every parameter but the per-axis scale, which stays at flow.axis_gains,
+# i.e. fixed consensus gains K = diag(axis_gains) (as algo.search of conf/algo/ars.yaml;
+# docs/learning.md). The log-std and the value net are always learned.
+search: all
