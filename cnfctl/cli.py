@@ -14,7 +14,7 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
-from cnfctl.cli_help import conf_option, plain_help, unwrap
+from cnfctl.cli_help import conf_option, plain_help, train_epilog, unwrap
 from cnfctl.errors import ConfigError
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -25,8 +25,9 @@ app = typer.Typer(
     help=(
         "Consensus-based normalizing-flow (CNF) control: point-mass demos, the dual-arm "
         "peg-in-hole environment, training of CNF-N, CNF-TI and NN policies with PPO "
-        "(algo=ppo, the default), ARS (algo=ars) or CMA-ES (algo=cma), hyperparameter "
-        "studies, evaluation (Table I) and reports (docs/learning.md).\n\n"
+        "(algo=ppo, the paper's learner), ARS (algo=ars, the best verified setting that "
+        "`cnfctl train` trains by default) or CMA-ES (algo=cma), hyperparameter studies, "
+        "evaluation (Table I) and reports (docs/learning.md).\n\n"
         "Every command takes Hydra-style KEY=VALUE overrides of the configs in conf/."
     ),
     no_args_is_help=True,
@@ -224,32 +225,32 @@ def train(
         ),
     ] = None,
 ) -> None:
-    """Train CNF-N, CNF-TI or NN policies on the dual-arm peg-in-hole task (docs/learning.md).
+    """Train a CNF-TI, CNF-N or NN policy on the dual-arm peg-in-hole task (docs/learning.md).
 
-    Learners: `algo=ppo` (the paper's, the default), `algo=ars` (parameter-space search,
-    conf/algo/ars.yaml) or `algo=cma` (CMA-ES, conf/algo/cma.yaml).
+    `cnfctl train policy=cnf_ti seed=0..9` trains each policy's best verified setting: the
+    preset that `presets` of conf/train.yaml names for it (results/README.md). `+experiment=paper`
+    trains the paper's setting (PPO, the published hyperparameters), `+experiment=NAME` any preset
+    below, `algo=ppo`, `algo=ars` or `algo=cma` a learner at its defaults (conf/algo/).
 
     Sweeps: `seed=0..9` (inclusive range), `policy=cnf_n,cnf_ti,nn` (comma list), cross products.
-
-    One MLflow parent run per invocation, one child run per configuration.
-
-    Parallel: `launcher=local launcher.jobs=2`, or `launcher=slurm launcher.partition=NAME`.
-
-    What learns the insertion: ARS, e.g. `cnfctl train algo=ars policy=cnf_ti` (results/README.md:
-    deterministic success 0.85-1.00); PPO stays near the linear prior.
+    One MLflow parent run per invocation, one child run per configuration. Parallel:
+    `launcher=local launcher.jobs=2`, or `launcher=slurm launcher.partition=NAME`.
 
     --resume unpickles the run's checkpoint (model.zip, rng.pkl): resume only runs you trust
     (README, "Runs from others").
-    Defaults (the published budget) are in conf/train.yaml and its groups.
     """
+    from cnfctl.experiments.launch.summary import summary_table
     from cnfctl.experiments.launch.sweep import resume as resume_runs
-    from cnfctl.experiments.launch.sweep import run_sweep, summary_table
+    from cnfctl.experiments.launch.sweep import run_sweep
 
     sweep = resume_runs(resume, overrides or []) if resume else run_sweep(overrides or [])
     typer.echo(summary_table(sweep.results), nl=False)
     typer.echo(f"parent run: {sweep.parent_run_id}")
     if sweep.exit_code:
         raise typer.Exit(sweep.exit_code)
+
+
+train.__doc__ = f"{train.__doc__}\n\n{train_epilog()}"
 
 
 @app.command("tune")
@@ -383,8 +384,9 @@ def study(
         bool,
         typer.Option(
             "--report-only",
-            help="Only regenerate README.md and learning_curves.png of the results folder "
-            "(`results=DIR`, default results/) from the files in it.",
+            help="Only regenerate the plans' pages (README.md, LEVERS.md) and learning curves "
+            "of the results folder (`results=DIR`, default results/) from the files in it; "
+            "`plan=NAME` only that plan's.",
         ),
     ] = False,
     no_train: Annotated[
@@ -398,17 +400,19 @@ def study(
         Path | None, typer.Option(help="With --report-only: write the README here instead.")
     ] = None,
 ) -> None:
-    """The whole study (docs/experiments.md): every policy x seed, exported, Table I, README.
+    """The whole study (docs/experiments.md): every entry x seed of a plan, Table I, its page.
 
-    Restartable: exported runs are skipped, finished run folders exported, interrupted ones
-    resumed. Keys of conf/study.yaml (seeds=0..2, only, launcher.jobs=2, results=DIR)
-    configure the study; any other KEY=VALUE (e.g. algo.use_sde=true) goes to every run.
+    The main plan (conf/study.yaml): the paper's experiment and the best verified settings side
+    by side; `plan=levers` (conf/levers.yaml): the levers between them. Restartable: exported
+    runs are skipped, finished run folders exported, interrupted ones resumed. Keys of the
+    plan's config (seeds=0..2, only, launcher.jobs=2, results=DIR) configure the study; any
+    other KEY=VALUE (e.g. algo.use_sde=true) goes to every run.
     """
     from cnfctl.experiments.study import study as st
 
     if report_only:
-        cfg, _ = st.load_config(overrides or [])
-        typer.echo(f"readme: {st.write_readme(Path(cfg['results']), out)}")
+        for page in st.report_only(overrides or [], out):
+            typer.echo(f"readme: {page}")
         return
     if out is not None:
         raise ConfigError("--out goes with --report-only")

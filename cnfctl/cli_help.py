@@ -75,3 +75,28 @@ def unwrap(doc: str | None) -> str | None:
 
     paragraphs = inspect.cleandoc(doc).split("\n\n")
     return "\n\n".join(" ".join(line.strip() for line in p.splitlines()) for p in paragraphs)
+
+
+def train_epilog() -> str:
+    """The end of ``cnfctl train --help``: the presets (conf/experiment/, one line each, from the
+    first line of each file's header) and the config groups with their options, read from conf/.
+    """
+    from cnfctl.config import default_choices, group_options, presets
+
+    about = presets()
+    first = [n for n in ("paper", "recipe") if n in about]
+    lines = ["Presets (conf/experiment/NAME.yaml; `+experiment=NAME`):", ""]
+    lines += [f"- {name}: {about[name]}" for name in [*first, *sorted(set(about) - set(first))]]
+    lines += [
+        "",
+        "Config groups (`GROUP=OPTION`; every key, its unit and default in conf/GROUP/):",
+        "",
+    ]
+    for group, chosen in default_choices("train").items():
+        options = group_options(group)
+        if len(options) > 1:
+            options = [f"{o} (default)" if o == chosen else o for o in options]
+        if options:
+            lines.append(f"- {group}: {', '.join(options)}")
+    lines += ["", "Keys: `GROUP.KEY=VALUE`, e.g. flow.layers=0, algo.learning_rate=1e-4, seed=3."]
+    return "\n".join(lines)

@@ -192,7 +192,8 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
     from omegaconf.errors import OmegaConfBaseException
 
     groups = _primary_groups(config_name)
-    group_overrides, value_overrides = [], []
+    overrides, preset = preset_override(config_name, overrides)
+    group_overrides, value_overrides = ([f"+{PRESET_GROUP}={preset}"] if preset else []), []
     for ov in overrides:
         key, value = _split_override(ov)
         if key in groups:
@@ -235,8 +236,9 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
             raise ConfigError(
                 f"override '{ov.input_line}' is not allowed: {first_line(exc)}"
             ) from None
-    if choices:
-        with open_dict(cfg):
+    with open_dict(cfg):
+        cfg.pop(PRESETS_KEY, None)
+        if choices:
             cfg[GROUP_KEY] = choices
     try:
         OmegaConf.resolve(cfg)
@@ -247,6 +249,66 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
 
 
 _MISSING = object()
+
+#: The config group of the presets (conf/experiment/NAME.yaml, ``+experiment=NAME``) and the key
+#: of a primary config (conf/train.yaml) that names the preset composed when none is given.
+PRESET_GROUP, PRESETS_KEY = "experiment", "presets"
+
+
+def presets() -> dict[str, str]:
+    """Every preset and the first line of its header (what it is), for ``--help``.
+
+    >>> presets()["paper"]  # doctest: +ELLIPSIS
+    "The paper's setting: PPO at the published hyperparameters, ..."
+    """
+    out = {}
+    for name in group_options(PRESET_GROUP):
+        lines = (CONF_DIR / PRESET_GROUP / f"{name}.yaml").read_text().splitlines()
+        about = [ln[1:].strip() for ln in lines if ln.startswith("#") and "@package" not in ln]
+        out[name] = about[0] if about else ""
+    return out
+
+
+def default_preset(config_name: str, overrides: Sequence[str] = ()) -> str | None:
+    """The preset ``conf/<config_name>.yaml``'s ``presets`` names for the policy of ``overrides``
+    (their ``policy=``, else the defaults list's); None if it names none, or if ``overrides``
+    choose the learner (``algo=``: that learner at its defaults) or a ``tuned=`` setting.
+
+    >>> default_preset("train", ["policy=cnf_ti"]), default_preset("train", ["algo=ppo"])
+    ('recipe', None)
+    """
+    table = OmegaConf.load(CONF_DIR / f"{config_name}.yaml").get(PRESETS_KEY)
+    given = dict(ov.split("=", 1) for ov in overrides if "=" in ov)
+    if not table or "algo" in given or given.get("tuned", "null") != "null":
+        return None
+    return table.get(given.get("policy", default_choices(config_name).get("policy")))
+
+
+def preset_override(config_name: str, overrides: Sequence[str]) -> tuple[list[str], str | None]:
+    """``overrides`` without ``+experiment=NAME``, and the preset to compose: NAME, else the
+    :func:`default_preset`. An unknown preset is a one-line error. (``experiment=NAME`` without
+    the ``+`` is the MLflow experiment's name, whatever NAME is.)"""
+    names = group_options(PRESET_GROUP)
+    rest, given = [], []
+    for ov in overrides:
+        key, _, value = ov.partition("=")
+        if key.strip() == f"+{PRESET_GROUP}":
+            given.append(value.strip())
+            continue
+        rest.append(ov)
+    if not given:
+        return rest, default_preset(config_name, rest)
+    has_presets = OmegaConf.load(CONF_DIR / f"{config_name}.yaml").get(PRESETS_KEY) is not None
+    if not has_presets:
+        raise ConfigError(f"+{PRESET_GROUP}=... presets are settings of `cnfctl train` only")
+    if len(given) > 1:
+        raise ConfigError(f"one preset at a time: +{PRESET_GROUP}= is given {len(given)} times")
+    if given[0] not in names:
+        raise ConfigError(
+            f"unknown preset '{given[0]}'{did_you_mean(given[0], names)} "
+            f"(choose from: {', '.join(names)}; `cnfctl train --help` lists them)"
+        )
+    return rest, given[0]
 
 
 def _hydra_compose(

@@ -5,14 +5,14 @@
 #
 #   cnfctl verify results/runs/cnf_ti_ars/seed3            # an exported run of the study
 #   cnfctl verify runs/train/train/<run_id> epochs=3       # a run folder of `cnfctl train`
-#   cnfctl verify --study epochs=3 --out results/verify    # seed 0 of every entry of conf/study.yaml
+#   cnfctl verify --study epochs=3 --out results/verify    # seed 0 of every entry of both plans
 defaults:
   - tracking: default   # only read: the store holding a runs/train/... run's recorded commit
   - _self_
 
 epochs: 10            # epochs retrained (at most the run's): ARS ~4 s, PPO ~8 s per epoch alone on 2 cores
 runs_dir: runs/train  # where a run given by its id is looked up (recursively)
-results: results      # --study: <results>/runs/<entry>/seed<first seed> of every entry of conf/study.yaml
+results: results      # --study: <results>/runs/<entry>/seed<first seed> of every entry of both plans (conf/study.yaml, conf/levers.yaml)
 progress: true        # the retrain's progress bar (stderr)
 scratch: null         # where the scratch folder is created (null: the system's temporary folder)
 # metrics.csv columns compared within a relative tolerance instead of bit for bit (column: rtol).

@@ -23,9 +23,11 @@ from forked_cli import CNFCTL, run_command  # noqa: F401 (the test modules impor
 #: (not conf/train's 100) and no rollout.gif (learning_curve.png is always written). A test of
 #: those artifacts sets them back (tests/test_learners.py, tests/test_ui.py).
 QUICK_END = ["train.heldout_episodes=2", "train.gif=false"]
-#: The smallest PPO training run: one env, two episodes of 20 steps per epoch, two evaluation
-#: episodes, no progress bar, :data:`QUICK_END`.
+#: The smallest PPO training run (``algo=ppo``: PPO at its defaults, the paper's setting, not the
+#: policy's default preset): one env, two episodes of 20 steps per epoch, two evaluation episodes,
+#: no progress bar, :data:`QUICK_END`.
 TINY = [
+    "algo=ppo",
     "train.episodes_per_epoch=2",
     "env.horizon=20",
     "train.n_envs=1",
@@ -95,7 +97,7 @@ def shared_store(tmp_path_factory: pytest.TempPathFactory, template_db: Path, na
 #: tests/test_learners.py plays and evaluates them (both modules are in the xdist group
 #: ``learner_runs``, so that one worker trains them once).
 LEARNER_RUNS = {
-    "ppo": ["train.episodes_per_epoch=2", "train.n_envs=1"],
+    "ppo": ["algo=ppo", "train.episodes_per_epoch=2", "train.n_envs=1"],
     "ars": ["algo=ars", "algo.n_delta=4", "algo.n_top=2", "train.episodes_per_epoch=8"],
     "cma": ["algo=cma", "algo.n_delta=2", "train.episodes_per_epoch=8"],
 }
@@ -131,6 +133,7 @@ def learner_runs(
 #: of 2 episodes of 20 steps, evaluated every epoch (rollout.gif stays: test_ui checks the
 #: artifact view).
 UI_TINY = [
+    "algo=ppo",
     "train.epochs=2",
     "train.episodes_per_epoch=2",
     "env.horizon=20",

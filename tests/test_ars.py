@@ -178,7 +178,7 @@ def _no_runs(tmp: Path) -> bool:
 @pytest.mark.parametrize(
     "args,needle",
     [
-        (["algo.n_delta=4"], "'algo.n_delta': it is a key of algo=ars"),
+        (["algo=ppo", "algo.n_delta=4"], "'algo.n_delta': it is a key of algo=ars"),
         (["algo=ars", "algo.clip_range=0.2"], "'algo.clip_range': it is a key of algo=ppo"),
         (["algo=ars", "exploration=gains"], "use exploration=white"),
         (["algo=ars", "algo.n_delta=10"], "20 episodes per update"),

@@ -49,8 +49,9 @@ def store(tmp_path_factory: pytest.TempPathFactory, worker_id: str) -> dict:
         if not ready.is_file():
             tmp.mkdir(exist_ok=True)
             proc = cli(
-                tmp, "train", "policy=cnf_ti,nn", "train.epochs=1", "train.episodes_per_epoch=2",
-                H, "train.n_envs=1", "train.eval_episodes=2", "train.progress=false", *QUICK_END,
+                tmp, "train", "policy=cnf_ti,nn", "algo=ppo", "train.epochs=1",
+                "train.episodes_per_epoch=2", H, "train.n_envs=1", "train.eval_episodes=2",
+                "train.progress=false", *QUICK_END,
             )  # fmt: skip
             assert proc.returncode == 0, proc.stderr
             finals = [json.loads(p.read_text()) for p in (tmp / "runs/train").rglob("final.json")]

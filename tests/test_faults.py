@@ -275,8 +275,8 @@ def test_store_deleted_mid_run_is_one_line_and_the_run_folder_is_kept(tmp):
         f"error: the tracking store {tmp}/mlflow.db was deleted (or replaced) while cnfctl was "
         "using it; run folders and checkpoints are kept: restore the store and --resume"
     ]
-    # the sweep's size, its launcher line, the error
-    assert len([ln for ln in err.splitlines() if ln.strip()]) <= 3, err
+    # the sweep's size, its launcher line, the setting it trains, the error
+    assert len([ln for ln in err.splitlines() if ln.strip()]) <= 4, err
     folder = ckpt.parents[2]
     from cnfctl.runs import last_checkpoint, load_checkpoint
 

@@ -58,8 +58,9 @@ def test_every_learner_is_named_and_nothing_false_is_claimed(helps: dict[str, st
             assert learner in helps[name], (name, learner)
     assert "algo=ars" in helps["tune"] and "algo=cma" in helps["tune"]
     assert "short PPO runs" not in helps["tune"]
-    # what learns the insertion is ARS (results/README.md), not PPO's gains exploration
-    assert "What learns the insertion: ARS" in helps["train"]
+    # the default is the best verified setting (results/README.md); the paper's is a preset
+    assert "best verified" in helps["train"] and "+experiment=paper" in helps["train"]
+    assert "- recipe: " in helps["train"] and "- paper: " in helps["train"]
     assert "exploration=gains flow.layers=0" not in helps["train"]
     assert "RESULTS/README.md" not in helps["study"]
 

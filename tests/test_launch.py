@@ -13,7 +13,8 @@ import pytest
 
 from cnfctl.config import ConfigError
 from cnfctl.experiments.launch.launchers import validate_launcher
-from cnfctl.experiments.launch.sweep import SweepResult, prepare, resume, summary_table
+from cnfctl.experiments.launch.summary import summary_table
+from cnfctl.experiments.launch.sweep import SweepResult, prepare, resume
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.loop import RunResult
 from cnfctl.runs import last_checkpoint, read_metrics_csv, write_metrics_csv
@@ -42,7 +43,7 @@ def test_sweep_is_the_cross_product_and_creates_nothing(in_tmp):
 
 
 def test_defaults_are_the_published_budget_and_reference_values():
-    ((_, cfg),) = prepare([])
+    ((_, cfg),) = prepare(["+experiment=paper"])
     assert cfg["policy"]["name"] == "cnf_ti" and cfg["seed"] == 0
     assert (cfg["train"]["epochs"], cfg["train"]["episodes_per_epoch"], cfg["env"]["horizon"]) == (
         200,
@@ -69,7 +70,10 @@ def test_defaults_are_the_published_budget_and_reference_values():
 @pytest.mark.parametrize(
     "overrides,needle",
     [
-        (["train.episodes_per_epoch=6", "train.n_envs=4"], "multiple of train.n_envs=4"),
+        (
+            ["algo=ppo", "train.episodes_per_epoch=6", "train.n_envs=4"],
+            "multiple of train.n_envs=4",
+        ),
         (["train.epochs=0"], "train.epochs=0"),
         (["env.horizon=-5"], "env.horizon=-5"),
         (["seed=-1"], "seed=-1"),

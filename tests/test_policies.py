@@ -44,7 +44,8 @@ class SpacesEnv(gym.Env):
 
 
 def cfg_for(policy: str, *overrides: str) -> dict:
-    return OmegaConf.to_container(compose("train", [f"policy={policy}", *overrides]), resolve=True)
+    ov = [f"policy={policy}", "algo=ppo", *overrides]
+    return OmegaConf.to_container(compose("train", ov), resolve=True)
 
 
 def make_policy(kind: str, init: str = "xavier", layers: int = 2, **kw) -> CNFPolicy:

@@ -125,8 +125,9 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict:
     tmp = tmp_path_factory.mktemp("reportstore")
     db = tmp / "mlflow.db"
     proc = _cli(
-        tmp, db, "train", "policy=cnf_ti", "train.epochs=1", "train.episodes_per_epoch=2",
-        "env.horizon=20", "train.n_envs=1", "train.eval_episodes=2", "train.progress=false",
+        tmp, db, "train", "policy=cnf_ti", "algo=ppo", "train.epochs=1",
+        "train.episodes_per_epoch=2", "env.horizon=20", "train.n_envs=1", "train.eval_episodes=2",
+        "train.progress=false",
         "experiment=x", *QUICK_END,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr

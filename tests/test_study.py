@@ -24,7 +24,7 @@ NAMES = ("cnf_ti", "linear")
 TINY = [
     "only=[cnf_ti,linear]",
     "seeds=0..1",
-    "policies.linear.seeds=0..1",
+    "entries.linear.seeds=0..1",
     "train.epochs=2",
     "train.checkpoint_every=1",
     "train.episodes_per_epoch=2",
@@ -126,11 +126,16 @@ def test_rerun_skips_everything_and_regenerates_the_same_readme(tree) -> None:
     assert "training" not in proc.stderr and "eval-offsets on" not in proc.stderr
     assert finals(results) == before
     assert (results / "README.md").read_bytes() == readme
-    # --report-only writes the same README from results/ alone, wherever it is asked to
+    # --report-only writes the same README from results/ and the plan alone, wherever asked to
     out = tmp / "elsewhere"
-    proc = run(tmp, "--report-only", "results=results", "--out", str(out))
+    plan = ["plan=main", "results=results", "entries.linear.seeds=0..1"]
+    proc = run(tmp, "--report-only", *plan, "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     assert (out / "README.md").read_bytes() == readme
+    # without plan=: every plan's page (the levers' entries: none exported here)
+    proc = run(tmp, "--report-only", "results=results", "--out", str(tmp / "all"))
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in (tmp / "all").glob("*.md")) == ["LEVERS.md", "README.md"]
 
 
 @ON_TREE
@@ -168,7 +173,7 @@ def test_an_interrupted_run_is_resumed_into_the_same_run(tree) -> None:
     record = json.loads((results / "study.json").read_text())
     assert [s["runs"] for s in record["sittings"]][-1] == ["cnf_ti/seed1"]
     # `seeds=0..1` trained a subset in these sittings: the plan is still conf/study.yaml's
-    plan = {p["name"]: p["seeds"] for p in record["policies"]}
+    plan = {p["name"]: p["seeds"] for p in record["entries"]}
     assert plan["cnf_ti"] == list(range(10)) and plan["linear"] == [0, 1]
 
 
@@ -183,9 +188,16 @@ def test_an_exported_run_of_another_config_is_a_one_line_error(tree) -> None:
 @pytest.mark.parametrize(
     ("override", "message"),
     [
-        ("policies.cnf_ti.policy=bogus", "policies.cnf_ti.policy='bogus' is unknown"),
+        ("entries.cnf_ti.policy=bogus", "entries.cnf_ti.policy='bogus' is unknown"),
+        ("entries.cnf_ti.preset=recipee", "entries.cnf_ti.preset='recipee' is unknown"),
+        ("entries.cnf_ti.preset=recipee", "did you mean 'recipe'?"),
+        (
+            "+entries.cnf_ti.overrides=['a=1','b=2','c=3']",
+            "has 3 items, at most 2: name the setting",
+        ),
+        ("plan=lever", "plan='lever' is unknown — did you mean 'levers'?"),
         ("seeds=[]", "seeds=[] must be non-empty"),
-        ("policies.linear.seeds=3..1", "is empty"),
+        ("entries.linear.seeds=3..1", "is empty"),
         ("only=[cnf_tii]", "unknown entry cnf_tii"),
         ("seed=3", "the study sets seed itself"),
         ("algo.learning_rate=1e-4,3e-4", "is a sweep"),
@@ -200,22 +212,52 @@ def test_bad_study_config_is_a_config_error(override: str, message: str) -> None
 
 
 def test_bad_input_through_the_cli_is_one_line_and_exit_2(tmp_path: Path) -> None:
-    proc = run(tmp_path, "--dry-run", "policies.nn.policy=mlp")
+    proc = run(tmp_path, "--dry-run", "entries.nn.policy=mlp")
     assert proc.returncode == 2
-    assert proc.stderr.startswith("error: policies.nn.policy='mlp' is unknown")
+    assert proc.stderr.startswith("error: entries.nn.policy='mlp' is unknown")
     assert proc.stderr.count("\n") == 1
     assert not (tmp_path / "results").exists()
 
 
-def test_committed_results_readme_is_what_report_only_writes(tmp_path: Path) -> None:
+def test_committed_pages_are_what_report_only_writes(tmp_path: Path, monkeypatch) -> None:
+    """Every plan's committed page and record are what `cnfctl study --report-only` writes from
+    conf/ and the committed files."""
     results = REPO / "results"
     if not (results / "runs").is_dir():
         pytest.skip("results/runs/ does not exist yet: the study has not been run and committed")
-    assert (results / "README.md").is_file(), "results/README.md is missing"
-    written = study_readme.write_readme(results, tmp_path)
-    assert written.read_bytes() == (results / "README.md").read_bytes(), (
-        "results/README.md is stale: run `cnfctl study --report-only` and commit it"
-    )
+    monkeypatch.chdir(REPO)  # the pages name results/ as the command line does: relative
+    for written in study.report_only([], tmp_path):
+        committed = results / written.name
+        assert committed.is_file(), f"{committed.name} is missing"
+        assert written.read_bytes() == committed.read_bytes(), (
+            f"results/{committed.name} is stale: run `cnfctl study --report-only` and commit it"
+        )
+    for name in study.PLANS:
+        cfg, _ = study.load_config([f"plan={name}"])
+        have = json.loads((results / cfg["record"]).read_text())
+        want = study.plan_record(cfg)
+        assert have == json.loads(json.dumps(want)), f"results/{cfg['record']} is stale"
+
+
+def test_every_committed_run_is_named_by_a_plan() -> None:
+    """No run folder of results/runs/ falls out of the plans: each is an entry x seed of one."""
+    named = {
+        (e.name, s)
+        for name in study.PLANS
+        for e in study.entries(study.load_config([f"plan={name}"])[0])
+        for s in e.seeds
+    }
+    committed = {
+        (p.parent.parent.name, int(p.parent.name.removeprefix("seed")))
+        for p in (REPO / "results" / "runs").glob("*/seed*/final.json")
+    }
+    assert not committed - named, f"runs no plan names: {sorted(committed - named)}"
+    names = [
+        e.name
+        for name in study.PLANS
+        for e in study.entries(study.load_config([f"plan={name}"])[0])
+    ]
+    assert len(names) == len(set(names)), "an entry name is in two plans"
 
 
 TARGETS = {

@@ -116,7 +116,7 @@ def check_runs(base: str, found: list[dict], parent_id: str, store: Path) -> Non
     """The parent's aggregate and the runs' names, params and artifacts, as the UI reads them."""
     runs = {r["info"]["run_id"]: r for r in found}
     parent = runs.pop(parent_id)
-    budget = " ".join(TINY)
+    budget = " ".join(o for o in TINY if not o.startswith("algo="))  # the label names it: ppo
     assert (
         parent["info"]["run_name"] == f"seeds 0,1 — cnf_ti ppo exploration=gains {budget} (2 runs)"
     )

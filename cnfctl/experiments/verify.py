@@ -49,6 +49,7 @@ from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.job import train_one
 from cnfctl.experiments.report import machine_description
+from cnfctl.experiments.study.plan import PLANS, entries, load_config, record_names
 from cnfctl.learners import loop, train_config
 from cnfctl.learners.stop import STOP
 from cnfctl.runs import RunFolder
@@ -164,13 +165,14 @@ class Provenance:
 
 
 def provenance(folder: Path, tracking_uri: str) -> Provenance:
-    """The commit and machine of the run in ``folder``: the last sitting of ``study.json`` (in
+    """The commit and machine of the run in ``folder``: the last sitting of a plan's record (in
     the results tree above an exported run) that lists it, else the run's MLflow tags."""
     lines = [ln for ln in RunFolder(folder).command.read_text().splitlines() if ln.strip()]
     prov = Provenance(command=lines[0] if lines else "", resumes=len(lines) - 1)
-    study = folder.parent.parent.parent / "study.json"
     key = f"{folder.parent.name}/{folder.name}"
-    if study.is_file():
+    for study in (folder.parent.parent.parent / name for name in record_names()):
+        if not study.is_file():
+            continue
         try:
             sittings = json.loads(study.read_text()).get("sittings", [])
         except ValueError:
@@ -515,12 +517,10 @@ def verify_run(ref: str, vcfg: Any, say: Say, command: str = "cnfctl verify") ->
 
 
 def study_folders(results: Path) -> list[str]:
-    """``<results>/runs/<entry>/seed<s>`` of every entry of conf/study.yaml (``s``: its first
-    seed)."""
-    from cnfctl.experiments.study.plan import entries, load_config
+    """``<results>/runs/<entry>/seed<s>`` of every entry of every plan (``s``: its first seed)."""
 
-    cfg, _ = load_config([])
-    return [str(results / "runs" / e.name / f"seed{e.seeds[0]}") for e in entries(cfg)]
+    plans = [entries(load_config([f"plan={name}"])[0]) for name in PLANS]
+    return [str(results / "runs" / e.name / f"seed{e.seeds[0]}") for es in plans for e in es]
 
 
 def write_record(out: Path, command: str, lines: Sequence[str], code: int) -> Path:

@@ -4,6 +4,7 @@
 # (mean training success rate over the last 5 epochs + 1e-06 x return).
 # 2026-12-13 17:55 UTC, commit 259a85e03673601fdfa93f11ac38a3b5c6029094. Use: cnfctl train tuned=nn
 defaults:
+- override /algo: ppo
 - override /policy: nn
 algo:
   sde_full_std: false

@@ -40,6 +40,7 @@ from typing import Any
 from cnfctl import runs, tracking
 from cnfctl.config import (
     GROUP_KEY,
+    PRESET_GROUP,
     compose,
     default_choices,
     expand_sweep,
@@ -49,6 +50,8 @@ from cnfctl.config import (
 from cnfctl.envs.factory import check_env
 from cnfctl.errors import ConfigError
 from cnfctl.experiments.launch.launchers import Job, run_jobs, validate_launcher
+from cnfctl.experiments.launch.setting import setting_line
+from cnfctl.experiments.launch.summary import summary_table
 from cnfctl.experiments.run_artifacts import write_run_artifacts
 from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP
@@ -209,7 +212,7 @@ def _label_parts(cfg: dict[str, Any], overrides: Sequence[str]) -> tuple[list[st
     groups = cfg.get(GROUP_KEY, {})
     head = [str(cfg["policy"]["name"]), str(cfg["algo"]["name"])]
     head += [
-        f"{g}={option}"
+        str(option) if g == PRESET_GROUP else f"{g}={option}"
         for g, option in groups.items()
         if g not in ("policy", "algo", "launcher", "tracking") and option != defaults.get(g)
     ]
@@ -311,6 +314,7 @@ def create_runs(
                 "policy": cfg["policy"]["name"],
                 "algo": cfg["algo"]["name"],
                 "exploration": cfg.get(GROUP_KEY, {}).get("exploration", ""),
+                "preset": cfg.get(GROUP_KEY, {}).get(PRESET_GROUP, ""),  # conf/experiment/
                 "seed": cfg["seed"],
                 "cnfctl.overrides": " ".join(ov),
                 "cnfctl.label": config_label(cfg, ov),
@@ -367,6 +371,7 @@ def run_sweep(overrides: Sequence[str], command: str | None = None) -> SweepResu
     tracking.configure(first["tracking"]["uri"], first["tracking"].get("artifact_root"))
     command = runs.command_line(command)
     parent_id, jobs = create_runs(points, overrides, command)
+    print(setting_line(overrides), file=sys.stderr, flush=True)  # once the input is valid
     print(
         f"sweep: {len(jobs)} run(s), launcher {first['launcher']['name']}, parent run "
         f"{parent_id}, tracking {first['tracking']['uri']}",
@@ -418,7 +423,7 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     for index, r in enumerate(sorted(targets, key=lambda r: r.info.start_time or 0)):
         _check_resumable(r)
         folder = Path(r.data.tags.get("cnfctl.run_dir", ""))
-        job = resume_job(r, folder, base, command, index)
+        job = resume_job(r, folder, learner_base(folder, overrides, base), command, index)
         job.cfg["tracking"]["uri"] = uri
         jobs.append(job)
     launcher = (
@@ -527,6 +532,22 @@ def _result_of(run: Any) -> RunResult:
     )
 
 
+def learner_base(folder: Path, overrides: Sequence[str], base: dict[str, Any]) -> dict[str, Any]:
+    """The config that fills the keys added since the run in ``folder`` started: ``base`` if it
+    has the run's learner, else that learner at its defaults (``algo=NAME``, no preset)."""
+    from omegaconf import OmegaConf
+
+    saved = RunFolder(folder).read_config() or {}
+    learner = saved.get("algo", {}).get("name") if isinstance(saved, dict) else None
+    if not learner or learner == base["algo"]["name"]:
+        return base
+    current = OmegaConf.to_container(
+        compose("train", [*overrides, f"algo={learner}"]), resolve=True
+    )
+    assert isinstance(current, dict)
+    return absolute_paths(current)
+
+
 def resume_job(run: Any, folder: Path, current: dict[str, Any], command: str, index: int) -> Job:
     """The job continuing the tracked run ``run`` from its run folder: the folder's config (plus
     the keys added since, from ``current``: :func:`saved_config`); the command is appended to
@@ -536,56 +557,3 @@ def resume_job(run: Any, folder: Path, current: dict[str, Any], command: str, in
     n = int(run.data.tags.get("cnfctl.resumes", "0")) + 1
     tracking.set_tags(run.info.run_id, {"cnfctl.resumes": n})
     return Job(cfg=cfg, run_id=run.info.run_id, index=index)
-
-
-# ----------------------------------------------------------------------------- summary
-
-
-def learner_of(result: RunResult) -> str:
-    """The learner (``algo.name``: ppo, ars, cma) of a run, from its folder's ``config.yaml``;
-    ``-`` if the run never wrote one."""
-    cfg = RunFolder(result.run_dir).read_config() if result.run_dir else None
-    algo = (cfg or {}).get("algo") if isinstance(cfg, dict) else None
-    return str(algo.get("name", "-")) if isinstance(algo, dict) else "-"
-
-
-def summary_table(results: Sequence[RunResult]) -> str:
-    """Plain-text table: policy, learner, seed, run id, status, final eval success/return,
-    wall clock (the learner from the run folder's ``config.yaml``: :func:`learner_of`)."""
-    head = (
-        "policy",
-        "learner",
-        "seed",
-        "run id",
-        "status",
-        "eval success",
-        "eval return",
-        "epochs",
-        "wall clock",
-    )
-    rows = [head]
-    for r in results:
-        rows.append(
-            (
-                r.policy,
-                learner_of(r),
-                str(r.seed),
-                r.run_id,
-                r.status,
-                "-" if r.eval_success_rate is None else f"{r.eval_success_rate:.2f}",
-                "-" if r.eval_return is None else f"{r.eval_return:.1f}",
-                str(r.epochs),
-                f"{r.wall_clock_s:.0f} s",
-            )
-        )
-    widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
-    lines = [
-        "  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip() for row in rows
-    ]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    notes = [
-        f"{r.run_id}: {r.status} — {r.message}"
-        for r in results
-        if r.status != "FINISHED" and r.message
-    ]
-    return "\n".join(lines + ([""] + notes if notes else [])) + "\n"

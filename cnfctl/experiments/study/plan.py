@@ -1,5 +1,6 @@
-"""The study's plan (docs/experiments.md, "The study"): its entries and seeds from
-``conf/study.yaml``, the config of each run, and what a sitting does with each (done, export,
+"""A plan of the study (docs/experiments.md, "The study"): its entries (a preset of
+conf/experiment/, a policy, seeds) from ``conf/study.yaml`` (the main plan) or ``conf/levers.yaml``
+(``plan=levers``), the config of each run, and what a sitting does with each (done, export,
 resume, reuse or new; :mod:`cnfctl.experiments.study.study`, step 1).
 """
 
@@ -13,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from cnfctl import runs
-from cnfctl.config import compose, expand_sweep, group_options
+from cnfctl.config import CONF_DIR, PRESET_GROUP, compose, expand_sweep, group_options
 from cnfctl.errors import require, require_choice
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.launchers import validate_launcher
@@ -29,25 +30,33 @@ STUDY_KEYS = (
     "seeds",
     "only",
     "extra",
-    "policies",
+    "entries",
+    "record",
+    "page",
+    "curves",
     "offsets",
     "references",
     "targets",
     "ablations",
 )
+#: The plans (``plan=NAME``) and their config files under conf/.
+PLANS = {"main": "study", "levers": "levers"}
 #: Overrides the study sets itself.
-RESERVED = ("policy", "seed", "experiment")
+RESERVED = ("policy", "seed", "experiment", "+experiment")
+#: At most this many overrides per entry: a longer setting is a preset of conf/experiment/.
+MAX_OVERRIDES = 2
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 
 
 @dataclass(frozen=True)
 class Entry:
-    """One policy of the study: its name (folder, table row), policy file, seeds, overrides."""
+    """One entry of a plan: its name (folder, table row), preset, policy file, seeds, overrides."""
 
     name: str
     policy: str
     seeds: tuple[int, ...]
     overrides: tuple[str, ...] = ()
+    preset: str = "paper"
 
 
 @dataclass
@@ -84,16 +93,18 @@ def split_overrides(overrides: Sequence[str]) -> tuple[list[str], list[str]]:
     for ov in overrides:
         require("=" in ov, f"override '{ov}' is not of the form key=value")
         top = top_key(ov)
+        if ov.split("=", 1)[0].strip().startswith(f"+{PRESET_GROUP}"):
+            top = f"+{PRESET_GROUP}"
         if top in STUDY_KEYS:
             study.append(ov)
             continue
         require(
             top not in RESERVED,
-            f"'{ov}': the study sets {top} itself (use seeds=..., policies or only=[...])",
+            f"'{ov}': the study sets {top} itself (use seeds=..., entries or only=[...])",
         )
         require(
             len(expand_sweep([ov])) == 1,
-            f"'{ov}' is a sweep; the study's runs are given by policies and seeds",
+            f"'{ov}' is a sweep; the study's runs are given by its entries and seeds",
         )
         run.append(ov)
     return study, run
@@ -121,13 +132,29 @@ def parse_seeds(value: Any, where: str) -> tuple[int, ...]:
     return seeds
 
 
+def plan_name(overrides: Sequence[str]) -> tuple[str, list[str]]:
+    """The plan ``plan=NAME`` chooses (default ``main``) and the other overrides.
+
+    >>> plan_name(["plan=levers", "seeds=0..2"])
+    ('levers', ['seeds=0..2'])
+    """
+    chosen = [ov.split("=", 1)[1].strip() for ov in overrides if ov.split("=", 1)[0] == "plan"]
+    require(len(chosen) <= 1, f"one plan at a time: plan= is given {len(chosen)} times")
+    name = chosen[0] if chosen else "main"
+    require_choice("plan", name, list(PLANS))
+    return name, [ov for ov in overrides if ov.split("=", 1)[0] != "plan"]
+
+
 def load_config(overrides: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
-    """The resolved study config (conf/study.yaml + study overrides) and the run overrides."""
+    """The resolved config of the plan ``plan=NAME`` chooses (conf/study.yaml or
+    conf/levers.yaml, + study overrides) and the run overrides; ``cfg["plan"]`` is its name."""
     from omegaconf import OmegaConf
 
+    name, overrides = plan_name(overrides)
     study_ov, run_ov = split_overrides(overrides)
-    cfg = OmegaConf.to_container(compose("study", study_ov), resolve=True)
+    cfg = OmegaConf.to_container(compose(PLANS[name], study_ov), resolve=True)
     assert isinstance(cfg, dict)
+    cfg["plan"] = name
     controller_names(cfg["references"])  # an unknown reference: one line
     for key in ("extra", "offsets"):
         require(
@@ -154,33 +181,45 @@ def load_config(overrides: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
     return cfg, run_ov
 
 
+def record_names() -> list[str]:
+    """The file name of every plan's record (``record`` of conf/study.yaml, conf/levers.yaml)."""
+    from omegaconf import OmegaConf
+
+    return [str(OmegaConf.load(CONF_DIR / f"{config}.yaml")["record"]) for config in PLANS.values()]
+
+
 def entries(cfg: dict[str, Any], selected_only: bool = False) -> list[Entry]:
-    """The policy entries of the study config, in config order (``only``: those to train now)."""
-    policies = cfg.get("policies")
+    """The entries of the plan, in config order (``only``: those to train now)."""
+    table = cfg.get("entries")
     require(
-        isinstance(policies, dict) and bool(policies),
-        "policies must name at least one entry (name: {policy: cnf_ti})",
+        isinstance(table, dict) and bool(table),
+        "entries must name at least one entry (name: {preset: paper, policy: cnf_ti})",
     )
-    known = group_options("policy")
+    known, presets = group_options("policy"), group_options(PRESET_GROUP)
     out = []
-    for name, spec in policies.items():
-        require(
-            bool(_NAME.match(str(name))), f"policies.{name}: a name must be a plain folder name"
-        )
-        require(isinstance(spec, dict), f"policies.{name} must be a mapping {{policy: ...}}")
-        unknown = set(spec) - {"policy", "seeds", "overrides"}
-        require(not unknown, f"policies.{name}: unknown key(s) {sorted(unknown)}")
-        policy = spec.get("policy")
-        require_choice(f"policies.{name}.policy", policy, known)
-        seeds_value = spec.get("seeds", cfg["seeds"])
-        where = f"policies.{name}.seeds" if "seeds" in spec else "seeds"
+    for name, spec in table.items():
+        where = f"entries.{name}"
+        require(bool(_NAME.match(str(name))), f"{where}: a name must be a plain folder name")
+        require(isinstance(spec, dict), f"{where} must be a mapping {{preset: ..., policy: ...}}")
+        unknown = set(spec) - {"preset", "policy", "seeds", "overrides"}
+        require(not unknown, f"{where}: unknown key(s) {sorted(unknown)}")
+        require_choice(f"{where}.policy", spec.get("policy"), known)
+        require_choice(f"{where}.preset", spec.get("preset"), presets)
         ov = spec.get("overrides") or []
         require(
             isinstance(ov, list) and all(isinstance(o, str) and "=" in o for o in ov),
-            f"policies.{name}.overrides={ov!r} must be a list of KEY=VALUE overrides",
+            f"{where}.overrides={ov!r} must be a list of KEY=VALUE overrides",
+        )
+        require(
+            len(ov) <= MAX_OVERRIDES,
+            f"{where}.overrides has {len(ov)} items, at most {MAX_OVERRIDES}: name the setting "
+            f"as a preset (conf/{PRESET_GROUP}/NAME.yaml)",
         )
         split_overrides(ov)
-        out.append(Entry(str(name), str(policy), parse_seeds(seeds_value, where), tuple(ov)))
+        seeds = parse_seeds(
+            spec.get("seeds", cfg["seeds"]), f"{where}.seeds" if "seeds" in spec else "seeds"
+        )
+        out.append(Entry(str(name), str(spec["policy"]), seeds, tuple(ov), str(spec["preset"])))
     only = cfg.get("only")
     if only is not None:
         only = [only] if isinstance(only, str) else list(only)
@@ -196,11 +235,39 @@ def entries(cfg: dict[str, Any], selected_only: bool = False) -> list[Entry]:
     return out
 
 
+#: The kinds of target a profile sets (docs/experiments.md, "The study"), in the pages' order.
+TARGET_KINDS = ("seeds_above", "steps_to_threshold", "offsets", "offsets_pooled", "heldout_mean")
+
+
+def expanded_targets(targets: dict[str, Any], names: Sequence[str]) -> dict[str, Any]:
+    """The ``targets`` of a plan as the pages check them: ``threshold`` and, per kind, one goal
+    ``{policy: NAME, ...}`` for every entry in ``names`` that a profile lists.
+
+    >>> t = {"profiles": {"p": {"entries": ["a", "b"], "offsets": {"at_least": 5}}}}
+    >>> expanded_targets(t, ["a"])["offsets"]
+    [{'policy': 'a', 'at_least': 5}]
+    """
+    profiles = targets.get("profiles") or {}
+    require(isinstance(profiles, dict), f"targets.profiles={profiles!r} must be a mapping")
+    out: dict[str, Any] = {"threshold": targets.get("threshold", 0.9)}
+    out.update({kind: [] for kind in TARGET_KINDS})
+    for pname, profile in profiles.items():
+        unknown = set(profile) - {"entries", *TARGET_KINDS}
+        require(not unknown, f"targets.profiles.{pname}: unknown key(s) {sorted(unknown)}")
+        for name in profile.get("entries") or []:
+            if name in names:
+                for kind in TARGET_KINDS:
+                    if kind in profile:
+                        out[kind].append({"policy": name, **profile[kind]})
+    return out
+
+
 def run_overrides(cfg: dict[str, Any], entry: Entry, seed: int, extra: Sequence[str]) -> list[str]:
     """The ``cnfctl train`` overrides of one run of the study."""
     name = [] if entry.name == entry.policy else [f"policy.name={entry.name}"]
     return [
         f"policy={entry.policy}",
+        f"+{PRESET_GROUP}={entry.preset}",
         *entry.overrides,
         *cfg["extra"],
         *extra,
@@ -240,6 +307,11 @@ def run_folders(train_out: Path, experiment: str) -> dict[tuple[str, int], list[
     return found
 
 
+#: Keys that do not make an exported run another run: where it ran and was tracked (the MLflow
+#: experiment it was trained under, e.g. a lever's, before the plan named it).
+SAME_RUN_IGNORES = (*runs.MACHINE_KEYS, "experiment")
+
+
 def _checkpoint_epoch(folder: Path) -> int:
     ckpt = RunFolder(folder).last_checkpoint()
     return int(ckpt.name.split("_")[1]) if ckpt else 0
@@ -250,7 +322,7 @@ def _classify(unit: Unit, candidates: list[Path], exports: Path) -> None:
     dest = exports / unit.entry.name / f"seed{unit.seed}"
     if RunFolder(dest).finished():
         have = RunFolder(dest).read_config() or {}
-        diff = runs.first_difference(have, unit.cfg)
+        diff = runs.first_difference(have, unit.cfg, SAME_RUN_IGNORES)
         require(
             not diff,
             f"{dest} was trained with another config ({diff}); move it away or restore the "

@@ -24,9 +24,15 @@ from cnfctl.experiments.study.failures import failures_markdown
 from cnfctl.learners.heldout import wilson
 
 
-def read_study_json(results: Path) -> dict[str, Any]:
-    path = results / "study.json"
+def read_record(results: Path, name: str = "study.json") -> dict[str, Any]:
+    """A plan's record ``<results>/<name>`` (``{}`` if there is none)."""
+    path = results / name
     return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def planned_entries(study: dict[str, Any]) -> list[dict[str, Any]]:
+    """The entries of a record (``entries``; ``policies`` in records written before presets)."""
+    return list(study.get("entries", study.get("policies", [])))
 
 
 def steps_to(rec: Any, threshold: float) -> float:
@@ -55,9 +61,12 @@ def _fmt_heldout(final: dict[str, Any]) -> str:
 
 
 def _plan(study: dict[str, Any], records: Sequence[Any]) -> dict[str, list[int]]:
-    """name -> planned seeds (study.json), plus any exported entry it does not name."""
-    planned = {p["name"]: list(p["seeds"]) for p in study.get("policies", [])}
+    """name -> planned seeds (the record), plus the seeds exported beyond them; without a
+    record, every exported entry."""
+    planned = {p["name"]: list(p["seeds"]) for p in planned_entries(study)}
     for r in records:
+        if planned and r.policy not in planned:
+            continue
         planned.setdefault(r.policy, [])
         if r.seed not in planned[r.policy]:
             planned[r.policy] = sorted([*planned[r.policy], r.seed])
@@ -331,19 +340,26 @@ def provenance_markdown(study: dict[str, Any], records: Sequence[Any]) -> str:
                 f"{with_train.get('eval_episodes')} deterministic episodes\n"
             )
     per = [
-        f"  - `{p['name']}`: policy={p['policy']}"
+        f"  - `{p['name']}`: "
+        + (f"+experiment={p['preset']} " if p.get("preset") else "")
+        + f"policy={p['policy']}"
         + "".join(f" {o}" for o in p["overrides"])
         + f", seeds {', '.join(map(str, p['seeds']))}"
-        for p in study.get("policies", [])
+        for p in planned_entries(study)
     ]
     results = str(study.get("results", "results"))
-    regenerate = "cnfctl study --report-only" + (
-        "" if results == "results" else f" results={shlex.quote(results)}"
+    plan = study.get("plan", "main")
+    regenerate = (
+        "cnfctl study --report-only"
+        + ("" if plan == "main" else f" plan={plan}")
+        + ("" if results == "results" else f" results={shlex.quote(results)}")
     )
     extra = " ".join(study.get("extra", [])) or "(none)"
     text = [
         budget + f"- overrides of every run (`extra` of conf/study.yaml, command line): `{extra}`",
-        "- policies:",
+        "- entries (conf/experiment/ presets):"
+        if any(p.get("preset") for p in planned_entries(study))
+        else "- policies:",
         *per,
         "- trained at commit(s): " + (", ".join(f"`{c}`" for c in commits) or "(not recorded)"),
         "- machine(s): " + ("; ".join(machines) or "(not recorded)"),
@@ -364,7 +380,7 @@ def entry_labels(study: dict[str, Any], records: Sequence[Any]) -> dict[str, str
     config of its first run and the entry's overrides in study.json."""
     from cnfctl.experiments.figures import run_label
 
-    overrides = {p["name"]: p.get("overrides", []) for p in study.get("policies", [])}
+    overrides = {p["name"]: p.get("overrides", []) for p in planned_entries(study)}
     labels = {}
     for rec in records:
         if rec.policy not in labels:
@@ -393,13 +409,29 @@ def speed_markdown(planned: dict[str, list[int]], records: Sequence[Any]) -> str
 
 
 def _table_section(
-    results: Path, folder: str, what: str, command: str = "eval-offsets"
+    results: Path,
+    folder: str,
+    what: str,
+    command: str = "eval-offsets",
+    rows: Sequence[str] | None = None,
 ) -> list[str]:
+    """A committed table's Markdown; with ``rows``, only the rows of those names (the plan's
+    entries and the references) are kept."""
     table_md = results / folder / "table.md"
     if not table_md.is_file():
         return ["Not evaluated yet.", ""]
     lines = table_md.read_text().splitlines()
-    body = "\n".join(lines[1:] if lines and lines[0].startswith("# ") else lines).strip()
+    lines = lines[1:] if lines and lines[0].startswith("# ") else lines
+    if rows is not None:
+        keep = {f"| {name} |" for name in rows}
+        lines = [
+            ln
+            for ln in lines
+            if not ln.startswith("| ")
+            or ln.startswith(("| policy |", "| --- |"))
+            or any(ln.startswith(k) for k in keep)
+        ]
+    body = "\n".join(lines).strip()
     return [f"From `{folder}/` (`cnfctl {command}`, {what}).", "", body, ""]
 
 
@@ -417,16 +449,17 @@ def _heldout_section(results: Path, planned: dict, records: Sequence[Any]) -> li
     ]
 
 
-def _offsets_sections(results: Path) -> list[str]:
-    """Table I (best run, with the references' rows), pooled, the references at 500 steps and
-    the relative start rule."""
+def _offsets_sections(results: Path, rows: Sequence[str] | None = None) -> list[str]:
+    """Table I (best run, with the references' rows), pooled (the rows of ``rows`` only, if
+    given), the references at 500 steps and the relative start rule."""
+    best = "the best run of each entry, the paper's protocol"
     return [
         "## Generalization to untrained offsets (Table I)",
         "",
-        *_table_section(results, "offsets", "the best run of each entry, the paper's protocol"),
+        *_table_section(results, "offsets", best, rows=rows),
         "Pooled over every finished run of each entry, so that one lucky seed does not decide it:",
         "",
-        *_table_section(results, "offsets_pooled", "every run of each entry"),
+        *_table_section(results, "offsets_pooled", "every run of each entry", rows=rows),
         "The reference controllers at twice the horizon (500 steps, 2.08 s), a named variant "
         "that separates what cannot be done from what cannot be done in 1.04 s:",
         "",
@@ -438,24 +471,33 @@ def _offsets_sections(results: Path) -> list[str]:
     ]
 
 
-def readme_text(results: Path) -> str:
-    """The README of a results tree, from its files only (deterministic)."""
+def _records(results: Path, study: dict[str, Any]) -> tuple[dict[str, list[int]], list[Any]]:
+    """The plan (:func:`_plan`) and the exported runs of its entries."""
     from cnfctl.runs import load_runs
 
-    study = read_study_json(results)
     records = load_runs(results / "runs")
     planned = _plan(study, records)
+    return planned, [r for r in records if r.policy in planned]
+
+
+def readme_text(results: Path, study: dict[str, Any] | None = None) -> str:
+    """The page of a plan (its record ``study``, default ``<results>/study.json``), from the
+    files of the results tree only (deterministic)."""
+    study = read_record(results) if study is None else study
+    planned, records = _records(results, study)
     thr = float(study.get("targets", {}).get("threshold", 0.9))
     labels = entry_labels(study, records)
+    main = study.get("plan", "main") == "main"
     notes = results / "NOTES.md"
+    plan = "" if main else f" plan={study['plan']}"
     text = [
-        "# The study",
+        "# The study" if main else f"# The study: the {study['plan']} plan",
         "",
-        "Generated by `cnfctl study --report-only` from the files in this folder; do not edit "
-        "(notes go to `NOTES.md`).",
+        f"Generated by `cnfctl study --report-only{plan}` from the files in this folder; do not "
+        "edit" + (" (notes go to `NOTES.md`)." if main else "."),
         "",
     ]
-    if notes.is_file():
+    if main and notes.is_file():
         text += [notes.read_text().strip(), ""]
     text += [
         completion_markdown(planned, records),
@@ -466,7 +508,7 @@ def readme_text(results: Path) -> str:
         "",
         "## Learning curves",
         "",
-        "![learning curves](learning_curves.png)",
+        f"![learning curves]({study.get('curves', 'learning_curves.png')})",
         "",
         "Laid out like the paper's Fig. 6b/6c: return (left) and success rate (right) of the "
         "deterministic evaluations (the same 20 seeded starts for every run and epoch) against env "
@@ -500,7 +542,7 @@ def readme_text(results: Path) -> str:
         "",
         runs_markdown(planned, records),
         "",
-        *_offsets_sections(results),
+        *_offsets_sections(results, [*planned, *study.get("references", [])]),
         "## Where each entry still fails",
         "",
         failures_markdown(results, list(planned), study.get("references", [])),
@@ -513,22 +555,26 @@ def readme_text(results: Path) -> str:
     return "\n".join(text)
 
 
-def write_readme(results: Path, out: Path | None = None) -> Path:
-    """``README.md`` and ``learning_curves.png`` of the results tree into ``out`` (default:
+def write_readme(
+    results: Path,
+    out: Path | None = None,
+    record: str = "study.json",
+    study: dict[str, Any] | None = None,
+) -> Path:
+    """A plan's page (``README.md``) and its learning curves (``learning_curves.png``; the names
+    of its record ``record``, or of ``study`` given in its place) into ``out`` (default:
     ``results`` itself)."""
     from cnfctl.experiments.figures import plot_curves
-    from cnfctl.runs import load_runs
 
     out = out or results
     out.mkdir(parents=True, exist_ok=True)
-    text = readme_text(results)
-    records = load_runs(results / "runs")
-    study = read_study_json(results)
+    study = read_record(results, record) if study is None else study
+    text = readme_text(results, study)
+    planned, records = _records(results, study)
     labels = entry_labels(study, records)
-    planned = _plan(study, records)
     groups = {labels[n]: [r for r in records if r.policy == n] for n in planned if n in labels}
     title = "The study: deterministic evaluations (20 seeded starts) against env steps"
-    plot_curves(groups, out / "learning_curves.png", title=title)
-    path = out / "README.md"
+    plot_curves(groups, out / study.get("curves", "learning_curves.png"), title=title)
+    path = out / study.get("page", "README.md")
     path.write_text(text)
     return path

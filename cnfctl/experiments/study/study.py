@@ -1,20 +1,22 @@
-"""The whole study (docs/experiments.md): train every policy × seed, export, Table I, README.
+"""The whole study (docs/experiments.md): train every entry × seed of a plan, export, Table I,
+its page.
 
-:func:`run_study` is what ``cnfctl study [OVERRIDES...]`` (``make study``) calls, with the config
-``conf/study.yaml``:
+:func:`run_study` is what ``cnfctl study [OVERRIDES...]`` (``make study``) calls, with the plan's
+config: ``conf/study.yaml`` (the main plan) or ``conf/levers.yaml`` (``plan=levers``):
 
-1. **Plan.** Every entry of ``policies`` (a name, a ``conf/policy/`` file, its seeds and overrides)
-   × its seeds is one run, composed like ``cnfctl train policy=P policy.name=NAME seed=K
-   experiment=study`` plus the entry's overrides, ``extra`` and the command line's other
-   ``KEY=VALUE`` overrides. A run is identified by its export folder
-   ``<results>/runs/<name>/seed<k>/``: with a ``final.json`` it is **done** (skipped; its
-   ``config.yaml`` must match what the study asks for, else a one-line error). Otherwise a run
-   folder ``<train.out>/<experiment>/<run_id>/`` whose ``config.yaml`` matches is **exported**
+1. **Plan.** Every entry of ``entries`` (a name, a preset of ``conf/experiment/``, a
+   ``conf/policy/`` file, its seeds and at most two overrides) × its seeds is one run, composed
+   like ``cnfctl train +experiment=PRESET policy=P policy.name=NAME seed=K experiment=study``
+   plus the entry's overrides, ``extra`` and the command line's other ``KEY=VALUE`` overrides.
+   A run is identified by its export folder ``<results>/runs/<name>/seed<k>/``: with a
+   ``final.json`` it is **done** (skipped; its ``config.yaml`` must match what the study asks
+   for, else a one-line error). Otherwise a run folder ``<train.out>/<experiment>/<run_id>/``
+   whose ``config.yaml`` matches is **exported**
    (finished), **resumed** (into the same MLflow run, from its last checkpoint) or **reused**
    (created but never checkpointed); else a **new** MLflow run is created (one sweep parent run per
    sitting). Launcher, tracking store and machine-only keys (``train.out``, ``train.progress``) are
    not part of the comparison, nor are keys only one of the two configs has (added by a later
-   commit at their default).
+   commit at their default); for a done run neither is the MLflow experiment it was trained under.
 2. **Train.** All runs of the sitting go through one launcher call (``launcher.*`` of
    ``conf/study.yaml``, default ``local`` with 2 jobs), in lockstep order — seed 0 of every
    entry, then seed 1, … — so stopping early leaves the same seeds finished for every policy.
@@ -23,13 +25,13 @@
 3. **Table I.** ``cnfctl eval-offsets`` on the best exported run of each policy
    (``runs_dir=<results>/runs``, ``out=<results>/offsets``); skipped when the table there already
    evaluates the same runs with the same settings.
-4. **README.** :func:`cnfctl.experiments.study.readme.write_readme` regenerates
-   ``<results>/README.md`` from the files in ``<results>`` only (runs, ``offsets/``, ``study.json``,
-   an optional ``NOTES.md``): no clock, no current commit, so the committed README can be checked
-   byte for byte (``cnfctl study --report-only``).
+4. **Page.** :func:`cnfctl.experiments.study.readme.write_readme` regenerates the plan's page
+   (``<results>/README.md``, ``LEVERS.md``) from the files in ``<results>`` only (runs,
+   ``offsets/``, the plan's record, an optional ``NOTES.md``): no clock, no current commit, so the
+   committed page can be checked byte for byte (``cnfctl study --report-only``).
 
-``<results>/study.json`` records the study's config and one entry per sitting that trained
-(command, commit, machine, runs).
+The plan's record (``<results>/study.json``, ``levers.json``) holds its config and one entry per
+sitting that trained (command, commit, machine, runs).
 """
 
 from __future__ import annotations
@@ -51,9 +53,18 @@ from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.launchers import Job, run_jobs
 from cnfctl.experiments.references import controller_names
 from cnfctl.experiments.report import export_run, machine_description
-from cnfctl.experiments.study.plan import Unit, entries, load_config, plan, plan_table, top_key
+from cnfctl.experiments.study.plan import (
+    PLANS,
+    Unit,
+    entries,
+    expanded_targets,
+    load_config,
+    plan,
+    plan_table,
+    top_key,
+)
 from cnfctl.experiments.study.projection import projection
-from cnfctl.experiments.study.readme import read_study_json, write_readme
+from cnfctl.experiments.study.readme import read_record, write_readme
 from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP
 from cnfctl.runs import RunFolder
@@ -210,39 +221,51 @@ def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> lis
 
 
 def study_record(cfg: dict[str, Any], extra: Sequence[str] = ()) -> dict[str, Any]:
-    """The part of the study config that the README reports: the plan, the overrides of every
-    run (``extra`` of the config, then those of the command line), the targets."""
+    """The part of the plan's config that its page reports: the entries, the overrides of every
+    run (``extra`` of the config, then those of the command line), the targets of its entries."""
+    planned = entries(cfg)
     return {
+        "plan": cfg.get("plan", "main"),
+        "page": cfg.get("page", "README.md"),
+        "curves": cfg.get("curves", "learning_curves.png"),
         "experiment": cfg["experiment"],
         "extra": [*cfg["extra"], *extra],
         "results": str(cfg["results"]),
-        "policies": [  # a list: the config's order is the tables' order
+        "entries": [  # a list: the config's order is the tables' order
             {
                 "name": e.name,
+                "preset": e.preset,
                 "policy": e.policy,
                 "seeds": list(e.seeds),
                 "overrides": list(e.overrides),
             }
-            for e in entries(cfg)
+            for e in planned
         ],
-        "targets": cfg["targets"],
+        "targets": expanded_targets(cfg["targets"], [e.name for e in planned]),
         "ablations": [list(g) for g in cfg.get("ablations") or []],
         "offsets": list(cfg["offsets"]),
         "references": controller_names(cfg["references"]),
     }
 
 
+def plan_record(cfg: dict[str, Any], extra: Sequence[str] = ()) -> dict[str, Any]:
+    """The plan's record as conf/ has the plan now (:func:`study_record`, the planned seeds
+    whatever subset a sitting trains) with the sittings of ``<results>/<record>``."""
+    data = read_record(Path(cfg["results"]), cfg["record"])
+    plan = {**cfg, "seeds": planned_seeds(cfg["plan"])}
+    return {**study_record(plan, extra), "sittings": list(data.get("sittings", []))}
+
+
 def record_sitting(
     cfg: dict[str, Any], extra: Sequence[str], command: str, keys: Sequence[str]
 ) -> None:
-    """Write ``<results>/study.json``: the study config, and this sitting if it trains ``keys``
-    (sittings are appended; one that trains nothing leaves them as they are)."""
+    """Write the plan's record (``<results>/study.json``): its config, and this sitting if it
+    trains ``keys`` (sittings are appended; one that trains nothing leaves them as they are)."""
     results = Path(cfg["results"])
     results.mkdir(parents=True, exist_ok=True)
-    data = read_study_json(results)
-    sittings = list(data.get("sittings", []))
+    data = plan_record(cfg, extra)
     if keys:
-        sittings.append(
+        data["sittings"].append(
             {
                 "command": command,
                 "commit": runs.git_commit(),
@@ -250,15 +273,34 @@ def record_sitting(
                 "runs": list(keys),
             }
         )
-    plan = {**cfg, "seeds": planned_seeds()}  # `seeds=` of a sitting trains a subset of the plan
-    runs.write_json(results / "study.json", {**study_record(plan, extra), "sittings": sittings})
+    runs.write_json(results / cfg["record"], data)
 
 
-def planned_seeds() -> Any:
-    """``seeds`` of conf/study.yaml: the study's plan, whatever subset one sitting trains."""
+def planned_seeds(plan_name: str = "main") -> Any:
+    """``seeds`` of the plan's config: the plan, whatever subset one sitting trains."""
     from omegaconf import OmegaConf
 
-    return OmegaConf.to_container(compose("study", [])).get("seeds")
+    return OmegaConf.to_container(compose(PLANS[plan_name], [])).get("seeds")
+
+
+def report_only(overrides: Sequence[str], out: Path | None = None) -> list[Path]:
+    """``cnfctl study --report-only``: the page of the plan ``plan=`` names, or of every plan
+    without it, from the files in ``<results>``. Each record's plan part is refreshed from
+    conf/ (its sittings kept) and written back, unless the pages go to ``out``."""
+    given = any(ov.split("=", 1)[0] == "plan" for ov in overrides)
+    pages = []
+    for name in [None] if given else list(PLANS):
+        cfg, extra = load_config([*overrides, *([f"plan={name}"] if name else [])])
+        results = Path(cfg["results"])
+        if not (results / "runs").is_dir():
+            raise ConfigError(f"no finished runs in {results / 'runs'} yet — run `cnfctl study`")
+        data = plan_record(cfg, extra)
+        if not extra:  # the runs' overrides are the sittings' (a page reports what they used)
+            data["extra"] = read_record(results, cfg["record"]).get("extra", data["extra"])
+        if out is None:
+            runs.write_json(results / cfg["record"], data)
+        pages.append(write_readme(results, out, study=data))
+    return pages
 
 
 # ----------------------------------------------------------------------------- Table I
@@ -359,7 +401,7 @@ def run_study(
     sys.stdout.write(plan_table(units))
     result = StudyResult(units)
     if dry_run:
-        planned = entries({**cfg, "seeds": planned_seeds(), "only": None})
+        planned = entries({**cfg, "seeds": planned_seeds(cfg["plan"]), "only": None})
         sys.stdout.write(projection(Path(cfg["results"]), cfg["launcher"], planned, units))
         return result
     results = Path(cfg["results"])
@@ -378,5 +420,5 @@ def run_study(
     if not (results / "runs").is_dir():
         raise ConfigError(f"no finished runs in {results / 'runs'} yet — run `cnfctl study`")
     result.offsets = run_offsets(cfg, extra, units[0].cfg["tracking"])
-    result.readme = write_readme(results)
+    result.readme = write_readme(results, record=cfg["record"])
     return result

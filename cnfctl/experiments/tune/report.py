@@ -140,7 +140,11 @@ def write_tuned(dest: Path, best: Any, setup: Setup, study: Any) -> Path:
         f"{setup.tune['objective_epochs']} epochs + {setup.tune['return_weight']} x return).",
         f"# {stamp}, commit {runs.git_commit()}. Use: cnfctl train tuned={dest.stem}",
     ]
-    body = {"defaults": [{"override /policy": policy}], **_nested(values)}
+    learner = str(setup.cfg["algo"]["name"])  # a tuned setting names its learner and policy
+    body = {
+        "defaults": [{"override /algo": learner}, {"override /policy": policy}],
+        **_nested(values),
+    }
     text = "\n".join(header) + "\n" + OmegaConf.to_yaml(OmegaConf.create(body))
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = dest.with_name(f".{dest.name}.tmp")

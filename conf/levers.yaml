@@ -1,0 +1,31 @@
+# `cnfctl study plan=levers`: the levers' plan (results/levers/README.md tells their story) — every
+# setting between the paper's and the recipe that was trained on the 10 study seeds, exported into
+# the same results/runs/ as the main plan (conf/study.yaml), its page results/LEVERS.md. The same
+# commands and options as `cnfctl study`.
+defaults:
+  - launcher: local
+  - plans@_global_: common
+  - _self_
+
+record: levers.json
+page: LEVERS.md
+curves: levers_learning_curves.png
+entries:
+  # ARS on CNF-N and NN at the paper's start; NN with ARS V2's observation statistics.
+  cnf_n_ars: {preset: ars, policy: cnf_n}
+  nn_ars: {preset: ars_normalized, policy: nn}
+  # The flow's parts under ARS: the per-axis scale alone (diagonal gains), and with the couplings.
+  diag_ars: {preset: diag_ars, policy: cnf_ti, seeds: 0..2}
+  axis_ars: {preset: axis_ars, policy: cnf_ti, seeds: 0..2}
+  # CNF-TI's two layers with CNF-N's split (y | x, z): it does not help CNF-TI.
+  cnf_ti_yxz_ars: {preset: yxz_ars, policy: cnf_ti}
+  # The per-axis scale starting at the gains of a reference, then stratified starts, schedules,
+  # wide selection, and the gains fixed: the road to the recipe (results/levers/README.md).
+  cnf_ti_gains_ars: {preset: gains_ars, policy: cnf_ti}
+  cnf_ti_gz100_ars: {preset: gz100_ars, policy: cnf_ti}
+  cnf_ti_gz100s_ars: {preset: gz100s_ars, policy: cnf_ti}
+  cnf_ti_gz100s_sched_ars: {preset: gz100s_sched_ars, policy: cnf_ti}
+  cnf_ti_gz100w_ars: {preset: gz100w_ars, policy: cnf_ti}
+  cnf_ti_fixed_gains_ars: {preset: fixed_gains_ars, policy: cnf_ti}
+ablations:
+  - [diag_ars, axis_ars]   # ARS: the per-axis scale alone vs with the couplings
