@@ -245,26 +245,37 @@ def commands_markdown(records: list[RunRecord]) -> list[str]:
     ]
 
 
+def cpu_description() -> str:
+    """The CPU model with its family, model and vector extension (``AMD EPYC (family 26 model 2
+    avx512)``): float results differ across them (docs/experiments.md, "Checking a run")."""
+    import platform
+
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor() or platform.machine()
+    info = {k.strip(): v.strip() for k, _, v in (ln.partition(":") for ln in lines)}
+    if "model name" not in info:
+        return platform.processor() or platform.machine()
+    ext = " avx512" if "avx512f" in info.get("flags", "").split() else ""
+    family, model = info.get("cpu family"), info.get("model")
+    return f"{info['model name']} (family {family} model {model}{ext})"
+
+
 def machine_description() -> str:
-    """One line naming the machine a result was produced on (CPU model, cores, memory, OS)."""
+    """One line naming the machine a result was produced on (:func:`cpu_description`, cores,
+    memory, OS)."""
     import os
     import platform
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
     mem = ""
     try:
         kib = int(Path("/proc/meminfo").read_text().split()[1])
         mem = f", {kib / 2**20:.0f} GiB"
     except (OSError, ValueError, IndexError):
         pass
-    return f"{cpu}, {os.cpu_count()} cores{mem}, {platform.system()} {platform.release()}"
+    system = f"{platform.system()} {platform.release()}"
+    return f"{cpu_description()}, {os.cpu_count()} cores{mem}, {system}"
 
 
 def write_report(

@@ -44,7 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from cnfctl import runs, tracking
-from cnfctl.config import compose, group_options
+from cnfctl.config import compose
 from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.job import train_one
@@ -273,20 +273,16 @@ def provenance_checks(prov: Provenance, code: Sequence[str]) -> list[str]:
 
 def retrain_config(folder: Path, scratch: Path, progress: bool) -> tuple[dict[str, Any], list[str]]:
     """The run's config for a retrain into ``scratch``, and the keys it lacked (added to the
-    code since, filled at today's defaults of its policy and learner)."""
-    from omegaconf import OmegaConf
-
+    code since, filled at today's defaults of its own group options)."""
     saved = RunFolder(folder).read_config()
     require(saved is not None, f"{RunFolder(folder).config} is not a YAML mapping")
     assert saved is not None
-    try:
-        algo, kind = str(saved["algo"]["name"]), str(saved["policy"]["kind"])
-    except (KeyError, TypeError):
-        raise ConfigError(f"{RunFolder(folder).config} names no algo.name or policy.kind") from None
-    options = group_options("policy")
-    policy = (saved.get("group") or {}).get("policy") or (kind if kind in options else "nn")
-    current = OmegaConf.to_container(compose("train", [f"algo={algo}", f"policy={policy}"]))
-    assert isinstance(current, dict)
+    algo, policy = saved.get("algo"), saved.get("policy")
+    require(
+        isinstance(algo, dict) and "name" in algo and isinstance(policy, dict) and "kind" in policy,
+        f"{RunFolder(folder).config} names no algo.name or policy.kind",
+    )
+    current = launch.defaults_of(saved)
     cfg = launch.with_new_keys(saved, current)
     added = sorted(
         k

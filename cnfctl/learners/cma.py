@@ -30,6 +30,24 @@ if TYPE_CHECKING:
     from stable_baselines3.common.vec_env import VecEnv
 
 
+class SeededNormal:
+    """CMA-ES's standard normal draws (its option ``randn``) from a generator of its own, so that
+    the stream is part of the saved CMA-ES state and a resumed run draws what the uninterrupted
+    one would. ``np.random.RandomState(seed)`` gives the stream the ``cma`` package's default
+    (``np.random.seed(seed)``, then ``np.random.randn``) gave when nothing else drew in between.
+
+    >>> a, b = SeededNormal(3), np.random.RandomState(3)
+    >>> bool((a(2, 4) == b.randn(2, 4)).all())
+    True
+    """
+
+    def __init__(self, seed: int) -> None:
+        self.rng = np.random.RandomState(seed)
+
+    def __call__(self, *shape: int) -> np.ndarray:
+        return self.rng.randn(*shape)
+
+
 class BatchedCMA(BatchedARS):
     """:class:`BatchedARS` whose update is one CMA-ES generation (see the module doc)."""
 
@@ -42,7 +60,8 @@ class BatchedCMA(BatchedARS):
         if self.es is None:
             opts = {
                 "popsize": self.pop_size,
-                "seed": int(self.run_seed) + 1,
+                "seed": np.nan,  # the draws come from randn's own generator
+                "randn": SeededNormal(int(self.run_seed) + 1),
                 "verbose": -9,
                 "CMA_diagonal": bool(self.diagonal),
             }

@@ -45,6 +45,7 @@ from cnfctl.config import (
     default_choices,
     expand_sweep,
     first_point,
+    group_options,
     sweep_size,
 )
 from cnfctl.envs.factory import check_env
@@ -98,14 +99,40 @@ def with_new_keys(old: dict[str, Any], current: dict[str, Any]) -> dict[str, Any
     return out
 
 
-def saved_config(folder: Path, current: dict[str, Any]) -> dict[str, Any]:
+#: Config groups whose option a saved run keeps when it is completed with today's defaults
+#: (:func:`defaults_of`): they decide which keys exist (``algo=ars`` has no ``algo.batch_size``).
+KEPT_GROUPS = ("flow", "controller", "policy", "env", "train", "algo", "exploration")
+
+
+def defaults_of(saved: dict[str, Any]) -> dict[str, Any]:
+    """Today's resolved config of the group options a saved run was composed with (its
+    ``group.*``, else its ``algo.name`` and ``policy.kind``; no preset): where the keys it
+    lacks (added to the code since it started) take their values from.
+
+    >>> defaults_of({"group": {"algo": "ars", "policy": "nn"}})["algo"]["name"]
+    'ars'
+    """
+    from omegaconf import OmegaConf
+
+    choices = dict(saved.get(GROUP_KEY) or {})
+    if not choices:  # a run from before the groups were recorded
+        algo, kind = (saved.get("algo") or {}).get("name"), (saved.get("policy") or {}).get("kind")
+        choices = {"algo": algo, "policy": kind if kind in group_options("policy") else "nn"}
+    picked = [f"{g}={choices[g]}" for g in KEPT_GROUPS if choices.get(g) in group_options(g)]
+    cfg = OmegaConf.to_container(compose("train", picked), resolve=True)
+    assert isinstance(cfg, dict)
+    return cfg
+
+
+def saved_config(folder: Path, current: dict[str, Any] | None = None) -> dict[str, Any]:
     """The resolved ``config.yaml`` of run folder ``folder``, to resume it: its own values, plus
-    the keys added since it started, at their values in ``current`` (:func:`with_new_keys`)."""
+    the keys added since it started, at their values in ``current`` (default: today's defaults
+    of the run's own group options, :func:`defaults_of`; :func:`with_new_keys`)."""
     from omegaconf import OmegaConf
 
     cfg = OmegaConf.to_container(OmegaConf.load(RunFolder(folder).config), resolve=True)
     assert isinstance(cfg, dict)
-    return with_new_keys(cfg, current)
+    return with_new_keys(cfg, defaults_of(cfg) if current is None else current)
 
 
 def absolute_paths(cfg: dict[str, Any]) -> dict[str, Any]:
@@ -423,7 +450,7 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     for index, r in enumerate(sorted(targets, key=lambda r: r.info.start_time or 0)):
         _check_resumable(r)
         folder = Path(r.data.tags.get("cnfctl.run_dir", ""))
-        job = resume_job(r, folder, learner_base(folder, overrides, base), command, index)
+        job = resume_job(r, folder, None, command, index)
         job.cfg["tracking"]["uri"] = uri
         jobs.append(job)
     launcher = (
@@ -532,23 +559,9 @@ def _result_of(run: Any) -> RunResult:
     )
 
 
-def learner_base(folder: Path, overrides: Sequence[str], base: dict[str, Any]) -> dict[str, Any]:
-    """The config that fills the keys added since the run in ``folder`` started: ``base`` if it
-    has the run's learner, else that learner at its defaults (``algo=NAME``, no preset)."""
-    from omegaconf import OmegaConf
-
-    saved = RunFolder(folder).read_config() or {}
-    learner = saved.get("algo", {}).get("name") if isinstance(saved, dict) else None
-    if not learner or learner == base["algo"]["name"]:
-        return base
-    current = OmegaConf.to_container(
-        compose("train", [*overrides, f"algo={learner}"]), resolve=True
-    )
-    assert isinstance(current, dict)
-    return absolute_paths(current)
-
-
-def resume_job(run: Any, folder: Path, current: dict[str, Any], command: str, index: int) -> Job:
+def resume_job(
+    run: Any, folder: Path, current: dict[str, Any] | None, command: str, index: int
+) -> Job:
     """The job continuing the tracked run ``run`` from its run folder: the folder's config (plus
     the keys added since, from ``current``: :func:`saved_config`); the command is appended to
     ``command.txt`` and the tag ``cnfctl.resumes`` counts the resumes."""
