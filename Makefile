@@ -65,11 +65,11 @@ bench: $(STAMP)
 faults: $(STAMP)
 	$(BIN)/python bench/faults.py $(ARGS)
 
-## study: the whole study, restartable (cnfctl study; ARGS="KEY=VALUE ..." for every run)
+## study: the study's main plan, restartable (cnfctl study; ARGS="plan=levers", "KEY=VALUE ..." for every run)
 study: $(STAMP)
 	$(BIN)/cnfctl study $(ARGS)
 
-## verify: cnfctl verify on seed 0 of every entry of conf/study.yaml, retraining 2 epochs each
+## verify: cnfctl verify on seed 0 of every entry of both plans (conf/study.yaml, conf/levers.yaml), 2 epochs each
 ## (docs/experiments.md, "Checking a run"); the lines, command, commit and machine in results/verify/
 verify: $(STAMP)
 	$(BIN)/cnfctl verify --study epochs=2 progress=false --out results/verify
