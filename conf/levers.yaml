@@ -17,7 +17,9 @@ entries:
   # The flow's parts under ARS: the per-axis scale alone (diagonal gains), and with the couplings.
   diag_ars: {preset: diag_ars, policy: cnf_ti, seeds: 0..2}
   axis_ars: {preset: axis_ars, policy: cnf_ti, seeds: 0..2}
-  # CNF-TI's two layers with CNF-N's split (y | x, z): it does not help CNF-TI.
+  # CNF-N's one layer with the split (y | x, z) instead of (x | y, z) (flow.order=yxz, docs/method.md
+  # F6), from the paper's start; and CNF-TI's two layers with it: it does not help CNF-TI.
+  cnf_n_yxz_ars: {preset: yxz_ars, policy: cnf_n}
   cnf_ti_yxz_ars: {preset: yxz_ars, policy: cnf_ti}
   # The per-axis scale starting at the gains of a reference, then stratified starts, schedules,
   # wide selection, and the gains fixed: the road to the recipe (results/levers/README.md).

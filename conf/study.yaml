@@ -33,7 +33,7 @@ entries:
   linear: {preset: linear, policy: cnf_ti, seeds: 0..2}   # ablation: identity flow
   # Our answer: the best verified setting of each policy, what `cnfctl train policy=NAME` trains.
   cnf_ti_fixed_kz150_ars: {preset: recipe, policy: cnf_ti}
-  cnf_n_yxz_ars: {preset: yxz_ars, policy: cnf_n}
+  cnf_n_yxz_fixed_kz150_ars: {preset: recipe_yxz, policy: cnf_n}
   nn_recipe_ars: {preset: recipe_nn, policy: nn}
   # Parameter-space search (ARS) at the paper's start (k = 100), with and without the flow.
   cnf_ti_ars: {preset: ars, policy: cnf_ti}

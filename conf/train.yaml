@@ -29,5 +29,5 @@ experiment: train    # MLflow experiment; run folders go to <train.out>/<experim
 # (results/README.md). The groups above are the paper's setting (+experiment=paper).
 presets:
   cnf_ti: recipe
-  cnf_n: yxz_ars
+  cnf_n: recipe_yxz
   nn: recipe_nn

@@ -30,7 +30,13 @@ targets:
       offsets: {at_least: 55}               # Table I of the best run: successes of the 60 trials
       offsets_pooled: {at_least: 0.85}      # Table I pooled over every run: success rate
       heldout_mean: {at_least: 0.90}        # mean held-out success over the finished runs
-    # CNF-N under parameter-space search.
+    # CNF-N with the recipe: every seed, the held-out starts, Table I.
+    cnf_n_recipe:
+      entries: [cnf_n_yxz_fixed_kz150_ars]
+      seeds_above: {at_least: 10, of: 10}
+      heldout_mean: {at_least: 0.95}
+      offsets: {at_least: 50}
+    # CNF-N under parameter-space search from the paper's start.
     cnf_n:
       entries: [cnf_n_yxz_ars, cnf_n_ars]
       seeds_above: {at_least: 7, of: 10}
