@@ -1,6 +1,6 @@
 # @package _global_
 # The paper's PPO from the recipe's start: fixed consensus gains K = diag(1000, 1000, 150).
-# Results: none committed yet (a lever of docs/learning.md, "Why white-noise PPO stays at its prior").
+# Results: results/levers/ppo_fixed/ (fresh seeds).
 defaults:
   - paper
   - _self_
