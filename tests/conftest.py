@@ -129,6 +129,21 @@ def learner_runs(
     return cwd, folders
 
 
+def wait_for_file(pattern: str, root: Path, proc: subprocess.Popen, timeout: float = 300) -> Path:
+    """The first file below ``root`` matching ``pattern`` once it appears (the command ``proc``
+    still running: else an AssertionError with its output)."""
+    import time
+
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        hits = sorted(root.glob(pattern))
+        if hits:
+            return hits[0]
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.02)
+    raise AssertionError(f"{pattern} did not appear within {timeout} s")
+
+
 #: The budget of the tiny sweep behind tests/test_ui.py and tests/test_ui_browser.py: 2 epochs
 #: of 2 episodes of 20 steps, evaluated every epoch (rollout.gif stays: test_ui checks the
 #: artifact view).

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 from conftest import CNFCTL, TINY, cli_env, run_command, shared_store
+from conftest import wait_for_file as wait_for
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -80,17 +81,6 @@ def parent_id(proc) -> str:
     out = proc.stdout if isinstance(proc.stdout, str) else ""
     line = [ln for ln in out.splitlines() if ln.startswith("parent run:")][-1]
     return line.split(":", 1)[1].strip()
-
-
-def wait_for(pattern: str, root: Path, proc: subprocess.Popen, timeout: float = 300) -> Path:
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        hits = sorted(root.glob(pattern))
-        if hits:
-            return hits[0]
-        assert proc.poll() is None, proc.communicate()
-        time.sleep(0.05)
-    raise AssertionError(f"{pattern} did not appear")
 
 
 # ----------------------------------------------------------------------------- 1. concurrency

@@ -7,20 +7,16 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL, QUICK_END, cli_env, run_cli
+from conftest import CNFCTL, LEARNER_RUNS, QUICK_END, cli_env, run_cli, wait_for_file
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
-#: Per learner, a budget of 6 epochs with a checkpoint every 2 (episodes of 40 steps).
-BUDGETS = {
-    "ppo": ["algo=ppo", "train.episodes_per_epoch=2", "train.n_envs=1"],
-    "ars": ["algo=ars", "algo.n_delta=4", "algo.n_top=2", "train.episodes_per_epoch=8"],
-    "cma": ["algo=cma", "algo.n_delta=2", "train.episodes_per_epoch=8"],
-}
+#: Per learner, the tiny runs' learner settings (conftest.LEARNER_RUNS) at 6 epochs of 40-step
+#: episodes with a checkpoint every 2.
+BUDGETS = LEARNER_RUNS
 COMMON = [
     "env.horizon=40",
     "train.epochs=6",
@@ -52,17 +48,6 @@ def folder_of(tmp: Path, experiment: str) -> Path:
     return folder
 
 
-def wait_for(tmp: Path, pattern: str, proc: subprocess.Popen, timeout: float = 300) -> Path:
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        hits = sorted(tmp.glob(pattern))
-        if hits:
-            return hits[0]
-        assert proc.poll() is None, proc.communicate()
-        time.sleep(0.02)
-    raise AssertionError(f"{pattern} did not appear")
-
-
 @pytest.mark.parametrize("algo", sorted(BUDGETS))
 def test_a_run_stopped_by_sigterm_resumes_bit_identical(tmp, algo):
     budget = [*COMMON, *BUDGETS[algo]]
@@ -76,7 +61,7 @@ def test_a_run_stopped_by_sigterm_resumes_bit_identical(tmp, algo):
         stderr=subprocess.PIPE,
         text=True,
     )
-    ckpt = wait_for(tmp, "runs/train/cut/*/checkpoints/epoch_0002/state.json", proc)
+    ckpt = wait_for_file("runs/train/cut/*/checkpoints/epoch_0002/state.json", tmp, proc)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, err

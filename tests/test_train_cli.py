@@ -8,12 +8,12 @@ import os
 import signal
 import sqlite3
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
 from conftest import CNFCTL, cli_env, run_cli, shared_store
 from conftest import TINY as BASE_TINY
+from conftest import wait_for_file as _wait_for
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -176,17 +176,6 @@ def test_slurm_launcher_runs_through_submitits_local_executor(tmp):
     assert all("eval_success_rate" in r.data.metrics for r in kids)
     logs = list((tmp / "runs" / "submitit").rglob("*_log.out"))
     assert len(logs) == 2  # the jobs ran as submitit jobs (one log each)
-
-
-def _wait_for(path_glob: str, root: Path, proc: subprocess.Popen, timeout: float = 120) -> Path:
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        hits = list(root.glob(path_glob))
-        if hits:
-            return hits[0]
-        assert proc.poll() is None, proc.communicate()
-        time.sleep(0.02)
-    raise AssertionError(f"{path_glob} did not appear")
 
 
 #: The budget of the interrupted runs: 8 epochs of 2 x 40 steps (slower epochs than TINY's: time
