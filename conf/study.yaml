@@ -35,6 +35,8 @@ entries:
   cnf_ti_fixed_kz150_ars: {preset: recipe, policy: cnf_ti}
   cnf_n_yxz_fixed_kz150_ars: {preset: recipe_yxz, policy: cnf_n}
   nn_recipe_ars: {preset: recipe_nn, policy: nn}
+  # The paper's learner (PPO) from the recipe's start with exploration held per episode.
+  cnf_ti_fixed_kz150_gains_ppo: {preset: ppo_fixed_gains, policy: cnf_ti}
   # Parameter-space search (ARS) at the paper's start (k = 100), with and without the flow.
   cnf_ti_ars: {preset: ars, policy: cnf_ti}
   linear_ars: {preset: linear_ars, policy: cnf_ti, seeds: 0..2}

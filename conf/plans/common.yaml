@@ -41,6 +41,11 @@ targets:
       entries: [cnf_n_yxz_ars, cnf_n_ars]
       seeds_above: {at_least: 7, of: 10}
       offsets: {at_least: 35}
+    # PPO from the recipe's start: the paper's claim for its learner, median steps to 0.9 <= 5e5.
+    ppo_recipe:
+      entries: [cnf_ti_fixed_kz150_gains_ppo]
+      seeds_above: {at_least: 8, of: 10}
+      steps_to_threshold: {at_most: 500000}
     # The paper's claim for its learner (PPO, the paper's setting).
     paper:
       entries: [cnf_ti, cnf_n]
