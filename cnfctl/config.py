@@ -269,15 +269,23 @@ def presets() -> dict[str, str]:
     return out
 
 
-def default_preset(config_name: str, overrides: Sequence[str] = ()) -> str | None:
-    """The preset ``conf/<config_name>.yaml``'s ``presets`` names for the policy of ``overrides``
-    (their ``policy=``, else the defaults list's); None if it names none, or if ``overrides``
-    choose the learner (``algo=``: that learner at its defaults) or a ``tuned=`` setting.
+def _preset_table(config_name: str) -> Any:
+    """The ``presets`` of ``conf/<config_name>.yaml`` (None for a config without presets)."""
+    return OmegaConf.load(CONF_DIR / f"{config_name}.yaml").get(PRESETS_KEY)
+
+
+def default_preset(
+    config_name: str, overrides: Sequence[str] = (), table: Any = _MISSING
+) -> str | None:
+    """The preset ``conf/<config_name>.yaml``'s ``presets`` (or ``table``) names for the policy
+    of ``overrides`` (their ``policy=``, else the defaults list's); None if it names none, or if
+    ``overrides`` choose the learner (``algo=``: that learner at its defaults) or a ``tuned=``
+    setting.
 
     >>> default_preset("train", ["policy=cnf_ti"]), default_preset("train", ["algo=ppo"])
     ('recipe', None)
     """
-    table = OmegaConf.load(CONF_DIR / f"{config_name}.yaml").get(PRESETS_KEY)
+    table = _preset_table(config_name) if table is _MISSING else table
     given = dict(ov.split("=", 1) for ov in overrides if "=" in ov)
     if not table or "algo" in given or given.get("tuned", "null") != "null":
         return None
@@ -288,7 +296,6 @@ def preset_override(config_name: str, overrides: Sequence[str]) -> tuple[list[st
     """``overrides`` without ``+experiment=NAME``, and the preset to compose: NAME, else the
     :func:`default_preset`. An unknown preset is a one-line error. (``experiment=NAME`` without
     the ``+`` is the MLflow experiment's name, whatever NAME is.)"""
-    names = group_options(PRESET_GROUP)
     rest, given = [], []
     for ov in overrides:
         key, _, value = ov.partition("=")
@@ -296,11 +303,12 @@ def preset_override(config_name: str, overrides: Sequence[str]) -> tuple[list[st
             given.append(value.strip())
             continue
         rest.append(ov)
+    table = _preset_table(config_name)
     if not given:
-        return rest, default_preset(config_name, rest)
-    has_presets = OmegaConf.load(CONF_DIR / f"{config_name}.yaml").get(PRESETS_KEY) is not None
-    if not has_presets:
+        return rest, default_preset(config_name, rest, table)
+    if table is None:
         raise ConfigError(f"+{PRESET_GROUP}=... presets are settings of `cnfctl train` only")
+    names = group_options(PRESET_GROUP)
     if len(given) > 1:
         raise ConfigError(f"one preset at a time: +{PRESET_GROUP}= is given {len(given)} times")
     if given[0] not in names:

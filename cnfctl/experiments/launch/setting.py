@@ -36,17 +36,14 @@ def setting_line(overrides: Sequence[str]) -> str:
         require_choice("policy", policy, group_options("policy"))
     given = dict(ov.split("=", 1) for ov in point if "=" in ov)
     how = "" if f"+{PRESET_GROUP}" in given else "its default: "
-    about, parts = presets(), []
+    about, parts, names = presets(), [], set()
     for policy in policies:
         _, name = preset_override("train", [*point, f"policy={policy}"])
+        names.add(name)
         if name is not None:
             parts.append(f"{policy}: preset {name} ({how}{about[name].rstrip('.')})")
         else:
             learner = given.get("algo", default_choices("train")["algo"])
             parts.append(f"{policy}: {learner} at its defaults, no preset")
-    paper = all(p.endswith("preset paper (" + about["paper"].rstrip(".") + ")") for p in parts)
-    return (
-        "train: "
-        + "; ".join(parts)
-        + ("" if paper else " — the paper's setting: +experiment=paper")
-    )
+    tail = "" if names == {"paper"} else " — the paper's setting: +experiment=paper"
+    return "train: " + "; ".join(parts) + tail
