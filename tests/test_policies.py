@@ -48,6 +48,22 @@ def cfg_for(policy: str, *overrides: str) -> dict:
     return OmegaConf.to_container(compose("train", ov), resolve=True)
 
 
+def tiny_ppo(policy, policy_kwargs: dict, env=None, **extra) -> PPO:
+    """A PPO of 64-step rollouts, 2 epochs of 32-sample minibatches, seed 0, on ``env``
+    (default: :class:`SpacesEnv`), with ``extra`` PPO arguments."""
+    return PPO(
+        policy,
+        env if env is not None else SpacesEnv(),
+        policy_kwargs=policy_kwargs,
+        n_steps=64,
+        batch_size=32,
+        n_epochs=2,
+        seed=0,
+        device="cpu",
+        **extra,
+    )
+
+
 def make_policy(kind: str, init: str = "xavier", layers: int = 2, **kw) -> CNFPolicy:
     torch.manual_seed(0)
     return CNFPolicy(
@@ -152,18 +168,7 @@ def test_identity_init_is_trainable():
 
 def _trained(policy, policy_kwargs, tmp_path):
     env = SpacesEnv()
-    model = PPO(
-        policy,
-        env,
-        policy_kwargs=policy_kwargs,
-        n_steps=64,
-        batch_size=32,
-        n_epochs=2,
-        learning_rate=1e-2,
-        seed=0,
-        device="cpu",
-        verbose=0,
-    )
+    model = tiny_ppo(policy, policy_kwargs, env, learning_rate=1e-2)
     before = {k: v.clone() for k, v in model.policy.state_dict().items()}
     silence(model)  # no SB3-<date> folder in the temporary directory
     model.learn(128)
@@ -269,18 +274,7 @@ def test_saturation_keeps_the_mean_in_the_action_box_and_survives_save_load(tmp_
 def test_gsde_exploration_trains_saves_and_reloads(name, tmp_path):
     cfg = cfg_for(name, "algo.use_sde=true", "algo.sde_sample_freq=4", "algo.sde_full_std=false")
     policy, kwargs = policy_spec(cfg)
-    model = PPO(
-        policy,
-        SpacesEnv(),
-        policy_kwargs=kwargs,
-        n_steps=64,
-        batch_size=32,
-        n_epochs=2,
-        use_sde=True,
-        sde_sample_freq=4,
-        seed=0,
-        device="cpu",
-    )
+    model = tiny_ppo(policy, kwargs, use_sde=True, sde_sample_freq=4)
     before = model.policy.log_std.detach().clone()
     silence(model)
     model.learn(128)
@@ -299,18 +293,7 @@ def test_gsde_exploration_trains_saves_and_reloads(name, tmp_path):
 def _gains_model(tmp_path=None, *overrides):
     cfg = cfg_for("cnf_ti", "exploration=gains", *overrides)
     policy, kwargs = policy_spec(cfg)
-    return PPO(
-        policy,
-        SpacesEnv(),
-        policy_kwargs=kwargs,
-        n_steps=64,
-        batch_size=32,
-        n_epochs=2,
-        use_sde=True,
-        sde_sample_freq=16,
-        seed=0,
-        device="cpu",
-    )
+    return tiny_ppo(policy, kwargs, use_sde=True, sde_sample_freq=16)
 
 
 def test_gain_exploration_is_a_random_feedback_on_the_relative_position():
@@ -360,17 +343,7 @@ def test_gain_exploration_trains_saves_and_reloads(tmp_path):
 def test_frozen_policy_updates_only_the_value_function(name):
     """algo.policy_warmup_epochs: a frozen update moves the value net and nothing else."""
     policy, kwargs = policy_spec(cfg_for(name))
-    model = PPO(
-        policy,
-        SpacesEnv(),
-        policy_kwargs=kwargs,
-        n_steps=64,
-        batch_size=32,
-        n_epochs=2,
-        learning_rate=1e-2,
-        seed=0,
-        device="cpu",
-    )
+    model = tiny_ppo(policy, kwargs, learning_rate=1e-2)
     value = {n for n, _ in model.policy.named_parameters() if "value_net" in n}
     assert value
     before = {n: p.detach().clone() for n, p in model.policy.named_parameters()}
@@ -530,17 +503,7 @@ def test_ppo_with_the_couplings_only_keeps_the_fixed_gains(tmp_path):
     cfg = cfg_for("cnf_ti", "flow.axis_scale=true", gains, "algo.search=couplings")
     policy, kwargs = policy_spec(cfg)
     assert kwargs["fixed_axis_scale"] is True
-    model = PPO(
-        policy,
-        SpacesEnv(),
-        policy_kwargs=kwargs,
-        n_steps=64,
-        batch_size=32,
-        n_epochs=2,
-        learning_rate=1e-2,
-        seed=0,
-        device="cpu",
-    )
+    model = tiny_ppo(policy, kwargs, learning_rate=1e-2)
     silence(model)
     raw = model.policy.flow.raw
     start = raw.detach().clone()
