@@ -66,7 +66,7 @@ def yaml_syntax_error_in_conf(tmp: Path) -> Outcome:
 
 @case
 def unquoted_space_in_an_override(tmp: Path) -> Outcome:
-    return refused(tmp, ["train", "train.out=my runs (old)"], "quote the value: train.out=")
+    return refused(tmp, ["train", "train.out=my runs (old)"], "quote the value inside the argument")
 
 
 @case

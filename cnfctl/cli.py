@@ -265,13 +265,14 @@ def tune(overrides: Overrides = None) -> None:
     A rerun continues the study (runs/tune/optuna.db). The best settings go to
     conf/tuned/<study>.yaml: `cnfctl train tuned=cnf_ti`. Defaults are in conf/tune.yaml.
     """
+    from cnfctl.experiments.tune.report import how_to_use
     from cnfctl.experiments.tune.tune import run_tune
 
     result = run_tune(overrides or [])
     typer.echo(result.summary, nl=False)
     typer.echo(f"summary: {result.out / 'summary.md'}")
     if result.tuned is not None:
-        typer.echo(f"tuned config: {result.tuned}")
+        typer.echo(f"tuned config: {result.tuned} (use: {how_to_use(result.tuned)})")
     typer.echo(f"parent run: {result.parent_run_id}")
     if result.stopped:  # by a signal: 128 + its number (SIGTERM 143, Ctrl-C 130), as train's
         from cnfctl.learners.stop import STOP
@@ -346,6 +347,7 @@ def report(
     latest generalization table (Table I) from run folders or an MLflow experiment."""
     from cnfctl.config import compose
     from cnfctl.experiments import report as rep
+    from cnfctl.outputs import check_writable
     from cnfctl.runs import load_runs
 
     overrides, runs = _report_args(args or [], experiment, notes, offsets_table)
@@ -357,11 +359,12 @@ def report(
         runs = runs if runs is not None else Path("results/runs")
         records = load_runs(runs)
         name, default_title = rep.report_names(runs)
+    dest = out or export or Path("runs/reports") / name
+    check_writable(dest, "--out" if out else "--export" if export else "the report folder")
     if export is not None:
         for r in records:
             rep.export_run(r.path, export)
         records = load_runs(export)
-    dest = out or export or Path("runs/reports") / name
     text = notes.read_text() if notes is not None else ""
     table = offsets_table or (
         rep.offsets_table_for(runs) if runs is not None else rep.latest_offsets_table()

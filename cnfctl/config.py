@@ -145,17 +145,28 @@ def _split_override(override: str) -> tuple[str, str]:
     return key, value
 
 
-def unquoted_space(overrides: Sequence[str]) -> str | None:
-    """The message for the first override whose value has a space but no quotes (Hydra's lexer
-    rejects it), saying how to quote it; None if there is none.
+def unquoted_value(overrides: Sequence[str]) -> str | None:
+    """The message for the first override Hydra's lexer rejects whose value has no quotes (a
+    space, ``=``, a comma or a bracket in it), saying how to quote it past the shell; None if
+    there is none.
 
-    >>> unquoted_space(["seed=1", "train.out=my runs"])
-    "override 'train.out=my runs': quote the value: train.out='my runs'"
+    >>> print(unquoted_value(["seed=1", "train.out=x:y=z"]))
+    override 'train.out=x:y=z': quote the value inside the argument: "train.out='x:y=z'"
     """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    parser = OverridesParser.create()
     for ov in overrides:
         key, _, value = ov.partition("=")
-        if " " in value.strip() and not value.strip().startswith(("'", '"', "[", "{")):
-            return f"override '{ov}': quote the value: {key}='{value.strip()}'"
+        if value.strip().startswith(("'", '"', "[", "{")):
+            continue
+        try:
+            parser.parse_overrides([ov])
+        except HydraException:
+            return (
+                f"override '{ov}': quote the value inside the argument: \"{key}='{value.strip()}'\""
+            )
     return None
 
 
@@ -210,7 +221,7 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
         parsed = OverridesParser.create().parse_overrides(value_overrides)
     except HydraException as exc:
         raise ConfigError(
-            unquoted_space(value_overrides)
+            unquoted_value(value_overrides)
             or (f"bad override in {value_overrides}: {first_line(exc)}")
         ) from None
     cfg, choices = _hydra_compose(config_name, group_overrides)
@@ -409,9 +420,9 @@ def _range(key: str, value: str) -> range | None:
             f"range '{key}={value}' needs integers on both sides of '..' (e.g. {key}=0..9)"
         ) from None
     if lo > hi:
+        example = f"e.g. {key}={hi}..{lo}" if hi >= 0 else f"{key}=A..B with A <= B"
         raise ConfigError(
-            f"range '{key}={value}' is empty: the start must not exceed the end "
-            f"(e.g. {key}={hi}..{lo})"
+            f"range '{key}={value}' is empty: the start must not exceed the end ({example})"
         )
     return range(lo, hi + 1)
 

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import tempfile
@@ -40,26 +41,27 @@ def check_free(out: Path) -> None:
         raise ConfigError(f"output folder {out} exists and is not empty; choose another out=...")
 
 
-def check_writable(folder: Path, what: str) -> None:
+def check_writable(folder: Path, what: str, shown: Path | None = None) -> None:
     """Refuse a folder that cannot be created or written into, creating nothing that stays: the
     nearest part of ``folder`` that exists must be a folder in which a probe folder can be made
-    (and is removed at once). ``what`` names the setting in the one-line error (``train.out``).
+    (and is removed at once). ``what`` names the setting in the one-line error (``train.out``),
+    with the value ``shown`` (default ``folder``).
     """
     folder = Path(folder)
+    value = folder if shown is None else shown
     probe = folder.absolute()
     while not (probe.exists() or probe.is_symlink()) and probe != probe.parent:
         probe = probe.parent
     if not probe.is_dir():
         where = "is a file" if probe == folder.absolute() else f"is inside the file {probe}"
-        raise ConfigError(f"{what}={folder} {where}, not a folder; choose another {what}=...")
+        raise ConfigError(f"{what}={value} {where}, not a folder; choose another {what}=...")
     try:
         if not os.access(probe, os.W_OK | os.X_OK):
             raise PermissionError(13, "Permission denied")
         os.rmdir(tempfile.mkdtemp(prefix=".cnfctl-probe-", dir=probe))
     except OSError as exc:
         raise ConfigError(
-            f"{what}={folder} is not writable ({exc.strerror} in {probe}); "
-            f"choose another {what}=..."
+            f"{what}={value} is not writable ({exc.strerror} in {probe}); choose another {what}=..."
         ) from None
 
 
@@ -69,6 +71,15 @@ def check_replaceable(out: Path, replaces: tuple[str, ...] = ()) -> None:
     ours = bool(replaces) and out.is_dir() and all(p.name in replaces for p in out.iterdir())
     if not ours:
         check_free(out)
+
+
+def check_output(out: Path, what: str, replaces: tuple[str, ...] = ()) -> None:
+    """Refuse, before any work, an output folder :func:`atomic_folder` could not write: taken
+    (:func:`check_replaceable`), or beside it nothing can be created (:func:`check_writable` of
+    its parent; ``what`` names the setting, e.g. ``--out`` or ``out``)."""
+    out = Path(out)
+    check_replaceable(out, replaces)
+    check_writable(out.absolute().parent, what, shown=out)
 
 
 def current_umask() -> int:
@@ -88,8 +99,11 @@ def atomic_folder(out: Path, replaces: tuple[str, ...] = ()) -> Iterator[Path]:
     in for it, and the old one removed only after the swap.
     """
     check_replaceable(out, replaces)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=out.parent))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=out.parent))
+    except OSError as exc:
+        raise ConfigError(f"cannot write the output folder {out} ({exc.strerror})") from None
     try:
         yield tmp
         tmp.chmod(0o777 & ~current_umask())  # mkdtemp's 0o700, as a plain mkdir would have
@@ -100,6 +114,23 @@ def atomic_folder(out: Path, replaces: tuple[str, ...] = ()) -> Iterator[Path]:
         tmp.rename(out)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if exc.errno in _FULL_OR_LOCKED and _inside(exc.filename, tmp, out):
+            raise ConfigError(f"cannot write the output folder {out} ({exc.strerror})") from None
+        raise
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+#: Errors of writing a file that mean the folder is full or not ours to write (one line).
+_FULL_OR_LOCKED = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
+
+
+def _inside(filename: object, *folders: Path) -> bool:
+    """Is the file an OSError names inside one of ``folders`` (no name: assume so)?"""
+    if not filename:
+        return True
+    path = Path(str(filename)).absolute()
+    return any(path.is_relative_to(f.absolute()) for f in folders)

@@ -12,6 +12,7 @@ A run folder ``<train.out>/<experiment>/<run_id>/`` is self-describing::
     learning_curve.png   training and evaluation curves of a finished run
     rollout.gif          one deterministic episode of the final model (``train.gif``)
     error.txt            the traceback, if the run FAILED
+    .lock                held by the process resuming the run (one resume at a time)
 
 Every one of these names is written here only (tests/test_structure.py checks it): code elsewhere
 asks a :class:`RunFolder` for the file. A checkpoint folder is written under a temporary name and
@@ -38,7 +39,7 @@ import shlex
 import shutil
 import subprocess
 import sys
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -88,6 +89,7 @@ RNG = "rng.pkl"
 CURVE = "learning_curve.png"
 GIF = "rollout.gif"
 ERROR = "error.txt"
+LOCK = ".lock"
 #: An exported run replayed on the 20 evaluation starts (play's ``episodes.csv``, committed beside
 #: it: results/README.md, "Where each entry still fails").
 REPLAY = "replay_episodes.csv"
@@ -133,6 +135,25 @@ class RunFolder:
 
     def has_model(self) -> bool:
         return self.model.is_file()
+
+    @contextlib.contextmanager
+    def held(self, run_id: str) -> Iterator[None]:
+        """Hold the folder's ``.lock`` while the block runs (a resume of run ``run_id``); a
+        one-line :class:`ConfigError` if another process holds it."""
+        from filelock import FileLock, Timeout
+
+        lock = FileLock(self.path / LOCK, timeout=0)
+        try:
+            lock.acquire()
+        except Timeout:
+            raise ConfigError(
+                f"run '{run_id}' is being resumed by another process (it holds "
+                f"{self.path / LOCK}); wait for it to end"
+            ) from None
+        try:
+            yield
+        finally:
+            lock.release()
 
     def create(self, cfg: Mapping[str, Any], command: str | None = None) -> None:
         """The folder with ``config.yaml`` (kept if there is one: a resumed run's) and, given
@@ -515,12 +536,16 @@ def versions(packages: Iterable[str] = VERSIONED) -> str:
 
 
 def shown_path(path: Path) -> str:
-    """``path`` relative to the working directory if it is inside it, else as it is (what
-    outputs meant to be committed write, instead of a machine's absolute folders)."""
-    try:
-        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
-    except ValueError:
-        return str(path)
+    """``path`` relative to the working directory if it is inside it, a file of the package's
+    ``conf/`` as ``conf/…``, else as it is (what outputs meant to be committed write, instead of
+    a machine's absolute folders)."""
+    from cnfctl.config import CONF_DIR
+
+    resolved = Path(path).resolve()
+    for base, prefix in ((Path.cwd().resolve(), ""), (CONF_DIR.resolve(), "conf/")):
+        if resolved.is_relative_to(base):
+            return prefix + str(resolved.relative_to(base))
+    return str(path)
 
 
 def command_line(command: str | None = None) -> str:

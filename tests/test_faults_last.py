@@ -73,8 +73,14 @@ def test_help_renders_with_a_broken_conf(tmp: Path, broken_conf: Path) -> None:
 
 def test_a_value_with_spaces_hydra_cannot_read_says_how_to_quote_it(tmp: Path) -> None:
     proc = run(tmp, "train", "train.out=my runs (old)")
-    one_line_error(proc, "quote the value: train.out='my runs (old)'")
+    one_line_error(proc, "quote the value inside the argument: \"train.out='my runs (old)'\"")
     assert not (tmp / "my runs (old)").exists() and not (tmp / "runs").exists()
+
+
+def test_a_value_with_an_equals_sign_says_how_to_quote_it_past_the_shell(tmp: Path) -> None:
+    proc = run(tmp, "train", "train.out=x:y=z")
+    one_line_error(proc, "quote the value inside the argument: \"train.out='x:y=z'\"")
+    assert not (tmp / "runs").exists()
 
 
 def test_output_folders_follow_the_umask(tmp: Path) -> None:

@@ -70,3 +70,43 @@ def test_a_run_stopped_by_sigterm_resumes_bit_identical(tmp, algo):
     res = run_cli(tmp, "train", "--resume", folder.name, timeout=600)
     assert res.returncode == 0, res.stderr
     assert deterministic(folder) == deterministic(folder_of(tmp, "ref"))
+
+
+def test_two_resumes_of_one_run_started_together_train_it_once(tmp):
+    """The second of two `--resume` of the same run refuses in one line (the run folder's lock,
+    or the run already RUNNING); the tracked run gets each epoch's metrics once."""
+    import mlflow
+
+    budget = [*COMMON, *BUDGETS["ppo"], "train.epochs=8"]
+    proc = subprocess.Popen(
+        [CNFCTL, "train", *budget, "experiment=cut"],
+        cwd=tmp,
+        env=cli_env(tmp),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    ckpt = wait_for_file("runs/train/cut/*/checkpoints/epoch_0002/state.json", tmp, proc)
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=120)
+    run_id = ckpt.parents[2].name
+    resumes = [
+        subprocess.Popen(
+            [CNFCTL, "train", "--resume", run_id],
+            cwd=tmp,
+            env=cli_env(tmp),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(2)
+    ]
+    outs = [(p, *p.communicate(timeout=600)) for p in resumes]
+    codes = sorted(p.returncode for p, _, _ in outs)
+    assert codes == [0, 2], [err for _, _, err in outs]
+    (refusal,) = [err.strip() for p, _, err in outs if p.returncode == 2]
+    assert "\n" not in refusal and "Traceback" not in refusal, refusal
+    assert "being resumed by another process" in refusal or "is still RUNNING" in refusal
+    client = mlflow.MlflowClient(f"sqlite:///{tmp}/mlflow.db")
+    steps = [m.step for m in client.get_metric_history(run_id, "success_rate")]
+    assert len(steps) == len(set(steps)) == 8, steps

@@ -19,6 +19,8 @@ from cnfctl.errors import ConfigError, did_you_mean, is_int, is_number, require,
 
 #: ``start`` values (conf/env/dual_arm.yaml)
 STARTS = ("exact", "best_effort")
+#: Longest episode the environment takes (about 417 s of simulated time at 240 steps/s).
+MAX_HORIZON = 100_000
 
 
 @lru_cache(maxsize=1)
@@ -113,7 +115,10 @@ def _validate(cfg: dict[str, Any], p: str = "") -> None:
         require(is_number(cfg[key]), f"{p}{key}={cfg[key]!r} must be a finite number")
     require(cfg["gravity"] <= 0, f"{p}gravity={cfg['gravity']!r} must be <= 0 (world z is up)")
     h = cfg["horizon"]
-    require(is_int(h) and h >= 1, f"{p}horizon={h!r} must be a positive integer")
+    require(
+        is_int(h) and 1 <= h <= MAX_HORIZON,
+        f"{p}horizon={h!r} must be an integer in [1, {MAX_HORIZON}] steps",
+    )
     for key, n in _VECTORS:
         v = cfg[key]
         require(

@@ -38,7 +38,7 @@ from cnfctl.config import to_flat_dict
 from cnfctl.envs.factory import make_env
 from cnfctl.envs.scripted import LinearConsensus, ScriptedInserter
 from cnfctl.errors import is_int, is_number, require
-from cnfctl.outputs import atomic_folder, check_free, default_out
+from cnfctl.outputs import atomic_folder, check_output, default_out
 
 CONTROLLERS = ("scripted", "linear")
 
@@ -91,7 +91,7 @@ def run_demo(cfg: DictConfig) -> DualArmDemoResult:
     validate(cfg)
     name = f"dualarm-{cfg.demo_controller}-"
     out = Path(cfg.out) if cfg.out else default_out(Path("runs/demo"), name)
-    check_free(out)
+    check_output(out, "--out")
     env = make_env(OmegaConf.to_container(cfg.env, resolve=True), render=True)
     try:
         controller = _controller(cfg, env.time_step, env.force_limit)

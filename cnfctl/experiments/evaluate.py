@@ -52,7 +52,7 @@ from cnfctl.experiments.offsets_table import (
 from cnfctl.experiments.references import controller_names, load_reference
 from cnfctl.learners.heldout import rollout
 from cnfctl.learners.registry import DEFAULT, algo_of, load_policy
-from cnfctl.outputs import atomic_folder, check_replaceable, default_out
+from cnfctl.outputs import atomic_folder, check_output, default_out
 from cnfctl.runs import RunFolder, RunRecord, load_runs
 
 
@@ -443,8 +443,8 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
     episodes of all runs of the policy.
     """
     validate(cfg)
-    if cfg.out:
-        check_replaceable(Path(cfg.out), _TABLE_FILES)  # before any work
+    out = Path(cfg.out) if cfg.out else default_out(Path("runs/eval_offsets"))
+    check_output(out, "out", _TABLE_FILES)  # before any work
     evaluated = _evaluated(cfg)  # empty store / unknown run id: before any work
     _check_models(evaluated)  # a damaged model.zip: before any rollout
     sources = _sources(cfg, evaluated)
@@ -478,7 +478,6 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
         if not cell.reason:
             cell.successes = sum(cell.episode_successes)
     rows = table_rows(cells, offsets, bool(cfg.pool))
-    out = Path(cfg.out) if cfg.out else default_out(Path("runs/eval_offsets"))
     # complete tables or none; an earlier table in ``out`` is replaced, anything else refused
     with atomic_folder(out, replaces=_TABLE_FILES) as tmp:
         _write_tables(tmp, cfg, cells, rows, trials, seed)

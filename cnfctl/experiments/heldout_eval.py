@@ -35,7 +35,7 @@ from cnfctl.experiments.launch.launchers import map_calls, validate_launcher
 from cnfctl.experiments.references import controller_names
 from cnfctl.learners import heldout
 from cnfctl.learners.registry import algo_of
-from cnfctl.outputs import atomic_folder, check_replaceable, default_out
+from cnfctl.outputs import atomic_folder, check_output, default_out
 from cnfctl.runs import RunFolder
 
 _FILES = ("table.csv", "table.md", "episodes.csv", runs.CONFIG)
@@ -122,7 +122,7 @@ def eval_heldout(cfg: DictConfig) -> tuple[Path, str, str | None]:
     """Evaluate and write as the module says; returns ``(out, plain table, MLflow run id)``."""
     validate(cfg)
     out = Path(cfg.out) if cfg.out else default_out(Path("runs/eval_heldout"))
-    check_replaceable(out, _FILES)
+    check_output(out, "out", _FILES)
     train = OmegaConf.to_container(cfg.train, resolve=True)
     assert isinstance(train, dict)
     held = heldout.heldout_seeds(train)

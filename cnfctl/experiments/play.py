@@ -32,7 +32,7 @@ from cnfctl.experiments.evaluate import (
     rollout,
 )
 from cnfctl.learners.registry import algo_of, load_policy
-from cnfctl.outputs import atomic_folder, check_replaceable, default_out
+from cnfctl.outputs import atomic_folder, check_output, default_out
 from cnfctl.runs import RunFolder, RunRecord
 
 #: What play writes into its output folder.
@@ -147,9 +147,9 @@ def play(cfg: DictConfig) -> PlayResult:
         is_number(cfg.gif_fps) and cfg.gif_fps > 0,
         f"gif_fps={cfg.gif_fps!r} must be a positive number",
     )
-    if cfg.out:
-        check_replaceable(Path(cfg.out), PLAY_FILES)  # before any work
     rec = find_run(str(cfg.run), Path(str(cfg.runs_dir)))
+    out = Path(cfg.out) if cfg.out else default_out(Path("runs/play") / record_id(rec))
+    check_output(out, "--out", PLAY_FILES)  # before any work
     runs.check_zip(rec.folder.model)  # a damaged model: one line, before any work
     import imageio.v3 as iio
     import torch
@@ -167,7 +167,6 @@ def play(cfg: DictConfig) -> PlayResult:
     finally:
         env.close()
     rid = record_id(rec)
-    out = Path(cfg.out) if cfg.out else default_out(Path("runs/play") / rid)
     with atomic_folder(out, replaces=PLAY_FILES) as tmp:
         iio.imwrite(
             tmp / "play.gif", np.stack(frames), duration=1000.0 / float(cfg.gif_fps), loop=0

@@ -23,11 +23,16 @@ from cnfctl.config import load_defaults, to_flat_dict
 from cnfctl.core import graphs
 from cnfctl.core.flows import Flow
 from cnfctl.core.pointmass import CONTROLLERS, INTEGRATORS, Simulation, Trajectory, random_states
-from cnfctl.errors import ConfigError, require, require_choice
+from cnfctl.errors import ConfigError, is_number, require, require_choice
 from cnfctl.experiments.figures import save
-from cnfctl.outputs import atomic_folder, default_out
+from cnfctl.outputs import atomic_folder, check_output, default_out
 
 GRAPHS = (*graphs.GRAPHS, "custom")
+#: Most agents a demo takes (the Laplacian is a dense n x n matrix).
+MAX_AGENTS = 1000
+#: Most values (steps + 1) x instances x n x d of one trajectory (positions, velocities and V
+#: are kept for the figures: about 1 GB in float64 at this size).
+MAX_TRAJECTORY = 50_000_000
 
 
 @dataclass
@@ -43,7 +48,10 @@ class DemoResult:
 
 def validate(cfg: DictConfig) -> None:
     """Check the demo config; raise a one-line :class:`ConfigError` naming the bad value."""
-    require(isinstance(cfg.n, int) and cfg.n >= 2, f"n={cfg.n} is not allowed: need n >= 2 agents")
+    require(
+        isinstance(cfg.n, int) and 2 <= cfg.n <= MAX_AGENTS,
+        f"n={cfg.n} is not allowed: need 2 <= n <= {MAX_AGENTS} agents",
+    )
     require(isinstance(cfg.d, int) and cfg.d >= 1, f"d={cfg.d} is not allowed: need d >= 1")
     require_choice("controller", cfg.controller, CONTROLLERS)
     require_choice("graph", cfg.graph, GRAPHS)
@@ -57,10 +65,17 @@ def validate(cfg: DictConfig) -> None:
         isinstance(cfg.layers, int) and cfg.layers >= 0,
         f"layers={cfg.layers} is not allowed: need an integer >= 0 (0 = identity flow)",
     )
-    for key in ("dt", "mass", "hidden", "flow_gain"):
-        require(cfg[key] > 0, f"{key}={cfg[key]} is not allowed: need a positive value")
-    require(cfg.damping > 0, f"damping={cfg.damping} is not allowed: need damping > 0")
-    require(cfg.stiffness > 0, f"stiffness={cfg.stiffness} is not allowed: need stiffness > 0")
+    for key in ("dt", "mass", "hidden", "flow_gain", "damping", "stiffness"):
+        require(
+            is_number(cfg[key]) and cfg[key] > 0,
+            f"{key}={cfg[key]} is not allowed: need a finite positive value",
+        )
+    size = (cfg.steps + 1) * cfg.instances * cfg.n * cfg.d
+    require(
+        size <= MAX_TRAJECTORY,
+        f"steps={cfg.steps}, instances={cfg.instances}, n={cfg.n}, d={cfg.d} give {size:,} values "
+        f"per trajectory; at most {MAX_TRAJECTORY:,} fit in memory (fewer steps or instances)",
+    )
     if cfg.translate:
         require(
             len(cfg.translation) == cfg.d,
@@ -279,11 +294,12 @@ def run_demo(cfg: DictConfig) -> DemoResult:
     Nothing is written unless the config is valid; files are written into a temporary folder that
     is renamed to ``out`` at the end, so an interrupted demo leaves no half-written folder.
     """
+    name = f"pointmass-{cfg.controller}-n{cfg.n}-"
+    out = Path(cfg.out) if cfg.out else default_out(Path("runs/demo"), name)
+    check_output(out, "--out")  # before the simulation, the store or any run
     trajs = simulate(cfg)
     check_stable(trajs, cfg)  # a diverged simulation: an error, before any output or run
     tracking.configure(cfg.tracking.uri, cfg.tracking.artifact_root)
-    name = f"pointmass-{cfg.controller}-n{cfg.n}-"
-    out = Path(cfg.out) if cfg.out else default_out(Path("runs/demo"), name)
     with atomic_folder(out) as tmp:
         plot(trajs, cfg, tmp / "pointmass.png")
         arrays: dict[str, Any] = {}

@@ -128,7 +128,7 @@ def find_folder(ref: str, runs_dir: Path) -> Path:
     missing = [n for n in RUN_FILES if not (path / n).is_file()]
     require(
         not missing,
-        f"{path} has no {missing[0] if missing else ''}: not a finished run folder (it holds "
+        f"{path} has no {', '.join(missing)}: not a finished run folder (a finished run holds "
         f"{', '.join(RUN_FILES)})",
     )
     return path

@@ -21,6 +21,11 @@ from cnfctl.learners.base import Config
 
 __all__ = ["POSITIVE_TRAIN_KEYS", "heldout_train", "validate"]
 
+#: Largest seed numpy's and torch's global seeding take (2**32 - 1).
+MAX_SEED = 2**32 - 1
+#: Most env steps one epoch may collect (PPO's rollout buffer holds them all).
+MAX_EPOCH_STEPS = 10_000_000
+
 #: ``train.*`` keys that must be positive integers.
 POSITIVE_TRAIN_KEYS = (
     "epochs",
@@ -38,8 +43,9 @@ def validate(cfg: Config) -> None:
     groups in the order of the module doc)."""
     seed = cfg["seed"]
     require(
-        is_int(seed) and seed >= 0,
-        f"seed={seed!r} must be a non-negative integer (sweep: seed=0..9)",
+        is_int(seed) and 0 <= seed <= MAX_SEED,
+        f"seed={seed!r} must be an integer in [0, {MAX_SEED}] (numpy's and torch's seed range; "
+        "sweep: seed=0..9)",
     )
     exp = cfg["experiment"]
     require(
@@ -57,6 +63,13 @@ def validate(cfg: Config) -> None:
     require(isinstance(t["gif"], bool), f"train.gif={t['gif']!r} must be true or false")
     heldout.validate_heldout(heldout_train(t))
     factory.validate(cfg["env"])
+    steps = t["episodes_per_epoch"] * cfg["env"]["horizon"]
+    require(
+        steps <= MAX_EPOCH_STEPS,
+        f"train.episodes_per_epoch={t['episodes_per_epoch']} x env.horizon={cfg['env']['horizon']}"
+        f" = {steps:,} env steps per epoch; at most {MAX_EPOCH_STEPS:,} (the rollout buffer "
+        "must fit in memory)",
+    )
     policy_config.validate(cfg)
     registry.validate(cfg)
 

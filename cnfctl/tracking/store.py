@@ -166,11 +166,32 @@ def configure(uri: str, artifact_root: str | None = None) -> str:
     return uri
 
 
+def _sqlite_store(store_uri: str, artifact_uri: str | None = None) -> Any:
+    """MLflow's SQLite tracking store whose default artifact root (the ``Default`` experiment's,
+    created and kept by MLflow) is ``<the store's folder>/mlartifacts`` instead of ``./mlruns``
+    in the working directory, which MLflow would create in every folder a command runs in."""
+    from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
+
+    root = artifact_uri or str(sqlite_path(store_uri).resolve().parent / "mlartifacts")
+    return SqlAlchemyStore(store_uri, root)
+
+
+def _use_sqlite_store() -> None:
+    """Build every ``sqlite:`` tracking store with :func:`_sqlite_store` (MLflow's store registry
+    is how its plugins add schemes; the test of the ``./mlruns`` fault guards the hook)."""
+    from mlflow.tracking._tracking_service import utils
+
+    utils._tracking_store_registry.register("sqlite", _sqlite_store)
+
+
 def _open_sqlite(path: Path) -> None:
-    """Open the SQLite store (creating or migrating its tables) holding ``<store>.lock``."""
+    """Open the SQLite store (creating or migrating its tables) holding ``<store>.lock``; a
+    lock file this call made is removed again when the store cannot be opened."""
     from filelock import FileLock, Timeout
 
-    lock = f"{path}.lock"
+    _use_sqlite_store()
+    lock = Path(f"{path}.lock")
+    made = not lock.exists()
     try:
         with FileLock(lock, timeout=LOCK_TIMEOUT):
             retry(lambda: mlflow_client().search_experiments(max_results=1))
@@ -179,9 +200,11 @@ def _open_sqlite(path: Path) -> None:
             f"tracking store {path}: another process has held {lock} for over "
             f"{LOCK_TIMEOUT:.0f} s (creating the store's tables?); try again"
         ) from None
-    except TrackingError:
-        raise
     except Exception as exc:  # noqa: BLE001 - a broken store: one line, not alembic's traceback
+        if made:
+            lock.unlink(missing_ok=True)
+        if isinstance(exc, TrackingError):
+            raise
         raise TrackingError(f"tracking store {path} cannot be opened: {first_line(exc)}") from None
     st = path.stat()
     _STORE.update(path=path, id=(st.st_dev, st.st_ino))

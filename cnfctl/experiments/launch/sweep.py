@@ -445,12 +445,30 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     parent_id, targets = _resume_targets(run)
     if not targets:
         return _repaired(run, parent_id)
-    command = runs.command_line(command)
+    targets = sorted(targets, key=lambda r: r.info.start_time or 0)
+    with contextlib.ExitStack() as held:  # one resume of a run at a time (runs.LOCK)
+        for r in targets:
+            _check_resumable(r)
+            held.enter_context(RunFolder(_run_dir(r)).held(r.info.run_id))
+        results = _resume_jobs(targets, base, overrides, uri, runs.command_line(command))
+    if parent_id:
+        tracking.update_parent(parent_id)
+    return SweepResult(parent_id or run_id, results, STOP.signum)
+
+
+def _run_dir(run: Any) -> Path:
+    """The run folder a tracked run names (its tag ``cnfctl.run_dir``)."""
+    return Path(run.data.tags.get("cnfctl.run_dir", ""))
+
+
+def _resume_jobs(
+    targets: list[Any], base: dict[str, Any], overrides: Sequence[str], uri: str, command: str
+) -> list[RunResult]:
+    """Run the jobs continuing ``targets`` with the launcher of the first one's config (or of
+    the ``launcher.*`` overrides given)."""
     jobs = []
-    for index, r in enumerate(sorted(targets, key=lambda r: r.info.start_time or 0)):
-        _check_resumable(r)
-        folder = Path(r.data.tags.get("cnfctl.run_dir", ""))
-        job = resume_job(r, folder, None, command, index)
+    for index, r in enumerate(targets):
+        job = resume_job(r, _run_dir(r), None, command, index)
         job.cfg["tracking"]["uri"] = uri
         jobs.append(job)
     launcher = (
@@ -461,10 +479,7 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     if launcher != base["launcher"]:
         validate_launcher(launcher)
     print(f"resuming {len(jobs)} run(s) with launcher {launcher['name']}", file=sys.stderr)
-    results = run_jobs(jobs, launcher, after_run)
-    if parent_id:
-        tracking.update_parent(parent_id)
-    return SweepResult(parent_id or run_id, results, STOP.signum)
+    return run_jobs(jobs, launcher, after_run)
 
 
 def _check_resumable(run: Any) -> None:
@@ -481,7 +496,7 @@ def _check_resumable(run: Any) -> None:
         raise ConfigError(
             f"run '{run.info.run_id}' is still {run.info.status} ({where}); stop it first"
         )
-    folder = Path(run.data.tags.get("cnfctl.run_dir", ""))
+    folder = _run_dir(run)
     if not RunFolder(folder).config.is_file():
         raise ConfigError(
             f"run '{run.info.run_id}' has no run folder with config.yaml "

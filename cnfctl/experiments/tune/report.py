@@ -124,6 +124,14 @@ def base_settings(setup: Setup) -> dict[str, Any]:
     return out
 
 
+def how_to_use(dest: Path) -> str:
+    """How ``cnfctl train`` composes the tuned config ``dest``: ``tuned=<stem>`` reads only
+    ``conf/tuned/``, so a file written elsewhere (``tune.write_to``) is copied there first."""
+    if Path(dest).resolve().parent == (CONF_DIR / "tuned").resolve():
+        return f"cnfctl train tuned={Path(dest).stem}"
+    return f"copy it to conf/tuned/{Path(dest).name}, then: cnfctl train tuned={Path(dest).stem}"
+
+
 def write_tuned(dest: Path, best: Any, setup: Setup, study: Any) -> Path:
     """Write the best trial's settings as a ``# @package _global_`` config (atomically)."""
     from omegaconf import OmegaConf
@@ -138,7 +146,7 @@ def write_tuned(dest: Path, best: Any, setup: Setup, study: Any) -> Path:
         f"({setup.epochs} epoch(s)) each; best: trial {best.number}, value {best.value:.6g}",
         "# (mean training success rate over the last "
         f"{setup.tune['objective_epochs']} epochs + {setup.tune['return_weight']} x return).",
-        f"# {stamp}, commit {runs.git_commit()}. Use: cnfctl train tuned={dest.stem}",
+        f"# {stamp}, commit {runs.git_commit()}. Use: {how_to_use(dest)}",
     ]
     learner = str(setup.cfg["algo"]["name"])  # a tuned setting names its learner and policy
     body = {
@@ -222,7 +230,7 @@ def summary(
         ]
         lines += [f"- `{p.key}` = {p.decode(best.params[p.key])!r}" for p in setup.space]
         if tuned is not None:
-            lines += ["", f"Written to `{_shown(tuned)}`: `cnfctl train tuned={tuned.stem}`."]
+            lines += ["", f"Written to `{_shown(tuned)}`; use: {how_to_use(tuned)}."]
     lines += ["", f"## Top {t['top']} trials", "", *_top_table(study, setup)]
     lines += ["", "## Parameter importances", ""]
     if importances:
