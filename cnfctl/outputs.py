@@ -17,9 +17,10 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 from cnfctl.errors import ConfigError
 
@@ -80,6 +81,18 @@ def check_output(out: Path, what: str, replaces: tuple[str, ...] = ()) -> None:
     out = Path(out)
     check_replaceable(out, replaces)
     check_writable(out.absolute().parent, what, shown=out)
+
+
+def write_gif(path: Path, frames: Sequence[Any], fps: float) -> Path:
+    """Write ``frames`` (H x W x 3 uint8 arrays) as a looping GIF at ``fps``: encoded in memory,
+    then written in one go, so a full disk is one OSError of the write (which
+    :func:`atomic_folder` reports in one line) and no half-closed encoder fails again later."""
+    import imageio.v3 as iio
+    import numpy as np
+
+    data = iio.imwrite("<bytes>", np.stack(frames), extension=".gif", duration=1000.0 / fps, loop=0)
+    Path(path).write_bytes(data)
+    return Path(path)
 
 
 def current_umask() -> int:

@@ -38,7 +38,7 @@ from cnfctl.config import to_flat_dict
 from cnfctl.envs.factory import make_env
 from cnfctl.envs.scripted import LinearConsensus, ScriptedInserter
 from cnfctl.errors import is_int, is_number, require
-from cnfctl.outputs import atomic_folder, check_output, default_out
+from cnfctl.outputs import atomic_folder, check_output, default_out, write_gif
 
 CONTROLLERS = ("scripted", "linear")
 
@@ -116,10 +116,8 @@ def run_demo(cfg: DictConfig) -> DualArmDemoResult:
     finally:
         env.close()
 
-    import imageio.v3 as iio
-
     with atomic_folder(out) as tmp:
-        iio.imwrite(tmp / "dualarm.gif", np.stack(frames), duration=1000.0 / cfg.gif_fps, loop=0)
+        write_gif(tmp / "dualarm.gif", frames, cfg.gif_fps)
         with (tmp / "distances.csv").open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(rows[0]))
             writer.writeheader()

@@ -32,7 +32,7 @@ from cnfctl.experiments.evaluate import (
     rollout,
 )
 from cnfctl.learners.registry import algo_of, load_policy
-from cnfctl.outputs import atomic_folder, check_output, default_out
+from cnfctl.outputs import atomic_folder, check_output, default_out, write_gif
 from cnfctl.runs import RunFolder, RunRecord
 
 #: What play writes into its output folder.
@@ -151,7 +151,6 @@ def play(cfg: DictConfig) -> PlayResult:
     out = Path(cfg.out) if cfg.out else default_out(Path("runs/play") / record_id(rec))
     check_output(out, "--out", PLAY_FILES)  # before any work
     runs.check_zip(rec.folder.model)  # a damaged model: one line, before any work
-    import imageio.v3 as iio
     import torch
 
     torch.set_num_threads(int(cfg.torch_threads))
@@ -168,9 +167,7 @@ def play(cfg: DictConfig) -> PlayResult:
         env.close()
     rid = record_id(rec)
     with atomic_folder(out, replaces=PLAY_FILES) as tmp:
-        iio.imwrite(
-            tmp / "play.gif", np.stack(frames), duration=1000.0 / float(cfg.gif_fps), loop=0
-        )
+        write_gif(tmp / "play.gif", frames, float(cfg.gif_fps))
         with (tmp / "episodes.csv").open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(EPISODE_COLUMNS)

@@ -28,6 +28,7 @@ from cnfctl.experiments.evaluate import rollout
 from cnfctl.experiments.figures import plot_run, run_label
 from cnfctl.experiments.play import Overlay
 from cnfctl.learners.registry import load_policy
+from cnfctl.outputs import write_gif
 from cnfctl.runs import RunFolder
 
 #: Frame rate of ``rollout.gif`` [frames/s].
@@ -57,7 +58,6 @@ def learning_curve(cfg: dict[str, Any], folder: Path, run_name: str = "") -> Pat
 def rollout_gif(cfg: dict[str, Any], folder: Path) -> Path:
     """``rollout.gif``: the final model's first evaluation episode in ``train.gif_frames``
     annotated frames (the start, evenly spaced steps, the end)."""
-    import imageio.v3 as iio
     import torch
 
     torch.set_num_threads(int(cfg["train"]["torch_threads"]))
@@ -70,8 +70,7 @@ def rollout_gif(cfg: dict[str, Any], folder: Path) -> Path:
     finally:
         env.close()
     path = RunFolder(folder).gif
-    iio.imwrite(path, np.stack(frames), duration=1000.0 / GIF_FPS, loop=0)
-    return path
+    return write_gif(path, frames, GIF_FPS)
 
 
 def write_run_artifacts(cfg: dict[str, Any], run_id: str, folder: Path) -> list[Path]:
