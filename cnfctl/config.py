@@ -35,7 +35,10 @@ __all__ = [
     "CONF_DIR",
     "ConfigError",
     "GROUP_KEY",
+    "KEPT_GROUPS",
+    "completed",
     "compose",
+    "defaults_of",
     "default_choices",
     "expand_sweep",
     "first_point",
@@ -45,6 +48,7 @@ __all__ = [
     "require",
     "sweep_size",
     "to_flat_dict",
+    "with_new_keys",
 ]
 
 #: The configuration tree. Override with the environment variable ``CNFCTL_CONF``.
@@ -463,6 +467,53 @@ def expand_sweep(overrides: Sequence[str]) -> list[list[str]]:
         key, value = _split_override(ov)
         axes.append([f"{key}={v}" for v in _expand_value(key, value)])
     return [list(combo) for combo in itertools.product(*axes)] if axes else [[]]
+
+
+def with_new_keys(old: dict[str, Any], current: dict[str, Any]) -> dict[str, Any]:
+    """``old`` (a run's saved config) plus every key it lacks from ``current`` (today's defaults):
+    a key a newer version of the code added keeps the old behaviour at its default, so a run
+    started before it can still be resumed. Existing values are never changed.
+
+    >>> with_new_keys({"algo": {"lr": 1}}, {"algo": {"lr": 3, "warmup": 0}, "seed": 0})
+    {'algo': {'lr': 1, 'warmup': 0}, 'seed': 0}
+    """
+    out = dict(old)
+    for key, value in current.items():
+        if key not in out:
+            out[key] = value
+        elif isinstance(out[key], dict) and isinstance(value, dict):
+            out[key] = with_new_keys(out[key], value)
+    return out
+
+
+#: Config groups whose option a saved run keeps when it is completed with today's defaults
+#: (:func:`defaults_of`): they decide which keys exist (``algo=ars`` has no ``algo.batch_size``).
+KEPT_GROUPS = ("flow", "controller", "policy", "env", "train", "algo", "exploration")
+
+
+def defaults_of(saved: dict[str, Any]) -> dict[str, Any]:
+    """Today's resolved config of the group options a saved run was composed with (its
+    ``group.*``, else its ``algo.name`` and ``policy.kind``; no preset): where the keys it
+    lacks (added to the code since it started) take their values from.
+
+    >>> defaults_of({"group": {"algo": "ars", "policy": "nn"}})["algo"]["name"]
+    'ars'
+    """
+    choices = dict(saved.get(GROUP_KEY) or {})
+    if not choices:  # a run from before the groups were recorded
+        algo, kind = (saved.get("algo") or {}).get("name"), (saved.get("policy") or {}).get("kind")
+        choices = {"algo": algo, "policy": kind if kind in group_options("policy") else "nn"}
+    picked = [f"{g}={choices[g]}" for g in KEPT_GROUPS if choices.get(g) in group_options(g)]
+    cfg = OmegaConf.to_container(compose("train", picked), resolve=True)
+    assert isinstance(cfg, dict)
+    return cfg
+
+
+def completed(saved: dict[str, Any]) -> dict[str, Any]:
+    """A run's saved config with the keys added to the code since it started, at today's
+    defaults of its own group options (:func:`with_new_keys` of :func:`defaults_of`): what
+    resuming, verifying and rebuilding its model read."""
+    return with_new_keys(saved, defaults_of(saved))
 
 
 def to_flat_dict(cfg: DictConfig | Mapping[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -8,7 +8,7 @@ A run folder ``<train.out>/<experiment>/<run_id>/`` is self-describing::
     metrics.csv          one row per epoch (epoch, env_steps, return_mean, ..., eval columns)
     final.json           eval_success_rate, eval_return, env_steps, wall_clock_s, seed, policy, ...
     model.zip            the final model (the learner's ``load``, cnfctl.learners.registry)
-    checkpoints/epoch_0005/{model.zip, state.json, rng.pkl, metrics.csv}
+    checkpoints/epoch_0005/{model.zip, state.json, rng.json, metrics.csv}
     learning_curve.png   training and evaluation curves of a finished run
     rollout.gif          one deterministic episode of the final model (``train.gif``)
     error.txt            the traceback, if the run FAILED
@@ -32,7 +32,6 @@ import json
 import math
 import os
 import pickle
-import random
 import re
 import shlex
 import shutil
@@ -46,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from cnfctl.errors import ConfigError, first_line
+from cnfctl.trust import Untrusted, refusal, trusted
 
 #: Packages whose versions are recorded with every run.
 VERSIONED = ("cnfctl", "torch", "stable-baselines3", "gymnasium", "pybullet", "numpy", "mlflow")
@@ -84,7 +84,9 @@ FINAL = "final.json"
 MODEL = "model.zip"
 CHECKPOINTS = "checkpoints"
 STATE = "state.json"
-RNG = "rng.pkl"
+RNG = "rng.json"
+#: The RNG states of a checkpoint written before they were JSON (a pickle: trust=true).
+RNG_PICKLE = "rng.pkl"
 CURVE = "learning_curve.png"
 GIF = "rollout.gif"
 ERROR = "error.txt"
@@ -351,25 +353,6 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
-def rng_state() -> dict[str, Any]:
-    """The global RNG states PPO draws from (torch: sampling; numpy: minibatch order; random)."""
-    import torch
-
-    return {
-        "torch": torch.get_rng_state().numpy().copy(),
-        "numpy": np.random.get_state(),
-        "python": random.getstate(),
-    }
-
-
-def set_rng_state(state: dict[str, Any]) -> None:
-    import torch
-
-    torch.set_rng_state(torch.from_numpy(np.asarray(state["torch"], dtype=np.uint8)))
-    np.random.set_state(state["numpy"])
-    random.setstate(state["python"])
-
-
 def checkpoint_name(epoch: int) -> str:
     return f"epoch_{epoch:04d}"
 
@@ -391,8 +374,7 @@ def save_checkpoint(
     tmp.mkdir()
     try:
         model.save(tmp / MODEL)
-        with (tmp / RNG).open("wb") as f:
-            pickle.dump(rng, f)
+        write_json(tmp / RNG, rng)
         write_metrics_csv(tmp / METRICS, rows)
         write_json(tmp / STATE, {**state, "epoch": epoch})
     except BaseException:  # nothing half-written stays: the last complete checkpoint is kept
@@ -444,10 +426,11 @@ def load_checkpoint(path: Path) -> tuple[dict[str, Any], dict[str, Any], list[di
     """
     try:
         state = json.loads((path / STATE).read_text())
-        with (path / RNG).open("rb") as f:
-            rng = pickle.load(f)  # noqa: S301 - our own file
+        rng = read_rng(path)
         rows = read_metrics_csv(path / METRICS)
         epoch, steps = int(state["epoch"]), int(state["env_steps"])
+    except Untrusted:
+        raise
     except Exception as exc:  # noqa: BLE001 - any damage: which file and why, in one line
         raise ConfigError(
             f"checkpoint {path} is damaged ({type(exc).__name__}: {first_line(exc)})"
@@ -456,6 +439,17 @@ def load_checkpoint(path: Path) -> tuple[dict[str, Any], dict[str, Any], list[di
         raise ConfigError(f"checkpoint {path} is damaged (metrics.csv does not end at its epoch)")
     check_zip(path / MODEL)
     return state, rng, rows
+
+
+def read_rng(path: Path) -> dict[str, Any]:
+    """The RNG states of checkpoint folder ``path`` (``rng.json``); one written before they were
+    JSON (``rng.pkl``) only with ``trust=true`` (:mod:`cnfctl.trust`), else refused in one line."""
+    if (path / RNG).is_file() or not (path / RNG_PICKLE).is_file():
+        return json.loads((path / RNG).read_text())
+    if not trusted():
+        raise refusal(path / RNG_PICKLE, "RNG states saved as a pickle")
+    with (path / RNG_PICKLE).open("rb") as f:
+        return pickle.load(f)  # noqa: S301 - trust=true
 
 
 def check_zip(path: Path, members: Sequence[str] = ("data",)) -> None:

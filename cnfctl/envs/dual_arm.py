@@ -86,6 +86,15 @@ __all__ = [
 ]
 
 
+def env_spaces(force_limit: float) -> tuple[spaces.Box, spaces.Box]:
+    """The observation space (12 unbounded floats) and the action space (6 forces within
+    ``±force_limit`` [N]); also what a model is rebuilt with without an environment."""
+    return (
+        spaces.Box(-np.inf, np.inf, (12,), np.float32),
+        spaces.Box(-force_limit, force_limit, (6,), np.float32),
+    )
+
+
 class DualArmPegInHoleEnv(Scene, Starts, Camera, gym.Env):
     """Two Pandas insert a peg into a socket; actions are Cartesian forces on the two objects.
 
@@ -121,8 +130,7 @@ class DualArmPegInHoleEnv(Scene, Starts, Camera, gym.Env):
         self._k_r, self._k_d = float(cfg["k_r"]), float(cfg["k_d"])
         self._blowup = float(cfg["blowup_limit"])
         self._cache_tol = float(cfg["kinematics_cache_tolerance"])
-        self.action_space = spaces.Box(-self.force_limit, self.force_limit, (6,), np.float32)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (12,), np.float32)
+        self.observation_space, self.action_space = env_spaces(self.force_limit)
 
         self._t = 0
         self._state: list[float] | None = None

@@ -61,7 +61,7 @@ def rollout_gif(cfg: dict[str, Any], folder: Path) -> Path:
     import torch
 
     torch.set_num_threads(int(cfg["train"]["torch_threads"]))
-    model = load_policy(RunFolder(folder).model, str(cfg["algo"]["name"]))
+    model = load_policy(RunFolder(folder).model, str(cfg["algo"]["name"]), cfg)
     env = Overlay(make_env(cfg["env"], render=True))
     every = math.ceil(int(cfg["env"]["horizon"]) / max(1, int(cfg["train"]["gif_frames"]) - 1))
     frames: list[np.ndarray] = []

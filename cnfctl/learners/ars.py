@@ -33,14 +33,21 @@ import torch
 from sb3_contrib import ARS
 from stable_baselines3.common.utils import LinearSchedule
 
+from cnfctl import trust
 from cnfctl.core.axis_scale import is_axis_scale
-from cnfctl.learners import ars_config
+from cnfctl.learners import ars_config, safe_load
 from cnfctl.learners.base import Config, silence
 from cnfctl.learners.compat import custom_objects
 from cnfctl.learners.epochs import epoch_seed
 from cnfctl.learners.means import CNFSpec, MeanPolicy
 from cnfctl.learners.population import PopulationMean
-from cnfctl.learners.search import Rollout, SearchLearner, rollout
+from cnfctl.learners.search import (
+    Rollout,
+    SearchLearner,
+    decode_selection,
+    encode_selection,
+    rollout,
+)
 from cnfctl.learners.search_config import updates_per_epoch
 from cnfctl.learners.strata import centered_ranks, stratified_seeds
 
@@ -120,7 +127,18 @@ class BatchedARS(ARS):
         self.n_params = 0
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "population", "last_episodes", "stop"]
+        # the selection is saved as JSON (selection_state): read without unpickling
+        return [
+            *super()._excluded_save_params(),
+            "population",
+            "last_episodes",
+            "stop",
+            "selection",
+        ]
+
+    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
+        self.selection_state = encode_selection(getattr(self, "selection", None))
+        super().save(path, exclude=exclude, include=include)
 
     def set_parameters(
         self, load_path_or_dict: Any, exact_match: bool = True, device: Any = "auto"
@@ -237,13 +255,35 @@ def load_model(
     path: Any, vec_env: VecEnv | None = None, cfg: dict[str, Any] | None = None
 ) -> BatchedARS:
     """A saved :class:`BatchedARS` (``model.zip``, also of an older cnfctl) on the CPU, with
-    ``vec_env``; ``cfg`` gives the seed and the starts of further updates."""
-    return load_with(BatchedARS, path, vec_env, cfg)
+    ``vec_env``, rebuilt from the run's config ``cfg`` and the zip's tensors
+    (:func:`load_safe`); with ``trust=true`` SB3's own load (:func:`load_with`)."""
+    if trust.trusted():
+        return load_with(BatchedARS, path, vec_env, cfg)
+    return load_safe(build_model, Path(path), vec_env, cfg)[0]
+
+
+def load_safe(
+    build: Any, path: Path, vec_env: VecEnv | None, cfg: dict[str, Any] | None
+) -> tuple[Any, torch.Tensor, safe_load.Saved]:
+    """``(model, start, saved)``: the model ``build(cfg, env)`` makes, with the tensors,
+    counters and selection of ``path`` put back, nothing unpickled (:mod:`cnfctl.learners.
+    safe_load`); ``start`` is the search point it was built with (the run's first)."""
+    cfg = safe_load.config_of(path, cfg)
+    saved = safe_load.read(path)
+    model = build(cfg, vec_env if vec_env is not None else safe_load.spaces_env(cfg))
+    start = model.weights.clone()
+    safe_load.restore(model, saved)
+    if saved.data.get("selection_state") is not None:
+        model.selection = decode_selection(saved.data["selection_state"])
+    return model, start, saved
 
 
 def load_with(cls: type, path: Any, vec_env: VecEnv, cfg: dict[str, Any] | None) -> Any:
-    """``cls.load`` (BatchedARS or a subclass) with the run's seed and starts set."""
+    """``cls.load`` (BatchedARS or a subclass), which unpickles (``trust=true``), with the
+    run's seed and starts set."""
     model = cls.load(path, env=vec_env, device="cpu", custom_objects=custom_objects(path))
+    if model.__dict__.get("selection_state") is not None:
+        model.selection = decode_selection(model.selection_state)
     model.run_seed = int(cfg["seed"]) if cfg is not None else 0
     model.starts = str(cfg["algo"]["starts"]) if cfg is not None else "paired"
     if cfg is not None and "fitness" in cfg["algo"]:

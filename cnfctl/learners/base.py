@@ -9,7 +9,9 @@ call the learner's torch-free config module instead when its registry entry name
 ``n_envs`` and ``wrap_env`` (its environments), ``build`` or ``load`` (fresh or resumed), then
 per epoch ``train_epoch`` and, every ``train.eval_every`` epochs, ``evaluate``; ``save`` at each
 checkpoint; at the end ``finalize`` and ``save``. Loading a trained model to play or evaluate it
-is ``load(path)`` with no environment and no config.
+is ``load(path, None, cfg)`` with no environment: the model is rebuilt from the run's config
+``cfg`` and the zip's tensors, nothing unpickled (:mod:`cnfctl.learners.safe_load`), unless
+``trust=true`` was given (:mod:`cnfctl.trust`).
 """
 
 from __future__ import annotations
@@ -52,6 +54,9 @@ class Learner(Protocol):
 
     #: ``algo.name`` (the key of :data:`cnfctl.learners.registry.ALGOS`)
     name: str
+    #: what resuming needs of a checkpoint's model.zip beyond its tensors: each entry SB3 may
+    #: have pickled -> its JSON copy (:func:`cnfctl.learners.safe_load.check_resumable`)
+    resume_state: dict[str, str]
 
     def validate(self, cfg: Config) -> None:
         """Check ``algo.*`` (and what the learner needs of ``train.*``): a one-line ConfigError."""
@@ -88,8 +93,9 @@ class Learner(Protocol):
         ...
 
     def load(self, path: Path, vec_env: VecEnv | None = None, cfg: Config | None = None) -> Model:
-        """A saved model on the CPU (also one saved by an older cnfctl): with ``vec_env`` and
-        ``cfg`` to resume training, without them to play or evaluate."""
+        """A saved model on the CPU (also one saved by an older cnfctl), rebuilt from the run's
+        config ``cfg`` without unpickling: with ``vec_env`` to resume training, without it to
+        play or evaluate."""
         ...
 
 

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from cnfctl import trust
 from cnfctl.learners import ars, cma_config
 from cnfctl.learners.ars import BatchedARS
 from cnfctl.learners.base import Config, silence
@@ -53,29 +54,49 @@ class BatchedCMA(BatchedARS):
 
     es: Any = None
     diagonal: bool = True
+    #: the fitness told at each generation (JSON in model.zip: :meth:`replay` rebuilds ``es``
+    #: from it); None when unknown (a model saved before it was kept)
+    cma_history: list[list[float]] | None = None
 
     def _do_one_update(self, callback: Any, async_eval: Any) -> None:  # noqa: ARG002
-        import cma
-
         if self.es is None:
-            opts = {
-                "popsize": self.pop_size,
-                "seed": np.nan,  # the draws come from randn's own generator
-                "randn": SeededNormal(int(self.run_seed) + 1),
-                "verbose": -9,
-                "CMA_diagonal": bool(self.diagonal),
-            }
-            start = self.weights.double().numpy()
-            self.es = cma.CMAEvolutionStrategy(start, float(self.delta_std_schedule(1.0)), opts)
+            self.es = self._new_es(self.weights)
         X = np.asarray(self.es.ask())
         with torch.no_grad():
             returns = self.evaluate_candidates(torch.as_tensor(X), None, None)
-        self.es.tell(list(X), list(-returns.double().numpy()))  # CMA-ES minimizes
+        fitness = [float(f) for f in -returns.double().numpy()]  # CMA-ES minimizes
+        self.es.tell(list(X), fitness)
+        if self.cma_history is not None:
+            self.cma_history.append(fitness)
         self.weights = torch.as_tensor(self.es.mean, dtype=torch.float32)
         self.policy.load_from_vector(self.weights.cpu())
         self.logger.record("train/delta_std", float(self.es.sigma))
         self.logger.record("rollout/return_std", float(returns.std()))
         self._n_updates += 1
+
+    def _new_es(self, start: torch.Tensor) -> Any:
+        """The CMA-ES state of the first update, from the search point ``start``."""
+        import cma
+
+        opts = {
+            "popsize": self.pop_size,
+            "seed": np.nan,  # the draws come from randn's own generator
+            "randn": SeededNormal(int(self.run_seed) + 1),
+            "verbose": -9,
+            "CMA_diagonal": bool(self.diagonal),
+        }
+        sigma = float(self.delta_std_schedule(1.0))
+        return cma.CMAEvolutionStrategy(start.double().numpy(), sigma, opts)
+
+    def replay(self, start: torch.Tensor, history: list[list[float]]) -> None:
+        """Rebuild the CMA-ES state from the run's first search point and the fitness of every
+        generation told so far (:attr:`cma_history`): the draws and updates are deterministic,
+        so this is the state the run had, bit for bit, without unpickling it."""
+        self.es = self._new_es(start) if history else None
+        for fitness in history:
+            X = np.asarray(self.es.ask())
+            self.es.tell(list(X), [float(f) for f in fitness])
+        self.cma_history = [list(f) for f in history]
 
 
 def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> BatchedCMA:
@@ -96,6 +117,7 @@ def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> BatchedCMA:
         verbose=0,
     )
     model.run_seed, model.starts, model.diagonal = int(cfg["seed"]), a["starts"], a["diagonal"]
+    model.cma_history = []
     silence(model)
     return model
 
@@ -103,8 +125,19 @@ def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> BatchedCMA:
 def load_model(
     path: Any, vec_env: VecEnv | None = None, cfg: dict[str, Any] | None = None
 ) -> BatchedCMA:
-    """A saved :class:`BatchedCMA` (with its CMA-ES state), to evaluate or resume."""
+    """A saved :class:`BatchedCMA` (with its CMA-ES state), to evaluate or resume: rebuilt
+    from the run's config and the zip's tensors and fitness history (:meth:`BatchedCMA.
+    replay`), nothing unpickled; with ``trust=true`` SB3's own load."""
+    if not trust.trusted():
+        model, start, saved = ars.load_safe(build_model, Path(path), vec_env, cfg)
+        history = saved.data.get("cma_history")
+        if history is None and "es" in saved.pickled:  # saved before the history was kept
+            model.cma_history = None  # its CMA-ES state is unknown here: not to be resumed
+        else:
+            model.replay(start, history or [])
+        return model
     model = ars.load_with(BatchedCMA, path, vec_env, cfg)
+    model.cma_history = model.__dict__.get("cma_history")  # None: saved before it was kept
     if cfg is not None:
         model.diagonal = bool(cfg["algo"]["diagonal"])
     return model
@@ -114,6 +147,11 @@ class CMALearner(SearchLearner):
     """The :class:`~cnfctl.learners.base.Learner` of ``algo=cma`` (the module doc)."""
 
     name = "cma"
+    #: and the CMA-ES state, rebuilt from the fitness history kept as JSON
+    resume_state: dict[str, str] = {  # noqa: RUF012 - read only
+        "selection": "selection_state",
+        "es": "cma_history",
+    }
 
     def validate(self, cfg: Config) -> None:
         cma_config.validate(cfg)

@@ -53,10 +53,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from cnfctl import runs
+from cnfctl import rng, runs, trust
 from cnfctl.envs import factory
 from cnfctl.errors import ConfigError, first_line
-from cnfctl.learners import heldout, registry
+from cnfctl.learners import heldout, registry, safe_load
 from cnfctl.learners.base import Config, Learner, Model, Row
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.events import Checkpointed, EpochDone, Evaluated, Finished, Sink, Started
@@ -131,7 +131,7 @@ def train(
             if row is None:  # rollout stopped by a signal
                 break
             run.epoch += 1
-            run.rng = runs.rng_state()
+            run.rng = rng.rng_state()
             if run.epoch % t["eval_every"] == 0 or run.epoch == epochs:
                 metrics = algo.evaluate(run.model, vec_env, cfg)
                 row.update(metrics)
@@ -169,7 +169,7 @@ class _Run:
     epoch: int
     wall_before: float  # wall clock of the sittings before this one [s]
     sink: Sink
-    rng: dict[str, Any] = field(default_factory=runs.rng_state)  # at the end of the last epoch
+    rng: dict[str, Any] = field(default_factory=rng.rng_state)  # at the end of the last epoch
     t_start: float = field(default_factory=time.perf_counter)
     told: int = 0  # rows sent with a checkpoint (or restored from one)
     last_saved: int = 0  # epoch of the last checkpoint
@@ -214,8 +214,8 @@ def _start(
     if restored is None:
         sink(Started([]))
         return _Run(run_id, folder, algo, algo.build(cfg, vec_env), [], 0, 0.0, sink)
-    state, rng, rows, model = restored
-    runs.set_rng_state(rng)
+    state, states, rows, model = restored
+    rng.set_rng_state(states)
     model.num_timesteps = int(state["env_steps"])
     sink(Started([dict(r) for r in rows]))
     epoch, wall = int(state["epoch"]), float(state["wall_clock_s"])
@@ -231,8 +231,11 @@ def _restore(
     damaged = []
     for ckpt in runs.checkpoints(folder.checkpoints):
         try:
-            state, rng, rows = runs.load_checkpoint(ckpt)
+            state, states, rows = runs.load_checkpoint(ckpt)
+            safe_load.check_resumable(runs.checkpoint_model(ckpt), algo.resume_state)
             model = algo.load(runs.checkpoint_model(ckpt), vec_env, cfg)
+        except trust.Untrusted:  # not damaged: refused, and so is every older one
+            raise
         except Exception as exc:  # noqa: BLE001 - any damage: fall back to the one before
             damaged.append(ckpt.name)
             why = (
@@ -248,7 +251,7 @@ def _restore(
                 f"{', '.join(damaged)}",
                 file=sys.stderr,
             )
-        return state, rng, rows, model
+        return state, states, rows, model
     if damaged:
         print(f"run {run_id}: no usable checkpoint; starting it over", file=sys.stderr)
     return None

@@ -23,7 +23,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cnfctl.learners import ppo_config
+from cnfctl import trust
+from cnfctl.learners import ppo_config, safe_load
 from cnfctl.learners.base import Config, Row, silence
 from cnfctl.learners.compat import custom_objects
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
@@ -94,8 +95,20 @@ def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> PPO:
     return model
 
 
-def load_model(path: Path, vec_env: VecEnv | None = None, cfg: dict[str, Any] | None = None) -> Any:  # noqa: ARG001
-    """A saved ``PPO`` (``model.zip``, also of an older cnfctl) on the CPU, with ``vec_env``."""
+def load_model(path: Path, vec_env: VecEnv | None = None, cfg: dict[str, Any] | None = None) -> Any:
+    """A saved ``PPO`` (``model.zip``, also of an older cnfctl) on the CPU, with ``vec_env``:
+    rebuilt from the run's config ``cfg`` and the zip's tensors, nothing unpickled
+    (:mod:`cnfctl.learners.safe_load`); with ``trust=true``, SB3's own load."""
+    if trust.trusted():
+        return load_trusted(path, vec_env)
+    cfg = safe_load.config_of(path, cfg)
+    saved = safe_load.read(path)
+    model = build_model(cfg, vec_env if vec_env is not None else safe_load.spaces_env(cfg))
+    return safe_load.restore(model, saved)
+
+
+def load_trusted(path: Path, vec_env: VecEnv | None = None) -> Any:
+    """SB3's ``PPO.load`` of ``path``, which unpickles it (``trust=true``)."""
     from stable_baselines3 import PPO
 
     with warnings.catch_warnings():
@@ -308,6 +321,8 @@ class PPOLearner:
     """The :class:`~cnfctl.learners.base.Learner` of ``algo=ppo`` (the module doc)."""
 
     name = "ppo"
+    #: nothing of a PPO checkpoint is only pickled: the optimizer state is a state dict
+    resume_state: dict[str, str] = {}  # noqa: RUF012 - read only
 
     def validate(self, cfg: Config) -> None:
         ppo_config.validate(cfg)

@@ -21,12 +21,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cnfctl import runs
+from cnfctl import runs, trust
+from cnfctl.config import completed
 from cnfctl.errors import ConfigError, first_line, require_choice
 from cnfctl.learners.base import Config, Learner, Model
 
 __all__ = [
     "ALGOS",
+    "config_beside",
     "DEFAULT",
     "Entry",
     "get",
@@ -109,16 +111,33 @@ def algo_of(folder: Path) -> str:
     return runs.RunFolder(folder).algo() or DEFAULT
 
 
-def load_policy(model_zip: Path, algo: str = DEFAULT) -> Model:
+def load_policy(model_zip: Path, algo: str = DEFAULT, cfg: Config | None = None) -> Model:
     """The trained model ``model_zip`` of learner ``algo`` (also one saved by an older cnfctl)
     on the CPU, no env attached; ``model.predict(obs, deterministic=True)`` is its mean action.
-    A damaged zip, or one that is no model of ``algo``: a one-line ConfigError naming it."""
+    Rebuilt from the run's config ``cfg`` (default: the ``config.yaml`` beside the zip, with
+    the keys added since at today's defaults) and the zip's tensors, nothing unpickled, unless
+    ``trust=true`` (:mod:`cnfctl.trust`). A damaged zip, or one that is no model of ``algo``: a
+    one-line ConfigError naming it; one that only unpickling could load: :class:`~cnfctl.trust.
+    Untrusted`."""
     runs.check_zip(model_zip)  # truncated or garbled: one line naming it
     learner = get(algo)
+    if cfg is None and not trust.trusted():
+        cfg = config_beside(model_zip)
     try:
-        return learner.load(model_zip)
+        return learner.load(model_zip, None, cfg)
+    except trust.Untrusted:
+        raise
     except Exception as exc:  # noqa: BLE001 - a zip that is no model of ours
         raise ConfigError(
             f"{model_zip} cannot be loaded as a {algo} model ({type(exc).__name__}: "
             f"{first_line(exc)})"
         ) from None
+
+
+def config_beside(model_zip: Path) -> Config:
+    """The config of the run folder holding ``model_zip``, completed with the keys added since
+    (:func:`cnfctl.config.completed`); none there: a refusal (only SB3's load could do without)."""
+    saved = runs.RunFolder(model_zip.parent).read_config()
+    if saved is None:
+        raise trust.refusal(model_zip, f"no {runs.CONFIG} beside it to rebuild the model from")
+    return completed(saved)

@@ -244,6 +244,50 @@ def reported_weights(model: Search) -> torch.Tensor:
     return model.weights if best is None else best["weights"]
 
 
+def encode_selection(selection: dict[str, Any] | None) -> dict[str, Any] | None:
+    """``algo.select``'s state (snapshots, the best validated one) as plain JSON: saved as a
+    model's ``selection_state`` and read back without unpickling (:func:`decode_selection`).
+
+    >>> sel = {"snapshots": [(5, torch.tensor([0.1, -2.0]))], "best": None}
+    >>> back = decode_selection(encode_selection(sel))
+    >>> back["snapshots"][0][0], bool((back["snapshots"][0][1] == sel["snapshots"][0][1]).all())
+    (5, True)
+    """
+    if selection is None:
+        return None
+    out: dict[str, Any] = {}
+    if "snapshots" in selection:
+        out["snapshots"] = [[int(e), _tensor_json(w)] for e, w in selection["snapshots"]]
+    if "best" in selection:
+        best = selection["best"]
+        out["best"] = best and {**best, "weights": _tensor_json(best["weights"])}
+    return out
+
+
+def decode_selection(state: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The selection :func:`encode_selection` wrote, bit for bit."""
+    if state is None:
+        return None
+    out: dict[str, Any] = {}
+    if "snapshots" in state:
+        out["snapshots"] = [(int(e), _json_tensor(w)) for e, w in state["snapshots"]]
+    if "best" in state:
+        best = state["best"]
+        out["best"] = best and {**best, "weights": _json_tensor(best["weights"])}
+    return out
+
+
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+def _tensor_json(t: torch.Tensor) -> dict[str, Any]:
+    return {"dtype": str(t.dtype).removeprefix("torch."), "values": t.tolist()}
+
+
+def _json_tensor(d: dict[str, Any]) -> torch.Tensor:
+    return torch.tensor(d["values"], dtype=_DTYPES[d["dtype"]])
+
+
 def _epoch_row(model: Search, epoch: int, episodes: list[dict[str, float]]) -> Row:
     row: Row = {"epoch": epoch}
     keys = ["return", "success", "final_distance", "blowup"] + sorted(
@@ -286,6 +330,8 @@ class SearchLearner:
     ``name``, ``validate``, ``build`` and ``load`` (:class:`~cnfctl.learners.base.Learner`)."""
 
     name = ""
+    #: resuming needs the selection: saved as JSON (selection_state) since it is not a pickle
+    resume_state: dict[str, str] = {"selection": "selection_state"}  # noqa: RUF012 - read only
 
     def n_envs(self, cfg: Config) -> int:
         return n_envs(cfg)

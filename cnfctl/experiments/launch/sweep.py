@@ -37,16 +37,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cnfctl import runs, tracking
-from cnfctl.config import (
+from cnfctl import runs, tracking, trust
+from cnfctl.config import (  # noqa: F401 - defaults_of, with_new_keys: also used from here
     GROUP_KEY,
+    KEPT_GROUPS,
     PRESET_GROUP,
     compose,
     default_choices,
+    defaults_of,
     expand_sweep,
     first_point,
     group_options,
     sweep_size,
+    with_new_keys,
 )
 from cnfctl.envs.factory import check_env
 from cnfctl.errors import ConfigError
@@ -54,6 +57,7 @@ from cnfctl.experiments.launch.launchers import Job, run_jobs, validate_launcher
 from cnfctl.experiments.launch.setting import setting_line
 from cnfctl.experiments.launch.summary import summary_table
 from cnfctl.experiments.run_artifacts import write_run_artifacts
+from cnfctl.learners import registry, safe_load
 from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP
 from cnfctl.learners.train_config import validate
@@ -80,48 +84,6 @@ class SweepResult:
 
 
 # ----------------------------------------------------------------------------- configuration
-
-
-def with_new_keys(old: dict[str, Any], current: dict[str, Any]) -> dict[str, Any]:
-    """``old`` (a run's saved config) plus every key it lacks from ``current`` (today's defaults):
-    a key a newer version of the code added keeps the old behaviour at its default, so a run
-    started before it can still be resumed. Existing values are never changed.
-
-    >>> with_new_keys({"algo": {"lr": 1}}, {"algo": {"lr": 3, "warmup": 0}, "seed": 0})
-    {'algo': {'lr': 1, 'warmup': 0}, 'seed': 0}
-    """
-    out = dict(old)
-    for key, value in current.items():
-        if key not in out:
-            out[key] = value
-        elif isinstance(out[key], dict) and isinstance(value, dict):
-            out[key] = with_new_keys(out[key], value)
-    return out
-
-
-#: Config groups whose option a saved run keeps when it is completed with today's defaults
-#: (:func:`defaults_of`): they decide which keys exist (``algo=ars`` has no ``algo.batch_size``).
-KEPT_GROUPS = ("flow", "controller", "policy", "env", "train", "algo", "exploration")
-
-
-def defaults_of(saved: dict[str, Any]) -> dict[str, Any]:
-    """Today's resolved config of the group options a saved run was composed with (its
-    ``group.*``, else its ``algo.name`` and ``policy.kind``; no preset): where the keys it
-    lacks (added to the code since it started) take their values from.
-
-    >>> defaults_of({"group": {"algo": "ars", "policy": "nn"}})["algo"]["name"]
-    'ars'
-    """
-    from omegaconf import OmegaConf
-
-    choices = dict(saved.get(GROUP_KEY) or {})
-    if not choices:  # a run from before the groups were recorded
-        algo, kind = (saved.get("algo") or {}).get("name"), (saved.get("policy") or {}).get("kind")
-        choices = {"algo": algo, "policy": kind if kind in group_options("policy") else "nn"}
-    picked = [f"{g}={choices[g]}" for g in KEPT_GROUPS if choices.get(g) in group_options(g)]
-    cfg = OmegaConf.to_container(compose("train", picked), resolve=True)
-    assert isinstance(cfg, dict)
-    return cfg
 
 
 def saved_config(folder: Path, current: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -420,15 +382,17 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
 
     ``RUN_ID`` may be a sweep's parent run: then every child that is not FINISHED is resumed.
     A parent left RUNNING by a killed launcher is ended with its children's roll-up, also when
-    nothing is left to train. Only ``tracking.*`` (to find the store) and ``launcher.*``
-    overrides are accepted; the run's own config is fixed (it is read from its run folder).
+    nothing is left to train. Only ``tracking.*`` (to find the store), ``launcher.*`` and
+    ``trust=true`` (to load a checkpoint only unpickling can: :mod:`cnfctl.trust`) overrides
+    are accepted; the run's own config is fixed (it is read from its run folder).
     """
     from omegaconf import OmegaConf
 
+    overrides = take_trust(overrides)
     bad = [o for o in overrides if not o.lstrip("+~").startswith(("tracking", "launcher"))]
     if bad:
         raise ConfigError(
-            f"with --resume only tracking.* and launcher.* overrides are allowed, "
+            f"with --resume only tracking.*, launcher.* and trust= overrides are allowed, "
             f"got '{bad[0]}' (the run's config is fixed)"
         )
     base = OmegaConf.to_container(compose("train", list(overrides)), resolve=True)
@@ -450,6 +414,7 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     for index, r in enumerate(sorted(targets, key=lambda r: r.info.start_time or 0)):
         _check_resumable(r)
         folder = Path(r.data.tags.get("cnfctl.run_dir", ""))
+        refuse_untrusted(folder)
         job = resume_job(r, folder, None, command, index)
         job.cfg["tracking"]["uri"] = uri
         jobs.append(job)
@@ -465,6 +430,27 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     if parent_id:
         tracking.update_parent(parent_id)
     return SweepResult(parent_id or run_id, results, STOP.signum)
+
+
+def take_trust(overrides: Sequence[str]) -> list[str]:
+    """``overrides`` without ``trust=true|false``, which is applied (:func:`cnfctl.trust.apply`)."""
+    rest = []
+    for o in overrides:
+        key, _, value = o.partition("=")
+        if key != "trust":
+            rest.append(o)
+            continue
+        trust.apply({"true": True, "false": False}.get(value.strip().lower(), value))
+    return rest
+
+
+def refuse_untrusted(folder: Path) -> None:
+    """Refuse, before any run is resumed, one whose last checkpoint only unpickling could load
+    (one line, :mod:`cnfctl.trust`)."""
+    cfg = RunFolder(folder).read_config() or {}
+    name = (cfg.get("algo") or {}).get("name") or registry.DEFAULT
+    needs = registry.get(name).resume_state
+    safe_load.check_last_checkpoint(RunFolder(folder).checkpoints, needs)
 
 
 def _check_resumable(run: Any) -> None:
