@@ -23,4 +23,5 @@ redo: false             # true: evaluate again runs whose final.json already has
 controller: null        # reference controllers (conf/references.yaml): null, a name or a list
 out: null               # output folder; null = runs/eval_heldout/<timestamp>/
 experiment: eval-heldout  # MLflow experiment of the evaluation run
+trust: false          # true: also load a model.zip only unpickling can (SB3's load: runs any code in it)
 torch_threads: 1

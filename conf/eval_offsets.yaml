@@ -29,6 +29,7 @@ trials: 5             # episodes per cell; episode j starts from reset(seed=seed
 seed: 0               # seed of the first episode of every cell
 out: null             # output folder; null = runs/eval_offsets/<timestamp>/
 experiment: eval-offsets  # MLflow experiment of the evaluation run
+trust: false          # true: also load a model.zip only unpickling can (SB3's load: runs any code in it)
 torch_threads: 1      # torch threads for the policy forward (tiny nets)
 # pool: false = one run per policy (the best, or those of `runs`), 5 trials a cell as the paper;
 # true = every finished run of each policy, pooled (runs x trials a cell), with 95 % Wilson

@@ -13,6 +13,7 @@ seed: 0
 out: null             # output folder; null = runs/play/<run id>/<timestamp>/
 gif_every: 5          # GIF frame stride [env steps] (as `cnfctl demo dualarm`)
 gif_fps: 24           # GIF playback rate [frames/s]
+trust: false          # true: also load a model.zip only unpickling can (SB3's load: runs any code in it)
 torch_threads: 1
 env:
   start: best_effort  # an offset out of the arms' reach starts where the IK lands (as eval-offsets)

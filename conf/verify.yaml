@@ -14,6 +14,7 @@ epochs: 10            # epochs retrained (at most the run's): ARS ~4 s, PPO ~8 s
 runs_dir: runs/train  # where a run given by its id is looked up (recursively)
 results: results      # --study: <results>/runs/<entry>/seed<first seed> of every entry of both plans (conf/study.yaml, conf/levers.yaml)
 progress: true        # the retrain's progress bar (stderr)
+trust: false          # true: also load a model.zip only unpickling can (SB3's load: runs any code in it)
 scratch: null         # where the scratch folder is created (null: the system's temporary folder)
 # metrics.csv columns compared within a relative tolerance instead of bit for bit (column: rtol).
 # Measured (docs/experiments.md): on the machine type a run was trained on, at a commit whose

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from cnfctl import runs, tracking
+from cnfctl import runs, tracking, trust
 from cnfctl.config import to_flat_dict
 from cnfctl.envs.factory import make_env
 from cnfctl.errors import ConfigError, is_int, is_number, require, require_choice
@@ -50,6 +50,7 @@ from cnfctl.experiments.offsets_table import (
     table_rows,
 )
 from cnfctl.experiments.references import controller_names, load_reference
+from cnfctl.learners import safe_load
 from cnfctl.learners.heldout import rollout
 from cnfctl.learners.registry import DEFAULT, algo_of, load_policy
 from cnfctl.outputs import atomic_folder, check_replaceable, default_out
@@ -138,6 +139,7 @@ def validate(cfg: DictConfig) -> None:
         f"trials={cfg.trials!r} must be an integer >= 1 (episodes per cell)",
     )
     require(is_int(cfg.seed) and cfg.seed >= 0, f"seed={cfg.seed!r} must be an integer >= 0")
+    trust.apply(cfg.trust)
     offsets = cfg.offsets
     require(
         OmegaConf.is_list(offsets) and len(offsets) > 0 and all(is_number(o) for o in offsets),
@@ -415,9 +417,11 @@ def _sources(cfg: DictConfig, evaluated: dict[str, list[RunRecord]]) -> dict[str
 
 
 def _check_models(evaluated: dict[str, list[RunRecord]]) -> None:
-    """Every model to evaluate is a whole zip (one-line error naming a damaged one)."""
+    """Every model to evaluate is a whole zip that loads without unpickling (one-line error
+    naming a damaged one, or refusing one only unpickling could load)."""
     for path in {r.path for recs in evaluated.values() for r in recs}:
         runs.check_zip(RunFolder(path).model)
+        safe_load.check_loadable(RunFolder(path).model)
 
 
 def _unreachable(cfg: DictConfig, env_cfg: dict) -> dict[tuple[int, float], str]:

@@ -27,13 +27,13 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from cnfctl import runs, tracking
+from cnfctl import runs, tracking, trust
 from cnfctl.envs.factory import make_env
 from cnfctl.errors import ConfigError, is_int, require
 from cnfctl.experiments.evaluate import finished_runs, load_source, written_config
 from cnfctl.experiments.launch.launchers import map_calls, validate_launcher
 from cnfctl.experiments.references import controller_names
-from cnfctl.learners import heldout
+from cnfctl.learners import heldout, safe_load
 from cnfctl.learners.registry import algo_of
 from cnfctl.outputs import atomic_folder, check_replaceable, default_out
 from cnfctl.runs import RunFolder
@@ -54,6 +54,7 @@ def validate(cfg: DictConfig) -> None:
     heldout.validate_heldout(OmegaConf.to_container(cfg.train, resolve=True))
     require(isinstance(cfg.redo, bool), f"redo={cfg.redo!r} must be true or false")
     require(isinstance(cfg.learned, bool), f"learned={cfg.learned!r} must be true or false")
+    trust.apply(cfg.trust)
     require(
         is_int(cfg.torch_threads) and cfg.torch_threads >= 1,
         f"torch_threads={cfg.torch_threads!r} must be an integer >= 1",
@@ -100,6 +101,7 @@ def _todo(cfg: DictConfig, n: int) -> list[Any]:
     records = sorted(finished_runs(Path(str(cfg.runs_dir))), key=lambda r: str(r.path))
     for rec in records:
         runs.check_zip(rec.folder.model)  # a damaged zip: before any rollout
+        safe_load.check_loadable(rec.folder.model)  # one only unpickling could load, too
     return [r for r in records if cfg.redo or r.final.get("heldout_episodes") != n]
 
 

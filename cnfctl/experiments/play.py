@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from cnfctl import runs
+from cnfctl import runs, trust
 from cnfctl.envs.factory import make_env
 from cnfctl.errors import ConfigError, is_int, is_number, require
 from cnfctl.experiments.evaluate import (
@@ -139,6 +139,7 @@ def play(cfg: DictConfig) -> PlayResult:
     """Deterministic rollouts of a trained run; a GIF of the first episode (``cfg.out``). The
     settings and the run are checked before torch is imported."""
     require(cfg.run is not None, "run=null: name a run folder or a run id (cnfctl play RUN)")
+    trust.apply(cfg.trust)
     for key, low in (("episodes", 1), ("seed", 0), ("gif_every", 1), ("torch_threads", 1)):
         v = cfg[key]
         require(is_int(v) and v >= low, f"{key}={v!r} must be an integer >= {low}")

@@ -43,14 +43,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cnfctl import runs, tracking
+from cnfctl import runs, tracking, trust
 from cnfctl.config import compose
 from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.job import train_one
 from cnfctl.experiments.report import machine_description
 from cnfctl.experiments.study.plan import PLANS, entries, load_config, record_names
-from cnfctl.learners import loop, train_config
+from cnfctl.learners import loop, safe_load, train_config
 from cnfctl.learners.stop import STOP
 from cnfctl.runs import RunFolder
 
@@ -390,6 +390,8 @@ def evaluate_zip(cfg: dict[str, Any], model_zip: Path) -> dict[str, float]:
     try:
         try:
             model = algo.load(model_zip, vec_env, cfg)
+        except trust.Untrusted:
+            raise
         except Exception as exc:  # noqa: BLE001 - a zip that is no model of this learner
             raise ConfigError(
                 f"{model_zip} cannot be loaded ({type(exc).__name__}: {first_line(exc)})"
@@ -462,6 +464,7 @@ def settings(vcfg: Any) -> tuple[int, dict[str, float], float]:
     require(is_number(rtol) and rtol >= 0, f"eval_rtol={rtol!r} must be a number >= 0")
     strict = vcfg["strict"]
     require(isinstance(strict, bool), f"strict={strict!r} must be true or false")
+    trust.apply(vcfg["trust"])
     return int(epochs), tol, float(rtol)
 
 
@@ -572,6 +575,7 @@ def run_verify(
     folders = [find_folder(r, Path(str(vcfg["runs_dir"]))) for r in refs]
     for folder in folders:
         read_final(folder)
+        safe_load.check_loadable(RunFolder(folder).model)  # a refusal: before any retrain
     if out is not None:
         from cnfctl.outputs import check_writable
 
