@@ -236,8 +236,9 @@ def train(
     One MLflow parent run per invocation, one child run per configuration. Parallel:
     `launcher=local launcher.jobs=2`, or `launcher=slurm launcher.partition=NAME`.
 
-    --resume unpickles the run's checkpoint (model.zip, rng.pkl): resume only runs you trust
-    (README, "Runs from others").
+    --resume loads the run's last checkpoint without unpickling it (model.zip rebuilt from the
+    run's config and its tensors, rng.json); one only unpickling could load (rng.pkl of an
+    older cnfctl) is refused unless `--resume RUN_ID trust=true` (README, "Runs from others").
     """
     from cnfctl.experiments.launch.summary import summary_table
     from cnfctl.experiments.launch.sweep import resume as resume_runs
@@ -451,6 +452,7 @@ def verify(
     One line per check: `ok`, `MISMATCH` (with both numbers) or `--` (not compared: timing). Exit
     code 1 on any mismatch. Every column but the timing ones must be bit-identical (conf/verify.yaml
     `tolerance` lists exceptions); the output names the code files changed since the run's commit.
+    model.zip is loaded without unpickling (`trust=true`: also one only unpickling could load).
     Defaults are in conf/verify.yaml.
     """
     from cnfctl.experiments.verify import run_verify
@@ -481,8 +483,9 @@ def eval_offsets(overrides: Overrides = None) -> None:
     """Table I (docs/experiments.md): the best run per policy at start offsets ±z.
 
     `runs=ID,ID` picks runs; `trials=10`, `offsets=[0.05,0.1]` (start offsets ±z in m),
-    `runs_dir=results/NAME`. Loading a run's model.zip unpickles it: evaluate only runs you
-    trust (README, "Runs from others").
+    `runs_dir=results/NAME`. A run's model.zip is loaded without unpickling it (rebuilt from
+    its config.yaml and tensors); one only unpickling could load is refused unless `trust=true`
+    (README, "Runs from others").
 
     Defaults are in conf/eval_offsets.yaml (and conf/env/dual_arm.yaml, e.g. `env.horizon=250`).
     """
@@ -502,7 +505,9 @@ def eval_heldout(overrides: Overrides = None) -> None:
 
     Re-evaluates every finished run below `runs_dir` (default results/runs) that lacks the
     held-out keys in its final.json and adds them (other keys unchanged); `controller=[scripted,
-    linear_best]` also evaluates the reference controllers. Defaults: conf/eval_heldout.yaml.
+    linear_best]` also evaluates the reference controllers. Models are loaded without
+    unpickling (`trust=true`: also those only unpickling could load; README, "Runs from
+    others"). Defaults: conf/eval_heldout.yaml.
     """
     from cnfctl.config import compose
     from cnfctl.experiments.heldout_eval import eval_heldout as run_eval
@@ -536,8 +541,10 @@ def play(
 ) -> None:
     """Roll out a trained policy deterministically; write a GIF, print distance and success.
 
-    Loading a model.zip unpickles it: it can run code of whoever made it, so play only runs you
-    trust (README, "Runs from others"). Defaults are in conf/play.yaml.
+    The model.zip is loaded without unpickling it (rebuilt from the run's config.yaml and
+    tensors); one only unpickling could load is refused unless `trust=true`, which unpickles it
+    and so can run code of whoever made it (README, "Runs from others"). Defaults are in
+    conf/play.yaml.
     """
     from cnfctl.config import compose
     from cnfctl.experiments.play import play as run_play

@@ -75,6 +75,7 @@ def test_defaults_are_shown_from_conf_with_units(helps: dict[str, str]) -> None:
     assert "offsets=[0.05,0.1]` (start offsets ±z in m)" in helps["eval-offsets"]
 
 
-def test_loading_others_runs_is_said_to_unpickle(helps: dict[str, str]) -> None:
+def test_loading_runs_is_said_not_to_unpickle_unless_trusted(helps: dict[str, str]) -> None:
     for name in ("play", "eval-offsets", "train"):
-        assert "unpickle" in helps[name], name
+        text = " ".join(helps[name].split())
+        assert "without unpickling" in text and "trust=true" in text, name
