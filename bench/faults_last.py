@@ -1,6 +1,7 @@
 """The last fault cases of `bench/faults.py` (kept apart so that each file stays small): a YAML
 syntax error in conf/, an override value Hydra cannot read, the umask of output folders, SIGTERM
-during `tune`, and a disk that fills up during a run (a 160 KiB tmpfs; needs root).
+during `tune`, a disk that fills up during a run (a 160 KiB tmpfs; needs root), and a model.zip
+carrying a pickle that would run a shell command.
 
 `bench/faults.py` adds :data:`CASES` to its own; run them with
 ``.venv/bin/python bench/faults.py --only yaml_syntax_error_in_conf,disk_full_during_a_run``.
@@ -8,10 +9,15 @@ during `tune`, and a disk that fills up during a run (a 160 KiB tmpfs; needs roo
 
 from __future__ import annotations
 
+import base64
+import json
 import os
+import pickle
+import shlex
 import shutil
 import signal
 import subprocess
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -136,4 +142,62 @@ def disk_full_during_a_run(tmp: Path) -> Outcome:
         out.left = f"run {status}, resumed: exit {resumed.returncode}"
     finally:
         subprocess.run(["umount", "-l", str(full)], check=False)
+    return out
+
+
+class _Shell:
+    """Unpickled, runs ``command`` in a shell: what a crafted model.zip can carry."""
+
+    def __init__(self, command: str) -> None:
+        self.command = command
+
+    def __reduce__(self) -> tuple:
+        return (os.system, (self.command,))
+
+
+def _rewrite(model_zip: Path, members: dict[str, bytes]) -> None:
+    with zipfile.ZipFile(model_zip) as z:
+        old = {n: z.read(n) for n in z.namelist()}
+    with zipfile.ZipFile(model_zip, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, raw in {**old, **members}.items():
+            z.writestr(name, raw)
+
+
+def _plant(model_zip: Path, marker: Path) -> None:
+    """``data``'s ``ep_info_buffer`` as SB3 stores a pickle, one that creates ``marker``."""
+    with zipfile.ZipFile(model_zip) as z:
+        data = json.loads(z.read("data"))
+    payload = pickle.dumps(_Shell(f"touch {shlex.quote(str(marker))}"))
+    data["ep_info_buffer"] = {":serialized:": base64.b64encode(payload).decode()}
+    _rewrite(model_zip, {"data": json.dumps(data).encode()})
+
+
+@case
+def crafted_pickle_in_a_model_zip(tmp: Path) -> Outcome:
+    """A finished run whose model.zip holds a pickle (in data's ep_info_buffer) that would run a
+    shell command creating a file: play, eval-offsets, eval-heldout and verify load the run
+    without unpickling it (exit 0, no file); with its policy.pth such a pickle, play refuses
+    it in one line naming trust=true."""
+    out = Outcome()
+    new_store(tmp)
+    proc = cli(tmp, "train", "algo=ppo", *TINY, "train.epochs=1")
+    out.expect(proc.returncode == 0, f"train: exit {proc.returncode}")
+    (folder,) = (tmp / "runs" / "train" / "train").iterdir()
+    marker = tmp / "PWNED"
+    _plant(folder / "model.zip", marker)
+    for args in (
+        ["play", str(folder), "env.horizon=20", "out=play"],
+        ["eval-offsets", "runs_dir=runs/train", "trials=1", "offsets=[0.05]", "out=off"],
+        ["eval-heldout", "runs_dir=runs/train", "train.heldout_episodes=2", "out=held"],
+        ["verify", str(folder), "epochs=1", "progress=false"],
+    ):
+        proc = cli(tmp, *args)
+        out.saw(proc)
+        out.expect(proc.returncode == 0 and not out.traceback, f"{args[0]}: exit {proc.returncode}")
+        out.expect(not marker.exists(), f"{args[0]} ran the pickle")
+    payload = pickle.dumps(_Shell(f"touch {shlex.quote(str(marker))}"))
+    _rewrite(folder / "model.zip", {"policy.pth": payload})
+    one_line_error(out, cli(tmp, "play", str(folder), "env.horizon=20", "out=p2"), "trust=true")
+    out.expect(not marker.exists(), "play ran the pickle in policy.pth")
+    out.left = "no file created by the pickle; policy.pth refused in one line"
     return out
