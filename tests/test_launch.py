@@ -99,8 +99,8 @@ def test_slurm_without_sbatch_says_how_to_run_locally(monkeypatch):
         )
 
 
-def test_resume_accepts_only_tracking_and_launcher_overrides():
-    with pytest.raises(ConfigError, match="only tracking.. and launcher.. overrides"):
+def test_resume_accepts_only_tracking_launcher_and_trust_overrides():
+    with pytest.raises(ConfigError, match="only tracking.., launcher.. and trust= overrides"):
         resume("abc", ["train.epochs=5"])
 
 

@@ -135,9 +135,13 @@ def load_policy(model_zip: Path, algo: str = DEFAULT, cfg: Config | None = None)
 
 
 def config_beside(model_zip: Path) -> Config:
-    """The config of the run folder holding ``model_zip``, completed with the keys added since
-    (:func:`cnfctl.config.completed`); none there: a refusal (only SB3's load could do without)."""
-    saved = runs.RunFolder(model_zip.parent).read_config()
+    """The config of the run folder holding ``model_zip`` (or the checkpoint holding it),
+    completed with the keys added since (:func:`cnfctl.config.completed`); none there: a
+    refusal (only SB3's load could do without)."""
+    folder = model_zip.parent
+    if folder.parent.name == runs.CHECKPOINTS:  # <run>/checkpoints/epoch_NNNN/model.zip
+        folder = folder.parent.parent
+    saved = runs.RunFolder(folder).read_config()
     if saved is None:
         raise trust.refusal(model_zip, f"no {runs.CONFIG} beside it to rebuild the model from")
     return completed(saved)

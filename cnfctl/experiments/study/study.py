@@ -133,6 +133,7 @@ class Exporter:
 def _resume_job(unit: Unit, index: int, command: str) -> Job:
     """The job continuing ``unit``'s run folder into its tracked run (with the study's store)."""
     assert unit.folder is not None and unit.run_id is not None
+    launch.refuse_untrusted(unit.folder)  # a checkpoint only unpickling could load: one line
     run = tracking.get_run(unit.run_id)
     job = launch.resume_job(run, unit.folder, unit.cfg, command, index)
     job.cfg["tracking"] = unit.cfg["tracking"]
@@ -394,9 +395,11 @@ def run_study(
     dry_run: bool = False,
     command: str | None = None,
 ) -> StudyResult:
-    """``cnfctl study``: plan, train (skip / export / resume / new), Table I, README."""
-    cfg, extra = load_config(overrides)
+    """``cnfctl study``: plan, train (skip / export / resume / new), Table I, README;
+    ``trust=true`` lets it resume checkpoints only unpickling can load (:mod:`cnfctl.trust`)."""
     command = command or shlex.join(["cnfctl", "study", *overrides])
+    overrides = launch.take_trust(overrides)
+    cfg, extra = load_config(overrides)
     units = plan(cfg, extra)
     sys.stdout.write(plan_table(units))
     result = StudyResult(units)
