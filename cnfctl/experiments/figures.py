@@ -2,18 +2,21 @@
 
 :func:`run_label` names a run by what distinguishes it (``CNF-TI (ARS)``, ``NN (PPO, tuned)``,
 ``linear consensus (PPO)``, ``CNF-TI (PPO, exploration=gains, axis scale)``), from its resolved
-config, so two configurations never share a curve name; :mod:`cnfctl.experiments.palette` gives
-each policy its colour in every figure. Three figures:
+config, so two configurations never share a curve name; the policy part is a display name of
+:data:`cnfctl.experiments.palette.DISPLAY_NAMES`, which also gives each policy its colour in
+every figure. Three figures:
 
-- :func:`plot_curves`: the study's ``learning_curves.png`` (Fig. 6 counterpart: return and
-  success rate of the deterministic evaluations) and ``cnfctl report``'s (training episodes
-  too): one row per learner (PPO, ARS, ...) on the same axes, one column per metric;
+- :func:`plot_rows`: the study's ``learning_curves.png`` (Fig. 6 counterpart: return and success
+  rate of the deterministic evaluations) and the levers' (``levers/learning_curves.png``): one
+  row per setting of the plan's ``groups``, at most :data:`MAX_SERIES` curves a panel;
+- :func:`plot_curves`: ``cnfctl report``'s (training episodes too): one row per learner (PPO,
+  ARS, ...) on the same axes, one column per metric;
 - :func:`plot_run`: a run's ``learning_curve.png``, return and success of one run stacked.
 
 Each curve is the mean over a group's seeds, smoothed (thick), the raw mean (thin) and a ±1 std
 band; a key in the legend says so. :func:`figure_spec` summarises a drawn figure (size, axes,
-titles, labels, legend entries, y-limits) for ``<figure>.json`` beside a committed PNG: the
-tests compare it with what the code draws.
+titles, labels, legend entries, curves per panel, y-limits) for ``<figure>.json`` beside a
+committed PNG: the tests compare it with what the code draws.
 
 >>> run_label({"policy": {"kind": "cnf_ti"}, "algo": {"name": "ars"}, "flow": {"layers": 2}})
 'CNF-TI (ARS)'
@@ -31,11 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from cnfctl.experiments.palette import colour, split_label
+from cnfctl.experiments.palette import colour, display_name, split_label
 from cnfctl.learners import registry
-
-#: Human names of ``policy.kind`` (those of ``algo.name``: :func:`cnfctl.learners.registry.label`).
-KIND_NAMES = {"cnf_ti": "CNF-TI", "cnf_n": "CNF-N", "mlp": "NN"}
 
 #: Panels of the study figure: (metrics.csv column, axis label).
 EVAL_PANELS = (
@@ -46,6 +46,11 @@ TRAIN_PANELS = (
     ("return_mean", "return (training episodes)"),
     ("success_rate", "success rate (training episodes)"),
 )
+#: Panels of the study's figures, whose rows are titled by the setting and whose title says
+#: that the curves are deterministic evaluations.
+STUDY_PANELS = (("eval_return", "return"), ("eval_success_rate", "success rate"))
+#: At most this many curves in one panel (a reader tells about six apart).
+MAX_SERIES = 6
 
 
 def _get(cfg: Mapping[str, Any], dotted: str, default: Any = None) -> Any:
@@ -57,13 +62,24 @@ def _get(cfg: Mapping[str, Any], dotted: str, default: Any = None) -> Any:
     return node
 
 
-def run_label(cfg: Mapping[str, Any], tuned: str | None = None) -> str:
-    """The human name of a run from its config: policy, learner and what departs from the
-    defaults that matter (exploration, per-axis scale, length scale, searched parameters)."""
+def policy_name(cfg: Mapping[str, Any]) -> str:
+    """The display name (:data:`cnfctl.experiments.palette.DISPLAY_NAMES`) of the policy a
+    run's config trains: its ``policy.kind``, or what a CNF policy without couplings is.
+
+    >>> policy_name({"policy": {"kind": "cnf_n"}, "flow": {"layers": 0}})
+    'linear consensus'
+    """
     kind = str(_get(cfg, "policy.kind", "?"))
-    name = KIND_NAMES.get(kind, kind)
     if kind in ("cnf_ti", "cnf_n") and _get(cfg, "flow.layers") == 0:
-        name = "diagonal flow" if _get(cfg, "flow.axis_scale") else "linear consensus"
+        kind = "diagonal" if _get(cfg, "flow.axis_scale") else "linear"
+    return display_name(kind)
+
+
+def run_label(cfg: Mapping[str, Any], tuned: str | None = None) -> str:
+    """The human name of a run from its config: policy (:func:`policy_name`), learner and what
+    departs from the defaults that matter (exploration, per-axis scale, length scale, searched
+    parameters)."""
+    name = policy_name(cfg)
     notes = [registry.label(str(_get(cfg, "algo.name", registry.DEFAULT)))]
     if tuned:
         notes.append("tuned")
@@ -141,7 +157,8 @@ def curve_label(label: str, group: Sequence[Any]) -> str:
     return f"{label}: mean ± 1 std of {len(group)} seeds"
 
 
-def _pyplot() -> Any:
+def pyplot() -> Any:
+    """matplotlib's pyplot on the Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -245,11 +262,31 @@ def plot_curves(
     return fig
 
 
+def plot_rows(
+    rows: Mapping[str, Mapping[str, Sequence[Any]]],
+    path: Path,
+    panels: Sequence[tuple[str, str]] = STUDY_PANELS,
+    title: str = "",
+    window: int = 5,
+) -> Any:
+    """The study's figures (Fig. 6 counterpart, the levers' curves): ``rows`` (row title -> curve
+    name -> runs) as given, one row each, at most :data:`MAX_SERIES` curves a row, laid out as
+    :func:`plot_curves`. Saves ``path`` and its :func:`figure_spec`; returns the figure."""
+    crowded = [row for row, groups in rows.items() if len(groups) > MAX_SERIES]
+    if crowded:
+        raise ValueError(f"row {crowded[0]!r} has more than {MAX_SERIES} curves")
+    fig = _rows_figure(rows, panels, window)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    save(fig, path)
+    return fig
+
+
 def _rows_figure(
     rows: Mapping[str, Mapping[str, Sequence[Any]]], panels: Sequence[tuple[str, str]], window: int
 ) -> Any:
     """The figure of :func:`plot_curves` (``rows``: learner -> curve name -> runs)."""
-    plt = _pyplot()
+    plt = pyplot()
     n = len(panels)
     fig, axes = plt.subplots(
         max(1, len(rows)), n + 1, figsize=(4.6 * n + 3.4, 3.4 * max(1, len(rows)) + 0.8),
@@ -288,7 +325,7 @@ def plot_run(
     deterministic evaluations (markers), against env steps; titled ``label, seed k`` over the
     overrides that set the run apart (``subtitle``). Saves ``path`` (and, with ``spec``, its
     :func:`figure_spec`)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 1, figsize=(8.4, 6.4), sharex=True, layout="constrained")
     c = colour(label)
     steps = rec.column("env_steps")
@@ -332,8 +369,9 @@ def plot_run(
 
 def figure_spec(fig: Any, png: Path) -> dict[str, Any]:
     """What a drawn figure shows, for comparing a committed PNG with the code (not pixels): the
-    PNG's size in pixels, the title, and per visible axes its title, labels, x- and y-limits
-    and legend entries, and the figure legends' entries."""
+    PNG's size in pixels, the title, and per visible axes its title, labels, x- and y-limits,
+    legend entries and ``series`` (the names of its labelled lines: the curves a reader tells
+    apart), and the figure legends' entries."""
     from PIL import Image
 
     with Image.open(png) as im:
@@ -341,6 +379,7 @@ def figure_spec(fig: Any, png: Path) -> dict[str, Any]:
     axes = []
     for ax in fig.axes:
         legend = ax.get_legend()
+        series = [ln.get_label() for ln in ax.get_lines() if not ln.get_label().startswith("_")]
         entry = {
             "title": ax.get_title(),
             "xlabel": ax.get_xlabel(),
@@ -348,6 +387,7 @@ def figure_spec(fig: Any, png: Path) -> dict[str, Any]:
             "xlim": [round(float(v), 4) for v in ax.get_xlim()],
             "ylim": [round(float(v), 4) for v in ax.get_ylim()],
             "legend": [t.get_text() for t in legend.get_texts()] if legend else [],
+            "series": series,
         }
         if not ax.axison:
             entry = {"legend": entry["legend"]}
@@ -372,4 +412,4 @@ def save(fig: Any, path: Path, spec: bool = True, dpi: int = 110) -> None:
         spec_path(path).write_text(
             json.dumps(figure_spec(fig, path), indent=1, ensure_ascii=False) + "\n"
         )
-    _pyplot().close(fig)
+    pyplot().close(fig)
