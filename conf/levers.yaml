@@ -9,7 +9,7 @@ defaults:
 
 record: levers.json
 page: LEVERS.md
-curves: levers_learning_curves.png
+curves: levers/learning_curves.png   # beside the levers' story, results/levers/README.md
 entries:
   # ARS on CNF-N and NN at the paper's start; NN with ARS V2's observation statistics.
   cnf_n_ars: {preset: ars, policy: cnf_n}
@@ -29,5 +29,19 @@ entries:
   cnf_ti_gz100s_sched_ars: {preset: gz100s_sched_ars, policy: cnf_ti}
   cnf_ti_gz100w_ars: {preset: gz100w_ars, policy: cnf_ti}
   cnf_ti_fixed_gains_ars: {preset: fixed_gains_ars, policy: cnf_ti}
+# The page's settings (conf/study.yaml says how they are used), at most 6 entries each.
+groups:
+  - title: ARS from the paper's start
+    entries: {cnf_n_ars: null, cnf_n_yxz_ars: "split y | x, z", cnf_ti_yxz_ars: "split y | x, z",
+              nn_ars: null}
+  - title: the flow's parts (ARS)
+    entries: {diag_ars: null, axis_ars: "learned per-axis gains"}
+  - title: from hand-set gains (ARS)
+    entries: {cnf_ti_gains_ars: "from K = diag(1000, 1000, 50)",
+              cnf_ti_gz100_ars: "from K = diag(1000, 1000, 100)",
+              cnf_ti_gz100s_ars: "+ stratified starts"}
+  - title: the selection, then fixed gains (ARS)
+    entries: {cnf_ti_gz100s_sched_ars: "+ step-size schedule", cnf_ti_gz100w_ars: "+ wide selection",
+              cnf_ti_fixed_gains_ars: "fixed K = diag(1000, 1000, 100)"}
 ablations:
   - [diag_ars, axis_ars]   # ARS: the per-axis scale alone vs with the couplings

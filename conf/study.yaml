@@ -40,6 +40,22 @@ entries:
   # Parameter-space search (ARS) at the paper's start (k = 100), with and without the flow.
   cnf_ti_ars: {preset: ars, policy: cnf_ti}
   linear_ars: {preset: linear_ars, policy: cnf_ti, seeds: 0..2}
+# The page's settings, in order: the headline (a line per group flagged `headline`), the entry x
+# target table, Fig. 6 (a row per group: at most 6 curves) and Table I follow them. Each entry maps
+# to the note its curve adds to the policy's display name (null: none; cnfctl/experiments/palette.py).
+groups:
+  - title: the paper's setting (PPO)
+    headline: true
+    entries: {cnf_ti: null, cnf_n: null, nn: tuned, linear: null}
+  - title: the recipe (ARS, fixed K)
+    headline: true
+    entries: {cnf_ti_fixed_kz150_ars: null, cnf_n_yxz_fixed_kz150_ars: "split y | x, z",
+              nn_recipe_ars: null}
+  - title: PPO from the recipe's start
+    headline: true
+    entries: {cnf_ti_fixed_kz150_gains_ppo: null}
+  - title: ARS from the paper's start
+    entries: {cnf_ti_ars: null, linear_ars: null}
 # Groups of entries shown side by side in the page (same learner and budget).
 ablations:
   - [linear, cnf_ti]          # PPO: identity flow vs the RealNVP flow

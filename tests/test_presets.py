@@ -21,7 +21,7 @@ from cnfctl.config import (
     presets,
 )
 from cnfctl.experiments.study import study
-from cnfctl.experiments.study.readme import offsets_counts
+from cnfctl.experiments.study.summary import offsets_counts
 from cnfctl.learners.train_config import validate
 from cnfctl.runs import comparable
 

@@ -203,6 +203,9 @@ def test_an_exported_run_of_another_config_is_a_one_line_error(tree) -> None:
         ("algo.learning_rate=1e-4,3e-4", "is a sweep"),
         ("extra=['policy=nn']", "the study sets policy itself"),
         ("launcher.jobs=0", "launcher.jobs=0 must be a positive integer"),
+        ("+groups.0.entries.cnf_tii=null", "groups[0]: unknown or repeated entry 'cnf_tii'"),
+        ("+groups.1.entries.cnf_ti=null", "groups[1]: unknown or repeated entry 'cnf_ti'"),
+        ("+groups.0.colour=red", "groups[0] must be {title: TEXT"),
     ],
 )
 def test_bad_study_config_is_a_config_error(override: str, message: str) -> None:
@@ -237,6 +240,42 @@ def test_committed_pages_are_what_report_only_writes(tmp_path: Path, monkeypatch
         have = json.loads((results / cfg["record"]).read_text())
         want = study.plan_record(cfg)
         assert have == json.loads(json.dumps(want)), f"results/{cfg['record']} is stale"
+
+
+def _section(text: str, heading: str) -> list[str]:
+    """The lines of a Markdown section, from its heading to the next of the same level."""
+    lines = text.splitlines()
+    start = lines.index(heading)
+    level = heading.split(" ")[0] + " "
+    end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith(level)), len(lines))
+    return lines[start:end]
+
+
+def test_the_pages_open_with_what_holds() -> None:
+    """results/README.md: at most 300 lines, its entry × target table within the first 60 and
+    every entry of the page's headline groups in it; README.md's results: at most 50 lines, its
+    numbers the page's own (the generated block, checked against the committed files)."""
+    page = (REPO / "results" / "README.md").read_text().splitlines()
+    assert len(page) <= 300
+    first = next(i for i, ln in enumerate(page) if ln.startswith("| "))
+    assert first < 60 and page[first].startswith("| setting | policy | entry |")
+    cfg, _ = study.load_config([])
+    headline = [g for g in cfg["groups"] if g.get("headline")]
+    assert [ln for ln in page[:first] if ln.startswith("- **")] == [
+        ln for ln in page[:first] if ln.startswith("- ")
+    ] and len([ln for ln in page[:first] if ln.startswith("- **")]) == len(headline) == 3
+    table = page[first : first + 2 + sum(len(g["entries"]) for g in cfg["groups"])]
+    for group in headline:
+        for name in group["entries"]:
+            assert any(f"| `{name}` |" in ln for ln in table), name
+    readme = (REPO / "README.md").read_text()
+    section = _section(readme, "## Results so far")
+    assert len(section) <= 50
+    block = study_readme.summary_block(REPO / "results")
+    assert block in readme, "README.md's results are stale: run `cnfctl study --report-only`"
+    assert all(ln in section for ln in block.splitlines())
+    for name in ("HISTORY.md", "LEVERS.md", "levers/README.md"):
+        assert (REPO / "results" / name).is_file() and f"results/{name}" in "\n".join(section)
 
 
 def test_every_committed_run_is_named_by_a_plan() -> None:
@@ -325,6 +364,12 @@ def fake_results(root: Path, runs: dict[str, list[list[float]]]) -> None:
     (root / "offsets" / "table.md").write_text("# Table\n\n| policy |\n| --- |\n| cnf_ti |\n")
 
 
+def _row(text: str, entry: str) -> list[str]:
+    """The cells of ``entry``'s row of the page's entry × target table."""
+    (line,) = [ln for ln in text.splitlines() if f"| `{entry}` |" in ln]
+    return [c.strip() for c in line.strip("|").split(" | ")]
+
+
 def test_targets_are_computed_from_the_data(tmp_path: Path) -> None:
     good = [0.5, 0.95, 0.95]  # reaches 90 % at 10000 env steps, final 0.95
     fake_results(
@@ -332,33 +377,24 @@ def test_targets_are_computed_from_the_data(tmp_path: Path) -> None:
         {"cnf_ti": [good] * 9 + [[0.0, 0.0, 0.5]], "cnf_n": [good, good, [0.0, 0.2, 0.3]]},
     )
     text = study_readme.readme_text(tmp_path)
-    assert "| cnf_ti: final eval success ≥ 90% on at least 8 of 10 seeds | 9 of 10" in text
-    assert "seeds | 9 of 10 finished seeds | **met** |" in text
-    # cnf_n: 2 of 3 above, 7 seeds to go: not decided yet
-    assert "| 2 of 3 finished seeds | not met yet (3 of 10 seeds finished) |" in text
-    assert (
-        "| cnf_ti: Table I, best run: at least 55 | 14 of 15 trials (1 n/a cells) | **missed**"
-        in text
-    )
-    assert (
-        "| cnf_ti: Table I, every run pooled: at least 85% of the trials | no table yet |" in text
-    )
-    assert "| 1e+04 (10 seeds) | **met** |" in text
-    assert "**Incomplete**: cnf_ti 10 of 10 seeds, cnf_n 3 of 10 seeds finished" in text
-    assert "seeds finished for every policy: 0, 1, 2." in text
-    assert (
-        "| cnf_ti | 9 | `cnf_ti9` | 0.50 | 0.80 [0.71, 0.87] of 100 | -1.0 | 15000 | 2.00 h |"
-        in text
-    )
-    assert "| cnf_n | 0 | `cnf_n0` | 0.95 | — | -1.0 |" in text
-    # held-out: mean 0.875 of the 10 cnf_ti runs < 0.90; pooled 875 of 1000 with its interval
-    assert (
-        "| cnf_ti: mean held-out success at least 90% | 0.875 over 10 runs | **missed** |" in text
-    )
-    assert "| cnf_n: mean held-out success at least 90% | no held-out evaluation yet |" in text
     lo, hi = wilson(875, 1000)
+    # held-out: mean 0.875 of the 10 cnf_ti runs < 0.90; Table I: 14 of 15 < 55, pooled absent
+    assert _row(text, "cnf_ti")[3:] == [
+        "9 of 10 (≥ 8 of 10: **met**)",
+        "0.875 (≥ 90%: **missed**)",
+        "1e+04 (≤ 5e+05: **met**)",
+        "14 of 15 (≥ 55: **missed**)",
+        "—",
+    ]
+    # cnf_n: 2 of 3 above, 7 seeds to go: not decided yet; no held-out evaluation
+    assert _row(text, "cnf_n")[3:6] == ["2 of 3 finished (≥ 8 of 10: open)", "—", "1e+04"]
+    assert (
+        "- **entries** — final success ≥ 90% on cnf_ti 9 of 10, cnf_n 2 of 3 finished seeds; "
+        "targets: 2 met, 2 missed, 1 open." in text
+    )
+    assert "**13 of 20 planned runs finished**; not yet: `cnf_n` seeds 3–9" in text
     assert f"| cnf_ti | 10 | 0.875 | 0.80 – 0.95 | 875/1000 [{lo:.3f}, {hi:.3f}] |" in text
     assert "- trained at commit(s): `abc`" in text
     fake_results(tmp_path / "b", {"cnf_ti": [good] * 10, "cnf_n": [[0.0]] * 3})
     text = study_readme.readme_text(tmp_path / "b")
-    assert "| 0 of 3 finished seeds | **missed** |" in text  # 0 + 7 to go < 8
+    assert _row(text, "cnf_n")[3] == "0 of 3 finished (≥ 8 of 10: **missed**)"  # 0 + 7 < 8

@@ -38,7 +38,11 @@ STUDY_KEYS = (
     "references",
     "targets",
     "ablations",
+    "groups",
 )
+#: At most this many entries in a group of the page (a row of its figure: curves a reader
+#: tells apart).
+MAX_GROUP = 6
 #: The plans (``plan=NAME``) and their config files under conf/.
 PLANS = {"main": "study", "levers": "levers"}
 #: Overrides the study sets itself.
@@ -178,7 +182,27 @@ def load_config(overrides: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
         not bad,
         f"ablations: unknown entry {bad[0] if bad else ''!r} (entries: {', '.join(names)})",
     )
+    check_groups(cfg.get("groups") or [], names)
     return cfg, run_ov
+
+
+def check_groups(groups: Any, names: Sequence[str]) -> None:
+    """The page's ``groups``: a list of ``{title, entries: {entry: note or null}, headline}``,
+    each entry of the plan in at most one, at most :data:`MAX_GROUP` entries a group."""
+    require(isinstance(groups, list), f"groups={groups!r} must be a list")
+    seen: list[str] = []
+    for i, group in enumerate(groups):
+        where = f"groups[{i}]"
+        require(
+            isinstance(group, dict) and set(group) <= {"title", "entries", "headline"}
+            and isinstance(group.get("title"), str) and isinstance(group.get("entries"), dict),
+            f"{where} must be {{title: TEXT, entries: {{ENTRY: NOTE or null}}, headline: BOOL}}",
+        )  # fmt: skip
+        members = list(group["entries"])
+        require(len(members) <= MAX_GROUP, f"{where}: more than {MAX_GROUP} entries")
+        bad = [n for n in members if n not in names or n in seen]
+        require(not bad, f"{where}: unknown or repeated entry {bad[0] if bad else ''!r}")
+        seen += members
 
 
 def record_names() -> list[str]:

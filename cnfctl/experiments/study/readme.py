@@ -1,12 +1,15 @@
-"""The generated ``results/README.md`` of the study (docs/experiments.md): a function of the
-files in the results tree only — exported runs (``runs/<name>/seed<k>/``),
-``offsets/table.{md,csv}``, ``study.json`` and an optional ``NOTES.md`` — with no clock and no
-current commit, so the committed README can be checked byte for byte (``cnfctl study
---report-only``).
+"""The generated page of a plan (``results/README.md``, ``results/LEVERS.md``; docs/experiments.md,
+"The study"): a function of the files in the results tree only — exported runs
+(``runs/<name>/seed<k>/``), ``offsets/table.{md,csv}`` and the plan's record (``study.json``) —
+with no clock and no current commit, so the committed page can be checked byte for byte
+(``cnfctl study --report-only``). How each entry came about is told by hand elsewhere
+(``HISTORY.md``, ``levers/README.md``); the page links there.
 
-Sections: completion, the targets with met / missed computed from the data, learning curves,
-final success per seed, the linear ablation, env steps to the threshold, wall clock and speed per
-run, Table I, provenance (commits, machines, commands of each sitting, from ``study.json``).
+Sections: a headline line per setting and the entry × target table
+(:mod:`cnfctl.experiments.study.summary`), the learning curves (Fig. 6), Table I as the paper
+lays it out, final success per seed, ablations, held-out starts, env steps to the threshold,
+speed, the references' Table I variants, where each entry still fails, provenance (commits,
+machines, commands of each sitting).
 """
 
 from __future__ import annotations
@@ -20,7 +23,10 @@ from typing import Any
 
 import numpy as np
 
+from cnfctl.errors import ConfigError
+from cnfctl.experiments.study import summary
 from cnfctl.experiments.study.failures import failures_markdown
+from cnfctl.experiments.study.summary import fmt_steps, steps_to
 from cnfctl.learners.heldout import wilson
 
 
@@ -33,18 +39,6 @@ def read_record(results: Path, name: str = "study.json") -> dict[str, Any]:
 def planned_entries(study: dict[str, Any]) -> list[dict[str, Any]]:
     """The entries of a record (``entries``; ``policies`` in records written before presets)."""
     return list(study.get("entries", study.get("policies", [])))
-
-
-def steps_to(rec: Any, threshold: float) -> float:
-    """Env steps at the first deterministic evaluation whose success rate reached ``threshold``
-    (inf if none did)."""
-    success = rec.column("eval_success_rate")
-    hits = np.flatnonzero(~np.isnan(success) & (success >= threshold))
-    return float(rec.column("env_steps")[hits[0]]) if hits.size else math.inf
-
-
-def _fmt_steps(v: float) -> str:
-    return f"{v:.3g}" if math.isfinite(v) else "not reached"
 
 
 def _fmt_rate(v: Any) -> str:
@@ -73,110 +67,9 @@ def _plan(study: dict[str, Any], records: Sequence[Any]) -> dict[str, list[int]]
     return planned
 
 
-def offsets_counts(table_csv: Path, policy: str) -> tuple[int, int, int]:
-    """``(successes, trials, n/a cells)`` of one policy's rows of an eval-offsets table.csv
-    (cells ``3/5``, ``45/50 [0.79, 0.96]``, ``2/5 (peg +0.11)`` or ``n/a``)."""
-    import csv
-
-    ok = trials = na = 0
-    with table_csv.open() as f:
-        rows = list(csv.reader(f))
-    for row in rows[1:]:
-        if row[0] != policy:
-            continue
-        for cell in row[3:]:
-            if cell == "n/a":
-                na += 1
-            else:
-                a, b = cell.split(" ")[0].split("/")
-                ok, trials = ok + int(a), trials + int(b)
-    return ok, trials, na
-
-
-def _status(met: bool, decided: bool, n: int, of: int) -> str:
-    if met:
-        return "**met**"
-    return "**missed**" if decided else f"not met yet ({n} of {of} seeds finished)"
-
-
-def _seeds_above_rows(t: dict[str, Any], records: Sequence[Any], thr: float) -> list[str]:
-    rows = []
-    for goal in t.get("seeds_above", []):
-        policy, need, of = goal["policy"], int(goal["at_least"]), int(goal["of"])
-        runs = [r for r in records if r.policy == policy]
-        above = sum((r.final.get("eval_success_rate") or 0.0) >= thr for r in runs)
-        left = max(of - len(runs), 0)
-        rows.append(
-            f"| {policy}: final eval success ≥ {thr:.0%} on at least {need} of {of} seeds "
-            f"| {above} of {len(runs)} finished seeds "
-            f"| {_status(above >= need, above + left < need, len(runs), of)} |"
-        )
-    return rows
-
-
-def _steps_rows(t: dict[str, Any], planned: dict, records: Sequence[Any], thr: float) -> list:
-    rows = []
-    for goal in t.get("steps_to_threshold", []):
-        policy, limit = goal["policy"], float(goal["at_most"])
-        runs = [r for r in records if r.policy == policy]
-        if runs:
-            median = float(np.median([steps_to(r, thr) for r in runs]))
-            status = "**met**" if median <= limit else "**missed**"
-            if len(runs) < len(planned.get(policy, [])):
-                status += f" on the {len(runs)} of {len(planned[policy])} seeds finished so far"
-            shown = f"{_fmt_steps(median)} ({len(runs)} seeds)"
-        else:
-            shown, status = "no finished runs", "not measured yet"
-        rows.append(
-            f"| {policy}: median env steps to the first evaluation ≥ {thr:.0%} at most "
-            f"{limit:.3g} | {shown} | {status} |"
-        )
-    return rows
-
-
-def _offsets_rows(t: dict[str, Any], results: Path) -> list[str]:
-    rows = []
-    for key, folder, what in (
-        ("offsets", "offsets", "Table I, best run"),
-        ("offsets_pooled", "offsets_pooled", "Table I, every run pooled"),
-    ):
-        table = results / folder / "table.csv"
-        for goal in t.get(key, []):
-            policy, need = goal["policy"], float(goal["at_least"])
-            want = f"at least {need:.0%} of the trials" if need <= 1 else f"at least {need:g}"
-            if not table.is_file():
-                rows.append(f"| {policy}: {what}: {want} | no table yet | not measured yet |")
-                continue
-            ok, trials, na = offsets_counts(table, policy)
-            got = ok / trials if need <= 1 and trials else ok
-            shown = f"{ok} of {trials} trials" + (f" ({na} n/a cells)" if na else "")
-            rows.append(
-                f"| {policy}: {what}: {want} | {shown} "
-                f"| {'**met**' if trials and got >= need else '**missed**'} |"
-            )
-    return rows
-
-
 def _heldout(records: Sequence[Any]) -> list[Any]:
     """The runs that have the held-out evaluation (``final.json``)."""
     return [r for r in records if r.final.get("heldout_episodes")]
-
-
-def _heldout_rows(t: dict[str, Any], planned: dict, records: Sequence[Any]) -> list[str]:
-    rows = []
-    for goal in t.get("heldout_mean", []):
-        policy, need = goal["policy"], float(goal["at_least"])
-        runs = _heldout([r for r in records if r.policy == policy])
-        want = f"| {policy}: mean held-out success at least {need:.0%} "
-        if not runs:
-            rows.append(want + "| no held-out evaluation yet | not measured yet |")
-            continue
-        mean = float(np.mean([r.final["heldout_success_rate"] for r in runs]))
-        status = "**met**" if mean >= need else "**missed**"
-        if len(runs) < len(planned.get(policy, [])):
-            status += f" on the {len(runs)} of {len(planned[policy])} seeds evaluated so far"
-        rows.append(want + f"| {mean:.3f} over {len(runs)} runs | {status} |")
-    return rows
 
 
 def heldout_markdown(planned: dict[str, list[int]], records: Sequence[Any]) -> str:
@@ -205,37 +98,32 @@ def heldout_markdown(planned: dict[str, list[int]], records: Sequence[Any]) -> s
     return "\n".join(lines)
 
 
-def targets_markdown(
-    study: dict[str, Any], planned: dict[str, list[int]], records: Sequence[Any], results: Path
-) -> str:
-    """The study's targets (``targets`` of study.json), each with what was measured and met /
-    missed, from the data."""
-    t = study.get("targets")
-    if not t:
-        return "No targets recorded in study.json."
-    thr = float(t["threshold"])
-    lines = ["| target | measured | status |", "| --- | --- | --- |"]
-    lines += _seeds_above_rows(t, records, thr)
-    lines += _steps_rows(t, planned, records, thr)
-    lines += _offsets_rows(t, results)
-    lines += _heldout_rows(t, planned, records)
-    return "\n".join(lines)
+def seed_ranges(seeds: Sequence[int]) -> str:
+    """``0–3, 7`` of sorted seeds (runs of consecutive seeds as a range).
+
+    >>> seed_ranges([0, 1, 2, 3, 7, 9, 10])
+    '0–3, 7, 9–10'
+    """
+    parts: list[list[int]] = []
+    for s in sorted(seeds):
+        if parts and s == parts[-1][-1] + 1:
+            parts[-1].append(s)
+        else:
+            parts.append([s])
+    return ", ".join(f"{p[0]}–{p[-1]}" if len(p) > 1 else f"{p[0]}" for p in parts)
 
 
 def completion_markdown(planned: dict[str, list[int]], records: Sequence[Any]) -> str:
-    """Complete, or which seeds are missing (and which are finished for every policy)."""
-    done = {n: sorted(r.seed for r in records if r.policy == n) for n in planned}
-    missing = {n: [s for s in seeds if s not in done[n]] for n, seeds in planned.items()}
-    plan = "Planned: " + ", ".join(f"{n} × {len(s)} seeds" for n, s in planned.items()) + "."
+    """One line: every planned run finished, or how many and which seeds are missing."""
+    done = {(r.policy, r.seed) for r in records}
+    total = sum(len(seeds) for seeds in planned.values())
+    missing = {n: [s for s in seeds if (n, s) not in done] for n, seeds in planned.items()}
     if not any(missing.values()):
-        return f"{plan} **The study is complete**: every planned run is finished and exported."
-    parts = [f"{n} {len(done[n])} of {len(seeds)} seeds" for n, seeds in planned.items()]
-    sets = [set(done[n]) for n, seeds in planned.items() if seeds]
-    common = sorted(set.intersection(*sets)) if sets else []
+        return f"**Complete**: all {total} planned runs are finished and exported."
+    left = "; ".join(f"`{n}` seeds {seed_ranges(m)}" for n, m in missing.items() if m)
     return (
-        f"{plan} **Incomplete**: {', '.join(parts)} finished; seeds finished for every policy: "
-        f"{', '.join(map(str, common)) or 'none'}. The numbers below are over the finished "
-        "seeds. The study is resumable: rerun the same `cnfctl study` command (`make study`)."
+        f"**{total - sum(map(len, missing.values()))} of {total} planned runs finished**; not yet: "
+        f"{left} (`make study` trains them). The numbers are over the finished seeds."
     )
 
 
@@ -291,35 +179,9 @@ def steps_markdown(planned: dict[str, list[int]], records: Sequence[Any], thr: f
             lines.append(f"| {name} | 0 | — | — |")
             continue
         steps = [steps_to(r, thr) for r in runs]
-        per = ", ".join(f"{r.seed}: {_fmt_steps(v)}" for r, v in zip(runs, steps, strict=True))
-        lines.append(f"| {name} | {len(runs)} | {_fmt_steps(float(np.median(steps)))} | {per} |")
+        per = ", ".join(f"{r.seed}: {fmt_steps(v)}" for r, v in zip(runs, steps, strict=True))
+        lines.append(f"| {name} | {len(runs)} | {fmt_steps(float(np.median(steps)))} | {per} |")
     return "\n".join(lines)
-
-
-def runs_markdown(planned: dict[str, list[int]], records: Sequence[Any]) -> str:
-    """Per run: run id, final eval success and return, env steps, wall clock, env steps/s."""
-    lines = [
-        "| policy | seed | run id | final eval success | held-out success [95 %] "
-        "| final eval return | env steps | wall clock | env steps/s |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
-    ]
-    order = {n: i for i, n in enumerate(planned)}
-    for r in sorted(records, key=lambda r: (order.get(r.policy, len(order)), r.seed)):
-        f = r.final
-        wall = f.get("wall_clock_s")
-        lines.append(
-            f"| {r.policy} | {r.seed} | `{f.get('run_id', '')}` "
-            f"| {_fmt_rate(f.get('eval_success_rate'))} | {_fmt_heldout(f)} "
-            f"| {float(f.get('eval_return') or math.nan):.1f} | {int(f.get('env_steps', 0))} "
-            f"| {'—' if wall is None else f'{float(wall) / 3600:.2f} h'} "
-            f"| {float(f.get('env_steps_per_s') or math.nan):.0f} |"
-        )
-    total = sum(float(r.final.get("wall_clock_s") or 0.0) for r in records)
-    steps = sum(int(r.final.get("env_steps", 0)) for r in records)
-    return "\n".join(lines) + (
-        f"\n\nTotal: {len(records)} runs, {steps} env steps, {total / 3600:.1f} h of run wall "
-        "clock (runs in parallel overlap)."
-    )
 
 
 def provenance_markdown(study: dict[str, Any], records: Sequence[Any]) -> str:
@@ -377,7 +239,8 @@ def provenance_markdown(study: dict[str, Any], records: Sequence[Any]) -> str:
 
 def entry_labels(study: dict[str, Any], records: Sequence[Any]) -> dict[str, str]:
     """entry name -> human curve name (``CNF-TI (ARS)``, ``NN (PPO, tuned)``) from the exported
-    config of its first run and the entry's overrides in study.json."""
+    config of its first run and the entry's overrides in study.json (the entry's name if that
+    config names no policy kind)."""
     from cnfctl.experiments.figures import run_label
 
     overrides = {p["name"]: p.get("overrides", []) for p in planned_entries(study)}
@@ -388,7 +251,10 @@ def entry_labels(study: dict[str, Any], records: Sequence[Any]) -> dict[str, str
             tuned = [
                 o.split("=", 1)[1] for o in overrides.get(rec.policy, []) if o.startswith("tuned=")
             ]
-            labels[rec.policy] = run_label(cfg, tuned[0] if tuned else None)
+            known = isinstance(cfg.get("policy"), dict) and "kind" in cfg["policy"]
+            labels[rec.policy] = (
+                run_label(cfg, tuned[0] if tuned else None) if known else rec.policy
+            )
     return labels
 
 
@@ -405,7 +271,12 @@ def speed_markdown(planned: dict[str, list[int]], records: Sequence[Any]) -> str
         wall = np.mean([float(r.final.get("wall_clock_s") or math.nan) for r in runs])
         speed = np.mean([float(r.final.get("env_steps_per_s") or math.nan) for r in runs])
         lines.append(f"| {name} | {len(runs)} | {wall / 60:.1f} min | {speed:.0f} |")
-    return "\n".join(lines)
+    total = sum(float(r.final.get("wall_clock_s") or 0.0) for r in records)
+    steps = sum(int(r.final.get("env_steps", 0)) for r in records)
+    return "\n".join(lines) + (
+        f"\n\nTotal: {len(records)} runs, {steps} env steps, {total / 3600:.1f} h of run wall "
+        "clock (runs in parallel overlap); each run's own numbers are in its `final.json`."
+    )
 
 
 def _table_section(
@@ -449,25 +320,32 @@ def _heldout_section(results: Path, planned: dict, records: Sequence[Any]) -> li
     ]
 
 
-def _offsets_sections(results: Path, rows: Sequence[str] | None = None) -> list[str]:
-    """Table I (best run, with the references' rows), pooled (the rows of ``rows`` only, if
-    given), the references at 500 steps and the relative start rule."""
-    best = "the best run of each entry, the paper's protocol"
+#: What Table I's cells are (both layouts of the page).
+TABLE1_NOTE = (
+    "Successful insertions of the trials of a cell (5 per cell, deterministic actions, seeded "
+    "starts), both start targets displaced by the offset. Above +0.05 m the arms cannot reach "
+    "the displaced start: the trial starts where their IK lands, as the paper's +z column did "
+    '(the reached displacement is in `offsets/table.md`; docs/environment.md, "Start '
+    'positions").'
+)
+
+
+def _offsets_sections(results: Path, groups: Sequence, references: Sequence[str]) -> list[str]:
+    """Table I as the paper lays it out: the best run of each entry, every run pooled."""
     return [
-        "## Generalization to untrained offsets (Table I)",
+        "## Table I: generalization to untrained offsets",
         "",
-        *_table_section(results, "offsets", best, rows=rows),
-        "Pooled over every finished run of each entry, so that one lucky seed does not decide it:",
+        TABLE1_NOTE,
         "",
-        *_table_section(results, "offsets_pooled", "every run of each entry", rows=rows),
-        "The reference controllers at twice the horizon (500 steps, 2.08 s), a named variant "
-        "that separates what cannot be done from what cannot be done in 1.04 s:",
+        "The best run of each entry (the paper's protocol; `offsets/`):",
         "",
-        *_table_section(results, "references/offsets_h500", "env.horizon=500"),
-        "The alternative start rule (`start_rule=relative`: the socket lowered by what the peg "
-        "arm could not reach), the best cnf_ti_ars and cnf_n_ars runs and the references:",
+        summary.table1_markdown(results, "offsets", groups, references),
         "",
-        *_table_section(results, "offsets_relative", "start_rule=relative"),
+        "Every finished run of each entry pooled, so that one lucky seed does not decide it "
+        "(`offsets_pooled/`, with 95 % intervals there):",
+        "",
+        summary.table1_markdown(results, "offsets_pooled", groups, []),
+        "",
     ]
 
 
@@ -480,49 +358,137 @@ def _records(results: Path, study: dict[str, Any]) -> tuple[dict[str, list[int]]
     return planned, [r for r in records if r.policy in planned]
 
 
+def _references_sections(results: Path) -> list[str]:
+    """The references' Table I variants: twice the horizon, and the relative start rule."""
+    return [
+        "## The references' Table I at twice the horizon and with the relative start rule",
+        "",
+        "At 500 steps (2.08 s), what cannot be done apart from what cannot be done in 1.04 s:",
+        "",
+        *_table_section(results, "references/offsets_h500", "env.horizon=500"),
+        "With `start_rule=relative` (the socket lowered by what the peg arm could not reach), "
+        "the best cnf_ti_ars and cnf_n_ars runs and the references:",
+        "",
+        *_table_section(results, "offsets_relative", "start_rule=relative"),
+    ]
+
+
+def _groups(study: dict[str, Any], planned: dict, records: Sequence[Any]) -> list:
+    """The page's groups (:func:`cnfctl.experiments.study.summary.page_groups`)."""
+    by_entry = {n: [r for r in records if r.policy == n] for n in planned}
+    return summary.page_groups(study, list(planned), by_entry, entry_labels(study, records))
+
+
+def _cells(study: dict[str, Any], planned: dict, records: Sequence[Any], results: Path) -> dict:
+    """entry -> kind -> :class:`cnfctl.experiments.study.summary.Cell`."""
+    return {
+        n: summary.entry_cells(n, [r for r in records if r.policy == n], len(seeds), study, results)
+        for n, seeds in planned.items()
+    }
+
+
+def _opening(study: dict[str, Any], planned: dict, records: Sequence[Any], results: Path) -> list:
+    """The headline (a line per headline group), completion, the entry × target table."""
+    thr = float(study.get("targets", {}).get("threshold", 0.9))
+    groups = _groups(study, planned, records)
+    cells = _cells(study, planned, records, results)
+    heads = summary.headline_lines(summary.headline_groups(study, groups), cells, thr)
+    return [
+        *[f"- {line}" for line in heads],
+        "",
+        completion_markdown(planned, records),
+        "",
+        "## Every entry against its targets",
+        "",
+        summary.matrix_markdown(groups, cells, thr),
+        "",
+        'Targets: the profiles of `conf/plans/common.yaml` (docs/experiments.md, "The study"); '
+        "*open*: not decided by the seeds finished so far; a cell without a target is measured "
+        "only. Final success: the 20 seeded evaluation starts at the end of training; held-out: "
+        "100 further starts per run; Table I: the trials inserted (below).",
+        "",
+    ]
+
+
+#: The lines of the top-level README.md between which :func:`summary_block` goes.
+SUMMARY_BEGIN = (
+    "<!-- generated by `cnfctl study --report-only` from results/ (conf/study.yaml, "
+    "conf/plans/common.yaml): do not edit up to the end marker -->"
+)
+SUMMARY_END = "<!-- end of the generated results -->"
+
+
+def summary_block(results: Path, study: dict[str, Any] | None = None) -> str:
+    """The top-level README's results, between :data:`SUMMARY_BEGIN` and :data:`SUMMARY_END`:
+    the headline of the main plan's page and its entry × target table, headline groups only."""
+    study = read_record(results) if study is None else study
+    planned, records = _records(results, study)
+    thr = float(study.get("targets", {}).get("threshold", 0.9))
+    groups = summary.headline_groups(study, _groups(study, planned, records))
+    cells = _cells(study, planned, records, results)
+    return "\n".join(
+        [
+            SUMMARY_BEGIN,
+            *[f"- {line}" for line in summary.headline_lines(groups, cells, thr)],
+            "",
+            completion_markdown(planned, records),
+            "",
+            summary.matrix_markdown(groups, cells, thr),
+            SUMMARY_END,
+        ]
+    )
+
+
+def with_summary(text: str, block: str) -> str:
+    """``text`` (the top-level README.md) with its generated results replaced by ``block``."""
+    head, begin, rest = text.partition(SUMMARY_BEGIN)
+    _, end, tail = rest.partition(SUMMARY_END)
+    if not (begin and end):
+        raise ConfigError("README.md has no generated results (its markers are missing)")
+    return head + block + tail
+
+
+def _curves_section(study: dict[str, Any]) -> list[str]:
+    """The learning-curve figure and what it shows."""
+    return [
+        "## Learning curves (Fig. 6)",
+        "",
+        f"![learning curves]({study.get('curves', 'learning_curves.png')})",
+        "",
+        "As the paper's Fig. 6b/6c: return (left) and success rate (right) of the deterministic "
+        "evaluations (the same 20 seeded starts for every run and epoch) against env steps, a row "
+        "per setting of the table above, one colour per policy in every figure; per entry the "
+        "mean over its finished seeds smoothed over 5 evaluations (thick), the raw mean (thin) "
+        "and ±1 std over seeds (band). The return axis spans the smoothed means.",
+        "",
+    ]
+
+
 def readme_text(results: Path, study: dict[str, Any] | None = None) -> str:
     """The page of a plan (its record ``study``, default ``<results>/study.json``), from the
     files of the results tree only (deterministic)."""
     study = read_record(results) if study is None else study
     planned, records = _records(results, study)
     thr = float(study.get("targets", {}).get("threshold", 0.9))
-    labels = entry_labels(study, records)
     main = study.get("plan", "main") == "main"
-    notes = results / "NOTES.md"
     plan = "" if main else f" plan={study['plan']}"
+    story = (
+        "how each entry came about: [HISTORY.md](HISTORY.md); the levers that led to the "
+        "recipe: [levers/README.md](levers/README.md) and their page [LEVERS.md](LEVERS.md)"
+        if main
+        else "how each lever came about: [levers/README.md](levers/README.md); the paper's "
+        "experiment and the recipe: [README.md](README.md)"
+    )
     text = [
         "# The study" if main else f"# The study: the {study['plan']} plan",
         "",
         f"Generated by `cnfctl study --report-only{plan}` from the files in this folder; do not "
-        "edit" + (" (notes go to `NOTES.md`)." if main else "."),
+        f"edit ({story}).",
         "",
-    ]
-    if main and notes.is_file():
-        text += [notes.read_text().strip(), ""]
-    text += [
-        completion_markdown(planned, records),
-        "",
-        "## Targets",
-        "",
-        targets_markdown(study, planned, records, results),
-        "",
-        "## Learning curves",
-        "",
-        f"![learning curves]({study.get('curves', 'learning_curves.png')})",
-        "",
-        "Laid out like the paper's Fig. 6b/6c: return (left) and success rate (right) of the "
-        "deterministic evaluations (the same 20 seeded starts for every run and epoch) against env "
-        "steps, one row per learner on the same axes, one colour per policy; per entry the mean "
-        "over its finished seeds, smoothed over 5 evaluations (thick), the raw mean (thin) and ±1 "
-        "std over seeds (band). The return axis spans the smoothed means: a band or a raw dip "
-        "beyond it is cut. Entries: "
-        + ", ".join(f"`{n}` = {labels[n]}" for n in planned if n in labels)
-        + ".",
-        "",
+        *_opening(study, planned, records, results),
+        *_curves_section(study),
+        *_offsets_sections(results, _groups(study, planned, records), study.get("references", [])),
         "## Final success per seed",
-        "",
-        "Final eval success: deterministic actions on the 20 seeded evaluation starts at the end "
-        "of training (`final.json`).",
         "",
         seed_grid_markdown(planned, records, thr),
         "",
@@ -540,9 +506,7 @@ def readme_text(results: Path, study: dict[str, Any] | None = None) -> str:
         "",
         speed_markdown(planned, records),
         "",
-        runs_markdown(planned, records),
-        "",
-        *_offsets_sections(results, [*planned, *study.get("references", [])]),
+        *_references_sections(results),
         "## Where each entry still fails",
         "",
         failures_markdown(results, list(planned), study.get("references", [])),
@@ -561,20 +525,34 @@ def write_readme(
     record: str = "study.json",
     study: dict[str, Any] | None = None,
 ) -> Path:
-    """A plan's page (``README.md``) and its learning curves (``learning_curves.png``; the names
-    of its record ``record``, or of ``study`` given in its place) into ``out`` (default:
-    ``results`` itself)."""
-    from cnfctl.experiments.figures import plot_curves
+    """A plan's page (``README.md``) and its learning curves (``learning_curves.png``, a row per
+    group of the page; the names of its record ``record``, or of ``study`` given in its place)
+    into ``out`` (default: ``results`` itself)."""
+    from cnfctl.experiments.figures import plot_rows
 
     out = out or results
     out.mkdir(parents=True, exist_ok=True)
     study = read_record(results, record) if study is None else study
     text = readme_text(results, study)
     planned, records = _records(results, study)
-    labels = entry_labels(study, records)
-    groups = {labels[n]: [r for r in records if r.policy == n] for n in planned if n in labels}
-    title = "The study: deterministic evaluations (20 seeded starts) against env steps"
-    plot_curves(groups, out / study.get("curves", "learning_curves.png"), title=title)
+    rows = {
+        title: {
+            label: runs
+            for name, label in labels.items()
+            if (runs := [r for r in records if r.policy == name])
+        }
+        for title, labels in _groups(study, planned, records)
+    }
+    plan = "" if study.get("plan", "main") == "main" else f"The {study['plan']}: "
+    title = (
+        f"{plan}deterministic evaluations (20 seeded starts) against env steps, a row per setting"
+    )
+    title = title[0].upper() + title[1:]
+    plot_rows(
+        {t: g for t, g in rows.items() if g},
+        out / study.get("curves", "learning_curves.png"),
+        title=title,
+    )
     path = out / study.get("page", "README.md")
     path.write_text(text)
     return path

@@ -27,7 +27,7 @@ config: ``conf/study.yaml`` (the main plan) or ``conf/levers.yaml`` (``plan=leve
    evaluates the same runs with the same settings.
 4. **Page.** :func:`cnfctl.experiments.study.readme.write_readme` regenerates the plan's page
    (``<results>/README.md``, ``LEVERS.md``) from the files in ``<results>`` only (runs,
-   ``offsets/``, the plan's record, an optional ``NOTES.md``): no clock, no current commit, so the
+   ``offsets/``, the plan's record): no clock, no current commit, so the
    committed page can be checked byte for byte (``cnfctl study --report-only``).
 
 The plan's record (``<results>/study.json``, ``levers.json``) holds its config and one entry per
@@ -64,7 +64,12 @@ from cnfctl.experiments.study.plan import (
     top_key,
 )
 from cnfctl.experiments.study.projection import projection
-from cnfctl.experiments.study.readme import read_record, write_readme
+from cnfctl.experiments.study.readme import (
+    read_record,
+    summary_block,
+    with_summary,
+    write_readme,
+)
 from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP
 from cnfctl.runs import RunFolder
@@ -243,6 +248,10 @@ def study_record(cfg: dict[str, Any], extra: Sequence[str] = ()) -> dict[str, An
         ],
         "targets": expanded_targets(cfg["targets"], [e.name for e in planned]),
         "ablations": [list(g) for g in cfg.get("ablations") or []],
+        "groups": [  # entries as [name, note] pairs: a record's keys are written sorted
+            {**g, "entries": [[n, note] for n, note in g["entries"].items()]}
+            for g in cfg.get("groups") or []
+        ],
         "offsets": list(cfg["offsets"]),
         "references": controller_names(cfg["references"]),
     }
@@ -300,7 +309,16 @@ def report_only(overrides: Sequence[str], out: Path | None = None) -> list[Path]
         if out is None:
             runs.write_json(results / cfg["record"], data)
         pages.append(write_readme(results, out, study=data))
+        if cfg["plan"] == "main" and out is None and Path("README.md").is_file():
+            pages.append(write_summary(Path("README.md"), results, data))
     return pages
+
+
+def write_summary(readme: Path, results: Path, study: dict[str, Any]) -> Path:
+    """The top-level ``readme``'s generated results (:func:`readme.summary_block`) rewritten
+    from ``results``; the rest of the file is left as it is."""
+    readme.write_text(with_summary(readme.read_text(), summary_block(results, study)))
+    return readme
 
 
 # ----------------------------------------------------------------------------- Table I
