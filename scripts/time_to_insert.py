@@ -4,7 +4,8 @@ Reads the ``episodes.csv`` of the study's Table I (results/offsets/: best run of
 the reference controllers), of the references at twice the horizon
 (results/references/offsets_h500/), and of the held-out starts (results/heldout/: every run;
 results/references/starts/: the references), and writes beside the references
-``time_to_insert.md`` (tables) and ``time_to_insert.png`` (the plot):
+``time_to_insert.md`` (tables) and ``time_to_insert.png`` (the plot, drawn by
+:mod:`cnfctl.experiments.time_to_insert`, with its figure spec ``time_to_insert.json``):
 
 - per Table I cell: inserted / trials and the median time-to-insert [steps] of the inserted;
 - on held-out starts: time-to-insert against the lateral gap |Δy| of the start, in bins.
@@ -21,9 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from cnfctl.config import load_defaults
+from cnfctl.experiments.time_to_insert import plot_from
 
 ROWS = ("scripted", "linear_best", "cnf_ti_ars", "cnf_n_ars", "axis_ars")
-COLOURS = dict(zip(ROWS, ("C0", "C1", "C2", "C3", "C4"), strict=True))
 GAP_BINS = (0.15, 0.20, 0.225, 0.25, 0.275, 0.30, 0.35)
 
 
@@ -99,43 +100,6 @@ def geometry_table(eps: list[dict[str, str]], title: str) -> list[str]:
     return [*lines, ""]
 
 
-def plot(offsets: list, h500: list, held: list, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5))
-    for eps, style, suffix in ((offsets, "-o", ""), (h500, "--s", " (horizon 500)")):
-        for name in ROWS:
-            mine = [e for e in eps if e["policy"] == name]
-            if not mine:
-                continue
-            offs = sorted({int(e["direction"]) * float(e["offset"]) for e in mine})
-            med = []
-            for o in offs:
-                t = times(
-                    [e for e in mine if abs(int(e["direction"]) * float(e["offset"]) - o) < 1e-9]
-                )
-                med.append(np.median(t) if t else np.nan)
-            a.plot(offs, med, style, color=COLOURS[name], label=name + suffix)
-    a.axhline(250, color="k", lw=0.8, ls=":")
-    a.set(xlabel="start offset z [m] (Table I, paper's rule)")
-    a.set(ylabel="median time-to-insert [steps]", title="Table I cells: inserted episodes only")
-    a.legend(fontsize=7)
-    for name in ROWS:
-        mine = [e for e in held if e["label"] == name and e["time_to_insert"]]
-        if mine:
-            gy = [abs(float(e["start_gap_y"])) for e in mine]
-            b.scatter(gy, times(mine), s=6, alpha=0.5, color=COLOURS[name], label=name)
-    b.axhline(250, color="k", lw=0.8, ls=":")
-    b.set(xlabel="lateral start gap |Δy| [m] (held-out starts)", ylabel="time-to-insert [steps]",
-          title="Held-out starts, offset 0: inserted episodes")  # fmt: skip
-    b.legend(fontsize=7, markerscale=3)
-    fig.tight_layout()
-    fig.savefig(out, dpi=90)
-
-
 def main(results: Path) -> None:
     offsets = read(results / "offsets" / "episodes.csv")
     h500 = read(results / "references" / "offsets_h500" / "episodes.csv")
@@ -157,7 +121,7 @@ def main(results: Path) -> None:
         read(relative), "+z starts, start_rule=relative (results/offsets_relative/)"
     )
     (results / "references" / "time_to_insert.md").write_text("\n".join(text))
-    plot(offsets, h500, held, results / "references" / "time_to_insert.png")
+    plot_from(results, results / "references" / "time_to_insert.png")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from cnfctl.experiments import figures, palette, report
+from cnfctl.experiments import doc_figures, figures, palette, report
+from cnfctl.experiments.study import study
 from cnfctl.runs import load_runs
 
 REPO = Path(__file__).resolve().parent.parent
@@ -242,12 +243,57 @@ def _png_size(path: Path) -> list[int]:
         return list(im.size)
 
 
-@pytest.mark.parametrize("name", ["docs/learning_curve.png", "docs/pointmass.png"])
-def test_committed_doc_figures_are_what_the_code_draws(name: str, tmp_path: Path) -> None:
-    """docs/learning_curve.png (a run's curve) and docs/pointmass.png (Fig. 4) redrawn from the
-    committed files by their code: the same size and figure spec (not pixels)."""
-    from cnfctl.experiments import doc_figures
+#: The study's figures, drawn by `cnfctl study --report-only` (checked below).
+STUDY_FIGURES = {"results/learning_curves.png", "results/levers/learning_curves.png"}
+#: Committed figures the tests cannot redraw, and why; they have no figure spec.
+NOT_REDRAWN = {
+    "docs/runs_table.png": "a screenshot of cnfctl ui (docs/runs_table_screenshot.py)",
+    "results/references/plus_z_p025_cnf_ti_ars.png": "a rollout trace (scripts/plus_z_trace.py)",
+    "results/references/plus_z_p030_cnf_ti_ars.png": "a rollout trace (scripts/plus_z_trace.py)",
+    "results/tune/cnf_ti/importance.png": "needs the Optuna store, which is not committed",
+    "results/tune/nn/importance.png": "needs the Optuna store, which is not committed",
+}
+#: Figures whose curves are policies: every curve name starts with a display name.
+POLICY_CURVES = ("learning_curves.png", "time_to_insert.png")
 
+
+def _committed_pngs() -> set[str]:
+    return {
+        p.relative_to(REPO).as_posix()
+        for pattern in ("docs/*.png", "results/**/*.png")
+        for p in REPO.glob(pattern)
+    }
+
+
+def test_every_committed_figure_is_checked() -> None:
+    """Each committed PNG is redrawn by a test (docs/ and report figures, the study's) or named
+    with the reason it cannot be."""
+    drawn = {p.as_posix() for p in doc_figures.DOC_FIGURES}
+    assert _committed_pngs() == drawn | STUDY_FIGURES | set(NOT_REDRAWN)
+
+
+@pytest.mark.parametrize("name", sorted(_committed_pngs() - set(NOT_REDRAWN)))
+def test_committed_figures_can_be_read(name: str) -> None:
+    """Every redrawn figure: at most 6 curves a panel, no two alike, and in the figures of
+    policies each curve named by the one table of display names (palette.DISPLAY_NAMES)."""
+    spec = json.loads(figures.spec_path(REPO / name).read_text())
+    for ax in spec["axes"]:
+        series = ax.get("series", [])
+        assert len(series) <= figures.MAX_SERIES, (name, ax.get("title"))
+        assert len(series) == len(set(series)), (name, ax.get("title"))
+        if name.endswith(POLICY_CURVES):
+            bad = [s for s in series if not palette.is_display_label(s.split(": ")[0])]
+            assert not bad, (name, bad)
+
+
+@pytest.mark.parametrize("name", sorted(p.as_posix() for p in doc_figures.DOC_FIGURES))
+def test_committed_doc_figures_are_what_the_code_draws(
+    name: str, tmp_path: Path, monkeypatch
+) -> None:
+    """The figures of docs/, of `cnfctl report` in results/ and the time-to-insert plot,
+    redrawn from the committed files by their code: the same size and figure spec (not
+    pixels)."""
+    monkeypatch.chdir(REPO)  # the drawers read results/ and docs/ as the command line does
     committed = REPO / name
     drawn = doc_figures.DOC_FIGURES[Path(name)](tmp_path / Path(name).name)
     spec = json.loads(figures.spec_path(drawn).read_text())
@@ -256,8 +302,9 @@ def test_committed_doc_figures_are_what_the_code_draws(name: str, tmp_path: Path
 
 
 def test_committed_study_figure_is_what_the_study_draws(tmp_path: Path) -> None:
-    """results/learning_curves.png is `cnfctl study --report-only`'s: redrawn into another
-    folder, the same size and figure spec; a row per learner; CNF-TI the palette's blue."""
+    """results/learning_curves.png (and the levers', results/levers/learning_curves.png) are
+    `cnfctl study --report-only`'s: redrawn into another folder, the same size and figure spec;
+    a row per group of the page."""
     import sys
 
     from conftest import run_command
@@ -272,24 +319,15 @@ def test_committed_study_figure_is_what_the_study_draws(tmp_path: Path) -> None:
     _same_spec(spec, json.loads(figures.spec_path(committed).read_text()))
     assert _png_size(committed) == spec["size_px"] == _png_size(tmp_path / "learning_curves.png")
     titles = [a["title"] for a in spec["axes"] if "title" in a]
+    cfg, _ = study.load_config([])
     assert titles == [
-        "PPO: return (deterministic evaluation)",
-        "PPO: success rate (deterministic evaluation)",
-        "ARS: return (deterministic evaluation)",
-        "ARS: success rate (deterministic evaluation)",
-    ]
+        f"{g['title']}: {metric}" for g in cfg["groups"] for metric in ("return", "success rate")
+    ]  # a row per group of the page, in its order
+    levers = json.loads((tmp_path / "levers" / "learning_curves.json").read_text())
+    _same_spec(
+        levers, json.loads((REPO / "results" / "levers" / "learning_curves.json").read_text())
+    )
     assert (tmp_path / "README.md").read_text() == (REPO / "results" / "README.md").read_text()
-
-
-def test_committed_axis_1e6_figure_is_what_report_draws(tmp_path: Path) -> None:
-    """results/axis_1e6/learning_curves.png is `cnfctl report`'s figure of its run folders
-    (the title, given on its command line, aside): the same size and figure spec."""
-    committed = REPO / "results" / "axis_1e6" / "learning_curves.png"
-    spec = json.loads(figures.spec_path(committed).read_text())
-    records = load_runs(REPO / "results" / "axis_1e6" / "cnf_ti")
-    report.plot_learning_curves(records, tmp_path / "c.png", spec["title"])
-    _same_spec(json.loads((tmp_path / "c.json").read_text()), spec)
-    assert _png_size(committed) == spec["size_px"]
 
 
 def test_run_label_names_the_start_gains() -> None:
