@@ -4,8 +4,9 @@
 
 URL is a link `cnfctl ui` printed (the runs table of an experiment with the view `cnfctl`).
 Chromium (Debian: `apt-get install chromium`) is driven over its DevTools protocol with aiohttp
-(installed with MLflow): a fresh profile, the shared-view banner dismissed, then a PNG of the page.
-Not part of the package or its tests.
+(`pip install aiohttp` into any Python: no dependency of cnfctl): a fresh profile, the shared-view banner dismissed, the viewport widened
+until the runs table scrolls no more (every column, the last tag included, in the picture), then
+a PNG of the page. Not part of the package or its tests.
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ import urllib.request
 import aiohttp
 
 SIZE = (1600, 600)
+#: The widest viewport tried [px]: a table wider than this is cut.
+MAX_WIDTH = 2600
 PORT = 9333
 
 
@@ -74,6 +77,31 @@ CLICK = """(() => { let n = 0;
   return n; })()"""
 
 
+#: How many pixels the widest horizontally scrolled element hides (0: the table fits).
+HIDDEN = """(() => { let most = 0;
+  for (const e of document.querySelectorAll('*')) {
+    const s = getComputedStyle(e).overflowX;
+    if ((s === 'auto' || s === 'scroll') && e.clientWidth > 0)
+      most = Math.max(most, e.scrollWidth - e.clientWidth); }
+  return most; })()"""
+
+
+async def widen(ws, ids) -> int:
+    """Widen the viewport until no element scrolls horizontally (at most MAX_WIDTH); the width."""
+    width = SIZE[0]
+    for _ in range(4):
+        hidden = int(await js(ws, ids, HIDDEN) or 0)
+        if hidden <= 0 or width >= MAX_WIDTH:
+            break
+        width = min(MAX_WIDTH, width + hidden + 16)
+        await call(
+            ws, ids, "Emulation.setDeviceMetricsOverride",
+            width=width, height=SIZE[1], deviceScaleFactor=1, mobile=False,
+        )  # fmt: skip
+        await asyncio.sleep(3)
+    return width
+
+
 async def shoot(url: str, out: str) -> None:
     proc, ws_url = chromium()
     ids = itertools.count(1)
@@ -88,6 +116,7 @@ async def shoot(url: str, out: str) -> None:
             await asyncio.sleep(15)
             print("buttons clicked:", await js(ws, ids, CLICK))
             await asyncio.sleep(4)
+            print("width:", await widen(ws, ids))
             shot = await call(ws, ids, "Page.captureScreenshot", format="png")
             with open(out, "wb") as f:
                 f.write(base64.b64decode(shot["data"]))
