@@ -95,15 +95,17 @@ def test_study_writes_the_results_tree_and_readme(tree) -> None:
     text = (results / "README.md").read_text()
     assert (results / "learning_curves.png").stat().st_size > 10_000
     for part in (
-        "## Targets",
-        "| cnf_ti: final eval success ≥ 90% on at least 8 of 10 seeds | 0 of 2",
-        "not met yet",
-        "**Incomplete**",
+        "- **the paper's setting (PPO)** — final success ≥ 90% on CNF-TI 0 of 2 finished",
+        "## Every entry against its targets",
+        "| the paper's setting (PPO) | CNF-TI | `cnf_ti` | 0 of 2 finished (≥ 8 of 10: open) |",
+        "planned runs finished**; not yet: `cnf_ti` seeds 2–9",
         "seed 1",
-        "## Generalization to untrained offsets (Table I)",
+        "## Learning curves (Fig. 6)",
+        "## Table I: generalization to untrained offsets",
+        "| setting | policy | +0.05 | −0.05 | total |",
+        "| the paper's setting (PPO) | linear consensus | ",
+        "| reference | scripted inserter | ",
         "## Held-out starts",
-        "From `offsets_pooled/` (`cnfctl eval-offsets`, every run of each entry).",
-        "`cnf_ti` = CNF-TI (PPO), `linear` = linear consensus (PPO).",
         "## Ablations",
         "| linear | linear consensus (PPO) | 2 | ",
         "\ncnfctl study --report-only\n",
@@ -398,3 +400,23 @@ def test_targets_are_computed_from_the_data(tmp_path: Path) -> None:
     fake_results(tmp_path / "b", {"cnf_ti": [good] * 10, "cnf_n": [[0.0]] * 3})
     text = study_readme.readme_text(tmp_path / "b")
     assert _row(text, "cnf_n")[3] == "0 of 3 finished (≥ 8 of 10: **missed**)"  # 0 + 7 < 8
+
+
+def test_the_top_readme_s_results_are_rewritten_between_their_markers_only(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """write_summary replaces what is between the markers and nothing else; a README.md
+    without them (any other folder's) is left alone."""
+    fake_results(tmp_path / "results", {"cnf_ti": [[0.5, 0.95, 0.95]] * 2})
+    monkeypatch.chdir(tmp_path)
+    assert study.write_summary(Path("results"), study_readme.read_record(Path("results"))) is None
+    (tmp_path / "README.md").write_text("# Mine\n")
+    assert study.write_summary(Path("results"), {}) is None
+    assert (tmp_path / "README.md").read_text() == "# Mine\n"
+    begin, end = study_readme.SUMMARY_BEGIN, study_readme.SUMMARY_END
+    (tmp_path / "README.md").write_text(f"# Mine\n\nbefore\n{begin}\nstale\n{end}\nafter\n")
+    record = study_readme.read_record(Path("results"))
+    assert study.write_summary(Path("results"), record) == Path("README.md")
+    text = (tmp_path / "README.md").read_text()
+    assert text.startswith("# Mine\n\nbefore\n") and text.endswith("\nafter\n")
+    assert "stale" not in text and "| `cnf_ti` | 2 of 2 finished" in text

@@ -28,7 +28,9 @@ config: ``conf/study.yaml`` (the main plan) or ``conf/levers.yaml`` (``plan=leve
 4. **Page.** :func:`cnfctl.experiments.study.readme.write_readme` regenerates the plan's page
    (``<results>/README.md``, ``LEVERS.md``) from the files in ``<results>`` only (runs,
    ``offsets/``, the plan's record): no clock, no current commit, so the
-   committed page can be checked byte for byte (``cnfctl study --report-only``).
+   committed page can be checked byte for byte (``cnfctl study --report-only``). The main
+   plan's opening is also the generated part of the top-level ``README.md``
+   (:func:`write_summary`).
 
 The plan's record (``<results>/study.json``, ``levers.json``) holds its config and one entry per
 sitting that trained (command, commit, machine, runs).
@@ -65,6 +67,7 @@ from cnfctl.experiments.study.plan import (
 )
 from cnfctl.experiments.study.projection import projection
 from cnfctl.experiments.study.readme import (
+    SUMMARY_BEGIN,
     read_record,
     summary_block,
     with_summary,
@@ -309,16 +312,23 @@ def report_only(overrides: Sequence[str], out: Path | None = None) -> list[Path]
         if out is None:
             runs.write_json(results / cfg["record"], data)
         pages.append(write_readme(results, out, study=data))
-        if cfg["plan"] == "main" and out is None and Path("README.md").is_file():
-            pages.append(write_summary(Path("README.md"), results, data))
+        if cfg["plan"] == "main" and out is None and (top := write_summary(results, data)):
+            pages.append(top)
     return pages
 
 
-def write_summary(readme: Path, results: Path, study: dict[str, Any]) -> Path:
-    """The top-level ``readme``'s generated results (:func:`readme.summary_block`) rewritten
-    from ``results``; the rest of the file is left as it is."""
-    readme.write_text(with_summary(readme.read_text(), summary_block(results, study)))
-    return readme
+#: The top-level README whose generated results a main-plan page refreshes (docs/experiments.md).
+TOP_README = Path("README.md")
+
+
+def write_summary(results: Path, study: dict[str, Any]) -> Path | None:
+    """:data:`TOP_README`'s generated results (:func:`readme.summary_block`) rewritten from
+    ``results``, the rest of the file left as it is; ``None`` (nothing written) where there is
+    no such README or it has no generated results."""
+    if not TOP_README.is_file() or SUMMARY_BEGIN not in (text := TOP_README.read_text()):
+        return None
+    TOP_README.write_text(with_summary(text, summary_block(results, study)))
+    return TOP_README
 
 
 # ----------------------------------------------------------------------------- Table I
@@ -439,4 +449,6 @@ def run_study(
         raise ConfigError(f"no finished runs in {results / 'runs'} yet — run `cnfctl study`")
     result.offsets = run_offsets(cfg, extra, units[0].cfg["tracking"])
     result.readme = write_readme(results, record=cfg["record"])
+    if cfg["plan"] == "main":
+        write_summary(results, read_record(results, cfg["record"]))
     return result
