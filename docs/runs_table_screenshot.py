@@ -4,9 +4,10 @@
 
 URL is a link `cnfctl ui` printed (the runs table of an experiment with the view `cnfctl`).
 Chromium (Debian: `apt-get install chromium`) is driven over its DevTools protocol with aiohttp
-(`pip install aiohttp` into any Python: no dependency of cnfctl): a fresh profile, the shared-view banner dismissed, the viewport widened
-until the runs table scrolls no more (every column, the last tag included, in the picture), then
-a PNG of the page. Not part of the package or its tests.
+(`pip install aiohttp` into any Python: no dependency of cnfctl): a fresh profile, the
+shared-view banner dismissed, the viewport widened until the runs table scrolls no more (every
+column, the last tag included, in the picture), then a PNG of the page. Not part of the package
+or its tests.
 """
 
 from __future__ import annotations
