@@ -385,8 +385,8 @@ def study(
         typer.Option(
             "--report-only",
             help="Only regenerate the plans' pages (README.md, LEVERS.md) and learning curves "
-            "of the results folder (`results=DIR`, default results/) from the files in it; "
-            "`plan=NAME` only that plan's.",
+            "of the results folder (`results=DIR`, default results/) from the files in it, and "
+            "the generated results of ./README.md; `plan=NAME` only that plan's.",
         ),
     ] = False,
     no_train: Annotated[
