@@ -95,7 +95,7 @@ def test_study_writes_the_results_tree_and_readme(tree) -> None:
     text = (results / "README.md").read_text()
     assert (results / "learning_curves.png").stat().st_size > 10_000
     for part in (
-        "- **the paper's setting (PPO)** — final success ≥ 90% on CNF-TI 0 of 2 finished",
+        "- **The paper's setting (PPO)** — final success ≥ 90% on CNF-TI 0 of 2 finished",
         "## Every entry against its targets",
         "| the paper's setting (PPO) | CNF-TI | `cnf_ti` | 0 of 2 finished (≥ 8 of 10: open) |",
         "planned runs finished**; not yet: `cnf_ti` seeds 2–9",
@@ -391,7 +391,7 @@ def test_targets_are_computed_from_the_data(tmp_path: Path) -> None:
     # cnf_n: 2 of 3 above, 7 seeds to go: not decided yet; no held-out evaluation
     assert _row(text, "cnf_n")[3:6] == ["2 of 3 finished (≥ 8 of 10: open)", "—", "1e+04"]
     assert (
-        "- **entries** — final success ≥ 90% on cnf_ti 9 of 10, cnf_n 2 of 3 finished seeds; "
+        "- **Entries** — final success ≥ 90% on cnf_ti 9 of 10, cnf_n 2 of 3 finished seeds; "
         "targets: 2 met, 2 missed, 1 open." in text
     )
     assert "**13 of 20 planned runs finished**; not yet: `cnf_n` seeds 3–9" in text

@@ -220,7 +220,8 @@ def headline_lines(
         status = [c.status for n in labels for c in cells[n].values() if c.status]
         counts = [f"{status.count(s)} {s}" for s in ("met", "missed", "open") if s in status]
         tail = f"; targets: {', '.join(counts)}" if counts else ""
-        lines.append(f"**{title}** — final success ≥ {thr:.0%} on {_md(per)} seeds{tail}.")
+        head = title[:1].upper() + title[1:]
+        lines.append(f"**{head}** — final success ≥ {thr:.0%} on {_md(per)} seeds{tail}.")
     return lines
 
 
