@@ -30,6 +30,7 @@ from pathlib import Path
 
 CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
 TINY = [
+    "algo=ppo",
     "train.episodes_per_epoch=2",
     "env.horizon=20",
     "train.n_envs=1",

@@ -201,3 +201,107 @@ def crafted_pickle_in_a_model_zip(tmp: Path) -> Outcome:
     out.expect(not marker.exists(), "play ran the pickle in policy.pth")
     out.left = "no file created by the pickle; policy.pth refused in one line"
     return out
+
+
+# ----------------------------------------------------------------------------- refused up front
+
+
+@case
+def values_a_run_could_not_take(tmp: Path) -> Outcome:
+    """A seed beyond numpy's range and a horizon that cannot fit in memory: one line each,
+    before any run exists (not FAILED runs)."""
+    new_store(tmp)
+    out = refused(tmp, ["train", *TINY, "seed=4294967296"], "must be an integer in [0, 4294967295]")
+    more = refused(tmp, ["train", *TINY, "env.horizon=10000000000000"], "must be an integer in [1,")
+    out.problems += more.problems
+    return out
+
+
+@case
+def demos_that_cannot_fit(tmp: Path) -> Outcome:
+    """100000 point masses and an infinite mass: one line each, no store, no folder."""
+    out = refused(tmp, ["demo", "pointmass", "--n", "100000"], "need 2 <= n <= 1000 agents")
+    more = refused(tmp, ["demo", "pointmass", "--mass", "inf"], "need a finite positive value")
+    out.problems += more.problems
+    return out
+
+
+@case
+def unwritable_output_folders(tmp: Path) -> Outcome:
+    """demo, report, play and eval-offsets into a read-only folder: one line each, before the
+    work, nothing created (as an unprivileged user would see it)."""
+    from faults import UNPRIVILEGED
+
+    run = next((CONF.parent / "results" / "runs" / "cnf_ti_fixed_kz150_ars").glob("seed0"))
+    (tmp / "ro").mkdir()
+    (tmp / "ro").chmod(0o555)
+    out = Outcome()
+    for args in (
+        ["demo", "pointmass", "--steps", "20", "--out", "ro/x"],
+        ["report", str(run), "--no-mlflow", "--out", "ro/x"],
+        ["play", str(run), "--out", "ro/x"],
+        ["eval-offsets", f"runs_dir={run.parent}", "out=ro/x"],
+    ):
+        one = refused(tmp, args, "=ro/x is not writable", prefix=UNPRIVILEGED)
+        out.problems += [f"{args[0]}: {p}" for p in one.problems]
+    out.left = "nothing created" if not any((tmp / "ro").iterdir()) else "files in ro/"
+    return out
+
+
+@case
+def no_mlruns_in_the_working_folder(tmp: Path) -> Outcome:
+    """A training run on a store elsewhere leaves no ./mlruns where it ran."""
+    out = Outcome()
+    proc = cli(tmp, "train", *TINY, "train.epochs=1", "tracking.uri=sqlite:///store/m.db")
+    out.saw(proc)
+    out.expect(proc.returncode == 0, f"exit {proc.returncode}")
+    out.expect(not (tmp / "mlruns").exists(), "./mlruns created")
+    out.left = "no ./mlruns" if not (tmp / "mlruns").exists() else "./mlruns"
+    return out
+
+
+@case
+def two_resumes_started_together(tmp: Path) -> Outcome:
+    """Two `--resume` of one interrupted run started together: one trains it, the other
+    refuses in one line; each epoch is tracked once."""
+    out = Outcome()
+    new_store(tmp)
+    proc = start(tmp, "train", *TINY, "train.epochs=8", "train.checkpoint_every=2")
+    ckpt = wait_for(tmp, "runs/train/train/*/checkpoints/epoch_0002/state.json", proc)
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=120)
+    run_id = ckpt.parents[2].name
+    both = [start(tmp, "train", "--resume", run_id) for _ in range(2)]
+    done = [(p, *p.communicate(timeout=600)) for p in both]
+    codes = sorted(p.returncode for p, _, _ in done)
+    out.code = ",".join(map(str, codes))
+    out.expect(codes == [0, 2], f"exit codes {codes}")
+    from mlflow.tracking import MlflowClient
+
+    history = MlflowClient(f"sqlite:///{tmp}/m.db").get_metric_history(run_id, "success_rate")
+    steps = [m.step for m in history]
+    out.expect(len(steps) == len(set(steps)) == 8, f"{len(steps)} success_rate values")
+    out.left = f"{len(steps)} success_rate values for 8 epochs"
+    return out
+
+
+@case
+def store_that_is_not_a_database(tmp: Path) -> Outcome:
+    """A store file that is not SQLite: one line, and no .lock left beside it."""
+    (tmp / "junk.db").write_text("not a database\n")
+    out = refused(tmp, ["train", *TINY, "tracking.uri=sqlite:///junk.db"], "is not a database")
+    out.expect(not (tmp / "junk.db.lock").exists(), "junk.db.lock left")
+    return out
+
+
+@case
+def hints_that_work(tmp: Path) -> Outcome:
+    """An empty range does not suggest a refused one; a value with '=' says how to quote it
+    past the shell."""
+    out = Outcome()
+    proc = cli(tmp, "train", *TINY, "seed=0..-3")
+    one_line_error(out, proc, "range 'seed=0..-3' is empty")
+    out.expect("seed=-3..0" not in proc.stderr, "suggests seed=-3..0 (refused)")
+    one_line_error(out, cli(tmp, "train", *TINY, "train.out=x:y=z"), "\"train.out='x:y=z'\"")
+    out.left = describe(tmp)
+    return out
