@@ -1,7 +1,9 @@
 """The last fault cases of `bench/faults.py` (kept apart so that each file stays small): a YAML
 syntax error in conf/, an override value Hydra cannot read, the umask of output folders, SIGTERM
-during `tune`, a disk that fills up during a run (a 160 KiB tmpfs; needs root), and a model.zip
-carrying a pickle that would run a shell command.
+during `tune`, a disk that fills up during a run (a 160 KiB tmpfs; needs root), a model.zip
+carrying a pickle that would run a shell command, values a run could not take, demos that cannot
+fit, unwritable output folders, ./mlruns, two resumes started together, a store that is not a
+database, and hints that must name something that works.
 
 `bench/faults.py` adds :data:`CASES` to its own; run them with
 ``.venv/bin/python bench/faults.py --only yaml_syntax_error_in_conf,disk_full_during_a_run``.

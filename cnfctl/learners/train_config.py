@@ -15,7 +15,7 @@ from __future__ import annotations
 from typing import Any
 
 from cnfctl.envs import factory
-from cnfctl.errors import is_int, require
+from cnfctl.errors import is_int, is_number, require
 from cnfctl.learners import heldout, policy_config, registry
 from cnfctl.learners.base import Config
 
@@ -61,6 +61,11 @@ def validate(cfg: Config) -> None:
         f"train.eval_seed={t['eval_seed']!r} must be a non-negative integer",
     )
     require(isinstance(t["gif"], bool), f"train.gif={t['gif']!r} must be true or false")
+    timeout = cfg.get("tracking", {}).get("timeout")
+    require(
+        timeout is None or (is_number(timeout) and timeout > 0),
+        f"tracking.timeout={timeout!r} must be a positive number of seconds",
+    )
     heldout.validate_heldout(heldout_train(t))
     factory.validate(cfg["env"])
     steps = t["episodes_per_epoch"] * cfg["env"]["horizon"]

@@ -135,20 +135,50 @@ def _check_uri(uri: str) -> None:
         )
 
 
-def configure(uri: str, artifact_root: str | None = None) -> str:
+def settings(tracking: Mapping[str, Any]) -> tuple[str, str | None, float | None]:
+    """``(uri, artifact_root, timeout)`` of a ``tracking`` config, what :func:`configure` takes
+    (a run configured before a key existed has none of it)."""
+    return str(tracking["uri"]), tracking.get("artifact_root"), tracking.get("timeout")
+
+
+def bound_wait(seconds: float) -> None:
+    """Bound one MLflow request to an http(s) server, retries included, to about ``seconds``
+    (MLflow's defaults wait about 15 minutes for a dead server): half of it for the back-offs
+    between retries (0, 2f, 4f, ... s, whole seconds f), half for the attempts' timeouts (at
+    least 5 s each, so that a slow answer of a loaded server is not taken for a dead one).
+
+    >>> bound_wait(60); [os.environ[f"MLFLOW_HTTP_REQUEST_{k}"] for k in ("MAX_RETRIES",
+    ...     "BACKOFF_FACTOR", "TIMEOUT")]
+    ['4', '2', '6']
+    """
+    factor = max(1, int(seconds // 28))
+    retries = 0
+    while retries < 4 and factor * (2 ** (retries + 1) - 2) <= seconds / 2:
+        retries += 1
+    os.environ["MLFLOW_HTTP_REQUEST_MAX_RETRIES"] = str(retries)
+    os.environ["MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR"] = str(factor)
+    os.environ["MLFLOW_HTTP_REQUEST_BACKOFF_JITTER"] = "0"
+    os.environ["MLFLOW_HTTP_REQUEST_TIMEOUT"] = str(max(5, int(seconds / 2 / (retries + 1))))
+
+
+def configure(uri: str, artifact_root: str | None = None, timeout: float | None = None) -> str:
     """Point MLflow at ``uri`` after checking it can be used; return the URI actually used.
 
     A relative SQLite path (``sqlite:///runs/mlflow.db``) is relative to the working directory; its
     folder is created. A new SQLite store's tables are created here, under a file lock beside it
     (``<store>.lock``), so that processes started together on a new store wait for the first
     instead of migrating it at the same time. An ``http(s)`` URI must answer within a few
-    seconds. Artifacts of new experiments go to ``artifact_root`` (a folder that can be created
-    or written; nothing is created here) or, without one, follow the store: beside a SQLite file
-    (``<its folder>/mlartifacts``), inside a file store, where a server keeps them.
+    seconds; each later request waits at most about ``timeout`` seconds (:func:`bound_wait`;
+    None: MLflow's own retries). Artifacts of new experiments go to ``artifact_root`` (a folder
+    that can be created or written; nothing is created here) or, without one, follow the store:
+    beside a SQLite file (``<its folder>/mlartifacts``), inside a file store, where a server
+    keeps them.
     """
     import mlflow
 
     _quiet()
+    if timeout is not None and uri.startswith(("http://", "https://")):
+        bound_wait(float(timeout))
     _check_uri(uri)
     _STORE.clear()
     mlflow.set_tracking_uri(uri)

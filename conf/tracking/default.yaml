@@ -5,3 +5,7 @@ uri: ${oc.env:MLFLOW_TRACKING_URI,sqlite:///runs/mlflow.db}
 # null: they follow the store: beside a SQLite file (<its folder>/mlartifacts, so runs/mlartifacts
 # for the default store), inside a file store, where an MLflow server keeps them.
 artifact_root: null
+# Longest wait for an MLflow tracking server (http/https) [s], its retries included: a server that
+# stops answering stops a training run at its next checkpoint, within about this long; the run
+# folder keeps every epoch and `cnfctl train --resume RUN_ID` continues it (docs/tracking.md).
+timeout: 60

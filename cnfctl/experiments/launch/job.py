@@ -21,10 +21,12 @@ goes back to SCHEDULED (RunResult status REQUEUED): the requeued job resumes it.
 from __future__ import annotations
 
 import contextlib
+import re
 import traceback
 from typing import Any
 
 from cnfctl import runs, tracking
+from cnfctl.errors import first_line
 from cnfctl.learners.base import Row
 from cnfctl.learners.events import Checkpointed, Event, Finished, Started
 from cnfctl.learners.loop import OnEpoch, RunResult, set_up_process, train
@@ -38,11 +40,26 @@ __all__ = ["TrackingSink", "train_one"]
 class TrackingSink:
     """Tells the tracking store what the training loop of run ``run_id`` did (module doc)."""
 
-    def __init__(self, run_id: str, folder: RunFolder) -> None:
-        self.run_id, self.folder = run_id, folder
+    def __init__(self, run_id: str, folder: RunFolder, remote: bool = False) -> None:
+        self.run_id, self.folder, self.remote = run_id, folder, remote
         self.logged = tracking.logged_steps(run_id)  # env steps of the rows the store has
+        self.lost: str | None = None  # why a tracking server stopped answering
 
     def __call__(self, event: Event) -> None:
+        """Tell the store about ``event``. A tracking server (``remote``) that stops answering
+        within ``tracking.timeout`` stops the run at this epoch (the loop checkpoints it; nothing
+        more is sent); a local store's failure is raised."""
+        if self.lost is not None:
+            return
+        try:
+            self._tell(event)
+        except Exception as exc:  # noqa: BLE001 - MLflow raises many kinds for a dead server
+            if not self.remote:
+                raise
+            self.lost = why_unreachable(exc)
+            STOP.request()
+
+    def _tell(self, event: Event) -> None:
         if isinstance(event, Started):
             if event.fresh:
                 tracking.log_artifact(self.run_id, self.folder.config)
@@ -74,6 +91,19 @@ class TrackingSink:
             tracking.log_metrics(self.run_id, event.metrics, step=event.env_steps)
 
 
+def why_unreachable(exc: BaseException) -> str:
+    """A short reason for a failed request to a tracking server: the socket error it ends in
+    (``[Errno 111] Connection refused``, a read timeout), else the first 120 characters.
+
+    >>> why_unreachable(OSError("Max retries (Caused by NewConnectionError('x: [Errno 111] "
+    ...     "Connection refused'))"))
+    '[Errno 111] Connection refused'
+    """
+    text = first_line(exc)
+    found = re.search(r"\[Errno -?\d+\][^\"')]*|Read timed out|timed out", text)
+    return found.group(0).strip() if found else text[:120]
+
+
 def train_one(
     cfg: dict[str, Any],
     run_id: str,
@@ -98,7 +128,7 @@ def train_one(
         raise tracking.TrackingError(
             f"the tracking store {uri} does not exist (deleted?); run {run_id} not started"
         )
-    tracking.configure(uri, cfg["tracking"].get("artifact_root"))
+    tracking.configure(*tracking.settings(cfg["tracking"]))
     if STOP.requested() and STOP.requeue:  # requeued before it started: nothing to save
         result.status, result.message = "REQUEUED", f"{STOP.requeue} before it started"
         _requeued(run_id, result.message)
@@ -111,7 +141,7 @@ def train_one(
     tracking.claim_run(run_id, folder.path)
     try:
         with graceful_stop():
-            sink = TrackingSink(run_id, folder)
+            sink = TrackingSink(run_id, folder, remote=tracking.sqlite_path(uri) is None)
             train(cfg, folder, sink, result, (position, desc), on_epoch)
     except KeyboardInterrupt:
         result.status, result.message = "KILLED", "aborted (second Ctrl-C), no final checkpoint"
@@ -127,6 +157,14 @@ def train_one(
     if result.status == "REQUEUED":  # the requeued job resumes this run: it has not ended
         _requeued(run_id, result.message)
         return result
+    if sink.lost is not None:  # nothing more reaches the server: the run folder has it all
+        result.status = "KILLED"
+        result.message = (
+            f"the tracking server stopped answering ({sink.lost}); stopped at epoch "
+            f"{result.epochs}, checkpointed in {folder.path}: once it is back, "
+            f"cnfctl train --resume {run_id}"
+        )
+        raise tracking.TrackingError(f"run {run_id}: {result.message}")
     tracking.terminate(run_id, result.status)
     return result
 

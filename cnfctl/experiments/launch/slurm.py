@@ -242,7 +242,7 @@ class TrainJob:
 
 
 def _tag(cfg: dict[str, Any], run_id: str, tags: dict[str, str]) -> None:
-    tracking.configure(cfg["tracking"]["uri"], cfg["tracking"].get("artifact_root"))
+    tracking.configure(*tracking.settings(cfg["tracking"]))
     tracking.set_tags(run_id, tags)
 
 

@@ -357,7 +357,7 @@ def run_sweep(overrides: Sequence[str], command: str | None = None) -> SweepResu
     points = prepare(overrides)
     first = points[0][1]
     check_outputs(first)
-    tracking.configure(first["tracking"]["uri"], first["tracking"].get("artifact_root"))
+    tracking.configure(*tracking.settings(first["tracking"]))
     command = runs.command_line(command)
     parent_id, jobs = create_runs(points, overrides, command)
     print(setting_line(overrides), file=sys.stderr, flush=True)  # once the input is valid
@@ -402,7 +402,7 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     uri = base["tracking"]["uri"]
     if not tracking.store_exists(uri):  # do not create an empty store to look for the run
         raise ConfigError(f"no run '{run_id}': the tracking store {uri} does not exist")
-    tracking.configure(uri, base["tracking"].get("artifact_root"))
+    tracking.configure(*tracking.settings(base["tracking"]))
     run = tracking.get_run(run_id)
     if run is None:
         raise ConfigError(f"no run '{run_id}' in the tracking store {uri}")

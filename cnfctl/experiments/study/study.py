@@ -181,7 +181,7 @@ def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> lis
     if not todo:
         return []
     first = todo[0].cfg
-    tracking.configure(first["tracking"]["uri"], first["tracking"].get("artifact_root"))
+    tracking.configure(*tracking.settings(first["tracking"]))
     for u in todo:
         if u.action in ("resume", "reuse") and not _known_run(u):
             print(

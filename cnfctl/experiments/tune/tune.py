@@ -327,7 +327,7 @@ def run_tune(overrides: Sequence[str], command: str | None = None) -> TuneResult
     study = open_study(setup)
     stale = recover(study, setup.storage)
     done, target = counted(study), int(setup.tune["trials"])
-    tracking.configure(setup.cfg["tracking"]["uri"], setup.cfg["tracking"].get("artifact_root"))
+    tracking.configure(*tracking.settings(setup.cfg["tracking"]))
     for run_id in stale:  # left by a killed `cnfctl tune`
         _end_run(run_id, "KILLED", {"tune.state": "FAIL"})
     command = runs.command_line(command)
