@@ -102,11 +102,7 @@ def test_a_signal_during_tune_exits_128_plus_its_number(tmp: Path) -> None:
     study's parent end KILLED. (Ctrl-C goes through the same stop handler, cnfctl/learners/stop.py,
     to 128 + its number: tests/test_train_cli.py and test_slurm.py check 130 for SIGINT.)"""
     sig = signal.SIGTERM
-    proc = start(
-        tmp, "tune", "tune.trials=3", "tune.budget=400", f"tune.out={tmp}/tune",
-        f"tune.write_to={tmp}/tuned.yaml", f"train.out={tmp}/train", "train.checkpoint_every=1",
-        *[a for a in TINY if not a.startswith("train.progress")],
-    )  # fmt: skip
+    proc = start(tmp, *TUNE)
     try:
         wait_for("train/*/*/checkpoints/epoch_0001/state.json", tmp, proc)
         proc.send_signal(sig)
@@ -118,6 +114,24 @@ def test_a_signal_during_tune_exits_128_plus_its_number(tmp: Path) -> None:
     assert "Traceback" not in err, err
     parent = [r for r in all_runs(tmp / "mlflow.db") if r.data.tags.get("cnfctl.role") == "tune"]
     assert [r.info.status for r in parent] == ["KILLED"]
+    # the stopped trial's settings are tried again by the rerun, which completes the study
+    rerun = run(tmp, *TUNE, timeout=600)
+    assert rerun.returncode == 0, rerun.stderr
+    import optuna
+
+    study = optuna.load_study(study_name="cnf_ti", storage=f"sqlite:///{tmp}/tune/optuna.db")
+    first, *rest = study.trials
+    assert first.state.name == "FAIL"
+    (retry,) = [t for t in rest if t.user_attrs.get("cnfctl.retry_of") == first.number]
+    assert retry.state.name == "COMPLETE" and retry.params == first.params
+
+
+#: A tiny study of three 400-step trials in ``tmp`` (train writes a checkpoint every epoch).
+TUNE = [
+    "tune", "tune.trials=3", "tune.budget=400", "tune.out=tune", "tune.write_to=tuned.yaml",
+    "train.out=train", "train.checkpoint_every=1",
+    *[a for a in TINY if not a.startswith("train.progress")],
+]  # fmt: skip
 
 
 # ----------------------------------------------------------------------------- disk full

@@ -45,6 +45,8 @@ TERMINAL = ("FINISHED", "FAILED", "KILLED")
 
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
+#: cnfctl prints its own links; MLflow would print two "View run" lines per ended run over http.
+os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
 
 
 def _quiet() -> None:

@@ -11,7 +11,8 @@
    :class:`~cnfctl.errors.ConfigError` before a study, a run or a trial exists.
 2. The Optuna study ``tune.study`` is created or continued in the SQLite file ``tune.storage``
    (default ``runs/tune/optuna.db``). A rerun continues it: COMPLETE and PRUNED trials count toward
-   ``tune.trials``; trials left RUNNING by a killed process are marked FAIL and not counted. The
+   ``tune.trials``; trials left RUNNING by a killed process are marked FAIL and not counted,
+   and a trial stopped before it ended has its settings queued to be tried again. The
    study remembers its budget, search space and base config; a rerun with different ones is
    refused (use another ``tune.study``).
 3. Each trial is a short training run (``tune.budget`` env steps, rounded up to whole epochs):
@@ -195,18 +196,27 @@ def trial_id(url: str, study_name: str, number: int) -> int:
 
 
 def recover(study: Any, url: str) -> list[str]:
-    """Mark trials left RUNNING/WAITING by a killed process FAIL (they do not count toward
-    ``tune.trials`` and are redone); return the ids of their tracked runs. ``url`` is the
-    study's storage."""
+    """Mark trials left RUNNING by a killed process FAIL (they do not count toward
+    ``tune.trials``) and queue their settings again (:func:`retry_later`); return the ids of
+    their tracked runs. ``url`` is the study's storage."""
     from optuna.trial import TrialState
 
-    stale = study.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING))
+    stale = study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
     st = storage(url)
     for t in stale:
         tid = trial_id(url, study.study_name, t.number)
         st.set_trial_system_attr(tid, "fail_reason", "left unfinished")
         st.set_trial_state_values(tid, TrialState.FAIL)
+        retry_later(study, t)
     return [t.user_attrs["mlflow_run_id"] for t in stale if "mlflow_run_id" in t.user_attrs]
+
+
+def retry_later(study: Any, trial: Any) -> None:
+    """Queue the settings of a trial that was stopped before it ended (SIGTERM, Ctrl-C, a killed
+    process): the next trial asked, in this run of the study or a rerun, tries them again
+    (user attribute ``cnfctl.retry_of``: the stopped trial's number)."""
+    if trial.params:
+        study.enqueue_trial(dict(trial.params), user_attrs={"cnfctl.retry_of": trial.number})
 
 
 def epoch_value(row: dict[str, Any], return_weight: float) -> float:
@@ -422,6 +432,8 @@ def _tell(study: Any, setup: Setup, p: _Pending, out: dict[str, Any] | None, err
         study.tell(p.trial, state=TrialState.FAIL)
         state = "FAIL"
         error = error or (out["result"]["message"] if out else "") or status
+        if status == "KILLED":  # stopped, not broken: its settings are tried again
+            retry_later(study, study.trials[p.trial.number])
     tracking.set_tags(p.run_id, {"tune.state": state, **({"cnfctl.error": error} if error else {})})
     if math.isfinite(value):
         tracking.log_metrics(p.run_id, {"objective": value})
