@@ -557,32 +557,35 @@ def play(
 @friendly
 def ui(
     overrides: Overrides = None,
-    port: Annotated[
-        int | None, typer.Option(help="Port of the MLflow UI (default: port of conf/ui.yaml).")
-    ] = None,
+    port: Annotated[str | None, typer.Option(hidden=True)] = None,
     dry_run: Annotated[
-        bool, typer.Option("--dry-run", help="Print the URL and the command, do not start.")
+        bool, typer.Option("--dry-run", help="Print the command and the port, do not start.")
     ] = False,
 ) -> None:
     """The MLflow UI on the project's store (tracking.uri), bound to 127.0.0.1.
 
-    Every experiment opens on its runs table, with the view `cnfctl` (final eval success, the
-    sweeps' mean ± std and seeds done, the group choices); the URLs are printed once the server
-    answers (about 20 s). Ctrl-C or SIGTERM stops the server and all its processes. Defaults
-    are in conf/ui.yaml, e.g. `cnfctl ui tracking.uri=sqlite:///other.db port=5001`.
+    Every experiment opens on its runs table in the view `cnfctl` (final eval success and, for
+    a configuration's aggregate, its mean ± std over seeds, held-out success, eval and training
+    return, the policy, learner and seed); `train` also in a chart view that leads with success
+    and return, the seeds grouped by policy (docs/experiments.md, "Comparing runs in the MLflow
+    UI"). The links are printed once the server answers (about 5 s). Ctrl-C or SIGTERM stops
+    the server and all its processes. Defaults are in conf/ui.yaml; the port is given as
+    `port=N`, e.g. `cnfctl ui tracking.uri=sqlite:///other.db port=5001`.
     """
     from cnfctl.config import compose
     from cnfctl.experiments.ui import serve
     from cnfctl.tracking import ui_command
 
-    cfg = compose("ui", [*(overrides or []), *option_overrides(port=port)])
-    uri, port = str(cfg.tracking.uri), cfg.port
-    cmd = ui_command(uri, port)
+    if port is not None:
+        raise ConfigError(f"give the port as port={port} (conf/ui.yaml), not --port")
+    cfg = compose("ui", overrides or [])
+    uri, port_number = str(cfg.tracking.uri), cfg.port
+    cmd = ui_command(uri, port_number)
     if dry_run:
-        typer.echo(f"MLflow UI: http://127.0.0.1:{port}")
+        typer.echo(f"would serve {uri} on 127.0.0.1:{port_number}")
         typer.echo(" ".join(cmd))
         return
-    raise typer.Exit(serve(uri, port, say=typer.echo))
+    raise typer.Exit(serve(uri, port_number, say=typer.echo))
 
 
 def main() -> None:  # pragma: no cover - console entry

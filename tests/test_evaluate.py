@@ -349,10 +349,10 @@ def test_play_writes_gif(store: dict) -> None:
 
 
 def test_ui_dry_run(tmp_path: Path) -> None:
-    proc = cli(tmp_path, "ui", "--port", "5055", "--dry-run")
+    proc = cli(tmp_path, "ui", "port=5055", "--dry-run")
     assert proc.returncode == 0, proc.stderr
-    url, cmd = proc.stdout.splitlines()
-    assert url == "MLflow UI: http://127.0.0.1:5055"
+    what, cmd = proc.stdout.splitlines()
+    assert what == f"would serve sqlite:///{tmp_path}/mlflow.db on 127.0.0.1:5055"
     assert f"mlflow ui --backend-store-uri sqlite:///{tmp_path}/mlflow.db --host 127.0.0.1 " in cmd
     assert "--port 5055 --workers 1" in cmd
 

@@ -15,6 +15,8 @@ from conftest import CNFCTL, cli_env, run_cli, shared_store
 from conftest import TINY as BASE_TINY
 from conftest import wait_for_file as _wait_for
 
+from cnfctl import tracking
+
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
 #: The shared tiny budget (a held-out evaluation of 2 episodes at the end, no rollout.gif).
@@ -33,9 +35,11 @@ def client(tmp: Path):
 
 
 def children(tmp: Path, parent_id: str) -> list:
+    """The training runs of a sweep (its aggregate runs left out)."""
     c = client(tmp)
     exp = c.get_run(parent_id).info.experiment_id
-    return c.search_runs([exp], f"tags.mlflow.parentRunId = '{parent_id}'")
+    kids = c.search_runs([exp], f"tags.mlflow.parentRunId = '{parent_id}'")
+    return [r for r in kids if r.data.tags.get("cnfctl.role") != tracking.AGGREGATE_ROLE]
 
 
 def parent_id(proc: subprocess.CompletedProcess) -> str:
@@ -93,9 +97,10 @@ def test_each_policy_trains_to_a_finished_run_with_metrics_and_artifacts(tmp):
     for run in kids:
         rid = run.info.run_id
         assert run.info.status == "FINISHED"
-        for key in PER_EPOCH:
+        for key in PER_EPOCH:  # under their MLflow names (metrics.csv keeps its own)
+            key = tracking.MLFLOW_NAMES.get(key, key)
             assert [s for s, _ in history(tmp, rid, key)] == [40, 80], key
-        for key in ("eval_success_rate", "eval_return"):
+        for key in (tracking.SUCCESS, tracking.RETURN):
             assert [s for s, _ in history(tmp, rid, key)] == [80], key  # training ends with one
         assert run.data.params["train.epochs"] == "2" and run.data.params["env.horizon"] == "20"
         assert run.data.params["policy.name"] == run.data.tags["policy"]
@@ -118,7 +123,7 @@ def test_each_policy_trains_to_a_finished_run_with_metrics_and_artifacts(tmp):
         assert final["heldout_episodes"] == 2 and final["heldout_success_rate"] in (0.0, 0.5, 1.0)
         lo, hi = final["heldout_ci95"]
         assert 0.0 <= lo <= final["heldout_success_rate"] <= hi <= 1.0
-        assert [s for s, _ in history(tmp, rid, "heldout_success_rate")] == [80]
+        assert [s for s, _ in history(tmp, rid, tracking.HELDOUT)] == [80]
         # the final evaluation is reproduced by model.zip on the same starts (2 episodes)
         from cnfctl.learners.ppo import evaluate
 

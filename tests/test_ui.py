@@ -7,6 +7,7 @@ progress bar and the sweep's progress lines of the tiny sweep behind it."""
 from __future__ import annotations
 
 import json
+import re
 import signal
 import socket
 import sqlite3
@@ -83,7 +84,7 @@ def test_ui_serves_the_runs_and_stops_every_process(sweep: dict) -> None:
         text=True,
     )
     try:
-        lines = wait_for_line(proc, "MLflow UI:", timeout=180)
+        lines = wait_for_line(proc, "MLflow UI up after", timeout=180)
         assert lines[0].startswith("starting the MLflow UI")  # a sign of life at once
         train_link = proc.stdout.readline().strip()
         base = f"http://127.0.0.1:{port}"
@@ -113,40 +114,51 @@ def test_ui_serves_the_runs_and_stops_every_process(sweep: dict) -> None:
 
 
 def check_runs(base: str, found: list[dict], parent_id: str, store: Path) -> None:
-    """The parent's aggregate and the runs' names, params and artifacts, as the UI reads them."""
+    """The parent's aggregate and the runs' names, params, metrics and artifacts, as the UI
+    reads them."""
     runs = {r["info"]["run_id"]: r for r in found}
     parent = runs.pop(parent_id)
     budget = " ".join(o for o in TINY if not o.startswith("algo="))  # the label names it: ppo
-    assert (
-        parent["info"]["run_name"] == f"seeds 0,1 — cnf_ti ppo exploration=gains {budget} (2 runs)"
-    )
+    ptags = {t["key"]: t["value"] for t in parent["data"]["tags"]}
+    assert ptags["cnfctl.title"] == f"cnf_ti ppo gains seeds 0,1 {budget}"
+    assert parent["info"]["run_name"] == ptags["cnfctl.title"][:39] + "…"
+    assert (ptags["policy"], ptags["algo"], ptags["exploration"]) == ("cnf_ti", "ppo", "gains")
     metrics = {m["key"]: m["value"] for m in parent["data"]["metrics"]}
     children = sorted(runs.values(), key=lambda r: r["info"]["run_name"])
-    finals = []
+    finals, heldouts = [], []
     for seed, child in enumerate(children):
-        assert child["info"]["run_name"] == f"cnf_ti ppo exploration=gains s{seed} {budget}"
+        tags = {t["key"]: t["value"] for t in child["data"]["tags"]}  # the view's columns
+        assert tags["cnfctl.title"] == f"cnf_ti ppo gains s{seed} {budget}"
+        assert child["info"]["run_name"] == tags["cnfctl.title"][:39] + "…"
         params = {p["key"]: p["value"] for p in child["data"]["params"]}
         assert params["group.exploration"] == "gains" and params["group.algo"] == "ppo"
         assert params["group.policy"] == "cnf_ti" and params["seed"] == str(seed)
-        tags = {t["key"]: t["value"] for t in child["data"]["tags"]}  # the view's columns
         assert (tags["policy"], tags["algo"], tags["exploration"]) == ("cnf_ti", "ppo", "gains")
-        finals.append({m["key"]: m["value"] for m in child["data"]["metrics"]}["eval_success_rate"])
+        got = {m["key"]: m["value"] for m in child["data"]["metrics"]}
+        # one name for the final eval success, the held-out one beside it
+        assert not {"eval_success_rate", "final_success", "heldout_success_rate"} & set(got)
+        finals.append(got[tracking.SUCCESS])
+        heldouts.append(got[tracking.HELDOUT])
+        assert {tracking.RETURN, tracking.TRAIN_RETURN, tracking.TRAIN_SUCCESS} <= set(got)
+        assert tags["mlflow.note.content"].startswith(tags["cnfctl.title"])
+        assert not re.search(r"\d\.\d{3}", tags["mlflow.note.content"])  # rounded
         arts = rest(base, f"/api/2.0/mlflow/artifacts/list?run_id={child['info']['run_id']}")
         assert {"learning_curve.png", "rollout.gif"} <= {f["path"] for f in arts["files"]}
-    mean = sum(finals) / 2
-    assert metrics[tracking.MEAN] == pytest.approx(mean)
-    assert metrics[tracking.STD] == pytest.approx(abs(finals[0] - finals[1]) / 2)
+    mean, std = sum(finals) / 2, abs(finals[0] - finals[1]) / 2
+    assert metrics[tracking.SUCCESS] == pytest.approx(mean)
+    assert metrics[tracking.STD] == pytest.approx(std)
+    assert metrics[tracking.HELDOUT] == pytest.approx(sum(heldouts) / 2)
     assert metrics["seeds_done"] == 2 and metrics["seeds_total"] == 2
-    tags = {t["key"]: t["value"] for t in parent["data"]["tags"]}
-    assert (
-        tags["eval_success"] == f"{mean:.2f} ± {abs(finals[0] - finals[1]) / 2:.2f} (2 of 2 seeds)"
-    )
+    assert ptags["eval_success"].startswith(f"{mean:.2f} ± {std:.2f} (2 of 2 seeds), held-out ")
+    assert not re.search(r"\d\.\d{3}", ptags["mlflow.note.content"])  # rounded
     # the parent's history from the store (MLflow 3.8's REST get-history answered without
     # metrics for it, while the run's latest seeds_done above came through)
     with sqlite3.connect(store) as db:
-        query = "SELECT step FROM metrics WHERE run_uuid = ? AND key = 'seeds_done'"
-        history = [{"step": step} for (step,) in db.execute(query, (parent_id,))]
+        query = "SELECT step FROM metrics WHERE run_uuid = ? AND key = ?"
+        history = [{"step": step} for (step,) in db.execute(query, (parent_id, "seeds_done"))]
+        success = [step for (step,) in db.execute(query, (parent_id, tracking.SUCCESS))]
     assert sorted({int(m["step"]) for m in history}) == [1, 2]  # updated as each run finished
+    assert set(success) == {80}  # at the env steps of the seeds' final evaluation (2 x 2 x 20)
 
 
 def test_the_bars_show_the_epoch_just_finished_and_the_sweep_progress(sweep: dict) -> None:
@@ -171,7 +183,7 @@ def test_the_bars_show_the_epoch_just_finished_and_the_sweep_progress(sweep: dic
 
 def test_aggregate_groups_configurations_and_counts_only_finished_runs() -> None:
     def run(label: str, status: str, value: float | None) -> SimpleNamespace:
-        metrics = {} if value is None else {"eval_success_rate": value}
+        metrics = {} if value is None else {tracking.SUCCESS: value}
         return SimpleNamespace(
             info=SimpleNamespace(status=status),
             data=SimpleNamespace(tags={"cnfctl.label": label}, metrics=metrics),
@@ -181,7 +193,8 @@ def test_aggregate_groups_configurations_and_counts_only_finished_runs() -> None
         [run("a", "FINISHED", 1.0), run("a", "FINISHED", 0.5), run("a", "RUNNING", 0.0)]
         + [run("b", "KILLED", 0.2), run("b", "SCHEDULED", None)]
     )
-    assert stats["a"] == {"mean": 0.75, "std": 0.25, "seeds_done": 2.0, "seeds": 3.0}
+    a = {k: v for k, v in stats["a"].items() if k not in ("heldout", "return")}  # none logged
+    assert a == {"mean": 0.75, "std": 0.25, "seeds_done": 2.0, "seeds": 3.0}
     assert stats["b"]["seeds_done"] == 0 and stats["b"]["seeds"] == 2
     assert tracking.aggregate_text(stats) == "a: 0.75 ± 0.25 (2 of 3 seeds)\nb: - (0 of 2 seeds)"
 

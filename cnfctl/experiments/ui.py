@@ -2,9 +2,10 @@
 
 :func:`serve` refuses a port already in use, readies the store
 (:func:`cnfctl.tracking.prepare_ui`: every experiment marked as model training, with the
-runs-table view ``cnfctl`` of :func:`view_state`), starts ``mlflow ui`` bound to
-``127.0.0.1`` in its own process group, says so every few seconds until the server answers
-(it takes ~20 s), then prints the URL of each experiment's runs table. SIGTERM and SIGINT
+runs-table view ``cnfctl`` and the chart view ``cnfctl-charts`` of :func:`views`), starts
+``mlflow ui`` bound to ``127.0.0.1`` in its own process group, says so every few seconds until
+the server answers (about 5 s), then prints the URL of each experiment's runs table (``train``
+first, then its chart view): only links that open a runs view. SIGTERM and SIGINT
 (Ctrl-C) stop the server and every process it started (the whole process group, then whatever
 of its descendants is left), and so does the server ending on its own. The server's own output
 reaches the terminal (stderr) without the lines of :data:`QUIET`.
@@ -33,26 +34,46 @@ from cnfctl.errors import ConfigError
 #: The key of the runs-table view :func:`serve` stores on every experiment (MLflow's shared
 #: view state: ``#/experiments/<id>/runs?viewStateShareKey=<key>`` opens it).
 VIEW_KEY = "cnfctl"
-#: The experiment tag that holds that view.
+#: The key of the chart view: the same columns and charts, the runs grouped by policy.
+CHART_KEY = "cnfctl-charts"
+#: The experiment tags that hold the views.
 VIEW_TAG = f"mlflow.sharedViewState.{VIEW_KEY}"
-#: Query of the links :func:`serve` prints: the model-training side of the UI and the view.
+CHART_TAG = f"mlflow.sharedViewState.{CHART_KEY}"
+#: Query of the links :func:`serve` prints: the model-training side of the UI and a view.
 LINK_QUERY = f"workflowType=machine_learning&viewStateShareKey={VIEW_KEY}"
-#: The columns of that view: what compares training runs and sweeps at a glance. Every header
-#: fits MLflow's fixed column width (about 14 characters): a run's final eval success is shown as
-#: :data:`cnfctl.tracking.FINAL_SUCCESS` (``eval_success_rate`` would be cut).
+CHART_QUERY = f"workflowType=machine_learning&viewStateShareKey={CHART_KEY}&compareRunsMode=CHART"
+#: The columns of the views: what compares training runs and aggregates at a glance, the
+#: final evaluation (on an aggregate its mean over seeds) and each evaluation beside its
+#: training counterpart (MLflow orders metric columns by name: :data:`cnfctl.tracking.SUCCESS`),
+#: and the seeds an aggregate has. Every header fits MLflow's fixed column width (100 px, 13
+#: characters) and every column the width of a 1400 px window beside the run names, which say
+#: policy, learner, groups and seed first (so no tag columns; the tags ``policy``, ``algo``,
+#: ``exploration``, ``seed`` filter and group).
 VIEW_COLUMNS = (
-    f"metrics.`{tracking.MEAN}`",
+    f"metrics.`{tracking.SUCCESS}`",
+    f"metrics.`{tracking.HELDOUT}`",
     f"metrics.`{tracking.STD}`",
+    f"metrics.`{tracking.TRAIN_SUCCESS}`",
+    f"metrics.`{tracking.RETURN}`",
+    f"metrics.`{tracking.TRAIN_RETURN}`",
     "metrics.`seeds_done`",
-    f"metrics.`{tracking.FINAL_SUCCESS}`",
-    "metrics.`success_rate`",
-    "metrics.`return_mean`",
-    "tags.`policy`",
-    "tags.`algo`",
-    "tags.`exploration`",
-    "tags.`seed`",
-    "attributes.`Duration`",
 )
+#: The charts the chart view leads with, in a section of their own: success, then return
+#: (MLflow lays out the other metrics' charts after them).
+LEADING_CHARTS = (
+    tracking.SUCCESS,
+    tracking.HELDOUT,
+    tracking.TRAIN_SUCCESS,
+    tracking.RETURN,
+    tracking.TRAIN_RETURN,
+)
+#: The chart view's grouping: MLflow's "Group by" on the tag ``policy`` (mean, min-max band).
+GROUP_BY = {
+    "aggregateFunction": "average",
+    "groupByKeys": [{"mode": "tag", "groupByData": "policy"}],
+}
+#: MLflow's names of the sections its chart view puts other metrics in (by name).
+MODEL_SECTION, SYSTEM_SECTION = "Model metrics", "System metrics"
 #: Seconds between two "still starting" lines.
 TICK = 5.0
 #: Lines of the server's start that tell a user of `cnfctl ui` nothing: the INFO log of its
@@ -79,28 +100,87 @@ def forward(stream: Any, out: Any = None) -> None:
             out.flush()
 
 
-def links(base: str, experiments: dict[str, str]) -> dict[str, str]:
-    """``{experiment: URL of its runs table}`` (the ``Default`` experiment left out).
+def links(base: str, experiments: dict[str, str]) -> list[tuple[str, str]]:
+    """``[(what, URL)]``: the runs table of each experiment in the view ``cnfctl`` (``train``
+    first, ``Default`` left out), and after ``train``'s its chart view.
 
-    >>> links("http://127.0.0.1:5000", {"train": "1", "Default": "0"})
-    {'train': 'http://127.0.0.1:5000/#/experiments/1/runs?workflowType=machine_learning&viewStateShareKey=cnfctl'}
+    >>> links("http://127.0.0.1:5000", {"train": "1", "Default": "0"})[0]
+    ('train', 'http://127.0.0.1:5000/#/experiments/1/runs?workflowType=machine_learning&viewStateShareKey=cnfctl')
+    >>> [what for what, _ in links("http://127.0.0.1:5000", {"demo": "2", "train": "1"})]
+    ['train', 'train, charts', 'demo']
     """
+    names = sorted((n for n in experiments if n != "Default"), key=lambda n: (n != "train", n))
+    out = []
+    for name in names:
+        url = f"{base}/#/experiments/{experiments[name]}/runs?"
+        out.append((name, url + LINK_QUERY))
+        if name == "train":
+            out.append(("train, charts", url + CHART_QUERY))
+    return out
+
+
+def line_chart(key: str, section: str) -> dict[str, Any]:
+    """A line chart of MLflow 3.8's chart view (its ``RunsChartsLineCardConfig``, every key) of
+    metric ``key`` against the step (env steps), in the section ``section``."""
     return {
-        name: f"{base}/#/experiments/{eid}/runs?{LINK_QUERY}"
-        for name, eid in sorted(experiments.items())
-        if name != "Default"
+        "uuid": f"cnfctl-{key}",
+        "type": "LINE",
+        "runsCountToCompare": 10,
+        "metricSectionId": section,
+        "deleted": False,
+        "isGenerated": False,
+        "metricKey": key,
+        "selectedMetricKeys": [key],
+        "lineSmoothness": 0,
+        "xAxisScaleType": "linear",
+        "scaleType": "linear",
+        "range": {},
+        "xAxisKey": "step",
+        "selectedXAxisMetricKey": "",
+        "yAxisKey": "metric",
+        "yAxisExpressions": [],
+        "ignoreOutliers": False,
+        "useGlobalXaxisKey": True,
+        "useGlobalLineSmoothing": True,
     }
 
 
-def view_state(columns: tuple[str, ...] = VIEW_COLUMNS) -> str:
-    """The JSON of the runs-table view (MLflow 3.8's shared view state, every key of it: a
-    missing one breaks the page): ``columns`` shown, sorted by the sweeps' mean final eval
-    success (:data:`cnfctl.tracking.MEAN`, best first; parents only carry it, so they come
-    first and the runs after them), every run visible in the charts."""
+def chart_layout() -> dict[str, Any]:
+    """The views' chart layout: a first section with :data:`LEADING_CHARTS`, then MLflow's own
+    two sections, which it fills with the other metrics' charts (matched by name)."""
+    sections = [
+        ("cnfctl-lead", "Success and return"),
+        ("cnfctl-model", MODEL_SECTION),
+        ("cnfctl-system", SYSTEM_SECTION),
+    ]
+    return {
+        "compareRunCharts": [line_chart(k, "cnfctl-lead") for k in LEADING_CHARTS],
+        "compareRunSections": [
+            {
+                "uuid": uuid,
+                "name": name,
+                "display": True,
+                "isReordered": uuid == "cnfctl-lead",
+                "deleted": False,
+                "isGenerated": False,
+            }
+            for uuid, name in sections
+        ],  # fmt: skip
+        "isAccordionReordered": True,  # the sections stay in this order
+        "chartsSearchFilter": "",
+    }
+
+
+def view_state(columns: tuple[str, ...] = VIEW_COLUMNS, grouped: bool = False) -> str:
+    """The JSON of a runs view (MLflow 3.8's shared view state, every key of it: a missing one
+    breaks the page): ``columns`` shown, sorted by the final eval success
+    (:data:`cnfctl.tracking.SUCCESS`, best first: a run's own, an aggregate's mean over seeds),
+    every run visible in the charts, the charts of :func:`chart_layout`; ``grouped``: the runs
+    grouped by policy (:data:`GROUP_BY`)."""
     return json.dumps(
         {
             "searchFilter": "",
-            "orderByKey": f"metrics.`{tracking.MEAN}`",
+            "orderByKey": f"metrics.`{tracking.SUCCESS}`",
             "orderByAsc": False,
             "startTime": "ALL",
             "lifecycleFilter": "Active",
@@ -114,10 +194,9 @@ def view_state(columns: tuple[str, ...] = VIEW_COLUMNS) -> str:
             "runsHiddenMode": "SHOW_ALL",
             "viewMaximized": False,
             "runListHidden": False,
-            "isAccordionReordered": False,
             "useGroupedValuesInCharts": True,
             "hideEmptyCharts": True,
-            "groupBy": None,
+            "groupBy": GROUP_BY if grouped else None,
             "groupsExpanded": {},
             "autoRefreshEnabled": True,
             "globalLineChartConfig": {
@@ -125,8 +204,14 @@ def view_state(columns: tuple[str, ...] = VIEW_COLUMNS) -> str:
                 "lineSmoothness": 0,
                 "selectedXAxisMetricKey": "",
             },
+            **chart_layout(),
         }
     )
+
+
+def views() -> dict[str, str]:
+    """The experiment tags :func:`serve` sets: the runs-table view and the chart view."""
+    return {VIEW_TAG: view_state(), CHART_TAG: view_state(grouped=True)}
 
 
 def check_port_free(port: int) -> None:
@@ -210,7 +295,7 @@ def serve(uri: str, port: int, say: Callable[[str], None] = print) -> int:
     cmd = tracking.ui_command(uri, port)
     check_port_free(port)
     tracking.configure(uri)
-    experiments = tracking.prepare_ui({VIEW_TAG: view_state()})
+    experiments = tracking.prepare_ui(views())
     base = f"http://127.0.0.1:{port}"
     env = {
         **os.environ,
@@ -227,7 +312,7 @@ def serve(uri: str, port: int, say: Callable[[str], None] = print) -> int:
             stderr=subprocess.STDOUT, text=True, bufsize=1, errors="replace",
         )  # fmt: skip
         threading.Thread(target=forward, args=(proc.stdout,), daemon=True).start()
-        say(f"starting the MLflow UI on {uri} (pid {proc.pid}; about 20 s) …")
+        say(f"starting the MLflow UI on {uri} (pid {proc.pid}; about 5 s) …")
         return _wait(proc, base, experiments, say)
     except _Stopped as exc:
         say(f"{signal.Signals(exc.signum).name}: stopping the MLflow UI")
@@ -255,8 +340,10 @@ def _wait(
             last = time.monotonic()
             say(f"  … still starting ({last - t0:.0f} s)")
         time.sleep(0.5)
-    home = f"{base}/#/experiments?workflowType=machine_learning"  # not the GenAI welcome page
-    say(f"MLflow UI: {home} (up after {time.monotonic() - t0:.0f} s; Ctrl-C stops it)")
-    for name, url in links(base, experiments).items():
+    # runs views only: MLflow's home and experiments list lead to its GenAI welcome page (with
+    # its telemetry notice) or to runs tables without the view
+    say(f"MLflow UI up after {time.monotonic() - t0:.0f} s; its runs views:")
+    for name, url in links(base, experiments):
         say(f"  {name}: {url}")
+    say("Ctrl-C stops it.")
     return proc.wait()

@@ -317,7 +317,8 @@ def _heldout(cfg: dict[str, Any], model: Any) -> dict[str, Any]:
 
 
 def heldout_metrics(final: dict[str, Any]) -> dict[str, float]:
-    """The MLflow metrics of a held-out evaluation: rate, episodes, interval bounds."""
+    """The metrics of a held-out evaluation: rate, episodes, interval bounds (final.json's
+    names; MLflow logs the rate as ``heldout_success``, :data:`cnfctl.tracking.MLFLOW_NAMES`)."""
     lo, hi = final["heldout_ci95"]
     return {
         "heldout_success_rate": float(final["heldout_success_rate"]),

@@ -3,7 +3,8 @@ checks that no other module imports MLflow).
 
 - :mod:`~cnfctl.tracking.store` — the store and its runs: URI, experiments, creating, writing,
   ending and reading runs, which process holds a run;
-- :mod:`~cnfctl.tracking.aggregates` — a sweep's aggregate on its parent run;
+- :mod:`~cnfctl.tracking.aggregates` — a sweep's aggregates per configuration, the names of a
+  run's final metrics in MLflow;
 - :mod:`~cnfctl.tracking.view` — what the MLflow UI needs of the store (``cnfctl ui``).
 
 The package's names are those of its modules: ``from cnfctl import tracking`` and
@@ -13,18 +14,26 @@ The package's names are those of its modules: ``from cnfctl import tracking`` an
 from __future__ import annotations
 
 from cnfctl.tracking.aggregates import (
-    AGGREGATED,
-    FINAL_SUCCESS,
-    MEAN,
+    HELDOUT,
+    MLFLOW_NAMES,
+    RETURN,
     STD,
+    SUCCESS,
+    TRAIN_RETURN,
+    TRAIN_SUCCESS,
     aggregate,
     aggregate_text,
     distinct_labels,
+    end_aggregates,
+    final_value,
     metric_key,
+    mlflow_names,
+    run_note,
     update_aggregate,
     update_parent,
 )
 from cnfctl.tracking.store import (
+    AGGREGATE_ROLE,
     KIND,
     KIND_TAG,
     LOCK_TIMEOUT,
@@ -40,6 +49,7 @@ from cnfctl.tracking.store import (
     end_run,
     experiment_id,
     get_run,
+    last_step,
     log_artifact,
     log_metrics,
     log_params,
@@ -66,28 +76,35 @@ from cnfctl.tracking.store import (
 from cnfctl.tracking.view import prepare_ui, ui_command
 
 __all__ = [
-    "AGGREGATED",
+    "AGGREGATE_ROLE",
+    "HELDOUT",
     "KIND",
     "KIND_TAG",
     "LOCK_TIMEOUT",
     "PARAM_LIMIT",
     "TAG_LIMIT",
     "TERMINAL",
-    "FINAL_SUCCESS",
-    "MEAN",
+    "MLFLOW_NAMES",
+    "RETURN",
     "STD",
+    "SUCCESS",
+    "TRAIN_RETURN",
+    "TRAIN_SUCCESS",
     "TrackingError",
     "aggregate",
     "aggregate_text",
     "check_store",
     "distinct_labels",
+    "end_aggregates",
     "child_runs",
     "claim_run",
     "configure",
     "create_run",
     "end_run",
     "experiment_id",
+    "final_value",
     "get_run",
+    "last_step",
     "log_artifact",
     "log_metrics",
     "log_params",
@@ -97,12 +114,14 @@ __all__ = [
     "mark_not_started",
     "metric_key",
     "mlflow_client",
+    "mlflow_names",
     "prepare_ui",
     "process_tags",
     "provenance_tags",
     "retry",
     "rolled_up",
     "run_alive",
+    "run_note",
     "search_runs",
     "set_status",
     "set_tags",

@@ -476,13 +476,28 @@ def status_of(run_id: str) -> str | None:
     return None if run is None else str(run.info.status)
 
 
-def child_runs(run: Any) -> list[Any]:
-    """The runs whose parent is ``run`` (a sweep's or a study's children)."""
+#: The role (tag ``cnfctl.role``) of a sweep's per-configuration aggregate runs
+#: (:mod:`cnfctl.tracking.aggregates`): children of the sweep's parent that train nothing.
+AGGREGATE_ROLE = "aggregate"
+
+
+def child_runs(run: Any, aggregates: bool = False) -> list[Any]:
+    """The runs whose parent is ``run`` (a sweep's or a study's children): the runs that train,
+    or with ``aggregates`` only its per-configuration aggregate runs."""
     client = mlflow_client()
     query = f"tags.mlflow.parentRunId = '{run.info.run_id}'"
-    return list(
-        retry(lambda: client.search_runs([run.info.experiment_id], query, max_results=10000))
-    )
+    found = retry(lambda: client.search_runs([run.info.experiment_id], query, max_results=10000))
+    return [r for r in found if (r.data.tags.get("cnfctl.role") == AGGREGATE_ROLE) == aggregates]
+
+
+def last_step(run_id: str, keys: Sequence[str]) -> int | None:
+    """The step of the latest value of the first of ``keys`` that ``run_id`` has logged."""
+    client = mlflow_client()
+    for key in keys:
+        history = retry(lambda k=key: client.get_metric_history(run_id, k))
+        if history:
+            return max(int(m.step) for m in history)
+    return None
 
 
 def search_runs(experiment: str, query: str, max_results: int = 50000) -> list[Any] | None:

@@ -8,9 +8,11 @@ the serial, local and Slurm launchers run the same code, and a test can call it 
 
 The loop writes the run folder and emits events; :class:`TrackingSink` tells the tracking store
 about them: the config and command when a fresh run starts, the rows restored from a checkpoint
-that the store does not have, each checkpoint (artifact) with its rows (metrics, step = env
-steps: never ahead of the checkpoint, and never a row twice, also after a damaged checkpoint was
-redone), and at the end the files of the run (and the tag ``cnfctl.blowups``).
+that the store does not have, each checkpoint (artifact) with its rows (metrics under their MLflow
+names, :func:`cnfctl.tracking.mlflow_names`; step = env steps: never ahead of the checkpoint, and
+never a row twice, also after a damaged checkpoint was redone), and at the end the files of the
+run, the held-out success, a description with the final numbers rounded (and the tag
+``cnfctl.blowups``).
 
 **Status.** FINISHED; FAILED (exception; traceback in ``error.txt`` and the tag
 ``cnfctl.error``); KILLED (SIGTERM or Ctrl-C, :mod:`cnfctl.learners.stop`). In a Slurm job at its
@@ -57,7 +59,7 @@ class TrackingSink:
 
     def _log_rows(self, rows: list[Row]) -> None:
         new = [r for r in rows if int(r["env_steps"]) not in self.logged]
-        tracking.log_rows(self.run_id, new)
+        tracking.log_rows(self.run_id, [tracking.mlflow_names(r) for r in new])
         self.logged |= {int(r["env_steps"]) for r in new}
 
     def _finished(self, event: Finished) -> None:
@@ -66,12 +68,18 @@ class TrackingSink:
         for path in event.files:
             tracking.log_artifact(self.run_id, path)
         if event.status == "FINISHED":
-            total = {"wall_clock_total_s": event.wall_clock_s}
-            final = self.folder.read_final().get("eval_success_rate")
-            if final is not None:  # the runs table's column (short enough to read there)
-                total[tracking.FINAL_SUCCESS] = float(final)
-            tracking.log_metrics(self.run_id, total, step=event.env_steps)
-            tracking.log_metrics(self.run_id, event.metrics, step=event.env_steps)
+            total = {"wall_clock_total_s": event.wall_clock_s, **event.metrics}
+            tracking.log_metrics(self.run_id, tracking.mlflow_names(total), step=event.env_steps)
+            tracking.set_tags(self.run_id, {"mlflow.note.content": self._note()})
+
+    def _note(self) -> str:
+        """The finished run's description (:func:`cnfctl.tracking.run_note`)."""
+        run = tracking.get_run(self.run_id)
+        label = run.data.tags.get("cnfctl.title", run.info.run_name) if run else ""
+        train = (self.folder.read_config() or {}).get("train", {})
+        return tracking.run_note(
+            label, {"eval_episodes": train.get("eval_episodes"), **self.folder.read_final()}
+        )
 
 
 def train_one(

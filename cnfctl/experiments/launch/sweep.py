@@ -40,9 +40,7 @@ from typing import Any
 from cnfctl import runs, tracking
 from cnfctl.config import (
     GROUP_KEY,
-    PRESET_GROUP,
     compose,
-    default_choices,
     expand_sweep,
     first_point,
     group_options,
@@ -51,6 +49,18 @@ from cnfctl.config import (
 from cnfctl.envs.factory import check_env
 from cnfctl.errors import ConfigError
 from cnfctl.experiments.launch.launchers import Job, run_jobs, validate_launcher
+from cnfctl.experiments.launch.naming import (
+    aggregate_title,
+    config_label,
+    cut_name,
+    distinct_labels_of,
+    naming_tags,
+    run_name,
+    run_title,
+    shared_tags,
+    sweep_name,
+    sweep_title,
+)
 from cnfctl.experiments.launch.setting import setting_line
 from cnfctl.experiments.launch.summary import summary_table
 from cnfctl.experiments.run_artifacts import write_run_artifacts
@@ -223,94 +233,19 @@ def check_envs(cfgs: Sequence[dict[str, Any]]) -> None:
             check_env(cfg["env"], cfg["train"]["eval_seed"])
 
 
-#: Overrides that never name a run: where and how it runs, and what the name shows anyway.
-UNNAMED_KEYS = (*runs.MACHINE_KEYS, "seed", "experiment", "policy.name")
-#: The longest run name written [characters] (MLflow stores 250; its table shows about 40).
-NAME_LIMIT = 250
-
-
-def _cut(text: str, limit: int = NAME_LIMIT) -> str:
-    return text if len(text) <= limit else text[: limit - 1] + "…"
-
-
-def _label_parts(cfg: dict[str, Any], overrides: Sequence[str]) -> tuple[list[str], list[str]]:
-    """(policy, algorithm and non-default groups; value overrides) of :func:`config_label`."""
-    defaults = default_choices("train")
-    groups = cfg.get(GROUP_KEY, {})
-    head = [str(cfg["policy"]["name"]), str(cfg["algo"]["name"])]
-    head += [
-        str(option) if g == PRESET_GROUP else f"{g}={option}"
-        for g, option in groups.items()
-        if g not in ("policy", "algo", "launcher", "tracking") and option != defaults.get(g)
-    ]
-    tail = []
-    for ov in overrides:
-        key = ov.split("=", 1)[0].lstrip("+~")
-        if key not in groups and not runs.under(key, UNNAMED_KEYS):
-            tail.append(ov.lstrip("+~"))
-    return head, tail
-
-
-def config_label(cfg: dict[str, Any], overrides: Sequence[str] = ()) -> str:
-    """What distinguishes a run's configuration, seed aside: the policy's name, the algorithm,
-    the group options that are not the defaults of conf/train.yaml, and the value overrides
-    (``overrides``, e.g. ``flow.layers=0``) that are not about the machine.
-
-    >>> cfg = {"policy": {"name": "cnf_ti"}, "algo": {"name": "ppo"}, "seed": 3,
-    ...        "group": {"policy": "cnf_ti", "algo": "ppo", "exploration": "gains"}}
-    >>> config_label(cfg, ["exploration=gains", "flow.layers=0", "seed=3", "launcher.jobs=2"])
-    'cnf_ti ppo exploration=gains flow.layers=0'
-    >>> run_name(cfg, ["exploration=gains", "flow.layers=0", "seed=3"])
-    'cnf_ti ppo exploration=gains s3 flow.layers=0'
-    """
-    head, tail = _label_parts(cfg, overrides)
-    return " ".join(head + tail)
-
-
-def run_name(cfg: dict[str, Any], overrides: Sequence[str] = ()) -> str:
-    """The MLflow name of a training run: :func:`config_label` with the seed after the
-    policy, algorithm and groups (``cnf_ti ppo exploration=gains s3 flow.layers=0``)."""
-    head, tail = _label_parts(cfg, overrides)
-    return _cut(" ".join([*head, f"s{cfg['seed']}", *tail]))
-
-
-def sweep_name(points: Sequence[tuple[Sequence[str], dict[str, Any]]]) -> str:
-    """The MLflow name of a sweep's parent run: its seeds first (what tells apart sweeps of one
-    configuration, and the UI's run-name column shows about 30 characters), then what its
-    configurations share, what tells them apart, and how many runs it holds.
-
-    >>> cfg = {"policy": {"name": "cnf_ti"}, "algo": {"name": "ppo"}, "seed": 0, "group": {}}
-    >>> sweep_name([([], {**cfg, "seed": s}) for s in range(10)])
-    'seeds 0-9 — cnf_ti ppo (10 runs)'
-    >>> nn = {**cfg, "policy": {"name": "nn"}}
-    >>> sweep_name([(["flow.layers=0"], cfg), (["flow.layers=0"], nn)])
-    'seed 0 — cnf_ti | nn: ppo flow.layers=0 (2 runs)'
-    """
-    labels = [config_label(cfg, ov).split() for ov, cfg in points]
-    common = [w for w in labels[0] if all(w in words for words in labels)]
-    apart = list(dict.fromkeys(" ".join(w for w in ws if w not in common) for ws in labels))
-    what = " ".join(common)
-    if apart != [""]:
-        what = f"{' | '.join(a or '(defaults)' for a in apart)}: {what}".rstrip(": ")
-    seeds = sorted({int(cfg["seed"]) for _, cfg in points})
-    contiguous = len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1))
-    shown = f"{seeds[0]}-{seeds[-1]}" if contiguous else ",".join(map(str, seeds))
-    n = len(points)
-    head = f"{'seed' if len(seeds) == 1 else 'seeds'} {shown} — "
-    tail = f" ({n} run{'s' * (n != 1)})"
-    return head + _cut(what, NAME_LIMIT - len(head) - len(tail)) + tail
-
-
 def create_runs(
     points: list[tuple[list[str], dict[str, Any]]], overrides: Sequence[str], command: str
 ) -> tuple[str, list[Job]]:
     """One parent run and a child run per ``(overrides, resolved config)`` point, created up
-    front (before any fan-out, so parallel workers only write to existing runs); returns the
-    parent's id and one :class:`~cnfctl.experiments.launch.launchers.Job` per child.
+    front (before any fan-out, so parallel workers only write to existing runs), and with
+    several configurations one aggregate run per configuration beside them (:func:`
+    create_aggregates`); returns the parent's id and one
+    :class:`~cnfctl.experiments.launch.launchers.Job` per child.
 
-    Names say what distinguishes the runs (:func:`run_name`, :func:`sweep_name`); each child
-    carries its :func:`config_label` as the tag ``cnfctl.label``, by which the parent's
-    aggregate (:func:`cnfctl.tracking.update_aggregate`) groups its seeds."""
+    Names say what distinguishes the runs (:func:`run_name`, :func:`sweep_name`), the parent
+    carries the :data:`NAMING_TAGS` its configurations share (:func:`shared_tags`); each child
+    carries its :func:`config_label` as the tag ``cnfctl.label``, by which the aggregates
+    (:func:`cnfctl.tracking.update_aggregate`) group its seeds."""
     first = points[0][1]
     experiment = str(first["experiment"])
     prov = tracking.provenance_tags(command)
@@ -321,8 +256,10 @@ def create_runs(
         {
             **prov,
             **tracking.process_tags(),  # a sweep still running is not resumed a second time
+            **shared_tags([cfg for _, cfg in points]),
             "cnfctl.sweep": sweep,
             "cnfctl.n_runs": len(points),
+            "cnfctl.title": sweep_title(points),
             "cnfctl.role": "sweep",
         },
         {
@@ -333,30 +270,71 @@ def create_runs(
     )
     jobs: list[Job] = []
     try:
+        holders = create_aggregates(parent_id, points, prov)
         for index, (ov, cfg) in enumerate(points):
+            label = config_label(cfg, ov)
             tags = {
                 **prov,
                 "mlflow.parentRunId": parent_id,
-                # short names for the UI's columns (cnfctl/experiments/ui.py: VIEW_COLUMNS)
-                "policy": cfg["policy"]["name"],
-                "algo": cfg["algo"]["name"],
-                "exploration": cfg.get(GROUP_KEY, {}).get("exploration", ""),
-                "preset": cfg.get(GROUP_KEY, {}).get(PRESET_GROUP, ""),  # conf/experiment/
+                **naming_tags(cfg),  # short names for the UI's columns
                 "seed": cfg["seed"],
                 "cnfctl.overrides": " ".join(ov),
-                "cnfctl.label": config_label(cfg, ov),
+                "cnfctl.label": label,
+                "cnfctl.title": run_title(cfg, ov),
                 "cnfctl.role": "run",
+                **({"cnfctl.aggregate": holders[label]} if label in holders else {}),
             }
             run_id = tracking.create_run(
                 experiment, run_name(cfg, ov), tags, config=cfg, command=command, status="SCHEDULED"
             )
             jobs.append(Job(cfg=cfg, run_id=run_id, index=index, overrides=ov))
     except BaseException:
-        for run_id in [j.run_id for j in jobs] + [parent_id]:
-            with contextlib.suppress(Exception):  # best effort while failing
-                tracking.mark_not_started(run_id, "KILLED", "stopped while the sweep was created")
+        _abandon(parent_id, [j.run_id for j in jobs])
         raise
     return parent_id, jobs
+
+
+def _abandon(parent_id: str, run_ids: list[str]) -> None:
+    """Best effort while a sweep's creation fails: its runs so far, its aggregate runs and its
+    parent end KILLED."""
+    with contextlib.suppress(Exception):
+        parent = tracking.get_run(parent_id)
+        run_ids = run_ids + [h.info.run_id for h in tracking.child_runs(parent, aggregates=True)]
+    for run_id in [*run_ids, parent_id]:
+        with contextlib.suppress(Exception):
+            tracking.mark_not_started(run_id, "KILLED", "stopped while the sweep was created")
+
+
+def create_aggregates(
+    parent_id: str, points: list[tuple[list[str], dict[str, Any]]], prov: dict[str, str]
+) -> dict[str, str]:
+    """With several configurations in ``points``: one aggregate run per configuration, a child
+    of the sweep's parent that trains nothing (tag ``cnfctl.role`` = ``aggregate``), named by
+    what tells it apart (:func:`aggregate_title`) and carrying its :data:`NAMING_TAGS`; returns
+    ``{config label: its id}`` (``{}`` for one configuration: the parent is its aggregate)."""
+    by_label: dict[str, list[tuple[list[str], dict[str, Any]]]] = {}
+    for ov, cfg in points:
+        by_label.setdefault(config_label(cfg, ov), []).append((ov, cfg))
+    if len(by_label) < 2:
+        return {}
+    apart = distinct_labels_of(list(by_label))
+    experiment = str(points[0][1]["experiment"])
+    holders = {}
+    for label, mine in by_label.items():
+        title = aggregate_title(label, apart[label], mine)
+        tags = {
+            **prov,
+            "mlflow.parentRunId": parent_id,
+            **naming_tags(mine[0][1]),
+            "cnfctl.label": label,
+            "cnfctl.title": title,
+            "cnfctl.role": tracking.AGGREGATE_ROLE,
+            "cnfctl.n_runs": len(mine),
+        }
+        holders[label] = tracking.create_run(
+            experiment, cut_name(title), tags, {"n_runs": len(mine)}
+        )
+    return holders
 
 
 def finish_parent(parent_id: str, results: list[RunResult]) -> None:
@@ -365,6 +343,9 @@ def finish_parent(parent_id: str, results: list[RunResult]) -> None:
     tracking.log_text(parent_id, summary_table(results), "summary.txt")
     with contextlib.suppress(Exception):  # bookkeeping: the parent must end regardless
         tracking.update_aggregate(parent_id)
+    with contextlib.suppress(Exception):
+        parent = tracking.get_run(parent_id)
+        tracking.end_aggregates(parent, tracking.child_runs(parent))
     tracking.terminate(parent_id, tracking.rolled_up(r.status for r in results))
 
 
@@ -381,9 +362,13 @@ def after_run(job: Job, result: RunResult) -> None:
 
 
 def end_unended(parent_id: str, jobs: list[Job]) -> None:
-    """After an interrupted sweep: mark every child not yet ended, and the parent, KILLED."""
+    """After an interrupted sweep: mark every child not yet ended, its aggregate runs and the
+    parent KILLED."""
     for job in jobs:
         tracking.end_run(job.run_id, "KILLED")
+    with contextlib.suppress(Exception):
+        for holder in tracking.child_runs(tracking.get_run(parent_id), aggregates=True):
+            tracking.end_run(holder.info.run_id, "KILLED")
     tracking.end_run(parent_id, "KILLED", force=True)
 
 
@@ -552,8 +537,8 @@ def _result_of(run: Any) -> RunResult:
         int(t.get("seed", 0)),
         run.info.status,
         epochs=int(m.get("epoch", 0)),
-        eval_success_rate=m.get("eval_success_rate"),
-        eval_return=m.get("eval_return"),
+        eval_success_rate=tracking.final_value(m, tracking.SUCCESS),
+        eval_return=tracking.final_value(m, tracking.RETURN),
         wall_clock_s=float(m.get("wall_clock_total_s", 0.0)),
         run_dir=t.get("cnfctl.run_dir", ""),
     )
