@@ -564,13 +564,14 @@ def ui(
 ) -> None:
     """The MLflow UI on the project's store (tracking.uri), bound to 127.0.0.1.
 
-    Every experiment opens on its runs table in the view `cnfctl` (final eval success and, for
-    a configuration's aggregate, its mean ± std over seeds, held-out success, eval and training
-    return, the policy, learner and seed); `train` also in a chart view that leads with success
-    and return, the seeds grouped by policy (docs/experiments.md, "Comparing runs in the MLflow
-    UI"). The links are printed once the server answers (about 5 s). Ctrl-C or SIGTERM stops
-    the server and all its processes. Defaults are in conf/ui.yaml; the port is given as
-    `port=N`, e.g. `cnfctl ui tracking.uri=sqlite:///other.db port=5001`.
+    Every experiment opens on its runs table in the view `cnfctl`: the final eval success (on
+    a configuration's aggregate run its mean ± std over seeds) beside the held-out and the
+    training success, the eval return beside the training return, the seeds done; the run names
+    lead with policy, learner and seed. `train` also opens in a chart view that leads with
+    success and return, the seeds grouped by policy (docs/experiments.md, "Comparing runs in
+    the MLflow UI"). The links are printed once the server answers (about 5 s). Ctrl-C or
+    SIGTERM stops the server and all its processes. Defaults are in conf/ui.yaml; the port is
+    given as `port=N`, e.g. `cnfctl ui tracking.uri=sqlite:///other.db port=5001`.
     """
     from cnfctl.config import compose
     from cnfctl.experiments.ui import serve

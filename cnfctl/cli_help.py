@@ -77,11 +77,43 @@ def unwrap(doc: str | None) -> str | None:
     return "\n\n".join(" ".join(line.strip() for line in p.splitlines()) for p in paragraphs)
 
 
+#: What each config group of conf/train.yaml sets, and where its keys are documented.
+GROUPS = {
+    "policy": ("the policy: CNF-TI, CNF-N or the NN baseline", "docs/learning.md"),
+    "algo": ("the learner: PPO, ARS or CMA-ES, its hyperparameters", "docs/learning.md"),
+    "exploration": ("PPO's exploration noise: per step, or held per episode", "docs/learning.md"),
+    "flow": ("the flow φ of the CNF policies: depth, width, start", "docs/method.md"),
+    "controller": ("the CNF controllers' consensus gains and damping", "docs/method.md"),
+    "env": ("the dual-arm peg-in-hole environment", "docs/environment.md"),
+    "train": ("the training loop: budget, evaluations, held-out starts", "docs/learning.md"),
+    "tracking": ("the MLflow store and where artifacts go", "docs/experiments.md"),
+    "launcher": ("where a sweep runs: serially, in processes, on Slurm", "docs/experiments.md"),
+    "tuned": ("the settings `cnfctl tune` found", "docs/experiments.md"),
+}
+
+
+def group_line(group: str, chosen: str | None) -> str:
+    """One line of ``cnfctl train --help`` on a config group: what it sets, its options (the
+    default marked where there are several), where its keys are documented.
+
+    >>> group_line("launcher", "serial")[:60]
+    '- launcher: where a sweep runs: serially, in processes, on S'
+    """
+    from cnfctl.config import group_options
+
+    what, doc = GROUPS.get(group, ("", ""))
+    options = group_options(group)
+    if len(options) > 1:
+        options = [f"{o} (default)" if o == chosen else o for o in options]
+    return f"- {group}: " + "; ".join(p for p in (what, ", ".join(options), doc) if p)
+
+
 def train_epilog() -> str:
     """The end of ``cnfctl train --help``: the presets (conf/experiment/, one line each, from the
-    first line of each file's header) and the config groups with their options, read from conf/.
+    first line of each file's header) and the config groups (one line each: :func:`group_line`),
+    read from conf/, and where the keys are documented.
     """
-    from cnfctl.config import default_choices, group_options, presets
+    from cnfctl.config import default_choices, presets
 
     about = presets()
     first = [n for n in ("paper", "recipe") if n in about]
@@ -89,14 +121,14 @@ def train_epilog() -> str:
     lines += [f"- {name}: {about[name]}" for name in [*first, *sorted(set(about) - set(first))]]
     lines += [
         "",
-        "Config groups (`GROUP=OPTION`; every key, its unit and default in conf/GROUP/):",
+        "Config groups (`GROUP=OPTION`; every key, its unit and default in "
+        "conf/GROUP/OPTION.yaml, explained in the docs/ page named):",
         "",
     ]
-    for group, chosen in default_choices("train").items():
-        options = group_options(group)
-        if len(options) > 1:
-            options = [f"{o} (default)" if o == chosen else o for o in options]
-        if options:
-            lines.append(f"- {group}: {', '.join(options)}")
-    lines += ["", "Keys: `GROUP.KEY=VALUE`, e.g. flow.layers=0, algo.learning_rate=1e-4, seed=3."]
+    lines += [group_line(g, c) for g, c in default_choices("train").items()]
+    lines += [
+        "",
+        "Keys: `GROUP.KEY=VALUE`, e.g. flow.layers=0, algo.learning_rate=1e-4; the top-level "
+        "ones (seed, presets) in conf/train.yaml.",
+    ]
     return "\n".join(lines)

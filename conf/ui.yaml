@@ -4,4 +4,4 @@ defaults:
   - tracking: default
   - _self_
 
-port: 5000     # on 127.0.0.1 only
+port: 5000     # on 127.0.0.1 only; given as port=N (there is no --port)

@@ -78,3 +78,31 @@ def test_defaults_are_shown_from_conf_with_units(helps: dict[str, str]) -> None:
 def test_loading_others_runs_is_said_to_unpickle(helps: dict[str, str]) -> None:
     for name in ("play", "eval-offsets", "train"):
         assert "unpickle" in helps[name], name
+
+
+def test_train_help_lists_every_group_and_preset_in_one_line_with_its_docs(
+    helps: dict[str, str],
+) -> None:
+    from cnfctl.cli_help import GROUPS, group_line
+    from cnfctl.config import default_choices, presets
+
+    text = helps["train"]
+    for group, chosen in default_choices("train").items():
+        assert group in GROUPS, group  # every group says what it sets and where it is documented
+        assert group_line(group, chosen) in text, group
+        assert GROUPS[group][1].startswith("docs/") and GROUPS[group][1] in text
+    for name, about in presets().items():
+        assert f"- {name}: {about}" in text, name
+    assert "conf/GROUP/OPTION.yaml" in text
+
+
+def test_ui_help_is_true_and_the_port_has_one_way(helps: dict[str, str], tmp_path) -> None:
+    """Start-up takes about 5 s (measured; not ~20 s), the port is `port=N` only: `--port` is
+    not offered and is a one-line error naming `port=N`."""
+    text = helps["ui"]
+    assert "about 5 s" in text and "20 s" not in text
+    assert "port=N" in text and "--port" not in text
+    proc = run_command([CNFCTL, "ui", "--port", "5055"], tmp_path, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr == "error: give the port as port=5055 (conf/ui.yaml), not --port\n"
+    assert not (tmp_path / "mlflow.db").exists() and not proc.stdout
