@@ -214,3 +214,38 @@ def test_ui_refuses_a_port_in_use_and_a_bad_port_in_one_line(tmp_path: Path) -> 
     bad = run_command([CNFCTL, "ui", "port=99999"], tmp_path, _env(tmp_path), 120)
     assert bad.returncode == 2
     assert bad.stderr == "error: port=99999 must be a port number in 1..65535\n"
+
+
+def test_each_configuration_has_its_aggregate_run_ended_with_its_seeds(tmp: Path) -> None:
+    """A sweep of two policies (no training: its runs written as a launcher would): an
+    aggregate run per policy over that policy's FINISHED seeds only, ended with their roll-up;
+    the parent pools nothing; resuming an aggregate run is a one-line error naming the parent."""
+    from cnfctl.errors import ConfigError
+    from cnfctl.experiments.launch.sweep import create_runs, prepare, resume
+
+    uri = f"sqlite:///{tmp}/mlflow.db"
+    overrides = ["policy=cnf_ti,nn", "seed=0,1", *TINY, f"tracking.uri={uri}", f"train.out={tmp}"]
+    tracking.configure(uri)
+    parent_id, jobs = create_runs(prepare(overrides, env_check=False), overrides, "cnfctl train")
+    ends = {(0, "cnf_ti"): 1.0, (1, "cnf_ti"): 0.5, (0, "nn"): 0.25, (1, "nn"): None}
+    for job in jobs:
+        value = ends[(job.cfg["seed"], job.cfg["policy"]["name"])]
+        if value is not None:
+            tracking.log_metrics(job.run_id, {tracking.SUCCESS: value}, step=80)
+        tracking.terminate(job.run_id, "FINISHED" if value is not None else "KILLED")
+    tracking.update_parent(parent_id)
+    parent = tracking.get_run(parent_id)
+    holders = {h.data.tags["policy"]: h for h in tracking.child_runs(parent, aggregates=True)}
+    assert len(tracking.child_runs(parent)) == 4 and sorted(holders) == ["cnf_ti", "nn"]
+    assert holders["cnf_ti"].info.status == "FINISHED" and holders["nn"].info.status == "KILLED"
+    cnf_ti, nn = holders["cnf_ti"].data.metrics, holders["nn"].data.metrics
+    assert (cnf_ti[tracking.SUCCESS], cnf_ti[tracking.STD], cnf_ti["seeds_done"]) == (0.75, 0.25, 2)
+    assert (nn[tracking.SUCCESS], nn["seeds_done"], nn["seeds_total"]) == (0.25, 1, 2)
+    title = holders["nn"].data.tags["cnfctl.title"]
+    assert title == f"nn · seeds 0,1 · ppo {' '.join(TINY[1:])}"
+    assert holders["nn"].info.run_name == title[:39].rstrip() + "…"
+    assert parent.info.status == "KILLED" and tracking.SUCCESS not in parent.data.metrics
+    assert parent.data.tags["cnfctl.varies"] == "policy: cnf_ti, nn"
+    assert parent.data.tags["eval_success"].startswith("cnf_ti: 0.75 ± 0.25 (2 of 2 seeds); nn: ")
+    with pytest.raises(ConfigError, match=f"resume its sweep, --resume {parent_id}"):
+        resume(holders["nn"].info.run_id, [f"tracking.uri={uri}"])

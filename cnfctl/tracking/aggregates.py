@@ -238,6 +238,7 @@ def update_aggregate(
     children = list(children) if children is not None else child_runs(parent)
     if not children:
         return
+    children.sort(key=lambda c: c.info.start_time or 0)  # the configurations in sweep order
     stats = aggregate(children)
     holders = {h.data.tags.get("cnfctl.label", ""): h for h in child_runs(parent, aggregates=True)}
     done = int(sum(st["seeds_done"] for st in stats.values()))

@@ -480,6 +480,11 @@ def _resume_targets(run: Any) -> tuple[str | None, list[Any]]:
     its launcher is gone), else a one-line error."""
     children = tracking.child_runs(run)
     run_id = run.info.run_id
+    if run.data.tags.get("cnfctl.role") == tracking.AGGREGATE_ROLE:
+        raise ConfigError(
+            f"run '{run_id}' is a configuration's aggregate, it trains nothing: resume its "
+            f"sweep, --resume {run.data.tags.get('mlflow.parentRunId')}"
+        )
     if children:
         if tracking.run_alive(run):
             raise ConfigError(
