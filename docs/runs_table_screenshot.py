@@ -2,98 +2,53 @@
 
     python docs/runs_table_screenshot.py URL OUT.png
 
-URL is a link `cnfctl ui` printed (the runs table of an experiment with the view `cnfctl`).
-Chromium (Debian: `apt-get install chromium`) is driven over its DevTools protocol with aiohttp
-(installed with MLflow): a fresh profile, the shared-view banner dismissed, then a PNG of the page.
-Not part of the package or its tests.
+URL is the first link `cnfctl ui` printed (the runs table of `train` in the view `cnfctl`).
+Debian's chromium is driven by playwright (`make browser` installs both, as for
+tests/test_ui_browser.py): a fresh profile, a 1400×600 window, the shared-view banner dismissed,
+then a PNG of the page. Not part of the package or its tests.
 """
 
 from __future__ import annotations
 
-import asyncio
-import base64
-import itertools
-import json
-import os
-import signal
-import subprocess
+import shutil
 import sys
 import tempfile
-import time
-import urllib.request
 
-import aiohttp
-
-SIZE = (1600, 600)
-PORT = 9333
-
-
-async def call(ws, ids, method: str, **params):
-    i = next(ids)
-    await ws.send_str(json.dumps({"id": i, "method": method, "params": params}))
-    while True:
-        msg = json.loads((await ws.receive()).data)
-        if msg.get("id") == i:
-            if "error" in msg:
-                raise RuntimeError(msg["error"])
-            return msg.get("result", {})
+SIZE = {"width": 1400, "height": 600}
+#: Chromium's flags: headless, no network of its own (updates, sync, QUIC).
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+#: MLflow's button that dismisses the banner saying a shared view is shown.
+DISMISS = '[data-component-id="mlflow.experiment_page.shared_view.dismiss"]'
 
 
-async def js(ws, ids, expression: str):
-    r = await call(ws, ids, "Runtime.evaluate", expression=expression, returnByValue=True)
-    return r.get("result", {}).get("value")
+def shoot(url: str, out: str) -> None:
+    """Open ``url`` in a fresh headless Chromium, wait for the table, write a PNG to ``out``."""
+    from playwright.sync_api import sync_playwright
 
-
-def chromium() -> tuple[subprocess.Popen, str]:
-    profile = tempfile.mkdtemp(prefix="chromium-")
-    proc = subprocess.Popen(
-        ["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-         "--disable-background-networking", "--disable-component-update", "--no-first-run",
-         "--disable-sync",
-         f"--user-data-dir={profile}", f"--remote-debugging-port={PORT}",
-         f"--window-size={SIZE[0]},{SIZE[1]}", "about:blank"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-    )  # fmt: skip
-    for _ in range(60):
-        try:
-            pages = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{PORT}/json").read())
-            pages = [p for p in pages if p["type"] == "page"]
-            if pages:
-                return proc, pages[0]["webSocketDebuggerUrl"]
-        except OSError:
-            pass
-        time.sleep(0.5)
-    raise SystemExit("chromium did not start")
-
-
-#: Buttons clicked before the shot, by MLflow's data-component-id: hide the shared-view banner.
-CLICK = """(() => { let n = 0;
-  for (const b of document.querySelectorAll('button')) {
-    const id = b.getAttribute('data-component-id') || '';
-    if (id === 'mlflow.experiment_page.shared_view.dismiss') { b.click(); n++; } }
-  return n; })()"""
-
-
-async def shoot(url: str, out: str) -> None:
-    proc, ws_url = chromium()
-    ids = itertools.count(1)
-    try:
-        async with aiohttp.ClientSession() as s, s.ws_connect(ws_url, max_msg_size=0) as ws:
-            await call(ws, ids, "Page.enable")
-            await call(
-                ws, ids, "Emulation.setDeviceMetricsOverride",
-                width=SIZE[0], height=SIZE[1], deviceScaleFactor=1, mobile=False,
-            )  # fmt: skip
-            await call(ws, ids, "Page.navigate", url=url)
-            await asyncio.sleep(15)
-            print("buttons clicked:", await js(ws, ids, CLICK))
-            await asyncio.sleep(4)
-            shot = await call(ws, ids, "Page.captureScreenshot", format="png")
-            with open(out, "wb") as f:
-                f.write(base64.b64decode(shot["data"]))
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
+    with tempfile.TemporaryDirectory(prefix="chromium-") as profile, sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            profile, executable_path=shutil.which("chromium") or "/usr/bin/chromium",
+            args=ARGS, headless=True, viewport=SIZE,
+        )  # fmt: skip
+        page = ctx.new_page()
+        page.goto(url)
+        page.get_by_text("seeds_done").first.wait_for(timeout=60_000)
+        page.wait_for_timeout(3000)
+        for button in page.locator(DISMISS).all():
+            button.click()
+        page.wait_for_timeout(1000)
+        page.screenshot(path=out)
+        ctx.close()
 
 
 if __name__ == "__main__":
-    asyncio.run(shoot(sys.argv[1], sys.argv[2]))
+    shoot(sys.argv[1], sys.argv[2])

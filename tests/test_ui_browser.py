@@ -183,7 +183,8 @@ HEADERS = """() => [...document.querySelectorAll('.ag-header-cell[col-id]')]
     r.selectNodeContents(el);
     const cut = el.scrollWidth > el.clientWidth + 1
       || r.getBoundingClientRect().right > c.getBoundingClientRect().right;
-    return {text, cut, right: c.getBoundingClientRect().right, width: window.innerWidth}; })"""
+    const grid = c.closest('.ag-root-wrapper').getBoundingClientRect();
+    return {text, cut, right: c.getBoundingClientRect().right, width: grid.right}; })"""
 #: The run ids of the table's rows, top to bottom.
 ROWS = """() => [...document.querySelectorAll('.ag-center-cols-container .ag-row')]
   .sort((a, b) => a.getAttribute('row-index') - b.getAttribute('row-index'))
@@ -210,7 +211,7 @@ def test_the_runs_table_is_readable_and_sorted_by_the_final_eval_success(ui: dic
     for key in _names(VIEW_COLUMNS):
         assert headers.get(key) is False, (key, headers)  # shown, and not cut
     assert not any(headers.values()), headers  # no header is cut
-    assert all(h["right"] <= h["width"] for h in cells), cells  # all within the window
+    assert all(h["right"] <= h["width"] for h in cells), cells  # within the table: no scrolling
     found = runs(ui["tmp"])
     assert len(rows) == len(found)
     values = [found[r].data.metrics.get(tracking.SUCCESS) for r in rows]

@@ -42,18 +42,18 @@ CHART_TAG = f"mlflow.sharedViewState.{CHART_KEY}"
 #: Query of the links :func:`serve` prints: the model-training side of the UI and a view.
 LINK_QUERY = f"workflowType=machine_learning&viewStateShareKey={VIEW_KEY}"
 CHART_QUERY = f"workflowType=machine_learning&viewStateShareKey={CHART_KEY}&compareRunsMode=CHART"
-#: The columns of the views: what compares training runs and aggregates at a glance, the
-#: final evaluation (on an aggregate its mean over seeds) and each evaluation beside its
-#: training counterpart (MLflow orders metric columns by name: :data:`cnfctl.tracking.SUCCESS`),
-#: and the seeds an aggregate has. Every header fits MLflow's fixed column width (100 px, 13
-#: characters) and every column the width of a 1400 px window beside the run names, which say
-#: policy, learner, groups and seed first (so no tag columns; the tags ``policy``, ``algo``,
-#: ``exploration``, ``seed`` filter and group).
+#: The columns of the views: what compares training runs and aggregates at a glance: the
+#: final eval success (on an aggregate its mean and std over seeds) beside the held-out one,
+#: the eval return beside the training return (MLflow orders metric columns by name:
+#: :data:`cnfctl.tracking.SUCCESS`), and the seeds an aggregate has. Every header fits
+#: MLflow's fixed column width (100 px, 13 characters) and every column a 1400 px window beside
+#: the fixed ones (run name, created, duration); the run names say policy, learner, groups and
+#: seed first, so no tag columns (the tags ``policy``, ``algo``, ``exploration``, ``seed``
+#: filter and group), and the training success is in the charts.
 VIEW_COLUMNS = (
     f"metrics.`{tracking.SUCCESS}`",
     f"metrics.`{tracking.HELDOUT}`",
     f"metrics.`{tracking.STD}`",
-    f"metrics.`{tracking.TRAIN_SUCCESS}`",
     f"metrics.`{tracking.RETURN}`",
     f"metrics.`{tracking.TRAIN_RETURN}`",
     "metrics.`seeds_done`",

@@ -251,13 +251,21 @@ def update_aggregate(
         if holder is not parent:
             _update_holder(holder, st)
     log_metrics(parent_id, counts, step=done)
+    _describe_parent(parent, stats)
+
+
+def _describe_parent(parent: Any, stats: Mapping[str, Mapping[str, float]]) -> None:
+    """A parent's tag ``eval_success`` and description: its aggregate, or one line per
+    configuration named by what tells it apart (:func:`distinct_labels`)."""
     if len(stats) > 1:
         short = distinct_labels(list(stats))
-        stats = {short[label]: st for label, st in stats.items()}
-    text = aggregate_text(stats if len(stats) > 1 else {"": next(iter(stats.values()))})
-    title = parent.data.tags.get("cnfctl.title", "")
-    set_tags(parent_id, {"eval_success": text.replace("\n", "; "),
-                         "mlflow.note.content": _note(title, text)})  # fmt: skip
+        text = aggregate_text({short[label]: st for label, st in stats.items()})
+    else:
+        text = aggregate_text({"": next(iter(stats.values()))})
+    note = _note(parent.data.tags.get("cnfctl.title", ""), text)
+    set_tags(
+        parent.info.run_id, {"eval_success": text.replace("\n", "; "), "mlflow.note.content": note}
+    )
 
 
 def _update_holder(holder: Any, st: Mapping[str, float]) -> None:

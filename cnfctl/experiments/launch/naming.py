@@ -160,7 +160,8 @@ def aggregate_title(
     return " · ".join(x for x in (apart, seeds_text(points), rest) if x)
 
 
-#: The tags that name a configuration in the UI's columns (cnfctl/experiments/ui.py).
+#: The tags that name a configuration, by which the UI filters and groups (its chart view by
+#: ``policy``).
 NAMING_TAGS = ("policy", "algo", "exploration", "preset")
 
 
