@@ -565,9 +565,9 @@ def ui(
     """The MLflow UI on the project's store (tracking.uri), bound to 127.0.0.1.
 
     Every experiment opens on its runs table in the view `cnfctl`: the final eval success (on
-    a configuration's aggregate run its mean ± std over seeds) beside the held-out and the
-    training success, the eval return beside the training return, the seeds done; the run names
-    lead with policy, learner and seed. `train` also opens in a chart view that leads with
+    a configuration's aggregate run its mean ± std over seeds) beside the held-out success, the
+    eval return beside the training return, the seeds done; the run names lead with policy,
+    learner and seed. `train` also opens in a chart view that leads with
     success and return, the seeds grouped by policy (docs/experiments.md, "Comparing runs in
     the MLflow UI"). The links are printed once the server answers (about 5 s). Ctrl-C or
     SIGTERM stops the server and all its processes. Defaults are in conf/ui.yaml; the port is

@@ -307,6 +307,10 @@ def test_the_chart_view_leads_with_success_and_return_grouped_by_policy(ui: dict
 
 
 def test_the_ui_terminal_holds_no_traceback(ui: dict, browser) -> None:
+    """Also what its help says: given as `port=N`, it is up within seconds ("about 5 s")."""
+    assert "about 5 s" in ui["lines"][0] and ui["links"][0].startswith(ui["base"] + "/#/")
+    up = next(ln for ln in ui["lines"] if ln.startswith("MLflow UI up after "))
+    assert int(up.split()[4]) <= 30, up  # 5-10 s measured on 2 busy cores
     visit(browser, ui["links"][0], "seeds_done")
     log = ui["log"].read_text()
     assert "Traceback" not in log and "presigned" not in log.lower(), log[-3000:]
