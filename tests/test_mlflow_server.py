@@ -86,7 +86,7 @@ def test_eight_parallel_trains_against_an_mlflow_server(server: str, tmp_path: P
     children = tracking.child_runs(parent)
     assert sorted(int(c.data.tags["seed"]) for c in children) == list(range(8))
     assert parent.data.metrics["seeds_done"] == 8 and parent.data.metrics["seeds_total"] == 8
-    client_keys = {"epoch", "return_mean", "success_rate", "eval_success_rate"}
+    client_keys = {"epoch", tracking.TRAIN_RETURN, tracking.TRAIN_SUCCESS, tracking.SUCCESS}
     for child in children:
         assert child.info.status == "FINISHED", child.data.tags
         folder = Path(child.data.tags["cnfctl.run_dir"])
@@ -96,7 +96,7 @@ def test_eight_parallel_trains_against_an_mlflow_server(server: str, tmp_path: P
         assert tracking.logged_steps(child.info.run_id) == {int(r["env_steps"]) for r in rows}
         assert client_keys <= set(child.data.metrics)
         # every metric of the run folder's last row reached the server with its value
-        for key, value in rows[-1].items():
+        for key, value in tracking.mlflow_names(rows[-1]).items():  # under MLflow's names
             if key != "env_steps" and value not in ("", "nan"):
                 assert child.data.metrics[key] == pytest.approx(float(value)), key
         assert child.data.params["seed"] == child.data.tags["seed"]

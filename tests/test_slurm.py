@@ -28,6 +28,8 @@ from pathlib import Path
 import pytest
 from conftest import CNFCTL, TINY, cli_env, run_cli
 
+from cnfctl import tracking
+
 pytestmark = [
     pytest.mark.slow,
     pytest.mark.filterwarnings("ignore::DeprecationWarning"),
@@ -226,7 +228,7 @@ def test_a_sweep_runs_as_a_job_array_and_every_run_finishes(tmp_path):
     ]
     for r in kids:
         assert r.info.status == "FINISHED"
-        assert {"eval_success_rate", "eval_return", "return_mean"} <= set(r.data.metrics)
+        assert {tracking.SUCCESS, tracking.RETURN, tracking.TRAIN_RETURN} <= set(r.data.metrics)
     (script,) = (tmp_path / "runs" / "submitit").rglob("*_submission.sh")
     text = script.read_text()
     assert "#SBATCH --array=0-3%4" in text  # one array task per run

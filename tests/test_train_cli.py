@@ -178,7 +178,7 @@ def test_slurm_launcher_runs_through_submitits_local_executor(tmp):
     assert proc.returncode == 0, proc.stderr
     kids = children(tmp, parent_id(proc))
     assert len(kids) == 2 and all(r.info.status == "FINISHED" for r in kids)
-    assert all("eval_success_rate" in r.data.metrics for r in kids)
+    assert all(tracking.SUCCESS in r.data.metrics for r in kids)
     logs = list((tmp / "runs" / "submitit").rglob("*_log.out"))
     assert len(logs) == 2  # the jobs ran as submitit jobs (one log each)
 
@@ -245,7 +245,7 @@ def test_interrupted_run_resumes_to_exactly_the_configured_budget(tmp, uninterru
     assert steps == [80 * e for e in range(1, 9)]  # every epoch once, 8 x 2 x 40 env steps
     assert json.loads((folder / "final.json").read_text())["env_steps"] == 640
     assert deterministic_rows(folder) == ref_rows  # as if it had never been interrupted
-    assert [v for _, v in history(tmp, run_id, "return_mean")] == [
+    assert [v for _, v in history(tmp, run_id, tracking.TRAIN_RETURN)] == [
         r["return_mean"] for r in ref_rows
     ]
     parent = client(tmp).get_run(run.data.tags["mlflow.parentRunId"])

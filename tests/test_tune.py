@@ -11,6 +11,8 @@ from pathlib import Path
 import pytest
 from conftest import CNFCTL, QUICK_END, run_command
 
+from cnfctl import tracking
+
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
@@ -55,7 +57,7 @@ def test_study_runs_three_trials_then_a_rerun_runs_exactly_one_more(tmp_path, mo
     assert len(kids) == 3 and len(parents) == 1
     assert all(r.data.tags["tune.state"] == "COMPLETE" for r in kids)
     assert all("algo.learning_rate" in r.data.params for r in kids)
-    assert all("success_rate" in r.data.metrics and "objective" in r.data.metrics for r in kids)
+    assert all({tracking.TRAIN_SUCCESS, "objective"} <= set(r.data.metrics) for r in kids)
     summary = (tmp_path / "tune" / "cnf_ti" / "summary.md").read_text()
     assert "Best value" in summary and "## Top 5 trials" in summary
     # fANOVA importances of every searched key (normalized: they sum to 1), and their plot
