@@ -1,7 +1,7 @@
 """A tracking server killed in the middle of a training run: the run stops within the bounded
 wait (``tracking.timeout``) with a one-line error that says how to continue, keeps every epoch
 it trained (its last checkpoint is its last epoch), and `--resume` finishes it on the restarted
-server with each epoch's metrics logged once."""
+server with each epoch's metrics logged once, and without MLflow's own "View run" lines."""
 
 from __future__ import annotations
 
@@ -86,6 +86,7 @@ def test_a_run_whose_server_dies_stops_within_the_wait_keeps_its_epochs_and_resu
             capture_output=True, text=True, timeout=600,
         )  # fmt: skip
         assert res.returncode == 0, res.stderr
+        assert "View run" not in res.stdout + res.stderr  # cnfctl prints its own links
         import mlflow
 
         client = mlflow.MlflowClient(url)
