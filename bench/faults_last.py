@@ -307,3 +307,60 @@ def hints_that_work(tmp: Path) -> Outcome:
     one_line_error(out, cli(tmp, "train", *TINY, "train.out=x:y=z"), "\"train.out='x:y=z'\"")
     out.left = describe(tmp)
     return out
+
+
+def _server(tmp: Path, port: int) -> subprocess.Popen:
+    """``mlflow server`` on ``port`` over ``tmp/server.db``, once it answers."""
+    import sys
+    import time
+    import urllib.request
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(port),
+         "--backend-store-uri", f"sqlite:///{tmp}/server.db", "--workers", "1",
+         "--artifacts-destination", str(tmp / "server-artifacts")],
+        cwd=tmp, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    for _ in range(240):
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=2):  # noqa: S310
+                return proc
+        except OSError:
+            time.sleep(0.5)
+    raise RuntimeError("mlflow server did not start")
+
+
+@case
+def tracking_server_dies_mid_run(tmp: Path) -> Outcome:
+    """The tracking server is killed after epoch 2: the run stops within the bounded wait
+    (tracking.timeout=20) with one error line naming --resume, every epoch trained is
+    checkpointed, and --resume finishes it on the restarted server."""
+    import socket
+    import time
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    url, out = f"http://127.0.0.1:{port}", Outcome()
+    args = [*TINY, "train.epochs=12", "train.checkpoint_every=1", f"tracking.uri={url}"]
+    server = _server(tmp, port)
+    proc = start(tmp, "train", *args, "tracking.timeout=20")
+    ckpt = wait_for(tmp, "runs/train/train/*/checkpoints/epoch_0002/state.json", proc)
+    os.killpg(server.pid, signal.SIGKILL)
+    killed = time.monotonic()
+    _, err = proc.communicate(timeout=600)
+    waited = time.monotonic() - killed
+    run_id = ckpt.parents[2].name
+    errors = [ln for ln in err.splitlines() if ln.startswith("error: ")]
+    out.code, out.traceback = proc.returncode, "Traceback" in err
+    out.expect(len(errors) == 1 and f"--resume {run_id}" in err, "no one-line error with --resume")
+    out.expect(waited < 110, f"stopped {waited:.0f} s after the server died")
+    server = _server(tmp, port)
+    try:
+        res = cli(tmp, "train", "--resume", run_id, f"tracking.uri={url}")
+    finally:
+        os.killpg(server.pid, signal.SIGTERM)
+    out.expect(res.returncode == 0, f"resume: exit {res.returncode}")
+    out.expect((ckpt.parents[2] / "final.json").is_file(), "resume did not finish the run")
+    out.left = f"stopped {waited:.0f} s after the server died; resumed"
+    return out

@@ -165,6 +165,7 @@ def demo_pointmass(
     typer.echo(f"figure:       {result.figure}")
     typer.echo(f"trajectories: {result.trajectories}")
     typer.echo(f"final consensus error (max pairwise distance): {result.final_error:.3g}")
+    typer.echo(f"mlflow run:   {result.run_id} ({cfg.tracking.uri}; cnfctl ui shows it)")
 
 
 # --- commands of the environment, training and analysis are registered below -----------------
@@ -209,6 +210,7 @@ def demo_dualarm(
     typer.echo(f"success: {result.successes}/{result.episodes}")
     typer.echo(f"gif:       {result.gif}")
     typer.echo(f"distances: {result.distances}")
+    typer.echo(f"mlflow run: {result.run_id}")
 
 
 @app.command("train")

@@ -68,6 +68,7 @@ def test_demo_is_logged_to_mlflow(tmp_path: Path) -> None:
     assert len(runs) == 1
     run_ = runs[0]
     assert run_.data.params["n"] == "3" and run_.info.status == "FINISHED"
+    assert f"mlflow run:   {run_.info.run_id} (" in res.stdout  # the demo says which run it is
     data = np.load(out / "trajectories.npz")
     assert run_.data.metrics["final_consensus_error"] == pytest.approx(
         pairwise(data["x"])[:, -1].max()
