@@ -171,3 +171,53 @@ def ui_sweep(tmp_path_factory: pytest.TempPathFactory, template_db: Path) -> dic
     assert proc.returncode == 0, proc.stderr
     parent = proc.stdout.strip().splitlines()[-1].split(":", 1)[1].strip()
     return {"tmp": tmp, "parent": parent, "stderr": proc.stderr}
+
+
+def stopped_run(tmp: Path, *args: str, experiment: str = "train", epoch: int = 2) -> Path:
+    """The run folder of ``cnfctl train ARGS experiment=EXPERIMENT`` in ``tmp``, stopped by
+    SIGTERM once its checkpoint of epoch ``epoch`` is written (exit 143 checked)."""
+    import signal
+
+    proc = subprocess.Popen(
+        [CNFCTL, "train", *args, f"experiment={experiment}"],
+        cwd=tmp,
+        env=cli_env(tmp),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    pattern = f"runs/train/{experiment}/*/checkpoints/epoch_{epoch:04d}/state.json"
+    ckpt = wait_for_file(pattern, tmp, proc)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    return ckpt.parents[2]
+
+
+@pytest.fixture
+def small_disk(tmp: Path):
+    """``mount(name, size)``: a tmpfs of ``size`` (e.g. ``"64k"``) at ``tmp/name`` (root only;
+    unmounted afterwards)."""
+    import shutil
+
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a small tmpfs needs root and mount(8)")
+    mounted: list[Path] = []
+
+    def mount(name: str, size: str) -> Path:
+        where = tmp / name
+        where.mkdir()
+        done = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
+            capture_output=True,
+        )
+        if done.returncode != 0:
+            pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
+        mounted.append(where)
+        return where
+
+    try:
+        yield mount
+    finally:
+        for where in mounted:
+            subprocess.run(["umount", "-l", str(where)], check=False)

@@ -137,27 +137,10 @@ TUNE = [
 # ----------------------------------------------------------------------------- disk full
 
 
-@pytest.fixture
-def small_disk(tmp: Path):
-    """A 160 KiB tmpfs at ``tmp/full`` (root only; unmounted afterwards)."""
-    if os.geteuid() != 0 or shutil.which("mount") is None:
-        pytest.skip("mounting a small tmpfs needs root and mount(8)")
-    where = tmp / "full"
-    where.mkdir()
-    done = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=160k", "tmpfs", str(where)], capture_output=True
-    )
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
-    try:
-        yield where
-    finally:
-        subprocess.run(["umount", "-l", str(where)], check=False)
-
-
 def test_a_full_disk_fails_the_run_in_one_line_and_resume_leaves_no_partial_checkpoint(
-    tmp: Path, small_disk: Path
+    tmp: Path, small_disk
 ) -> None:
+    small_disk = small_disk("full", "160k")
     args = ["train", f"train.out={small_disk}", "train.epochs=6", "train.gif=false", *TINY]
     proc = run(tmp, *args)
     assert proc.returncode == 1 and "Traceback" not in proc.stdout + proc.stderr, proc.stderr

@@ -42,33 +42,42 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture()
-def server(tmp_path: Path):
-    """``mlflow server`` on 127.0.0.1 (SQLite behind it, artifacts served by it); its URL."""
-    port = free_port()
+def start_server(tmp: Path, port: int) -> subprocess.Popen:
+    """``mlflow server`` on 127.0.0.1:``port`` (SQLite ``tmp/server.db`` behind it, artifacts
+    served by it), once it answers /health."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(port)]
-        + ["--backend-store-uri", f"sqlite:///{tmp_path}/server.db", "--workers", "1"]
-        + ["--artifacts-destination", str(tmp_path / "server-artifacts")],
-        cwd=tmp_path,
+        + ["--backend-store-uri", f"sqlite:///{tmp}/server.db", "--workers", "1"]
+        + ["--artifacts-destination", str(tmp / "server-artifacts")],
+        cwd=tmp,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,
     )
-    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 120
+    while True:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=2):  # noqa: S310
+                return proc
+        except OSError:
+            assert proc.poll() is None and time.monotonic() < deadline, "server did not start"
+            time.sleep(0.5)
+
+
+def stop_server(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
+    os.killpg(proc.pid, sig)
+    proc.wait(timeout=30)
+
+
+@pytest.fixture()
+def server(tmp_path: Path):
+    """A started :func:`start_server`; its URL."""
+    port = free_port()
+    proc = start_server(tmp_path, port)
     try:
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                with urllib.request.urlopen(url + "/health", timeout=2):  # noqa: S310
-                    break
-            except OSError:
-                assert proc.poll() is None and time.monotonic() < deadline, "server did not start"
-                time.sleep(0.5)
-        yield url
+        yield f"http://127.0.0.1:{port}"
     finally:
-        os.killpg(proc.pid, signal.SIGTERM)
-        proc.wait(timeout=30)
+        stop_server(proc)
 
 
 def test_eight_parallel_trains_against_an_mlflow_server(server: str, tmp_path: Path) -> None:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import subprocess
 from pathlib import Path
 
 import pytest
@@ -83,25 +82,8 @@ def test_an_unwritable_output_folder_is_one_line_before_the_work(tmp, command):
     assert left(tmp) == {"ro"} and list((tmp / "ro").iterdir()) == []
 
 
-@pytest.fixture
-def small_disk(tmp: Path):
-    """A 64 KiB tmpfs at ``tmp/full`` (root only; unmounted afterwards)."""
-    if os.geteuid() != 0 or shutil.which("mount") is None:
-        pytest.skip("mounting a small tmpfs needs root and mount(8)")
-    where = tmp / "full"
-    where.mkdir()
-    done = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(where)], capture_output=True
-    )
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
-    try:
-        yield where
-    finally:
-        subprocess.run(["umount", "-l", str(where)], check=False)
-
-
 def test_a_full_output_folder_is_one_line_and_leaves_nothing_half_written(tmp, small_disk):
+    small_disk = small_disk("full", "64k")
     proc = run(tmp, "play", str(RUN), "--out", f"{small_disk}/play", "env.horizon=60")
     one_line_error(proc, f"cannot write the output folder {small_disk}/play (No space left")
     assert list(small_disk.iterdir()) == []

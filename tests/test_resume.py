@@ -5,12 +5,11 @@ of metrics.csv and in final.json."""
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 from pathlib import Path
 
 import pytest
-from conftest import CNFCTL, LEARNER_RUNS, QUICK_END, cli_env, run_cli, wait_for_file
+from conftest import CNFCTL, LEARNER_RUNS, QUICK_END, cli_env, run_cli, stopped_run
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -53,19 +52,7 @@ def test_a_run_stopped_by_sigterm_resumes_bit_identical(tmp, algo):
     budget = [*COMMON, *BUDGETS[algo]]
     ref = run_cli(tmp, "train", *budget, "experiment=ref", timeout=600)
     assert ref.returncode == 0, ref.stderr
-    proc = subprocess.Popen(
-        [CNFCTL, "train", *budget, "experiment=cut"],
-        cwd=tmp,
-        env=cli_env(tmp),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    ckpt = wait_for_file("runs/train/cut/*/checkpoints/epoch_0002/state.json", tmp, proc)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 128 + signal.SIGTERM, err
-    folder = ckpt.parents[2]
+    folder = stopped_run(tmp, *budget, experiment="cut")
     assert not (folder / "final.json").exists(), "the run finished before it was stopped"
     res = run_cli(tmp, "train", "--resume", folder.name, timeout=600)
     assert res.returncode == 0, res.stderr
@@ -78,18 +65,7 @@ def test_two_resumes_of_one_run_started_together_train_it_once(tmp):
     import mlflow
 
     budget = [*COMMON, *BUDGETS["ppo"], "train.epochs=8"]
-    proc = subprocess.Popen(
-        [CNFCTL, "train", *budget, "experiment=cut"],
-        cwd=tmp,
-        env=cli_env(tmp),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    ckpt = wait_for_file("runs/train/cut/*/checkpoints/epoch_0002/state.json", tmp, proc)
-    proc.send_signal(signal.SIGTERM)
-    proc.communicate(timeout=120)
-    run_id = ckpt.parents[2].name
+    run_id = stopped_run(tmp, *budget, experiment="cut").name
     resumes = [
         subprocess.Popen(
             [CNFCTL, "train", "--resume", run_id],

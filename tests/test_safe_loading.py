@@ -12,14 +12,14 @@ import os
 import pickle
 import shlex
 import shutil
-import signal
 import subprocess
 import zipfile
 from pathlib import Path
 
+import conftest
 import numpy as np
 import pytest
-from conftest import CNFCTL, QUICK_END, TINY, cli_env, run_cli, wait_for_file
+from conftest import QUICK_END, TINY, run_cli
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -195,19 +195,7 @@ def test_play_refuses_a_model_only_unpickling_could_load(tmp):
 def stopped_run(tmp: Path) -> Path:
     """A tiny PPO run stopped by SIGTERM after its second checkpoint: its run folder."""
     budget = [*TINY, "train.epochs=6", "train.checkpoint_every=1", "env.horizon=40", *QUICK_END]
-    proc = subprocess.Popen(
-        [CNFCTL, "train", *budget],
-        cwd=tmp,
-        env=cli_env(tmp),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    ckpt = wait_for_file("runs/train/train/*/checkpoints/epoch_0002/state.json", tmp, proc)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 128 + signal.SIGTERM, err
-    return ckpt.parents[2]
+    return conftest.stopped_run(tmp, *budget)
 
 
 def _last(folder: Path) -> Path:

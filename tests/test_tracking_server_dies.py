@@ -9,45 +9,16 @@ import csv
 import os
 import signal
 import subprocess
-import sys
 import time
-import urllib.request
-from pathlib import Path
 
 import pytest
 from conftest import CNFCTL, QUICK_END, TINY, wait_for_file
-from test_mlflow_server import free_port
+from test_mlflow_server import free_port, start_server, stop_server
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 TIMEOUT = 20  # tracking.timeout of the run [s]
 EPOCHS = 12
-
-
-def start_server(tmp: Path, port: int) -> subprocess.Popen:
-    """``mlflow server`` on ``port`` over ``tmp/server.db``, once it answers /health."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(port)]
-        + ["--backend-store-uri", f"sqlite:///{tmp}/server.db", "--workers", "1"]
-        + ["--artifacts-destination", str(tmp / "server-artifacts")],
-        cwd=tmp,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    deadline = time.monotonic() + 120
-    while True:
-        try:
-            with urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=2):  # noqa: S310
-                return proc
-        except OSError:
-            assert proc.poll() is None and time.monotonic() < deadline, "server did not start"
-            time.sleep(0.5)
-
-
-def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
-    os.killpg(proc.pid, sig)
-    proc.wait(timeout=30)
 
 
 def test_a_run_whose_server_dies_stops_within_the_wait_keeps_its_epochs_and_resumes(tmp):
@@ -64,7 +35,7 @@ def test_a_run_whose_server_dies_stops_within_the_wait_keeps_its_epochs_and_resu
         )  # fmt: skip
         ckpt = wait_for_file("runs/train/train/*/checkpoints/epoch_0002/state.json", tmp, proc)
     finally:
-        stop(server, signal.SIGKILL)
+        stop_server(server, signal.SIGKILL)
     killed = time.monotonic()
     _, err = proc.communicate(timeout=600)
     waited = time.monotonic() - killed
@@ -93,6 +64,6 @@ def test_a_run_whose_server_dies_stops_within_the_wait_keeps_its_epochs_and_resu
         steps = [m.step for m in client.get_metric_history(run_id, "success_rate")]
         assert client.get_run(run_id).info.status == "FINISHED"
     finally:
-        stop(server)
+        stop_server(server)
     assert len(steps) == len(set(steps)) == EPOCHS, steps
     assert (folder / "final.json").is_file()
