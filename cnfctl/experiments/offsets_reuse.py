@@ -24,8 +24,9 @@ from omegaconf import OmegaConf
 
 from cnfctl import runs
 
-#: Keys of the written config that may differ between the earlier table and this one.
-FREE_KEYS = ("runs", "reuse")
+#: Keys of the written config that may differ between the earlier table and this one (which runs,
+#: whether to reuse, whether a pickle may be loaded: none changes an episode).
+FREE_KEYS = ("runs", "reuse", "trust")
 #: (run id, direction, offset) -> the cell's episodes of that run, episode 0 first.
 Reusable = dict[tuple[str, int, float], list[dict[str, Any]]]
 

@@ -105,6 +105,7 @@ trials: 5
 seed: 0
 out: results/offsets_pooled
 experiment: eval-offsets
+trust: false
 torch_threads: 1
 pool: true
 controller: []
