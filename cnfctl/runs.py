@@ -532,7 +532,12 @@ def versions(packages: Iterable[str] = VERSIONED) -> str:
 def shown_path(path: Path) -> str:
     """``path`` relative to the working directory if it is inside it, a file of the package's
     ``conf/`` as ``conf/…``, else as it is (what outputs meant to be committed write, instead of
-    a machine's absolute folders)."""
+    a machine's absolute folders).
+
+    >>> from cnfctl.config import CONF_DIR
+    >>> shown_path(CONF_DIR / "tune" / "nn.yaml")  # from any working folder
+    'conf/tune/nn.yaml'
+    """
     from cnfctl.config import CONF_DIR
 
     resolved = Path(path).resolve()

@@ -126,7 +126,13 @@ def base_settings(setup: Setup) -> dict[str, Any]:
 
 def how_to_use(dest: Path) -> str:
     """How ``cnfctl train`` composes the tuned config ``dest``: ``tuned=<stem>`` reads only
-    ``conf/tuned/``, so a file written elsewhere (``tune.write_to``) is copied there first."""
+    ``conf/tuned/``, so a file written elsewhere (``tune.write_to``) is copied there first.
+
+    >>> how_to_use(CONF_DIR / "tuned" / "cnf_ti.yaml")
+    'cnfctl train tuned=cnf_ti'
+    >>> how_to_use(Path("elsewhere/best.yaml"))
+    'copy it to conf/tuned/best.yaml, then: cnfctl train tuned=best'
+    """
     if Path(dest).resolve().parent == (CONF_DIR / "tuned").resolve():
         return f"cnfctl train tuned={Path(dest).stem}"
     return f"copy it to conf/tuned/{Path(dest).name}, then: cnfctl train tuned={Path(dest).stem}"
