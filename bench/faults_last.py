@@ -20,13 +20,14 @@ import shutil
 import signal
 import subprocess
 import zipfile
-from collections.abc import Callable
 from pathlib import Path
 
-from faults import (
+from faultkit import (
     CNFCTL,
     TINY,
+    UNPRIVILEGED,
     Outcome,
+    case,
     cli,
     describe,
     env_of,
@@ -40,12 +41,6 @@ from faults import (
 )
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
-CASES: dict[str, Callable[[Path], Outcome]] = {}
-
-
-def case(fn: Callable[[Path], Outcome]) -> Callable[[Path], Outcome]:
-    CASES[fn.__name__] = fn
-    return fn
 
 
 def _run(tmp: Path, *args: str, umask: int | None = None, **env: str):
@@ -232,8 +227,6 @@ def demos_that_cannot_fit(tmp: Path) -> Outcome:
 def unwritable_output_folders(tmp: Path) -> Outcome:
     """demo, report, play and eval-offsets into a read-only folder: one line each, before the
     work, nothing created (as an unprivileged user would see it)."""
-    from faults import UNPRIVILEGED
-
     run = next((CONF.parent / "results" / "runs" / "cnf_ti_fixed_kz150_ars").glob("seed0"))
     (tmp / "ro").mkdir()
     (tmp / "ro").chmod(0o555)
