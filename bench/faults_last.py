@@ -273,10 +273,12 @@ def two_resumes_started_together(tmp: Path) -> Outcome:
     out.expect(codes == [0, 2], f"exit codes {codes}")
     from mlflow.tracking import MlflowClient
 
-    history = MlflowClient(f"sqlite:///{tmp}/m.db").get_metric_history(run_id, "success_rate")
+    from cnfctl.tracking.aggregates import TRAIN_SUCCESS
+
+    history = MlflowClient(f"sqlite:///{tmp}/m.db").get_metric_history(run_id, TRAIN_SUCCESS)
     steps = [m.step for m in history]
-    out.expect(len(steps) == len(set(steps)) == 8, f"{len(steps)} success_rate values")
-    out.left = f"{len(steps)} success_rate values for 8 epochs"
+    out.expect(len(steps) == len(set(steps)) == 8, f"{len(steps)} {TRAIN_SUCCESS} values")
+    out.left = f"{len(steps)} {TRAIN_SUCCESS} values for 8 epochs"
     return out
 
 

@@ -348,38 +348,12 @@ def report(
 ) -> None:
     """Learning curves (mean ± 1 std over seeds per configuration), a per-run table and the
     latest generalization table (Table I) from run folders or an MLflow experiment."""
-    from cnfctl.config import compose
-    from cnfctl.experiments import report as rep
-    from cnfctl.outputs import check_writable
-    from cnfctl.runs import load_runs
+    from cnfctl.experiments.report import report_command
 
     overrides, runs = _report_args(args or [], experiment, notes, offsets_table)
-    uri = str(compose("report", overrides).tracking.uri)
-    if experiment is not None:
-        records = rep.load_store_runs(uri, experiment)
-        name, default_title = experiment, f"Training runs: experiment {experiment}"
-    else:
-        runs = runs if runs is not None else Path("results/runs")
-        records = load_runs(runs)
-        name, default_title = rep.report_names(runs)
-    dest = out or export or Path("runs/reports") / name
-    check_writable(dest, "--out" if out else "--export" if export else "the report folder")
-    if export is not None:
-        for r in records:
-            rep.export_run(r.path, export)
-        records = load_runs(export)
-    text = notes.read_text() if notes is not None else ""
-    table = offsets_table or (
-        rep.offsets_table_for(runs) if runs is not None else rep.latest_offsets_table()
-    )
-    title = title or default_title
-    path = rep.write_report(records, dest, title, text, table)
-    typer.echo(f"report: {path}")
-    if log:
-        typer.echo(f"mlflow run: {rep.log_report(dest, title, uri, name=name)} ({uri})")
-    typer.echo(f"curves: {dest / 'learning_curves.png'}")
-    if table is not None:
-        typer.echo(f"table I: {table}")
+    where = {"out": out, "export": export, "notes": notes, "offsets_table": offsets_table}
+    for line in report_command(overrides, runs, experiment, title, log, **where):
+        typer.echo(line)
 
 
 @app.command("study")

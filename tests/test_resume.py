@@ -11,6 +11,8 @@ from pathlib import Path
 import pytest
 from conftest import CNFCTL, LEARNER_RUNS, QUICK_END, cli_env, run_cli, stopped_run
 
+from cnfctl.tracking.aggregates import TRAIN_SUCCESS  # the training success's MLflow name
+
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
 #: Per learner, the tiny runs' learner settings (conftest.LEARNER_RUNS) at 6 epochs of 40-step
@@ -84,5 +86,5 @@ def test_two_resumes_of_one_run_started_together_train_it_once(tmp):
     assert "\n" not in refusal and "Traceback" not in refusal, refusal
     assert "being resumed by another process" in refusal or "is still RUNNING" in refusal
     client = mlflow.MlflowClient(f"sqlite:///{tmp}/mlflow.db")
-    steps = [m.step for m in client.get_metric_history(run_id, "success_rate")]
+    steps = [m.step for m in client.get_metric_history(run_id, TRAIN_SUCCESS)]
     assert len(steps) == len(set(steps)) == 8, steps

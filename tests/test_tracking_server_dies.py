@@ -15,6 +15,8 @@ import pytest
 from conftest import CNFCTL, QUICK_END, TINY, wait_for_file
 from test_mlflow_server import free_port, start_server, stop_server
 
+from cnfctl.tracking.aggregates import TRAIN_SUCCESS  # the training success's MLflow name
+
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 TIMEOUT = 20  # tracking.timeout of the run [s]
@@ -61,7 +63,7 @@ def test_a_run_whose_server_dies_stops_within_the_wait_keeps_its_epochs_and_resu
         import mlflow
 
         client = mlflow.MlflowClient(url)
-        steps = [m.step for m in client.get_metric_history(run_id, "success_rate")]
+        steps = [m.step for m in client.get_metric_history(run_id, TRAIN_SUCCESS)]
         assert client.get_run(run_id).info.status == "FINISHED"
     finally:
         stop_server(server)

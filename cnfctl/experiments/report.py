@@ -332,3 +332,47 @@ def log_report(
     with tracking.started_run(experiment, name or folder.name, tags) as run_id:
         tracking.log_artifact(run_id, folder)
     return run_id
+
+
+def report_command(
+    overrides: list[str],
+    runs: Path | None,
+    experiment: str | None,
+    title: str | None,
+    log: bool,
+    out: Path | None = None,
+    export: Path | None = None,
+    notes: Path | None = None,
+    offsets_table: Path | None = None,
+) -> list[str]:
+    """``cnfctl report``: the report of the run folders below ``runs`` (default results/runs) or
+    of an MLflow ``experiment``, written to ``out`` (or ``export``, after copying the runs' small
+    files there; default runs/reports/NAME), logged to MLflow if ``log``; the lines to print."""
+    from cnfctl.config import compose
+    from cnfctl.outputs import check_writable
+    from cnfctl.runs import load_runs
+
+    uri = str(compose("report", overrides).tracking.uri)
+    if experiment is not None:
+        records = load_store_runs(uri, experiment)
+        name, default_title = experiment, f"Training runs: experiment {experiment}"
+    else:
+        runs = runs if runs is not None else Path("results/runs")
+        records = load_runs(runs)
+        name, default_title = report_names(runs)
+    dest = out or export or Path("runs/reports") / name
+    check_writable(dest, "--out" if out else "--export" if export else "the report folder")
+    if export is not None:
+        for r in records:
+            export_run(r.path, export)
+        records = load_runs(export)
+    text = notes.read_text() if notes is not None else ""
+    table = offsets_table or (
+        offsets_table_for(runs) if runs is not None else latest_offsets_table()
+    )
+    title = title or default_title
+    lines = [f"report: {write_report(records, dest, title, text, table)}"]
+    if log:
+        lines.append(f"mlflow run: {log_report(dest, title, uri, name=name)} ({uri})")
+    lines.append(f"curves: {dest / 'learning_curves.png'}")
+    return lines + ([f"table I: {table}"] if table is not None else [])

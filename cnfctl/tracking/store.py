@@ -33,6 +33,7 @@ from typing import Any, TypeVar
 from cnfctl import runs
 from cnfctl.errors import ConfigError, first_line, require
 from cnfctl.outputs import check_writable
+from cnfctl.tracking.http import bound_wait
 
 T = TypeVar("T")
 
@@ -141,26 +142,6 @@ def settings(tracking: Mapping[str, Any]) -> tuple[str, str | None, float | None
     """``(uri, artifact_root, timeout)`` of a ``tracking`` config, what :func:`configure` takes
     (a run configured before a key existed has none of it)."""
     return str(tracking["uri"]), tracking.get("artifact_root"), tracking.get("timeout")
-
-
-def bound_wait(seconds: float) -> None:
-    """Bound one MLflow request to an http(s) server, retries included, to about ``seconds``
-    (MLflow's defaults wait about 15 minutes for a dead server): half of it for the back-offs
-    between retries (0, 2f, 4f, ... s, whole seconds f), half for the attempts' timeouts (at
-    least 5 s each, so that a slow answer of a loaded server is not taken for a dead one).
-
-    >>> bound_wait(60); [os.environ[f"MLFLOW_HTTP_REQUEST_{k}"] for k in ("MAX_RETRIES",
-    ...     "BACKOFF_FACTOR", "TIMEOUT")]
-    ['4', '2', '6']
-    """
-    factor = max(1, int(seconds // 28))
-    retries = 0
-    while retries < 4 and factor * (2 ** (retries + 1) - 2) <= seconds / 2:
-        retries += 1
-    os.environ["MLFLOW_HTTP_REQUEST_MAX_RETRIES"] = str(retries)
-    os.environ["MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR"] = str(factor)
-    os.environ["MLFLOW_HTTP_REQUEST_BACKOFF_JITTER"] = "0"
-    os.environ["MLFLOW_HTTP_REQUEST_TIMEOUT"] = str(max(5, int(seconds / 2 / (retries + 1))))
 
 
 def configure(uri: str, artifact_root: str | None = None, timeout: float | None = None) -> str:
