@@ -1,4 +1,4 @@
-# `cnfctl tune policy=cnf_ti [OVERRIDES...]`: an Optuna study of short training runs (cnfctl/experiments/tune.py).
+# `cnfctl tune policy=cnf_ti [OVERRIDES...]`: an Optuna study of short training runs (cnfctl/experiments/tune/tune.py).
 #
 #   cnfctl tune policy=cnf_ti                      # 24 trials x 10^5 env steps, TPE + median pruner
 #   cnfctl tune policy=nn launcher=local launcher.jobs=2

@@ -136,3 +136,97 @@ def test_no_committed_store_or_model_names_a_machines_folders() -> None:
         if any(MACHINE_PATH.search(b.decode("latin-1")) for b in blobs):
             bad.append(str(path.relative_to(REPO)))
     assert not bad, "machine paths in committed stores or models: " + ", ".join(bad)
+
+
+#: Where the text names modules a reader should find: the README, docs/ and conf/.
+NAMING = ("README.md", "docs", "conf")
+#: A file path of the repository's code: ``cnfctl/experiments/launch/slurm.py``,
+#: ``learners/loop.py`` (below cnfctl/) or a bare ``evaluate.py``; and a folder of the package,
+#: ``cnfctl/experiments/tune/``.
+MODULE_PATH = re.compile(
+    r"(?<![\w./-])((?:[A-Za-z_][\w-]*/)*[A-Za-z_]\w*\.py|cnfctl/(?:\w+/)+)(?![\w/-])"
+)
+#: A dotted module name of the package (``cnfctl.experiments.doc_figures``, ``cnfctl.runs.REPLAY``)
+#: whose first part is a part of the package (so that MLflow tags like ``cnfctl.role`` are not).
+DOTTED = re.compile(r"(?<![\w.])cnfctl(?:\.[A-Za-z_]\w*)+")
+
+
+def naming_files() -> list[Path]:
+    files = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+    return files + sorted((REPO / "conf").rglob("*.yaml"))
+
+
+def top_level_names(path: Path) -> set[str]:
+    """The names a module defines at its top level (functions, classes, assignments, imports)."""
+    import ast
+
+    names = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+            names.add(node.name)
+        elif isinstance(node, ast.Assign | ast.AnnAssign):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            names |= {t.id for t in targets if isinstance(t, ast.Name)}
+        elif isinstance(node, ast.Import | ast.ImportFrom):
+            names |= {(a.asname or a.name).split(".")[0] for a in node.names}
+    return names
+
+
+def module_path_exists(ref: str, code: set[str]) -> bool:
+    """Does ``ref`` (a :data:`MODULE_PATH` match) name a file or folder of the repository? A path
+    with a folder resolves from the repository's root or from cnfctl/; a bare file name is any
+    tracked file of that name (``code``: the tracked files' names)."""
+    if "/" not in ref:
+        return ref in code
+    return any((root / ref).exists() for root in (REPO, REPO / "cnfctl"))
+
+
+def dotted_name_exists(ref: str) -> bool:
+    """Does ``ref`` (a :data:`DOTTED` match) name a module of the package, or a name defined at
+    the top level of one? Names whose second part is no module of the package are not module
+    names (MLflow tags: ``cnfctl.role``) and pass."""
+    parts = ref.split(".")
+    if not any((REPO / "cnfctl" / parts[1]).with_suffix(s).exists() for s in (".py", "")):
+        return True
+    for k in range(len(parts), 1, -1):
+        base = REPO.joinpath(*parts[:k])
+        module = base / "__init__.py" if base.is_dir() else base.with_suffix(".py")
+        if module.is_file():
+            return k == len(parts) or parts[k] in top_level_names(module)
+    return False
+
+
+def stale_module_references() -> list[str]:
+    code = {p.name for p in tracked_files()}
+    bad = []
+    for path in naming_files():
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            refs = [m.group(1) for m in MODULE_PATH.finditer(line)]
+            stale = [r for r in refs if not module_path_exists(r, code)]
+            stale += [
+                m.group(0) for m in DOTTED.finditer(line) if not dotted_name_exists(m.group(0))
+            ]
+            bad += [f"{path.relative_to(REPO)}:{n}: {r}" for r in stale]
+    return bad
+
+
+def test_every_module_path_named_in_the_readme_docs_and_conf_exists() -> None:
+    """A module that moved leaves no reference to where it was (README, docs/*.md, conf/)."""
+    bad = stale_module_references()
+    assert not bad, "no such module (moved?):\n" + "\n".join(bad)
+
+
+def test_the_module_path_check_catches_a_moved_module() -> None:
+    code = {p.name for p in tracked_files()}
+    found = [m.group(1) for m in MODULE_PATH.finditer("see `cnfctl/experiments/slurm.py` and")]
+    assert found == ["cnfctl/experiments/slurm.py"]
+    assert not module_path_exists("cnfctl/experiments/slurm.py", code)
+    assert module_path_exists("cnfctl/experiments/launch/slurm.py", code)
+    assert module_path_exists("learners/loop.py", code) and module_path_exists("job.py", code)
+    assert not module_path_exists("nosuchmodule.py", code)
+    assert [m.group(1) for m in MODULE_PATH.finditer("in cnfctl/experiments/tune/ (")] == [
+        "cnfctl/experiments/tune/"
+    ]
+    assert dotted_name_exists("cnfctl.learners.stop.STOP") and dotted_name_exists("cnfctl.role")
+    assert not dotted_name_exists("cnfctl.experiments.slurm")
+    assert not dotted_name_exists("cnfctl.runs.NO_SUCH_NAME")

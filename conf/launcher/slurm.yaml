@@ -2,7 +2,7 @@
 # as the other launchers). `cluster: local` runs the same path through submitit's LocalExecutor
 # (subprocesses on this machine; what the tests use). A local one-node Slurm cluster to try it:
 # scripts/slurm-local.sh up. Jobs that reach their time limit, are preempted or requeued checkpoint
-# and resume in the same MLflow run (cnfctl/experiments/slurm.py).
+# and resume in the same MLflow run (cnfctl/experiments/launch/slurm.py).
 name: slurm
 jobs: 16              # max array tasks running at once (slurm_array_parallelism)
 cluster: slurm        # slurm | local

@@ -1,4 +1,4 @@
-# Search space of `cnfctl tune policy=cnf_ti` (cnfctl/experiments/tune.py). Keys are training config keys
+# Search space of `cnfctl tune policy=cnf_ti` (cnfctl/experiments/tune/space.py). Keys are training config keys
 # (algo.*, controller.*, flow.*, policy.*); each is a range or a list of choices:
 #   KEY: {low: A, high: B}               float, uniform      (add `log: true` for log-uniform)
 #   KEY: {low: A, high: B, type: int}    integer             (`step: S` for a grid)

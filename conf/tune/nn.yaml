@@ -1,4 +1,4 @@
-# Search space of `cnfctl tune policy=nn` (cnfctl/experiments/tune.py): the same PPO knobs as the CNF policies'
+# Search space of `cnfctl tune policy=nn` (cnfctl/experiments/tune/space.py): the same PPO knobs as the CNF policies'
 # spaces, and the MLP's size instead of the flow's and the gains (which the NN policy does not use).
 #   KEY: {low: A, high: B}               float, uniform      (add `log: true` for log-uniform)
 #   KEY: {low: A, high: B, type: int}    integer             (`step: S` for a grid)
