@@ -16,6 +16,7 @@ import typer
 
 from cnfctl.cli_help import conf_option, plain_help, train_epilog, unwrap
 from cnfctl.errors import ConfigError
+from cnfctl.outputs import TABLE_MD
 
 F = TypeVar("F", bound=Callable[..., Any])
 plain_help()
@@ -499,7 +500,7 @@ def eval_offsets(overrides: Overrides = None) -> None:
 
     result = run_eval(compose("eval_offsets", _runs_override(overrides or [])))
     typer.echo(result.table, nl=False)
-    typer.echo(f"table: {result.out / 'table.md'}")
+    typer.echo(f"table: {result.out / TABLE_MD}")
     typer.echo(f"mlflow run: {result.mlflow_run_id}")
 
 
@@ -519,7 +520,7 @@ def eval_heldout(overrides: Overrides = None) -> None:
 
     out, table, rid = run_eval(compose("eval_heldout", overrides or []))
     typer.echo(table, nl=False)
-    typer.echo(f"table: {out / 'table.md'}")
+    typer.echo(f"table: {out / TABLE_MD}")
     typer.echo(f"mlflow run: {rid}")
 
 

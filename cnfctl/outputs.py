@@ -24,6 +24,14 @@ from typing import Any
 
 from cnfctl.errors import ConfigError
 
+#: The files of an evaluation's output folder (``cnfctl eval-offsets``, ``cnfctl eval-heldout``;
+#: ``cnfctl play`` writes its episodes as ``EPISODES`` too). Every one of these names is written
+#: here only (tests/test_structure.py checks it): code elsewhere uses these constants.
+TABLE_CSV = "table.csv"
+TABLE_MD = "table.md"
+#: One row per episode.
+EPISODES = "episodes.csv"
+
 
 def default_out(base: Path, name: str = "") -> Path:
     """A folder that does not exist yet: ``base/<name><YYYYmmdd-HHMMSS>``, with ``-2``, ``-3``…

@@ -280,6 +280,13 @@ RUN_FOLDER_FILES = {
     "rollout.gif",
     "error.txt",
 }
+#: The files of an evaluation's output folder: written as literals only in cnfctl/outputs.py.
+EVAL_OUTPUT_FILES = {"table.csv", "table.md", "episodes.csv"}
+#: The one module that spells each set of file names (code elsewhere uses its constants).
+FILE_NAME_OWNERS = {
+    Path("cnfctl/runs.py"): RUN_FOLDER_FILES,
+    Path("cnfctl/outputs.py"): EVAL_OUTPUT_FILES,
+}
 
 
 def string_constants(path: Path) -> list[tuple[str, int]]:
@@ -360,15 +367,23 @@ def test_learner_names_are_compared_in_the_registry_only() -> None:
     assert not bad, "\n".join(bad)
 
 
-def test_run_folder_file_names_are_written_in_runs_only() -> None:
-    """cnfctl/runs.py owns the run folder: every other module asks a RunFolder for a file."""
+def names_a_file(value: str, files: set[str]) -> bool:
+    """Is the literal ``value`` one of ``files``, or a path ending in or starting with one?"""
+    ends = any(value.endswith(f"/{f}") or value.startswith(f"{f}/") for f in files)
+    return value in files or ends
+
+
+def test_file_names_are_written_by_their_owners_only() -> None:
+    """cnfctl/runs.py owns the run folder: every other module asks a RunFolder for a file;
+    cnfctl/outputs.py owns the evaluation outputs' names (``TABLE_CSV``, ``TABLE_MD``,
+    ``EPISODES``)."""
     bad = [
         f"{path.relative_to(REPO)}:{line} {value!r}"
         for path in MODULES.values()
-        if path.relative_to(REPO) != Path("cnfctl/runs.py")
+        for owner, files in FILE_NAME_OWNERS.items()
+        if path.relative_to(REPO) != owner
         for value, line in string_constants(path)
-        if value in RUN_FOLDER_FILES
-        or any(value.endswith(f"/{f}") or value.startswith(f"{f}/") for f in RUN_FOLDER_FILES)
+        if names_a_file(value, files)
     ]
     assert not bad, "\n".join(bad)
 
@@ -394,15 +409,17 @@ def test_the_learner_name_check_catches_a_comparison(monkeypatch, source, caught
         test_learner_names_are_compared_in_the_registry_only()
 
 
-def test_the_file_name_check_catches_a_literal(monkeypatch) -> None:
-    """A module writing ``folder / "final.json"`` itself fails the run-folder check."""
+@pytest.mark.parametrize("name", ["final.json", "table.md", "episodes.csv"])
+def test_the_file_name_check_catches_a_literal(monkeypatch, name) -> None:
+    """A module writing ``folder / "final.json"`` (or ``out / "table.md"``) itself fails the
+    file-name check."""
     fake = PACKAGE / "experiments" / "_probe_file_name.py"
     monkeypatch.setitem(MODULES, "cnfctl.experiments._probe_file_name", fake)
     monkeypatch.setattr(
-        Path, "read_text", _reading({fake: 'def f(d):\n    return d / "final.json"\n'})
+        Path, "read_text", _reading({fake: f'def f(d):\n    return d / "{name}"\n'})
     )
-    with pytest.raises(AssertionError, match="_probe_file_name.py:2 'final.json'"):
-        test_run_folder_file_names_are_written_in_runs_only()
+    with pytest.raises(AssertionError, match=f"_probe_file_name.py:2 '{name}'"):
+        test_file_names_are_written_by_their_owners_only()
 
 
 def _reading(fakes: dict[Path, str]):

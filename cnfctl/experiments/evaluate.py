@@ -53,7 +53,14 @@ from cnfctl.experiments.references import controller_names, load_reference
 from cnfctl.learners import safe_load
 from cnfctl.learners.heldout import rollout
 from cnfctl.learners.registry import DEFAULT, algo_of, load_policy
-from cnfctl.outputs import atomic_folder, check_output, default_out
+from cnfctl.outputs import (
+    EPISODES,
+    TABLE_CSV,
+    TABLE_MD,
+    atomic_folder,
+    check_output,
+    default_out,
+)
 from cnfctl.runs import RunFolder, RunRecord, load_runs
 
 
@@ -315,7 +322,7 @@ def unreachable_reason(env: Any, offset: float, seed: int) -> str:
 # ----------------------------------------------------------------------------- the command
 
 
-_TABLE_FILES = ("table.csv", "table.md", "episodes.csv", runs.CONFIG)  # what eval-offsets writes
+_TABLE_FILES = (TABLE_CSV, TABLE_MD, EPISODES, runs.CONFIG)  # what eval-offsets writes
 #: The columns of ``episodes.csv`` (eval-offsets and play).
 EPISODE_COLUMNS = [
     "policy", "run", "direction", "offset", "episode", "seed", "is_success", "final_distance",
@@ -348,7 +355,7 @@ def _write_tables(
     out: Path, cfg: DictConfig, cells: list[Cell], rows: list[list[str]], trials: int, seed: int
 ) -> None:
     """``table.csv``, ``table.md``, ``episodes.csv`` (one row per episode) and ``config.yaml``."""
-    with (out / "table.csv").open("w", newline="") as f:
+    with (out / TABLE_CSV).open("w", newline="") as f:
         csv.writer(f).writerows(rows)
     md = markdown_table(rows, trials, bool(cfg.pool), str(cfg.env.start))
     if cfg.start_rule == "relative":
@@ -362,8 +369,8 @@ def _write_tables(
             f"\nRows {', '.join(refs)}: reference controllers (conf/references.yaml), "
             f"hand-written, not learned; horizon {cfg.env.horizon} steps.\n"
         )
-    (out / "table.md").write_text(md)
-    with (out / "episodes.csv").open("w", newline="") as f:
+    (out / TABLE_MD).write_text(md)
+    with (out / EPISODES).open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(EPISODE_COLUMNS)
         for c in cells:

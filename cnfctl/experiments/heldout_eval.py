@@ -35,10 +35,17 @@ from cnfctl.experiments.launch.launchers import map_calls, validate_launcher
 from cnfctl.experiments.references import controller_names
 from cnfctl.learners import heldout, safe_load
 from cnfctl.learners.registry import algo_of
-from cnfctl.outputs import atomic_folder, check_output, default_out
+from cnfctl.outputs import (
+    EPISODES,
+    TABLE_CSV,
+    TABLE_MD,
+    atomic_folder,
+    check_output,
+    default_out,
+)
 from cnfctl.runs import RunFolder
 
-_FILES = ("table.csv", "table.md", "episodes.csv", runs.CONFIG)
+_FILES = (TABLE_CSV, TABLE_MD, EPISODES, runs.CONFIG)
 #: Columns of ``episodes.csv``.
 COLUMNS = [
     "label", "run", "starts", "episode", "seed", "is_success", "final_distance", "return",
@@ -208,7 +215,7 @@ def _write(
     held: list[int],
     evals: list[int],
 ) -> None:
-    with (out / "table.csv").open("w", newline="") as f:
+    with (out / TABLE_CSV).open("w", newline="") as f:
         csv.writer(f).writerows(table)
     md = [
         "# Held-out starts (docs/experiments.md)",
@@ -222,8 +229,8 @@ def _write(
         "|" + " --- |" * len(table[0]),
         *["| " + " | ".join(r) + " |" for r in table[1:]],
     ]
-    (out / "table.md").write_text("\n".join(md) + "\n")
-    with (out / "episodes.csv").open("w", newline="") as f:
+    (out / TABLE_MD).write_text("\n".join(md) + "\n")
+    with (out / EPISODES).open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(COLUMNS)
         for r in rows:

@@ -23,6 +23,7 @@ from typing import Any
 from omegaconf import OmegaConf
 
 from cnfctl import runs
+from cnfctl.outputs import EPISODES
 
 #: Keys of the written config that may differ between the earlier table and this one (which runs,
 #: whether to reuse, whether a pickle may be loaded: none changes an episode).
@@ -52,7 +53,7 @@ def _settings(config: dict[str, Any]) -> dict[str, Any]:
 def reusable(out: Path, config: dict[str, Any], trials: int) -> Reusable:
     """The complete cells of learned runs in the table at ``out`` if it was written with the
     same settings as ``config`` (the config this evaluation writes), else nothing."""
-    earlier, episodes = out / runs.CONFIG, out / "episodes.csv"
+    earlier, episodes = out / runs.CONFIG, out / EPISODES
     if not (earlier.is_file() and episodes.is_file()):
         return {}
     old = OmegaConf.to_container(OmegaConf.load(earlier), resolve=True)

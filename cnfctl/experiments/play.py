@@ -32,11 +32,11 @@ from cnfctl.experiments.evaluate import (
     rollout,
 )
 from cnfctl.learners.registry import algo_of, load_policy
-from cnfctl.outputs import atomic_folder, check_output, default_out, write_gif
+from cnfctl.outputs import EPISODES, atomic_folder, check_output, default_out, write_gif
 from cnfctl.runs import RunFolder, RunRecord
 
 #: What play writes into its output folder.
-PLAY_FILES = ("play.gif", "episodes.csv", runs.CONFIG)
+PLAY_FILES = ("play.gif", EPISODES, runs.CONFIG)
 
 
 @dataclass
@@ -169,7 +169,7 @@ def play(cfg: DictConfig) -> PlayResult:
     rid = record_id(rec)
     with atomic_folder(out, replaces=PLAY_FILES) as tmp:
         write_gif(tmp / "play.gif", frames, float(cfg.gif_fps))
-        with (tmp / "episodes.csv").open("w", newline="") as f:
+        with (tmp / EPISODES).open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(EPISODE_COLUMNS)
             for i, ep in enumerate(episodes):

@@ -21,6 +21,7 @@ import numpy as np
 from cnfctl import runs, tracking
 from cnfctl.errors import ConfigError
 from cnfctl.experiments.figures import EVAL_PANELS, TRAIN_PANELS, plot_curves, run_label
+from cnfctl.outputs import TABLE_MD
 from cnfctl.runs import RunFolder, RunRecord, load_run
 
 #: What an exported run folder keeps (:func:`export_run`).
@@ -80,13 +81,13 @@ def offsets_table_for(runs_folder: Path) -> Path | None:
     """The Table I of a results tree: ``offsets/table.md`` beside ``runs_folder`` (what
     ``cnfctl study`` writes), else the newest of ``cnfctl eval-offsets``
     (:func:`latest_offsets_table`)."""
-    beside = runs_folder.parent / "offsets" / "table.md"
+    beside = runs_folder.parent / "offsets" / TABLE_MD
     return beside if beside.is_file() else latest_offsets_table()
 
 
 def latest_offsets_table(base: Path = Path("runs/eval_offsets")) -> Path | None:
     """The newest ``table.md`` of ``cnfctl eval-offsets`` below ``base`` (None if there is none)."""
-    tables = [p for p in base.glob("*/table.md") if p.is_file()] if base.is_dir() else []
+    tables = [p for p in base.glob(f"*/{TABLE_MD}") if p.is_file()] if base.is_dir() else []
     return max(tables, key=lambda p: (p.stat().st_mtime, str(p))) if tables else None
 
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from cnfctl.experiments.figures import pyplot, save
 from cnfctl.experiments.palette import colour
+from cnfctl.outputs import EPISODES
 
 #: The rows plotted (code name in the episodes) and their curve names.
 PLOTTED = {
@@ -114,11 +115,11 @@ def plot(offsets: list, h500: list, held: list, out: Path) -> Any:
 
 def plot_from(results: Path, out: Path) -> Path:
     """:func:`plot` of the committed episodes of ``results`` into ``out``."""
-    offsets = read(results / "offsets" / "episodes.csv")
-    h500 = read(results / "references" / "offsets_h500" / "episodes.csv")
-    runs = results / "heldout" / "episodes.csv"  # the learned runs' (once re-evaluated)
+    offsets = read(results / "offsets" / EPISODES)
+    h500 = read(results / "references" / "offsets_h500" / EPISODES)
+    runs = results / "heldout" / EPISODES  # the learned runs' (once re-evaluated)
     held = (read(runs) if runs.is_file() else []) + read(
-        results / "references" / "starts" / "episodes.csv"
+        results / "references" / "starts" / EPISODES
     )
     plot(offsets, h500, held, out)
     return out

@@ -25,6 +25,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from cnfctl import runs
+from cnfctl.outputs import EPISODES
 
 #: At most this many missed starts are named per entry (the most often missed first).
 SHOWN = 6
@@ -50,7 +51,7 @@ def _read(path: Path) -> list[dict[str, str]]:
 def start_episodes(results: Path, entry: str) -> list[dict[str, str]]:
     """The replayed evaluation episodes of ``entry``'s runs (see the module doc), with ``seed``
     set to the run's seed; ``[]`` if none is committed."""
-    pooled = results / "failing_starts" / "episodes.csv"
+    pooled = results / "failing_starts" / EPISODES
     rows = [r for r in _read(pooled) if r["entry"] == entry] if pooled.is_file() else []
     if rows:
         return rows
@@ -138,7 +139,7 @@ def _impossible_line(refs: dict[str, list[dict[str, str]]]) -> str:
 
 def failures_markdown(results: Path, entries: Sequence[str], references: Sequence[str]) -> str:
     """The README's section body: per entry, its missed evaluation starts and Table I cells."""
-    offsets = results / "offsets" / "episodes.csv"
+    offsets = results / "offsets" / EPISODES
     table = _read(offsets) if offsets.is_file() else []
     by_policy: dict[str, list[dict[str, str]]] = defaultdict(list)
     for r in table:

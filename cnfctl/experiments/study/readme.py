@@ -28,6 +28,7 @@ from cnfctl.experiments.study import summary
 from cnfctl.experiments.study.failures import failures_markdown
 from cnfctl.experiments.study.summary import fmt_steps, steps_to
 from cnfctl.learners.heldout import wilson
+from cnfctl.outputs import TABLE_MD
 
 
 def read_record(results: Path, name: str = "study.json") -> dict[str, Any]:
@@ -288,7 +289,7 @@ def _table_section(
 ) -> list[str]:
     """A committed table's Markdown; with ``rows``, only the rows of those names (the plan's
     entries and the references) are kept."""
-    table_md = results / folder / "table.md"
+    table_md = results / folder / TABLE_MD
     if not table_md.is_file():
         return ["Not evaluated yet.", ""]
     lines = table_md.read_text().splitlines()

@@ -75,6 +75,7 @@ from cnfctl.experiments.study.readme import (
 )
 from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP
+from cnfctl.outputs import EPISODES, TABLE_CSV, TABLE_MD
 from cnfctl.runs import RunFolder
 
 
@@ -371,7 +372,7 @@ def _same_offsets(out: Path, ev: Any, best: dict[str, Any]) -> bool:
 
     from omegaconf import OmegaConf
 
-    if not (out / "table.csv").is_file() or not (out / runs.CONFIG).is_file():
+    if not (out / TABLE_CSV).is_file() or not (out / runs.CONFIG).is_file():
         return False
     refs = {(name, "reference") for name in controller_names(ev.controller)}
     old = OmegaConf.to_container(OmegaConf.load(out / runs.CONFIG), resolve=True)
@@ -385,11 +386,11 @@ def _same_offsets(out: Path, ev: Any, best: dict[str, Any]) -> bool:
     if old["start_rule"] != new["start_rule"]:
         return False
     if ev.pool:  # pooled: the same runs are listed in episodes.csv
-        with (out / "episodes.csv").open() as f:
+        with (out / EPISODES).open() as f:
             have = {(r["policy"], r["run"]) for r in csv.DictReader(f)}
         want = {(r.policy, record_id(r)) for r in finished_runs(Path(str(ev.runs_dir)))}
         return have == want | refs
-    with (out / "table.csv").open() as f:
+    with (out / TABLE_CSV).open() as f:
         rows = list(csv.reader(f))[1:]
     return {(r[0], r[1]) for r in rows} == {(k, record_id(v)) for k, v in best.items()} | refs
 
@@ -404,7 +405,8 @@ def run_offsets(cfg: dict[str, Any], extra: Sequence[str], store: dict[str, Any]
         out = Path(str(ev.out))
         best = best_per_policy(finished_runs(Path(str(ev.runs_dir))))
         if _same_offsets(out, ev, best):
-            print(f"study: {out}/table.md is up to date (same runs and settings)", file=sys.stderr)
+            up_to_date = f"study: {out / TABLE_MD} is up to date (same runs and settings)"
+            print(up_to_date, file=sys.stderr)
         else:
             what = "every run of" if pool else "the best run of"
             print(f"study: eval-offsets on {what} {', '.join(best)} -> {out}", file=sys.stderr)

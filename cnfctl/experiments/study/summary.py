@@ -23,6 +23,7 @@ import numpy as np
 
 from cnfctl.experiments.figures import policy_name
 from cnfctl.experiments.palette import display_name
+from cnfctl.outputs import TABLE_CSV
 
 #: The kinds of target in the order of the page's columns, with their column headers.
 KINDS = {
@@ -149,7 +150,7 @@ def entry_cells(
         cell = _level_cell(median, fmt_steps(median), goal, "at_most", False)
         cells["steps_to_threshold"] = _partial(cell, runs, planned)
     for kind, folder in OFFSET_FOLDERS.items():
-        ok, trials, _ = offsets_counts(results / folder / "table.csv", name)
+        ok, trials, _ = offsets_counts(results / folder / TABLE_CSV, name)
         if trials:
             goal = goals.get((kind, name))
             need = float(goal["at_least"]) if goal else 0.0
@@ -261,7 +262,7 @@ def table1_markdown(
     """Table I of ``<results>/<folder>/table.csv`` as the paper lays it out: a row per entry of
     ``groups`` (its setting and policy) and per reference controller, the offsets of +z then
     of −z as columns, and the row's total."""
-    table = results / folder / "table.csv"
+    table = results / folder / TABLE_CSV
     rows = offsets_rows(table)
     if not rows:
         return "Not evaluated yet."
