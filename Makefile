@@ -34,8 +34,8 @@ $(BROWSER): $(STAMP)
 
 ## test: the test suite and the package's doctests (about 8 min on 2 cores)
 test: $(STAMP)
-	$(BIN)/ruff check cnfctl tests bench
-	$(BIN)/ruff format --check cnfctl tests bench
+	$(BIN)/ruff check cnfctl tests bench scripts
+	$(BIN)/ruff format --check cnfctl tests bench scripts
 	$(BIN)/pytest -q -n $(JOBS) --dist loadgroup -m "not slow"
 
 ## test-slow: the long checks (e.g. the scripted controller over 20 seeded episodes)
@@ -75,12 +75,12 @@ verify: $(STAMP)
 	$(BIN)/cnfctl verify --study epochs=2 progress=false --out results/verify
 
 lint: $(STAMP)
-	$(BIN)/ruff check cnfctl tests bench
-	$(BIN)/ruff format --check cnfctl tests bench
+	$(BIN)/ruff check cnfctl tests bench scripts
+	$(BIN)/ruff format --check cnfctl tests bench scripts
 
 format: $(STAMP)
-	$(BIN)/ruff format cnfctl tests bench
-	$(BIN)/ruff check --fix cnfctl tests bench
+	$(BIN)/ruff format cnfctl tests bench scripts
+	$(BIN)/ruff check --fix cnfctl tests bench scripts
 
 clean-venv:
 	rm -rf $(VENV)

@@ -20,6 +20,8 @@ import statistics
 import sys
 from pathlib import Path
 
+from cnfctl.runs import REPLAY, RunFolder
+
 THRESHOLD = 0.9
 
 
@@ -68,15 +70,16 @@ def table(tree: Path) -> tuple[str, str]:
     ]
     finals, steps = [], []
     for run in sorted(tree.glob("seed*"), key=lambda p: int(p.name[4:])):
-        final = json.loads((run / "final.json").read_text())
-        metrics = _rows(run / "metrics.csv")
+        folder = RunFolder(run)
+        final = json.loads(folder.final.read_text())
+        metrics = _rows(folder.metrics)
         best = next((r["best_epoch"] for r in reversed(metrics) if r.get("best_epoch")), "")
         s = first_steps(metrics)
         finals.append(float(final["eval_success_rate"]))
         steps.append(s)
         lines.append(
             f"| {run.name[4:]} | {finals[-1]:.2f} | {'never' if s == math.inf else f'{s:.3g}'}"
-            f" | {best} | {failures(run / 'replay_episodes.csv')} |"
+            f" | {best} | {failures(folder / REPLAY)} |"
         )
     med = statistics.median(steps) if steps else math.inf
     summary = (

@@ -21,6 +21,7 @@ import numpy as np
 from cnfctl.config import load_defaults
 from cnfctl.envs.factory import make_env
 from cnfctl.learners.registry import algo_of, load_policy
+from cnfctl.runs import RunFolder
 
 
 def trace(model, env, seed: int, offset: float) -> str:
@@ -52,7 +53,7 @@ def main(argv: list[str]) -> int:
     print(f"+z cell {args.offset:.2f} m; columns: step: lateral gap / e_z [m]")
     try:
         for run in args.runs:
-            model = load_policy(run / "model.zip", algo_of(run))
+            model = load_policy(RunFolder(run).model, algo_of(run))
             print(run.as_posix())
             for j in range(5):
                 print(trace(model, env, j, args.offset))

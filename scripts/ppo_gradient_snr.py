@@ -41,6 +41,7 @@ from cnfctl.config import compose
 from cnfctl.learners import ars, ppo, registry
 from cnfctl.learners.loop import make_vec_env
 from cnfctl.learners.train_config import validate
+from cnfctl.runs import RunFolder
 
 GAINS = "flow.axis_gains=[1000,1000,150]"
 PARAMETRIZATIONS = {
@@ -154,9 +155,9 @@ def axis_directions(model) -> tuple[torch.Tensor, list[torch.Tensor], np.ndarray
 def ars_delta(model) -> torch.Tensor:
     """Δ = w_trained − w_start of ``RUN`` on the PPO policy's searched parameters; the policy is
     set to w_start. w_start is rebuilt as the ARS run began (its config, its seed)."""
-    run_cfg = OmegaConf.to_container(OmegaConf.load(RUN / "config.yaml"), resolve=True)
+    run_cfg = OmegaConf.to_container(OmegaConf.load(RunFolder(RUN).config), resolve=True)
     start = ars.build_model(run_cfg, model.env).policy.mean.state_dict()
-    trained = registry.load_policy(RUN / "model.zip", "ars").policy.mean.state_dict()
+    trained = registry.load_policy(RunFolder(RUN).model, "ars").policy.mean.state_dict()
     names = [n for n, p in model.policy.action_net.named_parameters() if p.requires_grad]
     model.policy.action_net.load_state_dict(start)
     return torch.cat([(trained[n] - start[n]).flatten() for n in names])

@@ -18,6 +18,7 @@ import tempfile
 from pathlib import Path
 
 from cnfctl import runs
+from cnfctl.outputs import EPISODES
 
 CNFCTL = str(Path(sys.executable).with_name("cnfctl"))
 
@@ -27,7 +28,7 @@ def replay(run: Path) -> Path:
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [CNFCTL, "play", str(run), "--episodes", "20", "--out", tmp]
         subprocess.run([*cmd, "seed=1000000", "gif_every=1000"], check=True)
-        shutil.copyfile(Path(tmp) / "episodes.csv", out)
+        shutil.copyfile(Path(tmp) / EPISODES, out)
     return out
 
 

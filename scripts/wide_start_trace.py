@@ -19,6 +19,7 @@ import numpy as np
 from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
 from cnfctl.experiments.evaluate import load_policy
 from cnfctl.learners.population import PopulationMean
+from cnfctl.runs import RunFolder
 
 
 def trace(model, env, seed: int) -> None:
@@ -58,7 +59,7 @@ def main() -> None:
     args = ap.parse_args()
     env = DualArmPegInHoleEnv()
     for run in args.runs:
-        model = load_policy(run / "model.zip", "ars")
+        model = load_policy(RunFolder(run).model, "ars")
         for seed in (int(s) for s in args.seeds.split(",")):
             print(f"{run} reset(seed={seed}):")
             trace(model, env, seed)

@@ -279,9 +279,12 @@ RUN_FOLDER_FILES = {
     "learning_curve.png",
     "rollout.gif",
     "error.txt",
+    "replay_episodes.csv",
 }
 #: The files of an evaluation's output folder: written as literals only in cnfctl/outputs.py.
 EVAL_OUTPUT_FILES = {"table.csv", "table.md", "episodes.csv"}
+#: The scripts (scripts/*.py): outside the package, under the same file-name check.
+SCRIPTS = sorted((REPO / "scripts").glob("*.py"))
 #: The one module that spells each set of file names (code elsewhere uses its constants).
 FILE_NAME_OWNERS = {
     Path("cnfctl/runs.py"): RUN_FOLDER_FILES,
@@ -374,12 +377,13 @@ def names_a_file(value: str, files: set[str]) -> bool:
 
 
 def test_file_names_are_written_by_their_owners_only() -> None:
-    """cnfctl/runs.py owns the run folder: every other module asks a RunFolder for a file;
-    cnfctl/outputs.py owns the evaluation outputs' names (``TABLE_CSV``, ``TABLE_MD``,
-    ``EPISODES``)."""
+    """cnfctl/runs.py owns the run folder: every other module (and script) asks a RunFolder
+    for a file; cnfctl/outputs.py owns the evaluation outputs' names (``TABLE_CSV``,
+    ``TABLE_MD``, ``EPISODES``)."""
+    assert SCRIPTS, "no scripts/*.py found"
     bad = [
         f"{path.relative_to(REPO)}:{line} {value!r}"
-        for path in MODULES.values()
+        for path in [*MODULES.values(), *SCRIPTS]
         for owner, files in FILE_NAME_OWNERS.items()
         if path.relative_to(REPO) != owner
         for value, line in string_constants(path)
