@@ -131,6 +131,30 @@ class RunFolder:
     gif = _File(GIF)
     error = _File(ERROR)
 
+    @classmethod
+    def resolve(cls, ref: str, runs_dir: Path | str) -> RunFolder | None:
+        """The run folder ``ref`` names (for every command that takes a run): ``ref`` if it is a
+        folder, else below ``runs_dir`` the folder ``<experiment>/<ref>`` (as ``cnfctl train``
+        writes them), else a finished run whose :func:`record_id` is ``ref`` (an exported
+        ``<entry>/seed<k>``). None if none; each command says in its words what is missing.
+
+        >>> RunFolder.resolve("0123abcd", "no/such/runs") is None
+        True
+        """
+        path, root = Path(ref), Path(runs_dir)
+        if path.is_dir():
+            return cls(path)
+        if path.exists() or "/" in ref or not root.is_dir():
+            return None
+        named = sorted(p / ref for p in root.iterdir() if (p / ref).is_dir())
+        if named:
+            return cls(named[0])
+        for folder in finished_folders(root):
+            with contextlib.suppress(ConfigError):  # a damaged run is not the one looked up
+                if _run_id(read_final(folder / FINAL), folder) == ref:
+                    return cls(folder)
+        return None
+
     def finished(self) -> bool:
         """Does the folder hold a finished run (``final.json``)?"""
         return self.final.is_file()
@@ -258,6 +282,15 @@ class RunRecord:
     @property
     def folder(self) -> RunFolder:
         return RunFolder(self.path)
+
+
+def record_id(rec: RunRecord) -> str:
+    """The training run id of a finished run (``final.json``'s ``run_id``, else its folder's)."""
+    return _run_id(rec.final, rec.path)
+
+
+def _run_id(final: Mapping[str, Any], folder: Path) -> str:
+    return str(final.get("run_id") or folder.name)
 
 
 def read_metrics(path: Path) -> dict[str, np.ndarray]:

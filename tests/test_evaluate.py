@@ -313,7 +313,8 @@ def test_pool_with_runs_pools_just_those_runs(store: dict, tmp_path: Path) -> No
     import shutil
 
     from cnfctl.config import compose
-    from cnfctl.experiments.evaluate import _evaluated, record_id
+    from cnfctl.experiments.evaluate import _evaluated
+    from cnfctl.runs import record_id
 
     src = run_dir(store["tmp"], store["ids"]["nn"])
     for rid in ("aaa", "bbb", "ccc"):
@@ -403,3 +404,28 @@ def test_play_without_a_runs_folder_names_the_run(tmp_path: Path) -> None:
     proc = cli(tmp_path, "play", "abc123")
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1
     assert "no run 'abc123': not a folder, and there is no runs/train" in proc.stderr
+
+
+def test_a_run_is_found_by_its_folder_its_folder_name_or_its_run_id(tmp_path: Path) -> None:
+    """RunFolder.resolve, the lookup of play and verify: a folder as given; an id below
+    ``runs_dir`` as ``<experiment>/<id>`` (finished or not), else as the ``run_id`` in a
+    finished run's ``final.json`` (an exported ``<entry>/seed<k>``); a damaged run elsewhere
+    does not hide it, and an id is a name, never a pattern."""
+    from cnfctl.runs import RunFolder
+
+    train = tmp_path / "runs" / "train"
+    (train / "exp" / "abc").mkdir(parents=True)
+    exported = tmp_path / "results" / "runs" / "cnf_ti" / "seed3"
+    exported.mkdir(parents=True)
+    (exported / "final.json").write_text(
+        json.dumps({"run_id": "f00d", "policy": "cnf_ti", "seed": 3})
+    )
+    (tmp_path / "results" / "runs" / "broken").mkdir()
+    (tmp_path / "results" / "runs" / "broken" / "final.json").write_text("{not json")
+    results = tmp_path / "results" / "runs"
+    assert RunFolder.resolve(str(exported), train).path == exported
+    assert RunFolder.resolve("abc", train).path == train / "exp" / "abc"
+    assert RunFolder.resolve("f00d", results).path == exported
+    assert RunFolder.resolve("seed3", results).path == exported
+    for ref, runs_dir in [("nosuch", train), ("*", train), ("abc", tmp_path / "none")]:
+        assert RunFolder.resolve(ref, runs_dir) is None, ref

@@ -61,7 +61,7 @@ from cnfctl.outputs import (
     check_output,
     default_out,
 )
-from cnfctl.runs import RunFolder, RunRecord, load_runs
+from cnfctl.runs import RunFolder, RunRecord, load_runs, record_id
 
 
 @dataclass
@@ -201,11 +201,6 @@ def finished_runs(runs_dir: Path) -> list[RunRecord]:
     if not seen:
         raise ConfigError(empty)
     return list(seen.values())
-
-
-def record_id(rec: RunRecord) -> str:
-    """The training run id of a run folder (``final.json``, else the folder name)."""
-    return str(rec.final.get("run_id") or rec.path.name)
 
 
 def _score(rec: RunRecord) -> tuple[float, float]:

@@ -28,12 +28,11 @@ from cnfctl.experiments.evaluate import (
     EPISODE_COLUMNS,
     episode_row,
     finished_runs,
-    record_id,
     rollout,
 )
 from cnfctl.learners.registry import algo_of, load_policy
 from cnfctl.outputs import EPISODES, atomic_folder, check_output, default_out, write_gif
-from cnfctl.runs import RunFolder, RunRecord
+from cnfctl.runs import RunFolder, RunRecord, record_id
 
 #: What play writes into its output folder.
 PLAY_FILES = ("play.gif", EPISODES, runs.CONFIG)
@@ -109,30 +108,31 @@ class Overlay(gym.Wrapper):
 
 
 def find_run(ref: str, runs_dir: Path) -> RunRecord:
-    """A run folder given as a path (holding ``model.zip``) or a run id below ``runs_dir``."""
+    """A run folder given as a path (holding ``model.zip``) or a run id below ``runs_dir``
+    (:meth:`RunFolder.resolve`)."""
     path = Path(ref)
-    if path.is_dir():
-        folder = RunFolder(path)
+    if not path.is_dir():
+        require(
+            not ref.startswith("run="),
+            f"'{ref}': give the run as the first argument, without run= (cnfctl play {ref[4:]})",
+        )
+        require(
+            path.exists() or runs_dir.is_dir(),
+            f"no run '{ref}': not a folder, and there is no {runs_dir} to look its id up in",
+        )
+    folder = RunFolder.resolve(ref, runs_dir)
+    if folder is not None and path.is_dir():
         require(
             folder.has_model(),
             f"{path} holds no {folder.model.name} (not a finished training run folder)",
         )
-        return folder.record()
-    require(
-        not ref.startswith("run="),
-        f"'{ref}': give the run as the first argument, without run= (cnfctl play {ref[4:]})",
-    )
-    require(
-        path.exists() or runs_dir.is_dir(),
-        f"no run '{ref}': not a folder, and there is no {runs_dir} to look its id up in",
-    )
-    for rec in finished_runs(runs_dir):
-        if record_id(rec) == ref:
-            return rec
-    raise ConfigError(
-        f"no finished run '{ref}' in {runs_dir} — give a run folder or a run id "
-        "(see runs/train/<experiment>/)"
-    )
+    elif folder is None or not (folder.finished() and folder.has_model()):
+        finished_runs(runs_dir)  # none at all: says so (run `cnfctl train` first)
+        raise ConfigError(
+            f"no finished run '{ref}' in {runs_dir} — give a run folder or a run id "
+            "(see runs/train/<experiment>/)"
+        )
+    return folder.record()
 
 
 def play(cfg: DictConfig) -> PlayResult:

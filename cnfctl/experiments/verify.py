@@ -109,17 +109,16 @@ class VerifyResult:
 
 
 def find_folder(ref: str, runs_dir: Path) -> Path:
-    """The run folder ``ref`` (a path, or a run id below ``runs_dir``), checked to hold every
-    file of :data:`RUN_FILES` (one-line ConfigError naming what is missing)."""
+    """The run folder ``ref`` (a path, or a run id below ``runs_dir``: RunFolder.resolve),
+    checked to hold every file of :data:`RUN_FILES` (one-line ConfigError naming what's missing)."""
     path = Path(ref)
-    if not path.exists():
-        ids = list(runs_dir.glob(f"*/{ref}")) if runs_dir.is_dir() and "/" not in ref else []
-        if not ids:
-            near = sorted(p.name for p in path.parent.iterdir()) if path.parent.is_dir() else []
-            shown = f" ({path.parent} holds: {', '.join(near[:12])})" if near else ""
-            raise ConfigError(f"no run '{ref}': no such folder, nor a run id in {runs_dir}{shown}")
-        path = ids[0]
-    require(path.is_dir(), f"{ref} is not a folder (give a run folder or a run id)")
+    require(not path.is_file(), f"{ref} is not a folder (give a run folder or a run id)")
+    found = RunFolder.resolve(ref, runs_dir)
+    if found is None:
+        near = sorted(p.name for p in path.parent.iterdir()) if path.parent.is_dir() else []
+        shown = f" ({path.parent} holds: {', '.join(near[:12])})" if near else ""
+        raise ConfigError(f"no run '{ref}': no such folder, nor a run id in {runs_dir}{shown}")
+    path = found.path
     require(
         RunFolder(path).config.is_file(),
         f"{path} has no {runs.CONFIG}: not a run folder (a finished run holds "

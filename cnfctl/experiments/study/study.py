@@ -50,7 +50,7 @@ from typing import Any
 from cnfctl import runs, tracking
 from cnfctl.config import compose
 from cnfctl.errors import ConfigError, require
-from cnfctl.experiments.evaluate import best_per_policy, eval_offsets, finished_runs, record_id
+from cnfctl.experiments.evaluate import best_per_policy, eval_offsets, finished_runs
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.launchers import Job, run_jobs
 from cnfctl.experiments.references import controller_names
@@ -76,7 +76,7 @@ from cnfctl.experiments.study.readme import (
 from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP
 from cnfctl.outputs import EPISODES, TABLE_CSV, TABLE_MD
-from cnfctl.runs import RunFolder
+from cnfctl.runs import RunFolder, record_id
 
 
 @dataclass
