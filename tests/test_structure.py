@@ -110,6 +110,32 @@ def test_the_import_graph_has_no_cycle() -> None:
     graph = {
         name: {d for d, _ in package_deps(path) if d in MODULES} for name, path in MODULES.items()
     }
+    assert_no_cycle(graph)
+
+
+@pytest.mark.parametrize("folder", ["bench", "scripts"])
+def test_bench_and_scripts_import_each_other_without_a_cycle(folder: str) -> None:
+    """bench/ and scripts/ are no packages: their files import each other by bare name
+    (``import faultkit``); those imports have no cycle either."""
+    files = {p.stem: p for p in sorted((REPO / folder).glob("*.py"))}
+    assert files, f"no {folder}/*.py"
+    graph = {
+        name: {m.split(".")[0] for m, _, _ in imports(path)} & set(files) - {name}
+        for name, path in files.items()
+    }
+    assert_no_cycle(graph)
+
+
+def test_the_cycle_check_names_the_cycle() -> None:
+    """As bench/faults.py and bench/faults_last.py once did: importing each other fails."""
+    graph = {"faults": {"faultkit", "faults_last"}, "faults_last": {"faults"}, "faultkit": set()}
+    with pytest.raises(AssertionError, match="faults -> faults_last -> faults"):
+        assert_no_cycle(graph)
+    assert_no_cycle({**graph, "faults_last": {"faultkit"}})
+
+
+def assert_no_cycle(graph: dict[str, set[str]]) -> None:
+    """Fail naming the first import cycle of ``graph`` (module -> the modules it imports)."""
     state: dict[str, int] = {}  # 1: on the stack, 2: done
 
     def visit(node: str, stack: list[str]) -> list[str] | None:
