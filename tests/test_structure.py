@@ -224,7 +224,7 @@ BAD_TRAIN_CONFIGS = {
     "ars": (["algo=ars", "algo.n_delta=0"], "algo.n_top=8 must not exceed algo.n_delta=0"),
     "ppo": (["algo=ppo", "algo.gamma=2"], "algo.gamma=2 must be in (0, 1]"),
     "cma": (["algo=cma", "algo.diagonal=3"], "algo.diagonal=3 must be true/false"),
-    "env": (["env.horizon=0"], "env.horizon=0 must be a positive integer"),
+    "env": (["env.horizon=0"], "env.horizon=0 must be an integer in [1, 100000] steps"),
 }
 #: Refuses each config as ``cnfctl train`` does (compose and validate every sweep point), then
 #: says which of torch, SB3 and PyBullet were imported.
