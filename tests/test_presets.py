@@ -20,10 +20,10 @@ from cnfctl.config import (
     group_options,
     presets,
 )
+from cnfctl.config_diff import comparable
 from cnfctl.experiments.study import study
 from cnfctl.experiments.study.summary import offsets_counts
 from cnfctl.learners.train_config import validate
-from cnfctl.runs import comparable
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 

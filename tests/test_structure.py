@@ -28,6 +28,7 @@ RANKS = {
     "core": 1,
     "config": 2,
     "runs": 2,
+    "config_diff": 2,
     "rng": 2,
     "trust": 2,
     "outputs": 2,

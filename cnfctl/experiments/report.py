@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cnfctl import runs, tracking
+from cnfctl import config_diff, runs, tracking
 from cnfctl.errors import ConfigError
 from cnfctl.experiments.figures import EVAL_PANELS, TRAIN_PANELS, plot_curves, run_label
 from cnfctl.outputs import TABLE_MD
@@ -111,7 +111,7 @@ def export_run(folder: Path, dest_root: Path) -> Path:
     """Copy a run folder's small files to ``dest_root/<policy>/seed<k>/`` (checkpoints are left).
 
     The exported ``config.yaml`` keeps what reproduces the run and drops the keys of the machine
-    it ran on (:data:`cnfctl.runs.MACHINE_KEYS`: tracking store, launcher, run-folder root).
+    it ran on (:data:`cnfctl.config_diff.MACHINE_KEYS`: tracking store, launcher, run-folder root).
     """
     rec = load_run(folder)
     dest = dest_root / rec.policy / f"seed{rec.seed}"
@@ -121,7 +121,7 @@ def export_run(folder: Path, dest_root: Path) -> Path:
             shutil.copy2(folder / name, dest / name)
     cfg = RunFolder(folder).read_config()
     if cfg is not None:
-        runs.write_yaml(RunFolder(dest).config, runs.without_machine_keys(cfg))
+        runs.write_yaml(RunFolder(dest).config, config_diff.without_machine_keys(cfg))
     return dest
 
 

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cnfctl import runs, tracking, trust
+from cnfctl import config_diff, runs, tracking, trust
 from cnfctl.config import compose
 from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
 from cnfctl.experiments.launch import sweep as launch
@@ -285,7 +285,7 @@ def retrain_config(folder: Path, scratch: Path, progress: bool) -> tuple[dict[st
     cfg = launch.with_new_keys(saved, current)
     added = sorted(
         k
-        for k in set(runs.comparable(cfg)) - set(runs.comparable(saved))
+        for k in set(config_diff.comparable(cfg)) - set(config_diff.comparable(saved))
         if not k.startswith("group.")
     )
     cfg["train"].update(out=str(scratch / "runs"), progress=progress, gif=False)

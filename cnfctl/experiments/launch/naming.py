@@ -10,11 +10,11 @@ import functools
 from collections.abc import Sequence
 from typing import Any
 
-from cnfctl import runs, tracking
+from cnfctl import config_diff, tracking
 from cnfctl.config import GROUP_KEY, PRESET_GROUP, default_choices, group_options
 
 #: Overrides that never name a run: where and how it runs, and what the name shows anyway.
-UNNAMED_KEYS = (*runs.MACHINE_KEYS, "seed", "experiment", "policy.name")
+UNNAMED_KEYS = (*config_diff.MACHINE_KEYS, "seed", "experiment", "policy.name")
 #: The longest run name written [characters]: what the runs table's name column shows. The full
 #: name is the run's tag ``cnfctl.title`` and heads its description.
 NAME_LIMIT = 40
@@ -57,7 +57,7 @@ def _label_parts(cfg: dict[str, Any], overrides: Sequence[str]) -> tuple[list[st
     tail = []
     for ov in overrides:
         key = ov.split("=", 1)[0].lstrip("+~")
-        if key not in groups and not runs.under(key, UNNAMED_KEYS):
+        if key not in groups and not config_diff.under(key, UNNAMED_KEYS):
             tail.append(ov.lstrip("+~"))
     return head, tail
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cnfctl import runs
+from cnfctl import config_diff, runs
 from cnfctl.config import CONF_DIR, PRESET_GROUP, compose, expand_sweep, group_options
 from cnfctl.errors import require, require_choice
 from cnfctl.experiments.launch import sweep as launch
@@ -333,7 +333,7 @@ def run_folders(train_out: Path, experiment: str) -> dict[tuple[str, int], list[
 
 #: Keys that do not make an exported run another run: where it ran and was tracked (the MLflow
 #: experiment it was trained under, e.g. a lever's, before the plan named it).
-SAME_RUN_IGNORES = (*runs.MACHINE_KEYS, "experiment")
+SAME_RUN_IGNORES = (*config_diff.MACHINE_KEYS, "experiment")
 
 
 def _checkpoint_epoch(folder: Path) -> int:
@@ -346,7 +346,7 @@ def _classify(unit: Unit, candidates: list[Path], exports: Path) -> None:
     dest = exports / unit.entry.name / f"seed{unit.seed}"
     if RunFolder(dest).finished():
         have = RunFolder(dest).read_config() or {}
-        diff = runs.first_difference(have, unit.cfg, SAME_RUN_IGNORES)
+        diff = config_diff.first_difference(have, unit.cfg, SAME_RUN_IGNORES)
         require(
             not diff,
             f"{dest} was trained with another config ({diff}); move it away or restore the "
@@ -357,7 +357,7 @@ def _classify(unit: Unit, candidates: list[Path], exports: Path) -> None:
     matching = []
     for folder in candidates:
         have = RunFolder(folder).read_config() or {}
-        diff = runs.first_difference(have, unit.cfg)
+        diff = config_diff.first_difference(have, unit.cfg)
         if diff:
             print(
                 f"study: ignoring {folder} for {unit.key}: other config ({diff})", file=sys.stderr

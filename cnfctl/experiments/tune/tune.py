@@ -45,7 +45,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cnfctl import runs, tracking
+from cnfctl import config_diff, runs, tracking
 from cnfctl.config import compose, expand_sweep, to_flat_dict
 from cnfctl.envs.factory import check_env
 from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
@@ -61,7 +61,7 @@ from cnfctl.learners.train_config import validate
 from cnfctl.outputs import check_writable
 
 #: Keys of the base config that may differ between reruns of one study.
-VOLATILE = (*runs.MACHINE_KEYS, "experiment")
+VOLATILE = (*config_diff.MACHINE_KEYS, "experiment")
 
 
 # ----------------------------------------------------------------------------- setup
@@ -128,7 +128,7 @@ def _fingerprint(setup: Setup) -> dict[str, Any]:
         "objective_epochs": t["objective_epochs"],
         "return_weight": t["return_weight"],
         "space": {p.key: str(p.distribution()) for p in setup.space},
-        "config": {k: str(v) for k, v in runs.comparable(setup.cfg, VOLATILE).items()},
+        "config": {k: str(v) for k, v in config_diff.comparable(setup.cfg, VOLATILE).items()},
     }
 
 
@@ -180,7 +180,7 @@ def open_study(setup: Setup) -> Any:
     if theirs is None:
         study.set_user_attr("cnfctl.fingerprint", mine)
     elif theirs != mine:
-        diff = runs.first_difference(theirs, mine, ignore=(), common_only=False)
+        diff = config_diff.first_difference(theirs, mine, ignore=(), common_only=False)
         raise ConfigError(
             f"study '{name}' in {setup.storage} was run with another setting "
             f"({diff or 'other settings'}); rerun with the same settings, or start another "
