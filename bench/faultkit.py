@@ -25,6 +25,13 @@ TINY = [
     "train.eval_episodes=2",
     "train.progress=false",
 ]
+
+
+def tiny(horizon: int) -> list[str]:
+    """:data:`TINY` with episodes of ``horizon`` steps."""
+    return [*(a for a in TINY if not a.startswith("env.horizon=")), f"env.horizon={horizon}"]
+
+
 #: As root, drop the capabilities that bypass file permissions (a read-only file stays so).
 UNPRIVILEGED = (
     ["setpriv", "--bounding-set=-dac_override,-dac_read_search"]

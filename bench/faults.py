@@ -45,6 +45,7 @@ from faultkit import (  # noqa: E402 - bench/ is not a package
     refused,
     runs_in,
     start,
+    tiny,
     wait_for,
 )
 
@@ -228,7 +229,7 @@ def corrupt_final_json_report(tmp: Path) -> Outcome:
 def damaged_last_checkpoint_resume(tmp: Path) -> Outcome:
     out = Outcome()
     new_store(tmp)
-    budget = ["train.epochs=8", "train.checkpoint_every=1", *TINY[:1], "env.horizon=40", *TINY[2:]]
+    budget = ["train.epochs=8", "train.checkpoint_every=1", *tiny(horizon=40)]
     proc = start(tmp, "train", *budget)
     first = wait_for(tmp, "runs/train/train/*/checkpoints/epoch_0002/state.json", proc)
     os.kill(proc.pid, signal.SIGKILL)
@@ -328,7 +329,7 @@ def restored_rows_keep_integers(tmp: Path) -> Outcome:
     """SIGTERM (checkpoint, KILLED), then --resume: the restored rows keep ``2``, not ``2.0``."""
     out = Outcome()
     new_store(tmp)
-    budget = ["train.epochs=10", "train.checkpoint_every=1", *TINY[:1], "env.horizon=40", *TINY[2:]]
+    budget = ["train.epochs=10", "train.checkpoint_every=1", *tiny(horizon=40)]
     proc = start(tmp, "train", *budget)
     first = wait_for(tmp, "runs/train/train/*/checkpoints/epoch_0002/state.json", proc)
     proc.send_signal(signal.SIGTERM)
