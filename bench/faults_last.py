@@ -3,7 +3,8 @@ syntax error in conf/, an override value Hydra cannot read, the umask of output 
 during `tune`, a disk that fills up during a run (a 160 KiB tmpfs; needs root), a model.zip
 carrying a pickle that would run a shell command, values a run could not take, demos that cannot
 fit, unwritable output folders, ./mlruns, two resumes started together, a store that is not a
-database, and hints that must name something that works.
+database, hints that must name something that works, a tracking server killed mid-run, and ARS
+and CMA-ES runs resumed after SIGTERM.
 
 `bench/faults.py` adds :data:`CASES` to its own; run them with
 ``.venv/bin/python bench/faults.py --only yaml_syntax_error_in_conf,disk_full_during_a_run``.
@@ -294,13 +295,17 @@ def store_that_is_not_a_database(tmp: Path) -> Outcome:
 @case
 def hints_that_work(tmp: Path) -> Outcome:
     """An empty range does not suggest a refused one; a value with '=' says how to quote it
-    past the shell."""
+    past the shell; verify of an unfinished folder names every file it lacks."""
     out = Outcome()
     proc = cli(tmp, "train", *TINY, "seed=0..-3")
     one_line_error(out, proc, "range 'seed=0..-3' is empty")
     out.expect("seed=-3..0" not in proc.stderr, "suggests seed=-3..0 (refused)")
     one_line_error(out, cli(tmp, "train", *TINY, "train.out=x:y=z"), "\"train.out='x:y=z'\"")
-    out.left = describe(tmp)
+    (tmp / "half").mkdir()
+    (tmp / "half" / "config.yaml").write_text("seed: 0\n")
+    missing = "has no command.txt, metrics.csv, final.json, model.zip: not a finished run"
+    one_line_error(out, cli(tmp, "verify", str(tmp / "half")), missing)
+    out.left = describe(tmp, before={"half", "half/config.yaml"})
     return out
 
 
@@ -356,6 +361,35 @@ def tracking_server_dies_mid_run(tmp: Path) -> Outcome:
     finally:
         os.killpg(server.pid, signal.SIGTERM)
     out.expect(res.returncode == 0, f"resume: exit {res.returncode}")
+    out.expect("View run" not in res.stdout, "MLflow's own 'View run' lines printed")
     out.expect((ckpt.parents[2] / "final.json").is_file(), "resume did not finish the run")
     out.left = f"stopped {waited:.0f} s after the server died; resumed"
+    return out
+
+
+@case
+def search_learners_resume_bit_identical(tmp: Path) -> Outcome:
+    """ARS and CMA-ES runs stopped by SIGTERM after a checkpoint resume (`--resume RUN_ID`) to
+    the same final.json as an uninterrupted run, in every key that is not timing or the id."""
+    out = Outcome()
+    new_store(tmp)
+    own = {"run_id", "wall_clock_s", "env_steps_per_s"}
+    for algo, extra in (("ars", ["algo.n_delta=4", "algo.n_top=2"]), ("cma", ["algo.n_delta=2"])):
+        args = [f"algo={algo}", *extra, "train.episodes_per_epoch=8", "env.horizon=20"]
+        args += ["train.epochs=6", "train.checkpoint_every=2", "train.eval_episodes=2"]
+        args += ["train.progress=false", "train.heldout_episodes=2", "train.gif=false"]
+        ref = cli(tmp, "train", *args, f"experiment=ref_{algo}")
+        proc = start(tmp, "train", *args, f"experiment=cut_{algo}")
+        ckpt = wait_for(tmp, f"runs/train/cut_{algo}/*/checkpoints/epoch_0002/state.json", proc)
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=120)
+        res = cli(tmp, "train", "--resume", ckpt.parents[2].name)
+        out.saw(res)
+        finals = [
+            {k: v for k, v in json.loads(p.read_text()).items() if k not in own}
+            for p in sorted((tmp / "runs" / "train").glob(f"*_{algo}/*/final.json"))
+        ]
+        ok = ref.returncode == res.returncode == 0 and len(finals) == 2
+        out.expect(ok and finals[0] == finals[1], f"{algo}: resumed final.json differs")
+    out.left = "ars and cma: resumed final.json == uninterrupted"
     return out
