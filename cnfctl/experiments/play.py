@@ -149,7 +149,8 @@ def play(cfg: DictConfig) -> PlayResult:
         f"gif_fps={cfg.gif_fps!r} must be a positive number",
     )
     rec = find_run(str(cfg.run), Path(str(cfg.runs_dir)))
-    out = Path(cfg.out) if cfg.out else default_out(Path("runs/play") / record_id(rec))
+    rid = record_id(rec)
+    out = Path(cfg.out) if cfg.out else default_out(Path("runs/play") / rid)
     check_output(out, "--out", PLAY_FILES)  # before any work
     runs.check_zip(rec.folder.model)  # a damaged model: one line, before any work
     import torch
@@ -166,7 +167,6 @@ def play(cfg: DictConfig) -> PlayResult:
             episodes.append(rollout(model, env, seed + i, offset, first, int(cfg.gif_every)))
     finally:
         env.close()
-    rid = record_id(rec)
     with atomic_folder(out, replaces=PLAY_FILES) as tmp:
         write_gif(tmp / "play.gif", frames, float(cfg.gif_fps))
         with (tmp / EPISODES).open("w", newline="") as f:

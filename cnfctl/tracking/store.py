@@ -33,7 +33,7 @@ from typing import Any, TypeVar
 from cnfctl import runs
 from cnfctl.errors import ConfigError, first_line, require
 from cnfctl.outputs import check_writable
-from cnfctl.tracking.http import bound_wait
+from cnfctl.tracking.server_wait import bound_wait
 
 T = TypeVar("T")
 
@@ -80,13 +80,22 @@ def sqlite_path(uri: str) -> Path | None:
     return Path(uri[len("sqlite:///") :]) if uri.startswith("sqlite:///") else None
 
 
+def is_server(uri: str) -> bool:
+    """Is ``uri`` a tracking server (``http://``, ``https://``), not a local store?
+
+    >>> is_server("http://host:5000"), is_server("sqlite:///runs/mlflow.db"), is_server("file:x")
+    (True, False, False)
+    """
+    return uri.startswith(("http://", "https://"))
+
+
 def store_exists(uri: str) -> bool:
     """Does the store ``uri`` exist (a SQLite file, a file store's folder; servers: True)?
     Commands that only read or continue runs check this, so as not to create an empty store."""
     path = sqlite_path(uri)
     if path is not None:
         return path.is_file()
-    if uri.startswith(("http://", "https://")):
+    if is_server(uri):
         return True
     return _file_store_folder(uri).is_dir()
 
@@ -119,7 +128,7 @@ def _check_uri(uri: str) -> None:
     path = sqlite_path(uri)
     if path is not None:
         _check_sqlite(uri, path)
-    elif uri.startswith(("http://", "https://")):
+    elif is_server(uri):
         try:
             urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=3)  # noqa: S310
         except Exception as exc:  # noqa: BLE001 - any failure means unreachable
@@ -160,7 +169,7 @@ def configure(uri: str, artifact_root: str | None = None, timeout: float | None 
     import mlflow
 
     _quiet()
-    if timeout is not None and uri.startswith(("http://", "https://")):
+    if timeout is not None and is_server(uri):
         bound_wait(float(timeout))
     _check_uri(uri)
     _STORE.clear()

@@ -149,7 +149,7 @@ def train_one(
     tracking.claim_run(run_id, folder.path)
     try:
         with graceful_stop():
-            sink = TrackingSink(run_id, folder, remote=tracking.sqlite_path(uri) is None)
+            sink = TrackingSink(run_id, folder, remote=tracking.is_server(uri))
             train(cfg, folder, sink, result, (position, desc), on_epoch)
     except KeyboardInterrupt:
         result.status, result.message = "KILLED", "aborted (second Ctrl-C), no final checkpoint"

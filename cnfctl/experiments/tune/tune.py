@@ -433,7 +433,7 @@ def _tell(study: Any, setup: Setup, p: _Pending, out: dict[str, Any] | None, err
         state = "FAIL"
         error = error or (out["result"]["message"] if out else "") or status
         if status == "KILLED":  # stopped, not broken: its settings are tried again
-            retry_later(study, study.trials[p.trial.number])
+            retry_later(study, p.trial)
     tracking.set_tags(p.run_id, {"tune.state": state, **({"cnfctl.error": error} if error else {})})
     if math.isfinite(value):
         tracking.log_metrics(p.run_id, {"objective": value})
