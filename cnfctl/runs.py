@@ -49,7 +49,17 @@ from cnfctl.errors import ConfigError, first_line
 from cnfctl.trust import Untrusted, refusal, trusted
 
 #: Packages whose versions are recorded with every run.
-VERSIONED = ("cnfctl", "torch", "stable-baselines3", "gymnasium", "pybullet", "numpy", "mlflow")
+VERSIONED = (
+    "cnfctl",
+    "torch",
+    "stable-baselines3",
+    "sb3-contrib",
+    "gymnasium",
+    "pybullet",
+    "numpy",
+    "numba",
+    "mlflow",
+)
 
 #: Metric columns whose values depend on the machine's speed, not on the seed.
 TIMING_COLUMNS = ("env_steps_per_s", "wall_clock_s", "rollout_s", "update_s")
