@@ -4,18 +4,19 @@
 
 Setting of the learned policies: n = 2 agents, d = 3, flows of 2 layers of width 16 (Xavier init,
 odd for CNF-TI), observation (B, 12) -> mean force (B, 6) through
-:class:`cnfctl.learners.means.CNFMean` as the policies call it (torch tensors in and out).
+:class:`cnfctl.learners.policies.means.CNFMean` as the policies call it (torch tensors in and out).
 Compared against an MLP [16, 16] (Tanh, SB3's default activation) on the same 12-dim input with
 output 6. The CNF means run on the numba fast path (``fast``) and, for reference, on the eager torch
 reference (``reference``, ``cnfctl.core.flows.set_kernels``).
 
 Paths: batch 1 under ``torch.no_grad`` (rollout), batches 128 (a PPO minibatch) and 5000 forward +
 backward of ``sum(u²)`` to the parameters (PPO update), and the population mean of parameter-space
-search (:class:`cnfctl.learners.population.PopulationMean`, P = 32 candidates, one observation
-each). One thread. Candidates are timed in interleaved blocks (round-robin, alternating order, so
-machine noise hits all alike) on this thread's CPU clock (time spent descheduled by other processes
-is not counted); each figure is the median over blocks. The kernels are compiled (or loaded from
-numba's cache) before timing, and the fast path is checked against the reference (assert).
+search (:class:`cnfctl.learners.search.population.PopulationMean`, P = 32 candidates, one
+observation each). One thread. Candidates are timed in interleaved blocks (round-robin, alternating
+order, so machine noise hits all alike) on this thread's CPU clock (time spent descheduled by other
+processes is not counted); each figure is the median over blocks. The kernels are compiled (or
+loaded from numba's cache) before timing, and the fast path is checked against the reference
+(assert).
 
 Targets (PASS/MISS printed per line):
   - CNF-TI mean action at batch 1 (no grad): <= 3x the MLP;
@@ -42,8 +43,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from cnfctl.config import load_defaults  # noqa: E402
 from cnfctl.core.flows import kernels  # noqa: E402
-from cnfctl.learners.means import build_cnf_mean  # noqa: E402
-from cnfctl.learners.population import PopulationMean  # noqa: E402
+from cnfctl.learners.policies.means import build_cnf_mean  # noqa: E402
+from cnfctl.learners.search.population import PopulationMean  # noqa: E402
 
 _FLOW, _GAINS = load_defaults("flow/default"), load_defaults("controller/default")
 LAYERS, HIDDEN = int(_FLOW["layers"]), int(_FLOW["hidden"])  # 2 x 16
@@ -221,7 +222,7 @@ def _pop_call(pop: PopulationMean, W: np.ndarray, obs: np.ndarray, mode: str) ->
 
 
 def _mlp_mean() -> nn.Module:
-    from cnfctl.learners.means import MLPMean
+    from cnfctl.learners.policies.means import MLPMean
 
     mean = MLPMean(12, 6, [HIDDEN, HIDDEN], "tanh")
     with torch.no_grad():

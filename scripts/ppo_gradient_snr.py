@@ -38,8 +38,10 @@ import torch
 from omegaconf import OmegaConf
 
 from cnfctl.config import compose
-from cnfctl.learners import ars, ppo, registry
+from cnfctl.learners import registry
 from cnfctl.learners.loop import make_vec_env
+from cnfctl.learners.ppo import ppo
+from cnfctl.learners.search import ars
 from cnfctl.learners.train_config import validate
 from cnfctl.runs import RunFolder
 

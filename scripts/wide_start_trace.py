@@ -18,7 +18,7 @@ import numpy as np
 
 from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
 from cnfctl.experiments.evaluate import load_policy
-from cnfctl.learners.population import PopulationMean
+from cnfctl.learners.search.population import PopulationMean
 from cnfctl.runs import RunFolder
 
 

@@ -46,8 +46,8 @@ def compile_flows(dtype: torch.dtype, widths: list[tuple[int, bool]]) -> None:
 
 def compile_population() -> None:
     """The population means of CNF-TI (each width) and of an MLP."""
-    from cnfctl.learners.means import MLPMean, build_cnf_mean
-    from cnfctl.learners.population import PopulationMean
+    from cnfctl.learners.policies.means import MLPMean, build_cnf_mean
+    from cnfctl.learners.search.population import PopulationMean
 
     means = [build_cnf_mean("cnf_ti", flow_layers=1, flow_hidden=h) for h in POPULATION]
     for mean in [*means, MLPMean(12, 6, [8], "tanh")]:

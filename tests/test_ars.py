@@ -80,7 +80,8 @@ def test_the_cnf_policies_start_at_linear_consensus(tmp):
     from omegaconf import OmegaConf
 
     from cnfctl.config import compose
-    from cnfctl.learners import ars, loop
+    from cnfctl.learners import loop
+    from cnfctl.learners.search import ars
 
     cfg = OmegaConf.to_container(compose("train", TINY), resolve=True)
     model = ars.build_model(cfg, loop.make_vec_env(cfg))
@@ -92,7 +93,7 @@ def test_the_cnf_policies_start_at_linear_consensus(tmp):
 
 
 def test_plus_and_minus_candidates_start_from_the_same_states():
-    from cnfctl.learners.ars import BatchedARS
+    from cnfctl.learners.search.ars import BatchedARS
 
     model = BatchedARS.__new__(BatchedARS)
     model.run_seed, model.n_delta, model.pop_size, model.n_eval_episodes = 3, 4, 8, 2
@@ -265,9 +266,9 @@ def test_warm_start_searches_the_axis_scale_first(tmp):
     from omegaconf import OmegaConf
 
     from cnfctl.config import compose
-    from cnfctl.learners import ars
     from cnfctl.learners.loop import make_vec_env
     from cnfctl.learners.registry import load_policy
+    from cnfctl.learners.search import ars
 
     cfg = OmegaConf.to_container(compose("train", [*args, "train.epochs=2"]), resolve=True)
     start = ars.build_model(cfg, make_vec_env(cfg))

@@ -23,7 +23,7 @@ from cnfctl.envs.factory import make_env
 from cnfctl.experiments.references import load_reference
 from cnfctl.learners.epochs import epoch_seed
 from cnfctl.learners.heldout import heldout_seeds, rollout, summary, time_to_insert, wilson
-from cnfctl.learners.search import VALIDATION_SEED
+from cnfctl.learners.search.loop import VALIDATION_SEED
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 

@@ -14,9 +14,9 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 
 from cnfctl.config import compose
 from cnfctl.learners.base import silence
-from cnfctl.learners.means import split_agents
-from cnfctl.learners.policies import CNFMean, CNFPolicy, GainNoise, policy_spec
-from cnfctl.learners.ppo import freeze_policy
+from cnfctl.learners.policies.actor_critic import CNFMean, CNFPolicy, GainNoise, policy_spec
+from cnfctl.learners.policies.means import split_agents
+from cnfctl.learners.ppo.ppo import freeze_policy
 
 OBS = gym.spaces.Box(-np.inf, np.inf, (12,), np.float32)
 ACT = gym.spaces.Box(-10.0, 10.0, (6,), np.float32)
@@ -420,7 +420,7 @@ def test_axis_gains_start_the_policy_at_the_linear_best_reference(layers):
 )
 def test_bad_axis_gains_are_one_line_errors(override, message):
     from cnfctl.errors import ConfigError
-    from cnfctl.learners.policy_config import validate
+    from cnfctl.learners.policies.config import validate
 
     with pytest.raises(ConfigError, match=message):
         validate(cfg_for("cnf_ti", "flow.axis_scale=true", override))
@@ -435,7 +435,7 @@ ORDERS = ["xyz", "xzy", "yxz", "yzx", "zxy", "zyx"]
 @pytest.mark.parametrize("kind", ["cnf_n", "cnf_ti"])
 def test_every_flow_order_starts_as_linear_consensus(kind, order):
     """At the identity flow the axes' order cannot matter (a wrong inverse permutation would)."""
-    from cnfctl.learners.means import build_cnf_mean
+    from cnfctl.learners.policies.means import build_cnf_mean
 
     mean = build_cnf_mean(kind, flow_layers=1, flow_order=order, stiffness=37.0, damping=4.5)
     obs = random_obs(16, seed=3)
@@ -462,7 +462,7 @@ class _Permuted(torch.nn.Module):
 @pytest.mark.parametrize("kind", ["cnf_n", "cnf_ti"])
 def test_flow_order_is_the_permuted_flow_in_the_core_law(kind, damping_kind):
     from cnfctl.core import controllers, graphs
-    from cnfctl.learners.means import build_cnf_mean
+    from cnfctl.learners.policies.means import build_cnf_mean
 
     mean = build_cnf_mean(
         kind,
@@ -489,7 +489,7 @@ def test_flow_order_is_the_permuted_flow_in_the_core_law(kind, damping_kind):
 
 def test_a_flow_order_that_is_not_a_permutation_is_refused():
     from cnfctl.errors import ConfigError
-    from cnfctl.learners.means import build_cnf_mean
+    from cnfctl.learners.policies.means import build_cnf_mean
 
     with pytest.raises(ConfigError, match="flow.order='xxz' is invalid; it must be a permutation"):
         build_cnf_mean("cnf_ti", flow_order="xxz")
@@ -524,7 +524,7 @@ def test_ppo_with_the_couplings_only_keeps_the_fixed_gains(tmp_path):
 
 def test_ppo_search_couplings_needs_the_axis_scale():
     from cnfctl.errors import ConfigError
-    from cnfctl.learners import ppo_config
+    from cnfctl.learners.ppo import config as ppo_config
 
     with pytest.raises(ConfigError, match="it needs flow.axis_scale=true"):
         ppo_config.validate(cfg_for("cnf_ti", "algo.search=couplings"))

@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from cnfctl.core.flows import KERNEL_MODES, kernels
-from cnfctl.learners.means import MLPMean, build_cnf_mean
-from cnfctl.learners.population import PopulationMean
+from cnfctl.learners.policies.means import MLPMean, build_cnf_mean
+from cnfctl.learners.search.population import PopulationMean
 
 CNF_CASES = [
     (kind, layers, axis, damping, sat, length)
@@ -134,7 +134,7 @@ def _search_policy(search: str, **kwargs: object):
     """A float64 CNF-TI :class:`MeanPolicy` with the per-axis scale and ``search``."""
     from gymnasium import spaces
 
-    from cnfctl.learners.means import MeanPolicy
+    from cnfctl.learners.policies.means import MeanPolicy
 
     obs_space, act_space = spaces.Box(-10, 10, (12,)), spaces.Box(-10, 10, (6,))
     return MeanPolicy(

@@ -1,7 +1,7 @@
-"""The levers of cnfctl/learners/strata.py: stratified starts (the cells the environment really
-draws, every cell in every block, the paper's distribution kept, + and − from the same starts,
-validation starts), and rank-based fitness (an ARS update invariant to monotone transforms of
-the returns)."""
+"""The levers of cnfctl/learners/search/strata.py: stratified starts (the cells the environment
+really draws, every cell in every block, the paper's distribution kept, + and − from the same
+starts, validation starts), and rank-based fitness (an ARS update invariant to monotone transforms
+of the returns)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 import torch
 from scipy import stats
 
-from cnfctl.learners.strata import CELLS, cell_of, centered_ranks, stratified_seeds
+from cnfctl.learners.search.strata import CELLS, cell_of, centered_ranks, stratified_seeds
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
@@ -59,7 +59,7 @@ def test_every_block_of_16_starts_holds_every_cell_and_the_starts_stay_uniform()
 
 
 def test_stratified_directions_cover_the_square_with_plus_and_minus_from_the_same_start():
-    from cnfctl.learners.ars import BatchedARS
+    from cnfctl.learners.search.ars import BatchedARS
 
     model = BatchedARS.__new__(BatchedARS)
     model.run_seed, model.n_delta, model.pop_size, model.n_eval_episodes = 3, 16, 32, 1
@@ -71,8 +71,8 @@ def test_stratified_directions_cover_the_square_with_plus_and_minus_from_the_sam
 
 
 def test_stratified_validation_starts_cover_the_square_apart_from_the_evaluation():
-    from cnfctl.learners.search import VALIDATION_SEED
-    from cnfctl.learners.strata import validation_seeds
+    from cnfctl.learners.search.loop import VALIDATION_SEED
+    from cnfctl.learners.search.strata import validation_seeds
 
     uniform = validation_seeds("uniform", VALIDATION_SEED, 32)
     assert uniform == [VALIDATION_SEED + j for j in range(32)]
@@ -95,7 +95,8 @@ def _update(monkeypatch, fitness: str, transform) -> torch.Tensor:
     from omegaconf import OmegaConf
 
     from cnfctl.config import compose
-    from cnfctl.learners import ars, loop
+    from cnfctl.learners import loop
+    from cnfctl.learners.search import ars
 
     overrides = [*TINY, f"algo.fitness={fitness}"]
     cfg = OmegaConf.to_container(compose("train", overrides), resolve=True)
@@ -124,8 +125,8 @@ def test_rank_fitness_makes_the_update_blind_to_monotone_transforms(monkeypatch)
 
 def test_wide_validation_starts_are_the_widest_lateral_gaps_the_environment_draws():
     from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
-    from cnfctl.learners.search import VALIDATION_SEED
-    from cnfctl.learners.strata import WIDE, validation_seeds, widening
+    from cnfctl.learners.search.loop import VALIDATION_SEED
+    from cnfctl.learners.search.strata import WIDE, validation_seeds, widening
 
     nominal = _gaps(DualArmPegInHoleEnv(start_noise=0.0, horizon=2), 0)
     env = DualArmPegInHoleEnv(horizon=2)

@@ -63,7 +63,7 @@ MODULES = modules()
 
 
 def part(name: str) -> str:
-    """``cnfctl.learners.ppo`` -> ``learners``; ``cnfctl`` -> ``__init__``."""
+    """``cnfctl.learners.ppo.ppo`` -> ``learners``; ``cnfctl`` -> ``__init__``."""
     pieces = name.split(".")
     return pieces[1] if len(pieces) > 1 else "__init__"
 
@@ -264,11 +264,11 @@ def test_a_bad_training_config_is_refused_before_torch_is_imported(tmp_path) -> 
 @pytest.mark.filterwarnings("ignore::UserWarning")
 def test_a_model_saved_before_the_move_still_loads() -> None:
     """Committed models name their policy class ``cnfctl.policies.CNFPolicy`` (the path before
-    the policies moved to cnfctl.learners.policies); they load, and act."""
+    the policies moved to cnfctl.learners.policies.actor_critic); they load, and act."""
     import numpy as np
 
     from cnfctl.learners.compat import custom_objects
-    from cnfctl.learners.policies import CNFPolicy
+    from cnfctl.learners.policies.actor_critic import CNFPolicy
     from cnfctl.learners.registry import load_policy
 
     zips = sorted((REPO / "results").glob("**/cnf_ti/seed0/model.zip"))

@@ -125,7 +125,7 @@ def test_each_policy_trains_to_a_finished_run_with_metrics_and_artifacts(tmp):
         assert 0.0 <= lo <= final["heldout_success_rate"] <= hi <= 1.0
         assert [s for s, _ in history(tmp, rid, tracking.HELDOUT)] == [80]
         # the final evaluation is reproduced by model.zip on the same starts (2 episodes)
-        from cnfctl.learners.ppo import evaluate
+        from cnfctl.learners.ppo.ppo import evaluate
 
         again = evaluate(PPO.load(folder / "model.zip", device="cpu"), [env], 2, 1_000_000)
         assert final["eval_success_rate"] == again["eval_success_rate"] in (0.0, 0.5, 1.0)

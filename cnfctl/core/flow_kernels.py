@@ -20,7 +20,7 @@ Two layouts, both for a flat parameter vector ``w`` laid out as the flow's param
   each row may have its own parameter set (row ``r`` uses ``w[r // rows_per_set]``). The control
   loop at small batches (no grad), and the **population** kernels (:func:`population_cnf`,
   :func:`population_mlp`): the mean actions of parameter-space search, one parameter set per row
-  (:class:`cnfctl.learners.population.PopulationMean`).
+  (:class:`cnfctl.learners.search.population.PopulationMean`).
 - **lanes** (:func:`flow_lanes_forward`, :func:`flow_lanes_backward`): chunks of :data:`LANES` rows
   that share the parameters, vectors over the rows (every loop over lanes is the innermost one).
   Training: the forward pass records a tape of every chunk (:func:`tapes`; the caller keeps and
@@ -903,7 +903,7 @@ def flow_lanes_backward(
 
 # --------------------------------------------------------------------------- population
 # The mean actions of P candidate parameter vectors, R observations each, one row at a time with
-# the candidate's parameters (cnfctl.learners.population.PopulationMean): the flow through
+# the candidate's parameters (cnfctl.learners.search.population.PopulationMean): the flow through
 # flow_row, the control laws of cnfctl.controllers for two agents (CNF-TI u_{s,p} = −D' ẋ ∓ k J(e)ᵀ
 # φ(e), e = p_s − p_p; CNF-N u_i = −D' ẋ_i − k J(x_i)ᵀ (φ(x_i) − φ(x_j))), the length and per-axis
 # scales φ(x) = ℓ φ_c(diag(e^a) x / ℓ), flow damping D' = c JᵀJ, the saturation b tanh(u / b); and

@@ -109,7 +109,7 @@ if _MODE[0] not in KERNEL_MODES:
 
 def set_kernels(mode: str) -> str:
     """Select the fast path (``"numba"``) or the torch reference (``"reference"``) for every flow
-    (and :class:`cnfctl.learners.population.PopulationMean`); returns the previous mode."""
+    (and :class:`cnfctl.learners.search.population.PopulationMean`); returns the previous mode."""
     if mode not in KERNEL_MODES:
         raise ConfigError(f"kernel mode {mode!r} is unknown; allowed: {', '.join(KERNEL_MODES)}")
     previous, _MODE[0] = _MODE[0], mode

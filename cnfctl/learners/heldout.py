@@ -126,7 +126,7 @@ def batched_act(model: Any, n: int) -> Any:
     parameter-space search model through its own batched mean at its reported parameters (the
     path of its evaluations during training), any other through ``predict``."""
     if hasattr(model, "act") and hasattr(model, "weights"):
-        from cnfctl.learners.search import reported_weights
+        from cnfctl.learners.search.loop import reported_weights
 
         fn = model.act(reported_weights(model).double().numpy()[None], n)
         return lambda obs: fn(np.asarray(obs, dtype=np.float64))

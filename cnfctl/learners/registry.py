@@ -59,9 +59,11 @@ class Entry:
 
 #: ``algo.name`` (conf/algo/<name>.yaml) -> its learner.
 ALGOS: dict[str, Entry] = {
-    "ppo": Entry("PPO", "cnfctl.learners.ppo", "", "cnfctl.learners.ppo_config"),
-    "ars": Entry("ARS", "cnfctl.learners.ars", "ars_", "cnfctl.learners.ars_config"),
-    "cma": Entry("CMA-ES", "cnfctl.learners.cma", "cma_", "cnfctl.learners.cma_config"),
+    "ppo": Entry("PPO", "cnfctl.learners.ppo.ppo", "", "cnfctl.learners.ppo.config"),
+    "ars": Entry("ARS", "cnfctl.learners.search.ars", "ars_", "cnfctl.learners.search.ars_config"),
+    "cma": Entry(
+        "CMA-ES", "cnfctl.learners.search.cma", "cma_", "cnfctl.learners.search.cma_config"
+    ),
 }
 #: The learner of runs saved before ``algo.name`` was recorded (PPO was the only one).
 DEFAULT = "ppo"

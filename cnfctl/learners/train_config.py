@@ -4,7 +4,7 @@
 Each group is checked by its owner, in this order: ``seed``, ``experiment`` and ``train.*`` here
 (the held-out keys by :mod:`cnfctl.learners.heldout`), ``env.*`` by the environment
 (:func:`cnfctl.envs.factory.validate`), ``policy.*``, ``flow.*`` and ``controller.*`` by
-:mod:`cnfctl.learners.policy_config`, ``algo.*`` by the config module of the learner of
+:mod:`cnfctl.learners.policies.config`, ``algo.*`` by the config module of the learner of
 ``algo.name`` (:func:`cnfctl.learners.registry.validate`). None of them imports torch or
 Stable-Baselines3, so a bad input is refused in the time it takes to compose the config; the
 training loop (:mod:`cnfctl.learners.loop`) imports them only when a run is built.
@@ -16,8 +16,9 @@ from typing import Any
 
 from cnfctl.envs import factory
 from cnfctl.errors import is_int, is_number, require
-from cnfctl.learners import heldout, policy_config, registry
+from cnfctl.learners import heldout, registry
 from cnfctl.learners.base import Config
+from cnfctl.learners.policies import config as policy_config
 
 __all__ = ["POSITIVE_TRAIN_KEYS", "heldout_train", "validate"]
 

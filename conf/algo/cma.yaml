@@ -1,5 +1,5 @@
 # @package _global_
-# CMA-ES over the policy's parameter vector (the cma package; cnfctl/learners/cma.py): a lever
+# CMA-ES over the policy's parameter vector (the cma package; cnfctl/learners/search/cma.py): a lever
 # beside ARS (docs/learning.md). Each update is one generation of 2 x n_delta candidates drawn
 # from N(m, sigma^2 C), ranked by their episode returns; the mean moves to the weighted best,
 # sigma and (diagonal: the separable variant) the per-parameter variances adapt. The rollouts,

@@ -1,5 +1,5 @@
-"""The configuration of CMA-ES (``algo=cma``, :mod:`cnfctl.learners.cma`), checked: its own
-``algo.*`` keys, then those it shares with ARS (:func:`cnfctl.learners.search_config.
+"""The configuration of CMA-ES (``algo=cma``, :mod:`cnfctl.learners.search.cma`), checked: its own
+``algo.*`` keys, then those it shares with ARS (:func:`cnfctl.learners.search.config.
 validate_search`); a one-line :class:`~cnfctl.errors.ConfigError` at the first problem.
 
 Plain Python (no torch, no Stable-Baselines3): the registry
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from cnfctl.errors import require
 from cnfctl.learners.base import Config
-from cnfctl.learners.search_config import check_own_keys, validate_search
+from cnfctl.learners.search.config import check_own_keys, validate_search
 
 __all__ = ["validate"]
 

@@ -10,7 +10,7 @@ Logged per epoch: ``return_mean``, ``success_rate``, ``final_distance`` and the 
 the epoch's episodes, ``blowups`` (how many ended because their physics blew up, at their last
 finite state); PPO's ``policy_loss``, ``value_loss``, ``entropy``, ``approx_kl``,
 ``clip_fraction``, ``explained_variance``; the learned ``std``; timings. The check of ``algo.*``
-and ``train.n_envs`` (before torch is imported): :mod:`cnfctl.learners.ppo_config`.
+and ``train.n_envs`` (before torch is imported): :mod:`cnfctl.learners.ppo.config`.
 """
 
 from __future__ import annotations
@@ -24,11 +24,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cnfctl import trust
-from cnfctl.learners import ppo_config, safe_load
+from cnfctl.learners import safe_load
 from cnfctl.learners.base import Config, Row, silence
 from cnfctl.learners.compat import custom_objects
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
-from cnfctl.learners.policies import policy_spec
+from cnfctl.learners.policies.actor_critic import policy_spec
+from cnfctl.learners.ppo import config as ppo_config
 from cnfctl.learners.stop import STOP
 
 if TYPE_CHECKING:  # SB3 is imported where it is used (import time of the CLI)
@@ -73,8 +74,8 @@ def ppo_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
 
 
 def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> PPO:
-    """A fresh ``PPO`` with the run's policy (:func:`cnfctl.learners.policies.policy_spec`),
-    seeded."""
+    """A fresh ``PPO`` with the run's policy
+    (:func:`cnfctl.learners.policies.actor_critic.policy_spec`), seeded."""
     from stable_baselines3 import PPO
 
     policy, policy_kwargs = policy_spec(cfg)

@@ -3,8 +3,8 @@ a resolved training config (one-line :class:`~cnfctl.errors.ConfigError` at the 
 and the values they may take.
 
 Plain Python (no torch, no Stable-Baselines3), so a bad setting is refused before the policies'
-modules are imported; :mod:`cnfctl.learners.means` and :mod:`cnfctl.learners.policies` take the
-values from here.
+modules are imported; :mod:`cnfctl.learners.policies.means` and
+:mod:`cnfctl.learners.policies.actor_critic` take the values from here.
 
 >>> validate_flow({"layers": 1, "hidden": 8, "init": "xavier", "scale_bound": 2.0,
 ...                "axis_scale": False, "length_scale": 1.0, "order": "xzz"})
@@ -105,7 +105,8 @@ def validate(cfg: dict[str, Any]) -> None:
 
 
 def validate_flow(flow: dict[str, Any]) -> None:
-    """Check the ``flow`` group (the settings of :func:`cnfctl.learners.means.build_flow`)."""
+    """Check the ``flow`` group (the settings of
+    :func:`cnfctl.learners.policies.means.build_flow`)."""
     layers, hidden, bound = flow["layers"], flow["hidden"], flow["scale_bound"]
     require(
         is_int(layers) and layers >= 0,

@@ -1,12 +1,12 @@
 """The policies' mean actions for a *population* of parameter vectors, in one batched call.
 
-Parameter-space search (:mod:`cnfctl.learners.ars`) evaluates many perturbed copies of one
+Parameter-space search (:mod:`cnfctl.learners.search.ars`) evaluates many perturbed copies of one
 policy at once: candidate ``p`` has its own parameter vector ``w[p]`` and drives its own
 environments. :class:`PopulationMean` computes every candidate's mean action in one call (no
 torch), from
 
-- the policy's mean module (:class:`~cnfctl.learners.means.CNFMean` or the MLP mean of
-  :class:`~cnfctl.learners.means.MLPMean`), read once for its structure (flow depth, odd or
+- the policy's mean module (:class:`~cnfctl.learners.policies.means.CNFMean` or the MLP mean of
+  :class:`~cnfctl.learners.policies.means.MLPMean`), read once for its structure (flow depth, odd or
   not, per-axis scale, gains, damping kind, saturation);
 - ``w`` (P, n_params): candidate parameter vectors laid out as
   ``torch.nn.utils.parameters_to_vector(mean.parameters())``;
@@ -28,7 +28,7 @@ tangents through the conditioner networks. The control laws are those of
 ``e = p_s − p_p``, CNF-N ``u_i = −D' ẋ_i − k J(x_i)ᵀ (φ(x_i) − φ(x_j))``.
 
 >>> import numpy as np, torch
->>> from cnfctl.learners.means import build_cnf_mean
+>>> from cnfctl.learners.policies.means import build_cnf_mean
 >>> mean = build_cnf_mean("cnf_ti", flow_layers=0, stiffness=100.0, damping=10.0)
 >>> pop = PopulationMean(mean)
 >>> obs = np.zeros((1, 1, 12)); obs[0, 0, 6] = -0.1          # the peg 10 cm from the socket
@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from cnfctl.core.flows import kernels_enabled
-from cnfctl.learners.means import reorder_axes
+from cnfctl.learners.policies.means import reorder_axes
 
 __all__ = ["PopulationMean"]
 

@@ -1,5 +1,6 @@
 """PPO's policies for the dual-arm task (docs/learning.md): Gaussian mean = a CNF controller, or an
-MLP. The means themselves and parameter-space search's policy: :mod:`cnfctl.learners.means`.
+MLP. The means themselves and parameter-space search's policy:
+:mod:`cnfctl.learners.policies.means`.
 
 - :class:`CNFPolicy` — an SB3 :class:`~stable_baselines3.common.policies.ActorCriticPolicy` whose
   Gaussian mean is the CNF-N (Theorem 1) or CNF-TI (Theorem 2) controller of
@@ -42,20 +43,17 @@ from torch import nn
 from cnfctl.config import load_defaults
 from cnfctl.core.axis_scale import is_axis_scale
 from cnfctl.errors import ConfigError
-from cnfctl.learners.means import (
+from cnfctl.learners.policies.config import CNF_KINDS, POLICY_KINDS
+from cnfctl.learners.policies.means import (
     CNF_KEYS,
     CNFMean,
     CNFSpec,
-    MeanPolicy,
     activation,
     build_cnf_mean,
 )
-from cnfctl.learners.policy_config import CNF_KINDS, POLICY_KINDS
-from cnfctl.learners.ppo_config import SDE_FEATURES
+from cnfctl.learners.ppo.config import SDE_FEATURES
 
-#: MeanPolicy is named here too: models of parameter-space search saved before the means moved to
-#: cnfctl.learners.means name it ``cnfctl.learners.policies.MeanPolicy``.
-__all__ = ["CNFMean", "CNFPolicy", "GainNoise", "MeanPolicy", "policy_spec"]
+__all__ = ["CNFMean", "CNFPolicy", "GainNoise", "policy_spec"]
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -118,16 +116,16 @@ class CNFPolicy(ActorCriticPolicy):
     """SB3 actor-critic policy with a CNF controller as Gaussian mean (docs/learning.md).
 
     Extra keyword arguments (all plain values, so ``PPO.save``/``PPO.load`` round-trip them):
-    ``kind`` (``cnf_n`` | ``cnf_ti``) and the settings of its :class:`~cnfctl.learners.means.
-    CNFSpec` (:data:`~cnfctl.learners.means.CNF_KEYS`: ``flow_layers``, ..., ``stiffness``,
-    ``damping``, ``damping_kind``, ``saturation``); with gSDE (``use_sde=True``)
-    ``sde_features`` (``latent``: SB3's, the raw observation; ``relative``: the objects' relative
-    position / ``sde_feature_scale``) and ``sde_white_std`` (N, see :class:`GainNoise`). A setting
-    not given (a model saved by an older cnfctl) has its value of conf/.
-    The rest goes to :class:`ActorCriticPolicy`; ``net_arch`` must keep ``pi=[]`` (the mean needs
-    the raw observation) and sets the value net with ``vf=[...]``.
-    Trainable parameters: the flow, ``log_std`` ((6,), or gSDE's (features, 6)) and the value
-    net; nothing else.
+    ``kind`` (``cnf_n`` | ``cnf_ti``) and the settings of its
+    :class:`~cnfctl.learners.policies.means.CNFSpec`
+    (:data:`~cnfctl.learners.policies.means.CNF_KEYS`: ``flow_layers``, ..., ``stiffness``,
+    ``damping``, ``damping_kind``, ``saturation``); with gSDE (``use_sde=True``) ``sde_features``
+    (``latent``: SB3's, the raw observation; ``relative``: the objects' relative position /
+    ``sde_feature_scale``) and ``sde_white_std`` (N, see :class:`GainNoise`). A setting not given
+    (a model saved by an older cnfctl) has its value of conf/. The rest goes to
+    :class:`ActorCriticPolicy`; ``net_arch`` must keep ``pi=[]`` (the mean needs the raw
+    observation) and sets the value net with ``vf=[...]``. Trainable parameters: the flow,
+    ``log_std`` ((6,), or gSDE's (features, 6)) and the value net; nothing else.
     """
 
     def __init__(

@@ -1,11 +1,12 @@
 """Parameter-space search (ARS, CMA-ES; docs/learning.md): what its learners share.
 
-Both search the same parameter vector of :class:`~cnfctl.learners.means.MeanPolicy` with whole
-deterministic episodes per candidate: this module holds the batched :func:`rollout` of a
+Both search the same parameter vector of :class:`~cnfctl.learners.policies.means.MeanPolicy` with
+whole deterministic episodes per candidate: this module holds the batched :func:`rollout` of a
 population, the epochs of whole updates with ``algo.select=best`` (snapshots, validation on
 their own starts), the evaluation, and :class:`SearchLearner`, the
 part of the :class:`~cnfctl.learners.base.Learner` that does not depend on the update rule. The
-update rules are :class:`cnfctl.learners.ars.Search` and :class:`cnfctl.learners.cma.BatchedCMA`.
+update rules are :class:`cnfctl.learners.search.ars.Search` and
+:class:`cnfctl.learners.search.cma.BatchedCMA`.
 
 One epoch (``train.episodes_per_epoch`` episodes) is ``episodes_per_epoch / (2 n_delta E)``
 updates (``E = algo.episodes_per_direction``), so the budget ``epochs × episodes_per_epoch ×
@@ -16,7 +17,7 @@ snapshots on the epoch's episodes from validation starts (the same for every sna
 from the evaluation starts and Table I's); the run reports the snapshot with the best validation
 success (then return). Those episodes are part of the budget. Their shared configuration
 (``algo.n_delta``, ``episodes_per_direction``, ``starts``, ``select``, ``search``) is checked by
-:mod:`cnfctl.learners.search_config`.
+:mod:`cnfctl.learners.search.config`.
 """
 
 from __future__ import annotations
@@ -31,9 +32,9 @@ import numpy as np
 import torch
 
 from cnfctl.learners.base import Config, Row
-from cnfctl.learners.search_config import episodes_per_update, updates_per_epoch, validation_epochs
+from cnfctl.learners.search.config import episodes_per_update, updates_per_epoch, validation_epochs
+from cnfctl.learners.search.strata import validation_seeds
 from cnfctl.learners.stop import STOP
-from cnfctl.learners.strata import validation_seeds
 
 if TYPE_CHECKING:
     import gymnasium as gym

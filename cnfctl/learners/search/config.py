@@ -3,9 +3,9 @@
 updates per epoch (one-line :class:`~cnfctl.errors.ConfigError` at the first problem).
 
 Plain Python (no torch, no Stable-Baselines3), so a bad setting is refused before the searches'
-modules are imported; :mod:`cnfctl.learners.search` and :mod:`cnfctl.learners.means` take the
-values from here. The learners' own keys: :mod:`cnfctl.learners.ars_config`,
-:mod:`cnfctl.learners.cma_config`.
+modules are imported; :mod:`cnfctl.learners.search.loop` and :mod:`cnfctl.learners.policies.means`
+take the values from here. The learners' own keys: :mod:`cnfctl.learners.search.ars_config`,
+:mod:`cnfctl.learners.search.cma_config`.
 
 >>> episodes_per_update({"algo": {"n_delta": 8, "episodes_per_direction": 1}})
 16
@@ -16,7 +16,7 @@ from __future__ import annotations
 from cnfctl.config import load_defaults
 from cnfctl.errors import is_int, is_number, require, require_choice
 from cnfctl.learners.base import Config
-from cnfctl.learners.policy_config import check_search_scale
+from cnfctl.learners.policies.config import check_search_scale
 
 __all__ = [
     "SEARCHES",
@@ -32,17 +32,17 @@ __all__ = [
 
 #: ``algo.starts`` values: each direction's + and − candidate from one start state of its own
 #: (``paired``; ``stratified``: those starts cover the cells of the start square,
-#: :mod:`cnfctl.learners.strata`), or every candidate of an update from the same start states
+#: :mod:`cnfctl.learners.search.strata`), or every candidate of an update from the same start states
 #: (``shared``).
 STARTS = ("paired", "shared", "stratified")
-#: ``algo.validation_starts``: ``VALIDATION_SEED + j`` (:mod:`cnfctl.learners.search`),
+#: ``algo.validation_starts``: ``VALIDATION_SEED + j`` (:mod:`cnfctl.learners.search.loop`),
 #: stratified over the start square, or half of them from the widest lateral gaps
-#: (:mod:`cnfctl.learners.strata`).
+#: (:mod:`cnfctl.learners.search.strata`).
 VALIDATION_STARTS = ("uniform", "stratified", "wide")
 #: ``algo.select`` values: report the final parameters, or the best on validation starts.
 SELECTIONS = ("last", "best")
 #: ``algo.search`` values: every parameter of the mean, only the flow's output layers, or every
-#: parameter but the per-axis scale (:class:`cnfctl.learners.means.MeanPolicy`).
+#: parameter but the per-axis scale (:class:`cnfctl.learners.policies.means.MeanPolicy`).
 SEARCHES = ("all", "heads", "couplings")
 
 

@@ -6,11 +6,12 @@ returns' spread, CMA-ES (Hansen) moves its mean to the weighted average of the b
 and (``algo.diagonal=true``, the separable variant for thousands of parameters) a per-parameter
 variance. Rank-based, so an outcome that flips one episode's return weighs no more than its rank.
 
-Everything else is :class:`~cnfctl.learners.ars.BatchedARS`'s and :mod:`cnfctl.learners.search`'s:
-the policy, the batched population mean, the start seeds (``algo.starts``; ``shared`` is the
-natural choice, all candidates ranked on the same starts), the budget, ``algo.select``,
-checkpoints and resume (the CMA-ES state is saved with the model). Only the update differs.
-The check of ``algo.*`` (before torch is imported): :mod:`cnfctl.learners.cma_config`.
+Everything else is :class:`~cnfctl.learners.search.ars.BatchedARS`'s and
+:mod:`cnfctl.learners.search.loop`'s: the policy, the batched population mean, the start seeds
+(``algo.starts``; ``shared`` is the natural choice, all candidates ranked on the same starts), the
+budget, ``algo.select``, checkpoints and resume (the CMA-ES state is saved with the model). Only
+the update differs. The check of ``algo.*`` (before torch is imported):
+:mod:`cnfctl.learners.search.cma_config`.
 """
 
 from __future__ import annotations
@@ -22,10 +23,10 @@ import numpy as np
 import torch
 
 from cnfctl import trust
-from cnfctl.learners import ars, cma_config
-from cnfctl.learners.ars import BatchedARS
 from cnfctl.learners.base import Config, silence
-from cnfctl.learners.search import SearchLearner
+from cnfctl.learners.search import ars, cma_config
+from cnfctl.learners.search.ars import BatchedARS
+from cnfctl.learners.search.loop import SearchLearner
 
 if TYPE_CHECKING:
     from stable_baselines3.common.vec_env import VecEnv
@@ -101,7 +102,7 @@ class BatchedCMA(BatchedARS):
 
 def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> BatchedCMA:
     """A fresh :class:`BatchedCMA` with the run's policy, seeded (``seed``)."""
-    from cnfctl.learners.means import MeanPolicy
+    from cnfctl.learners.policies.means import MeanPolicy
 
     a = cfg["algo"]
     model = BatchedCMA(

@@ -1,4 +1,4 @@
-"""The configuration of PPO (``algo=ppo``, :mod:`cnfctl.learners.ppo`), checked: ``algo.*``
+"""The configuration of PPO (``algo=ppo``, :mod:`cnfctl.learners.ppo.ppo`), checked: ``algo.*``
 (the update, gSDE's noise, the value net) and ``train.n_envs``; a one-line
 :class:`~cnfctl.errors.ConfigError` at the first problem.
 
@@ -10,12 +10,12 @@ from __future__ import annotations
 
 from cnfctl.errors import is_int, is_number, require, require_choice
 from cnfctl.learners.base import Config
-from cnfctl.learners.policy_config import ACTIVATION_NAMES, CNF_KINDS, check_search_scale
+from cnfctl.learners.policies.config import ACTIVATION_NAMES, CNF_KINDS, check_search_scale
 
 __all__ = ["SDE_FEATURES", "SEARCHES", "validate"]
 
 #: What gSDE's noise depends on (``algo.sde_features``): SB3's latent (the observation), or
-#: the objects' relative position (:func:`cnfctl.learners.policies.relative_position`).
+#: the objects' relative position (:func:`cnfctl.learners.policies.actor_critic.relative_position`).
 SDE_FEATURES = ("latent", "relative")
 
 #: What PPO's update changes of a CNF mean (``algo.search``): every parameter, or every one but

@@ -1,12 +1,12 @@
 """The policies' means: observation (12) -> forces ``[f_s, f_p]`` (6), as CNF controllers or an
 MLP (docs/learning.md), and :class:`MeanPolicy`, the deterministic policy parameter-space search
-perturbs (ARS, CMA-ES; :mod:`cnfctl.learners.population` evaluates it for a population).
+perturbs (ARS, CMA-ES; :mod:`cnfctl.learners.search.population` evaluates it for a population).
 
 The CNF settings are one frozen record, :class:`CNFSpec` (``policy.kind``, ``flow.*``,
 ``controller.*``), built from a resolved config; a model saved without some of them (by an older
 cnfctl) gets the values of ``conf/`` for those (:meth:`CNFSpec.from_kwargs`): conf/ is the only
 home of the defaults. The values the settings may take, and their checks, are
-:mod:`cnfctl.learners.policy_config`'s (no torch).
+:mod:`cnfctl.learners.policies.config`'s (no torch).
 
 >>> spec = CNFSpec.from_kwargs("cnf_ti", {"flow_layers": 0})
 >>> spec.flow_layers, spec.stiffness, spec.damping        # the rest: conf/flow, conf/controller
@@ -32,14 +32,14 @@ from cnfctl.core import controllers, graphs
 from cnfctl.core.axis_scale import AxisScaledFlow, LengthScaledFlow, is_axis_scale
 from cnfctl.core.flows import Flow
 from cnfctl.errors import ConfigError, require_choice
-from cnfctl.learners.policy_config import (
+from cnfctl.learners.policies.config import (
     ACTIVATION_NAMES,
     AXES,
     CNF_KINDS,
     axis_log_scale,
     check_order,
 )
-from cnfctl.learners.search_config import SEARCHES
+from cnfctl.learners.search.config import SEARCHES
 
 #: The torch class of each activation name of the config (:data:`ACTIVATION_NAMES`, in order).
 ACTIVATIONS: dict[str, type[nn.Module]] = dict(
@@ -313,10 +313,11 @@ class MeanPolicy(BasePolicy):
     """A deterministic SB3 policy whose action is a mean module (parameter-space search, ARS).
 
     ``kind`` ``cnf_ti`` | ``cnf_n``: :class:`CNFMean` of the :class:`CNFSpec` given by the
-    keyword arguments (:data:`CNF_KEYS`, as :class:`~cnfctl.learners.policies.CNFPolicy`'s),
-    starting at its identity flow (linear consensus); ``kind="mlp"``: :class:`MLPMean`
-    (``net_arch``, ``activation``). The trainable parameters are the mean's and nothing else: the
-    vector that :func:`torch.nn.utils.parameters_to_vector` lays out and the search perturbs.
+    keyword arguments (:data:`CNF_KEYS`, as
+    :class:`~cnfctl.learners.policies.actor_critic.CNFPolicy`'s), starting at its identity flow
+    (linear consensus); ``kind="mlp"``: :class:`MLPMean` (``net_arch``, ``activation``). The
+    trainable parameters are the mean's and nothing else: the vector that
+    :func:`torch.nn.utils.parameters_to_vector` lays out and the search perturbs.
 
     ``normalize_observations`` (NN only): the mean sees ``(obs − μ) / σ``, with the running
     statistics ``obs_mean``, ``obs_var``, ``obs_count`` (buffers, not searched) that the learner

@@ -14,13 +14,13 @@ with ``σ_R`` the std of the kept returns (Mania et al. 2018, V1; with observati
 What this module adds to sb3-contrib's :class:`~sb3_contrib.ARS` (whose update rule, schedules,
 seeding and save/load it keeps): :meth:`BatchedARS.evaluate_candidates` runs the episodes of all
 ``2 n_delta`` candidates of one update in lockstep, one environment each (times
-``episodes_per_direction``), with one batched call of :class:`~cnfctl.learners.population.
+``episodes_per_direction``), with one batched call of :class:`~cnfctl.learners.search.population.
 PopulationMean` per env step for all of them; the + and − candidate of a direction start from the
 same seeded state. The budget counts every env step of those rollouts.
 
 Epochs, selection (``algo.select``) and the evaluation ARS shares with CMA-ES:
-:mod:`cnfctl.learners.search`. The check of ``algo.*`` (before torch is imported):
-:mod:`cnfctl.learners.ars_config`.
+:mod:`cnfctl.learners.search.loop`. The check of ``algo.*`` (before torch is imported):
+:mod:`cnfctl.learners.search.ars_config`.
 """
 
 from __future__ import annotations
@@ -35,21 +35,22 @@ from stable_baselines3.common.utils import LinearSchedule
 
 from cnfctl import trust
 from cnfctl.core.axis_scale import is_axis_scale
-from cnfctl.learners import ars_config, safe_load
+from cnfctl.learners import safe_load
 from cnfctl.learners.base import Config, silence
 from cnfctl.learners.compat import custom_objects
 from cnfctl.learners.epochs import epoch_seed
-from cnfctl.learners.means import CNFSpec, MeanPolicy
-from cnfctl.learners.population import PopulationMean
-from cnfctl.learners.search import (
+from cnfctl.learners.policies.means import CNFSpec, MeanPolicy
+from cnfctl.learners.search import ars_config
+from cnfctl.learners.search.config import updates_per_epoch
+from cnfctl.learners.search.loop import (
     Rollout,
     SearchLearner,
     decode_selection,
     encode_selection,
     rollout,
 )
-from cnfctl.learners.search_config import updates_per_epoch
-from cnfctl.learners.strata import centered_ranks, stratified_seeds
+from cnfctl.learners.search.population import PopulationMean
+from cnfctl.learners.search.strata import centered_ranks, stratified_seeds
 
 if TYPE_CHECKING:
     from stable_baselines3.common.vec_env import VecEnv
@@ -295,7 +296,7 @@ def load_with(cls: type, path: Any, vec_env: VecEnv, cfg: dict[str, Any] | None)
 
 
 def policy_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
-    """Keyword arguments of :class:`~cnfctl.learners.means.MeanPolicy` from ``policy.*``,
+    """Keyword arguments of :class:`~cnfctl.learners.policies.means.MeanPolicy` from ``policy.*``,
     ``flow.*``, ``controller.*`` and ``algo.normalize_observations``."""
     kind, a = cfg["policy"]["kind"], cfg["algo"]
     base = {
