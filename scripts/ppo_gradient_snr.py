@@ -158,7 +158,7 @@ def ars_delta(model) -> torch.Tensor:
     """Δ = w_trained − w_start of ``RUN`` on the PPO policy's searched parameters; the policy is
     set to w_start. w_start is rebuilt as the ARS run began (its config, its seed)."""
     run_cfg = OmegaConf.to_container(OmegaConf.load(RunFolder(RUN).config), resolve=True)
-    start = ars.build_model(run_cfg, model.env).policy.mean.state_dict()
+    start = ars.LEARNER.build(run_cfg, model.env).policy.mean.state_dict()
     trained = registry.load_policy(RunFolder(RUN).model, "ars").policy.mean.state_dict()
     names = [n for n, p in model.policy.action_net.named_parameters() if p.requires_grad]
     model.policy.action_net.load_state_dict(start)

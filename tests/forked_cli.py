@@ -43,7 +43,6 @@ WARM = (
     "matplotlib.pyplot",
     "gymnasium",
     "stable_baselines3",
-    "sb3_contrib",
     "mlflow",
     "mlflow.tracking",
     "mlflow.store.tracking.sqlalchemy_store",

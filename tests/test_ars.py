@@ -84,7 +84,7 @@ def test_the_cnf_policies_start_at_linear_consensus(tmp):
     from cnfctl.learners.search import ars
 
     cfg = OmegaConf.to_container(compose("train", TINY), resolve=True)
-    model = ars.build_model(cfg, loop.make_vec_env(cfg))
+    model = ars.LEARNER.build(cfg, loop.make_vec_env(cfg))
     obs = np.random.default_rng(1).normal(size=(3, 12)) * 0.2
     u = model.act(model.weights.double().numpy()[None], 3)(obs)
     e = obs[:, 0:3] - obs[:, 6:9]
@@ -93,15 +93,13 @@ def test_the_cnf_policies_start_at_linear_consensus(tmp):
 
 
 def test_plus_and_minus_candidates_start_from_the_same_states():
-    from cnfctl.learners.search.ars import BatchedARS
+    from cnfctl.learners.search.loop import start_seeds
 
-    model = BatchedARS.__new__(BatchedARS)
-    model.run_seed, model.n_delta, model.pop_size, model.n_eval_episodes = 3, 4, 8, 2
-    seeds = model.start_seeds(5)
+    seeds = start_seeds(run_seed=3, n_delta=4, E=2, update=5, starts="paired")
     assert len(seeds) == 16
     assert seeds[:8] == seeds[8:]  # candidate p and p + n_delta: same starts
     assert len(set(seeds[:8])) == 8  # different directions, different starts
-    assert model.start_seeds(6) != seeds
+    assert start_seeds(run_seed=3, n_delta=4, E=2, update=6, starts="paired") != seeds
 
 
 def test_same_seed_same_curve_and_other_seed_another(tmp):
@@ -271,7 +269,7 @@ def test_warm_start_searches_the_axis_scale_first(tmp):
     from cnfctl.learners.search import ars
 
     cfg = OmegaConf.to_container(compose("train", [*args, "train.epochs=2"]), resolve=True)
-    start = ars.build_model(cfg, make_vec_env(cfg))
+    start = ars.LEARNER.build(cfg, make_vec_env(cfg))
     names = start.policy.searched()
     sizes = [p.numel() for p in start.policy.parameters()]
     pairs = zip(names, sizes, strict=True)

@@ -178,8 +178,8 @@ def test_ppo_learns_the_optimal_gains() -> None:
 
 
 def test_ars_learns_the_optimal_gains() -> None:
-    """Guards against ARS descending: with ``BatchedARS.evaluate_candidates`` returning
-    ``-returns`` this test fails."""
+    """Guards against ARS descending: with the step of ``ARS.tell`` (cnfctl/learners/search/
+    ars.py) taken with the opposite sign this test fails."""
     _check_learned("ars")
 
 

@@ -59,15 +59,12 @@ def test_every_block_of_16_starts_holds_every_cell_and_the_starts_stay_uniform()
 
 
 def test_stratified_directions_cover_the_square_with_plus_and_minus_from_the_same_start():
-    from cnfctl.learners.search.ars import BatchedARS
+    from cnfctl.learners.search.loop import start_seeds
 
-    model = BatchedARS.__new__(BatchedARS)
-    model.run_seed, model.n_delta, model.pop_size, model.n_eval_episodes = 3, 16, 32, 1
-    model.starts = "stratified"
-    seeds = model.start_seeds(5)
+    seeds = start_seeds(run_seed=3, n_delta=16, E=1, update=5, starts="stratified")
     assert seeds[:16] == seeds[16:]
     assert sorted(cell_of(s) for s in seeds[:16]) == list(range(CELLS))
-    assert model.start_seeds(6) != seeds
+    assert start_seeds(run_seed=3, n_delta=16, E=1, update=6, starts="stratified") != seeds
 
 
 def test_stratified_validation_starts_cover_the_square_apart_from_the_evaluation():
@@ -97,18 +94,19 @@ def _update(monkeypatch, fitness: str, transform) -> torch.Tensor:
     from cnfctl.config import compose
     from cnfctl.learners import loop
     from cnfctl.learners.search import ars
+    from cnfctl.learners.search import loop as search
 
     overrides = [*TINY, f"algo.fitness={fitness}"]
     cfg = OmegaConf.to_container(compose("train", overrides), resolve=True)
-    model = ars.build_model(cfg, loop.make_vec_env(cfg))
+    model = ars.LEARNER.build(cfg, loop.make_vec_env(cfg))
 
     def fake(envs, act, seeds, stop=None):  # noqa: ARG001
         r = np.array([np.sin(7.0 * p + 1.0) * 50 for p in range(len(seeds))])
-        return ars.Rollout(transform(r), 20 * len(seeds), [])
+        return search.Rollout(transform(r), 20 * len(seeds), [])
 
-    monkeypatch.setattr(ars, "rollout", fake)
+    monkeypatch.setattr(search, "rollout", fake)
     torch.manual_seed(0)
-    model._do_one_update(None, None)
+    search.update(model, 1.0)
     return model.weights.clone()
 
 

@@ -33,7 +33,8 @@ Config = dict[str, Any]
 
 @runtime_checkable
 class Model(Protocol):
-    """A trained or training model: SB3's ``PPO`` or a parameter-space search (``BatchedARS``)."""
+    """A trained or training model: SB3's ``PPO`` or a parameter-space search
+    (:class:`~cnfctl.learners.search.loop.SearchModel`)."""
 
     num_timesteps: int
 

@@ -6,7 +6,7 @@ base64 cloudpickle under ``:serialized:``: spaces, schedules, the policy class, 
 ``policy.pth`` and ``policy.optimizer.pth`` (state dicts) and ``pytorch_variables.pth``.
 :func:`read` reads the JSON entries and the tensors (``torch.load(weights_only=True)``, which
 refuses anything but tensors and plain containers) and never decodes a ``:serialized:`` entry;
-the learner rebuilds its model from the run's config (its own ``build_model``: spaces,
+the learner rebuilds its model from the run's config (its own ``build``: spaces,
 schedules, policy) and :func:`restore` puts the state dicts and the counters back. What a
 resumed search needs beyond that is saved as JSON beside the pickles (``selection_state``,
 ``cma_history``); :func:`check_resumable` refuses a checkpoint that has only the pickle.

@@ -1,5 +1,5 @@
 # @package _global_
-# Augmented Random Search (sb3-contrib's ARS; cnfctl/learners/search/ars.py): parameter-space search.
+# Augmented Random Search (cnfctl/learners/search/ars.py): parameter-space search.
 # Every update draws n_delta directions d_j ~ N(0, I) over all policy parameters, runs the
 # deterministic policy at w + delta_std d_j and w - delta_std d_j from the same start states, keeps
 # the n_top best directions and steps w += lr / (n_top sigma_R) sum (r+ - r-) d_j. Why it suits this

@@ -1,29 +1,37 @@
-"""Parameter-space search (ARS, CMA-ES; docs/learning.md): what its learners share.
+"""Parameter-space search (ARS, CMA-ES; docs/learning.md): the one loop, top to bottom.
 
-Both search the same parameter vector of :class:`~cnfctl.learners.policies.means.MeanPolicy` with
-whole deterministic episodes per candidate: this module holds the batched :func:`rollout` of a
-population, the epochs of whole updates with ``algo.select=best`` (snapshots, validation on
-their own starts), the evaluation, and :class:`SearchLearner`, the
-part of the :class:`~cnfctl.learners.base.Learner` that does not depend on the update rule. The
-update rules are :class:`cnfctl.learners.search.ars.Search` and
-:class:`cnfctl.learners.search.cma.BatchedCMA`.
+A search keeps one parameter vector ``w`` of the policy's mean (:class:`~cnfctl.learners.policies.
+means.MeanPolicy`), the search point, and moves it with whole deterministic episodes of perturbed
+copies of it. One update (:func:`update`) is
+
+    asked = strategy.ask(model, progress)       # P = 2 n_delta candidates w_p (rows)
+    R = fitness(model, asked.candidates)         # R_p: candidate p's return over E episodes
+    w, logged = strategy.tell(model, asked, R)   # the new search point
+
+with ``E = algo.episodes_per_direction`` and ``progress`` the share of the budget left (1 -> 0).
+The update rule is the :class:`Strategy`: ARS's step (L1, docs/learning.md;
+:class:`cnfctl.learners.search.ars.ARS`) or one CMA-ES generation through the ``cma`` package's
+ask/tell (:class:`cnfctl.learners.search.cma.CMA`). :func:`fitness` runs the ``P × E`` episodes in
+lockstep (:func:`rollout`, one environment each, one batched call of :class:`~cnfctl.learners.
+search.population.PopulationMean` per env step), from the start states of :func:`start_seeds`.
 
 One epoch (``train.episodes_per_epoch`` episodes) is ``episodes_per_epoch / (2 n_delta E)``
-updates (``E = algo.episodes_per_direction``), so the budget ``epochs × episodes_per_epoch ×
-horizon`` is the same for every learner. Selection (``algo.select``): ``last`` reports the final
-parameters. ``best``: the search point is kept every ``algo.snapshot_every`` epochs; the last
-``algo.select_epochs`` epochs of the budget do no update but each evaluates one of the latest
-snapshots on the epoch's episodes from validation starts (the same for every snapshot, disjoint
-from the evaluation starts and Table I's); the run reports the snapshot with the best validation
-success (then return). Those episodes are part of the budget. Their shared configuration
-(``algo.n_delta``, ``episodes_per_direction``, ``starts``, ``select``, ``search``) is checked by
-:mod:`cnfctl.learners.search.config`.
+updates, so the budget ``epochs × episodes_per_epoch × horizon`` is the same for every learner.
+Selection (``algo.select``): ``last`` reports the final parameters. ``best``: the search point is
+kept every ``algo.snapshot_every`` epochs; the last ``algo.select_epochs`` epochs of the budget do
+no update but each evaluates one of the latest snapshots on the epoch's episodes from validation
+starts (the same for every snapshot, disjoint from the evaluation starts and Table I's); the run
+reports the snapshot with the best validation success (then return). Those episodes are part of
+the budget. The shared configuration (``algo.n_delta``, ``episodes_per_direction``, ``starts``,
+``select``, ``search``) is checked by :mod:`cnfctl.learners.search.config`; what a model.zip
+holds: :mod:`cnfctl.learners.search.model_zip`.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -31,36 +39,18 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 import torch
 
+from cnfctl import trust
+from cnfctl.learners import safe_load
 from cnfctl.learners.base import Config, Row
+from cnfctl.learners.epochs import epoch_seed
+from cnfctl.learners.search import model_zip
 from cnfctl.learners.search.config import episodes_per_update, updates_per_epoch, validation_epochs
-from cnfctl.learners.search.strata import validation_seeds
+from cnfctl.learners.search.strata import stratified_seeds, validation_seeds
 from cnfctl.learners.stop import STOP
 
 if TYPE_CHECKING:
     import gymnasium as gym
     from stable_baselines3.common.vec_env import VecEnv
-
-
-class Search(Protocol):
-    """What the epochs need of a parameter-space search model (a ``Search``)."""
-
-    weights: torch.Tensor
-    policy: Any
-    env: Any
-    logger: Any
-    num_timesteps: int
-    _n_updates: int
-    last_episodes: list[dict[str, float]]
-    stop: Any
-    selection: dict[str, Any]
-
-    def act(self, weights: np.ndarray, per: int) -> Any: ...
-
-    def _do_one_update(self, callback: Any, async_eval: Any) -> None: ...
-
-    def _update_current_progress_remaining(self, num_timesteps: int, total: int) -> None: ...
-
-    def save(self, path: Path) -> None: ...
 
 
 #: Validation episode j of a run starts from ``reset(seed=VALIDATION_SEED + j)``: disjoint from the
@@ -73,13 +63,234 @@ class Stopped(Exception):
     """A stop was requested during a rollout (the update in progress is discarded)."""
 
 
-# ----------------------------------------------------------------------------- config
+# ----------------------------------------------------------------------------- the model
 
 
-def n_envs(cfg: Config) -> int:
-    """Environments a search steps in lockstep: one per episode of an update (and at least
-    ``train.eval_episodes`` for the evaluation)."""
-    return max(episodes_per_update(cfg), int(cfg["train"]["eval_episodes"]))
+@dataclass
+class Asked:
+    """The candidates of one update (P rows of ``n`` parameters) and what the strategy's
+    ``tell`` needs of its ``ask``."""
+
+    candidates: torch.Tensor
+    memo: dict[str, Any] = field(default_factory=dict)
+
+
+class Strategy(Protocol):
+    """An update rule of the search: ask for candidates, be told their fitness."""
+
+    def ask(self, model: SearchModel, progress: float) -> Asked:
+        """The ``2 n_delta`` candidates of the next update (``progress``: budget left, 1 -> 0)."""
+        ...
+
+    def tell(
+        self, model: SearchModel, asked: Asked, returns: np.ndarray
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """The new search point from the candidates' returns ``R_p``, and the values to log
+        (``delta_std``, ``learning_rate``, ``step_size``, ``return_std``: those it has)."""
+        ...
+
+    def saved(self) -> dict[str, Any]:
+        """Its state as plain JSON entries of model.zip's ``data``."""
+        ...
+
+    def restore(self, model: SearchModel, start: torch.Tensor, data: dict[str, Any]) -> None:
+        """Its state from ``data`` (:meth:`saved`'s entries; with ``trust=true`` also what SB3
+        pickled), ``start`` being the run's first search point."""
+        ...
+
+
+class SearchModel:
+    """A parameter-space search in progress: the policy, its search point ``weights`` (the
+    policy's parameters as one vector), the counters, the selection and the :class:`Strategy`.
+
+    ``env`` is a VecEnv whose ``envs`` are stepped directly, one candidate episode each.
+    """
+
+    def __init__(
+        self,
+        policy: Any,
+        policy_kwargs: dict[str, Any],
+        env: Any,
+        strategy: Strategy | None,
+        cfg: Config | None,
+    ) -> None:
+        from cnfctl.learners.search.population import PopulationMean
+
+        a = cfg["algo"] if cfg is not None else {}
+        self.policy, self.policy_kwargs = policy, policy_kwargs
+        self.env, self.strategy = env, strategy
+        params = list(policy.parameters())
+        self.weights = (
+            torch.nn.utils.parameters_to_vector(params).detach() if params else torch.zeros(0)
+        )
+        self.population = PopulationMean(policy.mean, policy.searched())
+        self.run_seed = int(cfg["seed"]) if cfg is not None else 0
+        self.n_delta = int(a.get("n_delta", 0))
+        self.episodes = int(a.get("episodes_per_direction", 1))
+        self.starts = str(a.get("starts", "paired"))
+        self.num_timesteps = 0
+        self.n_updates = 0
+        self.selection: dict[str, Any] | None = None
+        self.logged: dict[str, float] = {}  # the last update's step size, spreads, ...
+        self.last_episodes: list[dict[str, float]] = []  # the epoch's candidate episodes
+        self.stop: Callable[[], bool] | None = None
+
+    def predict(self, observation: np.ndarray, deterministic: bool = True) -> tuple[Any, Any]:
+        """The policy's action of ``observation`` (deterministic: the mean, the controller)."""
+        return self.policy.predict(observation, deterministic=deterministic)
+
+    def act(self, weights: np.ndarray, per: int) -> Callable[[np.ndarray], np.ndarray]:
+        """``obs (N, 12) -> actions (N, 6)`` for candidates ``weights`` (P, n), ``per`` = N / P
+        consecutive rows each."""
+        policy = self.policy
+        mean = policy.obs_mean.double().numpy()
+        std = np.sqrt(policy.obs_var.double().numpy() + 1e-8)
+        norm = policy.normalize_observations
+        P = weights.shape[0]
+
+        def fn(obs: np.ndarray) -> np.ndarray:
+            o = (obs - mean) / std if norm else obs
+            return self.population(weights, o.reshape(P, per, -1)).reshape(P * per, -1)
+
+        return fn
+
+    def save(self, path: Path) -> None:
+        """Write the model to the zip ``path`` (:func:`cnfctl.learners.search.model_zip.save`)."""
+        model_zip.save(self, path)
+
+
+def build(cfg: Config, vec_env: VecEnv, strategy: Strategy | None) -> SearchModel:
+    """A fresh model of the run's policy with ``strategy``, the random generators seeded by
+    ``seed`` first (python, numpy, torch, as SB3 seeds them, then the spaces and ``vec_env``)."""
+    from stable_baselines3.common.utils import set_random_seed
+
+    from cnfctl.learners.policies.means import MeanPolicy
+
+    seed = int(cfg["seed"])
+    set_random_seed(seed)
+    vec_env.action_space.seed(seed)
+    vec_env.seed(seed)
+    kwargs = policy_kwargs(cfg)
+    policy = MeanPolicy(vec_env.observation_space, vec_env.action_space, **kwargs)
+    return SearchModel(policy, kwargs, vec_env, strategy, cfg)
+
+
+def policy_kwargs(cfg: Config) -> dict[str, Any]:
+    """Keyword arguments of :class:`~cnfctl.learners.policies.means.MeanPolicy` from
+    ``policy.*``, ``flow.*``, ``controller.*``, ``algo.normalize_observations`` and
+    ``algo.search``."""
+    from cnfctl.learners.policies.means import CNFSpec
+
+    kind, a = cfg["policy"]["kind"], cfg["algo"]
+    base = {
+        "kind": kind,
+        "normalize_observations": bool(a["normalize_observations"]),
+        "search": str(a["search"]),
+    }
+    if kind == "mlp":
+        return {
+            **base,
+            "net_arch": [int(w) for w in cfg["policy"]["net_arch"]],
+            "activation": str(cfg["policy"]["activation"]),
+        }
+    return {**base, **CNFSpec.from_config(cfg).kwargs()}
+
+
+def load(
+    path: Path, vec_env: VecEnv | None, cfg: Config | None, strategy: Strategy | None
+) -> SearchModel:
+    """A saved model (``model.zip``, also of an older cnfctl) on the CPU: rebuilt from the run's
+    config ``cfg`` and the zip's tensors, counters and JSON state, nothing unpickled; with
+    ``trust=true`` its data read by SB3 (unpickled), which needs no ``cfg``."""
+    if trust.trusted():
+        data, state = model_zip.read_trusted(path)
+        if cfg is None:
+            kwargs = data["policy_kwargs"]
+            policy = data["policy_class"](data["observation_space"], data["action_space"], **kwargs)
+            model = SearchModel(policy, kwargs, None, None, None)
+        else:
+            model = build(
+                cfg, vec_env if vec_env is not None else safe_load.spaces_env(cfg), strategy
+            )
+    else:
+        cfg = safe_load.config_of(path, cfg)
+        data, state = model_zip.read_safe(path)
+        data = {**dict.fromkeys(state.pickled), **data}  # a pickled entry: its name, no value
+        model = build(cfg, vec_env if vec_env is not None else safe_load.spaces_env(cfg), strategy)
+    start = model.weights.clone()
+    model_zip.restore(model, data, state)
+    if model.strategy is not None:
+        model.strategy.restore(model, start, data)
+    return model
+
+
+# ----------------------------------------------------------------------------- one update
+
+
+def update(model: SearchModel, progress: float) -> None:
+    """One update of the search point (the module doc), ``progress`` of the budget left."""
+    asked = model.strategy.ask(model, progress)
+    with torch.no_grad():
+        returns = fitness(model, asked.candidates)
+    model.weights, logged = model.strategy.tell(model, asked, returns)
+    model.policy.load_from_vector(model.weights.cpu())
+    model.logged.update(logged)
+    model.n_updates += 1
+
+
+def fitness(model: SearchModel, candidates: torch.Tensor) -> np.ndarray:
+    """``R_p``: the returns of candidate ``p`` (row of ``candidates``) summed over its ``E``
+    episodes, all ``P × E`` in lockstep from :func:`start_seeds`; the observations seen update
+    the policy's statistics (``algo.normalize_observations``)."""
+    E, P = model.episodes, candidates.shape[0]
+    seeds = start_seeds(model.run_seed, model.n_delta, E, model.n_updates + 1, model.starts)
+    weights = candidates.detach().double().numpy()
+    out = rollout(model.env.envs, model.act(weights, E), seeds, model.stop)
+    model.num_timesteps += out.steps
+    model.last_episodes.extend(out.episodes)
+    if model.policy.normalize_observations:
+        update_observation_statistics(model.policy, out)
+    returns = out.returns.reshape(P, E).sum(1)
+    if not np.isfinite(returns).all():  # blown-up episodes end finite: this is a bug
+        raise FloatingPointError("a candidate's return is not finite; no update is made")
+    return returns
+
+
+def start_seeds(run_seed: int, n_delta: int, E: int, update: int, starts: str) -> list[int]:
+    """Reset seeds of the ``2 n_delta × E`` candidate episodes of update ``update`` (1-based):
+    candidate p (p < n_delta: +δ_p, else −δ_{p − n_delta}), episode e starts from
+    ``epoch_seed(run_seed, j E + e, update)`` with ``j = p mod n_delta`` (``starts="paired"``:
+    + and − from the same states); ``"shared"``: every candidate gets the same E starts;
+    ``"stratified"``: as paired, the ``n_delta × E`` starts stratified over the start square."""
+    pop = 2 * n_delta
+    if starts == "stratified":
+        own = stratified_seeds([run_seed, update], n_delta * E)
+        return [own[(p % n_delta) * E + e] for p in range(pop) for e in range(E)]
+    shared = starts == "shared"
+    return [
+        epoch_seed(run_seed, e if shared else (p % n_delta) * E + e, update)
+        for p in range(pop)
+        for e in range(E)
+    ]
+
+
+def update_observation_statistics(policy: Any, out: Rollout) -> None:
+    """Merge the rollout's observation moments into the policy's running statistics (ARS V2)."""
+    n_new = out.steps + len(out.returns)
+    mean_new = out.obs_sum / n_new
+    var_new = out.obs_sumsq / n_new - mean_new**2
+    n_old = float(policy.obs_count)
+    mean_old, var_old = policy.obs_mean.double().numpy(), policy.obs_var.double().numpy()
+    if n_old == 0:
+        var_old = np.zeros_like(var_old)
+    total = n_old + n_new
+    delta = mean_new - mean_old
+    mean = mean_old + delta * n_new / total
+    var = (var_old * n_old + var_new * n_new + delta**2 * n_old * n_new / total) / total
+    with torch.no_grad():
+        policy.obs_mean.copy_(torch.as_tensor(mean))
+        policy.obs_var.copy_(torch.as_tensor(np.maximum(var, 1e-8)))
+        policy.obs_count.fill_(total)
 
 
 # ----------------------------------------------------------------------------- rollouts
@@ -139,19 +350,9 @@ def rollout(envs: list[Any], act: Any, seeds: list[int], stop: Any = None) -> Ro
 # ----------------------------------------------------------------------------- epochs
 
 
-def evaluate(
-    model: Search, envs: list[Any], episodes: int, seed0: int, weights: Any = None
-) -> Rollout:
-    """Deterministic episodes of the parameters ``weights`` (default: the current search point)
-    from ``reset(seed=seed0 + j)``, all in lockstep."""
-    w = (model.weights if weights is None else weights).detach().double().numpy()[None]
-    return rollout(envs[:episodes], model.act(w, episodes), [seed0 + j for j in range(episodes)])
-
-
-def run_epoch(model: Search, cfg: Config, epoch: int, stop: Any) -> Row | None:
-    """Epoch ``epoch`` (1-based): its ARS updates; the epoch's metrics row (None if stopped, and
-    the model as it was)."""
-    per_epoch_updates = updates_per_epoch(cfg)
+def run_epoch(model: SearchModel, cfg: Config, epoch: int, stop: Any) -> Row | None:
+    """Epoch ``epoch`` (1-based): its updates (or, in the last ``select_epochs``, one snapshot's
+    validation); the epoch's metrics row (None if stopped, and the model as it was)."""
     budget = (
         int(cfg["train"]["epochs"])
         * int(cfg["train"]["episodes_per_epoch"])
@@ -161,21 +362,19 @@ def run_epoch(model: Search, cfg: Config, epoch: int, stop: Any) -> Row | None:
         model.weights.clone(),
         {k: v.clone() for k, v in model.policy.state_dict().items()},
         model.num_timesteps,
-        model._n_updates,
-        dict(getattr(model, "selection", None) or {}),
+        model.n_updates,
+        dict(model.selection or {}),
     )
     model.last_episodes = []
     model.stop = stop
     steps0 = model.num_timesteps
     t0 = time.perf_counter()
-    validating = epoch > int(cfg["train"]["epochs"]) - validation_epochs(cfg)
     try:
-        if validating:
+        if epoch > int(cfg["train"]["epochs"]) - validation_epochs(cfg):
             row = _validation_epoch(model, cfg, epoch)
         else:
-            for _ in range(per_epoch_updates):
-                model._update_current_progress_remaining(model.num_timesteps, budget)
-                model._do_one_update(None, None)
+            for _ in range(updates_per_epoch(cfg)):
+                update(model, 1.0 - float(model.num_timesteps) / float(budget))
             row = _epoch_row(model, epoch, model.last_episodes)
             _keep_snapshot(model, cfg, epoch)
         rollout_s = time.perf_counter() - t0
@@ -183,7 +382,7 @@ def run_epoch(model: Search, cfg: Config, epoch: int, stop: Any) -> Row | None:
         weights, state, steps, updates, selection = before
         model.weights = weights
         model.policy.load_state_dict(state)
-        model.num_timesteps, model._n_updates = steps, updates
+        model.num_timesteps, model.n_updates = steps, updates
         model.selection = selection
         return None
     finally:
@@ -196,21 +395,38 @@ def run_epoch(model: Search, cfg: Config, epoch: int, stop: Any) -> Row | None:
     return row
 
 
-def _keep_snapshot(model: Search, cfg: Config, epoch: int) -> None:
+def _epoch_row(model: SearchModel, epoch: int, episodes: list[dict[str, float]]) -> Row:
+    row: Row = {"epoch": epoch}
+    keys = ["return", "success", "final_distance", "blowup"] + sorted(
+        {k for ep in episodes for k in ep if k.startswith("reward_")}
+    )
+    names = {"return": "return_mean", "success": "success_rate", "blowup": "blowups"}
+    for k in keys:
+        vals = [ep[k] for ep in episodes if k in ep]
+        agg = np.sum if k == "blowup" else np.mean
+        row[names.get(k, k)] = float(agg(vals)) if vals else math.nan
+    for k in ("step_size", "return_std", "delta_std", "learning_rate"):
+        row[k] = float(model.logged.get(k, math.nan))
+    row["weights_norm"] = float(model.weights.norm())
+    row["episodes"] = len(episodes)
+    return row
+
+
+def _keep_snapshot(model: SearchModel, cfg: Config, epoch: int) -> None:
     """``select=best``: keep the search point every ``snapshot_every`` epochs (the latest
     ``select_epochs`` of them)."""
     n = validation_epochs(cfg)
     if n == 0 or epoch % int(cfg["algo"]["snapshot_every"]):
         return
-    selection = getattr(model, "selection", None) or {}
+    selection = model.selection or {}
     snapshots = [*selection.get("snapshots", []), (epoch, model.weights.clone())][-n:]
     model.selection = {**selection, "snapshots": snapshots}
 
 
-def _validation_epoch(model: Search, cfg: Config, epoch: int) -> Row:
+def _validation_epoch(model: SearchModel, cfg: Config, epoch: int) -> Row:
     """One of the last ``select_epochs`` epochs: the next snapshot on the validation starts;
     the best so far (validation success, then return) becomes the reported parameters."""
-    selection = dict(model.selection)
+    selection = dict(model.selection or {})
     k = epoch - (int(cfg["train"]["epochs"]) - validation_epochs(cfg)) - 1
     snap_epoch, weights = selection["snapshots"][k]
     n = int(cfg["train"]["episodes_per_epoch"])
@@ -238,81 +454,26 @@ def _validation_epoch(model: Search, cfg: Config, epoch: int) -> Row:
     }
 
 
-def reported_weights(model: Search) -> torch.Tensor:
+def reported_weights(model: SearchModel) -> torch.Tensor:
     """The parameters a run reports: with ``select=best`` the best validated snapshot once one
     is validated, else the search point."""
-    best = (getattr(model, "selection", None) or {}).get("best")
+    best = (model.selection or {}).get("best")
     return model.weights if best is None else best["weights"]
 
 
-def encode_selection(selection: dict[str, Any] | None) -> dict[str, Any] | None:
-    """``algo.select``'s state (snapshots, the best validated one) as plain JSON: saved as a
-    model's ``selection_state`` and read back without unpickling (:func:`decode_selection`).
-
-    >>> sel = {"snapshots": [(5, torch.tensor([0.1, -2.0]))], "best": None}
-    >>> back = decode_selection(encode_selection(sel))
-    >>> back["snapshots"][0][0], bool((back["snapshots"][0][1] == sel["snapshots"][0][1]).all())
-    (5, True)
-    """
-    if selection is None:
-        return None
-    out: dict[str, Any] = {}
-    if "snapshots" in selection:
-        out["snapshots"] = [[int(e), _tensor_json(w)] for e, w in selection["snapshots"]]
-    if "best" in selection:
-        best = selection["best"]
-        out["best"] = best and {**best, "weights": _tensor_json(best["weights"])}
-    return out
+# ----------------------------------------------------------------------------- evaluation
 
 
-def decode_selection(state: dict[str, Any] | None) -> dict[str, Any] | None:
-    """The selection :func:`encode_selection` wrote, bit for bit."""
-    if state is None:
-        return None
-    out: dict[str, Any] = {}
-    if "snapshots" in state:
-        out["snapshots"] = [(int(e), _json_tensor(w)) for e, w in state["snapshots"]]
-    if "best" in state:
-        best = state["best"]
-        out["best"] = best and {**best, "weights": _json_tensor(best["weights"])}
-    return out
+def evaluate(
+    model: SearchModel, envs: list[Any], episodes: int, seed0: int, weights: Any = None
+) -> Rollout:
+    """Deterministic episodes of the parameters ``weights`` (default: the current search point)
+    from ``reset(seed=seed0 + j)``, all in lockstep."""
+    w = (model.weights if weights is None else weights).detach().double().numpy()[None]
+    return rollout(envs[:episodes], model.act(w, episodes), [seed0 + j for j in range(episodes)])
 
 
-_DTYPES = {"float32": torch.float32, "float64": torch.float64}
-
-
-def _tensor_json(t: torch.Tensor) -> dict[str, Any]:
-    return {"dtype": str(t.dtype).removeprefix("torch."), "values": t.tolist()}
-
-
-def _json_tensor(d: dict[str, Any]) -> torch.Tensor:
-    return torch.tensor(d["values"], dtype=_DTYPES[d["dtype"]])
-
-
-def _epoch_row(model: Search, epoch: int, episodes: list[dict[str, float]]) -> Row:
-    row: Row = {"epoch": epoch}
-    keys = ["return", "success", "final_distance", "blowup"] + sorted(
-        {k for ep in episodes for k in ep if k.startswith("reward_")}
-    )
-    names = {"return": "return_mean", "success": "success_rate", "blowup": "blowups"}
-    for k in keys:
-        vals = [ep[k] for ep in episodes if k in ep]
-        agg = np.sum if k == "blowup" else np.mean
-        row[names.get(k, k)] = float(agg(vals)) if vals else math.nan
-    logged = model.logger.name_to_value
-    for ours, sb3 in (
-        ("step_size", "train/step_size"),
-        ("return_std", "rollout/return_std"),
-        ("delta_std", "train/delta_std"),
-        ("learning_rate", "train/learning_rate"),
-    ):
-        row[ours] = float(logged.get(sb3, math.nan))
-    row["weights_norm"] = float(model.weights.norm())
-    row["episodes"] = len(episodes)
-    return row
-
-
-def evaluate_model(model: Search, vec_env: VecEnv, cfg: Config) -> dict[str, float]:
+def evaluate_model(model: SearchModel, vec_env: VecEnv, cfg: Config) -> dict[str, float]:
     """Deterministic evaluation of the parameters the run would report now
     (:func:`reported_weights`) on the ``train.eval_episodes`` evaluation starts."""
     t = cfg["train"]
@@ -326,13 +487,28 @@ def evaluate_model(model: Search, vec_env: VecEnv, cfg: Config) -> dict[str, flo
     }
 
 
-class SearchLearner:
-    """What the learners of parameter-space search share (module doc); a subclass adds its
-    ``name``, ``validate``, ``build`` and ``load`` (:class:`~cnfctl.learners.base.Learner`)."""
+# ----------------------------------------------------------------------------- the learner
 
-    name = ""
-    #: resuming needs the selection: saved as JSON (selection_state) since it is not a pickle
-    resume_state: dict[str, str] = {"selection": "selection_state"}  # noqa: RUF012 - read only
+
+def n_envs(cfg: Config) -> int:
+    """Environments a search steps in lockstep: one per episode of an update (and at least
+    ``train.eval_episodes`` for the evaluation)."""
+    return max(episodes_per_update(cfg), int(cfg["train"]["eval_episodes"]))
+
+
+@dataclass(frozen=True)
+class SearchLearner:
+    """The :class:`~cnfctl.learners.base.Learner` of a parameter-space search: this module's
+    loop with the update rule ``strategy(cfg)``; ``check`` is its torch-free config check."""
+
+    name: str
+    check: Callable[[Config], None]
+    strategy: Callable[[Config], Strategy]
+    #: resuming needs the selection (and the strategy's state): saved as JSON, not a pickle
+    resume_state: dict[str, str] = field(default_factory=lambda: {"selection": "selection_state"})
+
+    def validate(self, cfg: Config) -> None:
+        self.check(cfg)
 
     def n_envs(self, cfg: Config) -> int:
         return n_envs(cfg)
@@ -341,17 +517,31 @@ class SearchLearner:
         """A search sums the rewards of whole episodes: the env as it is."""
         return env
 
-    def train_epoch(self, model: Search, vec_env: VecEnv, cfg: Config, epoch: int) -> Row | None:  # noqa: ARG002
+    def build(self, cfg: Config, vec_env: VecEnv) -> SearchModel:
+        return build(cfg, vec_env, self.strategy(cfg))
+
+    def load(
+        self, path: Path, vec_env: VecEnv | None = None, cfg: Config | None = None
+    ) -> SearchModel:
+        return load(Path(path), vec_env, cfg, None if cfg is None else self.strategy(cfg))
+
+    def train_epoch(
+        self,
+        model: SearchModel,
+        vec_env: VecEnv,
+        cfg: Config,
+        epoch: int,  # noqa: ARG002
+    ) -> Row | None:
         """Epoch ``epoch`` (1-based, :func:`run_epoch`), stoppable by a signal."""
         return run_epoch(model, cfg, epoch, STOP.requested)
 
-    def evaluate(self, model: Search, vec_env: VecEnv, cfg: Config) -> dict[str, float]:
+    def evaluate(self, model: SearchModel, vec_env: VecEnv, cfg: Config) -> dict[str, float]:
         return evaluate_model(model, vec_env, cfg)
 
-    def finalize(self, model: Search) -> None:
+    def finalize(self, model: SearchModel) -> None:
         """Load the reported parameters into the policy (what ``model.zip`` keeps)."""
         model.weights = reported_weights(model).clone()
         model.policy.load_from_vector(model.weights.cpu())
 
-    def save(self, model: Search, path: Path) -> None:
+    def save(self, model: SearchModel, path: Path) -> None:
         model.save(path)
