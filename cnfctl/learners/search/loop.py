@@ -204,18 +204,15 @@ def load(
     ``trust=true`` its data read by SB3 (unpickled), which needs no ``cfg``."""
     if trust.trusted():
         data, state = model_zip.read_trusted(path)
-        if cfg is None:
-            kwargs = data["policy_kwargs"]
-            policy = data["policy_class"](data["observation_space"], data["action_space"], **kwargs)
-            model = SearchModel(policy, kwargs, None, None, None)
-        else:
-            model = build(
-                cfg, vec_env if vec_env is not None else safe_load.spaces_env(cfg), strategy
-            )
     else:
         cfg = safe_load.config_of(path, cfg)
         data, state = model_zip.read_safe(path)
         data = {**dict.fromkeys(state.pickled), **data}  # a pickled entry: its name, no value
+    if cfg is None:  # trust=true without the run's config: the policy as SB3 pickled it
+        kwargs = data["policy_kwargs"]
+        policy = data["policy_class"](data["observation_space"], data["action_space"], **kwargs)
+        model = SearchModel(policy, kwargs, None, None, None)
+    else:
         model = build(cfg, vec_env if vec_env is not None else safe_load.spaces_env(cfg), strategy)
     start = model.weights.clone()
     model_zip.restore(model, data, state)
