@@ -1,7 +1,7 @@
-"""The levers of cnfctl/learners/strata.py: stratified starts (the cells the environment really
-draws, every cell in every block, the paper's distribution kept, + and − from the same starts,
-validation starts), and rank-based fitness (an ARS update invariant to monotone transforms of
-the returns)."""
+"""The levers of cnfctl/learners/search/strata.py: stratified starts (the cells the environment
+really draws, every cell in every block, the paper's distribution kept, + and − from the same
+starts, validation starts), and rank-based fitness (an ARS update invariant to monotone transforms
+of the returns)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 import torch
 from scipy import stats
 
-from cnfctl.learners.strata import CELLS, cell_of, centered_ranks, stratified_seeds
+from cnfctl.learners.search.strata import CELLS, cell_of, centered_ranks, stratified_seeds
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
@@ -59,20 +59,17 @@ def test_every_block_of_16_starts_holds_every_cell_and_the_starts_stay_uniform()
 
 
 def test_stratified_directions_cover_the_square_with_plus_and_minus_from_the_same_start():
-    from cnfctl.learners.ars import BatchedARS
+    from cnfctl.learners.search.loop import start_seeds
 
-    model = BatchedARS.__new__(BatchedARS)
-    model.run_seed, model.n_delta, model.pop_size, model.n_eval_episodes = 3, 16, 32, 1
-    model.starts = "stratified"
-    seeds = model.start_seeds(5)
+    seeds = start_seeds(run_seed=3, n_delta=16, E=1, update=5, starts="stratified")
     assert seeds[:16] == seeds[16:]
     assert sorted(cell_of(s) for s in seeds[:16]) == list(range(CELLS))
-    assert model.start_seeds(6) != seeds
+    assert start_seeds(run_seed=3, n_delta=16, E=1, update=6, starts="stratified") != seeds
 
 
 def test_stratified_validation_starts_cover_the_square_apart_from_the_evaluation():
-    from cnfctl.learners.search import VALIDATION_SEED
-    from cnfctl.learners.strata import validation_seeds
+    from cnfctl.learners.search.loop import VALIDATION_SEED
+    from cnfctl.learners.search.strata import validation_seeds
 
     uniform = validation_seeds("uniform", VALIDATION_SEED, 32)
     assert uniform == [VALIDATION_SEED + j for j in range(32)]
@@ -95,19 +92,21 @@ def _update(monkeypatch, fitness: str, transform) -> torch.Tensor:
     from omegaconf import OmegaConf
 
     from cnfctl.config import compose
-    from cnfctl.learners import ars, loop
+    from cnfctl.learners import loop
+    from cnfctl.learners.search import ars
+    from cnfctl.learners.search import loop as search
 
     overrides = [*TINY, f"algo.fitness={fitness}"]
     cfg = OmegaConf.to_container(compose("train", overrides), resolve=True)
-    model = ars.build_model(cfg, loop.make_vec_env(cfg))
+    model = ars.LEARNER.build(cfg, loop.make_vec_env(cfg))
 
     def fake(envs, act, seeds, stop=None):  # noqa: ARG001
         r = np.array([np.sin(7.0 * p + 1.0) * 50 for p in range(len(seeds))])
-        return ars.Rollout(transform(r), 20 * len(seeds), [])
+        return search.Rollout(transform(r), 20 * len(seeds), [])
 
-    monkeypatch.setattr(ars, "rollout", fake)
+    monkeypatch.setattr(search, "rollout", fake)
     torch.manual_seed(0)
-    model._do_one_update(None, None)
+    search.update(model, 1.0)
     return model.weights.clone()
 
 
@@ -124,8 +123,8 @@ def test_rank_fitness_makes_the_update_blind_to_monotone_transforms(monkeypatch)
 
 def test_wide_validation_starts_are_the_widest_lateral_gaps_the_environment_draws():
     from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
-    from cnfctl.learners.search import VALIDATION_SEED
-    from cnfctl.learners.strata import WIDE, validation_seeds, widening
+    from cnfctl.learners.search.loop import VALIDATION_SEED
+    from cnfctl.learners.search.strata import WIDE, validation_seeds, widening
 
     nominal = _gaps(DualArmPegInHoleEnv(start_noise=0.0, horizon=2), 0)
     env = DualArmPegInHoleEnv(horizon=2)
