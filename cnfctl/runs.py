@@ -53,7 +53,6 @@ VERSIONED = (
     "cnfctl",
     "torch",
     "stable-baselines3",
-    "sb3-contrib",
     "gymnasium",
     "pybullet",
     "numpy",
