@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from train import Job, config  # noqa: E402 - bench/ is not a package
 
 from cnfctl import runs  # noqa: E402
-from cnfctl.experiments.report import machine_description  # noqa: E402
+from cnfctl.experiments.inspection.report import machine_description  # noqa: E402
 
 LOOPS = {
     "ARS CNF-TI": ("algo=ars", "policy=cnf_ti"),

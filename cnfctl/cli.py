@@ -146,7 +146,7 @@ def demo_pointmass(
     Defaults are in conf/pointmass.yaml.
     """
     from cnfctl.config import compose
-    from cnfctl.experiments.pointmass_demo import run_demo
+    from cnfctl.experiments.demos.pointmass_demo import run_demo
 
     opts = option_overrides(
         n=n,
@@ -200,7 +200,7 @@ def demo_dualarm(
     conf/dualarm.yaml and conf/env/dual_arm.yaml (e.g. `env.horizon=300`, `mlflow=true`).
     """
     from cnfctl.config import compose
-    from cnfctl.experiments.dualarm_demo import run_demo
+    from cnfctl.experiments.demos.dualarm_demo import run_demo
 
     opts = option_overrides(demo_controller=controller, episodes=episodes, seed=seed, out=out)
     if offset is not None:
@@ -349,7 +349,7 @@ def report(
 ) -> None:
     """Learning curves (mean ± 1 std over seeds per configuration), a per-run table and the
     latest generalization table (Table I) from run folders or an MLflow experiment."""
-    from cnfctl.experiments.report import report_command
+    from cnfctl.experiments.inspection.report import report_command
 
     overrides, runs = _report_args(args or [], experiment, notes, offsets_table)
     where = {"out": out, "export": export, "notes": notes, "offsets_table": offsets_table}
@@ -435,7 +435,7 @@ def verify(
     model.zip is loaded without unpickling (`trust=true`: also one only unpickling could load).
     Defaults are in conf/verify.yaml.
     """
-    from cnfctl.experiments.verify import run_verify
+    from cnfctl.experiments.inspection.verify import run_verify
 
     overrides, refs = split_overrides(args or [])
     code = run_verify(refs, overrides, typer.echo, study=study, out=out)
@@ -443,7 +443,7 @@ def verify(
         raise typer.Exit(code)
 
 
-# --- evaluation, playback and the MLflow UI (cnfctl/experiments/evaluate.py, play.py) -----
+# --- evaluation, playback and the MLflow UI (cnfctl/experiments/evaluation/, inspection/) -----
 
 
 def _runs_override(overrides: list[str]) -> list[str]:
@@ -470,7 +470,7 @@ def eval_offsets(overrides: Overrides = None) -> None:
     Defaults are in conf/eval_offsets.yaml (and conf/env/dual_arm.yaml, e.g. `env.horizon=250`).
     """
     from cnfctl.config import compose
-    from cnfctl.experiments.evaluate import eval_offsets as run_eval
+    from cnfctl.experiments.evaluation.evaluate import eval_offsets as run_eval
 
     result = run_eval(compose("eval_offsets", _runs_override(overrides or [])))
     typer.echo(result.table, nl=False)
@@ -490,7 +490,7 @@ def eval_heldout(overrides: Overrides = None) -> None:
     others"). Defaults: conf/eval_heldout.yaml.
     """
     from cnfctl.config import compose
-    from cnfctl.experiments.heldout_eval import eval_heldout as run_eval
+    from cnfctl.experiments.evaluation.heldout_eval import eval_heldout as run_eval
 
     out, table, rid = run_eval(compose("eval_heldout", overrides or []))
     typer.echo(table, nl=False)
@@ -527,7 +527,7 @@ def play(
     conf/play.yaml.
     """
     from cnfctl.config import compose
-    from cnfctl.experiments.play import play as run_play
+    from cnfctl.experiments.inspection.play import play as run_play
 
     opts = option_overrides(offset=offset, episodes=episodes, out=out)
     result = run_play(compose("play", [f"run='{run}'", *(overrides or []), *opts]))
@@ -561,7 +561,7 @@ def ui(
     given as `port=N`, e.g. `cnfctl ui tracking.uri=sqlite:///other.db port=5001`.
     """
     from cnfctl.config import compose
-    from cnfctl.experiments.ui import serve
+    from cnfctl.experiments.inspection.ui import serve
     from cnfctl.tracking import ui_command
 
     if port is not None:

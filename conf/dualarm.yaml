@@ -1,5 +1,5 @@
 # `cnfctl demo dualarm`: one or more rollouts of a hand-written controller on the dual-arm
-# peg-in-hole environment (docs/environment.md); writes a GIF and per-step distances (cnfctl/experiments/dualarm_demo.py).
+# peg-in-hole environment (docs/environment.md); writes a GIF and per-step distances (cnfctl/experiments/demos/dualarm_demo.py).
 # The `linear` and `scripted` sections are also the defaults of cnfctl/envs/scripted.py.
 defaults:
   - env: dual_arm

@@ -1,6 +1,6 @@
 # `cnfctl eval-heldout`: the precise final evaluation (docs/experiments.md, "Held-out starts") of
 # finished runs that do not have it yet (runs trained before it existed), and of the reference
-# controllers. cnfctl/experiments/heldout_eval.py.
+# controllers. cnfctl/experiments/evaluation/heldout_eval.py.
 #
 #   cnfctl eval-heldout                                   # every finished run below results/runs
 #   cnfctl eval-heldout runs_dir=results/runs/cnf_ti_ars launcher=local launcher.jobs=2

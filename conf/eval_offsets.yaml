@@ -1,7 +1,7 @@
 # `cnfctl eval-offsets`: generalization to untrained start positions (docs/experiments.md, "Table I"; the paper's Table I).
 # The best finished training run of each policy (highest final eval success rate, ties by eval
 # return) is rolled out deterministically (mean action) with both start targets displaced along z
-# by direction * offset; cells of the table are successes / trials. cnfctl/experiments/evaluate.py.
+# by direction * offset; cells of the table are successes / trials. cnfctl/experiments/evaluation/evaluate.py.
 #
 #   cnfctl eval-offsets                                   # best run per policy in runs/train
 #   cnfctl eval-offsets runs=ID1,ID2 trials=10
@@ -48,7 +48,7 @@ start_rule: paper
 # true: where `out` already holds a table written with the same settings (its config.yaml; only
 # the chosen runs may differ), the cells of the runs it holds are read back from its episodes.csv
 # instead of rolled out again, and only new runs and cells are evaluated (a run id names one
-# model.zip; reference controllers are always rolled out). cnfctl/experiments/offsets_reuse.py.
+# model.zip; reference controllers are always rolled out). cnfctl/experiments/evaluation/offsets_reuse.py.
 reuse: false
 env:
   # Starts the arms cannot reach exactly are best-effort, as the paper's +z column was measured

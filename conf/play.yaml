@@ -1,5 +1,5 @@
 # `cnfctl play RUN`: deterministic rollouts of a trained policy; a GIF of the first episode and the
-# final distance and success of every episode (cnfctl/experiments/play.py).
+# final distance and success of every episode (cnfctl/experiments/inspection/play.py).
 defaults:
   - env: dual_arm
   - tracking: default

@@ -2,7 +2,7 @@
 # NOT learners, evaluated through the same tables as the trained policies, so every Table I cell
 # and every start can be read next to what a hand-set controller achieves there
 # (`cnfctl eval-offsets controller=[scripted,linear_best]`, `cnfctl eval-heldout controller=...`).
-# cnfctl/experiments/references.py builds them from cnfctl/envs/scripted.py.
+# cnfctl/experiments/evaluation/references.py builds them from cnfctl/envs/scripted.py.
 #
 # kind: scripted = the two-phase inserter (hover above the hole, then descend; ScriptedInserter),
 #       linear   = linear consensus with per-axis gains (LinearConsensus; CNF-TI with an identity flow).

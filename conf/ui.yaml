@@ -1,4 +1,4 @@
-# `cnfctl ui`: the MLflow UI on the project's store (cnfctl/experiments/ui.py).
+# `cnfctl ui`: the MLflow UI on the project's store (cnfctl/experiments/inspection/ui.py).
 #   cnfctl ui tracking.uri=sqlite:///results/mlflow.db port=5001
 defaults:
   - tracking: default

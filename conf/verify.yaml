@@ -1,7 +1,7 @@
 # `cnfctl verify RUN...` (docs/experiments.md, "Checking a run"): retrain a finished run's first
 # `epochs` epochs from its config.yaml, as `cnfctl train` would, in a scratch folder with its own
 # MLflow store (both removed afterwards), compare them with its metrics.csv, then re-evaluate its
-# model.zip on the evaluation starts and compare with final.json (cnfctl/experiments/verify.py).
+# model.zip on the evaluation starts and compare with final.json (cnfctl/experiments/inspection/verify.py).
 #
 #   cnfctl verify results/runs/cnf_ti_ars/seed3            # an exported run of the study
 #   cnfctl verify runs/train/train/<run_id> epochs=3       # a run folder of `cnfctl train`

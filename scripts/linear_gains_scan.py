@@ -17,7 +17,7 @@ from omegaconf import OmegaConf
 from cnfctl.config import compose, load_defaults
 from cnfctl.envs.factory import make_env
 from cnfctl.envs.scripted import LinearConsensus
-from cnfctl.experiments.references import Reference
+from cnfctl.experiments.evaluation.references import Reference
 from cnfctl.learners.heldout import rollouts
 
 

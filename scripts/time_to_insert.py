@@ -5,7 +5,7 @@ the reference controllers), of the references at twice the horizon
 (results/references/offsets_h500/), and of the held-out starts (results/heldout/: every run;
 results/references/starts/: the references), and writes beside the references
 ``time_to_insert.md`` (tables) and ``time_to_insert.png`` (the plot, drawn by
-:mod:`cnfctl.experiments.time_to_insert`, with its figure spec ``time_to_insert.json``):
+:mod:`cnfctl.experiments.inspection.time_to_insert`, with its figure spec ``time_to_insert.json``):
 
 - per Table I cell: inserted / trials and the median time-to-insert [steps] of the inserted;
 - on held-out starts: time-to-insert against the lateral gap |Δy| of the start, in bins.
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from cnfctl.config import load_defaults
-from cnfctl.experiments.time_to_insert import plot_from
+from cnfctl.experiments.inspection.time_to_insert import plot_from
 from cnfctl.outputs import EPISODES
 
 ROWS = ("scripted", "linear_best", "cnf_ti_ars", "cnf_n_ars", "axis_ars")

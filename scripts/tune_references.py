@@ -23,7 +23,7 @@ import numpy as np
 
 from cnfctl.envs.factory import make_env
 from cnfctl.envs.scripted import ScriptedInserter
-from cnfctl.experiments.references import Reference
+from cnfctl.experiments.evaluation.references import Reference
 from cnfctl.learners.heldout import rollout
 
 TUNE_SEED = 5_000_000

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
-from cnfctl.experiments.evaluate import load_policy
+from cnfctl.experiments.evaluation.evaluate import load_policy
 from cnfctl.learners.population import PopulationMean
 from cnfctl.runs import RunFolder
 

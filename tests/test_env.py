@@ -484,7 +484,7 @@ def test_dualarm_demo_writes_gif_and_distances(tmp_path):
     import imageio.v3 as iio
 
     from cnfctl.config import compose
-    from cnfctl.experiments.dualarm_demo import run_demo
+    from cnfctl.experiments.demos.dualarm_demo import run_demo
 
     out = tmp_path / "demo"
     cfg = compose(

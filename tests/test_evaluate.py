@@ -137,7 +137,7 @@ def test_counts_with_successes_and_rerun_identical(store: dict) -> None:
     """With a looser success threshold some episodes count; counts = replayed distances below it,
     and an in-process rerun reproduces the CLI's files exactly."""
     from cnfctl.config import compose
-    from cnfctl.experiments.evaluate import eval_offsets
+    from cnfctl.experiments.evaluation.evaluate import eval_offsets
 
     tmp, ids = store["tmp"], store["ids"]
     uri = f"tracking.uri=sqlite:///{tmp}/mlflow.db"
@@ -176,7 +176,7 @@ def test_reuse_evaluates_only_new_runs_and_equals_a_full_evaluation(store: dict)
     scratch (read-back episodes are the rolled-out ones to the bit); other settings reuse
     nothing."""
     from cnfctl.config import compose
-    from cnfctl.experiments.evaluate import eval_offsets
+    from cnfctl.experiments.evaluation.evaluate import eval_offsets
 
     tmp, ids = store["tmp"], store["ids"]
     base = [*EVAL, f"runs_dir={tmp}/runs/train", f"tracking.uri=sqlite:///{tmp}/mlflow.db"]
@@ -214,7 +214,7 @@ def test_reuse_evaluates_only_new_runs_and_equals_a_full_evaluation(store: dict)
 def test_parallel_launchers_same_table(store: dict, launcher: list[str]) -> None:
     """The cells fanned out over worker processes / submitit give the serial CLI's files."""
     from cnfctl.config import compose
-    from cnfctl.experiments.evaluate import eval_offsets
+    from cnfctl.experiments.evaluation.evaluate import eval_offsets
 
     tmp = store["tmp"]
     name = launcher[0].split("=")[1]
@@ -288,7 +288,7 @@ def test_empty_store_one_line(tmp_path: Path) -> None:
 
 
 def test_best_run_per_policy(tmp_path: Path) -> None:
-    from cnfctl.experiments.evaluate import best_per_policy
+    from cnfctl.experiments.evaluation.evaluate import best_per_policy
     from cnfctl.runs import RunRecord
 
     def rec(rid: str, policy: str, succ: float, ret: float) -> RunRecord:
@@ -313,7 +313,7 @@ def test_pool_with_runs_pools_just_those_runs(store: dict, tmp_path: Path) -> No
     import shutil
 
     from cnfctl.config import compose
-    from cnfctl.experiments.evaluate import _evaluated
+    from cnfctl.experiments.evaluation.evaluate import _evaluated
     from cnfctl.runs import record_id
 
     src = run_dir(store["tmp"], store["ids"]["nn"])
@@ -360,7 +360,7 @@ def test_ui_dry_run(tmp_path: Path) -> None:
 
 def test_exact_starts_make_unreachable_cells_na(store: dict) -> None:
     from cnfctl.config import compose
-    from cnfctl.experiments.evaluate import eval_offsets
+    from cnfctl.experiments.evaluation.evaluate import eval_offsets
 
     tmp = store["tmp"]
     uri = f"tracking.uri=sqlite:///{tmp}/mlflow.db"

@@ -20,7 +20,7 @@ from omegaconf import OmegaConf
 
 from cnfctl.config import CONF_DIR, load_defaults
 from cnfctl.envs.factory import make_env
-from cnfctl.experiments.references import load_reference
+from cnfctl.experiments.evaluation.references import load_reference
 from cnfctl.learners.epochs import epoch_seed
 from cnfctl.learners.heldout import heldout_seeds, rollout, summary, time_to_insert, wilson
 from cnfctl.learners.search import VALIDATION_SEED

@@ -394,7 +394,7 @@ def test_axis_gains_start_the_policy_at_the_linear_best_reference(layers):
     """flow.axis_gains=K: the untrained CNF-TI policy (identity couplings) acts as the reference
     linear consensus with those per-axis gains (conf/references.yaml, linear_best)."""
     from cnfctl.config import load_defaults
-    from cnfctl.experiments.references import load_reference
+    from cnfctl.experiments.evaluation.references import load_reference
 
     gains = list(load_defaults("references")["linear_best"]["k"])
     axis_gains = "flow.axis_gains=[" + ",".join(map(str, gains)) + "]"

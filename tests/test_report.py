@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import QUICK_END, run_command
 
-from cnfctl.experiments import report
+from cnfctl.experiments.inspection import report
 from cnfctl.runs import load_runs
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow

@@ -146,8 +146,9 @@ NAMING = ("README.md", "docs", "conf")
 MODULE_PATH = re.compile(
     r"(?<![\w./-])((?:[A-Za-z_][\w-]*/)*[A-Za-z_]\w*\.py|cnfctl/(?:\w+/)+)(?![\w/-])"
 )
-#: A dotted module name of the package (``cnfctl.experiments.doc_figures``, ``cnfctl.runs.REPLAY``)
-#: whose first part is a part of the package (so that MLflow tags like ``cnfctl.role`` are not).
+#: A dotted module name of the package (``cnfctl.experiments.inspection.doc_figures``,
+#: ``cnfctl.runs.REPLAY``) whose first part is a part of the package (so that MLflow tags like
+#: ``cnfctl.role`` are not).
 DOTTED = re.compile(r"(?<![\w.])cnfctl(?:\.[A-Za-z_]\w*)+")
 
 

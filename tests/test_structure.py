@@ -155,6 +155,56 @@ def assert_no_cycle(graph: dict[str, set[str]]) -> None:
             assert cycle is None, "import cycle: " + " -> ".join(cycle)
 
 
+#: The training path: launching runs (``cnfctl train``, the jobs) and the learners.
+TRAINING = ("cnfctl.experiments.launch", "cnfctl.learners")
+#: What the training path does not import: Table I (``cnfctl eval-offsets``, with eval-heldout
+#: beside it) and ``cnfctl play`` (docs/experiments.md, "Training runs").
+NOT_FOR_TRAINING = ("cnfctl.experiments.evaluation", "cnfctl.experiments.inspection.play")
+
+
+def within(name: str, prefixes: tuple[str, ...]) -> bool:
+    """Is module ``name`` one of ``prefixes`` or inside one of them?"""
+    return any(name == p or name.startswith(f"{p}.") for p in prefixes)
+
+
+def import_chains(starts: list[str]) -> dict[str, list[str]]:
+    """Every module of the package that importing ``starts`` loads (at any depth, imports inside
+    functions too, and the package ``__init__`` of each module loaded), with a chain of imports
+    from a start to it."""
+    chains = {s: [s] for s in starts}
+    todo = list(starts)
+    while todo:
+        name = todo.pop(0)
+        pieces = name.split(".")
+        parents = [".".join(pieces[:i]) for i in range(1, len(pieces))]
+        for dep in [*(d for d, _ in package_deps(MODULES[name])), *parents]:
+            if dep in MODULES and dep not in chains:
+                chains[dep] = [*chains[name], dep]
+                todo.append(dep)
+    return chains
+
+
+def test_training_does_not_import_table_i_or_play() -> None:
+    """Training draws its rollout.gif (cnfctl/experiments/launch/artifacts.py) with the episode
+    runner of cnfctl/learners/heldout.py and the frames of cnfctl/experiments/inspection/
+    overlay.py: nothing on its path loads Table I or play."""
+    chains = import_chains([m for m in MODULES if within(m, TRAINING)])
+    bad = [" -> ".join(c) for m, c in sorted(chains.items()) if within(m, NOT_FOR_TRAINING)]
+    assert not bad, "the training path imports Table I or play:\n" + "\n".join(bad)
+
+
+def test_the_training_path_check_follows_an_import(monkeypatch) -> None:
+    """The check above is not vacuous: a launch module importing Table I's rollout, even inside
+    a function, fails it with the chain."""
+    fake = PACKAGE / "experiments" / "launch" / "_probe_table_i.py"
+    monkeypatch.setitem(MODULES, "cnfctl.experiments.launch._probe_table_i", fake)
+    source = "def f():\n    from cnfctl.experiments.evaluation.evaluate import rollout\n"
+    monkeypatch.setattr(Path, "read_text", _reading({fake: source}))
+    chain = "cnfctl.experiments.launch._probe_table_i -> cnfctl.experiments.evaluation.evaluate"
+    with pytest.raises(AssertionError, match=chain):
+        test_training_does_not_import_table_i_or_play()
+
+
 def test_the_math_core_uses_only_torch_numpy_and_errors() -> None:
     stdlib = set(sys.stdlib_module_names) | {"__future__"}
     bad = []

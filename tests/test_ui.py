@@ -21,7 +21,7 @@ import pytest
 from conftest import CNFCTL, UI_TINY, cli_env, run_command
 
 from cnfctl import tracking
-from cnfctl.experiments.ui import VIEW_KEY, VIEW_TAG, alive, descendants, view_state
+from cnfctl.experiments.inspection.ui import VIEW_KEY, VIEW_TAG, alive, descendants, view_state
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore::DeprecationWarning"),

@@ -23,7 +23,7 @@ from typing import Any
 import pytest
 
 from cnfctl import tracking
-from cnfctl.experiments.ui import LEADING_CHARTS, VIEW_COLUMNS
+from cnfctl.experiments.inspection.ui import LEADING_CHARTS, VIEW_COLUMNS
 
 # one worker builds the store and the server for all of them (`make test`: --dist loadgroup),
 # the worker that runs tests/test_ui.py, whose sweep is the store's first

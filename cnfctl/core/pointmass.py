@@ -2,7 +2,7 @@
 
 Agents are point masses ``m_i ẍ_i = τ_i`` in R^d (``g = 0``) under a CNF controller. The
 simulation is pure torch, batched over instances; ``cnfctl demo pointmass``
-(:mod:`cnfctl.experiments.pointmass_demo`) builds it from its config and adds the figure, the
+(:mod:`cnfctl.experiments.demos.pointmass_demo`) builds it from its config and adds the figure, the
 trajectories file and the tracked run.
 
 Integrators (fixed step ``dt``): ``rk4`` (default; along the demo trajectories ``V`` is

@@ -2,8 +2,8 @@
 held-out starts (docs/experiments.md, "Held-out starts").
 
 A *policy* here is anything with ``predict(obs, deterministic=True) -> (action, state)`` (a
-trained model, or a reference controller of :mod:`cnfctl.experiments.references`); one with a
-``reset_episode()`` method is told where each episode begins.
+trained model, or a reference controller of :mod:`cnfctl.experiments.evaluation.references`);
+one with a ``reset_episode()`` method is told where each episode begins.
 
 **Time-to-insert** of an episode: the first step ``t`` (1-based) from which the distance
 ``|p_s − p_p|`` stays below the success radius ``env.success_threshold`` up to the last step;

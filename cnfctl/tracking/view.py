@@ -1,6 +1,6 @@
 """What the MLflow UI needs of the store (``cnfctl ui``, docs/experiments.md): every experiment
-marked and tagged for its runs table (the view itself: :mod:`cnfctl.experiments.ui`), and the
-command that serves the UI.
+marked and tagged for its runs table (the view itself:
+:mod:`cnfctl.experiments.inspection.ui`), and the command that serves the UI.
 
 >>> ui_command("sqlite:///runs/mlflow.db", 5000)[2:4]
 ['mlflow', 'ui']

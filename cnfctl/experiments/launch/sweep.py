@@ -53,6 +53,7 @@ from cnfctl.config import (  # noqa: F401 - defaults_of, with_new_keys: also use
 )
 from cnfctl.envs.factory import check_env
 from cnfctl.errors import ConfigError
+from cnfctl.experiments.launch.artifacts import write_run_artifacts
 from cnfctl.experiments.launch.launchers import Job, run_jobs, validate_launcher
 from cnfctl.experiments.launch.naming import (
     aggregate_title,
@@ -68,7 +69,6 @@ from cnfctl.experiments.launch.naming import (
 )
 from cnfctl.experiments.launch.setting import setting_line
 from cnfctl.experiments.launch.summary import summary_table
-from cnfctl.experiments.run_artifacts import write_run_artifacts
 from cnfctl.learners import registry, safe_load
 from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP

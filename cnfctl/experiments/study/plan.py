@@ -16,9 +16,9 @@ from typing import Any
 from cnfctl import config_diff, runs
 from cnfctl.config import CONF_DIR, PRESET_GROUP, compose, expand_sweep, group_options
 from cnfctl.errors import require, require_choice
+from cnfctl.experiments.evaluation.references import controller_names
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.launchers import validate_launcher
-from cnfctl.experiments.references import controller_names
 from cnfctl.learners.train_config import validate
 from cnfctl.runs import RunFolder, read_yaml
 

@@ -50,11 +50,11 @@ from typing import Any
 from cnfctl import runs, tracking
 from cnfctl.config import compose
 from cnfctl.errors import ConfigError, require
-from cnfctl.experiments.evaluate import best_per_policy, eval_offsets, finished_runs
+from cnfctl.experiments.evaluation.evaluate import best_per_policy, eval_offsets, finished_runs
+from cnfctl.experiments.evaluation.references import controller_names
+from cnfctl.experiments.inspection.report import export_run, machine_description
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.launchers import Job, run_jobs
-from cnfctl.experiments.references import controller_names
-from cnfctl.experiments.report import export_run, machine_description
 from cnfctl.experiments.study.plan import (
     PLANS,
     Unit,

@@ -6,12 +6,16 @@ run:
 
 - ``learning_curve.png``: return (top) and success rate (bottom) of the training episodes per
   epoch and of the deterministic evaluations against env steps
-  (:func:`cnfctl.experiments.figures.plot_run`), titled by
-  :func:`~cnfctl.experiments.figures.run_label` and the seed over what else sets the run apart;
+  (:func:`cnfctl.experiments.inspection.figures.plot_run`), titled by
+  :func:`~cnfctl.experiments.inspection.figures.run_label` and the seed over what else sets the
+  run apart;
 - ``rollout.gif`` (``train.gif: true``, the default): one deterministic episode of the final
   model from ``reset(seed=train.eval_seed)`` -- the first evaluation episode -- in
   ``train.gif_frames`` frames at the env's render size, each annotated with the step, the
-  distance and whether the peg is in (:class:`cnfctl.experiments.play.Overlay`).
+  distance and whether the peg is in (:class:`cnfctl.experiments.inspection.overlay.Overlay`).
+
+Training imports this module: it reaches neither Table I (:mod:`cnfctl.experiments.evaluation`)
+nor ``cnfctl play`` (tests/test_structure.py checks it).
 """
 
 from __future__ import annotations
@@ -24,9 +28,9 @@ import numpy as np
 
 from cnfctl import tracking
 from cnfctl.envs.factory import make_env
-from cnfctl.experiments.evaluate import rollout
-from cnfctl.experiments.figures import plot_run, run_label
-from cnfctl.experiments.play import Overlay
+from cnfctl.experiments.inspection.figures import plot_run, run_label
+from cnfctl.experiments.inspection.overlay import Overlay
+from cnfctl.learners.heldout import rollout
 from cnfctl.learners.registry import load_policy
 from cnfctl.outputs import write_gif
 from cnfctl.runs import RunFolder

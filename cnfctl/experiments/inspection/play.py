@@ -2,12 +2,12 @@
 
 :func:`play` takes the composed ``conf/play.yaml``: the run (a run folder holding ``model.zip``,
 or a run id below ``runs_dir``) is rolled out with mean actions for ``episodes`` episodes from
-``reset(seed=seed + i, options={"offset": offset})`` (:func:`cnfctl.experiments.evaluate.rollout`),
+``reset(seed=seed + i, options={"offset": offset})`` (:func:`cnfctl.learners.heldout.rollout`),
 and ``play.gif`` (the first episode), ``episodes.csv`` (the columns of eval-offsets' episodes)
 and ``config.yaml`` are written into ``out`` (default ``runs/play/<run id>/<timestamp>/``).
 The GIF is rendered at ``env.render_width`` x ``env.render_height`` (640 x 480 by default) by a
 camera beside the socket that sees the peg enter the hole, and each frame says the step, the
-distance and whether the peg is in (:class:`Overlay`).
+distance and whether the peg is in (:class:`~cnfctl.experiments.inspection.overlay.Overlay`).
 """
 
 from __future__ import annotations
@@ -17,19 +17,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from cnfctl import runs, trust
 from cnfctl.envs.factory import make_env
 from cnfctl.errors import ConfigError, is_int, is_number, require
-from cnfctl.experiments.evaluate import (
-    EPISODE_COLUMNS,
-    episode_row,
-    finished_runs,
-    rollout,
-)
+from cnfctl.experiments.evaluation.evaluate import EPISODE_COLUMNS, episode_row, finished_runs
+from cnfctl.experiments.inspection.overlay import Overlay
+from cnfctl.learners.heldout import rollout
 from cnfctl.learners.registry import algo_of, load_policy
 from cnfctl.outputs import EPISODES, atomic_folder, check_output, default_out, write_gif
 from cnfctl.runs import RunFolder, RunRecord, record_id
@@ -57,54 +53,6 @@ class PlayResult:
     @property
     def returns(self) -> list[float]:
         return [e["return"] for e in self.episodes]
-
-
-def annotate(frame: np.ndarray, lines: list[str], inserted: bool) -> np.ndarray:
-    """``frame`` with ``lines`` of text in a band at its top; the band is green once the peg
-    is in (``inserted``), else dark grey. Text size follows the frame's height."""
-    from PIL import Image, ImageDraw, ImageFont
-
-    img = Image.fromarray(frame)
-    draw = ImageDraw.Draw(img)
-    size = max(10, frame.shape[0] // 30)
-    font = ImageFont.load_default(size=size)
-    band = int(size * 1.3) * len(lines) + size // 2
-    colour = (20, 120, 40) if inserted else (40, 40, 40)
-    draw.rectangle((0, 0, frame.shape[1], band), fill=colour)
-    for i, text in enumerate(lines):
-        draw.text((size // 2, size // 4 + i * int(size * 1.3)), text, fill="white", font=font)
-    return np.asarray(img)
-
-
-class Overlay(gym.Wrapper):
-    """The environment with annotated frames: ``render()`` adds the step (and time), the
-    distance of the peg to the hole's bottom and whether the peg is in (success), and from the
-    first success on the step at which it went in."""
-
-    def reset(self, **kwargs: Any) -> Any:
-        obs, info = self.env.reset(**kwargs)
-        self.t, self.info, self.inserted_at = 0, info, None
-        return obs, info
-
-    def step(self, action: Any) -> Any:
-        out = self.env.step(action)
-        self.t, self.info = self.t + 1, out[4]
-        if self.info.get("is_success") and self.inserted_at is None:
-            self.inserted_at = self.t
-        return out
-
-    def render(self) -> Any:
-        frame = self.env.render()
-        env = self.env.unwrapped
-        ok = bool(self.info.get("is_success"))
-        state = "peg in" if ok else "peg not in"
-        if self.inserted_at is not None:
-            state += f" (went in at step {self.inserted_at})"
-        lines = [
-            f"step {self.t}/{env.horizon}  t = {self.t * env.time_step:.2f} s",
-            f"distance {100 * float(self.info.get('distance', float('nan'))):.1f} cm   {state}",
-        ]
-        return annotate(frame, lines, ok)
 
 
 def find_run(ref: str, runs_dir: Path) -> RunRecord:

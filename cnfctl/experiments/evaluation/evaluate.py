@@ -19,7 +19,7 @@ per episode: seed, success, final distance) and ``config.yaml``; and one MLflow 
 (``success_p0.05_cnf_ti`` = success rate at +0.05 m, ``success_m0.05_cnf_ti`` at -0.05 m) and
 the files as artifacts.
 
-The cells' text: :mod:`cnfctl.experiments.offsets_table`. Reference controllers
+The cells' text: :mod:`cnfctl.experiments.evaluation.offsets_table`. Reference controllers
 (``controller=[scripted,linear_best]``, conf/references.yaml) are rows like the policies' (run
 ``reference``); ``start_rule=relative`` lowers the socket's start by what the peg arm could not
 reach (:func:`relative_options`); every episode's ``time_to_insert`` is in ``episodes.csv``.
@@ -41,15 +41,15 @@ from cnfctl import runs, tracking, trust
 from cnfctl.config import to_flat_dict
 from cnfctl.envs.factory import make_env
 from cnfctl.errors import ConfigError, is_int, is_number, require, require_choice
-from cnfctl.experiments.launch.launchers import map_calls, validate_launcher
-from cnfctl.experiments.offsets_reuse import Reusable, reusable
-from cnfctl.experiments.offsets_table import (
+from cnfctl.experiments.evaluation.offsets_reuse import Reusable, reusable
+from cnfctl.experiments.evaluation.offsets_table import (
     markdown_table,
     metric_name,
     plain_table,
     table_rows,
 )
-from cnfctl.experiments.references import controller_names, load_reference
+from cnfctl.experiments.evaluation.references import controller_names, load_reference
+from cnfctl.experiments.launch.launchers import map_calls, validate_launcher
 from cnfctl.learners import safe_load
 from cnfctl.learners.heldout import rollout
 from cnfctl.learners.registry import DEFAULT, algo_of, load_policy
@@ -495,7 +495,7 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
 
 def _reusable(cfg: DictConfig, trials: int) -> Reusable:
     """With ``reuse``, the complete cells of learned runs in the table already at ``out``
-    (:mod:`cnfctl.experiments.offsets_reuse`); reported on stderr."""
+    (:mod:`cnfctl.experiments.evaluation.offsets_reuse`); reported on stderr."""
     if not (cfg.reuse and cfg.out):
         return {}
     earlier = reusable(Path(cfg.out), written_config(cfg), trials)

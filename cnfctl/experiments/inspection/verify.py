@@ -46,9 +46,9 @@ from typing import Any
 from cnfctl import config_diff, runs, tracking, trust
 from cnfctl.config import compose
 from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
+from cnfctl.experiments.inspection.report import machine_description
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.job import train_one
-from cnfctl.experiments.report import machine_description
 from cnfctl.experiments.study.plan import PLANS, entries, load_config, record_names
 from cnfctl.learners import loop, safe_load, train_config
 from cnfctl.learners.stop import STOP

@@ -30,9 +30,9 @@ from omegaconf import DictConfig, OmegaConf
 from cnfctl import runs, tracking, trust
 from cnfctl.envs.factory import make_env
 from cnfctl.errors import ConfigError, is_int, require
-from cnfctl.experiments.evaluate import finished_runs, load_source, written_config
+from cnfctl.experiments.evaluation.evaluate import finished_runs, load_source, written_config
+from cnfctl.experiments.evaluation.references import controller_names
 from cnfctl.experiments.launch.launchers import map_calls, validate_launcher
-from cnfctl.experiments.references import controller_names
 from cnfctl.learners import heldout, safe_load
 from cnfctl.learners.registry import algo_of
 from cnfctl.outputs import (

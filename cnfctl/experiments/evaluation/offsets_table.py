@@ -1,5 +1,5 @@
 """The text of Table I (docs/experiments.md, "Table I"): cells, rows, the plain and the Markdown
-table of :func:`cnfctl.experiments.evaluate.eval_offsets`.
+table of :func:`cnfctl.experiments.evaluation.evaluate.eval_offsets`.
 
 >>> format_cell(3, 5), format_cell(None, 5)
 ('3/5', 'n/a')

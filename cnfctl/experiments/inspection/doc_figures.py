@@ -1,14 +1,14 @@
 """The example figures of docs/ and the README, drawn from committed files by the code that draws
-them in a run: ``python -m cnfctl.experiments.doc_figures`` rewrites them (and the
-``<name>.json`` figure spec beside each, :func:`cnfctl.experiments.figures.figure_spec`).
+them in a run: ``python -m cnfctl.experiments.inspection.doc_figures`` rewrites them (and the
+``<name>.json`` figure spec beside each, :func:`cnfctl.experiments.inspection.figures.figure_spec`).
 
 - ``docs/learning_curve.png``: the ``learning_curve.png`` a run folder gets
-  (:func:`cnfctl.experiments.figures.plot_run`), here of the study's CNF-TI (ARS) seed 0;
+  (:func:`cnfctl.experiments.inspection.figures.plot_run`), here of the study's CNF-TI (ARS) seed 0;
 - ``docs/pointmass.png``: ``cnfctl demo pointmass --n 4``'s figure (paper Fig. 4);
 - every ``learning_curves.png`` that ``cnfctl report`` wrote into a folder of ``results/``
   (:data:`REPORT_FIGURES`), redrawn from the run folders committed below it, titled as its
   README's heading;
-- ``results/references/time_to_insert.png`` (:mod:`cnfctl.experiments.time_to_insert`).
+- ``results/references/time_to_insert.png`` (:mod:`cnfctl.experiments.inspection.time_to_insert`).
 
 The study's figures, ``results/learning_curves.png`` and ``results/levers/learning_curves.png``,
 are ``cnfctl study --report-only``'s.
@@ -20,7 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from cnfctl import runs
-from cnfctl.experiments.figures import plot_run, run_label
+from cnfctl.experiments.inspection.figures import plot_run, run_label
 from cnfctl.runs import load_run, load_runs
 
 #: The committed run that docs/learning_curve.png shows.
@@ -39,7 +39,7 @@ def learning_curve(path: Path) -> Path:
 def pointmass(path: Path) -> Path:
     """``path``: ``cnfctl demo pointmass --n 4``'s figure (conf/pointmass.yaml's defaults)."""
     from cnfctl.config import compose
-    from cnfctl.experiments import pointmass_demo as pm
+    from cnfctl.experiments.demos import pointmass_demo as pm
 
     cfg = compose("pointmass", ["n=4"])
     pm.plot(pm.simulate(cfg), cfg, path, spec=True)
@@ -77,7 +77,7 @@ def report_title(folder: Path) -> str:
 def report_figure(path: Path, folder: Path) -> Path:
     """``path``: ``cnfctl report``'s figure of the run folders below ``folder`` (the committed
     ``learning_curves.png`` there), with its figure spec beside it."""
-    from cnfctl.experiments.report import plot_learning_curves
+    from cnfctl.experiments.inspection.report import plot_learning_curves
 
     plot_learning_curves(load_runs(folder), path, report_title(folder))
     return path
@@ -85,7 +85,7 @@ def report_figure(path: Path, folder: Path) -> Path:
 
 def time_to_insert(path: Path) -> Path:
     """``path``: the time-to-insert plot of the committed episodes of results/."""
-    from cnfctl.experiments import time_to_insert as tti
+    from cnfctl.experiments.inspection import time_to_insert as tti
 
     tti.plot_from(Path("results"), path)
     return path
