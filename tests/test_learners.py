@@ -59,3 +59,56 @@ def test_a_model_of_every_learner_plays_and_is_evaluated(
         rows = list(csv.DictReader(f))
     assert len(rows) == 1 and rows[0]["is_success"] in ("True", "False")
     assert float(rows[0]["final_distance"]) > 0 and float(rows[0]["start_dz_peg"]) > 0.04
+
+
+@pytest.mark.parametrize("name", sorted(registry.ALGOS))
+def test_the_rollout_gif_from_memory_is_that_of_the_saved_model(
+    tmp: Path, learner_runs: tuple[Path, dict[str, Path]], name: str
+) -> None:
+    """The job draws rollout.gif from the final model in memory
+    (cnfctl/experiments/launch/artifacts.py); drawn again from the model.zip it saved, with the
+    same seed, it is the same GIF, byte for byte."""
+    import torch
+
+    from cnfctl.experiments.launch.artifacts import rollout_gif
+    from cnfctl.runs import RunFolder
+
+    run = RunFolder(learner_runs[1][name])
+    cfg = run.read_config()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(int(cfg["train"]["torch_threads"]))  # as in the job
+    try:
+        again = rollout_gif(cfg, registry.load_policy(run.model, name, cfg), tmp / "again.gif")
+    finally:
+        torch.set_num_threads(threads)
+    assert again.read_bytes() == run.gif.read_bytes()
+
+
+def test_the_rollout_gif_is_drawn_without_reading_the_model_back(tmp, monkeypatch) -> None:
+    """A finished run's rollout.gif comes from the model the loop hands over in memory
+    (cnfctl/learners/events.py, ``Finished.model``): with every way of loading a model.zip
+    broken, the job still draws and logs it."""
+    from conftest import TINY
+    from mlflow.tracking import MlflowClient
+
+    from cnfctl import tracking
+    from cnfctl.experiments.launch.job import train_one
+    from cnfctl.experiments.launch.sweep import create_runs, prepare
+    from cnfctl.runs import RunFolder
+
+    def no_loading(*args, **kwargs):
+        raise AssertionError("a model.zip was read back")
+
+    monkeypatch.chdir(tmp)
+    points = prepare(["train.epochs=1", *TINY, "train.gif=true", "train.gif_frames=3"])
+    cfg = points[0][1]
+    cfg["tracking"]["uri"] = f"sqlite:///{tmp}/mlflow.db"
+    tracking.configure(cfg["tracking"]["uri"])
+    _, (job,) = create_runs(points, [], "test")
+    monkeypatch.setattr(registry, "load_policy", no_loading)
+    monkeypatch.setattr(type(registry.get(cfg["algo"]["name"])), "load", no_loading)
+    assert train_one(job.cfg, job.run_id).status == "FINISHED"
+    client = MlflowClient(cfg["tracking"]["uri"])
+    run = RunFolder(Path(client.get_run(job.run_id).data.tags["cnfctl.run_dir"]))
+    assert run.gif.stat().st_size > 0
+    assert run.gif.name in {a.path for a in client.list_artifacts(job.run_id)}

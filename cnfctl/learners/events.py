@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 from cnfctl.learners.base import Row
 
@@ -64,7 +64,9 @@ class Finished:
 
     ``files`` are the run folder's files that describe it now (FINISHED: metrics, final, model,
     command; else the metrics so far); ``blowups`` the training episodes whose physics blew up;
-    ``metrics`` what a finished run measured at its end (the held-out evaluation).
+    ``metrics`` what a finished run measured at its end (the held-out evaluation); ``model``
+    a finished run's final model in memory (what ``model.zip`` holds), from which the experiment
+    layer draws the run's ``rollout.gif`` without reading the zip back.
     """
 
     status: str
@@ -74,6 +76,7 @@ class Finished:
     blowups: int
     files: list[Path]
     metrics: dict[str, float] = field(default_factory=dict)
+    model: Any = field(default=None, compare=False, repr=False)
 
 
 Event = Started | EpochDone | Evaluated | Checkpointed | Finished

@@ -303,7 +303,8 @@ def _finish(cfg: Config, run: _Run, result: RunResult) -> None:
     result.status = "FINISHED"
     f = run.folder
     files = [f.metrics, f.final, f.model, f.command]
-    run.sink(Finished("FINISHED", run.epoch, steps, wall, blowups, files, heldout_metrics(final)))
+    metrics = heldout_metrics(final)
+    run.sink(Finished("FINISHED", run.epoch, steps, wall, blowups, files, metrics, run.model))
 
 
 def _heldout(cfg: dict[str, Any], model: Any) -> dict[str, Any]:

@@ -1,16 +1,17 @@
 """What a finished training run shows at a glance: its learning curve and a short rollout GIF.
 
-:func:`write_run_artifacts` is called in the launching process after each run that FINISHED
-(:func:`cnfctl.experiments.launch.sweep.after_run`). Into the run folder, and logged to its MLflow
-run:
+Into the run folder, and logged to its MLflow run:
 
-- ``learning_curve.png``: return (top) and success rate (bottom) of the training episodes per
-  epoch and of the deterministic evaluations against env steps
-  (:func:`cnfctl.experiments.inspection.figures.plot_run`), titled by
+- ``learning_curve.png`` (:func:`write_run_artifacts`, in the launching process after each run
+  that FINISHED, :func:`cnfctl.experiments.launch.sweep.after_run`): return (top) and success
+  rate (bottom) of the training episodes per epoch and of the deterministic evaluations against
+  env steps (:func:`cnfctl.experiments.inspection.figures.plot_run`), titled by
   :func:`~cnfctl.experiments.inspection.figures.run_label` and the seed over what else sets the
   run apart;
-- ``rollout.gif`` (``train.gif: true``, the default): one deterministic episode of the final
-  model from ``reset(seed=train.eval_seed)`` -- the first evaluation episode -- in
+- ``rollout.gif`` (``train.gif: true``, the default; :func:`rollout_gif`, in the job that trained
+  the run, :func:`cnfctl.experiments.launch.job.train_one`): one deterministic episode of the
+  final model as the training left it in memory (what ``model.zip`` holds; the zip is not read
+  back) from ``reset(seed=train.eval_seed)`` -- the first evaluation episode -- in
   ``train.gif_frames`` frames at the env's render size, each annotated with the step, the
   distance and whether the peg is in (:class:`cnfctl.experiments.inspection.overlay.Overlay`).
 
@@ -31,7 +32,6 @@ from cnfctl.envs.factory import make_env
 from cnfctl.experiments.inspection.figures import plot_run, run_label
 from cnfctl.experiments.inspection.overlay import Overlay
 from cnfctl.learners.heldout import rollout
-from cnfctl.learners.registry import load_policy
 from cnfctl.outputs import write_gif
 from cnfctl.runs import RunFolder
 
@@ -59,13 +59,11 @@ def learning_curve(cfg: dict[str, Any], folder: Path, run_name: str = "") -> Pat
     return path
 
 
-def rollout_gif(cfg: dict[str, Any], folder: Path) -> Path:
-    """``rollout.gif``: the final model's first evaluation episode in ``train.gif_frames``
-    annotated frames (the start, evenly spaced steps, the end)."""
-    import torch
-
-    torch.set_num_threads(int(cfg["train"]["torch_threads"]))
-    model = load_policy(RunFolder(folder).model, str(cfg["algo"]["name"]), cfg)
+def rollout_gif(cfg: dict[str, Any], model: Any, path: Path) -> Path:
+    """``rollout.gif`` at ``path``: ``model``'s first evaluation episode in ``train.gif_frames``
+    annotated frames (the start, evenly spaced steps, the end). ``model`` is anything with
+    ``predict(obs, deterministic=True)``: the final model in memory, or the same model loaded
+    from its ``model.zip`` (the same GIF, byte for byte)."""
     env = Overlay(make_env(cfg["env"], render=True))
     every = math.ceil(int(cfg["env"]["horizon"]) / max(1, int(cfg["train"]["gif_frames"]) - 1))
     frames: list[np.ndarray] = []
@@ -73,18 +71,15 @@ def rollout_gif(cfg: dict[str, Any], folder: Path) -> Path:
         rollout(model, env, int(cfg["train"]["eval_seed"]), 0.0, frames, every)
     finally:
         env.close()
-    path = RunFolder(folder).gif
     return write_gif(path, frames, GIF_FPS)
 
 
 def write_run_artifacts(cfg: dict[str, Any], run_id: str, folder: Path) -> list[Path]:
-    """The learning curve (and, with ``train.gif``, the rollout GIF) of a finished run, written
-    into its folder and logged as artifacts of ``run_id``; returns the files written."""
+    """The learning curve of a finished run, written into its folder and logged as an artifact
+    of ``run_id``; returns the files written (its ``rollout.gif`` the job has drawn already)."""
     run = tracking.get_run(run_id)
     title = run.info.run_name if run is not None else ""
     written = [learning_curve(cfg, folder, title)]
-    if cfg["train"].get("gif", False):
-        written.append(rollout_gif(cfg, folder))
     for path in written:
         tracking.log_artifact(run_id, path)
     return written

@@ -12,7 +12,9 @@ that the store does not have, each checkpoint (artifact) with its rows (metrics 
 names, :func:`cnfctl.tracking.mlflow_names`; step = env steps: never ahead of the checkpoint, and
 never a row twice, also after a damaged checkpoint was redone), and at the end the files of the
 run, the held-out success, a description with the final numbers rounded (and the tag
-``cnfctl.blowups``).
+``cnfctl.blowups``). A finished run's ``rollout.gif`` (``train.gif``) is drawn here, in the job,
+from the final model the loop hands over in memory
+(:func:`cnfctl.experiments.launch.artifacts.rollout_gif`).
 
 **Status.** FINISHED; FAILED (exception; traceback in ``error.txt`` and the tag
 ``cnfctl.error``); KILLED (SIGTERM or Ctrl-C, :mod:`cnfctl.learners.stop`). In a Slurm job at its
@@ -46,6 +48,7 @@ class TrackingSink:
         self.run_id, self.folder, self.remote = run_id, folder, remote
         self.logged = tracking.logged_steps(run_id)  # env steps of the rows the store has
         self.lost: str | None = None  # why a tracking server stopped answering
+        self.model: Any = None  # a finished run's final model, in memory
 
     def __call__(self, event: Event) -> None:
         """Tell the store about ``event``. A tracking server (``remote``) that stops answering
@@ -80,6 +83,7 @@ class TrackingSink:
         self.logged |= {int(r["env_steps"]) for r in new}
 
     def _finished(self, event: Finished) -> None:
+        self.model = event.model
         if event.blowups:
             tracking.set_tags(self.run_id, {"cnfctl.blowups": event.blowups})
         for path in event.files:
@@ -151,6 +155,8 @@ def train_one(
         with graceful_stop():
             sink = TrackingSink(run_id, folder, remote=tracking.is_server(uri))
             train(cfg, folder, sink, result, (position, desc), on_epoch)
+            if result.status == "FINISHED" and sink.lost is None:
+                _rollout_gif(cfg, run_id, folder, sink.model)
     except KeyboardInterrupt:
         result.status, result.message = "KILLED", "aborted (second Ctrl-C), no final checkpoint"
         with contextlib.suppress(Exception):
@@ -175,6 +181,15 @@ def train_one(
         raise tracking.TrackingError(f"run {run_id}: {result.message}")
     tracking.terminate(run_id, result.status)
     return result
+
+
+def _rollout_gif(cfg: dict[str, Any], run_id: str, folder: RunFolder, model: Any) -> None:
+    """With ``train.gif``: the finished run's ``rollout.gif``, drawn from ``model`` (its final
+    model, in memory) and logged to ``run_id``; not once a stop is requested."""
+    if cfg["train"].get("gif", False) and model is not None and not STOP.requested():
+        from cnfctl.experiments.launch.artifacts import rollout_gif  # the figures: only once drawn
+
+        tracking.log_artifact(run_id, rollout_gif(cfg, model, folder.gif))
 
 
 def _requeued(run_id: str, message: str) -> None:

@@ -315,7 +315,7 @@ def finish_parent(parent_id: str, results: list[RunResult]) -> None:
 
 def after_run(job: Job, result: RunResult) -> None:
     """What follows each training run in the launching process (:func:`run_jobs`'s
-    ``on_result``): a finished run's figures (:func:`write_run_artifacts`), then its sweep
+    ``on_result``): a finished run's learning curve (:func:`write_run_artifacts`), then its sweep
     parent's aggregate, so the parent shows the seeds done while the sweep goes on."""
     if result.status == "FINISHED" and not STOP.requested():
         write_run_artifacts(job.cfg, job.run_id, Path(result.run_dir))
