@@ -29,6 +29,7 @@ experiment: tune     # MLflow experiment of the study's parent run and its trial
 train:
   progress: false    # no progress bar per trial; `cnfctl tune` prints one line per trial
   checkpoint_every: 1000  # trials are short: a checkpoint only at the end
+  gif: false         # no rollout.gif per trial (the job would draw one at each trial's end)
 
 tune:
   trials: 24                 # COMPLETE + PRUNED trials of the study; a rerun only runs the missing ones

@@ -141,6 +141,8 @@ def test_shipped_search_spaces_are_valid_and_tune_composes_like_train():
     for policy in ("cnf_n", "cnf_ti", "nn"):
         setup = prepare([f"policy={policy}"], env_check=False)
         assert setup.epochs == 20  # 10^5 env steps of 5000 per epoch
+        # the job draws a finished run's rollout.gif: a trial draws none unless asked
+        assert setup.cfg["train"]["gif"] is False
     groups = [OmegaConf.load(CONF_DIR / f"{n}.yaml").defaults for n in ("train", "tune")]
     train, tune_ = ([d for d in g if "tuned" not in d] for g in groups)
     assert list(train) == list(tune_)
