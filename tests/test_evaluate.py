@@ -212,32 +212,36 @@ def test_reuse_evaluates_only_new_runs_and_equals_a_full_evaluation(store: dict)
     ids=["local", "submitit-local"],
 )
 def test_parallel_launchers_same_table(store: dict, launcher: list[str]) -> None:
-    """The cells fanned out over worker processes / submitit give the serial CLI's files."""
+    """The cells fanned out over worker processes / submitit give the serial CLI's files.
+    Through submitit (a fresh process per cell) the table has one offset: its 4 cells (2 runs x
+    2 directions, more than ``launcher.jobs``) against the serial evaluation of the same."""
     from cnfctl.config import compose
     from cnfctl.experiments.evaluation.evaluate import eval_offsets
 
     tmp = store["tmp"]
     name = launcher[0].split("=")[1]
+    submitit = tmp / f"submitit-{os.getpid()}"
+    settings = [
+        *EVAL,
+        *(["offsets=[0.05]"] if name == "slurm" else []),
+        f"runs_dir={tmp}/runs/train",
+        f"tracking.uri=sqlite:///{tmp}/mlflow.db",
+    ]
+    folder = [f"launcher.folder={submitit}"] if name == "slurm" else []
     out = tmp / f"eval-{name}-{os.getpid()}"
-    folder = [f"launcher.folder={tmp}/submitit-{os.getpid()}"] if name == "slurm" else []
-    cfg = compose(
-        "eval_offsets",
-        [
-            *EVAL,
-            *launcher,
-            *folder,
-            f"runs_dir={tmp}/runs/train",
-            f"tracking.uri=sqlite:///{tmp}/mlflow.db",
-            f"out={out}",
-        ],
-    )
+    cfg = compose("eval_offsets", [*settings, *launcher, *folder, f"out={out}"])
     assert cfg.launcher.name == name
     res = eval_offsets(cfg)
+    serial = store["out"]
+    if name == "slurm":
+        serial = tmp / f"eval-serial-{os.getpid()}"
+        eval_offsets(compose("eval_offsets", [*settings, f"out={serial}"]))
     for f in ("table.csv", "episodes.csv", "table.md"):
-        assert (res.out / f).read_bytes() == (store["out"] / f).read_bytes(), f
-    assert len(read_csv(res.out / "episodes.csv")) == 1 + 2 * 4 * 3  # 2 runs x 4 cells x 3
+        assert (res.out / f).read_bytes() == (serial / f).read_bytes(), f
+    cells = 2 * (2 if name == "slurm" else 4)  # 2 runs x (offsets x 2 directions)
+    assert len(read_csv(res.out / "episodes.csv")) == 1 + cells * 3
     if name == "slurm":  # really went through submitit: one job folder per cell
-        assert len(list((tmp / f"submitit-{os.getpid()}").iterdir())) >= 1
+        assert len(list(submitit.iterdir())) >= 1
 
 
 def test_launcher_bad_input_one_line(store: dict) -> None:
