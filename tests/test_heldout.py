@@ -127,6 +127,7 @@ def test_eval_heldout_adds_the_keys_to_a_committed_run_and_keeps_the_others(tmp_
               if not k.startswith("heldout_")}  # fmt: skip
     (runs / "final.json").write_text(json.dumps(before))
     args = ["eval-heldout", "runs_dir=runs", "train.heldout_episodes=3", "env.horizon=60"]
+    args += ["train.eval_episodes=4"]  # the references' evaluation starts (conf/train: 20)
     proc = cli(tmp_path, *args, "out=h1", "controller=linear_best")
     assert proc.returncode == 0, proc.stderr
     after = json.loads((runs / "final.json").read_text())
@@ -136,10 +137,10 @@ def test_eval_heldout_adds_the_keys_to_a_committed_run_and_keeps_the_others(tmp_
     assert 0.0 <= lo <= after["heldout_success_rate"] <= hi <= 1.0
     rows = (tmp_path / "h1" / "episodes.csv").read_text().splitlines()
     assert rows[0].split(",")[:4] == ["label", "run", "starts", "episode"]
-    # the run's 3 held-out episodes from seeds 3000000.., the reference's 3 + 20 evaluation ones
+    # the run's 3 held-out episodes from seeds 3000000.., the reference's 3 + 4 evaluation ones
     assert sum(r.startswith("cnf_ti_ars,") for r in rows) == 3
     assert sum(r.startswith("linear_best,reference,heldout") for r in rows) == 3
-    assert sum(r.startswith("linear_best,reference,eval") for r in rows) == 20
+    assert sum(r.startswith("linear_best,reference,eval") for r in rows) == 4
     assert ",heldout,0,3000000," in rows[1]
     # a second call skips the run that has the keys: final.json stays byte for byte
     text = (runs / "final.json").read_text()
