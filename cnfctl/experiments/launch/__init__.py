@@ -7,5 +7,6 @@
 - :mod:`~cnfctl.experiments.launch.launchers` — how the jobs run: serial, local processes;
 - :mod:`~cnfctl.experiments.launch.slurm` — or as Slurm jobs (submitit), requeued at time limits;
 - :mod:`~cnfctl.experiments.launch.job` — the job itself, one run: the training loop and its
-  tracking.
+  tracking;
+- :mod:`~cnfctl.experiments.launch.artifacts` — a finished run's learning curve and rollout GIF.
 """
