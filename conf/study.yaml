@@ -42,7 +42,7 @@ entries:
   linear_ars: {preset: linear_ars, policy: cnf_ti, seeds: 0..2}
 # The page's settings, in order: the headline (a line per group flagged `headline`), the entry x
 # target table, Fig. 6 (a row per group: at most 6 curves) and Table I follow them. Each entry maps
-# to the note its curve adds to the policy's display name (null: none; cnfctl/experiments/inspection/palette.py).
+# to the note its curve adds to the policy's display name (null: none; cnfctl/experiments/drawing/palette.py).
 groups:
   - title: the paper's setting (PPO)
     headline: true

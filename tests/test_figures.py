@@ -11,7 +11,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from cnfctl.experiments.inspection import doc_figures, figures, palette, report
+from cnfctl.experiments.drawing import figures, palette
+from cnfctl.experiments.inspection import doc_figures, report
 from cnfctl.experiments.study import study
 from cnfctl.runs import load_runs
 
@@ -209,7 +210,7 @@ def test_pointmass_figure_stops_at_the_precision_floor_and_has_a_key(tmp_path: P
 
 
 def test_play_overlay_says_step_distance_and_success() -> None:
-    from cnfctl.experiments.inspection.overlay import annotate
+    from cnfctl.experiments.drawing.overlay import annotate
 
     frame = np.full((480, 640, 3), 255, dtype=np.uint8)
     out = annotate(frame, ["step 3/250", "distance 1.0 cm   peg in"], inserted=True)
@@ -333,7 +334,7 @@ def test_committed_study_figure_is_what_the_study_draws(tmp_path: Path) -> None:
 def test_run_label_names_the_start_gains() -> None:
     """Runs started from given per-axis gains (flow.axis_gains) are not drawn as the plain
     axis-scale variant; with the scale not searched (algo.search=couplings) the gains are fixed."""
-    from cnfctl.experiments.inspection.figures import run_label
+    from cnfctl.experiments.drawing.figures import run_label
 
     cfg = {"policy": {"kind": "cnf_ti"}, "algo": {"name": "ars"}}
     axis = {"layers": 2, "axis_scale": True, "axis_gains": None}

@@ -158,8 +158,9 @@ def assert_no_cycle(graph: dict[str, set[str]]) -> None:
 #: The training path: launching runs (``cnfctl train``, the jobs) and the learners.
 TRAINING = ("cnfctl.experiments.launch", "cnfctl.learners")
 #: What the training path does not import: Table I (``cnfctl eval-offsets``, with eval-heldout
-#: beside it) and ``cnfctl play`` (docs/experiments.md, "Training runs").
-NOT_FOR_TRAINING = ("cnfctl.experiments.evaluation", "cnfctl.experiments.inspection.play")
+#: beside it) and the inspection of runs, ``cnfctl play`` among them (docs/experiments.md,
+#: "Training runs").
+NOT_FOR_TRAINING = ("cnfctl.experiments.evaluation", "cnfctl.experiments.inspection")
 
 
 def within(name: str, prefixes: tuple[str, ...]) -> bool:
@@ -186,8 +187,9 @@ def import_chains(starts: list[str]) -> dict[str, list[str]]:
 
 def test_training_does_not_import_table_i_or_play() -> None:
     """Training draws its rollout.gif (cnfctl/experiments/launch/artifacts.py) with the episode
-    runner of cnfctl/learners/heldout.py and the frames of cnfctl/experiments/inspection/
-    overlay.py: nothing on its path loads Table I or play."""
+    runner of cnfctl/learners/heldout.py, its learning curve and frames with
+    cnfctl/experiments/drawing/: nothing on its path loads Table I, play or the rest of
+    inspection/."""
     chains = import_chains([m for m in MODULES if within(m, TRAINING)])
     bad = [" -> ".join(c) for m, c in sorted(chains.items()) if within(m, NOT_FOR_TRAINING)]
     assert not bad, "the training path imports Table I or play:\n" + "\n".join(bad)

@@ -6,10 +6,13 @@
 - :mod:`cnfctl.experiments.study` — ``cnfctl study``, restartable, and its pages;
 - :mod:`cnfctl.experiments.evaluation` — Table I (``cnfctl eval-offsets``), the reference
   controllers, ``cnfctl eval-heldout``;
-- :mod:`cnfctl.experiments.inspection` — ``play``, ``verify``, ``report``, the figures, ``ui``;
-- :mod:`cnfctl.experiments.demos` — ``cnfctl demo``.
+- :mod:`cnfctl.experiments.inspection` — ``play``, ``verify``, ``report``, the committed
+  figures, ``ui``;
+- :mod:`cnfctl.experiments.demos` — ``cnfctl demo``;
+- :mod:`cnfctl.experiments.drawing` — the figures, their names and colours, the annotated
+  frames: what all of them draw with.
 
 They build on the learners (:mod:`cnfctl.learners`), the environments (:mod:`cnfctl.envs`) and
-the tracking store (:mod:`cnfctl.tracking`). Training (launch) imports neither Table I nor play
-(tests/test_structure.py).
+the tracking store (:mod:`cnfctl.tracking`). Training (launch) imports neither Table I nor
+inspection (tests/test_structure.py).
 """

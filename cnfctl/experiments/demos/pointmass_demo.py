@@ -24,7 +24,7 @@ from cnfctl.core import graphs
 from cnfctl.core.flows import Flow
 from cnfctl.core.pointmass import CONTROLLERS, INTEGRATORS, Simulation, Trajectory, random_states
 from cnfctl.errors import ConfigError, is_number, require, require_choice
-from cnfctl.experiments.inspection.figures import save
+from cnfctl.experiments.drawing.figures import save
 from cnfctl.outputs import atomic_folder, check_output, default_out
 
 GRAPHS = (*graphs.GRAPHS, "custom")
@@ -230,7 +230,7 @@ def _trajectory_key(ax: Any, n_agents: int, styles: list, translated: bool) -> N
 def plot(trajs: dict[str, Trajectory], cfg: DictConfig, path: Path, spec: bool = False) -> Any:
     """Trajectories (colour = instance, line style = agent) plus V(t) and the consensus error
     against time up to where V reaches its floor (:func:`floor_time`); saves ``path`` (with
-    ``spec``, its :func:`cnfctl.experiments.inspection.figures.figure_spec` beside it) and returns
+    ``spec``, its :func:`cnfctl.experiments.drawing.figures.figure_spec` beside it) and returns
     the (closed) matplotlib figure."""
     import matplotlib
 

@@ -1,9 +1,9 @@
 """The example figures of docs/ and the README, drawn from committed files by the code that draws
 them in a run: ``python -m cnfctl.experiments.inspection.doc_figures`` rewrites them (and the
-``<name>.json`` figure spec beside each, :func:`cnfctl.experiments.inspection.figures.figure_spec`).
+``<name>.json`` figure spec beside each, :func:`cnfctl.experiments.drawing.figures.figure_spec`).
 
 - ``docs/learning_curve.png``: the ``learning_curve.png`` a run folder gets
-  (:func:`cnfctl.experiments.inspection.figures.plot_run`), here of the study's CNF-TI (ARS) seed 0;
+  (:func:`cnfctl.experiments.drawing.figures.plot_run`), here of the study's CNF-TI (ARS) seed 0;
 - ``docs/pointmass.png``: ``cnfctl demo pointmass --n 4``'s figure (paper Fig. 4);
 - every ``learning_curves.png`` that ``cnfctl report`` wrote into a folder of ``results/``
   (:data:`REPORT_FIGURES`), redrawn from the run folders committed below it, titled as its
@@ -20,7 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from cnfctl import runs
-from cnfctl.experiments.inspection.figures import plot_run, run_label
+from cnfctl.experiments.drawing.figures import plot_run, run_label
 from cnfctl.runs import load_run, load_runs
 
 #: The committed run that docs/learning_curve.png shows.

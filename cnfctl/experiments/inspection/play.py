@@ -7,7 +7,7 @@ and ``play.gif`` (the first episode), ``episodes.csv`` (the columns of eval-offs
 and ``config.yaml`` are written into ``out`` (default ``runs/play/<run id>/<timestamp>/``).
 The GIF is rendered at ``env.render_width`` x ``env.render_height`` (640 x 480 by default) by a
 camera beside the socket that sees the peg enter the hole, and each frame says the step, the
-distance and whether the peg is in (:class:`~cnfctl.experiments.inspection.overlay.Overlay`).
+distance and whether the peg is in (:class:`~cnfctl.experiments.drawing.overlay.Overlay`).
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ from omegaconf import DictConfig, OmegaConf
 from cnfctl import runs, trust
 from cnfctl.envs.factory import make_env
 from cnfctl.errors import ConfigError, is_int, is_number, require
+from cnfctl.experiments.drawing.overlay import Overlay
 from cnfctl.experiments.evaluation.evaluate import EPISODE_COLUMNS, episode_row, finished_runs
-from cnfctl.experiments.inspection.overlay import Overlay
 from cnfctl.learners.heldout import rollout
 from cnfctl.learners.registry import algo_of, load_policy
 from cnfctl.outputs import EPISODES, atomic_folder, check_output, default_out, write_gif

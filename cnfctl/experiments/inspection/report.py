@@ -20,7 +20,7 @@ import numpy as np
 
 from cnfctl import config_diff, runs, tracking
 from cnfctl.errors import ConfigError
-from cnfctl.experiments.inspection.figures import EVAL_PANELS, TRAIN_PANELS, plot_curves, run_label
+from cnfctl.experiments.drawing.figures import EVAL_PANELS, TRAIN_PANELS, plot_curves, run_label
 from cnfctl.outputs import TABLE_MD
 from cnfctl.runs import RunFolder, RunRecord, load_run
 
@@ -127,7 +127,7 @@ def export_run(folder: Path, dest_root: Path) -> Path:
 
 def record_label(rec: RunRecord) -> str:
     """The human name of a run's configuration
-    (:func:`cnfctl.experiments.inspection.figures.run_label` of its ``config.yaml``; the policy's
+    (:func:`cnfctl.experiments.drawing.figures.run_label` of its ``config.yaml``; the policy's
     name if the folder has no full config)."""
     cfg = rec.folder.read_config() or {}
     if not isinstance(cfg.get("policy"), dict) or "kind" not in cfg["policy"]:
@@ -140,7 +140,7 @@ def plot_learning_curves(records: list[RunRecord], path: Path, title: str = "") 
     """Mean ± 1 std over seeds per configuration (:func:`record_label`) of (a) return and (b)
     success rate of the training episodes against env steps, and (c) the deterministic
     evaluations' success rate (the epochs where every seed was evaluated: ``train.eval_every``),
-    drawn by :func:`cnfctl.experiments.inspection.figures.plot_curves` (a row per learner,
+    drawn by :func:`cnfctl.experiments.drawing.figures.plot_curves` (a row per learner,
     smoothed, raw mean thin, a legend beside each row).
 
     Writes the figure to ``path``; returns the legend labels, one per configuration.

@@ -5,8 +5,8 @@ starts' (``heldout/episodes.csv``, ``references/starts/episodes.csv``).
 
 Left: per Table I offset the median time-to-insert of the inserted trials; right: on the
 held-out starts, the median and interquartile range per bin of the lateral start gap |Δy|.
-Curves are named by :data:`cnfctl.experiments.inspection.palette.DISPLAY_NAMES` and coloured by
-:func:`cnfctl.experiments.inspection.palette.colour`; the horizon is a labelled dotted line.
+Curves are named by :data:`cnfctl.experiments.drawing.palette.DISPLAY_NAMES` and coloured by
+:func:`cnfctl.experiments.drawing.palette.colour`; the horizon is a labelled dotted line.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from cnfctl.experiments.inspection.figures import pyplot, save
-from cnfctl.experiments.inspection.palette import colour
+from cnfctl.experiments.drawing.figures import pyplot, save
+from cnfctl.experiments.drawing.palette import colour
 from cnfctl.outputs import EPISODES
 
 #: The rows plotted (code name in the episodes) and their curve names.

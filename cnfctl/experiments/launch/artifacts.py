@@ -5,18 +5,19 @@ Into the run folder, and logged to its MLflow run:
 - ``learning_curve.png`` (:func:`write_run_artifacts`, in the launching process after each run
   that FINISHED, :func:`cnfctl.experiments.launch.sweep.after_run`): return (top) and success
   rate (bottom) of the training episodes per epoch and of the deterministic evaluations against
-  env steps (:func:`cnfctl.experiments.inspection.figures.plot_run`), titled by
-  :func:`~cnfctl.experiments.inspection.figures.run_label` and the seed over what else sets the
+  env steps (:func:`cnfctl.experiments.drawing.figures.plot_run`), titled by
+  :func:`~cnfctl.experiments.drawing.figures.run_label` and the seed over what else sets the
   run apart;
 - ``rollout.gif`` (``train.gif: true``, the default; :func:`rollout_gif`, in the job that trained
   the run, :func:`cnfctl.experiments.launch.job.train_one`): one deterministic episode of the
   final model as the training left it in memory (what ``model.zip`` holds; the zip is not read
   back) from ``reset(seed=train.eval_seed)`` -- the first evaluation episode -- in
   ``train.gif_frames`` frames at the env's render size, each annotated with the step, the
-  distance and whether the peg is in (:class:`cnfctl.experiments.inspection.overlay.Overlay`).
+  distance and whether the peg is in (:class:`cnfctl.experiments.drawing.overlay.Overlay`).
 
-Training imports this module: it reaches neither Table I (:mod:`cnfctl.experiments.evaluation`)
-nor ``cnfctl play`` (tests/test_structure.py checks it).
+Training imports this module: it draws with :mod:`cnfctl.experiments.drawing` and reaches
+neither Table I (:mod:`cnfctl.experiments.evaluation`) nor ``cnfctl play`` and the rest of
+:mod:`cnfctl.experiments.inspection` (tests/test_structure.py checks it).
 """
 
 from __future__ import annotations
@@ -29,8 +30,8 @@ import numpy as np
 
 from cnfctl import tracking
 from cnfctl.envs.factory import make_env
-from cnfctl.experiments.inspection.figures import plot_run, run_label
-from cnfctl.experiments.inspection.overlay import Overlay
+from cnfctl.experiments.drawing.figures import plot_run, run_label
+from cnfctl.experiments.drawing.overlay import Overlay
 from cnfctl.learners.heldout import rollout
 from cnfctl.outputs import write_gif
 from cnfctl.runs import RunFolder

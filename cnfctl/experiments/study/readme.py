@@ -242,7 +242,7 @@ def entry_labels(study: dict[str, Any], records: Sequence[Any]) -> dict[str, str
     """entry name -> human curve name (``CNF-TI (ARS)``, ``NN (PPO, tuned)``) from the exported
     config of its first run and the entry's overrides in study.json (the entry's name if that
     config names no policy kind)."""
-    from cnfctl.experiments.inspection.figures import run_label
+    from cnfctl.experiments.drawing.figures import run_label
 
     overrides = {p["name"]: p.get("overrides", []) for p in planned_entries(study)}
     labels = {}
@@ -529,7 +529,7 @@ def write_readme(
     """A plan's page (``README.md``) and its learning curves (``learning_curves.png``, a row per
     group of the page; the names of its record ``record``, or of ``study`` given in its place)
     into ``out`` (default: ``results`` itself)."""
-    from cnfctl.experiments.inspection.figures import plot_rows
+    from cnfctl.experiments.drawing.figures import plot_rows
 
     out = out or results
     out.mkdir(parents=True, exist_ok=True)

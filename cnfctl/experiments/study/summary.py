@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from cnfctl.experiments.inspection.figures import policy_name
-from cnfctl.experiments.inspection.palette import display_name
+from cnfctl.experiments.drawing.figures import policy_name
+from cnfctl.experiments.drawing.palette import display_name
 from cnfctl.outputs import TABLE_CSV
 
 #: The kinds of target in the order of the page's columns, with their column headers.

@@ -3,7 +3,7 @@
 :func:`run_label` names a run by what distinguishes it (``CNF-TI (ARS)``, ``NN (PPO, tuned)``,
 ``linear consensus (PPO)``, ``CNF-TI (PPO, exploration=gains, axis scale)``), from its resolved
 config, so two configurations never share a curve name; the policy part is a display name of
-:data:`cnfctl.experiments.inspection.palette.DISPLAY_NAMES`, which also gives each policy its
+:data:`cnfctl.experiments.drawing.palette.DISPLAY_NAMES`, which also gives each policy its
 colour in every figure. Three figures:
 
 - :func:`plot_rows`: the study's ``learning_curves.png`` (Fig. 6 counterpart: return and success
@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from cnfctl.experiments.inspection.palette import colour, display_name, split_label
+from cnfctl.experiments.drawing.palette import colour, display_name, split_label
 from cnfctl.learners import registry
 
 #: Panels of the study figure: (metrics.csv column, axis label).
@@ -63,7 +63,7 @@ def _get(cfg: Mapping[str, Any], dotted: str, default: Any = None) -> Any:
 
 
 def policy_name(cfg: Mapping[str, Any]) -> str:
-    """The display name (:data:`cnfctl.experiments.inspection.palette.DISPLAY_NAMES`) of the policy
+    """The display name (:data:`cnfctl.experiments.drawing.palette.DISPLAY_NAMES`) of the policy
     a run's config trains: its ``policy.kind``, or what a CNF policy without couplings is.
 
     >>> policy_name({"policy": {"kind": "cnf_n"}, "flow": {"layers": 0}})
