@@ -53,6 +53,7 @@ from cnfctl.config import (  # noqa: F401 - defaults_of, with_new_keys: also use
 )
 from cnfctl.envs.factory import check_env
 from cnfctl.errors import ConfigError
+from cnfctl.experiments.launch.artifacts import write_run_artifacts
 from cnfctl.experiments.launch.launchers import Job, run_jobs, validate_launcher
 from cnfctl.experiments.launch.naming import (
     aggregate_title,
@@ -68,7 +69,6 @@ from cnfctl.experiments.launch.naming import (
 )
 from cnfctl.experiments.launch.setting import setting_line
 from cnfctl.experiments.launch.summary import summary_table
-from cnfctl.experiments.run_artifacts import write_run_artifacts
 from cnfctl.learners import registry, safe_load
 from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP
@@ -315,7 +315,7 @@ def finish_parent(parent_id: str, results: list[RunResult]) -> None:
 
 def after_run(job: Job, result: RunResult) -> None:
     """What follows each training run in the launching process (:func:`run_jobs`'s
-    ``on_result``): a finished run's figures (:func:`write_run_artifacts`), then its sweep
+    ``on_result``): a finished run's learning curve (:func:`write_run_artifacts`), then its sweep
     parent's aggregate, so the parent shows the seeds done while the sweep goes on."""
     if result.status == "FINISHED" and not STOP.requested():
         write_run_artifacts(job.cfg, job.run_id, Path(result.run_dir))
