@@ -112,3 +112,34 @@ def test_the_rollout_gif_is_drawn_without_reading_the_model_back(tmp, monkeypatc
     run = RunFolder(Path(client.get_run(job.run_id).data.tags["cnfctl.run_dir"]))
     assert run.gif.stat().st_size > 0
     assert run.gif.name in {a.path for a in client.list_artifacts(job.run_id)}
+
+
+def test_a_rollout_gif_that_cannot_be_drawn_leaves_the_run_finished(tmp, monkeypatch, capsys):
+    """The run is trained and saved before its GIF is drawn: a GIF that fails is one warning line
+    naming the run, the run stays FINISHED with its model and final.json, and no GIF is logged."""
+    from conftest import TINY
+    from mlflow.tracking import MlflowClient
+
+    from cnfctl import tracking
+    from cnfctl.experiments.launch import artifacts
+    from cnfctl.experiments.launch.job import train_one
+    from cnfctl.experiments.launch.sweep import create_runs, prepare
+    from cnfctl.runs import RunFolder
+
+    def broken(*args, **kwargs):
+        raise OSError("no space left on device")
+
+    monkeypatch.chdir(tmp)
+    points = prepare(["train.epochs=1", *TINY, "train.gif=true", "train.gif_frames=3"])
+    cfg = points[0][1]
+    cfg["tracking"]["uri"] = f"sqlite:///{tmp}/mlflow.db"
+    tracking.configure(cfg["tracking"]["uri"])
+    _, (job,) = create_runs(points, [], "test")
+    monkeypatch.setattr(artifacts, "rollout_gif", broken)
+    assert train_one(job.cfg, job.run_id).status == "FINISHED"
+    client = MlflowClient(cfg["tracking"]["uri"])
+    assert client.get_run(job.run_id).info.status == "FINISHED"
+    run = RunFolder(Path(client.get_run(job.run_id).data.tags["cnfctl.run_dir"]))
+    assert run.model.exists() and run.final.exists() and not run.gif.exists()
+    assert f"warning: run {job.run_id}: rollout.gif not drawn (" in capsys.readouterr().out
+    assert run.gif.name not in {a.path for a in client.list_artifacts(job.run_id)}

@@ -185,11 +185,17 @@ def train_one(
 
 def _rollout_gif(cfg: dict[str, Any], run_id: str, folder: RunFolder, model: Any) -> None:
     """With ``train.gif``: the finished run's ``rollout.gif``, drawn from ``model`` (its final
-    model, in memory) and logged to ``run_id``; not once a stop is requested."""
+    model, in memory) and logged to ``run_id``; not once a stop is requested. The run is finished
+    and saved by then: a GIF that cannot be drawn is a warning, not a failed run."""
     if cfg["train"].get("gif", False) and model is not None and not STOP.requested():
         from cnfctl.experiments.launch.artifacts import rollout_gif  # the figures: only once drawn
 
-        tracking.log_artifact(run_id, rollout_gif(cfg, model, folder.gif))
+        try:
+            gif = rollout_gif(cfg, model, folder.gif)
+        except Exception as exc:  # noqa: BLE001 - the run itself is done and saved
+            print(f"warning: run {run_id}: rollout.gif not drawn ({first_line(exc)})", flush=True)
+            return
+        tracking.log_artifact(run_id, gif)
 
 
 def _requeued(run_id: str, message: str) -> None:
