@@ -223,3 +223,28 @@ def test_resume_refuses_pickled_rng_states_unless_trusted(tmp, stopped_run):
     proc = run_cli(tmp, "train", "--resume", stopped_run.name, "trust=true", timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert (stopped_run / "final.json").is_file()
+
+
+def test_the_selection_state_is_compact_and_bit_exact() -> None:
+    """algo.select's snapshots go into a search's model.zip as JSON
+    (cnfctl/learners/search/model_zip.py): read back bit for bit, including values a decimal
+    repr would round, at about 4/3 of the tensors' own bytes (base64), not 8 times them."""
+    import json
+
+    import torch
+
+    from cnfctl.learners.search.model_zip import decode_selection, encode_selection
+
+    g = torch.Generator().manual_seed(0)
+    snaps = [(5 * k, torch.randn(1000, generator=g, dtype=torch.float64)) for k in range(20)]
+    snaps[0][1][0] = 1e-310  # subnormal
+    best = {"score": [0.9, -31.0], "weights": snaps[3][1].clone(), "epoch": 15}
+    sel = {"snapshots": snaps, "best": best}
+    text = json.dumps(encode_selection(sel))
+    back = decode_selection(json.loads(text))
+    assert [e for e, _ in back["snapshots"]] == [e for e, _ in snaps]
+    for (_, w), (_, v) in zip(back["snapshots"], snaps, strict=True):
+        assert w.dtype == v.dtype and torch.equal(w, v)
+    assert torch.equal(back["best"]["weights"], best["weights"]) and back["best"]["epoch"] == 15
+    raw = 21 * 1000 * 8
+    assert len(text) < 1.4 * raw

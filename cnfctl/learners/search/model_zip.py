@@ -13,9 +13,11 @@ config and never decodes them.
 
 from __future__ import annotations
 
+import base64
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from cnfctl.learners import safe_load
@@ -127,11 +129,28 @@ def decode_selection(state: dict[str, Any] | None) -> dict[str, Any] | None:
 
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
+_LITTLE_ENDIAN = {"float32": "<f4", "float64": "<f8"}
 
 
 def _tensor_json(t: torch.Tensor) -> dict[str, Any]:
-    return {"dtype": str(t.dtype).removeprefix("torch."), "values": t.tolist()}
+    """A tensor as JSON, bit for bit: its little-endian bytes in base64 (a list of decimal
+    floats was 8 times the size: 20 snapshots made a 2.5 MB model.zip).
+
+    >>> t = torch.tensor([0.1, -2.0, 1e-300], dtype=torch.float64)
+    >>> bool((_json_tensor(_tensor_json(t)) == t).all())
+    True
+    >>> _json_tensor({"dtype": "float32", "values": [0.5, 1.0]})  # zips written before base64
+    tensor([0.5000, 1.0000])
+    """
+    name = str(t.dtype).removeprefix("torch.")
+    raw = t.detach().cpu().contiguous().numpy().astype(_LITTLE_ENDIAN[name]).tobytes()
+    return {"dtype": name, "shape": list(t.shape), "base64": base64.b64encode(raw).decode("ascii")}
 
 
 def _json_tensor(d: dict[str, Any]) -> torch.Tensor:
-    return torch.tensor(d["values"], dtype=_DTYPES[d["dtype"]])
+    if "values" in d:
+        return torch.tensor(d["values"], dtype=_DTYPES[d["dtype"]])
+    raw = np.frombuffer(base64.b64decode(d["base64"]), dtype=_LITTLE_ENDIAN[d["dtype"]])
+    return torch.from_numpy(raw.reshape(d["shape"]).astype(raw.dtype.newbyteorder("="))).to(
+        _DTYPES[d["dtype"]]
+    )
