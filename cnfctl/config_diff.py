@@ -9,8 +9,8 @@ from typing import Any
 
 #: Keys of a run's config that say where and how it ran, not what it computes: the tracking
 #: store, the launcher (and the group choices naming them), the root of the run folders, the
-#: progress bar and the rollout GIF. Comparisons of run configs ignore them and exported configs
-#: leave them out.
+#: progress bar, the rollout GIF and the processes that step the envs (the same episodes either
+#: way). Comparisons of run configs ignore them and exported configs leave them out.
 MACHINE_KEYS = (
     "launcher",
     "tracking",
@@ -20,6 +20,7 @@ MACHINE_KEYS = (
     "train.progress",
     "train.gif",
     "train.gif_frames",
+    "train.workers",
 )
 
 

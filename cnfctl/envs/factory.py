@@ -2,8 +2,9 @@
 
 - :func:`make_env`: one :class:`~cnfctl.envs.dual_arm.DualArmPegInHoleEnv` from the ``env``
   group of a config (PyBullet imported without its build-time banner on stderr);
-- :func:`make_vec_env`: several of them in lockstep in this process (SB3's ``DummyVecEnv``
-  without its per-step copy of the infos);
+- :func:`make_vec_env`: several of them in lockstep (SB3's ``DummyVecEnv`` without its per-step
+  copy of the infos), in this process or spread over ``workers`` processes
+  (:mod:`cnfctl.envs.workers`);
 - :func:`validate`: the environment's own checks of an ``env`` group, named ``env.<key>``;
 - :func:`check_env`: build and reset once, so that what only the environment can see (an
   unreachable ``env.offset``) is a one-line error before any run exists.
@@ -16,9 +17,17 @@ from typing import Any
 
 import numpy as np
 
+from cnfctl.envs import workers as env_workers
 from cnfctl.envs.quiet import import_pybullet_quietly
 
-__all__ = ["check_env", "import_pybullet_quietly", "make_env", "make_vec_env", "validate"]
+__all__ = [
+    "check_env",
+    "import_pybullet_quietly",
+    "make_env",
+    "make_vec_env",
+    "step_and_reset",
+    "validate",
+]
 
 
 def make_env(env_cfg: Mapping[str, Any], render: bool = False) -> Any:
@@ -47,30 +56,51 @@ def check_env(env_cfg: Mapping[str, Any], seed: int) -> None:
         env.close()
 
 
-def make_vec_env(make: Callable[[], Any], n: int) -> Any:
-    """``n`` environments built by ``make()``, stepped in lockstep in this process."""
-    return _lean_dummy_vec_env()([make for _ in range(n)])
+def make_vec_env(make: Callable[[], Any], n: int, workers: int = 1) -> Any:
+    """``n`` environments built by ``make()``, stepped in lockstep: in this process, or with
+    ``workers > 1`` env ``i`` in worker process ``i mod workers`` (``make`` picklable then;
+    :mod:`cnfctl.envs.workers`), the episodes the same bit for bit."""
+    if workers <= 1:
+        return _lean_dummy_vec_env()([make for _ in range(n)])
+    envs = env_workers.make_envs(make, n, workers)
+    try:
+        return _lean_dummy_vec_env()([lambda env=env: env for env in envs])
+    except BaseException:
+        env_workers.close(envs)
+        raise
+
+
+def step_and_reset(env: Any, action: Any) -> tuple[Any, float, bool, dict[str, Any], Any]:
+    """One step of a vec env's env: ``(obs, reward, done, info, reset_info)``; a finished
+    episode's last observation goes to ``info["terminal_observation"]`` and the env is reset
+    (``obs`` is then the new episode's, ``reset_info`` its info; None otherwise)."""
+    obs, reward, terminated, truncated, info = env.step(action)
+    done = terminated or truncated
+    info["TimeLimit.truncated"] = truncated and not terminated
+    reset_info = None
+    if done:
+        info["terminal_observation"] = obs
+        obs, reset_info = env.reset()
+    return obs, reward, done, info, reset_info
 
 
 def _lean_dummy_vec_env() -> type:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     class LeanDummyVecEnv(DummyVecEnv):
-        """SB3's DummyVecEnv without its per-step ``deepcopy`` of the infos (~40 us a step).
+        """SB3's DummyVecEnv without its per-step ``deepcopy`` of the infos (~40 us a step),
+        its envs stepped at once in their worker processes if they have any.
 
         The dual-arm env returns fresh info dicts every step, and PPO and our callback read them
         at once, so shallow copies are enough.
         """
 
         def step_wait(self) -> Any:
-            for i, env in enumerate(self.envs):
-                obs, self.buf_rews[i], terminated, truncated, info = env.step(self.actions[i])
-                self.buf_dones[i] = terminated or truncated
-                info["TimeLimit.truncated"] = truncated and not terminated
-                if self.buf_dones[i]:
-                    info["terminal_observation"] = obs
-                    obs, self.reset_infos[i] = env.reset()
-                self.buf_infos[i] = info
+            steps = env_workers.each(self.envs, step_and_reset, [(a,) for a in self.actions])
+            for i, (obs, reward, done, info, reset_info) in enumerate(steps):
+                self.buf_rews[i], self.buf_dones[i], self.buf_infos[i] = reward, done, info
+                if reset_info is not None:
+                    self.reset_infos[i] = reset_info
                 self._save_obs(i, obs)
             return (
                 self._obs_from_buf(),
@@ -78,5 +108,9 @@ def _lean_dummy_vec_env() -> type:
                 np.copy(self.buf_dones),
                 [dict(info) for info in self.buf_infos],
             )
+
+        def close(self) -> None:
+            super().close()
+            env_workers.close(self.envs)
 
     return LeanDummyVecEnv

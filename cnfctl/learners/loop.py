@@ -45,6 +45,7 @@ job resumes it). An exception propagates: the job ends the run FAILED.
 
 from __future__ import annotations
 
+import functools
 import signal
 import sys
 import time
@@ -55,6 +56,7 @@ from typing import TYPE_CHECKING, Any
 
 from cnfctl import rng, runs, trust
 from cnfctl.envs import factory
+from cnfctl.envs import workers as env_workers
 from cnfctl.errors import ConfigError, first_line
 from cnfctl.learners import heldout, registry, safe_load
 from cnfctl.learners.base import Config, Learner, Model, Row
@@ -391,9 +393,14 @@ def learner(cfg: Config) -> Learner:
 
 
 def make_vec_env(cfg: Config) -> VecEnv:
-    """The learner's environments, stepped in lockstep in this process, each as the learner
-    sees it (``wrap_env``)."""
-    algo = learner(cfg)
-    return factory.make_vec_env(
-        lambda: algo.wrap_env(cfg, factory.make_env(cfg["env"])), algo.n_envs(cfg)
-    )
+    """The learner's environments, stepped in lockstep, each as the learner sees it
+    (``wrap_env``): in this process, or over ``train.workers`` processes
+    (:mod:`cnfctl.envs.workers`; a config saved before that key existed: one)."""
+    n = learner(cfg).n_envs(cfg)
+    workers = env_workers.count(cfg["train"].get("workers", 1), cfg.get("launcher") or {}, n)
+    return factory.make_vec_env(functools.partial(learner_env, cfg), n, workers)
+
+
+def learner_env(cfg: Config) -> Any:
+    """One environment of the run, as its learner sees it (what a worker process builds)."""
+    return learner(cfg).wrap_env(cfg, factory.make_env(cfg["env"]))

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 import torch
 
+from cnfctl.envs.workers import each, reset_from
 from cnfctl.learners.base import Config, Row
 from cnfctl.learners.search_config import episodes_per_update, updates_per_epoch, validation_epochs
 from cnfctl.learners.stop import STOP
@@ -100,10 +101,12 @@ def rollout(envs: list[Any], act: Any, seeds: list[int], stop: Any = None) -> Ro
 
     ``act(obs)`` maps the stacked observations (N, 12) of all episodes to actions (N, 6) in one
     call (finished episodes' rows are computed and ignored). ``stop()`` is polled every step; if
-    it returns True, :class:`Stopped` is raised.
+    it returns True, :class:`Stopped` is raised. Envs in worker processes (``train.workers``)
+    step their shares at once (:func:`cnfctl.envs.workers.each`).
     """
     n = len(seeds)
-    obs = np.stack([envs[i].reset(seed=int(s))[0] for i, s in enumerate(seeds)]).astype(np.float64)
+    first = each(envs[:n], reset_from, [(int(s),) for s in seeds])
+    obs = np.stack([o for o, _ in first]).astype(np.float64)
     active = np.ones(n, dtype=bool)
     ret = np.zeros(n)
     terms: list[dict[str, float]] = [{} for _ in range(n)]
@@ -113,8 +116,9 @@ def rollout(envs: list[Any], act: Any, seeds: list[int], stop: Any = None) -> Ro
         if stop is not None and stop():
             raise Stopped
         actions = act(obs)
-        for i in np.flatnonzero(active):
-            o, r, terminated, truncated, info = envs[i].step(actions[i])
+        idx = np.flatnonzero(active)
+        steps_now = each([envs[i] for i in idx], "step", [(actions[i],) for i in idx])
+        for i, (o, r, terminated, truncated, info) in zip(idx, steps_now, strict=True):
             obs[i] = o
             ret[i] += r
             steps += 1

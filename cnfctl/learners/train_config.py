@@ -61,6 +61,12 @@ def validate(cfg: Config) -> None:
         f"train.eval_seed={t['eval_seed']!r} must be a non-negative integer",
     )
     require(isinstance(t["gif"], bool), f"train.gif={t['gif']!r} must be true or false")
+    workers = t.get("workers", 1)
+    require(
+        workers == "auto" or (is_int(workers) and workers > 0),
+        f"train.workers={workers!r} must be a positive integer or auto (processes that step "
+        "the run's envs)",
+    )
     timeout = cfg.get("tracking", {}).get("timeout")
     require(
         timeout is None or (is_number(timeout) and timeout > 0),

@@ -22,6 +22,13 @@ eval_seed: 1000000
 heldout_episodes: 100
 heldout_seed: 3000000
 torch_threads: 1          # per job: tiny nets, batch n_envs; more threads only add contention
+# Processes that step one run's envs (cnfctl/envs/workers.py): env i in process i mod workers (0 =
+# the run's own), for ARS/CMA-ES the candidates of an update and for PPO its n_envs, each lockstep
+# step one round trip per worker; the episodes and metrics are bit for bit those of workers=1.
+# auto: this machine's cores shared by launcher.jobs (serial: all of them; local jobs=2 on 2 cores:
+# 1); in a Slurm task (launcher=slurm) the task's launcher.cpus. An integer asks Slurm for that
+# many cpus per task. Workers run torch on one thread and ignore the signals the run handles.
+workers: auto
 progress: true            # a tqdm bar per run (stderr)
 # At the end of a finished run: learning_curve.png always; gif=true also renders rollout.gif, one
 # deterministic episode from reset(seed=eval_seed) in gif_frames frames (a few seconds per run).
