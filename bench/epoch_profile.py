@@ -60,7 +60,7 @@ def part_of(name: str) -> str:
 
 def profile_epoch(overrides: tuple[str, ...]) -> tuple[pstats.Stats, int]:
     """Stats of one epoch after a warm-up one, and the env steps it took."""
-    cfg = config(*overrides, "train.progress=false")
+    cfg = config(*overrides, "train.progress=false", "train.workers=1")  # profiled: one process
     torch.set_num_threads(int(cfg["train"]["torch_threads"]))  # as a run sets it
     job = Job(cfg)
     job.epoch_rate()

@@ -1,6 +1,6 @@
 """Throughput of the training loops of `cnfctl train`, side by side, and the study's wall clock.
 
-    .venv/bin/python bench/train.py [--epochs 2] [--skip-parallel] [--skip-study]
+    .venv/bin/python bench/train.py [--epochs 2] [--skip-parallel] [--skip-study] [--skip-workers]
 
 1. PPO (conf defaults: one env per episode of the epoch, 20 episodes x 250 steps, 10 x minibatch
    128) for NN, CNF-TI and CNF-N, epochs interleaved round-robin so that machine noise hits all
@@ -13,10 +13,14 @@
    one measured deterministic evaluation, with ``launcher.jobs`` runs in parallel (one core
    each), plus Table I (best run and pooled) at the measured single-env evaluation rate.
 4. ``launcher=local launcher.jobs=2``: two real jobs against one job alone (aggregate rate).
+5. One ARS CNF-TI run with ``train.workers=2`` (its envs in two processes, cnfctl/envs/workers.py)
+   against the same run with one, epochs alternating (which goes first swaps every round) so that
+   machine noise hits both alike; the ratio of the medians and the spread of the per-round ratios.
 
-Targets, PASS or MISS per line, all ratios measured in this one run: PPO CNF-TI >= 0.8x PPO NN;
-PPO NN >= 0.35x its bare environment; ARS CNF-TI >= 0.6x its bare environment; the study
-<= 2 h on this machine; jobs=2 >= 1.8x one job.
+Parts 1-4 run every job in one process (``train.workers=1``). Targets, PASS or MISS per line, all
+ratios measured in this one run: PPO CNF-TI >= 0.8x PPO NN; PPO NN >= 0.35x its bare environment;
+ARS CNF-TI >= 0.6x its bare environment; the study <= 2 h on this machine; jobs=2 >= 1.8x one
+job; ARS CNF-TI workers=2 >= 1.6x workers=1.
 """
 
 from __future__ import annotations
@@ -108,8 +112,8 @@ def verdict(ok: bool) -> str:
 
 def loops(epochs: int) -> dict[str, float]:
     """Parts 1 and 2: PPO for the three policies, ARS for CNF-TI, and their bare envs."""
-    cfgs = {f"ppo {p}": config(f"policy={p}") for p in PPO_POLICIES}
-    cfgs["ars cnf_ti"] = config("policy=cnf_ti", "algo=ars")
+    cfgs = {f"ppo {p}": config(f"policy={p}", "train.workers=1") for p in PPO_POLICIES}
+    cfgs["ars cnf_ti"] = config("policy=cnf_ti", "algo=ars", "train.workers=1")
     jobs = interleaved(cfgs, epochs)
     print(f"{'loop':12s} {'envs':>5s} {'steps/s':>8s} {'bare env/s':>11s} {'ratio':>6s}")
     out = {}
@@ -205,6 +209,7 @@ def launcher_rate(jobs: int, epochs: int, tmp: Path) -> float:
         launcher = ["launcher=local", f"launcher.jobs={jobs}"] if jobs > 1 else []
         overrides = [f"seed=0..{jobs - 1}", "policy=cnf_ti", f"train.epochs={epochs}"]
         overrides += ["train.progress=false", f"train.eval_every={epochs + 1}", "train.gif=false"]
+        overrides += ["train.workers=1"]
         sweep = run_sweep([*overrides, f"experiment=bench-{jobs}", *launcher], command="bench")
     finally:
         os.chdir(cwd)
@@ -215,6 +220,36 @@ def launcher_rate(jobs: int, epochs: int, tmp: Path) -> float:
         )
         for r in sweep.results
     )
+
+
+def workers_side_by_side(epochs: int) -> tuple[float, list[float]]:
+    """Part 5: ARS CNF-TI with ``train.workers`` 1 and 2, one warm-up epoch each, then
+    ``epochs`` rounds of one timed epoch each (the order swapped every round); the ratio of the
+    median rates, and every round's ratio."""
+    jobs = {w: Job(config("policy=cnf_ti", "algo=ars", f"train.workers={w}")) for w in (1, 2)}
+    try:
+        for job in jobs.values():
+            job.epoch_rate()
+            job.rates.clear()
+        for k in range(epochs):
+            for w in (1, 2) if k % 2 == 0 else (2, 1):
+                jobs[w].epoch_rate()
+    finally:
+        for job in jobs.values():
+            job.vec_env.close()
+    one, two = (statistics.median(jobs[w].rates) for w in (1, 2))
+    rounds = [b / a for a, b in zip(jobs[1].rates, jobs[2].rates, strict=True)]
+    print(f"{'ars cnf_ti':12s} {'workers':>7s} {'steps/s':>8s}  per epoch")
+    for w, job in jobs.items():
+        print(
+            f"{'':12s} {w:7d} {statistics.median(job.rates):8.0f}  "
+            + " ".join(f"{r:.0f}" for r in job.rates)
+        )
+    print(
+        f"ARS CNF-TI workers=2 / workers=1 = {two / one:.2f}x (per round {min(rounds):.2f}-"
+        f"{max(rounds):.2f}; target >= 1.60)  {verdict(two / one >= 1.6)}"
+    )
+    return two / one, rounds
 
 
 def load_note() -> str:
@@ -231,6 +266,7 @@ def main() -> int:
     parser.add_argument("--epochs", type=int, default=2, help="timed epochs per loop (default 2)")
     parser.add_argument("--skip-parallel", action="store_true", help="no launcher=local part")
     parser.add_argument("--skip-study", action="store_true", help="no study projection")
+    parser.add_argument("--skip-workers", action="store_true", help="no train.workers part")
     parser.add_argument(
         "--override",
         action="append",
@@ -256,6 +292,9 @@ def main() -> int:
             f"jobs=2 aggregate {two:.0f} vs one job {one:.0f} env steps/s = {two / one:.2f}x "
             f"(target >= 1.80)  {verdict(two / one >= 1.8)}"
         )
+    if not args.skip_workers:
+        print(f"\none ARS run, train.workers=1 and 2; {load_note()}")
+        workers_side_by_side(max(args.epochs, 6))
     return 0
 
 

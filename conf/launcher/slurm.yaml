@@ -8,7 +8,9 @@ jobs: 16              # max array tasks running at once (slurm_array_parallelism
 cluster: slurm        # slurm | local
 partition: null       # Slurm partition (null = the cluster's default)
 time: 240             # minutes per job (timeout_min); the published budget takes ~20-40 min
-cpus: 1               # cpus per task (= train.torch_threads plus the env)
+cpus: 1               # cpus per task (= train.torch_threads plus the env); at least train.workers
+# train.workers of the jobs (auto: launcher.cpus), so that a task asks for a core per worker process
+workers: ${oc.select:train.workers,auto}
 mem_gb: 4
 folder: runs/submitit # submitit's pickles and logs (%j = job id); on a cluster: a shared filesystem
 signal_delay_s: 90    # USR2 this long before the time limit: checkpoint, requeue (at most time/4)

@@ -102,6 +102,17 @@ def signal_delay_s(launcher: dict[str, Any]) -> int:
     return max(1, min(int(launcher.get("signal_delay_s", 90)), int(float(launcher["time"]) * 15)))
 
 
+def task_cpus(launcher: dict[str, Any]) -> int:
+    """The cpus a task asks for: ``launcher.cpus``, at least the jobs' ``train.workers``
+    (``launcher.workers``; ``auto`` uses ``launcher.cpus``, cnfctl/envs/workers.py).
+
+    >>> task_cpus({"cpus": 1, "workers": 4}), task_cpus({"cpus": 2, "workers": "auto"})
+    (4, 2)
+    """
+    workers = launcher.get("workers", "auto")
+    return max(int(launcher["cpus"]), 1 if workers == "auto" else int(workers))
+
+
 def executor(launcher: dict[str, Any]) -> Any:
     """The submitit executor of ``launcher.*``: Slurm (partition, time, cpus, mem, array
     parallelism = ``launcher.jobs``, python as the batch script, USR2 before the time limit) or,
@@ -120,7 +131,7 @@ def executor(launcher: dict[str, Any]) -> Any:
     params: dict[str, Any] = {
         "name": "cnfctl-train",
         "timeout_min": int(launcher["time"]),
-        "cpus_per_task": int(launcher["cpus"]),
+        "cpus_per_task": task_cpus(launcher),
         "mem_gb": float(launcher["mem_gb"]),
     }
     if cluster == "slurm":
@@ -142,7 +153,7 @@ def check_submission(launcher: dict[str, Any]) -> None:
     _check_submission(
         launcher.get("partition") or None,
         int(launcher["time"]),
-        int(launcher["cpus"]),
+        task_cpus(launcher),
         int(float(launcher["mem_gb"]) * 1024),
     )
 
