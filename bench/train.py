@@ -222,33 +222,58 @@ def launcher_rate(jobs: int, epochs: int, tmp: Path) -> float:
     )
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (/proc/PID/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def busiest_cpu(job: Job) -> float:
+    """One timed epoch of ``job``; the CPU seconds of its busiest process (the run's own or a
+    worker): what the epoch would take with a free core per process."""
+    from cnfctl.envs.workers import RemoteEnv
+
+    remote = {e.worker.process.pid for e in job.vec_env.envs if isinstance(e, RemoteEnv)}
+    pids = [os.getpid(), *remote]
+    before = [cpu_seconds(p) for p in pids]
+    steps0 = job.model.num_timesteps
+    job.epoch_rate()
+    busiest = max(cpu_seconds(p) - b for p, b in zip(pids, before, strict=True))
+    return (job.model.num_timesteps - steps0) / busiest
+
+
 def workers_side_by_side(epochs: int) -> tuple[float, list[float]]:
     """Part 5: ARS CNF-TI with ``train.workers`` 1 and 2, one warm-up epoch each, then
     ``epochs`` rounds of one timed epoch each (the order swapped every round); the ratio of the
-    median rates, and every round's ratio."""
+    median rates and every round's ratio; and from the CPU time of each job's busiest process,
+    the rate with a free core per process (what the ratio is on a quiet machine, less the
+    waits of the lockstep)."""
     jobs = {w: Job(config("policy=cnf_ti", "algo=ars", f"train.workers={w}")) for w in (1, 2)}
+    cpu_rates: dict[int, list[float]] = {1: [], 2: []}
     try:
         for job in jobs.values():
             job.epoch_rate()
             job.rates.clear()
         for k in range(epochs):
             for w in (1, 2) if k % 2 == 0 else (2, 1):
-                jobs[w].epoch_rate()
+                cpu_rates[w].append(busiest_cpu(jobs[w]))
     finally:
         for job in jobs.values():
             job.vec_env.close()
     one, two = (statistics.median(jobs[w].rates) for w in (1, 2))
     rounds = [b / a for a, b in zip(jobs[1].rates, jobs[2].rates, strict=True)]
-    print(f"{'ars cnf_ti':12s} {'workers':>7s} {'steps/s':>8s}  per epoch")
+    print(f"{'ars cnf_ti':12s} {'workers':>7s} {'steps/s':>8s} {'per CPU':>8s}  per epoch")
     for w, job in jobs.items():
         print(
-            f"{'':12s} {w:7d} {statistics.median(job.rates):8.0f}  "
-            + " ".join(f"{r:.0f}" for r in job.rates)
+            f"{'':12s} {w:7d} {statistics.median(job.rates):8.0f} "
+            f"{statistics.median(cpu_rates[w]):8.0f}  " + " ".join(f"{r:.0f}" for r in job.rates)
         )
     print(
         f"ARS CNF-TI workers=2 / workers=1 = {two / one:.2f}x (per round {min(rounds):.2f}-"
         f"{max(rounds):.2f}; target >= 1.60)  {verdict(two / one >= 1.6)}"
     )
+    cpu_one, cpu_two = (statistics.median(cpu_rates[w]) for w in (1, 2))
+    print(f"  with a free core per process (busiest process's CPU time): {cpu_two / cpu_one:.2f}x")
     return two / one, rounds
 
 

@@ -326,6 +326,8 @@ def _no_runs(tmp: Path) -> bool:
         (["train.n_envs=0"], "train.n_envs=0"),
         (["env.horizon=0"], "env.horizon=0"),
         (["launcher=local", "launcher.jobs=0"], "launcher.jobs=0 must be a positive integer"),
+        (["train.workers=0"], "train.workers=0 must be a positive integer or auto"),
+        (["train.workers=many"], "train.workers='many' must be a positive integer or auto"),
         (["env.offset=5"], "offset=5 m is unreachable"),  # found by the env itself
         (["exploration=gain"], "unknown exploration 'gain'"),
         (["policy=nn", "exploration=gains"], "algo.sde_features='relative' needs a CNF policy"),

@@ -67,7 +67,7 @@ def _attribute(env: Any, name: str) -> Any:
 
 
 class _Worker:
-    """The run's end of one worker process: its pipe, and whether an answer is owed."""
+    """The run's end of one worker process and its pipe."""
 
     def __init__(self, index: int, make: Callable[[], Any], n: int) -> None:
         ctx = multiprocessing.get_context("spawn")
@@ -78,11 +78,9 @@ class _Worker:
         )
         self.process.start()
         child.close()
-        self.owed = 0
 
     def send(self, calls: list[tuple[int, Any, tuple[Any, ...]]]) -> None:
         self.conn.send(calls)
-        self.owed += 1
 
     def receive(self) -> Any:
         try:
@@ -92,8 +90,6 @@ class _Worker:
                 f"env worker {self.index} (pid {self.process.pid}) ended unexpectedly "
                 f"(exit code {self.process.exitcode})"
             ) from None
-        finally:
-            self.owed -= 1
         if status == "err":
             raise value
         return value
