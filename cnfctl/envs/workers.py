@@ -136,22 +136,31 @@ class RemoteEnv(gym.Env):
         """Nothing here: the worker closes its envs when it is closed (:func:`close`)."""
 
 
+def owners(n: int, workers: int) -> list[int]:
+    """The process of each of ``n`` envs: env ``i`` in process ``i mod workers``.
+
+    >>> owners(5, 2)
+    [0, 1, 0, 1, 0]
+    """
+    return [i % workers for i in range(n)]
+
+
 def make_envs(make: Callable[[], Any], n: int, workers: int) -> list[Any]:
     """``n`` envs built by ``make()`` (picklable: workers are spawned), env ``i`` in process
-    ``i mod workers``: the run's own envs as they are, the others as :class:`RemoteEnv`."""
-    procs = [_Worker(k, make, len(range(k, n, workers))) for k in range(1, workers)]
+    ``owners(n, workers)[i]``: the run's own envs as they are, the others as :class:`RemoteEnv`."""
+    owner = owners(n, workers)
+    slots = [owner[:i].count(owner[i]) for i in range(n)]
+    procs = [_Worker(k, make, owner.count(k)) for k in range(1, workers)]
     try:
-        own = [make() for _ in range(0, n, workers)]
+        own = [make() for _ in range(owner.count(0))]
         specs = [w.receive() for w in procs]
     except BaseException:
         for w in procs:
             w.close()
         raise
     return [
-        own[i // workers]
-        if i % workers == 0
-        else RemoteEnv(procs[i % workers - 1], i // workers, specs[i % workers - 1])
-        for i in range(n)
+        own[slot] if k == 0 else RemoteEnv(procs[k - 1], slot, specs[k - 1])
+        for k, slot in zip(owner, slots, strict=True)
     ]
 
 
