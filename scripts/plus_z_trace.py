@@ -1,13 +1,15 @@
 """The relative start of the +z Table I cells over an episode: does a policy approach from above?
 
-    python scripts/plus_z_trace.py RUN [RUN ...] [--offset 0.25] > trace.txt
+    python scripts/plus_z_trace.py RUN [RUN ...] [--offset 0.25] [--horizon 600] > trace.txt
 
 For each exported run folder (its ``model.zip``, learner from the folder) and trial j < 5 of the
 cell +offset (``reset(seed=j, options={"offset": offset})``, best-effort starts, the paper's rule,
 as `cnfctl eval-offsets`): every 25 steps the lateral gap |(e_x, e_y)| and the vertical gap e_z
 of ``e = p_p - p_s`` (peg tip over the hole's bottom centre, m; the socket's rim is 0.05 above
 it, docs/environment.md), and e_z when the lateral gap first comes within 0.11 m, where the peg
-meets the socket's outside wall unless its tip is above the rim (e_z > +0.05).
+meets the socket's outside wall unless its tip is above the rim (e_z > +0.05). ``--horizon``
+runs the episodes past the paper's 250 steps (``env.horizon``), to see where a miss at the last
+step was going; "inserted" is then judged at that horizon.
 """
 
 from __future__ import annotations
@@ -46,11 +48,16 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--offset", type=float, default=0.25)
+    parser.add_argument(
+        "--horizon", type=int, default=None, help="env steps (default: env.horizon)"
+    )
     args = parser.parse_args(argv)
     env_cfg = load_defaults("env/dual_arm")
     env_cfg["start"] = "best_effort"
+    if args.horizon is not None:
+        env_cfg["horizon"] = args.horizon
     env = make_env(env_cfg)
-    print(f"+z cell {args.offset:.2f} m; columns: step: lateral gap / e_z [m]")
+    print(f"+z cell {args.offset:.2f} m, {env.horizon} steps; columns: step: lateral gap / e_z [m]")
     try:
         for run in args.runs:
             model = load_policy(RunFolder(run).model, algo_of(run))
