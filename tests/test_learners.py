@@ -9,6 +9,7 @@ import csv
 import json
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import pytest
 from conftest import LEARNER_RUNS, run_cli
@@ -84,20 +85,14 @@ def test_the_rollout_gif_from_memory_is_that_of_the_saved_model(
     assert again.read_bytes() == run.gif.read_bytes()
 
 
-def test_the_rollout_gif_is_drawn_without_reading_the_model_back(tmp, monkeypatch) -> None:
-    """A finished run's rollout.gif comes from the model the loop hands over in memory
-    (cnfctl/learners/events.py, ``Finished.model``): with every way of loading a model.zip
-    broken, the job still draws and logs it."""
+def _one_gif_job(tmp: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[Any, Any]:
+    """One tiny training job with ``train.gif=true`` created in a store under ``tmp``, and a
+    client of that store."""
     from conftest import TINY
     from mlflow.tracking import MlflowClient
 
     from cnfctl import tracking
-    from cnfctl.experiments.launch.job import train_one
     from cnfctl.experiments.launch.sweep import create_runs, prepare
-    from cnfctl.runs import RunFolder
-
-    def no_loading(*args, **kwargs):
-        raise AssertionError("a model.zip was read back")
 
     monkeypatch.chdir(tmp)
     points = prepare(["train.epochs=1", *TINY, "train.gif=true", "train.gif_frames=3"])
@@ -105,10 +100,23 @@ def test_the_rollout_gif_is_drawn_without_reading_the_model_back(tmp, monkeypatc
     cfg["tracking"]["uri"] = f"sqlite:///{tmp}/mlflow.db"
     tracking.configure(cfg["tracking"]["uri"])
     _, (job,) = create_runs(points, [], "test")
+    return job, MlflowClient(cfg["tracking"]["uri"])
+
+
+def test_the_rollout_gif_is_drawn_without_reading_the_model_back(tmp, monkeypatch) -> None:
+    """A finished run's rollout.gif comes from the model the loop hands over in memory
+    (cnfctl/learners/events.py, ``Finished.model``): with every way of loading a model.zip
+    broken, the job still draws and logs it."""
+    from cnfctl.experiments.launch.job import train_one
+    from cnfctl.runs import RunFolder
+
+    def no_loading(*args, **kwargs):
+        raise AssertionError("a model.zip was read back")
+
+    job, client = _one_gif_job(tmp, monkeypatch)
     monkeypatch.setattr(registry, "load_policy", no_loading)
-    monkeypatch.setattr(type(registry.get(cfg["algo"]["name"])), "load", no_loading)
+    monkeypatch.setattr(type(registry.get(job.cfg["algo"]["name"])), "load", no_loading)
     assert train_one(job.cfg, job.run_id).status == "FINISHED"
-    client = MlflowClient(cfg["tracking"]["uri"])
     run = RunFolder(Path(client.get_run(job.run_id).data.tags["cnfctl.run_dir"]))
     assert run.gif.stat().st_size > 0
     assert run.gif.name in {a.path for a in client.list_artifacts(job.run_id)}
@@ -117,27 +125,16 @@ def test_the_rollout_gif_is_drawn_without_reading_the_model_back(tmp, monkeypatc
 def test_a_rollout_gif_that_cannot_be_drawn_leaves_the_run_finished(tmp, monkeypatch, capsys):
     """The run is trained and saved before its GIF is drawn: a GIF that fails is one warning line
     naming the run, the run stays FINISHED with its model and final.json, and no GIF is logged."""
-    from conftest import TINY
-    from mlflow.tracking import MlflowClient
-
-    from cnfctl import tracking
     from cnfctl.experiments.launch import artifacts
     from cnfctl.experiments.launch.job import train_one
-    from cnfctl.experiments.launch.sweep import create_runs, prepare
     from cnfctl.runs import RunFolder
 
     def broken(*args, **kwargs):
         raise OSError("no space left on device")
 
-    monkeypatch.chdir(tmp)
-    points = prepare(["train.epochs=1", *TINY, "train.gif=true", "train.gif_frames=3"])
-    cfg = points[0][1]
-    cfg["tracking"]["uri"] = f"sqlite:///{tmp}/mlflow.db"
-    tracking.configure(cfg["tracking"]["uri"])
-    _, (job,) = create_runs(points, [], "test")
+    job, client = _one_gif_job(tmp, monkeypatch)
     monkeypatch.setattr(artifacts, "rollout_gif", broken)
     assert train_one(job.cfg, job.run_id).status == "FINISHED"
-    client = MlflowClient(cfg["tracking"]["uri"])
     assert client.get_run(job.run_id).info.status == "FINISHED"
     run = RunFolder(Path(client.get_run(job.run_id).data.tags["cnfctl.run_dir"]))
     assert run.model.exists() and run.final.exists() and not run.gif.exists()
