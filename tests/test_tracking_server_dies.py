@@ -19,7 +19,7 @@ from cnfctl.tracking.aggregates import TRAIN_SUCCESS  # the training success's M
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
-TIMEOUT = 20  # tracking.timeout of the run [s]
+TIMEOUT = 8  # tracking.timeout of the run [s]: long enough for a local server, short to wait out
 EPOCHS = 12
 
 
