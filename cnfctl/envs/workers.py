@@ -149,7 +149,7 @@ def make_envs(make: Callable[[], Any], n: int, workers: int) -> list[Any]:
     """``n`` envs built by ``make()`` (picklable: workers are spawned), env ``i`` in process
     ``owners(n, workers)[i]``: the run's own envs as they are, the others as :class:`RemoteEnv`."""
     owner = owners(n, workers)
-    slots = [owner[:i].count(owner[i]) for i in range(n)]
+    slots = [i // workers for i in range(n)]  # env i is its process's (i // workers)-th
     procs = [_Worker(k, make, owner.count(k)) for k in range(1, workers)]
     try:
         own = [make() for _ in range(owner.count(0))]
