@@ -113,7 +113,7 @@ def _scheduled(value: float, final: float, progress: float) -> float:
     if final == 1:
         return value
     end = value * final
-    return end if 1 - progress > 1 else value + (1 - progress) * (end - value) / 1.0
+    return end if 1 - progress > 1 else value + (1 - progress) * (end - value)
 
 
 def _axis_mask(policy: Any) -> torch.Tensor:

@@ -151,6 +151,4 @@ def _json_tensor(d: dict[str, Any]) -> torch.Tensor:
     if "values" in d:
         return torch.tensor(d["values"], dtype=_DTYPES[d["dtype"]])
     raw = np.frombuffer(base64.b64decode(d["base64"]), dtype=_LITTLE_ENDIAN[d["dtype"]])
-    return torch.from_numpy(raw.reshape(d["shape"]).astype(raw.dtype.newbyteorder("="))).to(
-        _DTYPES[d["dtype"]]
-    )
+    return torch.from_numpy(raw.astype(raw.dtype.newbyteorder("=")).reshape(d["shape"]))
