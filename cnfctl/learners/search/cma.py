@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from cnfctl.learners.base import Config
-from cnfctl.learners.search import cma_config
+from cnfctl.learners.search import cma_config, model_zip
 from cnfctl.learners.search.loop import Asked, SearchLearner, SearchModel
 
 
@@ -128,5 +128,5 @@ LEARNER = SearchLearner(
     "cma",
     cma_config.validate,
     CMA.from_config,
-    {"selection": "selection_state", "es": "cma_history"},
+    dict(model_zip.JSON_COPIES),  # the selection and the CMA-ES state
 )

@@ -506,7 +506,9 @@ class SearchLearner:
     check: Callable[[Config], None]
     strategy: Callable[[Config], Strategy]
     #: resuming needs the selection (and the strategy's state): saved as JSON, not a pickle
-    resume_state: dict[str, str] = field(default_factory=lambda: {"selection": "selection_state"})
+    resume_state: dict[str, str] = field(
+        default_factory=lambda: {"selection": model_zip.JSON_COPIES["selection"]}
+    )
 
     def validate(self, cfg: Config) -> None:
         self.check(cfg)
