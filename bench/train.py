@@ -40,7 +40,7 @@ from omegaconf import OmegaConf
 from cnfctl.config import compose
 from cnfctl.learners.epochs import steps_per_epoch
 from cnfctl.learners.loop import learner, make_vec_env
-from cnfctl.learners.train_config import validate
+from cnfctl.schema import parse
 
 PPO_POLICIES = ("nn", "cnf_ti", "cnf_n")
 
@@ -51,7 +51,7 @@ EXTRA: list[str] = []
 
 def config(*overrides: str) -> dict:
     cfg = OmegaConf.to_container(compose("train", [*overrides, *EXTRA]), resolve=True)
-    validate(cfg)
+    parse(cfg)
     return cfg
 
 

@@ -249,7 +249,8 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
             OmegaConf.update(cfg, key, ov.value(), merge=True, force_add=ov.is_add())
         except OmegaConfBaseException as exc:
             raise ConfigError(
-                f"override '{ov.input_line}' is not allowed: {first_line(exc)}"
+                _refused_type(key, ov.value(), exc)
+                or f"override '{ov.input_line}' is not allowed: {first_line(exc)}"
             ) from None
     with open_dict(cfg):
         cfg.pop(PRESETS_KEY, None)
@@ -345,6 +346,9 @@ def _hydra_compose(
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
+    from cnfctl import schema
+
+    schema.register()
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
@@ -353,11 +357,49 @@ def _hydra_compose(
             )
     except (HydraException, OmegaConfBaseException) as exc:
         raise ConfigError(
-            f"cannot compose '{config_name}' with {list(group_overrides)}: {first_line(exc)}"
+            _foreign_key(str(exc))
+            or f"cannot compose '{config_name}' with {list(group_overrides)}: {first_line(exc)}"
         ) from None
     finally:
         GlobalHydra.instance().clear()
     return cfg, _choices(cfg, list(default_choices(config_name)))
+
+
+#: What a value of each schema type must be (OmegaConf's names of them).
+_TYPES = {"Integer": "an integer", "Float": "a number", "Boolean": "true or false"}
+
+
+def _refused_type(key: str, value: Any, exc: BaseException) -> str | None:
+    """``flow.layers='x' must be an integer (its type in cnfctl/schema/)`` for a value the
+    schema's type refuses; None for other failures.
+
+    >>> from omegaconf.errors import ValidationError
+    >>> _refused_type("flow.layers", "x", ValidationError("... could not be converted to Integer"))
+    "flow.layers='x' must be an integer (its type in cnfctl/schema/)"
+    """
+    match = re.search(r"could not be converted to (\w+)|not a valid (bool)", str(exc))
+    kind = match and (match.group(1) or "Boolean")
+    if kind not in _TYPES:
+        return None
+    return f"{key}={value!r} must be {_TYPES[kind]} (its type in cnfctl/schema/)"
+
+
+def _foreign_key(message: str) -> str | None:
+    """The one-line error for a group option that sets a key its target's schema lacks (e.g.
+    exploration=gains, which shapes PPO's noise, with algo=ars); None for other failures."""
+    pattern = r"In '([^']+)'.*Key '(\w+)' not in '(\w+)'\s+full_key: ([\w.]+)"
+    match = re.search(pattern, message, re.S)
+    if not match:
+        return None
+    where, _, schema_name, key = match.groups()
+    if key.startswith("algo."):
+        learner = schema_name.removesuffix("Settings").lower()
+        return (
+            f"{key} is not a setting of algo={learner} (set by {where.replace('/', '=')}? it "
+            "shapes PPO's action noise; parameter-space search explores in parameter space: "
+            "use exploration=white)"
+        )
+    return f"{key} is not a key of {schema_name} (set in conf/{where}.yaml)"
 
 
 #: The key of a composed config that records its group choices (``group.policy: cnf_ti``).
@@ -372,7 +414,7 @@ def _choices(cfg: DictConfig, order: Sequence[str]) -> dict[str, str | None]:
         hydra = cfg.pop("hydra")
     choices = OmegaConf.to_container(hydra.runtime.choices)
     assert isinstance(choices, dict)
-    groups = [str(k) for k in choices if not str(k).startswith("hydra/")]
+    groups = [str(k) for k in choices if not str(k).startswith(("hydra/", "schema/"))]
     groups.sort(key=lambda g: order.index(g) if g in order else len(order))
     return {g: choices[g] for g in groups}
 

@@ -9,6 +9,7 @@
 # file is composed after `flow` and `controller`, so it can set their values (`# @package _global_`);
 # the preset after all groups; anything on the command line wins over all of them.
 defaults:
+  - train_schema   # the typed schema every value is checked against (cnfctl/schema/)
   - flow: default
   - controller: default
   - policy: cnf_ti

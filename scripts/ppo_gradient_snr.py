@@ -42,8 +42,8 @@ from cnfctl.learners import registry
 from cnfctl.learners.loop import make_vec_env
 from cnfctl.learners.ppo import ppo
 from cnfctl.learners.search import ars
-from cnfctl.learners.train_config import validate
 from cnfctl.runs import RunFolder
+from cnfctl.schema import parse
 
 GAINS = "flow.axis_gains=[1000,1000,150]"
 PARAMETRIZATIONS = {
@@ -89,7 +89,7 @@ def config(overrides: list[str]) -> dict:
     """The resolved training config of ``overrides`` on the paper's setting (PPO), checked as
     training does."""
     cfg = OmegaConf.to_container(compose("train", ["+experiment=paper", *overrides]), resolve=True)
-    validate(cfg)
+    parse(cfg)
     return cfg
 
 

@@ -23,7 +23,7 @@ from cnfctl.config import (
 from cnfctl.config_diff import comparable
 from cnfctl.experiments.study import study
 from cnfctl.experiments.study.summary import offsets_counts
-from cnfctl.learners.train_config import validate
+from cnfctl.schema import parse
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # SQLAlchemy in mlflow
 
@@ -54,7 +54,7 @@ def test_every_preset_has_a_two_line_header_and_composes_and_validates() -> None
             cfg = resolved([f"+experiment={name}", f"policy={policy}"])
             assert cfg["group"][PRESET_GROUP] == name
             try:
-                validate(cfg)
+                parse(cfg)
             except ConfigError:
                 assert (name, policy) not in used, f"{name} with policy={policy} is planned"
                 continue

@@ -27,6 +27,7 @@ RANKS = {
     "errors": 0,
     "core": 1,
     "config": 2,
+    "schema": 2,
     "runs": 2,
     "config_diff": 2,
     "rng": 2,
@@ -42,7 +43,7 @@ RANKS = {
 #: What each layer may import of the package (besides its own layer's modules).
 ALLOWED = {
     "core": {"errors", "core"},
-    "envs": {"errors", "config", "core", "envs"},
+    "envs": {"errors", "config", "schema", "core", "envs"},
 }
 #: Third-party packages the math core may use (besides the standard library).
 CORE_THIRD_PARTY = {"torch", "numpy", "numba"}  # numba: the compiled fast path of the flow
@@ -274,9 +275,15 @@ def test_no_function_is_longer_than_80_lines() -> None:
 #: A bad config of each learner (overrides of ``cnfctl train``) and its one-line error: the
 #: learner's check runs last, so every check of the config before it ran too.
 BAD_TRAIN_CONFIGS = {
-    "ars": (["algo=ars", "algo.n_delta=0"], "algo.n_top=8 must not exceed algo.n_delta=0"),
-    "ppo": (["algo=ppo", "algo.gamma=2"], "algo.gamma=2 must be in (0, 1]"),
-    "cma": (["algo=cma", "algo.diagonal=3"], "algo.diagonal=3 must be true/false"),
+    "ars": (
+        ["algo=ars", "algo.n_top=9", "algo.n_delta=4"],
+        "algo.n_top=9 must not exceed algo.n_delta=4",
+    ),
+    "ppo": (["algo=ppo", "algo.gamma=2"], "algo.gamma=2.0 must be in (0, 1]"),
+    "cma": (
+        ["algo=cma", "algo.diagonal=maybe"],
+        "algo.diagonal='maybe' must be true or false (its type in cnfctl/schema/)",
+    ),
     "env": (["env.horizon=0"], "env.horizon=0 must be an integer in [1, 100000] steps"),
 }
 #: Refuses each config as ``cnfctl train`` does (compose and validate every sweep point), then
@@ -297,9 +304,8 @@ print(json.dumps({"errors": errors, "imported": heavy}))
 
 
 def test_a_bad_training_config_is_refused_before_torch_is_imported(tmp_path) -> None:
-    """Checking a training config (cnfctl.learners.train_config, the policies' and each
-    learner's config module, the environment's) imports neither torch, SB3 nor PyBullet: a bad
-    input costs no torch start."""
+    """Checking a training config (its schema, cnfctl/schema/) imports neither torch, SB3 nor
+    PyBullet: a bad input costs no torch start."""
     proc = subprocess.run(
         [sys.executable, "-c", REFUSE_AND_LIST, json.dumps(BAD_TRAIN_CONFIGS)],
         cwd=tmp_path,
@@ -415,6 +421,10 @@ def test_the_learners_do_not_import_tracking() -> None:
     assert not bad, "\n".join(bad)
 
 
+#: The learners' registry, and the typed config's (each learner's settings schema by name).
+REGISTRIES = (Path("cnfctl/learners/registry.py"), Path("cnfctl/schema/__init__.py"))
+
+
 def test_learner_names_are_compared_in_the_registry_only() -> None:
     """``algo.name`` is looked up in cnfctl/learners/registry.py; no other module compares a
     value to a learner's name (``== "ppo"``, ``in ("ars", "cma")``, ``{"ppo": ...}[name]``)."""
@@ -423,7 +433,7 @@ def test_learner_names_are_compared_in_the_registry_only() -> None:
     names = set(ALGOS)
     bad = []
     for path in MODULES.values():
-        if path.relative_to(REPO) == Path("cnfctl/learners/registry.py"):
+        if path.relative_to(REPO) in REGISTRIES:
             continue
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Compare):

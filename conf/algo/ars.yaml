@@ -7,6 +7,9 @@
 # env steps, every candidate episode counted.
 #
 #   cnfctl train algo=ars policy=cnf_ti seed=0..9
+defaults:
+  - /schema/algo@algo: ars   # typed by cnfctl/schema/learners.py
+  - _self_
 algo:
   name: ars
   n_delta: 16               # directions per update; 2 x n_delta candidate episodes (x episodes_per_direction)

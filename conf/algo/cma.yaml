@@ -6,6 +6,9 @@
 # budget, selection and checkpoints are ARS's (conf/algo/ars.yaml).
 #
 #   cnfctl train algo=cma policy=cnf_ti seed=0..2
+defaults:
+  - /schema/algo@algo: cma   # typed by cnfctl/schema/learners.py
+  - _self_
 algo:
   name: cma
   n_delta: 8                # half the population: 16 candidates per generation

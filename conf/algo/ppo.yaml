@@ -1,6 +1,9 @@
 # PPO (stable-baselines3) settings shared by all policies. Starting point: the published (garage)
 # settings (docs/learning.md, "PPO"); the prototype's SB3 port (clip 0.2, minibatch 250, value net [16, 16],
 # advantage normalization, log-std 1.0) did not learn. Steps per update = one epoch, see conf/train.
+defaults:
+  - /schema/algo@_here_: ppo   # typed by cnfctl/schema/learners.py
+  - _self_
 name: ppo
 gamma: 0.99
 gae_lambda: 0.95

@@ -50,9 +50,10 @@ from cnfctl.experiments.inspection.report import machine_description
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.job import train_one
 from cnfctl.experiments.study.plan import PLANS, entries, load_config, record_names
-from cnfctl.learners import loop, safe_load, train_config
+from cnfctl.learners import loop, safe_load
 from cnfctl.learners.stop import STOP
 from cnfctl.runs import RunFolder
+from cnfctl.schema import parse
 
 #: The files of a finished run folder that verify reads.
 RUN_FILES = (runs.CONFIG, runs.COMMAND, runs.METRICS, runs.FINAL, runs.MODEL)
@@ -291,7 +292,7 @@ def retrain_config(folder: Path, scratch: Path, progress: bool) -> tuple[dict[st
     cfg["train"].update(out=str(scratch / "runs"), progress=progress, gif=False)
     cfg["tracking"] = {"uri": f"sqlite:///{scratch / 'mlflow.db'}", "artifact_root": None}
     cfg["launcher"] = current["launcher"]
-    train_config.validate(cfg)
+    parse(cfg)
     return launch.absolute_paths(cfg), added
 
 

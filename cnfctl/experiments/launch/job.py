@@ -35,8 +35,8 @@ from cnfctl.learners.base import Row
 from cnfctl.learners.events import Checkpointed, Event, Finished, Started
 from cnfctl.learners.loop import OnEpoch, RunResult, set_up_process, train
 from cnfctl.learners.stop import STOP, graceful_stop
-from cnfctl.learners.train_config import validate
 from cnfctl.runs import RunFolder
+from cnfctl.schema import parse
 
 __all__ = ["TrackingSink", "train_one"]
 
@@ -131,7 +131,7 @@ def train_one(
     ``on_epoch`` (optional) is called with a copy of each epoch's metrics row; if it returns True
     the run stops there (checkpoint, status KILLED), e.g. an Optuna trial being pruned.
     """
-    validate(cfg)
+    parse(cfg)
     folder = RunFolder(runs.run_dir(cfg, run_id))
     result = RunResult(run_id, str(cfg["policy"]["name"]), int(cfg["seed"]), "FAILED")
     result.run_dir = str(folder.path)

@@ -72,9 +72,9 @@ from cnfctl.experiments.launch.summary import summary_table
 from cnfctl.learners import registry, safe_load
 from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP
-from cnfctl.learners.train_config import validate
 from cnfctl.outputs import check_writable
 from cnfctl.runs import RunFolder
+from cnfctl.schema import parse
 
 
 @dataclass
@@ -141,7 +141,7 @@ def prepare(
     for ov in expand_sweep(list(overrides)):
         cfg = OmegaConf.to_container(compose("train", ov), resolve=True)
         assert isinstance(cfg, dict)
-        validate(cfg)
+        parse(cfg)
         validate_launcher(cfg["launcher"])
         points.append((ov, absolute_paths(cfg)))
     first = points[0][1]

@@ -19,8 +19,8 @@ from cnfctl.errors import require, require_choice
 from cnfctl.experiments.evaluation.references import controller_names
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.launchers import validate_launcher
-from cnfctl.learners.train_config import validate
 from cnfctl.runs import RunFolder, read_yaml
+from cnfctl.schema import parse
 
 #: Top-level keys of conf/study.yaml (overrides of these configure the study itself).
 STUDY_KEYS = (
@@ -310,7 +310,7 @@ def compose_run(cfg: dict[str, Any], entry: Entry, seed: int, extra: Sequence[st
     )
     assert isinstance(run, dict)
     run["launcher"] = dict(cfg["launcher"])
-    validate(run)
+    parse(run)
     return launch.absolute_paths(run)
 
 

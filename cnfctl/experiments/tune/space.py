@@ -5,7 +5,7 @@ A search space holds only ``params``: one entry per training key under ``algo``,
 range ``{low: A, high: B}`` (``type: int``, ``log: true``, ``step: S``) or a list
 ``{choices: [...]}``. Every range must be non-empty (``low < high``, ``low > 0`` when ``log``),
 every choice list non-empty, and every bound and every choice must pass the training config's
-validation (:func:`cnfctl.learners.train_config.validate`) — all before a study, a run or a trial
+validation (:func:`cnfctl.schema.parse`) — all before a study, a run or a trial
 exists.
 
 >>> p = Param("algo.learning_rate", "float", low=1e-5, high=1e-3, log=True)
@@ -25,7 +25,7 @@ from typing import Any
 
 from cnfctl.config import CONF_DIR, group_options, known_keys
 from cnfctl.errors import ConfigError, did_you_mean, first_line, is_number, require
-from cnfctl.learners.train_config import validate
+from cnfctl.schema import parse
 
 __all__ = [
     "FIXED",
@@ -218,7 +218,7 @@ def _check_corners(space: list[Param], cfg: dict[str, Any], where: str) -> None:
         for value in p.corners():
             trial = set_values(cfg, {p.key: value})
             try:
-                validate(trial)
+                parse(trial)
             except ConfigError as exc:
                 raise ConfigError(f"{where}: '{p.key}' = {value!r} is not allowed: {exc}") from None
 

@@ -6,7 +6,7 @@
    and the search space ``conf/tune/<tune.space>.yaml`` is read and checked: every key must be a
    training key under ``algo``/``controller``/``flow``/``policy``, every range non-empty
    (``low < high``, ``low > 0`` when ``log``), every choice list non-empty, and every bound and
-   choice must pass :func:`cnfctl.learners.train_config.validate`
+   choice must pass :func:`cnfctl.schema.parse`
    (:mod:`cnfctl.experiments.tune.space`). Any mistake is a one-line
    :class:`~cnfctl.errors.ConfigError` before a study, a run or a trial exists.
 2. The Optuna study ``tune.study`` is created or continued in the SQLite file ``tune.storage``
@@ -57,8 +57,8 @@ from cnfctl.experiments.tune.space import Setup, load_space, set_values, space_f
 from cnfctl.learners import registry
 from cnfctl.learners.loop import steps_per_epoch
 from cnfctl.learners.stop import STOP, graceful_stop
-from cnfctl.learners.train_config import validate
 from cnfctl.outputs import check_writable
+from cnfctl.schema import parse
 
 #: Keys of the base config that may differ between reruns of one study.
 VOLATILE = (*config_diff.MACHINE_KEYS, "experiment")
@@ -86,7 +86,7 @@ def prepare(overrides: Sequence[str], env_check: bool = True) -> Setup:
     per_epoch = steps_per_epoch(cfg)
     epochs = max(1, math.ceil(int(tune["budget"]) / per_epoch))
     cfg["train"]["epochs"] = epochs
-    validate(cfg)
+    parse(cfg)
     validate_launcher(cfg["launcher"])
     cfg = absolute_paths(cfg)
     path = space_file(str(tune["space"]))
