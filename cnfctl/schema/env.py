@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 from cnfctl.errors import ConfigError, did_you_mean, first_line
@@ -18,6 +19,7 @@ from cnfctl.schema.fields import (
     non_negative,
     number,
     positive,
+    refused_type,
     setting,
     vector,
 )
@@ -103,11 +105,13 @@ def env_settings(overrides: Any = None, prefix: str = "") -> EnvSettings:
     Traceback (most recent call last):
     ...
     cnfctl.errors.ConfigError: unknown dual-arm environment key 'horizn' — did you mean ...
+    >>> env_settings({"horizon": "x"}, prefix="env.")
+    Traceback (most recent call last):
+    ...
+    cnfctl.errors.ConfigError: env.horizon='x' must be an integer (its type in cnfctl/schema/)
     """
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
-
-    from cnfctl.config import load_defaults
 
     if isinstance(overrides, EnvSettings):
         check_fields(overrides, prefix)
@@ -122,12 +126,24 @@ def env_settings(overrides: Any = None, prefix: str = "") -> EnvSettings:
             f"(keys of conf/env/dual_arm.yaml: {', '.join(sorted(names))})"
         )
     try:
-        node = OmegaConf.merge(OmegaConf.structured(EnvSettings), load_defaults("env/dual_arm"))
-        node = OmegaConf.merge(node, given)
+        node = OmegaConf.merge(_defaults(), given)
     except OmegaConfBaseException as exc:
-        key = getattr(exc, "full_key", "") or ""
-        raise ConfigError(f"{prefix}{key}={given.get(key)!r}: {first_line(exc)}") from None
+        key = prefix + (getattr(exc, "full_key", "") or "")
+        value = getattr(exc, "value", None)
+        wrong = refused_type(key, value, exc) or f"{key}={value!r}: {first_line(exc)}"
+        raise ConfigError(wrong) from None
     settings = OmegaConf.to_object(node)
     assert isinstance(settings, EnvSettings)
     check_fields(settings, prefix)
     return settings
+
+
+@lru_cache(maxsize=1)
+def _defaults() -> Any:
+    """The defaults of ``conf/env/dual_arm.yaml`` typed by :class:`EnvSettings` (read once;
+    merging copies it)."""
+    from omegaconf import OmegaConf
+
+    from cnfctl.config import load_defaults
+
+    return OmegaConf.merge(OmegaConf.structured(EnvSettings), load_defaults("env/dual_arm"))

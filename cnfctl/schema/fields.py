@@ -13,6 +13,7 @@ types. A field's check is a function of its value that returns what is wrong (th
 from __future__ import annotations
 
 import dataclasses
+import re
 from collections.abc import Callable, Iterator, MutableMapping, Sequence
 from typing import Any
 
@@ -36,6 +37,7 @@ __all__ = [
     "optional",
     "positive",
     "positive_int",
+    "refused_type",
     "setting",
     "vector",
 ]
@@ -155,6 +157,38 @@ def optional(check: Check, none_means: str) -> Check:
         return None if wrong is None else f"must be null ({none_means}) or {wrong[8:]}"
 
     return checked
+
+
+#: What a value of each schema type must be (OmegaConf's names of the types, and Python's).
+_KINDS = {
+    "Integer": "an integer",
+    "int": "an integer",
+    "Float": "a number",
+    "float": "a number",
+    "Boolean": "true or false",
+    "bool": "true or false",
+    "str": "a string",
+    "ListConfig": "a list",
+}
+_REFUSED = re.compile(
+    r"could not be converted to (\w+)|not a valid (bool)|field of type '(\w+)'"
+    r"|is not a (ListConfig)"
+)
+
+
+def refused_type(key: str, value: Any, exc: BaseException) -> str | None:
+    """The one line for a value the type of its schema field refuses (OmegaConf's error
+    ``exc``); None for other failures.
+
+    >>> from omegaconf.errors import ValidationError
+    >>> refused_type("env.horizon", "x", ValidationError("... could not be converted to Integer"))
+    "env.horizon='x' must be an integer (its type in cnfctl/schema/)"
+    """
+    match = _REFUSED.search(str(exc))
+    kind = match and next(g for g in match.groups() if g)
+    if kind not in _KINDS:
+        return None
+    return f"{key}={value!r} must be {_KINDS[kind]} (its type in cnfctl/schema/)"
 
 
 class Settings(MutableMapping):
