@@ -21,7 +21,6 @@ that needs its defaults when constructed directly, e.g. by ``gymnasium.make``.
 from __future__ import annotations
 
 import itertools
-import os
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -30,6 +29,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from cnfctl.errors import ConfigError, did_you_mean, first_line, require
+from cnfctl.schema.fields import CONF_DIR  # the configuration tree (CNFCTL_CONF overrides it)
 
 __all__ = [
     "CONF_DIR",
@@ -50,9 +50,6 @@ __all__ = [
     "to_flat_dict",
     "with_new_keys",
 ]
-
-#: The configuration tree. Override with the environment variable ``CNFCTL_CONF``.
-CONF_DIR = Path(os.environ.get("CNFCTL_CONF", Path(__file__).resolve().parent.parent / "conf"))
 
 
 _RANGE = re.compile(r"^(?P<a>[^.,\[\]]*)\.\.(?P<b>[^.,\[\]]*)$")

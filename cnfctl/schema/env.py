@@ -8,8 +8,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
-from cnfctl.errors import ConfigError, did_you_mean, first_line
+from cnfctl.errors import ConfigError, did_you_mean, first_line, require
 from cnfctl.schema.fields import (
+    CONF_DIR,
     Settings,
     boolean,
     check_fields,
@@ -144,6 +145,6 @@ def _defaults() -> Any:
     merging copies it)."""
     from omegaconf import OmegaConf
 
-    from cnfctl.config import load_defaults
-
-    return OmegaConf.merge(OmegaConf.structured(EnvSettings), load_defaults("env/dual_arm"))
+    path = CONF_DIR / "env" / "dual_arm.yaml"
+    require(path.is_file(), f"no config file {path}")
+    return OmegaConf.merge(OmegaConf.structured(EnvSettings), OmegaConf.load(path))

@@ -13,8 +13,10 @@ types. A field's check is a function of its value that returns what is wrong (th
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
 from collections.abc import Callable, Iterator, MutableMapping, Sequence
+from pathlib import Path
 from typing import Any
 
 from omegaconf import MISSING
@@ -22,6 +24,7 @@ from omegaconf import MISSING
 from cnfctl.errors import ConfigError, did_you_mean, is_int, is_number
 
 __all__ = [
+    "CONF_DIR",
     "Check",
     "Settings",
     "at_least",
@@ -41,6 +44,10 @@ __all__ = [
     "setting",
     "vector",
 ]
+
+#: The configuration tree, whose YAML the schemas type (``cnfctl.config.CONF_DIR``). Override
+#: with the environment variable ``CNFCTL_CONF``.
+CONF_DIR = Path(os.environ.get("CNFCTL_CONF", Path(__file__).resolve().parents[2] / "conf"))
 
 #: A field's check: its value -> what is wrong with it ("must be …"), or None.
 Check = Callable[[Any], str | None]
