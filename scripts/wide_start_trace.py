@@ -25,7 +25,7 @@ from cnfctl.runs import RunFolder
 def trace(model, env, seed: int) -> None:
     obs, info = env.reset(seed=seed)
     start = obs.copy()
-    for t in range(int(env.cfg["horizon"])):
+    for t in range(env.horizon):
         action, _ = model.predict(obs, deterministic=True)
         if t % 25 == 0:
             gap, u = obs[6:9] - obs[0:3], np.clip(action, -10, 10)

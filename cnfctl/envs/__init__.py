@@ -9,7 +9,8 @@
 >>> env.close()
 
 The environment truncates at its own ``horizon`` (a config value), so no ``TimeLimit`` wrapper
-is registered; keyword arguments of ``gymnasium.make`` are keys of ``conf/env/dual_arm.yaml``.
+is registered; keyword arguments of ``gymnasium.make`` are keys of ``conf/env/dual_arm.yaml``
+(or ``settings=``, an :class:`~cnfctl.schema.env.EnvSettings`).
 PyBullet is imported lazily (only when an environment is created).
 """
 

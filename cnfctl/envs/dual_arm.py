@@ -34,7 +34,8 @@ observation and the terminal penalty of the last finite distance.
 **Start** (:mod:`cnfctl.envs.starts`): grasp-frame targets, perturbed in x and y and offset in z,
 reached by inverse kinematics; the scene (:mod:`cnfctl.envs.scene`) is restored from a snapshot
 taken at construction (no URDF is reloaded). With the defaults the reachable offsets are
-``[-0.30, +0.05]`` m. Frames: :mod:`cnfctl.envs.rendering`. Config: :mod:`cnfctl.envs.env_config`.
+``[-0.30, +0.05]`` m. Frames: :mod:`cnfctl.envs.rendering`. Settings:
+:class:`~cnfctl.schema.env.EnvSettings`.
 
 **Geometry** (``peg_grip``, ``socket_grip``; chosen to reproduce the start measured on the
 prototype, docs/environment.md): the peg tip starts 17.5 cm above and on average 23 cm to the -y
@@ -62,7 +63,6 @@ import numpy as np
 from gymnasium import spaces
 
 from cnfctl.envs import torque_law
-from cnfctl.envs.env_config import STARTS, checked_config, default_config
 from cnfctl.envs.geometry import dist
 from cnfctl.envs.quiet import import_pybullet_quietly
 from cnfctl.envs.rendering import Camera
@@ -71,19 +71,13 @@ from cnfctl.envs.scene import ARM_JOINTS, PEG, SOCKET, Scene
 from cnfctl.envs.starts import Starts
 from cnfctl.envs.torque_law import arm_torques, read_arm
 from cnfctl.errors import is_number, require
+from cnfctl.schema import as_dict
+from cnfctl.schema.env import EnvSettings, env_settings
 
 pb = import_pybullet_quietly()  # without its build-time banner on stderr
 _stepSimulation = pb.stepSimulation  # hot path: a module global is cheaper than pb's attribute
 
-__all__ = [
-    "ARM_JOINTS",
-    "PEG",
-    "SOCKET",
-    "STARTS",
-    "DualArmPegInHoleEnv",
-    "checked_config",
-    "default_config",
-]
+__all__ = ["ARM_JOINTS", "PEG", "SOCKET", "DualArmPegInHoleEnv", "env_spaces"]
 
 
 def env_spaces(force_limit: float) -> tuple[spaces.Box, spaces.Box]:
@@ -101,35 +95,44 @@ class DualArmPegInHoleEnv(Scene, Starts, Camera, gym.Env):
     See the module docstring for observation, action, torque law, reward and start state; the
     scene, the starts and the frames are its parts :class:`~cnfctl.envs.scene.Scene`,
     :class:`~cnfctl.envs.starts.Starts` and :class:`~cnfctl.envs.rendering.Camera`.
-    ``render_mode`` is ``None`` or ``"rgb_array"``; every key of ``conf/env/dual_arm.yaml`` can be
-    overridden by keyword (unknown key -> :class:`~cnfctl.errors.ConfigError`).
+    ``render_mode`` is ``None`` or ``"rgb_array"``. Its settings: ``settings`` (an
+    :class:`~cnfctl.schema.env.EnvSettings`) or the defaults of ``conf/env/dual_arm.yaml``,
+    every key of which can be overridden by keyword (unknown key or bad value ->
+    :class:`~cnfctl.errors.ConfigError`), kept as ``self.settings``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
 
-    def __init__(self, render_mode: str | None = None, **overrides: Any) -> None:
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        settings: EnvSettings | None = None,
+        **overrides: Any,
+    ) -> None:
         super().__init__()
-        cfg = checked_config(overrides)
+        if settings is not None and overrides:
+            settings = env_settings({**as_dict(settings), **overrides})
+        s = env_settings(overrides if settings is None else settings)
         require(
             render_mode in (None, "rgb_array"),
             f"render_mode '{render_mode}' is not supported (use None or 'rgb_array')",
         )
         self.render_mode = render_mode
-        self.cfg = cfg
-        self.horizon = int(cfg["horizon"])
-        self.time_step = float(cfg["time_step"])
-        self.force_limit = float(cfg["force_limit"])
-        self.offset = float(cfg["offset"])
-        self.success_threshold = float(cfg["success_threshold"])
+        self.settings = s
+        self.horizon = int(s.horizon)
+        self.time_step = float(s.time_step)
+        self.force_limit = float(s.force_limit)
+        self.offset = float(s.offset)
+        self.success_threshold = float(s.success_threshold)
         self._w = (
-            float(cfg["reward_distance"]),
-            float(cfg["reward_velocity"]),
-            float(cfg["reward_force"]),
-            float(cfg["reward_terminal"]),
+            float(s.reward_distance),
+            float(s.reward_velocity),
+            float(s.reward_force),
+            float(s.reward_terminal),
         )
-        self._k_r, self._k_d = float(cfg["k_r"]), float(cfg["k_d"])
-        self._blowup = float(cfg["blowup_limit"])
-        self._cache_tol = float(cfg["kinematics_cache_tolerance"])
+        self._k_r, self._k_d = float(s.k_r), float(s.k_d)
+        self._blowup = float(s.blowup_limit)
+        self._cache_tol = float(s.kinematics_cache_tolerance)
         self.observation_space, self.action_space = env_spaces(self.force_limit)
 
         self._t = 0
@@ -143,8 +146,8 @@ class DualArmPegInHoleEnv(Scene, Starts, Camera, gym.Env):
         self._reach: tuple[float, float] | None = None
         self._cid: int | None = pb.connect(pb.DIRECT)
         try:
-            self._build_scene(cfg)
-            self._set_camera(cfg)
+            self._build_scene()
+            self._set_camera()
             self._nominal_q(self.offset)  # fail early on an unreachable configured offset
         except Exception:
             self.close()
@@ -175,12 +178,12 @@ class DualArmPegInHoleEnv(Scene, Starts, Camera, gym.Env):
             require(is_number(o), f"socket_offset={o!r} must be a finite number [m]")
             offsets[SOCKET] = float(o)
         nominal = [self._nominal_q(offsets[i])[i] for i in (SOCKET, PEG)]
-        n = float(self.cfg["start_noise"])
+        n = float(self.settings.start_noise)
         noise = self.np_random.uniform(-n, n, size=(2, 2))
         pb.restoreState(self._saved, physicsClientId=self._cid)
         start_dz = self._start_arms(offsets, nominal, noise, offset)
         self._place_objects()
-        if self.cfg["start"] == "best_effort":
+        if self.settings.start == "best_effort":
             self._refuse_collisions(offset)
         state = self._read_state(fresh=True)
         self._orn0 = (self._cache[0][7], self._cache[1][7])

@@ -1,11 +1,12 @@
 """Building the dual-arm environments that training, evaluation and the demos step.
 
 - :func:`make_env`: one :class:`~cnfctl.envs.dual_arm.DualArmPegInHoleEnv` from the ``env``
-  group of a config (PyBullet imported without its build-time banner on stderr);
+  group of a config, an :class:`~cnfctl.schema.env.EnvSettings` or a mapping of overrides of
+  ``conf/env/dual_arm.yaml`` (checked by :func:`~cnfctl.schema.env.env_settings`, named
+  ``env.<key>``; PyBullet imported without its build-time banner on stderr);
 - :func:`make_vec_env`: several of them in lockstep (SB3's ``DummyVecEnv`` without its per-step
   copy of the infos), in this process or spread over ``workers`` processes
   (:mod:`cnfctl.envs.workers`);
-- :func:`validate`: the environment's own checks of an ``env`` group, named ``env.<key>``;
 - :func:`check_env`: build and reset once, so that what only the environment can see (an
   unreachable ``env.offset``) is a one-line error before any run exists.
 """
@@ -19,6 +20,7 @@ import numpy as np
 
 from cnfctl.envs import workers as env_workers
 from cnfctl.envs.quiet import import_pybullet_quietly
+from cnfctl.schema.env import EnvSettings, env_settings
 
 __all__ = [
     "check_env",
@@ -26,34 +28,28 @@ __all__ = [
     "make_env",
     "make_vec_env",
     "step_and_reset",
-    "validate",
 ]
 
 
-def make_env(env_cfg: Mapping[str, Any], render: bool = False) -> Any:
-    """One dual-arm environment with the keys of ``env_cfg`` (``render=True``: ``rgb_array``)."""
+def make_env(env: EnvSettings | Mapping[str, Any], render: bool = False) -> Any:
+    """One dual-arm environment with the settings ``env`` (or the defaults with the overrides
+    ``env``, a one-line ConfigError naming ``env.<key>`` for a bad one; ``render=True``:
+    ``rgb_array``)."""
+    settings = env_settings(env, prefix="env.")
     import_pybullet_quietly()
     from cnfctl.envs.dual_arm import DualArmPegInHoleEnv
 
-    return DualArmPegInHoleEnv(render_mode="rgb_array" if render else None, **dict(env_cfg))
+    return DualArmPegInHoleEnv(render_mode="rgb_array" if render else None, settings=settings)
 
 
-def validate(env_cfg: Mapping[str, Any]) -> None:
-    """The environment's checks of every key of ``env_cfg`` (``env.<key>=…`` in the message);
-    neither PyBullet nor torch is imported for them."""
-    from cnfctl.envs.env_config import checked_config
-
-    checked_config(dict(env_cfg), prefix="env.")
-
-
-def check_env(env_cfg: Mapping[str, Any], seed: int) -> None:
+def check_env(env: EnvSettings | Mapping[str, Any], seed: int) -> None:
     """Build the environment once and reset it from ``seed`` (one-line ConfigError if the start
     cannot be reached)."""
-    env = make_env(env_cfg)
+    made = make_env(env)
     try:
-        env.reset(seed=int(seed))
+        made.reset(seed=int(seed))
     finally:
-        env.close()
+        made.close()
 
 
 def make_vec_env(make: Callable[[], Any], n: int, workers: int = 1) -> Any:

@@ -2,16 +2,15 @@
 (headless). Size and view: ``render_*`` and ``camera_*`` of ``conf/env/dual_arm.yaml``.
 
 :class:`Camera` is the part of :class:`~cnfctl.envs.dual_arm.DualArmPegInHoleEnv` that renders;
-it needs the env's ``_cid``, ``cfg`` and ``render_mode``.
+it needs the env's ``_cid``, ``settings`` and ``render_mode``.
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from cnfctl.envs.quiet import import_pybullet_quietly
+from cnfctl.schema.env import EnvSettings
 
 pb = import_pybullet_quietly()  # without its build-time banner on stderr
 
@@ -20,18 +19,18 @@ class Camera:
     """View and projection of the rendered frames, and :meth:`render`."""
 
     _cid: int | None
-    cfg: dict[str, Any]
+    settings: EnvSettings
     render_mode: str | None
 
-    def _set_camera(self, cfg: dict[str, Any]) -> None:
+    def _set_camera(self) -> None:
         """View and projection of the rendered frames."""
-        cid = self._cid
-        w, hgt = int(cfg["render_width"]), int(cfg["render_height"])
+        cid, st = self._cid, self.settings
+        w, hgt = int(st.render_width), int(st.render_height)
         self._view = pb.computeViewMatrixFromYawPitchRoll(
-            cfg["camera_target"],
-            float(cfg["camera_distance"]),
-            float(cfg["camera_yaw"]),
-            float(cfg["camera_pitch"]),
+            st.camera_target,
+            float(st.camera_distance),
+            float(st.camera_yaw),
+            float(st.camera_pitch),
             0.0,
             2,
             physicsClientId=cid,
@@ -42,7 +41,7 @@ class Camera:
         """An RGB image (height, width, 3) uint8 from the fixed camera (TinyRenderer, headless)."""
         if self.render_mode != "rgb_array":
             return None
-        w, h = int(self.cfg["render_width"]), int(self.cfg["render_height"])
+        w, h = int(self.settings.render_width), int(self.settings.render_height)
         img = pb.getCameraImage(
             w, h, self._view, self._proj, renderer=pb.ER_TINY_RENDERER, physicsClientId=self._cid
         )[2]

@@ -7,18 +7,17 @@ The "left" arm (base (0, 0.8, 0)) holds the **socket**, the "right" arm (base (0
 disabled (the grasp is a constraint, not a contact). Only the 7 arm joints are torque controlled
 (their default motors are disabled once); the finger joints are locked by position control at
 ``finger_opening``. The socket's geometry comes from its URDF (``assets/``) and is checked against
-the config.
+the settings.
 
 :class:`Scene` is the part of :class:`~cnfctl.envs.dual_arm.DualArmPegInHoleEnv` that builds and
-describes the scene; it needs the env's ``_cid`` (physics client), ``time_step`` and
-``render_mode``.
+describes the scene; it needs the env's ``_cid`` (physics client), ``settings``, ``time_step``
+and ``render_mode``.
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pybullet_data
@@ -27,6 +26,7 @@ from cnfctl.envs.geometry import rotate
 from cnfctl.envs.quiet import import_pybullet_quietly
 from cnfctl.envs.torque_law import ARM_JOINTS, DOF_JOINTS, FINGER_JOINTS
 from cnfctl.errors import require
+from cnfctl.schema.env import EnvSettings
 
 pb = import_pybullet_quietly()  # without its build-time banner on stderr
 
@@ -41,30 +41,31 @@ class Scene:
     """Builds the scene into the env's physics client (module doc) and answers where things are."""
 
     _cid: int | None
+    settings: EnvSettings
     time_step: float
     render_mode: str | None
 
-    def _build_scene(self, cfg: dict[str, Any]) -> None:
+    def _build_scene(self) -> None:
         """Arms, objects, grasps, joint limits and the start pose; a snapshot to reset to."""
-        cid = self._cid
+        cid, st = self._cid, self.settings
         pb.setTimeStep(self.time_step, physicsClientId=cid)
-        pb.setGravity(0.0, 0.0, float(cfg["gravity"]), physicsClientId=cid)
-        self._load_arms(cfg)
-        self._load_objects(cfg)
-        self._grasp_objects(cfg)
-        self._set_joint_limits(cfg)
-        fo = float(cfg["finger_opening"])
+        pb.setGravity(0.0, 0.0, float(st.gravity), physicsClientId=cid)
+        self._load_arms()
+        self._load_objects()
+        self._grasp_objects()
+        self._set_joint_limits()
+        fo = float(st.finger_opening)
         self._home = [
-            np.array(list(cfg[k]) + [fo, fo], dtype=float) for k in ("socket_home", "peg_home")
+            np.array([*home, fo, fo], dtype=float) for home in (st.socket_home, st.peg_home)
         ]
         for arm, home in zip(self._arms, self._home, strict=True):
             self._set_joints(arm, home.tolist())
         self._place_objects()
         self._saved = pb.saveState(physicsClientId=cid)
 
-    def _load_arms(self, cfg: dict[str, Any]) -> None:
+    def _load_arms(self) -> None:
         """The plane and the two Pandas; their grasp link and start targets."""
-        cid = self._cid
+        cid, st = self._cid, self.settings
         data = pybullet_data.getDataPath()
         # Without rendering the arms' and the floor's visual meshes are not loaded: a third of
         # the memory per env (~45 instead of ~140 MB) and bit-identical physics.
@@ -75,9 +76,9 @@ class Scene:
         panda = str(Path(data, "franka_panda", "panda.urdf"))
         self._arms = tuple(
             pb.loadURDF(
-                panda, cfg[key], [0, 0, 0, 1], useFixedBase=True, flags=flags, physicsClientId=cid
+                panda, base, [0, 0, 0, 1], useFixedBase=True, flags=flags, physicsClientId=cid
             )
-            for key in ("socket_base", "peg_base")
+            for base in (st.socket_base, st.peg_base)
         )
         arm = self._arms[0]
         self._n_links = pb.getNumJoints(arm, physicsClientId=cid)
@@ -88,16 +89,16 @@ class Scene:
         # The grasp link carries no mass, so its centre-of-mass frame (the frame of
         # calculateJacobian, getLinkState and createConstraint) is its link frame.
         assert np.allclose(pb.getDynamicsInfo(arm, self._grasp, physicsClientId=cid)[3], 0.0)
-        self._targets = np.array([cfg["socket_target"], cfg["peg_target"]], dtype=float)
+        self._targets = np.array([st.socket_target, st.peg_target], dtype=float)
         self._target_quat = np.array(
-            [pb.getQuaternionFromEuler(cfg[k]) for k in ("socket_euler", "peg_euler")]
+            [pb.getQuaternionFromEuler(euler) for euler in (st.socket_euler, st.peg_euler)]
         )
 
-    def _load_objects(self, cfg: dict[str, Any]) -> None:
+    def _load_objects(self) -> None:
         """Peg and socket, and where their reference points sit in the grasp frames."""
-        cid = self._cid
+        cid, st = self._cid, self.settings
         # peg: a cylinder along its local z, centre of mass at its centre
-        r, h = float(cfg["peg_radius"]), float(cfg["peg_height"])
+        r, h = float(st.peg_radius), float(st.peg_height)
         col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=r, height=h, physicsClientId=cid)
         vis = pb.createVisualShape(
             pb.GEOM_CYLINDER,
@@ -106,14 +107,14 @@ class Scene:
             rgbaColor=[0.2, 0.45, 0.85, 1.0],
             physicsClientId=cid,
         )
-        peg = pb.createMultiBody(float(cfg["peg_mass"]), col, vis, [0, 0, -1], physicsClientId=cid)
+        peg = pb.createMultiBody(float(st.peg_mass), col, vis, [0, 0, -1], physicsClientId=cid)
         # socket: the packaged URDF (link frame = hole bottom centre, centre of mass above it)
-        path = Path(cfg["socket_urdf"])
+        path = Path(st.socket_urdf)
         path = path if path.is_absolute() else ASSETS / path
-        require(path.is_file(), f"socket_urdf='{cfg['socket_urdf']}' not found (looked at {path})")
+        require(path.is_file(), f"socket_urdf='{st.socket_urdf}' not found (looked at {path})")
         socket = pb.loadURDF(str(path), [0, 0, -1], physicsClientId=cid)
         self._objects = (socket, peg)
-        self._check_socket(cfg, socket, path)
+        self._check_socket(socket, path)
 
         # Object frames are aligned with the world at the nominal start orientation, so an
         # object's orientation in its grasp frame is the inverse of the nominal grasp orientation.
@@ -127,7 +128,7 @@ class Scene:
                 [0.0, 0.0, -h / 2],
             ]
         )
-        ref_in_grasp = np.array([cfg["socket_grip"], cfg["peg_grip"]], dtype=float)
+        ref_in_grasp = np.array([st.socket_grip, st.peg_grip], dtype=float)
         ref_in_grasp[PEG] += rotate(obj_q[PEG], ref_in_obj[PEG])
         com_in_grasp = ref_in_grasp - rotate(obj_q, ref_in_obj)
         self._ref_in_grasp, self._ref_in_obj = ref_in_grasp, ref_in_obj
@@ -140,15 +141,15 @@ class Scene:
                 self._arms, self._objects, ref_in_grasp, ref_in_obj, strict=True
             )
         )
-        g = -float(cfg["gravity"])
-        self._weight_up = (float(cfg["socket_mass"]) * g, float(cfg["peg_mass"]) * g)
+        g = -float(st.gravity)
+        self._weight_up = (float(st.socket_mass) * g, float(st.peg_mass) * g)
 
-    def _grasp_objects(self, cfg: dict[str, Any]) -> None:
+    def _grasp_objects(self) -> None:
         """Fix each object to its hand (constraint, no self-collision), friction, torque control
         of the arm joints, fingers locked by a position servo."""
-        cid = self._cid
+        cid, st = self._cid, self.settings
         com_in_grasp, obj_q = self._com_in_grasp, self._obj_in_grasp_q
-        fr, fo = float(cfg["friction"]), float(cfg["finger_opening"])
+        fr, fo = float(st.friction), float(st.finger_opening)
         self._fingers = (fo, fo)
         self._constraints = []
         for arm, obj, c_pos, c_q in zip(
@@ -177,7 +178,7 @@ class Scene:
                 [0, 0, 0, 1],
                 physicsClientId=cid,
             )
-            pb.changeConstraint(cons, maxForce=float(cfg["constraint_force"]), physicsClientId=cid)
+            pb.changeConstraint(cons, maxForce=float(st.constraint_force), physicsClientId=cid)
             self._constraints.append(cons)
             # torque control: disable the default velocity motors of the arm joints (once)
             pb.setJointMotorControlArray(
@@ -189,18 +190,18 @@ class Scene:
                 FINGER_JOINTS,
                 pb.POSITION_CONTROL,
                 targetPositions=[fo, fo],
-                forces=[float(cfg["finger_force"])] * 2,
+                forces=[float(st.finger_force)] * 2,
                 physicsClientId=cid,
             )
 
-    def _set_joint_limits(self, cfg: dict[str, Any]) -> None:
+    def _set_joint_limits(self) -> None:
         """The URDF limits of the arm joints: enforced (``joint_limits``) or widened."""
-        cid = self._cid
+        cid, st = self._cid, self.settings
         #: URDF limits of the 7 arm joints [rad] (the same for both arms)
         self._limits = np.array(
             [pb.getJointInfo(self._arms[0], j, physicsClientId=cid)[8:10] for j in ARM_JOINTS]
         )
-        self._joint_limits = bool(cfg["joint_limits"])
+        self._joint_limits = bool(st.joint_limits)
         if not self._joint_limits:
             # PyBullet enforces the URDF limits of revolute joints with limit constraints; the
             # start poses need the left arm slightly beyond them (joint 7 ~3.0 > 2.967 rad),
@@ -211,13 +212,13 @@ class Scene:
                         arm, j, jointLowerLimit=-1e3, jointUpperLimit=1e3, physicsClientId=cid
                     )
 
-    def _check_socket(self, cfg: dict[str, Any], socket: int, path: Path) -> None:
+    def _check_socket(self, socket: int, path: Path) -> None:
         """The socket geometry and mass come from its URDF; check they are what the config says."""
-        cid = self._cid
+        cid, st = self._cid, self.settings
         shapes = pb.getCollisionShapeData(socket, -1, physicsClientId=cid)
         boxes = [s for s in shapes if s[2] == pb.GEOM_BOX]
         mass = pb.getDynamicsInfo(socket, -1, physicsClientId=cid)[0]
-        want = sorted(float(x) for x in cfg["socket_box"])
+        want = sorted(float(x) for x in st.socket_box)
         ok = len(boxes) == len(shapes) == 4
         ok = ok and all(np.allclose(sorted(b[3]), want, atol=1e-6) for b in boxes)
         if ok:
@@ -230,11 +231,11 @@ class Scene:
                     lo, hi = b[5][k] - b[3][k] / 2, b[5][k] + b[3][k] / 2
                     gaps.append(0.0 if lo <= 0.0 <= hi else min(abs(lo), abs(hi)))
                 s_max = min(s_max, max(gaps))
-            ok = abs(2 * s_max - float(cfg["socket_hole"])) < 1e-6
+            ok = abs(2 * s_max - float(st.socket_hole)) < 1e-6
         require(
-            ok and abs(mass - float(cfg["socket_mass"])) < 1e-9,
-            f"socket_hole/socket_box/socket_mass ({cfg['socket_hole']}, {cfg['socket_box']}, "
-            f"{cfg['socket_mass']}) do not match {path.name}: the socket geometry comes from its "
+            ok and abs(mass - float(st.socket_mass)) < 1e-9,
+            f"socket_hole/socket_box/socket_mass ({st.socket_hole}, {st.socket_box}, "
+            f"{st.socket_mass}) do not match {path.name}: the socket geometry comes from its "
             "URDF (pass socket_urdf=<file> together with matching values)",
         )
 

@@ -30,13 +30,20 @@ import numpy as np
 
 from cnfctl.config import load_defaults
 from cnfctl.errors import require
+from cnfctl.schema.env import EnvSettings, env_settings
 
 
 @lru_cache(maxsize=1)
 def _defaults() -> dict[str, Any]:
+    """The ``linear`` and ``scripted`` sections of ``conf/dualarm.yaml`` (read once)."""
     demo = load_defaults("dualarm")
-    env = load_defaults("env/dual_arm")
-    return {"linear": demo["linear"], "scripted": demo["scripted"], "env": env}
+    return {"linear": demo["linear"], "scripted": demo["scripted"]}
+
+
+@lru_cache(maxsize=1)
+def _env() -> EnvSettings:
+    """The environment's default settings (``conf/env/dual_arm.yaml``, read once)."""
+    return env_settings()
 
 
 def _pick(value: float | None, section: str, key: str) -> float:
@@ -60,9 +67,7 @@ class LinearConsensus:
         gains = _defaults()["linear"]["k"] if k is None else k
         self.k = np.asarray(gains, dtype=np.float64) if np.ndim(gains) else float(gains)
         self.c = _pick(c, "linear", "c")
-        self.force_limit = float(
-            _defaults()["env"]["force_limit"] if force_limit is None else force_limit
-        )
+        self.force_limit = float(_env().force_limit if force_limit is None else force_limit)
         require(
             np.shape(self.k) in ((), (3,))
             and bool(np.all(np.asarray(self.k) >= 0))
@@ -108,9 +113,9 @@ class ScriptedInserter:
         self.descent_speed = _pick(descent_speed, "scripted", "descent_speed")
         self.xy_tolerance = _pick(xy_tolerance, "scripted", "xy_tolerance")
         self.z_tolerance = _pick(z_tolerance, "scripted", "z_tolerance")
-        env = _defaults()["env"]
-        self.time_step = float(env["time_step"] if time_step is None else time_step)
-        self.force_limit = float(env["force_limit"] if force_limit is None else force_limit)
+        env = _env()
+        self.time_step = float(env.time_step if time_step is None else time_step)
+        self.force_limit = float(env.force_limit if force_limit is None else force_limit)
         require(
             self.hover > self.depth, f"scripted hover={self.hover} must be above depth={self.depth}"
         )

@@ -11,13 +11,12 @@ reach is replaced by where the orientation-first IK lands (refused if the arms o
 interpenetrate); ``joint_limits=true`` rejects starts beyond the URDF limits like unreachable ones.
 
 :class:`Starts` is the part of :class:`~cnfctl.envs.dual_arm.DualArmPegInHoleEnv` that solves
-them; it needs the scene (:class:`~cnfctl.envs.scene.Scene`) and the env's ``cfg``.
+them; it needs the scene (:class:`~cnfctl.envs.scene.Scene`) and the env's ``settings``.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 
@@ -26,6 +25,7 @@ from cnfctl.envs.quiet import import_pybullet_quietly
 from cnfctl.envs.scene import PEG, SOCKET
 from cnfctl.envs.torque_law import ZERO9
 from cnfctl.errors import ConfigError
+from cnfctl.schema.env import EnvSettings
 
 pb = import_pybullet_quietly()  # without its build-time banner on stderr
 
@@ -41,7 +41,7 @@ class Starts:
     """The start IK, its feasibility per offset (cached) and the reachable range."""
 
     _cid: int | None
-    cfg: dict[str, Any]
+    settings: EnvSettings
     _nominal: dict[float, list[tuple[np.ndarray, np.ndarray]]]
     _infeasible: dict[float, str]
     _reach: tuple[float, float] | None
@@ -105,12 +105,18 @@ class Starts:
         orientation-first solve from the same seed instead (deterministic): as high/far as the
         arm gets with the hand (nearly) pointing down."""
         q, pe, ae = self._ik(i, seed, target)
-        tol_p, tol_a = float(self.cfg["ik_tolerance"]), float(self.cfg["ik_orientation_tolerance"])
-        if self.cfg["start"] == "best_effort" and (pe > tol_p or ae > tol_a):
+        tol_p, tol_a = self._ik_tolerances()
+        if self.settings.start == "best_effort" and (pe > tol_p or ae > tol_a):
             iterations, weight, damping, cap = _BEST_EFFORT_IK
             q, pe, ae = self._ik(i, seed, target, iterations, weight, damping, cap)
             pe = ae = 0.0  # accepted wherever it lands; reset() reports where that is
         return q, pe, ae
+
+    def _ik_tolerances(self) -> tuple[float, float]:
+        """How close a start must get to its target: ``ik_tolerance`` [m] and
+        ``ik_orientation_tolerance`` [rad]."""
+        st = self.settings
+        return float(st.ik_tolerance), float(st.ik_orientation_tolerance)
 
     def _start_violation(self, i: int, q: np.ndarray, target: np.ndarray) -> str:
         """Why arm ``i``, joints ``q`` (set), cannot start: floor or joint limits ('' if it can)."""
@@ -150,8 +156,8 @@ class Starts:
             pb.removeState(snapshot, physicsClientId=self._cid)
 
     def _solve_offset(self, offset: float) -> str:
-        n = float(self.cfg["start_noise"])
-        tol_p, tol_a = float(self.cfg["ik_tolerance"]), float(self.cfg["ik_orientation_tolerance"])
+        n = float(self.settings.start_noise)
+        tol_p, tol_a = self._ik_tolerances()
         solutions = []
         for i, name in ((SOCKET, "socket"), (PEG, "peg")):
             base = self._targets[i] + [0.0, 0.0, offset]
@@ -236,8 +242,8 @@ class Starts:
         """Put each arm at its start for its vertical offset ``offsets[i]`` (``offset``: the
         episode's, named in errors) and the perturbation ``noise`` (2, 2) by IK from the nominal
         solutions; the vertical displacement each grasp frame reached."""
-        tol_p, tol_a = float(self.cfg["ik_tolerance"]), float(self.cfg["ik_orientation_tolerance"])
-        best_effort = self.cfg["start"] == "best_effort"
+        tol_p, tol_a = self._ik_tolerances()
+        best_effort = self.settings.start == "best_effort"
         start_dz = []
         for i in (SOCKET, PEG):
             q_nom, dq_dxy = nominal[i]

@@ -29,6 +29,8 @@ from typing import Any
 
 import gymnasium as gym
 
+from cnfctl.schema.train import LauncherSettings
+
 __all__ = ["RemoteEnv", "close", "count", "each", "make_envs", "reset_from"]
 
 #: Signals a worker ignores: the run's own process handles them (and then closes its workers).
@@ -37,11 +39,12 @@ IGNORED = ("SIGINT", "SIGTERM", "SIGHUP", "SIGUSR1", "SIGUSR2")
 JOIN_S = 5.0
 
 
-def count(workers: Any, launcher: Mapping[str, Any], n_envs: int) -> int:
+def count(workers: Any, launcher: LauncherSettings | Mapping[str, Any], n_envs: int) -> int:
     """The processes a run of ``n_envs`` envs steps them in: ``train.workers``, or for ``auto``
     what this machine allows: its cores (this process's CPU affinity) shared by the launcher's
     ``jobs``; in a Slurm task (``launcher=slurm``, ``cluster=slurm``) the task's ``cpus``. Never
-    more than the envs.
+    more than the envs. ``launcher`` is read by key: a :class:`LauncherSettings` answers so, and
+    so does the partial mapping of a config that has no launcher group (``{}``: one job here).
 
     >>> count(3, {"name": "serial", "jobs": 1}, 32), count(4, {}, 2)
     (3, 2)
