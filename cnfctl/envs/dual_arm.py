@@ -55,6 +55,7 @@ in 250 steps.
 from __future__ import annotations
 
 import contextlib
+import copy
 import math
 from typing import Any
 
@@ -98,7 +99,7 @@ class DualArmPegInHoleEnv(Scene, Starts, Camera, gym.Env):
     ``render_mode`` is ``None`` or ``"rgb_array"``. Its settings: ``settings`` (an
     :class:`~cnfctl.schema.env.EnvSettings`) or the defaults of ``conf/env/dual_arm.yaml``,
     every key of which can be overridden by keyword (unknown key or bad value ->
-    :class:`~cnfctl.errors.ConfigError`), kept as ``self.settings``.
+    :class:`~cnfctl.errors.ConfigError`), kept as ``self.settings`` (a copy).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
@@ -110,9 +111,12 @@ class DualArmPegInHoleEnv(Scene, Starts, Camera, gym.Env):
         **overrides: Any,
     ) -> None:
         super().__init__()
-        if settings is not None and overrides:
-            settings = env_settings({**as_dict(settings), **overrides})
-        s = env_settings(overrides if settings is None else settings)
+        if settings is None:
+            s = env_settings(overrides)
+        elif overrides:
+            s = env_settings({**as_dict(settings), **overrides})
+        else:  # its own copy, which later changes of the caller's settings do not reach
+            s = copy.deepcopy(env_settings(settings))
         require(
             render_mode in (None, "rgb_array"),
             f"render_mode '{render_mode}' is not supported (use None or 'rgb_array')",
