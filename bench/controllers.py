@@ -21,7 +21,9 @@ loaded from numba's cache) before timing, and the fast path is checked against t
 Targets (PASS/MISS printed per line):
   - CNF-TI mean action at batch 1 (no grad): <= 3x the MLP;
   - CNF-TI forward + backward at batch 5000: <= 8x the MLP.
-Batch 128 and the population call are reported without a target.
+Batch 128, the fast path against the reference and the population call are reported without a
+target. The figures are recorded into results/bench/figures.json (bench/figures.py; ``--figures``
+for another file), from which scripts/bench_table.py writes the README's bench table.
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ import torch
 from torch import nn
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from figures import Figure, figure, record  # noqa: E402 - bench/ is not a package
 
 from cnfctl.config import load_defaults  # noqa: E402
 from cnfctl.core.flows import kernels  # noqa: E402
@@ -121,6 +126,7 @@ def verdict(ok: bool) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--figures", type=Path, help="the figures file (results/bench/...)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -193,6 +199,54 @@ def main() -> None:
         )
     print()
     print(f"targets passed: {sum(results)}/{len(results)}")
+    record("bench/controllers.py", controller_figures(rollout, update, population), args.figures)
+
+
+def controller_figures(rollout: dict, update: dict, population: dict) -> list[Figure]:
+    """The figures of this bench (bench/figures.py) from its medians [s per call]."""
+    times = {1: rollout, 128: update[128], 5000: update[5000]}
+    out = []
+    for b, key, label, target in (
+        (1, "cnf_ti_batch1_vs_mlp", "CNF-TI mean action, batch 1, no grad,", ROLLOUT_MLP_X),
+        (5000, "cnf_ti_batch5000_vs_mlp", "CNF-TI batch 5000 forward+backward", UPDATE_MLP_X),
+        (128, "cnf_ti_batch128_vs_mlp", "CNF-TI batch 128 forward+backward", None),
+    ):
+        ti, mlp = times[b]["CNF-TI fast"], times[b][MLP_KEY]
+        shown = _duration(ti) + " vs " + _duration(mlp)
+        out.append(
+            figure(
+                key,
+                f"{label} vs MLP [16, 16]",
+                f"{ti / mlp:.2f}× ({shown})",
+                ti / mlp,
+                at_most=target,
+            )
+        )
+    speedups = [times[b]["CNF-TI reference"] / times[b]["CNF-TI fast"] for b in times]
+    out.append(
+        figure(
+            "cnf_ti_fast_vs_reference",
+            "numba fast path vs the torch reference, CNF-TI (batch 1 / 128 / 5000)",
+            " / ".join(f"{x:.1f}×" for x in speedups) + " faster",
+            min(speedups),  # the value: the smallest of the three
+        )
+    )
+    ti, ref = population["CNF-TI fast"], population["CNF-TI numpy reference"]
+    out.append(
+        figure(
+            "population_cnf_ti",
+            f"population mean, {POPULATION} parameter vectors × 1 env (ARS), CNF-TI",
+            f"{_duration(ti)} (numpy reference {_duration(ref)})",
+            ti,
+            unit="s",
+        )
+    )
+    return out
+
+
+def _duration(seconds: float) -> str:
+    """``107.7 µs`` below a millisecond, else three significant digits: ``1.99 ms``."""
+    return f"{seconds * 1e6:.1f} µs" if seconds < 1e-3 else f"{seconds * 1e3:.3g} ms"
 
 
 def bench_population(rounds: int) -> dict[str, float]:

@@ -1,12 +1,13 @@
 """Speed of the dual-arm environment, measured side by side in one run (docs/environment.md;
 targets: README, "Benchmarks").
 
-Targets: ``env.step`` <= 1.6 x a bare ``stepSimulation()`` of the same scene with the arms held by
-the same torques, and ``reset`` <= 5 % of a 250-step episode.
+Targets: ``env.step`` <= 1.5 x a bare ``stepSimulation()`` of the same scene driven by the same
+torques, in each of the three scenarios below, and ``reset`` <= 5 % of a 250-step episode.
 
 Three step scenarios, each timed in interleaved blocks of one episode (env block, bare block,
 alternating order); the median of the per-pair ratios is reported (robust to a busy machine).
-The target is defined for ``hold``; the other two show the cost while the arms move.
+``hold`` is the environment's cost with the arms at rest; the other two its cost while the arms
+move.
 
 - ``hold``: zero action; the bare loop holds the torques the environment computes at the start
   (gravity compensation) with one ``setJointMotorControlArray`` per arm and a ``stepSimulation``.
@@ -18,14 +19,18 @@ The target is defined for ``hold``; the other two show the cost while the arms m
 - ``random``: the same with random forces (N(0, 3 N) per component, like PPO exploration): arms
   always moving (Jacobians and gravity torques re-evaluated every step), few contacts.
 
-Run: ``.venv/bin/python bench/env.py`` (``--quick`` for fewer repetitions).
+Run: ``.venv/bin/python bench/env.py`` (``--quick`` for fewer repetitions). The figures are
+recorded into results/bench/figures.json (bench/figures.py; ``--figures`` for another file), from
+which scripts/bench_table.py writes the README's bench table.
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,7 +39,10 @@ import pybullet as pb
 from cnfctl.envs.dual_arm import ARM_JOINTS, DualArmPegInHoleEnv
 from cnfctl.envs.scripted import ScriptedInserter
 
-STEP_TARGET = 1.6
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from figures import Figure, figure, record  # noqa: E402 - bench/ is not a package
+
+STEP_TARGET = 1.5
 RESET_TARGET = 0.05
 
 
@@ -116,14 +124,17 @@ def _verdict(ok: bool) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--figures", type=Path, help="the figures file (results/bench/...)")
     args = parser.parse_args()
     reps = 5 if args.quick else 30
     env = DualArmPegInHoleEnv()
     print(f"dual-arm environment bench ({reps} interleaved blocks of {env.horizon} steps each)")
     env.reset(seed=0)
     _env_block(env, [np.zeros(6, np.float32)] * 50)  # warm-up
+    figures = []
     for scenario in ("hold", "scripted", "random"):
         t_env, t_bare, ratio = compare_steps(env, scenario, reps)
+        figures.append(step_figure(scenario, t_env, t_bare, ratio))
         print(
             f"  step [{scenario:8s}] env {t_env * 1e6:6.1f} us  bare {t_bare * 1e6:6.1f} us  "
             f"ratio {ratio:4.2f} (target <= {STEP_TARGET})  {_verdict(ratio <= STEP_TARGET)}  "
@@ -136,6 +147,36 @@ def main() -> None:
         f"ratio {frac:5.1%} (target <= {RESET_TARGET:.0%})  {_verdict(frac <= RESET_TARGET)}"
     )
     env.close()
+    figures.append(
+        figure(
+            "reset_vs_episode",
+            f"`reset` vs a {env.horizon}-step episode",
+            f"{frac:.1%} ({t_reset * 1e3:.2f} ms vs {t_episode * 1e3:.1f} ms)".replace("%", " %"),
+            frac,
+            unit="%",
+            at_most=RESET_TARGET,
+        )
+    )
+    record("bench/env.py", figures, args.figures)
+
+
+#: What each step scenario's figure is labelled in the table.
+SCENARIOS = {
+    "hold": "arms held",
+    "scripted": "a scripted episode",
+    "random": "random forces",
+}
+
+
+def step_figure(scenario: str, t_env: float, t_bare: float, ratio: float) -> Figure:
+    """The figure of one step scenario (bench/figures.py)."""
+    return figure(
+        f"step_{scenario}",
+        f"`env.step` vs bare `stepSimulation`, {SCENARIOS[scenario]}",
+        f"{ratio:.2f}× ({t_env * 1e6:.1f} µs vs {t_bare * 1e6:.1f} µs)",
+        ratio,
+        at_most=STEP_TARGET,
+    )
 
 
 if __name__ == "__main__":

@@ -18,9 +18,12 @@
    machine noise hits both alike; the ratio of the medians and the spread of the per-round ratios.
 
 Parts 1-4 run every job in one process (``train.workers=1``). Targets, PASS or MISS per line, all
-ratios measured in this one run: PPO CNF-TI >= 0.8x PPO NN; PPO NN >= 0.35x its bare environment;
-ARS CNF-TI >= 0.6x its bare environment; the study <= 2 h on this machine; jobs=2 >= 1.8x one
-job; ARS CNF-TI workers=2 >= 1.6x workers=1.
+ratios measured in this one run: PPO CNF-TI >= 0.8x PPO NN; PPO NN >= 0.5x its bare environment;
+ARS CNF-TI >= 0.8x its bare environment; the study's projected wall clock <= 1.5x its floor (its
+env steps at the bare environment's rate, part 3); jobs=2 >= 1.8x one job; ARS CNF-TI
+workers=2 >= 1.6x workers=1. The figures are recorded into results/bench/figures.json after
+each part (bench/figures.py; ``--figures`` for another file), from which scripts/bench_table.py
+writes the README's bench table.
 """
 
 from __future__ import annotations
@@ -42,7 +45,15 @@ from cnfctl.learners.epochs import steps_per_epoch
 from cnfctl.learners.loop import learner, make_vec_env
 from cnfctl.schema import parse
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from figures import Figure, figure, record  # noqa: E402 - bench/ is not a package
+
 PPO_POLICIES = ("nn", "cnf_ti", "cnf_n")
+#: The targets (ratios of this one run).
+PPO_CNF_TI_VS_NN, PPO_NN_VS_BARE, ARS_VS_BARE = 0.8, 0.5, 0.8
+STUDY_VS_FLOOR, JOBS_2_VS_1, WORKERS_2_VS_1 = 1.5, 1.8, 1.6
+#: The figures file (None: results/bench/figures.json), ``--figures``.
+FIGURES: list[Path | None] = [None]
 
 
 #: ``--override`` values (e.g. a tiny budget for the smoke test), applied to every loop.
@@ -123,18 +134,50 @@ def loops(epochs: int) -> dict[str, float]:
         print(f"{name:12s} {job.vec_env.num_envs:5d} {rate:8.0f} {bare:11.0f} {rate / bare:6.2f}")
         job.vec_env.close()
     nn, ti = out["ppo nn"], out["ppo cnf_ti"]
-    print(f"PPO CNF-TI / PPO NN = {ti / nn:.2f} (target >= 0.80)  {verdict(ti / nn >= 0.8)}")
-    r = nn / out["ppo nn bare"]
-    print(f"PPO NN / bare env = {r:.2f} (target >= 0.35)  {verdict(r >= 0.35)}")
-    r = out["ars cnf_ti"] / out["ars cnf_ti bare"]
-    print(f"ARS CNF-TI / bare env = {r:.2f} (target >= 0.60)  {verdict(r >= 0.6)}")
+    for name, r, target in (
+        ("PPO CNF-TI / PPO NN", ti / nn, PPO_CNF_TI_VS_NN),
+        ("PPO NN / bare env", nn / out["ppo nn bare"], PPO_NN_VS_BARE),
+        ("ARS CNF-TI / bare env", out["ars cnf_ti"] / out["ars cnf_ti bare"], ARS_VS_BARE),
+    ):
+        print(f"{name} = {r:.2f} (target >= {target:.2f})  {verdict(r >= target)}")
+    record("bench/train.py", loop_figures(out), FIGURES[0])
     return out
+
+
+def loop_figures(out: dict[str, float]) -> list[Figure]:
+    """Parts 1 and 2's figures (bench/figures.py) from their env steps/s."""
+    nn, ti, ars = out["ppo nn"], out["ppo cnf_ti"], out["ars cnf_ti"]
+    nn_bare, ars_bare = out["ppo nn bare"], out["ars cnf_ti bare"]
+    return [
+        figure(
+            "ppo_nn_vs_bare",
+            "PPO loop NN vs its bare environment (zero actions, same envs)",
+            f"{nn / nn_bare:.2f}× ({nn:,.0f} vs {nn_bare:,.0f} env steps/s)",
+            nn / nn_bare,
+            at_least=PPO_NN_VS_BARE,
+        ),
+        figure(
+            "ppo_cnf_ti_vs_nn",
+            "PPO loop CNF-TI vs PPO NN",
+            f"{ti / nn:.2f}× ({ti:,.0f} vs {nn:,.0f} env steps/s)",
+            ti / nn,
+            at_least=PPO_CNF_TI_VS_NN,
+        ),
+        figure(
+            "ars_cnf_ti_vs_bare",
+            "ARS loop CNF-TI vs its bare environment",
+            f"{ars / ars_bare:.2f}× ({ars:,.0f} vs {ars_bare:,.0f} env steps/s)",
+            ars / ars_bare,
+            at_least=ARS_VS_BARE,
+        ),
+    ]
 
 
 def study_projection(bare_rate: float | None = None) -> float:
     """Part 3: the projected wall clock [h] of `cnfctl study` (conf/study.yaml) on this machine;
     with ``bare_rate`` (env steps/s of the bare environment, part 2) also its floor: every run's
-    env steps at the bare rate, no policy and no learning, which no speed-up of ours goes below."""
+    env steps at the bare rate, no policy and no learning, which no speed-up of ours goes below;
+    the target is on their ratio (recorded as a figure)."""
     from cnfctl.experiments.study import plan as study
 
     cfg, extra = study.load_config([])
@@ -160,10 +203,10 @@ def study_projection(bare_rate: float | None = None) -> float:
         print(f"{name:12s} {n:5d} {rate:8.0f} {per_run / 60:6.1f} m")
     table_i = table_i_seconds(cfg, entries)
     hours = (total / jobs + table_i / jobs) / 3600
+    runs = sum(len(e.seeds) for e in entries)
     print(
-        f"study: {sum(len(e.seeds) for e in entries)} runs, {total / 3600:.2f} h of run time on "
-        f"{jobs} parallel job(s) + Table I {table_i / 60:.0f} min -> {hours:.2f} h projected "
-        f"(target <= 2 h)  {verdict(hours <= 2.0)}"
+        f"study: {runs} runs, {total / 3600:.2f} h of run time on "
+        f"{jobs} parallel job(s) + Table I {table_i / 60:.0f} min -> {hours:.2f} h projected"
     )
     if bare_rate:
         floor = steps / bare_rate / jobs / 3600
@@ -171,6 +214,18 @@ def study_projection(bare_rate: float | None = None) -> float:
             f"floor: {steps:.3g} env steps at the bare environment's {bare_rate:.0f} env steps/s "
             f"on {jobs} job(s) = {floor:.2f} h (no policy, no learning, no evaluation)"
         )
+        r = hours / floor
+        print(
+            f"study projected / floor = {r:.2f}x (target <= {STUDY_VS_FLOOR:.2f})  "
+            f"{verdict(r <= STUDY_VS_FLOOR)}"
+        )
+        measured = f"{r:.2f}× ({hours:.2f} h projected vs a floor of {floor:.2f} h)"
+        label = (
+            f"whole study projected ({runs} runs, `launcher.jobs={jobs}`) vs its floor "
+            f"({steps:,.0f} env steps at the bare environment's {bare_rate:,.0f} env steps/s)"
+        )
+        f = figure("study_vs_floor", label, measured, r, at_most=STUDY_VS_FLOOR)
+        record("bench/train.py", [f], FIGURES[0])
     return hours
 
 
@@ -270,11 +325,35 @@ def workers_side_by_side(epochs: int) -> tuple[float, list[float]]:
         )
     print(
         f"ARS CNF-TI workers=2 / workers=1 = {two / one:.2f}x (per round {min(rounds):.2f}-"
-        f"{max(rounds):.2f}; target >= 1.60)  {verdict(two / one >= 1.6)}"
+        f"{max(rounds):.2f}; target >= {WORKERS_2_VS_1:.2f})  "
+        f"{verdict(two / one >= WORKERS_2_VS_1)}"
     )
     cpu_one, cpu_two = (statistics.median(cpu_rates[w]) for w in (1, 2))
     print(f"  with a free core per process (busiest process's CPU time): {cpu_two / cpu_one:.2f}x")
+    measured = (
+        f"{two / one:.2f}× ({two:,.0f} vs {one:,.0f} env steps/s; per round {min(rounds):.2f}–"
+        f"{max(rounds):.2f}; {cpu_two / cpu_one:.2f}× with a free core per process)"
+    )
+    label = "one ARS CNF-TI run, `train.workers=2` vs `train.workers=1`"
+    f = figure("workers_2_vs_1", label, measured, two / one, at_least=WORKERS_2_VS_1)
+    record("bench/train.py", [f], FIGURES[0])
     return two / one, rounds
+
+
+def jobs_side_by_side(epochs: int) -> float:
+    """Part 4: a CNF-TI sweep with ``launcher=local launcher.jobs=2`` against one job alone;
+    the ratio of their aggregate env steps/s."""
+    with tempfile.TemporaryDirectory() as tmp:
+        one, two = launcher_rate(1, epochs, Path(tmp)), launcher_rate(2, epochs, Path(tmp))
+    print(
+        f"jobs=2 aggregate {two:.0f} vs one job {one:.0f} env steps/s = {two / one:.2f}x "
+        f"(target >= {JOBS_2_VS_1:.2f})  {verdict(two / one >= JOBS_2_VS_1)}"
+    )
+    measured = f"{two / one:.2f}× ({two:,.0f} vs {one:,.0f} env steps/s)"
+    label = "`launcher=local launcher.jobs=2` vs one job (aggregate env steps/s)"
+    f = figure("jobs_2_vs_1", label, measured, two / one, at_least=JOBS_2_VS_1)
+    record("bench/train.py", [f], FIGURES[0])
+    return two / one
 
 
 def load_note() -> str:
@@ -299,8 +378,10 @@ def main() -> int:
         metavar="KEY=VALUE",
         help="a config override for every loop of part 1-2 (repeatable; e.g. env.horizon=20)",
     )
+    parser.add_argument("--figures", type=Path, help="the figures file (results/bench/...)")
     args = parser.parse_args()
     EXTRA.extend(args.override)
+    FIGURES[0] = args.figures
     torch.set_num_threads(1)
     torch.distributions.Distribution.set_default_validate_args(False)
     print(f"training loops, {args.epochs} interleaved epochs each after a warm-up; {load_note()}")
@@ -309,14 +390,8 @@ def main() -> int:
         print(f"\nthe study (conf/study.yaml); {load_note()}")
         study_projection(rates["ars cnf_ti bare"])
     if not args.skip_parallel:
-        epochs = max(args.epochs, 3)
         print(f"\nlauncher=local jobs=2; {load_note()}")
-        with tempfile.TemporaryDirectory() as tmp:
-            one, two = launcher_rate(1, epochs, Path(tmp)), launcher_rate(2, epochs, Path(tmp))
-        print(
-            f"jobs=2 aggregate {two:.0f} vs one job {one:.0f} env steps/s = {two / one:.2f}x "
-            f"(target >= 1.80)  {verdict(two / one >= 1.8)}"
-        )
+        jobs_side_by_side(max(args.epochs, 3))
     if not args.skip_workers:
         print(f"\none ARS run, train.workers=1 and 2; {load_note()}")
         workers_side_by_side(max(args.epochs, 6))
