@@ -55,11 +55,16 @@ slurm-up:
 slurm-down:
 	scripts/slurm-local.sh down
 
-## bench: speed benchmarks, ratios measured side by side in one run
+## bench: speed benchmarks, ratios measured side by side in one run: their figures go into
+## results/bench/figures.json (bench/figures.py), the printed output into results/bench/output.txt,
+## and the README's bench table is written from the figures (scripts/bench_table.py)
+BENCHES := bench/controllers.py bench/env.py bench/train.py
+bench: SHELL := /bin/bash
+bench: .SHELLFLAGS := -o pipefail -c
 bench: $(STAMP)
-	$(BIN)/python bench/controllers.py
-	$(BIN)/python bench/env.py
-	$(BIN)/python bench/train.py
+	@mkdir -p results/bench
+	for b in $(BENCHES); do echo "$(BIN)/python $$b"; PYTHONUNBUFFERED=1 $(BIN)/python $$b 2>&1 || exit 1; done | tee results/bench/output.txt
+	$(BIN)/python scripts/bench_table.py
 
 ## faults: replay every known fault against cnfctl and say what each left behind (not a benchmark)
 faults: $(STAMP)
