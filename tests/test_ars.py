@@ -77,13 +77,12 @@ def test_ars_trains_every_policy_with_an_exact_budget_and_a_loadable_model(tmp, 
 
 def test_the_cnf_policies_start_at_linear_consensus(tmp):
     """Epoch 0 of ARS is the identity flow: the search starts from linear consensus."""
-    from omegaconf import OmegaConf
-
     from cnfctl.config import compose
     from cnfctl.learners import loop
     from cnfctl.learners.search import ars
+    from cnfctl.schema import parse
 
-    cfg = OmegaConf.to_container(compose("train", TINY), resolve=True)
+    cfg = parse(compose("train", TINY))
     model = ars.LEARNER.build(cfg, loop.make_vec_env(cfg))
     obs = np.random.default_rng(1).normal(size=(3, 12)) * 0.2
     u = model.act(model.weights.double().numpy()[None], 3)(obs)
@@ -261,14 +260,13 @@ def test_warm_start_searches_the_axis_scale_first(tmp):
     proc = cnfctl(tmp, "train.epochs=2", "train.gif=false", *args)
     assert proc.returncode == 0, proc.stderr
     (folder,) = run_folders(tmp)
-    from omegaconf import OmegaConf
-
     from cnfctl.config import compose
     from cnfctl.learners.loop import make_vec_env
     from cnfctl.learners.registry import load_policy
     from cnfctl.learners.search import ars
+    from cnfctl.schema import parse
 
-    cfg = OmegaConf.to_container(compose("train", [*args, "train.epochs=2"]), resolve=True)
+    cfg = parse(compose("train", [*args, "train.epochs=2"]))
     start = ars.LEARNER.build(cfg, make_vec_env(cfg))
     names = start.policy.searched()
     sizes = [p.numel() for p in start.policy.parameters()]

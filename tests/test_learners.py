@@ -28,6 +28,14 @@ def test_every_registered_learner_is_played_here() -> None:
     assert set(LEARNER_RUNS) == set(registry.ALGOS)
 
 
+def test_every_registered_learner_has_a_settings_schema() -> None:
+    """registry.ALGOS is the one list of learners; the typed config has the schema of each
+    one's ``algo.*`` (cnfctl/schema/learners.py), and of no other."""
+    from cnfctl.schema import ALGO_SCHEMAS
+
+    assert set(ALGO_SCHEMAS) == set(registry.ALGOS)
+
+
 @pytest.mark.parametrize("name", sorted(registry.ALGOS))
 def test_a_model_of_every_learner_plays_and_is_evaluated(
     tmp: Path, learner_runs: tuple[Path, dict[str, Path]], name: str

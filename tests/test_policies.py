@@ -8,7 +8,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from omegaconf import OmegaConf
 from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 
@@ -17,6 +16,7 @@ from cnfctl.learners.base import silence
 from cnfctl.learners.policies.actor_critic import CNFMean, CNFPolicy, GainNoise, policy_spec
 from cnfctl.learners.policies.means import split_agents
 from cnfctl.learners.ppo.ppo import freeze_policy
+from cnfctl.schema import TrainConfig, parse
 
 OBS = gym.spaces.Box(-np.inf, np.inf, (12,), np.float32)
 ACT = gym.spaces.Box(-10.0, 10.0, (6,), np.float32)
@@ -43,9 +43,9 @@ class SpacesEnv(gym.Env):
         return obs, reward, False, self._t >= 16, {}
 
 
-def cfg_for(policy: str, *overrides: str) -> dict:
+def cfg_for(policy: str, *overrides: str) -> TrainConfig:
     ov = [f"policy={policy}", "algo=ppo", *overrides]
-    return OmegaConf.to_container(compose("train", ov), resolve=True)
+    return parse(compose("train", ov))
 
 
 def tiny_ppo(policy, policy_kwargs: dict, env=None, **extra) -> PPO:
@@ -413,19 +413,18 @@ def test_axis_gains_start_the_policy_at_the_linear_best_reference(layers):
 @pytest.mark.parametrize(
     ("override", "message"),
     [
-        ("flow.axis_gains=[1000,50]", "must be null or 3 gains"),
-        ("flow.axis_gains=[1000,0,50]", "must be positive gains"),
+        ("flow.axis_gains=[1000,50]", "must be null or 3 positive gains"),
+        ("flow.axis_gains=[1000,0,50]", "must be null or 3 positive gains"),
         ("flow.axis_gains=[1e6,1000,50]", "too far from controller.stiffness=100.0"),
     ],
 )
 def test_bad_axis_gains_are_one_line_errors(override, message):
     from cnfctl.errors import ConfigError
-    from cnfctl.learners.policies.config import validate
 
     with pytest.raises(ConfigError, match=message):
-        validate(cfg_for("cnf_ti", "flow.axis_scale=true", override))
+        cfg_for("cnf_ti", "flow.axis_scale=true", override)
     with pytest.raises(ConfigError, match="needs flow.axis_scale=true"):
-        validate(cfg_for("cnf_ti", "flow.axis_gains=[1000,1000,50]"))
+        cfg_for("cnf_ti", "flow.axis_gains=[1000,1000,50]")
 
 
 ORDERS = ["xyz", "xzy", "yxz", "yzx", "zxy", "zyx"]
@@ -524,11 +523,10 @@ def test_ppo_with_the_couplings_only_keeps_the_fixed_gains(tmp_path):
 
 def test_ppo_search_couplings_needs_the_axis_scale():
     from cnfctl.errors import ConfigError
-    from cnfctl.learners.ppo import config as ppo_config
 
     with pytest.raises(ConfigError, match="it needs flow.axis_scale=true"):
-        ppo_config.validate(cfg_for("cnf_ti", "algo.search=couplings"))
+        cfg_for("cnf_ti", "algo.search=couplings")
     with pytest.raises(ConfigError, match="needs a CNF policy"):
-        ppo_config.validate(cfg_for("nn", "algo.search=couplings"))
+        cfg_for("nn", "algo.search=couplings")
     with pytest.raises(ConfigError, match="did you mean 'couplings'"):
-        ppo_config.validate(cfg_for("cnf_ti", "algo.search=coupling"))
+        cfg_for("cnf_ti", "algo.search=coupling")

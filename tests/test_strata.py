@@ -89,15 +89,14 @@ def test_centered_ranks_keep_the_order_and_span_minus_to_plus_half():
 
 def _update(monkeypatch, fitness: str, transform) -> torch.Tensor:
     """One ARS update on fabricated returns ``transform(r)`` (r fixed per candidate)."""
-    from omegaconf import OmegaConf
-
     from cnfctl.config import compose
     from cnfctl.learners import loop
     from cnfctl.learners.search import ars
     from cnfctl.learners.search import loop as search
+    from cnfctl.schema import parse
 
     overrides = [*TINY, f"algo.fitness={fitness}"]
-    cfg = OmegaConf.to_container(compose("train", overrides), resolve=True)
+    cfg = parse(compose("train", overrides))
     model = ars.LEARNER.build(cfg, loop.make_vec_env(cfg))
 
     def fake(envs, act, seeds, stop=None):  # noqa: ARG001

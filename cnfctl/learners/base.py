@@ -4,22 +4,30 @@ protocol and the :class:`Model` it trains.
 A learner is one module under ``cnfctl/learners/`` with one class satisfying :class:`Learner`,
 registered by one line in :data:`cnfctl.learners.registry.ALGOS` and configured by one file
 ``conf/algo/<name>.yaml``. The training loop (:mod:`cnfctl.learners.loop`) calls only these
-methods, in this order: ``validate`` (before any run exists; the checks of a training config
-call the learner's torch-free config module instead when its registry entry names one),
-``n_envs`` and ``wrap_env`` (its environments), ``build`` or ``load`` (fresh or resumed), then
+methods, in this order: ``n_envs`` and ``wrap_env`` (its environments), ``build`` or ``load``
+(fresh or resumed), then
 per epoch ``train_epoch`` and, every ``train.eval_every`` epochs, ``evaluate``; ``save`` at each
 checkpoint; at the end ``finalize`` and ``save``. Loading a trained model to play or evaluate it
 is ``load(path, None, cfg)`` with no environment: the model is rebuilt from the run's config
 ``cfg`` and the zip's tensors, nothing unpickled (:mod:`cnfctl.learners.safe_load`), unless
 ``trust=true`` was given (:mod:`cnfctl.trust`).
+
+Every method is handed the run's typed config, a :class:`~cnfctl.schema.TrainConfig`
+(``cfg.algo.n_delta``, ``cfg.train.epochs``), checked before any run exists
+(:func:`cnfctl.schema.parse`: the learner's settings schema, ``cnfctl/schema/learners.py``,
+checks ``algo.*`` and what it needs of the other groups); :func:`typed` makes one of a config
+still handed as a mapping.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
+
+from cnfctl.schema import TrainConfig, parse
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -27,8 +35,14 @@ if TYPE_CHECKING:
 
 #: One epoch's metrics (a row of ``metrics.csv``: ``epoch``, ``env_steps``, ``return_mean``, ...).
 Row = dict[str, Any]
-#: A resolved config (plain dicts, e.g. from ``cnfctl.config.compose("train", overrides)``).
-Config = dict[str, Any]
+
+
+def typed(cfg: TrainConfig | Mapping[str, Any]) -> TrainConfig:
+    """``cfg`` itself if it is typed, else :func:`cnfctl.schema.parse` of it (a composed config
+    or a plain mapping, as the callers outside the learners may still hand one): the one
+    conversion at the learners' entries (:func:`cnfctl.learners.loop.train`, ``make_vec_env``,
+    :func:`cnfctl.learners.registry.load_policy`)."""
+    return cfg if isinstance(cfg, TrainConfig) else parse(cfg)
 
 
 @runtime_checkable
@@ -59,28 +73,26 @@ class Learner(Protocol):
     #: have pickled -> its JSON copy (:func:`cnfctl.learners.safe_load.check_resumable`)
     resume_state: dict[str, str]
 
-    def validate(self, cfg: Config) -> None:
-        """Check ``algo.*`` (and what the learner needs of ``train.*``): a one-line ConfigError."""
-        ...
-
-    def n_envs(self, cfg: Config) -> int:
+    def n_envs(self, cfg: TrainConfig) -> int:
         """How many environments the learner steps in lockstep."""
         ...
 
-    def wrap_env(self, cfg: Config, env: gym.Env) -> gym.Env:
+    def wrap_env(self, cfg: TrainConfig, env: gym.Env) -> gym.Env:
         """One training environment as the learner sees it."""
         ...
 
-    def build(self, cfg: Config, vec_env: VecEnv) -> Model:
-        """A fresh model of the run's policy, seeded by ``cfg["seed"]``."""
+    def build(self, cfg: TrainConfig, vec_env: VecEnv) -> Model:
+        """A fresh model of the run's policy, seeded by ``cfg.seed``."""
         ...
 
-    def train_epoch(self, model: Model, vec_env: VecEnv, cfg: Config, epoch: int) -> Row | None:
+    def train_epoch(
+        self, model: Model, vec_env: VecEnv, cfg: TrainConfig, epoch: int
+    ) -> Row | None:
         """Epoch ``epoch`` (1-based, docs/experiments.md "Epochs"); its metrics row, or None if a
         stop signal cut it short (the model is left as it was before the epoch)."""
         ...
 
-    def evaluate(self, model: Model, vec_env: VecEnv, cfg: Config) -> dict[str, float]:
+    def evaluate(self, model: Model, vec_env: VecEnv, cfg: TrainConfig) -> dict[str, float]:
         """``eval_success_rate``, ``eval_return``, ``eval_final_distance`` of the
         ``train.eval_episodes`` deterministic episodes from ``reset(seed=train.eval_seed + j)``."""
         ...
@@ -93,7 +105,9 @@ class Learner(Protocol):
         """Write ``model`` to the zip ``path`` (a checkpoint's or the run's ``model.zip``)."""
         ...
 
-    def load(self, path: Path, vec_env: VecEnv | None = None, cfg: Config | None = None) -> Model:
+    def load(
+        self, path: Path, vec_env: VecEnv | None = None, cfg: TrainConfig | None = None
+    ) -> Model:
         """A saved model on the CPU (also one saved by an older cnfctl), rebuilt from the run's
         config ``cfg`` without unpickling: with ``vec_env`` to resume training, without it to
         play or evaluate."""

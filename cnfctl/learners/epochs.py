@@ -6,7 +6,9 @@ start of epoch ``e`` from seeds derived from ``(seed * 1000 + i, e)`` (env ``i``
 depends only on the model, the RNG state and its number: a resumed run continues exactly as the
 uninterrupted one would.
 
->>> steps_per_epoch({"train": {"episodes_per_epoch": 20}, "env": {"horizon": 250}})
+>>> from cnfctl.config import compose
+>>> from cnfctl.schema import parse
+>>> steps_per_epoch(parse(compose("train", ["algo=ppo", "env.horizon=250"])))
 5000
 >>> epoch_seed(0, 1, 3) == epoch_seed(0, 1, 3) != epoch_seed(0, 1, 4)
 True
@@ -14,16 +16,22 @@ True
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
+from cnfctl.learners.base import typed
+from cnfctl.schema import TrainConfig
+
 __all__ = ["epoch_seed", "steps_per_epoch"]
 
 
-def steps_per_epoch(cfg: dict[str, Any]) -> int:
-    """Env steps of one epoch: ``train.episodes_per_epoch * env.horizon``."""
-    return int(cfg["train"]["episodes_per_epoch"]) * int(cfg["env"]["horizon"])
+def steps_per_epoch(cfg: TrainConfig | Mapping[str, Any]) -> int:
+    """Env steps of one epoch: ``train.episodes_per_epoch * env.horizon`` (a config handed as a
+    mapping, as the tune's and the benchmarks' still are, is typed first)."""
+    t = typed(cfg)
+    return t.train.episodes_per_epoch * t.env.horizon
 
 
 def epoch_seed(seed: int, env_index: int, epoch: int) -> int:

@@ -26,12 +26,15 @@ checks that for the study's plan. The success rate carries its 95 % Wilson inter
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cnfctl.errors import is_int, require
+
+if TYPE_CHECKING:
+    from cnfctl.schema import LoopSettings
 
 #: Environments stepped in lockstep by a held-out evaluation (one batched policy call per step).
 LOCKSTEP = 20
@@ -173,9 +176,11 @@ def _lockstep(model: Any, envs: list[Any], seeds: list[int], offset: float) -> l
     ]
 
 
-def heldout_seeds(train: dict[str, Any]) -> list[int]:
+def heldout_seeds(train: Mapping[str, Any]) -> list[int]:
     """Reset seeds of the held-out starts: ``train.heldout_seed + j``, ``j <
-    train.heldout_episodes``."""
+    train.heldout_episodes``. ``train`` by key: a training config's typed ``train`` group
+    (:class:`~cnfctl.schema.LoopSettings`) or the ``train`` mapping of ``conf/eval_heldout.yaml``,
+    which no schema types."""
     return [int(train["heldout_seed"]) + j for j in range(int(train["heldout_episodes"]))]
 
 
@@ -194,14 +199,16 @@ def summary(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def evaluate_heldout(model: Any, envs: list[Any], train: dict[str, Any]) -> list[dict[str, Any]]:
+def evaluate_heldout(model: Any, envs: list[Any], train: LoopSettings) -> list[dict[str, Any]]:
     """The deterministic episodes of ``model`` from the held-out starts (offset 0), in lockstep
     over ``envs`` (:func:`rollouts`)."""
     return rollouts(model, envs, heldout_seeds(train))
 
 
-def validate_heldout(train: dict[str, Any]) -> None:
-    """``train.heldout_episodes`` >= 1 and ``train.heldout_seed`` >= 0 (one-line error)."""
+def validate_heldout(train: Mapping[str, Any]) -> None:
+    """``train.heldout_episodes`` >= 1 and ``train.heldout_seed`` >= 0 (one-line error) of
+    ``conf/eval_heldout.yaml``'s ``train`` (a training config's: :class:`~cnfctl.schema.
+    LoopSettings`)."""
     n, s = train.get("heldout_episodes"), train.get("heldout_seed")
     require(
         is_int(n) and n >= 1,

@@ -1,13 +1,14 @@
 """The training loop of one run: :func:`train` (docs/experiments.md).
 
-``train(cfg, folder, sink, result)`` takes a resolved config (a plain dict, e.g. from
-``cnfctl.config.compose("train", overrides)``) and the run folder, trains with the learner of
+``train(cfg, folder, sink, result)`` takes the run's typed config (a
+:class:`~cnfctl.schema.TrainConfig`, :func:`cnfctl.schema.parse` of a composed one) and the run
+folder, trains with the learner of
 ``algo.name`` (:data:`cnfctl.learners.registry.ALGOS`, one :class:`~cnfctl.learners.base.Learner`
 each), writes the folder (:class:`cnfctl.runs.RunFolder`) and tells ``sink`` each step
 (:mod:`cnfctl.learners.events`). The job every launcher runs,
 :func:`cnfctl.experiments.launch.job.train_one`, wraps it with the run's lifecycle in the tracking
 store; this module never talks to the store. The config is checked before any run exists, without
-torch, by :func:`cnfctl.learners.train_config.validate`.
+torch, by its schema (:func:`cnfctl.schema.parse`).
 
 **Epochs** (:mod:`cnfctl.learners.epochs`): one epoch holds ``train.episodes_per_epoch`` whole
 episodes of ``env.horizon`` steps, the environments reset from seeds derived from the run's seed,
@@ -49,7 +50,7 @@ import functools
 import signal
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -59,12 +60,12 @@ from cnfctl.envs import factory
 from cnfctl.envs import workers as env_workers
 from cnfctl.errors import ConfigError, first_line
 from cnfctl.learners import heldout, registry, safe_load
-from cnfctl.learners.base import Config, Learner, Model, Row
+from cnfctl.learners.base import Learner, Model, Row, typed
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.events import Checkpointed, EpochDone, Evaluated, Finished, Sink, Started
 from cnfctl.learners.stop import STOP
-from cnfctl.learners.train_config import heldout_train
 from cnfctl.runs import RunFolder
+from cnfctl.schema import TrainConfig
 
 if TYPE_CHECKING:
     from stable_baselines3.common.vec_env import VecEnv
@@ -106,7 +107,7 @@ class RunResult:
 
 
 def train(
-    cfg: Config,
+    cfg: TrainConfig | Mapping[str, Any],
     folder: RunFolder,
     sink: Sink,
     result: RunResult,
@@ -118,9 +119,11 @@ def train(
     final model; every step is told to ``sink`` (:mod:`cnfctl.learners.events`) and ``result``
     says how far it got. ``bar_at`` is the progress bar's row and first words; ``on_epoch``
     (optional) is called with a copy of each epoch's metrics row, and if it returns True the run
-    stops there (checkpoint, status KILLED), e.g. an Optuna trial being pruned."""
-    t_start, t = time.perf_counter(), cfg["train"]
-    epochs = int(t["epochs"])
+    stops there (checkpoint, status KILLED), e.g. an Optuna trial being pruned. A config handed
+    as a mapping is typed first (:func:`~cnfctl.learners.base.typed`)."""
+    t_start, cfg = time.perf_counter(), typed(cfg)
+    t = cfg.train
+    epochs = t.epochs
     algo = learner(cfg)
     vec_env = make_vec_env(cfg)
     try:
@@ -134,7 +137,7 @@ def train(
                 break
             run.epoch += 1
             run.rng = rng.rng_state()
-            if run.epoch % t["eval_every"] == 0 or run.epoch == epochs:
+            if run.epoch % t.eval_every == 0 or run.epoch == epochs:
                 metrics = algo.evaluate(run.model, vec_env, cfg)
                 row.update(metrics)
                 sink(Evaluated(run.epoch, dict(metrics)))
@@ -144,7 +147,7 @@ def train(
             result.epochs, result.env_steps = run.epoch, int(run.model.num_timesteps)
             bar.set_postfix(_bar_postfix(run.rows), refresh=False)
             bar.update(1)  # draws the bar with this epoch's postfix
-            if run.epoch % t["checkpoint_every"] == 0 or run.epoch == epochs:
+            if run.epoch % t.checkpoint_every == 0 or run.epoch == epochs:
                 run.checkpoint()
             if on_epoch is not None and on_epoch(dict(row)):
                 break  # stopped by the caller (e.g. a pruned trial): ends KILLED below
@@ -208,7 +211,7 @@ class _Saver:
 
 
 def _start(
-    cfg: Config, run_id: str, folder: RunFolder, algo: Learner, vec_env: VecEnv, sink: Sink
+    cfg: TrainConfig, run_id: str, folder: RunFolder, algo: Learner, vec_env: VecEnv, sink: Sink
 ) -> _Run:
     """A fresh model, or the last good checkpoint of the run folder with its RNG states and
     rows (which the sink gets with :class:`Started`, to track those it does not have yet)."""
@@ -225,7 +228,7 @@ def _start(
 
 
 def _restore(
-    folder: RunFolder, run_id: str, algo: Learner, vec_env: VecEnv, cfg: Config
+    folder: RunFolder, run_id: str, algo: Learner, vec_env: VecEnv, cfg: TrainConfig
 ) -> tuple[dict[str, Any], dict[str, Any], list[Row], Model] | None:
     """``(state, rng, rows, model)`` of the newest checkpoint that loads, None if there is none;
     a damaged checkpoint is named on stderr and the one before it is tried (the damaged folder
@@ -259,7 +262,7 @@ def _restore(
     return None
 
 
-def _finish(cfg: Config, run: _Run, result: RunResult) -> None:
+def _finish(cfg: TrainConfig, run: _Run, result: RunResult) -> None:
     """Record how the run ended; a complete run saves ``model.zip`` and ``final.json``."""
     wall = run.wall_clock()
     evals = [r for r in run.rows if "eval_success_rate" in r]
@@ -269,7 +272,7 @@ def _finish(cfg: Config, run: _Run, result: RunResult) -> None:
         result.eval_success_rate = evals[-1]["eval_success_rate"]
         result.eval_return = evals[-1]["eval_return"]
     steps = int(run.model.num_timesteps)
-    if run.epoch < int(cfg["train"]["epochs"]):
+    if run.epoch < cfg.train.epochs:
         if STOP.requeue and STOP.signum:
             result.status = "REQUEUED"
             result.message = (
@@ -289,9 +292,9 @@ def _finish(cfg: Config, run: _Run, result: RunResult) -> None:
     train_s = sum(r["rollout_s"] + r["update_s"] for r in run.rows)
     final = {
         "run_id": run.run_id,
-        "policy": cfg["policy"]["name"],
+        "policy": cfg.policy.name,
         "algo": run.algo.name,
-        "seed": int(cfg["seed"]),
+        "seed": cfg.seed,
         "epochs": run.epoch,
         "env_steps": steps,
         "wall_clock_s": wall,
@@ -309,14 +312,13 @@ def _finish(cfg: Config, run: _Run, result: RunResult) -> None:
     run.sink(Finished("FINISHED", run.epoch, steps, wall, blowups, files, metrics, run.model))
 
 
-def _heldout(cfg: dict[str, Any], model: Any) -> dict[str, Any]:
+def _heldout(cfg: TrainConfig, model: Any) -> dict[str, Any]:
     """The precise final evaluation: ``model`` on the held-out starts (``train.heldout_*``; a
-    config saved before they existed takes them from ``conf/train/default.yaml``)."""
-    train = heldout_train(cfg["train"])
-    n = min(heldout.LOCKSTEP, int(train["heldout_episodes"]))
-    envs = [factory.make_env(cfg["env"]) for _ in range(n)]
+    config saved before they existed has them from :func:`cnfctl.config.completed`)."""
+    n = min(heldout.LOCKSTEP, cfg.train.heldout_episodes)
+    envs = [factory.make_env(cfg.env) for _ in range(n)]
     try:
-        return heldout.summary(heldout.evaluate_heldout(model, envs, train))
+        return heldout.summary(heldout.evaluate_heldout(model, envs, cfg.train))
     finally:
         for env in envs:
             env.close()
@@ -347,11 +349,12 @@ def _count_blowups(run: _Run) -> int:
     return n
 
 
-def set_up_process(cfg: Config, folder: RunFolder) -> None:
-    """torch's threads of this job, and the run folder with its ``config.yaml``."""
+def set_up_process(cfg: TrainConfig | Mapping[str, Any], folder: RunFolder) -> None:
+    """torch's threads of this job, and the run folder with its ``config.yaml`` (``cfg`` as it
+    is handed: typed, or the mapping it was parsed from)."""
     import torch
 
-    torch.set_num_threads(int(cfg["train"]["torch_threads"]))
+    torch.set_num_threads(typed(cfg).train.torch_threads)
     torch.distributions.Distribution.set_default_validate_args(False)
     folder.create(cfg)
 
@@ -367,19 +370,21 @@ def _bar_postfix(rows: list[Row]) -> dict[str, str]:
     return out
 
 
-def _progress_bar(cfg: Config, epoch: int, position: int | None, desc: str | None = None) -> Any:
+def _progress_bar(
+    cfg: TrainConfig, epoch: int, position: int | None, desc: str | None = None
+) -> Any:
     from tqdm.auto import tqdm
 
-    name = f"{cfg['policy']['name']} s{cfg['seed']}"
+    name = f"{cfg.policy.name} s{cfg.seed}"
     return tqdm(
-        total=int(cfg["train"]["epochs"]),
+        total=cfg.train.epochs,
         initial=epoch,
         position=position,
         leave=position in (None, 0),
         desc=f"{desc}: {name}" if desc else name,
         unit="epoch",
         file=sys.stderr,
-        disable=not cfg["train"]["progress"],
+        disable=not cfg.train.progress,
         dynamic_ncols=True,
         mininterval=0.5,
     )
@@ -388,20 +393,22 @@ def _progress_bar(cfg: Config, epoch: int, position: int | None, desc: str | Non
 # ----------------------------------------------------------------------------- the learner
 
 
-def learner(cfg: Config) -> Learner:
+def learner(cfg: TrainConfig | Mapping[str, Any]) -> Learner:
     """The learner of ``algo.name`` (:data:`cnfctl.learners.registry.ALGOS`)."""
-    return registry.of(cfg)
+    return registry.of(typed(cfg))
 
 
-def make_vec_env(cfg: Config) -> VecEnv:
+def make_vec_env(cfg: TrainConfig | Mapping[str, Any]) -> VecEnv:
     """The learner's environments, stepped in lockstep, each as the learner sees it
     (``wrap_env``): in this process, or over ``train.workers`` processes
-    (:mod:`cnfctl.envs.workers`; a config saved before that key existed: one)."""
+    (:mod:`cnfctl.envs.workers`; a config saved before that key existed has one, from
+    :func:`cnfctl.config.completed`). A config handed as a mapping is typed first."""
+    cfg = typed(cfg)
     n = learner(cfg).n_envs(cfg)
-    workers = env_workers.count(cfg["train"].get("workers", 1), cfg.get("launcher") or {}, n)
+    workers = env_workers.count(cfg.train.workers, cfg.launcher, n)
     return factory.make_vec_env(functools.partial(learner_env, cfg), n, workers)
 
 
-def learner_env(cfg: Config) -> Any:
+def learner_env(cfg: TrainConfig) -> Any:
     """One environment of the run, as its learner sees it (what a worker process builds)."""
-    return learner(cfg).wrap_env(cfg, factory.make_env(cfg["env"]))
+    return learner(cfg).wrap_env(cfg, factory.make_env(cfg.env))

@@ -3,10 +3,10 @@
 Training (:mod:`cnfctl.learners.loop`), loading a model (:func:`load_policy`), the figures'
 names and the tune's default study names all look the learner up here; nothing else in the
 package compares ``algo.name`` to a learner's name (tests/test_structure.py checks it). Adding a
-learner is one module, one line of :data:`ALGOS` and one ``conf/algo/<name>.yaml``
-(docs/learning.md, "Adding a learner"). A learner's module is imported when it is first used, so
-reading the registry costs no SB3 import, and :func:`validate` checks ``algo.*`` through the
-learner's torch-free config module (``Entry.config``) without importing the learner at all.
+learner is one module, one line of :data:`ALGOS`, its settings schema in
+``cnfctl/schema/learners.py`` (:data:`cnfctl.schema.ALGO_SCHEMAS`, which checks ``algo.*``
+without torch) and one ``conf/algo/<name>.yaml`` (docs/learning.md, "Adding a learner"). A
+learner's module is imported when it is first used, so reading the registry costs no SB3 import.
 
 >>> sorted(ALGOS)
 ['ars', 'cma', 'ppo']
@@ -24,7 +24,8 @@ from typing import Any
 from cnfctl import runs, trust
 from cnfctl.config import completed
 from cnfctl.errors import ConfigError, first_line, require_choice
-from cnfctl.learners.base import Config, Learner, Model
+from cnfctl.learners.base import Learner, Model, typed
+from cnfctl.schema import TrainConfig
 
 __all__ = [
     "ALGOS",
@@ -36,21 +37,17 @@ __all__ = [
     "load_policy",
     "of",
     "study_prefix",
-    "validate",
 ]
 
 
 @dataclass(frozen=True)
 class Entry:
-    """A registered learner: its human name, its module and (lazily) its :class:`Learner`, and
-    the module that checks its ``algo.*`` keys."""
+    """A registered learner: its human name, its module and (lazily) its :class:`Learner` (its
+    ``algo.*`` are checked by its settings schema, :data:`cnfctl.schema.ALGO_SCHEMAS`)."""
 
     label: str  # in figures and run names: ``CNF-TI (ARS)``
     module: str  # the module whose ``LEARNER`` it is
     prefix: str  # of the tune's default search space and study: ``ars_cnf_ti``
-    #: the module whose ``validate(cfg)`` checks ``algo.*`` without importing torch or SB3
-    #: (``None``: the learner's own ``validate``, which imports :attr:`module`)
-    config: str | None = None
 
     @property
     def learner(self) -> Learner:
@@ -59,11 +56,9 @@ class Entry:
 
 #: ``algo.name`` (conf/algo/<name>.yaml) -> its learner.
 ALGOS: dict[str, Entry] = {
-    "ppo": Entry("PPO", "cnfctl.learners.ppo.ppo", "", "cnfctl.learners.ppo.config"),
-    "ars": Entry("ARS", "cnfctl.learners.search.ars", "ars_", "cnfctl.learners.search.ars_config"),
-    "cma": Entry(
-        "CMA-ES", "cnfctl.learners.search.cma", "cma_", "cnfctl.learners.search.cma_config"
-    ),
+    "ppo": Entry("PPO", "cnfctl.learners.ppo.ppo", ""),
+    "ars": Entry("ARS", "cnfctl.learners.search.ars", "ars_"),
+    "cma": Entry("CMA-ES", "cnfctl.learners.search.cma", "cma_"),
 }
 #: The learner of runs saved before ``algo.name`` was recorded (PPO was the only one).
 DEFAULT = "ppo"
@@ -75,24 +70,14 @@ def check(name: Any) -> str:
     return str(name)
 
 
-def validate(cfg: Config) -> None:
-    """Check ``algo.name`` (:func:`check`), then ``algo.*`` with the learner's config module
-    (:attr:`Entry.config`; no torch, no SB3), or its own ``validate`` if it has none."""
-    entry = ALGOS[check(cfg["algo"].get("name"))]
-    if entry.config is None:
-        entry.learner.validate(cfg)
-    else:
-        importlib.import_module(entry.config).validate(cfg)
-
-
 def get(name: str) -> Learner:
     """The learner registered as ``name`` (:func:`check` first)."""
     return ALGOS[check(name)].learner
 
 
-def of(cfg: Config) -> Learner:
-    """The learner of a resolved config (``algo.name``)."""
-    return get(cfg["algo"]["name"])
+def of(cfg: TrainConfig) -> Learner:
+    """The learner of a training config (``algo.name``)."""
+    return get(cfg.algo.name)
 
 
 def label(name: str) -> str:
@@ -113,11 +98,14 @@ def algo_of(folder: Path) -> str:
     return runs.RunFolder(folder).algo() or DEFAULT
 
 
-def load_policy(model_zip: Path, algo: str = DEFAULT, cfg: Config | None = None) -> Model:
+def load_policy(
+    model_zip: Path, algo: str = DEFAULT, cfg: TrainConfig | dict[str, Any] | None = None
+) -> Model:
     """The trained model ``model_zip`` of learner ``algo`` (also one saved by an older cnfctl)
     on the CPU, no env attached; ``model.predict(obs, deterministic=True)`` is its mean action.
     Rebuilt from the run's config ``cfg`` (default: the ``config.yaml`` beside the zip, with
-    the keys added since at today's defaults) and the zip's tensors, nothing unpickled, unless
+    the keys added since at today's defaults; typed by :func:`cnfctl.schema.parse`, as is a
+    ``cfg`` handed as a mapping) and the zip's tensors, nothing unpickled, unless
     ``trust=true`` (:mod:`cnfctl.trust`). A damaged zip, or one that is no model of ``algo``: a
     one-line ConfigError naming it; one that only unpickling could load: :class:`~cnfctl.trust.
     Untrusted`."""
@@ -125,8 +113,9 @@ def load_policy(model_zip: Path, algo: str = DEFAULT, cfg: Config | None = None)
     learner = get(algo)
     if cfg is None and not trust.trusted():
         cfg = config_beside(model_zip)
+    typed_cfg = None if cfg is None else typed(cfg)
     try:
-        return learner.load(model_zip, None, cfg)
+        return learner.load(model_zip, None, typed_cfg)
     except trust.Untrusted:
         raise
     except Exception as exc:  # noqa: BLE001 - a zip that is no model of ours
@@ -136,7 +125,7 @@ def load_policy(model_zip: Path, algo: str = DEFAULT, cfg: Config | None = None)
         ) from None
 
 
-def config_beside(model_zip: Path) -> Config:
+def config_beside(model_zip: Path) -> dict[str, Any]:
     """The config of the run folder holding ``model_zip`` (or the checkpoint holding it),
     completed with the keys added since (:func:`cnfctl.config.completed`); none there: a
     refusal (only SB3's load could do without)."""

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from cnfctl import runs, trust
-from cnfctl.learners.base import Config
+from cnfctl.schema import TrainConfig
 
 if TYPE_CHECKING:
     from stable_baselines3.common.vec_env import VecEnv
@@ -116,14 +116,14 @@ def restore(model: Any, saved: Saved) -> Any:
     return model
 
 
-def config_of(path: Path, cfg: Config | None) -> Config:
+def config_of(path: Path, cfg: TrainConfig | None) -> TrainConfig:
     """``cfg``, the run's config a model is rebuilt from; without one, a refusal."""
     if cfg is None:
         raise trust.refusal(path, "no run config to rebuild the model from")
     return cfg
 
 
-def spaces_env(cfg: Config) -> VecEnv:
+def spaces_env(cfg: TrainConfig) -> VecEnv:
     """A one-env VecEnv with the task's spaces and nothing else (no physics): what a model is
     built with to be played or evaluated in environments of its own."""
     import gymnasium as gym
@@ -131,7 +131,7 @@ def spaces_env(cfg: Config) -> VecEnv:
 
     from cnfctl.envs.dual_arm import env_spaces
 
-    obs, act = env_spaces(float(cfg["env"]["force_limit"]))
+    obs, act = env_spaces(cfg.env.force_limit)
 
     class Spaces(gym.Env):
         """The task's spaces; never stepped."""

@@ -40,6 +40,7 @@ __all__ = [
     "FlowSettings",
     "PolicySettings",
     "axis_log_scale",
+    "check_order",
 ]
 
 #: ``policy.kind`` values whose Gaussian mean is a CNF controller.
@@ -58,6 +59,13 @@ def _order(v: Any) -> str | None:
     if isinstance(v, str) and sorted(v) == list(AXES):
         return None
     return f"is invalid; it must be a permutation of {AXES!r} (e.g. yxz)"
+
+
+def check_order(order: Any) -> None:
+    """A one-line ConfigError unless ``order`` is a permutation of :data:`AXES` (``flow.order``
+    of a model's saved settings, which no schema typed)."""
+    wrong = _order(order)
+    require(wrong is None, f"flow.order={order!r} {wrong}")
 
 
 def _gains(v: Any) -> str | None:

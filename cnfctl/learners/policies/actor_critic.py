@@ -43,7 +43,6 @@ from torch import nn
 from cnfctl.config import load_defaults
 from cnfctl.core.axis_scale import is_axis_scale
 from cnfctl.errors import ConfigError
-from cnfctl.learners.policies.config import CNF_KINDS, POLICY_KINDS
 from cnfctl.learners.policies.means import (
     CNF_KEYS,
     CNFMean,
@@ -51,7 +50,9 @@ from cnfctl.learners.policies.means import (
     activation,
     build_cnf_mean,
 )
-from cnfctl.learners.ppo.config import SDE_FEATURES
+from cnfctl.schema import TrainConfig
+from cnfctl.schema.learners import SDE_FEATURES
+from cnfctl.schema.policy import CNF_KINDS, POLICY_KINDS
 
 __all__ = ["CNFMean", "CNFPolicy", "GainNoise", "policy_spec"]
 
@@ -251,44 +252,44 @@ class CNFPolicy(ActorCriticPolicy):
         return data
 
 
-def policy_spec(cfg: Any) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]]:
-    """``(policy, policy_kwargs)`` for ``PPO(policy, env, policy_kwargs=...)`` from a config dict.
+def policy_spec(cfg: TrainConfig) -> tuple[type[ActorCriticPolicy] | str, dict[str, Any]]:
+    """``(policy, policy_kwargs)`` for ``PPO(policy, env, policy_kwargs=...)`` from a training
+    config.
 
     Reads ``policy.kind``, ``flow.*``, ``controller.*``, ``algo.log_std_init``, ``algo.value_net``
     and ``algo.value_activation`` (and ``policy.net_arch``/``policy.activation`` for ``mlp``; the NN
     baseline uses the value activation for its mean net too when they agree, else its own).
     """
-    kind = cfg["policy"]["kind"]
-    algo = cfg["algo"]
-    vf = [int(w) for w in algo["value_net"]]
+    kind, pol, algo = cfg.policy.kind, cfg.policy, cfg.algo
+    vf = [int(w) for w in algo.value_net]
     if kind == "mlp":
-        act = activation(cfg["policy"]["activation"])
-        if act is not activation(algo["value_activation"]):
+        act = activation(pol.activation)
+        if act is not activation(algo.value_activation):
             raise ConfigError(
-                f"policy.activation={cfg['policy']['activation']} must equal "
-                f"algo.value_activation={algo['value_activation']} (SB3's MlpPolicy has one)"
+                f"policy.activation={pol.activation} must equal "
+                f"algo.value_activation={algo.value_activation} (SB3's MlpPolicy has one)"
             )
-        pi = [int(w) for w in cfg["policy"]["net_arch"]]
+        pi = [int(w) for w in pol.net_arch]
         return "MlpPolicy", {
             "net_arch": {"pi": pi, "vf": vf},
             "activation_fn": act,
-            "log_std_init": float(algo["log_std_init"]),
+            "log_std_init": float(algo.log_std_init),
             "optimizer_kwargs": dict(OPTIMIZER_KWARGS),
-            **({"full_std": bool(algo["sde_full_std"])} if algo["use_sde"] else {}),
+            **({"full_std": algo.sde_full_std} if algo.use_sde else {}),
         }
     if kind not in POLICY_KINDS:
         raise ConfigError(f"unknown policy.kind '{kind}' (choose from: {', '.join(POLICY_KINDS)})")
-    sde = {"full_std": bool(algo["sde_full_std"])} if algo["use_sde"] else {}
+    sde = {"full_std": algo.sde_full_std} if algo.use_sde else {}
     return CNFPolicy, {
         **sde,
         "kind": kind,
         **CNFSpec.from_config(cfg).kwargs(),
-        "sde_features": str(algo["sde_features"]),
-        "sde_feature_scale": float(algo["sde_feature_scale"]),
-        "sde_white_std": float(algo["sde_white_std"]),
-        "fixed_axis_scale": algo["search"] == "couplings",
+        "sde_features": algo.sde_features,
+        "sde_feature_scale": float(algo.sde_feature_scale),
+        "sde_white_std": float(algo.sde_white_std),
+        "fixed_axis_scale": algo.search == "couplings",
         "net_arch": {"pi": [], "vf": vf},
-        "activation_fn": activation(algo["value_activation"]),
-        "log_std_init": float(algo["log_std_init"]),
+        "activation_fn": activation(algo.value_activation),
+        "log_std_init": float(algo.log_std_init),
         "optimizer_kwargs": dict(OPTIMIZER_KWARGS),
     }

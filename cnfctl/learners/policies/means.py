@@ -3,10 +3,10 @@ MLP (docs/learning.md), and :class:`MeanPolicy`, the deterministic policy parame
 perturbs (ARS, CMA-ES; :mod:`cnfctl.learners.search.population` evaluates it for a population).
 
 The CNF settings are one frozen record, :class:`CNFSpec` (``policy.kind``, ``flow.*``,
-``controller.*``), built from a resolved config; a model saved without some of them (by an older
+``controller.*``), built from a training config; a model saved without some of them (by an older
 cnfctl) gets the values of ``conf/`` for those (:meth:`CNFSpec.from_kwargs`): conf/ is the only
-home of the defaults. The values the settings may take, and their checks, are
-:mod:`cnfctl.learners.policies.config`'s (no torch).
+home of the defaults. The values the settings may take, and their checks, are the schema's
+(:mod:`cnfctl.schema.policy`, no torch).
 
 >>> spec = CNFSpec.from_kwargs("cnf_ti", {"flow_layers": 0})
 >>> spec.flow_layers, spec.stiffness, spec.damping        # the rest: conf/flow, conf/controller
@@ -32,14 +32,9 @@ from cnfctl.core import controllers, graphs
 from cnfctl.core.axis_scale import AxisScaledFlow, LengthScaledFlow, is_axis_scale
 from cnfctl.core.flows import Flow
 from cnfctl.errors import ConfigError, require_choice
-from cnfctl.learners.policies.config import (
-    ACTIVATION_NAMES,
-    AXES,
-    CNF_KINDS,
-    axis_log_scale,
-    check_order,
-)
-from cnfctl.learners.search.config import SEARCHES
+from cnfctl.schema import ControllerSettings, FlowSettings, TrainConfig
+from cnfctl.schema.learners import SEARCHES
+from cnfctl.schema.policy import ACTIVATION_NAMES, AXES, CNF_KINDS, axis_log_scale, check_order
 
 #: The torch class of each activation name of the config (:data:`ACTIVATION_NAMES`, in order).
 ACTIVATIONS: dict[str, type[nn.Module]] = dict(
@@ -97,23 +92,27 @@ class CNFSpec:
         check_order(self.flow_order)
 
     @classmethod
-    def from_config(cls, cfg: dict[str, Any]) -> CNFSpec:
-        """The spec of a resolved config (its ``policy.kind``, ``flow`` and ``controller``)."""
-        flow, ctrl = cfg["flow"], cfg["controller"]
+    def from_config(cls, cfg: TrainConfig) -> CNFSpec:
+        """The spec of a training config (its ``policy.kind``, ``flow`` and ``controller``)."""
+        return cls.from_settings(cfg.policy.kind, cfg.flow, cfg.controller)
+
+    @classmethod
+    def from_settings(cls, kind: str, flow: FlowSettings, ctrl: ControllerSettings) -> CNFSpec:
+        """The spec of policy ``kind`` with the ``flow`` and ``controller`` settings."""
         return cls(
-            kind=str(cfg["policy"]["kind"]),
-            flow_layers=int(flow["layers"]),
-            flow_hidden=int(flow["hidden"]),
-            flow_init=str(flow["init"]),
-            scale_bound=float(flow["scale_bound"]),
-            flow_axis_scale=bool(flow["axis_scale"]),
-            flow_axis_gains=_gains(flow.get("axis_gains")),
-            flow_length_scale=float(flow["length_scale"]),
-            flow_order=str(flow["order"]),
-            stiffness=float(ctrl["stiffness"]),
-            damping=float(ctrl["damping"]),
-            damping_kind=str(ctrl["damping_kind"]),
-            saturation=None if ctrl["saturation"] is None else float(ctrl["saturation"]),
+            kind=str(kind),
+            flow_layers=int(flow.layers),
+            flow_hidden=int(flow.hidden),
+            flow_init=str(flow.init),
+            scale_bound=float(flow.scale_bound),
+            flow_axis_scale=bool(flow.axis_scale),
+            flow_axis_gains=_gains(flow.axis_gains),
+            flow_length_scale=float(flow.length_scale),
+            flow_order=str(flow.order),
+            stiffness=float(ctrl.stiffness),
+            damping=float(ctrl.damping),
+            damping_kind=str(ctrl.damping_kind),
+            saturation=None if ctrl.saturation is None else float(ctrl.saturation),
         )
 
     @classmethod
@@ -139,12 +138,9 @@ CNF_KEYS = tuple(f.name for f in fields(CNFSpec) if f.name != "kind")
 @lru_cache(maxsize=1)
 def _conf_kwargs() -> dict[str, Any]:
     """The CNF settings of conf/ (the flow and controller groups' defaults), as kwargs."""
-    cfg = {
-        "policy": {"kind": CNF_KINDS[0]},
-        "flow": load_defaults("flow/default"),
-        "controller": load_defaults("controller/default"),
-    }
-    return CNFSpec.from_config(cfg).kwargs()
+    flow = FlowSettings(**load_defaults("flow/default"))
+    ctrl = ControllerSettings(**load_defaults("controller/default"))
+    return CNFSpec.from_settings(CNF_KINDS[0], flow, ctrl).kwargs()
 
 
 def split_agents(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -10,7 +10,7 @@ Logged per epoch: ``return_mean``, ``success_rate``, ``final_distance`` and the 
 the epoch's episodes, ``blowups`` (how many ended because their physics blew up, at their last
 finite state); PPO's ``policy_loss``, ``value_loss``, ``entropy``, ``approx_kl``,
 ``clip_fraction``, ``explained_variance``; the learned ``std``; timings. The check of ``algo.*``
-and ``train.n_envs`` (before torch is imported): :mod:`cnfctl.learners.ppo.config`.
+and ``train.n_envs`` (before torch is imported): :class:`cnfctl.schema.PPOSettings`.
 """
 
 from __future__ import annotations
@@ -25,12 +25,12 @@ import numpy as np
 
 from cnfctl import trust
 from cnfctl.learners import safe_load
-from cnfctl.learners.base import Config, Row, silence
+from cnfctl.learners.base import Row, silence
 from cnfctl.learners.compat import custom_objects
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.policies.actor_critic import policy_spec
-from cnfctl.learners.ppo import config as ppo_config
 from cnfctl.learners.stop import STOP
+from cnfctl.schema import TrainConfig
 
 if TYPE_CHECKING:  # SB3 is imported where it is used (import time of the CLI)
     import gymnasium as gym
@@ -52,28 +52,28 @@ def _horizon_terminal_wrapper() -> type:
     return HorizonIsTerminal
 
 
-def ppo_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
+def ppo_kwargs(cfg: TrainConfig) -> dict[str, Any]:
     """Keyword arguments of ``PPO(...)`` from ``algo.*`` and the epoch size."""
-    a = cfg["algo"]
+    a = cfg.algo
     return {
-        "learning_rate": float(a["learning_rate"]),
-        "n_steps": steps_per_epoch(cfg) // cfg["train"]["n_envs"],
-        "batch_size": int(a["batch_size"]),
-        "n_epochs": int(a["n_epochs"]),
-        "gamma": float(a["gamma"]),
-        "gae_lambda": float(a["gae_lambda"]),
-        "clip_range": float(a["clip_range"]),
-        "normalize_advantage": bool(a["normalize_advantage"]),
-        "ent_coef": float(a["ent_coef"]),
-        "vf_coef": float(a["vf_coef"]),
-        "max_grad_norm": float(a["max_grad_norm"]),
-        "use_sde": bool(a["use_sde"]),
-        "sde_sample_freq": int(a["sde_sample_freq"]),
-        "target_kl": None if a["target_kl"] is None else float(a["target_kl"]),
+        "learning_rate": float(a.learning_rate),
+        "n_steps": steps_per_epoch(cfg) // cfg.train.n_envs,
+        "batch_size": a.batch_size,
+        "n_epochs": a.n_epochs,
+        "gamma": float(a.gamma),
+        "gae_lambda": float(a.gae_lambda),
+        "clip_range": float(a.clip_range),
+        "normalize_advantage": a.normalize_advantage,
+        "ent_coef": float(a.ent_coef),
+        "vf_coef": float(a.vf_coef),
+        "max_grad_norm": float(a.max_grad_norm),
+        "use_sde": a.use_sde,
+        "sde_sample_freq": a.sde_sample_freq,
+        "target_kl": None if a.target_kl is None else float(a.target_kl),
     }
 
 
-def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> PPO:
+def build_model(cfg: TrainConfig, vec_env: VecEnv) -> PPO:
     """A fresh ``PPO`` with the run's policy
     (:func:`cnfctl.learners.policies.actor_critic.policy_spec`), seeded."""
     from stable_baselines3 import PPO
@@ -87,7 +87,7 @@ def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> PPO:
             policy,
             vec_env,
             policy_kwargs=policy_kwargs,
-            seed=int(cfg["seed"]),
+            seed=cfg.seed,
             device="cpu",
             verbose=0,
             **ppo_kwargs(cfg),
@@ -96,7 +96,7 @@ def build_model(cfg: dict[str, Any], vec_env: VecEnv) -> PPO:
     return model
 
 
-def load_model(path: Path, vec_env: VecEnv | None = None, cfg: dict[str, Any] | None = None) -> Any:
+def load_model(path: Path, vec_env: VecEnv | None = None, cfg: TrainConfig | None = None) -> Any:
     """A saved ``PPO`` (``model.zip``, also of an older cnfctl) on the CPU, with ``vec_env``:
     rebuilt from the run's config ``cfg`` and the zip's tensors, nothing unpickled
     (:mod:`cnfctl.learners.safe_load`); with ``trust=true``, SB3's own load."""
@@ -290,28 +290,26 @@ def _epoch_row(
     return row
 
 
-def n_envs(cfg: dict[str, Any]) -> int:
+def n_envs(cfg: TrainConfig) -> int:
     """Environments of a PPO run: ``train.n_envs``."""
-    return int(cfg["train"]["n_envs"])
+    return cfg.train.n_envs
 
 
-def wrap_env(cfg: dict[str, Any], env: Any) -> Any:
+def wrap_env(cfg: TrainConfig, env: Any) -> Any:
     """The training env as PPO sees it (``algo.horizon_is_terminal``: no bootstrap at T)."""
-    return _horizon_terminal_wrapper()(env) if cfg["algo"]["horizon_is_terminal"] else env
+    return _horizon_terminal_wrapper()(env) if cfg.algo.horizon_is_terminal else env
 
 
-def evaluate_model(model: PPO, vec_env: VecEnv, cfg: dict[str, Any]) -> dict[str, float]:
+def evaluate_model(model: PPO, vec_env: VecEnv, cfg: TrainConfig) -> dict[str, float]:
     """The deterministic evaluation of the current policy (``train.eval_episodes``)."""
-    t = cfg["train"]
-    return evaluate(model, vec_env.envs, int(t["eval_episodes"]), int(t["eval_seed"]))
+    t = cfg.train
+    return evaluate(model, vec_env.envs, t.eval_episodes, t.eval_seed)
 
 
-def train_epoch(
-    model: PPO, vec_env: VecEnv, cfg: dict[str, Any], epoch: int
-) -> dict[str, Any] | None:
+def train_epoch(model: PPO, vec_env: VecEnv, cfg: TrainConfig, epoch: int) -> dict[str, Any] | None:
     """Epoch ``epoch`` (1-based) of a PPO run (value-only during ``algo.policy_warmup_epochs``)."""
-    freeze_policy(model, epoch <= cfg["algo"]["policy_warmup_epochs"])
-    return run_epoch(model, vec_env, int(cfg["seed"]), epoch, steps_per_epoch(cfg))
+    freeze_policy(model, epoch <= cfg.algo.policy_warmup_epochs)
+    return run_epoch(model, vec_env, cfg.seed, epoch, steps_per_epoch(cfg))
 
 
 def finalize(model: PPO) -> None:
@@ -325,22 +323,19 @@ class PPOLearner:
     #: nothing of a PPO checkpoint is only pickled: the optimizer state is a state dict
     resume_state: dict[str, str] = {}  # noqa: RUF012 - read only
 
-    def validate(self, cfg: Config) -> None:
-        ppo_config.validate(cfg)
-
-    def n_envs(self, cfg: Config) -> int:
+    def n_envs(self, cfg: TrainConfig) -> int:
         return n_envs(cfg)
 
-    def wrap_env(self, cfg: Config, env: gym.Env) -> gym.Env:
+    def wrap_env(self, cfg: TrainConfig, env: gym.Env) -> gym.Env:
         return wrap_env(cfg, env)
 
-    def build(self, cfg: Config, vec_env: VecEnv) -> PPO:
+    def build(self, cfg: TrainConfig, vec_env: VecEnv) -> PPO:
         return build_model(cfg, vec_env)
 
-    def train_epoch(self, model: PPO, vec_env: VecEnv, cfg: Config, epoch: int) -> Row | None:
+    def train_epoch(self, model: PPO, vec_env: VecEnv, cfg: TrainConfig, epoch: int) -> Row | None:
         return train_epoch(model, vec_env, cfg, epoch)
 
-    def evaluate(self, model: PPO, vec_env: VecEnv, cfg: Config) -> dict[str, float]:
+    def evaluate(self, model: PPO, vec_env: VecEnv, cfg: TrainConfig) -> dict[str, float]:
         return evaluate_model(model, vec_env, cfg)
 
     def finalize(self, model: PPO) -> None:
@@ -349,7 +344,9 @@ class PPOLearner:
     def save(self, model: PPO, path: Path) -> None:
         model.save(path)
 
-    def load(self, path: Path, vec_env: VecEnv | None = None, cfg: Config | None = None) -> PPO:
+    def load(
+        self, path: Path, vec_env: VecEnv | None = None, cfg: TrainConfig | None = None
+    ) -> PPO:
         return load_model(path, vec_env, cfg)
 
 

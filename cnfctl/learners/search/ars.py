@@ -17,7 +17,7 @@ what is searched (``search``: the policy's parameter vector, :class:`~cnfctl.lea
 means.MeanPolicy`). The directions are drawn from torch's generator, as sb3-contrib's ARS drew
 them (the committed runs' curves). The loop around it (rollouts, epochs, selection, saving):
 :mod:`cnfctl.learners.search.loop`; the check of ``algo.*`` (before torch is imported):
-:mod:`cnfctl.learners.search.ars_config`.
+:class:`cnfctl.schema.ARSSettings`.
 """
 
 from __future__ import annotations
@@ -29,11 +29,9 @@ import numpy as np
 import torch
 
 from cnfctl.core.axis_scale import is_axis_scale
-from cnfctl.learners.base import Config
-from cnfctl.learners.search import ars_config
-from cnfctl.learners.search.config import updates_per_epoch
-from cnfctl.learners.search.loop import Asked, SearchLearner, SearchModel
+from cnfctl.learners.search.loop import Asked, SearchLearner, SearchModel, updates_per_epoch
 from cnfctl.learners.search.strata import centered_ranks
+from cnfctl.schema import TrainConfig
 
 
 @dataclass
@@ -50,17 +48,17 @@ class ARS:
     warm_updates: int  # the first updates that move only the per-axis scale
 
     @classmethod
-    def from_config(cls, cfg: Config) -> ARS:
-        a = cfg["algo"]
+    def from_config(cls, cfg: TrainConfig) -> ARS:
+        a = cfg.algo
         return cls(
-            n_delta=int(a["n_delta"]),
-            n_top=int(a["n_top"]),
-            learning_rate=float(a["learning_rate"]),
-            lr_final=float(a["lr_final"]),
-            delta_std=float(a["delta_std"]),
-            delta_std_final=float(a["delta_std_final"]),
-            fitness=str(a["fitness"]),
-            warm_updates=int(a["warm_start_epochs"]) * updates_per_epoch(cfg),
+            n_delta=a.n_delta,
+            n_top=a.n_top,
+            learning_rate=float(a.learning_rate),
+            lr_final=float(a.lr_final),
+            delta_std=float(a.delta_std),
+            delta_std_final=float(a.delta_std_final),
+            fitness=a.fitness,
+            warm_updates=a.warm_start_epochs * updates_per_epoch(cfg),
         )
 
     def ask(self, model: SearchModel, progress: float) -> Asked:
@@ -125,4 +123,4 @@ def _axis_mask(policy: Any) -> torch.Tensor:
     return torch.cat(mask)
 
 
-LEARNER = SearchLearner("ars", ars_config.validate, ARS.from_config)
+LEARNER = SearchLearner("ars", ARS.from_config)

@@ -10,7 +10,7 @@ Everything else is the loop's (:mod:`cnfctl.learners.search.loop`): the policy, 
 population mean, the start seeds (``algo.starts``; ``shared`` is the natural choice, all
 candidates ranked on the same starts), the budget, ``algo.select``, checkpoints and resume (the
 CMA-ES state is saved as the fitness of every generation, :meth:`CMA.restore` replays them). The
-check of ``algo.*`` (before torch is imported): :mod:`cnfctl.learners.search.cma_config`.
+check of ``algo.*`` (before torch is imported): :class:`cnfctl.schema.CMASettings`.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from cnfctl.learners.base import Config
-from cnfctl.learners.search import cma_config, model_zip
+from cnfctl.learners.search import model_zip
 from cnfctl.learners.search.loop import Asked, SearchLearner, SearchModel
+from cnfctl.schema import TrainConfig
 
 
 class SeededNormal:
@@ -59,11 +59,9 @@ class CMA:
     history: list[list[float]] | None = field(default_factory=list)
 
     @classmethod
-    def from_config(cls, cfg: Config) -> CMA:
-        a = cfg["algo"]
-        return cls(
-            2 * int(a["n_delta"]), float(a["delta_std"]), bool(a["diagonal"]), int(cfg["seed"])
-        )
+    def from_config(cls, cfg: TrainConfig) -> CMA:
+        a = cfg.algo
+        return cls(2 * a.n_delta, float(a.delta_std), a.diagonal, cfg.seed)
 
     def ask(self, model: SearchModel, progress: float) -> Asked:  # noqa: ARG002
         if self.es is None:
@@ -126,7 +124,6 @@ class CMA:
 
 LEARNER = SearchLearner(
     "cma",
-    cma_config.validate,
     CMA.from_config,
     dict(model_zip.JSON_COPIES),  # the selection and the CMA-ES state
 )

@@ -23,8 +23,8 @@ no update but each evaluates one of the latest snapshots on the epoch's episodes
 starts (the same for every snapshot, disjoint from the evaluation starts and Table I's); the run
 reports the snapshot with the best validation success (then return). Those episodes are part of
 the budget. The shared configuration (``algo.n_delta``, ``episodes_per_direction``, ``starts``,
-``select``, ``search``) is checked by :mod:`cnfctl.learners.search.config`; what a model.zip
-holds: :mod:`cnfctl.learners.search.model_zip`.
+``select``, ``search``) is typed and checked by :class:`cnfctl.schema.SearchSettings`; what a
+model.zip holds: :mod:`cnfctl.learners.search.model_zip`.
 """
 
 from __future__ import annotations
@@ -42,12 +42,12 @@ import torch
 from cnfctl import trust
 from cnfctl.envs.workers import each, reset_from
 from cnfctl.learners import safe_load
-from cnfctl.learners.base import Config, Row
+from cnfctl.learners.base import Row
 from cnfctl.learners.epochs import epoch_seed
 from cnfctl.learners.search import model_zip
-from cnfctl.learners.search.config import episodes_per_update, updates_per_epoch, validation_epochs
 from cnfctl.learners.search.strata import stratified_seeds, validation_seeds
 from cnfctl.learners.stop import STOP
+from cnfctl.schema import TrainConfig
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -113,11 +113,10 @@ class SearchModel:
         policy_kwargs: dict[str, Any],
         env: Any,
         strategy: Strategy | None,
-        cfg: Config | None,
+        cfg: TrainConfig | None,
     ) -> None:
         from cnfctl.learners.search.population import PopulationMean
 
-        a = cfg["algo"] if cfg is not None else {}
         self.policy, self.policy_kwargs = policy, policy_kwargs
         self.env, self.strategy = env, strategy
         params = list(policy.parameters())
@@ -125,10 +124,11 @@ class SearchModel:
             torch.nn.utils.parameters_to_vector(params).detach() if params else torch.zeros(0)
         )
         self.population = PopulationMean(policy.mean, policy.searched())
-        self.run_seed = int(cfg["seed"]) if cfg is not None else 0
-        self.n_delta = int(a.get("n_delta", 0))
-        self.episodes = int(a.get("episodes_per_direction", 1))
-        self.starts = str(a.get("starts", "paired"))
+        a = None if cfg is None else cfg.algo  # None: a model played without its run's config
+        self.run_seed = 0 if cfg is None else cfg.seed
+        self.n_delta = 0 if a is None else a.n_delta
+        self.episodes = 1 if a is None else a.episodes_per_direction
+        self.starts = "paired" if a is None else a.starts
         self.num_timesteps = 0
         self.n_updates = 0
         self.selection: dict[str, Any] | None = None
@@ -160,14 +160,14 @@ class SearchModel:
         model_zip.save(self, path)
 
 
-def build(cfg: Config, vec_env: VecEnv, strategy: Strategy | None) -> SearchModel:
+def build(cfg: TrainConfig, vec_env: VecEnv, strategy: Strategy | None) -> SearchModel:
     """A fresh model of the run's policy with ``strategy``, the random generators seeded by
     ``seed`` first (python, numpy, torch, as SB3 seeds them, then the spaces and ``vec_env``)."""
     from stable_baselines3.common.utils import set_random_seed
 
     from cnfctl.learners.policies.means import MeanPolicy
 
-    seed = int(cfg["seed"])
+    seed = cfg.seed
     set_random_seed(seed)
     vec_env.action_space.seed(seed)
     vec_env.seed(seed)
@@ -176,29 +176,29 @@ def build(cfg: Config, vec_env: VecEnv, strategy: Strategy | None) -> SearchMode
     return SearchModel(policy, kwargs, vec_env, strategy, cfg)
 
 
-def policy_kwargs(cfg: Config) -> dict[str, Any]:
+def policy_kwargs(cfg: TrainConfig) -> dict[str, Any]:
     """Keyword arguments of :class:`~cnfctl.learners.policies.means.MeanPolicy` from
     ``policy.*``, ``flow.*``, ``controller.*``, ``algo.normalize_observations`` and
     ``algo.search``."""
     from cnfctl.learners.policies.means import CNFSpec
 
-    kind, a = cfg["policy"]["kind"], cfg["algo"]
+    kind, a = cfg.policy.kind, cfg.algo
     base = {
         "kind": kind,
-        "normalize_observations": bool(a["normalize_observations"]),
-        "search": str(a["search"]),
+        "normalize_observations": a.normalize_observations,
+        "search": a.search,
     }
     if kind == "mlp":
         return {
             **base,
-            "net_arch": [int(w) for w in cfg["policy"]["net_arch"]],
-            "activation": str(cfg["policy"]["activation"]),
+            "net_arch": [int(w) for w in cfg.policy.net_arch],
+            "activation": cfg.policy.activation,
         }
     return {**base, **CNFSpec.from_config(cfg).kwargs()}
 
 
 def load(
-    path: Path, vec_env: VecEnv | None, cfg: Config | None, strategy: Strategy | None
+    path: Path, vec_env: VecEnv | None, cfg: TrainConfig | None, strategy: Strategy | None
 ) -> SearchModel:
     """A saved model (``model.zip``, also of an older cnfctl) on the CPU: rebuilt from the run's
     config ``cfg`` and the zip's tensors, counters and JSON state, nothing unpickled; with
@@ -351,14 +351,11 @@ def rollout(envs: list[Any], act: Any, seeds: list[int], stop: Any = None) -> Ro
 # ----------------------------------------------------------------------------- epochs
 
 
-def run_epoch(model: SearchModel, cfg: Config, epoch: int, stop: Any) -> Row | None:
+def run_epoch(model: SearchModel, cfg: TrainConfig, epoch: int, stop: Any) -> Row | None:
     """Epoch ``epoch`` (1-based): its updates (or, in the last ``select_epochs``, one snapshot's
     validation); the epoch's metrics row (None if stopped, and the model as it was)."""
-    budget = (
-        int(cfg["train"]["epochs"])
-        * int(cfg["train"]["episodes_per_epoch"])
-        * int(cfg["env"]["horizon"])
-    )
+    t = cfg.train
+    budget = t.epochs * t.episodes_per_epoch * cfg.env.horizon
     before = (
         model.weights.clone(),
         {k: v.clone() for k, v in model.policy.state_dict().items()},
@@ -371,7 +368,7 @@ def run_epoch(model: SearchModel, cfg: Config, epoch: int, stop: Any) -> Row | N
     steps0 = model.num_timesteps
     t0 = time.perf_counter()
     try:
-        if epoch > int(cfg["train"]["epochs"]) - validation_epochs(cfg):
+        if epoch > t.epochs - cfg.algo.validation_epochs():
             row = _validation_epoch(model, cfg, epoch)
         else:
             for _ in range(updates_per_epoch(cfg)):
@@ -413,28 +410,28 @@ def _epoch_row(model: SearchModel, epoch: int, episodes: list[dict[str, float]])
     return row
 
 
-def _keep_snapshot(model: SearchModel, cfg: Config, epoch: int) -> None:
+def _keep_snapshot(model: SearchModel, cfg: TrainConfig, epoch: int) -> None:
     """``select=best``: keep the search point every ``snapshot_every`` epochs (the latest
     ``select_epochs`` of them)."""
-    n = validation_epochs(cfg)
-    if n == 0 or epoch % int(cfg["algo"]["snapshot_every"]):
+    n = cfg.algo.validation_epochs()
+    if n == 0 or epoch % cfg.algo.snapshot_every:
         return
     selection = model.selection or {}
     snapshots = [*selection.get("snapshots", []), (epoch, model.weights.clone())][-n:]
     model.selection = {**selection, "snapshots": snapshots}
 
 
-def _validation_epoch(model: SearchModel, cfg: Config, epoch: int) -> Row:
+def _validation_epoch(model: SearchModel, cfg: TrainConfig, epoch: int) -> Row:
     """One of the last ``select_epochs`` epochs: the next snapshot on the validation starts;
     the best so far (validation success, then return) becomes the reported parameters."""
     selection = dict(model.selection or {})
-    k = epoch - (int(cfg["train"]["epochs"]) - validation_epochs(cfg)) - 1
+    k = epoch - (cfg.train.epochs - cfg.algo.validation_epochs()) - 1
     snap_epoch, weights = selection["snapshots"][k]
-    n = int(cfg["train"]["episodes_per_epoch"])
+    n = cfg.train.episodes_per_epoch
     out = rollout(
         model.env.envs[:n],
         model.act(weights.double().numpy()[None], n),
-        validation_seeds(cfg["algo"]["validation_starts"], VALIDATION_SEED, n),
+        validation_seeds(cfg.algo.validation_starts, VALIDATION_SEED, n),
         model.stop,
     )
     model.num_timesteps += out.steps
@@ -474,13 +471,11 @@ def evaluate(
     return rollout(envs[:episodes], model.act(w, episodes), [seed0 + j for j in range(episodes)])
 
 
-def evaluate_model(model: SearchModel, vec_env: VecEnv, cfg: Config) -> dict[str, float]:
+def evaluate_model(model: SearchModel, vec_env: VecEnv, cfg: TrainConfig) -> dict[str, float]:
     """Deterministic evaluation of the parameters the run would report now
     (:func:`reported_weights`) on the ``train.eval_episodes`` evaluation starts."""
-    t = cfg["train"]
-    out = evaluate(
-        model, vec_env.envs, int(t["eval_episodes"]), int(t["eval_seed"]), reported_weights(model)
-    )
+    t = cfg.train
+    out = evaluate(model, vec_env.envs, t.eval_episodes, t.eval_seed, reported_weights(model))
     return {
         "eval_success_rate": float(np.mean([e["success"] for e in out.episodes])),
         "eval_return": float(np.mean(out.returns)),
@@ -491,40 +486,42 @@ def evaluate_model(model: SearchModel, vec_env: VecEnv, cfg: Config) -> dict[str
 # ----------------------------------------------------------------------------- the learner
 
 
-def n_envs(cfg: Config) -> int:
+def n_envs(cfg: TrainConfig) -> int:
     """Environments a search steps in lockstep: one per episode of an update (and at least
     ``train.eval_episodes`` for the evaluation)."""
-    return max(episodes_per_update(cfg), int(cfg["train"]["eval_episodes"]))
+    return max(cfg.algo.episodes_per_update(), cfg.train.eval_episodes)
+
+
+def updates_per_epoch(cfg: TrainConfig) -> int:
+    """The updates of one training epoch: ``train.episodes_per_epoch`` over the episodes of one
+    update (:meth:`~cnfctl.schema.SearchSettings.episodes_per_update`)."""
+    return cfg.train.episodes_per_epoch // cfg.algo.episodes_per_update()
 
 
 @dataclass(frozen=True)
 class SearchLearner:
     """The :class:`~cnfctl.learners.base.Learner` of a parameter-space search: this module's
-    loop with the update rule ``strategy(cfg)``; ``check`` is its torch-free config check."""
+    loop with the update rule ``strategy(cfg)``."""
 
     name: str
-    check: Callable[[Config], None]
-    strategy: Callable[[Config], Strategy]
+    strategy: Callable[[TrainConfig], Strategy]
     #: resuming needs the selection (and the strategy's state): saved as JSON, not a pickle
     resume_state: dict[str, str] = field(
         default_factory=lambda: {"selection": model_zip.JSON_COPIES["selection"]}
     )
 
-    def validate(self, cfg: Config) -> None:
-        self.check(cfg)
-
-    def n_envs(self, cfg: Config) -> int:
+    def n_envs(self, cfg: TrainConfig) -> int:
         return n_envs(cfg)
 
-    def wrap_env(self, cfg: Config, env: gym.Env) -> gym.Env:  # noqa: ARG002
+    def wrap_env(self, cfg: TrainConfig, env: gym.Env) -> gym.Env:  # noqa: ARG002
         """A search sums the rewards of whole episodes: the env as it is."""
         return env
 
-    def build(self, cfg: Config, vec_env: VecEnv) -> SearchModel:
+    def build(self, cfg: TrainConfig, vec_env: VecEnv) -> SearchModel:
         return build(cfg, vec_env, self.strategy(cfg))
 
     def load(
-        self, path: Path, vec_env: VecEnv | None = None, cfg: Config | None = None
+        self, path: Path, vec_env: VecEnv | None = None, cfg: TrainConfig | None = None
     ) -> SearchModel:
         return load(Path(path), vec_env, cfg, None if cfg is None else self.strategy(cfg))
 
@@ -532,13 +529,13 @@ class SearchLearner:
         self,
         model: SearchModel,
         vec_env: VecEnv,
-        cfg: Config,
+        cfg: TrainConfig,
         epoch: int,  # noqa: ARG002
     ) -> Row | None:
         """Epoch ``epoch`` (1-based, :func:`run_epoch`), stoppable by a signal."""
         return run_epoch(model, cfg, epoch, STOP.requested)
 
-    def evaluate(self, model: SearchModel, vec_env: VecEnv, cfg: Config) -> dict[str, float]:
+    def evaluate(self, model: SearchModel, vec_env: VecEnv, cfg: TrainConfig) -> dict[str, float]:
         return evaluate_model(model, vec_env, cfg)
 
     def finalize(self, model: SearchModel) -> None:
