@@ -72,9 +72,10 @@ class Job:
     """A model and its envs, trained epoch by epoch (the code path of `cnfctl train`)."""
 
     def __init__(self, cfg: dict) -> None:
-        self.cfg, self.algo = cfg, learner(cfg)
-        self.vec_env = make_vec_env(cfg)
-        self.model = self.algo.build(cfg, self.vec_env)
+        self.cfg = parse(cfg)  # the learners read the typed config
+        self.algo = learner(self.cfg)
+        self.vec_env = make_vec_env(self.cfg)
+        self.model = self.algo.build(self.cfg, self.vec_env)
         self.epoch, self.rates, self.bare = 0, [], []
 
     def epoch_rate(self) -> float:

@@ -35,15 +35,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from omegaconf import OmegaConf
 
-from cnfctl.config import compose
+from cnfctl.config import completed, compose
 from cnfctl.learners import registry
 from cnfctl.learners.loop import make_vec_env
 from cnfctl.learners.ppo import ppo
 from cnfctl.learners.search import ars
 from cnfctl.runs import RunFolder
-from cnfctl.schema import parse
+from cnfctl.schema import TrainConfig, parse
 
 GAINS = "flow.axis_gains=[1000,1000,150]"
 PARAMETRIZATIONS = {
@@ -85,20 +84,18 @@ def score_gradient(
     return torch.cat([g.flatten() for g in grads]).numpy()
 
 
-def config(overrides: list[str]) -> dict:
-    """The resolved training config of ``overrides`` on the paper's setting (PPO), checked as
+def config(overrides: list[str]) -> TrainConfig:
+    """The typed training config of ``overrides`` on the paper's setting (PPO), checked as
     training does."""
-    cfg = OmegaConf.to_container(compose("train", ["+experiment=paper", *overrides]), resolve=True)
-    parse(cfg)
-    return cfg
+    return parse(compose("train", ["+experiment=paper", *overrides]))
 
 
-def rollout(model, vec_env, cfg: dict, epoch: int, noise_seed: int | None = None):
+def rollout(model, vec_env, cfg: TrainConfig, epoch: int, noise_seed: int | None = None):
     """Epoch ``epoch``'s rollout (training's starts) into ``model.rollout_buffer``, no update;
     ``noise_seed``: reseed torch first (common random numbers)."""
     if noise_seed is not None:
         torch.manual_seed(noise_seed)
-    ppo._reset_for_epoch(model, vec_env, cfg["seed"], epoch)
+    ppo._reset_for_epoch(model, vec_env, cfg.seed, epoch)
     _, callback = model._setup_learn(model.n_steps * vec_env.num_envs, None, False)
     model.collect_rollouts(vec_env, callback, model.rollout_buffer, model.n_steps)
     return model.rollout_buffer
@@ -117,7 +114,7 @@ def estimates(model, buffer, params: list[torch.Tensor]) -> dict[str, np.ndarray
     }
 
 
-def mean_return(model, vec_env, cfg: dict, epochs: int) -> np.ndarray:
+def mean_return(model, vec_env, cfg: TrainConfig, epochs: int) -> np.ndarray:
     """Episode returns of the stochastic policy over epochs 1..``epochs`` (fixed noise seeds)."""
     return np.concatenate(
         [rollout(model, vec_env, cfg, e, noise_seed=e).rewards.sum(0) for e in range(1, epochs + 1)]
@@ -157,7 +154,7 @@ def axis_directions(model) -> tuple[torch.Tensor, list[torch.Tensor], np.ndarray
 def ars_delta(model) -> torch.Tensor:
     """Δ = w_trained − w_start of ``RUN`` on the PPO policy's searched parameters; the policy is
     set to w_start. w_start is rebuilt as the ARS run began (its config, its seed)."""
-    run_cfg = OmegaConf.to_container(OmegaConf.load(RunFolder(RUN).config), resolve=True)
+    run_cfg = parse(completed(RunFolder(RUN).read_config()))
     start = ars.LEARNER.build(run_cfg, model.env).policy.mean.state_dict()
     trained = registry.load_policy(RunFolder(RUN).model, "ars").policy.mean.state_dict()
     names = [n for n, p in model.policy.action_net.named_parameters() if p.requires_grad]

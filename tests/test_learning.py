@@ -25,11 +25,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from omegaconf import OmegaConf
 
 from cnfctl.config import compose
 from cnfctl.envs import factory
 from cnfctl.learners import registry
+from cnfctl.schema import TrainConfig, parse
 
 #: The error's scale [m] (errors are drawn from U(-S, S) per axis) and the force-to-displacement
 #: gain g [m/N] with 2 g k = 1/4 at the default stiffness k = 100 N/m (conf/controller/).
@@ -91,7 +91,7 @@ BUDGETS = {
 }
 
 
-def config(name: str, seed: int = 0, epochs: int | None = None) -> dict[str, Any]:
+def config(name: str, seed: int = 0, epochs: int | None = None) -> TrainConfig:
     overrides, budget = BUDGETS[name]
     epochs = budget if epochs is None else epochs
     cfg = compose(
@@ -108,7 +108,7 @@ def config(name: str, seed: int = 0, epochs: int | None = None) -> dict[str, Any
             *overrides,
         ],
     )
-    return OmegaConf.to_container(cfg, resolve=True)
+    return parse(cfg)
 
 
 def log_scales(model: Any) -> np.ndarray:
@@ -133,7 +133,7 @@ def learn(name: str, seed: int = 0, epochs: int | None = None) -> dict[str, Any]
         model = learner.build(cfg, vec_env)
         before = learner.evaluate(model, vec_env, cfg)["eval_return"]
         a0 = log_scales(model)
-        for epoch in range(1, int(cfg["train"]["epochs"]) + 1):
+        for epoch in range(1, cfg.train.epochs + 1):
             assert learner.train_epoch(model, vec_env, cfg, epoch) is not None
         learner.finalize(model)
         after = learner.evaluate(model, vec_env, cfg)["eval_return"]
