@@ -62,14 +62,32 @@ def first_difference(
     'algo.lr: 1 -> 2'
     >>> first_difference({"a": 1}, {"b": 1}, common_only=False)
     "a: 1 -> '(unset)'"
+
+    A number is compared by its value: a saved ``[1000, 150]`` is the typed config's
+    ``[1000.0, 150.0]`` (the schema types a list of floats).
+
+    >>> first_difference({"k": [1000, 150], "x": 2}, {"k": [1000.0, 150.0], "x": 2.0})
+    ''
     """
     a, b = comparable(have, ignore), comparable(want, ignore)
     keys = set(a) & set(b) if common_only else set(a) | set(b)
     for key in sorted(keys):
         old, new = a.get(key, "(unset)"), b.get(key, "(unset)")
-        if old != new:
+        if old != new and _values(old) != _values(new):
             return f"{key}: {old!r} -> {new!r}"
     return ""
+
+
+def _values(flat: Any) -> Any:
+    """A flattened value as it compares: a list (flattened to its text) as the list."""
+    import ast
+
+    if isinstance(flat, str) and flat.startswith("["):
+        try:
+            return ast.literal_eval(flat)
+        except (ValueError, SyntaxError):
+            return flat
+    return flat
 
 
 def without_machine_keys(cfg: Mapping[str, Any]) -> dict[str, Any]:

@@ -73,9 +73,10 @@ def test_the_rollout_gif_from_memory_is_that_of_the_saved_model(
 
     from cnfctl.experiments.launch.artifacts import rollout_gif
     from cnfctl.runs import RunFolder
+    from cnfctl.schema import parse
 
     run = RunFolder(learner_runs[1][name])
-    cfg = run.read_config()
+    cfg = parse(run.read_config())
     threads = torch.get_num_threads()
     torch.set_num_threads(int(cfg["train"]["torch_threads"]))  # as in the job
     try:

@@ -35,7 +35,7 @@ def stub_slurm(tmp_path, monkeypatch):
     slurm.sacct_works.cache_clear()
 
 
-def launcher(**kw) -> dict:
+def launcher(**kw):
     base = {
         "name": "slurm",
         "cluster": "slurm",
@@ -48,7 +48,9 @@ def launcher(**kw) -> dict:
         "signal_delay_s": 90,
         "max_timeouts": 3,
     }
-    return {**base, **kw}
+    from cnfctl.experiments.launch.launchers import launcher_settings
+
+    return launcher_settings({**base, **kw})
 
 
 def test_python_is_the_batch_script_and_gets_usr2_before_the_time_limit(stub_slurm):

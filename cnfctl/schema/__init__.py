@@ -46,6 +46,7 @@ __all__ = [
     "as_dict",
     "parse",
     "register",
+    "settings_of",
 ]
 
 #: The schema of each learner's settings, by ``algo.name`` (conf/algo/NAME.yaml names it in its
@@ -69,8 +70,8 @@ def register() -> None:
 
 def parse(cfg: Any) -> TrainConfig:
     """The typed, checked training config of a composed config or of a run's saved config (a
-    plain mapping), a one-line ConfigError at the first problem."""
-    typed = typed_config(cfg)
+    plain mapping, or one typed already), a one-line ConfigError at the first problem."""
+    typed = cfg if isinstance(cfg, TrainConfig) else typed_config(cfg)
     typed.check()
     return typed
 
@@ -108,8 +109,29 @@ def _schema_error(exc: Any) -> str:
     return f"{key}={value!r}: {first_line(exc)}" if key else first_line(exc)
 
 
+def settings_of(schema: type, data: Any, prefix: str = "") -> Any:
+    """``data`` (a mapping or DictConfig) as a ``schema`` object: types checked (a one-line
+    ConfigError naming ``<prefix><key>``), ranges not yet (:func:`~cnfctl.schema.fields.
+    check_fields`). Settings typed already are returned as they are."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    if isinstance(data, schema):
+        return data
+    try:
+        typed = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(schema), data))
+    except OmegaConfBaseException as exc:
+        line = _schema_error(exc)
+        raise ConfigError(prefix + line if "=" in line.split(" ")[0] else line) from None
+    return typed
+
+
 def as_dict(settings: Any) -> dict[str, Any]:
-    """Typed settings as plain dicts and lists (for config.yaml, MLflow params, JSON)."""
+    """Typed settings as plain dicts and lists (for config.yaml, MLflow params, JSON); a
+    training config without ``presets`` (composition drops it), as a run's config.yaml is."""
     import dataclasses
 
-    return dataclasses.asdict(settings)
+    data = dataclasses.asdict(settings)
+    if isinstance(settings, TrainConfig) and data.get("presets") is None:
+        data.pop("presets", None)
+    return data

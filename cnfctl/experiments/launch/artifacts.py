@@ -35,24 +35,25 @@ from cnfctl.experiments.drawing.overlay import Overlay
 from cnfctl.learners.heldout import rollout
 from cnfctl.outputs import write_gif
 from cnfctl.runs import RunFolder
+from cnfctl.schema import TrainConfig
 
 #: Frame rate of ``rollout.gif`` [frames/s].
 GIF_FPS = 4
 
 
-def distinguishing(run_name: str, cfg: dict[str, Any]) -> str:
+def distinguishing(run_name: str, cfg: TrainConfig) -> str:
     """The words of a run's MLflow name (:func:`cnfctl.experiments.launch.sweep.run_name`) that the
     figure's title does not already say: the policy, the learner and the seed left out.
 
-    >>> cfg = {"policy": {"name": "cnf_ti"}, "algo": {"name": "ppo"}, "seed": 0}
-    >>> distinguishing("cnf_ti ppo s0 train.epochs=3 env.horizon=50", cfg)
+    >>> from cnfctl.experiments.launch.naming import example
+    >>> distinguishing("cnf_ti ppo s0 train.epochs=3 env.horizon=50", example())
     'train.epochs=3  env.horizon=50'
     """
-    known = {str(cfg["policy"]["name"]), str(cfg["algo"]["name"]), f"s{cfg['seed']}"}
+    known = {cfg.policy.name, cfg.algo.name, f"s{cfg.seed}"}
     return "  ".join(w for w in run_name.split() if w not in known)
 
 
-def learning_curve(cfg: dict[str, Any], folder: Path, run_name: str = "") -> Path:
+def learning_curve(cfg: TrainConfig, folder: Path, run_name: str = "") -> Path:
     """``learning_curve.png`` of the run folder ``folder`` (which holds ``metrics.csv``)."""
     run = RunFolder(folder)
     rec, path = run.record(), run.curve
@@ -60,22 +61,22 @@ def learning_curve(cfg: dict[str, Any], folder: Path, run_name: str = "") -> Pat
     return path
 
 
-def rollout_gif(cfg: dict[str, Any], model: Any, path: Path) -> Path:
+def rollout_gif(cfg: TrainConfig, model: Any, path: Path) -> Path:
     """``rollout.gif`` at ``path``: ``model``'s first evaluation episode in ``train.gif_frames``
     annotated frames (the start, evenly spaced steps, the end). ``model`` is anything with
     ``predict(obs, deterministic=True)``: the final model in memory, or the same model loaded
     from its ``model.zip`` (the same GIF, byte for byte)."""
-    env = Overlay(make_env(cfg["env"], render=True))
-    every = math.ceil(int(cfg["env"]["horizon"]) / max(1, int(cfg["train"]["gif_frames"]) - 1))
+    env = Overlay(make_env(cfg.env, render=True))
+    every = math.ceil(cfg.env.horizon / max(1, cfg.train.gif_frames - 1))
     frames: list[np.ndarray] = []
     try:
-        rollout(model, env, int(cfg["train"]["eval_seed"]), 0.0, frames, every)
+        rollout(model, env, cfg.train.eval_seed, 0.0, frames, every)
     finally:
         env.close()
     return write_gif(path, frames, GIF_FPS)
 
 
-def write_run_artifacts(cfg: dict[str, Any], run_id: str, folder: Path) -> list[Path]:
+def write_run_artifacts(cfg: TrainConfig, run_id: str, folder: Path) -> list[Path]:
     """The learning curve of a finished run, written into its folder and logged as an artifact
     of ``run_id``; returns the files written (its ``rollout.gif`` the job has drawn already)."""
     run = tracking.get_run(run_id)

@@ -1,7 +1,8 @@
 """One training run as a job: :func:`train_one` is what every launcher runs (docs/experiments.md).
 
-``train_one(cfg, run_id)`` takes a resolved config (a plain dict, e.g. from
-``cnfctl.config.compose("train", overrides)``) and the id of a tracked run that already exists
+``train_one(cfg, run_id)`` takes a training config (a :class:`~cnfctl.schema.TrainConfig`, or
+a composed or saved config, parsed here once: :func:`cnfctl.schema.parse`) and the id of a
+tracked run that already exists
 (:mod:`cnfctl.experiments.launch.sweep` creates it), trains (:func:`cnfctl.learners.loop.train`),
 and returns a :class:`~cnfctl.learners.loop.RunResult`. It is a plain function of its arguments, so
 the serial, local and Slurm launchers run the same code, and a test can call it directly.
@@ -36,7 +37,7 @@ from cnfctl.learners.events import Checkpointed, Event, Finished, Started
 from cnfctl.learners.loop import OnEpoch, RunResult, set_up_process, train
 from cnfctl.learners.stop import STOP, graceful_stop
 from cnfctl.runs import RunFolder
-from cnfctl.schema import parse
+from cnfctl.schema import TrainConfig, parse
 
 __all__ = ["TrackingSink", "train_one"]
 
@@ -117,7 +118,7 @@ def why_unreachable(exc: BaseException) -> str:
 
 
 def train_one(
-    cfg: dict[str, Any],
+    cfg: TrainConfig | Any,
     run_id: str,
     position: int | None = None,
     on_epoch: OnEpoch | None = None,
@@ -131,16 +132,16 @@ def train_one(
     ``on_epoch`` (optional) is called with a copy of each epoch's metrics row; if it returns True
     the run stops there (checkpoint, status KILLED), e.g. an Optuna trial being pruned.
     """
-    parse(cfg)
+    cfg = parse(cfg)
     folder = RunFolder(runs.run_dir(cfg, run_id))
-    result = RunResult(run_id, str(cfg["policy"]["name"]), int(cfg["seed"]), "FAILED")
+    result = RunResult(run_id, cfg.policy.name, cfg.seed, "FAILED")
     result.run_dir = str(folder.path)
-    uri = cfg["tracking"]["uri"]
+    uri = cfg.tracking.uri
     if not tracking.store_exists(uri):  # the launcher created it: it was deleted since
         raise tracking.TrackingError(
             f"the tracking store {uri} does not exist (deleted?); run {run_id} not started"
         )
-    tracking.configure(*tracking.settings(cfg["tracking"]))
+    tracking.configure(uri, cfg.tracking.artifact_root, cfg.tracking.timeout)
     if STOP.requested() and STOP.requeue:  # requeued before it started: nothing to save
         result.status, result.message = "REQUEUED", f"{STOP.requeue} before it started"
         _requeued(run_id, result.message)
@@ -183,11 +184,11 @@ def train_one(
     return result
 
 
-def _rollout_gif(cfg: dict[str, Any], run_id: str, folder: RunFolder, model: Any) -> None:
+def _rollout_gif(cfg: TrainConfig, run_id: str, folder: RunFolder, model: Any) -> None:
     """With ``train.gif``: the finished run's ``rollout.gif``, drawn from ``model`` (its final
     model, in memory) and logged to ``run_id``; not once a stop is requested. The run is finished
     and saved by then: a GIF that cannot be drawn is a warning, not a failed run."""
-    if cfg["train"].get("gif", False) and model is not None and not STOP.requested():
+    if cfg.train.gif and model is not None and not STOP.requested():
         from cnfctl.experiments.launch.artifacts import rollout_gif  # the figures: only once drawn
 
         try:

@@ -9,7 +9,9 @@
   worker that dies ends its run FAILED.
 - :func:`map_calls` fans out plain picklable calls the same ways (the cells of
   ``cnfctl eval-offsets``, the trials of ``cnfctl tune``).
-- :func:`validate_launcher` checks the ``launcher`` group.
+- :func:`validate_launcher` checks the ``launcher`` group (its fields and keys:
+  :class:`~cnfctl.schema.LauncherSettings`; then what needs the machine: Slurm's commands, a
+  submission the cluster accepts).
 """
 
 from __future__ import annotations
@@ -22,63 +24,75 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from cnfctl import runs, tracking
-from cnfctl.errors import ConfigError, is_int, is_number, require, require_choice
+from cnfctl.errors import ConfigError, require, require_choice
 from cnfctl.experiments.launch.job import train_one
 from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP, graceful_stop, install_stop_handlers
+from cnfctl.schema import LauncherSettings, TrainConfig, settings_of
+from cnfctl.schema.fields import check_fields
+from cnfctl.schema.train import LAUNCHERS
 
-__all__ = ["LAUNCHERS", "Job", "map_calls", "run_jobs", "submitit_executor", "validate_launcher"]
-
-LAUNCHERS = ("serial", "local", "slurm")
+__all__ = [
+    "LAUNCHERS",
+    "Job",
+    "launcher_settings",
+    "map_calls",
+    "run_jobs",
+    "submitit_executor",
+    "validate_launcher",
+]
 
 
 @dataclass
 class Job:
-    """One training job: its resolved config, its tracked run and its place in the sweep."""
+    """One training job: its typed config, its tracked run and its place in the sweep."""
 
-    cfg: dict[str, Any]
+    cfg: TrainConfig
     run_id: str
     index: int
     overrides: list[str] = field(default_factory=list)
 
 
-def validate_launcher(launcher: dict[str, Any]) -> None:
-    """Check ``launcher.*`` (one-line :class:`ConfigError`)."""
-    name = launcher.get("name")
-    require_choice("launcher.name", name, LAUNCHERS)
-    jobs = launcher.get("jobs")
-    require(is_int(jobs) and jobs >= 1, f"launcher.jobs={jobs!r} must be a positive integer")
-    most = launcher.get("max_runs", 1)  # the largest sweep (conf/launcher/*.yaml)
-    require(is_int(most) and most >= 1, f"launcher.max_runs={most!r} must be a positive integer")
-    if name == "local":
-        method = launcher.get("start_method")
-        require(
-            method in ("spawn", "forkserver"),
-            f"launcher.start_method={method!r} is not allowed (choose from: spawn, forkserver)",
-        )
-    if name == "slurm":
-        cluster = launcher.get("cluster")
-        require_choice("launcher.cluster", cluster, ("slurm", "local"))
-        for key in ("time", "cpus", "mem_gb", "signal_delay_s"):
-            v = launcher.get(key, 90)
-            require(is_number(v) and v > 0, f"launcher.{key}={v!r} must be a positive number")
-        v = launcher.get("max_timeouts", 3)
-        require(is_int(v) and v >= 0, f"launcher.max_timeouts={v!r} must be an integer >= 0")
-        if cluster == "slurm":
-            require(
-                shutil.which("sbatch") is not None and shutil.which("srun") is not None,
-                "launcher=slurm needs Slurm's sbatch and srun, which are not on PATH "
-                "(launcher.cluster=local runs the same path on this machine)",
-            )
-            from cnfctl.experiments.launch import slurm
+def launcher_settings(launcher: LauncherSettings | Mapping[str, Any]) -> LauncherSettings:
+    """``launcher`` typed: settings as they are; a mapping (a DictConfig, or a dict naming only
+    some keys) over the defaults of its option, ``conf/launcher/<name>.yaml``."""
+    from omegaconf import DictConfig, OmegaConf
 
-            slurm.check_submission(launcher)  # partition, time, cpus, mem the cluster accepts
+    from cnfctl.config import load_defaults
+
+    if isinstance(launcher, LauncherSettings):
+        return launcher
+    given = OmegaConf.to_container(launcher) if isinstance(launcher, DictConfig) else launcher
+    assert isinstance(given, Mapping)
+    require_choice("launcher.name", given.get("name"), LAUNCHERS)
+    data = {**load_defaults(f"launcher/{given['name']}"), **given}
+    return settings_of(LauncherSettings, data, "launcher.")
+
+
+def validate_launcher(launcher: LauncherSettings | Mapping[str, Any]) -> LauncherSettings:
+    """Check ``launcher.*`` (one-line :class:`ConfigError`): its fields and the keys of its
+    option (:meth:`LauncherSettings.check <cnfctl.schema.LauncherSettings.check>`), then, for
+    Slurm, what needs the machine: sbatch and srun on PATH, a submission the cluster accepts.
+    Returns the typed launcher."""
+    launcher = launcher_settings(launcher)
+    check_fields(launcher, "launcher.")
+    launcher.check()
+    if launcher.name == "slurm" and launcher.cluster == "slurm":
+        require(
+            shutil.which("sbatch") is not None and shutil.which("srun") is not None,
+            "launcher=slurm needs Slurm's sbatch and srun, which are not on PATH "
+            "(launcher.cluster=local runs the same path on this machine)",
+        )
+        from cnfctl.experiments.launch import slurm
+
+        slurm.check_submission(launcher)  # partition, time, cpus, mem the cluster accepts
+    return launcher
 
 
 # ----------------------------------------------------------------------------- launchers
@@ -202,7 +216,7 @@ def _watch_launcher(launcher_pid: int) -> None:
     threading.Thread(target=watch, name="cnfctl-watch-launcher", daemon=True).start()
 
 
-def _local_job(cfg: dict[str, Any], run_id: str, desc: str | None = None) -> RunResult:
+def _local_job(cfg: TrainConfig, run_id: str, desc: str | None = None) -> RunResult:
     return _busy_call(train_one, cfg, run_id, position=_WORKER_SLOT, desc=desc)
 
 
@@ -234,14 +248,14 @@ def _signals_ignored() -> Any:
 
 
 def _run_local(
-    jobs: list[Job], launcher: dict[str, Any], progress: SweepProgress
+    jobs: list[Job], launcher: LauncherSettings, progress: SweepProgress
 ) -> list[RunResult]:
     """``launcher.jobs`` spawned worker processes; a stop sets a shared event the workers poll
     (at every env step), so no signal is sent to a worker that may still be starting."""
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    ctx = multiprocessing.get_context(launcher["start_method"])
-    n_workers = min(int(launcher["jobs"]), len(jobs))
+    ctx = multiprocessing.get_context(launcher.start_method)
+    n_workers = min(launcher.jobs, len(jobs))
     counter, stop = ctx.Value("i", 0), ctx.Event()
     results: dict[int, RunResult] = {}
     with (
@@ -279,8 +293,8 @@ def _run_local(
 def _not_started(job: Job) -> RunResult:
     return RunResult(
         run_id=job.run_id,
-        policy=str(job.cfg["policy"]["name"]),
-        seed=int(job.cfg["seed"]),
+        policy=job.cfg.policy.name,
+        seed=job.cfg.seed,
         status="KILLED",
         message="stopped before it started",
         run_dir=str(runs.run_dir(job.cfg, job.run_id)),
@@ -300,15 +314,15 @@ def _crashed(job: Job, message: str, status: str = "FAILED") -> RunResult:
     status = tracking.end_run(job.run_id, status, {"cnfctl.error": message})
     return RunResult(
         run_id=job.run_id,
-        policy=str(job.cfg["policy"]["name"]),
-        seed=int(job.cfg["seed"]),
+        policy=job.cfg.policy.name,
+        seed=job.cfg.seed,
         status=status,
         message=message,
         run_dir=str(runs.run_dir(job.cfg, job.run_id)),
     )
 
 
-def submitit_executor(launcher: dict[str, Any]) -> Any:
+def submitit_executor(launcher: LauncherSettings) -> Any:
     """The submitit executor of ``launcher.*``
     (:func:`~cnfctl.experiments.launch.slurm.executor`)."""
     from cnfctl.experiments.launch import slurm
@@ -317,7 +331,7 @@ def submitit_executor(launcher: dict[str, Any]) -> Any:
 
 
 def _run_slurm(
-    jobs: list[Job], launcher: dict[str, Any], progress: SweepProgress
+    jobs: list[Job], launcher: LauncherSettings, progress: SweepProgress
 ) -> list[RunResult]:
     """One job array (a :class:`~cnfctl.experiments.launch.slurm.TrainJob` per job), watched until
     every job has a result; a stop cancels the jobs (they checkpoint and end KILLED)."""
@@ -334,8 +348,8 @@ def _run_slurm(
             raise ConfigError(f"submitting the jobs failed: {slurm.job_error(exc)}") from None
         slurm.watch(sjobs)
         print(
-            f"submitted {len(sjobs)} job(s) via submitit ({launcher['cluster']}); logs in "
-            f"{launcher['folder']}",
+            f"submitted {len(sjobs)} job(s) via submitit ({launcher.cluster}); logs in "
+            f"{launcher.folder}",
             file=sys.stderr,
         )
         waiting = dict(zip(range(len(jobs)), sjobs, strict=True))
@@ -381,21 +395,23 @@ def _cancel_submitit(job: Any) -> None:
 
 
 def run_jobs(
-    jobs: list[Job], launcher: dict[str, Any], on_result: OnResult | None = None
+    jobs: list[Job], launcher: LauncherSettings, on_result: OnResult | None = None
 ) -> list[RunResult]:
     """Run the jobs with the configured launcher; every launcher calls :func:`train_one`.
 
     ``on_result(job, result)`` is called in this process as each job that ran ends (in the
     order they end); the sweep's progress (:class:`SweepProgress`) is printed meanwhile."""
     progress = SweepProgress(jobs, on_result)
-    if launcher["name"] == "local":
+    if launcher.name == "local":
         return _run_local(jobs, launcher, progress)
-    if launcher["name"] == "slurm":
+    if launcher.name == "slurm":
         return _run_slurm(jobs, launcher, progress)
     return _run_serial(jobs, progress)
 
 
-def map_calls(fn: Any, arg_list: Sequence[tuple], launcher: dict[str, Any]) -> list[Any]:
+def map_calls(
+    fn: Any, arg_list: Sequence[tuple], launcher: LauncherSettings | Mapping[str, Any]
+) -> list[Any]:
     """``[fn(*args) for args in arg_list]`` through a launcher, results in the order of the calls.
 
     For any fan-out of plain picklable calls (e.g. the cells of ``cnfctl eval-offsets``):
@@ -405,26 +421,28 @@ def map_calls(fn: Any, arg_list: Sequence[tuple], launcher: dict[str, Any]) -> l
     An exception in a call is raised here. (Training uses :func:`run_jobs`, with its own stop and
     crash handling.)
     """
-    validate_launcher(launcher)
+    launcher = validate_launcher(launcher)
     calls = [tuple(a) for a in arg_list]
     if not calls:
         return []
-    name = launcher["name"]
-    if name == "serial":
+    if launcher.name == "serial":
         return [fn(*a) for a in calls]
-    if name == "local":
+    if launcher.name == "local":
         from concurrent.futures import ProcessPoolExecutor
 
-        ctx = multiprocessing.get_context(launcher["start_method"])
-        n = min(int(launcher["jobs"]), len(calls))
+        ctx = multiprocessing.get_context(launcher.start_method)
+        n = min(launcher.jobs, len(calls))
         with ProcessPoolExecutor(
             max_workers=n, mp_context=ctx, initializer=_watch_launcher, initargs=(os.getpid(),)
         ) as pool:
             futures = [pool.submit(_busy_call, fn, *a) for a in calls]
             return [f.result() for f in futures]
-    launcher = dict(launcher)
-    launcher["folder"] = str(Path(str(launcher.get("folder") or "runs/submitit")).resolve())
+    import dataclasses
+
     from cnfctl.experiments.launch import slurm
+
+    folder = str(Path(str(launcher.folder or "runs/submitit")).resolve())
+    launcher = dataclasses.replace(launcher, folder=folder)
 
     executor = submitit_executor(launcher)
     sjobs = slurm.watch(executor.map_array(fn, *[list(col) for col in zip(*calls, strict=True)]))

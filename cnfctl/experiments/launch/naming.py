@@ -11,7 +11,11 @@ from collections.abc import Sequence
 from typing import Any
 
 from cnfctl import config_diff, tracking
-from cnfctl.config import GROUP_KEY, PRESET_GROUP, default_choices, group_options
+from cnfctl.config import PRESET_GROUP, default_choices, group_options
+from cnfctl.schema import TrainConfig
+
+#: A sweep point: its overrides and its typed config.
+Point = tuple[Sequence[str], TrainConfig]
 
 #: Overrides that never name a run: where and how it runs, and what the name shows anyway.
 UNNAMED_KEYS = (*config_diff.MACHINE_KEYS, "seed", "experiment", "policy.name")
@@ -44,11 +48,11 @@ def shown_choice(group: str, option: str) -> str:
     return f"{group}={option}"
 
 
-def _label_parts(cfg: dict[str, Any], overrides: Sequence[str]) -> tuple[list[str], list[str]]:
+def _label_parts(cfg: TrainConfig, overrides: Sequence[str]) -> tuple[list[str], list[str]]:
     """(policy, algorithm and non-default groups; value overrides) of :func:`config_label`."""
     defaults = default_choices("train")
-    groups = cfg.get(GROUP_KEY, {})
-    head = [str(cfg["policy"]["name"]), str(cfg["algo"]["name"])]
+    groups = cfg.group or {}
+    head = [cfg.policy.name, cfg.algo.name]
     head += [
         shown_choice(g, str(option))
         for g, option in groups.items()
@@ -62,14 +66,13 @@ def _label_parts(cfg: dict[str, Any], overrides: Sequence[str]) -> tuple[list[st
     return head, tail
 
 
-def config_label(cfg: dict[str, Any], overrides: Sequence[str] = ()) -> str:
+def config_label(cfg: TrainConfig, overrides: Sequence[str] = ()) -> str:
     """What distinguishes a run's configuration, seed aside: the policy's name, the algorithm,
     the group options that are not the defaults of conf/train.yaml (:func:`shown_choice`), and
     the value overrides
     (``overrides``, e.g. ``flow.layers=0``) that are not about the machine.
 
-    >>> cfg = {"policy": {"name": "cnf_ti"}, "algo": {"name": "ppo"}, "seed": 3,
-    ...        "group": {"policy": "cnf_ti", "algo": "ppo", "exploration": "gains"}}
+    >>> cfg = example(seed=3, group={"policy": "cnf_ti", "algo": "ppo", "exploration": "gains"})
     >>> config_label(cfg, ["exploration=gains", "flow.layers=0", "seed=3", "launcher.jobs=2"])
     'cnf_ti ppo gains flow.layers=0'
     >>> run_title(cfg, ["exploration=gains", "flow.layers=0", "seed=3", "train.epochs=20"])
@@ -81,39 +84,38 @@ def config_label(cfg: dict[str, Any], overrides: Sequence[str] = ()) -> str:
     return " ".join(head + tail)
 
 
-def run_title(cfg: dict[str, Any], overrides: Sequence[str] = ()) -> str:
+def run_title(cfg: TrainConfig, overrides: Sequence[str] = ()) -> str:
     """The full name of a training run: :func:`config_label` with the seed after the policy,
     algorithm and groups (``cnf_ti ppo gains s3 flow.layers=0``)."""
     head, tail = _label_parts(cfg, overrides)
-    return " ".join([*head, f"s{cfg['seed']}", *tail])
+    return " ".join([*head, f"s{cfg.seed}", *tail])
 
 
-def run_name(cfg: dict[str, Any], overrides: Sequence[str] = ()) -> str:
+def run_name(cfg: TrainConfig, overrides: Sequence[str] = ()) -> str:
     """The MLflow name of a training run: :func:`run_title` cut to :data:`NAME_LIMIT`."""
     return cut_name(run_title(cfg, overrides))
 
 
-def seeds_text(points: Sequence[tuple[Sequence[str], dict[str, Any]]]) -> str:
+def seeds_text(points: Sequence[Point]) -> str:
     """The seeds of ``points``: ``seed 3``, ``seeds 0,1``, ``seeds 0-9`` (a range of three or more).
 
-    >>> seeds_text([([], {"seed": s}) for s in (2, 0, 1)])
+    >>> seeds_text([([], example(seed=s)) for s in (2, 0, 1)])
     'seeds 0-2'
     """
-    seeds = sorted({int(cfg["seed"]) for _, cfg in points})
+    seeds = sorted({cfg.seed for _, cfg in points})
     contiguous = len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1))
     shown = f"{seeds[0]}-{seeds[-1]}" if contiguous else ",".join(map(str, seeds))
     return f"{'seed' if len(seeds) == 1 else 'seeds'} {shown}"
 
 
-def sweep_title(points: Sequence[tuple[Sequence[str], dict[str, Any]]]) -> str:
+def sweep_title(points: Sequence[Point]) -> str:
     """The full name of a sweep's parent run, what tells it apart first: one configuration is
     its label with the seeds after the policy, algorithm and groups; several are what tells
     them apart, then the seeds, then what they share.
 
-    >>> cfg = {"policy": {"name": "cnf_ti"}, "algo": {"name": "ppo"}, "seed": 0, "group": {}}
-    >>> sweep_title([(["flow.layers=0"], {**cfg, "seed": s}) for s in range(10)])
+    >>> sweep_title([(["flow.layers=0"], example(seed=s)) for s in range(10)])
     'cnf_ti ppo seeds 0-9 flow.layers=0'
-    >>> nn = {**cfg, "policy": {"name": "nn"}}
+    >>> cfg, nn = example(), example(policy="nn")
     >>> sweep_title([(["flow.layers=0"], cfg), (["flow.layers=0"], nn)])
     'cnf_ti | nn · seed 0 · ppo flow.layers=0'
     """
@@ -137,23 +139,20 @@ def distinct_labels_of(labels: Sequence[str]) -> dict[str, str]:
     }
 
 
-def sweep_name(points: Sequence[tuple[Sequence[str], dict[str, Any]]]) -> str:
+def sweep_name(points: Sequence[Point]) -> str:
     """The MLflow name of a sweep's parent run: :func:`sweep_title` cut to :data:`NAME_LIMIT`.
 
-    >>> cfg = {"policy": {"name": "cnf_ti"}, "algo": {"name": "ppo"}, "seed": 0, "group": {}}
-    >>> sweep_name([([], {**cfg, "seed": s}) for s in range(10)])
+    >>> sweep_name([([], example(seed=s)) for s in range(10)])
     'cnf_ti ppo seeds 0-9'
     """
     return cut_name(sweep_title(points))
 
 
-def aggregate_title(
-    label: str, apart: str, points: Sequence[tuple[Sequence[str], dict[str, Any]]]
-) -> str:
+def aggregate_title(label: str, apart: str, points: Sequence[Point]) -> str:
     """The full name of the aggregate run of configuration ``label`` (what tells it apart in
     its sweep: ``apart``) over its ``points``: that first, then its seeds, then the rest.
 
-    >>> aggregate_title("nn ppo train.epochs=2", "nn", [([], {"seed": 0}), ([], {"seed": 1})])
+    >>> aggregate_title("nn ppo train.epochs=2", "nn", [([], example(seed=s)) for s in (0, 1)])
     'nn · seeds 0,1 · ppo train.epochs=2'
     """
     rest = " ".join(w for w in label.split() if w not in apart.split())
@@ -165,24 +164,24 @@ def aggregate_title(
 NAMING_TAGS = ("policy", "algo", "exploration", "preset")
 
 
-def naming_tags(cfg: dict[str, Any]) -> dict[str, str]:
-    """The :data:`NAMING_TAGS` of one resolved config."""
-    groups = cfg.get(GROUP_KEY, {})
+def naming_tags(cfg: TrainConfig) -> dict[str, str]:
+    """The :data:`NAMING_TAGS` of one config."""
+    groups = cfg.group or {}
     return {
-        "policy": str(cfg["policy"]["name"]),
-        "algo": str(cfg["algo"]["name"]),
+        "policy": cfg.policy.name,
+        "algo": cfg.algo.name,
         "exploration": str(groups.get("exploration") or ""),
         "preset": str(groups.get(PRESET_GROUP) or ""),  # conf/experiment/
     }
 
 
-def shared_tags(cfgs: Sequence[dict[str, Any]]) -> dict[str, str]:
+def shared_tags(cfgs: Sequence[TrainConfig]) -> dict[str, str]:
     """The tags of a sweep's parent: each of the :data:`NAMING_TAGS` its configurations share,
     and what they differ in as ``cnfctl.varies`` (``policy: cnf_ti, nn``). A parent of two
     policies carries no ``policy``: it pools none, and the chart view's groups by policy leave
     it out.
 
-    >>> shared_tags([{"policy": {"name": p}, "algo": {"name": "ppo"}} for p in ("cnf_ti", "nn")])
+    >>> shared_tags([example(policy=p) for p in ("cnf_ti", "nn")])
     {'algo': 'ppo', 'exploration': '', 'preset': '', 'cnfctl.varies': 'policy: cnf_ti, nn'}
     """
     tags = [naming_tags(cfg) for cfg in cfgs]
@@ -190,3 +189,16 @@ def shared_tags(cfgs: Sequence[dict[str, Any]]) -> dict[str, str]:
     out = {k: v[0] for k, v in values.items() if len(v) == 1}
     varies = "; ".join(f"{k}: {', '.join(v)}" for k, v in values.items() if len(v) > 1)
     return {**out, "cnfctl.varies": varies} if varies else out
+
+
+def example(policy: str = "cnf_ti", algo: str = "ppo", seed: int = 0, **fields: Any) -> TrainConfig:
+    """A config holding only what names a run (the doctests' example): ``policy.name``,
+    ``algo.name``, ``seed`` and the other top-level ``fields`` (``group``)."""
+    from cnfctl.schema import ALGO_SCHEMAS, PolicySettings
+
+    return TrainConfig(
+        seed=seed,
+        policy=PolicySettings(name=policy),
+        algo=ALGO_SCHEMAS[algo](name=algo),
+        **{"group": {}, **fields},
+    )

@@ -57,6 +57,7 @@ from cnfctl.errors import ConfigError
 from cnfctl.experiments.launch.job import train_one
 from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP, install_stop_handlers
+from cnfctl.schema import LauncherSettings, TrainConfig
 
 __all__ = [
     "SlurmWatcher",
@@ -95,66 +96,66 @@ GONE = "NOT_IN_QUEUE"
 # ----------------------------------------------------------------------------- submission
 
 
-def signal_delay_s(launcher: dict[str, Any]) -> int:
+def signal_delay_s(launcher: LauncherSettings) -> int:
     """Seconds before the time limit at which a job is told to checkpoint and requeue itself:
     ``launcher.signal_delay_s``, at most a quarter of ``launcher.time`` (so that a short time
     limit still leaves the job time to start before the signal comes)."""
-    return max(1, min(int(launcher.get("signal_delay_s", 90)), int(float(launcher["time"]) * 15)))
+    return max(1, min(int(launcher.signal_delay_s or 90), int(float(launcher.time or 0) * 15)))
 
 
-def task_cpus(launcher: dict[str, Any]) -> int:
+def task_cpus(launcher: LauncherSettings) -> int:
     """The cpus a task asks for: ``launcher.cpus``, at least the jobs' ``train.workers``
     (``launcher.workers``; ``auto`` uses ``launcher.cpus``, cnfctl/envs/workers.py).
 
-    >>> task_cpus({"cpus": 1, "workers": 4}), task_cpus({"cpus": 2, "workers": "auto"})
+    >>> task_cpus(LauncherSettings(cpus=1, workers=4)), task_cpus(LauncherSettings(cpus=2))
     (4, 2)
     """
-    workers = launcher.get("workers", "auto")
-    return max(int(launcher["cpus"]), 1 if workers == "auto" else int(workers))
+    workers = launcher.workers or "auto"
+    return max(int(launcher.cpus or 1), 1 if workers == "auto" else int(workers))
 
 
-def executor(launcher: dict[str, Any]) -> Any:
+def executor(launcher: LauncherSettings) -> Any:
     """The submitit executor of ``launcher.*``: Slurm (partition, time, cpus, mem, array
     parallelism = ``launcher.jobs``, python as the batch script, USR2 before the time limit) or,
     with ``launcher.cluster=local``, submitit's local executor (same job, subprocesses here)."""
     quiet_submitit_logging()
-    folder = Path(launcher["folder"]) / "%j"
-    cluster = str(launcher["cluster"])  # "slurm", or "local" (submitit's LocalExecutor)
+    folder = Path(str(launcher.folder)) / "%j"
+    cluster = str(launcher.cluster)  # "slurm", or "local" (submitit's LocalExecutor)
     kwargs: dict[str, Any] = {}
     if cluster == "slurm":
         kwargs = {
             # the array executor submitit makes for map_array reuses this command line
             "slurm_python": "exec " + shlex.quote(sys.executable),
-            "slurm_max_num_timeout": int(launcher.get("max_timeouts", 3)),
+            "slurm_max_num_timeout": int(launcher.max_timeouts or 0),
         }
     ex = submitit.AutoExecutor(folder=folder, cluster=cluster, **kwargs)
     params: dict[str, Any] = {
         "name": "cnfctl-train",
-        "timeout_min": int(launcher["time"]),
+        "timeout_min": int(launcher.time or 0),
         "cpus_per_task": task_cpus(launcher),
-        "mem_gb": float(launcher["mem_gb"]),
+        "mem_gb": float(launcher.mem_gb or 0),
     }
     if cluster == "slurm":
-        params["slurm_array_parallelism"] = int(launcher["jobs"])
+        params["slurm_array_parallelism"] = launcher.jobs
         params["slurm_use_srun"] = False
         # a USR2 that comes before python has its handler is ignored, not fatal (the SIGTERM at
         # the time limit then does the same: checkpoint, requeue)
         params["slurm_setup"] = ["trap '' USR2"]
         params["slurm_additional_parameters"] = {"signal": f"B:USR2@{signal_delay_s(launcher)}"}
-        if launcher.get("partition"):
-            params["slurm_partition"] = str(launcher["partition"])
+        if launcher.partition:
+            params["slurm_partition"] = str(launcher.partition)
     ex.update_parameters(**params)
     return ex
 
 
-def check_submission(launcher: dict[str, Any]) -> None:
+def check_submission(launcher: LauncherSettings) -> None:
     """Would Slurm accept jobs with ``launcher.partition``, ``time``, ``cpus`` and ``mem_gb``?
     ``sbatch --test-only`` (nothing is submitted); a one-line ConfigError if not."""
     _check_submission(
-        launcher.get("partition") or None,
-        int(launcher["time"]),
+        launcher.partition or None,
+        int(launcher.time or 0),
         task_cpus(launcher),
-        int(float(launcher["mem_gb"]) * 1024),
+        int(float(launcher.mem_gb or 0) * 1024),
     )
 
 
@@ -215,7 +216,7 @@ class TrainJob:
     """:func:`cnfctl.experiments.launch.job.train_one` as a submitit job that survives time limits,
     requeues and preemption in the same MLflow run (see the module doc). Picklable, stateless."""
 
-    def __call__(self, cfg: dict[str, Any], run_id: str) -> RunResult:
+    def __call__(self, cfg: TrainConfig, run_id: str) -> RunResult:
         requeue = signal.getsignal(signal.SIGUSR2)  # submitit's checkpoint_and_try_requeue
         if this_job():  # for `--resume`: this run is not to be resumed while its job is queued
             _tag(cfg, run_id, {"cnfctl.slurm_job": str(this_job())})
@@ -238,7 +239,7 @@ class TrainJob:
         except Exception as exc:  # noqa: BLE001 - e.g. timed out too many times
             text = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
             if "too many times" in text:
-                text = f"launcher.max_timeouts={cfg['launcher'].get('max_timeouts', 3)} reached"
+                text = f"launcher.max_timeouts={cfg.launcher.max_timeouts} reached"
             result.status = "KILLED"
             result.message = (
                 f"stopped at the time limit at epoch {result.epochs}, not requeued ({text}); "
@@ -247,13 +248,13 @@ class TrainJob:
             tracking.end_run(run_id, "KILLED", {"cnfctl.note": result.message}, force=True)
         return result
 
-    def checkpoint(self, cfg: dict[str, Any], run_id: str) -> Any:
+    def checkpoint(self, cfg: TrainConfig, run_id: str) -> Any:
         """The job to requeue: the same call; ``train_one`` resumes from the run's checkpoint."""
         return DelayedSubmission(self, cfg, run_id)
 
 
-def _tag(cfg: dict[str, Any], run_id: str, tags: dict[str, str]) -> None:
-    tracking.configure(*tracking.settings(cfg["tracking"]))
+def _tag(cfg: TrainConfig, run_id: str, tags: dict[str, str]) -> None:
+    tracking.configure(cfg.tracking.uri, cfg.tracking.artifact_root, cfg.tracking.timeout)
     tracking.set_tags(run_id, tags)
 
 

@@ -74,7 +74,7 @@ from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP
 from cnfctl.outputs import check_writable
 from cnfctl.runs import RunFolder
-from cnfctl.schema import parse
+from cnfctl.schema import TrainConfig, as_dict, parse
 
 
 @dataclass
@@ -109,72 +109,67 @@ def saved_config(folder: Path, current: dict[str, Any] | None = None) -> dict[st
     return with_new_keys(cfg, defaults_of(cfg) if current is None else current)
 
 
-def absolute_paths(cfg: dict[str, Any]) -> dict[str, Any]:
+def absolute_paths(cfg: TrainConfig) -> TrainConfig:
     """Make the paths of a config absolute (workers may run elsewhere: spawned, Slurm nodes)."""
-    uri = cfg["tracking"]["uri"]
+    store, uri = cfg.tracking, cfg.tracking.uri
     if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
-        cfg["tracking"]["uri"] = "sqlite:///" + str(Path(uri[len("sqlite:///") :]).resolve())
+        store.uri = "sqlite:///" + str(Path(uri[len("sqlite:///") :]).resolve())
     elif uri.startswith("file:") and not uri.startswith("file:/"):
-        cfg["tracking"]["uri"] = Path(uri[len("file:") :]).resolve().as_uri()
+        store.uri = Path(uri[len("file:") :]).resolve().as_uri()
     elif "://" not in uri and not uri.startswith("file:"):
-        cfg["tracking"]["uri"] = str(Path(uri).resolve())
-    if cfg["tracking"].get("artifact_root"):
-        cfg["tracking"]["artifact_root"] = str(Path(cfg["tracking"]["artifact_root"]).resolve())
-    cfg["train"]["out"] = str(Path(cfg["train"]["out"]).resolve())
-    if cfg["launcher"].get("folder"):
-        cfg["launcher"]["folder"] = str(Path(cfg["launcher"]["folder"]).resolve())
+        store.uri = str(Path(uri).resolve())
+    if store.artifact_root:
+        store.artifact_root = str(Path(store.artifact_root).resolve())
+    cfg.train.out = str(Path(cfg.train.out).resolve())
+    if cfg.launcher.folder:
+        cfg.launcher.folder = str(Path(cfg.launcher.folder).resolve())
     return cfg
 
 
-def prepare(
-    overrides: Sequence[str], env_check: bool = True
-) -> list[tuple[list[str], dict[str, Any]]]:
-    """Compose and validate every sweep point: ``[(point overrides, resolved config dict), ...]``.
+#: A sweep point: its overrides and its typed, checked training config.
+Point = tuple[list[str], TrainConfig]
+
+
+def prepare(overrides: Sequence[str], env_check: bool = True) -> list[Point]:
+    """Compose and check every sweep point: ``[(point overrides, its TrainConfig), ...]`` (each
+    parsed once, :func:`cnfctl.schema.parse`, paths made absolute).
 
     Creates nothing. Launcher, tracking and experiment must be the same for all points. With
     ``env_check``, each distinct ``env`` config is built and reset once (:func:`check_env`).
     """
-    from omegaconf import OmegaConf
-
     check_size(overrides)
     points = []
     for ov in expand_sweep(list(overrides)):
-        cfg = OmegaConf.to_container(compose("train", ov), resolve=True)
-        assert isinstance(cfg, dict)
-        parse(cfg)
-        validate_launcher(cfg["launcher"])
+        cfg = parse(compose("train", ov))
+        validate_launcher(cfg.launcher)
         points.append((ov, absolute_paths(cfg)))
-    first = points[0][1]
+    first = as_dict(points[0][1])
     if env_check:
         check_envs([cfg for _, cfg in points])
     for key in ("launcher", "tracking", "experiment"):
-        if any(cfg[key] != first[key] for _, cfg in points):
+        if any(as_dict(cfg)[key] != first[key] for _, cfg in points):
             raise ConfigError(
                 f"'{key}' cannot vary within one sweep (run one `cnfctl train` per {key})"
             )
     return points
 
 
-def check_outputs(cfg: dict[str, Any]) -> None:
+def check_outputs(cfg: TrainConfig) -> None:
     """The folders a run writes — ``train.out`` and, if set, ``tracking.artifact_root`` — can be
     created or written (one-line ConfigError; nothing is created): checked before any run exists,
     so that a bad location never leaves runs or run folders behind. (:func:`cnfctl.tracking.
     configure` checks the store.)"""
-    check_writable(Path(cfg["train"]["out"]), "train.out")
-    if cfg["tracking"].get("artifact_root"):
-        check_writable(Path(cfg["tracking"]["artifact_root"]), "tracking.artifact_root")
+    check_writable(Path(cfg.train.out), "train.out")
+    if cfg.tracking.artifact_root:
+        check_writable(Path(cfg.tracking.artifact_root), "tracking.artifact_root")
 
 
 def check_size(overrides: Sequence[str]) -> int:
     """The number of runs of a sweep, from its axes alone: printed at once if above one, and
     refused above ``launcher.max_runs`` (of its first point) before any config is built."""
-    from omegaconf import OmegaConf
-
     n = sweep_size(list(overrides))
-    launcher = OmegaConf.to_container(compose("train", first_point(list(overrides))).launcher)
-    assert isinstance(launcher, dict)
-    validate_launcher(launcher)
-    most = int(launcher["max_runs"])
+    launcher = validate_launcher(compose("train", first_point(list(overrides))).launcher)
+    most = launcher.max_runs
     if n > most:
         raise ConfigError(
             f"the sweep has {n} runs, more than launcher.max_runs={most}: split it, or raise "
@@ -185,20 +180,20 @@ def check_size(overrides: Sequence[str]) -> int:
     return n
 
 
-def check_envs(cfgs: Sequence[dict[str, Any]]) -> None:
+def check_envs(cfgs: Sequence[TrainConfig]) -> None:
     """Build and reset each distinct ``env`` group of ``cfgs`` once
     (:func:`cnfctl.envs.factory.check_env`): an unreachable start is a one-line error before
     any run is created."""
     seen = set()
     for cfg in cfgs:
-        key = json.dumps(cfg["env"], sort_keys=True)
+        key = json.dumps(as_dict(cfg.env), sort_keys=True)
         if key not in seen:
             seen.add(key)
-            check_env(cfg["env"], cfg["train"]["eval_seed"])
+            check_env(cfg.env, cfg.train.eval_seed)
 
 
 def create_runs(
-    points: list[tuple[list[str], dict[str, Any]]], overrides: Sequence[str], command: str
+    points: list[Point], overrides: Sequence[str], command: str
 ) -> tuple[str, list[Job]]:
     """One parent run and a child run per ``(overrides, resolved config)`` point, created up
     front (before any fan-out, so parallel workers only write to existing runs), and with
@@ -211,7 +206,7 @@ def create_runs(
     carries its :func:`config_label` as the tag ``cnfctl.label``, by which the aggregates
     (:func:`cnfctl.tracking.update_aggregate`) group its seeds."""
     first = points[0][1]
-    experiment = str(first["experiment"])
+    experiment = first.experiment
     prov = tracking.provenance_tags(command)
     sweep = " ".join(overrides)
     parent_id = tracking.create_run(
@@ -229,7 +224,7 @@ def create_runs(
         {
             "sweep": sweep or "(none)",
             "n_runs": len(points),
-            **{f"launcher.{k}": v for k, v in first["launcher"].items()},
+            **{f"launcher.{k}": v for k, v in as_dict(first.launcher).items()},
         },
     )
     jobs: list[Job] = []
@@ -241,7 +236,7 @@ def create_runs(
                 **prov,
                 "mlflow.parentRunId": parent_id,
                 **naming_tags(cfg),  # short names for the UI's columns
-                "seed": cfg["seed"],
+                "seed": cfg.seed,
                 "cnfctl.overrides": " ".join(ov),
                 "cnfctl.label": label,
                 "cnfctl.title": run_title(cfg, ov),
@@ -249,7 +244,12 @@ def create_runs(
                 **({"cnfctl.aggregate": holders[label]} if label in holders else {}),
             }
             run_id = tracking.create_run(
-                experiment, run_name(cfg, ov), tags, config=cfg, command=command, status="SCHEDULED"
+                experiment,
+                run_name(cfg, ov),
+                tags,
+                config=as_dict(cfg),
+                command=command,
+                status="SCHEDULED",
             )
             jobs.append(Job(cfg=cfg, run_id=run_id, index=index, overrides=ov))
     except BaseException:
@@ -269,20 +269,18 @@ def _abandon(parent_id: str, run_ids: list[str]) -> None:
             tracking.mark_not_started(run_id, "KILLED", "stopped while the sweep was created")
 
 
-def create_aggregates(
-    parent_id: str, points: list[tuple[list[str], dict[str, Any]]], prov: dict[str, str]
-) -> dict[str, str]:
+def create_aggregates(parent_id: str, points: list[Point], prov: dict[str, str]) -> dict[str, str]:
     """With several configurations in ``points``: one aggregate run per configuration, a child
     of the sweep's parent that trains nothing (tag ``cnfctl.role`` = ``aggregate``), named by
     what tells it apart (:func:`aggregate_title`) and carrying its :data:`NAMING_TAGS`; returns
     ``{config label: its id}`` (``{}`` for one configuration: the parent is its aggregate)."""
-    by_label: dict[str, list[tuple[list[str], dict[str, Any]]]] = {}
+    by_label: dict[str, list[Point]] = {}
     for ov, cfg in points:
         by_label.setdefault(config_label(cfg, ov), []).append((ov, cfg))
     if len(by_label) < 2:
         return {}
     apart = distinct_labels_of(list(by_label))
-    experiment = str(points[0][1]["experiment"])
+    experiment = points[0][1].experiment
     holders = {}
     for label, mine in by_label.items():
         title = aggregate_title(label, apart[label], mine)
@@ -344,18 +342,19 @@ def run_sweep(overrides: Sequence[str], command: str | None = None) -> SweepResu
     points = prepare(overrides)
     first = points[0][1]
     check_outputs(first)
-    tracking.configure(*tracking.settings(first["tracking"]))
+    store = first.tracking
+    tracking.configure(store.uri, store.artifact_root, store.timeout)
     command = runs.command_line(command)
     parent_id, jobs = create_runs(points, overrides, command)
     print(setting_line(overrides), file=sys.stderr, flush=True)  # once the input is valid
     print(
-        f"sweep: {len(jobs)} run(s), launcher {first['launcher']['name']}, parent run "
-        f"{parent_id}, tracking {first['tracking']['uri']}",
+        f"sweep: {len(jobs)} run(s), launcher {first.launcher.name}, parent run "
+        f"{parent_id}, tracking {store.uri}",
         file=sys.stderr,
     )
     results: list[RunResult] = []
     try:
-        results = run_jobs(jobs, first["launcher"], after_run)
+        results = run_jobs(jobs, first.launcher, after_run)
     finally:
         if not results:  # aborted (second Ctrl-C): end whatever is not ended
             end_unended(parent_id, jobs)
@@ -373,8 +372,6 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
     ``trust=true`` (to load a checkpoint only unpickling can: :mod:`cnfctl.trust`) overrides
     are accepted; the run's own config is fixed (it is read from its run folder).
     """
-    from omegaconf import OmegaConf
-
     overrides = take_trust(overrides)
     bad = [o for o in overrides if not o.lstrip("+~").startswith(("tracking", "launcher"))]
     if bad:
@@ -382,14 +379,12 @@ def resume(run_id: str, overrides: Sequence[str] = (), command: str | None = Non
             f"with --resume only tracking.*, launcher.* and trust= overrides are allowed, "
             f"got '{bad[0]}' (the run's config is fixed)"
         )
-    base = OmegaConf.to_container(compose("train", list(overrides)), resolve=True)
-    assert isinstance(base, dict)
-    validate_launcher(base["launcher"])
-    base = absolute_paths(base)
-    uri = base["tracking"]["uri"]
+    base = absolute_paths(parse(compose("train", list(overrides))))
+    validate_launcher(base.launcher)
+    uri = base.tracking.uri
     if not tracking.store_exists(uri):  # do not create an empty store to look for the run
         raise ConfigError(f"no run '{run_id}': the tracking store {uri} does not exist")
-    tracking.configure(*tracking.settings(base["tracking"]))
+    tracking.configure(uri, base.tracking.artifact_root, base.tracking.timeout)
     run = tracking.get_run(run_id)
     if run is None:
         raise ConfigError(f"no run '{run_id}' in the tracking store {uri}")
@@ -414,23 +409,23 @@ def _run_dir(run: Any) -> Path:
 
 
 def _resume_jobs(
-    targets: list[Any], base: dict[str, Any], overrides: Sequence[str], uri: str, command: str
+    targets: list[Any], base: TrainConfig, overrides: Sequence[str], uri: str, command: str
 ) -> list[RunResult]:
     """Run the jobs continuing ``targets`` with the launcher of the first one's config (or of
     the ``launcher.*`` overrides given)."""
     jobs = []
     for index, r in enumerate(targets):
         job = resume_job(r, _run_dir(r), None, command, index)
-        job.cfg["tracking"]["uri"] = uri
+        job.cfg.tracking.uri = uri
         jobs.append(job)
     launcher = (
-        base["launcher"]
+        base.launcher
         if any(o.lstrip("+~").startswith("launcher") for o in overrides)
-        else jobs[0].cfg["launcher"]
+        else jobs[0].cfg.launcher
     )
-    if launcher != base["launcher"]:
+    if launcher is not base.launcher:
         validate_launcher(launcher)
-    print(f"resuming {len(jobs)} run(s) with launcher {launcher['name']}", file=sys.stderr)
+    print(f"resuming {len(jobs)} run(s) with launcher {launcher.name}", file=sys.stderr)
     return run_jobs(jobs, launcher, after_run)
 
 
@@ -556,9 +551,9 @@ def resume_job(
     run: Any, folder: Path, current: dict[str, Any] | None, command: str, index: int
 ) -> Job:
     """The job continuing the tracked run ``run`` from its run folder: the folder's config (plus
-    the keys added since, from ``current``: :func:`saved_config`); the command is appended to
-    ``command.txt`` and the tag ``cnfctl.resumes`` counts the resumes."""
-    cfg = saved_config(folder, current)
+    the keys added since, from ``current``: :func:`saved_config`), parsed; the command is
+    appended to ``command.txt`` and the tag ``cnfctl.resumes`` counts the resumes."""
+    cfg = parse(saved_config(folder, current))
     RunFolder(folder).append_command(f"# resumed: {command}")
     n = int(run.data.tags.get("cnfctl.resumes", "0")) + 1
     tracking.set_tags(run.info.run_id, {"cnfctl.resumes": n})
