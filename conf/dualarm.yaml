@@ -2,6 +2,7 @@
 # peg-in-hole environment (docs/environment.md); writes a GIF and per-step distances (cnfctl/experiments/demos/dualarm_demo.py).
 # The `linear` and `scripted` sections are also the defaults of cnfctl/envs/scripted.py.
 defaults:
+  - dualarm_schema   # the typed schema every value is checked against (cnfctl/schema/commands.py)
   - env: dual_arm
   - tracking: default
   - _self_

@@ -11,6 +11,7 @@
 # The starts are train.heldout_seed + j, j < train.heldout_episodes (conf/train/default.yaml),
 # and for the references also the evaluation starts train.eval_seed + j, j < train.eval_episodes.
 defaults:
+  - eval_heldout_schema   # the typed schema every value is checked against (cnfctl/schema/commands.py)
   - env: dual_arm
   - train: default
   - tracking: default

@@ -16,6 +16,7 @@
 # The environment of the evaluation is the `env` group below (not the training runs' own env
 # config), so `env.horizon=...` etc. apply to every evaluated policy alike.
 defaults:
+  - eval_offsets_schema   # the typed schema every value is checked against (cnfctl/schema/commands.py)
   - env: dual_arm
   - tracking: default
   - launcher: serial   # cells in parallel: launcher=local launcher.jobs=4 | launcher=slurm

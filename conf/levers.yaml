@@ -3,6 +3,7 @@
 # the same results/runs/ as the main plan (conf/study.yaml), its page results/LEVERS.md. The same
 # commands and options as `cnfctl study`.
 defaults:
+  - levers_schema   # the typed schema every value is checked against (cnfctl/schema/commands.py)
   - launcher: local
   - plans@_global_: common
   - _self_

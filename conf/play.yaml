@@ -1,6 +1,7 @@
 # `cnfctl play RUN`: deterministic rollouts of a trained policy; a GIF of the first episode and the
 # final distance and success of every episode (cnfctl/experiments/inspection/play.py).
 defaults:
+  - play_schema   # the typed schema every value is checked against (cnfctl/schema/commands.py)
   - env: dual_arm
   - tracking: default
   - _self_

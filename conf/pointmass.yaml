@@ -1,6 +1,7 @@
 # `cnfctl demo pointmass`: point-mass consensus experiments (docs/method.md, "Point-mass demos"; paper Figs. 4-5).
 # Every CLI option of the demo is one of these keys; `key=value` overrides reach all of them.
 defaults:
+  - pointmass_schema   # the typed schema every value is checked against (cnfctl/schema/commands.py)
   - tracking: default
   - _self_
 

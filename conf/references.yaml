@@ -6,6 +6,10 @@
 #
 # kind: scripted = the two-phase inserter (hover above the hole, then descend; ScriptedInserter),
 #       linear   = linear consensus with per-axis gains (LinearConsensus; CNF-TI with an identity flow).
+defaults:
+  - references_schema   # the typed schema every value is checked against (cnfctl/schema/commands.py)
+  - _self_
+
 scripted:
   # Tuned for speed on starts of the TRAINING distribution only (offset 0, reset seeds
   # 5000000 + j, j < 20, disjoint from the evaluation, validation, held-out and Table I starts;

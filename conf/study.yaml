@@ -15,6 +15,7 @@
 # in runs/train/<experiment>/ with the same config is exported (finished) or resumed (checkpoint).
 # Runs are started seed by seed across all entries (seed 0 of every entry, then seed 1, ...).
 defaults:
+  - study_schema   # the typed schema every value is checked against (cnfctl/schema/commands.py)
   - launcher: local   # the training launcher (local: launcher.jobs=2 parallel runs) | serial | slurm
   - plans@_global_: common   # tracking, results, seeds, Table I, references, targets
   - _self_

@@ -12,6 +12,7 @@
 # Fairness: trials and budget live here, never in a policy's search space, so every policy gets
 # the same number of trials of the same budget.
 defaults:
+  - tune_schema   # the typed schema every value is checked against (cnfctl/schema/commands.py)
   - flow: default
   - controller: default
   - policy: cnf_ti

@@ -1,6 +1,7 @@
 # `cnfctl ui`: the MLflow UI on the project's store (cnfctl/experiments/inspection/ui.py).
 #   cnfctl ui tracking.uri=sqlite:///results/mlflow.db port=5001
 defaults:
+  - ui_schema   # the typed schema every value is checked against (cnfctl/schema/commands.py)
   - tracking: default
   - _self_
 

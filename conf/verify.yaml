@@ -7,6 +7,7 @@
 #   cnfctl verify runs/train/train/<run_id> epochs=3       # a run folder of `cnfctl train`
 #   cnfctl verify --study epochs=3 --out results/verify    # seed 0 of every entry of both plans
 defaults:
+  - verify_schema   # the typed schema every value is checked against (cnfctl/schema/commands.py)
   - tracking: default   # only read: the store holding a runs/train/... run's recorded commit
   - _self_
 

@@ -24,6 +24,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from cnfctl.errors import ConfigError, did_you_mean, first_line
+from cnfctl.schema import commands
 from cnfctl.schema.env import EnvSettings
 from cnfctl.schema.learners import ARSSettings, CMASettings, PPOSettings, SearchSettings
 from cnfctl.schema.policy import ControllerSettings, FlowSettings, PolicySettings
@@ -44,6 +45,7 @@ __all__ = [
     "TrackingSettings",
     "TrainConfig",
     "as_dict",
+    "command_config",
     "parse",
     "register",
     "settings_of",
@@ -53,7 +55,21 @@ __all__ = [
 #: defaults list: ``/schema/algo@algo: NAME``).
 ALGO_SCHEMAS: dict[str, type] = {"ppo": PPOSettings, "ars": ARSSettings, "cma": CMASettings}
 #: The primary configs' schemas, by config name (conf/NAME.yaml names it: ``NAME_schema``).
-PRIMARY_SCHEMAS: dict[str, type] = {"train": TrainConfig}
+PRIMARY_SCHEMAS: dict[str, type] = {
+    "train": TrainConfig,
+    "pointmass": commands.PointmassConfig,
+    "dualarm": commands.DualArmDemoConfig,
+    "play": commands.PlayConfig,
+    "eval_offsets": commands.EvalOffsetsConfig,
+    "eval_heldout": commands.EvalHeldoutConfig,
+    "report": commands.ReportConfig,
+    "study": commands.StudyConfig,
+    "levers": commands.LeversConfig,
+    "tune": commands.TuneConfig,
+    "verify": commands.VerifyConfig,
+    "ui": commands.UIConfig,
+    "references": commands.ReferencesConfig,
+}
 
 
 def register() -> None:
@@ -76,8 +92,24 @@ def parse(cfg: Any) -> TrainConfig:
     return typed
 
 
-def typed_config(cfg: Any) -> TrainConfig:
-    """``cfg`` as a :class:`TrainConfig` (types checked, ranges not yet)."""
+def command_config(cfg: Any) -> Any:
+    """A composed config of conf/ (``compose(NAME, overrides)``: its YAML names its schema,
+    :data:`PRIMARY_SCHEMAS`) as its typed, checked object, a one-line ConfigError at the first
+    problem (:mod:`cnfctl.schema.commands`)."""
+    from omegaconf import OmegaConf
+
+    schema = OmegaConf.get_type(cfg)
+    if schema is None or schema not in PRIMARY_SCHEMAS.values():
+        raise ConfigError(f"a config of conf/ that names its schema, not {type(cfg).__name__}")
+    typed = typed_config(cfg, schema) if issubclass(schema, TrainConfig) else None
+    typed = typed if typed is not None else settings_of(schema, cfg)
+    typed.check()
+    return typed
+
+
+def typed_config(cfg: Any, schema: type = TrainConfig) -> Any:
+    """``cfg`` as a :class:`TrainConfig` (or ``schema``, a TrainConfig with more: ``cnfctl
+    tune``'s), types checked, ranges not yet."""
     from omegaconf import DictConfig, OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
@@ -91,12 +123,12 @@ def typed_config(cfg: Any) -> TrainConfig:
         hint = did_you_mean(str(name), list(ALGO_SCHEMAS))
         raise ConfigError(f"algo.name={name!r} is unknown{hint} (choose from: ppo, ars, cma)")
     try:
-        node = OmegaConf.merge(OmegaConf.structured(TrainConfig), data)
+        node = OmegaConf.merge(OmegaConf.structured(schema), data)
         node.algo = OmegaConf.merge(OmegaConf.structured(ALGO_SCHEMAS[name]), algo)
         typed = OmegaConf.to_object(node)
     except OmegaConfBaseException as exc:
         raise ConfigError(_schema_error(exc)) from None
-    assert isinstance(typed, TrainConfig)
+    assert isinstance(typed, schema)
     return typed
 
 

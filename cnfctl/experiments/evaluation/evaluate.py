@@ -40,7 +40,7 @@ from omegaconf import DictConfig, OmegaConf
 from cnfctl import runs, tracking, trust
 from cnfctl.config import to_flat_dict
 from cnfctl.envs.factory import make_env
-from cnfctl.errors import ConfigError, is_int, is_number, require, require_choice
+from cnfctl.errors import ConfigError, require
 from cnfctl.experiments.evaluation.offsets_reuse import Reusable, reusable
 from cnfctl.experiments.evaluation.offsets_table import (
     markdown_table,
@@ -62,6 +62,8 @@ from cnfctl.outputs import (
     default_out,
 )
 from cnfctl.runs import RunFolder, RunRecord, load_runs, record_id
+from cnfctl.schema import as_dict, command_config
+from cnfctl.schema.commands import EvalOffsetsConfig
 
 
 @dataclass
@@ -112,10 +114,8 @@ class EvalResult:
 
 #: A start that misses its displacement by more than this [m] is marked in the table.
 SHORT_BY = 0.005
-#: ``start_rule`` values: both start targets displaced (the paper's), or the socket's lowered by
-#: what the peg arm could not reach (docs/experiments.md, "Table I").
-START_RULES = ("paper", "relative")
-
+# ``start_rule`` values: START_RULES of cnfctl.schema.commands (both start targets displaced,
+# the paper's; or the socket's lowered by what the peg arm could not reach: docs/experiments.md).
 
 # ----------------------------------------------------------------------------- validation
 
@@ -139,45 +139,24 @@ def run_ids(value: Any) -> list[str] | None:
     return items
 
 
-def validate(cfg: DictConfig) -> None:
-    """Check the keys of ``conf/eval_offsets.yaml``; a one-line ConfigError at the first problem."""
-    require(
-        is_int(cfg.trials) and cfg.trials >= 1,
-        f"trials={cfg.trials!r} must be an integer >= 1 (episodes per cell)",
-    )
-    require(is_int(cfg.seed) and cfg.seed >= 0, f"seed={cfg.seed!r} must be an integer >= 0")
+def validate(cfg: EvalOffsetsConfig | DictConfig) -> EvalOffsetsConfig:
+    """The typed config of ``conf/eval_offsets.yaml`` (its schema checks every key:
+    :class:`~cnfctl.schema.commands.EvalOffsetsConfig`), then what needs more than the config:
+    the run ids, the reference controllers, the launcher on this machine; a one-line
+    ConfigError at the first problem."""
+    if not isinstance(cfg, EvalOffsetsConfig):
+        cfg = command_config(cfg)
+    else:
+        cfg.check()
     trust.apply(cfg.trust)
-    offsets = cfg.offsets
-    require(
-        OmegaConf.is_list(offsets) and len(offsets) > 0 and all(is_number(o) for o in offsets),
-        f"offsets={offsets!r} must be a non-empty list of numbers [m], e.g. offsets=[0.05,0.1]",
-    )
-    require(
-        all(o >= 0 for o in offsets),
-        f"offsets={list(offsets)} must be >= 0 (the sign is given by directions)",
-    )
-    dirs = cfg.directions
-    require(
-        OmegaConf.is_list(dirs) and len(dirs) > 0 and all(d in (1, -1) for d in dirs),
-        f"directions={dirs!r} must be a non-empty list of +1 and/or -1",
-    )
-    require(
-        is_int(cfg.torch_threads) and cfg.torch_threads >= 1,
-        f"torch_threads={cfg.torch_threads!r} must be an integer >= 1",
-    )
     run_ids(cfg.runs)
-    require(isinstance(cfg.pool, bool), f"pool={cfg.pool!r} must be true or false")
-    require(isinstance(cfg.reuse, bool), f"reuse={cfg.reuse!r} must be true or false")
-    require(isinstance(cfg.learned, bool), f"learned={cfg.learned!r} must be true or false")
     refs = controller_names(cfg.controller)  # an unknown name: one line
     require(
         cfg.learned or bool(refs),
         "learned=false needs reference controllers, e.g. controller=[scripted,linear_best]",
     )
-    require_choice("start_rule", cfg.start_rule, START_RULES)
-    launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
-    assert isinstance(launcher, dict)
-    validate_launcher(launcher)
+    validate_launcher(cfg.launcher)
+    return cfg
 
 
 # ----------------------------------------------------------------------------- run selection
@@ -224,7 +203,7 @@ def best_per_policy(records: list[RunRecord]) -> dict[str, RunRecord]:
     return dict(sorted(best.items()))
 
 
-def select_runs(cfg: DictConfig) -> dict[str, RunRecord]:
+def select_runs(cfg: EvalOffsetsConfig) -> dict[str, RunRecord]:
     """Row label -> run folder of the runs to evaluate (labels are the policy names)."""
     runs_dir = Path(str(cfg.runs_dir))
     records = finished_runs(runs_dir)
@@ -347,7 +326,12 @@ def episode_row(
 
 
 def _write_tables(
-    out: Path, cfg: DictConfig, cells: list[Cell], rows: list[list[str]], trials: int, seed: int
+    out: Path,
+    cfg: EvalOffsetsConfig,
+    cells: list[Cell],
+    rows: list[list[str]],
+    trials: int,
+    seed: int,
 ) -> None:
     """``table.csv``, ``table.md``, ``episodes.csv`` (one row per episode) and ``config.yaml``."""
     with (out / TABLE_CSV).open("w", newline="") as f:
@@ -379,7 +363,7 @@ def _write_tables(
 Source = tuple[str, str, str]
 
 
-def _evaluated(cfg: DictConfig) -> dict[str, list[RunRecord]]:
+def _evaluated(cfg: EvalOffsetsConfig) -> dict[str, list[RunRecord]]:
     """Row label -> the runs evaluated for it: the chosen run, or with ``pool`` every finished
     run of the policy (none with ``learned=false``)."""
     if not cfg.learned:
@@ -406,7 +390,9 @@ def pooled_by_policy(records: list[RunRecord]) -> dict[str, list[RunRecord]]:
     return {p: sorted((r for r in records if r.policy == p), key=record_id) for p in policies}
 
 
-def _sources(cfg: DictConfig, evaluated: dict[str, list[RunRecord]]) -> dict[str, list[Source]]:
+def _sources(
+    cfg: EvalOffsetsConfig, evaluated: dict[str, list[RunRecord]]
+) -> dict[str, list[Source]]:
     """Row label -> its :data:`Source` s: the evaluated runs, then the reference controllers
     (``controller``; run id ``reference``)."""
     out = {
@@ -426,7 +412,7 @@ def _check_models(evaluated: dict[str, list[RunRecord]]) -> None:
         safe_load.check_loadable(RunFolder(path).model)
 
 
-def _unreachable(cfg: DictConfig, env_cfg: dict) -> dict[tuple[int, float], str]:
+def _unreachable(cfg: EvalOffsetsConfig, env_cfg: dict) -> dict[tuple[int, float], str]:
     """(direction, offset) -> why the arms cannot start there ('' where they can)."""
     env = make_env(env_cfg)
     try:
@@ -439,26 +425,25 @@ def _unreachable(cfg: DictConfig, env_cfg: dict) -> dict[tuple[int, float], str]
         env.close()
 
 
-def eval_offsets(cfg: DictConfig) -> EvalResult:
+def eval_offsets(cfg: EvalOffsetsConfig | DictConfig) -> EvalResult:
     """Evaluate the chosen runs and reference controllers on every (direction, offset) cell;
     write and log the table.
 
     The reachable cells run through the launcher ``cfg.launcher``
     (:func:`cnfctl.experiments.launch.launchers.map_calls`: serial in this process, local worker
     processes, or submitit), one :func:`eval_cell` per run and cell; pooled cells add the
-    episodes of all runs of the policy.
+    episodes of all runs of the policy. ``cfg``: the typed config, or the composed one (typed
+    here, :func:`validate`).
     """
-    validate(cfg)
+    cfg = validate(cfg)
     out = Path(cfg.out) if cfg.out else default_out(Path("runs/eval_offsets"))
     check_output(out, "out", _TABLE_FILES)  # before any work
     evaluated = _evaluated(cfg)  # empty store / unknown run id: before any work
     _check_models(evaluated)  # a damaged model.zip: before any rollout
     sources = _sources(cfg, evaluated)
     offsets = [float(o) for o in cfg.offsets]
-    trials, seed = int(cfg.trials), int(cfg.seed)
-    launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
-    assert isinstance(launcher, dict)
-    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    trials, seed = cfg.trials, cfg.seed
+    env_cfg = as_dict(cfg.env)  # the cells' calls are pickled: a plain dict
     why = _unreachable(cfg, env_cfg)
     cells = [
         Cell(label, srcs[0][0], int(d), o, None, trials * len(srcs), reason=why[d, o],
@@ -471,19 +456,19 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
     earlier = _reusable(cfg, trials)  # references are never in it
     got = [earlier.get((src[0], c.direction, c.offset)) for c, src in todo]
     fresh = [i for i, eps in enumerate(got) if eps is None]
-    threads, rule = int(cfg.torch_threads), str(cfg.start_rule)
+    threads, rule = cfg.torch_threads, cfg.start_rule
     args = [
         (env_cfg, zip_, c.direction * c.offset, seed, trials, threads, algo, rule)
         for c, (_, zip_, algo) in (todo[i] for i in fresh)
     ]
-    for i, eps in zip(fresh, map_calls(eval_cell, args, launcher), strict=True):
+    for i, eps in zip(fresh, map_calls(eval_cell, args, cfg.launcher), strict=True):
         got[i] = eps
     for (cell, _), eps in zip(todo, got, strict=True):
         cell.episodes.extend(eps)
     for cell in cells:
         if not cell.reason:
             cell.successes = sum(cell.episode_successes)
-    rows = table_rows(cells, offsets, bool(cfg.pool))
+    rows = table_rows(cells, offsets, cfg.pool)
     # complete tables or none; an earlier table in ``out`` is replaced, anything else refused
     with atomic_folder(out, replaces=_TABLE_FILES) as tmp:
         _write_tables(tmp, cfg, cells, rows, trials, seed)
@@ -493,7 +478,7 @@ def eval_offsets(cfg: DictConfig) -> EvalResult:
     return result
 
 
-def _reusable(cfg: DictConfig, trials: int) -> Reusable:
+def _reusable(cfg: EvalOffsetsConfig, trials: int) -> Reusable:
     """With ``reuse``, the complete cells of learned runs in the table already at ``out``
     (:mod:`cnfctl.experiments.evaluation.offsets_reuse`); reported on stderr."""
     if not (cfg.reuse and cfg.out):
@@ -504,16 +489,16 @@ def _reusable(cfg: DictConfig, trials: int) -> Reusable:
     return earlier
 
 
-def _log(cfg: DictConfig, result: EvalResult) -> str:
+def _log(cfg: EvalOffsetsConfig, result: EvalResult) -> str:
     """The tracked run of a table (experiment ``eval-offsets``): tags naming the evaluated runs,
     a metric per reachable cell, the config as params, the files as artifacts."""
-    tracking.configure(cfg.tracking.uri, cfg.tracking.get("artifact_root"))
+    tracking.configure(cfg.tracking.uri, cfg.tracking.artifact_root)
     tags = {
         "cnfctl.evaluated_runs": ",".join(result.runs.values()),
         "cnfctl.out": str(result.out.resolve()),
         **{f"cnfctl.evaluated.{label}": rid for label, rid in result.runs.items()},
     }
-    params = {k: v for k, v in to_flat_dict(cfg).items() if not k.startswith("tracking.")}
+    params = {k: v for k, v in to_flat_dict(as_dict(cfg)).items() if not k.startswith("tracking.")}
     metrics = {
         metric_name(c.label, c.direction, c.offset): c.successes / c.trials
         for c in result.cells
@@ -528,17 +513,17 @@ def _log(cfg: DictConfig, result: EvalResult) -> str:
         }
     )
     name = f"eval-offsets-{result.out.name}"
-    with tracking.started_run(str(cfg.experiment), name, tags, params) as rid:
+    with tracking.started_run(cfg.experiment, name, tags, params) as rid:
         tracking.log_metrics(rid, metrics)
         tracking.log_artifact(rid, result.out)
     return rid
 
 
-def written_config(cfg: DictConfig) -> dict[str, Any]:
-    """The ``config.yaml`` an evaluation writes: its config without the machine's keys
-    (``tracking``, ``launcher``), folders relative to the working directory when inside it."""
-    data = OmegaConf.to_container(cfg, resolve=True)
-    assert isinstance(data, dict)
+def written_config(cfg: Any) -> dict[str, Any]:
+    """The ``config.yaml`` an evaluation writes: its config (typed settings) without the
+    machine's keys (``tracking``, ``launcher``), folders relative to the working directory
+    when inside it."""
+    data = as_dict(cfg)
     for key in ("tracking", "launcher"):
         data.pop(key, None)
     for key in ("runs_dir", "out"):

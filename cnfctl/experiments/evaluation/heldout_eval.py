@@ -29,7 +29,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from cnfctl import runs, tracking, trust
 from cnfctl.envs.factory import make_env
-from cnfctl.errors import ConfigError, is_int, require
+from cnfctl.errors import ConfigError, require
 from cnfctl.experiments.evaluation.evaluate import finished_runs, load_source, written_config
 from cnfctl.experiments.evaluation.references import controller_names
 from cnfctl.experiments.launch.launchers import map_calls, validate_launcher
@@ -44,6 +44,8 @@ from cnfctl.outputs import (
     default_out,
 )
 from cnfctl.runs import RunFolder
+from cnfctl.schema import as_dict, command_config
+from cnfctl.schema.commands import EvalHeldoutConfig
 
 _FILES = (TABLE_CSV, TABLE_MD, EPISODES, runs.CONFIG)
 #: Columns of ``episodes.csv``.
@@ -56,24 +58,22 @@ COLUMNS = [
 CHUNK = 8
 
 
-def validate(cfg: DictConfig) -> None:
-    """Check the keys of ``conf/eval_heldout.yaml``; a one-line ConfigError at the first one."""
-    heldout.validate_heldout(OmegaConf.to_container(cfg.train, resolve=True))
-    require(isinstance(cfg.redo, bool), f"redo={cfg.redo!r} must be true or false")
-    require(isinstance(cfg.learned, bool), f"learned={cfg.learned!r} must be true or false")
+def validate(cfg: EvalHeldoutConfig | DictConfig) -> EvalHeldoutConfig:
+    """The typed config of ``conf/eval_heldout.yaml`` (its schema checks every key:
+    :class:`~cnfctl.schema.commands.EvalHeldoutConfig`), then the reference controllers and
+    the launcher on this machine; a one-line ConfigError at the first problem."""
+    if not isinstance(cfg, EvalHeldoutConfig):
+        cfg = command_config(cfg)
+    else:
+        cfg.check()
     trust.apply(cfg.trust)
-    require(
-        is_int(cfg.torch_threads) and cfg.torch_threads >= 1,
-        f"torch_threads={cfg.torch_threads!r} must be an integer >= 1",
-    )
     refs = controller_names(cfg.controller)  # an unknown name: one line
     require(
         cfg.learned or bool(refs),
         "learned=false needs reference controllers, e.g. controller=[scripted,linear_best]",
     )
-    launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
-    assert isinstance(launcher, dict)
-    validate_launcher(launcher)
+    validate_launcher(cfg.launcher)
+    return cfg
 
 
 def episodes_call(
@@ -101,11 +101,11 @@ def _envs(env_cfg: dict, n: int) -> list[Any]:
     return envs[:n]
 
 
-def _todo(cfg: DictConfig, n: int) -> list[Any]:
+def _todo(cfg: EvalHeldoutConfig, n: int) -> list[Any]:
     """The finished runs below ``runs_dir`` to evaluate (all with ``redo``), by folder."""
     if not cfg.learned:
         return []
-    records = sorted(finished_runs(Path(str(cfg.runs_dir))), key=lambda r: str(r.path))
+    records = sorted(finished_runs(Path(cfg.runs_dir)), key=lambda r: str(r.path))
     for rec in records:
         runs.check_zip(rec.folder.model)  # a damaged zip: before any rollout
         safe_load.check_loadable(rec.folder.model)  # one only unpickling could load, too
@@ -124,21 +124,18 @@ def _run_env(folder: Path) -> dict[str, Any]:
     cfg = RunFolder(folder).read_config() or {}
     if "env" not in cfg:
         raise ConfigError(f"{RunFolder(folder).config} has no env section to evaluate the run in")
-    return dict(cfg["env"])
+    return dict(cfg["env"])  # a saved run's own env, as it trained (any version of it)
 
 
-def eval_heldout(cfg: DictConfig) -> tuple[Path, str, str | None]:
-    """Evaluate and write as the module says; returns ``(out, plain table, MLflow run id)``."""
-    validate(cfg)
+def eval_heldout(cfg: EvalHeldoutConfig | DictConfig) -> tuple[Path, str, str | None]:
+    """Evaluate and write as the module says; returns ``(out, plain table, MLflow run id)``.
+    ``cfg``: the typed config, or the composed one (typed here, :func:`validate`)."""
+    cfg = validate(cfg)
     out = Path(cfg.out) if cfg.out else default_out(Path("runs/eval_heldout"))
     check_output(out, "out", _FILES)
-    train = OmegaConf.to_container(cfg.train, resolve=True)
-    assert isinstance(train, dict)
-    held = heldout.heldout_seeds(train)
-    evals = [int(train["eval_seed"]) + j for j in range(int(train["eval_episodes"]))]
-    launcher = OmegaConf.to_container(cfg.launcher, resolve=True)
-    assert isinstance(launcher, dict)
-    threads = int(cfg.torch_threads)
+    held = heldout.heldout_seeds(cfg.train)
+    evals = [cfg.train.eval_seed + j for j in range(cfg.train.eval_episodes)]
+    launcher, threads = cfg.launcher, cfg.torch_threads
     rows: list[dict[str, Any]] = []
     todo = _todo(cfg, len(held))
     for i in range(0, len(todo), CHUNK):
@@ -160,7 +157,7 @@ def eval_heldout(cfg: DictConfig) -> tuple[Path, str, str | None]:
             rows.append(
                 {"label": rec.policy, "run": run, "seed": rec.seed, "sets": {"heldout": eps}}
             )
-    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    env_cfg = as_dict(cfg.env)  # the calls are pickled: a plain dict
     names = controller_names(cfg.controller)
     calls = [(env_cfg, n, "reference", s, threads) for n in names for s in (held, evals)]
     results = map_calls(episodes_call, calls, launcher)
@@ -209,7 +206,7 @@ def _plain(table: list[list[str]]) -> str:
 
 def _write(
     out: Path,
-    cfg: DictConfig,
+    cfg: EvalHeldoutConfig,
     rows: list[dict[str, Any]],
     table: list[list[str]],
     held: list[int],
@@ -245,16 +242,16 @@ def _write(
     OmegaConf.save(OmegaConf.create(written_config(cfg)), out / runs.CONFIG)
 
 
-def _log(cfg: DictConfig, out: Path, rows: list[dict[str, Any]]) -> str:
+def _log(cfg: EvalHeldoutConfig, out: Path, rows: list[dict[str, Any]]) -> str:
     """One MLflow run (experiment ``cfg.experiment``): a held-out success metric per row."""
-    tracking.configure(cfg.tracking.uri, cfg.tracking.get("artifact_root"))
+    tracking.configure(cfg.tracking.uri, cfg.tracking.artifact_root)
     metrics = {}
     for r in rows:
         name = r["label"] if r["run"] == "reference" else f"{r['label']}_s{r['seed']}"
         for what, eps in r["sets"].items():
             metrics[f"{what}_success_rate_{name}"] = sum(e["success"] for e in eps) / len(eps)
     tags = {"cnfctl.out": str(out.resolve())}
-    with tracking.started_run(str(cfg.experiment), f"eval-heldout-{out.name}", tags, {}) as rid:
+    with tracking.started_run(cfg.experiment, f"eval-heldout-{out.name}", tags, {}) as rid:
         tracking.log_metrics(rid, metrics)
         tracking.log_artifact(rid, out)
     return rid

@@ -20,7 +20,8 @@ from cnfctl.experiments.evaluation.references import controller_names
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.launchers import validate_launcher
 from cnfctl.runs import RunFolder, read_yaml
-from cnfctl.schema import parse
+from cnfctl.schema import TrainConfig, as_dict, command_config, parse
+from cnfctl.schema.commands import StudyConfig
 
 #: Top-level keys of conf/study.yaml (overrides of these configure the study itself).
 STUDY_KEYS = (
@@ -69,7 +70,7 @@ class Unit:
 
     entry: Entry
     seed: int
-    cfg: dict[str, Any]
+    cfg: TrainConfig
     overrides: list[str] = field(default_factory=list)
     action: str = "new"  # done | export | resume | reuse | new
     folder: Path | None = None
@@ -149,40 +150,25 @@ def plan_name(overrides: Sequence[str]) -> tuple[str, list[str]]:
     return name, [ov for ov in overrides if ov.split("=", 1)[0] != "plan"]
 
 
-def load_config(overrides: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
-    """The resolved config of the plan ``plan=NAME`` chooses (conf/study.yaml or
-    conf/levers.yaml, + study overrides) and the run overrides; ``cfg["plan"]`` is its name."""
-    from omegaconf import OmegaConf
-
+def load_config(overrides: Sequence[str]) -> tuple[StudyConfig, list[str]]:
+    """The typed config of the plan ``plan=NAME`` chooses (conf/study.yaml or conf/levers.yaml,
+    + study overrides; its schema checks each key: :class:`~cnfctl.schema.commands.StudyConfig`)
+    and the run overrides; ``cfg.plan`` is its name. Checked here: what needs conf/'s options
+    and the reference controllers (the entries, the page's groups, the launcher's machine)."""
     name, overrides = plan_name(overrides)
     study_ov, run_ov = split_overrides(overrides)
-    cfg = OmegaConf.to_container(compose(PLANS[name], study_ov), resolve=True)
-    assert isinstance(cfg, dict)
-    cfg["plan"] = name
-    controller_names(cfg["references"])  # an unknown reference: one line
-    for key in ("extra", "offsets"):
-        require(
-            isinstance(cfg[key], list) and all(isinstance(o, str) and "=" in o for o in cfg[key]),
-            f"{key}={cfg[key]!r} must be a list of KEY=VALUE overrides",
-        )
-    split_overrides(cfg["extra"])  # same rules as the command line
-    require(
-        isinstance(cfg["experiment"], str) and bool(cfg["experiment"]),
-        f"experiment={cfg['experiment']!r} must be a name",
-    )
-    validate_launcher(cfg["launcher"])
+    cfg = command_config(compose(PLANS[name], study_ov))
+    cfg.plan = name
+    controller_names(cfg.references)  # an unknown reference: one line
+    split_overrides(cfg.extra)  # same rules as the command line
+    validate_launcher(cfg.launcher)
     names = [e.name for e in entries(cfg)]  # every entry valid
-    groups = cfg.get("ablations") or []
-    require(
-        isinstance(groups, list) and all(isinstance(g, list) for g in groups),
-        f"ablations={groups!r} must be a list of lists of entry names",
-    )
-    bad = [n for g in groups for n in g if n not in names]
+    bad = [n for g in cfg.ablations or [] for n in g if n not in names]
     require(
         not bad,
         f"ablations: unknown entry {bad[0] if bad else ''!r} (entries: {', '.join(names)})",
     )
-    check_groups(cfg.get("groups") or [], names)
+    check_groups(cfg.groups or [], names)
     return cfg, run_ov
 
 
@@ -212,9 +198,9 @@ def record_names() -> list[str]:
     return [str(OmegaConf.load(CONF_DIR / f"{config}.yaml")["record"]) for config in PLANS.values()]
 
 
-def entries(cfg: dict[str, Any], selected_only: bool = False) -> list[Entry]:
+def entries(cfg: StudyConfig, selected_only: bool = False) -> list[Entry]:
     """The entries of the plan, in config order (``only``: those to train now)."""
-    table = cfg.get("entries")
+    table = cfg.entries
     require(
         isinstance(table, dict) and bool(table),
         "entries must name at least one entry (name: {preset: paper, policy: cnf_ti})",
@@ -241,10 +227,10 @@ def entries(cfg: dict[str, Any], selected_only: bool = False) -> list[Entry]:
         )
         split_overrides(ov)
         seeds = parse_seeds(
-            spec.get("seeds", cfg["seeds"]), f"{where}.seeds" if "seeds" in spec else "seeds"
+            spec.get("seeds", cfg.seeds), f"{where}.seeds" if "seeds" in spec else "seeds"
         )
         out.append(Entry(str(name), str(spec["policy"]), seeds, tuple(ov), str(spec["preset"])))
-    only = cfg.get("only")
+    only = cfg.only
     if only is not None:
         only = [only] if isinstance(only, str) else list(only)
         names = [e.name for e in out]
@@ -286,31 +272,27 @@ def expanded_targets(targets: dict[str, Any], names: Sequence[str]) -> dict[str,
     return out
 
 
-def run_overrides(cfg: dict[str, Any], entry: Entry, seed: int, extra: Sequence[str]) -> list[str]:
+def run_overrides(cfg: StudyConfig, entry: Entry, seed: int, extra: Sequence[str]) -> list[str]:
     """The ``cnfctl train`` overrides of one run of the study."""
     name = [] if entry.name == entry.policy else [f"policy.name={entry.name}"]
     return [
         f"policy={entry.policy}",
         f"+{PRESET_GROUP}={entry.preset}",
         *entry.overrides,
-        *cfg["extra"],
+        *cfg.extra,
         *extra,
         *name,
         f"seed={seed}",
-        f"experiment={cfg['experiment']}",
+        f"experiment={cfg.experiment}",
     ]
 
 
-def compose_run(cfg: dict[str, Any], entry: Entry, seed: int, extra: Sequence[str]) -> dict:
-    """The resolved, validated training config of one run (with the study's launcher)."""
-    from omegaconf import OmegaConf
+def compose_run(cfg: StudyConfig, entry: Entry, seed: int, extra: Sequence[str]) -> TrainConfig:
+    """The typed, checked training config of one run, with (a copy of) the study's launcher."""
+    import dataclasses
 
-    run = OmegaConf.to_container(
-        compose("train", run_overrides(cfg, entry, seed, extra)), resolve=True
-    )
-    assert isinstance(run, dict)
-    run["launcher"] = dict(cfg["launcher"])
-    parse(run)
+    run = parse(compose("train", run_overrides(cfg, entry, seed, extra)))
+    run.launcher = dataclasses.replace(cfg.launcher)  # checked with the study's config
     return launch.absolute_paths(run)
 
 
@@ -346,7 +328,7 @@ def _classify(unit: Unit, candidates: list[Path], exports: Path) -> None:
     dest = exports / unit.entry.name / f"seed{unit.seed}"
     if RunFolder(dest).finished():
         have = RunFolder(dest).read_config() or {}
-        diff = config_diff.first_difference(have, unit.cfg, SAME_RUN_IGNORES)
+        diff = config_diff.first_difference(have, as_dict(unit.cfg), SAME_RUN_IGNORES)
         require(
             not diff,
             f"{dest} was trained with another config ({diff}); move it away or restore the "
@@ -357,7 +339,7 @@ def _classify(unit: Unit, candidates: list[Path], exports: Path) -> None:
     matching = []
     for folder in candidates:
         have = RunFolder(folder).read_config() or {}
-        diff = config_diff.first_difference(have, unit.cfg)
+        diff = config_diff.first_difference(have, as_dict(unit.cfg))
         if diff:
             print(
                 f"study: ignoring {folder} for {unit.key}: other config ({diff})", file=sys.stderr
@@ -375,7 +357,7 @@ def _classify(unit: Unit, candidates: list[Path], exports: Path) -> None:
         unit.run_id = unit.folder.name
 
 
-def plan(cfg: dict[str, Any], extra: Sequence[str]) -> list[Unit]:
+def plan(cfg: StudyConfig, extra: Sequence[str]) -> list[Unit]:
     """Every run of the study in lockstep order (seed by seed across entries), classified."""
     chosen = entries(cfg, selected_only=True)
     units = [
@@ -384,8 +366,8 @@ def plan(cfg: dict[str, Any], extra: Sequence[str]) -> list[Unit]:
         for e in chosen
         if s in e.seeds
     ]
-    exports = Path(cfg["results"]) / "runs"
-    found = run_folders(Path(units[0].cfg["train"]["out"]), str(cfg["experiment"]))
+    exports = Path(cfg.results) / "runs"
+    found = run_folders(Path(units[0].cfg.train.out), cfg.experiment)
     for unit in units:
         _classify(unit, found.get((unit.entry.name, unit.seed), []), exports)
     return units

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from cnfctl import runs
+from cnfctl.schema import LauncherSettings
 
 
 def measured_wall_clock(results: Path, name: str) -> list[float]:
@@ -36,13 +37,13 @@ def _hours(seconds: float) -> str:
 
 
 def projection(
-    results: Path, launcher: dict[str, Any], planned: Sequence[Any], units: Sequence[Any]
+    results: Path, launcher: LauncherSettings, planned: Sequence[Any], units: Sequence[Any]
 ) -> str:
     """The projection's lines: one per entry (seeds, runs measured, mean wall clock per run),
     then the study from scratch and the training left, with ``launcher.jobs`` in parallel.
     ``planned``: every entry at the seeds of conf/study.yaml (the plan, whatever subset this
     sitting trains); ``units``: this sitting's runs (:func:`cnfctl.experiments.study.plan`)."""
-    jobs = int(launcher["jobs"]) if launcher["name"] != "serial" else 1
+    jobs = launcher.jobs if launcher.name != "serial" else 1
     per_run: dict[str, float] = {}
     w = max([len("entry"), *(len(e.name) for e in planned)])
     lines = ["", f"{'entry':<{w}} {'seeds':>5} {'measured':>8} {'per run':>9}"]
@@ -63,7 +64,7 @@ def projection(
     for u in units:
         if u.action == "done" or u.entry.name not in per_run:
             continue
-        remaining = 1.0 - u.epoch / int(u.cfg["train"]["epochs"]) if u.action == "resume" else 1.0
+        remaining = 1.0 - u.epoch / u.cfg.train.epochs if u.action == "resume" else 1.0
         left += per_run[u.entry.name] * remaining
     n_runs = sum(len(e.seeds) for e in planned)
     note = f" (not counted: {', '.join(unmeasured)}: no exported run)" if unmeasured else ""

@@ -38,6 +38,7 @@ sitting that trained (command, commit, machine, runs).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shlex
 import sys
@@ -77,6 +78,8 @@ from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP
 from cnfctl.outputs import EPISODES, TABLE_CSV, TABLE_MD
 from cnfctl.runs import RunFolder, record_id
+from cnfctl.schema import TrackingSettings, as_dict, command_config
+from cnfctl.schema.commands import EvalOffsetsConfig, StudyConfig
 
 
 @dataclass
@@ -144,8 +147,8 @@ def _resume_job(unit: Unit, index: int, command: str) -> Job:
     assert unit.folder is not None and unit.run_id is not None
     launch.refuse_untrusted(unit.folder)  # a checkpoint only unpickling could load: one line
     run = tracking.get_run(unit.run_id)
-    job = launch.resume_job(run, unit.folder, unit.cfg, command, index)
-    job.cfg["tracking"] = unit.cfg["tracking"]
+    job = launch.resume_job(run, unit.folder, as_dict(unit.cfg), command, index)
+    job.cfg.tracking = unit.cfg.tracking
     return job
 
 
@@ -176,17 +179,17 @@ def _update_parents(units: Sequence[Unit]) -> None:
                 tracking.update_parent(parent)
 
 
-def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> list[RunResult]:
+def train_units(units: Sequence[Unit], cfg: StudyConfig, command: str) -> list[RunResult]:
     """Run every unit that needs training through the study's launcher; return RunResults."""
     todo = [u for u in units if u.action in ("resume", "reuse", "new")]
     if not todo:
         return []
-    first = todo[0].cfg
-    tracking.configure(*tracking.settings(first["tracking"]))
+    store = todo[0].cfg.tracking
+    tracking.configure(store.uri, store.artifact_root, store.timeout)
     for u in todo:
         if u.action in ("resume", "reuse") and not _known_run(u):
             print(
-                f"study: {u.folder} is not in the tracking store {first['tracking']['uri']}; "
+                f"study: {u.folder} is not in the tracking store {store.uri}; "
                 f"starting {u.key} anew",
                 file=sys.stderr,
             )
@@ -196,7 +199,7 @@ def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> lis
     parent_id = None
     if new:
         points = [(u.overrides, u.cfg) for u in new]
-        parent_id, jobs = launch.create_runs(points, [f"study {cfg['experiment']}"], command)
+        parent_id, jobs = launch.create_runs(points, [f"study {cfg.experiment}"], command)
         for u, job in zip(new, jobs, strict=True):
             u.run_id, u.folder = job.run_id, runs.run_dir(u.cfg, job.run_id)
     jobs = []
@@ -206,15 +209,15 @@ def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> lis
         else:
             jobs.append(_resume_job(u, index, command))
     print(
-        f"study: training {len(jobs)} run(s) with launcher {cfg['launcher']['name']} "
-        f"(jobs {cfg['launcher']['jobs']}), tracking {first['tracking']['uri']}",
+        f"study: training {len(jobs)} run(s) with launcher {cfg.launcher.name} "
+        f"(jobs {cfg.launcher.jobs}), tracking {store.uri}",
         file=sys.stderr,
     )
     results: list[RunResult] = []
     folders = [Path(str(u.folder)) for u in todo]
     try:
-        with Exporter(folders, Path(cfg["results"])):
-            results = run_jobs(jobs, dict(cfg["launcher"]), launch.after_run)
+        with Exporter(folders, Path(cfg.results)):
+            results = run_jobs(jobs, cfg.launcher, launch.after_run)
     finally:
         _update_parents([u for u in todo if u.action != "new"])
         if parent_id is not None:
@@ -230,17 +233,17 @@ def train_units(units: Sequence[Unit], cfg: dict[str, Any], command: str) -> lis
 # ----------------------------------------------------------------------------- study.json
 
 
-def study_record(cfg: dict[str, Any], extra: Sequence[str] = ()) -> dict[str, Any]:
+def study_record(cfg: StudyConfig, extra: Sequence[str] = ()) -> dict[str, Any]:
     """The part of the plan's config that its page reports: the entries, the overrides of every
     run (``extra`` of the config, then those of the command line), the targets of its entries."""
     planned = entries(cfg)
     return {
-        "plan": cfg.get("plan", "main"),
-        "page": cfg.get("page", "README.md"),
-        "curves": cfg.get("curves", "learning_curves.png"),
-        "experiment": cfg["experiment"],
-        "extra": [*cfg["extra"], *extra],
-        "results": str(cfg["results"]),
+        "plan": cfg.plan,
+        "page": cfg.page,
+        "curves": cfg.curves,
+        "experiment": cfg.experiment,
+        "extra": [*cfg.extra, *extra],
+        "results": cfg.results,
         "entries": [  # a list: the config's order is the tables' order
             {
                 "name": e.name,
@@ -251,31 +254,31 @@ def study_record(cfg: dict[str, Any], extra: Sequence[str] = ()) -> dict[str, An
             }
             for e in planned
         ],
-        "targets": expanded_targets(cfg["targets"], [e.name for e in planned]),
-        "ablations": [list(g) for g in cfg.get("ablations") or []],
+        "targets": expanded_targets(cfg.targets, [e.name for e in planned]),
+        "ablations": [list(g) for g in cfg.ablations or []],
         "groups": [  # entries as [name, note] pairs: a record's keys are written sorted
             {**g, "entries": [[n, note] for n, note in g["entries"].items()]}
-            for g in cfg.get("groups") or []
+            for g in cfg.groups or []
         ],
-        "offsets": list(cfg["offsets"]),
-        "references": controller_names(cfg["references"]),
+        "offsets": list(cfg.offsets),
+        "references": controller_names(cfg.references),
     }
 
 
-def plan_record(cfg: dict[str, Any], extra: Sequence[str] = ()) -> dict[str, Any]:
+def plan_record(cfg: StudyConfig, extra: Sequence[str] = ()) -> dict[str, Any]:
     """The plan's record as conf/ has the plan now (:func:`study_record`, the planned seeds
     whatever subset a sitting trains) with the sittings of ``<results>/<record>``."""
-    data = read_record(Path(cfg["results"]), cfg["record"])
-    plan = {**cfg, "seeds": planned_seeds(cfg["plan"])}
+    data = read_record(Path(cfg.results), cfg.record)
+    plan = dataclasses.replace(cfg, seeds=planned_seeds(cfg.plan))
     return {**study_record(plan, extra), "sittings": list(data.get("sittings", []))}
 
 
 def record_sitting(
-    cfg: dict[str, Any], extra: Sequence[str], command: str, keys: Sequence[str]
+    cfg: StudyConfig, extra: Sequence[str], command: str, keys: Sequence[str]
 ) -> None:
     """Write the plan's record (``<results>/study.json``): its config, and this sitting if it
     trains ``keys`` (sittings are appended; one that trains nothing leaves them as they are)."""
-    results = Path(cfg["results"])
+    results = Path(cfg.results)
     results.mkdir(parents=True, exist_ok=True)
     data = plan_record(cfg, extra)
     if keys:
@@ -287,7 +290,7 @@ def record_sitting(
                 "runs": list(keys),
             }
         )
-    runs.write_json(results / cfg["record"], data)
+    runs.write_json(results / cfg.record, data)
 
 
 def planned_seeds(plan_name: str = "main") -> Any:
@@ -305,16 +308,16 @@ def report_only(overrides: Sequence[str], out: Path | None = None) -> list[Path]
     pages = []
     for name in [None] if given else list(PLANS):
         cfg, extra = load_config([*overrides, *([f"plan={name}"] if name else [])])
-        results = Path(cfg["results"])
+        results = Path(cfg.results)
         if not (results / "runs").is_dir():
             raise ConfigError(f"no finished runs in {results / 'runs'} yet — run `cnfctl study`")
         data = plan_record(cfg, extra)
         if not extra:  # the runs' overrides are the sittings' (a page reports what they used)
-            data["extra"] = read_record(results, cfg["record"]).get("extra", data["extra"])
+            data["extra"] = read_record(results, cfg.record).get("extra", data["extra"])
         if out is None:
-            runs.write_json(results / cfg["record"], data)
+            runs.write_json(results / cfg.record, data)
         pages.append(write_readme(results, out, study=data))
-        if cfg["plan"] == "main" and out is None and (top := write_summary(results, data)):
+        if cfg.plan == "main" and out is None and (top := write_summary(results, data)):
             pages.append(top)
     return pages
 
@@ -342,31 +345,29 @@ OFFSET_TABLES = (("offsets", False), ("offsets_pooled", True))
 
 
 def _offsets_config(
-    cfg: dict[str, Any], extra: Sequence[str], store: dict[str, Any], name: str, pool: bool
-) -> Any:
-    from omegaconf import OmegaConf
-
-    results = Path(cfg["results"]).resolve()
-    env_ov = [o for o in [*cfg["extra"], *extra] if top_key(o) == "env"]
+    cfg: StudyConfig, extra: Sequence[str], store: TrackingSettings, name: str, pool: bool
+) -> EvalOffsetsConfig:
+    """The typed config of one of the study's Table I (:data:`OFFSET_TABLES`), evaluated with
+    the study's launcher and tracking store."""
+    results = Path(cfg.results).resolve()
+    env_ov = [o for o in [*cfg.extra, *extra] if top_key(o) == "env"]
     ev = compose(
         "eval_offsets",
         [
             *env_ov,
-            *cfg["offsets"],
+            *cfg.offsets,
             f"runs_dir={json.dumps(str(results / 'runs'))}",
             f"out={json.dumps(str(results / name))}",
             f"pool={str(pool).lower()}",
-            f"controller={json.dumps([] if pool else controller_names(cfg['references']))}",
+            f"controller={json.dumps([] if pool else controller_names(cfg.references))}",
         ],
     )
-    data = OmegaConf.to_container(ev, resolve=True)
-    assert isinstance(data, dict)
-    data["launcher"] = dict(cfg["launcher"])
-    data["tracking"] = dict(store)
-    return OmegaConf.create(data)
+    typed = command_config(ev)
+    typed.launcher, typed.tracking = cfg.launcher, store
+    return typed
 
 
-def _same_offsets(out: Path, ev: Any, best: dict[str, Any]) -> bool:
+def _same_offsets(out: Path, ev: EvalOffsetsConfig, best: dict[str, Any]) -> bool:
     """Does ``out`` hold a table of exactly these runs and evaluation settings?"""
     import csv
 
@@ -377,7 +378,7 @@ def _same_offsets(out: Path, ev: Any, best: dict[str, Any]) -> bool:
     refs = {(name, "reference") for name in controller_names(ev.controller)}
     old = OmegaConf.to_container(OmegaConf.load(out / runs.CONFIG), resolve=True)
     assert isinstance(old, dict)
-    new = OmegaConf.to_container(ev, resolve=True)
+    new = as_dict(ev)
     old = {"start_rule": "paper", **old, "controller": controller_names(old.get("controller"))}
     new = {**new, "controller": controller_names(new.get("controller"))}
     for key in ("env", "offsets", "directions", "trials", "seed", "runs", "pool", "controller"):
@@ -388,14 +389,14 @@ def _same_offsets(out: Path, ev: Any, best: dict[str, Any]) -> bool:
     if ev.pool:  # pooled: the same runs are listed in episodes.csv
         with (out / EPISODES).open() as f:
             have = {(r["policy"], r["run"]) for r in csv.DictReader(f)}
-        want = {(r.policy, record_id(r)) for r in finished_runs(Path(str(ev.runs_dir)))}
+        want = {(r.policy, record_id(r)) for r in finished_runs(Path(ev.runs_dir))}
         return have == want | refs
     with (out / TABLE_CSV).open() as f:
         rows = list(csv.reader(f))[1:]
     return {(r[0], r[1]) for r in rows} == {(k, record_id(v)) for k, v in best.items()} | refs
 
 
-def run_offsets(cfg: dict[str, Any], extra: Sequence[str], store: dict[str, Any]) -> list[Path]:
+def run_offsets(cfg: StudyConfig, extra: Sequence[str], store: TrackingSettings) -> list[Path]:
     """``cnfctl eval-offsets`` into ``<results>/offsets`` (the best exported run of each entry)
     and ``<results>/offsets_pooled`` (every run of each entry, pooled), each skipped when its
     table is already of the same runs and settings; ``store`` is the ``tracking`` group."""
@@ -403,7 +404,7 @@ def run_offsets(cfg: dict[str, Any], extra: Sequence[str], store: dict[str, Any]
     for name, pool in OFFSET_TABLES:
         ev = _offsets_config(cfg, extra, store, name, pool)
         out = Path(str(ev.out))
-        best = best_per_policy(finished_runs(Path(str(ev.runs_dir))))
+        best = best_per_policy(finished_runs(Path(ev.runs_dir)))
         if _same_offsets(out, ev, best):
             up_to_date = f"study: {out / TABLE_MD} is up to date (same runs and settings)"
             print(up_to_date, file=sys.stderr)
@@ -434,10 +435,10 @@ def run_study(
     sys.stdout.write(plan_table(units))
     result = StudyResult(units)
     if dry_run:
-        planned = entries({**cfg, "seeds": planned_seeds(cfg["plan"]), "only": None})
-        sys.stdout.write(projection(Path(cfg["results"]), cfg["launcher"], planned, units))
+        planned = entries(dataclasses.replace(cfg, seeds=planned_seeds(cfg.plan), only=None))
+        sys.stdout.write(projection(Path(cfg.results), cfg.launcher, planned, units))
         return result
-    results = Path(cfg["results"])
+    results = Path(cfg.results)
     for u in units:
         if u.action == "export":
             assert u.folder is not None
@@ -452,8 +453,8 @@ def run_study(
             return result
     if not (results / "runs").is_dir():
         raise ConfigError(f"no finished runs in {results / 'runs'} yet — run `cnfctl study`")
-    result.offsets = run_offsets(cfg, extra, units[0].cfg["tracking"])
-    result.readme = write_readme(results, record=cfg["record"])
-    if cfg["plan"] == "main":
-        write_summary(results, read_record(results, cfg["record"]))
+    result.offsets = run_offsets(cfg, extra, units[0].cfg.tracking)
+    result.readme = write_readme(results, record=cfg.record)
+    if cfg.plan == "main":
+        write_summary(results, read_record(results, cfg.record))
     return result
