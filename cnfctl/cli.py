@@ -104,36 +104,18 @@ PM, DUALARM, PLAY = "pointmass", "dualarm", "play"
 @friendly
 def demo_pointmass(
     overrides: Overrides = None,
-    n: Annotated[int | None, conf_option("Number of agents (>= 2).", PM, "n")] = None,
-    controller: Annotated[str | None, conf_option("cnf_n | cnf_ti.", PM, "controller")] = None,
-    graph: Annotated[
-        str | None, conf_option("complete | path | ring | star | custom.", PM, "graph")
-    ] = None,
-    layers: Annotated[
-        int | None, conf_option("Flow depth (0 = identity flow).", PM, "layers")
-    ] = None,
-    instances: Annotated[
-        int | None, conf_option("Random initial states to simulate.", PM, "instances")
-    ] = None,
-    mass: Annotated[
-        float | None, conf_option("Mass of every agent \\[kg].", PM, "mass", " kg")
-    ] = None,
-    steps: Annotated[int | None, conf_option("Integration steps.", PM, "steps")] = None,
-    dt: Annotated[
-        float | None, conf_option("Fixed integration step \\[s].", PM, "dt", " s")
-    ] = None,
-    seed: Annotated[
-        int | None, conf_option("Seed of the flow weights and initial states.", PM, "seed")
-    ] = None,
+    n: Annotated[int | None, conf_option(PM, "n")] = None,
+    controller: Annotated[str | None, conf_option(PM, "controller")] = None,
+    graph: Annotated[str | None, conf_option(PM, "graph")] = None,
+    layers: Annotated[int | None, conf_option(PM, "layers")] = None,
+    instances: Annotated[int | None, conf_option(PM, "instances")] = None,
+    mass: Annotated[float | None, conf_option(PM, "mass")] = None,
+    steps: Annotated[int | None, conf_option(PM, "steps")] = None,
+    dt: Annotated[float | None, conf_option(PM, "dt")] = None,
+    seed: Annotated[int | None, conf_option(PM, "seed")] = None,
     translate: Annotated[
         bool | None,
-        conf_option(
-            "Also run every instance translated (Fig. 5b).",
-            PM,
-            "translate",
-            "",
-            "--translate/--no-translate",
-        ),
+        conf_option(PM, "translate", "--translate/--no-translate"),
     ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Output folder (default: new folder in runs/demo/).")
@@ -178,17 +160,13 @@ def demo_dualarm(
     overrides: Overrides = None,
     controller: Annotated[
         str | None,
-        conf_option(
-            "scripted (two-phase inserter) | linear (linear consensus).", DUALARM, "demo_controller"
-        ),
+        conf_option(DUALARM, "demo_controller"),
     ] = None,
-    episodes: Annotated[
-        int | None, conf_option("Rollouts; the GIF shows the first.", DUALARM, "episodes")
-    ] = None,
-    seed: Annotated[int | None, conf_option("Seed of the first episode.", DUALARM, "seed")] = None,
+    episodes: Annotated[int | None, conf_option(DUALARM, "episodes")] = None,
+    seed: Annotated[int | None, conf_option(DUALARM, "seed")] = None,
     offset: Annotated[
         float | None,
-        conf_option("Vertical offset of both start targets \\[m].", "env/dual_arm", "offset", " m"),
+        conf_option("env/dual_arm", "offset"),
     ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Output folder (default: runs/demo/...).")
@@ -510,11 +488,9 @@ def play(
     overrides: Overrides = None,
     offset: Annotated[
         float | None,
-        conf_option("Vertical offset of both start targets \\[m].", PLAY, "offset", " m"),
+        conf_option(PLAY, "offset"),
     ] = None,
-    episodes: Annotated[
-        int | None, conf_option("Rollouts; the GIF shows the first.", PLAY, "episodes")
-    ] = None,
+    episodes: Annotated[int | None, conf_option(PLAY, "episodes")] = None,
     out: Annotated[
         Path | None, typer.Option(help="Output folder (default: runs/play/...).")
     ] = None,
@@ -562,12 +538,13 @@ def ui(
     """
     from cnfctl.config import compose
     from cnfctl.experiments.inspection.ui import serve
+    from cnfctl.schema import command_config
     from cnfctl.tracking import ui_command
 
     if port is not None:
         raise ConfigError(f"give the port as port={port} (conf/ui.yaml), not --port")
-    cfg = compose("ui", overrides or [])
-    uri, port_number = str(cfg.tracking.uri), cfg.port
+    cfg = command_config(compose("ui", overrides or []))  # typed and checked (port in range)
+    uri, port_number = cfg.tracking.uri, cfg.port
     cmd = ui_command(uri, port_number)
     if dry_run:
         typer.echo(f"would serve {uri} on 127.0.0.1:{port_number}")

@@ -56,9 +56,33 @@ def conf_default(config: str, key: str, unit: str = "") -> str:
     return f"{value}{unit} in conf/{config}.yaml"
 
 
-def conf_option(help: str, config: str, key: str, unit: str = "", *decls: str) -> Any:
-    """A ``typer.Option`` whose shown default is ``key`` of ``conf/<config>.yaml``."""
-    return typer.Option(*decls, help=help, show_default=conf_default(config, key, unit))
+def schema_help(config: str, key: str) -> tuple[str, str]:
+    """The help text and unit of the schema field that ``key`` of ``conf/<config>.yaml`` fills
+    (:func:`cnfctl.schema.fields.help_of`; ``config`` a primary config of
+    :data:`cnfctl.schema.PRIMARY_SCHEMAS`, or ``env/dual_arm``).
+
+    >>> schema_help("pointmass", "mass")
+    ('Mass of every agent.', 'kg')
+    """
+    from cnfctl.schema import PRIMARY_SCHEMAS, EnvSettings
+    from cnfctl.schema.fields import help_of
+
+    schema = EnvSettings if config == "env/dual_arm" else PRIMARY_SCHEMAS[config]
+    return help_of(schema, key)
+
+
+def conf_option(config: str, key: str, *decls: str) -> Any:
+    """A ``typer.Option`` for ``key`` of ``conf/<config>.yaml``: its help text and unit from the
+    schema field (:func:`schema_help`), its shown default from conf/ (:func:`conf_default`).
+
+    >>> conf_option("pointmass", "mass").help
+    'Mass of every agent \\\\[kg].'
+    """
+    text, unit = schema_help(config, key)
+    if unit:
+        text = f"{text.rstrip('.')} \\[{unit}]" + ("." if text.endswith(".") else "")
+    shown = conf_default(config, key, f" {unit}" if unit else "")
+    return typer.Option(*decls, help=text, show_default=shown)
 
 
 def unwrap(doc: str | None) -> str | None:

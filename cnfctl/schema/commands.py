@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from cnfctl.errors import is_number, require
+from cnfctl.errors import is_int, is_number, require
 from cnfctl.schema.env import EnvSettings
 from cnfctl.schema.fields import (
     Settings,
@@ -57,9 +57,10 @@ __all__ = [
     "VerifyConfig",
 ]
 
-#: Most agents of ``cnfctl demo pointmass``.
+#: Most agents ``cnfctl demo pointmass`` takes (the Laplacian is a dense n x n matrix).
 MAX_AGENTS = 1000
-#: Most values one point-mass trajectory may hold ((steps + 1) x instances x n x d).
+#: Most values (steps + 1) x instances x n x d of one point-mass trajectory (positions,
+#: velocities and V are kept for the figures: about 1 GB in float64 at this size).
 MAX_TRAJECTORY = 50_000_000
 #: ``demo_controller`` values of ``cnfctl demo dualarm``.
 DEMO_CONTROLLERS = ("scripted", "linear")
@@ -70,6 +71,16 @@ START_RULES = ("paper", "relative")
 _seed = at_least(0)
 _count = at_least(1)
 _name = "the choice of each config group, set by composition"
+
+
+def _need(ok: Any, what: str) -> Any:
+    """A check in the point-mass demo's words: ``is not allowed: need <what>``."""
+    return lambda v: None if ok(v) else f"is not allowed: need {what}"
+
+
+_agents = _need(lambda v: is_int(v) and 2 <= v <= MAX_AGENTS, f"2 <= n <= {MAX_AGENTS} agents")
+_pm_count = _need(lambda v: is_int(v) and v >= 1, "a positive integer")
+_pm_positive = _need(lambda v: is_number(v) and v > 0, "a finite positive value")
 
 
 def _overrides(v: Any) -> str | None:
@@ -99,28 +110,34 @@ class PointmassConfig(Command):
     """``cnfctl demo pointmass`` (conf/pointmass.yaml; docs/method.md)."""
 
     tracking: TrackingSettings = field(default_factory=TrackingSettings)
-    n: int = setting("Number of agents (>= 2).", "", integer_in(2, MAX_AGENTS))
-    d: int = setting("Dimension of each agent's position.", "", positive_int)
+    n: int = setting("Number of agents (>= 2).", "", _agents)
+    d: int = setting(
+        "Dimension of each agent's position.", "", _need(lambda v: is_int(v) and v >= 1, "d >= 1")
+    )
     controller: str = setting("cnf_n | cnf_ti.")
     graph: str = setting("complete | path | ring | star | custom.")
     adjacency: Any = setting("The custom graph: a 0/1 symmetric n x n list of lists.")
     normalize: bool = setting("Use L / n instead of L.", "", boolean)
-    layers: int = setting("Flow depth (0 = identity flow).", "", at_least(0))
-    hidden: int = setting("Width of the coupling MLPs.", "", positive_int)
+    layers: int = setting(
+        "Flow depth (0 = identity flow).",
+        "",
+        _need(lambda v: is_int(v) and v >= 0, "an integer >= 0 (0 = identity flow)"),
+    )
+    hidden: int = setting("Width of the coupling MLPs.", "", _pm_positive)
     init: str = setting("Flow weights: xavier | identity.", "", choice("xavier", "identity"))
-    flow_gain: float = setting("xavier: the last layers' weights scaled by this.", "", positive)
-    stiffness: float = setting("Consensus gain k.", "", positive)
-    damping: float = setting("Damping c.", "", positive)
-    damping_kind: str = setting("constant | flow.", "", choice("constant", "flow"))
-    mass: float = setting("Mass of every agent.", "kg", positive)
-    instances: int = setting("Random initial states to simulate.", "", positive_int)
-    steps: int = setting("Integration steps.", "", positive_int)
-    dt: float = setting("Fixed integration step.", "s", positive)
+    flow_gain: float = setting("xavier: the last layers' weights scaled by this.", "", _pm_positive)
+    stiffness: float = setting("Consensus gain k.", "", _pm_positive)
+    damping: float = setting("Damping c.", "", _pm_positive)
+    damping_kind: str = setting("constant | flow (J^T D J).")
+    mass: float = setting("Mass of every agent.", "kg", _pm_positive)
+    instances: int = setting("Random initial states to simulate.", "", _pm_count)
+    steps: int = setting("Integration steps.", "", _pm_count)
+    dt: float = setting("Fixed integration step.", "s", _pm_positive)
     integrator: str = setting("rk4 | euler (semi-implicit).")
     init_pos_scale: float = setting("Initial positions ~ U(-scale, scale)^d.", "", non_negative)
     init_vel_scale: float = setting("Initial velocities ~ U(-scale, scale)^d.", "", non_negative)
     seed: int = setting("Seed of the flow weights and initial states.", "", _seed)
-    translate: bool = setting("Rerun every instance translated (Fig. 5b).", "", boolean)
+    translate: bool = setting("Also run every instance translated (Fig. 5b).", "", boolean)
     translation: list[float] = setting("The translation of --translate.", "", _numbers)
     out: str | None = setting("Output folder (null: a new folder under runs/demo/).")
     experiment: str = setting("The MLflow experiment.", "", _name_check)
@@ -311,7 +328,10 @@ class VerifyConfig(Command):
     code: list[str] = setting("The files whose commits decide a verdict.")
 
     def check(self) -> None:
+        """Every field, each tolerance."""
         check_fields(self)
+        bad = [k for k, v in (self.tolerance or {}).items() if not is_number(v) or v < 0]
+        require(not bad, f"tolerance.{bad[0] if bad else ''} must be a number >= 0 (relative)")
 
 
 @dataclass(eq=False)

@@ -37,10 +37,9 @@ from cnfctl import runs, tracking
 from cnfctl.config import to_flat_dict
 from cnfctl.envs.factory import make_env
 from cnfctl.envs.scripted import LinearConsensus, ScriptedInserter
-from cnfctl.errors import is_int, is_number, require
 from cnfctl.outputs import atomic_folder, check_output, default_out, write_gif
-
-CONTROLLERS = ("scripted", "linear")
+from cnfctl.schema import as_dict, command_config
+from cnfctl.schema.commands import DualArmDemoConfig
 
 
 @dataclass
@@ -56,43 +55,24 @@ class DualArmDemoResult:
     run_id: str | None = None
 
 
-def validate(cfg: DictConfig) -> None:
-    """Check the demo keys; a one-line :class:`ConfigError` names the bad value."""
-    require(
-        cfg.demo_controller in CONTROLLERS,
-        f"demo_controller='{cfg.demo_controller}' is not allowed "
-        f"(choose from: {', '.join(CONTROLLERS)})",
-    )
-    for key, low in (("episodes", 1), ("gif_every", 1), ("seed", 0)):
-        v = cfg[key]
-        require(is_int(v) and v >= low, f"{key}={v!r} must be an integer >= {low}")
-    require(
-        is_number(cfg.gif_fps) and cfg.gif_fps > 0,
-        f"gif_fps={cfg.gif_fps!r} must be a positive number",
-    )
-    require(isinstance(cfg.mlflow, bool), f"mlflow={cfg.mlflow!r} must be true or false")
-
-
-def _controller(cfg: DictConfig, time_step: float, force_limit: float) -> Any:
+def _controller(cfg: DualArmDemoConfig, time_step: float, force_limit: float) -> Any:
     if cfg.demo_controller == "linear":
-        return LinearConsensus(k=cfg.linear.k, c=cfg.linear.c, force_limit=force_limit)
-    return ScriptedInserter(
-        **OmegaConf.to_container(cfg.scripted, resolve=True),
-        time_step=time_step,
-        force_limit=force_limit,
-    )
+        return LinearConsensus(k=cfg.linear["k"], c=cfg.linear["c"], force_limit=force_limit)
+    return ScriptedInserter(**cfg.scripted, time_step=time_step, force_limit=force_limit)
 
 
-def run_demo(cfg: DictConfig) -> DualArmDemoResult:
+def run_demo(cfg: DualArmDemoConfig | DictConfig) -> DualArmDemoResult:
     """Run ``cfg.episodes`` episodes of ``cfg.demo_controller``; write GIF, distances and config.
 
-    Episode ``i`` uses seed ``cfg.seed + i``; the GIF shows episode 0.
+    Episode ``i`` uses seed ``cfg.seed + i``; the GIF shows episode 0. ``cfg``: the typed config
+    (:class:`~cnfctl.schema.commands.DualArmDemoConfig`, which checks each key), or the composed
+    one, typed here.
     """
-    validate(cfg)
+    cfg = cfg if isinstance(cfg, DualArmDemoConfig) else command_config(cfg)
     name = f"dualarm-{cfg.demo_controller}-"
     out = Path(cfg.out) if cfg.out else default_out(Path("runs/demo"), name)
     check_output(out, "--out")
-    env = make_env(OmegaConf.to_container(cfg.env, resolve=True), render=True)
+    env = make_env(cfg.env, render=True)
     try:
         controller = _controller(cfg, env.time_step, env.force_limit)
         rows, frames, finals, successes = [], [], [], 0
@@ -122,7 +102,7 @@ def run_demo(cfg: DictConfig) -> DualArmDemoResult:
             writer = csv.DictWriter(f, fieldnames=list(rows[0]))
             writer.writeheader()
             writer.writerows(rows)
-        OmegaConf.save(cfg, tmp / runs.CONFIG)
+        OmegaConf.save(OmegaConf.create(as_dict(cfg)), tmp / runs.CONFIG)
     result = DualArmDemoResult(
         out, out / "dualarm.gif", out / "distances.csv", cfg.episodes, successes, finals
     )
@@ -155,10 +135,10 @@ def _row(
     return row
 
 
-def _log(cfg: DictConfig, result: DualArmDemoResult) -> str:
+def _log(cfg: DualArmDemoConfig, result: DualArmDemoResult) -> str:
     """The demo as a tracked run: the config as params, success rate, distances, the files."""
     tracking.configure(cfg.tracking.uri, cfg.tracking.artifact_root)
-    params = {k: v for k, v in to_flat_dict(cfg).items() if not k.startswith("tracking.")}
+    params = {k: v for k, v in to_flat_dict(as_dict(cfg)).items() if not k.startswith("tracking.")}
     tags = tracking.provenance_tags(runs.command_line(), "cnfctl demo dualarm")
     metrics = {
         "success_rate": result.successes / result.episodes,

@@ -23,16 +23,13 @@ from cnfctl.config import load_defaults, to_flat_dict
 from cnfctl.core import graphs
 from cnfctl.core.flows import Flow
 from cnfctl.core.pointmass import CONTROLLERS, INTEGRATORS, Simulation, Trajectory, random_states
-from cnfctl.errors import ConfigError, is_number, require, require_choice
+from cnfctl.errors import ConfigError, require, require_choice
 from cnfctl.experiments.drawing.figures import save
 from cnfctl.outputs import atomic_folder, check_output, default_out
+from cnfctl.schema import as_dict, command_config
+from cnfctl.schema.commands import PointmassConfig
 
 GRAPHS = (*graphs.GRAPHS, "custom")
-#: Most agents a demo takes (the Laplacian is a dense n x n matrix).
-MAX_AGENTS = 1000
-#: Most values (steps + 1) x instances x n x d of one trajectory (positions, velocities and V
-#: are kept for the figures: about 1 GB in float64 at this size).
-MAX_TRAJECTORY = 50_000_000
 
 
 @dataclass
@@ -46,51 +43,28 @@ class DemoResult:
     run_id: str | None
 
 
-def validate(cfg: DictConfig) -> None:
-    """Check the demo config; raise a one-line :class:`ConfigError` naming the bad value."""
-    require(
-        isinstance(cfg.n, int) and 2 <= cfg.n <= MAX_AGENTS,
-        f"n={cfg.n} is not allowed: need 2 <= n <= {MAX_AGENTS} agents",
-    )
-    require(isinstance(cfg.d, int) and cfg.d >= 1, f"d={cfg.d} is not allowed: need d >= 1")
+def validate(cfg: PointmassConfig | DictConfig) -> PointmassConfig:
+    """The typed demo config (its schema checks each value and the trajectory's size:
+    :class:`~cnfctl.schema.commands.PointmassConfig`) with the choices the math core defines
+    (controller, graph, integrator); a one-line :class:`ConfigError` naming the bad value."""
+    if not isinstance(cfg, PointmassConfig):
+        cfg = command_config(cfg)
+    else:
+        cfg.check()
     require_choice("controller", cfg.controller, CONTROLLERS)
     require_choice("graph", cfg.graph, GRAPHS)
     require_choice("integrator", cfg.integrator, INTEGRATORS)
-    for key in ("steps", "instances"):
-        require(
-            isinstance(cfg[key], int) and cfg[key] >= 1,
-            f"{key}={cfg[key]} is not allowed: need a positive integer",
-        )
-    require(
-        isinstance(cfg.layers, int) and cfg.layers >= 0,
-        f"layers={cfg.layers} is not allowed: need an integer >= 0 (0 = identity flow)",
-    )
-    for key in ("dt", "mass", "hidden", "flow_gain", "damping", "stiffness"):
-        require(
-            is_number(cfg[key]) and cfg[key] > 0,
-            f"{key}={cfg[key]} is not allowed: need a finite positive value",
-        )
-    size = (cfg.steps + 1) * cfg.instances * cfg.n * cfg.d
-    require(
-        size <= MAX_TRAJECTORY,
-        f"steps={cfg.steps}, instances={cfg.instances}, n={cfg.n}, d={cfg.d} give {size:,} values "
-        f"per trajectory; at most {MAX_TRAJECTORY:,} fit in memory (fewer steps or instances)",
-    )
-    if cfg.translate:
-        require(
-            len(cfg.translation) == cfg.d,
-            f"translation={list(cfg.translation)} must have d={cfg.d} entries",
-        )
+    return cfg
 
 
-def build(cfg: DictConfig) -> Simulation:
+def build(cfg: PointmassConfig | DictConfig) -> Simulation:
     """The simulation a demo config describes (graph checked, flow seeded by ``cfg.seed``)."""
-    validate(cfg)
+    cfg = validate(cfg)
     if cfg.graph == "custom":
         require(
             cfg.adjacency is not None, "graph=custom needs adjacency=[[0,1],[1,0]] (an n x n list)"
         )
-        A = graphs.adjacency(OmegaConf.to_container(cfg.adjacency), cfg.n, dtype=torch.float64)
+        A = graphs.adjacency(cfg.adjacency, cfg.n, dtype=torch.float64)
     else:
         A = graphs.adjacency(cfg.graph, cfg.n, dtype=torch.float64)
     graphs.check_connected(A)
@@ -120,14 +94,14 @@ def build(cfg: DictConfig) -> Simulation:
     )
 
 
-def initial_states(cfg: DictConfig) -> tuple[torch.Tensor, torch.Tensor]:
+def initial_states(cfg: PointmassConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """Random initial positions and velocities (instances, n, d), from ``cfg.seed`` alone."""
     return random_states(
         cfg.instances, cfg.n, cfg.d, cfg.seed + 1, cfg.init_pos_scale, cfg.init_vel_scale
     )
 
 
-def simulate(cfg: DictConfig) -> dict[str, Trajectory]:
+def simulate(cfg: PointmassConfig | DictConfig) -> dict[str, Trajectory]:
     """Run the demo's instances (and, with ``translate``, the translated copies).
 
     Runs on one thread: the tensors are tiny, and intra-op threads only add synchronisation.
@@ -288,12 +262,14 @@ def plot(trajs: dict[str, Trajectory], cfg: DictConfig, path: Path, spec: bool =
     return fig
 
 
-def run_demo(cfg: DictConfig) -> DemoResult:
+def run_demo(cfg: PointmassConfig | DictConfig) -> DemoResult:
     """Simulate, then write figure, trajectories and config into ``cfg.out`` and log to MLflow.
 
-    Nothing is written unless the config is valid; files are written into a temporary folder that
-    is renamed to ``out`` at the end, so an interrupted demo leaves no half-written folder.
+    Nothing is written unless the config is valid (typed here, :func:`validate`); files are
+    written into a temporary folder that is renamed to ``out`` at the end, so an interrupted demo
+    leaves no half-written folder.
     """
+    cfg = validate(cfg)
     name = f"pointmass-{cfg.controller}-n{cfg.n}-"
     out = Path(cfg.out) if cfg.out else default_out(Path("runs/demo"), name)
     check_output(out, "--out")  # before the simulation, the store or any run
@@ -313,7 +289,7 @@ def run_demo(cfg: DictConfig) -> DemoResult:
                 }
             )
         np.savez(tmp / "trajectories.npz", t=trajs["base"].t.numpy(), **arrays)
-        OmegaConf.save(cfg, tmp / runs.CONFIG)
+        OmegaConf.save(OmegaConf.create(as_dict(cfg)), tmp / runs.CONFIG)
     err = trajs["base"].consensus_error()
     final_error = float(err[:, -1].max())
     run_id = _log(cfg, out, err, trajs)
@@ -322,7 +298,7 @@ def run_demo(cfg: DictConfig) -> DemoResult:
 
 def _log(cfg: DictConfig, out: Path, err: torch.Tensor, trajs: dict[str, Trajectory]) -> str:
     """The demo as a tracked run: the config as params, closed-loop metrics, the files."""
-    params = {k: v for k, v in to_flat_dict(cfg).items() if not k.startswith("tracking.")}
+    params = {k: v for k, v in to_flat_dict(as_dict(cfg)).items() if not k.startswith("tracking.")}
     tags = tracking.provenance_tags(runs.command_line(), "cnfctl demo pointmass")
     V = trajs["base"].V
     metrics = {

@@ -44,7 +44,7 @@ from cnfctl.outputs import (
     default_out,
 )
 from cnfctl.runs import RunFolder
-from cnfctl.schema import as_dict, command_config
+from cnfctl.schema import as_dict, settings_of
 from cnfctl.schema.commands import EvalHeldoutConfig
 
 _FILES = (TABLE_CSV, TABLE_MD, EPISODES, runs.CONFIG)
@@ -62,10 +62,9 @@ def validate(cfg: EvalHeldoutConfig | DictConfig) -> EvalHeldoutConfig:
     """The typed config of ``conf/eval_heldout.yaml`` (its schema checks every key:
     :class:`~cnfctl.schema.commands.EvalHeldoutConfig`), then the reference controllers and
     the launcher on this machine; a one-line ConfigError at the first problem."""
-    if not isinstance(cfg, EvalHeldoutConfig):
-        cfg = command_config(cfg)
-    else:
-        cfg.check()
+    cfg = settings_of(EvalHeldoutConfig, cfg)
+    heldout.validate_heldout(cfg.train)  # the held-out starts, in the learners' words
+    cfg.check()
     trust.apply(cfg.trust)
     refs = controller_names(cfg.controller)  # an unknown name: one line
     require(

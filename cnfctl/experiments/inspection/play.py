@@ -22,13 +22,15 @@ from omegaconf import DictConfig, OmegaConf
 
 from cnfctl import runs, trust
 from cnfctl.envs.factory import make_env
-from cnfctl.errors import ConfigError, is_int, is_number, require
+from cnfctl.errors import ConfigError, require
 from cnfctl.experiments.drawing.overlay import Overlay
 from cnfctl.experiments.evaluation.evaluate import EPISODE_COLUMNS, episode_row, finished_runs
 from cnfctl.learners.heldout import rollout
 from cnfctl.learners.registry import algo_of, load_policy
 from cnfctl.outputs import EPISODES, atomic_folder, check_output, default_out, write_gif
 from cnfctl.runs import RunFolder, RunRecord, record_id
+from cnfctl.schema import as_dict, command_config
+from cnfctl.schema.commands import PlayConfig
 
 #: What play writes into its output folder.
 PLAY_FILES = ("play.gif", EPISODES, runs.CONFIG)
@@ -83,44 +85,38 @@ def find_run(ref: str, runs_dir: Path) -> RunRecord:
     return folder.record()
 
 
-def play(cfg: DictConfig) -> PlayResult:
+def play(cfg: PlayConfig | DictConfig) -> PlayResult:
     """Deterministic rollouts of a trained run; a GIF of the first episode (``cfg.out``). The
-    settings and the run are checked before torch is imported."""
+    settings (typed and checked by their schema, :class:`~cnfctl.schema.commands.PlayConfig`)
+    and the run are checked before torch is imported."""
+    cfg = cfg if isinstance(cfg, PlayConfig) else command_config(cfg)
     require(cfg.run is not None, "run=null: name a run folder or a run id (cnfctl play RUN)")
     trust.apply(cfg.trust)
-    for key, low in (("episodes", 1), ("seed", 0), ("gif_every", 1), ("torch_threads", 1)):
-        v = cfg[key]
-        require(is_int(v) and v >= low, f"{key}={v!r} must be an integer >= {low}")
-    require(is_number(cfg.offset), f"offset={cfg.offset!r} must be a number [m]")
-    require(
-        is_number(cfg.gif_fps) and cfg.gif_fps > 0,
-        f"gif_fps={cfg.gif_fps!r} must be a positive number",
-    )
-    rec = find_run(str(cfg.run), Path(str(cfg.runs_dir)))
+    rec = find_run(str(cfg.run), Path(cfg.runs_dir))
     rid = record_id(rec)
     out = Path(cfg.out) if cfg.out else default_out(Path("runs/play") / rid)
     check_output(out, "--out", PLAY_FILES)  # before any work
     runs.check_zip(rec.folder.model)  # a damaged model: one line, before any work
     import torch
 
-    torch.set_num_threads(int(cfg.torch_threads))
+    torch.set_num_threads(cfg.torch_threads)
     model = load_policy(rec.folder.model, algo_of(rec.path))
-    env = Overlay(make_env(OmegaConf.to_container(cfg.env, resolve=True), render=True))
+    env = Overlay(make_env(cfg.env, render=True))
     frames: list[np.ndarray] = []
     episodes = []
-    seed, offset = int(cfg.seed), float(cfg.offset)
+    seed, offset = cfg.seed, cfg.offset
     try:
-        for i in range(int(cfg.episodes)):
+        for i in range(cfg.episodes):
             first = frames if i == 0 else None
-            episodes.append(rollout(model, env, seed + i, offset, first, int(cfg.gif_every)))
+            episodes.append(rollout(model, env, seed + i, offset, first, cfg.gif_every))
     finally:
         env.close()
     with atomic_folder(out, replaces=PLAY_FILES) as tmp:
-        write_gif(tmp / "play.gif", frames, float(cfg.gif_fps))
+        write_gif(tmp / "play.gif", frames, cfg.gif_fps)
         with (tmp / EPISODES).open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(EPISODE_COLUMNS)
             for i, ep in enumerate(episodes):
                 w.writerow(episode_row(rec.policy, rid, 1, offset, i, seed + i, ep))
-        OmegaConf.save(cfg, tmp / runs.CONFIG)
+        OmegaConf.save(OmegaConf.create(as_dict(cfg)), tmp / runs.CONFIG)
     return PlayResult(out / "play.gif", rid, episodes)

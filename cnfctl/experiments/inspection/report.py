@@ -353,8 +353,9 @@ def report_command(
     from cnfctl.config import compose
     from cnfctl.outputs import check_writable
     from cnfctl.runs import load_runs
+    from cnfctl.schema import command_config
 
-    uri = str(compose("report", overrides).tracking.uri)
+    uri = command_config(compose("report", overrides)).tracking.uri
     if experiment is not None:
         records = load_store_runs(uri, experiment)
         name, default_title = experiment, f"Training runs: experiment {experiment}"

@@ -45,15 +45,17 @@ from typing import Any
 
 from cnfctl import config_diff, runs, tracking, trust
 from cnfctl.config import compose
-from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
+from cnfctl.errors import ConfigError, first_line, is_number, require
 from cnfctl.experiments.inspection.report import machine_description
 from cnfctl.experiments.launch import sweep as launch
 from cnfctl.experiments.launch.job import train_one
+from cnfctl.experiments.launch.launchers import launcher_settings
 from cnfctl.experiments.study.plan import PLANS, entries, load_config, record_names
 from cnfctl.learners import loop, safe_load
 from cnfctl.learners.stop import STOP
 from cnfctl.runs import RunFolder
-from cnfctl.schema import parse
+from cnfctl.schema import TrackingSettings, TrainConfig, command_config, parse
+from cnfctl.schema.commands import VerifyConfig
 
 #: The files of a finished run folder that verify reads.
 RUN_FILES = (runs.CONFIG, runs.COMMAND, runs.METRICS, runs.FINAL, runs.MODEL)
@@ -271,7 +273,7 @@ def provenance_checks(prov: Provenance, code: Sequence[str]) -> list[str]:
 # ----------------------------------------------------------------------------- the retrain
 
 
-def retrain_config(folder: Path, scratch: Path, progress: bool) -> tuple[dict[str, Any], list[str]]:
+def retrain_config(folder: Path, scratch: Path, progress: bool) -> tuple[TrainConfig, list[str]]:
     """The run's config for a retrain into ``scratch``, and the keys it lacked (added to the
     code since, filled at today's defaults of its own group options)."""
     saved = RunFolder(folder).read_config()
@@ -289,17 +291,17 @@ def retrain_config(folder: Path, scratch: Path, progress: bool) -> tuple[dict[st
         for k in set(config_diff.comparable(cfg)) - set(config_diff.comparable(saved))
         if not k.startswith("group.")
     )
-    cfg["train"].update(out=str(scratch / "runs"), progress=progress, gif=False)
-    cfg["tracking"] = {"uri": f"sqlite:///{scratch / 'mlflow.db'}", "artifact_root": None}
-    cfg["launcher"] = current["launcher"]
-    parse(cfg)
-    return launch.absolute_paths(cfg), added
+    typed = parse(cfg)  # the run's config, typed once
+    typed.train.out, typed.train.progress, typed.train.gif = str(scratch / "runs"), progress, False
+    typed.tracking = TrackingSettings(uri=f"sqlite:///{scratch / 'mlflow.db'}", artifact_root=None)
+    typed.launcher = launcher_settings(current["launcher"])  # today's default launcher
+    return launch.absolute_paths(parse(typed)), added
 
 
-def retrain(cfg: dict[str, Any], epochs: int, command: str) -> tuple[Path, str, str]:
+def retrain(cfg: TrainConfig, epochs: int, command: str) -> tuple[Path, str, str]:
     """Train ``cfg``'s first ``epochs`` epochs as `cnfctl train` does (into its scratch store
     and folder); ``(run folder, status, message)``."""
-    tracking.configure(cfg["tracking"]["uri"])
+    tracking.configure(cfg.tracking.uri)
     launch.check_envs([cfg])
     _, jobs = launch.create_runs([([], cfg)], [], command)
     result = train_one(cfg, jobs[0].run_id, on_epoch=lambda row: int(row["epoch"]) >= epochs)
@@ -382,7 +384,7 @@ def compare_metrics(
     return checks
 
 
-def evaluate_zip(cfg: dict[str, Any], model_zip: Path) -> dict[str, float]:
+def evaluate_zip(cfg: TrainConfig, model_zip: Path) -> dict[str, float]:
     """The learner's deterministic evaluation of ``model_zip`` on the run's evaluation starts."""
     algo = loop.learner(cfg)
     runs.check_zip(model_zip)
@@ -402,7 +404,7 @@ def evaluate_zip(cfg: dict[str, Any], model_zip: Path) -> dict[str, float]:
 
 
 def model_checks(
-    cfg: dict[str, Any], folder: Path, final: dict[str, Any], eval_rtol: float
+    cfg: TrainConfig, folder: Path, final: dict[str, Any], eval_rtol: float
 ) -> list[Check]:
     """model.zip re-evaluated against final.json and metrics.csv's last row; final.json's epochs
     and env steps against that row."""
@@ -417,7 +419,7 @@ def model_checks(
         ev = evaluate_zip(cfg, RunFolder(folder).model)
     except ConfigError as exc:
         return [*checks, Check(runs.MODEL, False, first_line(exc), numeric=False)]
-    n = int(cfg["train"]["eval_episodes"])
+    n = cfg.train.eval_episodes
     for key, ref, rtol in (
         ("eval_success_rate", final.get("eval_success_rate"), 0.0),
         ("eval_return", final.get("eval_return"), eval_rtol),
@@ -453,32 +455,26 @@ def _value_check(
 # ----------------------------------------------------------------------------- the command
 
 
-def settings(vcfg: Any) -> tuple[int, dict[str, float], float]:
-    """``(epochs, tolerance, eval_rtol)`` of conf/verify.yaml, checked."""
-    epochs = vcfg["epochs"]
-    require(is_int(epochs) and epochs > 0, f"epochs={epochs!r} must be a positive integer")
-    tol = dict(vcfg["tolerance"] or {})
-    bad = [k for k, v in tol.items() if not is_number(v) or v < 0]
-    require(not bad, f"tolerance.{bad[0] if bad else ''} must be a number >= 0 (relative)")
-    rtol = vcfg["eval_rtol"]
-    require(is_number(rtol) and rtol >= 0, f"eval_rtol={rtol!r} must be a number >= 0")
-    strict = vcfg["strict"]
-    require(isinstance(strict, bool), f"strict={strict!r} must be true or false")
-    trust.apply(vcfg["trust"])
-    return int(epochs), tol, float(rtol)
+def settings(vcfg: VerifyConfig) -> tuple[int, dict[str, float], float]:
+    """``(epochs, tolerance, eval_rtol)`` of conf/verify.yaml (checked by its schema,
+    :class:`~cnfctl.schema.commands.VerifyConfig`); ``trust`` applied."""
+    trust.apply(vcfg.trust)
+    return vcfg.epochs, dict(vcfg.tolerance or {}), vcfg.eval_rtol
 
 
-def verify_run(ref: str, vcfg: Any, say: Say, command: str = "cnfctl verify") -> VerifyResult:
+def verify_run(
+    ref: str, vcfg: VerifyConfig, say: Say, command: str = "cnfctl verify"
+) -> VerifyResult:
     """Check the run ``ref`` (see the module doc), saying each line as it is done."""
     epochs, tolerance, eval_rtol = settings(vcfg)
-    folder = find_folder(ref, Path(str(vcfg["runs_dir"])))
+    folder = find_folder(ref, Path(vcfg.runs_dir))
     final = read_final(folder)
     result = VerifyResult(folder)
     say(f"verify {runs.shown_path(folder)}")
-    prov = provenance(folder, str(vcfg["tracking"]["uri"]))
-    for line in provenance_checks(prov, vcfg["code"]):
+    prov = provenance(folder, vcfg.tracking.uri)
+    for line in provenance_checks(prov, vcfg.code):
         say(f"   {line}")
-    lenient = other_machine(prov) and not vcfg["strict"]
+    lenient = other_machine(prov) and not vcfg.strict
     if lenient:
         say("   numeric differences are shown as 'differs' on another machine type (strict=true)")
 
@@ -488,17 +484,17 @@ def verify_run(ref: str, vcfg: Any, say: Say, command: str = "cnfctl verify") ->
             say(check.line())
             result.checks.append(check)
 
-    base = Path(str(vcfg["scratch"])) if vcfg["scratch"] else None
+    base = Path(vcfg.scratch) if vcfg.scratch else None
     if base is not None:
         base.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix="cnfctl-verify-", dir=base))
     try:
-        cfg, new_keys = retrain_config(folder, scratch, bool(vcfg["progress"]))
+        cfg, new_keys = retrain_config(folder, scratch, vcfg.progress)
         if new_keys:
             keys = ", ".join(new_keys)
             say(f"   note: keys added to the code since the run, at today's defaults: {keys}")
-        n, total = min(epochs, int(cfg["train"]["epochs"])), cfg["train"]["epochs"]
-        say(f"   retraining epochs 1-{n} of {total} (seed {cfg['seed']}) in a scratch folder")
+        n, total = min(epochs, cfg.train.epochs), cfg.train.epochs
+        say(f"   retraining epochs 1-{n} of {total} (seed {cfg.seed}) in a scratch folder")
         out, status, message = retrain(cfg, n, command)
         if status not in ("KILLED", "FINISHED") or not RunFolder(out).metrics.is_file():
             report([Check("retrain", False, f"{status}: {message}", numeric=False)])
@@ -567,12 +563,12 @@ def run_verify(
     """``cnfctl verify``: every run of ``refs`` (and with ``study`` seed 0 of every study entry)
     checked (:func:`verify_run`); the exit code (1 if any check is a mismatch). Every folder is
     checked to be a finished run before any retrain starts."""
-    vcfg = compose("verify", list(overrides))
+    vcfg: VerifyConfig = command_config(compose("verify", list(overrides)))
     settings(vcfg)
     command = runs.command_line(command)
-    refs = [*refs, *(study_folders(Path(str(vcfg["results"]))) if study else [])]
+    refs = [*refs, *(study_folders(Path(vcfg.results)) if study else [])]
     require(bool(refs), "give a run folder (or a run id), or --study")
-    folders = [find_folder(r, Path(str(vcfg["runs_dir"]))) for r in refs]
+    folders = [find_folder(r, Path(vcfg.runs_dir)) for r in refs]
     for folder in folders:
         read_final(folder)
         safe_load.check_loadable(RunFolder(folder).model)  # a refusal: before any retrain

@@ -21,6 +21,7 @@ from cnfctl import runs, tracking
 from cnfctl.config import CONF_DIR
 from cnfctl.errors import first_line
 from cnfctl.experiments.tune.space import FIXED, TUNABLE, Setup
+from cnfctl.schema import as_dict
 
 __all__ = [
     "TuneResult",
@@ -64,14 +65,14 @@ def finish(study: Any, setup: Setup, parent_id: str, ran: int, stopped: bool) ->
     """Write the tuned config, summary.md and importance.png; log them to the parent run."""
     from optuna.trial import TrialState
 
-    name = str(setup.tune["study"])
-    out = Path(str(setup.tune["out"])) / name
+    name = str(setup.tune.study)
+    out = Path(setup.tune.out) / name
     out.mkdir(parents=True, exist_ok=True)
     complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     best = max(complete, key=lambda t: t.value) if complete else None
     tuned = None
     if best is not None:
-        dest = setup.tune["write_to"] or CONF_DIR / "tuned" / f"{name}.yaml"
+        dest = setup.tune.write_to or CONF_DIR / "tuned" / f"{name}.yaml"
         tuned = write_tuned(Path(str(dest)), best, setup, study)
         (out / "tuned.yaml").write_text(tuned.read_text())
     importances, note = param_importances(study)
@@ -114,7 +115,7 @@ def base_settings(setup: Setup) -> dict[str, Any]:
     with their composed values: they belong to the tuned settings as much as the searched ones."""
     from omegaconf import OmegaConf
 
-    cfg = OmegaConf.create(setup.cfg)
+    cfg = OmegaConf.create(as_dict(setup.cfg))
     out: dict[str, Any] = {}
     for ov in setup.overrides:
         key = ov.split("=", 1)[0].lstrip("+~")
@@ -143,18 +144,18 @@ def write_tuned(dest: Path, best: Any, setup: Setup, study: Any) -> Path:
     from omegaconf import OmegaConf
 
     values = {**base_settings(setup), **{p.key: p.decode(best.params[p.key]) for p in setup.space}}
-    policy = str(setup.cfg["policy"]["name"])
+    policy = setup.cfg.policy.name
     stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     header = [
         "# @package _global_",
-        f"# Written by `cnfctl tune` (study '{setup.tune['study']}', {_shown(setup.storage)}).",
-        f"# {counted(study)} trials (COMPLETE + PRUNED) of {setup.tune['budget']} env steps "
+        f"# Written by `cnfctl tune` (study '{setup.tune.study}', {_shown(setup.storage)}).",
+        f"# {counted(study)} trials (COMPLETE + PRUNED) of {setup.tune.budget} env steps "
         f"({setup.epochs} epoch(s)) each; best: trial {best.number}, value {best.value:.6g}",
         "# (mean training success rate over the last "
-        f"{setup.tune['objective_epochs']} epochs + {setup.tune['return_weight']} x return).",
+        f"{setup.tune.objective_epochs} epochs + {setup.tune.return_weight} x return).",
         f"# {stamp}, commit {runs.git_commit()}. Use: {how_to_use(dest)}",
     ]
-    learner = str(setup.cfg["algo"]["name"])  # a tuned setting names its learner and policy
+    learner = setup.cfg.algo.name  # a tuned setting names its learner and policy
     body = {
         "defaults": [{"override /algo": learner}, {"override /policy": policy}],
         **_nested(values),
@@ -215,13 +216,12 @@ def summary(
     counts = ", ".join(f"{v} {k}" for k, v in states.items() if v)
     t = setup.tune
     lines = [
-        f"# Study {t['study']}",
+        f"# Study {t.study}",
         "",
-        f"- trials: {counted(study)}/{t['trials']} done ({counts or 'none'})",
-        f"- budget: {t['budget']} env steps per trial ({setup.epochs} epochs), "
-        f"seed {setup.cfg['seed']}",
-        f"- objective: mean training success rate over the last {t['objective_epochs']} epochs"
-        f" + {t['return_weight']} x mean return (maximized)",
+        f"- trials: {counted(study)}/{t.trials} done ({counts or 'none'})",
+        f"- budget: {t.budget} env steps per trial ({setup.epochs} epochs), seed {setup.cfg.seed}",
+        f"- objective: mean training success rate over the last {t.objective_epochs} epochs"
+        f" + {t.return_weight} x mean return (maximized)",
         f"- search space: {_shown(setup.space_file)}; storage: {_shown(setup.storage)}",
     ]
     if best is None:
@@ -237,7 +237,7 @@ def summary(
         lines += [f"- `{p.key}` = {p.decode(best.params[p.key])!r}" for p in setup.space]
         if tuned is not None:
             lines += ["", f"Written to `{_shown(tuned)}`; use: {how_to_use(tuned)}."]
-    lines += ["", f"## Top {t['top']} trials", "", *_top_table(study, setup)]
+    lines += ["", f"## Top {t.top} trials", "", *_top_table(study, setup)]
     lines += ["", "## Parameter importances", ""]
     if importances:
         lines += [f"- `{k}`: {v:.3f}" for k, v in importances.items()]
@@ -270,7 +270,7 @@ def _top_table(study: Any, setup: Setup) -> list[str]:
     keys = [p.key for p in setup.space]
     head = ["trial", "state", "value", "success", "return", "eval success", *keys]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for t in top[: int(setup.tune["top"])]:
+    for t in top[: setup.tune.top]:
         a = t.user_attrs
         cells = [
             str(t.number),

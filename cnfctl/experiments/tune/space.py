@@ -25,7 +25,8 @@ from typing import Any
 
 from cnfctl.config import CONF_DIR, group_options, known_keys
 from cnfctl.errors import ConfigError, did_you_mean, first_line, is_number, require
-from cnfctl.schema import parse
+from cnfctl.schema import TrainConfig, parse
+from cnfctl.schema.commands import TuneSettings
 
 __all__ = [
     "FIXED",
@@ -86,11 +87,11 @@ class Param:
 
 @dataclass
 class Setup:
-    """A validated study: the base training config of its trials, the ``tune`` block, the
+    """A validated study: the base training config of its trials (typed), the ``tune`` block, the
     search space and where the study is stored (``cnfctl.experiments.tune.tune.prepare``)."""
 
-    cfg: dict[str, Any]
-    tune: dict[str, Any]
+    cfg: TrainConfig
+    tune: TuneSettings
     space: list[Param]
     space_file: Path
     storage: str

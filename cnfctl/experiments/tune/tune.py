@@ -48,7 +48,7 @@ from typing import Any
 from cnfctl import config_diff, runs, tracking
 from cnfctl.config import compose, expand_sweep, to_flat_dict
 from cnfctl.envs.factory import check_env
-from cnfctl.errors import ConfigError, first_line, is_int, is_number, require
+from cnfctl.errors import ConfigError, first_line, require
 from cnfctl.experiments.launch.job import train_one
 from cnfctl.experiments.launch.launchers import map_calls, validate_launcher
 from cnfctl.experiments.launch.sweep import absolute_paths, check_outputs
@@ -58,7 +58,8 @@ from cnfctl.learners import registry
 from cnfctl.learners.loop import steps_per_epoch
 from cnfctl.learners.stop import STOP, graceful_stop
 from cnfctl.outputs import check_writable
-from cnfctl.schema import parse
+from cnfctl.schema import TrainConfig, as_dict, command_config, parse
+from cnfctl.schema.commands import TuneConfig, TuneSettings
 
 #: Keys of the base config that may differ between reruns of one study.
 VOLATILE = (*config_diff.MACHINE_KEYS, "experiment")
@@ -68,67 +69,57 @@ VOLATILE = (*config_diff.MACHINE_KEYS, "experiment")
 
 
 def prepare(overrides: Sequence[str], env_check: bool = True) -> Setup:
-    """Compose ``conf/tune.yaml`` with ``overrides`` and check everything (creates nothing)."""
-    from omegaconf import OmegaConf
-
+    """Compose ``conf/tune.yaml`` with ``overrides`` and check everything (creates nothing):
+    the config is typed and checked once (:class:`~cnfctl.schema.commands.TuneConfig`, ``tune.*``
+    included), its training part is the base config of every trial."""
     points = expand_sweep(list(overrides))
     require(
         len(points) == 1,
         "cnfctl tune takes one configuration, not a sweep (run one `cnfctl tune` per policy)",
     )
-    cfg = OmegaConf.to_container(compose("tune", points[0]), resolve=True)
-    assert isinstance(cfg, dict)
-    tune = cfg.pop("tune")
-    for key in ("space", "study"):
-        if tune[key] is None:
-            tune[key] = default_name(cfg)
-    _validate_tune(tune)
-    per_epoch = steps_per_epoch(cfg)
-    epochs = max(1, math.ceil(int(tune["budget"]) / per_epoch))
-    cfg["train"]["epochs"] = epochs
-    parse(cfg)
-    validate_launcher(cfg["launcher"])
-    cfg = absolute_paths(cfg)
-    path = space_file(str(tune["space"]))
-    space = load_space(path, cfg)
-    storage = Path(str(tune["storage"])).resolve()
+    typed: TuneConfig = command_config(compose("tune", points[0]))
+    tune, cfg = typed.tune, training_part(typed)
+    if tune.space is None:
+        tune.space = default_name(cfg)
+    if tune.study is None:
+        tune.study = default_name(cfg)
+    epochs = max(1, math.ceil(tune.budget / steps_per_epoch(cfg)))
+    cfg.train.epochs = epochs
+    cfg = absolute_paths(parse(cfg))
+    validate_launcher(cfg.launcher)
+    path = space_file(tune.space)
+    space = load_space(path, as_dict(cfg))
+    storage = Path(tune.storage).resolve()
     check_outputs(cfg)  # before the study, its storage or any run exists
     check_writable(storage.parent, "tune.storage")
-    check_writable(Path(str(tune["out"])), "tune.out")
+    check_writable(Path(tune.out), "tune.out")
     if env_check:
-        check_env(cfg["env"], cfg["train"]["eval_seed"])
+        check_env(cfg.env, cfg.train.eval_seed)
     return Setup(cfg, tune, space, path, f"sqlite:///{storage}", epochs, list(points[0]))
 
 
-def default_name(cfg: dict[str, Any]) -> str:
+def training_part(typed: TuneConfig) -> TrainConfig:
+    """The training config of ``cnfctl tune``'s config (all but ``tune.*``)."""
+    import dataclasses
+
+    return TrainConfig(**{f.name: getattr(typed, f.name) for f in dataclasses.fields(TrainConfig)})
+
+
+def default_name(cfg: TrainConfig) -> str:
     """The search space and study of a policy and learner: ``cnf_ti`` (PPO), ``ars_cnf_ti``."""
-    return registry.study_prefix(str(cfg["algo"]["name"])) + str(cfg["policy"]["name"])
-
-
-def _validate_tune(t: dict[str, Any]) -> None:
-    def positive_int(key: str, minimum: int = 1) -> None:
-        v = t[key] if "." not in key else t["pruner"][key.split(".")[1]]
-        require(is_int(v) and v >= minimum, f"tune.{key}={v!r} must be an integer >= {minimum}")
-
-    for key in ("trials", "budget", "objective_epochs", "top"):
-        positive_int(key)
-    for key in ("startup_trials", "pruner.startup_trials", "pruner.warmup_epochs"):
-        positive_int(key, 0)
-    w = t["return_weight"]
-    require(is_number(w) and w >= 0, f"tune.return_weight={w!r} must be a number >= 0")
-    require(str(t["study"]).strip() != "", "tune.study must not be empty")
+    return registry.study_prefix(cfg.algo.name) + cfg.policy.name
 
 
 def _fingerprint(setup: Setup) -> dict[str, Any]:
     """What a rerun must share with the study: budget, space, objective, base config."""
-    t = setup.tune
+    t, base = setup.tune, as_dict(setup.cfg)
     return {
-        "budget": t["budget"],
+        "budget": t.budget,
         "epochs": setup.epochs,
-        "objective_epochs": t["objective_epochs"],
-        "return_weight": t["return_weight"],
+        "objective_epochs": t.objective_epochs,
+        "return_weight": t.return_weight,
         "space": {p.key: str(p.distribution()) for p in setup.space},
-        "config": {k: str(v) for k, v in config_diff.comparable(setup.cfg, VOLATILE).items()},
+        "config": {k: str(v) for k, v in config_diff.comparable(base, VOLATILE).items()},
     }
 
 
@@ -143,22 +134,20 @@ def storage(url: str) -> Any:
     return optuna.storages.RDBStorage(url, engine_kwargs={"connect_args": {"timeout": 60}})
 
 
-def pruner(tune: dict[str, Any]) -> Any:
+def pruner(tune: TuneSettings) -> Any:
     import optuna
 
     return optuna.pruners.MedianPruner(
-        n_startup_trials=int(tune["pruner"]["startup_trials"]),
-        n_warmup_steps=int(tune["pruner"]["warmup_epochs"]),
+        n_startup_trials=tune.pruner.startup_trials,
+        n_warmup_steps=tune.pruner.warmup_epochs,
     )
 
 
-def sampler(tune: dict[str, Any], number: int) -> Any:
+def sampler(tune: TuneSettings, number: int) -> Any:
     """TPE seeded by ``tune.seed`` and the trial number (a rerun samples as a straight run)."""
     import optuna
 
-    return optuna.samplers.TPESampler(
-        n_startup_trials=int(tune["startup_trials"]), seed=int(tune["seed"]) + number
-    )
+    return optuna.samplers.TPESampler(n_startup_trials=tune.startup_trials, seed=tune.seed + number)
 
 
 def open_study(setup: Setup) -> Any:
@@ -166,7 +155,7 @@ def open_study(setup: Setup) -> Any:
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    name = str(setup.tune["study"])
+    name = str(setup.tune.study)
     study = optuna.create_study(
         storage=storage(setup.storage),
         study_name=name,
@@ -224,15 +213,15 @@ def epoch_value(row: dict[str, Any], return_weight: float) -> float:
     return float(row["success_rate"]) + return_weight * float(row["return_mean"])
 
 
-def objective(rows: Sequence[dict[str, Any]], tune: dict[str, Any]) -> float:
+def objective(rows: Sequence[dict[str, Any]], tune: TuneSettings) -> float:
     """Mean of :func:`epoch_value` over the last ``tune.objective_epochs`` epochs."""
-    last = list(rows)[-int(tune["objective_epochs"]) :]
-    return _mean([epoch_value(r, float(tune["return_weight"])) for r in last])
+    last = list(rows)[-tune.objective_epochs :]
+    return _mean([epoch_value(r, tune.return_weight) for r in last])
 
 
-def _last_means(rows: Sequence[dict[str, Any]], tune: dict[str, Any]) -> dict[str, float]:
+def _last_means(rows: Sequence[dict[str, Any]], tune: TuneSettings) -> dict[str, float]:
     """Mean training success rate and return over the objective's epochs (for the summary)."""
-    last = list(rows)[-int(tune["objective_epochs"]) :]
+    last = list(rows)[-tune.objective_epochs :]
     return {k: _mean([float(r[k]) for r in last]) for k in ("success_rate", "return_mean")}
 
 
@@ -241,7 +230,7 @@ def _mean(values: Sequence[float]) -> float:
     return float(sum(finite) / len(finite)) if finite else math.nan
 
 
-def run_trial(cfg: dict[str, Any], run_id: str, ref: dict[str, Any]) -> dict[str, Any]:
+def run_trial(cfg: TrainConfig, run_id: str, ref: dict[str, Any]) -> dict[str, Any]:
     """The job of one trial (any launcher's process): train, report each epoch, stop if pruned.
 
     ``ref`` names the study (``study``, ``storage``, the trial's number ``trial``, ``tune``).
@@ -258,7 +247,7 @@ def run_trial(cfg: dict[str, Any], run_id: str, ref: dict[str, Any]) -> dict[str
         pruner=pruner(ref["tune"]),
     )
     trial = optuna.trial.Trial(study, trial_id(ref["storage"], ref["study"], ref["trial"]))
-    weight = float(ref["tune"]["return_weight"])
+    weight = ref["tune"].return_weight
     rows: list[dict[str, Any]] = []
     pruned = False
 
@@ -269,7 +258,7 @@ def run_trial(cfg: dict[str, Any], run_id: str, ref: dict[str, Any]) -> dict[str
         if math.isfinite(value):
             trial.report(value, int(row["epoch"]))
         # a trial that has run its whole budget is complete, whatever the pruner says
-        pruned = int(row["epoch"]) < int(cfg["train"]["epochs"]) and trial.should_prune()
+        pruned = int(row["epoch"]) < cfg.train.epochs and trial.should_prune()
         return pruned
 
     result = train_one(cfg, run_id, on_epoch=on_epoch)
@@ -282,49 +271,47 @@ def run_trial(cfg: dict[str, Any], run_id: str, ref: dict[str, Any]) -> dict[str
 def _parent_run(study: Any, setup: Setup, command: str) -> str:
     """The study's parent run: the one of an earlier invocation if it is in this store."""
     old = study.user_attrs.get("cnfctl.mlflow_parent")
-    reusable = old and old.get("uri") == setup.cfg["tracking"]["uri"]
+    uri = setup.cfg.tracking.uri
+    reusable = old and old.get("uri") == uri
     if reusable and tracking.get_run(old["run_id"]) is not None:
         tracking.set_status(old["run_id"], "RUNNING")
         return str(old["run_id"])
     tags = {
         **tracking.provenance_tags(command, "cnfctl tune"),
         "cnfctl.role": "tune",
-        "optuna.study": setup.tune["study"],
+        "optuna.study": setup.tune.study,
         "optuna.storage": setup.storage,
-        "policy": setup.cfg["policy"]["name"],
+        "policy": setup.cfg.policy.name,
     }
     params = {
-        **{f"tune.{k}": v for k, v in to_flat_dict(setup.tune).items()},
+        **{f"tune.{k}": v for k, v in to_flat_dict(as_dict(setup.tune)).items()},
         "tune.epochs": setup.epochs,
         "tune.space_file": setup.space_file,
         "overrides": " ".join(setup.overrides) or "(none)",
     }
-    experiment = str(setup.cfg["experiment"])
-    run_id = tracking.create_run(experiment, f"tune-{setup.tune['study']}", tags, params)
-    study.set_user_attr(
-        "cnfctl.mlflow_parent", {"uri": setup.cfg["tracking"]["uri"], "run_id": run_id}
-    )
+    run_id = tracking.create_run(setup.cfg.experiment, f"tune-{setup.tune.study}", tags, params)
+    study.set_user_attr("cnfctl.mlflow_parent", {"uri": uri, "run_id": run_id})
     return run_id
 
 
 def _trial_run(
-    setup: Setup, parent_id: str, cfg: dict[str, Any], number: int, values: dict, command: str
+    setup: Setup, parent_id: str, cfg: TrainConfig, number: int, values: dict, command: str
 ) -> str:
     """Create the tracked child run of trial ``number`` and its run folder; return its id."""
     tags = {
         **tracking.provenance_tags(command, "cnfctl tune"),
         "mlflow.parentRunId": parent_id,
         "cnfctl.role": "trial",
-        "policy": cfg["policy"]["name"],
-        "seed": cfg["seed"],
-        "optuna.study": setup.tune["study"],
+        "policy": cfg.policy.name,
+        "seed": cfg.seed,
+        "optuna.study": setup.tune.study,
         "optuna.trial": number,
         "tune.state": "RUNNING",
         "tune.params": json.dumps(values),
     }
-    name = f"{setup.tune['study']}-t{number}"
+    name = f"{setup.tune.study}-t{number}"
     return tracking.create_run(
-        str(cfg["experiment"]), name, tags, config=cfg, command=command, status="SCHEDULED"
+        cfg.experiment, name, tags, config=as_dict(cfg), command=command, status="SCHEDULED"
     )
 
 
@@ -336,20 +323,21 @@ def run_tune(overrides: Sequence[str], command: str | None = None) -> TuneResult
     setup = prepare(overrides)
     study = open_study(setup)
     stale = recover(study, setup.storage)
-    done, target = counted(study), int(setup.tune["trials"])
-    tracking.configure(*tracking.settings(setup.cfg["tracking"]))
+    done, target = counted(study), setup.tune.trials
+    store = setup.cfg.tracking
+    tracking.configure(store.uri, store.artifact_root, store.timeout)
     for run_id in stale:  # left by a killed `cnfctl tune`
         _end_run(run_id, "KILLED", {"tune.state": "FAIL"})
     command = runs.command_line(command)
     parent_id = _parent_run(study, setup, command)
     print(
-        f"study {setup.tune['study']}: {done}/{target} trials done, {setup.epochs} epoch(s) "
+        f"study {setup.tune.study}: {done}/{target} trials done, {setup.epochs} epoch(s) "
         f"({setup.epochs * steps_per_epoch(setup.cfg)} env steps) each, launcher "
-        f"{setup.cfg['launcher']['name']}, storage {setup.storage}, parent run {parent_id}",
+        f"{setup.cfg.launcher.name}, storage {setup.storage}, parent run {parent_id}",
         file=sys.stderr,
     )
     ran, stopped = 0, False
-    jobs = int(setup.cfg["launcher"]["jobs"])
+    jobs = setup.cfg.launcher.jobs
     batch: list[_Pending] = []
     with graceful_stop():
         try:
@@ -385,7 +373,7 @@ def run_tune(overrides: Sequence[str], command: str | None = None) -> TuneResult
 @dataclass
 class _Pending:
     trial: Any
-    cfg: dict[str, Any]
+    cfg: TrainConfig
     run_id: str
     values: dict[str, Any]
 
@@ -396,7 +384,7 @@ def _ask(study: Any, setup: Setup, parent_id: str, command: str) -> _Pending:
     study.sampler = sampler(setup.tune, len(study.get_trials(deepcopy=False)))
     trial = study.ask(fixed_distributions=dists)
     values = {p.key: p.decode(trial.params[p.key]) for p in setup.space}
-    cfg = set_values(setup.cfg, values)
+    cfg = parse(set_values(as_dict(setup.cfg), values))  # each trial's config, typed once
     run_id = _trial_run(setup, parent_id, cfg, trial.number, values, command)
     trial.set_user_attr("mlflow_run_id", run_id)
     return _Pending(trial, cfg, run_id, values)
@@ -404,10 +392,10 @@ def _ask(study: Any, setup: Setup, parent_id: str, command: str) -> _Pending:
 
 def _run_batch(batch: list[_Pending], setup: Setup) -> list[tuple[dict[str, Any] | None, str]]:
     """Run a round of trials through the launcher; a crashed round fails its trials."""
-    ref = {"study": str(setup.tune["study"]), "storage": setup.storage, "tune": setup.tune}
+    ref = {"study": str(setup.tune.study), "storage": setup.storage, "tune": setup.tune}
     calls = [(p.cfg, p.run_id, {**ref, "trial": p.trial.number}) for p in batch]
     try:
-        return [(out, "") for out in map_calls(run_trial, calls, setup.cfg["launcher"])]
+        return [(out, "") for out in map_calls(run_trial, calls, setup.cfg.launcher)]
     except Exception as exc:  # noqa: BLE001 - a worker died: its trials FAIL, the study goes on
         return [(None, f"{type(exc).__name__}: {first_line(exc)}") for _ in batch]
 
