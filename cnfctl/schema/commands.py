@@ -225,7 +225,11 @@ class EvalOffsetsConfig(Command):
     runs_dir: str = setting("The folder searched for finished run folders.")
     offsets: list[float] = setting("|z displacement| of both start targets.", "m")
     directions: list[int] = setting("Signs of the displacement: +1 up, -1 down.")
-    trials: int = setting("Episodes per cell.", "", at_least(1, "an integer (episodes per cell)"))
+    trials: int = setting(
+        "Episodes per cell.",
+        "",
+        lambda v: None if is_int(v) and v >= 1 else "must be an integer >= 1 (episodes per cell)",
+    )
     seed: int = setting("Seed of the first episode of every cell.", "", _seed)
     out: str | None = setting("Output folder (null: runs/eval_offsets/<timestamp>/).")
     experiment: str = setting("The MLflow experiment of the evaluation.", "", _name_check)
