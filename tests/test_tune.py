@@ -144,8 +144,12 @@ def test_shipped_search_spaces_are_valid_and_tune_composes_like_train():
         # the job draws a finished run's rollout.gif: a trial draws none unless asked
         assert setup.cfg["train"]["gif"] is False
     groups = [OmegaConf.load(CONF_DIR / f"{n}.yaml").defaults for n in ("train", "tune")]
-    train, tune_ = ([d for d in g if "tuned" not in d] for g in groups)
+    # each names its own schema first (train_schema, tune_schema); the groups are the same
+    train, tune_ = (
+        [d for d in g if "tuned" not in d and not str(d).endswith("_schema")] for g in groups
+    )
     assert list(train) == list(tune_)
+    assert groups[0][0] == "train_schema" and groups[1][0] == "tune_schema"
 
 
 def test_trials_left_running_by_a_killed_process_fail_and_do_not_count(tmp_path):

@@ -6,7 +6,9 @@ is refused there. :func:`parse` then turns a composed config, or a run's saved o
 typed object the code is handed (:class:`TrainConfig`: ``cfg.flow.layers``, ``cfg.algo.n_delta``)
 and checks every range, choice and what one group asks of another, as one-line
 :class:`~cnfctl.errors.ConfigError`\\ s. A schema field carries its help text and unit
-(:func:`~cnfctl.schema.fields.help_of`), which ``--help`` and the docs read.
+(:func:`~cnfctl.schema.fields.help_of`), which ``--help`` and the docs read. The other
+commands' configs have their schemas too (:mod:`cnfctl.schema.commands`), typed and checked
+by :func:`command_config`.
 
 >>> from cnfctl.config import compose
 >>> cfg = parse(compose("train", ["algo=ars", "flow.layers=1"]))
@@ -101,8 +103,10 @@ def command_config(cfg: Any) -> Any:
     schema = OmegaConf.get_type(cfg)
     if schema is None or schema not in PRIMARY_SCHEMAS.values():
         raise ConfigError(f"a config of conf/ that names its schema, not {type(cfg).__name__}")
-    typed = typed_config(cfg, schema) if issubclass(schema, TrainConfig) else None
-    typed = typed if typed is not None else settings_of(schema, cfg)
+    if issubclass(schema, TrainConfig):  # cnfctl tune's: a training config, its algo by name
+        typed = typed_config(cfg, schema)
+    else:
+        typed = settings_of(schema, cfg)
     typed.check()
     return typed
 

@@ -293,7 +293,7 @@ def retrain_config(folder: Path, scratch: Path, progress: bool) -> tuple[TrainCo
     )
     typed = parse(cfg)  # the run's config, typed once
     typed.train.out, typed.train.progress, typed.train.gif = str(scratch / "runs"), progress, False
-    typed.tracking = TrackingSettings(uri=f"sqlite:///{scratch / 'mlflow.db'}", artifact_root=None)
+    typed.tracking = TrackingSettings(f"sqlite:///{scratch / 'mlflow.db'}", None, None)
     typed.launcher = launcher_settings(current["launcher"])  # today's default launcher
     return launch.absolute_paths(parse(typed)), added
 
