@@ -216,7 +216,7 @@ def _reference_names(v: Any) -> str | None:
 
 @dataclass(eq=False)
 class EvalOffsetsConfig(Command):
-    """``cnfctl eval-offsets`` (conf/eval_offsets.yaml): Table I (docs/experiments.md, "Table I")."""
+    """``cnfctl eval-offsets`` (conf/eval_offsets.yaml): Table I (docs/experiments.md)."""
 
     env: EnvSettings = field(default_factory=EnvSettings)
     tracking: TrackingSettings = field(default_factory=TrackingSettings)
