@@ -6,7 +6,9 @@ is refused there. :func:`parse` then turns a composed config, or a run's saved o
 typed object the code is handed (:class:`TrainConfig`: ``cfg.flow.layers``, ``cfg.algo.n_delta``)
 and checks every range, choice and what one group asks of another, as one-line
 :class:`~cnfctl.errors.ConfigError`\\ s. A schema field carries its help text and unit
-(:func:`~cnfctl.schema.fields.help_of`), which ``--help`` and the docs read.
+(:func:`~cnfctl.schema.fields.help_of`), which ``--help`` and the docs read. The other
+commands' configs have their schemas too (:mod:`cnfctl.schema.commands`), typed and checked
+by :func:`command_config`.
 
 >>> from cnfctl.config import compose
 >>> cfg = parse(compose("train", ["algo=ars", "flow.layers=1"]))
@@ -24,6 +26,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from cnfctl.errors import ConfigError, did_you_mean, first_line
+from cnfctl.schema import commands
 from cnfctl.schema.env import EnvSettings
 from cnfctl.schema.learners import ARSSettings, CMASettings, PPOSettings, SearchSettings
 from cnfctl.schema.policy import ControllerSettings, FlowSettings, PolicySettings
@@ -44,15 +47,31 @@ __all__ = [
     "TrackingSettings",
     "TrainConfig",
     "as_dict",
+    "command_config",
     "parse",
     "register",
+    "settings_of",
 ]
 
 #: The schema of each learner's settings, by ``algo.name`` (conf/algo/NAME.yaml names it in its
 #: defaults list: ``/schema/algo@algo: NAME``).
 ALGO_SCHEMAS: dict[str, type] = {"ppo": PPOSettings, "ars": ARSSettings, "cma": CMASettings}
 #: The primary configs' schemas, by config name (conf/NAME.yaml names it: ``NAME_schema``).
-PRIMARY_SCHEMAS: dict[str, type] = {"train": TrainConfig}
+PRIMARY_SCHEMAS: dict[str, type] = {
+    "train": TrainConfig,
+    "pointmass": commands.PointmassConfig,
+    "dualarm": commands.DualArmDemoConfig,
+    "play": commands.PlayConfig,
+    "eval_offsets": commands.EvalOffsetsConfig,
+    "eval_heldout": commands.EvalHeldoutConfig,
+    "report": commands.ReportConfig,
+    "study": commands.StudyConfig,
+    "levers": commands.LeversConfig,
+    "tune": commands.TuneConfig,
+    "verify": commands.VerifyConfig,
+    "ui": commands.UIConfig,
+    "references": commands.ReferencesConfig,
+}
 
 
 def register() -> None:
@@ -69,14 +88,32 @@ def register() -> None:
 
 def parse(cfg: Any) -> TrainConfig:
     """The typed, checked training config of a composed config or of a run's saved config (a
-    plain mapping), a one-line ConfigError at the first problem."""
-    typed = typed_config(cfg)
+    plain mapping, or one typed already), a one-line ConfigError at the first problem."""
+    typed = cfg if isinstance(cfg, TrainConfig) else typed_config(cfg)
     typed.check()
     return typed
 
 
-def typed_config(cfg: Any) -> TrainConfig:
-    """``cfg`` as a :class:`TrainConfig` (types checked, ranges not yet)."""
+def command_config(cfg: Any) -> Any:
+    """A composed config of conf/ (``compose(NAME, overrides)``: its YAML names its schema,
+    :data:`PRIMARY_SCHEMAS`) as its typed, checked object, a one-line ConfigError at the first
+    problem (:mod:`cnfctl.schema.commands`)."""
+    from omegaconf import OmegaConf
+
+    schema = OmegaConf.get_type(cfg)
+    if schema is None or schema not in PRIMARY_SCHEMAS.values():
+        raise ConfigError(f"a config of conf/ that names its schema, not {type(cfg).__name__}")
+    if issubclass(schema, TrainConfig):  # cnfctl tune's: a training config, its algo by name
+        typed = typed_config(cfg, schema)
+    else:
+        typed = settings_of(schema, cfg)
+    typed.check()
+    return typed
+
+
+def typed_config(cfg: Any, schema: type = TrainConfig) -> Any:
+    """``cfg`` as a :class:`TrainConfig` (or ``schema``, a TrainConfig with more: ``cnfctl
+    tune``'s), types checked, ranges not yet."""
     from omegaconf import DictConfig, OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
@@ -90,12 +127,12 @@ def typed_config(cfg: Any) -> TrainConfig:
         hint = did_you_mean(str(name), list(ALGO_SCHEMAS))
         raise ConfigError(f"algo.name={name!r} is unknown{hint} (choose from: ppo, ars, cma)")
     try:
-        node = OmegaConf.merge(OmegaConf.structured(TrainConfig), data)
+        node = OmegaConf.merge(OmegaConf.structured(schema), data)
         node.algo = OmegaConf.merge(OmegaConf.structured(ALGO_SCHEMAS[name]), algo)
         typed = OmegaConf.to_object(node)
     except OmegaConfBaseException as exc:
         raise ConfigError(_schema_error(exc)) from None
-    assert isinstance(typed, TrainConfig)
+    assert isinstance(typed, schema)
     return typed
 
 
@@ -108,8 +145,29 @@ def _schema_error(exc: Any) -> str:
     return f"{key}={value!r}: {first_line(exc)}" if key else first_line(exc)
 
 
+def settings_of(schema: type, data: Any, prefix: str = "") -> Any:
+    """``data`` (a mapping or DictConfig) as a ``schema`` object: types checked (a one-line
+    ConfigError naming ``<prefix><key>``), ranges not yet (:func:`~cnfctl.schema.fields.
+    check_fields`). Settings typed already are returned as they are."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    if isinstance(data, schema):
+        return data
+    try:
+        typed = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(schema), data))
+    except OmegaConfBaseException as exc:
+        line = _schema_error(exc)
+        raise ConfigError(prefix + line if "=" in line.split(" ")[0] else line) from None
+    return typed
+
+
 def as_dict(settings: Any) -> dict[str, Any]:
-    """Typed settings as plain dicts and lists (for config.yaml, MLflow params, JSON)."""
+    """Typed settings as plain dicts and lists (for config.yaml, MLflow params, JSON); a
+    training config without ``presets`` (composition drops it), as a run's config.yaml is."""
     import dataclasses
 
-    return dataclasses.asdict(settings)
+    data = dataclasses.asdict(settings)
+    if isinstance(settings, TrainConfig) and data.get("presets") is None:
+        data.pop("presets", None)
+    return data
