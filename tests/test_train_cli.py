@@ -331,7 +331,7 @@ def _no_runs(tmp: Path) -> bool:
         (["env.offset=5"], "offset=5 m is unreachable"),  # found by the env itself
         (["exploration=gain"], "unknown exploration 'gain'"),
         (["policy=nn", "exploration=gains"], "algo.sde_features='relative' needs a CNF policy"),
-        (["algo.sde_white_std=-1"], "algo.sde_white_std=-1 must be a force std >= 0"),
+        (["algo.sde_white_std=-1"], "algo.sde_white_std=-1.0 must be a force std >= 0"),
         (["algo.sde_features=relative"], "they need algo.use_sde=true"),
         (["algo.policy_warmup_epochs=1.5"], "algo.policy_warmup_epochs=1.5 must be an integer"),
         (["tracking.uri=http://127.0.0.1:9"], "tracking URI 'http://127.0.0.1:9' is unreachable"),
