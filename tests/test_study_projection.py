@@ -1,5 +1,6 @@
 """`cnfctl study --dry-run` prints the study's projected wall clock from the exported runs'
-measured wall clock (cnfctl/experiments/study/projection.py), through the real entry point."""
+measured wall clock (cnfctl/experiments/study/projection.py), and beside it the study's floor
+(its env steps at the bare environment's rate), through the real entry point."""
 
 from __future__ import annotations
 
@@ -31,4 +32,15 @@ def test_dry_run_projects_the_study_from_the_measured_runs(tmp_path):
     (last,) = [ln for ln in out if ln.startswith("projection")]
     assert "2 job(s) in parallel" in last and "from scratch 1.25 h, this sitting 0.12 h" in last
     assert "not counted: cnf_n, nn, linear" in last
+    # the floor: every planned run's env steps at the bare environment's rate measured here,
+    # on 2 jobs; the projection from scratch (1.25 h) over it
+    (floor,) = [ln for ln in out if ln.startswith("floor: ")]
+    steps, rate = (
+        float(floor.split()[1]),
+        float(floor.split("environment's ")[1].split()[0].replace(",", "")),
+    )
+    hours = float(floor.split("in parallel: ")[1].split(" h")[0])
+    assert abs(hours - steps / rate / 2 / 3600) < 0.01 and rate > 100
+    ratio = float(floor.split("projected / floor = ")[1].rstrip("x"))
+    assert abs(ratio - 1.25 / (steps / rate / 2 / 3600)) < 0.02
     assert not (tmp_path / "results" / "study.json").exists()  # a dry run writes nothing

@@ -5,6 +5,10 @@ Per entry of conf/study.yaml, the measured wall clock of its exported runs
 ``launcher.jobs`` runs in parallel, so the runs' sum divided by the jobs is the elapsed time):
 the whole study from scratch, and what this sitting still has to train (a run to resume only its
 remaining epochs). An entry with no exported run has no measured speed and is named as such.
+
+Beside it, the study's floor: every planned run's env steps at the bare environment's rate (zero
+actions, no policy, no learning; measured here, one process) with the same jobs in parallel —
+what no speed-up of the learners goes below — and the projection's ratio to it.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from cnfctl import runs
-from cnfctl.schema import LauncherSettings
+from cnfctl.schema import EnvSettings, LauncherSettings
 
 
 def measured_wall_clock(results: Path, name: str) -> list[float]:
@@ -32,17 +36,62 @@ def measured_wall_clock(results: Path, name: str) -> list[float]:
     return out
 
 
+def bare_env_rate(env: EnvSettings, steps: int = 500) -> float:
+    """Env steps/s of the dual-arm environment with zero actions (the physics and the
+    environment's own step, nothing of a policy or a learner), measured here over ``steps``."""
+    import time
+
+    import numpy as np
+
+    from cnfctl.envs.factory import make_env
+
+    sim = make_env(env)
+    try:
+        sim.reset(seed=0)
+        zero = np.zeros(6, dtype=np.float32)
+        t0 = time.perf_counter()
+        for k in range(steps):
+            if k and k % env.horizon == 0:
+                sim.reset(seed=k)
+            sim.step(zero)
+        return steps / (time.perf_counter() - t0)
+    finally:
+        sim.close()
+
+
+def floor_line(env_steps: int, rate: float, jobs: int, projected_s: float) -> str:
+    """The floor's line: ``env_steps`` at ``rate`` env steps/s on ``jobs`` jobs, and the
+    projection's ratio to it.
+
+    >>> floor_line(10**6, 1000.0, 2, 3000.0).split(": ")[-1]  # 1500 s elapsed against 500 s
+    '0.14 h; projected / floor = 3.00x'
+    """
+    floor = env_steps / rate / jobs
+    ratio = projected_s / jobs / floor if floor > 0 and projected_s > 0 else math.nan
+    shown = f"{ratio:.2f}x" if math.isfinite(ratio) else "n/a (no measured run)"
+    return (
+        f"floor: {env_steps:.3g} env steps at the bare environment's {rate:,.0f} env steps/s "
+        f"(measured now, one process), {jobs} job(s) in parallel: {_hours(floor)}; "
+        f"projected / floor = {shown}"
+    )
+
+
 def _hours(seconds: float) -> str:
     return f"{seconds / 3600:.2f} h"
 
 
 def projection(
-    results: Path, launcher: LauncherSettings, planned: Sequence[Any], units: Sequence[Any]
+    results: Path,
+    launcher: LauncherSettings,
+    planned: Sequence[Any],
+    units: Sequence[Any],
+    floor: tuple[int, float] | None = None,
 ) -> str:
     """The projection's lines: one per entry (seeds, runs measured, mean wall clock per run),
     then the study from scratch and the training left, with ``launcher.jobs`` in parallel.
     ``planned``: every entry at the seeds of conf/study.yaml (the plan, whatever subset this
-    sitting trains); ``units``: this sitting's runs (:func:`cnfctl.experiments.study.plan`)."""
+    sitting trains); ``units``: this sitting's runs (:func:`cnfctl.experiments.study.plan`);
+    ``floor``: the planned runs' env steps and the bare environment's rate (:func:`floor_line`)."""
     jobs = launcher.jobs if launcher.name != "serial" else 1
     per_run: dict[str, float] = {}
     w = max([len("entry"), *(len(e.name) for e in planned)])
@@ -73,4 +122,6 @@ def projection(
         f"study ({n_runs} runs) from scratch {_hours(scratch / jobs)}, this sitting "
         f"{_hours(left / jobs)}{note}"
     )
+    if floor is not None:
+        lines.append(floor_line(floor[0], floor[1], jobs, scratch))
     return "\n".join(lines) + "\n"

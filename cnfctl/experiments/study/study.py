@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import shlex
 import sys
 import threading
@@ -59,6 +60,7 @@ from cnfctl.experiments.launch.launchers import Job, run_jobs
 from cnfctl.experiments.study.plan import (
     PLANS,
     Unit,
+    compose_run,
     entries,
     expanded_targets,
     load_config,
@@ -66,7 +68,7 @@ from cnfctl.experiments.study.plan import (
     plan_table,
     top_key,
 )
-from cnfctl.experiments.study.projection import projection
+from cnfctl.experiments.study.projection import bare_env_rate, projection
 from cnfctl.experiments.study.readme import (
     SUMMARY_BEGIN,
     read_record,
@@ -74,6 +76,7 @@ from cnfctl.experiments.study.readme import (
     with_summary,
     write_readme,
 )
+from cnfctl.learners.epochs import steps_per_epoch
 from cnfctl.learners.loop import RunResult
 from cnfctl.learners.stop import STOP
 from cnfctl.outputs import EPISODES, TABLE_CSV, TABLE_MD
@@ -417,6 +420,20 @@ def run_offsets(cfg: StudyConfig, extra: Sequence[str], store: TrackingSettings)
     return outs
 
 
+def planned_floor(
+    cfg: StudyConfig, planned: Sequence[Any], extra: Sequence[str]
+) -> tuple[int, float]:
+    """Every planned run's env steps (its epochs x episodes x horizon) and the bare
+    environment's rate measured here (:func:`~cnfctl.experiments.study.projection.bare_env_rate`):
+    the study's floor."""
+    steps, env = 0, None
+    for e in planned:
+        run = compose_run(cfg, e, e.seeds[0], extra)
+        steps += steps_per_epoch(run) * run.train.epochs * len(e.seeds)
+        env = env or run.env
+    return steps, bare_env_rate(env) if env is not None else math.nan
+
+
 # ----------------------------------------------------------------------------- the command
 
 
@@ -436,7 +453,8 @@ def run_study(
     result = StudyResult(units)
     if dry_run:
         planned = entries(dataclasses.replace(cfg, seeds=planned_seeds(cfg.plan), only=None))
-        sys.stdout.write(projection(Path(cfg.results), cfg.launcher, planned, units))
+        floor = planned_floor(cfg, planned, extra)
+        sys.stdout.write(projection(Path(cfg.results), cfg.launcher, planned, units, floor))
         return result
     results = Path(cfg.results)
     for u in units:
