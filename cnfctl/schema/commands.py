@@ -28,7 +28,6 @@ from cnfctl.schema.fields import (
     boolean,
     check_fields,
     choice,
-    integer_in,
     non_negative,
     number,
     positive,
@@ -293,12 +292,16 @@ class ReportConfig(Command):
         check_fields(self)
 
 
+def _port(v: Any) -> str | None:
+    return None if is_int(v) and 0 < v < 65536 else "must be a port number in 1..65535"
+
+
 @dataclass(eq=False)
 class UIConfig(Command):
     """``cnfctl ui`` (conf/ui.yaml): the MLflow UI on the tracking store."""
 
     tracking: TrackingSettings = field(default_factory=TrackingSettings)
-    port: int = setting("The UI's port on 127.0.0.1.", "", integer_in(1, 65535))
+    port: int = setting("The UI's port on 127.0.0.1.", "", _port)
 
     def check(self) -> None:
         check_fields(self)
