@@ -4,6 +4,8 @@ PyBullet)."""
 
 from __future__ import annotations
 
+import re
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -532,3 +534,48 @@ def test_ppo_search_couplings_needs_the_axis_scale():
         ppo_config.validate(cfg_for("nn", "algo.search=couplings"))
     with pytest.raises(ConfigError, match="did you mean 'couplings'"):
         ppo_config.validate(cfg_for("cnf_ti", "algo.search=coupling"))
+
+
+@pytest.mark.parametrize("kind", ["cnf_ti", "cnf_n"])
+def test_a_damping_per_axis_damps_each_world_axis_by_its_own_gain(kind: str) -> None:
+    """controller.axis_damping=[c_x, c_y, c_z]: with every entry c it is damping=c; with
+    c_z raised by dc, only the z forces change, by -dc ż_i (constant damping diag(c), in world
+    axes also when the flow sees them reordered)."""
+    from cnfctl.learners.policies.means import build_cnf_mean
+
+    torch.manual_seed(0)
+    kw = {"flow_layers": 1, "flow_hidden": 8, "flow_init": "xavier", "flow_order": "zxy"}
+    plain = build_cnf_mean(kind, damping=10.0, **kw)
+    state = plain.state_dict()
+    same = build_cnf_mean(kind, damping=10.0, axis_damping=[10.0, 10.0, 10.0], **kw)
+    raised = build_cnf_mean(kind, damping=10.0, axis_damping=[10.0, 10.0, 25.0], **kw)
+    same.load_state_dict(state)
+    raised.load_state_dict(state)
+    obs = 0.2 * torch.randn(64, 12)
+    with torch.no_grad():
+        u, u_same, u_raised = plain(obs), same(obs), raised(obs)
+    torch.testing.assert_close(u_same, u)  # to rounding (a fused add for a number c)
+    zdot = obs[:, [5, 11]]  # the agents' vertical velocities (obs = p_s, v_s, p_p, v_p)
+    torch.testing.assert_close(u_raised[:, [2, 5]], u[:, [2, 5]] - 15.0 * zdot)
+    torch.testing.assert_close(u_raised[:, [0, 1, 3, 4]], u[:, [0, 1, 3, 4]])
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["controller.axis_damping=[10,20]"], "controller.axis_damping=[10, 20] must be null or 3"),
+        (["controller.axis_damping=[10,0,20]"], "must be null or 3 positive dampings"),
+        (
+            ["controller.axis_damping=[10,10,20]", "controller.damping_kind=flow"],
+            "it needs controller.damping_kind=constant",
+        ),
+    ],
+)
+def test_a_bad_damping_per_axis_is_one_line(overrides: list[str], message: str) -> None:
+    from cnfctl.config import compose
+    from cnfctl.errors import ConfigError
+    from cnfctl.learners.policies.config import validate
+
+    cfg = OmegaConf.to_container(compose("train", overrides), resolve=True)
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        validate(cfg)

@@ -87,6 +87,18 @@ def test_population_with_a_flow_order_matches_the_policy_mean(kind: str, order: 
     _check(mean)
 
 
+@pytest.mark.parametrize("order", ["xyz", "zxy"])
+@pytest.mark.parametrize("kind", ["cnf_ti", "cnf_n"])
+def test_population_with_a_damping_per_axis_matches_the_policy_mean(kind: str, order: str) -> None:
+    """controller.axis_damping: D' = diag(c_x, c_y, c_z) in world axes, on both paths and with the
+    flow's axes reordered (F6)."""
+    mean = build_cnf_mean(
+        kind, flow_layers=1, flow_hidden=8, flow_order=order, axis_damping=[5.0, 10.0, 30.0],
+        flow_init="xavier",
+    )  # fmt: skip
+    _check(mean)
+
+
 @pytest.mark.parametrize("activation", ["tanh", "relu", "elu", "selu"])
 def test_mlp_population_matches_the_policy_mean(activation: str) -> None:
     mean = MLPMean(12, 6, [7, 5], activation)

@@ -958,8 +958,8 @@ def _j_v(J: Array, v: Array, out: Array) -> None:
 def population_cnf(hw: tuple, h: int, W: Array, obs: Array, spec: tuple, law: tuple) -> Array:
     """Forces (P, R, 6) of the CNF means of candidates ``W`` (P, n_params) at ``obs`` (P, R, 12)
     (``[p_s, v_s, p_p, v_p]``). ``spec`` is the flow's (see :func:`_cnf_flow`), ``law = (ti, k, c,
-    flow_damping, saturation)``: CNF-TI if ``ti`` else CNF-N, stiffness, damping, ``D' = c JᵀJ``
-    or ``c I``, and the saturation ``b`` (``<= 0``: none)."""
+    flow_damping, saturation)``: CNF-TI if ``ti`` else CNF-N, stiffness, the damping per axis
+    ``c`` (3,), ``D' = Jᵀ diag(c) J`` or ``diag(c)``, and the saturation ``b`` (``<= 0``: none)."""
     ti, k, c, flow_damping, saturation = law
     P, R = obs.shape[0], obs.shape[1]
     d = 3
@@ -994,12 +994,12 @@ def population_cnf(hw: tuple, h: int, W: Array, obs: Array, spec: tuple, law: tu
                 if flow_damping:  # u_i = −Jᵀ (c J ẋ_i + k w_i)
                     _j_v(J, v, tmp)
                     for i in range(d):
-                        x[i] += c * tmp[i]
+                        x[i] += c[i] * tmp[i]
                     _jt_v(J, x, ui, -1.0)
                 else:  # u_i = −c ẋ_i − k Jᵀ w_i
                     _jt_v(J, x, ui, -1.0)
                     for i in range(d):
-                        ui[i] -= c * v[i]
+                        ui[i] -= c[i] * v[i]
             if saturation > 0:
                 for i in range(6):
                     u[p, r, i] = saturation * np.tanh(u[p, r, i] / saturation)

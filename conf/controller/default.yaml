@@ -15,6 +15,12 @@ damping: 10.0
 # default). Constant is the default: with an identity-initialised flow both are equal at the start,
 # and constant damping keeps the damping independent of what the flow learns (one lever at a time).
 damping_kind: constant
+# Per-axis constant damping D' = diag(c_x, c_y, c_z) [N s/m] in world axes, instead of `damping` on
+# every axis; null = damping I. Needs damping_kind=constant. Positive entries keep the
+# passivity of both controllers (V-dot = -sum_i xdot_i^T D' xdot_i <= 0; docs/method.md). E.g.
+# [10,10,20]: the vertical swing near consensus damped harder than the lateral approach. Not in
+# the paper.
+axis_damping: null
 # Smooth saturation of the mean force, b tanh(u / b) per component [N]; null = none (the env clips
 # at env.force_limit anyway). With k = 100 the unsaturated mean is often far beyond +-10 N, where
 # the env's clipping makes the return independent of it (no policy gradient); e.g.

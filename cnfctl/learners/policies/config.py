@@ -89,6 +89,7 @@ def validate(cfg: dict[str, Any]) -> None:
     validate_flow(cfg["flow"])
     check_settings(cfg["controller"])
     validate_axis_gains(cfg["flow"], cfg["controller"]["stiffness"])
+    _check_axis_damping(cfg["controller"])
     sat = cfg["controller"]["saturation"]
     require(
         sat is None or (is_number(sat) and sat > 0),
@@ -102,6 +103,26 @@ def validate(cfg: dict[str, Any]) -> None:
         )
         act = cfg["policy"].get("activation")
         require_choice("policy.activation", act, ACTIVATION_NAMES)
+
+
+def _check_axis_damping(ctrl: dict[str, Any]) -> None:
+    """``controller.axis_damping``: null, or 3 positive dampings [N s/m] with constant damping."""
+    axes = ctrl.get("axis_damping")
+    if axes is None:
+        return
+    require(
+        isinstance(axes, list | tuple)
+        and len(axes) == 3
+        and all(is_number(c) for c in axes)
+        and all(c > 0 for c in axes),
+        f"controller.axis_damping={axes!r} must be null or 3 positive dampings [N s/m] (x, y, z), "
+        "e.g. [10,10,20]",
+    )
+    require(
+        ctrl["damping_kind"] == "constant",
+        f"controller.axis_damping={list(axes)} is a constant damping per axis: it needs "
+        "controller.damping_kind=constant",
+    )
 
 
 def validate_flow(flow: dict[str, Any]) -> None:

@@ -92,6 +92,7 @@ class CNFSpec:
     damping: float
     damping_kind: str
     saturation: float | None
+    axis_damping: list[float] | None = None
 
     def __post_init__(self) -> None:
         check_order(self.flow_order)
@@ -114,6 +115,7 @@ class CNFSpec:
             damping=float(ctrl["damping"]),
             damping_kind=str(ctrl["damping_kind"]),
             saturation=None if ctrl["saturation"] is None else float(ctrl["saturation"]),
+            axis_damping=_gains(ctrl.get("axis_damping")),
         )
 
     @classmethod
@@ -177,6 +179,7 @@ class CNFMean(nn.Module):
         damping_kind: str,
         saturation: float | None,
         order: str,
+        axis_damping: list[float] | None = None,
     ) -> None:
         super().__init__()
         if kind not in CNF_KINDS:
@@ -191,6 +194,10 @@ class CNFMean(nn.Module):
         self.order = order
         self.perm = axis_permutation(order)  # the flow's axes (F6); None: the observation's
         self.inverse_perm = None if self.perm is None else [self.perm.index(i) for i in range(3)]
+        self.axis_damping = None if axis_damping is None else [float(c) for c in axis_damping]
+        if self.axis_damping is not None:  # diag(c_x, c_y, c_z) on the flow's axes (F6)
+            axes = [self.axis_damping[i] for i in self.perm or range(3)]
+            self.register_buffer("damping_axes", torch.tensor(axes), persistent=False)
         if kind == "cnf_n":
             lap = graphs.laplacian(graphs.adjacency("complete", 2))
             self.register_buffer(
@@ -200,12 +207,11 @@ class CNFMean(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         obs = reorder_axes(obs, self.perm)  # the law on the flow's axes (F6), forces back after
         x, xdot = split_agents(obs)
+        c = self.damping if self.axis_damping is None else self.damping_axes
         if self.kind == "cnf_ti":
-            u = self._law(self.flow, x, xdot, self.stiffness, self.damping, self.damping_kind)
+            u = self._law(self.flow, x, xdot, self.stiffness, c, self.damping_kind)
         else:
-            u = self._law(
-                self.flow, x, xdot, self.laplacian, self.stiffness, self.damping, self.damping_kind
-            )
+            u = self._law(self.flow, x, xdot, self.laplacian, self.stiffness, c, self.damping_kind)
         u = u.reshape(*obs.shape[:-1], 6)
         u = reorder_axes(u, self.inverse_perm)
         if self.saturation is not None:
@@ -217,6 +223,7 @@ class CNFMean(nn.Module):
         return (
             f"kind={self.kind}, stiffness={self.stiffness}, damping={self.damping}, "
             f"damping_kind={self.damping_kind}, saturation={self.saturation}, order={self.order}"
+            + ("" if self.axis_damping is None else f", axis_damping={self.axis_damping}")
         )
 
 
@@ -234,7 +241,16 @@ def build_cnf_mean(kind: str, **kwargs: Any) -> CNFMean:
         s.flow_length_scale,
         axis_log_scale(s.flow_axis_gains, s.stiffness),
     )
-    return CNFMean(kind, flow, s.stiffness, s.damping, s.damping_kind, s.saturation, s.flow_order)
+    return CNFMean(
+        kind,
+        flow,
+        s.stiffness,
+        s.damping,
+        s.damping_kind,
+        s.saturation,
+        s.flow_order,
+        s.axis_damping,
+    )
 
 
 def _gains(value: Any) -> list[float] | None:

@@ -110,10 +110,13 @@ class PopulationMean:
         self.d = int(inner.d)
         self.split = inner.d // 2
         self.n_couplings = 2 * self.layers
-        self.stiffness, self.damping = float(mean.stiffness), float(mean.damping)
+        self.stiffness = float(mean.stiffness)
         self.damping_kind = mean.damping_kind
         self.saturation = mean.saturation
         self.perm, self.inverse_perm = mean.perm, mean.inverse_perm  # flow.order (F6)
+        #: the damping per flow axis: c on each, or controller.axis_damping on the flow's axes
+        axes = mean.axis_damping or [float(mean.damping)] * 3
+        self.damping = np.array([axes[i] for i in self.perm or range(3)], dtype=np.float64)
         self.hidden = int(getattr(inner, "hidden", 1))
 
     def _full_layout(self, params: dict[str, Any], names: list[str]) -> None:
