@@ -124,6 +124,13 @@ class FlowSettings(Settings):
             )
 
 
+def _axis_damping(v: Any) -> str | None:
+    ok = v is None or (
+        isinstance(v, list | tuple) and len(v) == 3 and all(positive(c) is None for c in v)
+    )
+    return None if ok else "must be null or 3 positive dampings [N s/m] (x, y, z), e.g. [10,10,20]"
+
+
 def _damping(v: Any) -> str | None:
     return None if positive(v) is None else "must be a positive number (D > 0)"
 
@@ -140,6 +147,20 @@ class ControllerSettings(Settings):
         "N",
         optional(positive, "none"),
     )
+    axis_damping: list[float] | None = setting(
+        "constant damping per world axis, diag(c_x, c_y, c_z); null = c I",
+        "N s/m",
+        _axis_damping,
+        absent=None,
+    )
+
+    def check(self) -> None:
+        """A damping per axis is a constant damping."""
+        require(
+            self.axis_damping is None or self.damping_kind == "constant",
+            f"controller.axis_damping={list(self.axis_damping or [])} is a constant damping per "
+            "axis: it needs controller.damping_kind=constant",
+        )
 
 
 def _activation(v: Any) -> str | None:

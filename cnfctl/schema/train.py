@@ -172,6 +172,7 @@ class TrainConfig(Settings):
             "(the rollout buffer must fit in memory)",
         )
         self.flow.check_with(self.controller.stiffness)
+        self.controller.check()
         self.policy.check()
         self.algo.check_with(self)
         self.launcher.check()
