@@ -56,6 +56,7 @@ REPORT_FOLDERS = (
     "learning_check_gsde",
     "levers/cma",
     "levers/cnf_n_2layers",
+    "levers/damping/runs",
     "levers/flow_size/runs",
     "levers/gains_z_fixed/runs",
     "levers/ppo_fixed/runs",
