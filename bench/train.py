@@ -2,10 +2,11 @@
 
     .venv/bin/python bench/train.py [--epochs 2] [--skip-parallel] [--skip-study] [--skip-workers]
 
-1. PPO (conf defaults: one env per episode of the epoch, 20 episodes x 250 steps, 10 x minibatch
-   128) for NN, CNF-TI and CNF-N, epochs interleaved round-robin so that machine noise hits all
-   alike; env steps/s per policy (median over epochs, collection + update), and the bare
-   environment: the same envs stepped with zero actions.
+1. PPO (``algo=ppo``, the paper's setting, not the policies' presets: one env per episode of
+   the epoch, 20 episodes x 250 steps, 10 x minibatch 128) for NN, CNF-TI and CNF-N, epochs
+   interleaved round-robin so that machine noise hits all alike; env steps/s per policy (median
+   over epochs, collection + update), and the bare environment: the same envs stepped with zero
+   actions.
 2. ARS (conf/algo/ars.yaml: 32 candidate episodes per epoch, one batched policy call per step)
    for CNF-TI, against the bare rate of its own 32 envs.
 3. The projected wall clock of the whole study: every entry of conf/study.yaml x its seeds at the
@@ -124,7 +125,7 @@ def verdict(ok: bool) -> str:
 
 def loops(epochs: int) -> dict[str, float]:
     """Parts 1 and 2: PPO for the three policies, ARS for CNF-TI, and their bare envs."""
-    cfgs = {f"ppo {p}": config(f"policy={p}", "train.workers=1") for p in PPO_POLICIES}
+    cfgs = {f"ppo {p}": config(f"policy={p}", "algo=ppo", "train.workers=1") for p in PPO_POLICIES}
     cfgs["ars cnf_ti"] = config("policy=cnf_ti", "algo=ars", "train.workers=1")
     jobs = interleaved(cfgs, epochs)
     print(f"{'loop':12s} {'envs':>5s} {'steps/s':>8s} {'bare env/s':>11s} {'ratio':>6s}")
