@@ -264,7 +264,7 @@ def launcher_rate(jobs: int, epochs: int, tmp: Path) -> float:
     os.chdir(tmp)
     try:
         launcher = ["launcher=local", f"launcher.jobs={jobs}"] if jobs > 1 else []
-        overrides = [f"seed=0..{jobs - 1}", "policy=cnf_ti", f"train.epochs={epochs}"]
+        overrides = [f"seed=0..{jobs - 1}", "policy=cnf_ti", "algo=ars", f"train.epochs={epochs}"]
         overrides += ["train.progress=false", f"train.eval_every={epochs + 1}", "train.gif=false"]
         overrides += ["train.workers=1"]
         sweep = run_sweep([*overrides, f"experiment=bench-{jobs}", *launcher], command="bench")
