@@ -29,7 +29,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from cnfctl.errors import ConfigError, did_you_mean, first_line, require
-from cnfctl.schema.fields import CONF_DIR  # the configuration tree (CNFCTL_CONF overrides it)
+from cnfctl.schema.fields import CONF_DIR, refused_type  # CONF_DIR: CNFCTL_CONF overrides it
 
 __all__ = [
     "CONF_DIR",
@@ -246,7 +246,7 @@ def compose(config_name: str, overrides: Sequence[str] = ()) -> DictConfig:
             OmegaConf.update(cfg, key, ov.value(), merge=True, force_add=ov.is_add())
         except OmegaConfBaseException as exc:
             raise ConfigError(
-                _refused_type(key, ov.value(), exc)
+                refused_type(key, ov.value(), exc)
                 or f"override '{ov.input_line}' is not allowed: {first_line(exc)}"
             ) from None
     with open_dict(cfg):
@@ -360,25 +360,6 @@ def _hydra_compose(
     finally:
         GlobalHydra.instance().clear()
     return cfg, _choices(cfg, list(default_choices(config_name)))
-
-
-#: What a value of each schema type must be (OmegaConf's names of them).
-_TYPES = {"Integer": "an integer", "Float": "a number", "Boolean": "true or false"}
-
-
-def _refused_type(key: str, value: Any, exc: BaseException) -> str | None:
-    """``flow.layers='x' must be an integer (its type in cnfctl/schema/)`` for a value the
-    schema's type refuses; None for other failures.
-
-    >>> from omegaconf.errors import ValidationError
-    >>> _refused_type("flow.layers", "x", ValidationError("... could not be converted to Integer"))
-    "flow.layers='x' must be an integer (its type in cnfctl/schema/)"
-    """
-    match = re.search(r"could not be converted to (\w+)|not a valid (bool)", str(exc))
-    kind = match and (match.group(1) or "Boolean")
-    if kind not in _TYPES:
-        return None
-    return f"{key}={value!r} must be {_TYPES[kind]} (its type in cnfctl/schema/)"
 
 
 def _foreign_key(message: str) -> str | None:

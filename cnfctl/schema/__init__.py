@@ -125,7 +125,9 @@ def typed_config(cfg: Any, schema: type = TrainConfig) -> Any:
     name = algo.get("name")
     if name not in ALGO_SCHEMAS:
         hint = did_you_mean(str(name), list(ALGO_SCHEMAS))
-        raise ConfigError(f"algo.name={name!r} is unknown{hint} (choose from: ppo, ars, cma)")
+        raise ConfigError(
+            f"algo.name={name!r} is unknown{hint} (choose from: {', '.join(ALGO_SCHEMAS)})"
+        )
     try:
         node = OmegaConf.merge(OmegaConf.structured(schema), data)
         node.algo = OmegaConf.merge(OmegaConf.structured(ALGO_SCHEMAS[name]), algo)
