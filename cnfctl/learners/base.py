@@ -21,13 +21,12 @@ still handed as a mapping.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from cnfctl.schema import TrainConfig, parse
+from cnfctl.schema import TrainConfig
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -35,14 +34,6 @@ if TYPE_CHECKING:
 
 #: One epoch's metrics (a row of ``metrics.csv``: ``epoch``, ``env_steps``, ``return_mean``, ...).
 Row = dict[str, Any]
-
-
-def typed(cfg: TrainConfig | Mapping[str, Any]) -> TrainConfig:
-    """``cfg`` itself if it is typed, else :func:`cnfctl.schema.parse` of it (a composed config
-    or a plain mapping, as the callers outside the learners may still hand one): the one
-    conversion at the learners' entries (:func:`cnfctl.learners.loop.train`, ``make_vec_env``,
-    :func:`cnfctl.learners.registry.load_policy`)."""
-    return cfg if isinstance(cfg, TrainConfig) else parse(cfg)
 
 
 @runtime_checkable

@@ -21,8 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from cnfctl.learners.base import typed
-from cnfctl.schema import TrainConfig
+from cnfctl.schema import TrainConfig, parse
 
 __all__ = ["epoch_seed", "steps_per_epoch"]
 
@@ -30,7 +29,7 @@ __all__ = ["epoch_seed", "steps_per_epoch"]
 def steps_per_epoch(cfg: TrainConfig | Mapping[str, Any]) -> int:
     """Env steps of one epoch: ``train.episodes_per_epoch * env.horizon`` (a config handed as a
     mapping, as the tune's and the benchmarks' still are, is typed first)."""
-    t = typed(cfg)
+    t = parse(cfg)
     return t.train.episodes_per_epoch * t.env.horizon
 
 

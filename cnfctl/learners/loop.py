@@ -60,12 +60,12 @@ from cnfctl.envs import factory
 from cnfctl.envs import workers as env_workers
 from cnfctl.errors import ConfigError, first_line
 from cnfctl.learners import heldout, registry, safe_load
-from cnfctl.learners.base import Learner, Model, Row, typed
+from cnfctl.learners.base import Learner, Model, Row
 from cnfctl.learners.epochs import epoch_seed, steps_per_epoch
 from cnfctl.learners.events import Checkpointed, EpochDone, Evaluated, Finished, Sink, Started
 from cnfctl.learners.stop import STOP
 from cnfctl.runs import RunFolder
-from cnfctl.schema import TrainConfig
+from cnfctl.schema import TrainConfig, parse
 
 if TYPE_CHECKING:
     from stable_baselines3.common.vec_env import VecEnv
@@ -120,8 +120,8 @@ def train(
     says how far it got. ``bar_at`` is the progress bar's row and first words; ``on_epoch``
     (optional) is called with a copy of each epoch's metrics row, and if it returns True the run
     stops there (checkpoint, status KILLED), e.g. an Optuna trial being pruned. A config handed
-    as a mapping is typed first (:func:`~cnfctl.learners.base.typed`)."""
-    t_start, cfg = time.perf_counter(), typed(cfg)
+    as a mapping is typed first (:func:`cnfctl.schema.parse`; a typed one is only checked)."""
+    t_start, cfg = time.perf_counter(), parse(cfg)
     t = cfg.train
     epochs = t.epochs
     algo = learner(cfg)
@@ -354,7 +354,7 @@ def set_up_process(cfg: TrainConfig | Mapping[str, Any], folder: RunFolder) -> N
     is handed: typed, or the mapping it was parsed from)."""
     import torch
 
-    torch.set_num_threads(typed(cfg).train.torch_threads)
+    torch.set_num_threads(parse(cfg).train.torch_threads)
     torch.distributions.Distribution.set_default_validate_args(False)
     folder.create(cfg)
 
@@ -395,7 +395,7 @@ def _progress_bar(
 
 def learner(cfg: TrainConfig | Mapping[str, Any]) -> Learner:
     """The learner of ``algo.name`` (:data:`cnfctl.learners.registry.ALGOS`)."""
-    return registry.of(typed(cfg))
+    return registry.of(parse(cfg))
 
 
 def make_vec_env(cfg: TrainConfig | Mapping[str, Any]) -> VecEnv:
@@ -403,7 +403,7 @@ def make_vec_env(cfg: TrainConfig | Mapping[str, Any]) -> VecEnv:
     (``wrap_env``): in this process, or over ``train.workers`` processes
     (:mod:`cnfctl.envs.workers`; a config saved before that key existed has one, from
     :func:`cnfctl.config.completed`). A config handed as a mapping is typed first."""
-    cfg = typed(cfg)
+    cfg = parse(cfg)
     n = learner(cfg).n_envs(cfg)
     workers = env_workers.count(cfg.train.workers, cfg.launcher, n)
     return factory.make_vec_env(functools.partial(learner_env, cfg), n, workers)

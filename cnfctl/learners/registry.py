@@ -24,8 +24,8 @@ from typing import Any
 from cnfctl import runs, trust
 from cnfctl.config import completed
 from cnfctl.errors import ConfigError, first_line, require_choice
-from cnfctl.learners.base import Learner, Model, typed
-from cnfctl.schema import TrainConfig
+from cnfctl.learners.base import Learner, Model
+from cnfctl.schema import TrainConfig, parse
 
 __all__ = [
     "ALGOS",
@@ -113,7 +113,7 @@ def load_policy(
     learner = get(algo)
     if cfg is None and not trust.trusted():
         cfg = config_beside(model_zip)
-    typed_cfg = None if cfg is None else typed(cfg)
+    typed_cfg = None if cfg is None else parse(cfg)
     try:
         return learner.load(model_zip, None, typed_cfg)
     except trust.Untrusted:
