@@ -103,6 +103,10 @@ class Command(Settings):
 
     group: dict[str, str | None] | None = field(default=None, metadata={"help": _name})
 
+    def check(self) -> None:
+        """Every field (a command whose fields ask of one another adds its own checks)."""
+        check_fields(self)
+
 
 @dataclass(eq=False)
 class PointmassConfig(Command):
@@ -179,9 +183,6 @@ class DualArmDemoConfig(Command):
     linear: dict[str, float] = setting("LinearConsensus: k [N/m], c [N s/m].")
     scripted: dict[str, float] = setting("ScriptedInserter's gains and set-points.")
 
-    def check(self) -> None:
-        check_fields(self)
-
 
 @dataclass(eq=False)
 class PlayConfig(Command):
@@ -199,9 +200,6 @@ class PlayConfig(Command):
     gif_fps: float = setting("GIF playback rate.", "frames/s", positive)
     trust: bool = setting("Also load a model.zip only unpickling can.", "", boolean)
     torch_threads: int = setting("torch threads of the policy.", "", _count)
-
-    def check(self) -> None:
-        check_fields(self)
 
 
 def _reference_names(v: Any) -> str | None:
@@ -278,7 +276,7 @@ class EvalHeldoutConfig(Command):
     torch_threads: int = setting("torch threads of the policy.", "", _count)
 
     def check(self) -> None:
-        check_fields(self)
+        super().check()
         self.launcher.check()
 
 
@@ -287,9 +285,6 @@ class ReportConfig(Command):
     """``cnfctl report`` (conf/report.yaml): the tracked runs as a table and figures."""
 
     tracking: TrackingSettings = field(default_factory=TrackingSettings)
-
-    def check(self) -> None:
-        check_fields(self)
 
 
 def _port(v: Any) -> str | None:
@@ -302,9 +297,6 @@ class UIConfig(Command):
 
     tracking: TrackingSettings = field(default_factory=TrackingSettings)
     port: int = setting("The UI's port on 127.0.0.1.", "", _port)
-
-    def check(self) -> None:
-        check_fields(self)
 
 
 @dataclass(eq=False)
